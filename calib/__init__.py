@@ -1,0 +1,1 @@
+"""CMM-style camera and hand-eye calibration with the arm as the CMM."""

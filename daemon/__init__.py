@@ -1,0 +1,1 @@
+"""The vservo service: config, wiring, servo loop, safety, CLI."""

@@ -1,0 +1,64 @@
+"""The `vservo` command line. Every failure ends in one line on stderr and a non-zero exit code;
+`--debug` shows the traceback instead."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+
+from servo.errors import VservoError
+
+# One module per top-level command under daemon/commands/, each with
+# `register(subparsers) -> None` that adds its parser and sets `func(args) -> int`.
+COMMAND_MODULES = [
+    "daemon.commands.run",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vservo",
+        description="Visual-servoing daemon for Universal Robots arms with an eye-in-hand camera.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def setup_logging(verbose: bool) -> None:
+    """Logs go to stderr without timestamps when journald adds its own (systemd sets JOURNAL_STREAM)."""
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    if not os.environ.get("JOURNAL_STREAM"):
+        fmt = "%(asctime)s " + fmt
+    logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO, format=fmt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        return int(args.func(args) or 0)
+    except VservoError as exc:
+        if args.debug:
+            raise
+        print(f"vservo: error: {exc.message}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("vservo: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # last resort: still one line, never a traceback
+        if args.debug:
+            raise
+        print(f"vservo: internal error: {type(exc).__name__}: {exc} (rerun with --debug)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Hardware edges: robot, camera, detector and serial drivers behind small interfaces."""

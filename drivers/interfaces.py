@@ -1,0 +1,109 @@
+"""The seams between vservo's pure core and the hardware (docs/architecture.md, "Interfaces").
+
+Every driver, real, simulated or replayed, implements one of these protocols; the daemon and the tests
+depend only on them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo.camera import PinholeCamera
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Frame:
+    """One camera image. `t_capture` is host-monotonic seconds (time.monotonic()) at exposure."""
+
+    image: NDArray[np.uint8]  # HxW (mono) or HxWx3 (RGB)
+    t_capture: float
+    seq: int
+    camera: PinholeCamera
+    depth_m: NDArray[np.float32] | None = None  # HxW metres aligned to `image`, 0 or NaN = no data
+
+
+@dataclass
+class Detection:
+    """One tag. `corners` (4, 2) in OpenCV's pixel-centre convention and OpenCV's corner order
+    (top-left, top-right, bottom-right, bottom-left of the marker as drawn by generateImageMarker).
+    `poses_CT` holds the IPPE solutions (best first) of the tag pose X_CT; the tag frame has its origin
+    at the tag centre, x right, y down, z into the tag (OpenCV's ArUco convention)."""
+
+    tag_id: int
+    corners: Array
+    poses_CT: list[Array] = field(default_factory=list)
+    reprojection_errors_px: list[float] = field(default_factory=list)
+
+
+@dataclass
+class Detections:
+    frame_seq: int
+    t_capture: float
+    tags: list[Detection]
+
+    def find(self, tag_id: int) -> Detection | None:
+        return next((d for d in self.tags if d.tag_id == tag_id), None)
+
+
+@dataclass
+class RobotState:
+    """What the controller reports. `X_BE` is the TCP pose in the base frame; `timestamp` is the
+    controller's own clock (s) and must advance while the link is alive."""
+
+    q: Array
+    qd: Array
+    X_BE: Array
+    V_B: Array  # actual TCP twist (v, ω) in the base frame
+    timestamp: float
+    t_received: float  # host-monotonic time this state was read
+    safety_mode: int = 1  # 1 normal, 3 protective stop, 7 (or e-stop flag) emergency
+    robot_mode: int = 7  # 7 running
+    runtime_state: int = 2  # 2 playing
+    protective_stopped: bool = False
+    emergency_stopped: bool = False
+    program_running: bool = True
+
+    @property
+    def stopped_by_safety(self) -> bool:
+        return self.protective_stopped or self.emergency_stopped
+
+
+@runtime_checkable
+class Camera(Protocol):
+    camera: PinholeCamera
+
+    def read(self, timeout: float) -> Frame:
+        """The next frame; raises HardwareError after `timeout` seconds without one."""
+        ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class Detector(Protocol):
+    def detect(self, frame: Frame) -> Detections: ...
+
+
+@runtime_checkable
+class Robot(Protocol):
+    def connect(self) -> None:
+        """Connects and arms the controller-side watchdog; raises HardwareError when unreachable."""
+        ...
+
+    def state(self) -> RobotState: ...
+
+    def command_twist(self, V_B: Array, accel: float) -> bool:
+        """Commands a TCP twist (v, ω) in the base frame (speedL). False when the robot refused it."""
+        ...
+
+    def stop(self, decel: float) -> bool:
+        """Decelerates to standstill (speedStop)."""
+        ...
+
+    def close(self) -> None: ...

@@ -1,0 +1,37 @@
+"""The error types every layer raises; the CLI turns each into one line and an exit code."""
+
+from __future__ import annotations
+
+
+class VservoError(Exception):
+    """A failure a user can understand from one line. `exit_code` is what the CLI returns."""
+
+    exit_code = 1
+
+    def __init__(self, message: str, *, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        # machine-readable reason recorded with every stop (e.g. "robot-unreachable")
+        self.reason = reason or type(self).__name__
+
+
+class InputError(VservoError):
+    """A file, argument or value given by the user is wrong (config, scenario, recording, lattice)."""
+
+    exit_code = 2
+
+
+class ConfigError(InputError):
+    """A configuration file is missing or invalid; the message names the file and the key."""
+
+
+class HardwareError(VservoError):
+    """A device (robot, camera, serial port) is missing, unreachable or failed."""
+
+    exit_code = 3
+
+
+class SafetyStopError(VservoError):
+    """The arm was stopped by the safety layer; `reason` is the status code recorded."""
+
+    exit_code = 4

@@ -1,0 +1,63 @@
+"""The control-law interface. Laws are pure: same observation, goal and internal state in, same twist
+out (that is what makes replay bit-identical)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo.camera import PinholeCamera
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Observation:
+    """What the camera sees of the target at one tick.
+
+    `points_px` (N, 2): feature points (tag corners) in pixels, OpenCV convention.
+    `depths_m` (N,): depth Z of each point in the camera frame, when known (tag pose or depth image).
+    `X_CT`: target pose in the camera frame, when estimated.
+    """
+
+    points_px: Array
+    camera: PinholeCamera
+    depths_m: Array | None = None
+    X_CT: Array | None = None
+    t: float = 0.0
+
+
+@dataclass
+class Goal:
+    """The desired view: feature points, their depths and the target pose seen from the desired camera
+    pose D (X_DT)."""
+
+    points_px: Array
+    depths_m: Array | None = None
+    X_DT: Array | None = None
+
+
+@dataclass
+class LawOutput:
+    V_C: Array  # camera twist (v, ω) in the camera frame, m/s and rad/s
+    error_px: float  # RMS feature error over points, pixels
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+class ControlLaw(Protocol):
+    name: str
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput: ...
+
+    def reset(self) -> None:
+        """Clears internal state (filters, previous solutions) before a new goal."""
+        ...
+
+
+def rms_error_px(points_px: Array, goal_px: Array) -> float:
+    """RMS over feature points of the pixel distance to the goal."""
+    d = np.asarray(points_px, dtype=float) - np.asarray(goal_px, dtype=float)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))

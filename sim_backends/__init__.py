@@ -1,0 +1,1 @@
+"""Simulated hardware: UR controller emulator, rendered camera, scenario runner."""
