@@ -33,7 +33,8 @@ class Detection:
     """One tag. `corners` (4, 2) in OpenCV's pixel-centre convention and OpenCV's corner order
     (top-left, top-right, bottom-right, bottom-left of the marker as drawn by generateImageMarker).
     `poses_CT` holds the IPPE solutions (best first) of the tag pose X_CT; the tag frame has its origin
-    at the tag centre, x right, y down, z into the tag (OpenCV's ArUco convention)."""
+    at the tag centre, x right, y up, z out of the tag towards the viewer (OpenCV's ArUco convention:
+    corners at (−s/2, s/2, 0), (s/2, s/2, 0), (s/2, −s/2, 0), (−s/2, −s/2, 0) in the order above)."""
 
     tag_id: int
     corners: Array
