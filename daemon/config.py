@@ -1,0 +1,149 @@
+"""The daemon's YAML configuration: schema, defaults and loading. Degrees and millimetres appear only
+here (config units) and are converted to SI by the accessors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from daemon.overrides import apply_overrides
+from daemon.schema import load_into, read_yaml, spec
+from servo.se3 import pose_from_rotvec
+
+Vec3 = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """A rigid transform as in the scenario files: translation (m) and θu rotation (degrees)."""
+
+    translation_m: Vec3 = spec(length=3, default=(0.0, 0.0, 0.0))
+    rotation_uthetadeg: Vec3 = spec(length=3, default=(0.0, 0.0, 0.0))
+
+    def matrix(self) -> np.ndarray:
+        return pose_from_rotvec(self.translation_m, np.deg2rad(self.rotation_uthetadeg))
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    host: str = "127.0.0.1"
+    frequency_hz: float = spec(default=-1.0, help="-1: 500 Hz e-Series, 125 Hz CB3, as the controller says")
+    watchdog_hz: float = spec(default=10.0, gt=0.0, help="RTDE watchdog armed at connect")
+    connect_timeout_s: float = spec(default=5.0, gt=0.0, le=30.0)
+    accel_m_s2: float = spec(default=0.5, gt=0.0, le=5.0, help="speedL acceleration")
+    stop_decel_m_s2: float = spec(default=2.0, gt=0.0, le=10.0, help="speedStop deceleration")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    driver: Literal["sim", "uvc", "oak"] = "sim"
+    width: int = spec(default=640, ge=64, le=4096)
+    height: int = spec(default=480, ge=64, le=4096)
+    rate_hz: float = spec(default=30.0, gt=0.0, le=240.0)
+    frame_timeout_s: float = spec(default=1.0, gt=0.0, le=10.0)
+    device: str = spec(default="0", help="uvc: index or path; oak: device id or empty")
+    calibration_file: str | None = None
+    camera_in_flange: PoseConfig = field(default_factory=lambda: PoseConfig((0.0, 0.05, 0.02)))
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    tag_id: int = spec(default=0, ge=0, le=586)
+    tag_size_m: float = spec(default=0.10, gt=0.0, le=2.0)
+
+
+@dataclass(frozen=True)
+class GoalConfig:
+    """Desired camera pose in the tag frame (OpenCV ArUco tag frame: z out of the tag)."""
+
+    camera_in_target: PoseConfig = field(
+        default_factory=lambda: PoseConfig((0.0, 0.0, 0.30), (180.0, 0.0, 0.0))
+    )
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    name: str = "ibvs"
+    gain: float = spec(default=1.0, gt=0.0, le=20.0)
+    params: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    max_linear_m_s: float = spec(default=0.25, gt=0.0, le=1.0)
+    max_angular_deg_s: float = spec(default=45.0, gt=0.0, le=180.0)
+
+    @property
+    def max_angular_rad_s(self) -> float:
+        return float(np.deg2rad(self.max_angular_deg_s))
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    converge_px: float = spec(default=1.0, gt=0.0)
+    converge_frames: int = spec(default=3, ge=1)
+    tag_lost_timeout_s: float = spec(default=0.5, gt=0.0, le=10.0)
+    max_duration_s: float = spec(default=60.0, gt=0.0)
+    command_timeout_s: float = spec(default=0.1, gt=0.0, le=1.0, help="speedStop when no fresh command")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    start: bool = True
+    profile: Literal["e-series", "cb3"] = "e-series"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulated cell: the emulator, the rendered camera and where the target and the arm start."""
+
+    emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
+    fovy_deg: float = spec(default=60.0, gt=5.0, le=150.0)
+    noise_std: float = spec(default=0.0, ge=0.0, le=50.0)
+    target_in_base: PoseConfig = field(default_factory=lambda: PoseConfig((-0.45, -0.15, 0.10)))
+    start_offset: PoseConfig = field(
+        default_factory=lambda: PoseConfig((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),
+    )
+    home_q_deg: Vec3 = spec(length=6, default=(0.0, -90.0, 90.0, -90.0, -90.0, 0.0))
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    folder: str | None = None
+    image_encoding: Literal["jpeg", "raw"] = "jpeg"
+
+
+@dataclass(frozen=True)
+class Config:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    law: LawConfig = field(default_factory=LawConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    sim: SimConfig | None = None
+    record: RecordConfig = field(default_factory=RecordConfig)
+    source: str = "(defaults)"
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Reads and validates a config file; ConfigError names the file and the key."""
+    data = apply_overrides(read_yaml(path), overrides or [], str(path))
+    if "source" in data:
+        data = {k: v for k, v in data.items() if k != "source"}
+    config = load_into(Config, data, str(path))
+    return _replace_source(config, str(path))
+
+
+def config_from_dict(data: dict, source: str = "(dict)") -> Config:
+    return _replace_source(load_into(Config, data, source), source)
+
+
+def _replace_source(config: Config, source: str) -> Config:
+    from dataclasses import replace
+
+    return replace(config, source=source)

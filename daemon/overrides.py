@@ -1,0 +1,35 @@
+"""`--set section.key=value` overrides applied to the raw config mapping before validation; values are
+parsed as YAML (`--set sim.start_offset.translation_m=[0.05,0,0]`)."""
+
+from __future__ import annotations
+
+import copy
+
+import yaml
+
+from servo.errors import ConfigError
+
+
+def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:
+    data = copy.deepcopy(data)
+    for item in assignments:
+        if "=" not in item:
+            raise ConfigError(f"{source}: --set {item!r}: expected KEY=VALUE")
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError(f"{source}: --set {item!r}: empty key")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ConfigError(f"{source}: --set {key}: value {raw!r} is not valid YAML") from None
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise ConfigError(f"{source}: --set {'.'.join(parts[: i + 1])}: is not a section")
+            node = child
+        node[parts[-1]] = value
+    return data

@@ -1,0 +1,156 @@
+"""One control tick, pure given its inputs and explicit state: frame + robot state -> twist for the arm.
+
+frame -> detector -> observation (corners, depths from the tag pose) -> control law (V_C)
+      -> camera twist to the speedL twist (V_B) -> safety filter -> command or stop reason.
+
+The live loop (daemon/loop.py) and replay (vservo replay) both call `Pipeline.tick`, which is what makes a
+replayed run reproduce the recorded commands bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from drivers.apriltag_cv import tag_corners_T
+from drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
+from servo.camera import PinholeCamera
+from servo.laws.base import ControlLaw, Goal, LawOutput, Observation
+from servo.se3 import adjoint, inv, rotate_twist, transform_points
+
+Array = np.ndarray
+ZERO_TWIST = np.zeros(6)
+
+
+class SafetyResultLike(Protocol):
+    V_B: Array
+    stop: bool
+    status: object
+
+
+class SafetyFilterLike(Protocol):
+    def apply(self, V_B: Array, robot_state: RobotState, now: float) -> SafetyResultLike: ...
+
+    def reset(self) -> None: ...
+
+
+def camera_twist_to_speedl(V_C: Array, X_BE: Array, X_EC: Array) -> Array:
+    """Camera twist (v, ω) in C at C's origin -> speedL twist: velocity of the TCP point and angular
+    velocity, both in base-frame components. V_E = Ad(X_EC) V_C, then rotate into B."""
+    V_E = adjoint(X_EC) @ np.asarray(V_C, dtype=float)
+    return rotate_twist(X_BE[:3, :3], V_E)
+
+
+def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goal:
+    """Desired corners, depths and target pose as seen from the desired camera pose D."""
+    p_D = transform_points(X_DT, tag_corners_T(tag_size_m))
+    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
+
+
+@dataclass
+class TickResult:
+    detections: Detections
+    tag: Detection | None
+    observation: Observation | None
+    law_output: LawOutput | None
+    V_B_raw: Array  # twist asked by the control law, in speedL form
+    V_B_cmd: Array  # twist after the safety filter (what is sent)
+    error_px: float  # RMS corner error, NaN when the tag is not seen
+    converged: bool = False
+    stop_reason: str | None = None  # set when the arm must stop now
+    safety_status: str = "ok"
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class PipelineSettings:
+    tag_id: int
+    tag_size_m: float
+    X_EC: Array
+    X_TD: Array  # desired camera pose in the target frame
+    converge_px: float
+    converge_frames: int
+    tag_lost_timeout_s: float
+
+
+class Pipeline:
+    """Detector + pose disambiguation + control law + frame change + safety filter."""
+
+    def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
+                 settings: PipelineSettings) -> None:
+        self.detector = detector
+        self.law = law
+        self.safety = safety
+        self.settings = settings
+        self.reset()
+
+    def reset(self) -> None:
+        self.law.reset()
+        self.safety.reset()
+        self._goal: Goal | None = None
+        self._goal_camera: PinholeCamera | None = None
+        self._X_CT_prev: Array | None = None
+        self._last_seen: float | None = None
+        self._below_threshold = 0
+
+    def goal(self, camera: PinholeCamera) -> Goal:
+        if self._goal is None or camera != self._goal_camera:
+            self._goal = goal_from_pose(camera, inv(self.settings.X_TD), self.settings.tag_size_m)
+            self._goal_camera = camera
+        return self._goal
+
+    def _choose_pose(self, tag: Detection) -> Array | None:
+        """Planar-pose ambiguity (sim-vision-notes): of the IPPE solutions keep the one closest to the
+        previous choice; at the start, the best reprojection."""
+        if not tag.poses_CT:
+            return None
+        if self._X_CT_prev is None or len(tag.poses_CT) == 1:
+            return tag.poses_CT[0]
+        def distance(X: Array) -> float:
+            return float(np.linalg.norm(X[:3, 3] - self._X_CT_prev[:3, 3])
+                         + 0.1 * np.linalg.norm(X[:3, :3] - self._X_CT_prev[:3, :3]))
+        return min(tag.poses_CT, key=distance)
+
+    def observe(self, frame: Frame, tag: Detection) -> Observation:
+        X_CT = self._choose_pose(tag)
+        depths = None
+        if X_CT is not None:
+            depths = transform_points(X_CT, tag_corners_T(self.settings.tag_size_m))[:, 2]
+            self._X_CT_prev = X_CT
+        return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
+                           depths_m=depths, X_CT=X_CT, t=frame.t_capture)
+
+    def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
+        detections = self.detector.detect(frame)
+        tag = detections.find(self.settings.tag_id)
+        goal = self.goal(frame.camera)
+        if tag is None:
+            return self._tag_missing(detections, robot_state, now)
+        self._last_seen = frame.t_capture
+        observation = self.observe(frame, tag)
+        out = self.law.step(observation, goal)
+        V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC)
+        if not np.all(np.isfinite(V_B_raw)):
+            return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
+                              stop_reason="nan-command", safety_status="nan", diagnostics=out.diagnostics)
+        self._below_threshold = self._below_threshold + 1 if out.error_px < self.settings.converge_px else 0
+        if self._below_threshold >= self.settings.converge_frames:
+            return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
+                              converged=True, diagnostics=out.diagnostics)
+        safe = self.safety.apply(V_B_raw, robot_state, now)
+        status = getattr(safe.status, "value", safe.status)
+        return TickResult(detections, tag, observation, out, V_B_raw, np.asarray(safe.V_B, dtype=float),
+                          out.error_px, stop_reason=f"safety:{status}" if safe.stop else None,
+                          safety_status=str(status), diagnostics=out.diagnostics)
+
+    def _tag_missing(self, detections: Detections, robot_state: RobotState, now: float) -> TickResult:
+        """Hold still while the tag is briefly lost; stop for good after the timeout."""
+        self._below_threshold = 0
+        if self._last_seen is None:  # never seen yet: the grace period starts with the first frame
+            self._last_seen = detections.t_capture
+        lost_for = detections.t_capture - self._last_seen
+        reason = "tag-lost" if lost_for > self.settings.tag_lost_timeout_s else None
+        return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
+                          stop_reason=reason, safety_status="tag-missing")
