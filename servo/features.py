@@ -1,0 +1,184 @@
+"""Visual features and their interaction matrices (ṡ = L V_C for a static target, V_C = (v, ω) in C).
+
+Point features follow 001_fe7eab1d737ac024.txt eq. (2) (= 000_95bdf1f8cc59db75.txt eq. (2) in OpenCV's
+camera frame, z forward); pixel versions multiply by the intrinsic block of A (001 eq. (3)). Segment angle
+θ_ij and σ = √area are the partitioned scheme's features (000 eq. (11)); 2D+depth, disparity, 3-D points
+and the pose in F_p are Cervera's (001 eqs. (4)–(6), (12)–(16), (21)–(25)).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from servo.camera import PinholeCamera
+from servo.se3 import inv, log_so3, skew
+
+Array = NDArray[np.float64]
+InteractionAt = Literal["current", "desired", "mean"]
+INTERACTION_AT: tuple[str, ...] = ("current", "desired", "mean")
+
+
+def point_interaction(xy: ArrayLike, Z: ArrayLike) -> Array:
+    """Stacked (2N, 6) interaction matrix of normalised image points xy (N, 2) at depths Z (N,).
+    001_fe7eab1d737ac024.txt eq. (2) with A = I."""
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))
+    Z = np.broadcast_to(np.asarray(Z, dtype=float), (xy.shape[0],))
+    x, y = xy[:, 0], xy[:, 1]
+    iz = 1.0 / Z
+    L = np.zeros((xy.shape[0], 2, 6))
+    L[:, 0] = np.stack([-iz, 0 * x, x * iz, x * y, -(1 + x * x), y], axis=1)
+    L[:, 1] = np.stack([0 * x, -iz, y * iz, 1 + y * y, -x * y, -x], axis=1)
+    return L.reshape(-1, 6)
+
+
+def point_interaction_px(xy: ArrayLike, Z: ArrayLike, camera: PinholeCamera) -> Array:
+    """(2N, 6) interaction matrix of pixel coordinates: the intrinsic block of A times eq. (2).
+    001_fe7eab1d737ac024.txt eqs. (2)–(3) (no skew: α_uv = 0)."""
+    L = point_interaction(xy, Z).reshape(-1, 2, 6)
+    L = L * np.array([camera.fx, camera.fy])[None, :, None]
+    return L.reshape(-1, 6)
+
+
+def interaction_at(L_current: Array, L_desired: Array, at: str) -> Array:
+    """The interaction matrix used by the law: at the current or desired features, or their mean."""
+    if at == "current":
+        return L_current
+    if at == "desired":
+        return L_desired
+    if at == "mean":
+        return 0.5 * (L_current + L_desired)
+    raise ValueError(f"interaction must be one of {INTERACTION_AT}, got {at!r}")
+
+
+def ideal_pixels(points_px: ArrayLike, camera: PinholeCamera) -> tuple[Array, Array]:
+    """(normalised undistorted xy, ideal pixels K·xy) of measured (distorted) pixels."""
+    xy = camera.pixels_to_normalized(points_px)
+    return xy, camera.normalized_to_pixels(xy, distort=False)
+
+
+# --- partitioned-IBVS features, 000_95bdf1f8cc59db75.txt Sec. V -------------------------------------
+
+
+def longest_segment(points: ArrayLike) -> tuple[int, int]:
+    """Indices (i, j), i < j, of the longest segment between feature points (000 Sec. V)."""
+    P = np.asarray(points, dtype=float)
+    d2 = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2)
+    iu = np.triu_indices(P.shape[0], k=1)
+    k = int(np.argmax(d2[iu]))
+    return int(iu[0][k]), int(iu[1][k])
+
+
+def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
+    P = np.asarray(points, dtype=float)
+    return float(np.linalg.norm(P[pair[1]] - P[pair[0]]))
+
+
+def segment_angle(points: ArrayLike, pair: tuple[int, int]) -> float:
+    """θ_ij ∈ [0, 2π): angle from the u axis to the directed segment i→j (000 Fig. 5). With v pointing
+    down, θ grows clockwise on the screen; a camera rotation ω_z about its optical axis gives θ̇ = −ω_z."""
+    P = np.asarray(points, dtype=float)
+    d = P[pair[1]] - P[pair[0]]
+    return float(np.mod(np.arctan2(d[1], d[0]), 2 * np.pi))
+
+
+def wrap_angle(a: float, direction: str = "shortest") -> float:
+    """An angle error folded into (−π, π] ("shortest"), [0, 2π) ("positive") or (−2π, 0] ("negative")."""
+    if direction == "shortest":
+        return float(np.pi - np.mod(np.pi - a, 2 * np.pi))
+    if direction == "positive":
+        return float(np.mod(a, 2 * np.pi))
+    if direction == "negative":
+        return float(-np.mod(-a, 2 * np.pi))
+    raise ValueError(f"rotation direction must be shortest, positive or negative, got {direction!r}")
+
+
+def _turn(a: Array, b: Array, c: Array) -> float:
+    """z of (b − a) × (c − a): positive for a counter-clockwise turn."""
+    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+
+def convex_hull(points: ArrayLike) -> Array:
+    """Vertices (M, 2) of the convex hull, counter-clockwise in (u, v) (Andrew's monotone chain)."""
+    P = np.unique(np.asarray(points, dtype=float), axis=0)
+    if P.shape[0] < 3:
+        return P
+
+    def half(seq: Array) -> list[Array]:
+        out: list[Array] = []
+        for p in seq:
+            while len(out) >= 2 and _turn(out[-2], out[-1], p) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(P), half(P[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def polygon_area(vertices: ArrayLike) -> float:
+    """Unsigned area of a simple polygon (shoelace)."""
+    V = np.asarray(vertices, dtype=float)
+    if V.shape[0] < 3:
+        return 0.0
+    x, y = V[:, 0], V[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def sqrt_area(points: ArrayLike) -> float:
+    """σ = √area of the polygon the feature points span (their convex hull). 000 eq. (11)."""
+    return float(np.sqrt(polygon_area(convex_hull(points))))
+
+
+# --- Cervera's 3-D features, 001_fe7eab1d737ac024.txt Sec. 2–3 ---------------------------------------
+
+
+def points_3d(xy: ArrayLike, Z: ArrayLike) -> Array:
+    """p_i = Z_i (x_i, y_i, 1): 3-D points (N, 3) in C from normalised coordinates and depth."""
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))
+    Z = np.broadcast_to(np.asarray(Z, dtype=float), (xy.shape[0],))
+    return np.column_stack([xy * Z[:, None], Z])
+
+
+def linear_point_interaction(A: ArrayLike, p_C: ArrayLike) -> Array:
+    """(3N, 6) interaction matrix of s_i = A p_i: rows [−A, A[p_i]×]. 001 eqs. (5), (15), (16)."""
+    A = np.asarray(A, dtype=float)
+    p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
+    return np.vstack([np.hstack([-A, A @ skew(p)]) for p in p_C])
+
+
+def depth2d_matrix(camera: PinholeCamera) -> Array:
+    """A of s_i = (u Z, v Z, Z) = A p_i, the intrinsic matrix. 001 eqs. (3)–(4)."""
+    return camera.K
+
+
+def disparity_matrix(camera: PinholeCamera, baseline_m: float) -> Array:
+    """A of the stereo feature s_i = A p_i for a parallel rig of baseline b, frame C midway between the
+    two cameras (no skew). 001 eq. (14)."""
+    fu, fv, u0, v0, b = camera.fx, camera.fy, camera.cx, camera.cy, baseline_m
+    return np.array([[2 / b, 0.0, 2 * u0 / (b * fu)], [0.0, 2 * fv / (b * fu), 2 * v0 / (b * fu)],
+                     [0.0, 0.0, 1 / (b * fu)]])
+
+
+def stereo_pixels(p_C: ArrayLike, camera: PinholeCamera, baseline_m: float) -> tuple[Array, Array]:
+    """Ideal pixels (N, 2) of points in the left and right cameras at x = ∓b/2 of C (parallel rig)."""
+    p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
+    half = np.array([baseline_m / 2, 0.0, 0.0])
+    return (camera.project(p_C + half, distort=False), camera.project(p_C - half, distort=False))
+
+
+def disparity_feature(uv_left: ArrayLike, uv_right: ArrayLike) -> Array:
+    """s_i = ((u_l + u_r), (v_l + v_r), 1) / (u_l − u_r), (N, 3). 001 eq. (12)."""
+    L = np.atleast_2d(np.asarray(uv_left, dtype=float))
+    R = np.atleast_2d(np.asarray(uv_right, dtype=float))
+    d = L[:, 0] - R[:, 0]
+    return np.column_stack([L[:, 0] + R[:, 0], L[:, 1] + R[:, 1], np.ones_like(d)]) / d[:, None]
+
+
+def pose_in_fp(X_CT: ArrayLike, X_DT: ArrayLike) -> Array:
+    """s = (ᵖp_o, uθ) of the object in F_p, with ᶜT_p = ᵈT_o: ᵖT_o = (ᵈT_o)⁻¹ ᶜT_o. 001 eqs. (21)–(24).
+    (In monogram names: o = T, ᶜT_o = X_CT, ᵈT_o = X_DT.)"""
+    X_PT = inv(X_DT) @ np.asarray(X_CT, dtype=float)
+    return np.concatenate([X_PT[:3, 3], log_so3(X_PT[:3, :3])])

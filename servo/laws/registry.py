@@ -1,0 +1,33 @@
+"""Control laws by name, for the daemon config and `vservo bench scenarios`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from servo.errors import ConfigError
+from servo.laws.base import ControlLaw
+from servo.laws.ibvs import ClassicIBVS
+
+_FACTORIES: dict[str, Callable[..., ControlLaw]] = {
+    "ibvs": lambda **p: ClassicIBVS(interaction="current", **p),
+    "ibvs-desired": lambda **p: ClassicIBVS(interaction="desired", **p),
+    "ibvs-mean": lambda **p: ClassicIBVS(interaction="mean", **p),
+}
+
+LAW_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+
+
+def make_law(name: str, **params: Any) -> ControlLaw:
+    """A fresh law by name with keyword parameters (gain, max_linear, max_angular, law-specific ones).
+    Raises ConfigError naming the law or the parameter."""
+    try:
+        factory = _FACTORIES[name]
+    except KeyError:
+        raise ConfigError(f"unknown control law {name!r} (known: {', '.join(LAW_NAMES)})") from None
+    try:
+        return factory(**params)
+    except TypeError as exc:
+        raise ConfigError(f"control law {name!r}: bad parameter ({exc})") from None
+    except ValueError as exc:
+        raise ConfigError(f"control law {name!r}: {exc}") from None
