@@ -41,8 +41,8 @@ def log_so3(R: ArrayLike) -> Array:
         return 0.5 * w
     if np.pi - theta > 1e-4:
         return theta / (2.0 * np.sin(theta)) * w
-    # near π: R ≈ 2uuᵀ − I; take the best-conditioned column of (R + I)/2
-    B = (R + np.eye(3)) / 2.0
+    # near π: sym(R) = cosθ I + (1 − cosθ) uuᵀ; take the best-conditioned column of (sym(R) + I)/2
+    B = ((R + R.T) / 2.0 + np.eye(3)) / 2.0
     k = int(np.argmax(np.diag(B)))
     u = B[:, k] / np.sqrt(max(B[k, k], _EPS))
     # resolve the sign with the antisymmetric part when it carries information

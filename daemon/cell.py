@@ -1,0 +1,157 @@
+"""Wiring a cell from its config: emulator (sim only), camera, detector, robot, law, safety filter.
+
+`Cell` is a context manager that owns every device and releases them in reverse order, the robot first
+(stopped), whatever happened."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.config import Config, SimConfig
+from daemon.pipeline import Pipeline, PipelineSettings
+from drivers.interfaces import Camera, Detector, Robot
+from servo.errors import ConfigError
+from servo.laws.base import ControlLaw
+from servo.se3 import inv
+from servo.ur5e import ik
+
+log = logging.getLogger(__name__)
+
+
+def X_EC_of(config: Config) -> np.ndarray:
+    return config.camera.camera_in_flange.matrix()
+
+
+def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
+    """Joint angles that put the camera at `sim.start_offset` from the desired camera pose D:
+    X_BC0 = X_BT · X_TD · X_DC0, X_BE0 = X_BC0 · X_EC⁻¹."""
+    X_BT = sim.target_in_base.matrix()
+    X_TD = config.goal.camera_in_target.matrix()
+    X_BE0 = X_BT @ X_TD @ sim.start_offset.matrix() @ inv(X_EC_of(config))
+    q0 = ik(X_BE0, np.deg2rad(sim.home_q_deg))
+    if q0 is None:
+        raise ConfigError(f"{config.source}: sim.start_offset: the start pose is out of the arm's reach")
+    return q0
+
+
+def make_law(config: Config) -> ControlLaw:
+    from servo.laws.registry import LAW_NAMES
+    from servo.laws.registry import make_law as registry_make_law
+
+    if config.law.name not in LAW_NAMES:
+        raise ConfigError(
+            f"{config.source}: law.name: {config.law.name!r} is not one of {', '.join(LAW_NAMES)}"
+        )
+    try:
+        return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params)
+    except TypeError as exc:
+        raise ConfigError(f"{config.source}: law.params: {exc}") from None
+
+
+def make_safety(config: Config):
+    from daemon.safety.filter import SafetyFilter, SafetyLimits
+
+    limits = SafetyLimits(max_linear=config.limits.max_linear_m_s,
+                          max_angular=config.limits.max_angular_rad_s)
+    return SafetyFilter(limits)
+
+
+@dataclass
+class CellParts:
+    camera: Camera
+    robot: Robot
+    detector: Detector
+    pipeline: Pipeline
+
+
+class Cell(contextlib.AbstractContextManager):
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self._stack = contextlib.ExitStack()
+        self.emulator = None
+        self.parts: CellParts | None = None
+
+    def __enter__(self) -> Cell:
+        try:
+            self.parts = self._open()
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
+
+    def _open(self) -> CellParts:
+        config = self.config
+        law = make_law(config)
+        safety = make_safety(config)
+        detector = self._detector()
+        if config.sim is not None and config.sim.emulator.start:
+            self._start_emulator(config.sim)
+        robot = self._robot()
+        camera = self._camera()
+        settings = PipelineSettings(
+            tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
+            X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
+            converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
+        )
+        return CellParts(camera, robot, detector, Pipeline(detector, law, safety, settings))
+
+    def _detector(self) -> Detector:
+        from drivers.apriltag_cv import ArucoTagDetector
+
+        return ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
+
+    def _start_emulator(self, sim: SimConfig) -> None:
+        from sim_backends.ur_emulator.link import EmulatorProcess
+
+        q0 = sim_initial_q(self.config, sim)
+        self.emulator = self._stack.enter_context(
+            EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0)
+        )
+
+    def _robot(self) -> Robot:
+        from drivers.ur_robot import URRobot
+
+        rc = self.config.robot
+        robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
+                        connect_timeout=rc.connect_timeout_s)
+        robot.connect()
+        self._stack.callback(robot.close)
+        return robot
+
+    def _camera(self) -> Camera:
+        cc = self.config.camera
+        if cc.driver == "sim":
+            camera = self._sim_camera()
+        elif cc.driver == "uvc":
+            from drivers.uvc import open_uvc_camera
+
+            camera = open_uvc_camera(cc)
+        else:
+            from drivers.oak import open_oak_camera
+
+            camera = open_oak_camera(cc)
+        self._stack.callback(camera.close)
+        return camera
+
+    def _sim_camera(self) -> Camera:
+        from sim_backends.sim_camera import SimCamera
+        from sim_backends.ur_emulator.link import EmulatorLink
+
+        sim = self.config.sim
+        if sim is None:
+            raise ConfigError(f"{self.config.source}: camera.driver: 'sim' needs a sim section")
+        link = EmulatorLink(self.config.robot.host)
+        cc = self.config.camera
+        return SimCamera(
+            joint_state=lambda: np.asarray(link.state()["q"], dtype=float),
+            width=cc.width, height=cc.height, fovy_deg=sim.fovy_deg, X_EC=X_EC_of(self.config),
+            X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
+            tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
+        )

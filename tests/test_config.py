@@ -1,0 +1,62 @@
+"""Config validation: every wrong key or value gives one line naming the file and the key."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon.config import load_config
+from servo.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_shipped_sim_config_loads_and_converts_units():
+    config = load_config(REPO / "config" / "sim.yaml")
+    assert config.robot.host == "127.0.0.1"
+    assert config.limits.max_angular_rad_s == pytest.approx(np.deg2rad(45))
+    X_TD = config.goal.camera_in_target.matrix()
+    np.testing.assert_allclose(X_TD[:3, 3], [0, 0, 0.30])
+    # 180° about x: the camera looks down the tag's -z, i.e. at the tag
+    np.testing.assert_allclose(X_TD[:3, 2], [0, 0, -1], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("robot:\n  hots: 1.2.3.4\n", "robot.hots: unknown key"),
+        ("camera:\n  width: wide\n", "camera.width: expected a number"),
+        ("camera:\n  driver: webcam\n", "camera.driver: 'webcam' is not one of sim, uvc, oak"),
+        ("law:\n  gain: -1\n", "law.gain: must be > 0.0"),
+        ("sim:\n  home_q_deg: [1, 2]\n", "sim.home_q_deg: expected 6 values"),
+        ("goal:\n  camera_in_target:\n    translation_m: [0, 0, .nan]\n", "must be finite"),
+        ("robot: [1, 2]\n", "robot: expected a mapping"),
+        ("robot:\n  host: [\n", "not valid YAML at line"),
+        ("- a\n- b\n", "expected a mapping of sections"),
+    ],
+)
+def test_bad_config_names_file_and_key(tmp_path, text, expected):
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert message.startswith(str(path))
+    assert expected in message
+    assert "\n" not in message
+    assert info.value.exit_code == 2
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_overrides_are_validated_like_the_file(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("law:\n  gain: 1.0\n")
+    assert load_config(path, ["law.gain=0.5"]).law.gain == 0.5
+    with pytest.raises(ConfigError, match=r"law\.gain: must be > 0\.0"):
+        load_config(path, ["law.gain=0"])
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        load_config(path, ["law.gain"])
