@@ -39,17 +39,12 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
 
 
 def make_law(config: Config) -> ControlLaw:
-    from servo.laws.registry import LAW_NAMES
     from servo.laws.registry import make_law as registry_make_law
 
-    if config.law.name not in LAW_NAMES:
-        raise ConfigError(
-            f"{config.source}: law.name: {config.law.name!r} is not one of {', '.join(LAW_NAMES)}"
-        )
     try:
         return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params)
-    except TypeError as exc:
-        raise ConfigError(f"{config.source}: law.params: {exc}") from None
+    except ConfigError as exc:
+        raise ConfigError(f"{config.source}: law: {exc.message}") from None
 
 
 def make_safety(config: Config):
