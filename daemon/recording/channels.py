@@ -1,0 +1,59 @@
+"""Recording channel names and schema names (one MCAP topic per channel; Foxglove companions beside).
+
+The live loop (daemon/loop.py) writes these topics through `Recorder.write(channel, t, message)`; the
+message type decides the encoding, so any topic may carry any of the project's types:
+
+| message type | topics written | schema |
+|---|---|---|
+| `Frame` | `<topic>`, `<topic>/meta` | foxglove.CompressedImage or .RawImage, vservo.FrameMeta |
+|  | `<topic>/calibration`, `<topic>/depth` | foxglove.CameraCalibration, foxglove.RawImage 32FC1 |
+| `Detections` | `<topic>`, `<topic>/annotations` | vservo.Detections, foxglove.ImageAnnotations |
+| `Goal` | `<topic>`, `<topic>/annotations` | vservo.Goal, foxglove.ImageAnnotations |
+| `RobotState` | `<topic>`, `/tf` | vservo.RobotState, foxglove.FrameTransforms (base -> flange) |
+| `LawOutput` | `<topic>` | vservo.LawOutput |
+| numpy twist (6,) | `<topic>` | vservo.Twist |
+| dict (config, calibration, transitions, anything JSON) | `<topic>` | vservo.Json |
+
+Per tick the loop writes FRAME first and everything belonging to that tick after it, so the reader can
+group a run into ticks by file order.
+"""
+
+from __future__ import annotations
+
+# topics the daemon's loop writes (daemon/loop.py)
+FRAME = "/camera/image"
+DETECTIONS = "/vservo/detections"
+ROBOT_STATE = "/robot/state"
+TWIST_RAW = "/vservo/twist_raw"  # speedL twist asked by the control law, before the safety filter
+TWIST_CMD = "/vservo/twist_cmd"  # after the safety filter: what was sent
+GOAL = "/vservo/goal"  # desired features
+LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
+TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it)
+STATE = "/vservo/state"  # state-machine transitions {"from", "to", "reason"}
+STOP = "/vservo/stop"
+SUMMARY = "/vservo/summary"
+CONFIG = "/vservo/config"
+CALIBRATION = "/vservo/calibration"
+TF = "/tf"
+
+# companion topic suffixes
+META = "/meta"
+CAMERA_INFO = "/calibration"
+DEPTH = "/depth"
+ANNOTATIONS = "/annotations"
+
+# schema names of the project's JSON messages
+S_FRAME_META = "vservo.FrameMeta"
+S_DETECTIONS = "vservo.Detections"
+S_GOAL = "vservo.Goal"
+S_ROBOT_STATE = "vservo.RobotState"
+S_LAW = "vservo.LawOutput"
+S_TWIST = "vservo.Twist"
+S_JSON = "vservo.Json"
+
+# Foxglove frame ids (3-D panel)
+FRAME_BASE = "base"
+FRAME_FLANGE = "flange"
+FRAME_CAMERA = "camera"
+
+IMAGE_ENCODINGS = ("jpeg", "raw")

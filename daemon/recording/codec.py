@@ -1,0 +1,99 @@
+"""The project's message types to JSON-able dicts and back, exactly: floats go through `repr`, so a
+float64 read back is the float64 written (what bit-identical replay needs)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+import numpy as np
+
+from drivers.interfaces import Detection, Detections, Frame, RobotState
+from servo.camera import PinholeCamera
+from servo.laws.base import Goal, LawOutput
+
+
+def to_jsonable(value: Any) -> Any:
+    """numpy arrays and scalars, dataclasses, tuples and paths to plain JSON values."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return str(value)
+
+
+def dumps(message: Any) -> bytes:
+    return json.dumps(to_jsonable(message), separators=(",", ":")).encode()
+
+
+def loads(data: bytes) -> Any:
+    return json.loads(data)
+
+
+def _array(value: Any) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=float)
+
+
+def frame_meta(frame: Frame, encoding: str) -> dict:
+    """Everything about a frame but its pixels."""
+    return {
+        "seq": int(frame.seq), "t_capture": float(frame.t_capture), "camera": frame.camera.to_dict(),
+        "shape": list(frame.image.shape), "encoding": encoding, "has_depth": frame.depth_m is not None,
+    }
+
+
+def frame_from_meta(meta: dict, image: np.ndarray, depth_m: np.ndarray | None) -> Frame:
+    return Frame(image=image, t_capture=float(meta["t_capture"]), seq=int(meta["seq"]),
+                 camera=PinholeCamera.from_dict(meta["camera"]), depth_m=depth_m)
+
+
+def detections_from_json(d: dict) -> Detections:
+    tags = [
+        Detection(tag_id=int(t["tag_id"]), corners=np.asarray(t["corners"], dtype=float),
+                  poses_CT=[np.asarray(X, dtype=float) for X in t.get("poses_CT", [])],
+                  reprojection_errors_px=[float(e) for e in t.get("reprojection_errors_px", [])])
+        for t in d["tags"]
+    ]
+    return Detections(frame_seq=int(d["frame_seq"]), t_capture=float(d["t_capture"]), tags=tags)
+
+
+def goal_from_json(d: dict) -> Goal:
+    return Goal(points_px=np.asarray(d["points_px"], dtype=float), depths_m=_array(d.get("depths_m")),
+                X_DT=_array(d.get("X_DT")))
+
+
+def law_from_json(d: dict) -> LawOutput:
+    return LawOutput(V_C=np.asarray(d["V_C"], dtype=float), error_px=float(d["error_px"]),
+                     diagnostics={str(k): v for k, v in d.get("diagnostics", {}).items()})
+
+
+_ROBOT_ARRAYS = ("q", "qd", "X_BE", "V_B")
+
+
+def robot_state_from_json(d: dict) -> RobotState:
+    fields = {f.name for f in dataclasses.fields(RobotState)}
+    kwargs = {k: v for k, v in d.items() if k in fields}
+    for k in _ROBOT_ARRAYS:
+        kwargs[k] = np.asarray(kwargs[k], dtype=float)
+    return RobotState(**kwargs)
+
+
+def twist_to_json(V: np.ndarray | None) -> dict:
+    """A twist (v, ω); None stands for "stop" (speedStop instead of speedL)."""
+    if V is None:
+        return {"V": None}
+    V = np.asarray(V, dtype=float)
+    return {"V": V.tolist(), "v": V[:3].tolist(), "w": V[3:].tolist()}
+
+
+def twist_from_json(d: dict) -> np.ndarray | None:
+    return _array(d["V"])

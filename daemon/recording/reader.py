@@ -1,0 +1,199 @@
+"""Reads a run back into the project's types (Frame, Detections, RobotState, Goal, LawOutput, twists,
+dicts), in the order they were written.
+
+The file is read sequentially, chunk by chunk, so a recording cut short by a crash is readable up to
+its last complete chunk. Without `salvage=True` any damage raises
+InputError("<file>: truncated or corrupt recording: …"); with it, what was readable is returned and
+`Recording.problem` says what was lost.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap_protobuf.decoder import DecoderFactory
+
+from daemon.recording import channels as ch
+from daemon.recording import codec
+from daemon.recording.images import decode_image
+from drivers.interfaces import Frame
+from servo.errors import InputError
+
+_DECODERS = {
+    ch.S_DETECTIONS: codec.detections_from_json,
+    ch.S_GOAL: codec.goal_from_json,
+    ch.S_ROBOT_STATE: codec.robot_state_from_json,
+    ch.S_LAW: codec.law_from_json,
+    ch.S_TWIST: codec.twist_from_json,
+    ch.S_JSON: lambda d: d,
+}
+_IMAGE_SCHEMAS = ("foxglove.CompressedImage", "foxglove.RawImage")
+
+
+@dataclass
+class Entry:
+    topic: str
+    t: float  # seconds (the log time written)
+    value: Any
+
+
+@dataclass
+class Tick:
+    """One control tick: a frame and the first message of each topic written after it."""
+
+    frame: Frame
+    values: dict[str, Any] = field(default_factory=dict)
+
+    def get(self, topic: str, default: Any = None) -> Any:
+        return self.values.get(topic, default)
+
+
+@dataclass
+class Recording:
+    path: Path
+    entries: list[Entry]
+    metadata: dict[str, dict[str, str]]
+    complete: bool  # the footer was reached
+    problem: str | None = None  # what was lost, when not complete
+    chunks: int = 0
+
+    @property
+    def image_encoding(self) -> str:
+        return self.metadata.get("vservo", {}).get("image_encoding", "")
+
+    def topics(self) -> list[str]:
+        return sorted({e.topic for e in self.entries})
+
+    def of(self, topic: str) -> list[Entry]:
+        return [e for e in self.entries if e.topic == topic]
+
+    def values(self, topic: str) -> list[Any]:
+        return [e.value for e in self.entries if e.topic == topic]
+
+    def first(self, topic: str) -> Any:
+        return next((e.value for e in self.entries if e.topic == topic), None)
+
+    @property
+    def frames(self) -> list[Frame]:
+        return self.values(ch.FRAME)
+
+    def ticks(self, frame_topic: str = ch.FRAME) -> list[Tick]:
+        ticks: list[Tick] = []
+        for e in self.entries:
+            if e.topic == frame_topic:
+                ticks.append(Tick(e.value))
+            elif ticks:
+                ticks[-1].values.setdefault(e.topic, e.value)
+        return ticks
+
+
+class _ExactReads:
+    """A file whose short reads raise EndOfFile (the mcap stream reader would accept them)."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if n > 0 and len(data) < n:
+            raise EndOfFile()
+        return data
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+
+class _Assembler:
+    """Turns decoded MCAP messages into entries; a frame is complete when its meta message arrives."""
+
+    def __init__(self) -> None:
+        self.entries: list[Entry] = []
+        self._pending: dict[str, Any] = {}
+        self._proto = DecoderFactory()
+
+    def add(self, topic: str, schema: Schema | None, encoding: str, log_time: int, data: bytes) -> None:
+        name = schema.name if schema else ""
+        t = log_time * 1e-9
+        if name in _IMAGE_SCHEMAS:
+            decode = self._proto.decoder_for(encoding, schema)
+            self._pending[topic] = decode_image(decode(data))
+        elif name == ch.S_FRAME_META:
+            base = topic.removesuffix(ch.META)
+            meta = codec.loads(data)
+            image = self._pending.pop(base, None)
+            depth = self._pending.pop(base + ch.DEPTH, None) if meta["has_depth"] else None
+            if image is not None:
+                self.entries.append(Entry(base, t, codec.frame_from_meta(meta, image, depth)))
+        elif name in _DECODERS:
+            self.entries.append(Entry(topic, t, _DECODERS[name](codec.loads(data))))
+        # Foxglove views (annotations, calibration, transforms) are derived data: skipped
+
+
+def _records(path: Path) -> Iterator[object]:
+    with path.open("rb") as f:
+        yield from StreamReader(_ExactReads(f), validate_crcs=True, emit_chunks=True).records
+
+
+def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such recording")
+
+    def bad(what: str) -> InputError:
+        return InputError(f"{path}: truncated or corrupt recording: {what}")
+
+    if path.stat().st_size == 0:
+        raise bad("empty file")
+    schemas: dict[int, Schema] = {}
+    chans: dict[int, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    asm = _Assembler()
+    chunks, complete, problem = 0, False, None
+
+    def handle(record: object) -> None:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            chans[record.id] = record
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Message):
+            c = chans[record.channel_id]
+            asm.add(c.topic, schemas.get(c.schema_id), c.message_encoding, record.log_time, record.data)
+
+    kept = 0
+    try:
+        for record in _records(path):
+            if isinstance(record, Chunk):
+                for r in breakup_chunk(record, validate_crc=True):
+                    handle(r)
+                chunks += 1
+                kept = len(asm.entries)
+            elif isinstance(record, Footer):
+                complete = True
+            else:
+                handle(record)
+    except EndOfFile:
+        problem = f"ends without a footer after {chunks} complete chunks"
+    except (McapError, ValueError, KeyError, struct.error, zlib.error, RuntimeError, UnicodeError) as exc:
+        what = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        problem = f"damaged after {chunks} complete chunks ({what})"
+    del asm.entries[kept if problem else len(asm.entries):]  # a chunk counts whole or not at all
+    if problem and not (salvage and asm.entries):
+        hint = f"; {len(asm.entries)} messages before it are readable with --salvage" if asm.entries else ""
+        raise bad(problem + hint)
+    return Recording(path, asm.entries, metadata, complete, problem, chunks)
+
+
+def twist_array(value: np.ndarray | None) -> np.ndarray:
+    """A recorded twist, with "stop" (None) as zeros."""
+    return np.zeros(6) if value is None else np.asarray(value, dtype=float)

@@ -1,0 +1,173 @@
+"""One MCAP file per daemon run, with Foxglove schemas (channels.py lists the topics).
+
+Crash safety: the writer closes a chunk and flushes it to the file at least every `flush_interval_s`
+(and after every dict message: config, calibration, transitions), so after a `kill -9` the file is
+readable up to its last chunk (reader.read_recording(path, salvage=True)). A clean close() adds the
+summary and footer.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import foxglove
+import numpy as np
+from foxglove import channels as fch
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+from daemon.recording import channels as ch
+from daemon.recording import codec, foxglove_views, images
+from drivers.interfaces import Detections, Frame, RobotState
+from servo.errors import HardwareError, InputError
+from servo.laws.base import Goal, LawOutput
+
+log = logging.getLogger(__name__)
+
+RECORDING_VERSION = "1"
+_JSON_SCHEMA = b'{"type":"object"}'
+
+
+def default_run_path(folder: str | Path, now: datetime | None = None) -> Path:
+    """`<folder>/run-YYYYmmdd-HHMMSS.mcap` (UTC), the name a run gets when only the folder is set."""
+    now = now or datetime.now(UTC)
+    return Path(folder) / f"run-{now:%Y%m%d-%H%M%S}.mcap"
+
+
+class Recorder:
+    """`write(channel, t, message)` with `t` host-monotonic seconds; the message type picks the schema."""
+
+    def __init__(self, path: str | Path, image_encoding: str = "jpeg", live_view: bool = False, *,
+                 jpeg_quality: int = 90, flush_interval_s: float = 0.5, live_port: int = 0,
+                 compression: str | None = "lz4") -> None:
+        if image_encoding not in ch.IMAGE_ENCODINGS:
+            raise InputError(f"recorder: image_encoding must be one of {ch.IMAGE_ENCODINGS}, "
+                             f"not {image_encoding!r}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise InputError(f"{self.path}: a recording already exists there; choose another path")
+        self.image_encoding = image_encoding
+        self.jpeg_quality = jpeg_quality
+        self.flush_interval_s = flush_interval_s
+        self._lock = threading.Lock()
+        self._ctx = foxglove.Context()
+        self._channels: dict[str, Any] = {}
+        self._cameras: dict[str, object] = {}
+        self._X_EC: np.ndarray | None = None
+        self._closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            codecs = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
+            options = MCAPWriteOptions(compression=codecs[compression], profile="vservo")
+            self._writer = foxglove.open_mcap(self.path, context=self._ctx, writer_options=options)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise HardwareError(f"{self.path}: cannot create recording: {exc}") from exc
+        self._writer.write_metadata("vservo", {
+            "recording_version": RECORDING_VERSION, "image_encoding": image_encoding,
+            "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        })
+        self._last_flush = time.monotonic()
+        self.server = None
+        if live_view:
+            self.server = foxglove.start_server(name="vservo", host="127.0.0.1", port=live_port,
+                                                context=self._ctx)
+
+    @property
+    def live_port(self) -> int | None:
+        """The websocket port the Foxglove app connects to (ws://127.0.0.1:PORT), when live view is on."""
+        return None if self.server is None else self.server.port
+
+    # -- channels -------------------------------------------------------------------------------
+    def _channel(self, topic: str, kind: Any) -> Any:
+        """The channel of `topic`, created on first use: `kind` is a foxglove channel class or a
+        vservo JSON schema name."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            if isinstance(kind, str):
+                schema = foxglove.Schema(name=kind, encoding="jsonschema", data=_JSON_SCHEMA)
+                channel = foxglove.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
+            else:
+                channel = kind(topic, context=self._ctx)
+            self._channels[topic] = channel
+        return channel
+
+    def _json(self, topic: str, schema: str, t_ns: int, message: Any) -> None:
+        self._channel(topic, schema).log(codec.dumps(message), log_time=t_ns)
+
+    # -- writing --------------------------------------------------------------------------------
+    def write(self, channel: str, t: float, message: object) -> None:
+        with self._lock:
+            if self._closed:
+                log.debug("recorder closed: dropped a message on %s", channel)
+                return
+            self._write(channel, float(t), message)
+            now = time.monotonic()
+            if isinstance(message, dict) or now - self._last_flush >= self.flush_interval_s:
+                self._writer.flush()
+                self._last_flush = now
+
+    def _write(self, topic: str, t: float, message: object) -> None:
+        t_ns = max(0, round(t * 1e9))
+        if isinstance(message, Frame):
+            self._write_frame(topic, t, t_ns, message)
+        elif isinstance(message, Detections):
+            self._json(topic, ch.S_DETECTIONS, t_ns, message)
+            self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
+                foxglove_views.detection_annotations(message, t), log_time=t_ns)
+        elif isinstance(message, Goal):
+            self._json(topic, ch.S_GOAL, t_ns, message)
+            self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
+                foxglove_views.goal_annotations(message, t), log_time=t_ns)
+        elif isinstance(message, RobotState):
+            self._json(topic, ch.S_ROBOT_STATE, t_ns, message)
+            self._write_tf(t, t_ns, message.X_BE)
+        elif isinstance(message, LawOutput):
+            self._json(topic, ch.S_LAW, t_ns, message)
+        elif isinstance(message, np.ndarray) or message is None:
+            self._json(topic, ch.S_TWIST, t_ns, codec.twist_to_json(message))
+        elif isinstance(message, dict):
+            if topic == ch.CALIBRATION and "X_EC" in message:
+                self._X_EC = np.asarray(message["X_EC"], dtype=float)
+            self._json(topic, ch.S_JSON, t_ns, message)
+        else:
+            raise InputError(f"recorder: cannot record a {type(message).__name__} on {topic}")
+
+    def _write_frame(self, topic: str, t: float, t_ns: int, frame: Frame) -> None:
+        img = images.image_message(frame.image, t, self.image_encoding, ch.FRAME_CAMERA, self.jpeg_quality)
+        kind = fch.CompressedImageChannel if self.image_encoding == "jpeg" else fch.RawImageChannel
+        self._channel(topic, kind).log(img, log_time=t_ns)
+        if frame.depth_m is not None:
+            self._channel(topic + ch.DEPTH, fch.RawImageChannel).log(
+                images.depth_message(frame.depth_m, t, ch.FRAME_CAMERA), log_time=t_ns)
+        if self._cameras.get(topic) != frame.camera:
+            self._cameras[topic] = frame.camera
+            self._channel(topic + ch.CAMERA_INFO, fch.CameraCalibrationChannel).log(
+                foxglove_views.camera_calibration(frame.camera, t, ch.FRAME_CAMERA), log_time=t_ns)
+        # the meta message closes the frame: the reader assembles image + depth when it arrives
+        self._json(topic + ch.META, ch.S_FRAME_META, t_ns, codec.frame_meta(frame, self.image_encoding))
+
+    def _write_tf(self, t: float, t_ns: int, X_BE: np.ndarray) -> None:
+        items = [foxglove_views.frame_transform(X_BE, t, ch.FRAME_BASE, ch.FRAME_FLANGE)]
+        if self._X_EC is not None:
+            items.append(foxglove_views.frame_transform(self._X_EC, t, ch.FRAME_FLANGE, ch.FRAME_CAMERA))
+        self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms(items), log_time=t_ns)
+
+    def close(self) -> None:
+        """Writes the summary and footer. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            if self.server is not None:
+                self.server.stop()
+            self._writer.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
