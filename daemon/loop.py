@@ -29,6 +29,7 @@ class RunSummary:
     stop_reason: str
     initial_error_px: float = float("nan")
     law: str = ""
+    final_q: list[float] | None = None  # joint angles after the final stop (rad)
     recording: str | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
@@ -132,9 +133,16 @@ class ServoLoop:
         self._stop(reason)
         summary = RunSummary(converged=converged, iterations=iterations, final_error_px=last_error,
                              duration_s=time.monotonic() - t0, stop_reason=reason,
-                             initial_error_px=first_error, law=self.law_name)
+                             initial_error_px=first_error, law=self.law_name, final_q=self._final_q())
         self.tap("/vservo/summary", time.monotonic(), summary.to_json())
         return summary
+
+    def _final_q(self) -> list[float] | None:
+        try:
+            return [float(v) for v in self.robot.state().q]
+        except Exception as exc:
+            log.warning("could not read the final joint state: %s", exc)
+            return None
 
     def _stop(self, reason: str) -> None:
         try:

@@ -1,0 +1,64 @@
+"""Bad input ends within 10 s in one clear line and a non-zero exit code, never a traceback."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def vservo(*args: str, timeout: float = 20.0) -> tuple[subprocess.CompletedProcess, float]:
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+    return proc, time.monotonic() - t0
+
+
+def assert_one_clear_line(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("vservo: ")]
+    assert len(lines) == 1, proc.stderr
+    for needle in needles:
+        assert needle in lines[0]
+
+
+def test_missing_config(tmp_path):
+    proc, _ = vservo("run", "--config", str(tmp_path / "absent.yaml"))
+    assert proc.returncode == 2
+    assert_one_clear_line(proc, "absent.yaml", "config file not found")
+
+
+def test_malformed_config(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("robot:\n  host: 127.0.0.1\n  watchdog_hz: often\n")
+    proc, _ = vservo("run", "--config", str(path))
+    assert proc.returncode == 2
+    assert_one_clear_line(proc, "cell.yaml", "robot.watchdog_hz", "expected a number")
+
+
+def test_unknown_law_names_the_key(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("law:\n  name: telepathy\n")
+    proc, _ = vservo("run", "--config", str(path))
+    assert proc.returncode == 2
+    assert_one_clear_line(proc, "cell.yaml", "law", "telepathy")
+
+
+@pytest.mark.sim
+def test_no_robot_at_the_configured_address(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text((REPO / "config" / "sim.yaml").read_text())
+    proc, elapsed = vservo("run", "--config", str(path), "--set", "robot.host=127.0.0.59",
+                           "--set", "sim.emulator.start=false", "--set", "robot.connect_timeout_s=3")
+    assert elapsed < 10.0
+    assert proc.returncode == 3
+    assert_one_clear_line(proc, "127.0.0.59", "unreachable")
+
+
+def test_help_lists_commands():
+    proc, _ = vservo("--help")
+    assert proc.returncode == 0
+    assert "run" in proc.stdout
