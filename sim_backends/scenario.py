@@ -1,0 +1,307 @@
+"""The papers' benchmark scenarios: YAML loader (docs/facts/papers.md format), a kinematic closed loop that
+integrates the camera twist exactly on SE(3), runaway detection and the metrics `vservo bench scenarios`
+reports."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from servo.camera import PinholeCamera
+from servo.errors import InputError, VservoError
+from servo.estimation import depths_from_model, refine_pose
+from servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
+from servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
+
+Array = NDArray[np.float64]
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark case: camera, target model points in T, initial and desired camera poses X_TC."""
+
+    name: str
+    camera: PinholeCamera
+    points_T: Array
+    X_TC_initial: Array
+    X_TC_desired: Array
+    source: str = ""
+    notes: str = ""
+    path: str = ""
+
+
+# --- loading ------------------------------------------------------------------------------------------
+
+
+class _Fields:
+    """Reads nested fields and raises InputError naming the file and the dotted field."""
+
+    def __init__(self, origin: str) -> None:
+        self.origin = origin
+
+    def fail(self, name: str, what: str) -> InputError:
+        return InputError(f"{self.origin}: field '{name}': {what}")
+
+    def get(self, d: Any, name: str) -> Any:
+        node = d
+        for part in name.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise self.fail(name, "missing")
+            node = node[part]
+        return node
+
+    def number(self, d: Any, name: str, positive: bool = False) -> float:
+        v = self.get(d, name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+            raise self.fail(name, f"must be a number, got {v!r}")
+        if positive and v <= 0:
+            raise self.fail(name, f"must be positive, got {v!r}")
+        return float(v)
+
+    def vector(self, d: Any, name: str, n: int) -> Array:
+        return self.as_vector(self.get(d, name), name, n)
+
+    def as_vector(self, v: Any, name: str, n: int) -> Array:
+        ok = isinstance(v, list) and len(v) == n
+        ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+        if not ok or not np.all(np.isfinite(v)):
+            raise self.fail(name, f"must be a list of {n} numbers, got {v!r}")
+        return np.asarray(v, dtype=float)
+
+    def pose(self, d: Any, name: str) -> Array:
+        p = self.vector(d, f"{name}.translation_m", 3)
+        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3))
+        return make_pose(exp_so3(r), p)
+
+
+def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
+    """A Scenario from the parsed YAML mapping; InputError names `origin` and the offending field."""
+    f = _Fields(origin)
+    if not isinstance(data, dict):
+        raise InputError(f"{origin}: not a scenario (expected a mapping at the top level)")
+    cam = PinholeCamera(
+        f.number(data, "camera.fx", True), f.number(data, "camera.fy", True),
+        f.number(data, "camera.cx"), f.number(data, "camera.cy"),
+        int(f.number(data, "camera.width", True)), int(f.number(data, "camera.height", True)),
+    )
+    pts = f.get(data, "target.points_m")
+    if not isinstance(pts, list) or len(pts) < 3:
+        raise f.fail("target.points_m", "must be a list of at least 3 points [x, y, z]")
+    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3) for k, p in enumerate(pts)])
+    X0, Xd = f.pose(data, "initial.camera_in_target"), f.pose(data, "desired.camera_in_target")
+    for name, X in (("initial", X0), ("desired", Xd)):
+        if np.any(transform_points(inv(X), points_T)[:, 2] <= 0):
+            raise f.fail(f"{name}.camera_in_target", "puts target points behind the camera")
+    name = data.get("name", Path(origin).stem)
+    if not isinstance(name, str):
+        raise f.fail("name", f"must be a string, got {name!r}")
+    return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
+                    origin)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Reads one scenario file; a missing, unreadable or malformed file raises a one-line InputError."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(f"{path}: not valid YAML{where}") from None
+    return parse_scenario(data, str(path))
+
+
+def builtin_scenarios() -> list[Path]:
+    """The project's copies of the papers' scenarios."""
+    return sorted(SCENARIO_DIR.glob("*.yaml"))
+
+
+# --- running ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    dt: float = 0.05  # s per control tick
+    max_iterations: int = 3000
+    tolerance_px: float = 0.5  # converged when the true RMS error stays below this ...
+    settle_iterations: int = 10  # ... for this many consecutive ticks
+    noise_px: float = 0.0  # uniform ±noise on u (and v unless noise_v_px is given)
+    noise_v_px: float | None = None
+    quantisation_px: float = 0.0  # pixel grid step (0: none)
+    intrinsics_error: float = 0.0  # relative error of the law's camera (PinholeCamera.with_intrinsics_error)
+    seed: int = 0
+    retreat_bound: float = 5.0  # runaway: distance along the optical axis over the desired one
+    stall_iterations: int = 400  # runaway: no new 1 % error minimum for this many ticks
+    stop_when_lost: bool = False  # fail as soon as a point leaves the image
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    law: str
+    converged: bool
+    failure: str | None
+    iterations: int
+    final_error_px: float
+    max_retreat_ratio: float
+    min_border_margin_px: float
+    path_length_ratio: float | None
+    centroid_line_deviation: float | None
+    t: Array = field(repr=False)
+    X_TC: Array = field(repr=False)  # (K, 4, 4) true camera poses
+    points_px: Array = field(repr=False)  # (K, N, 2) true (noise-free) pixels
+    error_px: Array = field(repr=False)  # (K,) true RMS error
+    V_C: Array = field(repr=False)  # (K, 6) commanded twists (K−1 applied)
+    desired_px: Array = field(repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        keys = ("scenario", "law", "converged", "failure", "iterations", "final_error_px",
+                "max_retreat_ratio", "min_border_margin_px", "path_length_ratio", "centroid_line_deviation")
+        return {k: _plain(getattr(self, k)) for k in keys}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, float | np.floating):
+        return round(float(v), 6) if np.isfinite(v) else None
+    return v
+
+
+class _Sensor:
+    """What the law sees: perturbed pixels, the (possibly wrong) camera, depths and a pose estimate."""
+
+    def __init__(self, sc: Scenario, cfg: RunConfig) -> None:
+        self.sc, self.cfg = sc, cfg
+        self.camera = sc.camera.with_intrinsics_error(cfg.intrinsics_error)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.estimate = bool(cfg.noise_px or cfg.noise_v_px or cfg.quantisation_px or cfg.intrinsics_error)
+        self.X_CT_est: Array | None = None
+
+    def pixels(self, uv: Array) -> Array:
+        cfg = self.cfg
+        if cfg.noise_px or cfg.noise_v_px:
+            nv = cfg.noise_px if cfg.noise_v_px is None else cfg.noise_v_px
+            uv = uv + self.rng.uniform(-1, 1, uv.shape) * np.array([cfg.noise_px, nv])
+        if cfg.quantisation_px:
+            uv = np.round(uv / cfg.quantisation_px) * cfg.quantisation_px
+        return uv
+
+    def pose(self, X_CT_true: Array, uv: Array, start: Array | None) -> Array:
+        """The true pose, or, with perturbations, a refinement on the seen pixels from `start`."""
+        if not self.estimate:
+            return X_CT_true
+        xy = self.camera.pixels_to_normalized(uv)
+        return refine_pose(X_CT_true if start is None else start, self.sc.points_T, xy)
+
+    def observe(self, X_CT: Array, uv_true: Array, t: float) -> Observation:
+        uv = self.pixels(uv_true)
+        self.X_CT_est = self.pose(X_CT, uv, self.X_CT_est)
+        Z = depths_from_model(self.X_CT_est, self.sc.points_T)
+        return Observation(uv, self.camera, Z, self.X_CT_est, t)
+
+
+def goal_of(sc: Scenario, sensor: _Sensor | None = None) -> Goal:
+    """The desired view (taught image, noise-free) with its depths and target pose X_DT."""
+    X_DT = inv(sc.X_TC_desired)
+    uv = sc.camera.project(transform_points(X_DT, sc.points_T))
+    if sensor is not None and sensor.estimate:
+        X_DT = sensor.pose(X_DT, uv, X_DT)
+    return Goal(uv, depths_from_model(X_DT, sc.points_T), X_DT)
+
+
+def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) -> RunResult:
+    """Closed loop: observe, step the law, move the camera by exp(V_C dt) (exact on SE(3)), until
+    converged or a runaway (retreat beyond the bound, a point behind the camera, no progress)."""
+    cfg = cfg or RunConfig()
+    law.reset()
+    sensor = _Sensor(sc, cfg)
+    goal = goal_of(sc, sensor)
+    true_goal_px = sc.camera.project(transform_points(inv(sc.X_TC_desired), sc.points_T))
+    c_T = sc.points_T.mean(axis=0)
+    z_desired = float(transform_points(inv(sc.X_TC_desired), c_T)[0, 2])
+    X_TC = sc.X_TC_initial.copy()
+    poses, pixels, errors, twists = [], [], [], []
+    failure: str | None = None
+    best, best_k, settled = np.inf, 0, 0
+    for k in range(cfg.max_iterations + 1):
+        X_CT = inv(X_TC)
+        p_C = transform_points(X_CT, sc.points_T)
+        poses.append(X_TC)
+        if np.any(p_C[:, 2] <= 1e-3 * z_desired):
+            failure = "a feature point went behind the camera"
+            pixels.append(np.full_like(true_goal_px, np.nan))
+            errors.append(np.nan)
+            break
+        uv = sc.camera.project(p_C)
+        err = rms_error_px(uv, true_goal_px)
+        pixels.append(uv)
+        errors.append(err)
+        settled = settled + 1 if err < cfg.tolerance_px else 0
+        if settled >= cfg.settle_iterations:
+            break
+        if transform_points(X_CT, c_T)[0, 2] > cfg.retreat_bound * z_desired:
+            failure = f"runaway: camera retreated beyond {cfg.retreat_bound:g}x the desired distance"
+            break
+        if err < 0.99 * best:
+            best, best_k = err, k
+        elif k - best_k > cfg.stall_iterations:
+            failure = f"no progress for {cfg.stall_iterations} iterations"
+            break
+        if cfg.stop_when_lost and np.any(sc.camera.border_margin(uv) < 0):
+            failure = "a feature point left the image"
+            break
+        if k == cfg.max_iterations:
+            failure = f"not converged after {cfg.max_iterations} iterations"
+            break
+        try:
+            V = law.step(sensor.observe(X_CT, uv, k * cfg.dt), goal).V_C
+        except VservoError as exc:
+            failure = f"law failed: {exc.message}"
+            break
+        if not np.all(np.isfinite(V)):
+            failure = "law returned a non-finite twist"
+            break
+        twists.append(V)
+        X_TC = X_TC @ exp_se3(V, cfg.dt)
+    return _result(sc, law, cfg, failure, np.array(poses), np.array(pixels), np.array(errors),
+                   np.array(twists).reshape(-1, 6), true_goal_px, z_desired)
+
+
+def _result(sc: Scenario, law: ControlLaw, cfg: RunConfig, failure: str | None, X: Array, uv: Array,
+            err: Array, V: Array, goal_px: Array, z_desired: float) -> RunResult:
+    c_T = sc.points_T.mean(axis=0)
+    c_C = np.einsum("kij,j->ki", np.linalg.inv(X)[:, :3, :3], c_T) + np.linalg.inv(X)[:, :3, 3]
+    p = X[:, :3, 3]
+    straight = float(np.linalg.norm(sc.X_TC_desired[:3, 3] - sc.X_TC_initial[:3, 3]))
+    length = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    seen = uv[np.isfinite(uv[:, 0, 0])]
+    return RunResult(
+        scenario=sc.name, law=getattr(law, "name", type(law).__name__), converged=failure is None,
+        failure=failure, iterations=len(V), final_error_px=float(err[-1]),
+        max_retreat_ratio=float(np.max(c_C[:, 2]) / z_desired),
+        min_border_margin_px=float(np.min(sc.camera.border_margin(seen.reshape(-1, 2)))),
+        path_length_ratio=length / straight if straight > 1e-6 else None,
+        centroid_line_deviation=line_deviation(c_C, transform_points(inv(sc.X_TC_desired), c_T)[0]),
+        t=np.arange(len(X)) * cfg.dt, X_TC=X, points_px=uv, error_px=err, V_C=V, desired_px=goal_px,
+    )
+
+
+def line_deviation(path: Array, end: Array) -> float | None:
+    """Largest distance of a path (K, 3) from the straight segment path[0] → end, over its length."""
+    a = path[0]
+    d = end - a
+    n = float(np.linalg.norm(d))
+    if n < 1e-9:
+        return None
+    s = np.clip((path - a) @ d / n**2, 0.0, 1.0)
+    return float(np.max(np.linalg.norm(path - a - s[:, None] * d, axis=1)) / n)
