@@ -1,0 +1,59 @@
+"""The one place where detectors' corner conventions are turned into ours (docs/architecture.md).
+
+Ours (drivers/interfaces.py `Detection`): OpenCV's pixel-centre convention (pixel (0, 0) is the centre of
+the top-left pixel) and OpenCV's corner order: top-left, top-right, bottom-right, bottom-left of the
+marker as drawn by `cv2.aruco.generateImageMarker`. The tag frame T has its origin at the tag centre,
+x right, y up, z out of the tag towards the viewer, so those corners are at (−s/2, s/2, 0),
+(s/2, s/2, 0), (s/2, −s/2, 0), (−s/2, −s/2, 0) — the order `cv2.SOLVEPNP_IPPE_SQUARE` requires.
+
+Other detectors, measured in docs/facts/sim-vision-notes.md ("Conventions that must be normalised"):
+- cv2 `CORNER_REFINE_APRILTAG`, pupil_apriltags and depthai's AprilTag node report corners +0.5 px
+  from the pixel-centre convention (cv2 `CORNER_REFINE_SUBPIX` does not);
+- AprilTag-library detectors see an OpenCV-drawn tag rotated 180° in-plane: pupil `corners[i]` is
+  OpenCV corner `[1, 0, 3, 2][i]`; depthai `topLeft, topRight, bottomRight, bottomLeft` are OpenCV
+  corners 2, 3, 0, 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from servo.errors import InputError
+
+Array = NDArray[np.float64]
+
+
+def tag_corners_T(tag_size_m: float) -> Array:
+    """(4, 3) corners of a tag of side `tag_size_m` (outer edge of the black border) in its frame T,
+    in our corner order."""
+    h = float(tag_size_m) / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+@dataclass(frozen=True)
+class CornerConvention:
+    """How a detector reports corners: `theirs_of_ours[i]` is the index in its list of our corner i;
+    `pixel_offset` is what it adds to pixel-centre coordinates."""
+
+    name: str
+    theirs_of_ours: tuple[int, int, int, int]
+    pixel_offset: float
+
+
+OPENCV_SUBPIX = CornerConvention("opencv-subpix", (0, 1, 2, 3), 0.0)
+OPENCV_APRILTAG_REFINE = CornerConvention("opencv-apriltag-refine", (0, 1, 2, 3), 0.5)
+# pupil corners[i] = ours[[1, 0, 3, 2][i]]; the permutation is its own inverse
+PUPIL_APRILTAGS = CornerConvention("pupil-apriltags", (1, 0, 3, 2), 0.5)
+# depthai (topLeft, topRight, bottomRight, bottomLeft) = ours (2, 3, 0, 1): ours[0] is their [2], …
+DEPTHAI_APRILTAG = CornerConvention("depthai-apriltag", (2, 3, 0, 1), 0.5)
+
+
+def to_opencv_corners(corners: ArrayLike, convention: CornerConvention) -> Array:
+    """A detector's (4, 2) corners in our order and pixel convention."""
+    corners = np.asarray(corners, dtype=float).reshape(-1, 2)
+    if corners.shape != (4, 2):
+        raise InputError(f"a tag has 4 corners, the {convention.name} detector gave {corners.shape[0]}")
+    return corners[list(convention.theirs_of_ours)] - convention.pixel_offset

@@ -1,0 +1,150 @@
+"""The simulated eye-in-hand camera: MuJoCo renders what the camera on the UR5e flange sees.
+
+`SimCamera` implements `drivers.interfaces.Camera` (it imports that seam's `Frame`, nothing else from
+drivers). Each `read` waits for the next frame time at `rate_hz`, asks `joint_state()` for the arm's
+joint angles (the daemon passes the emulator's sim channel), renders, adds optional Gaussian sensor noise
+and returns an RGB uint8 frame, top row first, with the intrinsics MuJoCo's `fovy` camera really has
+(sim-vision-notes.md: fx = fy = (H/2)/tan(fovy/2), cx = W/2 − 0.5, cy = H/2 − 0.5).
+
+The renderer (0.2–0.8 s to create) is made once, lazily on the first `read`, in the reading thread: an
+EGL context is current in one thread only, and the daemon may build the camera in another thread.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+
+from sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
+
+import mujoco  # noqa: E402, I001
+import numpy as np  # noqa: E402
+from numpy.typing import ArrayLike, NDArray  # noqa: E402
+
+from drivers.interfaces import Frame  # noqa: E402
+from servo.camera import PinholeCamera  # noqa: E402
+from servo.errors import HardwareError, InputError, VservoError  # noqa: E402
+from servo.se3 import inv  # noqa: E402
+from servo.ur5e import fk  # noqa: E402
+
+Array = NDArray[np.float64]
+
+
+def _make_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+    """The offscreen renderer, or a one-line HardwareError saying how to get one."""
+    backend = os.environ.get("MUJOCO_GL", "")
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # EGL/OSMesa/GL failures come as several exception types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        hint = (
+            "install Mesa EGL (scripts/ensure-system-libs.sh), or apt-get install libosmesa6 and run "
+            "with MUJOCO_GL=osmesa"
+            if backend != "osmesa"
+            else "apt-get install libosmesa6, or run with MUJOCO_GL=egl"
+        )
+        raise HardwareError(
+            f"sim camera: MuJoCo offscreen rendering failed with MUJOCO_GL={backend}: {first}; {hint} "
+            "(MUJOCO_GL must be set before mujoco is first imported)",
+            reason="render-backend",
+        ) from exc
+
+
+class SimCamera:
+    """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base."""
+
+    def __init__(
+        self,
+        joint_state: Callable[[], ArrayLike],
+        width: int = 640,
+        height: int = 480,
+        fovy_deg: float = 60.0,
+        X_EC: ArrayLike = ur5e_mjcf.DEFAULT_X_EC,
+        X_BT: ArrayLike = ur5e_mjcf.DEFAULT_X_BT,
+        tag_id: int = 0,
+        tag_size_m: float = 0.1,
+        rate_hz: float = 30.0,
+        noise_std: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        if not (width > 0 and height > 0 and 0 < fovy_deg < 180 and rate_hz > 0 and noise_std >= 0):
+            raise InputError(
+                f"sim camera: need width, height, rate_hz > 0, 0 < fovy_deg < 180 and noise_std >= 0 "
+                f"(got {width}x{height}, fovy {fovy_deg}°, {rate_hz} Hz, noise {noise_std})"
+            )
+        self._joint_state = joint_state
+        self.X_EC = np.asarray(X_EC, dtype=float).copy()
+        self.X_BT = np.asarray(X_BT, dtype=float).copy()
+        self.tag_id = int(tag_id)
+        self.tag_size_m = float(tag_size_m)
+        self.period_s = 1.0 / float(rate_hz)
+        self.noise_std = float(noise_std)
+        self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
+        self._model = ur5e_mjcf.load_model(
+            self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, fovy_deg, int(width), int(height)
+        )
+        self._data = mujoco.MjData(self._model)
+        self._renderer: mujoco.Renderer | None = None
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._t_next: float | None = None  # monotonic time the next frame is due
+
+    def set_tag_pose(self, X_BT: ArrayLike) -> None:
+        """Moves the tag (a moving target, or one model for many test poses)."""
+        X_BT = np.asarray(X_BT, dtype=float)
+        with self._lock:
+            ur5e_mjcf.place_body(self._model, ur5e_mjcf.TAG_BODY, X_BT)
+            self.X_BT = X_BT.copy()
+
+    def true_X_CT(self, q: ArrayLike) -> Array:
+        """Ground-truth tag pose in the camera frame at joint angles q."""
+        return inv(fk(q) @ self.X_EC) @ self.X_BT
+
+    def render(self, q: ArrayLike) -> NDArray[np.uint8]:
+        """The noiseless RGB image (H, W, 3) at joint angles q, top row first."""
+        q = np.asarray(q, dtype=float).ravel()
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise HardwareError(f"sim camera: joint state must be 6 finite angles, got {q!r}")
+        with self._lock:
+            if self._renderer is None:
+                self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
+            ur5e_mjcf.set_joints(self._model, self._data, q)
+            self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
+            return self._renderer.render()
+
+    def _wait_for_slot(self, timeout: float) -> None:
+        """Sleeps until the next frame is due; frames never burst to catch up after a stall."""
+        now = time.monotonic()
+        if self._t_next is None or self._t_next < now - self.period_s:
+            self._t_next = now
+        wait = self._t_next - now
+        if wait > timeout:
+            raise HardwareError(f"sim camera: no frame within {timeout:.3f} s (next in {wait:.3f} s)")
+        if wait > 0:
+            time.sleep(wait)
+        self._t_next += self.period_s
+
+    def read(self, timeout: float = 1.0) -> Frame:
+        self._wait_for_slot(timeout)
+        try:
+            q = self._joint_state()
+        except VservoError:
+            raise
+        except Exception as exc:
+            raise HardwareError(f"sim camera: joint state unavailable: {exc}") from exc
+        t_capture = time.monotonic()  # the image shows the arm at q, sampled now
+        image = self.render(q)
+        if self.noise_std > 0:
+            noisy = image + self._rng.normal(0.0, self.noise_std, image.shape)
+            image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        seq, self._seq = self._seq, self._seq + 1
+        return Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._renderer is not None:
+                self._renderer.close()
+                self._renderer = None

@@ -1,0 +1,197 @@
+"""Our own UR5e MJCF, built from the DH table in servo/ur5e.py, with an eye-in-hand camera and a tag.
+
+Kinematics: one body per DH joint. Body `link{i}` sits at DH frame i−1 and carries the hinge about its
+own z (the DH θ_i rotation); its child is placed at (a_i, 0, d_i) rotated by α_i about x, which is
+exactly `Rot_z(θ) Trans_z(d) Trans_x(a) Rot_x(α)`. The body `flange` is DH frame 6, so MuJoCo's flange
+pose equals `servo.ur5e.fk(q)` (tests/test_ur5e_kinematics.py checks it to 1e-9). The robot base B is
+MuJoCo's world frame.
+
+Camera: body `camera` on the flange at X_EC; its frame is the OpenCV camera frame C (x right, y down,
+z along the optical axis). MuJoCo cameras look down their −z with +y up, so the MuJoCo camera `eye`
+inside it carries the quaternion `0 1 0 0` (180° about x) and coincides with C (sim-vision-notes.md).
+
+Tag: body `tag` at X_BT; its frame is the tag frame T of drivers/interfaces.py `Detection` (OpenCV's
+ArUco convention): origin at the tag centre, x right, y up, z out of the tag towards the viewer. A plane
+geom (normal +z) shows the marker drawn by `cv2.aruco.generateImageMarker` (8 cells incl. the 1-cell
+black border, 64 px per cell) padded with a white quiet zone of TAG_QUIET_CELLS cells; the black border's
+outer edge is `tag_size_m` wide, so the marker's drawn top-left corner lands at T = (−s/2, s/2, 0),
+as `drivers.tag_conventions.tag_corners_T` states (tests/test_apriltag_detector.py checks it).
+
+Rendering is set for CPU speed: no shadows, no MSAA (offsamples 0), offscreen buffer ≥ render size.
+`MUJOCO_GL=egl` is set here (unless the user set it) because MuJoCo reads it at import.
+"""
+
+from __future__ import annotations
+
+import os
+
+if not os.environ.get("MUJOCO_GL"):  # unset or empty
+    os.environ["MUJOCO_GL"] = "egl"
+
+import cv2  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import ArrayLike, NDArray  # noqa: E402
+
+from servo.se3 import make_pose  # noqa: E402
+from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk  # noqa: E402
+
+Array = NDArray[np.float64]
+
+JOINT_NAMES = (
+    "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
+    "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
+)
+FLANGE_BODY = "flange"
+CAMERA_BODY = "camera"
+CAMERA_NAME = "eye"
+TAG_BODY = "tag"
+
+TAG_CELLS = 8  # 36h11: 6x6 data cells + 1-cell black border on each side (borderBits=1)
+TAG_CELL_PX = 64
+TAG_QUIET_CELLS = 2  # white margin on each side, in cells
+
+# A viewing pose: the flange points straight down above the table (flange at z ≈ 0.49 m).
+Q_VIEW = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
+# Camera 3 cm ahead of the flange and 4 cm off its axis, optical axis along the flange z.
+DEFAULT_X_EC = make_pose(np.eye(3), [0.0, -0.04, 0.03])
+# The tag 0.35 m along the optical axis of the camera at Q_VIEW, facing it: R_CT = diag(1, −1, −1).
+DEFAULT_X_CT_VIEW = make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
+DEFAULT_X_BT = fk(Q_VIEW) @ DEFAULT_X_EC @ DEFAULT_X_CT_VIEW
+
+_DICTS = {
+    "36h11": cv2.aruco.DICT_APRILTAG_36h11,
+    "36h10": cv2.aruco.DICT_APRILTAG_36h10,
+    "25h9": cv2.aruco.DICT_APRILTAG_25h9,
+    "16h5": cv2.aruco.DICT_APRILTAG_16h5,
+}
+
+
+def tag_texture(tag_id: int, family: str = "36h11") -> NDArray[np.uint8]:
+    """RGB texture (H, W, 3) of the marker as drawn by OpenCV plus the white quiet zone."""
+    dictionary = cv2.aruco.getPredefinedDictionary(_DICTS[family])
+    marker = cv2.aruco.generateImageMarker(dictionary, tag_id, TAG_CELLS * TAG_CELL_PX, borderBits=1)
+    pad = TAG_QUIET_CELLS * TAG_CELL_PX
+    padded = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    # MuJoCo maps texture row 0 (the drawn top) to the plane's +y edge and column 0 to −x: T as stated.
+    return np.ascontiguousarray(np.repeat(padded[:, :, None], 3, axis=2))
+
+
+def _f(values: ArrayLike) -> str:
+    return " ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
+
+
+def _quat(R: ArrayLike) -> Array:
+    """MuJoCo quaternion (w, x, y, z) of a rotation matrix."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(R, dtype=float).ravel())
+    return quat
+
+
+def _pose_attrs(X: ArrayLike) -> str:
+    X = np.asarray(X, dtype=float)
+    return f'pos="{_f(X[:3, 3])}" quat="{_f(_quat(X[:3, :3]))}"'
+
+
+def _arm_xml(camera_xml: str) -> str:
+    """Nested DH bodies; the camera body goes inside the flange."""
+    radii = (0.06, 0.05, 0.04, 0.035, 0.035, 0.03)
+    opening, closing = [], []
+    for i in range(6):
+        if i == 0:
+            placement = 'pos="0 0 0"'
+        else:  # DH frame i−1 in link i−1: Trans_z(d) Trans_x(a) Rot_x(α) of joint i−1
+            half = DH_ALPHA[i - 1] / 2
+            placement = f'pos="{_f([DH_A[i - 1], 0, DH_D[i - 1]])}" quat="{_f([np.cos(half), np.sin(half), 0, 0])}"'
+        geom = ""
+        if np.hypot(DH_A[i], DH_D[i]) > 0:
+            geom = f'<geom type="capsule" size="{radii[i]}" fromto="0 0 0 {_f([DH_A[i], 0, DH_D[i]])}"/>'
+        opening.append(
+            f'<body name="link{i + 1}" {placement}><joint name="{JOINT_NAMES[i]}" axis="0 0 1"/>{geom}'
+        )
+        closing.append("</body>")
+    half = DH_ALPHA[5] / 2
+    flange = (
+        f'<body name="{FLANGE_BODY}" pos="{_f([DH_A[5], 0, DH_D[5]])}" '
+        f'quat="{_f([np.cos(half), np.sin(half), 0, 0])}">{camera_xml}</body>'
+    )
+    return "".join(opening) + flange + "".join(closing)
+
+
+def build_mjcf(
+    X_EC: ArrayLike = DEFAULT_X_EC,
+    X_BT: ArrayLike = DEFAULT_X_BT,
+    tag_size_m: float = 0.1,
+    fovy_deg: float = 60.0,
+    width: int = 640,
+    height: int = 480,
+) -> str:
+    """MJCF text of the arm, the eye-in-hand camera and the tag plane (texture asset `tag.png`)."""
+    plane_half = tag_size_m * (TAG_CELLS + 2 * TAG_QUIET_CELLS) / TAG_CELLS / 2
+    camera_xml = (
+        f'<body name="{CAMERA_BODY}" {_pose_attrs(X_EC)}>'
+        f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(fovy_deg)!r}"/></body>'
+    )
+    return f"""<mujoco model="vservo_ur5e">
+  <compiler angle="radian"/>
+  <visual>
+    <global offwidth="{int(width)}" offheight="{int(height)}"/>
+    <quality offsamples="0" shadowsize="0"/>
+    <headlight ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+  </visual>
+  <default><geom contype="0" conaffinity="0" rgba="0.6 0.62 0.65 1"/></default>
+  <asset>
+    <texture name="tag" type="2d" file="tag.png"/>
+    <material name="tag" texture="tag" texrepeat="1 1" texuniform="false" emission="1" specular="0"
+              shininess="0" reflectance="0"/>
+  </asset>
+  <worldbody>
+    <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
+    {_arm_xml(camera_xml)}
+    <body name="{TAG_BODY}" {_pose_attrs(X_BT)}>
+      <geom name="tag" type="plane" size="{plane_half!r} {plane_half!r} 0.01" material="tag"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def load_model(
+    X_EC: ArrayLike = DEFAULT_X_EC,
+    X_BT: ArrayLike = DEFAULT_X_BT,
+    tag_id: int = 0,
+    tag_size_m: float = 0.1,
+    fovy_deg: float = 60.0,
+    width: int = 640,
+    height: int = 480,
+    family: str = "36h11",
+) -> mujoco.MjModel:
+    """Compiled model, with shadows off on every light (sim-vision-notes.md: 5 ms instead of 150 ms)."""
+    xml = build_mjcf(X_EC, X_BT, tag_size_m, fovy_deg, width, height)
+    ok, png = cv2.imencode(".png", tag_texture(tag_id, family))
+    model = mujoco.MjModel.from_xml_string(xml, {"tag.png": png.tobytes()})
+    model.light_castshadow[:] = 0
+    model.vis.quality.offsamples = 0
+    return model
+
+
+def set_joints(model: mujoco.MjModel, data: mujoco.MjData, q: ArrayLike) -> None:
+    """Puts the arm at q and updates body, camera and light poses (no dynamics)."""
+    for name, value in zip(JOINT_NAMES, np.asarray(q, dtype=float), strict=True):
+        data.qpos[model.joint(name).qposadr[0]] = value
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+
+
+def place_body(model: mujoco.MjModel, name: str, X_parent_body: ArrayLike) -> None:
+    """Moves a body relative to its parent in the compiled model (takes effect at the next set_joints)."""
+    X = np.asarray(X_parent_body, dtype=float)
+    body = model.body(name)
+    body.pos[:] = X[:3, 3]
+    body.quat[:] = _quat(X[:3, :3])
+
+
+def body_pose(data: mujoco.MjData, name: str) -> Array:
+    """World (= base B) pose of a body after set_joints."""
+    body = data.body(name)
+    return make_pose(np.asarray(body.xmat).reshape(3, 3), body.xpos)
