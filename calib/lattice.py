@@ -1,0 +1,127 @@
+"""A CMM-style lattice of known 3-D points and its images: the synthetic generator the tests use and
+the plain CSV format `vservo calib intrinsics --lattice` reads (columns X,Y,Z,u,v in metres and pixels).
+
+Protocol from docs/facts/calibration-notes.md ("Protocol to reproduce Table III"): 9×9×5 positions
+over 320×320×200 mm seen from about 620 mm with f ≈ 1400 px at 1280×1024.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo.camera import PinholeCamera
+from servo.errors import InputError
+from servo.se3 import inv, make_pose, transform_points
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Lattice:
+    """Known world points X_W (N, 3) in metres and their detected pixels uv (N, 2)."""
+
+    X_W: Array
+    uv: Array
+    width: int
+    height: int
+
+    def subset(self, mask: NDArray[np.bool_]) -> Lattice:
+        return Lattice(self.X_W[mask], self.uv[mask], self.width, self.height)
+
+
+def grid_points(counts: tuple[int, int, int] = (9, 9, 5),
+                extent_m: tuple[float, float, float] = (0.32, 0.32, 0.20)) -> Array:
+    """Lattice positions (N, 3) centred on the world origin."""
+    axes = [np.linspace(-e / 2, e / 2, n) for n, e in zip(counts, extent_m, strict=True)]
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([a.ravel() for a in g], axis=1)
+
+
+_UP = np.array([0.0, -1.0, 0.0])
+
+
+def look_at(eye: Array, target: Array, up: Array = _UP) -> Array:
+    """X_WC of a camera at `eye` whose optical axis (+z) points at `target`, image y along −up."""
+    z = np.asarray(target, float) - np.asarray(eye, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(-np.asarray(up, float), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_pose(np.stack([x, y, z], axis=1), eye)
+
+
+def table3_camera(principal_offset_px: tuple[float, float] = (12.0, -10.0)) -> PinholeCamera:
+    """The protocol's camera: f ≈ 1400 px, 1280×1024, k1 = −0.17, k2 = 0.07, principal point off centre."""
+    return PinholeCamera(1400.0, 1402.0, 639.5 + principal_offset_px[0], 511.5 + principal_offset_px[1],
+                         1280, 1024, (-0.17, 0.07, 0.0, 0.0, 0.0))
+
+
+def observe(camera: PinholeCamera, X_CW: Array, X_W: Array, sigma_px: float = 0.0,
+            rng: np.random.Generator | None = None, outlier_fraction: float = 0.0,
+            outlier_px: tuple[float, float] = (5.0, 30.0)) -> tuple[Array, NDArray[np.bool_]]:
+    """Pixels of X_W with i.i.d. Gaussian noise σ per coordinate and a fraction of gross outliers
+    displaced by a uniform distance in `outlier_px` in a random direction. Returns (uv, inlier mask)."""
+    uv = camera.project(transform_points(X_CW, X_W))
+    inlier = np.ones(len(uv), dtype=bool)
+    if rng is None:
+        return uv, inlier
+    uv = uv + sigma_px * rng.standard_normal(uv.shape)
+    n_out = round(outlier_fraction * len(uv))
+    if n_out:
+        idx = rng.choice(len(uv), n_out, replace=False)
+        ang = rng.uniform(0, 2 * np.pi, n_out)
+        dist = rng.uniform(*outlier_px, n_out)
+        uv[idx] += dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        inlier[idx] = False
+    return uv, inlier
+
+
+def default_view(distance_m: float = 0.62, yaw_rad: float = 0.0) -> Array:
+    """X_CW of a camera `distance_m` from the lattice centre, turned by `yaw_rad` about the world y
+    axis, looking at the centre."""
+    eye = distance_m * np.array([np.sin(yaw_rad), 0.0, -np.cos(yaw_rad)])
+    return inv(look_at(eye, np.zeros(3)))
+
+
+def read_csv(path: str | Path, width: int, height: int) -> Lattice:
+    """A lattice file with a header row naming X,Y,Z,u,v (any order, extra columns ignored)."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise InputError(f"cannot read lattice file {path}: {exc.strerror}") from None
+    need = ("X", "Y", "Z", "u", "v")
+    if not rows or any(k not in rows[0] for k in need):
+        raise InputError(f"lattice file {path} needs a header with columns {','.join(need)}")
+    try:
+        data = np.array([[float(r[k]) for k in need] for r in rows])
+    except (TypeError, ValueError):
+        raise InputError(f"lattice file {path} has a non-numeric value") from None
+    if not np.all(np.isfinite(data)):
+        raise InputError(f"lattice file {path} has a non-finite value")
+    return Lattice(data[:, :3], data[:, 3:], width, height)
+
+
+def write_csv(path: str | Path, X_W: Array, uv: Array) -> None:
+    with Path(path).open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["X", "Y", "Z", "u", "v"])
+        for p, q in zip(X_W, uv, strict=True):
+            w.writerow([repr(float(v)) for v in (*p, *q)])
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """'1280x1024' -> (1280, 1024)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"image size '{text}' is not WxH (e.g. 1280x1024)") from None
+    if w <= 0 or h <= 0:
+        raise InputError(f"image size '{text}' must be positive")
+    return w, h
