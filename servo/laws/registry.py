@@ -7,15 +7,29 @@ from typing import Any
 
 from servo.errors import ConfigError
 from servo.laws.base import ControlLaw
+from servo.laws.cervera import Depth2D, Disparity, Points3D, PoseFp
 from servo.laws.ibvs import ClassicIBVS
+from servo.laws.partitioned import PartitionedIBVS
+from servo.laws.pbvs import PBVS
 
 _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
     "ibvs": lambda **p: ClassicIBVS(interaction="current", **p),
     "ibvs-desired": lambda **p: ClassicIBVS(interaction="desired", **p),
     "ibvs-mean": lambda **p: ClassicIBVS(interaction="mean", **p),
+    "partitioned": PartitionedIBVS,
+    "depth2d": Depth2D,
+    "disparity": Disparity,
+    "points3d": Points3D,
+    "pose": PoseFp,
+    "pbvs": PBVS,
+    # not a law of its own: the partitioned scheme without the image-boundary potential, for comparison
+    "partitioned-nopotential": lambda **p: PartitionedIBVS(potential=False, **p),
 }
 
-LAW_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+# the laws of issue 3, in the order `vservo bench scenarios` runs them
+LAW_NAMES: tuple[str, ...] = (
+    "ibvs", "ibvs-desired", "ibvs-mean", "partitioned", "depth2d", "disparity", "points3d", "pose", "pbvs",
+)
 
 
 def make_law(name: str, **params: Any) -> ControlLaw:

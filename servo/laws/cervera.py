@@ -1,0 +1,106 @@
+"""Cervera, del Pobil, Berry & Martinet's IBVS with 3-D features (001_fe7eab1d737ac024.txt): features
+linear in the points, s_i = A p_i with L = [−A, A[p_i]×] (2D+depth, stereo disparity, 3-D points), and
+the object pose in the frame F_p."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo.camera import PinholeCamera
+from servo.errors import InputError
+from servo.features import (
+    depth2d_matrix,
+    disparity_feature,
+    disparity_matrix,
+    linear_point_interaction,
+    points_3d,
+    pose_in_fp,
+    stereo_pixels,
+)
+from servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from servo.laws.common import GainLaw, point_views
+from servo.se3 import skew
+
+Array = NDArray[np.float64]
+
+
+class LinearPointLaw(GainLaw):
+    """V_C = −λ L⁺ (s − s*) with s_i = A p_i and L = [−A, A[p_i]×] at the current points
+    (001 eqs. (5), (15), (16), (36)). Subclasses say what A is and how s is measured."""
+
+    def matrix(self, camera: PinholeCamera) -> Array:
+        raise NotImplementedError
+
+    def feature(self, p_C: Array, camera: PinholeCamera) -> Array:
+        """s (N, 3) of points p_C (N, 3); by default A p_i."""
+        return p_C @ self.matrix(camera).T
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        pv = point_views(observation, goal)
+        cam = observation.camera
+        p, p_star = points_3d(pv.xy, pv.Z), points_3d(pv.xy_star, pv.Z_star)
+        e = (self.feature(p, cam) - self.feature(p_star, cam)).ravel()
+        L = linear_point_interaction(self.matrix(cam), p)
+        V = -self.gain * np.linalg.pinv(L) @ e
+        return self.output(V, pv.error_px, feature_error=float(np.linalg.norm(e)))
+
+
+class Depth2D(LinearPointLaw):
+    """s_i = (u_i Z_i, v_i Z_i, Z_i) = A p_i with A the intrinsic matrix. 001 eqs. (4)–(6)."""
+
+    name = "depth2d"
+
+    def matrix(self, camera: PinholeCamera) -> Array:
+        return depth2d_matrix(camera)
+
+
+class Points3D(LinearPointLaw):
+    """s_i = p_i, A = I. 001 eqs. (16)–(20)."""
+
+    name = "points3d"
+
+    def matrix(self, camera: PinholeCamera) -> Array:
+        return np.eye(3)
+
+
+class Disparity(LinearPointLaw):
+    """Stereo feature s_i = ((u_l + u_r), (v_l + v_r), 1)/(u_l − u_r) of a parallel rig with baseline b
+    centred on C (001 eqs. (12)–(15)). With a mono camera and depth the law renders the rig's two views
+    from the measured points (a virtual rig), so the feature is measured as the paper's would be."""
+
+    name = "disparity"
+
+    def __init__(self, gain: float = 0.5, baseline_m: float = 0.118, max_linear: float | None = None,
+                 max_angular: float | None = None) -> None:
+        super().__init__(gain, max_linear, max_angular)
+        if baseline_m <= 0:
+            raise InputError(f"disparity: baseline_m must be positive, got {baseline_m}")
+        self.baseline_m = float(baseline_m)
+
+    def matrix(self, camera: PinholeCamera) -> Array:
+        return disparity_matrix(camera, self.baseline_m)
+
+    def feature(self, p_C: Array, camera: PinholeCamera) -> Array:
+        return disparity_feature(*stereo_pixels(p_C, camera, self.baseline_m))
+
+
+class PoseFp(GainLaw):
+    """Object pose in F_p (ᶜT_p = ᵈT_o), s* = 0; the three-step law of 001 Sec. 3.5:
+    R(uθ) = ᵈR_oᵀ ᶜR_o (eq. 32), v = −λ(ᵈp_o − ᶜp_o − [ᶜp_o]× ᵈR_o uθ), ω = λ ᵈR_o uθ (eq. 31).
+    The object origin then moves on a straight line in the camera frame (eq. 26)."""
+
+    name = "pose"
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        X_CT, X_DT = observation.X_CT, goal.X_DT
+        if X_CT is None or X_DT is None:
+            raise InputError("pose law needs the target pose in the observation (X_CT) and the goal (X_DT)")
+        s = pose_in_fp(X_CT, X_DT)  # eqs. (22)–(24)
+        R_DT, p_CT, p_DT = X_DT[:3, :3], X_CT[:3, 3], X_DT[:3, 3]
+        w = R_DT @ s[3:]
+        V = -self.gain * np.concatenate([p_DT - p_CT - skew(p_CT) @ w, -w])
+        err = rms_error_px(observation.camera.undistort_pixels(observation.points_px),
+                           observation.camera.undistort_pixels(goal.points_px))
+        return self.output(V, err, position_error_m=float(np.linalg.norm(s[:3])),
+                           rotation_error_rad=float(np.linalg.norm(s[3:])))
