@@ -9,6 +9,7 @@ InputError("<file>: truncated or corrupt recording: …"); with it, what was rea
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Iterator
@@ -97,16 +98,17 @@ class Recording:
 
 
 class _ExactReads:
-    """A file whose short reads raise EndOfFile (the mcap stream reader would accept them)."""
+    """A file whose reads past its end raise EndOfFile: the mcap stream reader would accept short reads,
+    and a chunk being written when the writer died declares a length of 2^64 - 1."""
 
     def __init__(self, f: IO[bytes]) -> None:
         self._f = f
+        self._size = os.fstat(f.fileno()).st_size
 
     def read(self, n: int = -1) -> bytes:
-        data = self._f.read(n)
-        if n > 0 and len(data) < n:
+        if n > self._size - self._f.tell():
             raise EndOfFile()
-        return data
+        return self._f.read(n)
 
     def tell(self) -> int:
         return self._f.tell()
@@ -140,7 +142,8 @@ class _Assembler:
 
 def _records(path: Path) -> Iterator[object]:
     with path.open("rb") as f:
-        yield from StreamReader(_ExactReads(f), validate_crcs=True, emit_chunks=True).records
+        reader = StreamReader(_ExactReads(f), validate_crcs=True, emit_chunks=True, record_size_limit=None)
+        yield from reader.records
 
 
 def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:

@@ -1,0 +1,112 @@
+"""Camera and robot drivers that play a recording back (tests and `vservo replay` run without hardware).
+
+`ReplayCamera.read` returns the recorded frames in order; `ReplayRobot.state` returns the robot state
+recorded in the same tick as the frame the camera handed out last, and `command_twist` / `stop` are
+kept in `ReplayRobot.commands` for comparison with the recorded ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.interfaces import Frame, RobotState
+from servo.camera import PinholeCamera
+from servo.errors import HardwareError, InputError
+
+Array = NDArray[np.float64]
+
+END_OF_RECORDING = "end-of-recording"
+# topic names as in daemon/recording/channels.py (drivers/ do not import daemon/)
+FRAME_TOPIC = "/camera/image"
+ROBOT_STATE_TOPIC = "/robot/state"
+
+
+class TickLike(Protocol):
+    frame: Frame
+
+    def get(self, topic: str, default: Any = None) -> Any: ...
+
+
+class RecordingLike(Protocol):
+    """What the replay drivers need of daemon.recording.Recording."""
+
+    path: Any
+
+    def ticks(self, frame_topic: str = ...) -> Sequence[TickLike]: ...
+
+
+@dataclass
+class Command:
+    """A command the replayed pipeline gave: a twist (speedL) or a stop (`V_B` None)."""
+
+    tick: int  # index of the recorded tick it was given in
+    V_B: Array | None
+    accel: float
+
+
+class ReplayCamera:
+    def __init__(self, recording: RecordingLike, frame_topic: str = FRAME_TOPIC) -> None:
+        self.ticks: Sequence[TickLike] = recording.ticks(frame_topic)
+        if not self.ticks:
+            raise InputError(f"{recording.path}: the recording holds no frames on {frame_topic}")
+        self.camera: PinholeCamera = self.ticks[0].frame.camera
+        self.index = -1  # tick of the frame handed out last
+
+    @property
+    def remaining(self) -> int:
+        return len(self.ticks) - 1 - self.index
+
+    @property
+    def current(self) -> TickLike:
+        if self.index < 0:
+            raise HardwareError("replay: no frame has been read yet", reason="replay-not-started")
+        return self.ticks[self.index]
+
+    def read(self, timeout: float) -> Frame:
+        """The next recorded frame; HardwareError with reason "end-of-recording" after the last."""
+        if self.remaining <= 0:
+            raise HardwareError(f"replay: end of recording after {len(self.ticks)} frames",
+                                reason=END_OF_RECORDING)
+        self.index += 1
+        self.camera = self.ticks[self.index].frame.camera
+        return self.ticks[self.index].frame
+
+    def close(self) -> None:
+        pass
+
+
+class ReplayRobot:
+    """Recorded robot states, paced by a ReplayCamera (the state of the tick of its last frame)."""
+
+    def __init__(self, camera: ReplayCamera, state_topic: str = ROBOT_STATE_TOPIC) -> None:
+        self.cam = camera
+        self.state_topic = state_topic
+        self.commands: list[Command] = []
+        self.connected = False
+
+    def connect(self) -> None:
+        self.connected = True
+
+    def state(self) -> RobotState:
+        tick = self.cam.current
+        state = tick.get(self.state_topic)
+        if state is None:
+            raise HardwareError(f"replay: tick {self.cam.index} (frame {tick.frame.seq}) has no robot state",
+                                reason="replay-no-state")
+        return state
+
+    def command_twist(self, V_B: Array, accel: float) -> bool:
+        self.commands.append(Command(self.cam.index, np.array(V_B, dtype=float), float(accel)))
+        return True
+
+    def stop(self, decel: float) -> bool:
+        self.commands.append(Command(self.cam.index, None, float(decel)))
+        return True
+
+    def close(self) -> None:
+        self.connected = False

@@ -1,0 +1,329 @@
+"""Recorder and reader: exact round trips of the project's types, crash tolerance (truncation, kill -9),
+corrupt files, the replay drivers and the live view."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from daemon.recording import Recorder, default_run_path, read_recording
+from daemon.recording import channels as ch
+from drivers.apriltag_cv import ArucoTagDetector
+from drivers.interfaces import Detection, Detections, Frame, RobotState
+from drivers.replay import END_OF_RECORDING, ReplayCamera, ReplayRobot
+from servo.camera import PinholeCamera
+from servo.errors import HardwareError, InputError
+from servo.laws.base import Goal, LawOutput
+from servo.se3 import pose_from_rotvec
+
+REPO = Path(__file__).resolve().parents[1]
+CAM = PinholeCamera(400.0, 401.0, 159.5, 119.5, 320, 240, (0.01, -0.002, 0.0, 0.0, 0.0))
+
+
+def tag_image(tag_id: int = 0, shift: float = 0.0) -> np.ndarray:
+    """An RGB 320x240 image with a 36h11 tag drawn by OpenCV, moved by `shift` px."""
+    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11),
+                                           tag_id, 80, borderBits=1)
+    img = np.full((240, 320), 255, np.uint8)
+    M = np.array([[1.0, 0.1, 100.0 + shift], [-0.05, 1.0, 70.0 + 0.5 * shift]])
+    warped = cv2.warpAffine(marker, M, (320, 240), flags=cv2.INTER_LINEAR, borderValue=255)
+    mask = cv2.warpAffine(np.ones_like(marker), M, (320, 240), flags=cv2.INTER_NEAREST)
+    img[mask > 0] = warped[mask > 0]
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+
+
+def robot_state(i: int, rng: np.random.Generator) -> RobotState:
+    X_BE = pose_from_rotvec(rng.normal(size=3), rng.normal(size=3) * 0.5)
+    return RobotState(q=rng.normal(size=6), qd=rng.normal(size=6), X_BE=X_BE, V_B=rng.normal(size=6),
+                      timestamp=0.002 * i + 1e-9 * rng.random(), t_received=10.0 + i / 30 + 1e-7,
+                      safety_mode=1, protective_stopped=bool(i % 2))
+
+
+def write_run(path: Path, n: int = 5, encoding: str = "raw", **kw) -> list[dict]:
+    """A hand-made run of `n` ticks written as the loop writes it; returns what went in, per tick."""
+    rng = np.random.default_rng(7)
+    detector = ArucoTagDetector(tag_size_m=0.05)
+    written = []
+    with Recorder(path, image_encoding=encoding, **kw) as rec:
+        rec.write(ch.CONFIG, 9.0, {"law": {"name": "ibvs", "gain": 0.7}, "camera": {"width": 320}})
+        rec.write(ch.CALIBRATION, 9.0, {"X_EC": np.eye(4), "camera": CAM.to_dict()})
+        for i in range(n):
+            t = 10.0 + i / 30 + 1e-7 * rng.random()  # not a multiple of 1 ns: t must survive exactly
+            depth = rng.random((240, 320)).astype(np.float32) if i % 2 else None
+            frame = Frame(tag_image(shift=2.0 * i), t, 100 + i, CAM, depth_m=depth)
+            dets = detector.detect(frame)
+            state = robot_state(i, rng)
+            goal = Goal(rng.random((4, 2)) * 300, rng.random(4), pose_from_rotvec([0, 0, 0.3], [np.pi, 0, 0]))
+            law = LawOutput(rng.normal(size=6), float(rng.random()), {"cond": float(rng.random())})
+            raw, cmd = rng.normal(size=6), (rng.normal(size=6) if i < n - 1 else None)
+            for topic, msg in [(ch.FRAME, frame), (ch.DETECTIONS, dets), (ch.ROBOT_STATE, state),
+                               (ch.GOAL, goal), (ch.LAW, law), (ch.TWIST_RAW, raw), (ch.TWIST_CMD, cmd)]:
+                rec.write(topic, t, msg)
+            written.append({"frame": frame, "dets": dets, "state": state, "goal": goal, "law": law,
+                            "raw": raw, "cmd": cmd})
+        rec.write(ch.STOP, 11.0, {"reason": "converged"})
+    return written
+
+
+def assert_same_array(a, b):
+    if a is None or b is None:
+        assert a is None and b is None
+        return
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape
+    assert a.tobytes() == b.tobytes()  # bit-identical, not approximately equal
+
+
+def test_raw_round_trip_is_bit_identical(tmp_path):
+    path = tmp_path / "run.mcap"
+    written = write_run(path)
+    rec = read_recording(path)
+    assert rec.complete and rec.problem is None and rec.image_encoding == "raw"
+    assert rec.first(ch.CONFIG) == {"law": {"name": "ibvs", "gain": 0.7}, "camera": {"width": 320}}
+    assert rec.first(ch.CALIBRATION)["X_EC"] == np.eye(4).tolist()
+    assert rec.values(ch.STOP) == [{"reason": "converged"}]
+    ticks = rec.ticks()
+    assert len(ticks) == len(written)
+    for tick, w in zip(ticks, written, strict=True):
+        f, wf = tick.frame, w["frame"]
+        assert (f.seq, f.t_capture, f.camera) == (wf.seq, wf.t_capture, wf.camera)
+        assert_same_array(f.image, wf.image)
+        assert_same_array(f.depth_m, wf.depth_m)
+        d, wd = tick.get(ch.DETECTIONS), w["dets"]
+        assert (d.frame_seq, d.t_capture, [t.tag_id for t in d.tags]) == (
+            wd.frame_seq, wd.t_capture, [t.tag_id for t in wd.tags])
+        assert [t.tag_id for t in d.tags] == [0]  # the detector really saw the drawn tag
+        for t, wt in zip(d.tags, wd.tags, strict=True):
+            assert_same_array(t.corners, wt.corners)
+            assert len(t.poses_CT) == len(wt.poses_CT) == 2
+            for X, wX in zip(t.poses_CT, wt.poses_CT, strict=True):
+                assert_same_array(X, wX)
+            assert t.reprojection_errors_px == wt.reprojection_errors_px
+        s, ws = tick.get(ch.ROBOT_STATE), w["state"]
+        for name in ("q", "qd", "X_BE", "V_B"):
+            assert_same_array(getattr(s, name), getattr(ws, name))
+        assert (s.timestamp, s.t_received, s.protective_stopped) == (ws.timestamp, ws.t_received,
+                                                                       ws.protective_stopped)
+        g = tick.get(ch.GOAL)
+        for name in ("points_px", "depths_m", "X_DT"):
+            assert_same_array(getattr(g, name), getattr(w["goal"], name))
+        law = tick.get(ch.LAW)
+        assert_same_array(law.V_C, w["law"].V_C)
+        assert (law.error_px, law.diagnostics) == (w["law"].error_px, w["law"].diagnostics)
+        assert_same_array(tick.get(ch.TWIST_RAW), w["raw"])
+        assert_same_array(tick.get(ch.TWIST_CMD), w["cmd"])
+
+
+def test_jpeg_recording_keeps_detections_within_a_fraction_of_a_pixel(tmp_path):
+    """JPEG is lossy: the tag detected on the decoded frame stays within 0.3 px of the original."""
+    path = tmp_path / "run.mcap"
+    written = write_run(path, n=3, encoding="jpeg")
+    rec = read_recording(path)
+    assert rec.image_encoding == "jpeg"
+    detector = ArucoTagDetector(tag_size_m=0.05)
+    for frame, w in zip(rec.frames, written, strict=True):
+        assert frame.image.shape == w["frame"].image.shape and frame.image.dtype == np.uint8
+        again = detector.detect(frame).find(0)
+        assert again is not None
+        assert np.max(np.abs(again.corners - w["dets"].find(0).corners)) < 0.3
+
+
+def test_foxglove_companion_topics_are_written_with_foxglove_schemas(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "run.mcap"
+    write_run(path, n=2, encoding="jpeg")
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    schema_of = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schema_of[ch.FRAME] == "foxglove.CompressedImage"
+    assert schema_of[ch.FRAME + ch.CAMERA_INFO] == "foxglove.CameraCalibration"
+    assert schema_of[ch.FRAME + ch.DEPTH] == "foxglove.RawImage"
+    assert schema_of[ch.DETECTIONS + ch.ANNOTATIONS] == "foxglove.ImageAnnotations"
+    assert schema_of[ch.GOAL + ch.ANNOTATIONS] == "foxglove.ImageAnnotations"
+    assert schema_of[ch.TF] == "foxglove.FrameTransforms"
+    assert schema_of[ch.ROBOT_STATE] == ch.S_ROBOT_STATE
+
+
+def test_existing_path_and_bad_encoding_are_input_errors(tmp_path):
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"x")
+    with pytest.raises(InputError, match="already exists"):
+        Recorder(path)
+    with pytest.raises(InputError, match="image_encoding"):
+        Recorder(tmp_path / "other.mcap", image_encoding="png")
+    assert default_run_path(tmp_path / "runs").parent == tmp_path / "runs"
+
+
+# -- damage ---------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def good_run(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("good") / "run.mcap"
+    write_run(path, n=6, flush_interval_s=0.0)  # one chunk per message: many cut points
+    return path
+
+
+def test_truncation_anywhere_gives_one_clear_error_and_salvage_gives_a_prefix(good_run, tmp_path):
+    data = good_run.read_bytes()
+    full = read_recording(good_run)
+    topics = [e.topic for e in full.entries]
+    for frac in (0.02, 0.2, 0.45, 0.7, 0.9, 0.999):
+        cut = tmp_path / f"cut-{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        with pytest.raises(InputError, match=rf"{cut.name}: truncated or corrupt recording: "):
+            read_recording(cut)
+        try:
+            part = read_recording(cut, salvage=True)
+        except InputError:
+            assert frac < 0.1  # nothing readable yet that early
+            continue
+        assert not part.complete and part.problem
+        n = len(part.entries)
+        assert 0 < n <= len(full.entries)
+        assert [e.topic for e in part.entries] == topics[:n]
+        for a, b in zip(part.frames, full.frames, strict=False):
+            assert a.seq == b.seq and a.image.tobytes() == b.image.tobytes()
+
+
+@pytest.mark.parametrize("damage", ["flip", "garbage", "empty", "header-only"])
+def test_corrupt_files_give_input_error(good_run, tmp_path, damage):
+    data = bytearray(good_run.read_bytes())
+    if damage == "flip":
+        mid = len(data) // 2
+        data[mid: mid + 64] = bytes(b ^ 0xFF for b in data[mid: mid + 64])
+    elif damage == "garbage":
+        data = bytearray(b"this is not a recording\n" * 10)
+    elif damage == "empty":
+        data = bytearray()
+    else:
+        data = data[:8]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=r"bad\.mcap: truncated or corrupt recording"):
+        read_recording(bad)
+
+
+def test_missing_file_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="no such recording"):
+        read_recording(tmp_path / "nope.mcap")
+
+
+_WRITER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from daemon.recording import Recorder
+    from drivers.interfaces import Frame
+    from servo.camera import PinholeCamera
+    cam = PinholeCamera(100.0, 100.0, 79.5, 59.5, 160, 120)
+    rec = Recorder(sys.argv[1], image_encoding="raw", flush_interval_s=0.02)
+    rec.write("/vservo/config", 0.0, {"k": 1})
+    i = 0
+    while True:
+        img = np.full((120, 160), i % 256, np.uint8)
+        rec.write("/camera/image", 1.0 + i / 30, Frame(img, 1.0 + i / 30, i, cam))
+        rec.write("/vservo/twist_cmd", 1.0 + i / 30, np.full(6, float(i)))
+        i += 1
+        if i == 40:
+            print("ready", flush=True)
+        time.sleep(0.002)
+""")
+
+
+def test_kill_9_mid_run_leaves_a_file_readable_up_to_its_last_chunk(tmp_path):
+    path = tmp_path / "crash.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], cwd=REPO, stdout=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        proc.kill()  # SIGKILL: no close(), no footer
+        proc.wait(timeout=10)
+    with pytest.raises(InputError, match="truncated or corrupt recording: ends without a footer"):
+        read_recording(path)
+    rec = read_recording(path, salvage=True)
+    assert not rec.complete
+    assert rec.first(ch.CONFIG) == {"k": 1}
+    seqs = [f.seq for f in rec.frames]
+    assert len(seqs) >= 30 and seqs == list(range(len(seqs)))
+    for f in rec.frames:
+        assert int(f.image[0, 0]) == f.seq % 256
+    twists = rec.values(ch.TWIST_CMD)
+    assert [float(v[0]) for v in twists[: len(seqs)]] == [float(s) for s in seqs[: len(twists)]]
+
+
+# -- replay drivers ---------------------------------------------------------------------------------
+
+def test_replay_drivers_serve_recorded_ticks_and_keep_commands(good_run):
+    rec = read_recording(good_run)
+    cam = ReplayCamera(rec)
+    robot = ReplayRobot(cam)
+    robot.connect()
+    with pytest.raises(HardwareError):
+        robot.state()  # no frame read yet: no tick to take the state from
+    expected = rec.ticks()
+    for i, tick in enumerate(expected):
+        frame = cam.read(0.1)
+        assert frame is tick.frame and cam.camera == frame.camera
+        assert robot.state() is tick.get(ch.ROBOT_STATE)
+        assert robot.state().t_received == expected[i].get(ch.ROBOT_STATE).t_received
+        robot.command_twist(np.full(6, i * 0.1), 0.5)
+    robot.stop(2.0)
+    with pytest.raises(HardwareError) as info:
+        cam.read(0.1)
+    assert info.value.reason == END_OF_RECORDING
+    assert [c.tick for c in robot.commands] == [*range(len(expected)), len(expected) - 1]
+    assert robot.commands[-1].V_B is None and robot.commands[-1].accel == 2.0
+    np.testing.assert_array_equal(robot.commands[2].V_B, np.full(6, 0.2))
+
+
+# -- live view ------------------------------------------------------------------------------------
+
+def test_live_view_serves_the_same_channels_over_websocket(tmp_path):
+    import asyncio
+
+    import websockets
+
+    rec = Recorder(tmp_path / "live.mcap", image_encoding="jpeg", live_view=True)
+    try:
+        port = rec.live_port
+        assert port
+
+        async def advertised() -> set[str]:
+            async with websockets.connect(f"ws://127.0.0.1:{port}",
+                                          subprotocols=["foxglove.sdk.v1"]) as ws:
+                rng = np.random.default_rng(1)
+                rec.write(ch.FRAME, 1.0, Frame(tag_image(), 1.0, 0, CAM))
+                rec.write(ch.ROBOT_STATE, 1.0, robot_state(0, rng))
+                rec.write(ch.TWIST_CMD, 1.0, np.zeros(6))
+                topics: set[str] = set()
+                while not {ch.FRAME, ch.ROBOT_STATE, ch.TWIST_CMD} <= topics:
+                    msg = await asyncio.wait_for(ws.recv(), timeout=5)
+                    if isinstance(msg, str) and json.loads(msg).get("op") == "advertise":
+                        topics |= {c["topic"] for c in json.loads(msg)["channels"]}
+                return topics
+
+        topics = asyncio.run(advertised())
+        assert ch.FRAME + ch.CAMERA_INFO in topics and ch.TF in topics
+    finally:
+        rec.close()
+    assert read_recording(tmp_path / "live.mcap").values(ch.TWIST_CMD)[0].tolist() == [0.0] * 6
+
+
+def test_detections_and_state_types_are_recorded_not_stringified(tmp_path):
+    """A message of an unsupported type is refused, not silently stringified."""
+    with Recorder(tmp_path / "r.mcap") as rec, pytest.raises(InputError, match="cannot record a set"):
+        rec.write("/x", 0.0, {1, 2})
+    d = Detections(1, 0.5, [Detection(4, np.arange(8.0).reshape(4, 2))])
+    with Recorder(tmp_path / "d.mcap") as rec:
+        rec.write(ch.DETECTIONS, 0.5, d)
+    back = read_recording(tmp_path / "d.mcap").first(ch.DETECTIONS)
+    assert back.find(4).corners.tolist() == d.tags[0].corners.tolist() and back.find(4).poses_CT == []
