@@ -88,7 +88,8 @@ class ArucoTagDetector:
         if family not in FAMILIES:
             raise ConfigError(f"detector: unknown tag family {family!r} (known: {', '.join(FAMILIES)})")
         if corner_refine not in _REFINE:
-            raise ConfigError(f"detector: unknown corner_refine {corner_refine!r} (known: {', '.join(_REFINE)})")
+            known = ", ".join(_REFINE)
+            raise ConfigError(f"detector: unknown corner_refine {corner_refine!r} (known: {known})")
         if not tag_size_m > 0:
             raise ConfigError(f"detector: tag_size_m must be positive, got {tag_size_m}")
         method, self._convention = _REFINE[corner_refine]

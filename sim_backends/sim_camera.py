@@ -19,15 +19,17 @@ from collections.abc import Callable
 
 from sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
 
-import mujoco  # noqa: E402, I001
-import numpy as np  # noqa: E402
-from numpy.typing import ArrayLike, NDArray  # noqa: E402
+# isort: split
 
-from drivers.interfaces import Frame  # noqa: E402
-from servo.camera import PinholeCamera  # noqa: E402
-from servo.errors import HardwareError, InputError, VservoError  # noqa: E402
-from servo.se3 import inv  # noqa: E402
-from servo.ur5e import fk  # noqa: E402
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from drivers.interfaces import Frame
+from servo.camera import PinholeCamera
+from servo.errors import HardwareError, InputError, VservoError
+from servo.se3 import inv
+from servo.ur5e import fk
 
 Array = NDArray[np.float64]
 
@@ -50,6 +52,35 @@ def _make_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Ren
             "(MUJOCO_GL must be set before mujoco is first imported)",
             reason="render-backend",
         ) from exc
+
+
+def add_sensor_noise(image: NDArray[np.uint8], std: float, rng: np.random.Generator) -> NDArray[np.uint8]:
+    """Image plus zero-mean Gaussian noise of `std` grey levels, rounded and clipped to uint8."""
+    if std <= 0:
+        return image
+    noisy = image + rng.normal(0.0, std, image.shape)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+class FramePacer:
+    """Frame times at a fixed period. After a stall the schedule restarts instead of bursting frames to
+    catch up, so frames never come closer than one period."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = float(period_s)
+        self._t_next: float | None = None  # monotonic time the next frame is due
+
+    def wait(self, timeout: float) -> None:
+        """Sleeps until the next frame is due; HardwareError when that is more than `timeout` away."""
+        now = time.monotonic()
+        if self._t_next is None or self._t_next < now - self.period_s:
+            self._t_next = now
+        wait = self._t_next - now
+        if wait > timeout:
+            raise HardwareError(f"sim camera: no frame within {timeout:.3f} s (next in {wait:.3f} s)")
+        if wait > 0:
+            time.sleep(wait)
+        self._t_next += self.period_s
 
 
 class SimCamera:
@@ -79,7 +110,7 @@ class SimCamera:
         self.X_BT = np.asarray(X_BT, dtype=float).copy()
         self.tag_id = int(tag_id)
         self.tag_size_m = float(tag_size_m)
-        self.period_s = 1.0 / float(rate_hz)
+        self._pacer = FramePacer(1.0 / float(rate_hz))
         self.noise_std = float(noise_std)
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
@@ -90,7 +121,6 @@ class SimCamera:
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
         self._seq = 0
-        self._t_next: float | None = None  # monotonic time the next frame is due
 
     def set_tag_pose(self, X_BT: ArrayLike) -> None:
         """Moves the tag (a moving target, or one model for many test poses)."""
@@ -115,20 +145,8 @@ class SimCamera:
             self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
             return self._renderer.render()
 
-    def _wait_for_slot(self, timeout: float) -> None:
-        """Sleeps until the next frame is due; frames never burst to catch up after a stall."""
-        now = time.monotonic()
-        if self._t_next is None or self._t_next < now - self.period_s:
-            self._t_next = now
-        wait = self._t_next - now
-        if wait > timeout:
-            raise HardwareError(f"sim camera: no frame within {timeout:.3f} s (next in {wait:.3f} s)")
-        if wait > 0:
-            time.sleep(wait)
-        self._t_next += self.period_s
-
     def read(self, timeout: float = 1.0) -> Frame:
-        self._wait_for_slot(timeout)
+        self._pacer.wait(timeout)
         try:
             q = self._joint_state()
         except VservoError:
@@ -137,9 +155,7 @@ class SimCamera:
             raise HardwareError(f"sim camera: joint state unavailable: {exc}") from exc
         t_capture = time.monotonic()  # the image shows the arm at q, sampled now
         image = self.render(q)
-        if self.noise_std > 0:
-            noisy = image + self._rng.normal(0.0, self.noise_std, image.shape)
-            image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        image = add_sensor_noise(image, self.noise_std, self._rng)
         seq, self._seq = self._seq, self._seq + 1
         return Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
 

@@ -28,13 +28,14 @@ import os
 if not os.environ.get("MUJOCO_GL"):  # unset or empty
     os.environ["MUJOCO_GL"] = "egl"
 
-import cv2  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import ArrayLike, NDArray  # noqa: E402
+import cv2
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from servo.se3 import make_pose  # noqa: E402
-from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk  # noqa: E402
+from servo.errors import InputError
+from servo.se3 import make_pose
+from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 
 Array = NDArray[np.float64]
 
@@ -102,7 +103,8 @@ def _arm_xml(camera_xml: str) -> str:
             placement = 'pos="0 0 0"'
         else:  # DH frame i−1 in link i−1: Trans_z(d) Trans_x(a) Rot_x(α) of joint i−1
             half = DH_ALPHA[i - 1] / 2
-            placement = f'pos="{_f([DH_A[i - 1], 0, DH_D[i - 1]])}" quat="{_f([np.cos(half), np.sin(half), 0, 0])}"'
+            quat = _f([np.cos(half), np.sin(half), 0, 0])
+            placement = f'pos="{_f([DH_A[i - 1], 0, DH_D[i - 1]])}" quat="{quat}"'
         geom = ""
         if np.hypot(DH_A[i], DH_D[i]) > 0:
             geom = f'<geom type="capsule" size="{radii[i]}" fromto="0 0 0 {_f([DH_A[i], 0, DH_D[i]])}"/>'
@@ -169,6 +171,8 @@ def load_model(
     """Compiled model, with shadows off on every light (sim-vision-notes.md: 5 ms instead of 150 ms)."""
     xml = build_mjcf(X_EC, X_BT, tag_size_m, fovy_deg, width, height)
     ok, png = cv2.imencode(".png", tag_texture(tag_id, family))
+    if not ok:
+        raise InputError(f"sim camera: cannot encode the texture of tag {tag_id} ({family})")
     model = mujoco.MjModel.from_xml_string(xml, {"tag.png": png.tobytes()})
     model.light_castshadow[:] = 0
     model.vis.quality.offsamples = 0
