@@ -1,0 +1,162 @@
+"""The papers' findings, reproduced by the scenario runner, and the runner's own mechanics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import yaml
+
+from servo.camera import PinholeCamera
+from servo.errors import InputError
+from servo.laws.base import Goal, LawOutput, Observation
+from servo.laws.registry import LAW_NAMES, make_law
+from servo.se3 import exp_se3, exp_so3, make_pose
+from sim_backends.scenario import (
+    SCENARIO_DIR,
+    RunConfig,
+    Scenario,
+    builtin_scenarios,
+    line_deviation,
+    load_scenario,
+    parse_scenario,
+    run_scenario,
+)
+
+
+def _sc(name: str) -> Scenario:
+    return load_scenario(SCENARIO_DIR / f"{name}.yaml")
+
+
+@pytest.fixture(scope="module")
+def table1() -> dict[str, object]:
+    sc = _sc("cervera-table1")
+    return {n: run_scenario(sc, make_law(n)) for n in ("ibvs", "points3d", "pose")}
+
+
+@pytest.mark.parametrize("alpha", [0.3, 1.0, 2.0, 2.5])
+def test_ibvs_retreat_matches_corke_model(alpha: float) -> None:
+    """000 eq. (7): d_max / d = 1 / cos(α/2) for a pure rotation α about the optical axis."""
+    sc = _sc("corke-rotation-0.3rad")
+    sc = dataclasses.replace(sc, X_TC_desired=make_pose(exp_so3([0, 0, alpha]), sc.X_TC_initial[:3, 3]))
+    r = run_scenario(sc, make_law("ibvs"))
+    assert r.converged
+    assert r.max_retreat_ratio == pytest.approx(1 / np.cos(alpha / 2), rel=0.10)
+
+
+def test_chaumette_conundrum() -> None:
+    sc = _sc("chaumette-conundrum")
+    classic = run_scenario(sc, make_law("ibvs"))
+    assert not classic.converged and "retreat" in classic.failure
+    part = run_scenario(sc, make_law("partitioned"))
+    assert part.converged and part.final_error_px < 0.5
+    assert part.max_retreat_ratio < 1.01
+
+
+def test_boundary_potential_keeps_points_in_the_image() -> None:
+    sc = _sc("corke-boundary-rotation")
+    with_potential = run_scenario(sc, make_law("partitioned"))
+    without = run_scenario(sc, make_law("partitioned", potential=False))
+    assert with_potential.converged and with_potential.min_border_margin_px >= 0
+    assert without.min_border_margin_px < 0
+    assert with_potential.max_retreat_ratio > 1.05  # it kept them inside by retreating (eq. 15)
+
+
+@pytest.mark.parametrize("law", ["points3d", "pose"])
+def test_cervera_centroid_moves_on_a_straight_line(table1: dict, law: str) -> None:
+    """001 eqs. (11) and (26): the target centroid moves on a straight line in the camera frame."""
+    r = table1[law]
+    assert r.converged
+    assert r.centroid_line_deviation < 0.01
+    assert r.path_length_ratio < table1["ibvs"].path_length_ratio
+    assert table1["ibvs"].centroid_line_deviation > 0.1  # classic IBVS does not do this
+
+
+def _small_scenario() -> Scenario:
+    cam = PinholeCamera(600.0, 600.0, 320.0, 240.0, 640, 480)
+    P = np.array([[-0.05, -0.05, 0], [0.05, -0.05, 0], [0.05, 0.05, 0], [-0.05, 0.05, 0]])
+    X_TD = make_pose(np.eye(3), [0.0, 0.0, -0.4])
+    X_TC = X_TD @ make_pose(exp_so3(np.deg2rad([6.0, -5.0, 6.0])), [0.012, -0.01, 0.012])  # 9.9°, 1.9 cm
+    return Scenario("small", cam, P, X_TC, X_TD)
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_every_law_converges_on_small_displacements_with_noise(law: str) -> None:
+    r = run_scenario(_small_scenario(), make_law(law), RunConfig(noise_px=1.0, seed=3))
+    assert r.converged, r.failure
+    assert r.final_error_px < 0.5
+
+
+class _Constant:
+    name = "constant"
+
+    def __init__(self, V: np.ndarray) -> None:
+        self.V = V
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        return LawOutput(self.V.copy(), 0.0)
+
+
+def test_runner_integrates_exactly_on_se3() -> None:
+    sc = _sc("cervera-table1")
+    V = np.array([0.01, -0.02, 0.005, 0.1, -0.05, 0.2])
+    r = run_scenario(sc, _Constant(V), RunConfig(max_iterations=30, dt=0.1))
+    assert r.failure.startswith("not converged")
+    np.testing.assert_allclose(r.X_TC[-1], sc.X_TC_initial @ exp_se3(V, 3.0), atol=1e-12)
+
+
+def test_runner_stops_runaways() -> None:
+    sc = _sc("cervera-table1")
+    ahead = run_scenario(sc, _Constant(np.array([0, 0, 1.0, 0, 0, 0])))
+    assert "behind the camera" in ahead.failure
+    back = run_scenario(sc, _Constant(np.array([0, 0, -1.0, 0, 0, 0])))
+    assert "retreat" in back.failure and back.max_retreat_ratio > 5
+    idle = run_scenario(sc, _Constant(np.zeros(6)), RunConfig(stall_iterations=20))
+    assert "no progress" in idle.failure and idle.iterations == 21  # best at tick 0, given up at tick 21
+
+
+def test_line_deviation() -> None:
+    path = np.array([[0, 0, 0], [0.5, 0.1, 0], [1, 0, 0]], float)
+    assert line_deviation(path, np.array([1.0, 0, 0])) == pytest.approx(0.1)
+    assert line_deviation(path[:1], path[0]) is None
+
+
+def test_builtin_scenarios_load() -> None:
+    names = {load_scenario(p).name for p in builtin_scenarios()}
+    assert {"cervera-table1", "chaumette-conundrum", "corke-boundary-rotation"} <= names
+    sc = _sc("cervera-table1")
+    assert sc.X_TC_desired[:3, 3] == pytest.approx([-0.225, 0.249, -0.408])
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda d: d["camera"].pop("fx"), "camera.fx"),
+        (lambda d: d["camera"].update(width=-3), "camera.width"),
+        (lambda d: d["target"]["points_m"].__setitem__(1, [0.0, "a", 0.0]), "target.points_m[1]"),
+        (lambda d: d["initial"]["camera_in_target"].update(translation_m=[0, 0]),
+         "initial.camera_in_target.translation_m"),
+        (lambda d: d["desired"]["camera_in_target"].update(translation_m=[0, 0, 5.0]),
+         "desired.camera_in_target"),
+    ],
+)
+def test_malformed_scenarios_name_the_field(edit, field: str) -> None:
+    data = yaml.safe_load((SCENARIO_DIR / "chaumette-conundrum.yaml").read_text())
+    edit(data)
+    with pytest.raises(InputError) as info:
+        parse_scenario(data, "bad.yaml")
+    assert info.value.message.startswith(f"bad.yaml: field '{field}'")
+    assert "\n" not in info.value.message
+
+
+def test_unreadable_scenarios(tmp_path) -> None:
+    with pytest.raises(InputError, match="cannot read"):
+        load_scenario(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("camera: [1, 2\n")
+    with pytest.raises(InputError, match=r"bad\.yaml: not valid YAML at line"):
+        load_scenario(bad)
