@@ -15,6 +15,7 @@ from servo.errors import VservoError
 # `register(subparsers) -> None` that adds its parser and sets `func(args) -> int`.
 COMMAND_MODULES = [
     "daemon.commands.run",
+    "daemon.commands.bench",
 ]
 
 

@@ -31,6 +31,9 @@ LAW_NAMES: tuple[str, ...] = (
     "ibvs", "ibvs-desired", "ibvs-mean", "partitioned", "depth2d", "disparity", "points3d", "pose", "pbvs",
 )
 
+# every name make_law accepts
+REGISTERED: tuple[str, ...] = tuple(_FACTORIES)
+
 
 def make_law(name: str, **params: Any) -> ControlLaw:
     """A fresh law by name with keyword parameters (gain, max_linear, max_angular, law-specific ones).

@@ -1,0 +1,87 @@
+"""`vservo bench …`: benchmarks that print figures. This module owns the `bench` group and its
+`scenarios` subcommand; other subcommands (faults, soak, …) live in their own modules, each with
+`register(bench_subparsers) -> None`, listed in SUBCOMMAND_MODULES."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+from pathlib import Path
+
+from servo.errors import InputError
+
+# modules adding `vservo bench <name>` subcommands: each has register(bench_subparsers)
+SUBCOMMAND_MODULES: list[str] = []
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run benchmarks and print figures",
+                       description="Benchmarks of the control laws and the daemon.")
+    bench_sub = p.add_subparsers(dest="bench_command", metavar="BENCH", required=True)
+    register_scenarios(bench_sub)
+    for name in SUBCOMMAND_MODULES:
+        importlib.import_module(name).register(bench_sub)
+
+
+def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
+    from servo.laws.registry import LAW_NAMES, REGISTERED
+
+    p = bench_sub.add_parser(
+        "scenarios", help="run control laws on the papers' scenarios",
+        description="Run control laws in a kinematic closed loop (camera twist integrated exactly on SE(3)) "
+                    "on scenario files; runaways are reported as failures. Without --scenario: the "
+                    "project's copies of the papers' scenarios. Exit code 0 when every run finished "
+                    "(converged or not), 2 for a bad scenario file or option.")
+    p.add_argument("--law", action="append", choices=REGISTERED, metavar="NAME",
+                   help=f"law to run (repeatable; default all of: {', '.join(LAW_NAMES)})")
+    p.add_argument("--scenario", action="append", metavar="FILE", help="scenario YAML file (repeatable)")
+    p.add_argument("--json", action="store_true", help="print a JSON list, one object per (scenario, law)")
+    p.add_argument("--plot", metavar="DIR", help="write one PNG per (scenario, law) into DIR")
+    p.add_argument("--gain", type=float, default=0.5, help="law gain λ (1/s, default 0.5)")
+    p.add_argument("--dt", type=float, default=0.05, help="control period (s, default 0.05)")
+    p.add_argument("--max-iterations", type=int, default=3000)
+    p.add_argument("--noise-px", type=float, default=0.0, help="uniform pixel noise ± (px)")
+    p.add_argument("--quantisation-px", type=float, default=0.0, help="pixel grid step (px)")
+    p.add_argument("--intrinsics-error", type=float, default=0.0, help="relative error of the law's camera")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_scenarios)
+
+
+def run_scenarios(args: argparse.Namespace) -> int:
+    from servo.laws.registry import LAW_NAMES, make_law
+    from sim_backends.scenario import RunConfig, builtin_scenarios, load_scenario, run_scenario
+
+    if args.dt <= 0 or args.max_iterations < 1 or args.gain <= 0:
+        raise InputError("--dt, --gain and --max-iterations must be positive")
+    files = [Path(f) for f in args.scenario] if args.scenario else builtin_scenarios()
+    scenarios = [load_scenario(f) for f in files]  # all validated before anything runs
+    cfg = RunConfig(dt=args.dt, max_iterations=args.max_iterations, noise_px=args.noise_px,
+                    quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
+                    seed=args.seed)
+    rows = []
+    for sc in scenarios:
+        for name in args.law or LAW_NAMES:
+            result = run_scenario(sc, make_law(name, gain=args.gain), cfg)
+            rows.append(result.summary())
+            if args.plot:
+                from sim_backends.plots import plot_run
+
+                plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}.png")
+            if not args.json:
+                _print_row(rows[-1])
+    if args.json:
+        print(json.dumps(rows, indent=1), flush=True)
+    return 0
+
+
+def _fmt(v: object, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _print_row(r: dict) -> None:
+    status = "ok" if r["converged"] else f"FAIL ({r['failure']})"
+    print(f"{r['scenario']:26s} {r['law']:24s} it={r['iterations']:5d} "
+          f"err={_fmt(r['final_error_px'], '8.3f')}px retreat={_fmt(r['max_retreat_ratio'], '7.3f')} "
+          f"margin={_fmt(r['min_border_margin_px'], '8.1f')}px path={_fmt(r['path_length_ratio'], '6.3f')} "
+          f"{status}", flush=True)
