@@ -63,24 +63,23 @@ def add_sensor_noise(image: NDArray[np.uint8], std: float, rng: np.random.Genera
 
 
 class FramePacer:
-    """Frame times at a fixed period. After a stall the schedule restarts instead of bursting frames to
-    catch up, so frames never come closer than one period."""
+    """Frame times one period apart: each frame is due one period after the previous one was handed
+    out, so frames never come closer than a period, not even after a stall (no catching up). The rate
+    is rate_hz less the sleep overshoot (≈ 0.1 ms per frame on an idle machine)."""
 
     def __init__(self, period_s: float) -> None:
         self.period_s = float(period_s)
-        self._t_next: float | None = None  # monotonic time the next frame is due
+        self._t_last: float | None = None  # monotonic time the previous frame was handed out
 
     def wait(self, timeout: float) -> None:
         """Sleeps until the next frame is due; HardwareError when that is more than `timeout` away."""
         now = time.monotonic()
-        if self._t_next is None or self._t_next < now - self.period_s:
-            self._t_next = now
-        wait = self._t_next - now
+        wait = 0.0 if self._t_last is None else self._t_last + self.period_s - now
         if wait > timeout:
             raise HardwareError(f"sim camera: no frame within {timeout:.3f} s (next in {wait:.3f} s)")
         if wait > 0:
             time.sleep(wait)
-        self._t_next += self.period_s
+        self._t_last = time.monotonic()
 
 
 class SimCamera:

@@ -1,0 +1,167 @@
+"""The rendered eye-in-hand camera: its frames, its intrinsics against where edges really land in the
+image, its frame convention in MuJoCo, pacing and sensor noise."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+from sim_backends import ur5e_mjcf
+
+# isort: split
+
+import mujoco
+
+from drivers.interfaces import Camera, Frame
+from drivers.tag_conventions import tag_corners_T
+from servo.errors import HardwareError, InputError
+from servo.se3 import make_pose, transform_points
+from servo.ur5e import fk
+from sim_backends.sim_camera import FramePacer, SimCamera, add_sensor_noise
+
+pytestmark = pytest.mark.sim
+
+RATE_HZ = 30.0
+FOVY_DEG = 60.0
+TAG_SIZE = 0.1
+R_FACING = np.diag([1.0, -1.0, -1.0])  # tag facing the camera, tag x = camera x, tag y = −camera y
+
+
+class JointState:
+    """What the emulator's sim channel would return; tests set `q`."""
+
+    def __init__(self) -> None:
+        self.q = ur5e_mjcf.Q_VIEW.copy()
+
+    def __call__(self) -> np.ndarray:
+        return self.q.copy()
+
+
+@pytest.fixture(scope="module")
+def joints() -> JointState:
+    return JointState()
+
+
+@pytest.fixture(scope="module")
+def cam(joints: JointState):
+    camera = SimCamera(joints, fovy_deg=FOVY_DEG, tag_size_m=TAG_SIZE, rate_hz=RATE_HZ)
+    yield camera
+    camera.close()
+
+
+def _place_tag(cam: SimCamera, joints: JointState, X_CT: np.ndarray) -> None:
+    cam.set_tag_pose(fk(joints.q) @ cam.X_EC @ X_CT)
+
+
+def test_frame_fields_and_intrinsics(cam: SimCamera, joints: JointState) -> None:
+    assert isinstance(cam, Camera)
+    t_before = time.monotonic()
+    frames = [cam.read(timeout=1.0) for _ in range(3)]
+    t_after = time.monotonic()
+    for frame in frames:
+        assert isinstance(frame, Frame)
+        assert frame.image.shape == (480, 640, 3) and frame.image.dtype == np.uint8
+        assert t_before <= frame.t_capture <= t_after
+        assert frame.camera == cam.camera
+    assert [f.seq for f in frames] == [frames[0].seq + i for i in range(3)]
+    assert all(a.t_capture < b.t_capture for a, b in itertools.pairwise(frames))
+    # sim-vision-notes.md: fx = fy = (H/2)/tan(fovy/2), principal point at the centre, pixel-centre convention
+    f = 240.0 / np.tan(np.deg2rad(FOVY_DEG) / 2)
+    assert (cam.camera.fx, cam.camera.fy, cam.camera.cx, cam.camera.cy) == pytest.approx((f, f, 319.5, 239.5))
+
+
+def test_mujoco_camera_frame_is_the_opencv_frame_on_the_flange() -> None:
+    # a MuJoCo camera looks down its −z with +y up, so its axes are C's times diag(1, −1, −1)
+    X_EC = make_pose(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), [0.01, -0.05, 0.04])
+    model = ur5e_mjcf.load_model(X_EC=X_EC)
+    data = mujoco.MjData(model)
+    for q in np.random.default_rng(3).uniform(-np.pi, np.pi, (10, 6)):
+        ur5e_mjcf.set_joints(model, data, q)
+        X_BC = fk(q) @ X_EC
+        eye = data.cam(ur5e_mjcf.CAMERA_NAME)
+        np.testing.assert_allclose(eye.xpos, X_BC[:3, 3], atol=1e-9)
+        np.testing.assert_allclose(eye.xmat.reshape(3, 3), X_BC[:3, :3] @ R_FACING, atol=1e-9)
+
+
+def _crossing(profile: np.ndarray, start: int) -> float:
+    """Sub-pixel position (index units) where `profile` crosses mid-grey between start and start + 1."""
+    a, b = float(profile[start]), float(profile[start + 1])
+    return start + (a - 127.5) / (a - b)
+
+
+def _edge(profile: np.ndarray, near: float) -> float:
+    """The one mid-grey crossing of `profile` within ±4 px of `near`."""
+    lo = int(np.floor(near)) - 4
+    window = profile[lo : lo + 10].astype(float) - 127.5
+    hits = np.nonzero(np.sign(window[:-1]) != np.sign(window[1:]))[0]
+    assert hits.size == 1, f"expected one edge near {near:.2f}, found {hits.size}"
+    return _crossing(profile, lo + int(hits[0]))
+
+
+@pytest.mark.parametrize(
+    "p_CT",
+    [(0.0, 0.0, 0.35), (-0.12, -0.08, 0.4), (0.1, 0.07, 0.3), (0.03, -0.1, 0.55)],
+    ids=["centre", "top-left", "bottom-right", "far-top"],
+)
+def test_rendered_tag_edges_land_where_the_pinhole_model_projects(
+    cam: SimCamera, joints: JointState, p_CT: tuple[float, float, float]
+) -> None:
+    """A fronto-parallel tag has axis-aligned edges: find the black border's outer edges in the centre
+    row and column of the tag and compare them with the projection of tag_corners_T."""
+    _place_tag(cam, joints, make_pose(R_FACING, p_CT))
+    gray = cam.read(timeout=1.0).image[:, :, 1]
+    uv = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
+    u_left, u_right = uv[0, 0], uv[1, 0]
+    v_top, v_bottom = uv[0, 1], uv[3, 1]
+    # the top-left corner is up-left in the image: rows run top to bottom, T's y is up
+    assert u_left < u_right and v_top < v_bottom
+    row = gray[round((v_top + v_bottom) / 2)]
+    col = gray[:, round((u_left + u_right) / 2)]
+    measured = [_edge(row, u_left), _edge(row, u_right), _edge(col, v_top), _edge(col, v_bottom)]
+    np.testing.assert_allclose(measured, [u_left, u_right, v_top, v_bottom], atol=0.2)
+
+
+def test_frames_are_paced_at_rate_hz(cam: SimCamera) -> None:
+    frames = [cam.read(timeout=1.0) for _ in range(5)]
+    gaps = np.diff([f.t_capture for f in frames])
+    assert np.all(gaps >= 1.0 / RATE_HZ - 1e-3)
+
+
+def test_pacer_never_bursts_after_a_stall_and_honours_the_timeout() -> None:
+    pacer = FramePacer(0.05)
+    pacer.wait(1.0)
+    t0 = time.monotonic()
+    pacer.wait(1.0)
+    assert time.monotonic() - t0 >= 0.05 - 1e-3
+    time.sleep(0.12)  # a stalled consumer, more than two periods late, gets one frame
+    pacer.wait(1.0)
+    t2 = time.monotonic()
+    pacer.wait(1.0)  # and the next one a full period later, not a burst of catch-up frames
+    assert time.monotonic() - t2 >= 0.05
+    with pytest.raises(HardwareError, match="no frame within"):
+        pacer.wait(0.0)
+
+
+def test_sensor_noise_has_the_requested_spread() -> None:
+    grey = np.full((200, 300, 3), 128, np.uint8)
+    rng = np.random.default_rng(7)
+    noisy = add_sensor_noise(grey, 4.0, rng).astype(float)
+    assert noisy.std() == pytest.approx(4.0, rel=0.03)
+    assert abs(noisy.mean() - 128.0) < 0.1
+    assert add_sensor_noise(grey, 0.0, rng) is grey
+
+
+def test_bad_joint_state_and_arguments_are_one_line_errors() -> None:
+    def broken() -> np.ndarray:
+        raise ConnectionError("emulator gone")
+
+    camera = SimCamera(broken, width=64, height=48, rate_hz=1000.0)
+    with pytest.raises(HardwareError, match="joint state unavailable: emulator gone"):
+        camera.read(timeout=1.0)
+    with pytest.raises(HardwareError, match="6 finite angles"):
+        camera.render([0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="fovy"):
+        SimCamera(broken, fovy_deg=200.0)
