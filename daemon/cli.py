@@ -16,6 +16,8 @@ from servo.errors import VservoError
 COMMAND_MODULES = [
     "daemon.commands.run",
     "daemon.commands.bench",
+    "daemon.commands.replay",
+    "daemon.commands.plot",
 ]
 
 

@@ -2,7 +2,8 @@
 
 `ReplayCamera.read` returns the recorded frames in order; `ReplayRobot.state` returns the robot state
 recorded in the same tick as the frame the camera handed out last, and `command_twist` / `stop` are
-kept in `ReplayRobot.commands` for comparison with the recorded ones.
+kept in `ReplayRobot.commands` for comparison with the recorded ones; `RecordedDetector` returns the
+recorded detections of a frame.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.interfaces import Frame, RobotState
+from drivers.interfaces import Detections, Frame, RobotState
 from servo.camera import PinholeCamera
 from servo.errors import HardwareError, InputError
 
@@ -24,6 +25,7 @@ END_OF_RECORDING = "end-of-recording"
 # topic names as in daemon/recording/channels.py (drivers/ do not import daemon/)
 FRAME_TOPIC = "/camera/image"
 ROBOT_STATE_TOPIC = "/robot/state"
+DETECTIONS_TOPIC = "/vservo/detections"
 
 
 class TickLike(Protocol):
@@ -110,3 +112,23 @@ class ReplayRobot:
 
     def close(self) -> None:
         self.connected = False
+
+
+class RecordedDetector:
+    """`Detector` that hands back the detections recorded with each frame (matched by frame seq), so a
+    JPEG recording, whose decoded pixels differ from what the live detector saw, still replays the rest
+    of the pipeline exactly."""
+
+    def __init__(self, recording: RecordingLike, detections_topic: str = DETECTIONS_TOPIC,
+                 frame_topic: str = FRAME_TOPIC) -> None:
+        self._by_seq: dict[int, Detections] = {}
+        for tick in recording.ticks(frame_topic):
+            dets = tick.get(detections_topic)
+            if dets is not None:
+                self._by_seq[tick.frame.seq] = dets
+
+    def detect(self, frame: Frame) -> Detections:
+        dets = self._by_seq.get(frame.seq)
+        if dets is None:
+            raise InputError(f"replay: no detections recorded for frame {frame.seq}")
+        return dets

@@ -1,0 +1,127 @@
+"""PNG plots of a recorded run: feature paths in the image, feature errors, twists, 3-D camera path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
+
+from daemon.recording import channels as ch
+from daemon.recording.reader import Recording
+from servo.errors import InputError
+from servo.laws.base import Goal
+from servo.se3 import inv
+
+PLOTS = ("feature_paths.png", "feature_errors.png", "twists.png", "camera_path_3d.png")
+
+
+def _config_value(recording: Recording, *keys: str):
+    node = recording.first(ch.CONFIG)
+    for k in keys:
+        if not isinstance(node, dict) or k not in node:
+            return None
+        node = node[k]
+    return node
+
+
+def _goal(recording: Recording) -> Goal | None:
+    """The recorded goal, else the one the recorded config implies (daemon.pipeline.goal_from_pose)."""
+    goal = recording.first(ch.GOAL)
+    if goal is not None or not recording.frames:
+        return goal
+    X_TD = _config_value(recording, "goal", "camera_in_target")
+    size = _config_value(recording, "target", "tag_size_m")
+    if X_TD is None or size is None:
+        return None
+    from daemon.config import PoseConfig
+    from daemon.pipeline import goal_from_pose
+
+    pose = PoseConfig(tuple(X_TD["translation_m"]), tuple(X_TD["rotation_uthetadeg"])).matrix()
+    return goal_from_pose(recording.frames[0].camera, inv(pose), float(size))
+
+
+def _tracks(recording: Recording, tag_id: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(times (N,), corners (N, 4, 2)) of the servoed tag, NaN where it was not seen."""
+    times, corners = [], []
+    for tick in recording.ticks():
+        dets = tick.get(ch.DETECTIONS)
+        tag = None
+        if dets is not None:
+            tag = dets.find(tag_id) if tag_id is not None else (dets.tags[0] if dets.tags else None)
+        times.append(tick.frame.t_capture)
+        corners.append(tag.corners if tag is not None else np.full((4, 2), np.nan))
+    t = np.asarray(times)
+    return t - (t[0] if t.size else 0.0), np.asarray(corners).reshape(-1, 4, 2)
+
+
+def _timed(recording: Recording, topic: str, t0: float) -> tuple[np.ndarray, np.ndarray]:
+    entries = recording.of(topic)
+    t = np.array([e.t for e in entries]) - t0
+    v = np.array([np.zeros(6) if e.value is None else e.value for e in entries]).reshape(-1, 6)
+    return t, v
+
+
+def plot_run(recording: Recording, out: str | Path) -> list[Path]:
+    if not recording.frames:
+        raise InputError(f"{recording.path}: the recording holds no frames to plot")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag_id = _config_value(recording, "target", "tag_id")
+    t, corners = _tracks(recording, tag_id)
+    t0 = recording.frames[0].t_capture
+    goal = _goal(recording)
+    cam = recording.frames[0].camera
+    files = [out / name for name in PLOTS]
+
+    fig = Figure(figsize=(7, 5.5))
+    ax = fig.subplots()
+    for i in range(4):
+        ax.plot(corners[:, i, 0], corners[:, i, 1], "-", lw=1.2, label=f"corner {i}")
+        ax.plot(corners[:1, i, 0], corners[:1, i, 1], "o", color=ax.lines[-1].get_color())
+    if goal is not None:
+        ax.plot(goal.points_px[:, 0], goal.points_px[:, 1], "k*", ms=10, label="desired")
+    ax.set(xlim=(-0.5, cam.width - 0.5), ylim=(cam.height - 0.5, -0.5), xlabel="u (px)", ylabel="v (px)",
+           title="feature paths in the image (o start, * goal)", aspect="equal")
+    ax.legend(loc="best", fontsize=8)
+    fig.savefig(files[0], dpi=100)
+
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    if goal is not None:
+        err = np.linalg.norm(corners - goal.points_px[None], axis=2)
+        for i in range(4):
+            ax.plot(t, err[:, i], lw=1, label=f"corner {i}")
+        ax.plot(t, np.sqrt(np.mean(err**2, axis=1)), "k", lw=2, label="RMS")
+        ax.set_yscale("log")
+    ax.set(xlabel="t (s)", ylabel="|s - s*| (px)", title="feature errors")
+    ax.legend(loc="best", fontsize=8)
+    fig.savefig(files[1], dpi=100)
+
+    fig = Figure(figsize=(7, 6))
+    axes = fig.subplots(2, 1, sharex=True)
+    for topic, style in ((ch.TWIST_RAW, ":"), (ch.TWIST_CMD, "-")):
+        tt, V = _timed(recording, topic, t0)
+        for k, name in enumerate(("x", "y", "z")):
+            axes[0].plot(tt, V[:, k], style, color=f"C{k}", label=f"v{name} {topic.rsplit('_', 1)[-1]}")
+            axes[1].plot(tt, V[:, 3 + k], style, color=f"C{k}", label=f"ω{name} {topic.rsplit('_', 1)[-1]}")
+    axes[0].set(ylabel="m/s", title="speedL twist (dotted: law, solid: after safety filter)")
+    axes[1].set(ylabel="rad/s", xlabel="t (s)")
+    for a in axes:
+        a.legend(loc="best", fontsize=7, ncol=2)
+    fig.savefig(files[2], dpi=100)
+
+    calib = recording.first(ch.CALIBRATION)
+    X_EC = np.asarray(calib["X_EC"]) if isinstance(calib, dict) and "X_EC" in calib else np.eye(4)
+    states = recording.values(ch.ROBOT_STATE)
+    p = np.array([(s.X_BE @ X_EC)[:3, 3] for s in states]).reshape(-1, 3)
+    fig = Figure(figsize=(6.5, 6))
+    ax = fig.add_subplot(projection="3d")
+    if len(p):
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "b-", label="camera origin")
+        ax.scatter(*p[0], color="g", label="start")
+        ax.scatter(*p[-1], color="r", label="end")
+    ax.set(xlabel="x_B (m)", ylabel="y_B (m)", zlabel="z_B (m)", title="camera path in the base frame")
+    ax.legend(loc="best", fontsize=8)
+    fig.savefig(files[3], dpi=100)
+    return files

@@ -1,0 +1,130 @@
+"""Rerun the servo pipeline on a recording and compare its commands with the recorded ones.
+
+Each recorded tick gives `Pipeline.tick(frame, robot_state, now)` the recorded frame, robot state and
+tick time (`/vservo/tick` {"now", "frame_seq"}, see session.TickTimeTap), as the live loop did; the
+replayed twists before (V_B_raw) and after (V_B_cmd) the safety filter must equal the recorded ones
+bit for bit. With `detections="recorded"` the
+detector is replaced by the recorded detections (needed for JPEG recordings, whose decoded pixels are
+not what the live detector saw).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from daemon.config import Config, config_from_dict
+from daemon.pipeline import Pipeline, PipelineSettings
+from daemon.recording import channels as ch
+from daemon.recording.reader import Recording
+from drivers.interfaces import Detector
+from drivers.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
+from servo.errors import HardwareError, InputError
+
+
+@dataclass
+class ReplayReport:
+    recording: str
+    frames: int  # frames in the recording
+    commands: int  # recorded commands compared
+    commands_match: bool  # every V_B_cmd equal bit for bit, and the replay stopped where the run did
+    raw_match: bool  # every V_B_raw (before the safety filter) equal bit for bit
+    mismatches: int
+    first_mismatch_tick: int | None
+    max_abs_diff: float
+    replay_stop: str | None  # why the replayed pipeline stopped, if it did
+    recorded_stop: str | None
+    complete: bool  # the recording had its footer
+    image_encoding: str
+    detections: str  # "rerun" or "recorded"
+    tick_times: str  # "recorded" (/vservo/tick) or "frame-capture" (older recordings: safety dt differs)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def recorded_config(recording: Recording) -> Config:
+    data = recording.first(ch.CONFIG)
+    if not isinstance(data, dict):
+        raise InputError(f"{recording.path}: the recording holds no config ({ch.CONFIG}); pass --config")
+    data = {k: v for k, v in data.items() if k != "source"}
+    return config_from_dict(data, f"{recording.path}:{ch.CONFIG}")
+
+
+def make_pipeline(config: Config, detector: Detector) -> Pipeline:
+    # the same wiring as daemon/cell.py Cell._open, without devices
+    from daemon.cell import X_EC_of, make_law, make_safety
+
+    settings = PipelineSettings(
+        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
+        X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
+        converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
+    )
+    return Pipeline(detector, make_law(config), make_safety(config), settings)
+
+
+def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector, str]:
+    if mode == "auto":
+        mode = "recorded" if recording.image_encoding == "jpeg" else "rerun"
+    if mode == "recorded":
+        return RecordedDetector(recording), mode
+    from drivers.apriltag_cv import ArucoTagDetector
+
+    return ArucoTagDetector(tag_size_m=config.target.tag_size_m), mode
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def replay(recording: Recording, config: Config | None = None, detections: str = "auto") -> ReplayReport:
+    config = config or recorded_config(recording)
+    detector, mode = _detector(config, recording, detections)
+    pipeline = make_pipeline(config, detector)
+    camera = ReplayCamera(recording)
+    robot = ReplayRobot(camera)
+    robot.connect()
+    # tick times by frame seq: /vservo/tick is written just before the frame it belongs to
+    now_of = {int(v["frame_seq"]): float(v["now"]) for v in recording.values(ch.TICK)
+              if isinstance(v, dict) and "frame_seq" in v and "now" in v}
+    compared = mismatches = 0
+    raw_ok, first_bad, max_diff = True, None, 0.0
+    replay_stop, have_times = None, True
+    while True:
+        try:
+            frame = camera.read(0.0)
+        except HardwareError as exc:
+            if exc.reason != END_OF_RECORDING:
+                raise
+            break
+        tick = camera.current
+        have_times &= frame.seq in now_of
+        now = now_of.get(frame.seq, frame.t_capture)
+        result = pipeline.tick(frame, robot.state(), now)
+        recorded_cmd = tick.get(ch.TWIST_CMD)
+        if recorded_cmd is not None or ch.TWIST_CMD in tick.values:
+            compared += 1
+            if not _same(np.asarray(result.V_B_cmd, dtype=float), recorded_cmd):
+                mismatches += 1
+                first_bad = camera.index if first_bad is None else first_bad
+                if recorded_cmd is not None:
+                    max_diff = max(max_diff, float(np.max(np.abs(result.V_B_cmd - recorded_cmd))))
+        raw_ok &= _same(np.asarray(result.V_B_raw, dtype=float), tick.get(ch.TWIST_RAW))
+        if result.converged or result.stop_reason:
+            replay_stop = "converged" if result.converged else result.stop_reason
+            robot.stop(config.robot.stop_decel_m_s2)
+            break
+        robot.command_twist(result.V_B_cmd, config.robot.accel_m_s2)
+    stopped_early = replay_stop is not None and camera.remaining > 0
+    recorded_stop = recording.first(ch.STOP)
+    return ReplayReport(
+        recording=str(recording.path), frames=len(camera.ticks), commands=compared,
+        commands_match=compared > 0 and mismatches == 0 and not stopped_early, raw_match=raw_ok,
+        mismatches=mismatches, first_mismatch_tick=first_bad, max_abs_diff=max_diff, replay_stop=replay_stop,
+        recorded_stop=recorded_stop.get("reason") if isinstance(recorded_stop, dict) else None,
+        complete=recording.complete, image_encoding=recording.image_encoding, detections=mode,
+        tick_times="recorded" if have_times else "frame-capture",
+    )
