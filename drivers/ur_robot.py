@@ -1,0 +1,249 @@
+"""Universal Robots arm through the real ur-rtde 1.6.5 clients (rtde_receive for state, rtde_control
+for speedL / speedStop / the RTDE watchdog), implementing `drivers.interfaces.Robot`.
+
+Semantics we rely on (docs/facts/ur-rtde-facts.md): speedL repeats its twist until told otherwise, so the
+controller-side watchdog is armed at connect and must be fed (`kick_watchdog`, or any command) faster
+than `watchdog_hz`; UR removes the watchdog whenever the program stops, so `restart_control_script`
+re-arms it. The client constructors can block for seconds holding the GIL and hang on a half-open
+peer, so `connect` first probes every port with a timeout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+import struct
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from drivers.interfaces import Array, RobotState
+from servo.errors import HardwareError, InputError
+from servo.se3 import ur_pose_to_matrix
+
+log = logging.getLogger("vservo.ur_robot")
+
+RTDE_PORT, SCRIPT_PORT, DASHBOARD_PORT = 30004, 30003, 29999
+RUNTIME_PLAYING = 2
+SPEEDL_ACCEL_RANGE = (0.0, 150.0)  # UR_TOOL_ACCELERATION_MIN/MAX: speedL throws outside (m/s²)
+
+
+# ------------------------------------------------ keep the C++ clients' prints out of our output
+_quiet_lock = threading.Lock()
+_quiet_depth = 0
+_quiet_saved: tuple[int, int] | None = None
+CLIENT_LOG = os.path.join(tempfile.gettempdir(), f"vservo-ur-rtde-{os.getpid()}.log")
+
+
+@contextlib.contextmanager
+def client_output_to_log() -> Iterator[None]:
+    """Redirect file descriptors 1 and 2 to CLIENT_LOG while ur-rtde calls run (they print with
+    std::cout / std::cerr). Nested and concurrent uses share one redirection."""
+    global _quiet_depth, _quiet_saved
+    with _quiet_lock:
+        if _quiet_depth == 0:
+            try:
+                fd = os.open(CLIENT_LOG, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+                saved = (os.dup(1), os.dup(2))
+                os.dup2(fd, 1)
+                os.dup2(fd, 2)
+                os.close(fd)
+                _quiet_saved = saved
+            except OSError:
+                _quiet_saved = None
+        _quiet_depth += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet_depth -= 1
+            if _quiet_depth == 0 and _quiet_saved is not None:
+                for target, fd in zip((1, 2), _quiet_saved, strict=True):
+                    os.dup2(fd, target)
+                    os.close(fd)
+                _quiet_saved = None
+
+
+def probe_rtde(host: str, timeout: float) -> None:
+    """Connect to the RTDE port and ask the protocol version, all within `timeout`; HardwareError if not."""
+    deadline = time.monotonic() + timeout
+    for port in (RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT):
+        try:
+            with socket.create_connection((host, port), timeout=max(0.05, deadline - time.monotonic())) as s:
+                if port != RTDE_PORT:
+                    continue
+                s.sendall(struct.pack(">HBH", 5, ord("V"), 2))
+                reply = b""
+                while len(reply) < 4:
+                    chunk = s.recv(4 - len(reply))
+                    if not chunk:
+                        raise OSError("connection closed during the RTDE handshake")
+                    reply += chunk
+                if reply[2:3] != b"V" or reply[3] != 1:
+                    raise OSError("RTDE protocol version 2 not accepted")
+        except TimeoutError:
+            raise HardwareError(
+                f"robot at {host} unreachable: no answer on port {port} within {timeout:.1f} s",
+                reason="robot-unreachable",
+            ) from None
+        except OSError as exc:
+            why = exc.strerror or str(exc)
+            raise HardwareError(
+                f"robot at {host} unreachable: port {port}: {why}", reason="robot-unreachable"
+            ) from None
+
+
+def _quietly_true(call) -> bool:
+    try:
+        return bool(call())
+    except Exception:
+        return False
+
+
+class URRobot:
+    """A UR arm. `frequency=-1` lets ur-rtde pick 500 Hz (e-Series) or 125 Hz (CB3)."""
+
+    def __init__(
+        self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0, connect_timeout: float = 5.0
+    ) -> None:
+        if watchdog_hz <= 0:
+            raise InputError(f"robot watchdog_hz must be > 0, got {watchdog_hz}")
+        self.host, self.frequency, self.watchdog_hz = host, float(frequency), float(watchdog_hz)
+        self.connect_timeout = float(connect_timeout)
+        self._rx = None
+        self._ctrl = None
+
+    # ------------------------------------------------------------ connection
+    def connect(self) -> None:
+        import rtde_control  # the compiled clients load only when a real robot is used
+        import rtde_receive
+
+        probe_rtde(self.host, self.connect_timeout)
+        try:
+            with client_output_to_log():
+                self._rx = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
+                if not self._rx.isConnected():
+                    raise HardwareError(f"robot at {self.host}: RTDE receive interface did not connect")
+                self._require_advancing_stream()
+                self._ctrl = rtde_control.RTDEControlInterface(self.host, self.frequency)
+                if not self._ctrl.isProgramRunning():
+                    raise HardwareError(f"robot at {self.host}: control script is not running")
+                self._arm_watchdog()
+        except HardwareError:
+            self.close()
+            raise
+        except (RuntimeError, ValueError, OSError) as exc:
+            self.close()
+            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise HardwareError(f"robot at {self.host}: {msg}", reason="robot-connect-failed") from None
+        log.info("connected to robot at %s, watchdog %.3g Hz", self.host, self.watchdog_hz)
+
+    def _require_advancing_stream(self) -> None:
+        """The control constructor waits forever for a first package: check that time advances first."""
+        t0 = self._rx.getTimestamp()
+        deadline = time.monotonic() + min(1.0, self.connect_timeout)
+        while self._rx.getTimestamp() == t0:
+            if time.monotonic() > deadline:
+                raise HardwareError(
+                    f"robot at {self.host}: RTDE stream not advancing (timestamp {t0:.3f})",
+                    reason="robot-stale",
+                )
+            time.sleep(0.005)
+
+    def _arm_watchdog(self) -> None:
+        if not self._control().setWatchdog(self.watchdog_hz):
+            raise HardwareError(f"robot at {self.host}: setWatchdog({self.watchdog_hz:g}) refused")
+
+    def _control(self):
+        if self._ctrl is None:
+            raise HardwareError(f"robot at {self.host}: not connected")
+        return self._ctrl
+
+    def _receive(self):
+        if self._rx is None:
+            raise HardwareError(f"robot at {self.host}: not connected")
+        if not self._rx.isConnected():
+            raise HardwareError(f"robot at {self.host}: RTDE receive link lost", reason="robot-link-lost")
+        return self._rx
+
+    # ------------------------------------------------------------ Robot protocol
+    def state(self) -> RobotState:
+        rx = self._receive()
+        runtime = int(rx.getRuntimeState())
+        return RobotState(
+            q=np.array(rx.getActualQ()),
+            qd=np.array(rx.getActualQd()),
+            X_BE=ur_pose_to_matrix(rx.getActualTCPPose()),
+            V_B=np.array(rx.getActualTCPSpeed()),
+            timestamp=float(rx.getTimestamp()),
+            t_received=time.monotonic(),
+            safety_mode=int(rx.getSafetyMode()),
+            robot_mode=int(rx.getRobotMode()),
+            runtime_state=runtime,
+            protective_stopped=bool(rx.isProtectiveStopped()),
+            emergency_stopped=bool(rx.isEmergencyStopped()),
+            program_running=runtime == RUNTIME_PLAYING,
+        )
+
+    def command_twist(self, V_B: Array | ArrayLike, accel: float) -> bool:
+        """speedL(V_B, accel): False when the controller refused (script not running, safety stop)."""
+        V = np.asarray(V_B, dtype=float)
+        if V.shape != (6,) or not np.all(np.isfinite(V)):
+            raise InputError(f"twist must be 6 finite numbers (v, ω), got {V_B!r}")
+        lo, hi = SPEEDL_ACCEL_RANGE
+        if not lo <= accel <= hi:
+            raise InputError(f"speedL acceleration {accel} outside [{lo}, {hi}] m/s²")
+        with client_output_to_log():
+            return bool(self._control().speedL(V.tolist(), float(accel), 0.0))
+
+    def stop(self, decel: float) -> bool:
+        """speedStop(decel); blocks until the arm reports standstill. False when refused."""
+        with client_output_to_log():
+            return bool(self._control().speedStop(float(decel)))
+
+    def kick_watchdog(self) -> bool:
+        with client_output_to_log():
+            return bool(self._control().kickWatchdog())
+
+    # ------------------------------------------------------------ recovery
+    def restart_control_script(self, timeout: float = 2.0) -> None:
+        """Re-upload the control script (after a program or protective stop), wait until it runs and
+        re-arm the watchdog; HardwareError when it does not come up within `timeout`."""
+        ctrl = self._control()
+        with client_output_to_log():
+            if not ctrl.reuploadScript():
+                raise HardwareError(f"robot at {self.host}: control script upload failed")
+            deadline = time.monotonic() + timeout
+            while not ctrl.isProgramRunning():
+                if time.monotonic() > deadline:
+                    raise HardwareError(
+                        f"robot at {self.host}: control script not running {timeout:g} s after "
+                        "upload (protective or emergency stop still active?)"
+                    )
+                time.sleep(0.01)
+            self._arm_watchdog()
+
+    def close(self) -> None:
+        """speedStop, stopScript, disconnect; never raises."""
+        ctrl, rx, self._ctrl, self._rx = self._ctrl, self._rx, None, None
+        with client_output_to_log():
+            if ctrl is not None:
+                # a command on a dead link makes the client reconnect by itself (and 1.6.5 may loop there)
+                live = _quietly_true(ctrl.isConnected) and _quietly_true(ctrl.isProgramRunning)
+                steps = (lambda: ctrl.speedStop(10.0), ctrl.stopScript) if live else ()
+                for step in (*steps, ctrl.disconnect):
+                    try:
+                        step()
+                    except Exception as exc:  # close must never raise
+                        log.debug("robot close: %s", exc)
+            if rx is not None:
+                try:
+                    rx.disconnect()
+                except Exception as exc:
+                    log.debug("robot close: %s", exc)

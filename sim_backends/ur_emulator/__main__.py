@@ -1,0 +1,68 @@
+"""`python -m sim_backends.ur_emulator --host 127.0.0.2 [--profile e-series|cb3] ...`
+
+Prints `READY <host>` on stdout once every port listens; exits cleanly on SIGTERM / SIGINT. Logs go to
+stderr. Failures end in one line and exit code 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+import numpy as np
+
+from servo.errors import VservoError
+from sim_backends.ur_emulator.emulator import Emulator
+from sim_backends.ur_emulator.profiles import PROFILES
+from sim_backends.ur_emulator.sim_channel import SIM_PORT
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sim_backends.ur_emulator",
+        description="UR controller emulator speaking RTDE, dashboard and script ports",
+    )
+    p.add_argument("--host", required=True, help="address to serve on, e.g. 127.0.0.2")
+    p.add_argument("--profile", choices=sorted(PROFILES), default="e-series")
+    p.add_argument("--initial-q-deg", type=float, nargs=6, metavar="Q", help="initial joint angles (deg)")
+    p.add_argument("--sim-port", type=int, default=SIM_PORT, help="sim channel port (JSON lines)")
+    p.add_argument(
+        "--unlock-delay",
+        type=float,
+        default=5.0,
+        help="seconds after a protective stop before the dashboard unlocks it (UR: 5)",
+    )
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=args.log_level,
+        format=f"%(asctime)s %(levelname)s ur-emulator[{args.host}] %(name)s: %(message)s",
+    )
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    q0 = None if args.initial_q_deg is None else np.radians(args.initial_q_deg)
+    try:
+        emulator = Emulator(args.host, args.profile, q0, args.sim_port, args.unlock_delay)
+        emulator.start()
+    except (VservoError, ValueError) as exc:
+        print(f"ur-emulator: error: {exc}", file=sys.stderr)
+        return 3
+    print(f"READY {args.host}", flush=True)
+    while not done.wait(0.5):
+        pass
+    emulator.close()
+    logging.getLogger("ur_emulator").info("stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""One emulated UR controller: the controller model, its three UR ports, the sim channel and the thread
+that advances controller time at the profile's rate and streams RTDE data."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from sim_backends.ur_emulator.controller import Controller
+from sim_backends.ur_emulator.dashboard import Dashboard
+from sim_backends.ur_emulator.net import TcpServer
+from sim_backends.ur_emulator.profiles import PROFILES
+from sim_backends.ur_emulator.rtde_server import RtdeServer
+from sim_backends.ur_emulator.script_server import ScriptServer
+from sim_backends.ur_emulator.sim_channel import SIM_PORT, SimChannel
+
+log = logging.getLogger("ur_emulator")
+
+# a UR5e pose away from singularities and limits: tool pointing down in front of the base
+DEFAULT_Q = np.radians([0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+MAX_CATCH_UP = 25  # periods run back to back after a stall before controller time gives up on wall time
+
+
+class Emulator:
+    def __init__(
+        self,
+        host: str,
+        profile: str = "e-series",
+        initial_q: ArrayLike | None = None,
+        sim_port: int = SIM_PORT,
+        unlock_delay: float = 5.0,
+    ) -> None:
+        if profile not in PROFILES:
+            raise ValueError(f"unknown profile {profile!r}; known: {', '.join(PROFILES)}")
+        self.host = host
+        q0 = DEFAULT_Q if initial_q is None else np.asarray(initial_q, dtype=float)
+        self.controller = Controller(PROFILES[profile], q0, unlock_delay)
+        self.rtde = RtdeServer(host, self.controller)
+        self.dashboard = Dashboard(host, self.controller)
+        self.script = ScriptServer(host, self.controller)
+        self.sim = SimChannel(host, sim_port, self)
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
+
+    @property
+    def ur_servers(self) -> list[TcpServer]:
+        return [self.dashboard.server, self.script.server, self.rtde.server]
+
+    def start(self) -> None:
+        """Listen on every port (HardwareError when one is taken) and start controller time."""
+        try:
+            for s in [*self.ur_servers, self.sim.server]:
+                s.listen()
+        except Exception:
+            self.close()
+            raise
+        self._ticker = threading.Thread(target=self._run, name="controller", daemon=True)
+        self._ticker.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        for s in [*self.ur_servers, self.sim.server]:
+            s.close()
+        if self._ticker is not None:
+            self._ticker.join(timeout=2.0)
+
+    def _run(self) -> None:
+        dt = self.controller.dt
+        next_tick = time.monotonic() + dt
+        while not self._stop.is_set():
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            behind = int((time.monotonic() - next_tick) / dt)
+            if behind > MAX_CATCH_UP:  # starved for long: resynchronise instead of racing
+                log.debug("controller thread %d periods late", behind)
+                next_tick = time.monotonic()
+                behind = 0
+            for _ in range(behind + 1):
+                snapshot = self.controller.step()
+                self.rtde.publish(self.controller.ticks, snapshot)
+                next_tick += dt

@@ -1,0 +1,165 @@
+"""Client side of the emulator: `EmulatorLink` talks to the sim channel, `EmulatorProcess` runs an
+emulator as a child process (the ur-rtde constructors hold the GIL, so it cannot share our process)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from servo.errors import HardwareError
+from sim_backends.ur_emulator.sim_channel import SIM_PORT
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+READY_TIMEOUT = 10.0
+
+
+class EmulatorLink:
+    """Newline-delimited JSON requests to an emulator's sim channel, one connection per request."""
+
+    def __init__(self, host: str, port: int = SIM_PORT, timeout: float = 1.0) -> None:
+        self.host, self.port, self.timeout = host, port, timeout
+
+    def request(self, **request: object) -> dict:
+        try:
+            with socket.create_connection((self.host, self.port), timeout=self.timeout) as s:
+                s.sendall((json.dumps(request) + "\n").encode())
+                buf = b""
+                while not buf.endswith(b"\n"):
+                    chunk = s.recv(65536)
+                    if not chunk:
+                        break
+                    buf += chunk
+        except OSError as exc:
+            raise HardwareError(f"emulator sim channel {self.host}:{self.port} unreachable: {exc}") from None
+        try:
+            reply = json.loads(buf)
+        except ValueError:
+            raise HardwareError(f"emulator sim channel {self.host}:{self.port} sent no valid reply") from None
+        if not reply.get("ok"):
+            raise HardwareError(f"emulator refused {request.get('cmd')}: {reply.get('error')}")
+        return reply
+
+    def state(self) -> dict:
+        return self.request(cmd="state")
+
+    def set_q(self, q: ArrayLike) -> None:
+        self.request(cmd="set_q", q=[float(v) for v in np.asarray(q, dtype=float)])
+
+    def inject(self, name: str, **kw: object) -> dict:
+        return self.request(cmd="fault", name=name, **kw)
+
+    def configure(self, **kw: object) -> dict:
+        """Emulator settings at run time, e.g. unlock_delay=0.2."""
+        return self.request(cmd="config", **kw)
+
+    def script_text(self) -> str | None:
+        return self.request(cmd="script")["text"]
+
+
+class EmulatorProcess:
+    """`with EmulatorProcess("127.0.0.2") as emu:` starts the emulator, waits for READY, stops it on exit.
+
+    Logs go to `log_path` (a temporary file unless given)."""
+
+    def __init__(
+        self,
+        host: str,
+        profile: str = "e-series",
+        initial_q: ArrayLike | None = None,
+        sim_port: int = SIM_PORT,
+        unlock_delay: float = 5.0,
+        log_path: str | os.PathLike[str] | None = None,
+        log_level: str = "INFO",
+    ) -> None:
+        self.host, self.profile, self.sim_port = host, profile, sim_port
+        self.args = [
+            sys.executable,
+            "-m",
+            "sim_backends.ur_emulator",
+            "--host",
+            host,
+            "--profile",
+            profile,
+            "--sim-port",
+            str(sim_port),
+            "--unlock-delay",
+            str(unlock_delay),
+            "--log-level",
+            log_level,
+        ]
+        if initial_q is not None:
+            self.args += ["--initial-q-deg", *(f"{v:.12g}" for v in np.degrees(np.asarray(initial_q, float)))]
+        if log_path is None:
+            fd, log_path = tempfile.mkstemp(prefix=f"ur-emulator-{host}-", suffix=".log")
+            os.close(fd)
+        self.log_path = Path(log_path)
+        self.proc: subprocess.Popen[str] | None = None
+        self.link = EmulatorLink(host, sim_port)
+
+    def start(self) -> EmulatorProcess:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PROJECT_ROOT), env.get("PYTHONPATH")]))
+        with open(self.log_path, "ab") as log:
+            self.proc = subprocess.Popen(
+                self.args,
+                stdout=subprocess.PIPE,
+                stderr=log,
+                stdin=subprocess.DEVNULL,
+                text=True,
+                env=env,
+                cwd=PROJECT_ROOT,
+            )
+        ready = threading.Event()
+        threading.Thread(target=self._watch_stdout, args=(ready,), daemon=True).start()
+        deadline = time.monotonic() + READY_TIMEOUT
+        while not ready.wait(0.05):
+            exited = self.proc.poll() is not None
+            if exited or time.monotonic() > deadline:
+                self.stop()
+                tail = self._log_tail()
+                why = "exited" if exited else f"not ready within {READY_TIMEOUT:.0f} s"
+                raise HardwareError(f"UR emulator on {self.host} {why}" + (f": {tail}" if tail else ""))
+        return self
+
+    def _watch_stdout(self, ready: threading.Event) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.strip() == f"READY {self.host}":
+                ready.set()
+
+    def _log_tail(self) -> str:
+        try:
+            lines = self.log_path.read_text().strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+    def stop(self) -> None:
+        p = self.proc
+        if p is None or p.poll() is not None:
+            return
+        p.terminate()
+        try:
+            p.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=3.0)
+
+    def __enter__(self) -> EmulatorProcess:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
