@@ -56,13 +56,15 @@ def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
 def tag_poses_CT(
     corners: Array, tag_size_m: float, camera: PinholeCamera
 ) -> tuple[list[Array], list[float]]:
-    """Both IPPE solutions X_CT for our-convention corners, best first, with RMS reprojection errors."""
+    """Both IPPE solutions X_CT for our-convention corners, best first, with their reprojection errors
+    (RMS corner distance, px)."""
     n, rvecs, tvecs, errors = cv2.solvePnPGeneric(
         tag_corners_T(tag_size_m), corners.reshape(4, 1, 2), camera.K, np.asarray(camera.dist, float),
         flags=cv2.SOLVEPNP_IPPE_SQUARE,
     )
+    # OpenCV's error is the RMS over the 8 coordinates; ours is the RMS corner distance: × √2
     found = [
-        (float(errors[i].ravel()[0]), make_pose(cv2.Rodrigues(rvecs[i])[0], tvecs[i].ravel()))
+        (float(errors[i].ravel()[0]) * np.sqrt(2.0), make_pose(cv2.Rodrigues(rvecs[i])[0], tvecs[i].ravel()))
         for i in range(int(n))
     ]
     found.sort(key=lambda item: item[0])
@@ -98,6 +100,10 @@ class ArucoTagDetector:
         params.cornerRefinementWinSize = int(subpix_window)
         params.cornerRefinementMaxIterations = 50
         params.cornerRefinementMinAccuracy = 0.01
+        # OpenCV 5's default (0.125) lets the outline of the white quiet zone (tag on a darker
+        # background) shadow the tag itself; when that outline then touches the image border both are
+        # lost. 0.05 (OpenCV 4's value) missed none of 360 close views where 0.125 missed 21.
+        params.minMarkerDistanceRate = 0.05
         self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(FAMILIES[family]), params)
         self.family = family
         self.tag_size_m = float(tag_size_m)

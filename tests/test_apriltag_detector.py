@@ -1,0 +1,155 @@
+"""The ArUco/IPPE tag detector on rendered frames, judged against the ground truth the renderer used:
+corners against PinholeCamera.project(tag_corners_T) at the true X_CT, poses against X_CT. That the
+corners match in order proves the renderer, the detector and tag_corners_T share one tag frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from drivers.interfaces import Detector
+from drivers.tag_conventions import (
+    DEPTHAI_APRILTAG,
+    OPENCV_APRILTAG_REFINE,
+    PUPIL_APRILTAGS,
+    to_opencv_corners,
+)
+from servo.errors import ConfigError, InputError
+from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from servo.ur5e import fk
+from sim_backends import ur5e_mjcf
+from sim_backends.sim_camera import SimCamera
+
+pytestmark = pytest.mark.sim
+
+TAG_SIZE = 0.1
+R_FACING = np.diag([1.0, -1.0, -1.0])  # tag facing the camera, upright
+
+
+def _X_CT(theta_u_deg: tuple[float, float, float], p_CT: tuple[float, float, float]) -> np.ndarray:
+    return make_pose(R_FACING @ exp_so3(np.deg2rad(theta_u_deg)), p_CT)
+
+
+VIEWS = {
+    "frontal": _X_CT((0, 0, 0), (0.0, 0.0, 0.35)),
+    "tilted-30-about-x": _X_CT((30, 0, 0), (0.02, 0.01, 0.4)),
+    "tilted-30-about-y": _X_CT((0, -30, 0), (-0.02, 0.03, 0.4)),
+    "rotated-70": _X_CT((0, 0, 70), (-0.03, 0.02, 0.3)),
+    "near-rotated-150": _X_CT((-15, 10, 150), (0.0, 0.0, 0.2)),
+    "far-off-centre": _X_CT((10, 15, -40), (0.08, -0.06, 0.6)),
+}
+
+
+class JointState:
+    def __init__(self) -> None:
+        self.q = ur5e_mjcf.Q_VIEW.copy()
+
+    def __call__(self) -> np.ndarray:
+        return self.q.copy()
+
+
+@pytest.fixture(scope="module")
+def joints() -> JointState:
+    return JointState()
+
+
+@pytest.fixture(scope="module")
+def cam(joints: JointState):
+    camera = SimCamera(joints, tag_size_m=TAG_SIZE, rate_hz=1000.0)
+    yield camera
+    camera.close()
+
+
+@pytest.fixture(scope="module")
+def detector() -> ArucoTagDetector:
+    return ArucoTagDetector("36h11", tag_size_m=TAG_SIZE)
+
+
+def _show(cam: SimCamera, joints: JointState, X_CT: np.ndarray):
+    """Places the tag at X_CT from the camera at the current joints; returns a frame and true corners."""
+    cam.set_tag_pose(fk(joints.q) @ cam.X_EC @ X_CT)
+    frame = cam.read(timeout=1.0)
+    truth = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
+    return frame, truth
+
+
+def _rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("view", list(VIEWS), ids=list(VIEWS))
+def test_corners_and_ippe_pose_match_the_truth(
+    cam: SimCamera, joints: JointState, detector: ArucoTagDetector, view: str
+) -> None:
+    assert isinstance(detector, Detector)
+    frame, truth = _show(cam, joints, VIEWS[view])
+    detections = detector.detect(frame)
+    assert (detections.frame_seq, detections.t_capture) == (frame.seq, frame.t_capture)
+    assert [d.tag_id for d in detections.tags] == [0]
+    tag = detections.find(0)
+    assert _rms(tag.corners, truth) < 0.3
+    assert len(tag.poses_CT) == 2 and tag.reprojection_errors_px == sorted(tag.reprojection_errors_px)
+    dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
+    assert dp < 5e-3 and np.rad2deg(dtheta) < 2.0
+    # the best solution explains the corners it came from
+    reprojected = cam.camera.project(transform_points(tag.poses_CT[0], tag_corners_T(TAG_SIZE)))
+    assert _rms(reprojected, tag.corners) == pytest.approx(tag.reprojection_errors_px[0], abs=1e-6)
+
+
+def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: JointState, detector) -> None:
+    """Tag fixed in the base, arm moved: MuJoCo's rendered view agrees with servo.ur5e.fk."""
+    cam.set_tag_pose(fk(ur5e_mjcf.Q_VIEW) @ cam.X_EC @ VIEWS["frontal"])
+    try:
+        for dq in ([0.05, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.04, -0.06, 0.1, 0.0, 0.0], [0, 0, 0, 0, 0.1, 0.5]):
+            joints.q = ur5e_mjcf.Q_VIEW + np.asarray(dq)
+            frame = cam.read(timeout=1.0)
+            truth = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
+            assert _rms(detector.detect(frame).find(0).corners, truth) < 0.3
+    finally:
+        joints.q = ur5e_mjcf.Q_VIEW.copy()
+
+
+def test_no_tag_in_view_gives_no_detection(cam: SimCamera, joints: JointState, detector) -> None:
+    frame, truth = _show(cam, joints, _X_CT((0, 0, 0), (0.5, 0.0, 0.35)))  # well left of the image
+    assert not np.any(cam.camera.in_image(truth))
+    assert detector.detect(frame).tags == []
+
+
+def test_noisy_frames_still_give_the_tag(joints: JointState, detector) -> None:
+    noisy = SimCamera(joints, tag_size_m=TAG_SIZE, rate_hz=1000.0, noise_std=8.0, seed=1)
+    try:
+        frame, truth = _show(noisy, joints, VIEWS["tilted-30-about-x"])
+        assert frame.image.std() > 0
+        tag = detector.detect(frame).find(0)
+        assert tag is not None and _rms(tag.corners, truth) < 0.5
+    finally:
+        noisy.close()
+
+
+def test_apriltag_refinement_is_half_a_pixel_off_and_corrected(cam: SimCamera, joints: JointState) -> None:
+    """sim-vision-notes.md: CORNER_REFINE_APRILTAG reports +0.5 px; tag_conventions removes it."""
+    frame, truth = _show(cam, joints, VIEWS["tilted-30-about-x"])
+    tag = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="apriltag").detect(frame).find(0)
+    assert _rms(tag.corners, truth) < 0.3
+    raw = tag.corners + OPENCV_APRILTAG_REFINE.pixel_offset
+    assert _rms(raw, truth) > 0.5
+
+
+def test_apriltag_library_corner_orders_map_to_ours() -> None:
+    ours = np.array([[10.0, 20.0], [30.0, 20.0], [30.0, 40.0], [10.0, 40.0]])  # TL, TR, BR, BL as drawn
+    # sim-vision-notes.md: pupil corners[i] = OpenCV corner [1, 0, 3, 2][i] (+0.5 px) …
+    pupil = ours[[1, 0, 3, 2]] + 0.5
+    np.testing.assert_allclose(to_opencv_corners(pupil, PUPIL_APRILTAGS), ours)
+    # … and depthai's (topLeft, topRight, bottomRight, bottomLeft) are OpenCV corners 2, 3, 0, 1
+    depthai = ours[[2, 3, 0, 1]] + 0.5
+    np.testing.assert_allclose(to_opencv_corners(depthai, DEPTHAI_APRILTAG), ours)
+    with pytest.raises(InputError, match="4 corners"):
+        to_opencv_corners(ours[:3], DEPTHAI_APRILTAG)
+
+
+def test_unknown_family_or_refinement_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="tag family"):
+        ArucoTagDetector("41h12", tag_size_m=TAG_SIZE)
+    with pytest.raises(ConfigError, match="corner_refine"):
+        ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="magic")
