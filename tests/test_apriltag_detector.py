@@ -101,7 +101,7 @@ def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: JointS
     """Tag fixed in the base, arm moved: MuJoCo's rendered view agrees with servo.ur5e.fk."""
     cam.set_tag_pose(fk(ur5e_mjcf.Q_VIEW) @ cam.X_EC @ VIEWS["frontal"])
     try:
-        for dq in ([0.05, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.04, -0.06, 0.1, 0.0, 0.0], [0, 0, 0, 0, 0.1, 0.5]):
+        for dq in ([0.05, 0, 0, 0, 0, 0], [0, 0.04, -0.06, 0.1, 0, 0], [0, 0, 0, 0, 0.1, 0.5]):
             joints.q = ur5e_mjcf.Q_VIEW + np.asarray(dq)
             frame = cam.read(timeout=1.0)
             truth = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
