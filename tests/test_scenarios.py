@@ -52,6 +52,8 @@ def test_chaumette_conundrum() -> None:
     part = run_scenario(sc, make_law("partitioned"))
     assert part.converged and part.final_error_px < 0.5
     assert part.max_retreat_ratio < 1.01
+    drift = np.linalg.norm(part.X_TC[:, :3, 3] - sc.X_TC_initial[:3, 3], axis=1)
+    assert drift.max() < 0.01  # 000 Fig. 6(c): Cartesian translation essentially zero
 
 
 def test_boundary_potential_keeps_points_in_the_image() -> None:

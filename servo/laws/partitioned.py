@@ -47,7 +47,7 @@ class PartitionedIBVS(GainLaw):
     def __init__(self, gain: float = 0.5, gain_wz: float | None = None, gain_tz: float | None = None,
                  rotation_direction: str = "shortest", potential: bool = True, eta: float = 5e6,
                  rho0: float = 50.0, mu: float | None = None, approach_rate: float = 0.3,
-                 retreat_rate: float = 2.0, pair_hysteresis: float = 1.05,
+                 retreat_rate: float = 2.0, pair_hysteresis: float = 1.05, rcond: float = 1e-3,
                  max_linear: float | None = None, max_angular: float | None = None) -> None:
         super().__init__(gain, max_linear, max_angular)
         wrap_angle(0.0, rotation_direction)  # validates the name
@@ -60,6 +60,7 @@ class PartitionedIBVS(GainLaw):
         self.mu = float(mu if mu is not None else (0.8 if potential else 0.0))
         self.approach_rate, self.retreat_rate = float(approach_rate), float(retreat_rate)
         self.pair_hysteresis = float(pair_hysteresis)
+        self.rcond = float(rcond)
         self.reset()
 
     def reset(self) -> None:
@@ -102,7 +103,10 @@ class PartitionedIBVS(GainLaw):
         r_z = np.array([self._tz(sigma, sigma_star, force, float(np.mean(pv.Z))), self.gain_wz * theta_err])
         J = point_interaction_px(pv.xy, pv.Z, observation.camera)
         f_dot = -self.gain * (pv.uv - pv.uv_star).ravel()
-        r_xy = np.linalg.pinv(J[:, XY_AXES]) @ (f_dot - J[:, Z_AXES] @ r_z)  # eq. (10)
+        # eq. (10). Directions of J_xy below rcond·σ_max (the T_x/ω_y, T_y/ω_x ambiguity of a small,
+        # distant target) are dropped: the residual's radial part under a large ω_z otherwise drives them
+        # unstably (chaumette-conundrum with the full pseudo-inverse: 5 m of sideways drift).
+        r_xy = np.linalg.pinv(J[:, XY_AXES], rcond=self.rcond) @ (f_dot - J[:, Z_AXES] @ r_z)
         V = np.zeros(6)
         V[XY_AXES], V[Z_AXES] = r_xy, r_z
         return self.output(V, pv.error_px, theta_error=theta_err, sigma=sigma, sigma_star=sigma_star,
