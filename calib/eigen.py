@@ -101,8 +101,9 @@ def solve_once(X_W: Array, uv_d: Array, c: Array) -> tuple[Array, float]:
     return P, lam_n * s**2  # λ' r'² = λ r² with r' = s r
 
 
-def calibrate_eigen(lattice: Lattice, max_iterations: int = 60, tol_px: float = 1e-11) -> IntrinsicsResult:
-    """The linear method with distortion: no initial guess (the first centre is the image centre)."""
+def calibrate_eigen(lattice: Lattice, max_iterations: int = 60, tol_px: float = 1e-8) -> IntrinsicsResult:
+    """The linear method with distortion: no initial guess (the first centre is the image centre;
+    re-centring stops when the principal point moves less than tol_px)."""
     check_non_coplanar(lattice.X_W)
     c = np.array([(lattice.width - 1) / 2.0, (lattice.height - 1) / 2.0])
     iterations = 0
@@ -113,7 +114,7 @@ def calibrate_eigen(lattice: Lattice, max_iterations: int = 60, tol_px: float = 
         c_new = K[:2, 2].copy()
         moved = float(np.linalg.norm(c_new - c))
         c = c_new
-        if moved < tol_px * max(lattice.width, 1):
+        if moved < tol_px:
             break
     theta = pack(DIVISION, camera_from_K(K, lattice.width, lattice.height), X_CW, lam)
     return make_result("eigen", DIVISION, theta, lattice, skew=float(K[0, 1]), iterations=iterations)

@@ -24,7 +24,7 @@ DEFAULT_MODEL = Model("opencv", ("k1", "k2", "p1", "p2"))
 def linear_start(lattice: Lattice, model: Model) -> Array:
     """Initial parameters from the eigen method (no guess needed), its division model refitted as
     OpenCV's radial terms."""
-    lin = calibrate_eigen(lattice)
+    lin = calibrate_eigen(lattice, tol_px=0.01)  # a start, not the answer: 0.01 px is plenty
     k = division_as_opencv(lin.camera, float(lin.division_lambda))
     c = lin.camera
     cam = PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, k)

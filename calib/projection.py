@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo.camera import PinholeCamera
-from servo.se3 import exp_so3, log_so3, make_pose
+from servo.se3 import exp_so3, log_so3, make_pose, skew
 
 Array = NDArray[np.float64]
 
@@ -117,7 +117,14 @@ def step_sizes(theta: Array) -> Array:
 
 
 def jacobian(model: Model, theta: Array, X_W: Array) -> Array:
-    """∂uv/∂θ (2N, p) by central differences (truncation error ~1e-12 relative at these steps)."""
+    """∂uv/∂θ (2N, p): analytic for OpenCV's model, central differences for the division model."""
+    if model.kind == "opencv":
+        return jacobian_opencv(model, theta, X_W)
+    return jacobian_numeric(model, theta, X_W)
+
+
+def jacobian_numeric(model: Model, theta: Array, X_W: Array) -> Array:
+    """∂uv/∂θ by central differences (truncation error ~1e-12 relative at these steps)."""
     h = step_sizes(theta)
     cols = []
     for j in range(theta.size):
@@ -126,3 +133,65 @@ def jacobian(model: Model, theta: Array, X_W: Array) -> Array:
         tm[j] -= h[j]
         cols.append((project(model, tp, X_W) - project(model, tm, X_W)).ravel() / (2 * h[j]))
     return np.stack(cols, axis=1)
+
+
+def left_jacobian_so3(r: Array) -> Array:
+    """J_l(r) with exp([r + δ]×) ≈ exp([J_l δ]×) exp([r]×)."""
+    th = float(np.linalg.norm(r))
+    K = skew(r)
+    if th < 1e-8:
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return np.eye(3) + (1 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * K @ K
+
+
+def jacobian_opencv(model: Model, theta: Array, X_W: Array) -> Array:
+    """Chain rule through pose, perspective division, OpenCV's distortion and K (rows u0, v0, u1, …)."""
+    n_int = model.n_intrinsics
+    fx, fy = theta[0], theta[1]
+    d = dict.fromkeys(OPENCV_TERMS, 0.0)
+    d.update(zip(model.dist_terms, theta[4:n_int], strict=True))
+    k1, k2, p1, p2, k3 = (d[t] for t in OPENCV_TERMS)
+    r = theta[n_int : n_int + 3]
+    R = exp_so3(r)
+    RX = X_W @ R.T
+    p_C = RX + theta[n_int + 3 : n_int + 6]
+    Z = p_C[:, 2]
+    x, y = p_C[:, 0] / Z, p_C[:, 1] / Z
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    dR = k1 + 2 * k2 * r2 + 3 * k3 * r2**2
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    n = len(X_W)
+    J = np.zeros((n, 2, theta.size))
+    J[:, 0, 0], J[:, 1, 1], J[:, 0, 2], J[:, 1, 3] = xd, yd, 1.0, 1.0
+    dist_cols = {
+        "k1": (x * r2, y * r2), "k2": (x * r2**2, y * r2**2), "k3": (x * r2**3, y * r2**3),
+        "p1": (2 * x * y, r2 + 2 * y * y), "p2": (r2 + 2 * x * x, 2 * x * y),
+    }
+    for j, term in enumerate(model.dist_terms):
+        J[:, 0, 4 + j] = fx * dist_cols[term][0]
+        J[:, 1, 4 + j] = fy * dist_cols[term][1]
+    # ∂(xd, yd)/∂(x, y)
+    dxx = radial + 2 * x * x * dR + 2 * p1 * y + 6 * p2 * x
+    dxy = 2 * x * y * dR + 2 * p1 * x + 2 * p2 * y
+    dyy = radial + 2 * y * y * dR + 6 * p1 * y + 2 * p2 * x
+    D = np.stack([np.stack([fx * dxx, fx * dxy], 1), np.stack([fy * dxy, fy * dyy], 1)], 1)  # (n, 2, 2)
+    # ∂(x, y)/∂p_C
+    P = np.zeros((n, 2, 3))
+    P[:, 0, 0] = P[:, 1, 1] = 1 / Z
+    P[:, 0, 2], P[:, 1, 2] = -x / Z, -y / Z
+    DP = D @ P  # (n, 2, 3) = ∂uv/∂p_C
+    Jl = left_jacobian_so3(r)
+    dpdr = -np.einsum("nij,jk->nik", _skew_rows(RX), Jl)  # ∂(R X)/∂r = −[R X]× J_l(r)
+    J[:, :, n_int : n_int + 3] = DP @ dpdr
+    J[:, :, n_int + 3 : n_int + 6] = DP
+    return J.reshape(2 * n, theta.size)
+
+
+def _skew_rows(v: Array) -> Array:
+    """[v]× for each row of v (n, 3)."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return S
