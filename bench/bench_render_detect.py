@@ -1,0 +1,84 @@
+"""Milliseconds per rendered frame (SimCamera, MuJoCo on the CPU) and per detection (ArucoTagDetector),
+with the corner error against the ground truth, at 640x480 and 1280x800.
+
+    .venv/bin/python bench/bench_render_detect.py [--frames 40]
+
+Compare with docs/facts/sim-vision-notes.md (5 / 13 ms per render, 1.5 / 3.3 ms per detection).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from sim_backends import ur5e_mjcf
+
+# isort: split
+
+from drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from servo.ur5e import fk
+from sim_backends.sim_camera import SimCamera
+
+SIZES = ((640, 480), (1280, 800))
+TAG_SIZE = 0.1
+
+
+def _views(n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Random tag poses X_CT in front of the camera: 0.2–0.7 m, tilts up to 35°, any in-plane angle."""
+    views = []
+    for _ in range(n):
+        tilt = np.deg2rad(rng.uniform(-35, 35, 2))
+        spin = exp_so3([0, 0, rng.uniform(-np.pi, np.pi)])
+        R = np.diag([1.0, -1.0, -1.0]) @ exp_so3([tilt[0], tilt[1], 0]) @ spin
+        views.append(make_pose(R, [*rng.uniform(-0.02, 0.02, 2), rng.uniform(0.2, 0.7)]))
+    return views
+
+
+def bench(width: int, height: int, n: int) -> None:
+    q = ur5e_mjcf.Q_VIEW.copy()
+    t0 = time.perf_counter()
+    cam = SimCamera(lambda: q, width=width, height=height, tag_size_m=TAG_SIZE, rate_hz=1e6)
+    cam.read(timeout=1.0)  # creates the renderer
+    t_setup = time.perf_counter() - t0
+    detector = ArucoTagDetector(tag_size_m=TAG_SIZE)
+    X_BC = fk(q) @ cam.X_EC
+    render_ms, detect_ms, rms_px, err_mm, err_deg, missed = [], [], [], [], [], 0
+    for X_CT in _views(n, np.random.default_rng(0)):
+        cam.set_tag_pose(X_BC @ X_CT)
+        t0 = time.perf_counter()
+        frame = cam.read(timeout=1.0)
+        t1 = time.perf_counter()
+        tag = detector.detect(frame).find(0)
+        t2 = time.perf_counter()
+        render_ms.append((t1 - t0) * 1e3)
+        detect_ms.append((t2 - t1) * 1e3)
+        if tag is None:
+            missed += 1
+            continue
+        truth = cam.camera.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
+        rms_px.append(np.sqrt(np.mean(np.sum((tag.corners - truth) ** 2, axis=1))))
+        dp, dr = pose_distance(X_CT, tag.poses_CT[0])
+        err_mm.append(dp * 1e3)
+        err_deg.append(np.rad2deg(dr))
+    cam.close()
+    print(
+        f"{width}x{height}: setup {t_setup * 1e3:.0f} ms | render {np.median(render_ms):.1f} ms | "
+        f"detect+IPPE {np.median(detect_ms):.2f} ms | corner RMS mean {np.mean(rms_px):.3f} "
+        f"max {np.max(rms_px):.3f} px | pose median {np.median(err_mm):.2f} mm {np.median(err_deg):.2f}° | "
+        f"missed {missed}/{n}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=40, help="frames per size (default 40)")
+    args = parser.parse_args()
+    for width, height in SIZES:
+        bench(width, height, args.frames)
+
+
+if __name__ == "__main__":
+    main()
