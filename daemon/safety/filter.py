@@ -1,0 +1,195 @@
+"""The safety filter between the control law and the robot (issue 4, item 2).
+
+`safety_step(limits, state, V_B, robot_state, now)` is pure: the same inputs and explicit FilterState give
+the same SafetyResult and next state; `SafetyFilter` only holds that state between ticks.
+
+Order: reject invalid inputs → shape the asked twist into a target (speed caps, joint speed caps,
+singularity slow-down, joint-limit prediction, workspace walls) → move from the last output toward the
+target within the accel (and jerk) limits → check that output against every hard limit again. An output
+that still breaks one (the arm cannot brake in time) becomes a stop: `stop=True`, zero twist, the caller
+sends speedStop. So every non-stop output meets every limit, and a stop is always explained.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daemon.safety import stages
+from daemon.safety.limits import SafetyLimits
+from daemon.safety.status import SafetyStatus, most_severe
+from drivers.interfaces import RobotState
+from servo import ur5e
+
+Array = NDArray[np.float64]
+Jacobian = Callable[[Array], Array]
+_ZERO = np.zeros(6)
+_COND_STEP_RAD = 1e-4  # joint-space step of the finite-difference condition-number derivative
+_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SafetyResult:
+    V_B: Array  # the twist the robot may execute (zeros when stop)
+    status: SafetyStatus  # the most severe reason that acted
+    scale: float  # uniform factor applied to the asked twist by caps and slow-downs (0 when stop)
+    stop: bool  # True: send speedStop now instead of a twist
+    reasons: tuple[SafetyStatus, ...] = ()  # every reason that acted
+    message: str = ""  # one line for the log when stop
+    condition: float = float("nan")  # Jacobian condition number at this state
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """What the filter remembers: its last output, the acceleration it implied and when."""
+
+    V_prev: Array = field(default_factory=lambda: _ZERO.copy())
+    accel_prev: Array = field(default_factory=lambda: _ZERO.copy())
+    t_prev: float | None = None
+
+
+@dataclass(frozen=True)
+class _Kinematics:
+    q: Array
+    p: Array  # TCP position in B
+    J: Array
+    J_pinv: Array
+    cond: float
+    jacobian: Jacobian
+
+    def dcond(self, V: Array) -> float:
+        """Directional derivative sign source: change of cond(J) along the joint motion J⁺V."""
+        qd = self.J_pinv @ V
+        n = stages.safe_norm(qd)
+        if n == 0.0:
+            return 0.0
+        return float(np.linalg.cond(self.jacobian(self.q + _COND_STEP_RAD * qd / n))) - self.cond
+
+
+def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | None:
+    q = np.asarray(robot_state.q, dtype=float)
+    X_BE = np.asarray(robot_state.X_BE, dtype=float)
+    if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(X_BE))):
+        return None
+    J = jacobian(q)
+    cond = float(np.linalg.cond(J))
+    return _Kinematics(q, X_BE[:3, 3].copy(), J, np.linalg.pinv(J), cond if math.isfinite(cond) else math.inf,
+                       jacobian)
+
+
+def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, cond: float = math.nan,
+          ) -> tuple[SafetyResult, FilterState]:
+    # after a stop the arm decelerates to rest: the next command ramps up from zero
+    t = now if math.isfinite(now) else state.t_prev
+    return (SafetyResult(_ZERO.copy(), status, 0.0, True, (status,), message, cond),
+            FilterState(t_prev=t))
+
+
+def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, float, list[SafetyStatus]]:
+    """The target twist: the asked one scaled by the caps and slow-downs, then clamped at the walls."""
+    reasons: list[SafetyStatus] = []
+
+    def scaled(s: float, why: SafetyStatus) -> float:
+        if s < 1.0:
+            reasons.append(why)
+        return s
+
+    # the caps first, so that nothing downstream sees a huge (overflowing) twist
+    scale = scaled(stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s),
+                   SafetyStatus.SPEED_CAPPED)
+    V = scale * V
+    scale_rest = 1.0
+    qd = kin.J_pinv @ V
+    scale_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
+    scale_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(V), limits.singularity_slow,
+                                                  limits.singularity_stop), SafetyStatus.SINGULARITY_SLOWDOWN)
+    margin = limits.joint_margin_rad
+    q_lo, q_hi = limits.q_lo + margin, limits.q_hi - margin
+    scale_rest *= scaled(stages.bound_scale(kin.q, scale_rest * qd, q_lo, q_hi, limits.horizon_s),
+                         SafetyStatus.JOINT_LIMIT)
+    target = scale_rest * V
+    scale *= scale_rest
+    v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
+    if np.any(v != target[:3]):
+        reasons.append(SafetyStatus.WORKSPACE_LIMIT)
+        target = np.concatenate([v, target[3:]])
+    return target, scale, reasons
+
+
+def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> str | None:
+    """Which hard limit the output `V` breaks, if any (the joint limits without margin: the margin is
+    the slow-down zone, the limit is what must never be predicted past)."""
+    if stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s) < 1.0 - _TOL:
+        return "speed cap"
+    qd = kin.J_pinv @ V
+    if stages.joint_speed_scale(qd, limits.qd_cap) < 1.0 - _TOL:
+        return "joint speed cap"
+    if stages.bound_scale(kin.q, qd, limits.q_lo, limits.q_hi, limits.horizon_s) < 1.0 - _TOL:
+        return "joint limit within the prediction horizon"
+    v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.lower_box, limits.upper_box, tau)
+    if np.any(np.abs(V[:3] - v_ok) > _TOL * limits.max_linear_m_s):
+        return "workspace wall within one tick"
+    if kin.cond >= limits.singularity_stop and kin.dcond(V) > 0.0:
+        return "motion toward a singularity"
+    return None
+
+
+def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_state: RobotState, now: float,
+                jacobian: Jacobian = ur5e.jacobian) -> tuple[SafetyResult, FilterState]:
+    """One filter tick; pure. Returns the result and the filter's next state."""
+    V = np.asarray(V_B, dtype=float) if isinstance(V_B, np.ndarray | list | tuple) else np.full(6, np.nan)
+    if V.shape != (6,) or not np.all(np.isfinite(V)):
+        return _stop(state, SafetyStatus.INVALID_COMMAND, "commanded twist is not six finite numbers", now)
+    if not math.isfinite(now) or (state.t_prev is not None and now < state.t_prev):
+        return _stop(state, SafetyStatus.CLOCK_ERROR, f"time went backwards ({now} after {state.t_prev})",
+                     now)
+    if robot_state.stopped_by_safety:
+        return _stop(state, SafetyStatus.ROBOT_NOT_READY, "the controller reports a protective or emergency "
+                     "stop", now)
+    kin = _kinematics(robot_state, jacobian)
+    if kin is None:
+        return _stop(state, SafetyStatus.INVALID_ROBOT_STATE,
+                     "robot state has no finite q (6) and X_BE (4x4)", now)
+    V_capped = stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s) * V
+    if kin.cond >= limits.singularity_stop and kin.dcond(V_capped) > 0.0:
+        return _stop(state, SafetyStatus.SINGULARITY_HALT,
+                     f"Jacobian condition number {kin.cond:.1f} >= {limits.singularity_stop:g} and the "
+                     "command moves toward the singularity", now, kin.cond)
+    dt = limits.period_s if state.t_prev is None else min(now - state.t_prev, limits.max_dt_s)
+    target, scale, reasons = _shape(limits, V, kin)
+    out, jerk_met = stages.dynamics_step(
+        state.V_prev, target, state.accel_prev, dt,
+        (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),
+        (limits.max_linear_jerk_m_s3, limits.max_angular_jerk_rad_s3))
+    if np.any(np.abs(out - target) > 0.0):
+        reasons.append(SafetyStatus.ACCEL_LIMITED)
+    if not jerk_met:
+        reasons.append(SafetyStatus.JERK_RELAXED)
+    broken = _violation(limits, out, kin, max(dt, limits.period_s))
+    if broken:
+        return _stop(state, SafetyStatus.CANNOT_BRAKE, f"cannot brake in time: {broken}", now, kin.cond)
+    accel = (out - state.V_prev) / dt if dt > 0 else state.accel_prev
+    status = most_severe(reasons)
+    return (SafetyResult(out, status, scale, False, tuple(reasons), "", kin.cond),
+            FilterState(out.copy(), accel, now))
+
+
+class SafetyFilter:
+    """Holds the FilterState between ticks; `apply` is `safety_step` on it."""
+
+    def __init__(self, limits: SafetyLimits, jacobian: Jacobian = ur5e.jacobian) -> None:
+        self.limits = limits
+        self.jacobian = jacobian
+        self.state = FilterState()
+
+    def apply(self, V_B: object, robot_state: RobotState, now: float) -> SafetyResult:
+        result, self.state = safety_step(self.limits, self.state, V_B, robot_state, now, self.jacobian)
+        return result
+
+    def reset(self) -> None:
+        """Forget the last output (call after any stop: the arm is at rest, ramps start from zero)."""
+        self.state = FilterState()
