@@ -162,3 +162,38 @@ def test_unreadable_scenarios(tmp_path) -> None:
     bad.write_text("camera: [1, 2\n")
     with pytest.raises(InputError, match=r"bad\.yaml: not valid YAML at line"):
         load_scenario(bad)
+
+
+def test_cli_json_and_plots(tmp_path, capsys) -> None:
+    import json
+
+    from daemon.cli import main
+
+    f = str(SCENARIO_DIR / "chaumette-conundrum.yaml")
+    code = main(["bench", "scenarios", "--law", "ibvs", "--law", "partitioned", "--scenario", f, "--json",
+                 "--plot", str(tmp_path)])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["scenario"], r["law"]) for r in rows] == [("chaumette-conundrum", "ibvs"),
+                                                         ("chaumette-conundrum", "partitioned")]
+    for key in ("converged", "iterations", "final_error_px", "max_retreat_ratio", "min_border_margin_px",
+                "path_length_ratio"):
+        assert all(key in r for r in rows)
+    assert rows[0]["converged"] is False and rows[1]["converged"] is True
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pngs == ["chaumette-conundrum_ibvs.png", "chaumette-conundrum_partitioned.png"]
+    assert (tmp_path / pngs[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_malformed_scenario_is_one_line_exit_2(tmp_path, capsys) -> None:
+    from daemon.cli import main
+
+    data = yaml.safe_load((SCENARIO_DIR / "cervera-table1.yaml").read_text())
+    data["desired"]["camera_in_target"]["rotation_uthetadeg"] = [7.0, "x", -70.0]
+    bad = tmp_path / "broken.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    code = main(["bench", "scenarios", "--scenario", str(bad)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1
+    assert str(bad) in err and "desired.camera_in_target.rotation_uthetadeg" in err
