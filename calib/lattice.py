@@ -81,6 +81,16 @@ def observe(camera: PinholeCamera, X_CW: Array, X_W: Array, sigma_px: float = 0.
     return uv, inlier
 
 
+def smooth_error_field(X_W: Array, rms_m: float, rng: np.random.Generator,
+                       wavelength_m: float = 0.4) -> Array:
+    """A smooth position-error field e(X) (N, 3) with RMS norm `rms_m` over the points: what an arm's
+    uncalibrated geometry adds to the positions it reports (a few random plane waves per axis)."""
+    k = rng.standard_normal((3, 3, 3)) * (2 * np.pi / wavelength_m)  # 3 waves × 3 axes × wave vector
+    phase = rng.uniform(0, 2 * np.pi, (3, 3))
+    e = np.stack([np.sum(np.sin(X_W @ k[:, a].T + phase[:, a]), axis=1) for a in range(3)], axis=1)
+    return e * rms_m / np.sqrt(np.mean(np.sum(e * e, axis=1)))
+
+
 def default_view(distance_m: float = 0.62, yaw_rad: float = 0.0) -> Array:
     """X_CW of a camera `distance_m` from the lattice centre, turned by `yaw_rad` about the world y
     axis, looking at the centre."""
