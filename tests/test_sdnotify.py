@@ -1,0 +1,113 @@
+"""sd_notify against a real AF_UNIX datagram socket given as NOTIFY_SOCKET, and the service lifecycle in
+a child process: READY, WATCHDOG pings, then SIGTERM/SIGINT → STOPPING, the arm stopped, exit 0."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from daemon.service.sdnotify import Notifier, watchdog_interval_s
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(10.0)  # a safety net against a hang, not a speed assertion
+    yield sock, path
+    sock.close()
+
+
+def receive(sock: socket.socket) -> str:
+    return sock.recv(4096).decode()
+
+
+def test_messages_arrive_as_datagrams(notify_socket) -> None:
+    sock, path = notify_socket
+    n = Notifier({"NOTIFY_SOCKET": path})
+    assert n.enabled and n.ready("cell up") and n.watchdog() and n.stopping() and n.status("x=1")
+    assert [receive(sock) for _ in range(4)] == ["READY=1\nSTATUS=cell up", "WATCHDOG=1", "STOPPING=1",
+                                                 "STATUS=x=1"]
+    n.close()
+
+
+def test_abstract_namespace_socket() -> None:
+    name = f"vservo-test-{uuid.uuid4().hex}"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(b"\0" + name.encode())
+    sock.settimeout(10.0)
+    try:
+        assert Notifier({"NOTIFY_SOCKET": "@" + name}).ready()
+        assert receive(sock) == "READY=1"
+    finally:
+        sock.close()
+
+
+def test_without_systemd_everything_is_a_no_op(tmp_path: Path) -> None:
+    assert not Notifier({}).ready()
+    assert not Notifier({"NOTIFY_SOCKET": "relative/path"}).enabled
+    # a socket path nobody listens on: logged, never raised
+    assert not Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone.sock")}).watchdog()
+
+
+def test_watchdog_interval_is_for_this_pid_only() -> None:
+    assert watchdog_interval_s({"WATCHDOG_USEC": "2000000"}) == 2.0
+    assert watchdog_interval_s({"WATCHDOG_USEC": "500000", "WATCHDOG_PID": str(os.getpid())}) == 0.5
+    assert watchdog_interval_s({"WATCHDOG_USEC": "500000", "WATCHDOG_PID": "1"}) is None
+    assert watchdog_interval_s({"WATCHDOG_USEC": "junk"}) is None
+
+
+def test_from_environ_hides_the_socket_from_children(notify_socket) -> None:
+    _, path = notify_socket
+    env = {"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "1000000", "PATH": "/bin"}
+    n = Notifier.from_environ(env)
+    assert n.enabled and n.watchdog_s == 1.0 and env == {"PATH": "/bin"}
+
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    from daemon.service.lifecycle import run_service
+
+    def main(lc):
+        lc.ready("servoing")
+        while not lc.stop_event.wait(0.01):
+            lc.tick()
+
+    def safe_stop(reason):
+        print("speedStop after", reason, flush=True)
+
+    sys.exit(run_service(main, safe_stop))
+""")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_service_stops_the_arm_on_signal_and_exits_0(notify_socket, signum: int) -> None:
+    sock, path = notify_socket
+    env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000", "PYTHONPATH": str(ROOT)}
+    child = subprocess.Popen([sys.executable, "-c", CHILD], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert receive(sock) == "READY=1\nSTATUS=servoing"
+        assert receive(sock) == "WATCHDOG=1"  # pinged at half of WatchdogSec while the loop ticks
+        child.send_signal(signum)
+        messages = []
+        while not messages or messages[-1] == "WATCHDOG=1":
+            messages.append(receive(sock))
+        name = signal.Signals(signum).name
+        assert messages[-1] == f"STOPPING=1\nSTATUS=stopping: {name}"
+        out, _ = child.communicate(timeout=10)
+    finally:
+        child.kill()
+    assert child.returncode == 0
+    assert out.strip() == f"speedStop after {name}"
