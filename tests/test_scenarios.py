@@ -90,6 +90,15 @@ def test_every_law_converges_on_small_displacements_with_noise(law: str) -> None
     assert r.final_error_px < 0.5
 
 
+@pytest.mark.parametrize("law", ["ibvs", "partitioned", "pose"])
+def test_taught_goal_survives_intrinsics_error_and_quantisation(law: str) -> None:
+    """The goal is a taught image: laws reach it with a 20 % intrinsics error (poses are estimated with
+    the same wrong camera, 002 Sec. IV-E) and 0.5 px quantisation."""
+    cfg = RunConfig(intrinsics_error=0.2, quantisation_px=0.5, seed=2)
+    r = run_scenario(_small_scenario(), make_law(law), cfg)
+    assert r.converged and r.final_error_px < 0.5
+
+
 class _Constant:
     name = "constant"
 
