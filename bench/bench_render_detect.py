@@ -4,6 +4,7 @@ with the corner error against the ground truth, at 640x480 and 1280x800.
     .venv/bin/python bench/bench_render_detect.py [--frames 40]
 
 Compare with docs/facts/sim-vision-notes.md (5 / 13 ms per render, 1.5 / 3.3 ms per detection).
+Corner refinements compared: cornerSubPix, cornerSubPix + edge-line fit (the default), cv2 AprilTag.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from servo.ur5e import fk
 from sim_backends.sim_camera import SimCamera
 
 SIZES = ((640, 480), (1280, 800))
+REFINEMENTS = ("subpix", "edges", "apriltag")
 TAG_SIZE = 0.1
 
 
@@ -43,33 +45,38 @@ def bench(width: int, height: int, n: int) -> None:
     cam = SimCamera(lambda: q, width=width, height=height, tag_size_m=TAG_SIZE, rate_hz=1e6)
     cam.read(timeout=1.0)  # creates the renderer
     t_setup = time.perf_counter() - t0
-    detector = ArucoTagDetector(tag_size_m=TAG_SIZE)
     X_BC = fk(q) @ cam.X_EC
-    render_ms, detect_ms, rms_px, err_mm, err_deg, missed = [], [], [], [], [], 0
+    shots, render_ms = [], []
     for X_CT in _views(n, np.random.default_rng(0)):
         cam.set_tag_pose(X_BC @ X_CT)
         t0 = time.perf_counter()
         frame = cam.read(timeout=1.0)
-        t1 = time.perf_counter()
-        tag = detector.detect(frame).find(0)
-        t2 = time.perf_counter()
-        render_ms.append((t1 - t0) * 1e3)
-        detect_ms.append((t2 - t1) * 1e3)
-        if tag is None:
-            missed += 1
-            continue
-        truth = cam.camera.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
-        rms_px.append(np.sqrt(np.mean(np.sum((tag.corners - truth) ** 2, axis=1))))
-        dp, dr = pose_distance(X_CT, tag.poses_CT[0])
-        err_mm.append(dp * 1e3)
-        err_deg.append(np.rad2deg(dr))
+        render_ms.append((time.perf_counter() - t0) * 1e3)
+        shots.append((frame, X_CT))
     cam.close()
-    print(
-        f"{width}x{height}: setup {t_setup * 1e3:.0f} ms | render {np.median(render_ms):.1f} ms | "
-        f"detect+IPPE {np.median(detect_ms):.2f} ms | corner RMS mean {np.mean(rms_px):.3f} "
-        f"max {np.max(rms_px):.3f} px | pose median {np.median(err_mm):.2f} mm {np.median(err_deg):.2f}° | "
-        f"missed {missed}/{n}"
-    )
+    render = np.median(render_ms)
+    print(f"{width}x{height}: renderer setup {t_setup * 1e3:.0f} ms, render {render:.1f} ms/frame")
+    for refine in REFINEMENTS:
+        detector = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine=refine)
+        detect_ms, rms_px, err_mm, err_deg, missed = [], [], [], [], 0
+        for frame, X_CT in shots:
+            t0 = time.perf_counter()
+            tag = detector.detect(frame).find(0)
+            detect_ms.append((time.perf_counter() - t0) * 1e3)
+            if tag is None:
+                missed += 1
+                continue
+            truth = cam.camera.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
+            rms_px.append(np.sqrt(np.mean(np.sum((tag.corners - truth) ** 2, axis=1))))
+            dp, dr = pose_distance(X_CT, tag.poses_CT[0])
+            err_mm.append(dp * 1e3)
+            err_deg.append(np.rad2deg(dr))
+        print(
+            f"  {refine:>8}: detect+IPPE {np.median(detect_ms):5.2f} ms | "
+            f"corner RMS mean {np.mean(rms_px):.3f} "
+            f"max {np.max(rms_px):.3f} px | pose error median {np.median(err_mm):.2f} mm "
+            f"{np.median(err_deg):.2f}° | missed {missed}/{n}"
+        )
 
 
 def main() -> None:

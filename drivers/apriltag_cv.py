@@ -1,11 +1,15 @@
 """AprilTag detection with OpenCV's ArUco module, and the tag pose by IPPE.
 
 Corners come out in our convention (drivers/tag_conventions.py): OpenCV's pixel-centre convention and
-corner order. With `corner_refine="subpix"` (the default: 1.5 ms at 640x480, 0.14 px RMS on rendered
-tags, docs/facts/sim-vision-notes.md) OpenCV needs no correction; `"apriltag"` refinement reports
-+0.5 px and is corrected in tag_conventions. The pose X_CT comes from `cv2.solvePnPGeneric` with
-`SOLVEPNP_IPPE_SQUARE`; both solutions of the planar ambiguity are kept, best (lowest reprojection
-error) first, because fronto-parallel views flip between them (sim-vision-notes.md).
+corner order. `corner_refine`:
+- `"edges"` (default): cv2's CORNER_REFINE_SUBPIX, then each corner re-made as the intersection of lines
+  fitted to the four outer border edges (`refine_corners_on_edges`): 0.007 px mean RMS on rendered tags
+  at 640x480 where cornerSubPix alone gives 0.18 px (bench/bench_render_detect.py), for about 1 ms more;
+- `"subpix"`: cornerSubPix only (1.5 ms at 640x480, docs/facts/sim-vision-notes.md);
+- `"apriltag"`: cv2's AprilTag refinement (12 ms), which reports +0.5 px, corrected in tag_conventions.
+The pose X_CT comes from `cv2.solvePnPGeneric` with `SOLVEPNP_IPPE_SQUARE`; both solutions of the
+planar ambiguity are kept, best (lowest reprojection error) first, because fronto-parallel views flip
+between them (sim-vision-notes.md).
 """
 
 from __future__ import annotations
@@ -37,11 +41,13 @@ FAMILIES = {
     "16h5": cv2.aruco.DICT_APRILTAG_16h5,
 }
 _REFINE: dict[str, tuple[int, CornerConvention]] = {
+    "edges": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),  # then refine_corners_on_edges
     "subpix": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),
     "apriltag": (cv2.aruco.CORNER_REFINE_APRILTAG, OPENCV_APRILTAG_REFINE),
     "contour": (cv2.aruco.CORNER_REFINE_CONTOUR, OPENCV_SUBPIX),
     "none": (cv2.aruco.CORNER_REFINE_NONE, OPENCV_SUBPIX),
 }
+EDGE_MAX_SHIFT_PX = 2.0  # an edge fit moving a corner further than this is distrusted
 
 
 def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -51,6 +57,66 @@ def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     if image.ndim == 3 and image.shape[2] == 3:
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     raise ConfigError(f"detector: expected a mono or RGB image, got shape {image.shape}")
+
+
+def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) -> tuple[Array, Array] | None:
+    """Point and direction of the black border's outer edge from corner a to corner b: the gradient
+    centroid across the edge at samples along the middle 70 % of the side, fitted by total least squares.
+    Stays within 0.35 cell of the edge, so neither the data cells nor the far side of the quiet zone
+    enter the profiles."""
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    n = outward
+    reach = min(3.0, 0.35 * length / 8)  # 8 cells across a 36h11 tag with its border
+    s = np.arange(-reach, reach + 1e-9, 0.25)
+    t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
+    base = a + (t * length)[:, None] * d
+    pts = (base[:, None, :] + s[None, :, None] * n).astype(np.float32)
+    profiles = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    rise = np.clip(np.diff(profiles, axis=1), 0.0, None)  # dark inside to light outside
+    weight = rise.sum(axis=1)
+    good = (profiles.max(axis=1) - profiles.min(axis=1) > 20.0) & (weight > 0)
+    if np.count_nonzero(good) < 4:
+        return None
+    offset = (rise[good] * (s[:-1] + s[1:]) / 2).sum(axis=1) / weight[good]
+    return base[good] + offset[:, None] * n, d
+
+
+def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera) -> Array:
+    """Corners as intersections of lines fitted to the four outer border edges (what AprilTag's own
+    edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
+    alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
+    rendered tags. Falls back to the given corners when an edge is not found."""
+    lo = np.floor(corners.min(axis=0) - 5).astype(int).clip(0)
+    hi = np.ceil(corners.max(axis=0) + 6).astype(int)
+    roi = gray[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)
+    local = corners - lo
+    centre = local.mean(axis=0)
+    lines = []
+    for k in range(4):
+        a, b = local[k], local[(k + 1) % 4]
+        n = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
+        if np.dot(n, (a + b) / 2 - centre) < 0:
+            n = -n
+        found = _edge_line(roi, a, b, n)
+        if found is None:
+            return corners
+        points = found[0] + lo
+        if camera.has_distortion:
+            points = camera.undistort_pixels(points)
+        mean = points.mean(axis=0)
+        direction = np.linalg.svd(points - mean)[2][0]
+        lines.append((mean, direction))
+    refined = np.empty((4, 2))
+    for i in range(4):  # corner i joins side i−1 (from corner i−1) and side i (to corner i+1)
+        (m1, d1), (m2, d2) = lines[i - 1], lines[i]
+        t = np.linalg.solve(np.stack([d1, -d2], axis=1), m2 - m1)
+        refined[i] = m1 + t[0] * d1
+    if camera.has_distortion:
+        refined = camera.normalized_to_pixels(camera.pixels_to_normalized(refined, undistort=False))
+    if np.max(np.linalg.norm(refined - corners, axis=1)) > EDGE_MAX_SHIFT_PX:
+        return corners
+    return refined
 
 
 def tag_poses_CT(
@@ -83,7 +149,7 @@ class ArucoTagDetector:
         self,
         family: str = "36h11",
         tag_size_m: float = 0.1,
-        corner_refine: str = "subpix",
+        corner_refine: str = "edges",
         subpix_window: int = 4,
         compute_pose: bool = True,
     ) -> None:
@@ -108,12 +174,16 @@ class ArucoTagDetector:
         self.family = family
         self.tag_size_m = float(tag_size_m)
         self.compute_pose = compute_pose
+        self.fit_edges = corner_refine == "edges"
 
     def detect(self, frame: Frame) -> Detections:
-        corners_list, ids, _ = self._detector.detectMarkers(to_gray(frame.image))
+        gray = to_gray(frame.image)
+        corners_list, ids, _ = self._detector.detectMarkers(gray)
         tags: list[Detection] = []
         for raw, tag_id in zip(corners_list, [] if ids is None else ids.ravel(), strict=True):
             corners = to_opencv_corners(raw, self._convention)
+            if self.fit_edges:
+                corners = refine_corners_on_edges(gray, corners, frame.camera)
             poses, errors = ([], [])
             if self.compute_pose:
                 poses, errors = tag_poses_CT(corners, self.tag_size_m, frame.camera)

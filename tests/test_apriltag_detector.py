@@ -4,17 +4,19 @@ corners match in order proves the renderer, the detector and tag_corners_T share
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
-from drivers.interfaces import Detector
+from drivers.interfaces import Detector, Frame
 from drivers.tag_conventions import (
     DEPTHAI_APRILTAG,
     OPENCV_APRILTAG_REFINE,
     PUPIL_APRILTAGS,
     to_opencv_corners,
 )
+from servo.camera import PinholeCamera
 from servo.errors import ConfigError, InputError
 from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
 from servo.ur5e import fk
@@ -88,13 +90,46 @@ def test_corners_and_ippe_pose_match_the_truth(
     assert (detections.frame_seq, detections.t_capture) == (frame.seq, frame.t_capture)
     assert [d.tag_id for d in detections.tags] == [0]
     tag = detections.find(0)
-    assert _rms(tag.corners, truth) < 0.3
+    assert _rms(tag.corners, truth) < 0.1  # edge-line fit (the default)
     assert len(tag.poses_CT) == 2 and tag.reprojection_errors_px == sorted(tag.reprojection_errors_px)
     dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
-    assert dp < 5e-3 and np.rad2deg(dtheta) < 2.0
+    assert dp < 1e-3 and np.rad2deg(dtheta) < 0.5
     # the best solution explains the corners it came from
     reprojected = cam.camera.project(transform_points(tag.poses_CT[0], tag_corners_T(TAG_SIZE)))
     assert _rms(reprojected, tag.corners) == pytest.approx(tag.reprojection_errors_px[0], abs=1e-6)
+
+
+@pytest.mark.parametrize("view", list(VIEWS), ids=list(VIEWS))
+def test_subpix_only_corners_are_within_a_third_of_a_pixel(
+    cam: SimCamera, joints: JointState, view: str
+) -> None:
+    frame, truth = _show(cam, joints, VIEWS[view])
+    tag = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="subpix").detect(frame).find(0)
+    assert _rms(tag.corners, truth) < 0.3
+    dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
+    assert dp < 5e-3 and np.rad2deg(dtheta) < 2.0
+
+
+def test_lens_distortion_is_handled_in_the_edge_fit_and_the_pose(
+    cam: SimCamera, joints: JointState, detector: ArucoTagDetector
+) -> None:
+    """Resample a rendered (ideal pinhole) frame into a distorted one: each distorted pixel takes the
+    ideal image at its undistorted position. Corners must then match the distorted projection."""
+    ideal = cam.camera
+    lens = PinholeCamera(ideal.fx, ideal.fy, ideal.cx, ideal.cy, ideal.width, ideal.height,
+                         (-0.15, 0.08, 0.001, -0.0008, 0.0))
+    frame, _ = _show(cam, joints, _X_CT((20, -10, 35), (0.1, 0.06, 0.35)))  # off-centre: strong distortion
+    v, u = np.mgrid[0 : ideal.height, 0 : ideal.width].astype(float)
+    source = lens.undistort_pixels(np.stack([u.ravel(), v.ravel()], axis=1)).astype(np.float32)
+    warped = cv2.remap(frame.image, source[:, 0].reshape(u.shape), source[:, 1].reshape(u.shape),
+                       cv2.INTER_LINEAR)
+    distorted = Frame(warped, frame.t_capture, frame.seq, lens)
+    truth = lens.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
+    assert _rms(truth, ideal.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))) > 3
+    tag = detector.detect(distorted).find(0)
+    assert _rms(tag.corners, truth) < 0.1
+    dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
+    assert dp < 1e-3 and np.rad2deg(dtheta) < 0.5
 
 
 def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: JointState, detector) -> None:
@@ -122,7 +157,7 @@ def test_noisy_frames_still_give_the_tag(joints: JointState, detector) -> None:
         frame, truth = _show(noisy, joints, VIEWS["tilted-30-about-x"])
         assert frame.image.std() > 0
         tag = detector.detect(frame).find(0)
-        assert tag is not None and _rms(tag.corners, truth) < 0.5
+        assert tag is not None and _rms(tag.corners, truth) < 0.15
     finally:
         noisy.close()
 
