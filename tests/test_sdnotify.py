@@ -4,6 +4,7 @@ a child process: READY, WATCHDOG pings, then SIGTERM/SIGINT → STOPPING, the ar
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -111,3 +112,38 @@ def test_service_stops_the_arm_on_signal_and_exits_0(notify_socket, signum: int)
         child.kill()
     assert child.returncode == 0
     assert out.strip() == f"speedStop after {name}"
+
+
+# ---------------------------------------------------------------- the shipped unit file
+
+UNIT = ROOT / "config" / "vservo.service"
+
+
+def unit_settings() -> dict[str, str]:
+    settings, section = {}, ""
+    for line in UNIT.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+        elif line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            settings[f"{section}.{key}"] = value
+    return settings
+
+
+def test_unit_is_a_notify_service_with_watchdog_and_restart() -> None:
+    s = unit_settings()
+    assert s["Service.Type"] == "notify" and s["Service.NotifyAccess"] == "main"
+    assert s["Service.Restart"] == "on-failure" and s["Service.KillSignal"] == "SIGTERM"
+    assert float(s["Service.WatchdogSec"].removesuffix("s")) > 0
+
+
+@pytest.mark.skipif(not shutil.which("systemd-analyze"), reason="systemd-analyze not installed")
+def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
+    # systemd checks that ExecStart exists: point it at this checkout's entry point
+    text = UNIT.read_text().replace("/opt/vservo/.venv/bin/vservo", str(ROOT / ".venv" / "bin" / "vservo"))
+    unit = tmp_path / "vservo.service"
+    unit.write_text(text)
+    done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
