@@ -146,4 +146,5 @@ def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
     unit.write_text(text)
     done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True,
                           timeout=60)
-    assert done.returncode == 0, done.stderr
+    # systemd-analyze exits 0 on "Failed to parse ..., ignoring" lines: any output is a defect
+    assert done.returncode == 0 and not done.stderr.strip() and not done.stdout.strip(), done.stderr
