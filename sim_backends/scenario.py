@@ -144,6 +144,8 @@ class RunConfig:
     retreat_bound: float = 5.0  # runaway: distance along the optical axis over the desired one
     stall_iterations: int = 400  # runaway: no new 1 % error minimum for this many ticks
     stop_when_lost: bool = False  # fail as soon as a point leaves the image
+    depth_source: str = "pose"  # "pose": depths of the model at the (estimated) pose; "image": per corner
+    depth_noise_m: float = 0.0  # with depth_source "image": uniform ± noise of the depth camera
 
 
 @dataclass
@@ -206,7 +208,11 @@ class _Sensor:
     def observe(self, X_CT: Array, uv_true: Array, t: float) -> Observation:
         uv = self.pixels(uv_true)
         self.X_CT_est = self.pose(X_CT, uv, self.X_CT_est)
-        Z = depths_from_model(self.X_CT_est, self.sc.points_T)
+        if self.cfg.depth_source == "image":  # a depth camera read at each corner
+            Z = depths_from_model(X_CT, self.sc.points_T)
+            Z = Z + self.rng.uniform(-1, 1, Z.shape) * self.cfg.depth_noise_m
+        else:
+            Z = depths_from_model(self.X_CT_est, self.sc.points_T)
         return Observation(uv, self.camera, Z, self.X_CT_est, t)
 
 
@@ -223,6 +229,8 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) ->
     """Closed loop: observe, step the law, move the camera by exp(V_C dt) (exact on SE(3)), until
     converged or a runaway (retreat beyond the bound, a point behind the camera, no progress)."""
     cfg = cfg or RunConfig()
+    if cfg.depth_source not in ("pose", "image"):
+        raise InputError(f"depth_source must be 'pose' or 'image', got {cfg.depth_source!r}")
     law.reset()
     sensor = _Sensor(sc, cfg)
     goal = goal_of(sc, sensor)

@@ -99,6 +99,13 @@ def test_taught_goal_survives_intrinsics_error_and_quantisation(law: str) -> Non
     assert r.converged and r.final_error_px < 0.5
 
 
+@pytest.mark.parametrize("law", ["depth2d", "points3d"])
+def test_per_corner_depth_from_a_depth_camera(law: str) -> None:
+    cfg = RunConfig(noise_px=1.0, depth_source="image", depth_noise_m=0.002, seed=5)
+    r = run_scenario(_small_scenario(), make_law(law), cfg)
+    assert r.converged and r.final_error_px < 0.5
+
+
 class _Constant:
     name = "constant"
 

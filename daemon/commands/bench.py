@@ -44,6 +44,9 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-px", type=float, default=0.0, help="uniform pixel noise ± (px)")
     p.add_argument("--quantisation-px", type=float, default=0.0, help="pixel grid step (px)")
     p.add_argument("--intrinsics-error", type=float, default=0.0, help="relative error of the law's camera")
+    p.add_argument("--depth-noise-mm", type=float, default=None,
+                   help="take depths per corner from a simulated depth camera with this ± noise (mm) "
+                        "instead of from the (estimated) tag pose")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_scenarios)
 
@@ -58,7 +61,8 @@ def run_scenarios(args: argparse.Namespace) -> int:
     scenarios = [load_scenario(f) for f in files]  # all validated before anything runs
     cfg = RunConfig(dt=args.dt, max_iterations=args.max_iterations, noise_px=args.noise_px,
                     quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
-                    seed=args.seed)
+                    seed=args.seed, depth_source="pose" if args.depth_noise_mm is None else "image",
+                    depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0)
     rows = []
     for sc in scenarios:
         for name in args.law or LAW_NAMES:
