@@ -47,6 +47,8 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth-noise-mm", type=float, default=None,
                    help="take depths per corner from a simulated depth camera with this ± noise (mm) "
                         "instead of from the (estimated) tag pose")
+    p.add_argument("--stop-when-lost", action="store_true",
+                   help="count a point leaving the image as a failure (a real detector loses it)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_scenarios)
 
@@ -62,7 +64,7 @@ def run_scenarios(args: argparse.Namespace) -> int:
     cfg = RunConfig(dt=args.dt, max_iterations=args.max_iterations, noise_px=args.noise_px,
                     quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
                     seed=args.seed, depth_source="pose" if args.depth_noise_mm is None else "image",
-                    depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0)
+                    depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0, stop_when_lost=args.stop_when_lost)
     rows = []
     for sc in scenarios:
         for name in args.law or LAW_NAMES:
