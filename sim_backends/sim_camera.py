@@ -6,16 +6,18 @@ joint angles (the daemon passes the emulator's sim channel), renders, adds optio
 and returns an RGB uint8 frame, top row first, with the intrinsics MuJoCo's `fovy` camera really has
 (sim-vision-notes.md: fx = fy = (H/2)/tan(fovy/2), cx = W/2 − 0.5, cy = H/2 − 0.5).
 
-The renderer (0.2–0.8 s to create) is made once, lazily on the first `read`, in the reading thread: an
-EGL context is current in one thread only, and the daemon may build the camera in another thread.
+The renderer (0.2–0.8 s to create) is made once, on the first frame, and all MuJoCo work runs in one
+worker thread owned by the camera: an EGL context can be current in one thread only (another thread's
+eglMakeCurrent fails with EGL_BAD_ACCESS), and the daemon may build and read the camera from different
+threads.
 """
 
 from __future__ import annotations
 
 import os
-import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 from sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
 
@@ -117,16 +119,16 @@ class SimCamera:
         )
         self._data = mujoco.MjData(self._model)
         self._renderer: mujoco.Renderer | None = None
+        self._gl_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-camera-gl")
+        self._closed = False
         self._rng = np.random.default_rng(seed)
-        self._lock = threading.Lock()
         self._seq = 0
 
     def set_tag_pose(self, X_BT: ArrayLike) -> None:
         """Moves the tag (a moving target, or one model for many test poses)."""
-        X_BT = np.asarray(X_BT, dtype=float)
-        with self._lock:
-            ur5e_mjcf.place_body(self._model, ur5e_mjcf.TAG_BODY, X_BT)
-            self.X_BT = X_BT.copy()
+        X_BT = np.asarray(X_BT, dtype=float).copy()
+        self._gl_thread.submit(ur5e_mjcf.place_body, self._model, ur5e_mjcf.TAG_BODY, X_BT).result()
+        self.X_BT = X_BT
 
     def true_X_CT(self, q: ArrayLike) -> Array:
         """Ground-truth tag pose in the camera frame at joint angles q."""
@@ -137,12 +139,16 @@ class SimCamera:
         q = np.asarray(q, dtype=float).ravel()
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise HardwareError(f"sim camera: joint state must be 6 finite angles, got {q!r}")
-        with self._lock:
-            if self._renderer is None:
-                self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
-            ur5e_mjcf.set_joints(self._model, self._data, q)
-            self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
-            return self._renderer.render()
+        if self._closed:
+            raise HardwareError("sim camera: read after close")
+        return self._gl_thread.submit(self._render_in_gl_thread, q).result()
+
+    def _render_in_gl_thread(self, q: Array) -> NDArray[np.uint8]:
+        if self._renderer is None:
+            self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
+        ur5e_mjcf.set_joints(self._model, self._data, q)
+        self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
+        return self._renderer.render()
 
     def read(self, timeout: float = 1.0) -> Frame:
         self._pacer.wait(timeout)
@@ -159,7 +165,14 @@ class SimCamera:
         return Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
 
     def close(self) -> None:
-        with self._lock:
-            if self._renderer is not None:
-                self._renderer.close()
-                self._renderer = None
+        """Frees the renderer; the camera cannot be read afterwards. Closing twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
+        self._gl_thread.submit(self._close_in_gl_thread).result()
+        self._gl_thread.shutdown()
+
+    def _close_in_gl_thread(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -124,6 +125,15 @@ def test_rendered_tag_edges_land_where_the_pinhole_model_projects(
     np.testing.assert_allclose(measured, [u_left, u_right, v_top, v_bottom], atol=0.2)
 
 
+def test_frames_can_be_read_from_any_thread(cam: SimCamera) -> None:
+    """EGL contexts are per thread; the camera renders in its own worker, so a caller thread may change."""
+    first = cam.read(timeout=1.0)
+    with ThreadPoolExecutor(max_workers=1) as other_thread:
+        second = other_thread.submit(cam.read, 1.0).result()
+    assert second.seq == first.seq + 1
+    np.testing.assert_array_equal(second.image, first.image)
+
+
 def test_frames_are_paced_at_rate_hz(cam: SimCamera) -> None:
     frames = [cam.read(timeout=1.0) for _ in range(5)]
     gaps = np.diff([f.t_capture for f in frames])
@@ -163,5 +173,9 @@ def test_bad_joint_state_and_arguments_are_one_line_errors() -> None:
         camera.read(timeout=1.0)
     with pytest.raises(HardwareError, match="6 finite angles"):
         camera.render([0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
+    camera.close()
+    camera.close()
+    with pytest.raises(HardwareError, match="after close"):
+        camera.render(ur5e_mjcf.Q_VIEW)
     with pytest.raises(InputError, match="fovy"):
         SimCamera(broken, fovy_deg=200.0)
