@@ -327,3 +327,47 @@ def test_detections_and_state_types_are_recorded_not_stringified(tmp_path):
         rec.write(ch.DETECTIONS, 0.5, d)
     back = read_recording(tmp_path / "d.mcap").first(ch.DETECTIONS)
     assert back.find(4).corners.tolist() == d.tags[0].corners.tolist() and back.find(4).poses_CT == []
+
+
+# -- CLI ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("command", ["replay", "plot"])
+def test_cli_on_a_truncated_recording_is_one_line_and_exit_2(good_run, tmp_path, command):
+    cut = tmp_path / "cut.mcap"
+    data = good_run.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    args = [command, str(cut)] + (["--out", str(tmp_path / "plots")] if command == "plot" else ["--json"])
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith(f"vservo: error: {cut}: truncated or corrupt recording: ")
+    assert "--salvage" in lines[0]
+
+
+def test_cli_on_garbage_and_missing_files(tmp_path, capsys):
+    from daemon.cli import main
+
+    garbage = tmp_path / "notes.mcap"
+    garbage.write_text("hello")
+    assert main(["replay", str(garbage)]) == 2
+    assert main(["replay", str(tmp_path / "missing.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"vservo: error: {garbage}: truncated or corrupt recording: not an MCAP file",
+                   f"vservo: error: {tmp_path / 'missing.mcap'}: no such recording"]
+
+
+def test_plot_writes_the_four_pngs(good_run, tmp_path, capsys):
+    from daemon.cli import main
+
+    out = tmp_path / "plots"
+    assert main(["plot", str(good_run), "--out", str(out), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames"] == 6
+    names = sorted(Path(f).name for f in result["files"])
+    assert names == ["camera_path_3d.png", "feature_errors.png", "feature_paths.png", "twists.png"]
+    for f in result["files"]:
+        img = cv2.imread(f)
+        assert img is not None and img.shape[0] > 300 and img.std() > 5  # a real picture, not blank

@@ -37,6 +37,7 @@ _DECODERS = {
     ch.S_TWIST: codec.twist_from_json,
     ch.S_JSON: lambda d: d,
 }
+_MAGIC = b"\x89MCAP0\r\n"
 _IMAGE_SCHEMAS = ("foxglove.CompressedImage", "foxglove.RawImage")
 
 
@@ -156,6 +157,9 @@ def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
 
     if path.stat().st_size == 0:
         raise bad("empty file")
+    with path.open("rb") as f:
+        if f.read(len(_MAGIC)) != _MAGIC:
+            raise bad("not an MCAP file")
     schemas: dict[int, Schema] = {}
     chans: dict[int, Channel] = {}
     metadata: dict[str, dict[str, str]] = {}
