@@ -64,6 +64,16 @@ def add_sensor_noise(image: NDArray[np.uint8], std: float, rng: np.random.Genera
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
+class SettableJoints:
+    """A `joint_state` source holding joint angles someone sets (tests, offline demos): `js.q = …`."""
+
+    def __init__(self, q: ArrayLike = ur5e_mjcf.Q_VIEW) -> None:
+        self.q = np.asarray(q, dtype=float).copy()
+
+    def __call__(self) -> Array:
+        return self.q.copy()
+
+
 class FramePacer:
     """Frame times one period apart: each frame is due one period after the previous one was handed
     out, so frames never come closer than a period, not even after a stall (no catching up). The rate
@@ -100,6 +110,7 @@ class SimCamera:
         rate_hz: float = 30.0,
         noise_std: float = 0.0,
         seed: int = 0,
+        tag_family: str = "36h11",
     ) -> None:
         if not (width > 0 and height > 0 and 0 < fovy_deg < 180 and rate_hz > 0 and noise_std >= 0):
             raise InputError(
@@ -115,7 +126,8 @@ class SimCamera:
         self.noise_std = float(noise_std)
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
-            self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, fovy_deg, int(width), int(height)
+            ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
+                            int(width), int(height))
         )
         self._data = mujoco.MjData(self._model)
         self._renderer: mujoco.Renderer | None = None
@@ -129,6 +141,10 @@ class SimCamera:
         X_BT = np.asarray(X_BT, dtype=float).copy()
         self._gl_thread.submit(ur5e_mjcf.place_body, self._model, ur5e_mjcf.TAG_BODY, X_BT).result()
         self.X_BT = X_BT
+
+    def set_tag_pose_from_camera(self, X_CT: ArrayLike, q: ArrayLike) -> None:
+        """Moves the tag to X_CT as seen by the camera when the arm is at q (scenario start poses)."""
+        self.set_tag_pose(fk(q) @ self.X_EC @ np.asarray(X_CT, dtype=float))
 
     def true_X_CT(self, q: ArrayLike) -> Array:
         """Ground-truth tag pose in the camera frame at joint angles q."""

@@ -24,6 +24,7 @@ Rendering is set for CPU speed: no shadows, no MSAA (offsamples 0), offscreen bu
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 
 if not os.environ.get("MUJOCO_GL"):  # unset or empty
     os.environ["MUJOCO_GL"] = "egl"
@@ -120,24 +121,31 @@ def _arm_xml(camera_xml: str) -> str:
     return "".join(opening) + flange + "".join(closing)
 
 
-def build_mjcf(
-    X_EC: ArrayLike = DEFAULT_X_EC,
-    X_BT: ArrayLike = DEFAULT_X_BT,
-    tag_size_m: float = 0.1,
-    fovy_deg: float = 60.0,
-    width: int = 640,
-    height: int = 480,
-) -> str:
+@dataclass(frozen=True)
+class Scene:
+    """What the model holds besides the arm: camera pose X_EC and lens, tag pose X_BT, id and size."""
+
+    X_EC: Array = field(default_factory=lambda: DEFAULT_X_EC.copy())
+    X_BT: Array = field(default_factory=lambda: DEFAULT_X_BT.copy())
+    tag_id: int = 0
+    tag_size_m: float = 0.1
+    family: str = "36h11"
+    fovy_deg: float = 60.0
+    width: int = 640
+    height: int = 480
+
+
+def build_mjcf(scene: Scene) -> str:
     """MJCF text of the arm, the eye-in-hand camera and the tag plane (texture asset `tag.png`)."""
-    plane_half = tag_size_m * (TAG_CELLS + 2 * TAG_QUIET_CELLS) / TAG_CELLS / 2
+    plane_half = scene.tag_size_m * (TAG_CELLS + 2 * TAG_QUIET_CELLS) / TAG_CELLS / 2
     camera_xml = (
-        f'<body name="{CAMERA_BODY}" {_pose_attrs(X_EC)}>'
-        f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(fovy_deg)!r}"/></body>'
+        f'<body name="{CAMERA_BODY}" {_pose_attrs(scene.X_EC)}>'
+        f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(scene.fovy_deg)!r}"/></body>'
     )
     return f"""<mujoco model="vservo_ur5e">
   <compiler angle="radian"/>
   <visual>
-    <global offwidth="{int(width)}" offheight="{int(height)}"/>
+    <global offwidth="{int(scene.width)}" offheight="{int(scene.height)}"/>
     <quality offsamples="0" shadowsize="0"/>
     <headlight ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
@@ -150,7 +158,7 @@ def build_mjcf(
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
     {_arm_xml(camera_xml)}
-    <body name="{TAG_BODY}" {_pose_attrs(X_BT)}>
+    <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>
       <geom name="tag" type="plane" size="{plane_half!r} {plane_half!r} 0.01" material="tag"/>
     </body>
   </worldbody>
@@ -158,22 +166,15 @@ def build_mjcf(
 """
 
 
-def load_model(
-    X_EC: ArrayLike = DEFAULT_X_EC,
-    X_BT: ArrayLike = DEFAULT_X_BT,
-    tag_id: int = 0,
-    tag_size_m: float = 0.1,
-    fovy_deg: float = 60.0,
-    width: int = 640,
-    height: int = 480,
-    family: str = "36h11",
-) -> mujoco.MjModel:
+def load_model(scene: Scene | None = None) -> mujoco.MjModel:
     """Compiled model, with shadows off on every light (sim-vision-notes.md: 5 ms instead of 150 ms)."""
-    xml = build_mjcf(X_EC, X_BT, tag_size_m, fovy_deg, width, height)
-    ok, png = cv2.imencode(".png", tag_texture(tag_id, family))
+    scene = scene or Scene()
+    if scene.family not in _DICTS:
+        raise InputError(f"sim camera: unknown tag family {scene.family!r} (known: {', '.join(_DICTS)})")
+    ok, png = cv2.imencode(".png", tag_texture(scene.tag_id, scene.family))
     if not ok:
-        raise InputError(f"sim camera: cannot encode the texture of tag {tag_id} ({family})")
-    model = mujoco.MjModel.from_xml_string(xml, {"tag.png": png.tobytes()})
+        raise InputError(f"sim camera: cannot encode the texture of tag {scene.tag_id} ({scene.family})")
+    model = mujoco.MjModel.from_xml_string(build_mjcf(scene), {"tag.png": png.tobytes()})
     model.light_castshadow[:] = 0
     model.vis.quality.offsamples = 0
     return model

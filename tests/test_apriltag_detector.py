@@ -21,7 +21,7 @@ from servo.errors import ConfigError, InputError
 from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
 from servo.ur5e import fk
 from sim_backends import ur5e_mjcf
-from sim_backends.sim_camera import SimCamera
+from sim_backends.sim_camera import SettableJoints, SimCamera
 
 pytestmark = pytest.mark.sim
 
@@ -43,21 +43,13 @@ VIEWS = {
 }
 
 
-class JointState:
-    def __init__(self) -> None:
-        self.q = ur5e_mjcf.Q_VIEW.copy()
-
-    def __call__(self) -> np.ndarray:
-        return self.q.copy()
+@pytest.fixture(scope="module")
+def joints() -> SettableJoints:
+    return SettableJoints(ur5e_mjcf.Q_VIEW)
 
 
 @pytest.fixture(scope="module")
-def joints() -> JointState:
-    return JointState()
-
-
-@pytest.fixture(scope="module")
-def cam(joints: JointState):
+def cam(joints: SettableJoints):
     camera = SimCamera(joints, tag_size_m=TAG_SIZE, rate_hz=1000.0)
     yield camera
     camera.close()
@@ -68,9 +60,9 @@ def detector() -> ArucoTagDetector:
     return ArucoTagDetector("36h11", tag_size_m=TAG_SIZE)
 
 
-def _show(cam: SimCamera, joints: JointState, X_CT: np.ndarray):
+def _show(cam: SimCamera, joints: SettableJoints, X_CT: np.ndarray):
     """Places the tag at X_CT from the camera at the current joints; returns a frame and true corners."""
-    cam.set_tag_pose(fk(joints.q) @ cam.X_EC @ X_CT)
+    cam.set_tag_pose_from_camera(X_CT, joints.q)
     frame = cam.read(timeout=1.0)
     truth = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
     return frame, truth
@@ -82,7 +74,7 @@ def _rms(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.parametrize("view", list(VIEWS), ids=list(VIEWS))
 def test_corners_and_ippe_pose_match_the_truth(
-    cam: SimCamera, joints: JointState, detector: ArucoTagDetector, view: str
+    cam: SimCamera, joints: SettableJoints, detector: ArucoTagDetector, view: str
 ) -> None:
     assert isinstance(detector, Detector)
     frame, truth = _show(cam, joints, VIEWS[view])
@@ -101,7 +93,7 @@ def test_corners_and_ippe_pose_match_the_truth(
 
 @pytest.mark.parametrize("view", list(VIEWS), ids=list(VIEWS))
 def test_subpix_only_corners_are_within_a_third_of_a_pixel(
-    cam: SimCamera, joints: JointState, view: str
+    cam: SimCamera, joints: SettableJoints, view: str
 ) -> None:
     frame, truth = _show(cam, joints, VIEWS[view])
     tag = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="subpix").detect(frame).find(0)
@@ -111,7 +103,7 @@ def test_subpix_only_corners_are_within_a_third_of_a_pixel(
 
 
 def test_lens_distortion_is_handled_in_the_edge_fit_and_the_pose(
-    cam: SimCamera, joints: JointState, detector: ArucoTagDetector
+    cam: SimCamera, joints: SettableJoints, detector: ArucoTagDetector
 ) -> None:
     """Resample a rendered (ideal pinhole) frame into a distorted one: each distorted pixel takes the
     ideal image at its undistorted position. Corners must then match the distorted projection."""
@@ -132,7 +124,7 @@ def test_lens_distortion_is_handled_in_the_edge_fit_and_the_pose(
     assert dp < 1e-3 and np.rad2deg(dtheta) < 0.5
 
 
-def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: JointState, detector) -> None:
+def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: SettableJoints, detector) -> None:
     """Tag fixed in the base, arm moved: MuJoCo's rendered view agrees with servo.ur5e.fk."""
     cam.set_tag_pose(fk(ur5e_mjcf.Q_VIEW) @ cam.X_EC @ VIEWS["frontal"])
     try:
@@ -145,13 +137,13 @@ def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: JointS
         joints.q = ur5e_mjcf.Q_VIEW.copy()
 
 
-def test_no_tag_in_view_gives_no_detection(cam: SimCamera, joints: JointState, detector) -> None:
+def test_no_tag_in_view_gives_no_detection(cam: SimCamera, joints: SettableJoints, detector) -> None:
     frame, truth = _show(cam, joints, _X_CT((0, 0, 0), (0.5, 0.0, 0.35)))  # well left of the image
     assert not np.any(cam.camera.in_image(truth))
     assert detector.detect(frame).tags == []
 
 
-def test_noisy_frames_still_give_the_tag(joints: JointState, detector) -> None:
+def test_noisy_frames_still_give_the_tag(joints: SettableJoints, detector) -> None:
     noisy = SimCamera(joints, tag_size_m=TAG_SIZE, rate_hz=1000.0, noise_std=8.0, seed=1)
     try:
         frame, truth = _show(noisy, joints, VIEWS["tilted-30-about-x"])
@@ -162,7 +154,9 @@ def test_noisy_frames_still_give_the_tag(joints: JointState, detector) -> None:
         noisy.close()
 
 
-def test_apriltag_refinement_is_half_a_pixel_off_and_corrected(cam: SimCamera, joints: JointState) -> None:
+def test_apriltag_refinement_is_half_a_pixel_off_and_corrected(
+    cam: SimCamera, joints: SettableJoints
+) -> None:
     """sim-vision-notes.md: CORNER_REFINE_APRILTAG reports +0.5 px; tag_conventions removes it."""
     frame, truth = _show(cam, joints, VIEWS["tilted-30-about-x"])
     tag = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="apriltag").detect(frame).find(0)

@@ -21,7 +21,7 @@ from drivers.tag_conventions import tag_corners_T
 from servo.errors import HardwareError, InputError
 from servo.se3 import make_pose, transform_points
 from servo.ur5e import fk
-from sim_backends.sim_camera import FramePacer, SimCamera, add_sensor_noise
+from sim_backends.sim_camera import FramePacer, SettableJoints, SimCamera, add_sensor_noise
 
 pytestmark = pytest.mark.sim
 
@@ -31,33 +31,19 @@ TAG_SIZE = 0.1
 R_FACING = np.diag([1.0, -1.0, -1.0])  # tag facing the camera, tag x = camera x, tag y = −camera y
 
 
-class JointState:
-    """What the emulator's sim channel would return; tests set `q`."""
-
-    def __init__(self) -> None:
-        self.q = ur5e_mjcf.Q_VIEW.copy()
-
-    def __call__(self) -> np.ndarray:
-        return self.q.copy()
+@pytest.fixture(scope="module")
+def joints() -> SettableJoints:
+    return SettableJoints(ur5e_mjcf.Q_VIEW)
 
 
 @pytest.fixture(scope="module")
-def joints() -> JointState:
-    return JointState()
-
-
-@pytest.fixture(scope="module")
-def cam(joints: JointState):
+def cam(joints: SettableJoints):
     camera = SimCamera(joints, fovy_deg=FOVY_DEG, tag_size_m=TAG_SIZE, rate_hz=RATE_HZ)
     yield camera
     camera.close()
 
 
-def _place_tag(cam: SimCamera, joints: JointState, X_CT: np.ndarray) -> None:
-    cam.set_tag_pose(fk(joints.q) @ cam.X_EC @ X_CT)
-
-
-def test_frame_fields_and_intrinsics(cam: SimCamera, joints: JointState) -> None:
+def test_frame_fields_and_intrinsics(cam: SimCamera, joints: SettableJoints) -> None:
     assert isinstance(cam, Camera)
     t_before = time.monotonic()
     frames = [cam.read(timeout=1.0) for _ in range(3)]
@@ -77,7 +63,7 @@ def test_frame_fields_and_intrinsics(cam: SimCamera, joints: JointState) -> None
 def test_mujoco_camera_frame_is_the_opencv_frame_on_the_flange() -> None:
     # a MuJoCo camera looks down its −z with +y up, so its axes are C's times diag(1, −1, −1)
     X_EC = make_pose(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), [0.01, -0.05, 0.04])
-    model = ur5e_mjcf.load_model(X_EC=X_EC)
+    model = ur5e_mjcf.load_model(ur5e_mjcf.Scene(X_EC=X_EC))
     data = mujoco.MjData(model)
     for q in np.random.default_rng(3).uniform(-np.pi, np.pi, (10, 6)):
         ur5e_mjcf.set_joints(model, data, q)
@@ -108,11 +94,12 @@ def _edge(profile: np.ndarray, near: float) -> float:
     ids=["centre", "top-left", "bottom-right", "far-top"],
 )
 def test_rendered_tag_edges_land_where_the_pinhole_model_projects(
-    cam: SimCamera, joints: JointState, p_CT: tuple[float, float, float]
+    cam: SimCamera, joints: SettableJoints, p_CT: tuple[float, float, float]
 ) -> None:
     """A fronto-parallel tag has axis-aligned edges: find the black border's outer edges in the centre
     row and column of the tag and compare them with the projection of tag_corners_T."""
-    _place_tag(cam, joints, make_pose(R_FACING, p_CT))
+    cam.set_tag_pose_from_camera(make_pose(R_FACING, p_CT), joints.q)
+    np.testing.assert_allclose(cam.true_X_CT(joints.q), make_pose(R_FACING, p_CT), atol=1e-12)
     gray = cam.read(timeout=1.0).image[:, :, 1]
     uv = cam.camera.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
     u_left, u_right = uv[0, 0], uv[1, 0]
