@@ -73,8 +73,12 @@ class Recorder:
         self._last_flush = time.monotonic()
         self.server = None
         if live_view:
-            self.server = foxglove.start_server(name="vservo", host="127.0.0.1", port=live_port,
-                                                context=self._ctx)
+            try:
+                self.server = foxglove.start_server(name="vservo", host="127.0.0.1", port=live_port,
+                                                    context=self._ctx)
+            except (OSError, RuntimeError) as exc:
+                self._writer.close()
+                raise HardwareError(f"live view: cannot serve on 127.0.0.1:{live_port}: {exc}") from exc
 
     @property
     def live_port(self) -> int | None:
