@@ -17,6 +17,7 @@ import numpy as np
 from drivers.apriltag_cv import tag_corners_T
 from drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from servo.camera import PinholeCamera
+from servo.estimation import PoseSelector, depths_from_image, depths_from_model
 from servo.laws.base import ControlLaw, Goal, LawOutput, Observation
 from servo.se3 import adjoint, inv, rotate_twist, transform_points
 
@@ -84,6 +85,7 @@ class Pipeline:
         self.law = law
         self.safety = safety
         self.settings = settings
+        self._pose_selector = PoseSelector()
         self.reset()
 
     def reset(self) -> None:
@@ -91,7 +93,7 @@ class Pipeline:
         self.safety.reset()
         self._goal: Goal | None = None
         self._goal_camera: PinholeCamera | None = None
-        self._X_CT_prev: Array | None = None
+        self._pose_selector.reset()
         self._last_seen: float | None = None
         self._below_threshold = 0
 
@@ -101,24 +103,16 @@ class Pipeline:
             self._goal_camera = camera
         return self._goal
 
-    def _choose_pose(self, tag: Detection) -> Array | None:
-        """Planar-pose ambiguity (sim-vision-notes): of the IPPE solutions keep the one closest to the
-        previous choice; at the start, the best reprojection."""
-        if not tag.poses_CT:
-            return None
-        if self._X_CT_prev is None or len(tag.poses_CT) == 1:
-            return tag.poses_CT[0]
-        def distance(X: Array) -> float:
-            return float(np.linalg.norm(X[:3, 3] - self._X_CT_prev[:3, 3])
-                         + 0.1 * np.linalg.norm(X[:3, :3] - self._X_CT_prev[:3, :3]))
-        return min(tag.poses_CT, key=distance)
-
     def observe(self, frame: Frame, tag: Detection) -> Observation:
-        X_CT = self._choose_pose(tag)
+        """Corners, the tag pose (one IPPE solution, chosen consistently over time) and per-corner
+        depths: from the depth image where it has data, else from the tag pose."""
+        X_CT = self._pose_selector.choose(tag.poses_CT, tag.reprojection_errors_px) if tag.poses_CT else None
         depths = None
         if X_CT is not None:
-            depths = transform_points(X_CT, tag_corners_T(self.settings.tag_size_m))[:, 2]
-            self._X_CT_prev = X_CT
+            depths = depths_from_model(X_CT, tag_corners_T(self.settings.tag_size_m))
+        if frame.depth_m is not None:
+            measured = depths_from_image(frame.depth_m, tag.corners)
+            depths = measured if depths is None else np.where(np.isfinite(measured), measured, depths)
         return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
                            depths_m=depths, X_CT=X_CT, t=frame.t_capture)
 
