@@ -73,8 +73,19 @@ class LawConfig:
 
 @dataclass(frozen=True)
 class LimitsConfig:
+    """The safety filter's limits (daemon/safety/limits.py), in config units."""
+
     max_linear_m_s: float = spec(default=0.25, gt=0.0, le=1.0)
     max_angular_deg_s: float = spec(default=45.0, gt=0.0, le=180.0)
+    max_linear_accel_m_s2: float = spec(default=0.5, gt=0.0, le=10.0)
+    max_angular_accel_deg_s2: float = spec(default=90.0, gt=0.0, le=1000.0)
+    workspace_min_m: Vec3 = spec(length=3, default=(-0.85, -0.85, -0.05))
+    workspace_max_m: Vec3 = spec(length=3, default=(0.85, 0.85, 1.0))
+    joint_margin_deg: float = spec(default=5.7, ge=0.0, le=45.0)
+    horizon_s: float = spec(default=0.5, gt=0.0, le=5.0)
+    singularity_slow: float = spec(default=17.0, ge=1.0)
+    singularity_stop: float = spec(default=30.0, ge=1.0)
+    joint_speed_fraction: float = spec(default=0.5, gt=0.0, le=1.0)
 
     @property
     def max_angular_rad_s(self) -> float:
