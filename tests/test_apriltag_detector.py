@@ -177,6 +177,45 @@ def test_apriltag_library_corner_orders_map_to_ours() -> None:
         to_opencv_corners(ours[:3], DEPTHAI_APRILTAG)
 
 
+def _depthai_host_apriltag(gray: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> list[tuple[int, np.ndarray]]:
+    """(id, corners as depthai lists them: topLeft, topRight, bottomRight, bottomLeft) from depthai's
+    AprilTag node run on the host (no device needed, sim-vision-notes.md)."""
+    monkeypatch.setenv("DEPTHAI_LEVEL", "off")
+    dai = pytest.importorskip("depthai")
+    pipeline = dai.Pipeline(False)
+    node = pipeline.create(dai.node.AprilTag)
+    node.setRunOnHost(True)
+    node.initialConfig.setFamily(dai.AprilTagConfig.Family.TAG_36H11)
+    node.initialConfig.quadDecimate = 1
+    images, results = node.inputImage.createInputQueue(), node.out.createOutputQueue()
+    pipeline.start()
+    try:
+        image = dai.ImgFrame()
+        image.setCvFrame(gray, dai.ImgFrame.Type.GRAY8)
+        images.send(image)
+        tags = results.get().aprilTags
+        return [
+            (t.id, np.array([[c.x, c.y] for c in (t.topLeft, t.topRight, t.bottomRight, t.bottomLeft)]))
+            for t in tags
+        ]
+    finally:
+        pipeline.stop()
+        pipeline.wait()
+
+
+def test_depthai_corner_convention_on_a_rendered_tag(
+    cam: SimCamera, joints: SettableJoints, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An independent detector (the AprilTag library inside depthai) on our rendered tag: after
+    tag_conventions.DEPTHAI_APRILTAG its corners are ours, in our order and pixel convention."""
+    frame, truth = _show(cam, joints, VIEWS["rotated-70"])
+    found = _depthai_host_apriltag(cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY), monkeypatch)
+    assert [tag_id for tag_id, _ in found] == [0]
+    corners = to_opencv_corners(found[0][1], DEPTHAI_APRILTAG)
+    assert _rms(corners, truth) < 0.1
+    assert _rms(found[0][1], truth) > 10  # their raw order is not ours
+
+
 def test_unknown_family_or_refinement_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="tag family"):
         ArucoTagDetector("41h12", tag_size_m=TAG_SIZE)
