@@ -1,0 +1,125 @@
+"""What the control API accepts, validated before anything reaches the daemon: a request that is not
+exactly right gets a 4xx with one clear line and never moves the arm."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from servo.errors import InputError
+from servo.se3 import pose_from_rotvec
+
+
+class RequestError(InputError):
+    """A request the API refuses; `status` is the HTTP code (400 malformed, 422 out of range, …)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message, reason=f"http-{status}")
+        self.status = status
+
+
+@dataclass(frozen=True)
+class GoalBounds:
+    """Where a desired view may be: the target in front of the desired camera pose D, not too close or
+    far, not too far off-axis, any rotation up to π."""
+
+    min_distance_m: float = 0.05
+    max_distance_m: float = 2.0
+    max_lateral_m: float = 1.0
+    max_tag_id: int = 586  # AprilTag 36h11 has ids 0..586
+
+
+@dataclass(frozen=True)
+class GoalSpec:
+    """The desired target pose in the desired camera frame, X_DT (OpenCV camera axes: z forward)."""
+
+    p_DT_m: tuple[float, float, float]
+    theta_u_DT_rad: tuple[float, float, float]
+
+    def X_DT(self) -> np.ndarray:
+        return pose_from_rotvec(self.p_DT_m, self.theta_u_DT_rad)
+
+
+@dataclass(frozen=True)
+class StartRequest:
+    target_id: int
+    goal: GoalSpec | None  # None: the configured goal
+    law: str | None  # None: the configured law
+
+
+_LAW_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,31}")
+MAX_BODY_BYTES = 64 * 1024
+
+
+def parse_json(body: bytes) -> dict[str, Any]:
+    """An empty body is {}; anything but a JSON object is a 400."""
+    if not body.strip():
+        return {}
+    try:
+        data = json.loads(body, parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        raise RequestError(400, f"body is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise RequestError(400, f"body must be a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a number")
+
+
+def _only(data: dict[str, Any], allowed: set[str]) -> None:
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise RequestError(400, f"unknown field '{unknown[0]}' (expected: {', '.join(sorted(allowed))})")
+
+
+def _vector3(data: dict[str, Any], key: str) -> tuple[float, float, float]:
+    value = data.get(key)
+    if (not isinstance(value, list) or len(value) != 3
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+        raise RequestError(400, f"goal.{key} must be a list of 3 numbers")
+    return float(value[0]), float(value[1]), float(value[2])
+
+
+def parse_goal(data: object, bounds: GoalBounds) -> GoalSpec:
+    if not isinstance(data, dict):
+        raise RequestError(400, "goal must be an object with p_DT_m and theta_u_DT_rad")
+    _only(data, {"p_DT_m", "theta_u_DT_rad"})
+    p, tu = _vector3(data, "p_DT_m"), _vector3(data, "theta_u_DT_rad")
+    if not (bounds.min_distance_m <= p[2] <= bounds.max_distance_m):
+        raise RequestError(422, f"goal.p_DT_m z = {p[2]:g} m: the target must be "
+                           f"{bounds.min_distance_m:g}..{bounds.max_distance_m:g} m in front of the camera")
+    if math.hypot(p[0], p[1]) > bounds.max_lateral_m:
+        raise RequestError(422, f"goal.p_DT_m is {math.hypot(p[0], p[1]):g} m off the optical axis "
+                           f"(at most {bounds.max_lateral_m:g} m)")
+    if math.hypot(*tu) > math.pi + 1e-9:
+        raise RequestError(422, f"goal.theta_u_DT_rad has angle {math.hypot(*tu):g} rad (at most π)")
+    return GoalSpec(p, tu)
+
+
+def parse_start(data: dict[str, Any], bounds: GoalBounds) -> StartRequest:
+    _only(data, {"target_id", "goal", "law"})
+    target_id = data.get("target_id")
+    if not isinstance(target_id, int) or isinstance(target_id, bool):
+        raise RequestError(400, "target_id must be an integer tag id")
+    if not 0 <= target_id <= bounds.max_tag_id:
+        raise RequestError(422, f"target_id {target_id} is out of range 0..{bounds.max_tag_id}")
+    law = data.get("law")
+    if law is not None and (not isinstance(law, str) or not _LAW_NAME.fullmatch(law)):
+        raise RequestError(400, "law must be a law name such as \"ibvs\" (lower case, at most 32 chars)")
+    goal = parse_goal(data["goal"], bounds) if data.get("goal") is not None else None
+    return StartRequest(target_id, goal, law)
+
+
+def parse_stop_reason(data: dict[str, Any]) -> str:
+    _only(data, {"reason"})
+    reason = data.get("reason", "operator stop")
+    if not isinstance(reason, str) or not 0 < len(reason) <= 200 or not reason.isprintable():
+        raise RequestError(400, "reason must be a printable string of 1..200 characters")
+    return reason

@@ -1,0 +1,219 @@
+"""Control API over real HTTP on 127.0.0.1 (port 0) and a unix socket, with a fake daemon behind it:
+auth, validation (4xx never reaches the target), commands reach it, metrics parse as Prometheus text."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from daemon.api.auth import read_token
+from daemon.api.metrics import ServoMetrics
+from daemon.api.requests import GoalSpec
+from daemon.api.server import ControlServer, unix_connection_socket
+from daemon.state_machine import State, StateMachine
+from servo.errors import ConfigError, InputError
+from servo.se3 import pose_from_rotvec
+
+TOKEN = "s3cret-token-0123456789"
+
+
+class FakeDaemon:
+    """Records every call; a real StateMachine decides what is allowed."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[Any, ...]] = []
+        self.sm = StateMachine()
+        self.sm.transition(State.CONNECTING, "test")
+        self.sm.transition(State.READY, "test")
+        self.m = ServoMetrics(states=[s.value for s in State])
+
+    def status(self) -> dict[str, Any]:
+        return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason}
+
+    def start(self, target_id: int, goal: GoalSpec | None, law: str | None) -> dict[str, Any]:
+        if law not in (None, "ibvs"):
+            raise InputError(f"unknown law '{law}'")
+        self.sm.transition(State.SERVOING, f"api start {target_id}")
+        self.calls.append(("start", target_id, goal, law))
+        return {"law": law or "ibvs"}
+
+    def stop(self, reason: str) -> None:
+        self.calls.append(("stop", reason))
+
+    def reset(self) -> None:
+        self.sm.reset()
+        self.calls.append(("reset",))
+
+    def metrics(self) -> str:
+        self.m.set_state(self.sm.state.value)
+        return self.m.render()
+
+
+@pytest.fixture
+def api():
+    daemon = FakeDaemon()
+    with ControlServer(daemon, TOKEN) as server:
+        yield server, daemon
+
+
+def call(server: ControlServer, method: str, path: str, body: Any = None, token: str | None = TOKEN,
+         raw: bytes | None = None, headers: dict[str, str] | None = None) -> tuple[int, Any, str]:
+    host, port = server.address
+    conn = http.client.HTTPConnection(host, port, timeout=10)
+    hdrs = dict(headers or {})
+    if token:
+        hdrs["Authorization"] = f"Bearer {token}"
+    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
+    if data is not None:
+        hdrs.setdefault("Content-Type", "application/json")
+    conn.request(method, path, body=data, headers=hdrs)
+    resp = conn.getresponse()
+    text = resp.read().decode()
+    kind = resp.getheader("Content-Type", "")
+    conn.close()
+    return resp.status, json.loads(text) if kind == "application/json" else text, kind
+
+
+GOAL = {"p_DT_m": [0.0, 0.01, 0.3], "theta_u_DT_rad": [math.pi, 0.0, 0.0]}
+
+
+@pytest.mark.parametrize("token", [None, "wrong-token-0123456789", TOKEN + "x"])
+@pytest.mark.parametrize("method, path", [("GET", "/status"), ("GET", "/metrics"), ("POST", "/start"),
+                                          ("POST", "/stop"), ("GET", "/nowhere")])
+def test_without_the_token_nothing_happens(api, token, method: str, path: str) -> None:
+    server, daemon = api
+    status, body, _ = call(server, method, path, {"target_id": 0} if method == "POST" else None, token=token)
+    assert status == 401 and "token" in body["error"]
+    assert daemon.calls == []
+
+
+def test_start_stop_reset_reach_the_target(api) -> None:
+    server, daemon = api
+    status, body, _ = call(server, "POST", "/start", {"target_id": 3, "goal": GOAL, "law": "ibvs"})
+    assert (status, body) == (200, {"ok": True, "target_id": 3, "law": "ibvs"})
+    _, target_id, goal, law = daemon.calls[0]
+    np.testing.assert_allclose(goal.X_DT(), pose_from_rotvec(GOAL["p_DT_m"], GOAL["theta_u_DT_rad"]))
+    assert (target_id, law) == (3, "ibvs")
+    assert call(server, "GET", "/status")[1] == {"state": "servoing", "fault_reason": None}
+    assert call(server, "POST", "/stop", {"reason": "shift end"})[0] == 200
+    assert call(server, "POST", "/stop")[0] == 200  # no body: default reason
+    assert daemon.calls[1:] == [("stop", "api: shift end"), ("stop", "api: operator stop")]
+    daemon.sm.fault("protective-stop")
+    status, body, _ = call(server, "GET", "/health")
+    assert status == 503 and body == {"healthy": False, "state": "fault", "fault_reason": "protective-stop"}
+    assert call(server, "POST", "/reset")[0] == 200 and daemon.calls[-1] == ("reset",)
+    healthy = {"healthy": True, "state": "idle", "fault_reason": None}
+    assert call(server, "GET", "/health")[:2] == (200, healthy)
+
+
+@pytest.mark.parametrize("raw, expected", [
+    (b"{not json", 400), (b"[1, 2]", 400), (b'{"target_id": NaN}', 400), (b"\xff\xfe", 400),
+    (b'{"target_id": "3"}', 400), (b'{"target_id": 3.0}', 400), (b'{"target_id": true}', 400),
+    (b'{}', 400), (b'{"target_id": 1, "speed": 9}', 400), (b'{"target_id": -1}', 422),
+    (b'{"target_id": 587}', 422), (b'{"target_id": 1, "law": "IBVS; rm -rf"}', 400),
+    (b'{"target_id": 1, "law": "nope"}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0], "theta_u_DT_rad": [0, 0, 0]}}', 400),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 0.01], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, -0.3], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 9], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [3, 0, 0.3], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 0.3], "theta_u_DT_rad": [4, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 1e999], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": "home"}', 400),
+])
+def test_bad_start_requests_get_4xx_and_never_reach_the_target(api, raw: bytes, expected: int) -> None:
+    server, daemon = api
+    status, body, _ = call(server, "POST", "/start", raw=raw)
+    assert status == expected and body["error"] and "\n" not in body["error"]
+    assert daemon.calls == [] and daemon.sm.state is State.READY
+
+
+def test_protocol_errors(api) -> None:
+    server, daemon = api
+    assert call(server, "GET", "/nowhere")[0] == 404
+    assert call(server, "DELETE", "/status")[0] == 405
+    assert call(server, "POST", "/start", raw=b"x" * (70 * 1024))[0] == 413
+    assert call(server, "POST", "/start", raw=b"target_id=1",
+                headers={"Content-Type": "application/x-www-form-urlencoded"})[0] == 415
+    assert call(server, "POST", "/stop", {"reason": ""})[0] == 400
+    assert call(server, "POST", "/reset", {"now": True})[0] == 400
+    assert daemon.calls == []
+
+
+def test_state_conflicts_are_409_with_the_reason(api) -> None:
+    server, daemon = api
+    assert call(server, "POST", "/reset")[:1] == (409,)  # nothing to reset
+    daemon.sm.fault("emergency-stop")
+    status, body, _ = call(server, "POST", "/start", {"target_id": 0})
+    assert status == 409 and "emergency-stop" in body["error"]
+
+
+def test_metrics_are_prometheus_text(api) -> None:
+    server, daemon = api
+    for k in range(31):  # 30 Hz ticks with 40 ms latency, one overrun
+        daemon.m.observe_tick(100.0 + k / 30.0, latency_s=0.04, overrun=(k == 5))
+    daemon.m.count_fault("protective-stop")
+    daemon.m.count_fault('odd "reason"\nwith newline')
+    daemon.m.count_safety("speed-capped")
+    status, text, kind = call(server, "GET", "/metrics")
+    assert status == 200 and kind.startswith("text/plain; version=0.0.4")
+    fams = {f.name: f for f in text_string_to_metric_families(text)}
+    assert fams["vservo_loop_rate_hz"].samples[0].value == pytest.approx(30.0)
+    lat = {(s.name, s.labels.get("le")): s.value for s in fams["vservo_loop_latency_seconds"].samples}
+    assert lat[("vservo_loop_latency_seconds_bucket", "0.033")] == 0
+    assert lat[("vservo_loop_latency_seconds_bucket", "0.05")] == 31
+    assert lat[("vservo_loop_latency_seconds_bucket", "+Inf")] == 31
+    assert lat[("vservo_loop_latency_seconds_sum", None)] == pytest.approx(31 * 0.04)
+    faults = {s.labels["reason"]: s.value for s in fams["vservo_faults"].samples}
+    assert faults == {"protective-stop": 1, 'odd "reason"\nwith newline': 1}
+    states = {s.labels["state"]: s.value for s in fams["vservo_state"].samples}
+    assert states["ready"] == 1 and sum(states.values()) == 1 and len(states) == len(State)
+    assert fams["vservo_loop_overruns"].samples[0].value == 1
+
+
+def test_unix_socket_api(tmp_path: Path) -> None:
+    daemon = FakeDaemon()
+    path = tmp_path / "api.sock"
+    with ControlServer(daemon, TOKEN, unix_socket=path):
+        assert oct(path.stat().st_mode & 0o777) == "0o660"
+
+        class UnixConnection(http.client.HTTPConnection):
+            def connect(self) -> None:
+                self.sock = unix_connection_socket(path)
+
+        conn = UnixConnection("localhost")
+        conn.request("POST", "/start", body=b'{"target_id": 5}',
+                     headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"})
+        resp = conn.getresponse()
+        assert resp.status == 200 and json.loads(resp.read())["target_id"] == 5
+        conn.close()
+    assert daemon.calls == [("start", 5, None, None)] and not path.exists()
+
+
+def test_refuses_a_non_loopback_host() -> None:
+    with pytest.raises(ConfigError, match="loopback"):
+        ControlServer(FakeDaemon(), TOKEN, host="0.0.0.0")
+
+
+def test_token_file_rules(tmp_path: Path) -> None:
+    f = tmp_path / "token"
+    f.write_text(TOKEN + "\n")
+    os.chmod(f, 0o600)
+    assert read_token(f) == TOKEN
+    os.chmod(f, 0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        read_token(f)
+    f.write_text("short")
+    os.chmod(f, 0o600)
+    with pytest.raises(ConfigError, match="at least 16"):
+        read_token(f)
+    with pytest.raises(ConfigError, match="cannot read"):
+        read_token(tmp_path / "missing")
