@@ -27,7 +27,7 @@ from drivers.tag_conventions import (
     to_opencv_corners,
 )
 from servo.camera import PinholeCamera
-from servo.errors import ConfigError
+from servo.errors import ConfigError, InputError
 from servo.se3 import make_pose
 
 Array = NDArray[np.float64]
@@ -56,7 +56,7 @@ def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         return image
     if image.ndim == 3 and image.shape[2] == 3:
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    raise ConfigError(f"detector: expected a mono or RGB image, got shape {image.shape}")
+    raise InputError(f"detector: expected a mono or RGB image, got shape {image.shape}")
 
 
 def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) -> tuple[Array, Array] | None:
@@ -67,7 +67,7 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) ->
     length = float(np.linalg.norm(b - a))
     d = (b - a) / length
     n = outward
-    reach = min(3.0, 0.35 * length / 8)  # 8 cells across a 36h11 tag with its border
+    reach = min(3.0, 0.35 * length / 8)  # ≤ 0.35 cell: 36h11 has 8 cells across, smaller families fewer
     s = np.arange(-reach, reach + 1e-9, 0.25)
     t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
     base = a + (t * length)[:, None] * d
@@ -138,7 +138,9 @@ def tag_poses_CT(
 
 
 class ArucoTagDetector:
-    """`Detector` for AprilTags (or any cv2 AprilTag dictionary) of one known size.
+    """`Detector` for AprilTags (or any cv2 AprilTag dictionary) of one known size `tag_size_m` (outer
+    edge of the black border). `corner_refine` is one of "edges" (default), "subpix", "apriltag",
+    "contour", "none" (module docstring); `compute_pose=False` skips IPPE.
 
     `subpix_window` is the half-size (px) of the cornerSubPix search window: 4 gave the lowest corner
     error on 25 random rendered views (0.21 px mean RMS; 0.24 with 2, 0.21 with 5 to 10). What is left

@@ -30,11 +30,20 @@ if not os.environ.get("MUJOCO_GL"):  # unset or empty
     os.environ["MUJOCO_GL"] = "egl"
 
 import cv2
-import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo.errors import InputError
+from servo.errors import HardwareError, InputError
+
+try:
+    import mujoco
+except Exception as exc:  # PyOpenGL raises AttributeError, not ImportError, for a missing GL library
+    raise HardwareError(
+        f"sim camera: MuJoCo cannot load its GL backend MUJOCO_GL={os.environ['MUJOCO_GL']} ({exc}); "
+        "install Mesa EGL (scripts/ensure-system-libs.sh) and use MUJOCO_GL=egl, or apt-get install "
+        "libosmesa6 for MUJOCO_GL=osmesa",
+        reason="render-backend",
+    ) from exc
 from servo.se3 import make_pose
 from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 

@@ -3,7 +3,11 @@ image, its frame convention in MuJoCo, pacing and sensor noise."""
 
 from __future__ import annotations
 
+import ctypes.util
 import itertools
+import os
+import subprocess
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -166,3 +170,23 @@ def test_bad_joint_state_and_arguments_are_one_line_errors() -> None:
         camera.render(ur5e_mjcf.Q_VIEW)
     with pytest.raises(InputError, match="fovy"):
         SimCamera(broken, fovy_deg=200.0)
+
+
+def test_a_missing_render_backend_is_a_one_line_hardware_error() -> None:
+    """MUJOCO_GL=osmesa without libosmesa6 (or any failing GL backend) must not end in a traceback."""
+    if ctypes.util.find_library("OSMesa"):
+        pytest.skip("OSMesa is installed here, so the osmesa backend does not fail")
+    script = (
+        "from servo.errors import HardwareError\n"
+        "try:\n"
+        "    from sim_backends.sim_camera import SimCamera\n"
+        "    SimCamera(lambda: [0.0] * 6, width=32, height=24).read(1.0)\n"
+        "except HardwareError as exc:\n"
+        "    print(exc.message)\n"
+    )
+    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": ""}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 1, out.stdout + out.stderr
+    assert lines[0].startswith("sim camera: MuJoCo") and "MUJOCO_GL=osmesa" in lines[0]
+    assert "libosmesa6" in lines[0]
