@@ -98,6 +98,7 @@ class Controller:
         self.scripts: list[str] = []  # sha256 of every uploaded script, in order
         self.last_script_text: str | None = None
         self.stop_reason: str | None = None
+        self.stop_t: float | None = None  # controller time of the last program stop
         self.watchdog: Watchdog | None = None
         self.in_int = [0] * N_REGISTERS
         self.in_double = [0.0] * N_REGISTERS
@@ -175,7 +176,7 @@ class Controller:
         with self.lock:
             if self.playing:
                 log.info("program stopped: %s", reason)
-                self.stop_reason = reason
+                self.stop_reason, self.stop_t = reason, self.t
             self.runtime_state = RUNTIME_STOPPED
             self.watchdog = None
             self._busy, self._executing, self._speeding = None, False, False
@@ -414,6 +415,7 @@ class Controller:
                 "scripts_sha256": list(self.scripts),
                 "watchdog_hz": self.watchdog.min_hz if self.watchdog else None,
                 "stop_reason": self.stop_reason,
+                "stop_t": self.stop_t,
                 "profile": self.profile.name,
                 "rate_hz": self.profile.rate_hz,
             }

@@ -1,0 +1,33 @@
+"""Shared pytest fixtures.
+
+UR controller emulators: each test module that needs one starts its own on a distinct 127.0.0.x so
+modules can run in parallel (pytest-xdist, or several helpers at once). Addresses in use:
+  127.0.0.2, .3, .4  tests/test_ur_emulator.py (e-Series, side-by-side second, CB3)
+  127.0.0.5          tests/test_ur_robot_driver.py
+  127.0.0.9          never served: the "unreachable robot" address
+Pick a free address for a new module and add it here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from sim_backends.ur_emulator.link import EmulatorProcess
+
+
+@pytest.fixture(scope="module")
+def ur_emulator_factory() -> Iterator[Callable[..., EmulatorProcess]]:
+    """`launch(host, profile="e-series", initial_q=None, unlock_delay=5.0)` starts an emulator process
+    (waiting for READY) and stops it when the module's tests are done."""
+    started: list[EmulatorProcess] = []
+
+    def launch(host: str, **kw: object) -> EmulatorProcess:
+        emu = EmulatorProcess(host, **kw).start()  # type: ignore[arg-type]
+        started.append(emu)
+        return emu
+
+    yield launch
+    for emu in started:
+        emu.stop()

@@ -1,0 +1,467 @@
+"""The UR controller emulator against the real ur-rtde 1.6.5 clients, plus the controller model alone.
+
+Closed forms used: constant twist → displacement v·Δt and rotation exp(ωΔt); speedl's ramp loses
+|v|²/(2a) of travel; stopl(a) from speed v brakes over v²/(2a). Times are controller timestamps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import socket
+import time
+from collections.abc import Callable
+
+import dashboard_client
+import numpy as np
+import pytest
+import rtde_control
+import rtde_receive
+
+from servo import ur5e
+from servo.se3 import exp_so3, log_so3
+from sim_backends.ur_emulator.controller import RUNTIME_PLAYING, Controller
+from sim_backends.ur_emulator.emulator import DEFAULT_Q
+from sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, dls_joint_velocity
+from sim_backends.ur_emulator.profiles import PROFILES
+
+pytestmark = pytest.mark.sim
+
+HOST, HOST_SIDE, HOST_CB3 = "127.0.0.2", "127.0.0.3", "127.0.0.4"
+UNLOCK_DELAY = 0.5
+# sha256 of the control script ur-rtde 1.6.5 uploads (version-dependent lines differ per profile).
+# A ur-rtde upgrade changes these: re-check the mirrored handshake in controller.py, then re-pin.
+PINNED_SCRIPT_SHA256 = {
+    "e-series": "596761a93dfb175355b265245f9b94f8807528bf7ff85a654a61448f82ae8bf8",
+    "cb3": "03eab57fade59ca03c8df5453c7aa11165f65a89edd68df6111951ba43318b10",
+}
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def sample(rx: rtde_receive.RTDEReceiveInterface) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """(timestamp, TCP pose, q, TCP speed) all from one data package."""
+    while True:
+        t = rx.getTimestamp()
+        pose, q, v = (
+            np.array(rx.getActualTCPPose()),
+            np.array(rx.getActualQ()),
+            np.array(rx.getActualTCPSpeed()),
+        )
+        if rx.getTimestamp() == t:
+            return t, pose, q, v
+
+
+def wait_controller_time(rx: rtde_receive.RTDEReceiveInterface, t: float) -> None:
+    assert wait_until(lambda: rx.getTimestamp() >= t, timeout=5.0), "controller time stopped advancing"
+
+
+def rotation(pose: np.ndarray) -> np.ndarray:
+    return exp_so3(pose[3:])
+
+
+# ------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def emu(ur_emulator_factory):
+    return ur_emulator_factory(HOST, unlock_delay=UNLOCK_DELAY)
+
+
+@pytest.fixture(scope="module")
+def rx(emu):
+    r = rtde_receive.RTDEReceiveInterface(HOST)
+    yield r
+    r.disconnect()
+
+
+@pytest.fixture(scope="module")
+def ctrl(emu, rx):
+    c = rtde_control.RTDEControlInterface(HOST)
+    yield c
+    c.stopScript()
+    c.disconnect()
+
+
+@pytest.fixture(scope="module")
+def dash(emu):
+    d = dashboard_client.DashboardClient(HOST)
+    d.connect()
+    yield d
+    d.disconnect()
+
+
+@pytest.fixture
+def robot(emu, rx, ctrl, dash):
+    """The control interface on a ready robot: no safety stop, script running, no watchdog, at DEFAULT_Q."""
+    link = emu.link
+    st = link.state()
+    if st["protective_stop"]:
+        time.sleep(UNLOCK_DELAY)
+        dash.unlockProtectiveStop()
+    if st["watchdog_hz"] is not None:
+        ctrl.stopScript()
+    if not ctrl.isProgramRunning():
+        # a refused command clears input_int_register_0; without that the new script would execute the
+        # stale real-time command left there (as the real rtde_control script does)
+        assert not ctrl.speedStop(10.0)
+        link.set_q(DEFAULT_Q)
+        assert ctrl.reuploadScript()
+        assert wait_until(ctrl.isProgramRunning)
+    assert ctrl.speedStop(10.0)
+    link.set_q(DEFAULT_Q)
+    wait_controller_time(rx, link.state()["t"] + 0.004)
+    return ctrl
+
+
+# ------------------------------------------------------------------------------------------ motion
+def test_speedl_translates_tcp_by_v_times_t(robot, rx):
+    v, a = np.array([0.05, -0.02, 0.03, 0.0, 0.0, 0.0]), 0.5
+    speed = float(np.linalg.norm(v[:3]))
+    t0, p0, _, _ = sample(rx)
+    assert robot.speedL(v.tolist(), a, 0.0)
+    wait_controller_time(rx, t0 + speed / a + 0.1)  # past the ramp
+    t1, p1, _, v1 = sample(rx)
+    wait_controller_time(rx, t1 + 0.25)
+    t2, p2, _, _ = sample(rx)
+    assert robot.speedStop(10.0)
+
+    np.testing.assert_allclose(v1, v, atol=1e-4)  # actual TCP speed = commanded twist
+    np.testing.assert_allclose(p2[:3] - p1[:3], v[:3] * (t2 - t1), atol=2e-4)
+    # whole run: v·T minus the ramp's lost travel |v|²/(2a), plus up to 20 ms command latency
+    d = p2[:3] - p0[:3]
+    u = v[:3] / speed
+    deficit = speed * (t2 - t0) - float(d @ u)
+    ramp_loss = speed**2 / (2 * a)
+    assert ramp_loss - 2e-4 <= deficit <= ramp_loss + speed * 0.02
+    assert np.linalg.norm(np.cross(d, u)) < 2e-4  # straight line
+    assert np.linalg.norm(log_so3(rotation(p2) @ rotation(p0).T)) < 1e-4  # orientation held
+
+
+def test_speedl_rotates_about_the_tcp(robot, rx):
+    w, a = np.array([0.0, 0.1, 0.2]), 1.0
+    assert robot.speedL([0.0, 0.0, 0.0, *w], a, 0.0)
+    t1, p1, _, _ = sample(rx)
+    wait_controller_time(rx, t1 + 0.3)  # |ω|/a = 0.22 s ramp
+    t1, p1, _, _ = sample(rx)
+    wait_controller_time(rx, t1 + 0.3)
+    t2, p2, _, _ = sample(rx)
+    assert robot.speedStop(10.0)
+    np.testing.assert_allclose(p2[:3], p1[:3], atol=1e-4)  # the twist's reference point is the TCP
+    np.testing.assert_allclose(log_so3(rotation(p2) @ rotation(p1).T), w * (t2 - t1), atol=1e-4)
+
+
+def test_speedj_moves_joints_by_qd_times_t(robot, rx):
+    qd = np.array([0.1, 0.0, 0.0, 0.0, 0.0, -0.2])
+    assert robot.speedJ(qd.tolist(), 1.0, 0.0)
+    t0, _, _, _ = sample(rx)
+    wait_controller_time(rx, t0 + 0.3)  # ramp 0.2 s
+    t1, _, q1, _ = sample(rx)
+    wait_controller_time(rx, t1 + 0.2)
+    t2, _, q2, _ = sample(rx)
+    assert robot.speedStop(10.0)
+    np.testing.assert_allclose(q2 - q1, qd * (t2 - t1), atol=1e-9)
+
+
+def test_speedstop_brakes_over_v_squared_over_2a(robot, rx):
+    v, decel = 0.1, 0.5
+    assert robot.speedL([v, 0, 0, 0, 0, 0], 1.0, 0.0)
+    t0, _, _, _ = sample(rx)
+    wait_controller_time(rx, t0 + 0.2)
+    _, p_before, _, v_before = sample(rx)
+    assert v_before[0] == pytest.approx(v, abs=1e-4)
+    assert robot.speedStop(decel)  # blocks until standstill
+    wait_controller_time(rx, rx.getTimestamp() + 0.004)
+    _, p_after, _, v_after = sample(rx)
+    assert np.linalg.norm(v_after) == 0.0
+    braking = v**2 / (2 * decel)
+    assert braking - 2e-4 <= p_after[0] - p_before[0] <= braking + v * 0.02
+
+
+# ------------------------------------------------------------------------------------------ watchdog
+def test_watchdog_stops_the_program_100ms_after_the_last_update(robot, rx, emu):
+    assert robot.setWatchdog(10.0)
+    assert emu.link.state()["watchdog_hz"] == 10.0
+    t_before = rx.getTimestamp()
+    assert robot.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)  # the last update of input_int_register_0
+    t_after = rx.getTimestamp()  # the update landed in [t_before, t_after + one package]
+    assert wait_until(lambda: rx.getRuntimeState() != RUNTIME_PLAYING)
+    assert wait_until(lambda: np.linalg.norm(rx.getActualTCPSpeed()) == 0.0)
+    t_stop = emu.link.state()["stop_t"]  # the controller's own record of the stop
+    assert "watchdog" in emu.link.state()["stop_reason"]
+    # 1/f after the update; 20 ms slack for the emulator's reader thread to see the package on a busy host
+    assert t_stop - t_before >= 0.1, (t_before, t_stop)
+    assert t_stop - t_after <= 0.1 + 0.02, (t_after, t_stop)
+    assert np.linalg.norm(emu.link.state()["qd"]) == 0.0  # standstill, the twist not latched
+    assert not robot.isProgramRunning()
+    assert emu.link.state()["watchdog_hz"] is None  # UR removes watchdogs when the program stops
+    assert not robot.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
+
+
+def test_watchdog_fed_by_kicks_keeps_the_arm_moving(robot, rx, emu):
+    assert robot.setWatchdog(10.0)
+    assert robot.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
+    t0 = rx.getTimestamp()
+    while rx.getTimestamp() < t0 + 0.5:
+        assert robot.kickWatchdog()
+        time.sleep(0.01)
+    assert robot.isProgramRunning()
+    assert rx.getActualTCPSpeed()[0] == pytest.approx(0.05, abs=1e-4)
+    assert robot.speedStop(10.0)
+    robot.stopScript()
+
+
+# ------------------------------------------------------------------------------------------ safety
+def test_protective_stop_refuses_commands_until_unlock_and_reupload(robot, rx, emu, dash):
+    v = [0.05, 0, 0, 0, 0, 0]
+    n_scripts = len(emu.link.state()["scripts_sha256"])
+    assert robot.speedL(v, 1.0, 0.0)
+    emu.link.inject("protective-stop")
+    assert wait_until(rx.isProtectiveStopped)
+    assert rx.getSafetyMode() == 3
+    assert rx.getSafetyStatusBits() & (1 << 2)
+    assert wait_until(lambda: np.linalg.norm(rx.getActualTCPSpeed()) == 0.0)
+    assert not robot.speedL(v, 1.0, 0.0)
+    assert not robot.isProgramRunning()
+    with pytest.raises(RuntimeError, match="Cannot unlock protective stop"):
+        dash.unlockProtectiveStop()  # within the unlock delay
+    time.sleep(UNLOCK_DELAY)
+    dash.unlockProtectiveStop()
+    assert wait_until(lambda: rx.getSafetyMode() == 1)
+    assert robot.reuploadScript()
+    assert wait_until(robot.isProgramRunning)
+    assert robot.speedL(v, 1.0, 0.0)
+    assert wait_until(lambda: rx.getActualTCPSpeed()[0] > 0.01)
+    assert robot.speedStop(10.0)
+    scripts = emu.link.state()["scripts_sha256"]
+    assert len(scripts) == n_scripts + 1 and len(set(scripts)) == 1
+
+
+def test_trigger_protective_stop_command(robot, rx, emu):
+    robot.triggerProtectiveStop()  # id 31
+    assert wait_until(rx.isProtectiveStopped)
+    assert "triggerProtectiveStop" in emu.link.state()["stop_reason"]
+
+
+def test_joint_speed_over_limit_is_a_protective_stop(robot, rx, emu):
+    assert robot.speedJ([3.5, 0, 0, 0, 0, 0], 10.0, 0.0)  # over the 180 °/s limit once ramped up
+    fastest = 0.0
+    deadline = time.monotonic() + 2.0
+    while not rx.isProtectiveStopped() and time.monotonic() < deadline:
+        fastest = max(fastest, float(np.max(np.abs(rx.getActualQd()))))
+    assert rx.isProtectiveStopped()
+    assert fastest <= ur5e.QD_MAX[0] + 1e-9
+    assert "speed" in emu.link.state()["stop_reason"]
+
+
+@pytest.mark.parametrize("joint", [0, 2])  # the elbow is limited to ±π, the others to ±2π
+def test_joint_position_limit_is_a_protective_stop(robot, rx, emu, joint):
+    q = DEFAULT_Q.copy()
+    q[joint] = ur5e.Q_MAX[joint] - 0.02
+    emu.link.set_q(q)
+    qd = np.zeros(6)
+    qd[joint] = 0.5
+    assert robot.speedJ(qd.tolist(), 5.0, 0.0)
+    assert wait_until(rx.isProtectiveStopped)
+    assert "position" in emu.link.state()["stop_reason"]
+    final = np.array(emu.link.state()["q"])[joint]
+    assert ur5e.Q_MAX[joint] - 0.005 <= final <= ur5e.Q_MAX[joint]
+
+
+# ------------------------------------------------------------------------------------------ script identity
+def test_uploaded_script_hash_is_pinned(robot, emu):
+    st = emu.link.state()
+    text = emu.link.script_text()
+    assert st["script_sha256"] == PINNED_SCRIPT_SHA256["e-series"]
+    assert hashlib.sha256(text.encode()).hexdigest() == st["script_sha256"]  # hash checked independently
+    assert text.startswith("def rtde_control():\n") and text.endswith("\nend\n")
+    assert "# int register offset\n0" in text  # lower register range injected
+
+
+# ------------------------------------------------------------------------------------------ CB3 profile
+def test_cb3_profile_streams_at_125hz(ur_emulator_factory):
+    emu = ur_emulator_factory(HOST_CB3, profile="cb3")
+    r = rtde_receive.RTDEReceiveInterface(HOST_CB3)
+    c = rtde_control.RTDEControlInterface(HOST_CB3)
+    try:
+        stamps = []
+        t_end = r.getTimestamp() + 0.3
+        while (t := r.getTimestamp()) < t_end:
+            if not stamps or t != stamps[-1]:
+                stamps.append(t)
+            time.sleep(0.0005)
+        steps = np.diff(stamps) / PROFILES["cb3"].dt
+        np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # whole controller periods
+        assert np.mean(np.round(steps) == 1) > 0.8  # and nearly every 8 ms package seen
+        assert emu.link.state()["script_sha256"] == PINNED_SCRIPT_SHA256["cb3"]
+        assert c.speedL([0, 0, 0.02, 0, 0, 0], 1.0, 0.0)
+        assert wait_until(lambda: r.getActualTCPSpeed()[2] > 0.019)
+        assert c.speedStop(10.0)
+    finally:
+        c.stopScript()
+        c.disconnect()
+        r.disconnect()
+
+
+# ------------------------------------------------------------------------------ side by side, faults
+@pytest.fixture(scope="module")
+def side(ur_emulator_factory):
+    return ur_emulator_factory(HOST_SIDE)
+
+
+@pytest.fixture(scope="module")
+def rx_side(side):
+    r = rtde_receive.RTDEReceiveInterface(HOST_SIDE)
+    yield r
+    r.disconnect()
+
+
+def test_two_emulators_side_by_side(robot, emu, side, rx_side):
+    c = rtde_control.RTDEControlInterface(HOST_SIDE)
+    try:
+        assert c.speedL([0, 0.03, 0, 0, 0, 0], 1.0, 0.0)
+        assert wait_until(lambda: rx_side.getActualTCPSpeed()[1] > 0.029)
+        assert np.linalg.norm(emu.link.state()["qd"]) == 0.0  # the other arm stands still
+        assert side.link.state()["script_sha256"] == emu.link.state()["script_sha256"]
+        assert c.speedStop(10.0)
+    finally:
+        c.stopScript()
+        c.disconnect()
+
+
+def test_freeze_stream(side, rx_side):
+    side.link.inject("freeze-stream")  # no packages
+    t_frozen = rx_side.getTimestamp()
+    time.sleep(0.1)
+    assert rx_side.getTimestamp() == t_frozen
+    assert side.link.state()["t"] > t_frozen + 0.09  # controller time goes on
+    side.link.inject("unfreeze-stream")
+    assert wait_until(lambda: rx_side.getTimestamp() > t_frozen + 0.09)
+    side.link.inject("freeze-stream", mode="stale")  # packages keep coming, timestamp frozen
+    time.sleep(0.01)
+    t_stale = rx_side.getTimestamp()
+    time.sleep(0.1)
+    assert rx_side.getTimestamp() == t_stale and rx_side.isConnected()
+    side.link.inject("unfreeze-stream")
+    assert wait_until(lambda: rx_side.getTimestamp() > t_stale)
+
+
+def test_emergency_stop_and_power_up(side, rx_side):
+    side.link.inject("e-stop")
+    assert wait_until(rx_side.isEmergencyStopped)
+    assert rx_side.getSafetyMode() == 7 and rx_side.getRobotMode() == 3
+    side.link.inject("clear-e-stop")
+    assert wait_until(lambda: rx_side.getSafetyMode() == 1)
+    assert rx_side.getRobotMode() == 3  # still powered off
+    d = dashboard_client.DashboardClient(HOST_SIDE)
+    d.connect()
+    d.powerOn()
+    d.brakeRelease()
+    d.disconnect()
+    assert wait_until(lambda: rx_side.getRobotMode() == 7)
+
+
+def test_refuse_connections(side):
+    side.link.inject("refuse-connections", on=True)
+    for port in (29999, 30003, 30004):
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection((HOST_SIDE, port), timeout=1.0).close()
+    side.link.inject("refuse-connections", on=False)
+    socket.create_connection((HOST_SIDE, 30004), timeout=1.0).close()
+
+
+def test_drop_sockets_closes_every_client(side, rx_side):
+    with socket.create_connection((HOST_SIDE, 29999), timeout=1.0) as s:
+        assert s.recv(100).startswith(b"Connected")
+        assert side.link.inject("drop-sockets")["closed"] >= 2  # dashboard + RTDE receive
+        assert s.recv(100) == b""
+    assert wait_until(lambda: not rx_side.isConnected(), timeout=4.0)
+
+
+# ------------------------------------------------------------------------------------------ the model alone
+MINIMAL_SCRIPT = "def rtde_control():\n    global reg_offset_int = # int register offset\n0\nend\n"
+
+
+def playing_controller() -> Controller:
+    c = Controller(PROFILES["e-series"], DEFAULT_Q, unlock_delay=0.0)
+    c.start_program(MINIMAL_SCRIPT)
+    assert c.playing and c.out_int[0] == 1
+    return c
+
+
+def test_handshake_ready_done_clear():
+    c = playing_controller()
+    c.write_inputs(
+        {"input_int_register_0": 35, "input_double_register_0": 10.0}
+    )  # setWatchdog, not real-time
+    c.step()
+    assert c.out_int[0] == 2 and c.watchdog is not None
+    c.step()  # the command stays in the register: executed once only, "done" held
+    assert c.out_int[0] == 2
+    c.write_inputs({"input_int_register_0": 0})
+    c.step()
+    assert c.out_int[0] == 1
+    c.write_inputs({"input_int_register_0": 10, **{f"input_double_register_{i}": 0.0 for i in range(8)}})
+    c.step()
+    assert c.out_int[0] == 1 and c.motion.mode == "speedl"  # real-time: ready again at once
+
+
+def test_speedl_ramp_is_the_discrete_acceleration_limit():
+    c = playing_controller()
+    v, a = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]), 2.0
+    c.write_inputs(
+        {
+            "input_int_register_0": 10,
+            "input_double_register_6": a,
+            **{f"input_double_register_{i}": v[i] for i in range(6)},
+        }
+    )
+    for n in range(1, 40):
+        c.step()
+        V = ur5e.jacobian(c.q) @ c.qd
+        np.testing.assert_allclose(V, v * min(1.0, n * a * c.dt / 0.1), atol=1e-4)  # J moves within a step
+
+
+def test_watchdog_trips_after_one_over_f_of_controller_time():
+    c = playing_controller()
+    c.write_inputs({"input_int_register_0": 35, "input_double_register_0": 10.0})
+    c.step()
+    t_last = c.t
+    c.write_inputs({"input_int_register_0": 0})  # the last update
+    while c.playing:
+        c.step()
+    assert 0.1 < c.t - t_last <= 0.1 + 2 * c.dt
+    assert c.watchdog is None
+
+
+def test_dls_inverse_is_exact_away_from_singularities():
+    J = ur5e.jacobian(DEFAULT_Q)
+    V = np.array([0.1, -0.05, 0.02, 0.1, 0.2, -0.3])
+    np.testing.assert_allclose(J @ dls_joint_velocity(J, V), V, atol=1e-5)
+
+
+def test_program_stop_decelerates_at_the_stop_rate():
+    c = playing_controller()
+    qd = np.array([0.5, -0.3, 0.0, 0.0, 0.0, 0.2])
+    c.write_inputs(
+        {
+            "input_int_register_0": 9,
+            "input_double_register_6": 40.0,
+            **{f"input_double_register_{i}": qd[i] for i in range(6)},
+        }
+    )
+    for _ in range(10):  # 40 rad/s² reaches 0.5 rad/s in 7 periods
+        c.step()
+    np.testing.assert_allclose(c.qd, qd)
+    c.write_inputs({"input_int_register_0": 255})  # stopScript
+    speeds = []
+    while np.any(c.qd) and len(speeds) < 100:
+        c.step()
+        speeds.append(np.max(np.abs(c.qd)))
+    assert not c.playing
+    # the leading joint loses PROGRAM_STOP_DECEL·dt per period: 0.5 rad/s → 0 in 0.05 s
+    np.testing.assert_allclose(np.diff([0.5, *speeds]), -PROGRAM_STOP_DECEL * c.dt, atol=1e-12)
