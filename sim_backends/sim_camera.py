@@ -18,6 +18,7 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 from sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
 
@@ -34,6 +35,7 @@ from servo.se3 import inv
 from servo.ur5e import fk
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 
 def _make_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
@@ -139,7 +141,7 @@ class SimCamera:
     def set_tag_pose(self, X_BT: ArrayLike) -> None:
         """Moves the tag (a moving target, or one model for many test poses)."""
         X_BT = np.asarray(X_BT, dtype=float).copy()
-        self._gl_thread.submit(ur5e_mjcf.place_body, self._model, ur5e_mjcf.TAG_BODY, X_BT).result()
+        self._in_gl_thread(ur5e_mjcf.place_body, self._model, ur5e_mjcf.TAG_BODY, X_BT)
         self.X_BT = X_BT
 
     def set_tag_pose_from_camera(self, X_CT: ArrayLike, q: ArrayLike) -> None:
@@ -155,9 +157,13 @@ class SimCamera:
         q = np.asarray(q, dtype=float).ravel()
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise HardwareError(f"sim camera: joint state must be 6 finite angles, got {q!r}")
+        return self._in_gl_thread(self._render_in_gl_thread, q)
+
+    def _in_gl_thread(self, fn: Callable[..., T], *args: object) -> T:
+        """Runs fn in the camera's one MuJoCo/GL thread and returns its result (or raises its error)."""
         if self._closed:
-            raise HardwareError("sim camera: read after close")
-        return self._gl_thread.submit(self._render_in_gl_thread, q).result()
+            raise HardwareError("sim camera: used after close")
+        return self._gl_thread.submit(fn, *args).result()
 
     def _render_in_gl_thread(self, q: Array) -> NDArray[np.uint8]:
         if self._renderer is None:
@@ -184,8 +190,8 @@ class SimCamera:
         """Frees the renderer; the camera cannot be read afterwards. Closing twice is harmless."""
         if self._closed:
             return
+        self._in_gl_thread(self._close_in_gl_thread)
         self._closed = True
-        self._gl_thread.submit(self._close_in_gl_thread).result()
         self._gl_thread.shutdown()
 
     def _close_in_gl_thread(self) -> None:

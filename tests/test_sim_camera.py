@@ -168,6 +168,8 @@ def test_bad_joint_state_and_arguments_are_one_line_errors() -> None:
     camera.close()
     with pytest.raises(HardwareError, match="after close"):
         camera.render(ur5e_mjcf.Q_VIEW)
+    with pytest.raises(HardwareError, match="after close"):
+        camera.set_tag_pose(np.eye(4))
     with pytest.raises(InputError, match="fovy"):
         SimCamera(broken, fovy_deg=200.0)
 
