@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.command_channel import CommandChannel
 from daemon.config import Config, SimConfig
 from daemon.pipeline import Pipeline, PipelineSettings
 from daemon.safety.filter import SafetyFilter
@@ -71,6 +72,7 @@ def make_safety(config: Config) -> SafetyFilter:
 class CellParts:
     camera: Camera
     robot: Robot
+    channel: CommandChannel  # the only path for commands; its keep-alive runs from connect on
     detector: Detector
     pipeline: Pipeline
 
@@ -100,14 +102,17 @@ class Cell(contextlib.AbstractContextManager):
         detector = self._detector()
         if config.sim is not None and config.sim.emulator.start:
             self._start_emulator(config.sim)
-        robot = self._robot()
+        # the camera first, and one frame read: a missing camera fails before the robot is touched, and
+        # its slow first frame (renderer or pipeline start) cannot starve the watchdog keep-alive
         camera = self._camera()
+        camera.read(config.camera.frame_timeout_s + 5.0)
+        robot, channel = self._robot()
         settings = PipelineSettings(
             tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
             X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
             converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         )
-        return CellParts(camera, robot, detector, Pipeline(detector, law, safety, settings))
+        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
 
     def _detector(self) -> Detector:
         from drivers.apriltag_cv import ArucoTagDetector
@@ -122,7 +127,8 @@ class Cell(contextlib.AbstractContextManager):
             EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0)
         )
 
-    def _robot(self) -> Robot:
+    def _robot(self) -> tuple[Robot, CommandChannel]:
+        """Connects (which arms the RTDE watchdog) and starts the keep-alive at once."""
         from drivers.ur_robot import URRobot
 
         rc = self.config.robot
@@ -130,7 +136,10 @@ class Cell(contextlib.AbstractContextManager):
                         connect_timeout=rc.connect_timeout_s)
         robot.connect()
         self._stack.callback(robot.close)
-        return robot
+        channel = CommandChannel(robot, self.config.loop.command_timeout_s, rc.stop_decel_m_s2)
+        channel.start()
+        self._stack.callback(channel.close)
+        return robot, channel
 
     def _camera(self) -> Camera:
         cc = self.config.camera

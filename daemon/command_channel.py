@@ -2,8 +2,9 @@
 
 ur-rtde's speedL repeats the last twist forever (docs/facts/ur-rtde-facts.md), so a stalled camera or
 detector must never leave a twist latched: when no fresh command went out for `command_timeout_s`, the
-keep-alive sends speedStop and records why. While nothing is commanded it kicks the controller's RTDE
-watchdog, so only the death or hang of the whole process trips that watchdog.
+keep-alive sends speedStop and records why. Between commands it kicks the controller's RTDE watchdog,
+so only the death or hang of the whole process (or of this thread) trips that watchdog; a slow or
+stalled loop is caught by the command timeout instead.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ class CommandChannel:
                         self.robot.stop(self.stop_decel)
                     except Exception as exc:  # the independent stop path must not die
                         log.error("speedStop failed: %s", exc)
-                elif not self._moving and kick is not None:
+                elif kick is not None and age > self.period_s:
                     try:
                         kick()
                     except Exception as exc:

@@ -38,21 +38,15 @@ def install_stop_signals(stop: threading.Event) -> None:
 def run_once(config: Config, stop: threading.Event | None = None) -> RunSummary:
     # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
     from daemon.cell import Cell
-    from daemon.command_channel import CommandChannel
     from daemon.loop import ServoLoop
 
     with Cell(config) as cell:
         parts = cell.parts
-        channel = CommandChannel(parts.robot, config.loop.command_timeout_s, config.robot.stop_decel_m_s2)
-        channel.start()
-        try:
-            loop = ServoLoop(parts.camera, parts.robot, parts.pipeline, channel,
-                             accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
-                             frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
-                             law_name=config.law.name)
-            return loop.run()
-        finally:
-            channel.close()
+        loop = ServoLoop(parts.camera, parts.robot, parts.pipeline, parts.channel,
+                         accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
+                         frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
+                         law_name=config.law.name)
+        return loop.run()
 
 
 def format_summary(s: RunSummary) -> str:
