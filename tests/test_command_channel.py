@@ -1,0 +1,81 @@
+"""The command channel never leaves a twist latched: a stale command is followed by speedStop."""
+
+import threading
+import time
+
+import numpy as np
+
+from daemon.command_channel import CommandChannel
+
+
+class RecordingRobot:
+    """A robot at the hardware boundary that only records what it was told."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, float]] = []
+        self.lock = threading.Lock()
+
+    def _log(self, name: str) -> bool:
+        with self.lock:
+            self.calls.append((name, time.monotonic()))
+        return True
+
+    def command_twist(self, V_B, accel) -> bool:
+        return self._log("speedL")
+
+    def stop(self, decel) -> bool:
+        return self._log("speedStop")
+
+    def kick_watchdog(self) -> bool:
+        return self._log("kick")
+
+    def names(self) -> list[str]:
+        with self.lock:
+            return [n for n, _ in self.calls]
+
+
+def wait_for(predicate, timeout: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def test_stale_twist_is_stopped_and_reported():
+    robot = RecordingRobot()
+    reasons: list[str] = []
+    channel = CommandChannel(robot, command_timeout_s=0.05, stop_decel=2.0, on_timeout=reasons.append)
+    channel.start()
+    try:
+        assert channel.send(np.array([0.1, 0, 0, 0, 0, 0]), 0.5)
+        assert wait_for(lambda: "speedStop" in robot.names())
+        assert reasons and reasons[0].startswith("command-timeout")
+        sent = dict((n, t) for n, t in robot.calls if n in ("speedL", "speedStop"))
+        assert sent["speedStop"] - sent["speedL"] >= 0.05
+        assert channel.timeouts == 1
+    finally:
+        channel.close()
+
+
+def test_fresh_commands_are_not_stopped_and_watchdog_is_kicked_between_them():
+    robot = RecordingRobot()
+    channel = CommandChannel(robot, command_timeout_s=0.2, stop_decel=2.0)
+    channel.start()
+    try:
+        for _ in range(10):
+            channel.send(np.array([0.0, 0.05, 0, 0, 0, 0]), 0.5)
+            time.sleep(0.03)
+        names = robot.names()
+        assert "speedStop" not in names
+        assert "kick" in names
+    finally:
+        channel.close()
+
+
+def test_zero_twist_is_sent_as_a_stop():
+    robot = RecordingRobot()
+    channel = CommandChannel(robot, command_timeout_s=0.2, stop_decel=2.0)
+    assert channel.send(np.zeros(6), 0.5)
+    assert robot.names() == ["speedStop"]
