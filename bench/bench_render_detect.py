@@ -56,26 +56,29 @@ def bench(width: int, height: int, n: int) -> None:
     cam.close()
     render = np.median(render_ms)
     print(f"{width}x{height}: renderer setup {t_setup * 1e3:.0f} ms, render {render:.1f} ms/frame")
-    for refine in REFINEMENTS:
-        detector = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine=refine)
-        detect_ms, rms_px, err_mm, err_deg, missed = [], [], [], [], 0
-        for frame, X_CT in shots:
+    # detectors interleaved frame by frame, so a busy machine slows them alike
+    detectors = {r: ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine=r) for r in REFINEMENTS}
+    stats = {r: {"ms": [], "px": [], "mm": [], "deg": [], "missed": 0} for r in REFINEMENTS}
+    for frame, X_CT in shots:
+        truth = cam.camera.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
+        for refine, detector in detectors.items():
+            st = stats[refine]
             t0 = time.perf_counter()
             tag = detector.detect(frame).find(0)
-            detect_ms.append((time.perf_counter() - t0) * 1e3)
+            st["ms"].append((time.perf_counter() - t0) * 1e3)
             if tag is None:
-                missed += 1
+                st["missed"] += 1
                 continue
-            truth = cam.camera.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
-            rms_px.append(np.sqrt(np.mean(np.sum((tag.corners - truth) ** 2, axis=1))))
+            st["px"].append(np.sqrt(np.mean(np.sum((tag.corners - truth) ** 2, axis=1))))
             dp, dr = pose_distance(X_CT, tag.poses_CT[0])
-            err_mm.append(dp * 1e3)
-            err_deg.append(np.rad2deg(dr))
+            st["mm"].append(dp * 1e3)
+            st["deg"].append(np.rad2deg(dr))
+    for refine, st in stats.items():
         print(
-            f"  {refine:>8}: detect+IPPE {np.median(detect_ms):5.2f} ms | "
-            f"corner RMS mean {np.mean(rms_px):.3f} "
-            f"max {np.max(rms_px):.3f} px | pose error median {np.median(err_mm):.2f} mm "
-            f"{np.median(err_deg):.2f}° | missed {missed}/{n}"
+            f"  {refine:>8}: detect+IPPE {np.median(st['ms']):5.2f} ms | "
+            f"corner RMS mean {np.mean(st['px']):.3f} max {np.max(st['px']):.3f} px | "
+            f"pose error median {np.median(st['mm']):.2f} mm {np.median(st['deg']):.2f}° | "
+            f"missed {st['missed']}/{n}"
         )
 
 

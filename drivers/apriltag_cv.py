@@ -59,6 +59,20 @@ def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     raise InputError(f"detector: expected a mono or RGB image, got shape {image.shape}")
 
 
+def _bilinear(image: NDArray[np.float32], x: Array, y: Array) -> Array:
+    """Bilinear samples of `image` at pixel-centre coordinates (x, y), clamped to the image. In numpy:
+    cv2.remap's thread pool costs more than it saves on a few thousand samples on a busy machine."""
+    h, w = image.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    x0 = np.minimum(x.astype(np.intp), w - 2)
+    y0 = np.minimum(y.astype(np.intp), h - 2)
+    fx, fy = x - x0, y - y0
+    top = image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx
+    bottom = image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
 def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) -> tuple[Array, Array] | None:
     """Point and direction of the black border's outer edge from corner a to corner b: the gradient
     centroid across the edge at samples along the middle 70 % of the side, fitted by total least squares.
@@ -71,8 +85,8 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) ->
     s = np.arange(-reach, reach + 1e-9, 0.25)
     t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
     base = a + (t * length)[:, None] * d
-    pts = (base[:, None, :] + s[None, :, None] * n).astype(np.float32)
-    profiles = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    pts = base[:, None, :] + s[None, :, None] * n
+    profiles = _bilinear(gray, pts[..., 0], pts[..., 1])
     rise = np.clip(np.diff(profiles, axis=1), 0.0, None)  # dark inside to light outside
     weight = rise.sum(axis=1)
     good = (profiles.max(axis=1) - profiles.min(axis=1) > 20.0) & (weight > 0)
