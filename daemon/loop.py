@@ -14,7 +14,8 @@ import numpy as np
 
 from daemon.command_channel import CommandChannel
 from daemon.pipeline import Pipeline, TickResult
-from drivers.interfaces import Camera, Robot, RobotState
+from daemon.recording import channels as ch
+from drivers.interfaces import Camera, Frame, Robot, RobotState
 from servo.errors import VservoError
 
 log = logging.getLogger(__name__)
@@ -39,12 +40,6 @@ class RunSummary:
             if not np.isfinite(d[k]):
                 d[k] = None
         return d
-
-
-class Recorder:
-    """What the loop needs of a recorder (daemon/recording provides the MCAP one)."""
-
-    def write(self, channel: str, t: float, message: object) -> None: ...
 
 
 Tap = Callable[[str, float, object], None]
@@ -76,6 +71,7 @@ class ServoLoop:
         self.stop_event = stop_event or threading.Event()
         self.law_name = law_name
         self._async_reason: str | None = None
+        self._recorded_goal: object | None = None
         channel.on_timeout = self._on_channel_timeout
 
     def _on_channel_timeout(self, reason: str) -> None:
@@ -105,9 +101,10 @@ class ServoLoop:
                 if refusal:
                     reason = refusal
                     break
-                result = self.pipeline.tick(frame, state, time.monotonic())
+                now = time.monotonic()
+                result = self.pipeline.tick(frame, state, now)
                 iterations += 1
-                self._record(frame, state, result)
+                self._record(frame, state, now, result)
                 if np.isfinite(result.error_px):
                     last_error = result.error_px
                     if not np.isfinite(first_error):
@@ -134,7 +131,7 @@ class ServoLoop:
         summary = RunSummary(converged=converged, iterations=iterations, final_error_px=last_error,
                              duration_s=time.monotonic() - t0, stop_reason=reason,
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q())
-        self.tap("/vservo/summary", time.monotonic(), summary.to_json())
+        self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         return summary
 
     def _final_q(self) -> list[float] | None:
@@ -149,12 +146,20 @@ class ServoLoop:
             self.channel.stop(reason)
         except Exception as exc:
             log.error("speedStop after '%s' failed: %s", reason, exc)
-        self.tap("/vservo/stop", time.monotonic(), {"reason": reason})
+        self.tap(ch.STOP, time.monotonic(), {"reason": reason})
 
-    def _record(self, frame, state: RobotState, result: TickResult) -> None:
+    def _record(self, frame: Frame, state: RobotState, now: float, result: TickResult) -> None:
+        """One tick on the recorder's channels, the frame first (daemon/recording/channels.py)."""
         t = frame.t_capture
-        self.tap("/camera/image", t, frame)
-        self.tap("/vservo/detections", t, result.detections)
-        self.tap("/robot/state", state.t_received, state)
-        self.tap("/vservo/twist_raw", t, result.V_B_raw)
-        self.tap("/vservo/twist_cmd", t, result.V_B_cmd)
+        self.tap(ch.FRAME, t, frame)
+        self.tap(ch.TICK, t, {"now": now, "frame_seq": frame.seq})
+        self.tap(ch.DETECTIONS, t, result.detections)
+        self.tap(ch.ROBOT_STATE, state.t_received, state)
+        goal = self.pipeline.goal(frame.camera)
+        if goal is not self._recorded_goal:
+            self.tap(ch.GOAL, t, goal)
+            self._recorded_goal = goal
+        if result.law_output is not None:
+            self.tap(ch.LAW, t, result.law_output)
+        self.tap(ch.TWIST_RAW, t, result.V_B_raw)
+        self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
