@@ -31,6 +31,10 @@ log = logging.getLogger("vservo.ur_robot")
 
 RTDE_PORT, SCRIPT_PORT, DASHBOARD_PORT = 30004, 30003, 29999
 RUNTIME_PLAYING = 2
+# The control script samples input_int_register_0 once per period (2 ms e-Series, 8 ms CB3): a command
+# written less than a period after a real-time command overwrites it unseen. A kick that soon after a
+# speedL would cancel the twist, and the speedL itself already fed the watchdog, so it is skipped.
+KICK_GUARD_S = 0.016
 SPEEDL_ACCEL_RANGE = (0.0, 150.0)  # UR_TOOL_ACCELERATION_MIN/MAX: speedL throws outside (m/s²)
 
 
@@ -118,6 +122,7 @@ class URRobot:
         self.connect_timeout = float(connect_timeout)
         self._rx = None
         self._ctrl = None
+        self._last_command = -np.inf  # host-monotonic time of the last real-time command
 
     # ------------------------------------------------------------ connection
     def connect(self) -> None:
@@ -200,7 +205,9 @@ class URRobot:
         if not lo <= accel <= hi:
             raise InputError(f"speedL acceleration {accel} outside [{lo}, {hi}] m/s²")
         with client_output_to_log():
-            return bool(self._control().speedL(V.tolist(), float(accel), 0.0))
+            ok = bool(self._control().speedL(V.tolist(), float(accel), 0.0))
+        self._last_command = time.monotonic()
+        return ok
 
     def stop(self, decel: float) -> bool:
         """speedStop(decel); blocks until the arm reports standstill. False when refused."""
@@ -208,8 +215,13 @@ class URRobot:
             return bool(self._control().speedStop(float(decel)))
 
     def kick_watchdog(self) -> bool:
+        """Feed the controller watchdog; False when the script is not running. Skipped (True) within
+        KICK_GUARD_S of a twist command, which fed the watchdog and must not be overwritten."""
+        ctrl = self._control()
+        if time.monotonic() - self._last_command < KICK_GUARD_S:
+            return bool(ctrl.isProgramRunning())
         with client_output_to_log():
-            return bool(self._control().kickWatchdog())
+            return bool(ctrl.kickWatchdog())
 
     # ------------------------------------------------------------ recovery
     def restart_control_script(self, timeout: float = 2.0) -> None:
@@ -217,6 +229,10 @@ class URRobot:
         re-arm the watchdog; HardwareError when it does not come up within `timeout`."""
         ctrl = self._control()
         with client_output_to_log():
+            if not ctrl.isProgramRunning():
+                # a refused command makes the client clear input_int_register_0; otherwise the new script
+                # would execute the last real-time command (a speedL twist) still standing in the register
+                ctrl.speedStop(10.0)
             if not ctrl.reuploadScript():
                 raise HardwareError(f"robot at {self.host}: control script upload failed")
             deadline = time.monotonic() + timeout

@@ -465,3 +465,20 @@ def test_program_stop_decelerates_at_the_stop_rate():
     assert not c.playing
     # the leading joint loses PROGRAM_STOP_DECEL·dt per period: 0.5 rad/s → 0 in 0.05 s
     np.testing.assert_allclose(np.diff([0.5, *speeds]), -PROGRAM_STOP_DECEL * c.dt, atol=1e-12)
+
+
+def test_a_command_overwritten_within_one_period_is_never_seen():
+    # the script samples input_int_register_0 once per period, as the real one does: a kick (0) right
+    # after a speedL replaces it before the controller looks (why URRobot guards its kicks)
+    c = playing_controller()
+    c.write_inputs(
+        {"input_int_register_0": 10, "input_double_register_0": 0.1, "input_double_register_6": 1.0}
+    )
+    c.write_inputs({"input_int_register_0": 0})
+    c.step()
+    assert c.motion.mode == "idle"
+    c.write_inputs({"input_int_register_0": 10})
+    c.step()
+    c.write_inputs({"input_int_register_0": 0})
+    c.step()
+    assert c.motion.mode == "speedl"  # seen once: the speed thread keeps going
