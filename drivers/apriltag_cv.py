@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from drivers.interfaces import Detection, Detections, Frame
 from drivers.tag_conventions import (
+    APRILTAG_DICTIONARIES,
     OPENCV_APRILTAG_REFINE,
     OPENCV_SUBPIX,
     CornerConvention,
@@ -34,12 +35,7 @@ Array = NDArray[np.float64]
 
 __all__ = ["ArucoTagDetector", "tag_corners_T"]
 
-FAMILIES = {
-    "36h11": cv2.aruco.DICT_APRILTAG_36h11,
-    "36h10": cv2.aruco.DICT_APRILTAG_36h10,
-    "25h9": cv2.aruco.DICT_APRILTAG_25h9,
-    "16h5": cv2.aruco.DICT_APRILTAG_16h5,
-}
+FAMILIES = APRILTAG_DICTIONARIES
 _REFINE: dict[str, tuple[int, CornerConvention]] = {
     "edges": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),  # then refine_corners_on_edges
     "subpix": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),

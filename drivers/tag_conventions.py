@@ -18,12 +18,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from servo.errors import InputError
 
 Array = NDArray[np.float64]
+
+
+# Tag families by their AprilTag names, as OpenCV's predefined dictionaries (drawer and detector agree).
+APRILTAG_DICTIONARIES = {
+    "36h11": cv2.aruco.DICT_APRILTAG_36h11,
+    "36h10": cv2.aruco.DICT_APRILTAG_36h10,
+    "25h9": cv2.aruco.DICT_APRILTAG_25h9,
+    "16h5": cv2.aruco.DICT_APRILTAG_16h5,
+}
 
 
 def tag_corners_T(tag_size_m: float) -> Array:

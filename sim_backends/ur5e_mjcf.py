@@ -33,7 +33,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drivers.tag_conventions import APRILTAG_DICTIONARIES
 from servo.errors import HardwareError, InputError
+from servo.se3 import make_pose
+from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 
 try:
     import mujoco
@@ -44,8 +47,6 @@ except Exception as exc:  # PyOpenGL raises AttributeError, not ImportError, for
         "libosmesa6 for MUJOCO_GL=osmesa",
         reason="render-backend",
     ) from exc
-from servo.se3 import make_pose
-from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 
 Array = NDArray[np.float64]
 
@@ -70,17 +71,9 @@ DEFAULT_X_EC = make_pose(np.eye(3), [0.0, -0.04, 0.03])
 DEFAULT_X_CT_VIEW = make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
 DEFAULT_X_BT = fk(Q_VIEW) @ DEFAULT_X_EC @ DEFAULT_X_CT_VIEW
 
-_DICTS = {
-    "36h11": cv2.aruco.DICT_APRILTAG_36h11,
-    "36h10": cv2.aruco.DICT_APRILTAG_36h10,
-    "25h9": cv2.aruco.DICT_APRILTAG_25h9,
-    "16h5": cv2.aruco.DICT_APRILTAG_16h5,
-}
-
-
 def tag_texture(tag_id: int, family: str = "36h11") -> NDArray[np.uint8]:
     """RGB texture (H, W, 3) of the marker as drawn by OpenCV plus the white quiet zone."""
-    dictionary = cv2.aruco.getPredefinedDictionary(_DICTS[family])
+    dictionary = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[family])
     marker = cv2.aruco.generateImageMarker(dictionary, tag_id, TAG_CELLS * TAG_CELL_PX, borderBits=1)
     pad = TAG_QUIET_CELLS * TAG_CELL_PX
     padded = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
@@ -178,8 +171,9 @@ def build_mjcf(scene: Scene) -> str:
 def load_model(scene: Scene | None = None) -> mujoco.MjModel:
     """Compiled model, with shadows off on every light (sim-vision-notes.md: 5 ms instead of 150 ms)."""
     scene = scene or Scene()
-    if scene.family not in _DICTS:
-        raise InputError(f"sim camera: unknown tag family {scene.family!r} (known: {', '.join(_DICTS)})")
+    if scene.family not in APRILTAG_DICTIONARIES:
+        known = ", ".join(APRILTAG_DICTIONARIES)
+        raise InputError(f"sim camera: unknown tag family {scene.family!r} (known: {known})")
     ok, png = cv2.imencode(".png", tag_texture(scene.tag_id, scene.family))
     if not ok:
         raise InputError(f"sim camera: cannot encode the texture of tag {scene.tag_id} ({scene.family})")
