@@ -1,0 +1,50 @@
+"""Synthetic eye-in-hand data: a planar target, robot poses looking at it from a cap of directions,
+pixel noise and robot pose noise (X_BE,meas = X_BE,true · exp(δ)⁻¹, δ ~ N(0, σ_robot))."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib.handeye import HandEyeData, NoiseModel
+from calib.lattice import look_at
+from servo.camera import PinholeCamera
+from servo.se3 import exp_se3, exp_so3, inv, make_pose, pose_from_rotvec, transform_points
+
+Array = NDArray[np.float64]
+
+X_EC_TRUE = pose_from_rotvec([0.032, -0.051, 0.062], [0.02, -0.015, 1.58])  # camera beside the flange
+X_BT_TRUE = make_pose(exp_so3([np.pi, 0.0, 0.0]), [0.45, 0.05, 0.02])  # tag on the table, facing up
+
+
+def board_points(n: int = 7, pitch_m: float = 0.025) -> Array:
+    g = (np.arange(n) - (n - 1) / 2) * pitch_m
+    gx, gy = np.meshgrid(g, g)
+    return np.stack([gx.ravel(), gy.ravel(), np.zeros(n * n)], axis=1)
+
+
+def camera_poses(n: int, tilt_deg: float, rng: np.random.Generator, distance_m: float = 0.35) -> Array:
+    """X_TC for n cameras around the target normal within `tilt_deg`, rolled up to ±45°."""
+    out = []
+    for _ in range(n):
+        tilt = np.deg2rad(rng.uniform(0.3, 1.0) * tilt_deg)
+        az = rng.uniform(0, 2 * np.pi)
+        eye = distance_m * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        X_TC = look_at(eye, np.zeros(3), up=np.array([0.0, 1.0, 0.0]))
+        out.append(X_TC @ make_pose(exp_so3([0, 0, np.deg2rad(rng.uniform(-45, 45))])))
+    return np.array(out)
+
+
+def synthetic(n_views: int, rng: np.random.Generator, noise: NoiseModel, tilt_deg: float = 30.0,
+              camera: PinholeCamera | None = None) -> tuple[HandEyeData, HandEyeData]:
+    """(measured data, exact data) of one eye-in-hand session."""
+    cam = camera or PinholeCamera(900.0, 900.0, 639.5, 399.5, 1280, 800)
+    board = board_points()
+    X_TC = camera_poses(n_views, tilt_deg, rng)
+    X_BE = np.array([X_BT_TRUE @ Xtc @ inv(X_EC_TRUE) for Xtc in X_TC])
+    uv = np.array([cam.project(transform_points(inv(Xtc), board)) for Xtc in X_TC])
+    exact = HandEyeData(X_BE, uv, board, cam)
+    w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
+    X_meas = np.array([Xb @ inv(exp_se3(w * rng.standard_normal(6))) for Xb in X_BE])
+    uv_meas = uv + noise.sigma_px * rng.standard_normal(uv.shape)
+    return HandEyeData(X_meas, uv_meas, board, cam), exact
