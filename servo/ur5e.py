@@ -63,8 +63,10 @@ def jacobian(q: ArrayLike) -> Array:
     return J
 
 
-def ik(X_BE: ArrayLike, q_seed: ArrayLike, iterations: int = 200, tol: float = 1e-10) -> Array | None:
-    """Numerical inverse kinematics by damped Gauss-Newton from a seed; None when it does not converge.
+def ik(X_BE: ArrayLike, q_seed: ArrayLike, iterations: int = 300, tol: float = 1e-10,
+       max_step_rad: float = 0.2) -> Array | None:
+    """Numerical inverse kinematics by damped least squares from a seed, with the joint step limited to
+    `max_step_rad` so that far seeds do not oscillate; None when it does not converge.
 
     Used to place the simulated arm and by calibration planning; the daemon itself never needs IK.
     """
@@ -77,7 +79,9 @@ def ik(X_BE: ArrayLike, q_seed: ArrayLike, iterations: int = 200, tol: float = 1
         if float(np.linalg.norm(err)) < tol:
             return q
         J = jacobian(q)
-        q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        step = float(np.max(np.abs(dq)))
+        q = q + (dq if step <= max_step_rad else dq * (max_step_rad / step))
     return None
 
 
