@@ -1,7 +1,7 @@
 """Rerun the servo pipeline on a recording and compare its commands with the recorded ones.
 
 Each recorded tick gives `Pipeline.tick(frame, robot_state, now)` the recorded frame, robot state and
-tick time (`/vservo/tick` {"now", "frame_seq"}, see session.TickTimeTap), as the live loop did; the
+tick time (`/vservo/tick` {"now", "frame_seq"}, written by daemon/loop.py), as the live loop did; the
 replayed twists before (V_B_raw) and after (V_B_cmd) the safety filter must equal the recorded ones
 bit for bit. With `detections="recorded"` the
 detector is replaced by the recorded detections (needed for JPEG recordings, whose decoded pixels are
@@ -87,7 +87,7 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
     camera = ReplayCamera(recording)
     robot = ReplayRobot(camera)
     robot.connect()
-    # tick times by frame seq: /vservo/tick is written just before the frame it belongs to
+    # tick times by frame seq
     now_of = {int(v["frame_seq"]): float(v["now"]) for v in recording.values(ch.TICK)
               if isinstance(v, dict) and "frame_seq" in v and "now" in v}
     compared = mismatches = 0

@@ -1,16 +1,14 @@
-"""Hooking a recorder into a daemon run: where the file goes, what is written before the first tick,
-and the tick times replay needs."""
+"""Hooking a recorder into a daemon run: where the file goes and what is written before the first tick
+(the loop, daemon/loop.py, writes the ticks)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from daemon.config import Config
 from daemon.recording import channels as ch
 from daemon.recording.codec import to_jsonable
 from daemon.recording.recorder import Recorder, default_run_path
-from drivers.interfaces import Frame, RobotState
 
 
 def open_run_recorder(config: Config, path: str | Path | None = None, *,
@@ -29,19 +27,3 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
         "camera_calibration_file": config.camera.calibration_file,
     })
     return recorder
-
-
-class TickTimeTap:
-    """A pipeline that records, before each tick, the `now` it is ticked with (the safety filter's dt
-    depends on it, so replay needs it to be bit-identical). Everything else is the wrapped pipeline's."""
-
-    def __init__(self, pipeline: Any, write: Any) -> None:
-        self._pipeline = pipeline
-        self._write = write
-
-    def tick(self, frame: Frame, robot_state: RobotState, now: float) -> Any:
-        self._write(ch.TICK, frame.t_capture, {"now": now, "frame_seq": frame.seq})
-        return self._pipeline.tick(frame, robot_state, now)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._pipeline, name)
