@@ -110,8 +110,17 @@ class Controller:
         self._speeding = False  # the script's `is_speeding` (its speed thread keeps re-issuing speedl)
         self._speed_linear = True  # the script's `speed_type == 0`
         self._warned: set[int] = set()
-        self._elbow_prev = ur5e.joint_frames(self.q)[2][:3, 3]
+        self._kin_q: Array | None = None
+        self._kin: tuple[list[Array], Array] = ([], np.zeros((6, 6)))
+        self._elbow_prev = self._kinematics()[0][2][:3, 3]
         self._snapshot = self._make_snapshot()
+
+    def _kinematics(self) -> tuple[list[Array], Array]:
+        """(DH frames, geometric Jacobian) at the current q, recomputed only when q changed."""
+        if self._kin_q is None or not np.array_equal(self._kin_q, self.q):
+            self._kin = (ur5e.joint_frames(self.q), ur5e.jacobian(self.q))
+            self._kin_q = self.q.copy()
+        return self._kin
 
     # ---------------------------------------------------------------- inputs from RTDE clients
     def write_inputs(self, values: dict[str, object]) -> None:
@@ -249,7 +258,7 @@ class Controller:
         with self.lock:
             self.q, self.qd, self.qdd = q.copy(), np.zeros(6), np.zeros(6)
             self.motion = Motion()
-            self._elbow_prev = ur5e.joint_frames(self.q)[2][:3, 3]
+            self._elbow_prev = self._kinematics()[0][2][:3, 3]
             self._snapshot = self._make_snapshot()
 
     # ---------------------------------------------------------------- the control script mirror
@@ -328,12 +337,13 @@ class Controller:
 
     def _integrate(self) -> None:
         dt = self.dt
-        qd_new = self.motion.joint_velocity(self.q, self.qd, dt)
+        J = self._kinematics()[1]
+        qd_new = self.motion.joint_velocity(J, self.qd, dt)
         over = np.abs(qd_new) > ur5e.QD_MAX * (1 + 1e-9)
         if over.any():
             j = int(np.argmax(over))
             self.protective_stop(f"joint {j} speed {np.degrees(qd_new[j]):.1f} deg/s over the limit")
-            qd_new = self.motion.joint_velocity(self.q, self.qd, dt)  # halting from the last valid speed
+            qd_new = self.motion.joint_velocity(J, self.qd, dt)  # halting from the last valid speed
         q_new = self.q + qd_new * dt
         outside = (q_new < ur5e.Q_MIN) | (q_new > ur5e.Q_MAX)
         if outside.any():
@@ -367,9 +377,9 @@ class Controller:
         return robot, safety
 
     def _make_snapshot(self) -> dict:
-        frames = ur5e.joint_frames(self.q)
+        frames, J = self._kinematics()
         X_BE = frames[-1]
-        V_B = ur5e.jacobian(self.q) @ self.qd
+        V_B = J @ self.qd
         elbow = frames[2][:3, 3]
         robot_bits, safety_bits = self._status_bits()
         snap = {

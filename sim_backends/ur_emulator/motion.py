@@ -8,8 +8,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from servo import ur5e
-
 Array = NDArray[np.float64]
 
 DLS_DAMPING = 1e-6  # λ² of the damped least-squares inverse (m²: 1 mm of damping near singularities)
@@ -81,15 +79,15 @@ class Motion:
     def stopping(self) -> bool:
         return self.mode in ("stopl", "stopj", "halt")
 
-    def joint_velocity(self, q: Array, qd: Array, dt: float) -> Array:
-        """Joint velocity for the next period."""
+    def joint_velocity(self, J: Array, qd: Array, dt: float) -> Array:
+        """Joint velocity for the next period; J is the geometric Jacobian at the current q."""
         if self.mode in ("speedl", "stopl"):
             target = self.V_target if self.mode == "speedl" else np.zeros(6)
             self.V_cmd = ramp_twist(self.V_cmd, target, self.accel, dt)
             if self.mode == "stopl" and not self.V_cmd.any():
                 self.mode = "idle"
                 return np.zeros(6)
-            return dls_joint_velocity(ur5e.jacobian(q), self.V_cmd)
+            return dls_joint_velocity(J, self.V_cmd)
         if self.mode == "speedj":
             return ramp_joints(qd, self.qd_target, self.accel, dt)
         if self.mode in ("stopj", "halt"):
