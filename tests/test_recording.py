@@ -371,3 +371,80 @@ def test_plot_writes_the_four_pngs(good_run, tmp_path, capsys):
     for f in result["files"]:
         img = cv2.imread(f)
         assert img is not None and img.shape[0] > 300 and img.std() > 5  # a real picture, not blank
+
+
+# -- simulated runs: committed fixtures and a fresh record-then-replay -------------------------------
+
+FIXTURES = REPO / "tests" / "fixtures"
+REGENERATE = ("the pipeline's commands differ from the recorded ones: if a change to the detector, laws or "
+              "safety filter meant that, rerun tests/fixtures/make_fixtures.py")
+
+
+def _load_make_fixtures():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_fixtures", FIXTURES / "make_fixtures.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("name", ["sim_ibvs_raw.mcap", "sim_ibvs_jpeg.mcap"])
+def test_committed_sim_recordings_replay_bit_identically(name, capsys):
+    from daemon.cli import main
+
+    code = main(["replay", str(FIXTURES / name), "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] >= 20 and report["commands"] == report["frames"]
+    assert report["tick_times"] == "recorded"
+    assert report["detections"] == ("recorded" if "jpeg" in name else "rerun")
+    assert report["commands_match"] and report["raw_match"] and code == 0, REGENERATE
+
+
+def test_committed_sim_recording_is_a_real_servo_run():
+    """The fixture is worth replaying: the tag is seen in every frame, the arm is commanded to move, the
+    image error falls, and the recorded robot states move with the commands."""
+    rec = read_recording(FIXTURES / "sim_ibvs_raw.mcap")
+    config = rec.first(ch.CONFIG)
+    ticks = rec.ticks()
+    assert all(t.get(ch.DETECTIONS).find(config["target"]["tag_id"]) is not None for t in ticks)
+    cmds = np.array([t.get(ch.TWIST_CMD) for t in ticks])
+    assert np.all(np.linalg.norm(cmds[:, :3], axis=1) > 1e-3)
+    errors = [t.get(ch.LAW).error_px for t in ticks]
+    assert errors[-1] < 0.8 * errors[0]
+    p = np.array([t.get(ch.ROBOT_STATE).X_BE[:3, 3] for t in ticks])
+    assert np.linalg.norm(p[-1] - p[0]) > 1e-3
+    assert rec.first(ch.GOAL) is not None and rec.first(ch.CALIBRATION)["X_EC"] is not None
+
+
+def test_a_salvaged_crashed_run_replays_up_to_its_last_chunk(tmp_path, capsys):
+    from daemon.cli import main
+
+    data = (FIXTURES / "sim_ibvs_raw.mcap").read_bytes()
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    assert main(["replay", str(cut), "--json"]) == 2
+    assert main(["replay", str(cut), "--json", "--salvage"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert not report["complete"] and 5 < report["commands"] < 31 and report["commands_match"], REGENERATE
+
+
+@pytest.mark.sim
+def test_record_a_simulated_run_and_replay_it(tmp_path):
+    """`vservo run --record` on the simulator, then replay: the same commands bit for bit; with another
+    gain the replay notices (the comparison can fail)."""
+    from dataclasses import replace
+
+    from daemon.recording.replay_run import recorded_config, replay
+
+    path = tmp_path / "run.mcap"
+    summary = _load_make_fixtures().record_sim_run(path, "127.0.0.73", "raw", 1.0)
+    assert summary.recording == str(path) and summary.iterations >= 10
+    rec = read_recording(path)
+    report = replay(rec)
+    assert report.commands == summary.iterations == report.frames
+    assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0
+    config = recorded_config(rec)
+    other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
+    # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
+    assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0

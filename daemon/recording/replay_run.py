@@ -101,6 +101,8 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
                 raise
             break
         tick = camera.current
+        if tick.get(ch.ROBOT_STATE) is None and camera.remaining == 0 and not recording.complete:
+            break  # the tick the crash cut short: its frame made it to disk, the rest did not
         have_times &= frame.seq in now_of
         now = now_of.get(frame.seq, frame.t_capture)
         result = pipeline.tick(frame, robot.state(), now)
