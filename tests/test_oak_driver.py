@@ -72,28 +72,41 @@ def drawn_tag_frames(n: int = 4) -> list[Frame]:
     return frames
 
 
-def test_host_apriltag_node_on_replayed_frames_agrees_with_cv2(tmp_path):
-    """The depthai AprilTag node (run on the host) and the OpenCV detector, on frames that went through
-    a recording and ReplayCamera, give the same corners to < 0.5 px once tag_conventions has put
-    depthai's corners into our order and pixel convention."""
+def _drawn_recording(tmp_path: Path) -> tuple[Path, int]:
     path = tmp_path / "frames.mcap"
     with Recorder(path, image_encoding="raw") as rec:
         for f in drawn_tag_frames():
             rec.write(ch.FRAME, f.t_capture, f)
+    return path, 5
+
+
+@pytest.mark.parametrize("source", ["sim-fixture", "drawn"])
+def test_host_apriltag_node_on_replayed_frames_agrees_with_cv2(tmp_path, source):
+    """The depthai AprilTag node (run on the host) and the OpenCV detector, on frames replayed from a
+    recording (the committed simulator run, or perspective-drawn tags), give the same corners to < 0.5 px
+    once tag_conventions has put depthai's corners into our order and pixel convention."""
+    if source == "sim-fixture":
+        path, tag_id = FIXTURES / "sim_ibvs_raw.mcap", 0
+    else:
+        path, tag_id = _drawn_recording(tmp_path)
     camera = ReplayCamera(read_recording(path))
     ours = ArucoTagDetector(tag_size_m=0.1)
     host = HostAprilTagDetector(quad_decimate=1)
+    compared, worst = 0, 0.0
     try:
-        worst = 0.0
-        for _ in range(len(camera.ticks)):
+        while camera.remaining:
             frame = camera.read(0.1)
+            if source == "sim-fixture" and frame.seq % 3:
+                continue  # every third frame is enough
             a, b = host.detect(frame), ours.detect(frame)
             assert a.frame_seq == frame.seq and a.t_capture == frame.t_capture
-            ta, tb = a.find(5), b.find(5)
+            ta, tb = a.find(tag_id), b.find(tag_id)
             assert ta is not None and tb is not None
             worst = max(worst, float(np.max(np.linalg.norm(ta.corners - tb.corners, axis=1))))
+            compared += 1
     finally:
         host.close()
+    assert compared >= 4
     assert worst < 0.5, worst
 
 
