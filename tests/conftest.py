@@ -2,7 +2,7 @@
 
 UR controller emulators: each test module that needs one starts its own on a distinct 127.0.0.x so
 modules can run in parallel (pytest-xdist, or several helpers at once). Addresses in use:
-  127.0.0.2, .3, .4  tests/test_ur_emulator.py (e-Series, side-by-side second, CB3)
+  127.0.0.2, .3, .4, .6  tests/test_ur_emulator.py (e-Series, side-by-side second, CB3, spare)
   127.0.0.5          tests/test_ur_robot_driver.py
   127.0.0.9          never served: the "unreachable robot" address
 Pick a free address for a new module and add it here.

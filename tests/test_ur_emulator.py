@@ -7,6 +7,7 @@ Closed forms used: constant twist → displacement v·Δt and rotation exp(ωΔt
 from __future__ import annotations
 
 import hashlib
+import signal
 import socket
 import time
 from collections.abc import Callable
@@ -18,15 +19,17 @@ import rtde_control
 import rtde_receive
 
 from servo import ur5e
+from servo.errors import HardwareError
 from servo.se3 import exp_so3, log_so3
 from sim_backends.ur_emulator.controller import RUNTIME_PLAYING, Controller
 from sim_backends.ur_emulator.emulator import DEFAULT_Q
+from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
 from sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, dls_joint_velocity
 from sim_backends.ur_emulator.profiles import PROFILES
 
 pytestmark = pytest.mark.sim
 
-HOST, HOST_SIDE, HOST_CB3 = "127.0.0.2", "127.0.0.3", "127.0.0.4"
+HOST, HOST_SIDE, HOST_CB3, HOST_SPARE = "127.0.0.2", "127.0.0.3", "127.0.0.4", "127.0.0.6"
 UNLOCK_DELAY = 0.5
 # sha256 of the control script ur-rtde 1.6.5 uploads (version-dependent lines differ per profile).
 # A ur-rtde upgrade changes these: re-check the mirrored handshake in controller.py, then re-pin.
@@ -380,6 +383,20 @@ def test_drop_sockets_closes_every_client(side, rx_side):
         assert side.link.inject("drop-sockets")["closed"] >= 2  # dashboard + RTDE receive
         assert s.recv(100) == b""
     assert wait_until(lambda: not rx_side.isConnected(), timeout=4.0)
+
+
+def test_emulator_process_errors_and_clean_exit(emu):
+    with pytest.raises(HardwareError, match=f"UR emulator on {HOST} exited: .*cannot listen"):
+        EmulatorProcess(HOST).start()  # the address is taken by this module's emulator
+    with pytest.raises(HardwareError, match="unknown fault"):
+        emu.link.inject("meteor-strike")
+    with pytest.raises(HardwareError, match="unreachable"):
+        EmulatorLink(HOST_SPARE, timeout=0.5).state()
+    spare = EmulatorProcess(HOST_SPARE).start()
+    assert spare.proc is not None
+    spare.proc.send_signal(signal.SIGINT)
+    assert spare.proc.wait(timeout=5.0) == 0
+    assert "stopped" in spare.log_path.read_text()
 
 
 # ------------------------------------------------------------------------------------------ the model alone
