@@ -236,7 +236,8 @@ def map_q(u: list[float]) -> np.ndarray:
     return mid + half * np.asarray(u)
 
 
-def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: float) -> None:
+def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: float,
+                 accel_prev: np.ndarray) -> None:
     V = r.V_B
     assert V.shape == (6,) and np.all(np.isfinite(V))
     assert np.linalg.norm(V[:3]) <= limits.max_linear_m_s * (1 + 1e-9)
@@ -247,6 +248,9 @@ def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: 
     assert not r.status.stops
     assert np.linalg.norm(V[:3] - prev[:3]) <= limits.max_linear_accel_m_s2 * dt * (1 + 1e-9) + 1e-15
     assert np.linalg.norm(V[3:] - prev[3:]) <= limits.max_angular_accel_rad_s2 * dt * (1 + 1e-9) + 1e-15
+    if dt > 0 and SafetyStatus.JERK_RELAXED not in r.reasons:  # jerk: met unless the filter says not
+        jerk = ((V - prev) / dt - accel_prev) / dt
+        assert np.linalg.norm(jerk[:3]) <= limits.max_linear_jerk_m_s3 * (1 + 1e-6) + 1e-9
     # workspace: never further out, never across a wall within a tick
     p, tau = rs.X_BE[:3, 3], max(dt, limits.period_s)
     lo, hi = limits.lower_box, limits.upper_box
@@ -264,14 +268,18 @@ def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: 
 @given(st.lists(tick, min_size=1, max_size=12), st.booleans())
 def test_no_sequence_of_inputs_exceeds_a_limit(ticks: list[dict], protective: bool) -> None:
     f = SafetyFilter(PROP)
-    prev, now = np.zeros(6), 0.0
+    prev, accel, now = np.zeros(6), np.zeros(6), 0.0
     for k, t in enumerate(ticks):
         rs = state_at(map_q(t["q"]), np.array(t["p"]), protective_stopped=protective and k == len(ticks) // 2)
-        first = f.state.t_prev is None
-        now += t["dt"]
+        before, now = now, now + t["dt"]  # dt as the clock sees it (0.1 + 1e-300 == 0.1)
+        dt = PROP.period_s if f.state.t_prev is None else min(now - before, PROP.max_dt_s)
         r = f.apply(np.array(t["V"]), rs, now)
-        check_limits(PROP, r, prev, rs, PROP.period_s if first else min(t["dt"], PROP.max_dt_s))
-        prev = r.V_B
+        check_limits(PROP, r, prev, rs, dt, accel)
+        if r.stop:  # the arm brakes to rest: the next command ramps up from zero
+            prev, accel = np.zeros(6), np.zeros(6)
+        else:
+            accel = (r.V_B - prev) / dt if dt > 0 else accel
+            prev = r.V_B
 
 
 @settings(max_examples=100, deadline=None)

@@ -30,6 +30,7 @@ Jacobian = Callable[[Array], Array]
 _ZERO = np.zeros(6)
 _COND_STEP_RAD = 1e-4  # joint-space step of the finite-difference condition-number derivative
 _TOL = 1e-9
+_ROUNDING_M_S = 1e-15  # what the convex combination of two admissible twists may round past a wall
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,7 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
     if stages.bound_scale(kin.q, qd, limits.q_lo, limits.q_hi, limits.horizon_s) < 1.0 - _TOL:
         return "joint limit within the prediction horizon"
     v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.lower_box, limits.upper_box, tau)
-    if np.any(np.abs(V[:3] - v_ok) > _TOL * limits.max_linear_m_s):
+    if np.any(np.abs(V[:3] - v_ok) > _ROUNDING_M_S):
         return "workspace wall within one tick"
     if kin.cond >= limits.singularity_stop and kin.dcond(V) > 0.0:
         return "motion toward a singularity"

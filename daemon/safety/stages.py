@@ -99,4 +99,13 @@ def dynamics_step(prev: Array, target: Array, accel_prev: Array, dt: float,
         lo, hi = max(lo, interval[0]), min(hi, interval[1])
     if lo > hi:
         return prev + alpha * d, False
-    return prev + min(hi * dt, alpha) * d, True
+    out = prev + min(hi * dt, alpha) * d
+    return out, _jerk_met(out, prev, accel_prev, dt, max_jerk)
+
+
+def _jerk_met(out: Array, prev: Array, accel_prev: Array, dt: float,
+              max_jerk: tuple[float | None, float | None]) -> bool:
+    """Checks the jerk the output really implies (a tiny dt can round the planned step away)."""
+    jerk_dt = (out - prev) / dt - accel_prev
+    return all(j is None or not math.isfinite(j) or safe_norm(jerk_dt[part]) <= j * dt * (1 + 1e-9)
+               for part, j in ((slice(0, 3), max_jerk[0]), (slice(3, 6), max_jerk[1])))
