@@ -50,7 +50,7 @@ class SerialLineDevice:
                                 reason="serial-unavailable") from exc
         self._open = True
 
-    def _fail(self, what: str, reason: str, exc: BaseException | None = None) -> HardwareError:
+    def _fail(self, what: str, reason: str) -> HardwareError:
         err = HardwareError(f"{self.name} {self.port}: {what}", reason=reason)
         if reason == "serial-disconnected":
             self._close_quietly()
@@ -64,7 +64,7 @@ class SerialLineDevice:
             try:
                 chunk = self._serial.read(self._serial.in_waiting or 1)
             except (serial.SerialException, OSError, TypeError) as exc:
-                raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected", exc) from exc
+                raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected") from exc
             self._buf += chunk
         line, self._buf = self._buf.split(b"\n", 1)
         return line.decode("ascii", errors="replace").strip()
@@ -79,7 +79,7 @@ class SerialLineDevice:
                 self._serial.write(command.encode("ascii") + b"\n")
                 self._serial.flush()
             except (serial.SerialException, OSError, TypeError) as exc:
-                raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected", exc) from exc
+                raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected") from exc
             deadline = time.monotonic() + timeout_s
             while True:
                 line = self._readline(deadline)

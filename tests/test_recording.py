@@ -448,3 +448,33 @@ def test_record_a_simulated_run_and_replay_it(tmp_path):
     other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
     # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
     assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0
+
+
+def test_non_finite_numbers_round_trip_and_the_json_stays_strict(tmp_path):
+    """NaN and ±inf (a lost tag, an unbounded diagnostic) survive, and no message holds a NaN literal
+    that the Foxglove app would reject."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "nan.mcap"
+    V = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300])
+    law = LawOutput(V.copy(), float("nan"), {"cond": float("inf"), "scale": 0.5})
+    state = RobotState(np.full(6, np.nan), np.zeros(6), np.eye(4), V.copy(), float("nan"), 3.0)
+    with Recorder(path) as rec:
+        rec.write(ch.TWIST_RAW, 1.0, V)
+        rec.write(ch.LAW, 1.0, law)
+        rec.write(ch.ROBOT_STATE, 1.0, state)
+    back = read_recording(path)
+    for a in (back.first(ch.TWIST_RAW), back.first(ch.LAW).V_C, back.first(ch.ROBOT_STATE).V_B):
+        assert a.tobytes() == V.tobytes() or (np.array_equal(a, V, equal_nan=True)
+                                              and np.signbit(a[4]) == np.signbit(V[4]))
+    assert np.isnan(back.first(ch.LAW).error_px) and back.first(ch.LAW).diagnostics == {"cond": np.inf,
+                                                                                          "scale": 0.5}
+    assert np.isnan(back.first(ch.ROBOT_STATE).timestamp) and np.all(np.isnan(back.first(ch.ROBOT_STATE).q))
+
+    def strict(text: str) -> None:
+        raise AssertionError(f"non-standard JSON constant {text}")
+
+    with path.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding == "json":
+                json.loads(message.data, parse_constant=strict)

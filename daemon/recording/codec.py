@@ -1,10 +1,13 @@
 """The project's message types to JSON-able dicts and back, exactly: floats go through `repr`, so a
-float64 read back is the float64 written (what bit-identical replay needs)."""
+float64 read back is the float64 written (what bit-identical replay needs). The JSON is strict (the
+Foxglove app rejects NaN literals): NaN is written as null and ±inf as "inf"/"-inf", and both come back
+as floats where a number is expected."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -14,25 +17,38 @@ from servo.camera import PinholeCamera
 from servo.laws.base import Goal, LawOutput
 
 
+def _number(x: float) -> float | str | None:
+    if math.isfinite(x):
+        return x
+    return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+
+
+def _float(value: Any) -> float:
+    """A number written by `_number`."""
+    return math.nan if value is None else float(value)
+
+
 def to_jsonable(value: Any) -> Any:
-    """numpy arrays and scalars, dataclasses, tuples and paths to plain JSON values."""
+    """numpy arrays and scalars, dataclasses, tuples and paths to plain (strict) JSON values."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return to_jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return to_jsonable(value.item())
+    if isinstance(value, float):
+        return _number(value)
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, dict):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [to_jsonable(v) for v in value]
-    if isinstance(value, str | int | float | bool) or value is None:
+    if isinstance(value, str | int | bool) or value is None:
         return value
     return str(value)
 
 
 def dumps(message: Any) -> bytes:
-    return json.dumps(to_jsonable(message), separators=(",", ":")).encode()
+    return json.dumps(to_jsonable(message), separators=(",", ":"), allow_nan=False).encode()
 
 
 def loads(data: bytes) -> Any:
@@ -52,7 +68,7 @@ def frame_meta(frame: Frame, encoding: str) -> dict:
 
 
 def frame_from_meta(meta: dict, image: np.ndarray, depth_m: np.ndarray | None) -> Frame:
-    return Frame(image=image, t_capture=float(meta["t_capture"]), seq=int(meta["seq"]),
+    return Frame(image=image, t_capture=_float(meta["t_capture"]), seq=int(meta["seq"]),
                  camera=PinholeCamera.from_dict(meta["camera"]), depth_m=depth_m)
 
 
@@ -60,10 +76,10 @@ def detections_from_json(d: dict) -> Detections:
     tags = [
         Detection(tag_id=int(t["tag_id"]), corners=np.asarray(t["corners"], dtype=float),
                   poses_CT=[np.asarray(X, dtype=float) for X in t.get("poses_CT", [])],
-                  reprojection_errors_px=[float(e) for e in t.get("reprojection_errors_px", [])])
+                  reprojection_errors_px=[_float(e) for e in t.get("reprojection_errors_px", [])])
         for t in d["tags"]
     ]
-    return Detections(frame_seq=int(d["frame_seq"]), t_capture=float(d["t_capture"]), tags=tags)
+    return Detections(frame_seq=int(d["frame_seq"]), t_capture=_float(d["t_capture"]), tags=tags)
 
 
 def goal_from_json(d: dict) -> Goal:
@@ -72,18 +88,21 @@ def goal_from_json(d: dict) -> Goal:
 
 
 def law_from_json(d: dict) -> LawOutput:
-    return LawOutput(V_C=np.asarray(d["V_C"], dtype=float), error_px=float(d["error_px"]),
-                     diagnostics={str(k): v for k, v in d.get("diagnostics", {}).items()})
+    return LawOutput(V_C=np.asarray(d["V_C"], dtype=float), error_px=_float(d["error_px"]),
+                     diagnostics={str(k): _float(v) for k, v in d.get("diagnostics", {}).items()})
 
 
 _ROBOT_ARRAYS = ("q", "qd", "X_BE", "V_B")
 
 
 def robot_state_from_json(d: dict) -> RobotState:
-    fields = {f.name for f in dataclasses.fields(RobotState)}
-    kwargs = {k: v for k, v in d.items() if k in fields}
-    for k in _ROBOT_ARRAYS:
-        kwargs[k] = np.asarray(kwargs[k], dtype=float)
+    types = {f.name: f.type for f in dataclasses.fields(RobotState)}
+    kwargs = {k: v for k, v in d.items() if k in types}
+    for k, v in kwargs.items():
+        if k in _ROBOT_ARRAYS:
+            kwargs[k] = np.asarray(v, dtype=float)
+        elif types[k] in ("float", float):
+            kwargs[k] = _float(v)
     return RobotState(**kwargs)
 
 
@@ -92,7 +111,7 @@ def twist_to_json(V: np.ndarray | None) -> dict:
     if V is None:
         return {"V": None}
     V = np.asarray(V, dtype=float)
-    return {"V": V.tolist(), "v": V[:3].tolist(), "w": V[3:].tolist()}
+    return to_jsonable({"V": V, "v": V[:3], "w": V[3:]})
 
 
 def twist_from_json(d: dict) -> np.ndarray | None:
