@@ -148,3 +148,15 @@ def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
                           timeout=60)
     # systemd-analyze exits 0 on "Failed to parse ..., ignoring" lines: any output is a defect
     assert done.returncode == 0 and not done.stderr.strip() and not done.stdout.strip(), done.stderr
+
+
+def test_lifecycle_pings_at_half_the_watchdog_interval(notify_socket) -> None:
+    from daemon.service.lifecycle import ServiceLifecycle
+
+    sock, path = notify_socket
+    lc = ServiceLifecycle(Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "1000000"}), clock=lambda: 0.0)
+    lc.ready()
+    sent = [t for t in (0.1, 0.49, 0.5, 0.7, 0.99, 1.0, 1.6) if lc.tick(now=t)]
+    assert sent == [0.5, 1.0, 1.6]
+    assert [receive(sock) for _ in range(4)] == ["READY=1"] + ["WATCHDOG=1"] * 3
+    assert not ServiceLifecycle(Notifier({}), clock=lambda: 0.0).tick(now=5.0)  # no WatchdogSec: silent
