@@ -1,0 +1,147 @@
+"""A capture session on disk, appendable and resumable:
+
+    DIR/dataset.json   plan and context: nominal camera, tag size, X_BT (when known), planned X_BE
+    DIR/views.jsonl    one line per captured pose: index, X_BE (UR 6-vector), q, detections
+    DIR/images/        pose_NNN_frame_K.png (optional)
+
+and its conversion to a lattice (intrinsics) or to hand-eye data."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib.handeye import HandEyeData
+from calib.lattice import Lattice
+from drivers.tag_conventions import tag_corners_T
+from servo.camera import PinholeCamera
+from servo.errors import InputError
+from servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class View:
+    index: int
+    X_BE: Array
+    q: Array
+    tags: dict[int, Array]  # tag id -> (4, 2) corners, mean over frames
+    frames: int = 1
+    corner_std_px: float = 0.0
+
+    def to_json(self) -> str:
+        return json.dumps({
+            "index": self.index, "X_BE": matrix_to_ur_pose(self.X_BE).tolist(), "q": list(map(float, self.q)),
+            "tags": {str(k): v.tolist() for k, v in self.tags.items()}, "frames": self.frames,
+            "corner_std_px": self.corner_std_px,
+        })
+
+    @staticmethod
+    def from_json(d: dict) -> View:
+        return View(int(d["index"]), ur_pose_to_matrix(d["X_BE"]), np.asarray(d["q"], float),
+                    {int(k): np.asarray(v, float).reshape(4, 2) for k, v in d["tags"].items()},
+                    int(d.get("frames", 1)), float(d.get("corner_std_px", 0.0)))
+
+
+@dataclass
+class Dataset:
+    root: Path
+    camera: PinholeCamera
+    tag_size_m: float
+    planned_X_BE: list[Array]
+    X_BT: Array | None = None
+    meta: dict = field(default_factory=dict)
+    views: list[View] = field(default_factory=list)
+
+    @property
+    def done(self) -> set[int]:
+        return {v.index for v in self.views}
+
+    def header(self) -> dict:
+        return {
+            "version": 1, "camera": self.camera.to_dict(), "tag_size_m": self.tag_size_m,
+            "X_BT": None if self.X_BT is None else matrix_to_ur_pose(self.X_BT).tolist(),
+            "planned_X_BE": [matrix_to_ur_pose(X).tolist() for X in self.planned_X_BE], "meta": self.meta,
+        }
+
+    def same_plan(self, other: Dataset) -> bool:
+        a, b = np.array(self.planned_X_BE), np.array(other.planned_X_BE)
+        same_poses = a.shape == b.shape and bool(np.allclose(a, b, atol=1e-9))
+        return same_poses and self.tag_size_m == other.tag_size_m
+
+    def append(self, view: View) -> None:
+        with (self.root / "views.jsonl").open("a") as f:
+            f.write(view.to_json() + "\n")
+            f.flush()
+        self.views.append(view)
+
+    def to_lattice(self, X_BT: Array | None = None) -> Lattice:
+        """Tag corners in the flange frame E, p_E = X_EB · X_BT · p_T, with their pixels: the arm as the
+        CMM (docs/facts/calibration-notes.md). The camera pose estimated with it is X_CE."""
+        X_BT = self.X_BT if X_BT is None else X_BT
+        if X_BT is None:
+            raise InputError(f"{self.root}: the lattice needs the target pose in the base (X_BT); "
+                             "give --target-in-base")
+        pts, uvs = [], []
+        p_T = tag_corners_T(self.tag_size_m)
+        for v in self.views:
+            for corners in v.tags.values():
+                pts.append(transform_points(inv(v.X_BE) @ X_BT, p_T))
+                uvs.append(corners)
+        if not pts:
+            raise InputError(f"{self.root}: no detections in the dataset")
+        return Lattice(np.vstack(pts), np.vstack(uvs), self.camera.width, self.camera.height)
+
+    def to_handeye(self, camera: PinholeCamera, tag_id: int | None = None) -> HandEyeData:
+        """Views of one tag (the first id seen when not given) as hand-eye data with known intrinsics."""
+        ids = sorted({k for v in self.views for k in v.tags})
+        if not ids:
+            raise InputError(f"{self.root}: no detections in the dataset")
+        tag = ids[0] if tag_id is None else tag_id
+        views = [v for v in self.views if tag in v.tags]
+        uv = np.array([v.tags[tag] for v in views])
+        return HandEyeData(np.array([v.X_BE for v in views]), uv, tag_corners_T(self.tag_size_m), camera)
+
+
+def create(root: str | Path, camera: PinholeCamera, tag_size_m: float, planned_X_BE: list[Array],
+           X_BT: Array | None, meta: dict | None = None, resume: bool = True) -> Dataset:
+    """A new dataset, or the existing one in `root` when it holds the same plan (resume)."""
+    root = Path(root)
+    new = Dataset(root, camera, tag_size_m, list(planned_X_BE), X_BT, meta or {})
+    if (root / "dataset.json").exists():
+        old = load(root)
+        if not resume:
+            raise InputError(f"{root} already holds a dataset; choose another --out or resume it")
+        if not old.same_plan(new):
+            raise InputError(f"{root} holds a dataset captured with another pose grid; use a new --out")
+        return old
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "dataset.json").write_text(json.dumps(new.header(), indent=1))
+    return new
+
+
+def load(root: str | Path) -> Dataset:
+    root = Path(root)
+    try:
+        h = json.loads((root / "dataset.json").read_text())
+        ds = Dataset(root, PinholeCamera.from_dict(h["camera"]), float(h["tag_size_m"]),
+                     [ur_pose_to_matrix(p) for p in h["planned_X_BE"]],
+                     None if h.get("X_BT") is None else ur_pose_to_matrix(h["X_BT"]), h.get("meta", {}))
+        path = root / "views.jsonl"
+        if path.exists():
+            for line in path.read_text().splitlines():
+                if line.strip():
+                    try:
+                        ds.views.append(View.from_json(json.loads(line)))
+                    except json.JSONDecodeError:
+                        break  # a line cut by an interruption: that pose is captured again
+    except OSError:
+        raise InputError(f"{root}: not a calibration dataset (no readable dataset.json)") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{root}: malformed calibration dataset ({exc})") from None
+    return ds
