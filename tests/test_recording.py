@@ -478,3 +478,38 @@ def test_non_finite_numbers_round_trip_and_the_json_stays_strict(tmp_path):
         for _, channel, message in make_reader(f).iter_messages():
             if channel.message_encoding == "json":
                 json.loads(message.data, parse_constant=strict)
+
+
+@pytest.mark.sim
+def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
+    """The daemon itself, killed with SIGKILL mid-run (with its emulator: one process group), leaves a
+    recording that `vservo replay --salvage` replays up to its last chunk with matching commands."""
+    import signal
+    import time
+
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon.cli", "run", "--config", str(REPO / "config" / "sim.yaml"),
+         "--record", str(path), "--set", "robot.host=127.0.0.74", "--set", "camera.width=320",
+         "--set", "camera.height=240", "--set", "record.image_encoding=raw"],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        # a few chunks on disk: the recorder flushes at least every 0.5 s
+        while not (path.exists() and path.stat().st_size > 150_000) and time.monotonic() < deadline:
+            assert proc.poll() is None, "vservo run ended before it could be killed"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert path.stat().st_size > 150_000
+    from daemon.cli import main
+
+    assert main(["replay", str(path)]) == 2  # truncated: refused without --salvage
+    result = subprocess.run([sys.executable, "-m", "daemon.cli", "replay", str(path), "--salvage", "--json"],
+                            cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
+                            text=True, timeout=60)
+    report = json.loads(result.stdout)
+    assert result.returncode == 0 and report["commands_match"] and not report["complete"]
+    assert report["commands"] >= 3
