@@ -106,8 +106,10 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, flo
     scale_rest = 1.0
     qd = kin.J_pinv @ V
     scale_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
-    scale_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(V), limits.singularity_slow,
-                                                  limits.singularity_stop), SafetyStatus.SINGULARITY_SLOWDOWN)
+    if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
+        s_sing = stages.singularity_scale(kin.cond, kin.dcond(V), limits.singularity_slow,
+                                          limits.singularity_stop)
+        scale_rest *= scaled(s_sing, SafetyStatus.SINGULARITY_SLOWDOWN)
     margin = limits.joint_margin_rad
     q_lo, q_hi = limits.q_lo + margin, limits.q_hi - margin
     scale_rest *= scaled(stages.bound_scale(kin.q, scale_rest * qd, q_lo, q_hi, limits.horizon_s),
