@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "daemon.commands.bench",
     "daemon.commands.replay",
     "daemon.commands.plot",
+    "daemon.commands.calib",
 ]
 
 
