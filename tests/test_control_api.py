@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -82,7 +81,7 @@ def call(server: ControlServer, method: str, path: str, body: Any = None, token:
     return resp.status, json.loads(text) if kind == "application/json" else text, kind
 
 
-GOAL = {"p_DT_m": [0.0, 0.01, 0.3], "theta_u_DT_rad": [math.pi, 0.0, 0.0]}
+GOAL = {"translation_m": [0.0, 0.01, 0.3], "rotation_uthetadeg": [180.0, 0.0, 0.0]}
 
 
 @pytest.mark.parametrize("token", [None, "wrong-token-0123456789", TOKEN + "x"])
@@ -100,7 +99,10 @@ def test_start_stop_reset_reach_the_target(api) -> None:
     status, body, _ = call(server, "POST", "/start", {"target_id": 3, "goal": GOAL, "law": "ibvs"})
     assert (status, body) == (200, {"ok": True, "target_id": 3, "law": "ibvs"})
     _, target_id, goal, law = daemon.calls[0]
-    np.testing.assert_allclose(goal.X_DT(), pose_from_rotvec(GOAL["p_DT_m"], GOAL["theta_u_DT_rad"]))
+    # the config's convention (goal.camera_in_target): camera 0.3 m above the tag, looking down at it
+    X_TD = pose_from_rotvec(GOAL["translation_m"], np.deg2rad(GOAL["rotation_uthetadeg"]))
+    np.testing.assert_allclose(goal.X_TD(), X_TD, atol=1e-15)
+    np.testing.assert_allclose(goal.X_DT()[:3, 3], [0.0, 0.01, 0.3], atol=1e-12)
     assert (target_id, law) == (3, "ibvs")
     assert call(server, "GET", "/status")[1] == {"state": "servoing", "fault_reason": None}
     assert call(server, "POST", "/stop", {"reason": "shift end"})[0] == 200
@@ -120,13 +122,15 @@ def test_start_stop_reset_reach_the_target(api) -> None:
     (b'{}', 400), (b'{"target_id": 1, "speed": 9}', 400), (b'{"target_id": -1}', 422),
     (b'{"target_id": 587}', 422), (b'{"target_id": 1, "law": "IBVS; rm -rf"}', 400),
     (b'{"target_id": 1, "law": "nope"}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0], "theta_u_DT_rad": [0, 0, 0]}}', 400),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 0.01], "theta_u_DT_rad": [0, 0, 0]}}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, -0.3], "theta_u_DT_rad": [0, 0, 0]}}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 9], "theta_u_DT_rad": [0, 0, 0]}}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [3, 0, 0.3], "theta_u_DT_rad": [0, 0, 0]}}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 0.3], "theta_u_DT_rad": [4, 0, 0]}}', 422),
-    (b'{"target_id": 1, "goal": {"p_DT_m": [0, 0, 1e999], "theta_u_DT_rad": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0], "rotation_uthetadeg": [180, 0, 0]}}', 400),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 0.01], "rotation_uthetadeg": [180, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, -0.3], "rotation_uthetadeg": [180, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 9], "rotation_uthetadeg": [180, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [3, 0, 0.3], "rotation_uthetadeg": [180, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 0.3], "rotation_uthetadeg": [200, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 0.3], "rotation_uthetadeg": [0, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 1e999], "rotation_uthetadeg": [180, 0, 0]}}', 422),
+    (b'{"target_id": 1, "goal": {"translation_m": [0, 0, 0.3], "rotation_uthetadeg": [180, true, 0]}}', 400),
     (b'{"target_id": 1, "goal": "home"}', 400),
 ])
 def test_bad_start_requests_get_4xx_and_never_reach_the_target(api, raw: bytes, expected: int) -> None:

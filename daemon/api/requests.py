@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from servo.errors import InputError
-from servo.se3 import pose_from_rotvec
+from servo.se3 import inv, pose_from_rotvec
 
 
 class RequestError(InputError):
@@ -25,8 +25,8 @@ class RequestError(InputError):
 
 @dataclass(frozen=True)
 class GoalBounds:
-    """Where a desired view may be: the target in front of the desired camera pose D, not too close or
-    far, not too far off-axis, any rotation up to π."""
+    """Where a desired camera pose may be: in front of the tag (its z axis points at the viewer) and
+    seeing it in front of the camera, not too close or far, not too far off the tag's axis."""
 
     min_distance_m: float = 0.05
     max_distance_m: float = 2.0
@@ -36,13 +36,17 @@ class GoalBounds:
 
 @dataclass(frozen=True)
 class GoalSpec:
-    """The desired target pose in the desired camera frame, X_DT (OpenCV camera axes: z forward)."""
+    """The desired camera pose in the target frame, X_TD, in the units and keys of the config's
+    goal.camera_in_target (translation in m, θu rotation in degrees)."""
 
-    p_DT_m: tuple[float, float, float]
-    theta_u_DT_rad: tuple[float, float, float]
+    translation_m: tuple[float, float, float]
+    rotation_uthetadeg: tuple[float, float, float]
+
+    def X_TD(self) -> np.ndarray:
+        return pose_from_rotvec(self.translation_m, np.deg2rad(self.rotation_uthetadeg))
 
     def X_DT(self) -> np.ndarray:
-        return pose_from_rotvec(self.p_DT_m, self.theta_u_DT_rad)
+        return inv(self.X_TD())
 
 
 @dataclass(frozen=True)
@@ -89,18 +93,25 @@ def _vector3(data: dict[str, Any], key: str) -> tuple[float, float, float]:
 
 def parse_goal(data: object, bounds: GoalBounds) -> GoalSpec:
     if not isinstance(data, dict):
-        raise RequestError(400, "goal must be an object with p_DT_m and theta_u_DT_rad")
-    _only(data, {"p_DT_m", "theta_u_DT_rad"})
-    p, tu = _vector3(data, "p_DT_m"), _vector3(data, "theta_u_DT_rad")
-    if not (bounds.min_distance_m <= p[2] <= bounds.max_distance_m):
-        raise RequestError(422, f"goal.p_DT_m z = {p[2]:g} m: the target must be "
-                           f"{bounds.min_distance_m:g}..{bounds.max_distance_m:g} m in front of the camera")
-    if math.hypot(p[0], p[1]) > bounds.max_lateral_m:
-        raise RequestError(422, f"goal.p_DT_m is {math.hypot(p[0], p[1]):g} m off the optical axis "
+        raise RequestError(400, "goal must be an object with translation_m and rotation_uthetadeg "
+                           "(the camera pose in the target frame, as goal.camera_in_target in the config)")
+    _only(data, {"translation_m", "rotation_uthetadeg"})
+    goal = GoalSpec(_vector3(data, "translation_m"), _vector3(data, "rotation_uthetadeg"))
+    t, lo, hi = goal.translation_m, bounds.min_distance_m, bounds.max_distance_m
+    if not lo <= t[2] <= hi:
+        raise RequestError(422, f"goal.translation_m z = {t[2]:g} m: the camera must be {lo:g}..{hi:g} m "
+                           "in front of the tag (z out of the tag)")
+    if math.hypot(t[0], t[1]) > bounds.max_lateral_m:
+        raise RequestError(422, f"goal.translation_m is {math.hypot(t[0], t[1]):g} m off the tag's axis "
                            f"(at most {bounds.max_lateral_m:g} m)")
-    if math.hypot(*tu) > math.pi + 1e-9:
-        raise RequestError(422, f"goal.theta_u_DT_rad has angle {math.hypot(*tu):g} rad (at most π)")
-    return GoalSpec(p, tu)
+    if math.hypot(*goal.rotation_uthetadeg) > 180.0 + 1e-9:
+        raise RequestError(422, f"goal.rotation_uthetadeg has angle {math.hypot(*goal.rotation_uthetadeg):g}°"
+                           " (at most 180°)")
+    z_ahead = float(goal.X_DT()[2, 3])  # depth of the tag centre in the desired camera frame
+    if z_ahead < lo:
+        raise RequestError(422, f"goal: the tag would be {z_ahead:g} m along the camera's optical axis; "
+                           "the camera must face the tag (e.g. rotation_uthetadeg [180, 0, 0])")
+    return goal
 
 
 def parse_start(data: dict[str, Any], bounds: GoalBounds) -> StartRequest:

@@ -38,9 +38,9 @@ class SafetyLimits:
     joint_speed_fraction: float = 0.5  # of the datasheet joint speed limits
     period_s: float = 1.0 / 30.0  # nominal control period (first tick after reset)
     max_dt_s: float = 0.1  # a longer gap between ticks counts as this long for the accel limit
-    q_min_rad: Vec = tuple(ur5e.Q_MIN)
-    q_max_rad: Vec = tuple(ur5e.Q_MAX)
-    qd_max_rad_s: Vec = tuple(ur5e.QD_MAX)
+    q_min_rad: Vec = tuple(float(v) for v in ur5e.Q_MIN)
+    q_max_rad: Vec = tuple(float(v) for v in ur5e.Q_MAX)
+    qd_max_rad_s: Vec = tuple(float(v) for v in ur5e.QD_MAX)
 
     def __post_init__(self) -> None:
         for f in fields(self):
