@@ -204,10 +204,20 @@ class URRobot:
         lo, hi = SPEEDL_ACCEL_RANGE
         if not lo <= accel <= hi:
             raise InputError(f"speedL acceleration {accel} outside [{lo}, {hi}] m/s²")
+        if self._refusing():
+            return False
         with client_output_to_log():
             ok = bool(self._control().speedL(V.tolist(), float(accel), 0.0))
         self._last_command = time.monotonic()
         return ok
+
+    def _refusing(self) -> bool:
+        """The receive stream already shows a safety stop or no program: the controller would refuse.
+        (The control interface reads a stream of its own that can lag this one.)"""
+        rx = self._receive()
+        return bool(
+            rx.isProtectiveStopped() or rx.isEmergencyStopped() or rx.getRuntimeState() != RUNTIME_PLAYING
+        )
 
     def stop(self, decel: float) -> bool:
         """speedStop(decel); blocks until the arm reports standstill. False when refused."""
@@ -236,7 +246,7 @@ class URRobot:
             if not ctrl.reuploadScript():
                 raise HardwareError(f"robot at {self.host}: control script upload failed")
             deadline = time.monotonic() + timeout
-            while not ctrl.isProgramRunning():
+            while not (ctrl.isProgramRunning() and self._receive().getRuntimeState() == RUNTIME_PLAYING):
                 if time.monotonic() > deadline:
                     raise HardwareError(
                         f"robot at {self.host}: control script not running {timeout:g} s after "

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import signal
 import socket
+import struct
 import time
 from collections.abc import Callable
 
@@ -63,6 +64,37 @@ def sample(rx: rtde_receive.RTDEReceiveInterface) -> tuple[float, np.ndarray, np
 
 def wait_controller_time(rx: rtde_receive.RTDEReceiveInterface, t: float) -> None:
     assert wait_until(lambda: rx.getTimestamp() >= t, timeout=5.0), "controller time stopped advancing"
+
+
+def raw_rtde_timestamps(host: str, frequency: float, n: int) -> list[float]:
+    """`timestamp` of n consecutive data packages, from a bare RTDE session (V, O, S, then U...)."""
+
+    def message(kind: str, body: bytes = b"") -> bytes:
+        return struct.pack(">HB", 3 + len(body), ord(kind)) + body
+
+    def read(s: socket.socket) -> tuple[str, bytes]:
+        header = b""
+        while len(header) < 3:
+            header += s.recv(3 - len(header))
+        size, kind = struct.unpack(">HB", header)
+        body = b""
+        while len(body) < size - 3:
+            body += s.recv(size - 3 - len(body))
+        return chr(kind), body
+
+    with socket.create_connection((host, 30004), timeout=2.0) as s:
+        s.sendall(message("V", struct.pack(">H", 2)))
+        assert read(s) == ("V", b"\x01")
+        s.sendall(message("O", struct.pack(">d", frequency) + b"timestamp,"))
+        assert read(s)[1][1:] == b"DOUBLE"
+        s.sendall(message("S"))
+        assert read(s) == ("S", b"\x01")
+        stamps = []
+        while len(stamps) < n:
+            kind, body = read(s)
+            if kind == "U":
+                stamps.append(struct.unpack(">d", body[1:9])[0])
+        return stamps
 
 
 def rotation(pose: np.ndarray) -> np.ndarray:
@@ -200,7 +232,7 @@ def test_watchdog_stops_the_program_100ms_after_the_last_update(robot, rx, emu):
     assert t_stop - t_before >= 0.1, (t_before, t_stop)
     assert t_stop - t_after <= 0.1 + 0.02, (t_after, t_stop)
     assert np.linalg.norm(emu.link.state()["qd"]) == 0.0  # standstill, the twist not latched
-    assert not robot.isProgramRunning()
+    assert wait_until(lambda: not robot.isProgramRunning())
     assert emu.link.state()["watchdog_hz"] is None  # UR removes watchdogs when the program stops
     assert not robot.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
 
@@ -228,8 +260,8 @@ def test_protective_stop_refuses_commands_until_unlock_and_reupload(robot, rx, e
     assert rx.getSafetyMode() == 3
     assert rx.getSafetyStatusBits() & (1 << 2)
     assert wait_until(lambda: np.linalg.norm(rx.getActualTCPSpeed()) == 0.0)
+    assert wait_until(lambda: not robot.isProgramRunning())  # the control interface reads its own stream
     assert not robot.speedL(v, 1.0, 0.0)
-    assert not robot.isProgramRunning()
     with pytest.raises(RuntimeError, match="Cannot unlock protective stop"):
         dash.unlockProtectiveStop()  # within the unlock delay
     time.sleep(UNLOCK_DELAY)
@@ -298,8 +330,10 @@ def test_cb3_profile_streams_at_125hz(ur_emulator_factory):
                 stamps.append(t)
             time.sleep(0.0005)
         steps = np.diff(stamps) / PROFILES["cb3"].dt
-        np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # whole controller periods
-        assert np.mean(np.round(steps) == 1) > 0.8  # and nearly every 8 ms package seen
+        np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # whole 8 ms controller periods
+        # every package, read with a minimal RTDE client of our own: consecutive stamps 8 ms apart
+        raw = raw_rtde_timestamps(HOST_CB3, frequency=125.0, n=40)
+        np.testing.assert_allclose(np.diff(raw), PROFILES["cb3"].dt, atol=1e-9)
         assert emu.link.state()["script_sha256"] == PINNED_SCRIPT_SHA256["cb3"]
         assert c.speedL([0, 0, 0.02, 0, 0, 0], 1.0, 0.0)
         assert wait_until(lambda: r.getActualTCPSpeed()[2] > 0.019)

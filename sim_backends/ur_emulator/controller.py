@@ -11,6 +11,7 @@ import hashlib
 import logging
 import re
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -92,7 +93,7 @@ class Controller:
         self.robot_mode = ROBOT_RUNNING
         self.safety_mode = SAFETY_NORMAL
         self.estop = False
-        self.t_protective_stop = -np.inf
+        self.t_protective_stop = -np.inf  # host-monotonic: the refusal is a wall-clock rule
         self.runtime_state = RUNTIME_STOPPED
         self.program: Program | None = None  # the program playing (or last played)
         self.scripts: list[str] = []  # sha256 of every uploaded script, in order
@@ -198,7 +199,7 @@ class Controller:
                 return
             log.warning("protective stop: %s", reason)
             self.safety_mode = SAFETY_PROTECTIVE_STOP
-            self.t_protective_stop = self.t
+            self.t_protective_stop = time.monotonic()
             self.stop_program(f"protective stop: {reason}", PROTECTIVE_STOP_DECEL)
             self.stop_reason = f"protective stop: {reason}"
 
@@ -207,7 +208,7 @@ class Controller:
         with self.lock:
             if self.safety_mode != SAFETY_PROTECTIVE_STOP:
                 return None
-            if self.t - self.t_protective_stop < self.unlock_delay:
+            if time.monotonic() - self.t_protective_stop < self.unlock_delay:
                 return UNLOCK_REFUSED
             self.safety_mode = SAFETY_NORMAL
             log.info("protective stop released")
