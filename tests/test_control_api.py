@@ -14,11 +14,12 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from daemon.api.auth import read_token
+from daemon.api.control import DaemonControl, bind_metrics
 from daemon.api.metrics import ServoMetrics
 from daemon.api.requests import GoalSpec
 from daemon.api.server import ControlServer, unix_connection_socket
 from daemon.state_machine import State, StateMachine
-from servo.errors import ConfigError, InputError
+from servo.errors import ConfigError, HardwareError, InputError
 from servo.se3 import pose_from_rotvec
 
 TOKEN = "s3cret-token-0123456789"
@@ -221,3 +222,49 @@ def test_token_file_rules(tmp_path: Path) -> None:
         read_token(f)
     with pytest.raises(ConfigError, match="cannot read"):
         read_token(tmp_path / "missing")
+
+
+# ---------------------------------------------------------------- the daemon-side glue
+
+def make_control(fail_start: Exception | None = None):
+    sm, m = StateMachine(), ServoMetrics(states=[s.value for s in State])
+    bind_metrics(sm, m)
+    started, stopped = [], []
+
+    def on_start(req) -> None:
+        if fail_start:
+            raise fail_start
+        started.append(req)
+
+    control = DaemonControl(sm, m, on_start, stopped.append)
+    sm.transition(State.CONNECTING, "boot")
+    sm.transition(State.READY, "connected")
+    return control, sm, started, stopped
+
+
+def test_daemon_control_over_http_moves_the_state_machine() -> None:
+    control, sm, started, stopped = make_control()
+    with ControlServer(control, TOKEN) as server:
+        assert call(server, "POST", "/start", {"target_id": 2, "goal": GOAL})[:2] == (200, {
+            "ok": True, "target_id": 2, "state": "servoing"})
+        assert started[0].target_id == 2 and started[0].law is None
+        assert call(server, "POST", "/start", {"target_id": 2})[0] == 409  # already servoing
+        assert call(server, "POST", "/stop", {"reason": "door opened"})[0] == 200
+        assert stopped == ["api: door opened"] and sm.state is State.READY
+        sm.fault("protective-stop")
+        assert call(server, "POST", "/stop")[0] == 200 and stopped[-1] == "api: operator stop"
+        status = call(server, "GET", "/status")[1]
+        assert status["state"] == "fault" and status["transitions"][-1]["reason"] == "protective-stop"
+        text = call(server, "GET", "/metrics")[1]
+        fams = {f.name: f for f in text_string_to_metric_families(text)}
+        assert {s.labels["reason"]: s.value for s in fams["vservo_faults"].samples} == {"protective-stop": 1}
+        assert {s.labels["state"] for s in fams["vservo_state"].samples if s.value == 1} == {"fault"}
+        assert call(server, "POST", "/reset")[0] == 200 and sm.state is State.IDLE
+
+
+def test_a_start_the_loop_refuses_stops_the_arm_and_returns_to_ready() -> None:
+    control, sm, _, stopped = make_control(HardwareError("camera unplugged"))
+    with ControlServer(control, TOKEN) as server:
+        status, body, _ = call(server, "POST", "/start", {"target_id": 1})
+    assert status == 503 and body["error"] == "camera unplugged"
+    assert sm.state is State.READY and stopped == ["start refused: camera unplugged"]

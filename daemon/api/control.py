@@ -1,0 +1,70 @@
+"""A ControlTarget over the daemon's StateMachine and ServoMetrics: the glue the service wires between
+the API thread and the servo loop. The loop is reached only through two callbacks, so the API never
+touches the robot itself; `on_stop` must stop the arm (speedStop through the command channel)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from daemon.api.metrics import ServoMetrics
+from daemon.api.requests import GoalSpec, StartRequest
+from daemon.state_machine import State, StateMachine, Transition
+
+_MOVING = (State.SERVOING, State.CONVERGED, State.HOLDING)
+
+
+def bind_metrics(sm: StateMachine, metrics: ServoMetrics) -> None:
+    """Keeps the state gauge current and counts every fault by its reason."""
+    metrics.set_state(sm.state.value)
+
+    def on_transition(t: Transition) -> None:
+        metrics.set_state(t.dst.value)
+        if t.dst is State.FAULT and t.src is not State.FAULT:
+            metrics.count_fault(t.reason)
+
+    sm.add_listener(on_transition)
+
+
+class DaemonControl:
+    def __init__(self, sm: StateMachine, metrics: ServoMetrics, on_start: Callable[[StartRequest], None],
+                 on_stop: Callable[[str], None], history: int = 10) -> None:
+        self.sm, self._metrics = sm, metrics
+        self._on_start, self._on_stop = on_start, on_stop
+        self._history = history
+        self._lock = threading.Lock()  # one API command at a time
+
+    def status(self) -> dict[str, Any]:
+        recent = self.sm.history[-self._history:]
+        return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
+                "transitions": [{"t": t.t, "from": t.src.value, "to": t.dst.value, "reason": t.reason}
+                                for t in recent]}
+
+    def start(self, target_id: int, goal: GoalSpec | None, law: str | None) -> dict[str, Any]:
+        """READY (or converged/holding) → SERVOING, then hands the request to the loop; if the loop
+        refuses it the state goes back to READY with that reason and the error reaches the client."""
+        with self._lock:
+            self.sm.transition(State.SERVOING, f"api start: tag {target_id}, law {law or 'configured'}")
+            try:
+                self._on_start(StartRequest(target_id, goal, law))
+            except Exception as exc:
+                self._on_stop(f"start refused: {exc}")
+                if self.sm.state in _MOVING:
+                    self.sm.transition(State.READY, f"start refused: {exc}")
+                raise
+        return {"state": self.sm.state.value}
+
+    def stop(self, reason: str) -> None:
+        """Always stops the arm, whatever the state; leaves servoing for READY."""
+        with self._lock:
+            self._on_stop(reason)
+            if self.sm.state in _MOVING:
+                self.sm.transition(State.READY, reason)
+
+    def reset(self) -> None:
+        with self._lock:
+            self.sm.reset("api reset")
+
+    def metrics(self) -> str:
+        return self._metrics.render()
