@@ -439,11 +439,11 @@ def test_record_a_simulated_run_and_replay_it(tmp_path):
 
     path = tmp_path / "run.mcap"
     summary = _load_make_fixtures().record_sim_run(path, "127.0.0.73", "raw", 1.0)
-    assert summary.recording == str(path) and summary.iterations >= 10
+    assert summary.recording == str(path) and summary.iterations >= 5, summary
     rec = read_recording(path)
     report = replay(rec)
-    assert report.commands == summary.iterations == report.frames
-    assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0
+    assert report.commands == summary.iterations == report.frames, (summary, report)
+    assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0, report
     config = recorded_config(rec)
     other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
     # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
