@@ -91,7 +91,10 @@ def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, co
 
 
 def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, float, list[SafetyStatus]]:
-    """The target twist: the asked one scaled by the caps and slow-downs, then clamped at the walls."""
+    """The target twist: the asked one capped, clamped at the workspace walls, then scaled by the
+    singularity and joint slow-downs. Those come last and scale uniformly, so they see the clamped
+    direction (a clamp can speed up a joint) and keep every wall constraint (v_i <= allowed_i, allowed_i
+    >= 0, holds for s·v_i with s in [0, 1])."""
     reasons: list[SafetyStatus] = []
 
     def scaled(s: float, why: SafetyStatus) -> float:
@@ -102,25 +105,21 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, flo
     # the caps first, so that nothing downstream sees a huge (overflowing) twist
     scale = scaled(stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s),
                    SafetyStatus.SPEED_CAPPED)
-    V = scale * V
-    scale_rest = 1.0
-    qd = kin.J_pinv @ V
-    scale_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
-    if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
-        s_sing = stages.singularity_scale(kin.cond, kin.dcond(V), limits.singularity_slow,
-                                          limits.singularity_stop)
-        scale_rest *= scaled(s_sing, SafetyStatus.SINGULARITY_SLOWDOWN)
-    margin = limits.joint_margin_rad
-    q_lo, q_hi = limits.q_lo + margin, limits.q_hi - margin
-    scale_rest *= scaled(stages.bound_scale(kin.q, scale_rest * qd, q_lo, q_hi, limits.horizon_s),
-                         SafetyStatus.JOINT_LIMIT)
-    target = scale_rest * V
-    scale *= scale_rest
+    target = scale * V
     v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
     if np.any(v != target[:3]):
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
-    return target, scale, reasons
+    s_rest = 1.0
+    if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
+        s_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(target), limits.singularity_slow,
+                                                  limits.singularity_stop), SafetyStatus.SINGULARITY_SLOWDOWN)
+    qd = s_rest * (kin.J_pinv @ target)
+    s_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
+    margin = limits.joint_margin_rad
+    s_rest *= scaled(stages.bound_scale(kin.q, s_rest * (kin.J_pinv @ target), limits.q_lo + margin,
+                                        limits.q_hi - margin, limits.horizon_s), SafetyStatus.JOINT_LIMIT)
+    return s_rest * target, scale * s_rest, reasons
 
 
 def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> str | None:
