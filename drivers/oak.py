@@ -239,7 +239,10 @@ class OakCamera:
         if s.apriltag_on_device:
             tags = p.create(dai.node.AprilTag)
             _configure_apriltag(tags, s.tag_family, s.quad_decimate)
-            out.link(tags.inputImage)
+            # the tag node takes grey frames: a second output of the same camera, same size and rate
+            gray = out if s.mono else cam.requestOutput((s.width, s.height), type=dai.ImgFrame.Type.GRAY8,
+                                                        fps=s.rate_hz)
+            gray.link(tags.inputImage)
             tags.out.link(sync.inputs["tags"])
         self._queue = sync.out.createOutputQueue(maxSize=2, blocking=False)
 
