@@ -313,3 +313,32 @@ def test_limits_from_config_convert_degrees() -> None:
     assert limits.max_angular_rad_s == pytest.approx(math.radians(30.0))
     assert limits.joint_margin_rad == pytest.approx(math.radians(10.0))
     assert limits.workspace_min_m == (-0.4, -0.4, 0.0) and limits.max_linear_m_s == 0.2
+
+
+# ---------------------------------------------------------------- closed loop: the arm integrates the output
+
+
+def test_full_speed_at_a_wall_brakes_smoothly_and_stops_short_of_it() -> None:
+    limits = SafetyLimits(workspace_min_m=(-1.0, -1.0, 0.0), workspace_max_m=(0.5, 1.0, 1.0))
+    f, dt = SafetyFilter(limits), limits.period_s
+    p = np.array([0.0, 0.0, 0.5])
+    for k in range(300):  # 10 s of asking 0.25 m/s toward +x
+        r = f.apply(np.array([0.25, 0, 0, 0, 0, 0]), state_at(Q_HOME, p), k * dt)
+        assert not r.stop, r.message
+        p = p + r.V_B[:3] * dt
+        assert p[0] <= 0.5
+    assert p[0] == pytest.approx(0.5, abs=2e-3) and r.V_B[0] == pytest.approx(0.0, abs=5e-3)
+
+
+def test_joint_driven_to_its_limit_brakes_smoothly_inside_the_margin() -> None:
+    limits = SafetyLimits()
+    f, dt = SafetyFilter(limits), limits.period_s
+    q = Q_HOME.copy()
+    q[5] = ur5e.Q_MAX[5] - 0.6  # wrist 3: 0.6 rad from its limit
+    for k in range(300):
+        V = joint_twist(q, np.array([0, 0, 0, 0, 0, 0.8]))  # asks 0.8 rad/s toward the limit
+        r = f.apply(V, state_at(q), k * dt)
+        assert not r.stop, r.message
+        q = q + np.linalg.lstsq(ur5e.jacobian(q), r.V_B, rcond=None)[0] * dt
+        assert q[5] <= ur5e.Q_MAX[5] - limits.joint_margin_rad + 1e-6
+    assert q[5] == pytest.approx(ur5e.Q_MAX[5] - limits.joint_margin_rad, abs=5e-3)
