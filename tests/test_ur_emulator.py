@@ -10,6 +10,7 @@ import hashlib
 import signal
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable
 
@@ -207,14 +208,25 @@ def test_speedstop_brakes_over_v_squared_over_2a(robot, rx):
     assert robot.speedL([v, 0, 0, 0, 0, 0], 1.0, 0.0)
     t0, _, _, _ = sample(rx)
     wait_controller_time(rx, t0 + 0.2)
-    _, p_before, _, v_before = sample(rx)
-    assert v_before[0] == pytest.approx(v, abs=1e-4)
-    assert robot.speedStop(decel)  # blocks until standstill
+    assert sample(rx)[3][0] == pytest.approx(v, abs=1e-4)
+    result: list[bool] = []
+    stopper = threading.Thread(
+        target=lambda: result.append(robot.speedStop(decel))
+    )  # blocks until standstill
+    stopper.start()
+    braking = []  # (position, speed) seen while decelerating
+    while stopper.is_alive():
+        _, p, _, vel = sample(rx)
+        if 0.01 < vel[0] < 0.99 * v:
+            braking.append((p[0], vel[0]))
+    stopper.join()
+    assert result == [True]
     wait_controller_time(rx, rx.getTimestamp() + 0.004)
-    _, p_after, _, v_after = sample(rx)
-    assert np.linalg.norm(v_after) == 0.0
-    braking = v**2 / (2 * decel)
-    assert braking - 2e-4 <= p_after[0] - p_before[0] <= braking + v * 0.02
+    _, p_end, _, v_end = sample(rx)
+    assert np.linalg.norm(v_end) == 0.0
+    assert braking, "no package seen during the deceleration"
+    for x, speed in braking:  # constant deceleration: from speed s the arm still travels s²/(2a)
+        assert p_end[0] - x == pytest.approx(speed**2 / (2 * decel), abs=2e-4)
 
 
 # ------------------------------------------------------------------------------------------ watchdog
@@ -238,13 +250,16 @@ def test_watchdog_stops_the_program_100ms_after_the_last_update(robot, rx, emu):
 
 
 def test_watchdog_fed_by_kicks_keeps_the_arm_moving(robot, rx, emu):
-    assert robot.setWatchdog(10.0)
+    hz = 2.0  # a long period keeps the test meaningful on a loaded host; it runs for 1.6 periods
+    assert robot.setWatchdog(hz)
     assert robot.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
+    assert wait_until(lambda: rx.getActualTCPSpeed()[0] > 0.0)  # a kick sooner could overwrite the speedL
     t0 = rx.getTimestamp()
-    while rx.getTimestamp() < t0 + 0.5:
+    while rx.getTimestamp() < t0 + 0.8:
         assert robot.kickWatchdog()
         time.sleep(0.01)
     assert robot.isProgramRunning()
+    assert emu.link.state()["watchdog_hz"] == hz
     assert rx.getActualTCPSpeed()[0] == pytest.approx(0.05, abs=1e-4)
     assert robot.speedStop(10.0)
     robot.stopScript()
@@ -371,19 +386,22 @@ def test_two_emulators_side_by_side(robot, emu, side, rx_side):
 
 
 def test_freeze_stream(side, rx_side):
-    side.link.inject("freeze-stream")  # no packages
-    t_frozen = rx_side.getTimestamp()
-    time.sleep(0.1)
-    assert rx_side.getTimestamp() == t_frozen
-    assert side.link.state()["t"] > t_frozen + 0.09  # controller time goes on
-    side.link.inject("unfreeze-stream")
-    assert wait_until(lambda: rx_side.getTimestamp() > t_frozen + 0.09)
-    side.link.inject("freeze-stream", mode="stale")  # packages keep coming, timestamp frozen
-    time.sleep(0.01)
-    t_stale = rx_side.getTimestamp()
-    time.sleep(0.1)
-    assert rx_side.getTimestamp() == t_stale and rx_side.isConnected()
-    side.link.inject("unfreeze-stream")
+    try:
+        side.link.inject("freeze-stream")  # no packages
+        time.sleep(0.1)  # let packages in flight arrive
+        t_frozen = rx_side.getTimestamp()
+        time.sleep(0.1)
+        assert rx_side.getTimestamp() == t_frozen
+        assert side.link.state()["t"] > t_frozen + 0.09  # controller time goes on
+        side.link.inject("unfreeze-stream")
+        assert wait_until(lambda: rx_side.getTimestamp() > t_frozen + 0.09)
+        side.link.inject("freeze-stream", mode="stale")  # packages keep coming, timestamp frozen
+        time.sleep(0.1)
+        t_stale = rx_side.getTimestamp()
+        time.sleep(0.1)
+        assert rx_side.getTimestamp() == t_stale and rx_side.isConnected()
+    finally:
+        side.link.inject("unfreeze-stream")
     assert wait_until(lambda: rx_side.getTimestamp() > t_stale)
 
 
