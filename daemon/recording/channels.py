@@ -57,3 +57,4 @@ FRAME_FLANGE = "flange"
 FRAME_CAMERA = "camera"
 
 IMAGE_ENCODINGS = ("jpeg", "raw")
+RECORDING_VERSION = "1"  # in the MCAP metadata record "vservo"; the reader refuses other versions

@@ -198,6 +198,10 @@ def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
     if problem and not (salvage and asm.entries):
         hint = f"; {len(asm.entries)} messages before it are readable with --salvage" if asm.entries else ""
         raise bad(problem + hint)
+    version = metadata.get("vservo", {}).get("recording_version", ch.RECORDING_VERSION)
+    if version != ch.RECORDING_VERSION:
+        raise InputError(f"{path}: recording format {version}; this vservo reads format "
+                         f"{ch.RECORDING_VERSION}")
     return Recording(path, asm.entries, metadata, complete, problem, chunks)
 
 

@@ -28,7 +28,6 @@ from servo.laws.base import Goal, LawOutput
 
 log = logging.getLogger(__name__)
 
-RECORDING_VERSION = "1"
 _JSON_SCHEMA = b'{"type":"object"}'
 
 
@@ -67,7 +66,7 @@ class Recorder:
         except (OSError, RuntimeError, ValueError) as exc:
             raise HardwareError(f"{self.path}: cannot create recording: {exc}") from exc
         self._writer.write_metadata("vservo", {
-            "recording_version": RECORDING_VERSION, "image_encoding": image_encoding,
+            "recording_version": ch.RECORDING_VERSION, "image_encoding": image_encoding,
             "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         })
         self._last_flush = time.monotonic()
