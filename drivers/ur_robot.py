@@ -15,6 +15,7 @@ import logging
 import os
 import socket
 import struct
+import sys
 import tempfile
 import threading
 import time
@@ -30,7 +31,7 @@ from servo.se3 import ur_pose_to_matrix
 log = logging.getLogger("vservo.ur_robot")
 
 RTDE_PORT, SCRIPT_PORT, DASHBOARD_PORT = 30004, 30003, 29999
-RUNTIME_PLAYING = 2
+RUNTIME_PLAYING, ROBOT_RUNNING = 2, 7
 # The control script samples input_int_register_0 once per period (2 ms e-Series, 8 ms CB3): a command
 # written less than a period after a real-time command overwrites it unseen. A kick that soon after a
 # speedL would cancel the twist, and the speedL itself already fed the watchdog, so it is skipped.
@@ -52,6 +53,8 @@ def client_output_to_log() -> Iterator[None]:
     global _quiet_depth, _quiet_saved
     with _quiet_lock:
         if _quiet_depth == 0:
+            sys.stdout.flush()
+            sys.stderr.flush()
             try:
                 fd = os.open(CLIENT_LOG, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
                 saved = (os.dup(1), os.dup(2))
@@ -122,6 +125,8 @@ class URRobot:
         self.connect_timeout = float(connect_timeout)
         self._rx = None
         self._ctrl = None
+        # one caller at a time: the client writes commands to its socket without a lock of its own
+        self._lock = threading.RLock()
         self._last_command = -np.inf  # host-monotonic time of the last real-time command
 
     # ------------------------------------------------------------ connection
@@ -136,6 +141,7 @@ class URRobot:
                 if not self._rx.isConnected():
                     raise HardwareError(f"robot at {self.host}: RTDE receive interface did not connect")
                 self._require_advancing_stream()
+                self._require_ready_arm()
                 self._ctrl = rtde_control.RTDEControlInterface(self.host, self.frequency)
                 if not self._ctrl.isProgramRunning():
                     raise HardwareError(f"robot at {self.host}: control script is not running")
@@ -161,8 +167,34 @@ class URRobot:
                 )
             time.sleep(0.005)
 
+    def _require_ready_arm(self) -> None:
+        """The control constructor would wait 5 s for a script that cannot start: say why at once."""
+        rx = self._rx
+        if rx.isEmergencyStopped():
+            raise HardwareError(f"robot at {self.host} is emergency-stopped", reason="robot-estop")
+        if rx.isProtectiveStopped():
+            raise HardwareError(
+                f"robot at {self.host} is protective-stopped: unlock it (pendant or dashboard) first",
+                reason="robot-protective-stop",
+            )
+        if rx.getRobotMode() != ROBOT_RUNNING:
+            raise HardwareError(
+                f"robot at {self.host} is not running (robot mode {rx.getRobotMode()}): power on and "
+                "release the brakes first",
+                reason="robot-not-running",
+            )
+
+    def _command(self, name: str, *args: float | list[float]) -> bool:
+        """Call a control-interface command under the lock, its prints going to CLIENT_LOG."""
+        ctrl = self._control()
+        with self._lock, client_output_to_log():
+            try:
+                return bool(getattr(ctrl, name)(*args))
+            except RuntimeError as exc:
+                raise HardwareError(f"robot at {self.host}: {name} failed: {exc}") from None
+
     def _arm_watchdog(self) -> None:
-        if not self._control().setWatchdog(self.watchdog_hz):
+        if not self._command("setWatchdog", self.watchdog_hz):
             raise HardwareError(f"robot at {self.host}: setWatchdog({self.watchdog_hz:g}) refused")
 
     def _control(self):
@@ -206,8 +238,7 @@ class URRobot:
             raise InputError(f"speedL acceleration {accel} outside [{lo}, {hi}] m/s²")
         if self._refusing():
             return False
-        with client_output_to_log():
-            ok = bool(self._control().speedL(V.tolist(), float(accel), 0.0))
+        ok = self._command("speedL", V.tolist(), float(accel), 0.0)
         self._last_command = time.monotonic()
         return ok
 
@@ -220,30 +251,30 @@ class URRobot:
         )
 
     def stop(self, decel: float) -> bool:
-        """speedStop(decel); blocks until the arm reports standstill. False when refused."""
-        with client_output_to_log():
-            return bool(self._control().speedStop(float(decel)))
+        """speedStop(decel); blocks until the arm reports standstill. False when refused.
+
+        Nothing feeds the watchdog while it blocks: a braking time |v|/decel over 1/watchdog_hz lets
+        the watchdog end the program mid-stop (the arm still stops, at the program-stop rate)."""
+        return self._command("speedStop", float(decel))
 
     def kick_watchdog(self) -> bool:
         """Feed the controller watchdog; False when the script is not running. Skipped (True) within
         KICK_GUARD_S of a twist command, which fed the watchdog and must not be overwritten."""
-        ctrl = self._control()
         if time.monotonic() - self._last_command < KICK_GUARD_S:
-            return bool(ctrl.isProgramRunning())
-        with client_output_to_log():
-            return bool(ctrl.kickWatchdog())
+            return bool(self._control().isProgramRunning())
+        return self._command("kickWatchdog")
 
     # ------------------------------------------------------------ recovery
     def restart_control_script(self, timeout: float = 2.0) -> None:
         """Re-upload the control script (after a program or protective stop), wait until it runs and
         re-arm the watchdog; HardwareError when it does not come up within `timeout`."""
         ctrl = self._control()
-        with client_output_to_log():
+        with self._lock:
             if not ctrl.isProgramRunning():
                 # a refused command makes the client clear input_int_register_0; otherwise the new script
                 # would execute the last real-time command (a speedL twist) still standing in the register
-                ctrl.speedStop(10.0)
-            if not ctrl.reuploadScript():
+                self._command("speedStop", 10.0)
+            if not self._command("reuploadScript"):
                 raise HardwareError(f"robot at {self.host}: control script upload failed")
             deadline = time.monotonic() + timeout
             while not (ctrl.isProgramRunning() and self._receive().getRuntimeState() == RUNTIME_PLAYING):
@@ -257,8 +288,9 @@ class URRobot:
 
     def close(self) -> None:
         """speedStop, stopScript, disconnect; never raises."""
-        ctrl, rx, self._ctrl, self._rx = self._ctrl, self._rx, None, None
-        with client_output_to_log():
+        with self._lock:
+            ctrl, rx, self._ctrl, self._rx = self._ctrl, self._rx, None, None
+        with self._lock, client_output_to_log():
             if ctrl is not None:
                 # a command on a dead link makes the client reconnect by itself (and 1.6.5 may loop there)
                 live = _quietly_true(ctrl.isConnected) and _quietly_true(ctrl.isProgramRunning)

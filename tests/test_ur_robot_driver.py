@@ -139,6 +139,27 @@ def test_refused_and_stale_emulator_are_hardware_errors(emu):
         emu.link.inject("unfreeze-stream")
 
 
+def test_connect_to_a_stopped_arm_says_why(emu):
+    emu.link.inject("protective-stop")
+    with pytest.raises(HardwareError, match="protective-stopped"):
+        URRobot(HOST).connect()
+    time.sleep(UNLOCK_DELAY)
+    d = dashboard_client.DashboardClient(HOST)
+    d.connect()
+    d.unlockProtectiveStop()
+    d.disconnect()
+    emu.link.inject("e-stop")
+    with pytest.raises(HardwareError, match="emergency-stopped"):
+        URRobot(HOST).connect()
+    emu.link.inject("clear-e-stop")
+    with pytest.raises(HardwareError, match="power on"):
+        URRobot(HOST).connect()
+    d.connect()
+    d.powerOn()
+    d.brakeRelease()
+    d.disconnect()
+
+
 def test_close_stops_the_script_and_never_raises(emu):
     r = URRobot(HOST)
     r.connect()
