@@ -126,8 +126,8 @@ def pose_error(X_BE: Array, X_goal: Array) -> tuple[Array, Array]:
     return X_goal[:3, 3] - X_BE[:3, 3], log_so3(X_goal[:3, :3] @ X_BE[:3, :3].T)
 
 
-def approach_twist(e_p: Array, e_r: Array, limits: PoseLimits, gain: float = 4.0,
-                   decel_m_s2: float = 0.3, decel_rad_s2: float = 0.6) -> Array:
+def approach_twist(e_p: Array, e_r: Array, limits: PoseLimits, gain: float = 2.5,
+                   decel_m_s2: float = 0.2, decel_rad_s2: float = 0.4) -> Array:
     """Proportional twist, capped by the speed limits and by a braking profile √(2 a |e|), the same
     scale on v and ω so the TCP moves along a straight line and a fixed rotation axis."""
     V = gain * np.concatenate([e_p, e_r])
@@ -142,19 +142,33 @@ def approach_twist(e_p: Array, e_r: Array, limits: PoseLimits, gain: float = 4.0
     return s * V
 
 
-def move_to(robot: Robot, mover: Mover, X_goal: Array, limits: PoseLimits, tol_m: float = 2e-4,
-            tol_rad: float = float(np.deg2rad(0.02)), timeout_s: float = 30.0, period_s: float = 0.02,
-            clock: Callable[[], float] = time.monotonic) -> None:
+def move_to(robot: Robot, mover: Mover, X_goal: Array, limits: PoseLimits, tol_m: float = 1e-3,
+            tol_rad: float = float(np.deg2rad(0.2)), timeout_s: float = 30.0, period_s: float = 0.02,
+            stall_s: float = 1.5, clock: Callable[[], float] = time.monotonic) -> None:
+    """Servo the TCP to X_goal. The tolerance is loose on purpose: the pose recorded is the one the
+    robot reports after settling, not the planned one; so is stopping when the arm has crept no closer
+    for `stall_s` within 10× the tolerance (tiny twists barely move a loaded controller)."""
     t0 = clock()
+    best, t_best = np.inf, t0
     while True:
         e_p, e_r = pose_error(robot.state().X_BE, X_goal)
-        if np.linalg.norm(e_p) < tol_m and np.linalg.norm(e_r) < tol_rad:
+        err = max(np.linalg.norm(e_p) / tol_m, np.linalg.norm(e_r) / tol_rad)  # in tolerances
+        now = clock()
+        if err < 0.9 * best:
+            best, t_best = err, now
+        if err < 1.0 or (err < 10.0 and now - t_best > stall_s):
             mover.stop("calibration pose reached")
             return
-        if clock() - t0 > timeout_s:
+        if now - t_best > stall_s:  # far away and not moving: restart the motion from standstill
+            log.warning("the arm made no progress towards calibration pose for %.1f s; restarting", stall_s)
+            mover.stop("no progress towards the calibration pose")
+            time.sleep(0.2)
+            t_best = clock()
+        if now - t0 > timeout_s:
             mover.stop("calibration pose not reached")
             raise HardwareError(f"the arm did not reach a calibration pose within {timeout_s:.0f} s "
-                                f"(still {1e3 * np.linalg.norm(e_p):.1f} mm away)")
+                                f"(still {1e3 * np.linalg.norm(e_p):.1f} mm and "
+                                f"{np.rad2deg(np.linalg.norm(e_r)):.2f}° away)")
         mover.send(approach_twist(e_p, e_r, limits))
         time.sleep(period_s)
 
