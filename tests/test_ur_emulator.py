@@ -449,6 +449,8 @@ def test_emulator_process_errors_and_clean_exit(emu):
     spare.proc.send_signal(signal.SIGINT)
     assert spare.proc.wait(timeout=5.0) == 0
     assert "stopped" in spare.log_path.read_text()
+    spare.stop()
+    assert not spare.log_path.exists()  # a clean exit leaves no temporary log behind
 
 
 # ------------------------------------------------------------------------------------------ the model alone

@@ -100,6 +100,7 @@ class EmulatorProcess:
         ]
         if initial_q is not None:
             self.args += ["--initial-q-deg", *(f"{v:.12g}" for v in np.degrees(np.asarray(initial_q, float)))]
+        self._temp_log = log_path is None
         if log_path is None:
             fd, log_path = tempfile.mkstemp(prefix=f"ur-emulator-{host}-", suffix=".log")
             os.close(fd)
@@ -126,8 +127,10 @@ class EmulatorProcess:
         while not ready.wait(0.05):
             exited = self.proc.poll() is not None
             if exited or time.monotonic() > deadline:
-                self.stop()
+                if exited:
+                    self.proc.wait()  # its last line is in the log now
                 tail = self._log_tail()
+                self.stop()
                 why = "exited" if exited else f"not ready within {READY_TIMEOUT:.0f} s"
                 raise HardwareError(f"UR emulator on {self.host} {why}" + (f": {tail}" if tail else ""))
         return self
@@ -146,15 +149,19 @@ class EmulatorProcess:
         return lines[-1] if lines else ""
 
     def stop(self) -> None:
+        """Terminate (SIGTERM, then SIGKILL after 3 s). A temporary log is removed after a clean exit."""
         p = self.proc
-        if p is None or p.poll() is not None:
+        if p is None:
             return
-        p.terminate()
-        try:
-            p.wait(timeout=3.0)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=3.0)
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=3.0)
+        if self._temp_log and p.returncode == 0:
+            self.log_path.unlink(missing_ok=True)
 
     def __enter__(self) -> EmulatorProcess:
         return self.start()

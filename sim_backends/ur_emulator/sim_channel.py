@@ -1,5 +1,14 @@
 """The sim channel (not a UR port, 30100 by default): newline-delimited JSON requests and replies for
-tests, the simulated camera and fault injection. Every reply carries "ok"; failures carry "error"."""
+tests, the simulated camera and fault injection. Every reply carries "ok"; failures carry "error".
+
+  {"cmd": "state"}                    -> q, qd, t, tcp_pose, tcp_speed, safety_mode, robot_mode,
+                                         runtime_state, program_running, protective_stop, estop,
+                                         script_sha256, scripts_sha256, watchdog_hz, stop_reason, stop_t
+  {"cmd": "set_q", "q": [6]}          teleport (the arm stands still there)
+  {"cmd": "fault", "name": ..., ...}  see faults.FAULTS (freeze-stream takes mode, refuse-connections on)
+  {"cmd": "script"}                   -> text of the last uploaded script
+  {"cmd": "config", "unlock_delay": s} protective-stop unlock refusal time
+"""
 
 from __future__ import annotations
 
