@@ -68,11 +68,12 @@ def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
     """X_BE of every grid pose, snake order (short moves between neighbours)."""
     axes = [np.linspace(-e / 2, e / 2, n) if n > 1 else np.zeros(1)
             for n, e in zip(spec.counts, spec.extent_m, strict=True)]
-    out, k = [], 0
+    out, k, row = [], 0, 0
     for iz, z in enumerate(axes[2]):
         ys = axes[1] if iz % 2 == 0 else axes[1][::-1]
-        for iy, y in enumerate(ys):
-            xs = axes[0] if (iy + iz) % 2 == 0 else axes[0][::-1]
+        for y in ys:
+            xs = axes[0] if row % 2 == 0 else axes[0][::-1]
+            row += 1
             for x in xs:
                 eye = np.array([x, y, spec.standoff_m + z])  # in the tag frame: z out of the tag
                 X_TC = look_at(eye, np.zeros(3), up=np.array([0.0, 1.0, 0.0]))
