@@ -12,7 +12,6 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
 
 import dashboard_client
 import numpy as np
@@ -25,7 +24,7 @@ from servo.errors import HardwareError
 from servo.se3 import exp_so3, log_so3
 from sim_backends.ur_emulator.controller import RUNTIME_PLAYING, Controller
 from sim_backends.ur_emulator.emulator import DEFAULT_Q
-from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
+from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess, wait_until
 from sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, dls_joint_velocity
 from sim_backends.ur_emulator.profiles import PROFILES
 
@@ -39,15 +38,6 @@ PINNED_SCRIPT_SHA256 = {
     "e-series": "596761a93dfb175355b265245f9b94f8807528bf7ff85a654a61448f82ae8bf8",
     "cb3": "03eab57fade59ca03c8df5453c7aa11165f65a89edd68df6111951ba43318b10",
 }
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.001)
-    return True
 
 
 def sample(rx: rtde_receive.RTDEReceiveInterface) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:

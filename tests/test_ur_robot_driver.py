@@ -14,20 +14,12 @@ from servo import ur5e
 from servo.errors import HardwareError, InputError
 from servo.se3 import pose_distance
 from sim_backends.ur_emulator.emulator import DEFAULT_Q
+from sim_backends.ur_emulator.link import wait_until
 
 pytestmark = pytest.mark.sim
 
 HOST, UNREACHABLE = "127.0.0.5", "127.0.0.9"
 UNLOCK_DELAY = 0.3
-
-
-def wait_until(predicate, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
 
 
 @pytest.fixture(scope="module")
