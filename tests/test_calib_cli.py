@@ -1,0 +1,149 @@
+"""`vservo calib intrinsics` and `vservo calib handeye` on files: results against the synthetic truth,
+one-line errors with exit code 2, the no-silent-overwrite rule, the report files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from calib import dataset as ds
+from calib.handeye import NoiseModel
+from calib.handeye_sim import X_EC_TRUE, synthetic
+from calib.lattice import default_view, grid_points, observe, table3_camera, write_csv
+from daemon.cli import main
+from servo.se3 import exp_so3, make_pose, pose_distance, pose_from_rotvec
+
+REPO = Path(__file__).resolve().parents[1]
+CAM = table3_camera()
+
+
+@pytest.fixture(scope="module")
+def lattice_csv(tmp_path_factory):
+    X = grid_points((7, 7, 4))
+    uv, _ = observe(CAM, default_view(), X, 0.2, np.random.default_rng(4))
+    path = tmp_path_factory.mktemp("lat") / "lattice.csv"
+    write_csv(path, X, uv)
+    return path
+
+
+@pytest.mark.parametrize("method", ["linear", "eigen", "nonlinear"])
+def test_json_result_per_method(lattice_csv, method, capsys):
+    assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+                 "--method", method, "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["method"] == method and len(s["dist"]) == 5 and len(s["std"]["dist"]) == 5
+    for k in ("fx", "fy", "cx", "cy"):
+        assert s["std"][k] > 0
+        if method != "linear":  # the linear method ignores distortion and is biased (Table III)
+            assert abs(s[k] - getattr(CAM, k)) < 5 * s["std"][k], (k, s[k], s["std"][k])
+    if method != "linear":
+        assert abs(s["dist"][0] - CAM.dist[0]) < 0.01
+        assert s["quality"]["chi2"]["passed"]
+    else:
+        assert not s["quality"]["chi2"]["passed"]  # distortion left in the residuals
+
+
+def test_compare_prints_the_three_methods(lattice_csv, capsys):
+    assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+                 "--compare"]) == 0
+    out = capsys.readouterr().out
+    header = out.splitlines()[0].split()
+    assert header == ["Linear", "Eigen", "Nonlinear"]
+    assert "χ² test" in out and "object-space error" in out
+
+
+def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv, tmp_path, capsys):
+    cal = tmp_path / "camera.yaml"
+    base = ["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+            "--out", str(cal)]
+    assert main([*base, "--method", "nonlinear"]) == 0
+    written = yaml.safe_load(cal.read_text())
+    assert written["camera"]["fx"] == pytest.approx(CAM.fx, rel=2e-3)
+    assert main([*base, "--method", "linear"]) == 2
+    assert "holds a better calibration" in capsys.readouterr().err
+    assert yaml.safe_load(cal.read_text()) == written
+    assert main([*base, "--method", "linear", "--force"]) == 0
+    assert (tmp_path / "camera.yaml.prev").exists()
+    assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "linear"
+    # the daemon's UVC driver reads the same file
+    from drivers.uvc import load_intrinsics
+
+    fx = yaml.safe_load(cal.read_text())["camera"]["fx"]
+    assert load_intrinsics(cal, 1280, 1024).fx == pytest.approx(fx)
+
+
+def test_report_files(lattice_csv, tmp_path, capsys):
+    rep = tmp_path / "report"
+    assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+                 "--report", str(rep)]) == 0
+    for name in ("residuals.png", "uncertainty.png", "cross_validation.png"):
+        assert (rep / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((rep / "summary.json").read_text())
+    assert summary["quality"]["uncertainty"]["median_px"] > 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--lattice", "missing.csv", "--image-size", "640x480"], "cannot read lattice file"),
+    (["--lattice", "LAT"], "--lattice needs --image-size"),
+    (["--lattice", "LAT", "--image-size", "640by480"], "is not WxH"),
+    (["--lattice", "BAD", "--image-size", "640x480"], "needs a header with columns X,Y,Z,u,v"),
+    (["--lattice", "FLAT", "--image-size", "640x480"], "coplanar"),
+])
+def test_bad_input_is_one_line_and_exit_2(lattice_csv, tmp_path, argv, message):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    flat = tmp_path / "flat.csv"
+    flat.write_text("X,Y,Z,u,v\n" + "".join(f"{i % 4},{i // 4},0,{10 * i},{5 * i}\n" for i in range(16)))
+    argv = [{"LAT": str(lattice_csv), "BAD": str(bad), "FLAT": str(flat)}.get(a, a) for a in argv]
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "calib", "intrinsics", *argv],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
+
+
+def _handeye_dataset(root: Path, X_BE, uv, board_size_m, camera) -> None:
+    d = ds.create(root, camera, board_size_m, list(X_BE), None)
+    for i, (X, corners) in enumerate(zip(X_BE, uv, strict=True)):
+        d.append(ds.View(i, X, np.zeros(6), {0: corners}))
+
+
+def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
+    from drivers.tag_conventions import tag_corners_T
+
+    noise = NoiseModel(0.1, 1e-4, 1e-4)
+    meas, exact = synthetic(12, np.random.default_rng(8), noise)
+    # the dataset format holds tags: use a 0.1 m tag's 4 corners as the target
+    board = tag_corners_T(0.1)
+    from calib.handeye_sim import X_BT_TRUE
+    from servo.se3 import inv, transform_points
+
+    uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, board))
+                   for Xb in exact.X_BE]) + 0.1 * np.random.default_rng(9).standard_normal((12, 4, 2))
+    _handeye_dataset(tmp_path / "he", meas.X_BE, uv, 0.1, meas.camera)
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(yaml.safe_dump({"camera": meas.camera.to_dict()}))
+    assert main(["calib", "handeye", "--dataset", str(tmp_path / "he"), "--calibration", str(cal),
+                 "--json", "--sigma-px", "0.1", "--robot-sigma-mm", "0.1",
+                 "--robot-sigma-deg", "0.0057"]) == 0
+    h = json.loads(capsys.readouterr().out)
+    X = pose_from_rotvec(np.array(h["translation_mm"]) / 1000, np.deg2rad(h["rotation_uthetadeg"]))
+    dt, dr = pose_distance(X, X_EC_TRUE)
+    assert dt < 5 * max(h["std_mm"]) / 1000 and dr < 5 * np.deg2rad(max(h["std_deg"]))
+    written = yaml.safe_load(cal.read_text())
+    assert written["camera_in_flange"]["translation_m"] == pytest.approx(list(X[:3, 3]), abs=1e-9)
+    assert set(h["seeds"]) >= {"tsai", "park"}
+
+    # the same views with every rotation replaced by one about the base z axis only
+    X_BE = np.array([make_pose(exp_so3([0, 0, a]) @ meas.X_BE[0][:3, :3], X[:3, 3])
+                     for a, X in zip(np.linspace(-0.6, 0.6, 12), meas.X_BE, strict=True)])
+    _handeye_dataset(tmp_path / "flat", X_BE, uv, 0.1, meas.camera)
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "calib", "handeye", "--dataset",
+                           str(tmp_path / "flat"), "--calibration", str(cal)],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2
+    assert "lack rotation diversity" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
