@@ -59,7 +59,7 @@ def solve_dlt(X_W: Array, uv: Array) -> Array:
     Tw, Tq = normalising_transform(X_W), normalising_transform(uv)
     Xn = (homogeneous(X_W) @ Tw.T)[:, :3]
     un = (homogeneous(uv) @ Tq.T)[:, :2]
-    _, _, Vt = np.linalg.svd(dlt_rows(Xn, un))
+    _, _, Vt = np.linalg.svd(dlt_rows(Xn, un), full_matrices=False)
     Pn = Vt[-1].reshape(3, 4)
     return np.linalg.inv(Tq) @ Pn @ Tw  # P = Tq⁻¹ P̃ Tw
 
