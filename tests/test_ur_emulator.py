@@ -10,6 +10,8 @@ import hashlib
 import signal
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -441,6 +443,38 @@ def test_emulator_process_errors_and_clean_exit(emu):
     assert "stopped" in spare.log_path.read_text()
     spare.stop()
     assert not spare.log_path.exists()  # a clean exit leaves no temporary log behind
+
+
+CONTROL_CLIENT = """
+import sys, time, rtde_control
+c = rtde_control.RTDEControlInterface(sys.argv[1])
+c.setWatchdog(1.0)
+print("connected", flush=True)
+time.sleep(30)
+"""
+
+
+def test_dropped_link_makes_the_control_client_reupload_without_watchdog():
+    # docs/facts/ur-rtde-facts.md: after a disconnect the control client reconnects by itself and
+    # re-uploads its script without re-arming the watchdog. (In 1.6.5 its receive thread never resets
+    # `should_reconnect`: it goes on reconnecting a few times, then stalls.) Run in a child: it may crash.
+    with EmulatorProcess(HOST_SPARE) as spare:
+        child = subprocess.Popen(
+            [sys.executable, "-c", CONTROL_CLIENT, HOST_SPARE],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        try:
+            assert child.stdout is not None and child.stdout.readline().strip() == "connected"
+            assert spare.link.state()["watchdog_hz"] == 1.0
+            spare.link.inject("drop-sockets")
+            assert wait_until(lambda: len(spare.link.state()["scripts_sha256"]) >= 2, timeout=5.0)
+            time.sleep(0.5)
+            assert spare.link.state()["watchdog_hz"] is None  # re-uploaded, never re-armed
+        finally:
+            child.kill()
+            child.wait()
 
 
 # ------------------------------------------------------------------------------------------ the model alone
