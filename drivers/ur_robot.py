@@ -211,14 +211,25 @@ class URRobot:
 
     # ------------------------------------------------------------ Robot protocol
     def state(self) -> RobotState:
+        """The latest package, read field by field; re-read (up to 3 times) when a newer package
+        arrived in between, so that pose, speed and timestamp belong together."""
         rx = self._receive()
+        for _ in range(3):
+            s = self._read_state(rx)
+            if rx.getTimestamp() == s.timestamp:
+                break
+        return s
+
+    @staticmethod
+    def _read_state(rx) -> RobotState:
+        timestamp = float(rx.getTimestamp())
         runtime = int(rx.getRuntimeState())
         return RobotState(
             q=np.array(rx.getActualQ()),
             qd=np.array(rx.getActualQd()),
             X_BE=ur_pose_to_matrix(rx.getActualTCPPose()),
             V_B=np.array(rx.getActualTCPSpeed()),
-            timestamp=float(rx.getTimestamp()),
+            timestamp=timestamp,
             t_received=time.monotonic(),
             safety_mode=int(rx.getSafetyMode()),
             robot_mode=int(rx.getRobotMode()),
