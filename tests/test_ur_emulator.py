@@ -352,9 +352,12 @@ def test_cb3_profile_streams_at_125hz(ur_emulator_factory):
 
 
 # ------------------------------------------------------------------------------ side by side, faults
+SIDE_Q = DEFAULT_Q + np.radians([10.0, -5.0, 5.0, 0.0, 20.0, -30.0])
+
+
 @pytest.fixture(scope="module")
 def side(ur_emulator_factory):
-    return ur_emulator_factory(HOST_SIDE)
+    return ur_emulator_factory(HOST_SIDE, initial_q=SIDE_Q)
 
 
 @pytest.fixture(scope="module")
@@ -365,6 +368,7 @@ def rx_side(side):
 
 
 def test_two_emulators_side_by_side(robot, emu, side, rx_side):
+    np.testing.assert_allclose(rx_side.getActualQ(), SIDE_Q, atol=1e-9)  # --initial-q-deg honoured
     c = rtde_control.RTDEControlInterface(HOST_SIDE)
     try:
         assert c.speedL([0, 0.03, 0, 0, 0, 0], 1.0, 0.0)
