@@ -438,6 +438,10 @@ def test_emulator_process_errors_and_clean_exit(emu):
         EmulatorProcess(HOST).start()  # the address is taken by this module's emulator
     with pytest.raises(HardwareError, match="unknown fault"):
         emu.link.inject("meteor-strike")
+    with socket.create_connection((HOST, 30004), timeout=2.0) as s:  # a malformed output setup
+        s.sendall(struct.pack(">HB", 3 + 10, ord("O")) + b"\xff" * 10)
+        assert s.recv(100) == b""  # that client is dropped ...
+    assert raw_rtde_timestamps(HOST, 500.0, 3)  # ... the server serves the next one
     with pytest.raises(HardwareError, match="unreachable"):
         EmulatorLink(HOST_SPARE, timeout=0.5).state()
     spare = EmulatorProcess(HOST_SPARE).start()

@@ -81,6 +81,9 @@ class Emulator:
                 next_tick = time.monotonic()
                 behind = 0
             for _ in range(behind + 1):
-                snapshot = self.controller.step()
-                self.rtde.publish(self.controller.ticks, snapshot)
+                try:
+                    snapshot = self.controller.step()
+                    self.rtde.publish(self.controller.ticks, snapshot)
+                except Exception:  # a bug must show in the log, not silently end controller time
+                    log.exception("controller period failed")
                 next_tick += dt

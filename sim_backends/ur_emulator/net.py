@@ -87,6 +87,8 @@ class TcpServer:
             self.handler(conn)
         except OSError as exc:
             log.debug("%s: client closed: %s", self.name, exc)
+        except Exception as exc:  # a malformed request drops that client, never the server
+            log.warning("%s: client dropped after a bad request: %s: %s", self.name, type(exc).__name__, exc)
         finally:
             with self._lock:
                 self._clients.discard(conn)
