@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from calib.crb import bound, fisher_information
 from calib.lattice import Lattice
-from calib.projection import Model, camera_of, jacobian, pose_of, project
+from calib.projection import Model, camera_of, division_undistort, jacobian, pose_of, project
 from servo.camera import PinholeCamera
 
 Array = NDArray[np.float64]
@@ -60,8 +60,6 @@ class IntrinsicsResult:
 
     def undistort(self, uv: Array) -> Array:
         """Pixels of the ideal pinhole camera with the same K (each model its own inverse)."""
-        from calib.projection import division_undistort
-
         if self.model.kind == "division":
             return division_undistort(uv, (self.camera.cx, self.camera.cy), float(self.theta[4]))
         return self.camera.undistort_pixels(uv)

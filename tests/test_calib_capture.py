@@ -121,3 +121,72 @@ def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
     X = pose_from_rotvec(np.array(h["translation_mm"]) / 1000, np.deg2rad(h["rotation_uthetadeg"]))
     dt, dr = pose_distance(X, X_EC)
     assert dt < 2e-3 and dr < np.deg2rad(0.3)
+
+
+class _TeleRobot:
+    """A kinematic arm: each twist is applied for 1/gain s, so an uncapped approach step lands on
+    the goal; the camera and detector below see the tag from wherever it is."""
+
+    def __init__(self, X_BE):
+        self.X_BE = X_BE.copy()
+        self.stops = []
+
+    def state(self):
+        from drivers.interfaces import RobotState
+
+        return RobotState(np.zeros(6), np.zeros(6), self.X_BE.copy(), np.zeros(6), 0.0, 0.0)
+
+    def send(self, V):
+        from servo.se3 import exp_so3
+
+        dt = 1 / 2.5
+        self.X_BE[:3, 3] += dt * V[:3]
+        self.X_BE[:3, :3] = exp_so3(dt * V[3:]) @ self.X_BE[:3, :3]
+
+    def stop(self, reason):
+        self.stops.append(reason)
+
+
+class _Camera:
+    camera = CAM
+
+    def read(self, timeout):
+        from drivers.interfaces import Frame
+
+        return Frame(np.zeros((480, 640), np.uint8), 0.0, 0, CAM)
+
+
+class _Detector:
+    def __init__(self, robot, interrupt_at=None):
+        self.robot, self.calls, self.interrupt_at = robot, 0, interrupt_at
+
+    def detect(self, frame):
+        from drivers.interfaces import Detection, Detections
+
+        self.calls += 1
+        if self.calls == self.interrupt_at:
+            raise KeyboardInterrupt
+        uv = CAM.project(transform_points(inv(self.robot.X_BE @ X_EC) @ X_BT, tag_corners_T(0.1)))
+        return Detections(0, 0.0, [Detection(0, uv)])
+
+
+def test_capture_loop_stops_the_arm_on_interruption_and_resumes(tmp_path):
+    from calib.capture import capture
+
+    spec = GridSpec((2, 2, 1), (0.06, 0.06, 0.0), 0.3, np.deg2rad(10.0), frames=2, settle_s=0.0)
+    poses = plan_poses(spec, X_BT, X_EC)
+    robot = _TeleRobot(poses[0] @ make_pose(p=[0.02, 0.0, 0.0]))
+    d = ds.create(tmp_path / "d", CAM, 0.1, poses, X_BT)
+    with pytest.raises(KeyboardInterrupt):
+        capture(robot, _Camera(), _Detector(robot, interrupt_at=5), robot, d, [], spec, PoseLimits(),
+                progress=False)
+    assert robot.stops[-1] == "calibration capture interrupted"
+    assert ds.load(tmp_path / "d").done == {0, 1}  # two poses × two frames, then the fifth frame
+    d = ds.create(tmp_path / "d", CAM, 0.1, poses, X_BT)
+    result = capture(robot, _Camera(), _Detector(robot), robot, d, [], spec, PoseLimits(), progress=False)
+    assert result == {"poses": 4, "captured": 4, "this_run": 2, "missed": 0}
+    views = ds.load(tmp_path / "d").views
+    assert [v.index for v in views] == [0, 1, 2, 3]
+    for v in views:  # the recorded pose is where the arm is, within the approach tolerance of the plan
+        dt, dr = pose_distance(v.X_BE, poses[v.index])
+        assert dt < 1e-3 and dr < np.deg2rad(0.2)

@@ -66,9 +66,9 @@ def test_bound_grows_with_robot_noise():
 def test_refuses_motions_about_a_single_axis():
     _, exact = synthetic(12, np.random.default_rng(2), NOISE)
     # every pose rotated about the base z axis only, translated around
-    X_BE = np.array([make_pose(exp_so3([0, 0, a]), [0.4 + 0.05 * np.cos(a), 0.05 * np.sin(a), 0.3])
-                     @ exact.X_BE[0] for a in np.linspace(-0.8, 0.8, 12)])
-    X_BE[:, :3, :3] = np.array([exp_so3([0, 0, a]) for a in np.linspace(-0.8, 0.8, 12)]) @ exact.X_BE[0][:3, :3]
+    R0 = exact.X_BE[0][:3, :3]
+    X_BE = np.array([make_pose(exp_so3([0, 0, a]) @ R0, [0.4 + 0.05 * np.cos(a), 0.05 * np.sin(a), 0.3])
+                     for a in np.linspace(-0.8, 0.8, 12)])
     assert rotation_diversity_deg(X_BE) < 1e-6
     with pytest.raises(InputError, match="rotation diversity"):
         check_rotation_diversity(X_BE)

@@ -92,3 +92,14 @@ def test_division_as_opencv_matches_the_division_model():
     ours = division_distort(CAM.project(p_C, distort=False), (CAM.cx, CAM.cy), LAMBDA)
     assert np.abs(cam_cv.project(p_C) - ours).max() < 0.05  # px over the image
     assert k[0] == pytest.approx(LAMBDA * CAM.fx**2, rel=0.05)  # first order: k1 ≈ λ f²
+
+
+def test_eigen_needs_no_guess_even_far_from_the_image_centre():
+    """The first distortion centre is the image centre; a principal point 60 px away is still found
+    exactly (re-centring converges to the fixed point where the model is exact)."""
+    cam = PinholeCamera(1400.0, 1398.0, 700.0, 450.0, 1280, 1024)
+    theta = pack(DIVISION, cam, X_CW, 1.5 * LAMBDA)
+    uv = project(DIVISION, theta, X)
+    r = calibrate_eigen(Lattice(X, uv, 1280, 1024))
+    assert np.all(rel(r.theta[:5], theta[:5]) < 1e-9)
+    assert r.extra["iterations"] > 3

@@ -276,8 +276,16 @@ def run_handeye(args: argparse.Namespace) -> int:
                           min_diversity_deg=args.min_diversity_deg)
     p, u = pose_to_rotvec(r.X_EC)
     sd = np.sqrt(np.diag(r.cov))
+    # whitened residuals: image / σ_px and, with robot errors modelled, the priors δ / σ_robot;
+    # RSS ~ χ²(count − parameters) = χ²(2·points − 12) either way
     seen = np.all(np.isfinite(r.residuals_px), axis=2)
-    chi = chi2_test(r.residuals_px[seen], args.sigma_px, 12 + (0 if args.trust_robot else 6 * len(data.X_BE)))
+    white = [r.residuals_px[seen].ravel() / args.sigma_px]
+    n_params = 12
+    if not args.trust_robot:
+        w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
+        white.append((r.robot_corrections / w).ravel())
+        n_params += 6 * len(data.X_BE)
+    chi = chi2_test(np.concatenate(white), 1.0, n_params)
     out = {
         "date": now_iso(), "translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),
         "std_mm": (1e3 * sd[3:]).tolist(), "std_deg": np.rad2deg(sd[:3]).tolist(), "rms_px": r.rms_px,
