@@ -96,7 +96,8 @@ def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
     out = tmp_path / "session"
     args = ["calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--set", f"robot.host={HOST}",
             "--out", str(out), "--grid", "2x2x2", "--frames", "2", "--settle-s", "0.05", "--json"]
-    assert main(args) == 0
+    assert main([*args, "--save-images"]) == 0
+    assert len(list((out / "images").glob("pose_*_frame_*.png"))) == 8 * 2
     first = json.loads(capsys.readouterr().out)
     assert first["captured"] == 8 and first["this_run"] == 8
     assert main(args) == 0  # resume: nothing left to do, no motion
