@@ -322,13 +322,15 @@ class Controller:
             log.warning("command %d accepted but not emulated (no motion, no result)", cmd)
 
     # ---------------------------------------------------------------- one controller period
-    def step(self) -> dict:
-        """Advance one period; returns the new output snapshot."""
+    def step(self, watchdog_grace_s: float = 0.0) -> dict:
+        """Advance one period; returns the new output snapshot. `watchdog_grace_s` is how late the
+        emulator's own thread runs (an emulator artefact a real controller does not have: inputs that
+        arrived meanwhile are still unread, so that time does not count against the client)."""
         with self.lock:
             self.t = (self.ticks + 1) * self.dt
             self.ticks += 1
             wd = self.watchdog
-            if wd is not None and self.t - wd.last_update > 1.0 / wd.min_hz:
+            if wd is not None and self.t - wd.last_update > 1.0 / wd.min_hz + watchdog_grace_s:
                 self.stop_program(f"RTDE watchdog: {wd.register} not updated within {1.0 / wd.min_hz:.3g} s")
             if self.playing:
                 self._script_tick()

@@ -80,9 +80,11 @@ class Emulator:
                 log.debug("controller thread %d periods late", behind)
                 next_tick = time.monotonic()
                 behind = 0
+            # a starved emulator must not blame the client: its own lateness extends the watchdog deadline
+            lateness = max(0.0, time.monotonic() - next_tick)
             for _ in range(behind + 1):
                 try:
-                    snapshot = self.controller.step()
+                    snapshot = self.controller.step(watchdog_grace_s=lateness)
                     self.rtde.publish(self.controller.ticks, snapshot)
                 except Exception:  # a bug must show in the log, not silently end controller time
                     log.exception("controller period failed")
