@@ -43,9 +43,24 @@ def setup_logging(verbose: bool) -> None:
     logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO, format=fmt)
 
 
+def reserve_stdout_for_results() -> None:
+    """Native libraries (ur-rtde, depthai) print to file descriptor 1. Our stdout carries results only
+    (summaries, --json), so fd 1 is pointed at stderr, with our logs, and sys.stdout writes to a private
+    duplicate of the original stdout."""
+    try:
+        sys.stdout.flush()
+        results_fd = os.dup(1)
+        os.dup2(2, 1)
+        sys.stdout = os.fdopen(results_fd, "w", buffering=1, encoding="utf-8")
+    except (OSError, ValueError, AttributeError):
+        pass  # no real file descriptors (embedded use): leave stdout as it is
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:  # a real command line (not a call from Python code or a test)
+        reserve_stdout_for_results()
     setup_logging(args.verbose)
     try:
         return int(args.func(args) or 0)

@@ -185,9 +185,11 @@ class URRobot:
             )
 
     def _command(self, name: str, *args: float | list[float]) -> bool:
-        """Call a control-interface command under the lock, its prints going to CLIENT_LOG."""
+        """Call a control-interface command under the lock. What the client prints then (e.g. "RTDE
+        control script is not running!") goes to stderr with our logs: the CLI points fd 1 at stderr
+        (daemon/cli.py), and fds are not redirected per call, so no other thread's log line is lost."""
         ctrl = self._control()
-        with self._lock, client_output_to_log():
+        with self._lock:
             try:
                 return bool(getattr(ctrl, name)(*args))
             except RuntimeError as exc:
