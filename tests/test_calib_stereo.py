@@ -1,5 +1,8 @@
 """Table III of the source (000_95bdf1f8cc59db75.txt) on a synthetic stereo pair: calibration-only
-measurement errors (noise-free measurement images) averaged over 10 calibrations at σ = 0.2 px."""
+measurement errors (noise-free measurement images) averaged over 40 calibrations at σ = 0.2 px.
+
+Measured over 60 calibrations: eigen / nonlinear = 0.97 ± 0.02 on δD and 1.00 ± 0.04 on δL, so with
+40 the 1.10 threshold sits about two standard errors above the expected ratio."""
 
 import numpy as np
 import pytest
@@ -30,7 +33,7 @@ def table3():
     rng = np.random.default_rng(3)
     targets = make_targets(rng)
     rows = {name: [] for name in METHODS}
-    for _ in range(10):
+    for _ in range(40):
         lattices = [Lattice(X, observe(c, x, X, 0.2, rng)[0], 1280, 1024)
                     for c, x in zip(rig.cameras, rig.X_CW, strict=True)]
         for name, method in METHODS.items():
@@ -53,3 +56,4 @@ def test_errors_are_tens_of_micrometres_as_in_the_paper(table3):
     """The paper's nonlinear column: δD 27 µm, δL 12 µm; ours is the same order of magnitude."""
     assert 5e-6 < table3["nonlinear"]["dD"] < 100e-6
     assert 2e-6 < table3["nonlinear"]["dL"] < 60e-6
+
