@@ -17,7 +17,7 @@ from servo.camera import PinholeCamera
 
 SIGMA = 0.2
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.0))
-X = grid_points((6, 6, 4))  # 144 points: smaller than the protocol's 405 to keep M = 300 fast
+X = grid_points((8, 8, 4))  # 256 points: fewer than the protocol's 405 to keep M = 300 fast
 X_CW = default_view()
 N_INT = DEFAULT_MODEL.n_intrinsics
 
