@@ -48,7 +48,7 @@ def speed() -> None:
 
 
 def efficiency_figures(M: int) -> None:
-    X = grid_points((6, 6, 4))
+    X = grid_points((8, 8, 4))
     X_CW = default_view()
     rng = np.random.default_rng(1)
     n = DEFAULT_MODEL.n_intrinsics
@@ -58,7 +58,8 @@ def efficiency_figures(M: int) -> None:
     est = np.array([calibrate_nonlinear(Lattice(X, uv0 + SIGMA * rng.standard_normal(uv0.shape), 1280, 1024))
                     .theta for _ in range(M)])
     r, maha = efficiency(est[:, :n], theta[:n], B[:n, :n])
-    print(f"efficiency, 144 points, σ = {SIGMA} px, M = {M} (±{100 / np.sqrt(2 * M):.0f} % sampling error):")
+    print(f"efficiency, {len(X)} points, σ = {SIGMA} px, M = {M} "
+          f"(±{100 / np.sqrt(2 * M):.0f} % sampling error):")
     print(f"  nonlinear / CRB: {fmt(DEFAULT_MODEL.intrinsic_names, r)}; Mahalanobis²/p {maha:.3f}")
     cam = PinholeCamera(CAM.fx, CAM.fy, CAM.cx, CAM.cy, 1280, 1024)
     th = pack(DIVISION, cam, X_CW, -8.7e-8)
