@@ -9,6 +9,7 @@ import scipy.optimize
 import scipy.stats
 from numpy.typing import NDArray
 
+from calib.dlt import calibrate_dlt
 from calib.eigen import calibrate_eigen, division_as_opencv
 from calib.lattice import Lattice
 from calib.projection import Model, jacobian, pack, project
@@ -24,7 +25,11 @@ DEFAULT_MODEL = Model("opencv", ("k1", "k2", "p1", "p2"))
 def linear_start(lattice: Lattice, model: Model) -> Array:
     """Initial parameters from the eigen method (no guess needed), its division model refitted as
     OpenCV's radial terms."""
-    lin = calibrate_eigen(lattice, tol_px=0.01)  # a start, not the answer: 0.01 px is plenty
+    try:
+        lin = calibrate_eigen(lattice, tol_px=0.01)  # a start, not the answer: 0.01 px is plenty
+    except InputError:  # no real eigenvalue (e.g. a tiny lattice): start distortion-free from the DLT
+        lin = calibrate_dlt(lattice)
+        return pack(model, lin.camera, lin.X_CW)
     k = division_as_opencv(lin.camera, float(lin.division_lambda))
     c = lin.camera
     cam = PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, k)
