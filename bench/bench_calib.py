@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import cv2
 import numpy as np
 
 from calib.crb import crb, efficiency
@@ -18,6 +17,7 @@ from calib.eigen import DIVISION, calibrate_eigen
 from calib.handeye import HandEyeData, NoiseModel, calibrate_handeye, handeye_crb
 from calib.handeye_sim import X_BT_TRUE, X_EC_TRUE, synthetic
 from calib.lattice import Lattice, default_view, grid_points, observe
+from calib.montecarlo import outlier_efficiency
 from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
 from calib.projection import pack, project
 from calib.stereo import make_targets, table3_metrics, table3_rig
@@ -69,21 +69,10 @@ def efficiency_figures(M: int) -> None:
                     .theta for _ in range(M)])
     r, _ = efficiency(est[:, :5], th[:5], Bd[:5, :5])
     print(f"  eigen / CRB (division-model data): {fmt(DIVISION.intrinsic_names, r)}")
-    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
-    e_ours, e_cv, bounds = [], [], []
-    for _ in range(M):
-        uv, inl = observe(CAM, X_CW, X, SIGMA, rng, outlier_fraction=0.02)
-        lat = Lattice(X, uv, 1280, 1024)
-        e_ours.append(calibrate_nonlinear(lat).theta[:n] - theta[:n])
-        K0 = calibrate_dlt(lat).camera.K
-        _, K, d, _, _ = cv2.calibrateCamera([X.astype(np.float32)], [uv.reshape(-1, 1, 2).astype(np.float32)],
-                                            (1280, 1024), K0, np.zeros(5), flags=flags)
-        e_cv.append(np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d.ravel()[:4]]) - theta[:n])
-        bounds.append(np.diag(crb(DEFAULT_MODEL, theta, X[inl], SIGMA))[:n])
-    sd = np.sqrt(np.mean(bounds, axis=0))
+    ours, theirs = outlier_efficiency(CAM, X_CW, X, SIGMA, 0.02, M, rng)
     names = DEFAULT_MODEL.intrinsic_names
-    print(f"  2 % outliers, robust / CRB: {fmt(names, np.sqrt(np.mean(np.square(e_ours), 0)) / sd)}")
-    print(f"  2 % outliers, cv2 / CRB:    {fmt(names, np.sqrt(np.mean(np.square(e_cv), 0)) / sd)}")
+    print(f"  2 % outliers, robust / CRB: {fmt(names, ours)}")
+    print(f"  2 % outliers, cv2 / CRB:    {fmt(names, theirs)}")
 
 
 def table3(calibrations: int) -> None:

@@ -4,13 +4,12 @@ Sampling error of an RMS ratio is about 1/√(2M): ±4.1 % at M = 300, ±5 % at 
 threshold sits 2.4 standard errors above an efficient estimator's 1.0.
 """
 
-import cv2
 import numpy as np
 
 from calib.crb import crb, efficiency
-from calib.dlt import calibrate_dlt
 from calib.eigen import DIVISION, calibrate_eigen
 from calib.lattice import Lattice, default_view, grid_points, observe
+from calib.montecarlo import outlier_efficiency
 from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
 from calib.projection import pack, project
 from servo.camera import PinholeCamera
@@ -59,21 +58,6 @@ def test_eigen_method_within_1_4_of_its_bound_without_a_guess():
 def test_robust_loss_survives_outliers_that_break_cv2():
     """2 % gross outliers (5–30 px). The bound is that of the trial's true inliers (what an oracle
     that knew the outliers would reach)."""
-    theta = pack(DEFAULT_MODEL, CAM, X_CW)
-    rng = np.random.default_rng(77)
-    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
-    err_ours, err_cv, bounds = [], [], []
-    for _ in range(200):
-        uv, inl = observe(CAM, X_CW, X, SIGMA, rng, outlier_fraction=0.02)
-        lat = Lattice(X, uv, 1280, 1024)
-        err_ours.append(calibrate_nonlinear(lat).theta[:N_INT] - theta[:N_INT])
-        K0 = calibrate_dlt(lat).camera.K
-        _, K, d, _, _ = cv2.calibrateCamera([X.astype(np.float32)], [uv.reshape(-1, 1, 2).astype(np.float32)],
-                                            (1280, 1024), K0, np.zeros(5), flags=flags)
-        err_cv.append(np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d.ravel()[:4]]) - theta[:N_INT])
-        bounds.append(np.diag(crb(DEFAULT_MODEL, theta, X[inl], SIGMA))[:N_INT])
-    sd = np.sqrt(np.mean(bounds, axis=0))
-    ours = np.sqrt(np.mean(np.square(err_ours), axis=0)) / sd
-    theirs = np.sqrt(np.mean(np.square(err_cv), axis=0)) / sd
+    ours, theirs = outlier_efficiency(CAM, X_CW, X, SIGMA, 0.02, 200, np.random.default_rng(77))
     assert np.all(ours < 1.15), ours
     assert np.all(theirs >= 5.0), theirs
