@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +69,29 @@ def make_safety(config: Config) -> SafetyFilter:
     return SafetyFilter(limits)
 
 
+def pipeline_settings(config: Config) -> PipelineSettings:
+    """The pipeline's settings, shared by the live cell and replay (so both decide the same). A frame is
+    late when older than 3 periods or more than 4 periods after the previous one (the command timeout
+    has stopped the arm by then)."""
+    period = 1.0 / config.camera.rate_hz
+    return PipelineSettings(
+        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
+        X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
+        converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
+        max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
+    )
+
+
+@dataclass(frozen=True)
+class Wrappers:
+    """Hooks at the hardware boundary (fault injection, tests): each gets the real device, returns the
+    one the cell uses."""
+
+    camera: Callable[[Camera], Camera] | None = None
+    detector: Callable[[Detector], Detector] | None = None
+    robot: Callable[[Config], Robot] | None = None  # builds the robot instead of URRobot (not connected)
+
+
 @dataclass
 class CellParts:
     camera: Camera
@@ -78,8 +102,9 @@ class CellParts:
 
 
 class Cell(contextlib.AbstractContextManager):
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, wrappers: Wrappers | None = None) -> None:
         self.config = config
+        self.wrappers = wrappers or Wrappers()
         self._stack = contextlib.ExitStack()
         self.emulator = None
         self.parts: CellParts | None = None
@@ -100,18 +125,18 @@ class Cell(contextlib.AbstractContextManager):
         law = make_law(config)
         safety = make_safety(config)
         detector = self._detector()
+        if self.wrappers.detector is not None:
+            detector = self.wrappers.detector(detector)
         if config.sim is not None and config.sim.emulator.start:
             self._start_emulator(config.sim)
         # the camera first, and one frame read: a missing camera fails before the robot is touched, and
         # its slow first frame (renderer or pipeline start) cannot starve the watchdog keep-alive
         camera = self._camera()
+        if self.wrappers.camera is not None:
+            camera = self.wrappers.camera(camera)
         camera.read(config.camera.frame_timeout_s + 5.0)
         robot, channel = self._robot()
-        settings = PipelineSettings(
-            tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
-            X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
-            converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
-        )
+        settings = pipeline_settings(config)
         return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
 
     def _detector(self) -> Detector:
@@ -129,14 +154,20 @@ class Cell(contextlib.AbstractContextManager):
 
     def _robot(self) -> tuple[Robot, CommandChannel]:
         """Connects (which arms the RTDE watchdog) and starts the keep-alive at once."""
-        from drivers.ur_robot import URRobot
-
         rc = self.config.robot
-        robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                        connect_timeout=rc.connect_timeout_s)
+        if self.wrappers.robot is not None:
+            robot = self.wrappers.robot(self.config)
+        else:
+            from drivers.ur_robot import URRobot
+
+            robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
+                            connect_timeout=rc.connect_timeout_s)
         robot.connect()
         self._stack.callback(robot.close)
-        channel = CommandChannel(robot, self.config.loop.command_timeout_s, rc.stop_decel_m_s2)
+        from daemon.robot_link.dashboard import Dashboard
+
+        channel = CommandChannel(robot, self.config.loop.command_timeout_s, rc.stop_decel_m_s2,
+                                 independent_stop=Dashboard(rc.host).stop)
         channel.start()
         self._stack.callback(channel.close)
         return robot, channel

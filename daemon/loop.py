@@ -1,6 +1,7 @@
-"""The servo loop, paced by camera frames: read a frame and the robot state, tick the pipeline, send the
-twist or stop. Every way out of the loop (convergence, tag loss, timeout, fault, exception, signal)
-stops the arm through the command channel and records one reason."""
+"""The servo loop, paced by camera frames: read a frame and the robot state, check the watchdogs, tick the
+pipeline, send the twist or stop. Every way out of the loop (convergence, tag loss, timeout, watchdog,
+fault, exception, signal) stops the arm through the command channel, records one reason and moves the
+state machine (daemon/state_machine.py) to CONVERGED, HOLDING, READY or FAULT (end_state)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ import numpy as np
 from daemon.command_channel import CommandChannel
 from daemon.pipeline import Pipeline, TickResult
 from daemon.recording import channels as ch
+from daemon.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
+from daemon.state_machine import State, StateMachine, Transition, TransitionError
 from drivers.interfaces import Camera, Frame, Robot, RobotState
 from servo.errors import VservoError
 
@@ -44,6 +47,25 @@ class RunSummary:
 
 Tap = Callable[[str, float, object], None]
 
+# Ends of a run that leave the arm able to resume (HOLDING) or that need an operator (FAULT); the
+# others: "converged" -> CONVERGED, "stop-requested"/"api: …" -> READY.
+_FAULT_REASONS = frozenset({
+    "emergency-stop", "protective-stop", "control-script-not-running", "robot-state-stale",
+    "robot-refused-command", "robot-link-stuck", "nan-command", "safety:robot-not-ready",
+    "safety:invalid-robot-state",
+})
+
+
+def end_state(reason: str) -> State:
+    """The state a run ends in for its (first) stop reason."""
+    if reason == "converged":
+        return State.CONVERGED
+    if reason == "stop-requested" or reason.startswith("api:"):
+        return State.READY
+    if reason in _FAULT_REASONS or reason.startswith("exception:") or reason.startswith("hardware:"):
+        return State.FAULT
+    return State.HOLDING
+
 
 def _safety_refusal(state: RobotState) -> str | None:
     if state.emergency_stopped:
@@ -55,11 +77,41 @@ def _safety_refusal(state: RobotState) -> str | None:
     return None
 
 
+@dataclass
+class LoopGuards:
+    """The loop's watchdogs (daemon/safety/watchdogs.py), fresh for every run. Frame age and frame
+    interval are judged inside the pipeline (daemon/pipeline.py), so that replay decides the same."""
+
+    state_freshness: RobotStateFreshness
+    overrun: LoopOverrun
+
+    @classmethod
+    def for_rate(cls, rate_hz: float) -> LoopGuards:
+        """Controller timestamp frozen for at most 2 periods (50 ms at least); processing (frame in →
+        command out) over 3 periods (the command timeout has stopped the arm by then): that tick's
+        command is replaced by speedStop, three in a row end the run. The first ticks of a run take
+        ~75 ms on a loaded 2-core machine, so a tighter budget stops healthy runs."""
+        period = 1.0 / rate_hz
+        return cls(RobotStateFreshness(max(0.05, 2.0 * period)),
+                   LoopOverrun(period, overrun_factor=3.0, max_consecutive=3))
+
+
+@dataclass
+class TickInfo:
+    """What the loop reports after each tick (metrics, service watchdog)."""
+
+    t: float  # host time the tick ended
+    latency_s: float | None  # frame capture to command sent
+    overrun: bool
+    safety_status: str
+
+
 class ServoLoop:
     def __init__(self, camera: Camera, robot: Robot, pipeline: Pipeline, channel: CommandChannel, *,
                  accel: float, max_duration_s: float, frame_timeout_s: float,
                  tap: Tap | None = None, stop_event: threading.Event | None = None,
-                 law_name: str = "") -> None:
+                 law_name: str = "", sm: StateMachine | None = None, guards: LoopGuards | None = None,
+                 on_tick: Callable[[TickInfo], object] | None = None) -> None:
         self.camera = camera
         self.robot = robot
         self.pipeline = pipeline
@@ -70,15 +122,68 @@ class ServoLoop:
         self.tap = tap or (lambda channel, t, message: None)
         self.stop_event = stop_event or threading.Event()
         self.law_name = law_name
-        self._async_reason: str | None = None
+        self.sm = sm or _ready_machine()
+        self.guards = guards
+        self.on_tick = on_tick
+        self._async_reason: str | None = None  # a stop decided outside the loop's thread
+        self.stops: list[tuple[float, str]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
+        self._transitions: list[Transition] = []
+        self._transitions_lock = threading.Lock()
+        self.sm.add_listener(self._queue_transition)
         channel.on_timeout = self._on_channel_timeout
 
+    # ------------------------------------------------------------ asynchronous events
     def _on_channel_timeout(self, reason: str) -> None:
-        self._async_reason = reason
+        """From the keep-alive thread, which already sent speedStop: the arm holds; the pipeline decides
+        from the late frame whether the run goes on (daemon/pipeline.py, frame-late)."""
+        why = reason.split(" ", 1)[0]
+        if why == "robot-link-stuck":  # the loop's own call is blocked: the fault is latched from here
+            self._async_reason = why
+            self.stops.append((time.monotonic(), why))
+            self.sm.fault(reason)
+            return
+        self._hold(why, reason)
 
+    def _hold(self, why: str, reason: str) -> None:
+        """SERVOING → HOLDING once per hold; `why` (machine-readable) joins the run's stops."""
+        if self.sm.state is State.SERVOING:
+            self.stops.append((time.monotonic(), why))
+            self._leave_servoing(State.HOLDING, reason)
+
+    def request_stop(self, reason: str) -> None:
+        """Ends the run at the next tick with `reason` (any thread; the control API's stop)."""
+        self._async_reason = self._async_reason or reason
+        self.stop_event.set()
+
+    def _resume(self) -> None:
+        if self.sm.state is State.HOLDING:
+            self._leave_servoing(State.SERVOING, "resumed: fresh command")
+
+    def _queue_transition(self, t: Transition) -> None:
+        # listeners may run in any thread; the recorder is written from the loop's thread only
+        with self._transitions_lock:
+            self._transitions.append(t)
+
+    def _flush_transitions(self) -> None:
+        with self._transitions_lock:
+            pending, self._transitions = self._transitions, []
+        for t in pending:
+            self.tap(ch.STATE, t.t, {"from": t.src.value, "to": t.dst.value, "reason": t.reason})
+
+    def _leave_servoing(self, dst: State, reason: str) -> None:
+        """Moves to `dst` if the state machine allows it now (FAULT always; HOLDING only from SERVOING)."""
+        try:
+            if dst is State.FAULT or self.sm.state is not dst:
+                self.sm.transition(dst, reason)
+        except TransitionError as exc:
+            log.debug("state unchanged at the end of the run: %s", exc.message)
+
+    # ------------------------------------------------------------ the loop
     def run(self) -> RunSummary:
         t0 = time.monotonic()
+        self.sm.transition(State.SERVOING, f"servo start (law {self.law_name or 'configured'})")
+        self._flush_transitions()
         iterations = 0
         first_error = float("nan")
         last_error = float("nan")
@@ -86,22 +191,17 @@ class ServoLoop:
         converged = False
         try:
             while True:
-                if self.stop_event.is_set():
-                    reason = "stop-requested"
-                    break
-                if self._async_reason:
-                    reason = self._async_reason
-                    break
-                if time.monotonic() - t0 > self.max_duration_s:
-                    reason = "max-duration"
+                reason = self._between_ticks(t0)
+                if reason:
                     break
                 frame = self.camera.read(self.frame_timeout_s)
+                t_in = time.monotonic()
                 state = self.robot.state()
-                refusal = _safety_refusal(state)
-                if refusal:
-                    reason = refusal
-                    break
                 now = time.monotonic()
+                guard = self._input_guard(state, now)
+                if guard:
+                    reason = guard
+                    break
                 result = self.pipeline.tick(frame, state, now)
                 iterations += 1
                 self._record(frame, state, now, result)
@@ -115,24 +215,79 @@ class ServoLoop:
                 if result.stop_reason:
                     reason = result.stop_reason
                     break
-                if not self.channel.send(result.V_B_cmd, self.accel):
-                    reason = "robot-refused-command"
+                reason = self._send(frame, result, t_in)
+                if reason:
                     break
         except VservoError as exc:
-            reason = exc.reason
             log.error("%s", exc.message)
-            self._stop(reason)
+            self._finish(f"hardware:{exc.reason}", exc.message)
             raise
         except BaseException as exc:
             reason = f"exception:{type(exc).__name__}"
-            self._stop(reason)
+            self._finish(reason, str(exc))
             raise
-        self._stop(reason)
+        self._finish(reason)
         summary = RunSummary(converged=converged, iterations=iterations, final_error_px=last_error,
                              duration_s=time.monotonic() - t0, stop_reason=reason,
-                             initial_error_px=first_error, law=self.law_name, final_q=self._final_q())
+                             initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
+                             extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
+                                    "holds": [why for _, why in self.stops]})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         return summary
+
+    def _between_ticks(self, t0: float) -> str | None:
+        self._flush_transitions()
+        if self._async_reason:
+            return self._async_reason
+        if self.stop_event.is_set():
+            return "stop-requested"
+        if time.monotonic() - t0 > self.max_duration_s:
+            return "max-duration"
+        return None
+
+    def _input_guard(self, state: RobotState, now: float) -> str | None:
+        """Controller safety flags, then the freshness of the robot state (its timestamp must advance)."""
+        found = first_reason(_as_reason(_safety_refusal(state)),
+                             self.guards.state_freshness.check(state, now) if self.guards else None)
+        if found is not None:
+            log.warning("stop: %s", found)
+        return found.reason if found else None
+
+    def _send(self, frame: Frame, result: TickResult, t_in: float) -> str | None:
+        """Sends the tick's twist, or speedStop when this tick overran its budget (a command built on a
+        frame that old is not sent); the reason to end the run, or None."""
+        guards = self.guards
+        overrun = guards.overrun.check(t_in, time.monotonic()) if guards is not None else None
+        late = guards is not None and guards.overrun.consecutive > 0
+        V_B = np.zeros(6) if late else result.V_B_cmd
+        sent = self.channel.send(V_B, self.accel) if np.any(V_B) else self.channel.hold()
+        if not sent:
+            return self._refusal_reason()
+        t_sent = time.monotonic()
+        if np.any(V_B):
+            self._resume()
+        else:
+            why = "loop-overrun" if late else result.safety_status
+            self._hold(why, f"holding: {why}")
+        if self.on_tick is not None:
+            self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status))
+        if overrun is not None:
+            log.warning("stop: %s", overrun)
+            return overrun.reason
+        return None
+
+    def _refusal_reason(self) -> str:
+        """Why the controller refused a command: its safety flags when they say, else a plain refusal."""
+        try:
+            return _safety_refusal(self.robot.state()) or "robot-refused-command"
+        except VservoError:
+            return "robot-refused-command"
+
+    def _finish(self, reason: str, message: str = "") -> None:
+        """speedStop, then the state the run ends in (end_state), recorded."""
+        self._stop(reason)
+        self._leave_servoing(end_state(reason), reason + (f": {message}" if message else ""))
+        self._flush_transitions()
 
     def _final_q(self) -> list[float] | None:
         try:
@@ -163,3 +318,15 @@ class ServoLoop:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
         self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
+
+
+def _as_reason(reason: str | None) -> StopReason | None:
+    return StopReason(reason, "reported by the controller") if reason else None
+
+
+def _ready_machine() -> StateMachine:
+    """A state machine already at READY, for callers that connected the cell themselves."""
+    sm = StateMachine()
+    sm.transition(State.CONNECTING, "cell opening")
+    sm.transition(State.READY, "cell connected")
+    return sm

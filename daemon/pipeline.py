@@ -50,6 +50,17 @@ def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goa
     return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
 
 
+def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
+    """True when every pixel of the (2w+1)² window around every point is NaN."""
+    D = np.asarray(depth_m, dtype=float)
+    h, w = D.shape
+    for u, v in np.rint(np.asarray(points_px, dtype=float)).astype(int):
+        patch = D[max(v - window, 0):min(v + window + 1, h), max(u - window, 0):min(u + window + 1, w)]
+        if patch.size and not np.all(np.isnan(patch)):
+            return False
+    return True
+
+
 @dataclass
 class TickResult:
     detections: Detections
@@ -74,6 +85,15 @@ class PipelineSettings:
     converge_px: float
     converge_frames: int
     tag_lost_timeout_s: float
+    # a tag whose best IPPE fit misses its corners by more than this (RMS px) is an outlier (a corner that
+    # jumped, a wrong decode) and is not servoed on; a clean detection fits within ~0.3 px
+    max_reprojection_px: float = 4.0
+    # a frame older than max_frame_age_s when ticked, or arriving more than max_frame_interval_s after the
+    # previous one, is late: the arm holds (zero twist) and late_ticks_to_stop late ticks in a row end the
+    # run. Decided from the frame's capture time and the tick time only, so replay decides the same.
+    max_frame_age_s: float = float("inf")
+    max_frame_interval_s: float = float("inf")
+    late_ticks_to_stop: int = 2
 
 
 class Pipeline:
@@ -96,6 +116,25 @@ class Pipeline:
         self._pose_selector.reset()
         self._last_seen: float | None = None
         self._below_threshold = 0
+        self._prev_capture: float | None = None
+        self._late_ticks = 0
+
+    def _lateness(self, frame: Frame, now: float, detections: Detections) -> TickResult | None:
+        """A hold (or, after late_ticks_to_stop in a row, a stop) when the frame is late."""
+        st = self.settings
+        interval = frame.t_capture - self._prev_capture if self._prev_capture is not None else 0.0
+        self._prev_capture = frame.t_capture
+        why = ("frame-stale" if now - frame.t_capture > st.max_frame_age_s
+               else "frame-interval" if interval > st.max_frame_interval_s else None)
+        if why is None:
+            self._late_ticks = 0
+            return None
+        self._late_ticks += 1
+        self._below_threshold = 0
+        self.safety.reset()
+        return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
+                          stop_reason=why if self._late_ticks >= st.late_ticks_to_stop else None,
+                          safety_status="frame-late")
 
     def goal(self, camera: PinholeCamera) -> Goal:
         if self._goal is None or camera != self._goal_camera:
@@ -120,10 +159,19 @@ class Pipeline:
         detections = self.detector.detect(frame)
         tag = detections.find(self.settings.tag_id)
         goal = self.goal(frame.camera)
+        late = self._lateness(frame, now, detections)
+        if late is not None:
+            return late
         if tag is None:
-            return self._tag_missing(detections, robot_state, now)
-        self._last_seen = frame.t_capture
+            return self._tag_missing(detections, "tag-lost", "tag-missing")
+        if tag.reprojection_errors_px and min(tag.reprojection_errors_px) > self.settings.max_reprojection_px:
+            return self._tag_missing(detections, "detection-outlier", "outlier-rejected")
         observation = self.observe(frame, tag)
+        if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
+            # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
+            # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess
+            return self._tag_missing(detections, "depth-invalid", "depth-invalid")
+        self._last_seen = frame.t_capture
         out = self.law.step(observation, goal)
         V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC)
         if not np.all(np.isfinite(V_B_raw)):
@@ -139,12 +187,14 @@ class Pipeline:
                           out.error_px, stop_reason=f"safety:{status}" if safe.stop else None,
                           safety_status=str(status), diagnostics=out.diagnostics)
 
-    def _tag_missing(self, detections: Detections, robot_state: RobotState, now: float) -> TickResult:
-        """Hold still while the tag is briefly lost; stop for good after the timeout."""
+    def _tag_missing(self, detections: Detections, reason: str, status: str) -> TickResult:
+        """Hold still (a zero twist: speedStop) while the tag is briefly unusable; stop for good with
+        `reason` after the timeout. The zero twist bypasses the filter, so its memory restarts at rest."""
         self._below_threshold = 0
+        self.safety.reset()
         if self._last_seen is None:  # never seen yet: the grace period starts with the first frame
             self._last_seen = detections.t_capture
         lost_for = detections.t_capture - self._last_seen
-        reason = "tag-lost" if lost_for > self.settings.tag_lost_timeout_s else None
+        stop = reason if lost_for > self.settings.tag_lost_timeout_s else None
         return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
-                          stop_reason=reason, safety_status="tag-missing")
+                          stop_reason=stop, safety_status=status)

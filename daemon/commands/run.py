@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import threading
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from daemon.config import Config, load_config
 
 if TYPE_CHECKING:
-    from daemon.loop import RunSummary
+    from daemon.cell import CellParts, Wrappers
+    from daemon.loop import RunSummary, ServoLoop, Tap, TickInfo
+    from daemon.state_machine import StateMachine
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,32 +31,42 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def install_stop_signals(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT end the loop, which stops the arm before exiting."""
-    def handler(signum, frame):
-        stop.set()
+def make_loop(parts: CellParts, config: Config, sm: StateMachine, stop: threading.Event | None,
+              tap: Tap | None = None, on_tick: Callable[[TickInfo], object] | None = None) -> ServoLoop:
+    """The servo loop over an open cell, with the watchdogs for the camera's rate."""
+    from daemon.loop import LoopGuards, ServoLoop
 
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    return ServoLoop(parts.camera, parts.robot, parts.pipeline, parts.channel,
+                     accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
+                     frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
+                     law_name=config.law.name, tap=tap, sm=sm, on_tick=on_tick,
+                     guards=LoopGuards.for_rate(config.camera.rate_hz))
 
 
 def run_once(config: Config, stop: threading.Event | None = None, record: str | None = None,
-             live_view: bool = False) -> RunSummary:
-    """One servo run on the configured cell, recorded to `record` (or into `record.folder`)."""
+             live_view: bool = False, sm: StateMachine | None = None,
+             wrappers: Wrappers | None = None) -> RunSummary:
+    """One servo run on the configured cell, recorded to `record` (or into `record.folder`). The state
+    machine goes IDLE → CONNECTING → READY → SERVOING → its end state; a failed connect latches FAULT."""
     # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
     from daemon.cell import Cell
-    from daemon.loop import ServoLoop
     from daemon.recording.session import open_run_recorder
+    from daemon.state_machine import State, StateMachine
+    from servo.errors import VservoError
 
+    sm = sm or StateMachine()
     recorder = open_run_recorder(config, record, live_view=live_view)
     try:
-        with Cell(config) as cell:
-            parts = cell.parts
-            loop = ServoLoop(parts.camera, parts.robot, parts.pipeline, parts.channel,
-                             accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
-                             frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
-                             law_name=config.law.name, tap=recorder.write if recorder else None)
-            summary = loop.run()
+        sm.transition(State.CONNECTING, f"opening the cell of {config.source}")
+        try:
+            with Cell(config, wrappers) as cell:
+                sm.transition(State.READY, "robot connected, camera delivering")
+                loop = make_loop(cell.parts, config, sm, stop, tap=recorder.write if recorder else None)
+                summary = loop.run()
+        except VservoError as exc:
+            if sm.state is State.CONNECTING:
+                sm.fault(f"connect: {exc.reason}")
+            raise
     finally:
         if recorder is not None:
             recorder.close()
@@ -70,10 +82,11 @@ def format_summary(s: RunSummary) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from daemon.service.signals import StopSignals
+
     config = load_config(args.config, args.overrides)
-    stop = threading.Event()
-    install_stop_signals(stop)
-    summary = run_once(config, stop, record=args.record, live_view=args.live_view)
+    with StopSignals() as signals:  # SIGTERM and SIGINT end the loop, which stops the arm first
+        summary = run_once(config, signals.event, record=args.record, live_view=args.live_view)
     print(json.dumps(summary.to_json()) if args.json else format_summary(summary), flush=True)
     if summary.converged or summary.stop_reason == "stop-requested":
         return 0

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from daemon.config import Config, config_from_dict
-from daemon.pipeline import Pipeline, PipelineSettings
+from daemon.pipeline import Pipeline
 from daemon.recording import channels as ch
 from daemon.recording.reader import Recording
 from drivers.interfaces import Detector
@@ -54,13 +54,9 @@ def recorded_config(recording: Recording) -> Config:
 
 def make_pipeline(config: Config, detector: Detector) -> Pipeline:
     # the same wiring as daemon/cell.py Cell._open, without devices
-    from daemon.cell import X_EC_of, make_law, make_safety
+    from daemon.cell import make_law, make_safety, pipeline_settings
 
-    settings = PipelineSettings(
-        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
-        X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
-        converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
-    )
+    settings = pipeline_settings(config)
     return Pipeline(detector, make_law(config), make_safety(config), settings)
 
 

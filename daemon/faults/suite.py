@@ -1,0 +1,287 @@
+"""The fault-injection suite: for each fault, servo a simulated cell (UR controller emulator + rendered
+camera + the real ur-rtde client), inject the fault while the arm moves, and measure the time from the
+injection to standstill from the emulator's own joint speeds (sampled over its sim channel, not through
+the daemon). Every fault must end in standstill within two frame periods plus the watchdog period,
+plus the braking time from the speed the arm had (v / stop deceleration; the bound of the issue counts
+reaction time only).
+
+Faults: camera (sim_backends/faulty_camera.py), detector (daemon/faults/injectors.py), controller
+(the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the RTDE
+watchdog armed at connect must stop the arm)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from daemon.cell import Cell, Wrappers, sim_initial_q
+from daemon.commands.run import make_loop
+from daemon.config import Config
+from daemon.faults.injectors import DETECTOR_FAULTS, FaultyDetector
+from daemon.loop import ServoLoop
+from daemon.robot_link.dashboard import Dashboard
+from daemon.state_machine import State, StateMachine
+from servo import ur5e
+from servo.errors import HardwareError, VservoError
+from sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
+from sim_backends.ur_emulator.link import EmulatorLink
+
+log = logging.getLogger(__name__)
+
+EMULATOR_FAULTS = {  # suite name -> (emulator fault, arguments)
+    "robot-stream-frozen": ("freeze-stream", {"mode": "stale"}),
+    "sockets-dropped": ("drop-sockets", {}),
+    "protective-stop": ("protective-stop", {}),
+    "e-stop": ("e-stop", {}),
+}
+FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "nan-depth",
+               "robot-stream-frozen", "sockets-dropped", "protective-stop", "e-stop", "loop-overrun",
+               "daemon-kill")
+MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
+EARLY_END = "run ended before the fault"
+REST_RAD_S = 1e-6  # standstill: every joint speed below this
+REPO = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class FaultResult:
+    fault: str
+    stop_latency_ms: float | None  # injection → standstill (None: never at rest)
+    final_state: str
+    reason: str  # the first stop or hold after the injection
+    standstill: bool  # at rest at the end, and stayed at rest
+    bound_ms: float  # 2 frame periods + watchdog period + braking from speed_at_fault
+    speed_at_fault: float  # max(|v| m/s, |ω| rad/s) of the TCP when the fault hit
+    within_bound: bool
+    reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["stop_latency_ms"] = None if self.stop_latency_ms is None else round(self.stop_latency_ms, 1)
+        d["bound_ms"] = round(self.bound_ms, 1)
+        return d
+
+
+class SpeedProbe:
+    """Samples the emulator's joint speeds every `period_s` in a thread: (host time, max |qd|, braking
+    speed), the braking speed being max(|v|, |ω|) of the TCP twist J(q)·qd, since speedStop(a)
+    decelerates both at a (sim_backends/ur_emulator/motion.py ramp_twist)."""
+
+    def __init__(self, link: EmulatorLink, period_s: float = 0.004) -> None:
+        self.link, self.period_s = link, period_s
+        self.samples: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fault-probe", daemon=True)
+
+    def __enter__(self) -> SpeedProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                s = self.link.state()
+            except HardwareError:
+                continue
+            qd = np.asarray(s["qd"], dtype=float)
+            V = ur5e.jacobian(np.asarray(s["q"], dtype=float)) @ qd
+            braking = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
+            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), braking))
+
+    def speed_before(self, t: float) -> float:
+        before = [v for ts, _, v in self.samples if ts <= t]
+        return before[-1] if before else 0.0
+
+    def wait_moving(self, speed: float, timeout: float, alive: threading.Thread | None = None) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.samples and self.samples[-1][2] >= speed:
+                return True
+            if alive is not None and not alive.is_alive():
+                return False
+            time.sleep(self.period_s)
+        return False
+
+    def wait_peak(self, timeout: float) -> None:
+        """Waits while the TCP speeds up (at most `timeout`), so faults hit a fast-moving arm."""
+        deadline, best = time.monotonic() + timeout, 0.0
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            v = self.samples[-1][2] if self.samples else 0.0
+            if v < best:
+                return
+            best = v
+
+    def rest_since(self, t_fault: float) -> float | None:
+        """Start of the final stretch at rest after t_fault (None when the last sample moves)."""
+        after = [(ts, qd) for ts, qd, _ in self.samples if ts >= t_fault]
+        if not after or after[-1][1] > REST_RAD_S:
+            return None
+        since = after[-1][0]
+        for ts, qd in reversed(after):
+            if qd > REST_RAD_S:
+                break
+            since = ts
+        return since
+
+
+class FaultSuite:
+    """Runs faults on one emulator at `config.robot.host` (started by the caller, sim.emulator.start
+    false). `overrides` are the --set values `config` was loaded with (for the daemon-kill subprocess)."""
+
+    def __init__(self, config: Config, overrides: list[str] | None = None, settle_s: float = 0.3) -> None:
+        if config.sim is None:
+            raise HardwareError("fault suite: needs a sim config (emulator and rendered camera)")
+        self.config = config
+        self.overrides = list(overrides or [])
+        self.link = EmulatorLink(config.robot.host)
+        self.dashboard = Dashboard(config.robot.host)
+        self.q0 = sim_initial_q(config, config.sim)
+        self.settle_s = settle_s
+        period = 1.0 / config.camera.rate_hz
+        self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
+
+    def run(self, names: list[str] | tuple[str, ...] = FAULT_NAMES) -> list[FaultResult]:
+        return [self.run_one(name) for name in names]
+
+    def run_one(self, name: str, attempts: int = 3) -> FaultResult:
+        """One fault; a run that ended before the fault could be injected (a healthy run stopped by
+        load, e.g. a late frame) is retried up to `attempts` times and reported as such."""
+        if name not in FAULT_NAMES:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        for _ in range(attempts):
+            self.heal()
+            result = self._daemon_kill() if name == "daemon-kill" else self._in_process(name)
+            if not result.reason.startswith(EARLY_END):
+                break
+        return result
+
+    # ------------------------------------------------------------ emulator between faults
+    def heal(self) -> None:
+        """Clears every injected controller fault and puts the arm back at the start pose, at rest."""
+        link = self.link
+        link.inject("unfreeze-stream")
+        link.inject("refuse-connections", on=False)
+        link.inject("clear-e-stop")
+        link.configure(unlock_delay=0.0)
+        for command in ("unlock protective stop", "close safety popup", "power on", "brake release"):
+            self.dashboard.command(command)
+        link.set_q(self.q0)
+
+    # ------------------------------------------------------------ in-process faults
+    def _in_process(self, name: str) -> FaultResult:
+        config = self.config
+        camera_box: list[FaultyCamera] = []
+        detector_box: list[FaultyDetector] = []
+
+        def wrap_camera(camera):
+            camera_box.append(FaultyCamera(camera, config.camera.rate_hz))
+            return camera_box[0]
+
+        def wrap_detector(detector):
+            detector_box.append(FaultyDetector(detector, config.target.tag_size_m))
+            return detector_box[0]
+
+        sm = StateMachine()
+        stop = threading.Event()
+        outcome: dict[str, object] = {}
+        loop_box: list[ServoLoop] = []
+
+        def servo() -> None:
+            try:
+                sm.transition(State.CONNECTING, "fault suite")
+                with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector)) as cell:
+                    sm.transition(State.READY, "connected")
+                    loop_box.append(make_loop(cell.parts, config, sm, stop))
+                    outcome["summary"] = loop_box[0].run()
+            except VservoError as exc:
+                outcome["error"] = exc.reason
+                if sm.state is not State.FAULT:
+                    sm.fault(f"hardware:{exc.reason}")
+            except Exception as exc:  # recorded, never a traceback for the suite's user
+                outcome["error"] = f"exception:{type(exc).__name__}: {exc}"
+                sm.fault(f"exception:{type(exc).__name__}")
+
+        with SpeedProbe(self.link) as probe:
+            thread = threading.Thread(target=servo, name=f"fault-{name}", daemon=True)
+            thread.start()
+            if probe.wait_moving(MOVING, timeout=8.0, alive=thread):
+                probe.wait_peak(1.0)
+            t_fault = time.monotonic()
+            early = not thread.is_alive() or sm.state not in (State.SERVOING, State.HOLDING)
+            self._inject(name, camera_box, detector_box)
+            thread.join(timeout=6.0)
+            if thread.is_alive():  # the loop hangs (e.g. in a blocked speedStop): ask it to end
+                stop.set()
+                thread.join(timeout=3.0)
+            time.sleep(self.settle_s)
+        for box in (camera_box, detector_box):
+            if box:
+                box[0].clear()
+        stops = [why for t, why in (loop_box[0].stops if loop_box else []) if t >= t_fault]
+        transitions = [tr.reason for tr in sm.history if tr.t >= t_fault]
+        summary = outcome.get("summary")
+        end = summary.stop_reason if summary else str(outcome.get("error", "loop still blocked"))
+        first = stops[0] if stops else end
+        if early:
+            first = f"{EARLY_END}: {end}"
+        reasons = [*stops, *transitions, f"end: {end}"]
+        return self._result(name, probe, t_fault, sm.state.value, first, reasons)
+
+    def _inject(self, name: str, cameras: list[FaultyCamera], detectors: list[FaultyDetector]) -> None:
+        if name in CAMERA_FAULTS:
+            cameras[0].inject(name)
+        elif name in DETECTOR_FAULTS:
+            detectors[0].inject(name)
+        else:
+            fault, kw = EMULATOR_FAULTS[name]
+            self.link.inject(fault, **kw)
+
+    def _result(self, name: str, probe: SpeedProbe, t_fault: float, final_state: str, reason: str,
+                reasons: list[str]) -> FaultResult:
+        rest = probe.rest_since(t_fault)
+        latency = None if rest is None else max(0.0, rest - t_fault) * 1e3
+        v0 = probe.speed_before(t_fault)
+        bound = (self.reaction_bound_s + v0 / self.config.robot.stop_decel_m_s2) * 1e3
+        return FaultResult(fault=name, stop_latency_ms=latency, final_state=final_state, reason=reason,
+                           standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
+                           within_bound=latency is not None and latency <= bound, reasons=reasons)
+
+    # ------------------------------------------------------------ kill -9 of the daemon
+    def _daemon_kill(self) -> FaultResult:
+        cmd = [sys.executable, "-m", "daemon.cli", "run", "--config", self.config.source,
+               *(a for o in self.overrides for a in ("--set", o)),
+               "--set", f"robot.host={self.config.robot.host}", "--set", "sim.emulator.start=false",
+               "--set", "loop.max_duration_s=30"]
+        path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
+        env = dict(os.environ, PYTHONPATH=path)
+        with SpeedProbe(self.link) as probe:
+            proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                if probe.wait_moving(MOVING, timeout=30.0):
+                    probe.wait_peak(1.0)
+                t_fault = time.monotonic()
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5.0)
+                time.sleep(self.settle_s + 1.0 / self.config.robot.watchdog_hz)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait(timeout=5.0)
+        stop_reason = self.link.state().get("stop_reason") or "none"
+        return self._result("daemon-kill", probe, t_fault, "killed", f"controller: {stop_reason}",
+                            [f"controller: {stop_reason}"])
