@@ -18,7 +18,7 @@ from servo.errors import InputError
 from servo.se3 import inv, make_pose, pose_distance, pose_from_rotvec, transform_points
 
 REPO = Path(__file__).resolve().parents[1]
-HOST = "127.0.0.61"  # this module's emulator address (tests/conftest.py lists the others)
+HOST = "127.0.0.51"  # this module's emulator address (tests/conftest.py lists the others)
 X_BT = pose_from_rotvec([-0.45, -0.15, 0.10], [0.0, 0.0, 0.0])
 X_EC = pose_from_rotvec([0.0, 0.05, 0.02], [0.0, 0.0, 0.0])
 CAM = PinholeCamera.from_fovy(640, 480, np.deg2rad(60.0))

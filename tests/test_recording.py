@@ -438,7 +438,7 @@ def test_record_a_simulated_run_and_replay_it(tmp_path):
     from daemon.recording.replay_run import recorded_config, replay
 
     path = tmp_path / "run.mcap"
-    summary = _load_make_fixtures().record_sim_run(path, "127.0.0.73", "raw", 1.0)
+    summary = _load_make_fixtures().record_sim_run(path, "127.0.0.53", "raw", 1.0)
     assert summary.recording == str(path) and summary.iterations >= 5, summary
     rec = read_recording(path)
     report = replay(rec)
@@ -490,7 +490,7 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "daemon.cli", "run", "--config", str(REPO / "config" / "sim.yaml"),
-         "--record", str(path), "--set", "robot.host=127.0.0.74", "--set", "camera.width=320",
+         "--record", str(path), "--set", "robot.host=127.0.0.54", "--set", "camera.width=320",
          "--set", "camera.height=240", "--set", "record.image_encoding=raw"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL, start_new_session=True)
