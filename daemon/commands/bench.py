@@ -12,7 +12,9 @@ from pathlib import Path
 from servo.errors import InputError
 
 # modules adding `vservo bench <name>` subcommands: each has register(bench_subparsers)
-SUBCOMMAND_MODULES: list[str] = []
+SUBCOMMAND_MODULES: list[str] = [
+    "daemon.commands.bench_faults",
+]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -46,6 +46,12 @@ EMULATOR_FAULTS = {  # suite name -> (emulator fault, arguments)
 FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "nan-depth",
                "robot-stream-frozen", "sockets-dropped", "protective-stop", "e-stop", "loop-overrun",
                "daemon-kill")
+# Applied before the user's --set values. 320x240 quarters the rendering and detection work, so that the
+# suite measures the daemon, not a starved 2-core machine; a stop deceleration of 4 (m/s², rad/s²) lets
+# speedStop, which blocks until standstill, finish from the ~0.27 rad/s the sim arm reaches within the
+# 100 ms RTDE watchdog period (with the sim.yaml default of 2 the controller stops the program
+# mid-brake: still a standstill, but the program must be re-uploaded).
+SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
 REST_RAD_S = 1e-6  # standstill: every joint speed below this
@@ -62,6 +68,7 @@ class FaultResult:
     bound_ms: float  # 2 frame periods + watchdog period + braking from speed_at_fault
     speed_at_fault: float  # max(|v| m/s, |ω| rad/s) of the TCP when the fault hit
     within_bound: bool
+    end_reason: str = ""  # why the run ended (or "loop still blocked")
     reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
 
     def to_json(self) -> dict:
@@ -151,6 +158,7 @@ class FaultSuite:
         self.dashboard = Dashboard(config.robot.host)
         self.q0 = sim_initial_q(config, config.sim)
         self.settle_s = settle_s
+        self._blocked: threading.Thread | None = None
         period = 1.0 / config.camera.rate_hz
         self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
 
@@ -171,9 +179,14 @@ class FaultSuite:
 
     # ------------------------------------------------------------ emulator between faults
     def heal(self) -> None:
-        """Clears every injected controller fault and puts the arm back at the start pose, at rest."""
+        """Clears every injected controller fault and puts the arm back at the start pose, at rest. A
+        run still blocked in a robot call (frozen stream) returns once the stream flows again and ends
+        on its latched fault; it is waited for, so that its last calls cannot reach the next run."""
         link = self.link
         link.inject("unfreeze-stream")
+        if self._blocked is not None:
+            self._blocked.join(timeout=5.0)
+            self._blocked = None
         link.inject("refuse-connections", on=False)
         link.inject("clear-e-stop")
         link.configure(unlock_delay=0.0)
@@ -224,9 +237,10 @@ class FaultSuite:
             early = not thread.is_alive() or sm.state not in (State.SERVOING, State.HOLDING)
             self._inject(name, camera_box, detector_box)
             thread.join(timeout=6.0)
-            if thread.is_alive():  # the loop hangs (e.g. in a blocked speedStop): ask it to end
+            if thread.is_alive():  # the loop hangs (e.g. in a blocked speedL): ask it to end
                 stop.set()
-                thread.join(timeout=3.0)
+                thread.join(timeout=1.0)
+                self._blocked = thread if thread.is_alive() else None
             time.sleep(self.settle_s)
         for box in (camera_box, detector_box):
             if box:
@@ -239,7 +253,7 @@ class FaultSuite:
         if early:
             first = f"{EARLY_END}: {end}"
         reasons = [*stops, *transitions, f"end: {end}"]
-        return self._result(name, probe, t_fault, sm.state.value, first, reasons)
+        return self._result(name, probe, t_fault, sm.state.value, first, end, reasons)
 
     def _inject(self, name: str, cameras: list[FaultyCamera], detectors: list[FaultyDetector]) -> None:
         if name in CAMERA_FAULTS:
@@ -251,14 +265,15 @@ class FaultSuite:
             self.link.inject(fault, **kw)
 
     def _result(self, name: str, probe: SpeedProbe, t_fault: float, final_state: str, reason: str,
-                reasons: list[str]) -> FaultResult:
+                end_reason: str, reasons: list[str]) -> FaultResult:
         rest = probe.rest_since(t_fault)
         latency = None if rest is None else max(0.0, rest - t_fault) * 1e3
         v0 = probe.speed_before(t_fault)
         bound = (self.reaction_bound_s + v0 / self.config.robot.stop_decel_m_s2) * 1e3
         return FaultResult(fault=name, stop_latency_ms=latency, final_state=final_state, reason=reason,
                            standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
-                           within_bound=latency is not None and latency <= bound, reasons=reasons)
+                           within_bound=latency is not None and latency <= bound, end_reason=end_reason,
+                           reasons=reasons)
 
     # ------------------------------------------------------------ kill -9 of the daemon
     def _daemon_kill(self) -> FaultResult:
@@ -275,6 +290,7 @@ class FaultSuite:
                 if probe.wait_moving(MOVING, timeout=30.0):
                     probe.wait_peak(1.0)
                 t_fault = time.monotonic()
+                early = proc.poll() is not None
                 os.kill(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=5.0)
                 time.sleep(self.settle_s + 1.0 / self.config.robot.watchdog_hz)
@@ -283,5 +299,5 @@ class FaultSuite:
                     proc.kill()
                     proc.wait(timeout=5.0)
         stop_reason = self.link.state().get("stop_reason") or "none"
-        return self._result("daemon-kill", probe, t_fault, "killed", f"controller: {stop_reason}",
-                            [f"controller: {stop_reason}"])
+        why = f"{EARLY_END}: exit code {proc.returncode}" if early else f"controller: {stop_reason}"
+        return self._result("daemon-kill", probe, t_fault, "killed", why, why, [why])

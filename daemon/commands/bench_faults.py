@@ -1,0 +1,58 @@
+"""`vservo bench faults`: the fault-injection suite on the emulator and the rendered camera
+(daemon/faults/suite.py), one JSON object per fault with --json."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from servo.errors import InputError
+
+DEFAULT_HOST = "127.0.0.77"
+
+
+def register(bench_sub: argparse._SubParsersAction) -> None:
+    from daemon.faults.suite import FAULT_NAMES
+
+    p = bench_sub.add_parser(
+        "faults", help="inject each fault into a servoing simulated cell and time the stop",
+        description="Start a UR controller emulator, servo the simulated cell and inject each fault while "
+                    "the arm moves; print the time from fault to standstill (from the emulator's joint "
+                    "speeds), the final state and the recorded reason. Exit code 0 when every fault "
+                    "ended in standstill within its bound.")
+    p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (repeatable)")
+    p.add_argument("--fault", action="append", choices=FAULT_NAMES, metavar="NAME",
+                   help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)})")
+    p.add_argument("--host", default=DEFAULT_HOST, help=f"emulator address (default {DEFAULT_HOST})")
+    p.add_argument("--json", action="store_true", help="one JSON object per fault, one per line")
+    p.set_defaults(func=run_faults)
+
+
+def run_faults(args: argparse.Namespace) -> int:
+    from daemon.cell import sim_initial_q
+    from daemon.config import load_config
+    from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+    from sim_backends.ur_emulator.link import EmulatorProcess
+
+    if not args.host.startswith("127."):
+        raise InputError(f"--host {args.host}: the emulator runs on a loopback address only")
+    overrides = [*SUITE_OVERRIDES, *args.overrides, f"robot.host={args.host}", "sim.emulator.start=false"]
+    config = load_config(args.config, overrides)
+    if config.sim is None:
+        raise InputError(f"{args.config}: the fault suite needs a sim section")
+    ok = True
+    with EmulatorProcess(args.host, profile=config.sim.emulator.profile,
+                         initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
+        suite = FaultSuite(config, overrides)
+        for name in args.fault or FAULT_NAMES:
+            r = suite.run_one(name)
+            ok &= r.standstill and r.within_bound
+            if args.json:
+                print(json.dumps(r.to_json()), flush=True)
+            else:
+                latency = "never" if r.stop_latency_ms is None else f"{r.stop_latency_ms:7.1f} ms"
+                print(f"{r.fault:20s} standstill={r.standstill!s:5s} latency={latency} "
+                      f"(bound {r.bound_ms:.0f} ms) final={r.final_state:8s} reason={r.reason}", flush=True)
+    return 0 if ok else 1

@@ -1,0 +1,71 @@
+"""The fault-injection suite (issue 4, item 7) on the emulator and the rendered camera: every fault ends
+in standstill — judged from the emulator's own joint speeds, not from the daemon — within two frame
+periods plus the RTDE watchdog period plus the braking time from the speed the arm had, in the state
+and with the reason the fault calls for. One emulator and one suite run for the module (~50 s)."""
+
+from pathlib import Path
+
+import pytest
+
+from daemon.cell import sim_initial_q
+from daemon.config import load_config
+from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+from sim_backends.ur_emulator.link import EmulatorProcess
+
+REPO = Path(__file__).resolve().parents[1]
+HOST = "127.0.0.66"
+pytestmark = pytest.mark.sim
+
+# fault -> (final state, reasons the run may end with)
+EXPECTED = {
+    "camera-stall": ("fault", {"camera-stall"}),
+    "frame-drop": ("holding", {"frame-interval"}),
+    "tag-occluded": ("holding", {"tag-lost"}),
+    "corner-outlier": ("holding", {"detection-outlier"}),
+    "nan-depth": ("holding", {"depth-invalid"}),
+    "robot-stream-frozen": ("fault", {"robot-link-stuck", "robot-state-stale"}),
+    "sockets-dropped": ("fault", {"robot-link-lost", "control-script-not-running", "robot-refused-command"}),
+    "protective-stop": ("fault", {"protective-stop"}),
+    "e-stop": ("fault", {"emergency-stop"}),
+    "loop-overrun": ("holding", {"loop-overrun"}),
+}
+
+
+@pytest.fixture(scope="module")
+def results():
+    overrides = [*SUITE_OVERRIDES, f"robot.host={HOST}", "sim.emulator.start=false"]
+    config = load_config(REPO / "config" / "sim.yaml", overrides)
+    with EmulatorProcess(HOST, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
+        suite = FaultSuite(config, overrides)
+        yield {r.fault: r for r in suite.run()}, suite
+
+
+@pytest.mark.parametrize("fault", FAULT_NAMES)
+def test_fault_ends_in_standstill_within_the_bound(results, fault):
+    by_name, suite = results
+    r = by_name[fault]
+    assert not r.reason.startswith("run ended before the fault"), r
+    assert r.speed_at_fault > 0.02, r  # the fault hit a moving arm
+    assert r.standstill, r
+    # two frame periods + the watchdog period, plus braking from speed_at_fault at the stop deceleration
+    braking_ms = 1e3 * r.speed_at_fault / suite.config.robot.stop_decel_m_s2
+    assert r.bound_ms == pytest.approx(2e3 / 30 + 1e3 / 10 + braking_ms, rel=1e-3)
+    assert r.stop_latency_ms <= r.bound_ms, r
+
+
+@pytest.mark.parametrize("fault", sorted(EXPECTED))
+def test_fault_final_state_and_reason(results, fault):
+    r = results[0][fault]
+    state, reasons = EXPECTED[fault]
+    assert r.final_state == state, r
+    # a frozen stream blocks the in-process ur-rtde call: the keep-alive latches the fault while the
+    # loop itself is still waiting ("loop still blocked"), so its first reason is the one to check
+    assert r.end_reason in reasons or (fault == "robot-stream-frozen" and r.reason in reasons), r
+
+
+def test_kill_9_of_the_daemon_is_stopped_by_the_rtde_watchdog(results):
+    r = results[0]["daemon-kill"]
+    assert r.final_state == "killed"
+    assert "RTDE watchdog" in r.reason, r
+    # the watchdog armed at connect (10 Hz) trips 100 ms after the last kick
+    assert r.stop_latency_ms >= 50.0, r
