@@ -5,7 +5,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.2, .3, .4, .6  tests/test_ur_emulator.py (e-Series, side-by-side second, CB3, spare)
   127.0.0.5          tests/test_ur_robot_driver.py
   127.0.0.9          never served: the "unreachable robot" address
-  127.0.0.41–.43     tests/test_closed_loop.py (one per start offset)
+  127.0.0.41–.45     tests/test_closed_loop.py (one per start offset, then one per law)
   127.0.0.51         tests/test_calib_capture.py
   127.0.0.53, .54    tests/test_recording.py (record-then-replay, kill -9 of vservo run)
   127.0.0.59         tests/test_cli_bad_input.py (never served)

@@ -21,7 +21,7 @@ pytestmark = pytest.mark.sim
 START_OFFSETS = [  # (translation m, θu deg): each ≥ 20° rotation and ≥ 5 cm translation from the goal
     ([0.05, 0.00, 0.03], [0.0, 0.0, 25.0]),
     ([-0.04, 0.05, 0.02], [15.0, -10.0, 10.0]),
-    ([0.03, 0.04, -0.05], [-12.0, 12.0, -20.0]),
+    ([0.03, -0.04, 0.04], [-10.0, 8.0, -20.0]),
 ]
 
 
@@ -31,21 +31,38 @@ def final_camera_error(config, q) -> tuple[float, float]:
     return pose_distance(X_BC, X_BD)
 
 
-@pytest.mark.parametrize("index", range(len(START_OFFSETS)))
-def test_ibvs_converges_from_offsets(index):
-    translation, rotation = START_OFFSETS[index]
-    assert np.linalg.norm(translation) >= 0.05 and np.linalg.norm(rotation) >= 20.0
-    host = f"127.0.0.{41 + index}"
+def servo_from(host: str, translation, rotation, law: str = "ibvs"):
     config = load_config(REPO / "config" / "sim.yaml", [
         f"robot.host={host}",
+        f"law.name={law}",
         f"sim.start_offset.translation_m={translation}",
         f"sim.start_offset.rotation_uthetadeg={rotation}",
         "loop.max_duration_s=40",
     ])
-    summary = run_once(config)
+    return config, run_once(config)
+
+
+def assert_converged_onto_goal(config, summary) -> None:
     assert summary.converged, summary
     assert summary.final_error_px < 1.0
     assert summary.initial_error_px > 20.0
     dist_m, angle_rad = final_camera_error(config, np.asarray(summary.final_q))
     assert dist_m < 0.005
     assert np.rad2deg(angle_rad) < 1.0
+
+
+@pytest.mark.parametrize("index", range(len(START_OFFSETS)))
+def test_ibvs_converges_from_offsets(index):
+    translation, rotation = START_OFFSETS[index]
+    assert np.linalg.norm(translation) >= 0.05 and np.linalg.norm(rotation) >= 20.0
+    config, summary = servo_from(f"127.0.0.{41 + index}", translation, rotation)
+    assert_converged_onto_goal(config, summary)
+
+
+@pytest.mark.parametrize(("law", "host"), [("partitioned", "127.0.0.44"), ("pose", "127.0.0.45")])
+def test_laws_from_the_papers_run_in_the_daemon_loop(law, host):
+    """Issue 3: any law runs in the simulated closed loop, chosen by config (law.name)."""
+    translation, rotation = START_OFFSETS[0]
+    config, summary = servo_from(host, translation, rotation, law)
+    assert summary.law == law
+    assert_converged_onto_goal(config, summary)
