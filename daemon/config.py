@@ -11,6 +11,7 @@ import numpy as np
 
 from daemon.overrides import apply_overrides
 from daemon.schema import load_into, read_yaml, spec
+from servo.errors import ConfigError
 from servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
@@ -142,12 +143,32 @@ class Config:
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
-    """Reads and validates a config file; ConfigError names the file and the key."""
+    """Reads and validates a config file; ConfigError names the file and the key.
+
+    A `camera.calibration_file` (written by `vservo calib`) is resolved relative to the config file; its
+    hand-eye pose `camera_in_flange` is used unless the config sets `camera.camera_in_flange` itself."""
     data = apply_overrides(read_yaml(path), overrides or [], str(path))
     if "source" in data:
         data = {k: v for k, v in data.items() if k != "source"}
+    data = _with_calibration_file(data, Path(path))
     config = load_into(Config, data, str(path))
     return _replace_source(config, str(path))
+
+
+def _with_calibration_file(data: dict, config_path: Path) -> dict:
+    camera = data.get("camera")
+    if not isinstance(camera, dict) or not isinstance(camera.get("calibration_file"), str):
+        return data
+    calib_path = Path(camera["calibration_file"]).expanduser()
+    if not calib_path.is_absolute():
+        calib_path = (config_path.parent / calib_path).resolve()
+    if not calib_path.is_file():
+        raise ConfigError(f"{config_path}: camera.calibration_file: {calib_path} not found")
+    calib = read_yaml(calib_path)  # JSON is YAML too
+    camera = {**camera, "calibration_file": str(calib_path)}
+    if "camera_in_flange" not in camera and "camera_in_flange" in calib:
+        camera["camera_in_flange"] = calib["camera_in_flange"]
+    return {**data, "camera": camera}
 
 
 def config_from_dict(data: dict, source: str = "(dict)") -> Config:

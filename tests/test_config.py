@@ -60,3 +60,22 @@ def test_overrides_are_validated_like_the_file(tmp_path):
         load_config(path, ["law.gain=0"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         load_config(path, ["law.gain"])
+
+
+def test_hand_eye_comes_from_the_calibration_file_unless_the_config_sets_it(tmp_path):
+    from calib.calibration_file import CalibrationFile
+    from servo.se3 import pose_from_rotvec
+
+    X_EC = pose_from_rotvec([0.01, 0.049, 0.021], np.deg2rad([0.5, -0.3, 89.0]))
+    (tmp_path / "cam.yaml").write_text(
+        __import__("yaml").safe_dump(CalibrationFile(X_EC=X_EC).to_dict()))
+    path = tmp_path / "cell.yaml"
+    path.write_text("camera:\n  calibration_file: cam.yaml\n")
+    config = load_config(path)
+    np.testing.assert_allclose(config.camera.camera_in_flange.matrix(), X_EC, atol=1e-12)
+    assert config.camera.calibration_file == str(tmp_path / "cam.yaml")
+    explicit = load_config(path, ["camera.camera_in_flange.translation_m=[0, 0, 0.1]"])
+    np.testing.assert_allclose(explicit.camera.camera_in_flange.matrix()[:3, 3], [0, 0, 0.1])
+    path.write_text("camera:\n  calibration_file: missing.yaml\n")
+    with pytest.raises(ConfigError, match=r"camera\.calibration_file: .*missing\.yaml not found"):
+        load_config(path)
