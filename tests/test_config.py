@@ -79,3 +79,14 @@ def test_hand_eye_comes_from_the_calibration_file_unless_the_config_sets_it(tmp_
     path.write_text("camera:\n  calibration_file: missing.yaml\n")
     with pytest.raises(ConfigError, match=r"camera\.calibration_file: .*missing\.yaml not found"):
         load_config(path)
+
+
+def test_shipped_real_cell_example_is_valid(tmp_path):
+    text = (REPO / "config" / "cell-example.yaml").read_text()
+    (tmp_path / "camera.yaml").write_text("camera: {fx: 900, fy: 900, cx: 639.5, cy: 399.5, "
+                                          "width: 1280, height: 800}\n")
+    path = tmp_path / "cell.yaml"
+    path.write_text(text.replace("/etc/vservo/camera.yaml", "camera.yaml"))
+    config = load_config(path)
+    assert config.camera.driver == "oak" and config.sim is None
+    assert config.limits.max_linear_m_s == 0.10

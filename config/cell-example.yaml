@@ -1,0 +1,53 @@
+# A real cell: UR5e e-Series with a Luxonis OAK on the flange. Copy to /etc/vservo/cell.yaml and edit.
+# Before the first run: calibrate (README "Calibration") and walk through the hardware acceptance checklist.
+
+robot:
+  host: 192.168.1.10       # the controller's address (remote control enabled on the pendant)
+  frequency_hz: -1
+  watchdog_hz: 10          # the controller stops the arm 100 ms after the daemon goes silent
+  connect_timeout_s: 5
+  accel_m_s2: 0.5
+  stop_decel_m_s2: 2.0
+
+camera:
+  driver: oak              # oak (depthai) | uvc (OpenCV)
+  device: ""               # OAK device id (MxId); empty = the only one attached
+  width: 1280
+  height: 800
+  rate_hz: 30
+  frame_timeout_s: 0.5
+  calibration_file: /etc/vservo/camera.yaml   # from `vservo calib intrinsics/handeye`: K, dist and X_EC
+
+target:
+  tag_id: 3
+  tag_size_m: 0.080
+
+goal:
+  camera_in_target:
+    translation_m: [0.0, 0.0, 0.25]
+    rotation_uthetadeg: [180.0, 0.0, 0.0]
+
+law:
+  name: partitioned
+  gain: 0.8
+
+limits:
+  max_linear_m_s: 0.10     # start slow on a new cell
+  max_angular_deg_s: 20
+  max_linear_accel_m_s2: 0.3
+  max_angular_accel_deg_s2: 60
+  workspace_min_m: [-0.70, -0.70, 0.05]   # TCP box in the base frame: keep the tool off the table
+  workspace_max_m: [0.70, 0.70, 0.80]
+  joint_margin_deg: 6
+  horizon_s: 0.5
+
+loop:
+  converge_px: 1.0
+  converge_frames: 5
+  tag_lost_timeout_s: 0.3
+  max_duration_s: 30
+  command_timeout_s: 0.1
+
+record:
+  folder: /var/lib/vservo/runs
+  image_encoding: jpeg
