@@ -67,7 +67,7 @@ def end_state(reason: str) -> State:
     return State.HOLDING
 
 
-def _safety_refusal(state: RobotState) -> str | None:
+def controller_refusal(state: RobotState) -> str | None:
     if state.emergency_stopped:
         return "emergency-stop"
     if state.protective_stopped:
@@ -152,9 +152,9 @@ class ServoLoop:
             self._leave_servoing(State.HOLDING, reason)
 
     def request_stop(self, reason: str) -> None:
-        """Ends the run at the next tick with `reason` (any thread; the control API's stop)."""
+        """Ends the run with `reason` before its next command (any thread; the control API's stop). The
+        caller stops the arm itself at once (CommandChannel.stop)."""
         self._async_reason = self._async_reason or reason
-        self.stop_event.set()
 
     def _resume(self) -> None:
         if self.sm.state is State.HOLDING:
@@ -182,7 +182,8 @@ class ServoLoop:
     # ------------------------------------------------------------ the loop
     def run(self) -> RunSummary:
         t0 = time.monotonic()
-        self.sm.transition(State.SERVOING, f"servo start (law {self.law_name or 'configured'})")
+        if self.sm.state is not State.SERVOING:  # the control API moves it there before the run starts
+            self.sm.transition(State.SERVOING, f"servo start (law {self.law_name or 'configured'})")
         self._flush_transitions()
         iterations = 0
         first_error = float("nan")
@@ -247,7 +248,7 @@ class ServoLoop:
 
     def _input_guard(self, state: RobotState, now: float) -> str | None:
         """Controller safety flags, then the freshness of the robot state (its timestamp must advance)."""
-        found = first_reason(_as_reason(_safety_refusal(state)),
+        found = first_reason(_as_reason(controller_refusal(state)),
                              self.guards.state_freshness.check(state, now) if self.guards else None)
         if found is not None:
             log.warning("stop: %s", found)
@@ -260,6 +261,8 @@ class ServoLoop:
         overrun = guards.overrun.check(t_in, time.monotonic()) if guards is not None else None
         late = guards is not None and guards.overrun.consecutive > 0
         V_B = np.zeros(6) if late else result.V_B_cmd
+        if self._async_reason:  # a stop requested while this tick ran: its command is not sent
+            return self._async_reason
         sent = self.channel.send(V_B, self.accel) if np.any(V_B) else self.channel.hold()
         if not sent:
             return self._refusal_reason()
@@ -279,7 +282,7 @@ class ServoLoop:
     def _refusal_reason(self) -> str:
         """Why the controller refused a command: its safety flags when they say, else a plain refusal."""
         try:
-            return _safety_refusal(self.robot.state()) or "robot-refused-command"
+            return controller_refusal(self.robot.state()) or "robot-refused-command"
         except VservoError:
             return "robot-refused-command"
 

@@ -1,0 +1,47 @@
+"""`vservo serve`: the systemd service (config/vservo.service): connect the cell, serve the control API,
+servo on request, notify systemd (READY, WATCHDOG, STOPPING) and, on SIGTERM or SIGINT, stop the arm and
+exit 0."""
+
+from __future__ import annotations
+
+import argparse
+
+DEFAULT_PORT = 8642
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run as the cell's service with the control API",
+                       description="Keep the cell connected and servo on request from the control API "
+                                   "(HTTP+JSON with a bearer token: GET /status /health /metrics, POST "
+                                   "/start /stop /reset). Under systemd (Type=notify) it reports READY, "
+                                   "WATCHDOG and STOPPING. SIGTERM/SIGINT stop the arm, then exit 0.")
+    p.add_argument("--config", required=True, help="cell config YAML")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (repeatable)")
+    p.add_argument("--api-token-file", required=True, help="file holding the API token (mode 0600)")
+    p.add_argument("--api-host", default="127.0.0.1", help="API address (default 127.0.0.1)")
+    p.add_argument("--api-port", type=int, default=DEFAULT_PORT, help=f"API port (default {DEFAULT_PORT})")
+    p.add_argument("--api-socket", metavar="PATH", help="serve the API on this unix socket instead of TCP")
+    p.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    from daemon.api.auth import read_token
+    from daemon.api.server import ControlServer
+    from daemon.config import load_config
+    from daemon.serve import ServoDaemon
+    from daemon.service.lifecycle import ServiceLifecycle, run_service
+    from servo.errors import InputError
+
+    config = load_config(args.config, args.overrides)
+    token = read_token(args.api_token_file)
+    if not 0 <= args.api_port <= 65535:
+        raise InputError(f"--api-port {args.api_port}: not a port number")
+    lifecycle = ServiceLifecycle()  # takes NOTIFY_SOCKET out of the environment before children start
+    daemon = ServoDaemon(config)
+    server = ControlServer(daemon.control, token, host=args.api_host, port=args.api_port,
+                           unix_socket=args.api_socket)
+    with server:
+        where = args.api_socket or server.url
+        print(f"vservo serve: control API on {where}", flush=True)
+        return run_service(daemon.main, daemon.safe_stop, lifecycle)

@@ -1,0 +1,185 @@
+"""The service (issue 4, items 1, 5, 6): one cell kept connected, servo runs started and stopped through
+the control API, the state machine latching faults until an operator reset, and the systemd lifecycle.
+
+Threads: the main thread owns the cell and runs the servo loop (signals arrive there); the API thread
+only moves the state machine and hands requests over (DaemonControl); the command channel's keep-alive
+feeds the RTDE watchdog the whole time. Every stop goes through the command channel.
+
+Operator reset (POST /reset, `vservo reset`): FAULT → IDLE, then the main thread recovers: dashboard
+`unlock protective stop` when the controller shows one, re-upload of the control script and re-arming
+of the RTDE watchdog (URRobot.restart_control_script); a lost link gets a full reconnect instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import replace
+
+from daemon.api.control import DaemonControl, bind_metrics
+from daemon.api.metrics import ServoMetrics
+from daemon.api.requests import StartRequest
+from daemon.cell import Cell, make_safety, pipeline_settings
+from daemon.commands.run import make_loop
+from daemon.config import Config
+from daemon.loop import ServoLoop, TickInfo, controller_refusal
+from daemon.pipeline import Pipeline
+from daemon.robot_link.dashboard import Dashboard
+from daemon.service.lifecycle import ServiceLifecycle
+from daemon.state_machine import State, StateMachine
+from servo.errors import ConfigError, HardwareError, VservoError
+
+log = logging.getLogger(__name__)
+IDLE_POLL_S = 0.05
+
+
+class ServoDaemon:
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.sm = StateMachine()
+        self.metrics = ServoMetrics(states=[s.value for s in State])
+        bind_metrics(self.sm, self.metrics)
+        self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop)
+        self._cell: Cell | None = None
+        self._pending: Pipeline | None = None
+        self._loop: ServoLoop | None = None
+        self._wake = threading.Event()
+        self._lc: ServiceLifecycle | None = None
+
+    # ------------------------------------------------------------ called from the API thread
+    def _on_start(self, req: StartRequest) -> None:
+        """Builds the run's pipeline now, so a bad law is a 422 before anything moves."""
+        cell = self._cell
+        if cell is None or cell.parts is None:
+            raise HardwareError("the cell is not connected", reason="not-connected")
+        self._pending = self._pipeline_for(cell, req)
+        self._wake.set()
+
+    def _on_stop(self, reason: str) -> None:
+        self._pending = None
+        loop, cell = self._loop, self._cell
+        if loop is not None:
+            loop.request_stop(reason if reason.startswith("api:") else f"api: {reason}")
+        if cell is not None and cell.parts is not None:
+            cell.parts.channel.stop(reason)
+
+    def _pipeline_for(self, cell: Cell, req: StartRequest) -> Pipeline:
+        from servo.laws.registry import make_law
+
+        lc = self.config.law
+        name = req.law or lc.name
+        params = lc.params if name == lc.name else {}
+        try:
+            law = make_law(name, gain=lc.gain, **params)
+        except ConfigError as exc:
+            raise ConfigError(f"start: {exc.message}") from None
+        settings = replace(pipeline_settings(self.config), tag_id=req.target_id)
+        if req.goal is not None:
+            settings = replace(settings, X_TD=req.goal.X_TD())
+        return Pipeline(cell.parts.detector, law, make_safety(self.config), settings)
+
+    # ------------------------------------------------------------ the main thread
+    def main(self, lc: ServiceLifecycle) -> None:
+        """Runs until lc.stop_event (SIGTERM/SIGINT). The first connect must succeed (else the error
+        ends the service and systemd restarts it); later faults stay latched here."""
+        self._lc = lc
+        self._connect()
+        lc.ready(f"ready: robot {self.config.robot.host}")
+        while not lc.stop_event.is_set():
+            state, pipeline = self.sm.state, self._pending
+            if state is State.IDLE:
+                self._recover()
+            elif state is State.SERVOING and pipeline is not None:
+                self._pending = None
+                self._servo(pipeline, lc)
+            else:
+                self._watch_idle_robot()
+            lc.tick()
+            self._wake.wait(IDLE_POLL_S)
+            self._wake.clear()
+
+    def _connect(self) -> None:
+        self.sm.transition(State.CONNECTING, f"connecting to {self.config.robot.host}")
+        try:
+            self._cell = Cell(self.config).__enter__()
+        except VservoError as exc:
+            self.sm.fault(f"connect: {exc.reason}: {exc.message}")
+            raise
+        self.sm.transition(State.READY, "robot connected, camera delivering")
+
+    def _recover(self) -> None:
+        """After an operator reset: unlock a protective stop, re-upload the script, re-arm the watchdog."""
+        cell = self._cell
+        try:
+            if cell is not None and cell.parts is not None:
+                self.sm.transition(State.CONNECTING, "operator reset: recovering the robot link")
+                robot = cell.parts.robot
+                if robot.state().protective_stopped:
+                    Dashboard(self.config.robot.host).unlock_protective_stop()
+                restart = getattr(robot, "restart_control_script", None)
+                if restart is not None:
+                    restart()
+                self.sm.transition(State.READY, "control script re-uploaded, RTDE watchdog re-armed")
+                return
+        except VservoError as exc:
+            log.warning("recovery on the open link failed (%s): reconnecting", exc.message)
+            if exc.reason == "unlock-refused":
+                self.sm.fault(f"reset: {exc.message}")
+                return
+        self._close_cell()
+        if self.sm.state is State.CONNECTING:
+            self.sm.transition(State.IDLE, "reconnecting")
+        try:
+            self._connect()
+        except VservoError as exc:
+            log.error("reconnect failed: %s", exc.message)
+
+    def _servo(self, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
+        cell = self._cell
+        assert cell is not None and cell.parts is not None
+        parts = replace(cell.parts, pipeline=pipeline)
+        loop = make_loop(parts, self.config, self.sm, lc.stop_event, on_tick=self._on_tick)
+        loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
+        self._loop = loop
+        try:
+            summary = loop.run()
+            log.info("run ended: %s after %d ticks", summary.stop_reason, summary.iterations)
+        except VservoError as exc:  # latched by the loop; the service goes on
+            log.error("run ended in a fault: %s", exc.message)
+        finally:
+            self._loop = None
+
+    def _on_tick(self, info: TickInfo) -> None:
+        self.metrics.observe_tick(info.t, info.latency_s, info.overrun)
+        if info.safety_status != "ok":
+            self.metrics.count_safety(info.safety_status)
+        if self._lc is not None:
+            self._lc.tick(info.t)
+
+    def _watch_idle_robot(self) -> None:
+        """Between runs: a safety stop or a lost link is a fault too."""
+        cell = self._cell
+        if cell is None or cell.parts is None or self.sm.state is State.FAULT:
+            return
+        try:
+            refusal = controller_refusal(cell.parts.robot.state())
+        except VservoError as exc:
+            refusal = f"hardware:{exc.reason}"
+        if refusal:
+            self.sm.fault(refusal)
+
+    # ------------------------------------------------------------ shutdown
+    def safe_stop(self, reason: str) -> None:
+        """speedStop through the channel, then close the cell (stopScript, disconnect)."""
+        cell = self._cell
+        if cell is not None and cell.parts is not None:
+            try:
+                cell.parts.channel.stop(f"service stopping: {reason}")
+            except Exception as exc:
+                log.error("speedStop on shutdown failed: %s", exc)
+        self._close_cell()
+
+    def _close_cell(self) -> None:
+        cell, self._cell = self._cell, None
+        if cell is not None:
+            cell.__exit__(None, None, None)

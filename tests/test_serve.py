@@ -1,0 +1,221 @@
+"""`vservo serve` as systemd runs it (issue 4, items 1, 5, 6): a real `vservo serve` process with
+NOTIFY_SOCKET set to an AF_UNIX datagram socket of the test, the control API on 127.0.0.1 with a token,
+the UR controller emulator on its own address. What the arm did is read from the emulator, never from
+the daemon."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon.cell import X_EC_of, sim_initial_q
+from daemon.config import load_config
+from servo.se3 import pose_distance
+from servo.ur5e import fk
+from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
+
+REPO = Path(__file__).resolve().parents[1]
+HOST = "127.0.0.67"
+TOKEN = "serve-test-token-0123456789"
+OVERRIDES = [f"robot.host={HOST}", "sim.emulator.start=false", "camera.width=320", "camera.height=240"]
+pytestmark = pytest.mark.sim
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class NotifyListener:
+    """The systemd side of sd_notify: every datagram received on the socket, with its arrival time."""
+
+    def __init__(self, path: Path) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def has(self, line: str) -> bool:
+        return any(line in m.splitlines() for _, m in self.messages)
+
+    def wait_for(self, line: str, timeout: float) -> bool:
+        return wait_until(lambda: self.has(line), timeout)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
+def wait_until(predicate, timeout: float, period: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return False
+
+
+class Api:
+    def __init__(self, port: int) -> None:
+        self.base = f"http://127.0.0.1:{port}"
+
+    def call(self, method: str, path: str, body: bytes | None = None, token: str | None = TOKEN,
+             ) -> tuple[int, object]:
+        req = urllib.request.Request(self.base + path, data=body, method=method)
+        if token:
+            req.add_header("Authorization", f"Bearer {token}")
+        if body is not None:
+            req.add_header("Content-Type", "application/json")
+        try:
+            with urllib.request.urlopen(req, timeout=10) as resp:
+                status, raw, kind = resp.status, resp.read(), resp.headers.get("Content-Type", "")
+        except urllib.error.HTTPError as exc:
+            status, raw, kind = exc.code, exc.read(), exc.headers.get("Content-Type", "")
+        return status, (json.loads(raw) if kind.startswith("application/json") else raw.decode())
+
+    def post(self, path: str, data: object) -> tuple[int, object]:
+        return self.call("POST", path, json.dumps(data).encode())
+
+    def state(self) -> str:
+        return self.call("GET", "/status")[1]["state"]
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("serve")
+    token_file = tmp / "api-token"
+    token_file.write_text(TOKEN + "\n")
+    token_file.chmod(0o600)
+    notify = NotifyListener(tmp / "notify")
+    config = load_config(REPO / "config" / "sim.yaml", OVERRIDES)
+    q0 = sim_initial_q(config, config.sim)
+    port = free_port()
+    env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify"), WATCHDOG_USEC="1000000")
+    with EmulatorProcess(HOST, initial_q=q0, unlock_delay=0.0) as emu:
+        args = [sys.executable, "-m", "daemon.cli", "serve", "--config", str(REPO / "config" / "sim.yaml"),
+                "--api-token-file", str(token_file), "--api-port", str(port),
+                *(a for o in OVERRIDES for a in ("--set", o))]
+        proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            assert notify.wait_for("READY=1", 40.0), "no READY=1 from vservo serve"
+            yield {"api": Api(port), "proc": proc, "notify": notify, "emu": emu.link, "q0": q0,
+                   "config": config}
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate(timeout=10)
+            notify.close()
+
+
+def at_rest(link: EmulatorLink) -> bool:
+    return float(np.max(np.abs(link.state()["qd"]))) < 1e-9
+
+
+def test_unauthenticated_requests_are_refused(cell):
+    api = cell["api"]
+    assert api.call("GET", "/status", token=None)[0] == 401
+    assert api.call("GET", "/status", token="wrong-token-wrong-token")[0] == 401
+    assert api.call("POST", "/start", b'{"target_id": 0}', token=None)[0] == 401
+    status, body = api.call("GET", "/status")
+    assert status == 200 and body["state"] == "ready"
+
+
+def test_bad_requests_get_4xx_and_never_move_the_arm(cell):
+    api, link = cell["api"], cell["emu"]
+    q_before = np.asarray(link.state()["q"])
+    assert api.call("POST", "/start", b"{not json")[0] == 400
+    assert api.call("POST", "/start", b"[1, 2]")[0] == 400
+    assert api.post("/start", {"target_id": "zero"})[0] == 400
+    assert api.post("/start", {"target_id": 9999})[0] == 422
+    assert api.post("/start", {"target_id": 0, "law": "telepathy"})[0] == 422
+    behind = {"translation_m": [0, 0, 0.3], "rotation_uthetadeg": [0, 0, 0]}  # camera facing away
+    assert api.post("/start", {"target_id": 0, "goal": behind})[0] == 422
+    time.sleep(0.3)
+    assert api.state() == "ready"
+    assert at_rest(link)
+    assert np.array_equal(np.asarray(link.state()["q"]), q_before)
+
+
+def test_start_servos_to_the_goal_and_metrics_follow(cell):
+    api, link, config = cell["api"], cell["emu"], cell["config"]
+    assert api.post("/start", {"target_id": 0})[0] == 200
+    assert wait_until(lambda: api.state() == "converged", 30.0), api.call("GET", "/status")[1]
+    # independently of the daemon: the camera pose from the emulator's joints against the goal
+    q = np.asarray(link.state()["q"])
+    X_BC = fk(q) @ X_EC_of(config)
+    X_BD = config.sim.target_in_base.matrix() @ config.goal.camera_in_target.matrix()
+    dist_m, angle = pose_distance(X_BC, X_BD)
+    assert dist_m < 0.005 and np.rad2deg(angle) < 1.0
+    assert at_rest(link)
+    metrics = api.call("GET", "/metrics")[1]
+    values = {line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
+              for line in metrics.splitlines() if line and not line.startswith("#")}
+    assert values["vservo_ticks_total"] > 10
+    assert values['vservo_state{state="converged"}'] == 1.0
+    assert values["vservo_loop_latency_seconds_count"] == values["vservo_ticks_total"]
+    assert values["vservo_loop_rate_hz"] > 5.0
+
+
+def test_systemd_watchdog_is_pinged_at_half_its_interval(cell):
+    pings = [t for t, m in cell["notify"].messages if "WATCHDOG=1" in m.splitlines()]
+    assert len(pings) >= 3
+    gaps = np.diff(pings)
+    assert np.all(gaps >= 0.5 - 0.05)  # WATCHDOG_USEC = 1 s: at most every 0.5 s
+
+
+def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
+    api, link = cell["api"], cell["emu"]
+    link.inject("protective-stop")
+    assert wait_until(lambda: api.state() == "fault", 5.0)
+    status, health = api.call("GET", "/health")
+    assert status == 503 and health["fault_reason"] == "protective-stop"
+    assert api.post("/start", {"target_id": 0})[0] == 409  # latched: no motion before a reset
+    assert at_rest(link)
+    assert api.call("POST", "/reset")[0] == 200
+    assert wait_until(lambda: api.state() == "ready", 10.0), api.call("GET", "/status")[1]
+    s = link.state()
+    # recovery: protective stop unlocked, control script re-uploaded, RTDE watchdog re-armed
+    assert not s["protective_stop"] and s["program_running"] and s["watchdog_hz"] == 10.0
+    assert len(s["scripts_sha256"]) >= 2
+    assert api.call("POST", "/reset")[0] == 409  # nothing to reset any more
+
+
+def test_sigterm_while_servoing_stops_the_arm_then_exits_0(cell):
+    api, link, proc, notify = cell["api"], cell["emu"], cell["proc"], cell["notify"]
+    link.set_q(cell["q0"])
+    goal = {"translation_m": [0.0, 0.0, 0.30], "rotation_uthetadeg": [180.0, 0.0, 0.0]}
+    assert api.post("/start", {"target_id": 0, "goal": goal})[0] == 200
+    assert wait_until(lambda: link.state()["tcp_speed"] > 0.01, 10.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=15) == 0
+    assert notify.has("STOPPING=1")
+    assert wait_until(lambda: at_rest(link), 1.0)
+    assert not link.state()["program_running"]  # stopScript on the way out
