@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "daemon.commands.replay",
     "daemon.commands.plot",
     "daemon.commands.calib",
+    "daemon.commands.serve",
 ]
 
 
