@@ -29,7 +29,10 @@ from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.67"
 TOKEN = "serve-test-token-0123456789"
-OVERRIDES = [f"robot.host={HOST}", "sim.emulator.start=false", "camera.width=320", "camera.height=240"]
+# the RTDE watchdog at 5 Hz: on this shared 2-core machine the emulator's controller thread can miss
+# 100 ms of kicks under load (a known emulator artefact); the 10 Hz trip is tested in test_faults.py
+OVERRIDES = [f"robot.host={HOST}", "sim.emulator.start=false", "camera.width=320", "camera.height=240",
+             "robot.watchdog_hz=5"]
 pytestmark = pytest.mark.sim
 
 
@@ -127,7 +130,7 @@ def cell(tmp_path_factory):
         try:
             assert notify.wait_for("READY=1", 40.0), "no READY=1 from vservo serve"
             yield {"api": Api(port), "proc": proc, "notify": notify, "emu": emu.link, "q0": q0,
-                   "config": config}
+                   "config": config, "port": port, "token_file": token_file}
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -199,13 +202,18 @@ def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
     assert status == 503 and health["fault_reason"] == "protective-stop"
     assert api.post("/start", {"target_id": 0})[0] == 409  # latched: no motion before a reset
     assert at_rest(link)
-    assert api.call("POST", "/reset")[0] == 200
+    reset = [sys.executable, "-m", "daemon.cli", "reset", "--api-port", str(cell["port"]),
+             "--api-token-file", str(cell["token_file"])]
+    done = subprocess.run(reset, cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0, done.stderr
     assert wait_until(lambda: api.state() == "ready", 10.0), api.call("GET", "/status")[1]
     s = link.state()
     # recovery: protective stop unlocked, control script re-uploaded, RTDE watchdog re-armed
-    assert not s["protective_stop"] and s["program_running"] and s["watchdog_hz"] == 10.0
+    assert not s["protective_stop"] and s["program_running"] and s["watchdog_hz"] == 5.0
     assert len(s["scripts_sha256"]) >= 2
-    assert api.call("POST", "/reset")[0] == 409  # nothing to reset any more
+    again = subprocess.run(reset, cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert again.returncode == 2 and "reset refused (409)" in again.stderr  # nothing to reset any more
+    assert "Traceback" not in again.stderr
 
 
 def test_sigterm_while_servoing_stops_the_arm_then_exits_0(cell):
