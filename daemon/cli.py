@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "daemon.commands.plot",
     "daemon.commands.calib",
     "daemon.commands.serve",
+    "daemon.commands.reset",
 ]
 
 
