@@ -1,0 +1,129 @@
+"""The child side of the supervised robot link: the only process that holds the ur-rtde control client
+(its constructor holds the GIL for seconds, its reconnect path can loop and segfault: docs/facts/
+ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe and:
+
+- refuses to command a control client that lost its connection (ur-rtde would silently reconnect,
+  re-upload its script without the RTDE watchdog and may resend the last command): "robot-link-lost";
+- stops the arm and exits the moment its parent dies (PR_SET_PDEATHSIG, a getppid watcher, pipe EOF),
+  through the dashboard `stop` (safe while the control client may be mid-call) and then speedStop.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+from servo.errors import HardwareError, InputError, VservoError
+
+log = logging.getLogger("vservo.robot_link.child")
+PR_SET_PDEATHSIG = 1
+PARENT_POLL_S = 0.02
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    host: str
+    frequency: float = -1.0
+    watchdog_hz: float = 10.0
+    connect_timeout: float = 5.0
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGTERM when the parent thread dies (the watcher below covers the rest)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+class _Child:
+    def __init__(self, conn: Connection, params: LinkParams, parent_pid: int) -> None:
+        from drivers.ur_robot import URRobot
+
+        self.conn, self.params, self.parent_pid = conn, params, parent_pid
+        self.robot = URRobot(params.host, frequency=params.frequency, watchdog_hz=params.watchdog_hz,
+                             connect_timeout=params.connect_timeout)
+        self._gone = threading.Lock()
+
+    def parent_gone(self, why: str) -> None:
+        """Stop commanding: dashboard stop (ends the program, so the arm halts whatever the control
+        client is doing), then a best-effort speedStop from here, then exit."""
+        if not self._gone.acquire(blocking=False):
+            return
+        log.error("parent gone (%s): stopping the arm and exiting", why)
+        from daemon.robot_link.dashboard import Dashboard
+
+        try:
+            Dashboard(self.params.host, timeout=0.5).stop()
+        except VservoError as exc:
+            log.error("dashboard stop failed: %s", exc.message)
+        os._exit(0)
+
+    def watch_parent(self) -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            if os.getppid() != self.parent_pid:
+                self.parent_gone("parent process exited")
+
+    def connected(self) -> None:
+        ctrl = getattr(self.robot, "_ctrl", None)
+        if ctrl is None or not ctrl.isConnected():
+            raise HardwareError(f"robot at {self.params.host}: control link lost (any reconnect is a fault)",
+                                reason="robot-link-lost")
+
+    def dispatch(self, op: str, args: tuple) -> object:
+        if op == "state":
+            return self.robot.state()
+        self.connected()
+        if op == "command_twist":
+            return self.robot.command_twist(*args)
+        if op == "stop":
+            return self.robot.stop(*args)
+        if op == "kick_watchdog":
+            return self.robot.kick_watchdog()
+        if op == "restart_control_script":
+            return self.robot.restart_control_script(*args)
+        raise InputError(f"robot link: unknown request {op!r}")
+
+    def serve(self) -> None:
+        threading.Thread(target=self.watch_parent, name="parent-watch", daemon=True).start()
+        try:
+            self.robot.connect()
+        except VservoError as exc:
+            self.conn.send(("error", type(exc).__name__, exc.reason, exc.message))
+            return
+        self.conn.send(("ok", None))
+        while True:
+            try:
+                op, args = self.conn.recv()
+            except (EOFError, OSError):
+                self.parent_gone("pipe closed")
+                return
+            if op == "close":
+                self.robot.close()
+                self.conn.send(("ok", None))
+                return
+            try:
+                self.conn.send(("ok", self.dispatch(op, args)))
+            except VservoError as exc:
+                self.conn.send(("error", type(exc).__name__, exc.reason, exc.message))
+            except Exception as exc:  # a C++ client error: one line to the parent
+                self.conn.send(("error", "HardwareError", "robot-call-failed", f"{op}: {exc}"))
+
+
+def child_main(conn: Connection, params: LinkParams, parent_pid: int) -> None:
+    """Entry point of the child process (multiprocessing spawn)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the parent, which stops us in order
+    child = _Child(conn, params, parent_pid)
+    signal.signal(signal.SIGTERM, lambda *_: child.parent_gone("SIGTERM"))
+    _die_with_parent()
+    if os.getppid() != parent_pid:  # the parent died before we got here
+        child.parent_gone("parent process exited")
+    child.serve()
