@@ -1,6 +1,9 @@
 """The service (issue 4, items 1, 5, 6): one cell kept connected, servo runs started and stopped through
 the control API, the state machine latching faults until an operator reset, and the systemd lifecycle.
 
+The robot is behind the supervised link (daemon/robot_link/): the ur-rtde control client runs in a child
+process that stops the arm if this one dies.
+
 Threads: the main thread owns the cell and runs the servo loop (signals arrive there); the API thread
 only moves the state machine and hands requests over (DaemonControl); the command channel's keep-alive
 feeds the RTDE watchdog the whole time. Every stop goes through the command channel.
@@ -19,12 +22,13 @@ from dataclasses import replace
 from daemon.api.control import DaemonControl, bind_metrics
 from daemon.api.metrics import ServoMetrics
 from daemon.api.requests import StartRequest
-from daemon.cell import Cell, make_safety, pipeline_settings
+from daemon.cell import Cell, Wrappers, make_safety, pipeline_settings
 from daemon.commands.run import make_loop
 from daemon.config import Config
 from daemon.loop import ServoLoop, TickInfo, controller_refusal
 from daemon.pipeline import Pipeline
 from daemon.robot_link.dashboard import Dashboard
+from daemon.robot_link.proxy import supervised_robot
 from daemon.service.lifecycle import ServiceLifecycle
 from daemon.state_machine import State, StateMachine
 from servo.errors import ConfigError, HardwareError, VservoError
@@ -101,7 +105,7 @@ class ServoDaemon:
     def _connect(self) -> None:
         self.sm.transition(State.CONNECTING, f"connecting to {self.config.robot.host}")
         try:
-            self._cell = Cell(self.config).__enter__()
+            self._cell = Cell(self.config, Wrappers(robot=supervised_robot)).__enter__()
         except VservoError as exc:
             self.sm.fault(f"connect: {exc.reason}: {exc.message}")
             raise

@@ -185,3 +185,10 @@ class SupervisedRobot:
                 return True
             stamp = max(stamp, now_stamp)
         return False
+
+
+def supervised_robot(config) -> SupervisedRobot:
+    """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot)."""
+    rc = config.robot
+    return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
+                           connect_timeout=rc.connect_timeout_s)
