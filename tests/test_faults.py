@@ -13,7 +13,7 @@ from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
 from sim_backends.ur_emulator.link import EmulatorProcess
 
 REPO = Path(__file__).resolve().parents[1]
-HOST = "127.0.0.66"
+HOST = "127.0.0.70"
 pytestmark = pytest.mark.sim
 
 # fault -> (final state, reasons the run may end with)
