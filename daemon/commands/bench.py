@@ -14,6 +14,7 @@ from servo.errors import InputError
 # modules adding `vservo bench <name>` subcommands: each has register(bench_subparsers)
 SUBCOMMAND_MODULES: list[str] = [
     "daemon.commands.bench_faults",
+    "daemon.commands.bench_soak",
 ]
 
 
