@@ -1,0 +1,314 @@
+"""The loop's safety semantics without hardware (issue 4, items 1 and 3): the real Pipeline (real IBVS
+law, real safety filter, real IPPE pose fit) and ServoLoop between a scripted detector, a clock-stamped
+camera and a robot at the hardware boundary that records what it was told.
+
+Checked: every way a run ends goes through the state machine with its reason and is recorded on the
+STATE channel; holds send a zero twist (no blocking speedStop) and resume; the watchdogs (controller
+timestamp frozen, loop overrun, late frames) and the pipeline's guards (corner outlier, NaN depth) stop
+the arm for the right reason; the pipeline's decisions are a pure function of its inputs (replay)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from daemon.command_channel import CommandChannel
+from daemon.loop import LoopGuards, ServoLoop, end_state
+from daemon.pipeline import Pipeline, PipelineSettings
+from daemon.recording import channels as ch
+from daemon.safety import SafetyFilter, SafetyLimits
+from daemon.state_machine import State, StateMachine
+from drivers.apriltag_cv import tag_corners_T, tag_poses_CT
+from drivers.interfaces import Detection, Detections, Frame, RobotState
+from servo.camera import PinholeCamera
+from servo.laws.registry import make_law
+from servo.se3 import inv, pose_from_rotvec, transform_points
+from servo.ur5e import fk
+
+CAM = PinholeCamera.from_fovy(320, 240, np.deg2rad(60.0))
+TAG = 0.1
+X_TD = pose_from_rotvec([0.0, 0.0, 0.3], np.deg2rad([180.0, 0.0, 0.0]))
+X_EC = pose_from_rotvec([0.0, 0.05, 0.02], [0.0, 0.0, 0.0])
+Q = np.array([0.0, -1.7, 1.9, -1.8, -1.57, 0.3])
+RATE = 30.0
+
+
+def corners_at(X_CT: np.ndarray) -> np.ndarray:
+    return CAM.project(transform_points(X_CT, tag_corners_T(TAG)))
+
+
+def detection(corners: np.ndarray) -> Detection:
+    poses, errors = tag_poses_CT(corners, TAG, CAM)
+    return Detection(0, corners, poses, errors)
+
+
+OFFSET_X_CT = inv(X_TD) @ pose_from_rotvec([0.02, -0.01, 0.0], np.deg2rad([0.0, 0.0, 10.0]))
+
+
+class ScriptedDetector:
+    """Returns, frame after frame, the tag seen from an offset camera pose, or what `script(seq)` says:
+    "missing", "outlier" (one corner 50 px off) or "slow" (detection takes `slow_s`)."""
+
+    def __init__(self, script=lambda seq: "ok", slow_s: float = 0.0) -> None:
+        self.script, self.slow_s = script, slow_s
+
+    def detect(self, frame: Frame) -> Detections:
+        what = self.script(frame.seq)
+        if what == "slow":
+            time.sleep(self.slow_s)
+        corners = corners_at(OFFSET_X_CT)
+        if what == "missing":
+            return Detections(frame.seq, frame.t_capture, [])
+        if what == "outlier":
+            corners = corners.copy()
+            corners[0, 0] += 50.0
+        return Detections(frame.seq, frame.t_capture, [detection(corners)])
+
+
+class ClockCamera:
+    """Frames one period after the previous one was handed out (no catching up, as SimCamera's pacer),
+    stamped with the host clock; `depth(seq)` may attach a depth image."""
+
+    camera = CAM
+
+    def __init__(self, depth=lambda seq: None) -> None:
+        self.seq, self.depth, self._t_last = 0, depth, None
+
+    def read(self, timeout: float) -> Frame:
+        if self._t_last is not None:
+            time.sleep(max(0.0, self._t_last + 1.0 / RATE - time.monotonic()))
+        self._t_last = time.monotonic()
+        seq, self.seq = self.seq, self.seq + 1
+        return Frame(np.zeros((240, 320), np.uint8), time.monotonic(), seq, CAM, depth_m=self.depth(seq))
+
+    def close(self) -> None:
+        pass
+
+
+class BoundaryRobot:
+    """Reports a live controller (its timestamp advances unless frozen) and records every command."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, np.ndarray | None]] = []
+        self.frozen_at: float | None = None
+        self.protective = False
+        self._t0 = time.monotonic()
+        self.lock = threading.Lock()
+
+    def state(self) -> RobotState:
+        now = time.monotonic()
+        stamp = (self.frozen_at if self.frozen_at is not None else now) - self._t0
+        return RobotState(q=Q.copy(), qd=np.zeros(6), X_BE=fk(Q), V_B=np.zeros(6), timestamp=stamp,
+                          t_received=now, protective_stopped=self.protective)
+
+    def command_twist(self, V_B, accel) -> bool:
+        with self.lock:
+            self.calls.append(("speedL", np.asarray(V_B, dtype=float).copy()))
+        return True
+
+    def stop(self, decel) -> bool:
+        with self.lock:
+            self.calls.append(("speedStop", None))
+        return True
+
+    def kick_watchdog(self) -> bool:
+        return True
+
+    def moving_twists(self) -> int:
+        return sum(1 for name, V in self.calls if name == "speedL" and np.any(V))
+
+
+def make_pipeline(detector, **settings) -> Pipeline:
+    base = dict(tag_id=0, tag_size_m=TAG, X_EC=X_EC, X_TD=X_TD, converge_px=0.01, converge_frames=3,
+                tag_lost_timeout_s=0.3, max_frame_age_s=3.0 / RATE, max_frame_interval_s=4.0 / RATE)
+    base.update(settings)
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    return Pipeline(detector, make_law("ibvs", gain=1.0), SafetyFilter(limits), PipelineSettings(**base))
+
+
+def run_loop(detector, robot=None, camera=None, max_duration_s=3.0, **settings):
+    robot = robot or BoundaryRobot()
+    channel = CommandChannel(robot, command_timeout_s=0.1, stop_decel=2.0, brake_s=0.05)
+    channel.start()
+    recorded: list[tuple[str, object]] = []
+    sm = StateMachine()
+    sm.transition(State.CONNECTING, "test")
+    sm.transition(State.READY, "test")
+    loop = ServoLoop(camera or ClockCamera(), robot, make_pipeline(detector, **settings), channel, accel=0.5,
+                     max_duration_s=max_duration_s, frame_timeout_s=1.0, sm=sm,
+                     tap=lambda c, t, m: recorded.append((c, m)), guards=LoopGuards.for_rate(RATE))
+    try:
+        summary = loop.run()
+    finally:
+        channel.close()
+    return summary, sm, robot, recorded
+
+
+def states_recorded(recorded) -> list[str]:
+    return [m["to"] for c, m in recorded if c == ch.STATE]
+
+
+def test_end_states():
+    assert end_state("converged") is State.CONVERGED
+    assert end_state("stop-requested") is State.READY and end_state("api: operator") is State.READY
+    for reason in ("protective-stop", "emergency-stop", "robot-state-stale", "robot-link-stuck",
+                   "safety:robot-not-ready", "hardware:camera-stall", "exception:ValueError"):
+        assert end_state(reason) is State.FAULT, reason
+    for reason in ("tag-lost", "detection-outlier", "depth-invalid", "frame-stale", "frame-interval",
+                   "loop-overrun", "max-duration", "safety:singularity-halt"):
+        assert end_state(reason) is State.HOLDING, reason
+
+
+def test_a_lost_tag_holds_with_a_zero_twist_then_resumes_then_stops_for_good():
+    # seen for 10 frames, missing for 4 (a hold), seen for 10, then missing until tag-lost
+    script = lambda seq: "ok" if seq < 10 or 14 <= seq < 24 else "missing"  # noqa: E731
+    summary, sm, robot, recorded = run_loop(ScriptedDetector(script))
+    assert summary.stop_reason == "tag-lost"
+    assert sm.state is State.HOLDING
+    assert states_recorded(recorded) == ["servoing", "holding", "servoing", "holding"]
+    # holds are zero twists, never the blocking speedStop; only the final stop ends in one
+    zero = [i for i, (name, V) in enumerate(robot.calls) if name == "speedL" and not np.any(V)]
+    assert zero and all(name != "speedStop" for name, _ in robot.calls[: zero[0] + 1])
+    assert robot.calls[-1][0] == "speedStop"
+    stops = [m["reason"] for c, m in recorded if c == ch.STOP]
+    assert stops == ["tag-lost"]
+
+
+def test_a_frozen_controller_timestamp_latches_a_fault():
+    robot = BoundaryRobot()
+    detector = ScriptedDetector()
+    threading.Timer(0.4, lambda: setattr(robot, "frozen_at", time.monotonic())).start()
+    summary, sm, robot, _ = run_loop(detector, robot)
+    assert summary.stop_reason == "robot-state-stale"
+    assert sm.state is State.FAULT and sm.fault_reason.startswith("robot-state-stale")
+    assert robot.frozen_at is not None
+
+
+def test_a_protective_stop_reported_by_the_controller_latches_a_fault():
+    robot = BoundaryRobot()
+    threading.Timer(0.3, lambda: setattr(robot, "protective", True)).start()
+    summary, sm, _, _ = run_loop(ScriptedDetector(), robot)
+    assert summary.stop_reason == "protective-stop" and sm.state is State.FAULT
+
+
+def test_three_overrunning_ticks_send_no_twist_and_end_the_run():
+    slow_from = 8
+    # the frame-interval guard is widened so that only the overrun watchdog can end this run
+    summary, sm, robot, recorded = run_loop(
+        ScriptedDetector(lambda seq: "slow" if seq >= slow_from else "ok", slow_s=0.105),
+        max_frame_interval_s=1.0)
+    assert summary.stop_reason == "loop-overrun"
+    assert sm.state is State.HOLDING
+    twists = [m for c, m in recorded if c == ch.TWIST_CMD]
+    # the commands built on the late ticks were computed (recorded for replay) but held instead
+    sent_moving = robot.moving_twists()
+    assert sent_moving <= slow_from and len(twists) >= slow_from + 3
+
+
+def test_corner_outlier_is_rejected_and_a_clean_detection_servos():
+    summary, sm, _, _ = run_loop(ScriptedDetector(lambda seq: "ok" if seq < 5 else "outlier"))
+    assert summary.stop_reason == "detection-outlier"
+    assert sm.state is State.HOLDING
+    pipeline = make_pipeline(ScriptedDetector())
+    clean = detection(corners_at(OFFSET_X_CT))
+    assert min(clean.reprojection_errors_px) < 0.01  # exact projections fit exactly
+    jumped = corners_at(OFFSET_X_CT)
+    jumped[0, 0] += 50.0
+    assert min(detection(jumped).reprojection_errors_px) > pipeline.settings.max_reprojection_px
+
+
+def test_nan_depth_holds_but_zero_depth_falls_back_to_the_tag_pose():
+    nan = np.full((240, 320), np.nan, np.float32)
+    late_nan = ClockCamera(lambda seq: nan if seq >= 5 else None)
+    summary, sm, _, _ = run_loop(ScriptedDetector(), camera=late_nan)
+    assert summary.stop_reason == "depth-invalid" and sm.state is State.HOLDING
+    zeros = np.zeros((240, 320), np.float32)
+    summary, _, robot, _ = run_loop(ScriptedDetector(), camera=ClockCamera(lambda seq: zeros),
+                                    max_duration_s=0.8)
+    assert summary.stop_reason == "max-duration" and robot.moving_twists() > 10
+
+
+def frame(seq: int, t: float) -> Frame:
+    return Frame(np.zeros((240, 320), np.uint8), t, seq, CAM)
+
+
+def test_late_frames_hold_then_stop_and_the_decision_replays_identically():
+    def feed(pipeline):
+        out = []
+        t = 100.0
+        for seq in range(12):
+            t += 1.0 / RATE if seq != 6 else 0.2  # frame 6 arrives 200 ms after frame 5
+            now = t + (0.2 if seq >= 9 else 0.005)  # from frame 9 on, frames are 200 ms old when ticked
+            r = pipeline.tick(frame(seq, t), BoundaryRobot().state(), now)
+            out.append((r.safety_status, r.stop_reason, r.V_B_cmd.tobytes()))
+        return out
+
+    first = feed(make_pipeline(ScriptedDetector()))
+    assert [s for s, _, _ in first][6] == "frame-late"  # one long interval: hold, no stop
+    assert first[6][1] is None and first[7][0] != "frame-late"
+    assert first[9][0] == "frame-late" and first[9][1] is None
+    assert first[10][1] == "frame-stale"  # the second late tick in a row ends the run
+    assert feed(make_pipeline(ScriptedDetector())) == first  # pure: replay decides the same, bit for bit
+
+
+def test_a_stop_requested_mid_run_ends_it_before_the_next_command():
+    robot = BoundaryRobot()
+    holder: list[ServoLoop] = []
+    channel = CommandChannel(robot, command_timeout_s=0.1, stop_decel=2.0, brake_s=0.05)
+    channel.start()
+    sm = StateMachine()
+    sm.transition(State.CONNECTING, "test")
+    sm.transition(State.READY, "test")
+    loop = ServoLoop(ClockCamera(), robot, make_pipeline(ScriptedDetector()), channel, accel=0.5,
+                     max_duration_s=5.0, frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE))
+    holder.append(loop)
+
+    def stop_soon():
+        time.sleep(0.3)
+        loop.request_stop("api: operator stop")
+        with robot.lock:
+            holder.append(len(robot.calls))
+
+    threading.Thread(target=stop_soon).start()
+    try:
+        summary = loop.run()
+    finally:
+        channel.close()
+    assert summary.stop_reason == "api: operator stop" and sm.state is State.READY
+    n_at_request = holder[1]
+    later = [name for name, V in robot.calls[n_at_request:] if name == "speedL" and np.any(V)]
+    assert len(later) <= 1  # at most the one command already on its way
+
+
+class BlockingRobot(BoundaryRobot):
+    def __init__(self) -> None:
+        super().__init__()
+        self.release = threading.Event()
+
+    def command_twist(self, V_B, accel) -> bool:
+        if np.any(V_B):
+            self.release.wait(5.0)  # a client blocked on a frozen stream
+        return super().command_twist(V_B, accel)
+
+
+def test_a_blocked_robot_call_takes_the_independent_stop_path():
+    robot = BlockingRobot()
+    independent, reasons = [], []
+    channel = CommandChannel(robot, command_timeout_s=0.1, stop_decel=2.0, on_timeout=reasons.append,
+                             independent_stop=lambda: independent.append(time.monotonic()),
+                             stuck_after_s=0.3)
+    channel.start()
+    try:
+        t0 = time.monotonic()
+        worker = threading.Thread(target=channel.send, args=(np.array([0.05, 0, 0, 0, 0, 0]), 0.5))
+        worker.start()
+        deadline = time.monotonic() + 2.0
+        while not independent and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert independent and independent[0] - t0 >= 0.3  # not before stuck_after_s
+        assert reasons and reasons[0].startswith("robot-link-stuck")
+    finally:
+        robot.release.set()
+        channel.close()
