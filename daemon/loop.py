@@ -87,13 +87,14 @@ class LoopGuards:
 
     @classmethod
     def for_rate(cls, rate_hz: float) -> LoopGuards:
-        """Controller timestamp frozen for at most 2 periods (50 ms at least); processing (frame in →
-        command out) over 3 periods (the command timeout has stopped the arm by then): that tick's
-        command is replaced by speedStop, three in a row end the run. The first ticks of a run take
-        ~75 ms on a loaded 2-core machine, so a tighter budget stops healthy runs."""
+        """Controller timestamp frozen for at most 3 periods (150 ms at least: a starved emulator on a
+        loaded 2-core machine misses 125 ms); processing (frame in → command out) over 3 periods (the
+        command timeout has stopped the arm by then): that tick's command is held, five in a row end the
+        run. The first ticks of a run take ~75 ms on a loaded machine, so tighter budgets stop healthy
+        runs; the arm's safety does not depend on them (the command timeout and the holds do that)."""
         period = 1.0 / rate_hz
-        return cls(RobotStateFreshness(max(0.05, 2.0 * period)),
-                   LoopOverrun(period, overrun_factor=3.0, max_consecutive=3))
+        return cls(RobotStateFreshness(max(0.15, 3.0 * period)),
+                   LoopOverrun(period, overrun_factor=3.0, max_consecutive=5))
 
 
 @dataclass

@@ -93,7 +93,7 @@ class PipelineSettings:
     # run. Decided from the frame's capture time and the tick time only, so replay decides the same.
     max_frame_age_s: float = float("inf")
     max_frame_interval_s: float = float("inf")
-    late_ticks_to_stop: int = 2
+    late_ticks_to_stop: int = 3
 
 
 class Pipeline:

@@ -179,7 +179,7 @@ def test_a_lost_tag_holds_with_a_zero_twist_then_resumes_then_stops_for_good():
 def test_a_frozen_controller_timestamp_latches_a_fault():
     robot = BoundaryRobot()
     detector = ScriptedDetector()
-    threading.Timer(0.4, lambda: setattr(robot, "frozen_at", time.monotonic())).start()
+    threading.Timer(0.4, lambda: setattr(robot, "frozen_at", time.monotonic())).start()  # 150 ms later: stop
     summary, sm, robot, _ = run_loop(detector, robot)
     assert summary.stop_reason == "robot-state-stale"
     assert sm.state is State.FAULT and sm.fault_reason.startswith("robot-state-stale")
@@ -193,7 +193,7 @@ def test_a_protective_stop_reported_by_the_controller_latches_a_fault():
     assert summary.stop_reason == "protective-stop" and sm.state is State.FAULT
 
 
-def test_three_overrunning_ticks_send_no_twist_and_end_the_run():
+def test_overrunning_ticks_send_no_twist_and_five_in_a_row_end_the_run():
     slow_from = 8
     # the frame-interval guard is widened so that only the overrun watchdog can end this run
     summary, sm, robot, recorded = run_loop(
@@ -204,7 +204,7 @@ def test_three_overrunning_ticks_send_no_twist_and_end_the_run():
     twists = [m for c, m in recorded if c == ch.TWIST_CMD]
     # the commands built on the late ticks were computed (recorded for replay) but held instead
     sent_moving = robot.moving_twists()
-    assert sent_moving <= slow_from and len(twists) >= slow_from + 3
+    assert sent_moving <= slow_from and len(twists) >= slow_from + 5
 
 
 def test_corner_outlier_is_rejected_and_a_clean_detection_servos():
@@ -248,8 +248,8 @@ def test_late_frames_hold_then_stop_and_the_decision_replays_identically():
     first = feed(make_pipeline(ScriptedDetector()))
     assert [s for s, _, _ in first][6] == "frame-late"  # one long interval: hold, no stop
     assert first[6][1] is None and first[7][0] != "frame-late"
-    assert first[9][0] == "frame-late" and first[9][1] is None
-    assert first[10][1] == "frame-stale"  # the second late tick in a row ends the run
+    assert first[9][0] == first[10][0] == "frame-late" and first[10][1] is None
+    assert first[11][1] == "frame-stale"  # the third late tick in a row ends the run
     assert feed(make_pipeline(ScriptedDetector())) == first  # pure: replay decides the same, bit for bit
 
 
