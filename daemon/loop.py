@@ -56,6 +56,11 @@ _FAULT_REASONS = frozenset({
 })
 
 
+# the RTDE link cannot be trusted to carry the stop
+_LINK_FAULTS = frozenset({"robot-state-stale", "robot-link-stuck", "hardware:robot-link-lost",
+                          "hardware:robot-link-stuck"})
+
+
 def end_state(reason: str) -> State:
     """The state a run ends in for its (first) stop reason."""
     if reason == "converged":
@@ -87,13 +92,14 @@ class LoopGuards:
 
     @classmethod
     def for_rate(cls, rate_hz: float) -> LoopGuards:
-        """Controller timestamp frozen for at most 3 periods (150 ms at least: a starved emulator on a
-        loaded 2-core machine misses 125 ms); processing (frame in → command out) over 3 periods (the
-        command timeout has stopped the arm by then): that tick's command is held, five in a row end the
-        run. The first ticks of a run take ~75 ms on a loaded machine, so tighter budgets stop healthy
-        runs; the arm's safety does not depend on them (the command timeout and the holds do that)."""
+        """Controller timestamp frozen for at most 3 periods (100 ms at least, the RTDE watchdog
+        period: a controller silent that long has stopped the program anyway); processing (frame in →
+        command out) over 3 periods (the command timeout has stopped the arm by then): that tick's
+        command is held, five in a row end the run. The first ticks of a run take ~75 ms on a loaded
+        machine, so tighter budgets stop healthy runs; the arm's safety does not depend on them (the
+        command timeout and the holds do that)."""
         period = 1.0 / rate_hz
-        return cls(RobotStateFreshness(max(0.15, 3.0 * period)),
+        return cls(RobotStateFreshness(max(0.1, 3.0 * period)),
                    LoopOverrun(period, overrun_factor=3.0, max_consecutive=5))
 
 
@@ -288,7 +294,14 @@ class ServoLoop:
             return "robot-refused-command"
 
     def _finish(self, reason: str, message: str = "") -> None:
-        """speedStop, then the state the run ends in (end_state), recorded."""
+        """speedStop, then the state the run ends in (end_state), recorded. When the RTDE link itself is
+        in doubt, the independent path (dashboard `stop`) goes first."""
+        self.stops.append((time.monotonic(), reason))
+        if reason in _LINK_FAULTS and self.channel.independent_stop is not None:
+            try:
+                self.channel.independent_stop()
+            except Exception as exc:
+                log.error("independent stop after '%s' failed: %s", reason, exc)
         self._stop(reason)
         self._leave_servoing(end_state(reason), reason + (f": {message}" if message else ""))
         self._flush_transitions()

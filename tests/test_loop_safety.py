@@ -179,7 +179,7 @@ def test_a_lost_tag_holds_with_a_zero_twist_then_resumes_then_stops_for_good():
 def test_a_frozen_controller_timestamp_latches_a_fault():
     robot = BoundaryRobot()
     detector = ScriptedDetector()
-    threading.Timer(0.4, lambda: setattr(robot, "frozen_at", time.monotonic())).start()  # 150 ms later: stop
+    threading.Timer(0.4, lambda: setattr(robot, "frozen_at", time.monotonic())).start()  # 100 ms later: stop
     summary, sm, robot, _ = run_loop(detector, robot)
     assert summary.stop_reason == "robot-state-stale"
     assert sm.state is State.FAULT and sm.fault_reason.startswith("robot-state-stale")
