@@ -20,28 +20,40 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
                     "the arm moves; print the time from fault to standstill (from the emulator's joint "
                     "speeds), the final state and the recorded reason. Exit code 0 when every fault "
                     "ended in standstill within its bound.")
-    p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value (repeatable)")
+    sim_cell_arguments(p, DEFAULT_HOST)
     p.add_argument("--fault", action="append", choices=FAULT_NAMES, metavar="NAME",
                    help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)})")
-    p.add_argument("--host", default=DEFAULT_HOST, help=f"emulator address (default {DEFAULT_HOST})")
     p.add_argument("--json", action="store_true", help="one JSON object per fault, one per line")
     p.set_defaults(func=run_faults)
 
 
-def run_faults(args: argparse.Namespace) -> int:
-    from daemon.cell import sim_initial_q
+def sim_cell_arguments(p: argparse.ArgumentParser, default_host: str) -> None:
+    """--config, --set and --host of the benchmarks that run the simulated cell on an emulator."""
+    p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (repeatable)")
+    p.add_argument("--host", default=default_host, help=f"emulator address (default {default_host})")
+
+
+def sim_cell_config(args: argparse.Namespace, *overrides: str):
+    """The sim config with `overrides`, then the user's --set values, then the emulator host."""
     from daemon.config import load_config
-    from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
-    from sim_backends.ur_emulator.link import EmulatorProcess
 
     if not args.host.startswith("127."):
         raise InputError(f"--host {args.host}: the emulator runs on a loopback address only")
-    overrides = [*SUITE_OVERRIDES, *args.overrides, f"robot.host={args.host}", "sim.emulator.start=false"]
-    config = load_config(args.config, overrides)
+    config = load_config(args.config, [*overrides, *args.overrides, f"robot.host={args.host}"])
     if config.sim is None:
-        raise InputError(f"{args.config}: the fault suite needs a sim section")
+        raise InputError(f"{args.config}: a simulated cell needs a sim section")
+    return config
+
+
+def run_faults(args: argparse.Namespace) -> int:
+    from daemon.cell import sim_initial_q
+    from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+    from sim_backends.ur_emulator.link import EmulatorProcess
+
+    config = sim_cell_config(args, *SUITE_OVERRIDES, "sim.emulator.start=false")
+    overrides = [*SUITE_OVERRIDES, *args.overrides, f"robot.host={args.host}", "sim.emulator.start=false"]
     ok = True
     with EmulatorProcess(args.host, profile=config.sim.emulator.profile,
                          initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):

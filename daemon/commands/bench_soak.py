@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from daemon.commands.bench_faults import sim_cell_arguments, sim_cell_config
 from servo.errors import InputError
 
 DEFAULT_HOST = "127.0.0.76"
@@ -17,27 +18,20 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
         description="Start a UR controller emulator and servo the simulated cell to random goals, one run "
                     "after the other, for --minutes; every commanded twist and measured state is checked "
                     "against the safety limits by an independent audit. Exit code 0 with zero violations.")
-    p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sim_cell_arguments(p, DEFAULT_HOST)
     p.add_argument("--minutes", type=float, default=30.0, help="how long (default 30)")
     p.add_argument("--seed", type=int, default=0, help="random goals seed")
-    p.add_argument("--host", default=DEFAULT_HOST, help=f"emulator address (default {DEFAULT_HOST})")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.set_defaults(func=run_soak)
 
 
 def run_soak(args: argparse.Namespace) -> int:
-    from daemon.config import load_config
     from daemon.service.signals import StopSignals
     from daemon.soak import soak
 
     if not args.minutes > 0:
         raise InputError(f"--minutes {args.minutes}: must be positive")
-    if not args.host.startswith("127."):
-        raise InputError(f"--host {args.host}: the emulator runs on a loopback address only")
-    config = load_config(args.config, [*args.overrides, f"robot.host={args.host}", "sim.emulator.start=true"])
-    if config.sim is None:
-        raise InputError(f"{args.config}: the soak run needs a sim section")
+    config = sim_cell_config(args, "sim.emulator.start=true")
     with StopSignals() as signals:  # Ctrl-C ends the soak early, with its figures
         figures = soak(config, args.minutes, seed=args.seed, stop=signals.event)
     if args.json:
