@@ -69,3 +69,17 @@ def test_kill_9_of_the_daemon_is_stopped_by_the_rtde_watchdog(results):
     assert "RTDE watchdog" in r.reason, r
     # the watchdog armed at connect (10 Hz) trips 100 ms after the last kick
     assert r.stop_latency_ms >= 50.0, r
+
+
+def test_a_short_soak_of_random_goals_stays_within_every_limit():
+    """`vservo bench soak` for 15 s (the 30-minute run is a benchmark): zero limit violations in the
+    independent audit, and the audit did look at every commanded tick."""
+    from daemon.soak import soak
+
+    config = load_config(REPO / "config" / "sim.yaml", [*SUITE_OVERRIDES[:2], "robot.host=127.0.0.72"])
+    figures = soak(config, minutes=0.25, seed=1)
+    assert figures["runs"] >= 2 and figures["converged"] >= 1, figures
+    assert figures["ticks"] > 100, figures
+    assert figures["limit_violations"] == 0, figures
+    # the filter works at its limits: the audit's worst accel ratio reaches 1 (it is not vacuous)
+    assert figures["worst_ratio_to_limit"]["linear-accel"] > 0.9, figures

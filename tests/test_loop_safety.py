@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -312,3 +313,24 @@ def test_a_blocked_robot_call_takes_the_independent_stop_path():
     finally:
         robot.release.set()
         channel.close()
+
+
+def test_the_soak_audit_flags_what_breaks_a_limit_and_passes_what_does_not():
+    from daemon.soak import LimitAudit
+
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    audit = LimitAudit(limits)
+    state = BoundaryRobot().state()
+    dt = 1.0 / RATE
+    ok = np.array([limits.max_linear_accel_m_s2 * dt, 0, 0, 0, 0, 0])  # exactly the accel limit
+    for channel, msg in [(ch.TICK, {"now": 1.0}), (ch.ROBOT_STATE, state), (ch.TWIST_CMD, ok)]:
+        audit.tap(channel, 0.0, msg)
+    assert audit.violations == {}
+    too_fast = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 2 * limits.max_angular_rad_s])
+    audit.tap(ch.TICK, 2.0, {"now": 1.0 + dt})
+    audit.tap(ch.TWIST_CMD, 2.0, too_fast)
+    assert audit.violations["angular-speed"] == 1 and audit.violations["angular-accel"] == 1
+    X_far = state.X_BE.copy()
+    X_far[:3, 3] = [0.0, 0.0, 5.0]  # 4 m above the workspace box
+    audit.tap(ch.ROBOT_STATE, 3.0, replace(state, X_BE=X_far))
+    assert audit.violations["workspace"] == 1
