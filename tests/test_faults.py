@@ -83,3 +83,17 @@ def test_a_short_soak_of_random_goals_stays_within_every_limit():
     assert figures["limit_violations"] == 0, figures
     # the filter works at its limits: the audit's worst accel ratio reaches 1 (it is not vacuous)
     assert figures["worst_ratio_to_limit"]["linear-accel"] > 0.9, figures
+
+
+def test_supervised_link_kill_9_and_frozen_stream(results):
+    """The product path (`vservo serve`, robot behind the child-process link): after kill -9 of the
+    service its link child stops the arm through the dashboard, before the 100 ms RTDE watchdog would;
+    a call blocked on a frozen stream times out in the parent, so the run itself ends (no blocked loop)."""
+    _, suite = results
+    supervised = FaultSuite(suite.config, suite.overrides, supervised=True)
+    kill = supervised.run_one("daemon-kill")
+    assert kill.standstill and kill.within_bound, kill
+    assert kill.reason == "controller: dashboard stop", kill
+    frozen = supervised.run_one("robot-stream-frozen")
+    assert frozen.standstill and frozen.within_bound and frozen.final_state == "fault", frozen
+    assert frozen.end_reason in ("robot-state-stale", "robot-link-stuck"), frozen

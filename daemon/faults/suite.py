@@ -16,8 +16,11 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+import urllib.error
+import urllib.request
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -29,6 +32,7 @@ from daemon.config import Config
 from daemon.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from daemon.loop import ServoLoop
 from daemon.robot_link.dashboard import Dashboard
+from daemon.robot_link.proxy import supervised_robot
 from daemon.state_machine import State, StateMachine
 from servo import ur5e
 from servo.errors import HardwareError, VservoError
@@ -149,7 +153,8 @@ class FaultSuite:
     """Runs faults on one emulator at `config.robot.host` (started by the caller, sim.emulator.start
     false). `overrides` are the --set values `config` was loaded with (for the daemon-kill subprocess)."""
 
-    def __init__(self, config: Config, overrides: list[str] | None = None, settle_s: float = 0.3) -> None:
+    def __init__(self, config: Config, overrides: list[str] | None = None, settle_s: float = 0.3,
+                 supervised: bool = False) -> None:
         if config.sim is None:
             raise HardwareError("fault suite: needs a sim config (emulator and rendered camera)")
         self.config = config
@@ -159,6 +164,9 @@ class FaultSuite:
         self.q0 = sim_initial_q(config, config.sim)
         self.settle_s = settle_s
         self._blocked: threading.Thread | None = None
+        # supervised: the robot behind the child-process link (as `vservo serve` runs it), and the
+        # daemon killed is a `vservo serve`; else the in-process client of `vservo run`
+        self.supervised = supervised
         period = 1.0 / config.camera.rate_hz
         self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
 
@@ -166,15 +174,15 @@ class FaultSuite:
         return [self.run_one(name) for name in names]
 
     def run_one(self, name: str, attempts: int = 3) -> FaultResult:
-        """One fault; a run that ended before the fault could be injected (a healthy run stopped by
-        load, e.g. a late frame) is retried up to `attempts` times and reported as such."""
+        """One fault; a run that ended, or held, before the fault could hit a moving arm (a healthy run
+        stopped by load, e.g. a late frame) is retried up to `attempts` times (the last is reported)."""
         if name not in FAULT_NAMES:
             raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
         for _ in range(attempts):
             self.heal()
             result = self._daemon_kill() if name == "daemon-kill" else self._in_process(name)
-            if not result.reason.startswith(EARLY_END):
-                break
+            if not result.reason.startswith(EARLY_END) and result.speed_at_fault >= MOVING:
+                break  # else the run held (a late frame on a loaded machine) just when the fault hit
         return result
 
     # ------------------------------------------------------------ emulator between faults
@@ -216,7 +224,8 @@ class FaultSuite:
         def servo() -> None:
             try:
                 sm.transition(State.CONNECTING, "fault suite")
-                with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector)) as cell:
+                robot = supervised_robot if self.supervised else None
+                with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector, robot=robot)) as cell:
                     sm.transition(State.READY, "connected")
                     loop_box.append(make_loop(cell.parts, config, sm, stop))
                     outcome["summary"] = loop_box[0].run()
@@ -277,16 +286,28 @@ class FaultSuite:
 
     # ------------------------------------------------------------ kill -9 of the daemon
     def _daemon_kill(self) -> FaultResult:
-        cmd = [sys.executable, "-m", "daemon.cli", "run", "--config", self.config.source,
-               *(a for o in self.overrides for a in ("--set", o)),
-               "--set", f"robot.host={self.config.robot.host}", "--set", "sim.emulator.start=false",
-               "--set", "loop.max_duration_s=30"]
+        """kill -9 of `vservo run` (the RTDE watchdog must stop the arm) or, supervised, of `vservo serve`
+        started through its API (its robot-link child must stop the arm, before the watchdog)."""
+        sets = [*(a for o in self.overrides for a in ("--set", o)),
+                "--set", f"robot.host={self.config.robot.host}", "--set", "sim.emulator.start=false"]
         path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, PYTHONPATH=path)
-        with SpeedProbe(self.link) as probe:
+        with tempfile.TemporaryDirectory(prefix="vservo-faults-") as tmp, SpeedProbe(self.link) as probe:
+            if self.supervised:
+                port, token = _free_port(), "fault-suite-token-0123456789"
+                token_file = Path(tmp) / "token"
+                token_file.write_text(token)
+                token_file.chmod(0o600)
+                cmd = [sys.executable, "-m", "daemon.cli", "serve", "--config", self.config.source, *sets,
+                       "--api-port", str(port), "--api-token-file", str(token_file)]
+            else:
+                cmd = [sys.executable, "-m", "daemon.cli", "run", "--config", self.config.source, *sets,
+                       "--set", "loop.max_duration_s=30"]
             proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             try:
+                if self.supervised:
+                    _api_start(port, token, timeout=30.0)
                 if probe.wait_moving(MOVING, timeout=30.0):
                     probe.wait_peak(1.0)
                 t_fault = time.monotonic()
@@ -301,3 +322,26 @@ class FaultSuite:
         stop_reason = self.link.state().get("stop_reason") or "none"
         why = f"{EARLY_END}: exit code {proc.returncode}" if early else f"controller: {stop_reason}"
         return self._result("daemon-kill", probe, t_fault, "killed", why, why, [why])
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _api_start(port: int, token: str, timeout: float) -> None:
+    """POST /start to a `vservo serve` once its API answers and the cell is ready."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/start", data=b'{"target_id": 0}',
+                                     method="POST", headers=headers)
+        try:
+            with urllib.request.urlopen(req, timeout=2.0):
+                return
+        except (urllib.error.URLError, OSError):
+            time.sleep(0.2)  # not listening yet, or still connecting (409)
+    raise HardwareError(f"vservo serve on port {port} did not accept /start within {timeout:.0f} s")
