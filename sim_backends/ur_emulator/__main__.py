@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -36,7 +37,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds after a protective stop before the dashboard unlocks it (UR: 5)",
     )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="exit when this process is no longer our parent (it died: no orphaned emulators)")
     return p
+
+
+def parent_gone(parent_pid: int | None) -> bool:
+    return parent_pid is not None and os.getppid() != parent_pid
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     print(f"READY {args.host}", flush=True)
     while not done.wait(0.5):
-        pass
+        if parent_gone(args.parent_pid):
+            logging.getLogger("ur_emulator").warning("parent %d is gone: stopping", args.parent_pid)
+            break
     emulator.close()
     logging.getLogger("ur_emulator").info("stopped")
     return 0

@@ -108,6 +108,8 @@ class EmulatorProcess:
             str(unlock_delay),
             "--log-level",
             log_level,
+            "--parent-pid",
+            str(os.getpid()),
         ]
         if initial_q is not None:
             self.args += ["--initial-q-deg", *(f"{v:.12g}" for v in np.degrees(np.asarray(initial_q, float)))]
