@@ -1,7 +1,8 @@
-"""The fault-injection suite (issue 4, item 7) on the emulator and the rendered camera: every fault ends
-in standstill — judged from the emulator's own joint speeds, not from the daemon — within two frame
-periods plus the RTDE watchdog period plus the braking time from the speed the arm had, in the state
-and with the reason the fault calls for. One emulator and one suite run for the module (~50 s)."""
+"""The fault-injection suite (issue 4, item 7) on the emulator and the rendered camera, with the robot
+behind the supervised child-process link as `vservo serve` runs it: every fault ends in standstill —
+judged from the emulator's own joint speeds, not from the daemon — within two frame periods plus the RTDE
+watchdog period plus the braking time from the speed the arm had, in the state and with the reason the
+fault calls for. One emulator and one suite run for the module (~55 s), a 15 s soak (~20 s)."""
 
 from pathlib import Path
 
@@ -58,17 +59,24 @@ def test_fault_final_state_and_reason(results, fault):
     r = results[0][fault]
     state, reasons = EXPECTED[fault]
     assert r.final_state == state, r
-    # a frozen stream blocks the in-process ur-rtde call: the keep-alive latches the fault while the
-    # loop itself is still waiting ("loop still blocked"), so its first reason is the one to check
-    assert r.end_reason in reasons or (fault == "robot-stream-frozen" and r.reason in reasons), r
+    assert r.end_reason in reasons, r
 
 
-def test_kill_9_of_the_daemon_is_stopped_by_the_rtde_watchdog(results):
+def test_kill_9_of_vservo_serve_is_stopped_by_its_robot_link_child(results):
     r = results[0]["daemon-kill"]
     assert r.final_state == "killed"
+    # the link child saw its parent die and stopped the program through the dashboard, before the
+    # 100 ms RTDE watchdog would have
+    assert r.reason == "controller: dashboard stop", r
+
+
+def test_kill_9_of_vservo_run_is_stopped_by_the_rtde_watchdog(results):
+    """The in-process client of `vservo run` (no link child): the watchdog armed at connect stops it."""
+    _, suite = results
+    r = FaultSuite(suite.config, suite.overrides, supervised=False).run_one("daemon-kill")
+    assert r.standstill and r.within_bound, r
     assert "RTDE watchdog" in r.reason, r
-    # the watchdog armed at connect (10 Hz) trips 100 ms after the last kick
-    assert r.stop_latency_ms >= 50.0, r
+    assert r.stop_latency_ms >= 50.0, r  # 10 Hz: it trips 100 ms after the last kick
 
 
 def test_a_short_soak_of_random_goals_stays_within_every_limit():
@@ -83,17 +91,3 @@ def test_a_short_soak_of_random_goals_stays_within_every_limit():
     assert figures["limit_violations"] == 0, figures
     # the filter works at its limits: the audit's worst accel ratio reaches 1 (it is not vacuous)
     assert figures["worst_ratio_to_limit"]["linear-accel"] > 0.9, figures
-
-
-def test_supervised_link_kill_9_and_frozen_stream(results):
-    """The product path (`vservo serve`, robot behind the child-process link): after kill -9 of the
-    service its link child stops the arm through the dashboard, before the 100 ms RTDE watchdog would;
-    a call blocked on a frozen stream times out in the parent, so the run itself ends (no blocked loop)."""
-    _, suite = results
-    supervised = FaultSuite(suite.config, suite.overrides, supervised=True)
-    kill = supervised.run_one("daemon-kill")
-    assert kill.standstill and kill.within_bound, kill
-    assert kill.reason == "controller: dashboard stop", kill
-    frozen = supervised.run_one("robot-stream-frozen")
-    assert frozen.standstill and frozen.within_bound and frozen.final_state == "fault", frozen
-    assert frozen.end_reason in ("robot-state-stale", "robot-link-stuck"), frozen

@@ -23,9 +23,9 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
     sim_cell_arguments(p, DEFAULT_HOST)
     p.add_argument("--fault", action="append", choices=FAULT_NAMES, metavar="NAME",
                    help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)})")
-    p.add_argument("--supervised", action="store_true",
-                   help="robot behind the child-process link, and daemon-kill kills `vservo serve` "
-                        "(default: the in-process client of `vservo run`)")
+    p.add_argument("--in-process", action="store_true",
+                   help="the ur-rtde client in this process and daemon-kill kills `vservo run` (default: "
+                        "the robot behind the child-process link, daemon-kill kills `vservo serve`)")
     p.add_argument("--json", action="store_true", help="one JSON object per fault, one per line")
     p.set_defaults(func=run_faults)
 
@@ -60,7 +60,7 @@ def run_faults(args: argparse.Namespace) -> int:
     ok = True
     with EmulatorProcess(args.host, profile=config.sim.emulator.profile,
                          initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
-        suite = FaultSuite(config, overrides, supervised=args.supervised)
+        suite = FaultSuite(config, overrides, supervised=not args.in_process)
         for name in args.fault or FAULT_NAMES:
             r = suite.run_one(name)
             ok &= r.standstill and r.within_bound

@@ -154,7 +154,7 @@ class FaultSuite:
     false). `overrides` are the --set values `config` was loaded with (for the daemon-kill subprocess)."""
 
     def __init__(self, config: Config, overrides: list[str] | None = None, settle_s: float = 0.3,
-                 supervised: bool = False) -> None:
+                 supervised: bool = True) -> None:
         if config.sim is None:
             raise HardwareError("fault suite: needs a sim config (emulator and rendered camera)")
         self.config = config
@@ -164,8 +164,9 @@ class FaultSuite:
         self.q0 = sim_initial_q(config, config.sim)
         self.settle_s = settle_s
         self._blocked: threading.Thread | None = None
-        # supervised: the robot behind the child-process link (as `vservo serve` runs it), and the
-        # daemon killed is a `vservo serve`; else the in-process client of `vservo run`
+        # supervised (default): the robot behind the child-process link (as `vservo serve` runs it), and
+        # the daemon killed is a `vservo serve`; else the in-process client of `vservo run`, whose
+        # blocked calls (frozen stream) leave a run, its camera and its EGL context behind in this process
         self.supervised = supervised
         period = 1.0 / config.camera.rate_hz
         self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
