@@ -52,6 +52,8 @@ def test_fault_ends_in_standstill_within_the_bound(results, fault):
     braking_ms = 1e3 * r.speed_at_fault / suite.config.robot.stop_decel_m_s2
     assert r.bound_ms == pytest.approx(2e3 / 30 + 1e3 / 10 + braking_ms, rel=1e-3)
     assert r.stop_latency_ms <= r.bound_ms, r
+    # the bound on the reaction: braking as hard as a stop within 2 frame periods + watchdog period
+    assert r.reaction_ms is not None and r.reaction_ms <= suite.reaction_bound_s * 1e3, r
 
 
 @pytest.mark.parametrize("fault", sorted(EXPECTED))

@@ -11,6 +11,7 @@ watchdog armed at connect must stop the arm)."""
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 import signal
@@ -72,6 +73,7 @@ class FaultResult:
     bound_ms: float  # 2 frame periods + watchdog period + braking from speed_at_fault
     speed_at_fault: float  # max(|v| m/s, |ω| rad/s) of the TCP when the fault hit
     within_bound: bool
+    reaction_ms: float | None = None  # injection → the arm braking (decelerating like a stop)
     end_reason: str = ""  # why the run ended (or "loop still blocked")
     reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
 
@@ -135,6 +137,15 @@ class SpeedProbe:
             if v < best:
                 return
             best = v
+
+    def braking_since(self, t_fault: float, decel: float) -> float | None:
+        """The first sample after t_fault at which the arm decelerates at least half as hard as a stop
+        (`decel`): the reaction, as distinct from the law's own gentle slow-down near its goal."""
+        after = [(ts, v) for ts, _, v in self.samples if ts >= t_fault]
+        for (t0, v0), (t1, v1) in itertools.pairwise(after):
+            if t1 > t0 and (v0 - v1) / (t1 - t0) >= 0.5 * decel:
+                return t0
+        return None
 
     def rest_since(self, t_fault: float) -> float | None:
         """Start of the final stretch at rest after t_fault (None when the last sample moves)."""
@@ -280,7 +291,10 @@ class FaultSuite:
         latency = None if rest is None else max(0.0, rest - t_fault) * 1e3
         v0 = probe.speed_before(t_fault)
         bound = (self.reaction_bound_s + v0 / self.config.robot.stop_decel_m_s2) * 1e3
+        braking = probe.braking_since(t_fault, self.config.robot.stop_decel_m_s2) if v0 > 0 else None
+        reaction = None if braking is None else round(max(0.0, braking - t_fault) * 1e3, 1)
         return FaultResult(fault=name, stop_latency_ms=latency, final_state=final_state, reason=reason,
+                           reaction_ms=reaction,
                            standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
                            within_bound=latency is not None and latency <= bound, end_reason=end_reason,
                            reasons=reasons)
