@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
@@ -137,7 +138,7 @@ class ServoLoop:
         self._recorded_goal: object | None = None
         self._transitions: list[Transition] = []
         self._transitions_lock = threading.Lock()
-        self.sm.add_listener(self._queue_transition)
+        _listener_for(self.sm).target = self
         channel.on_timeout = self._on_channel_timeout
 
     # ------------------------------------------------------------ asynchronous events
@@ -229,10 +230,12 @@ class ServoLoop:
         except VservoError as exc:
             log.error("%s", exc.message)
             self._finish(f"hardware:{exc.reason}", exc.message)
+            self._detach()
             raise
         except BaseException as exc:
             reason = f"exception:{type(exc).__name__}"
             self._finish(reason, str(exc))
+            self._detach()
             raise
         self._finish(reason)
         summary = RunSummary(converged=converged, iterations=iterations, final_error_px=last_error,
@@ -241,7 +244,16 @@ class ServoLoop:
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
                                     "holds": [why for _, why in self.stops]})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
+        self._detach()
         return summary
+
+    def _detach(self) -> None:
+        """The run is over: the state machine and the channel (both outlive it) let go of this loop."""
+        forwarder = _listener_for(self.sm)
+        if forwarder.target is self:
+            forwarder.target = None
+        if self.channel.on_timeout == self._on_channel_timeout:
+            self.channel.on_timeout = None
 
     def _between_ticks(self, t0: float) -> str | None:
         self._flush_transitions()
@@ -339,6 +351,32 @@ class ServoLoop:
 
 def _as_reason(reason: str | None) -> StopReason | None:
     return StopReason(reason, "reported by the controller") if reason else None
+
+
+class _Forwarder:
+    """The one listener a loop registers on a state machine, pointed at the loop running now: a
+    service runs many loops on one machine, and a listener per loop would keep every past loop alive."""
+
+    def __init__(self) -> None:
+        self.target: ServoLoop | None = None
+
+    def __call__(self, t: Transition) -> None:
+        target = self.target
+        if target is not None:
+            target._queue_transition(t)
+
+
+_FORWARDERS: weakref.WeakKeyDictionary[StateMachine, _Forwarder] = weakref.WeakKeyDictionary()
+_FORWARDERS_LOCK = threading.Lock()
+
+
+def _listener_for(sm: StateMachine) -> _Forwarder:
+    with _FORWARDERS_LOCK:
+        forwarder = _FORWARDERS.get(sm)
+        if forwarder is None:
+            forwarder = _FORWARDERS[sm] = _Forwarder()
+            sm.add_listener(forwarder)
+        return forwarder
 
 
 def _ready_machine() -> StateMachine:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -112,8 +113,11 @@ class LimitAudit:
 
 @dataclass
 class Timing:
-    latencies_s: list[float] = field(default_factory=list)
-    tick_times: list[float] = field(default_factory=list)
+    """Per-tick figures in compact arrays (8 bytes a tick), so the soak's own bookkeeping barely shows
+    in the memory growth it reports."""
+
+    latencies_s: array = field(default_factory=lambda: array("d"))
+    tick_times: array = field(default_factory=lambda: array("d"))
 
     def on_tick(self, info: TickInfo) -> None:
         if info.latency_s is not None:

@@ -334,3 +334,25 @@ def test_the_soak_audit_flags_what_breaks_a_limit_and_passes_what_does_not():
     X_far[:3, 3] = [0.0, 0.0, 5.0]  # 4 m above the workspace box
     audit.tap(ch.ROBOT_STATE, 3.0, replace(state, X_BE=X_far))
     assert audit.violations["workspace"] == 1
+
+
+def test_runs_on_one_state_machine_do_not_keep_their_loops_alive():
+    """A service runs loop after loop on one state machine: each run's loop must be freed afterwards."""
+    import gc
+    import weakref
+
+    sm = StateMachine()
+    sm.transition(State.CONNECTING, "test")
+    sm.transition(State.READY, "test")
+    robot = BoundaryRobot()
+    channel = CommandChannel(robot, command_timeout_s=0.1, stop_decel=2.0, brake_s=0.05)
+    refs = []
+    for _ in range(3):
+        loop = ServoLoop(ClockCamera(), robot, make_pipeline(ScriptedDetector()), channel, accel=0.5,
+                         max_duration_s=0.1, frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE))
+        assert loop.run().stop_reason == "max-duration"
+        refs.append(weakref.ref(loop))
+        del loop
+    gc.collect()
+    assert all(r() is None for r in refs)
+    assert sm.state is State.HOLDING
