@@ -11,6 +11,7 @@ watchdog armed at connect must stop the arm)."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import os
@@ -139,12 +140,16 @@ class SpeedProbe:
             best = v
 
     def braking_since(self, t_fault: float, decel: float) -> float | None:
-        """The first sample after t_fault at which the arm decelerates at least half as hard as a stop
-        (`decel`): the reaction, as distinct from the law's own gentle slow-down near its goal."""
-        after = [(ts, v) for ts, _, v in self.samples if ts >= t_fault]
+        """When the arm is first seen decelerating at least half as hard as a stop (`decel`) after
+        t_fault: the reaction, as distinct from the law's own gentle slow-down near its goal. The last
+        sample before the fault starts the search, so a stop completed within one sampling period (the
+        controller's own protective stop) is seen too; the time returned is the sample that shows the
+        braking, an upper bound on its start."""
+        before = [(ts, v) for ts, _, v in self.samples if ts < t_fault][-1:]
+        after = before + [(ts, v) for ts, _, v in self.samples if ts >= t_fault]
         for (t0, v0), (t1, v1) in itertools.pairwise(after):
             if t1 > t0 and (v0 - v1) / (t1 - t0) >= 0.5 * decel:
-                return t0
+                return t0 if t0 >= t_fault else t1
         return None
 
     def rest_since(self, t_fault: float) -> float | None:
@@ -318,8 +323,10 @@ class FaultSuite:
             else:
                 cmd = [sys.executable, "-m", "daemon.cli", "run", "--config", self.config.source, *sets,
                        "--set", "loop.max_duration_s=30"]
-            proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            log_path = Path(tmp) / "daemon.log"
+            with open(log_path, "wb") as log_file:
+                proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                                        stdout=log_file, stderr=subprocess.STDOUT)
             try:
                 if self.supervised:
                     _api_start(port, token, timeout=30.0)
@@ -327,15 +334,18 @@ class FaultSuite:
                     probe.wait_peak(1.0)
                 t_fault = time.monotonic()
                 early = proc.poll() is not None
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=5.0)
+                with contextlib.suppress(ProcessLookupError):  # it may end on its own meanwhile
+                    os.kill(proc.pid, signal.SIGKILL)
+                early = early or proc.wait(timeout=5.0) != -signal.SIGKILL
                 time.sleep(self.settle_s + 1.0 / self.config.robot.watchdog_hz)
             finally:
                 if proc.poll() is None:
                     proc.kill()
                     proc.wait(timeout=5.0)
+            last_line = (log_path.read_text(errors="replace").strip().splitlines() or [""])[-1]
         stop_reason = self.link.state().get("stop_reason") or "none"
-        why = f"{EARLY_END}: exit code {proc.returncode}" if early else f"controller: {stop_reason}"
+        why = (f"{EARLY_END}: exit code {proc.returncode}: {last_line}" if early
+               else f"controller: {stop_reason}")
         return self._result("daemon-kill", probe, t_fault, "killed", why, why, [why])
 
 
