@@ -22,9 +22,9 @@ from dataclasses import replace
 from daemon.api.control import DaemonControl, bind_metrics
 from daemon.api.metrics import ServoMetrics
 from daemon.api.requests import StartRequest
-from daemon.cell import Cell, Wrappers, make_safety, pipeline_settings
+from daemon.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
 from daemon.commands.run import make_loop
-from daemon.config import Config
+from daemon.config import Config, GoalConfig, PoseConfig
 from daemon.loop import ServoLoop, TickInfo, controller_refusal
 from daemon.pipeline import Pipeline
 from daemon.robot_link.dashboard import Dashboard
@@ -45,7 +45,7 @@ class ServoDaemon:
         bind_metrics(self.sm, self.metrics)
         self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop)
         self._cell: Cell | None = None
-        self._pending: Pipeline | None = None
+        self._pending: tuple[Config, Pipeline] | None = None
         self._loop: ServoLoop | None = None
         self._wake = threading.Event()
         self._lc: ServiceLifecycle | None = None
@@ -67,20 +67,24 @@ class ServoDaemon:
         if cell is not None and cell.parts is not None:
             cell.parts.channel.stop(reason)
 
-    def _pipeline_for(self, cell: Cell, req: StartRequest) -> Pipeline:
-        from servo.laws.registry import make_law
+    def _run_config(self, req: StartRequest) -> Config:
+        """The config this run really uses (the request's target, goal and law), as its recording keeps
+        it, so that `vservo replay` rebuilds the same pipeline."""
+        c = self.config
+        name = req.law or c.law.name
+        law = replace(c.law, name=name, params=c.law.params if name == c.law.name else {})
+        goal = c.goal if req.goal is None else GoalConfig(
+            PoseConfig(tuple(req.goal.translation_m), tuple(req.goal.rotation_uthetadeg)))
+        return replace(c, law=law, goal=goal, target=replace(c.target, tag_id=req.target_id))
 
-        lc = self.config.law
-        name = req.law or lc.name
-        params = lc.params if name == lc.name else {}
+    def _pipeline_for(self, cell: Cell, req: StartRequest) -> tuple[Config, Pipeline]:
+        run_config = self._run_config(req)
         try:
-            law = make_law(name, gain=lc.gain, **params)
+            law = make_law(run_config)
         except ConfigError as exc:
             raise ConfigError(f"start: {exc.message}") from None
-        settings = replace(pipeline_settings(self.config), tag_id=req.target_id)
-        if req.goal is not None:
-            settings = replace(settings, X_TD=req.goal.X_TD())
-        return Pipeline(cell.parts.detector, law, make_safety(self.config), settings)
+        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config), pipeline_settings(run_config))
+        return run_config, pipeline
 
     # ------------------------------------------------------------ the main thread
     def main(self, lc: ServiceLifecycle) -> None:
@@ -90,12 +94,12 @@ class ServoDaemon:
         self._connect()
         lc.ready(f"ready: robot {self.config.robot.host}")
         while not lc.stop_event.is_set():
-            state, pipeline = self.sm.state, self._pending
+            state, pending = self.sm.state, self._pending
             if state is State.IDLE:
                 self._recover()
-            elif state is State.SERVOING and pipeline is not None:
+            elif state is State.SERVOING and pending is not None:
                 self._pending = None
-                self._servo(pipeline, lc)
+                self._servo(*pending, lc)
             else:
                 self._watch_idle_robot()
             lc.tick()
@@ -138,20 +142,28 @@ class ServoDaemon:
         except VservoError as exc:
             log.error("reconnect failed: %s", exc.message)
 
-    def _servo(self, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
+    def _servo(self, run_config: Config, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
+        """One run on the open cell; with `record.folder` set it writes one MCAP file, like `vservo run`."""
+        from daemon.recording.session import open_run_recorder
+
         cell = self._cell
         assert cell is not None and cell.parts is not None
         parts = replace(cell.parts, pipeline=pipeline)
-        loop = make_loop(parts, self.config, self.sm, lc.stop_event, on_tick=self._on_tick)
+        recorder = open_run_recorder(run_config)
+        loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
+                         tap=recorder.write if recorder else None)
         loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
         self._loop = loop
         try:
             summary = loop.run()
-            log.info("run ended: %s after %d ticks", summary.stop_reason, summary.iterations)
+            log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
+                     f"; recorded to {recorder.path}" if recorder else "")
         except VservoError as exc:  # latched by the loop; the service goes on
             log.error("run ended in a fault: %s", exc.message)
         finally:
             self._loop = None
+            if recorder is not None:
+                recorder.close()
 
     def _on_tick(self, info: TickInfo) -> None:
         self.metrics.observe_tick(info.t, info.latency_s, info.overrun)

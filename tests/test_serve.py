@@ -122,15 +122,16 @@ def cell(tmp_path_factory):
     port = free_port()
     env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify"), WATCHDOG_USEC="1000000")
     with EmulatorProcess(HOST, initial_q=q0, unlock_delay=0.0) as emu:
+        runs = tmp / "runs"
         args = [sys.executable, "-m", "daemon.cli", "serve", "--config", str(REPO / "config" / "sim.yaml"),
                 "--api-token-file", str(token_file), "--api-port", str(port),
-                *(a for o in OVERRIDES for a in ("--set", o))]
+                *(a for o in OVERRIDES for a in ("--set", o)), "--set", f"record.folder={runs}"]
         proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
         try:
             assert notify.wait_for("READY=1", 40.0), "no READY=1 from vservo serve"
             yield {"api": Api(port), "proc": proc, "notify": notify, "emu": emu.link, "q0": q0,
-                   "config": config, "port": port, "token_file": token_file}
+                   "config": config, "port": port, "token_file": token_file, "runs": runs}
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -185,6 +186,29 @@ def test_start_servos_to_the_goal_and_metrics_follow(cell):
     assert values['vservo_state{state="converged"}'] == 1.0
     assert values["vservo_loop_latency_seconds_count"] == values["vservo_ticks_total"]
     assert values["vservo_loop_rate_hz"] > 5.0
+
+
+def test_every_service_run_is_recorded_and_replays_bit_for_bit(cell):
+    """Issue 5: every daemon run writes one MCAP file (record.folder), with the config it really used."""
+    from daemon.recording.reader import read_recording
+    from daemon.recording.replay_run import replay
+    from servo.errors import InputError
+
+    api = cell["api"]
+    assert wait_until(lambda: api.state() in ("converged", "ready"), 30.0)
+    files = sorted(cell["runs"].glob("run-*.mcap"))
+    assert files, "vservo serve wrote no recording"
+
+    def closed() -> bool:  # the run's file is closed just after the state machine says converged
+        try:
+            return read_recording(files[0]).complete
+        except InputError:
+            return False
+
+    assert wait_until(closed, 5.0)
+    report = replay(read_recording(files[0]))
+    assert report.commands > 10
+    assert report.commands_match and report.raw_match, report
 
 
 def test_systemd_watchdog_is_pinged_at_half_its_interval(cell):
