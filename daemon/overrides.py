@@ -3,6 +3,7 @@ parsed as YAML (`--set sim.start_offset.translation_m=[0.05,0,0]`)."""
 
 from __future__ import annotations
 
+import argparse
 import copy
 
 import yaml
@@ -33,3 +34,9 @@ def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:
             node = child
         node[parts[-1]] = value
     return data
+
+
+def add_set_argument(parser: argparse.ArgumentParser) -> None:
+    """The `--set KEY=VALUE` option every command that loads a config takes (into `args.overrides`)."""
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set law.gain=0.8 (repeatable)")

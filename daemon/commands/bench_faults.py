@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from daemon.overrides import add_set_argument
 from servo.errors import InputError
 
 DEFAULT_HOST = "127.0.0.77"
@@ -33,8 +34,7 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
 def sim_cell_arguments(p: argparse.ArgumentParser, default_host: str) -> None:
     """--config, --set and --host of the benchmarks that run the simulated cell on an emulator."""
     p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value (repeatable)")
+    add_set_argument(p)
     p.add_argument("--host", default=default_host, help=f"emulator address (default {default_host})")
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from daemon.overrides import add_set_argument
 from servo.errors import InputError, SafetyStopError
 
 
@@ -61,7 +62,7 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
                                    "pose checked against the safety limits before any motion), settle, "
                                    "capture frames, detect and append to a dataset; rerun to resume.")
     p.add_argument("--config", required=True, help="cell config YAML (e.g. config/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    add_set_argument(p)
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed when it exists)")
     p.add_argument("--grid", type=lambda s: _triple(s, int), default=(3, 3, 2), help="poses per axis (3x3x2)")
     p.add_argument("--extent-mm", type=_triple, default=(100.0, 100.0, 80.0), help="grid size (100x100x80)")

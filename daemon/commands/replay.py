@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from daemon.overrides import add_set_argument
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="rerun the pipeline on a recording and compare the commands",
@@ -14,8 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "when not, 2 for a bad recording.")
     p.add_argument("recording", help="an MCAP file written by vservo run")
     p.add_argument("--config", help="use this config instead of the one in the recording")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a value of --config (repeatable)")
+    add_set_argument(p)
     p.add_argument("--detections", choices=("auto", "rerun", "recorded"), default="auto",
                    help="rerun the detector on the frames, or use the recorded detections "
                         "(auto: recorded for JPEG recordings, rerun for raw)")

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from daemon.config import Config, load_config
+from daemon.overrides import add_set_argument
 
 if TYPE_CHECKING:
     from daemon.cell import CellParts, Wrappers
@@ -21,8 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Servo the camera onto the configured AprilTag goal, stop the arm, "
                                    "print a one-run summary. Exit code 0 when it converged.")
     p.add_argument("--config", required=True, help="cell config YAML (e.g. config/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set law.gain=0.8 (repeatable)")
+    add_set_argument(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--record", metavar="PATH",
                    help="write the run's MCAP recording to PATH (default: a new file in record.folder)")

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 
+from daemon.overrides import add_set_argument
+
 DEFAULT_PORT = 8642
 
 
@@ -16,8 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "/start /stop /reset). Under systemd (Type=notify) it reports READY, "
                                    "WATCHDOG and STOPPING. SIGTERM/SIGINT stop the arm, then exit 0.")
     p.add_argument("--config", required=True, help="cell config YAML")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value (repeatable)")
+    add_set_argument(p)
     p.add_argument("--api-token-file", required=True, help="file holding the API token (mode 0600)")
     p.add_argument("--api-host", default="127.0.0.1", help="API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, default=DEFAULT_PORT, help=f"API port (default {DEFAULT_PORT})")
