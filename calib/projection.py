@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo.camera import PinholeCamera
-from servo.se3 import exp_so3, log_so3, make_pose, skew
+from servo.se3 import exp_so3, log_so3, make_pose, skew, transform_points
 
 Array = NDArray[np.float64]
 
@@ -103,7 +103,7 @@ def division_undistort(uv_d: Array, c: Sequence[float], lam: float) -> Array:
 def project(model: Model, theta: Array, X_W: Array, width: int = 0, height: int = 0) -> Array:
     """Pixels (N, 2) of world points (N, 3) under the parameters."""
     X_CW = pose_of(model, theta)
-    p_C = X_W @ X_CW[:3, :3].T + X_CW[:3, 3]
+    p_C = transform_points(X_CW, X_W)
     cam = camera_of(model, theta, width, height)
     if model.kind == "opencv":
         return cam.project(p_C)
