@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from daemon.command_channel import CommandChannel
+from sim_backends.ur_emulator.link import wait_until
 
 
 class RecordingRobot:
@@ -34,15 +35,6 @@ class RecordingRobot:
             return [n for n, _ in self.calls]
 
 
-def wait_for(predicate, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return False
-
-
 def test_stale_twist_is_stopped_and_reported():
     robot = RecordingRobot()
     reasons: list[str] = []
@@ -50,7 +42,7 @@ def test_stale_twist_is_stopped_and_reported():
     channel.start()
     try:
         assert channel.send(np.array([0.1, 0, 0, 0, 0, 0]), 0.5)
-        assert wait_for(lambda: "speedStop" in robot.names())
+        assert wait_until(lambda: "speedStop" in robot.names())
         assert reasons and reasons[0].startswith("command-timeout")
         sent = dict((n, t) for n, t in robot.calls if n in ("speedL", "speedStop"))
         assert sent["speedStop"] - sent["speedL"] >= 0.05

@@ -19,6 +19,7 @@ import pytest
 from daemon.command_channel import CommandChannel
 from daemon.robot_link.proxy import SupervisedRobot
 from servo.errors import HardwareError
+from sim_backends.ur_emulator.link import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.68"
@@ -43,15 +44,6 @@ def link(emu):
     channel.close()
     robot.close()
     emu.link.inject("unfreeze-stream")
-
-
-def wait_until(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def moving(link) -> bool:

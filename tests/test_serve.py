@@ -25,6 +25,7 @@ from daemon.config import load_config
 from servo.se3 import pose_distance
 from servo.ur5e import fk
 from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
+from sim_backends.ur_emulator.link import wait_until as link_wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.67"
@@ -76,13 +77,8 @@ class NotifyListener:
         self.sock.close()
 
 
-def wait_until(predicate, timeout: float, period: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period)
-    return False
+def wait_until(predicate, timeout: float) -> bool:
+    return link_wait_until(predicate, timeout, poll=0.05)  # each predicate is an HTTP request
 
 
 class Api:
