@@ -52,18 +52,9 @@ def make_law(config: Config) -> ControlLaw:
 
 
 def make_safety(config: Config) -> SafetyFilter:
-    lc = config.limits
+    period = 1.0 / config.camera.rate_hz
     try:
-        limits = SafetyLimits(
-            max_linear_m_s=lc.max_linear_m_s, max_angular_rad_s=lc.max_angular_rad_s,
-            max_linear_accel_m_s2=lc.max_linear_accel_m_s2,
-            max_angular_accel_rad_s2=float(np.deg2rad(lc.max_angular_accel_deg_s2)),
-            workspace_min_m=lc.workspace_min_m, workspace_max_m=lc.workspace_max_m,
-            joint_margin_rad=float(np.deg2rad(lc.joint_margin_deg)), horizon_s=lc.horizon_s,
-            singularity_slow=lc.singularity_slow, singularity_stop=lc.singularity_stop,
-            joint_speed_fraction=lc.joint_speed_fraction, period_s=1.0 / config.camera.rate_hz,
-            max_dt_s=max(0.1, 1.0 / config.camera.rate_hz),
-        )
+        limits = SafetyLimits.from_config(config.limits, period_s=period, max_dt_s=max(0.1, period))
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: limits: {exc.message}") from None
     return SafetyFilter(limits)

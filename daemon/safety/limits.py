@@ -92,9 +92,10 @@ class SafetyLimits:
         return self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float)
 
     @classmethod
-    def from_config(cls, cfg: object) -> SafetyLimits:
-        """From the daemon's `limits:` config section (config units: degrees, m). Keys the section
-        does not have keep their defaults, so the config can grow one key at a time."""
+    def from_config(cls, cfg: object, **extra: object) -> SafetyLimits:
+        """From the daemon's `limits:` config section (config units: degrees, m), plus `extra` values in
+        SI (e.g. the control period, which comes from the camera rate). Keys the section does not have
+        keep their defaults, so the config can grow one key at a time."""
         given: dict[str, object] = {}
         for f in fields(cls):
             deg_name = f.name.replace("_rad", "_deg")
@@ -104,6 +105,7 @@ class SafetyLimits:
             elif hasattr(cfg, f.name):
                 value = getattr(cfg, f.name)
                 given[f.name] = tuple(float(v) for v in value) if isinstance(value, list | tuple) else value
+        given.update(extra)
         return cls(**given)  # type: ignore[arg-type]
 
 
