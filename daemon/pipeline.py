@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from daemon.safety.watchdogs import FrameAge
 from drivers.apriltag_cv import tag_corners_T
 from drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from servo.camera import PinholeCamera
@@ -106,6 +107,7 @@ class Pipeline:
         self.safety = safety
         self.settings = settings
         self._pose_selector = PoseSelector()
+        self._frame_age = FrameAge(settings.max_frame_age_s)
         self.reset()
 
     def reset(self) -> None:
@@ -124,8 +126,8 @@ class Pipeline:
         st = self.settings
         interval = frame.t_capture - self._prev_capture if self._prev_capture is not None else 0.0
         self._prev_capture = frame.t_capture
-        why = ("frame-stale" if now - frame.t_capture > st.max_frame_age_s
-               else "frame-interval" if interval > st.max_frame_interval_s else None)
+        stale = self._frame_age.check(frame.t_capture, now)
+        why = stale.reason if stale else "frame-interval" if interval > st.max_frame_interval_s else None
         if why is None:
             self._late_ticks = 0
             return None
