@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	bash scripts/ensure-system-libs.sh
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[oak,sim,plots,dev]'
 	touch $(STAMP)
 
 demo: setup

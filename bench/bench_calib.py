@@ -11,18 +11,18 @@ import time
 
 import numpy as np
 
-from calib.crb import crb, efficiency
-from calib.dlt import calibrate_dlt
-from calib.eigen import DIVISION, calibrate_eigen
-from calib.handeye import HandEyeData, NoiseModel, calibrate_handeye, handeye_crb
-from calib.handeye_sim import X_BT_TRUE, X_EC_TRUE, synthetic
-from calib.lattice import Lattice, default_view, grid_points, observe
-from calib.montecarlo import outlier_efficiency
-from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
-from calib.projection import pack, project
-from calib.stereo import make_targets, table3_metrics, table3_rig
-from servo.camera import PinholeCamera
-from servo.se3 import exp_se3, inv, pose_to_rotvec
+from vservo.calib.crb import crb, efficiency
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.eigen import DIVISION, calibrate_eigen
+from vservo.calib.handeye import HandEyeData, NoiseModel, calibrate_handeye, handeye_crb
+from vservo.calib.handeye_sim import X_BT_TRUE, X_EC_TRUE, synthetic
+from vservo.calib.lattice import Lattice, default_view, grid_points, observe
+from vservo.calib.montecarlo import outlier_efficiency
+from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
+from vservo.calib.projection import pack, project
+from vservo.calib.stereo import make_targets, table3_metrics, table3_rig
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import exp_se3, inv, pose_to_rotvec
 
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.0))
 SIGMA = 0.2

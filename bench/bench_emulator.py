@@ -21,7 +21,7 @@ import numpy as np
 import rtde_control
 import rtde_receive
 
-from sim_backends.ur_emulator.link import EmulatorProcess
+from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
 
 def cpu_seconds(pid: int) -> float:

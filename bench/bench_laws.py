@@ -8,10 +8,10 @@ import time
 
 import numpy as np
 
-from servo.camera import PinholeCamera
-from servo.laws.base import Goal, Observation
-from servo.laws.registry import LAW_NAMES, make_law
-from servo.se3 import exp_so3, make_pose, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.laws.registry import LAW_NAMES, make_law
+from vservo.servo.se3 import exp_so3, make_pose, transform_points
 
 
 def main() -> None:

@@ -14,10 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from daemon.recording import Recorder, read_recording
-from daemon.recording import channels as ch
-from drivers.interfaces import Detection, Detections, Frame, RobotState
-from servo.camera import PinholeCamera
+from vservo.daemon.recording import Recorder, read_recording
+from vservo.daemon.recording import channels as ch
+from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
+from vservo.servo.camera import PinholeCamera
 
 
 def scene(width: int, height: int) -> np.ndarray:

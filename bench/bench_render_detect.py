@@ -14,14 +14,14 @@ import time
 
 import numpy as np
 
-from sim_backends import ur5e_mjcf
+from vservo.sim_backends import ur5e_mjcf
 
 # isort: split
 
-from drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
-from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
-from servo.ur5e import fk
-from sim_backends.sim_camera import SimCamera
+from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from vservo.servo.ur5e import fk
+from vservo.sim_backends.sim_camera import SimCamera
 
 SIZES = ((640, 480), (1280, 800))
 REFINEMENTS = ("subpix", "edges", "apriltag")

@@ -10,11 +10,11 @@ import time
 
 import numpy as np
 
-from daemon.api.metrics import ServoMetrics
-from daemon.api.server import ControlServer
-from daemon.safety import SafetyFilter, SafetyLimits
-from drivers.interfaces import RobotState
-from servo import ur5e
+from vservo.daemon.api.metrics import ServoMetrics
+from vservo.daemon.api.server import ControlServer
+from vservo.daemon.safety import SafetyFilter, SafetyLimits
+from vservo.drivers.interfaces import RobotState
+from vservo.servo import ur5e
 
 TOKEN = "bench-token-0123456789"
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import sys
 
-from daemon.cli import main
+from vservo.daemon.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", "soak", *sys.argv[1:]]))

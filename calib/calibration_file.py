@@ -24,10 +24,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from calib.quality import is_better, quality_score
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import pose_from_rotvec, pose_to_rotvec
+from vservo.calib.quality import is_better, quality_score
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import pose_from_rotvec, pose_to_rotvec
 
 Array = NDArray[np.float64]
 

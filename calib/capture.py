@@ -19,14 +19,14 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.dataset import Dataset, View
-from calib.lattice import look_at
-from drivers.interfaces import Camera, Detector, Robot
-from drivers.tag_conventions import tag_corners_T
-from servo.camera import PinholeCamera
-from servo.errors import HardwareError, InputError
-from servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
-from servo.ur5e import ik
+from vservo.calib.dataset import Dataset, View
+from vservo.calib.lattice import look_at
+from vservo.drivers.interfaces import Camera, Detector, Robot
+from vservo.drivers.tag_conventions import tag_corners_T
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
+from vservo.servo.ur5e import ik
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)

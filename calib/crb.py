@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.projection import Model, jacobian, project
+from vservo.calib.projection import Model, jacobian, project
 
 Array = NDArray[np.float64]
 

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.handeye import HandEyeData
-from calib.lattice import Lattice
-from drivers.tag_conventions import tag_corners_T
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
+from vservo.calib.handeye import HandEyeData
+from vservo.calib.lattice import Lattice
+from vservo.drivers.tag_conventions import tag_corners_T
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
 
 Array = NDArray[np.float64]
 

@@ -7,12 +7,12 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from calib.lattice import Lattice
-from calib.projection import Model, pack
-from calib.result import IntrinsicsResult, make_result
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import make_pose
+from vservo.calib.lattice import Lattice
+from vservo.calib.projection import Model, pack
+from vservo.calib.result import IntrinsicsResult, make_result
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import make_pose
 
 Array = NDArray[np.float64]
 

@@ -16,12 +16,12 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from calib.dlt import camera_from_K, check_non_coplanar, decompose, homogeneous, normalising_transform
-from calib.lattice import Lattice
-from calib.projection import Model, division_undistort, pack
-from calib.result import IntrinsicsResult, make_result
-from servo.camera import PinholeCamera
-from servo.errors import InputError
+from vservo.calib.dlt import camera_from_K, check_non_coplanar, decompose, homogeneous, normalising_transform
+from vservo.calib.lattice import Lattice
+from vservo.calib.projection import Model, division_undistort, pack
+from vservo.calib.result import IntrinsicsResult, make_result
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
 
 Array = NDArray[np.float64]
 

@@ -17,9 +17,17 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import exp_se3, inv, log_so3, make_pose, pose_from_rotvec, pose_to_rotvec, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import (
+    exp_se3,
+    inv,
+    log_so3,
+    make_pose,
+    pose_from_rotvec,
+    pose_to_rotvec,
+    transform_points,
+)
 
 Array = NDArray[np.float64]
 

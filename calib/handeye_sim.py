@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.handeye import HandEyeData, NoiseModel
-from calib.lattice import look_at
-from servo.camera import PinholeCamera
-from servo.se3 import exp_se3, exp_so3, inv, make_pose, pose_from_rotvec, transform_points
+from vservo.calib.handeye import HandEyeData, NoiseModel
+from vservo.calib.lattice import look_at
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, pose_from_rotvec, transform_points
 
 Array = NDArray[np.float64]
 

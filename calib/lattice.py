@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import inv, make_pose, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import inv, make_pose, transform_points
 
 Array = NDArray[np.float64]
 

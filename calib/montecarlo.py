@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.crb import crb
-from calib.dlt import calibrate_dlt
-from calib.lattice import Lattice, observe
-from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
-from calib.projection import pack
-from servo.camera import PinholeCamera
+from vservo.calib.crb import crb
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.lattice import Lattice, observe
+from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
+from vservo.calib.projection import pack
+from vservo.servo.camera import PinholeCamera
 
 Array = NDArray[np.float64]
 

@@ -9,13 +9,13 @@ import scipy.optimize
 import scipy.stats
 from numpy.typing import NDArray
 
-from calib.dlt import calibrate_dlt
-from calib.eigen import calibrate_eigen, division_as_opencv
-from calib.lattice import Lattice
-from calib.projection import Model, jacobian, pack, project
-from calib.result import IntrinsicsResult, make_result
-from servo.camera import PinholeCamera
-from servo.errors import InputError
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.eigen import calibrate_eigen, division_as_opencv
+from vservo.calib.lattice import Lattice
+from vservo.calib.projection import Model, jacobian, pack, project
+from vservo.calib.result import IntrinsicsResult, make_result
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
 
 Array = NDArray[np.float64]
 

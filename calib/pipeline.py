@@ -7,16 +7,16 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.calibration_file import now_iso
-from calib.dlt import calibrate_dlt
-from calib.eigen import calibrate_eigen, division_as_opencv
-from calib.lattice import Lattice
-from calib.nonlinear import calibrate_nonlinear
-from calib.projection import OPENCV_TERMS
-from calib.quality import chi2_test, cross_validation, median_depth, quality_score, uncertainty_map
-from calib.result import IntrinsicsResult
-from servo.camera import PinholeCamera
-from servo.se3 import transform_points
+from vservo.calib.calibration_file import now_iso
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.eigen import calibrate_eigen, division_as_opencv
+from vservo.calib.lattice import Lattice
+from vservo.calib.nonlinear import calibrate_nonlinear
+from vservo.calib.projection import OPENCV_TERMS
+from vservo.calib.quality import chi2_test, cross_validation, median_depth, quality_score, uncertainty_map
+from vservo.calib.result import IntrinsicsResult
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import transform_points
 
 Array = NDArray[np.float64]
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
-from servo.se3 import exp_so3, log_so3, make_pose, skew, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import exp_so3, log_so3, make_pose, skew, transform_points
 
 Array = NDArray[np.float64]
 

@@ -11,10 +11,10 @@ import numpy as np
 import scipy.stats
 from numpy.typing import NDArray
 
-from calib.lattice import Lattice
-from calib.projection import jacobian, project
-from calib.result import IntrinsicsResult
-from servo.se3 import inv, transform_points
+from vservo.calib.lattice import Lattice
+from vservo.calib.projection import jacobian, project
+from vservo.calib.result import IntrinsicsResult
+from vservo.servo.se3 import inv, transform_points
 
 Array = NDArray[np.float64]
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.quality import CrossValidation, UncertaintyMap
-from calib.result import IntrinsicsResult
+from vservo.calib.quality import CrossValidation, UncertaintyMap
+from vservo.calib.result import IntrinsicsResult
 
 
 def _pyplot():

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.crb import bound, fisher_information
-from calib.lattice import Lattice
-from calib.projection import Model, camera_of, division_undistort, jacobian, pose_of, project
-from servo.camera import PinholeCamera
+from vservo.calib.crb import bound, fisher_information
+from vservo.calib.lattice import Lattice
+from vservo.calib.projection import Model, camera_of, division_undistort, jacobian, pose_of, project
+from vservo.servo.camera import PinholeCamera
 
 Array = NDArray[np.float64]
 

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.lattice import look_at
-from calib.result import IntrinsicsResult
-from servo.camera import PinholeCamera
-from servo.se3 import exp_so3, inv, transform_points
+from vservo.calib.lattice import look_at
+from vservo.calib.result import IntrinsicsResult
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import exp_so3, inv, transform_points
 
 Array = NDArray[np.float64]
 

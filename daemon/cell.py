@@ -12,16 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.command_channel import CommandChannel
-from daemon.config import Config, SimConfig
-from daemon.pipeline import Pipeline, PipelineSettings
-from daemon.safety.filter import SafetyFilter
-from daemon.safety.limits import SafetyLimits
-from drivers.interfaces import Camera, Detector, Robot
-from servo.errors import ConfigError
-from servo.laws.base import ControlLaw
-from servo.se3 import inv
-from servo.ur5e import ik
+from vservo.daemon.command_channel import CommandChannel
+from vservo.daemon.config import Config, SimConfig
+from vservo.daemon.pipeline import Pipeline, PipelineSettings
+from vservo.daemon.safety.filter import SafetyFilter
+from vservo.daemon.safety.limits import SafetyLimits
+from vservo.drivers.interfaces import Camera, Detector, Robot
+from vservo.servo.errors import ConfigError
+from vservo.servo.laws.base import ControlLaw
+from vservo.servo.se3 import inv
+from vservo.servo.ur5e import ik
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
 
 
 def make_law(config: Config) -> ControlLaw:
-    from servo.laws.registry import make_law as registry_make_law
+    from vservo.servo.laws.registry import make_law as registry_make_law
 
     try:
         return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params)
@@ -131,12 +131,12 @@ class Cell(contextlib.AbstractContextManager):
         return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
 
     def _detector(self) -> Detector:
-        from drivers.apriltag_cv import ArucoTagDetector
+        from vservo.drivers.apriltag_cv import ArucoTagDetector
 
         return ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
 
     def _start_emulator(self, sim: SimConfig) -> None:
-        from sim_backends.ur_emulator.link import EmulatorProcess
+        from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
         q0 = sim_initial_q(self.config, sim)
         self.emulator = self._stack.enter_context(
@@ -149,13 +149,13 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.robot is not None:
             robot = self.wrappers.robot(self.config)
         else:
-            from drivers.ur_robot import URRobot
+            from vservo.drivers.ur_robot import URRobot
 
             robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                             connect_timeout=rc.connect_timeout_s)
         robot.connect()
         self._stack.callback(robot.close)
-        from daemon.robot_link.dashboard import Dashboard
+        from vservo.daemon.robot_link.dashboard import Dashboard
 
         lim = self.config.limits
         brake_s = max(lim.max_linear_m_s, lim.max_angular_rad_s) / rc.stop_decel_m_s2 + 0.1
@@ -170,19 +170,19 @@ class Cell(contextlib.AbstractContextManager):
         if cc.driver == "sim":
             camera = self._sim_camera()
         elif cc.driver == "uvc":
-            from drivers.uvc import open_uvc_camera
+            from vservo.drivers.uvc import open_uvc_camera
 
             camera = open_uvc_camera(cc)
         else:
-            from drivers.oak import open_oak_camera
+            from vservo.drivers.oak import open_oak_camera
 
             camera = open_oak_camera(cc)
         self._stack.callback(camera.close)
         return camera
 
     def _sim_camera(self) -> Camera:
-        from sim_backends.sim_camera import SimCamera
-        from sim_backends.ur_emulator.link import EmulatorLink
+        from vservo.sim_backends.sim_camera import SimCamera
+        from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
         sim = self.config.sim
         if sim is None:

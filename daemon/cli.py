@@ -9,18 +9,18 @@ import logging
 import os
 import sys
 
-from servo.errors import VservoError
+from vservo.servo.errors import VservoError
 
 # One module per top-level command under daemon/commands/, each with
 # `register(subparsers) -> None` that adds its parser and sets `func(args) -> int`.
 COMMAND_MODULES = [
-    "daemon.commands.run",
-    "daemon.commands.bench",
-    "daemon.commands.replay",
-    "daemon.commands.plot",
-    "daemon.commands.calib",
-    "daemon.commands.serve",
-    "daemon.commands.reset",
+    "vservo.daemon.commands.run",
+    "vservo.daemon.commands.bench",
+    "vservo.daemon.commands.replay",
+    "vservo.daemon.commands.plot",
+    "vservo.daemon.commands.calib",
+    "vservo.daemon.commands.serve",
+    "vservo.daemon.commands.reset",
 ]
 
 

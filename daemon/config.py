@@ -9,10 +9,10 @@ from typing import Literal
 
 import numpy as np
 
-from daemon.overrides import apply_overrides
-from daemon.schema import load_into, read_yaml, spec
-from servo.errors import ConfigError
-from servo.se3 import pose_from_rotvec
+from vservo.daemon.overrides import apply_overrides
+from vservo.daemon.schema import load_into, read_yaml, spec
+from vservo.servo.errors import ConfigError
+from vservo.servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
 

@@ -14,13 +14,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from daemon.command_channel import CommandChannel
-from daemon.pipeline import Pipeline, TickResult
-from daemon.recording import channels as ch
-from daemon.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
-from daemon.state_machine import State, StateMachine, Transition, TransitionError
-from drivers.interfaces import Camera, Frame, Robot, RobotState
-from servo.errors import VservoError
+from vservo.daemon.command_channel import CommandChannel
+from vservo.daemon.pipeline import Pipeline, TickResult
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
+from vservo.daemon.state_machine import State, StateMachine, Transition, TransitionError
+from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
+from vservo.servo.errors import VservoError
 
 log = logging.getLogger(__name__)
 

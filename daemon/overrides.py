@@ -8,7 +8,7 @@ import copy
 
 import yaml
 
-from servo.errors import ConfigError
+from vservo.servo.errors import ConfigError
 
 
 def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:

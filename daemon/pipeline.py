@@ -14,13 +14,13 @@ from typing import Protocol
 
 import numpy as np
 
-from daemon.safety.watchdogs import FrameAge
-from drivers.apriltag_cv import tag_corners_T
-from drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
-from servo.camera import PinholeCamera
-from servo.estimation import PoseSelector, depths_from_image, depths_from_model
-from servo.laws.base import ControlLaw, Goal, LawOutput, Observation
-from servo.se3 import adjoint, inv, rotate_twist, transform_points
+from vservo.daemon.safety.watchdogs import FrameAge
+from vservo.drivers.apriltag_cv import tag_corners_T
+from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
+from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
+from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
 
 Array = np.ndarray
 ZERO_TWIST = np.zeros(6)

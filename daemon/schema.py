@@ -12,7 +12,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
-from servo.errors import ConfigError
+from vservo.servo.errors import ConfigError
 
 T = TypeVar("T")
 

@@ -19,19 +19,19 @@ import logging
 import threading
 from dataclasses import replace
 
-from daemon.api.control import DaemonControl, bind_metrics
-from daemon.api.metrics import ServoMetrics
-from daemon.api.requests import StartRequest
-from daemon.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
-from daemon.commands.run import make_loop
-from daemon.config import Config, GoalConfig, PoseConfig
-from daemon.loop import ServoLoop, TickInfo, controller_refusal
-from daemon.pipeline import Pipeline
-from daemon.robot_link.dashboard import Dashboard
-from daemon.robot_link.proxy import supervised_robot
-from daemon.service.lifecycle import ServiceLifecycle
-from daemon.state_machine import State, StateMachine
-from servo.errors import ConfigError, HardwareError, VservoError
+from vservo.daemon.api.control import DaemonControl, bind_metrics
+from vservo.daemon.api.metrics import ServoMetrics
+from vservo.daemon.api.requests import StartRequest
+from vservo.daemon.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
+from vservo.daemon.commands.run import make_loop
+from vservo.daemon.config import Config, GoalConfig, PoseConfig
+from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
+from vservo.daemon.pipeline import Pipeline
+from vservo.daemon.robot_link.dashboard import Dashboard
+from vservo.daemon.robot_link.proxy import supervised_robot
+from vservo.daemon.service.lifecycle import ServiceLifecycle
+from vservo.daemon.state_machine import State, StateMachine
+from vservo.servo.errors import ConfigError, HardwareError, VservoError
 
 log = logging.getLogger(__name__)
 IDLE_POLL_S = 0.05
@@ -144,7 +144,7 @@ class ServoDaemon:
 
     def _servo(self, run_config: Config, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
         """One run on the open cell; with `record.folder` set it writes one MCAP file, like `vservo run`."""
-        from daemon.recording.session import open_run_recorder
+        from vservo.daemon.recording.session import open_run_recorder
 
         cell = self._cell
         assert cell is not None and cell.parts is not None

@@ -16,19 +16,19 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from daemon.cell import Cell, make_law, make_safety, pipeline_settings, sim_initial_q
-from daemon.commands.run import make_loop
-from daemon.config import Config
-from daemon.loop import TickInfo
-from daemon.pipeline import Pipeline
-from daemon.recording import channels as ch
-from daemon.safety.limits import SafetyLimits
-from daemon.state_machine import State, StateMachine
-from drivers.interfaces import RobotState
-from servo import ur5e
-from servo.errors import VservoError
-from servo.se3 import pose_from_rotvec
-from sim_backends.ur_emulator.link import EmulatorLink
+from vservo.daemon.cell import Cell, make_law, make_safety, pipeline_settings, sim_initial_q
+from vservo.daemon.commands.run import make_loop
+from vservo.daemon.config import Config
+from vservo.daemon.loop import TickInfo
+from vservo.daemon.pipeline import Pipeline
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.safety.limits import SafetyLimits
+from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.interfaces import RobotState
+from vservo.servo import ur5e
+from vservo.servo.errors import VservoError
+from vservo.servo.se3 import pose_from_rotvec
+from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 log = logging.getLogger(__name__)
 REL_TOL = 1e-6  # rounding allowance on the caps

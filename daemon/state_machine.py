@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
-from servo.errors import InputError
+from vservo.servo.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.interfaces import Detection, Detections, Frame
-from drivers.tag_conventions import (
+from vservo.drivers.interfaces import Detection, Detections, Frame
+from vservo.drivers.tag_conventions import (
     APRILTAG_DICTIONARIES,
     OPENCV_APRILTAG_REFINE,
     OPENCV_SUBPIX,
@@ -27,9 +27,9 @@ from drivers.tag_conventions import (
     tag_corners_T,
     to_opencv_corners,
 )
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, InputError
-from servo.se3 import make_pose
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, InputError
+from vservo.servo.se3 import make_pose
 
 Array = NDArray[np.float64]
 

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from drivers.apriltag_cv import to_gray
-from drivers.interfaces import Detection, Detections, Frame
-from drivers.tag_conventions import DEPTHAI_APRILTAG, to_opencv_corners
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, HardwareError
+from vservo.drivers.apriltag_cv import to_gray
+from vservo.drivers.interfaces import Detection, Detections, Frame
+from vservo.drivers.tag_conventions import DEPTHAI_APRILTAG, to_opencv_corners
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, HardwareError
 
 os.environ.setdefault("DEPTHAI_LEVEL", "off")  # no USB warning at import (sim-vision-notes.md)
 

@@ -15,9 +15,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.interfaces import Detections, Frame, RobotState
-from servo.camera import PinholeCamera
-from servo.errors import HardwareError, InputError
+from vservo.drivers.interfaces import Detections, Frame, RobotState
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import HardwareError, InputError
 
 Array = NDArray[np.float64]
 

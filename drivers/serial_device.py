@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import serial
 
-from servo.errors import HardwareError
+from vservo.servo.errors import HardwareError
 
 log = logging.getLogger(__name__)
 

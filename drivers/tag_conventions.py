@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo.errors import InputError
+from vservo.servo.errors import InputError
 
 Array = NDArray[np.float64]
 

@@ -24,9 +24,9 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import ArrayLike
 
-from drivers.interfaces import Array, RobotState
-from servo.errors import HardwareError, InputError
-from servo.se3 import ur_pose_to_matrix
+from vservo.drivers.interfaces import Array, RobotState
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.se3 import ur_pose_to_matrix
 
 log = logging.getLogger("vservo.ur_robot")
 

@@ -24,9 +24,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from drivers.interfaces import Frame
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, HardwareError
+from vservo.drivers.interfaces import Frame
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, HardwareError
 
 
 def _read_mapping(path: Path) -> dict:

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo.errors import InputError
-from servo.features import point_interaction
-from servo.se3 import exp_se3, inv, pose_distance, transform_points
+from vservo.servo.errors import InputError
+from vservo.servo.features import point_interaction
+from vservo.servo.se3 import exp_se3, inv, pose_distance, transform_points
 
 Array = NDArray[np.float64]
 

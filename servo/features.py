@@ -13,8 +13,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo.camera import PinholeCamera
-from servo.se3 import inv, log_so3, skew
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import inv, log_so3, skew
 
 Array = NDArray[np.float64]
 InteractionAt = Literal["current", "desired", "mean"]

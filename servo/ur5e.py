@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo.se3 import log_so3
+from vservo.servo.se3 import log_so3
 
 Array = NDArray[np.float64]
 

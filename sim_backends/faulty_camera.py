@@ -11,8 +11,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from drivers.interfaces import Camera, Frame
-from servo.errors import HardwareError
+from vservo.drivers.interfaces import Camera, Frame
+from vservo.servo.errors import HardwareError
 
 CAMERA_FAULTS = ("camera-stall", "frame-drop", "tag-occluded", "nan-depth")
 

@@ -11,7 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from sim_backends.scenario import RunResult, Scenario
+from vservo.sim_backends.scenario import RunResult, Scenario
 
 
 def plot_run(result: RunResult, scenario: Scenario, path: str | Path) -> Path:

@@ -12,11 +12,11 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError, VservoError
-from servo.estimation import depths_from_model, refine_pose
-from servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
-from servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError, VservoError
+from vservo.servo.estimation import depths_from_model, refine_pose
+from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
+from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
 
 Array = NDArray[np.float64]
 

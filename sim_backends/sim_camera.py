@@ -20,7 +20,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
-from sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
+from vservo.sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
 
 # isort: split
 
@@ -28,11 +28,11 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.interfaces import Frame
-from servo.camera import PinholeCamera
-from servo.errors import HardwareError, InputError, VservoError
-from servo.se3 import inv
-from servo.ur5e import fk
+from vservo.drivers.interfaces import Frame
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import HardwareError, InputError, VservoError
+from vservo.servo.se3 import inv
+from vservo.servo.ur5e import fk
 
 Array = NDArray[np.float64]
 T = TypeVar("T")

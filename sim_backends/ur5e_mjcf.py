@@ -33,10 +33,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.tag_conventions import APRILTAG_DICTIONARIES
-from servo.errors import HardwareError, InputError
-from servo.se3 import make_pose
-from servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
+from vservo.drivers.tag_conventions import APRILTAG_DICTIONARIES
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.se3 import make_pose
+from vservo.servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 
 try:
     import mujoco

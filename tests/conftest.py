@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from sim_backends.ur_emulator.link import EmulatorProcess
+from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
 
 @pytest.fixture(scope="module")

@@ -8,20 +8,20 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
-from drivers.interfaces import Detector, Frame
-from drivers.tag_conventions import (
+from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from vservo.drivers.interfaces import Detector, Frame
+from vservo.drivers.tag_conventions import (
     DEPTHAI_APRILTAG,
     OPENCV_APRILTAG_REFINE,
     PUPIL_APRILTAGS,
     to_opencv_corners,
 )
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, InputError
-from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
-from servo.ur5e import fk
-from sim_backends import ur5e_mjcf
-from sim_backends.sim_camera import SettableJoints, SimCamera
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, InputError
+from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from vservo.servo.ur5e import fk
+from vservo.sim_backends import ur5e_mjcf
+from vservo.sim_backends.sim_camera import SettableJoints, SimCamera
 
 pytestmark = pytest.mark.sim
 

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib import dataset as ds
-from calib.capture import GridSpec, PoseLimits, approach_twist, check_plan, plan_poses
-from daemon.cli import main
-from drivers.tag_conventions import tag_corners_T
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.se3 import inv, make_pose, pose_distance, pose_from_rotvec, transform_points
+from vservo.calib import dataset as ds
+from vservo.calib.capture import GridSpec, PoseLimits, approach_twist, check_plan, plan_poses
+from vservo.daemon.cli import main
+from vservo.drivers.tag_conventions import tag_corners_T
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import inv, make_pose, pose_distance, pose_from_rotvec, transform_points
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.51"  # this module's emulator address (tests/conftest.py lists the others)
@@ -133,12 +133,12 @@ class _TeleRobot:
         self.stops = []
 
     def state(self):
-        from drivers.interfaces import RobotState
+        from vservo.drivers.interfaces import RobotState
 
         return RobotState(np.zeros(6), np.zeros(6), self.X_BE.copy(), np.zeros(6), 0.0, 0.0)
 
     def send(self, V):
-        from servo.se3 import exp_so3
+        from vservo.servo.se3 import exp_so3
 
         dt = 1 / 2.5
         self.X_BE[:3, 3] += dt * V[:3]
@@ -152,7 +152,7 @@ class _Camera:
     camera = CAM
 
     def read(self, timeout):
-        from drivers.interfaces import Frame
+        from vservo.drivers.interfaces import Frame
 
         return Frame(np.zeros((480, 640), np.uint8), 0.0, 0, CAM)
 
@@ -162,7 +162,7 @@ class _Detector:
         self.robot, self.calls, self.interrupt_at = robot, 0, interrupt_at
 
     def detect(self, frame):
-        from drivers.interfaces import Detection, Detections
+        from vservo.drivers.interfaces import Detection, Detections
 
         self.calls += 1
         if self.calls == self.interrupt_at:
@@ -172,7 +172,7 @@ class _Detector:
 
 
 def test_capture_loop_stops_the_arm_on_interruption_and_resumes(tmp_path):
-    from calib.capture import capture
+    from vservo.calib.capture import capture
 
     spec = GridSpec((2, 2, 1), (0.06, 0.06, 0.0), 0.3, np.deg2rad(10.0), frames=2, settle_s=0.0)
     poses = plan_poses(spec, X_BT, X_EC)

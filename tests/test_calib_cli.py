@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import yaml
 
-from calib import dataset as ds
-from calib.handeye import NoiseModel
-from calib.handeye_sim import X_EC_TRUE, synthetic
-from calib.lattice import default_view, grid_points, observe, table3_camera, write_csv
-from daemon.cli import main
-from servo.se3 import exp_so3, make_pose, pose_distance, pose_from_rotvec
+from vservo.calib import dataset as ds
+from vservo.calib.handeye import NoiseModel
+from vservo.calib.handeye_sim import X_EC_TRUE, synthetic
+from vservo.calib.lattice import default_view, grid_points, observe, table3_camera, write_csv
+from vservo.daemon.cli import main
+from vservo.servo.se3 import exp_so3, make_pose, pose_distance, pose_from_rotvec
 
 REPO = Path(__file__).resolve().parents[1]
 CAM = table3_camera()
@@ -70,7 +70,7 @@ def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv,
     assert (tmp_path / "camera.yaml.prev").exists()
     assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "linear"
     # the daemon's UVC driver reads the same file
-    from drivers.uvc import load_intrinsics
+    from vservo.drivers.uvc import load_intrinsics
 
     fx = yaml.safe_load(cal.read_text())["camera"]["fx"]
     assert load_intrinsics(cal, 1280, 1024).fx == pytest.approx(fx)
@@ -99,7 +99,7 @@ def test_bad_input_is_one_line_and_exit_2(lattice_csv, tmp_path, argv, message):
     flat = tmp_path / "flat.csv"
     flat.write_text("X,Y,Z,u,v\n" + "".join(f"{i % 4},{i // 4},0,{10 * i},{5 * i}\n" for i in range(16)))
     argv = [{"LAT": str(lattice_csv), "BAD": str(bad), "FLAT": str(flat)}.get(a, a) for a in argv]
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "calib", "intrinsics", *argv],
+    proc = subprocess.run([sys.executable, "-m", "vservo", "calib", "intrinsics", *argv],
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -113,14 +113,14 @@ def _handeye_dataset(root: Path, X_BE, uv, board_size_m, camera) -> None:
 
 
 def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
-    from drivers.tag_conventions import tag_corners_T
+    from vservo.drivers.tag_conventions import tag_corners_T
 
     noise = NoiseModel(0.1, 1e-4, 1e-4)
     meas, exact = synthetic(12, np.random.default_rng(8), noise)
     # the dataset format holds tags: use a 0.1 m tag's 4 corners as the target
     board = tag_corners_T(0.1)
-    from calib.handeye_sim import X_BT_TRUE
-    from servo.se3 import inv, transform_points
+    from vservo.calib.handeye_sim import X_BT_TRUE
+    from vservo.servo.se3 import inv, transform_points
 
     uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, board))
                    for Xb in exact.X_BE]) + 0.1 * np.random.default_rng(9).standard_normal((12, 4, 2))
@@ -142,7 +142,7 @@ def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
     X_BE = np.array([make_pose(exp_so3([0, 0, a]) @ meas.X_BE[0][:3, :3], X[:3, 3])
                      for a, X in zip(np.linspace(-0.6, 0.6, 12), meas.X_BE, strict=True)])
     _handeye_dataset(tmp_path / "flat", X_BE, uv, 0.1, meas.camera)
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "calib", "handeye", "--dataset",
+    proc = subprocess.run([sys.executable, "-m", "vservo", "calib", "handeye", "--dataset",
                            str(tmp_path / "flat"), "--calibration", str(cal)],
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2

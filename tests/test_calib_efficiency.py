@@ -6,13 +6,13 @@ threshold sits 2.4 standard errors above an efficient estimator's 1.0.
 
 import numpy as np
 
-from calib.crb import crb, efficiency
-from calib.eigen import DIVISION, calibrate_eigen
-from calib.lattice import Lattice, default_view, grid_points, observe
-from calib.montecarlo import outlier_efficiency
-from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
-from calib.projection import pack, project
-from servo.camera import PinholeCamera
+from vservo.calib.crb import crb, efficiency
+from vservo.calib.eigen import DIVISION, calibrate_eigen
+from vservo.calib.lattice import Lattice, default_view, grid_points, observe
+from vservo.calib.montecarlo import outlier_efficiency
+from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
+from vservo.calib.projection import pack, project
+from vservo.servo.camera import PinholeCamera
 
 SIGMA = 0.2
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.0))

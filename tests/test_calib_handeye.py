@@ -5,7 +5,7 @@ calibration-notes), and refusal of motion sets without rotation diversity."""
 import numpy as np
 import pytest
 
-from calib.handeye import (
+from vservo.calib.handeye import (
     HandEyeData,
     NoiseModel,
     calibrate_handeye,
@@ -13,9 +13,9 @@ from calib.handeye import (
     handeye_crb,
     rotation_diversity_deg,
 )
-from calib.handeye_sim import X_BT_TRUE, X_EC_TRUE, synthetic
-from servo.errors import InputError
-from servo.se3 import exp_se3, exp_so3, inv, make_pose, pose_distance, pose_to_rotvec
+from vservo.calib.handeye_sim import X_BT_TRUE, X_EC_TRUE, synthetic
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, pose_distance, pose_to_rotvec
 
 NOISE = NoiseModel(sigma_px=0.2, sigma_t_m=2e-4, sigma_r_rad=2e-4)
 

@@ -4,12 +4,12 @@ inverse, Nelson's eigenvalue derivatives against finite differences, and refusal
 import numpy as np
 import pytest
 
-from calib.dlt import calibrate_dlt, solve_dlt
-from calib.eigen import DIVISION, Pencil, calibrate_eigen, division_as_opencv, system
-from calib.lattice import Lattice, default_view, grid_points, observe
-from calib.projection import division_distort, division_undistort, pack, project
-from servo.camera import PinholeCamera
-from servo.errors import InputError
+from vservo.calib.dlt import calibrate_dlt, solve_dlt
+from vservo.calib.eigen import DIVISION, Pencil, calibrate_eigen, division_as_opencv, system
+from vservo.calib.lattice import Lattice, default_view, grid_points, observe
+from vservo.calib.projection import division_distort, division_undistort, pack, project
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
 
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024)
 X = grid_points((9, 9, 5))

@@ -4,13 +4,13 @@ independent implementation), and the CRB Jacobian against the pinhole closed for
 import cv2
 import numpy as np
 
-from calib.crb import crb, fisher_information
-from calib.dlt import PINHOLE
-from calib.lattice import Lattice, default_view, grid_points, observe
-from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
-from calib.projection import Model, jacobian, pack
-from servo.camera import PinholeCamera
-from servo.se3 import transform_points
+from vservo.calib.crb import crb, fisher_information
+from vservo.calib.dlt import PINHOLE
+from vservo.calib.lattice import Lattice, default_view, grid_points, observe
+from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
+from vservo.calib.projection import Model, jacobian, pack
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import transform_points
 
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.0))
 X = grid_points((9, 9, 5))
@@ -85,7 +85,7 @@ def test_crb_scales_with_sigma_squared_and_robot_noise_only_adds():
 
 
 def test_analytic_jacobian_matches_central_differences():
-    from calib.projection import OPENCV_TERMS, jacobian_numeric, jacobian_opencv
+    from vservo.calib.projection import OPENCV_TERMS, jacobian_numeric, jacobian_opencv
 
     model = Model("opencv", OPENCV_TERMS)
     cam = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.03))

@@ -4,11 +4,11 @@ uncertainty map against Monte-Carlo scatter, and the replacement rule."""
 import numpy as np
 import pytest
 
-from calib.dlt import calibrate_dlt
-from calib.lattice import Lattice, default_view, grid_points, observe, smooth_error_field
-from calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
-from calib.projection import project
-from calib.quality import (
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.lattice import Lattice, default_view, grid_points, observe, smooth_error_field
+from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
+from vservo.calib.projection import project
+from vservo.calib.quality import (
     chi2_test,
     cross_validation,
     is_better,
@@ -17,7 +17,7 @@ from calib.quality import (
     rays_to_world,
     uncertainty_map,
 )
-from servo.camera import PinholeCamera
+from vservo.servo.camera import PinholeCamera
 
 CAM = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 1e-3, -5e-4, 0.0))
 X_CW = default_view()

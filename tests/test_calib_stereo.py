@@ -7,12 +7,12 @@ Measured over 60 calibrations: eigen / nonlinear = 0.97 ± 0.02 on δD and 1.00 
 import numpy as np
 import pytest
 
-from calib.dlt import calibrate_dlt
-from calib.eigen import calibrate_eigen
-from calib.lattice import Lattice, grid_points, observe
-from calib.nonlinear import calibrate_nonlinear
-from calib.stereo import make_targets, table3_metrics, table3_rig, triangulate
-from servo.se3 import transform_points
+from vservo.calib.dlt import calibrate_dlt
+from vservo.calib.eigen import calibrate_eigen
+from vservo.calib.lattice import Lattice, grid_points, observe
+from vservo.calib.nonlinear import calibrate_nonlinear
+from vservo.calib.stereo import make_targets, table3_metrics, table3_rig, triangulate
+from vservo.servo.se3 import transform_points
 
 METHODS = {"linear": calibrate_dlt, "eigen": calibrate_eigen, "nonlinear": calibrate_nonlinear}
 

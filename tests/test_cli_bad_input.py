@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def vservo(*args: str, timeout: float = 20.0) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", *args], cwd=REPO, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "vservo", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
     return proc, time.monotonic() - t0
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon.cell import X_EC_of
-from daemon.commands.run import run_once
-from daemon.config import load_config
-from servo.se3 import pose_distance
-from servo.ur5e import fk
+from vservo.daemon.cell import X_EC_of
+from vservo.daemon.commands.run import run_once
+from vservo.daemon.config import load_config
+from vservo.servo.se3 import pose_distance
+from vservo.servo.ur5e import fk
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.sim

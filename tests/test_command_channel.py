@@ -5,8 +5,8 @@ import time
 
 import numpy as np
 
-from daemon.command_channel import CommandChannel
-from sim_backends.ur_emulator.link import wait_until
+from vservo.daemon.command_channel import CommandChannel
+from vservo.sim_backends.ur_emulator.link import wait_until
 
 
 class RecordingRobot:

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon.config import load_config
-from servo.errors import ConfigError
+from vservo.daemon.config import load_config
+from vservo.servo.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,8 +63,8 @@ def test_overrides_are_validated_like_the_file(tmp_path):
 
 
 def test_hand_eye_comes_from_the_calibration_file_unless_the_config_sets_it(tmp_path):
-    from calib.calibration_file import CalibrationFile
-    from servo.se3 import pose_from_rotvec
+    from vservo.calib.calibration_file import CalibrationFile
+    from vservo.servo.se3 import pose_from_rotvec
 
     X_EC = pose_from_rotvec([0.01, 0.049, 0.021], np.deg2rad([0.5, -0.3, 89.0]))
     (tmp_path / "cam.yaml").write_text(

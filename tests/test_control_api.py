@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from daemon.api.auth import read_token
-from daemon.api.control import DaemonControl, bind_metrics
-from daemon.api.metrics import ServoMetrics
-from daemon.api.requests import GoalSpec
-from daemon.api.server import ControlServer, unix_connection_socket
-from daemon.state_machine import State, StateMachine
-from servo.errors import ConfigError, HardwareError, InputError
-from servo.se3 import pose_from_rotvec
+from vservo.daemon.api.auth import read_token
+from vservo.daemon.api.control import DaemonControl, bind_metrics
+from vservo.daemon.api.metrics import ServoMetrics
+from vservo.daemon.api.requests import GoalSpec
+from vservo.daemon.api.server import ControlServer, unix_connection_socket
+from vservo.daemon.state_machine import State, StateMachine
+from vservo.servo.errors import ConfigError, HardwareError, InputError
+from vservo.servo.se3 import pose_from_rotvec
 
 TOKEN = "s3cret-token-0123456789"
 

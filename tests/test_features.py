@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo import features as F  # noqa: N812
-from servo.camera import PinholeCamera
-from servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
+from vservo.servo import features as F  # noqa: N812
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
 
 CAM = PinholeCamera(600.0, 650.0, 320.0, 240.0, 640, 480)
 RNG = np.random.default_rng(7)

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from daemon.pipeline import camera_twist_to_speedl
-from servo.se3 import exp_se3, exp_so3, make_pose, pose_from_rotvec
+from vservo.daemon.pipeline import camera_twist_to_speedl
+from vservo.servo.se3 import exp_se3, exp_so3, make_pose, pose_from_rotvec
 
 
 def test_speedl_twist_moves_the_camera_as_commanded():

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.laws.base import Goal, Observation
-from servo.laws.registry import make_law
-from servo.se3 import exp_se3, exp_so3, inv, log_so3, make_pose, skew, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.laws.registry import make_law
+from vservo.servo.se3 import exp_se3, exp_so3, inv, log_so3, make_pose, skew, transform_points
 
 CAM = PinholeCamera(600.0, 620.0, 320.0, 240.0, 640, 480)
 # regular tetrahedron centred on T's origin: Σ b_i b_iᵀ ∝ I, so M (eq. 19) is diagonal

@@ -6,15 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo.errors import InputError
-from servo.estimation import (
+from vservo.servo.errors import InputError
+from vservo.servo.estimation import (
     PoseSelector,
     depths_from_image,
     depths_from_model,
     depths_on_plane,
     refine_pose,
 )
-from servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
 
 TAG = np.array([[-0.05, 0.05, 0], [0.05, 0.05, 0], [0.05, -0.05, 0], [-0.05, -0.05, 0]])
 

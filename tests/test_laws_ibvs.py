@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, InputError
-from servo.features import point_interaction_px
-from servo.laws.base import Goal, Observation
-from servo.laws.registry import LAW_NAMES, make_law
-from servo.se3 import exp_so3, make_pose, transform_points
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, InputError
+from vservo.servo.features import point_interaction_px
+from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.laws.registry import LAW_NAMES, make_law
+from vservo.servo.se3 import exp_so3, make_pose, transform_points
 
 CAM = PinholeCamera(600.0, 600.0, 320.0, 240.0, 640, 480, dist=(-0.2, 0.05, 0.001, -0.001, 0.0))
 P_T = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo.camera import PinholeCamera
-from servo.laws.base import Goal, Observation
-from servo.laws.partitioned import PartitionedIBVS, boundary_force
-from servo.laws.registry import make_law
-from servo.se3 import exp_so3, make_pose, transform_points
-from sim_backends.scenario import SCENARIO_DIR, load_scenario, run_scenario
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.laws.partitioned import PartitionedIBVS, boundary_force
+from vservo.servo.laws.registry import make_law
+from vservo.servo.se3 import exp_so3, make_pose, transform_points
+from vservo.sim_backends.scenario import SCENARIO_DIR, load_scenario, run_scenario
 
 CAM = PinholeCamera(800.0, 800.0, 256.0, 256.0, 512, 512)
 SQUARE = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]])

@@ -14,11 +14,11 @@ import pytest
 
 dai = pytest.importorskip("depthai")
 
-from daemon.recording import Recorder, read_recording  # noqa: E402
-from daemon.recording import channels as ch  # noqa: E402
-from drivers.apriltag_cv import ArucoTagDetector  # noqa: E402
-from drivers.interfaces import Frame  # noqa: E402
-from drivers.oak import (  # noqa: E402
+from vservo.daemon.recording import Recorder, read_recording  # noqa: E402
+from vservo.daemon.recording import channels as ch  # noqa: E402
+from vservo.drivers.apriltag_cv import ArucoTagDetector  # noqa: E402
+from vservo.drivers.interfaces import Frame  # noqa: E402
+from vservo.drivers.oak import (  # noqa: E402
     HostAprilTagDetector,
     OakCamera,
     OakSettings,
@@ -28,9 +28,9 @@ from drivers.oak import (  # noqa: E402
     load_calibration,
     open_oak_camera,
 )
-from drivers.replay import ReplayCamera  # noqa: E402
-from servo.camera import PinholeCamera  # noqa: E402
-from servo.errors import ConfigError, HardwareError  # noqa: E402
+from vservo.drivers.replay import ReplayCamera  # noqa: E402
+from vservo.servo.camera import PinholeCamera  # noqa: E402
+from vservo.servo.errors import ConfigError, HardwareError  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 CAM = PinholeCamera(500.0, 500.0, 319.5, 239.5, 640, 480)

@@ -14,15 +14,15 @@ import cv2
 import numpy as np
 import pytest
 
-from daemon.recording import Recorder, default_run_path, read_recording
-from daemon.recording import channels as ch
-from drivers.apriltag_cv import ArucoTagDetector
-from drivers.interfaces import Detection, Detections, Frame, RobotState
-from drivers.replay import END_OF_RECORDING, ReplayCamera, ReplayRobot
-from servo.camera import PinholeCamera
-from servo.errors import HardwareError, InputError
-from servo.laws.base import Goal, LawOutput
-from servo.se3 import pose_from_rotvec
+from vservo.daemon.recording import Recorder, default_run_path, read_recording
+from vservo.daemon.recording import channels as ch
+from vservo.drivers.apriltag_cv import ArucoTagDetector
+from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
+from vservo.drivers.replay import END_OF_RECORDING, ReplayCamera, ReplayRobot
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.laws.base import Goal, LawOutput
+from vservo.servo.se3 import pose_from_rotvec
 
 REPO = Path(__file__).resolve().parents[1]
 CAM = PinholeCamera(400.0, 401.0, 159.5, 119.5, 320, 240, (0.01, -0.002, 0.0, 0.0, 0.0))
@@ -220,9 +220,9 @@ def test_missing_file_is_an_input_error(tmp_path):
 _WRITER = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from daemon.recording import Recorder
-    from drivers.interfaces import Frame
-    from servo.camera import PinholeCamera
+    from vservo.daemon.recording import Recorder
+    from vservo.drivers.interfaces import Frame
+    from vservo.servo.camera import PinholeCamera
     cam = PinholeCamera(100.0, 100.0, 79.5, 59.5, 160, 120)
     rec = Recorder(sys.argv[1], image_encoding="raw", flush_interval_s=0.02)
     rec.write("/vservo/config", 0.0, {"k": 1})
@@ -337,7 +337,7 @@ def test_cli_on_a_truncated_recording_is_one_line_and_exit_2(good_run, tmp_path,
     data = good_run.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     args = [command, str(cut)] + (["--out", str(tmp_path / "plots")] if command == "plot" else ["--json"])
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", *args], cwd=REPO, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "vservo", *args], cwd=REPO, capture_output=True,
                           text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
@@ -348,7 +348,7 @@ def test_cli_on_a_truncated_recording_is_one_line_and_exit_2(good_run, tmp_path,
 
 
 def test_cli_on_garbage_and_missing_files(tmp_path, capsys):
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     garbage = tmp_path / "notes.mcap"
     garbage.write_text("hello")
@@ -360,7 +360,7 @@ def test_cli_on_garbage_and_missing_files(tmp_path, capsys):
 
 
 def test_plot_writes_the_four_pngs(good_run, tmp_path, capsys):
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     out = tmp_path / "plots"
     assert main(["plot", str(good_run), "--out", str(out), "--json"]) == 0
@@ -391,7 +391,7 @@ def _load_make_fixtures():
 
 @pytest.mark.parametrize("name", ["sim_ibvs_raw.mcap", "sim_ibvs_jpeg.mcap"])
 def test_committed_sim_recordings_replay_bit_identically(name, capsys):
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     code = main(["replay", str(FIXTURES / name), "--json"])
     report = json.loads(capsys.readouterr().out)
@@ -418,7 +418,7 @@ def test_committed_sim_recording_is_a_real_servo_run():
 
 
 def test_a_salvaged_crashed_run_replays_up_to_its_last_chunk(tmp_path, capsys):
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     data = (FIXTURES / "sim_ibvs_raw.mcap").read_bytes()
     cut = tmp_path / "crashed.mcap"
@@ -435,7 +435,7 @@ def test_record_a_simulated_run_and_replay_it(tmp_path):
     gain the replay notices (the comparison can fail)."""
     from dataclasses import replace
 
-    from daemon.recording.replay_run import recorded_config, replay
+    from vservo.daemon.recording.replay_run import recorded_config, replay
 
     path = tmp_path / "run.mcap"
     summary = _load_make_fixtures().record_sim_run(path, "127.0.0.53", "raw", 1.0)
@@ -489,7 +489,7 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
 
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "daemon.cli", "run", "--config", str(REPO / "config" / "sim.yaml"),
+        [sys.executable, "-m", "vservo", "run", "--config", str(REPO / "config" / "sim.yaml"),
          "--record", str(path), "--set", "robot.host=127.0.0.54", "--set", "camera.width=320",
          "--set", "camera.height=240", "--set", "record.image_encoding=raw"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL,
@@ -504,10 +504,10 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     assert path.stat().st_size > 150_000
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     assert main(["replay", str(path)]) == 2  # truncated: refused without --salvage
-    result = subprocess.run([sys.executable, "-m", "daemon.cli", "replay", str(path), "--salvage", "--json"],
+    result = subprocess.run([sys.executable, "-m", "vservo", "replay", str(path), "--salvage", "--json"],
                             cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
                             text=True, timeout=60)
     report = json.loads(result.stdout)

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon.command_channel import CommandChannel
-from daemon.robot_link.proxy import SupervisedRobot
-from servo.errors import HardwareError
-from sim_backends.ur_emulator.link import wait_until
+from vservo.daemon.command_channel import CommandChannel
+from vservo.daemon.robot_link.proxy import SupervisedRobot
+from vservo.servo.errors import HardwareError
+from vservo.sim_backends.ur_emulator.link import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.68"
@@ -106,7 +106,7 @@ def test_dropped_sockets_are_a_fault_not_a_silent_reconnect(link):
 PARENT = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from daemon.robot_link.proxy import SupervisedRobot
+    from vservo.daemon.robot_link.proxy import SupervisedRobot
 
     if __name__ == "__main__":
         robot = SupervisedRobot(sys.argv[1], watchdog_hz=1.0)  # the controller waits 1 s: the child must act

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import yaml
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.laws.base import Goal, LawOutput, Observation
-from servo.laws.registry import LAW_NAMES, make_law
-from servo.se3 import exp_se3, exp_so3, make_pose
-from sim_backends.scenario import (
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.registry import LAW_NAMES, make_law
+from vservo.servo.se3 import exp_se3, exp_so3, make_pose
+from vservo.sim_backends.scenario import (
     SCENARIO_DIR,
     RunConfig,
     Scenario,
@@ -183,7 +183,7 @@ def test_unreadable_scenarios(tmp_path) -> None:
 def test_cli_json_and_plots(tmp_path, capsys) -> None:
     import json
 
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     f = str(SCENARIO_DIR / "chaumette-conundrum.yaml")
     code = main(["bench", "scenarios", "--law", "ibvs", "--law", "partitioned", "--scenario", f, "--json",
@@ -202,7 +202,7 @@ def test_cli_json_and_plots(tmp_path, capsys) -> None:
 
 
 def test_cli_malformed_scenario_is_one_line_exit_2(tmp_path, capsys) -> None:
-    from daemon.cli import main
+    from vservo.daemon.cli import main
 
     data = yaml.safe_load((SCENARIO_DIR / "cervera-table1.yaml").read_text())
     data["desired"]["camera_in_target"]["rotation_uthetadeg"] = [7.0, "x", -70.0]

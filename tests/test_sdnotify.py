@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.service.sdnotify import Notifier, watchdog_interval_s
+from vservo.daemon.service.sdnotify import Notifier, watchdog_interval_s
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +79,7 @@ def test_from_environ_hides_the_socket_from_children(notify_socket) -> None:
 
 CHILD = textwrap.dedent("""
     import sys, time
-    from daemon.service.lifecycle import run_service
+    from vservo.daemon.service.lifecycle import run_service
 
     def main(lc):
         lc.ready("servoing")
@@ -151,7 +151,7 @@ def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
 
 
 def test_lifecycle_pings_at_half_the_watchdog_interval(notify_socket) -> None:
-    from daemon.service.lifecycle import ServiceLifecycle
+    from vservo.daemon.service.lifecycle import ServiceLifecycle
 
     sock, path = notify_socket
     lc = ServiceLifecycle(Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "1000000"}), clock=lambda: 0.0)

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from servo.camera import PinholeCamera
-from servo.se3 import (
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import (
     adjoint,
     exp_se3,
     exp_so3,

@@ -9,8 +9,8 @@ import threading
 
 import pytest
 
-from drivers.serial_device import HeartbeatRelay, LightController, SerialLineDevice
-from servo.errors import HardwareError
+from vservo.drivers.serial_device import HeartbeatRelay, LightController, SerialLineDevice
+from vservo.servo.errors import HardwareError
 
 
 class FakeRelay:

@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon.cell import X_EC_of, sim_initial_q
-from daemon.config import load_config
-from servo.se3 import pose_distance
-from servo.ur5e import fk
-from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
-from sim_backends.ur_emulator.link import wait_until as link_wait_until
+from vservo.daemon.cell import X_EC_of, sim_initial_q
+from vservo.daemon.config import load_config
+from vservo.servo.se3 import pose_distance
+from vservo.servo.ur5e import fk
+from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
+from vservo.sim_backends.ur_emulator.link import wait_until as link_wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.67"
@@ -119,7 +119,7 @@ def cell(tmp_path_factory):
     env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify"), WATCHDOG_USEC="1000000")
     with EmulatorProcess(HOST, initial_q=q0, unlock_delay=0.0) as emu:
         runs = tmp / "runs"
-        args = [sys.executable, "-m", "daemon.cli", "serve", "--config", str(REPO / "config" / "sim.yaml"),
+        args = [sys.executable, "-m", "vservo", "serve", "--config", str(REPO / "config" / "sim.yaml"),
                 "--api-token-file", str(token_file), "--api-port", str(port),
                 *(a for o in OVERRIDES for a in ("--set", o)), "--set", f"record.folder={runs}"]
         proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -186,9 +186,9 @@ def test_start_servos_to_the_goal_and_metrics_follow(cell):
 
 def test_every_service_run_is_recorded_and_replays_bit_for_bit(cell):
     """Issue 5: every daemon run writes one MCAP file (record.folder), with the config it really used."""
-    from daemon.recording.reader import read_recording
-    from daemon.recording.replay_run import replay
-    from servo.errors import InputError
+    from vservo.daemon.recording.reader import read_recording
+    from vservo.daemon.recording.replay_run import replay
+    from vservo.servo.errors import InputError
 
     api = cell["api"]
     assert wait_until(lambda: api.state() in ("converged", "ready"), 30.0)
@@ -222,7 +222,7 @@ def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
     assert status == 503 and health["fault_reason"] == "protective-stop"
     assert api.post("/start", {"target_id": 0})[0] == 409  # latched: no motion before a reset
     assert at_rest(link)
-    reset = [sys.executable, "-m", "daemon.cli", "reset", "--api-port", str(cell["port"]),
+    reset = [sys.executable, "-m", "vservo", "reset", "--api-port", str(cell["port"]),
              "--api-token-file", str(cell["token_file"])]
     done = subprocess.run(reset, cwd=REPO, capture_output=True, text=True, timeout=30)
     assert done.returncode == 0, done.stderr

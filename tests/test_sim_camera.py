@@ -14,18 +14,18 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from sim_backends import ur5e_mjcf
+from vservo.sim_backends import ur5e_mjcf
 
 # isort: split
 
 import mujoco
 
-from drivers.interfaces import Camera, Frame
-from drivers.tag_conventions import tag_corners_T
-from servo.errors import HardwareError, InputError
-from servo.se3 import make_pose, transform_points
-from servo.ur5e import fk
-from sim_backends.sim_camera import FramePacer, SettableJoints, SimCamera, add_sensor_noise
+from vservo.drivers.interfaces import Camera, Frame
+from vservo.drivers.tag_conventions import tag_corners_T
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.se3 import make_pose, transform_points
+from vservo.servo.ur5e import fk
+from vservo.sim_backends.sim_camera import FramePacer, SettableJoints, SimCamera, add_sensor_noise
 
 pytestmark = pytest.mark.sim
 

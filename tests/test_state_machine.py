@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from daemon.state_machine import ALLOWED, State, StateMachine, Transition, TransitionError
+from vservo.daemon.state_machine import ALLOWED, State, StateMachine, Transition, TransitionError
 
 
 def run_to(sm: StateMachine, *states: State) -> None:

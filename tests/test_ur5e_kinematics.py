@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_backends import ur5e_mjcf
+from vservo.sim_backends import ur5e_mjcf
 
 # isort: split
 
 import mujoco
 
-from servo.se3 import log_so3, make_pose
-from servo.ur5e import fk, ik, jacobian, manipulability_condition
+from vservo.servo.se3 import log_so3, make_pose
+from vservo.servo.ur5e import fk, ik, jacobian, manipulability_condition
 
 RNG = np.random.default_rng(20261213)
 RANDOM_Q = RNG.uniform(-np.pi, np.pi, size=(200, 6))

@@ -21,14 +21,14 @@ import pytest
 import rtde_control
 import rtde_receive
 
-from servo import ur5e
-from servo.errors import HardwareError
-from servo.se3 import exp_so3, log_so3
-from sim_backends.ur_emulator.controller import RUNTIME_PLAYING, Controller
-from sim_backends.ur_emulator.emulator import DEFAULT_Q
-from sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess, wait_until
-from sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, dls_joint_velocity
-from sim_backends.ur_emulator.profiles import PROFILES
+from vservo.servo import ur5e
+from vservo.servo.errors import HardwareError
+from vservo.servo.se3 import exp_so3, log_so3
+from vservo.sim_backends.ur_emulator.controller import RUNTIME_PLAYING, Controller
+from vservo.sim_backends.ur_emulator.emulator import DEFAULT_Q
+from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess, wait_until
+from vservo.sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, dls_joint_velocity
+from vservo.sim_backends.ur_emulator.profiles import PROFILES
 
 pytestmark = pytest.mark.sim
 

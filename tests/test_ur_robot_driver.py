@@ -8,13 +8,13 @@ import dashboard_client
 import numpy as np
 import pytest
 
-from drivers.interfaces import Robot
-from drivers.ur_robot import URRobot
-from servo import ur5e
-from servo.errors import HardwareError, InputError
-from servo.se3 import pose_distance
-from sim_backends.ur_emulator.emulator import DEFAULT_Q
-from sim_backends.ur_emulator.link import wait_until
+from vservo.drivers.interfaces import Robot
+from vservo.drivers.ur_robot import URRobot
+from vservo.servo import ur5e
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.se3 import pose_distance
+from vservo.sim_backends.ur_emulator.emulator import DEFAULT_Q
+from vservo.sim_backends.ur_emulator.link import wait_until
 
 pytestmark = pytest.mark.sim
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.uvc import UvcCamera, load_intrinsics, open_uvc_camera, scale_camera
-from servo.camera import PinholeCamera
-from servo.errors import ConfigError, HardwareError
+from vservo.drivers.uvc import UvcCamera, load_intrinsics, open_uvc_camera, scale_camera
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import ConfigError, HardwareError
 
 CAM = PinholeCamera(610.0, 612.0, 318.2, 241.7, 640, 480, (-0.11, 0.07, 0.001, -0.0005, 0.01))
 

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from daemon.safety.watchdogs import (
+from vservo.daemon.safety.watchdogs import (
     CommandTimeout,
     ControllerWatchdogArming,
     DetectionAge,
@@ -16,7 +16,7 @@ from daemon.safety.watchdogs import (
     RobotStateFreshness,
     first_reason,
 )
-from drivers.interfaces import RobotState
+from vservo.drivers.interfaces import RobotState
 
 
 def robot_state(stamp: float, t_received: float) -> RobotState:

@@ -6,7 +6,7 @@ import hmac
 import stat
 from pathlib import Path
 
-from servo.errors import ConfigError
+from vservo.servo.errors import ConfigError
 
 MIN_TOKEN_CHARS = 16
 

@@ -8,9 +8,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from daemon.api.metrics import ServoMetrics
-from daemon.api.requests import GoalSpec, StartRequest
-from daemon.state_machine import State, StateMachine, Transition
+from vservo.daemon.api.metrics import ServoMetrics
+from vservo.daemon.api.requests import GoalSpec, StartRequest
+from vservo.daemon.state_machine import State, StateMachine, Transition
 
 _MOVING = (State.SERVOING, State.CONVERGED, State.HOLDING)
 

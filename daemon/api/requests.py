@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from servo.errors import InputError
-from servo.se3 import inv, pose_from_rotvec
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import inv, pose_from_rotvec
 
 
 class RequestError(InputError):

@@ -21,9 +21,9 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
-from daemon.api import metrics as metrics_text
-from daemon.api.auth import authorized
-from daemon.api.requests import (
+from vservo.daemon.api import metrics as metrics_text
+from vservo.daemon.api.auth import authorized
+from vservo.daemon.api.requests import (
     MAX_BODY_BYTES,
     GoalBounds,
     RequestError,
@@ -31,9 +31,9 @@ from daemon.api.requests import (
     parse_start,
     parse_stop_reason,
 )
-from daemon.api.target import ControlTarget
-from daemon.state_machine import State, TransitionError
-from servo.errors import ConfigError, HardwareError, InputError, VservoError
+from vservo.daemon.api.target import ControlTarget
+from vservo.daemon.state_machine import State, TransitionError
+from vservo.servo.errors import ConfigError, HardwareError, InputError, VservoError
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from daemon.api.requests import GoalSpec
+from vservo.daemon.api.requests import GoalSpec
 
 
 class ControlTarget(Protocol):

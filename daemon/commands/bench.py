@@ -9,12 +9,12 @@ import importlib
 import json
 from pathlib import Path
 
-from servo.errors import InputError
+from vservo.servo.errors import InputError
 
 # modules adding `vservo bench <name>` subcommands: each has register(bench_subparsers)
 SUBCOMMAND_MODULES: list[str] = [
-    "daemon.commands.bench_faults",
-    "daemon.commands.bench_soak",
+    "vservo.daemon.commands.bench_faults",
+    "vservo.daemon.commands.bench_soak",
 ]
 
 
@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
-    from servo.laws.registry import LAW_NAMES, REGISTERED
+    from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
 
     p = bench_sub.add_parser(
         "scenarios", help="run control laws on the papers' scenarios",
@@ -57,8 +57,8 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
 
 
 def run_scenarios(args: argparse.Namespace) -> int:
-    from servo.laws.registry import LAW_NAMES, make_law
-    from sim_backends.scenario import RunConfig, builtin_scenarios, load_scenario, run_scenario
+    from vservo.servo.laws.registry import LAW_NAMES, make_law
+    from vservo.sim_backends.scenario import RunConfig, builtin_scenarios, load_scenario, run_scenario
 
     if args.dt <= 0 or args.max_iterations < 1 or args.gain <= 0:
         raise InputError("--dt, --gain and --max-iterations must be positive")
@@ -74,7 +74,7 @@ def run_scenarios(args: argparse.Namespace) -> int:
             result = run_scenario(sc, make_law(name, gain=args.gain), cfg)
             rows.append(result.summary())
             if args.plot:
-                from sim_backends.plots import plot_run
+                from vservo.sim_backends.plots import plot_run
 
                 plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}.png")
             if not args.json:

@@ -6,14 +6,14 @@ from __future__ import annotations
 import argparse
 import json
 
-from daemon.overrides import add_set_argument
-from servo.errors import InputError
+from vservo.daemon.overrides import add_set_argument
+from vservo.servo.errors import InputError
 
 DEFAULT_HOST = "127.0.0.77"
 
 
 def register(bench_sub: argparse._SubParsersAction) -> None:
-    from daemon.faults.suite import FAULT_NAMES
+    from vservo.daemon.faults.suite import FAULT_NAMES
 
     p = bench_sub.add_parser(
         "faults", help="inject each fault into a servoing simulated cell and time the stop",
@@ -40,7 +40,7 @@ def sim_cell_arguments(p: argparse.ArgumentParser, default_host: str) -> None:
 
 def sim_cell_config(args: argparse.Namespace, *overrides: str):
     """The sim config with `overrides`, then the user's --set values, then the emulator host."""
-    from daemon.config import load_config
+    from vservo.daemon.config import load_config
 
     if not args.host.startswith("127."):
         raise InputError(f"--host {args.host}: the emulator runs on a loopback address only")
@@ -51,9 +51,9 @@ def sim_cell_config(args: argparse.Namespace, *overrides: str):
 
 
 def run_faults(args: argparse.Namespace) -> int:
-    from daemon.cell import sim_initial_q
-    from daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
-    from sim_backends.ur_emulator.link import EmulatorProcess
+    from vservo.daemon.cell import sim_initial_q
+    from vservo.daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+    from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
     config = sim_cell_config(args, *SUITE_OVERRIDES, "sim.emulator.start=false")
     overrides = [*SUITE_OVERRIDES, *args.overrides, f"robot.host={args.host}", "sim.emulator.start=false"]

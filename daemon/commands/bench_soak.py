@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from daemon.commands.bench_faults import sim_cell_arguments, sim_cell_config
-from servo.errors import InputError
+from vservo.daemon.commands.bench_faults import sim_cell_arguments, sim_cell_config
+from vservo.servo.errors import InputError
 
 DEFAULT_HOST = "127.0.0.76"
 
@@ -26,8 +26,8 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
 
 
 def run_soak(args: argparse.Namespace) -> int:
-    from daemon.service.signals import StopSignals
-    from daemon.soak import soak
+    from vservo.daemon.service.signals import StopSignals
+    from vservo.daemon.soak import soak
 
     if not args.minutes > 0:
         raise InputError(f"--minutes {args.minutes}: must be positive")

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.overrides import add_set_argument
-from servo.errors import InputError, SafetyStopError
+from vservo.daemon.overrides import add_set_argument
+from vservo.servo.errors import InputError, SafetyStopError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,7 +38,7 @@ def _triple(text: str, kind: type = float) -> tuple:
 
 def _pose6(text: str) -> np.ndarray:
     """'x,y,z,rx,ry,rz' in mm and degrees (θu) to a 4x4 pose."""
-    from servo.se3 import pose_from_rotvec
+    from vservo.servo.se3 import pose_from_rotvec
 
     try:
         v = [float(x) for x in text.split(",")]
@@ -99,8 +99,8 @@ class SafeMover:
 
 
 def pose_limits(config):
-    from calib.capture import PoseLimits
-    from daemon.cell import make_safety
+    from vservo.calib.capture import PoseLimits
+    from vservo.daemon.cell import make_safety
 
     lim = make_safety(config).limits
     return PoseLimits(tuple(lim.workspace_min_m), tuple(lim.workspace_max_m), tuple(lim.q_min_rad),
@@ -108,10 +108,10 @@ def pose_limits(config):
 
 
 def run_capture(args: argparse.Namespace) -> int:
-    from calib import dataset as ds
-    from calib.capture import GridSpec, capture, check_plan, plan_poses
-    from daemon.cell import Cell, X_EC_of, make_safety
-    from daemon.config import load_config
+    from vservo.calib import dataset as ds
+    from vservo.calib.capture import GridSpec, capture, check_plan, plan_poses
+    from vservo.daemon.cell import Cell, X_EC_of, make_safety
+    from vservo.daemon.config import load_config
 
     config = load_config(args.config, args.overrides)
     if args.frames < 1 or min(args.grid) < 1 or args.standoff_mm <= 0:
@@ -148,7 +148,7 @@ def run_capture(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- intrinsics
 
 def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
-    from calib.pipeline import METHODS
+    from vservo.calib.pipeline import METHODS
 
     p = sub.add_parser("intrinsics", help="calibrate the camera intrinsics",
                        description="Intrinsics from a lattice of known 3-D points: linear DLT, linear with "
@@ -171,8 +171,8 @@ def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_lattice(args: argparse.Namespace):
-    from calib import dataset as ds
-    from calib.lattice import parse_image_size, read_csv
+    from vservo.calib import dataset as ds
+    from vservo.calib.lattice import parse_image_size, read_csv
 
     if args.lattice:
         if not args.image_size:
@@ -182,9 +182,9 @@ def _load_lattice(args: argparse.Namespace):
 
 
 def run_intrinsics(args: argparse.Namespace) -> int:
-    from calib.calibration_file import save_intrinsics
-    from calib.pipeline import METHODS, assess, compare_table, opencv_camera, summary
-    from calib.report import write_report
+    from vservo.calib.calibration_file import save_intrinsics
+    from vservo.calib.pipeline import METHODS, assess, compare_table, opencv_camera, summary
+    from vservo.calib.report import write_report
 
     if args.sigma_px <= 0:
         raise InputError("--sigma-px must be positive")
@@ -196,7 +196,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         quality, objs[m] = assess(results[m], lattice, args.sigma_px)
         summaries[m] = summary(results[m], lattice, quality)
         if args.dataset:  # the lattice lives in the flange frame: its camera pose is X_CE
-            from servo.se3 import inv, matrix_to_ur_pose
+            from vservo.servo.se3 import inv, matrix_to_ur_pose
 
             summaries[m]["X_EC_from_lattice"] = matrix_to_ur_pose(inv(results[m].X_CW)).tolist()
     chosen = args.method
@@ -260,11 +260,11 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
 
 
 def run_handeye(args: argparse.Namespace) -> int:
-    from calib import dataset as ds
-    from calib.calibration_file import load, now_iso, save_hand_eye
-    from calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
-    from calib.quality import chi2_test
-    from servo.se3 import pose_to_rotvec
+    from vservo.calib import dataset as ds
+    from vservo.calib.calibration_file import load, now_iso, save_hand_eye
+    from vservo.calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
+    from vservo.calib.quality import chi2_test
+    from vservo.servo.se3 import pose_to_rotvec
 
     if min(args.sigma_px, args.robot_sigma_mm, args.robot_sigma_deg) <= 0:
         raise InputError("--sigma-px, --robot-sigma-mm and --robot-sigma-deg must be positive")

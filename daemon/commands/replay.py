@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from daemon.overrides import add_set_argument
+from vservo.daemon.overrides import add_set_argument
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,9 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from daemon.config import load_config
-    from daemon.recording.reader import read_recording
-    from daemon.recording.replay_run import replay
+    from vservo.daemon.config import load_config
+    from vservo.daemon.recording.reader import read_recording
+    from vservo.daemon.recording.replay_run import replay
 
     recording = read_recording(args.recording, salvage=args.salvage)
     config = load_config(args.config, args.overrides) if args.config else None

@@ -9,8 +9,8 @@ import http.client
 import json
 import socket
 
-from daemon.commands.serve import DEFAULT_PORT
-from servo.errors import HardwareError, InputError
+from vservo.daemon.commands.serve import DEFAULT_PORT
+from vservo.servo.errors import HardwareError, InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,7 +56,7 @@ def post(args: argparse.Namespace, path: str, token: str) -> tuple[int, dict]:
 
 
 def reset(args: argparse.Namespace) -> int:
-    from daemon.api.auth import read_token
+    from vservo.daemon.api.auth import read_token
 
     status, body = post(args, "/reset", read_token(args.api_token_file))
     if args.json:

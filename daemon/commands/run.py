@@ -8,13 +8,13 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from daemon.config import Config, load_config
-from daemon.overrides import add_set_argument
+from vservo.daemon.config import Config, load_config
+from vservo.daemon.overrides import add_set_argument
 
 if TYPE_CHECKING:
-    from daemon.cell import CellParts, Wrappers
-    from daemon.loop import RunSummary, ServoLoop, Tap, TickInfo
-    from daemon.state_machine import StateMachine
+    from vservo.daemon.cell import CellParts, Wrappers
+    from vservo.daemon.loop import RunSummary, ServoLoop, Tap, TickInfo
+    from vservo.daemon.state_machine import StateMachine
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def make_loop(parts: CellParts, config: Config, sm: StateMachine, stop: threading.Event | None,
               tap: Tap | None = None, on_tick: Callable[[TickInfo], object] | None = None) -> ServoLoop:
     """The servo loop over an open cell, with the watchdogs for the camera's rate."""
-    from daemon.loop import LoopGuards, ServoLoop
+    from vservo.daemon.loop import LoopGuards, ServoLoop
 
     return ServoLoop(parts.camera, parts.robot, parts.pipeline, parts.channel,
                      accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
@@ -49,10 +49,10 @@ def run_once(config: Config, stop: threading.Event | None = None, record: str | 
     """One servo run on the configured cell, recorded to `record` (or into `record.folder`). The state
     machine goes IDLE → CONNECTING → READY → SERVOING → its end state; a failed connect latches FAULT."""
     # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
-    from daemon.cell import Cell
-    from daemon.recording.session import open_run_recorder
-    from daemon.state_machine import State, StateMachine
-    from servo.errors import VservoError
+    from vservo.daemon.cell import Cell
+    from vservo.daemon.recording.session import open_run_recorder
+    from vservo.daemon.state_machine import State, StateMachine
+    from vservo.servo.errors import VservoError
 
     sm = sm or StateMachine()
     recorder = open_run_recorder(config, record, live_view=live_view)
@@ -82,7 +82,7 @@ def format_summary(s: RunSummary) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from daemon.service.signals import StopSignals
+    from vservo.daemon.service.signals import StopSignals
 
     config = load_config(args.config, args.overrides)
     with StopSignals() as signals:  # SIGTERM and SIGINT end the loop, which stops the arm first

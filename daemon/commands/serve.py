@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from daemon.overrides import add_set_argument
+from vservo.daemon.overrides import add_set_argument
 
 DEFAULT_PORT = 8642
 
@@ -27,12 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def serve(args: argparse.Namespace) -> int:
-    from daemon.api.auth import read_token
-    from daemon.api.server import ControlServer
-    from daemon.config import load_config
-    from daemon.serve import ServoDaemon
-    from daemon.service.lifecycle import ServiceLifecycle, run_service
-    from servo.errors import InputError
+    from vservo.daemon.api.auth import read_token
+    from vservo.daemon.api.server import ControlServer
+    from vservo.daemon.config import load_config
+    from vservo.daemon.serve import ServoDaemon
+    from vservo.daemon.service.lifecycle import ServiceLifecycle, run_service
+    from vservo.servo.errors import InputError
 
     config = load_config(args.config, args.overrides)
     token = read_token(args.api_token_file)

@@ -9,8 +9,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from drivers.apriltag_cv import tag_poses_CT
-from drivers.interfaces import Detections, Detector, Frame
+from vservo.drivers.apriltag_cv import tag_poses_CT
+from vservo.drivers.interfaces import Detections, Detector, Frame
 
 DETECTOR_FAULTS = ("corner-outlier", "loop-overrun")
 

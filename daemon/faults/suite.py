@@ -28,18 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.cell import Cell, Wrappers, sim_initial_q
-from daemon.commands.run import make_loop
-from daemon.config import Config
-from daemon.faults.injectors import DETECTOR_FAULTS, FaultyDetector
-from daemon.loop import ServoLoop
-from daemon.robot_link.dashboard import Dashboard
-from daemon.robot_link.proxy import supervised_robot
-from daemon.state_machine import State, StateMachine
-from servo import ur5e
-from servo.errors import HardwareError, VservoError
-from sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
-from sim_backends.ur_emulator.link import EmulatorLink
+from vservo.daemon.cell import Cell, Wrappers, sim_initial_q
+from vservo.daemon.commands.run import make_loop
+from vservo.daemon.config import Config
+from vservo.daemon.faults.injectors import DETECTOR_FAULTS, FaultyDetector
+from vservo.daemon.loop import ServoLoop
+from vservo.daemon.robot_link.dashboard import Dashboard
+from vservo.daemon.robot_link.proxy import supervised_robot
+from vservo.daemon.state_machine import State, StateMachine
+from vservo.servo import ur5e
+from vservo.servo.errors import HardwareError, VservoError
+from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
+from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 log = logging.getLogger(__name__)
 
@@ -318,10 +318,10 @@ class FaultSuite:
                 token_file = Path(tmp) / "token"
                 token_file.write_text(token)
                 token_file.chmod(0o600)
-                cmd = [sys.executable, "-m", "daemon.cli", "serve", "--config", self.config.source, *sets,
+                cmd = [sys.executable, "-m", "vservo", "serve", "--config", self.config.source, *sets,
                        "--api-port", str(port), "--api-token-file", str(token_file)]
             else:
-                cmd = [sys.executable, "-m", "daemon.cli", "run", "--config", self.config.source, *sets,
+                cmd = [sys.executable, "-m", "vservo", "run", "--config", self.config.source, *sets,
                        "--set", "loop.max_duration_s=30"]
             log_path = Path(tmp) / "daemon.log"
             with open(log_path, "wb") as log_file:

@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from drivers.interfaces import Detection, Detections, Frame, RobotState
-from servo.camera import PinholeCamera
-from servo.laws.base import Goal, LawOutput
+from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.laws.base import Goal, LawOutput
 
 
 def _number(x: float) -> float | str | None:

@@ -19,10 +19,10 @@ from foxglove.messages import (
 )
 from scipy.spatial.transform import Rotation
 
-from daemon.recording.images import timestamp
-from drivers.interfaces import Detections
-from servo.camera import PinholeCamera
-from servo.laws.base import Goal
+from vservo.daemon.recording.images import timestamp
+from vservo.drivers.interfaces import Detections
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.laws.base import Goal
 
 _GREEN = Color(r=0.1, g=0.9, b=0.2, a=1.0)
 _MAGENTA = Color(r=1.0, g=0.2, b=0.9, a=1.0)

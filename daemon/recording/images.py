@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 from foxglove.messages import CompressedImage, RawImage, Timestamp
 
-from servo.errors import InputError
+from vservo.servo.errors import InputError
 
 _RAW_ENCODINGS = {1: "mono8", 3: "rgb8"}
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
 
-from daemon.recording import channels as ch
-from daemon.recording.reader import Recording
-from servo.errors import InputError
-from servo.laws.base import Goal
-from servo.se3 import inv
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.recording.reader import Recording
+from vservo.servo.errors import InputError
+from vservo.servo.laws.base import Goal
+from vservo.servo.se3 import inv
 
 PLOTS = ("feature_paths.png", "feature_errors.png", "twists.png", "camera_path_3d.png")
 
@@ -34,8 +34,8 @@ def _goal(recording: Recording) -> Goal | None:
     size = _config_value(recording, "target", "tag_size_m")
     if X_TD is None or size is None:
         return None
-    from daemon.config import PoseConfig
-    from daemon.pipeline import goal_from_pose
+    from vservo.daemon.config import PoseConfig
+    from vservo.daemon.pipeline import goal_from_pose
 
     pose = PoseConfig(tuple(X_TD["translation_m"]), tuple(X_TD["rotation_uthetadeg"])).matrix()
     return goal_from_pose(recording.frames[0].camera, inv(pose), float(size))

@@ -23,11 +23,11 @@ from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
-from daemon.recording import channels as ch
-from daemon.recording import codec
-from daemon.recording.images import decode_image
-from drivers.interfaces import Frame
-from servo.errors import InputError
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.recording import codec
+from vservo.daemon.recording.images import decode_image
+from vservo.drivers.interfaces import Frame
+from vservo.servo.errors import InputError
 
 _DECODERS = {
     ch.S_DETECTIONS: codec.detections_from_json,

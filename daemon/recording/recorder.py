@@ -20,11 +20,11 @@ import numpy as np
 from foxglove import channels as fch
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from daemon.recording import channels as ch
-from daemon.recording import codec, foxglove_views, images
-from drivers.interfaces import Detections, Frame, RobotState
-from servo.errors import HardwareError, InputError
-from servo.laws.base import Goal, LawOutput
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.recording import codec, foxglove_views, images
+from vservo.drivers.interfaces import Detections, Frame, RobotState
+from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.laws.base import Goal, LawOutput
 
 log = logging.getLogger(__name__)
 

@@ -14,13 +14,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from daemon.config import Config, config_from_dict
-from daemon.pipeline import Pipeline
-from daemon.recording import channels as ch
-from daemon.recording.reader import Recording
-from drivers.interfaces import Detector
-from drivers.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
-from servo.errors import HardwareError, InputError
+from vservo.daemon.config import Config, config_from_dict
+from vservo.daemon.pipeline import Pipeline
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.recording.reader import Recording
+from vservo.drivers.interfaces import Detector
+from vservo.drivers.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
+from vservo.servo.errors import HardwareError, InputError
 
 
 @dataclass
@@ -54,7 +54,7 @@ def recorded_config(recording: Recording) -> Config:
 
 def make_pipeline(config: Config, detector: Detector) -> Pipeline:
     # the same wiring as daemon/cell.py Cell._open, without devices
-    from daemon.cell import make_law, make_safety, pipeline_settings
+    from vservo.daemon.cell import make_law, make_safety, pipeline_settings
 
     settings = pipeline_settings(config)
     return Pipeline(detector, make_law(config), make_safety(config), settings)
@@ -65,7 +65,7 @@ def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector
         mode = "recorded" if recording.image_encoding == "jpeg" else "rerun"
     if mode == "recorded":
         return RecordedDetector(recording), mode
-    from drivers.apriltag_cv import ArucoTagDetector
+    from vservo.drivers.apriltag_cv import ArucoTagDetector
 
     return ArucoTagDetector(tag_size_m=config.target.tag_size_m), mode
 

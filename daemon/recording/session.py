@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from daemon.config import Config
-from daemon.recording import channels as ch
-from daemon.recording.codec import to_jsonable
-from daemon.recording.recorder import Recorder, default_run_path
+from vservo.daemon.config import Config
+from vservo.daemon.recording import channels as ch
+from vservo.daemon.recording.codec import to_jsonable
+from vservo.daemon.recording.recorder import Recorder, default_run_path
 
 
 def open_run_recorder(config: Config, path: str | Path | None = None, *,

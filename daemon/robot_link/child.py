@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from servo.errors import HardwareError, InputError, VservoError
+from vservo.servo.errors import HardwareError, InputError, VservoError
 
 log = logging.getLogger("vservo.robot_link.child")
 PR_SET_PDEATHSIG = 1
@@ -45,7 +45,7 @@ def _die_with_parent() -> None:
 
 class _Child:
     def __init__(self, conn: Connection, params: LinkParams, parent_pid: int) -> None:
-        from drivers.ur_robot import URRobot
+        from vservo.drivers.ur_robot import URRobot
 
         self.conn, self.params, self.parent_pid = conn, params, parent_pid
         self.robot = URRobot(params.host, frequency=params.frequency, watchdog_hz=params.watchdog_hz,
@@ -58,7 +58,7 @@ class _Child:
         if not self._gone.acquire(blocking=False):
             return
         log.error("parent gone (%s): stopping the arm and exiting", why)
-        from daemon.robot_link.dashboard import Dashboard
+        from vservo.daemon.robot_link.dashboard import Dashboard
 
         try:
             Dashboard(self.params.host, timeout=0.5).stop()

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import socket
 
-from servo.errors import HardwareError
+from vservo.servo.errors import HardwareError
 
 DASHBOARD_PORT = 29999
 

@@ -18,11 +18,11 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike
 
-from daemon.robot_link.child import LinkParams, child_main
-from daemon.robot_link.dashboard import Dashboard
-from drivers.interfaces import RobotState
-from servo import errors
-from servo.errors import HardwareError, VservoError
+from vservo.daemon.robot_link.child import LinkParams, child_main
+from vservo.daemon.robot_link.dashboard import Dashboard
+from vservo.drivers.interfaces import RobotState
+from vservo.servo import errors
+from vservo.servo.errors import HardwareError, VservoError
 
 log = logging.getLogger(__name__)
 SPAWN_TIMEOUT_S = 20.0  # a spawned interpreter imports numpy and ur-rtde before it connects
@@ -66,7 +66,7 @@ class SupervisedRobot:
     def _open_receive(self) -> None:
         import rtde_receive
 
-        from drivers.ur_robot import client_output_to_log
+        from vservo.drivers.ur_robot import client_output_to_log
 
         try:
             with client_output_to_log():

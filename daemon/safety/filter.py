@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from daemon.safety import stages
-from daemon.safety.limits import SafetyLimits
-from daemon.safety.status import SafetyStatus, most_severe
-from drivers.interfaces import RobotState
-from servo import ur5e
+from vservo.daemon.safety import stages
+from vservo.daemon.safety.limits import SafetyLimits
+from vservo.daemon.safety.status import SafetyStatus, most_severe
+from vservo.drivers.interfaces import RobotState
+from vservo.servo import ur5e
 
 Array = NDArray[np.float64]
 Jacobian = Callable[[Array], Array]

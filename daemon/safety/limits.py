@@ -7,8 +7,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from servo import ur5e
-from servo.errors import ConfigError
+from vservo.servo import ur5e
+from vservo.servo.errors import ConfigError
 
 Vec = tuple[float, ...]
 

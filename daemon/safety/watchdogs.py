@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from drivers.interfaces import RobotState
+from vservo.drivers.interfaces import RobotState
 
 
 @dataclass(frozen=True)

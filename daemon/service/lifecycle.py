@@ -8,8 +8,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from daemon.service.sdnotify import Notifier
-from daemon.service.signals import StopSignals
+from vservo.daemon.service.sdnotify import Notifier
+from vservo.daemon.service.signals import StopSignals
 
 log = logging.getLogger(__name__)
 

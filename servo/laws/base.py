@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
+from vservo.servo.camera import PinholeCamera
 
 Array = NDArray[np.float64]
 

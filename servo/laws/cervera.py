@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.camera import PinholeCamera
-from servo.errors import InputError
-from servo.features import (
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.features import (
     depth2d_matrix,
     disparity_feature,
     disparity_matrix,
@@ -18,9 +18,9 @@ from servo.features import (
     pose_in_fp,
     stereo_pixels,
 )
-from servo.laws.base import Goal, LawOutput, Observation, rms_error_px
-from servo.laws.common import GainLaw, point_views
-from servo.se3 import skew
+from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from vservo.servo.laws.common import GainLaw, point_views
+from vservo.servo.se3 import skew
 
 Array = NDArray[np.float64]
 

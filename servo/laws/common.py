@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.errors import InputError
-from servo.estimation import depths_on_plane
-from servo.features import ideal_pixels
-from servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from vservo.servo.errors import InputError
+from vservo.servo.estimation import depths_on_plane
+from vservo.servo.features import ideal_pixels
+from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
 
 Array = NDArray[np.float64]
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from servo.features import INTERACTION_AT, interaction_at, point_interaction_px
-from servo.laws.base import Goal, LawOutput, Observation
-from servo.laws.common import GainLaw, point_views
+from vservo.servo.features import INTERACTION_AT, interaction_at, point_interaction_px
+from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.common import GainLaw, point_views
 
 
 class ClassicIBVS(GainLaw):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from servo.features import (
+from vservo.servo.features import (
     longest_segment,
     point_interaction_px,
     segment_angle,
@@ -15,8 +15,8 @@ from servo.features import (
     sqrt_area,
     wrap_angle,
 )
-from servo.laws.base import Goal, LawOutput, Observation
-from servo.laws.common import GainLaw, point_views
+from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.common import GainLaw, point_views
 
 Array = NDArray[np.float64]
 

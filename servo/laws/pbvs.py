@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from servo.errors import InputError
-from servo.laws.base import Goal, LawOutput, Observation, rms_error_px
-from servo.laws.common import GainLaw
-from servo.se3 import inv, log_so3
+from vservo.servo.errors import InputError
+from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from vservo.servo.laws.common import GainLaw
+from vservo.servo.se3 import inv, log_so3
 
 
 class PBVS(GainLaw):

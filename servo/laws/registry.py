@@ -5,12 +5,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from servo.errors import ConfigError
-from servo.laws.base import ControlLaw
-from servo.laws.cervera import Depth2D, Disparity, Points3D, PoseFp
-from servo.laws.ibvs import ClassicIBVS
-from servo.laws.partitioned import PartitionedIBVS
-from servo.laws.pbvs import PBVS
+from vservo.servo.errors import ConfigError
+from vservo.servo.laws.base import ControlLaw
+from vservo.servo.laws.cervera import Depth2D, Disparity, Points3D, PoseFp
+from vservo.servo.laws.ibvs import ClassicIBVS
+from vservo.servo.laws.partitioned import PartitionedIBVS
+from vservo.servo.laws.pbvs import PBVS
 
 _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
     "ibvs": lambda **p: ClassicIBVS(interaction="current", **p),

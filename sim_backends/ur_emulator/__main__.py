@@ -15,10 +15,10 @@ import threading
 
 import numpy as np
 
-from servo.errors import VservoError
-from sim_backends.ur_emulator.emulator import Emulator
-from sim_backends.ur_emulator.profiles import PROFILES
-from sim_backends.ur_emulator.sim_channel import SIM_PORT
+from vservo.servo.errors import VservoError
+from vservo.sim_backends.ur_emulator.emulator import Emulator
+from vservo.sim_backends.ur_emulator.profiles import PROFILES
+from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo import ur5e
-from servo.se3 import matrix_to_ur_pose
-from sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, PROTECTIVE_STOP_DECEL, Motion
-from sim_backends.ur_emulator.profiles import Profile
-from sim_backends.ur_emulator.rtde_types import N_REGISTERS, register_ref
+from vservo.servo import ur5e
+from vservo.servo.se3 import matrix_to_ur_pose
+from vservo.sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, PROTECTIVE_STOP_DECEL, Motion
+from vservo.sim_backends.ur_emulator.profiles import Profile
+from vservo.sim_backends.ur_emulator.rtde_types import N_REGISTERS, register_ref
 
 Array = NDArray[np.float64]
 log = logging.getLogger("ur_emulator.controller")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import socket
 
-from sim_backends.ur_emulator.controller import (
+from vservo.sim_backends.ur_emulator.controller import (
     ROBOT_IDLE,
     ROBOT_POWER_OFF,
     ROBOT_RUNNING,
@@ -14,7 +14,7 @@ from sim_backends.ur_emulator.controller import (
     SAFETY_PROTECTIVE_STOP,
     Controller,
 )
-from sim_backends.ur_emulator.net import TcpServer, read_lines
+from vservo.sim_backends.ur_emulator.net import TcpServer, read_lines
 
 log = logging.getLogger("ur_emulator.dashboard")
 

@@ -10,13 +10,13 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sim_backends.ur_emulator.controller import Controller
-from sim_backends.ur_emulator.dashboard import Dashboard
-from sim_backends.ur_emulator.net import TcpServer
-from sim_backends.ur_emulator.profiles import PROFILES
-from sim_backends.ur_emulator.rtde_server import RtdeServer
-from sim_backends.ur_emulator.script_server import ScriptServer
-from sim_backends.ur_emulator.sim_channel import SIM_PORT, SimChannel
+from vservo.sim_backends.ur_emulator.controller import Controller
+from vservo.sim_backends.ur_emulator.dashboard import Dashboard
+from vservo.sim_backends.ur_emulator.net import TcpServer
+from vservo.sim_backends.ur_emulator.profiles import PROFILES
+from vservo.sim_backends.ur_emulator.rtde_server import RtdeServer
+from vservo.sim_backends.ur_emulator.script_server import ScriptServer
+from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT, SimChannel
 
 log = logging.getLogger("ur_emulator")
 

@@ -6,9 +6,9 @@ import logging
 from collections.abc import Callable
 from typing import Protocol
 
-from sim_backends.ur_emulator.controller import Controller
-from sim_backends.ur_emulator.net import TcpServer
-from sim_backends.ur_emulator.rtde_server import RtdeServer
+from vservo.sim_backends.ur_emulator.controller import Controller
+from vservo.sim_backends.ur_emulator.net import TcpServer
+from vservo.sim_backends.ur_emulator.rtde_server import RtdeServer
 
 log = logging.getLogger("ur_emulator.faults")
 

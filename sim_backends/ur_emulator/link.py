@@ -18,8 +18,8 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import ArrayLike
 
-from servo.errors import HardwareError
-from sim_backends.ur_emulator.sim_channel import SIM_PORT
+from vservo.servo.errors import HardwareError
+from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT = 10.0
@@ -97,7 +97,7 @@ class EmulatorProcess:
         self.args = [
             sys.executable,
             "-m",
-            "sim_backends.ur_emulator",
+            "vservo.sim_backends.ur_emulator",
             "--host",
             host,
             "--profile",

@@ -9,7 +9,7 @@ import socket
 import threading
 from collections.abc import Callable, Iterator
 
-from servo.errors import HardwareError
+from vservo.servo.errors import HardwareError
 
 log = logging.getLogger("ur_emulator.net")
 

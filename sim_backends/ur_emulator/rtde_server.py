@@ -14,9 +14,9 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from sim_backends.ur_emulator.controller import Controller
-from sim_backends.ur_emulator.net import TcpServer, close_quietly
-from sim_backends.ur_emulator.rtde_types import (
+from vservo.sim_backends.ur_emulator.controller import Controller
+from vservo.sim_backends.ur_emulator.net import TcpServer, close_quietly
+from vservo.sim_backends.ur_emulator.rtde_types import (
     TYPE_FORMATS,
     input_type,
     output_type,

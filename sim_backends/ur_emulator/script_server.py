@@ -7,8 +7,8 @@ import logging
 import re
 import socket
 
-from sim_backends.ur_emulator.controller import Controller
-from sim_backends.ur_emulator.net import TcpServer, read_lines
+from vservo.sim_backends.ur_emulator.controller import Controller
+from vservo.sim_backends.ur_emulator.net import TcpServer, read_lines
 
 log = logging.getLogger("ur_emulator.script")
 

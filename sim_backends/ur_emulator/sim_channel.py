@@ -17,9 +17,9 @@ import logging
 import socket
 from typing import Protocol
 
-from sim_backends.ur_emulator.controller import Controller
-from sim_backends.ur_emulator.faults import FaultTarget, inject
-from sim_backends.ur_emulator.net import TcpServer, read_lines
+from vservo.sim_backends.ur_emulator.controller import Controller
+from vservo.sim_backends.ur_emulator.faults import FaultTarget, inject
+from vservo.sim_backends.ur_emulator.net import TcpServer, read_lines
 
 log = logging.getLogger("ur_emulator.sim")
 
