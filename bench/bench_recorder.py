@@ -14,9 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vservo.daemon.recording import Recorder, read_recording
-from vservo.daemon.recording import channels as ch
 from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
+from vservo.drivers.recording import Recorder, read_recording
+from vservo.drivers.recording import channels as ch
 from vservo.servo.camera import PinholeCamera
 
 

@@ -12,9 +12,9 @@ import numpy as np
 
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.server import ControlServer
-from vservo.daemon.safety import SafetyFilter, SafetyLimits
 from vservo.drivers.interfaces import RobotState
 from vservo.servo import ur5e
+from vservo.servo.safety import SafetyFilter, SafetyLimits
 
 TOKEN = "bench-token-0123456789"
 

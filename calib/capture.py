@@ -25,6 +25,7 @@ from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
 from vservo.servo.ur5e import ik
 
@@ -51,19 +52,6 @@ class GridSpec:
                 "settle_s": self.settle_s}
 
 
-@dataclass(frozen=True)
-class PoseLimits:
-    """The safety limits a planned pose must respect (daemon/safety/limits.py, in SI)."""
-
-    workspace_min_m: tuple[float, float, float] = (-0.85, -0.85, -0.05)
-    workspace_max_m: tuple[float, float, float] = (0.85, 0.85, 1.0)
-    q_min_rad: tuple[float, ...] = tuple([-2 * np.pi] * 6)
-    q_max_rad: tuple[float, ...] = tuple([2 * np.pi] * 6)
-    joint_margin_rad: float = 0.1
-    max_linear_m_s: float = 0.25
-    max_angular_rad_s: float = float(np.deg2rad(45.0))
-
-
 def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
     """X_BE of every grid pose, snake order (short moves between neighbours)."""
     axes = [np.linspace(-e / 2, e / 2, n) if n > 1 else np.zeros(1)
@@ -84,7 +72,7 @@ def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
     return out
 
 
-def check_plan(poses: list[Array], q_start: Array, limits: PoseLimits, camera: PinholeCamera, X_EC: Array,
+def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera: PinholeCamera, X_EC: Array,
                X_BT: Array, tag_size_m: float, margin_px: float = 10.0) -> list[Array]:
     """Joint solutions of every pose, or InputError naming the first pose that breaks a limit:
     out of reach, a joint within the margin of its limit, the TCP outside the workspace box, or the
@@ -127,7 +115,7 @@ def pose_error(X_BE: Array, X_goal: Array) -> tuple[Array, Array]:
     return X_goal[:3, 3] - X_BE[:3, 3], log_so3(X_goal[:3, :3] @ X_BE[:3, :3].T)
 
 
-def approach_twist(e_p: Array, e_r: Array, limits: PoseLimits, gain: float = 2.5,
+def approach_twist(e_p: Array, e_r: Array, limits: SafetyLimits, gain: float = 2.5,
                    decel_m_s2: float = 0.2, decel_rad_s2: float = 0.4) -> Array:
     """Proportional twist, capped by the speed limits and by a braking profile √(2 a |e|), the same
     scale on v and ω so the TCP moves along a straight line and a fixed rotation axis."""
@@ -143,7 +131,7 @@ def approach_twist(e_p: Array, e_r: Array, limits: PoseLimits, gain: float = 2.5
     return s * V
 
 
-def move_to(robot: Robot, mover: Mover, X_goal: Array, limits: PoseLimits, tol_m: float = 1e-3,
+def move_to(robot: Robot, mover: Mover, X_goal: Array, limits: SafetyLimits, tol_m: float = 1e-3,
             tol_rad: float = float(np.deg2rad(0.2)), timeout_s: float = 30.0, period_s: float = 0.02,
             stall_s: float = 1.5, clock: Callable[[], float] = time.monotonic) -> None:
     """Servo the TCP to X_goal. The tolerance is loose on purpose: the pose recorded is the one the
@@ -200,7 +188,7 @@ def grab(camera: Camera, detector: Detector, frames: int, timeout_s: float = 2.0
 
 
 def capture(robot: Robot, camera: Camera, detector: Detector, mover: Mover, dataset: Dataset,
-            qs: list[Array], spec: GridSpec, limits: PoseLimits, save_images: bool = False,
+            qs: list[Array], spec: GridSpec, limits: SafetyLimits, save_images: bool = False,
             progress: bool = True) -> dict:
     """Visits every planned pose not yet in the dataset. Returns counts for the report."""
     from tqdm import tqdm

@@ -26,8 +26,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from vservo.daemon.safety.watchdogs import CommandTimeout
 from vservo.drivers.interfaces import Robot
+from vservo.servo.safety.watchdogs import CommandTimeout
 
 log = logging.getLogger(__name__)
 REST_RAD_S = 1e-3  # every joint slower than this: at rest

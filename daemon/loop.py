@@ -16,11 +16,11 @@ import numpy as np
 
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.pipeline import Pipeline, TickResult
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
 from vservo.daemon.state_machine import State, StateMachine, Transition, TransitionError
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
+from vservo.drivers.recording import channels as ch
 from vservo.servo.errors import VservoError
+from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
 
 log = logging.getLogger(__name__)
 

@@ -14,12 +14,12 @@ from typing import Protocol
 
 import numpy as np
 
-from vservo.daemon.safety.watchdogs import FrameAge
 from vservo.drivers.apriltag_cv import tag_corners_T
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
+from vservo.servo.safety.watchdogs import FrameAge
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
 
 Array = np.ndarray

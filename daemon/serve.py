@@ -22,15 +22,15 @@ from dataclasses import replace
 from vservo.daemon.api.control import DaemonControl, bind_metrics
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.requests import StartRequest
-from vservo.daemon.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
-from vservo.daemon.commands.run import make_loop
+from vservo.daemon.app.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
+from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config, GoalConfig, PoseConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
 from vservo.daemon.pipeline import Pipeline
-from vservo.daemon.robot_link.dashboard import Dashboard
-from vservo.daemon.robot_link.proxy import supervised_robot
 from vservo.daemon.service.lifecycle import ServiceLifecycle
 from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.robot_link.dashboard import Dashboard
+from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import ConfigError, HardwareError, VservoError
 
 log = logging.getLogger(__name__)
@@ -144,7 +144,7 @@ class ServoDaemon:
 
     def _servo(self, run_config: Config, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
         """One run on the open cell; with `record.folder` set it writes one MCAP file, like `vservo run`."""
-        from vservo.daemon.recording.session import open_run_recorder
+        from vservo.daemon.app.recording import open_run_recorder
 
         cell = self._cell
         assert cell is not None and cell.parts is not None

@@ -13,6 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.robot_state import RobotState
+
+__all__ = ["Camera", "Detection", "Detections", "Detector", "Frame", "Robot", "RobotState"]
 
 Array = NDArray[np.float64]
 
@@ -50,29 +53,6 @@ class Detections:
 
     def find(self, tag_id: int) -> Detection | None:
         return next((d for d in self.tags if d.tag_id == tag_id), None)
-
-
-@dataclass
-class RobotState:
-    """What the controller reports. `X_BE` is the TCP pose in the base frame; `timestamp` is the
-    controller's own clock (s) and must advance while the link is alive."""
-
-    q: Array
-    qd: Array
-    X_BE: Array
-    V_B: Array  # actual TCP twist (v, ω) in the base frame
-    timestamp: float
-    t_received: float  # host-monotonic time this state was read
-    safety_mode: int = 1  # 1 normal, 3 protective stop, 7 (or e-stop flag) emergency
-    robot_mode: int = 7  # 7 running
-    runtime_state: int = 2  # 2 playing
-    protective_stopped: bool = False
-    emergency_stopped: bool = False
-    program_running: bool = True
-
-    @property
-    def stopped_by_safety(self) -> bool:
-        return self.protective_stopped or self.emergency_stopped
 
 
 @runtime_checkable

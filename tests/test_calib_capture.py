@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from vservo.calib import dataset as ds
-from vservo.calib.capture import GridSpec, PoseLimits, approach_twist, check_plan, plan_poses
+from vservo.calib.capture import GridSpec, approach_twist, check_plan, plan_poses
 from vservo.daemon.cli import main
 from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, make_pose, pose_distance, pose_from_rotvec, transform_points
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,21 +44,21 @@ def test_plan_poses_look_at_the_tag_from_the_grid():
 
 def test_check_plan_accepts_the_default_grid_and_names_a_bad_pose():
     poses = plan_poses(GridSpec(), X_BT, X_EC)
-    qs = check_plan(poses, Q_HOME, PoseLimits(), CAM, X_EC, X_BT, 0.1)
+    qs = check_plan(poses, Q_HOME, SafetyLimits(), CAM, X_EC, X_BT, 0.1)
     assert len(qs) == len(poses)
     with pytest.raises(InputError, match=r"pose \d+ of 18: TCP .* outside the workspace box"):
-        check_plan(poses, Q_HOME, PoseLimits(workspace_max_m=(0.85, 0.85, 0.3)), CAM, X_EC, X_BT, 0.1)
+        check_plan(poses, Q_HOME, SafetyLimits(workspace_max_m=(0.85, 0.85, 0.3)), CAM, X_EC, X_BT, 0.1)
     far = plan_poses(GridSpec(standoff_m=0.3), pose_from_rotvec([-1.4, 0, 0.1], [0, 0, 0]), X_EC)
     with pytest.raises(InputError, match=r"out of the arm's reach"):
-        check_plan(far, Q_HOME, PoseLimits(workspace_min_m=(-2, -2, -1), workspace_max_m=(2, 2, 2)),
+        check_plan(far, Q_HOME, SafetyLimits(workspace_min_m=(-2, -2, -1), workspace_max_m=(2, 2, 2)),
                    CAM, X_EC, pose_from_rotvec([-1.4, 0, 0.1], [0, 0, 0]), 0.1)
     close = plan_poses(GridSpec(standoff_m=0.08), X_BT, X_EC)
     with pytest.raises(InputError, match="leave the image"):
-        check_plan(close, Q_HOME, PoseLimits(), CAM, X_EC, X_BT, 0.1)
+        check_plan(close, Q_HOME, SafetyLimits(), CAM, X_EC, X_BT, 0.1)
 
 
 def test_approach_twist_respects_the_caps_and_points_at_the_goal():
-    lim = PoseLimits(max_linear_m_s=0.1, max_angular_rad_s=0.2)
+    lim = SafetyLimits(max_linear_m_s=0.1, max_angular_rad_s=0.2)
     V = approach_twist(np.array([0.3, 0.0, 0.0]), np.array([0.0, 0.0, 0.5]), lim)
     assert np.linalg.norm(V[:3]) <= 0.1 + 1e-12 and np.linalg.norm(V[3:]) <= 0.2 + 1e-12
     assert V[0] > 0 and V[5] > 0 and abs(V[0] / V[5] - 0.3 / 0.5) < 1e-12  # one scale: straight line
@@ -179,12 +180,12 @@ def test_capture_loop_stops_the_arm_on_interruption_and_resumes(tmp_path):
     robot = _TeleRobot(poses[0] @ make_pose(p=[0.02, 0.0, 0.0]))
     d = ds.create(tmp_path / "d", CAM, 0.1, poses, X_BT)
     with pytest.raises(KeyboardInterrupt):
-        capture(robot, _Camera(), _Detector(robot, interrupt_at=5), robot, d, [], spec, PoseLimits(),
+        capture(robot, _Camera(), _Detector(robot, interrupt_at=5), robot, d, [], spec, SafetyLimits(),
                 progress=False)
     assert robot.stops[-1] == "calibration capture interrupted"
     assert ds.load(tmp_path / "d").done == {0, 1}  # two poses × two frames, then the fifth frame
     d = ds.create(tmp_path / "d", CAM, 0.1, poses, X_BT)
-    result = capture(robot, _Camera(), _Detector(robot), robot, d, [], spec, PoseLimits(), progress=False)
+    result = capture(robot, _Camera(), _Detector(robot), robot, d, [], spec, SafetyLimits(), progress=False)
     assert result == {"poses": 4, "captured": 4, "this_run": 2, "missed": 0}
     views = ds.load(tmp_path / "d").views
     assert [v.index for v in views] == [0, 1, 2, 3]

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vservo.daemon.cell import X_EC_of
-from vservo.daemon.commands.run import run_once
+from vservo.daemon.app.cell import X_EC_of
+from vservo.daemon.app.run import run_once
 from vservo.daemon.config import load_config
 from vservo.servo.se3 import pose_distance
 from vservo.servo.ur5e import fk

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from vservo.daemon.cell import sim_initial_q
+from vservo.daemon.app.cell import sim_initial_q
 from vservo.daemon.config import load_config
-from vservo.daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
 from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -84,7 +84,7 @@ def test_kill_9_of_vservo_run_is_stopped_by_the_rtde_watchdog(results):
 def test_a_short_soak_of_random_goals_stays_within_every_limit():
     """`vservo bench soak` for 15 s (the 30-minute run is a benchmark): zero limit violations in the
     independent audit, and the audit did look at every commanded tick."""
-    from vservo.daemon.soak import soak
+    from vservo.sim_backends.harness.soak import soak
 
     config = load_config(REPO / "config" / "sim.yaml", [*SUITE_OVERRIDES[:2], "robot.host=127.0.0.72"])
     figures = soak(config, minutes=0.25, seed=1)

@@ -18,13 +18,13 @@ import numpy as np
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.loop import LoopGuards, ServoLoop, end_state
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.safety import SafetyFilter, SafetyLimits
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.apriltag_cv import tag_corners_T, tag_poses_CT
 from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
+from vservo.drivers.recording import channels as ch
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.registry import make_law
+from vservo.servo.safety import SafetyFilter, SafetyLimits
 from vservo.servo.se3 import inv, pose_from_rotvec, transform_points
 from vservo.servo.ur5e import fk
 
@@ -316,7 +316,7 @@ def test_a_blocked_robot_call_takes_the_independent_stop_path():
 
 
 def test_the_soak_audit_flags_what_breaks_a_limit_and_passes_what_does_not():
-    from vservo.daemon.soak import LimitAudit
+    from vservo.sim_backends.harness.soak import LimitAudit
 
     limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
     audit = LimitAudit(limits)

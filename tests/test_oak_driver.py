@@ -14,8 +14,6 @@ import pytest
 
 dai = pytest.importorskip("depthai")
 
-from vservo.daemon.recording import Recorder, read_recording  # noqa: E402
-from vservo.daemon.recording import channels as ch  # noqa: E402
 from vservo.drivers.apriltag_cv import ArucoTagDetector  # noqa: E402
 from vservo.drivers.interfaces import Frame  # noqa: E402
 from vservo.drivers.oak import (  # noqa: E402
@@ -28,7 +26,9 @@ from vservo.drivers.oak import (  # noqa: E402
     load_calibration,
     open_oak_camera,
 )
-from vservo.drivers.replay import ReplayCamera  # noqa: E402
+from vservo.drivers.recording import Recorder, read_recording  # noqa: E402
+from vservo.drivers.recording import channels as ch  # noqa: E402
+from vservo.drivers.recording.replay import ReplayCamera  # noqa: E402
 from vservo.servo.camera import PinholeCamera  # noqa: E402
 from vservo.servo.errors import ConfigError, HardwareError  # noqa: E402
 

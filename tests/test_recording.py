@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vservo.daemon.recording import Recorder, default_run_path, read_recording
-from vservo.daemon.recording import channels as ch
 from vservo.drivers.apriltag_cv import ArucoTagDetector
 from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
-from vservo.drivers.replay import END_OF_RECORDING, ReplayCamera, ReplayRobot
+from vservo.drivers.recording import Recorder, default_run_path, read_recording
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.replay import END_OF_RECORDING, ReplayCamera, ReplayRobot
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.laws.base import Goal, LawOutput
@@ -220,7 +220,7 @@ def test_missing_file_is_an_input_error(tmp_path):
 _WRITER = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from vservo.daemon.recording import Recorder
+    from vservo.drivers.recording import Recorder
     from vservo.drivers.interfaces import Frame
     from vservo.servo.camera import PinholeCamera
     cam = PinholeCamera(100.0, 100.0, 79.5, 59.5, 160, 120)
@@ -435,7 +435,7 @@ def test_record_a_simulated_run_and_replay_it(tmp_path):
     gain the replay notices (the comparison can fail)."""
     from dataclasses import replace
 
-    from vservo.daemon.recording.replay_run import recorded_config, replay
+    from vservo.daemon.app.replay import recorded_config, replay
 
     path = tmp_path / "run.mcap"
     summary = _load_make_fixtures().record_sim_run(path, "127.0.0.53", "raw", 1.0)

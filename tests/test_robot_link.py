@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from vservo.daemon.command_channel import CommandChannel
-from vservo.daemon.robot_link.proxy import SupervisedRobot
+from vservo.drivers.robot_link.proxy import SupervisedRobot
 from vservo.servo.errors import HardwareError
 from vservo.sim_backends.ur_emulator.link import wait_until
 
@@ -106,7 +106,7 @@ def test_dropped_sockets_are_a_fault_not_a_silent_reconnect(link):
 PARENT = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from vservo.daemon.robot_link.proxy import SupervisedRobot
+    from vservo.drivers.robot_link.proxy import SupervisedRobot
 
     if __name__ == "__main__":
         robot = SupervisedRobot(sys.argv[1], watchdog_hz=1.0)  # the controller waits 1 s: the child must act

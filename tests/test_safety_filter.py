@@ -12,10 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from vservo.daemon.safety import FilterState, SafetyFilter, SafetyLimits, SafetyStatus, safety_step
 from vservo.drivers.interfaces import RobotState
 from vservo.servo import ur5e
 from vservo.servo.errors import ConfigError
+from vservo.servo.safety import FilterState, SafetyFilter, SafetyLimits, SafetyStatus, safety_step
 
 Q_HOME = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])  # cond(J) ≈ 8: far from singularities
 FREE = SafetyLimits(max_linear_accel_m_s2=math.inf, max_angular_accel_rad_s2=math.inf,

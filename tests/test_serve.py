@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vservo.daemon.cell import X_EC_of, sim_initial_q
+from vservo.daemon.app.cell import X_EC_of, sim_initial_q
 from vservo.daemon.config import load_config
 from vservo.servo.se3 import pose_distance
 from vservo.servo.ur5e import fk
@@ -186,8 +186,8 @@ def test_start_servos_to_the_goal_and_metrics_follow(cell):
 
 def test_every_service_run_is_recorded_and_replays_bit_for_bit(cell):
     """Issue 5: every daemon run writes one MCAP file (record.folder), with the config it really used."""
-    from vservo.daemon.recording.reader import read_recording
-    from vservo.daemon.recording.replay_run import replay
+    from vservo.daemon.app.replay import replay
+    from vservo.drivers.recording.reader import read_recording
     from vservo.servo.errors import InputError
 
     api = cell["api"]

@@ -7,7 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vservo.daemon.safety.watchdogs import (
+from vservo.drivers.interfaces import RobotState
+from vservo.servo.safety.watchdogs import (
     CommandTimeout,
     ControllerWatchdogArming,
     DetectionAge,
@@ -16,7 +17,6 @@ from vservo.daemon.safety.watchdogs import (
     RobotStateFreshness,
     first_reason,
 )
-from vservo.drivers.interfaces import RobotState
 
 
 def robot_state(stamp: float, t_received: float) -> RobotState:

@@ -13,7 +13,7 @@ DEFAULT_HOST = "127.0.0.77"
 
 
 def register(bench_sub: argparse._SubParsersAction) -> None:
-    from vservo.daemon.faults.suite import FAULT_NAMES
+    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES
 
     p = bench_sub.add_parser(
         "faults", help="inject each fault into a servoing simulated cell and time the stop",
@@ -33,7 +33,8 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
 
 def sim_cell_arguments(p: argparse.ArgumentParser, default_host: str) -> None:
     """--config, --set and --host of the benchmarks that run the simulated cell on an emulator."""
-    p.add_argument("--config", default="config/sim.yaml", help="sim cell config (default config/sim.yaml)")
+    p.add_argument("--config", default=None,
+                   help="sim cell config (default: the shipped demo cell, vservo.config sim.yaml)")
     add_set_argument(p)
     p.add_argument("--host", default=default_host, help=f"emulator address (default {default_host})")
 
@@ -44,6 +45,10 @@ def sim_cell_config(args: argparse.Namespace, *overrides: str):
 
     if not args.host.startswith("127."):
         raise InputError(f"--host {args.host}: the emulator runs on a loopback address only")
+    if args.config is None:
+        from vservo.config import shipped
+
+        args.config = str(shipped("sim.yaml"))
     config = load_config(args.config, [*overrides, *args.overrides, f"robot.host={args.host}"])
     if config.sim is None:
         raise InputError(f"{args.config}: a simulated cell needs a sim section")
@@ -51,8 +56,8 @@ def sim_cell_config(args: argparse.Namespace, *overrides: str):
 
 
 def run_faults(args: argparse.Namespace) -> int:
-    from vservo.daemon.cell import sim_initial_q
-    from vservo.daemon.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+    from vservo.daemon.app.cell import sim_initial_q
+    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
     from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
     config = sim_cell_config(args, *SUITE_OVERRIDES, "sim.emulator.start=false")

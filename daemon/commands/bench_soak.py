@@ -27,7 +27,7 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
 
 def run_soak(args: argparse.Namespace) -> int:
     from vservo.daemon.service.signals import StopSignals
-    from vservo.daemon.soak import soak
+    from vservo.sim_backends.harness.soak import soak
 
     if not args.minutes > 0:
         raise InputError(f"--minutes {args.minutes}: must be positive")

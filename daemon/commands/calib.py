@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from vservo.daemon.overrides import add_set_argument
-from vservo.servo.errors import InputError, SafetyStopError
+from vservo.servo.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,39 +77,11 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_capture)
 
 
-class SafeMover:
-    """Twists through the daemon's safety filter and command channel."""
-
-    def __init__(self, robot, channel, safety, accel: float) -> None:
-        self.robot, self.channel, self.safety, self.accel = robot, channel, safety, accel
-
-    def send(self, V_B: np.ndarray) -> None:
-        res = self.safety.apply(V_B, self.robot.state(), time.monotonic())
-        if res.stop:
-            self.channel.stop(res.message)
-            self.safety.reset()
-            raise SafetyStopError(f"calibration capture stopped by the safety filter: {res.message}",
-                                  reason=str(res.status))
-        self.channel.send(res.V_B, self.accel)
-
-    def stop(self, reason: str) -> None:
-        self.channel.stop(reason)
-        self.safety.reset()
-
-
-def pose_limits(config):
-    from vservo.calib.capture import PoseLimits
-    from vservo.daemon.cell import make_safety
-
-    lim = make_safety(config).limits
-    return PoseLimits(tuple(lim.workspace_min_m), tuple(lim.workspace_max_m), tuple(lim.q_min_rad),
-                      tuple(lim.q_max_rad), lim.joint_margin_rad, lim.max_linear_m_s, lim.max_angular_rad_s)
-
-
 def run_capture(args: argparse.Namespace) -> int:
     from vservo.calib import dataset as ds
     from vservo.calib.capture import GridSpec, capture, check_plan, plan_poses
-    from vservo.daemon.cell import Cell, X_EC_of, make_safety
+    from vservo.daemon.app.calibration import SafeMover
+    from vservo.daemon.app.cell import Cell, X_EC_of, make_safety
     from vservo.daemon.config import load_config
 
     config = load_config(args.config, args.overrides)
@@ -125,7 +96,7 @@ def run_capture(args: argparse.Namespace) -> int:
                     float(np.deg2rad(args.roll_deg)), args.frames, args.settle_s)
     X_EC = X_EC_of(config)
     poses = plan_poses(spec, X_BT, X_EC)
-    limits = pose_limits(config)
+    limits = make_safety(config).limits
     with Cell(config) as cell:
         parts = cell.parts
         camera = parts.camera.camera

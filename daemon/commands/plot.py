@@ -18,10 +18,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vservo.daemon.recording.reader import read_recording
+    from vservo.drivers.recording.reader import read_recording
 
     recording = read_recording(args.recording, salvage=args.salvage)
-    from vservo.daemon.recording.plots import plot_run  # matplotlib loads only for a readable recording
+    from vservo.daemon.app.plots import plot_run  # matplotlib loads only for a readable recording
 
     files = plot_run(recording, args.out)
     if args.json:

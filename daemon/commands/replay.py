@@ -27,9 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vservo.daemon.app.replay import replay
     from vservo.daemon.config import load_config
-    from vservo.daemon.recording.reader import read_recording
-    from vservo.daemon.recording.replay_run import replay
+    from vservo.drivers.recording.reader import read_recording
 
     recording = read_recording(args.recording, salvage=args.salvage)
     config = load_config(args.config, args.overrides) if args.config else None

@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from vservo.daemon.config import Config, load_config
+from vservo.daemon.config import load_config
 from vservo.daemon.overrides import add_set_argument
 
 if TYPE_CHECKING:
-    from vservo.daemon.cell import CellParts, Wrappers
-    from vservo.daemon.loop import RunSummary, ServoLoop, Tap, TickInfo
-    from vservo.daemon.state_machine import StateMachine
+    from vservo.daemon.loop import RunSummary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,49 +27,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def make_loop(parts: CellParts, config: Config, sm: StateMachine, stop: threading.Event | None,
-              tap: Tap | None = None, on_tick: Callable[[TickInfo], object] | None = None) -> ServoLoop:
-    """The servo loop over an open cell, with the watchdogs for the camera's rate."""
-    from vservo.daemon.loop import LoopGuards, ServoLoop
-
-    return ServoLoop(parts.camera, parts.robot, parts.pipeline, parts.channel,
-                     accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
-                     frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
-                     law_name=config.law.name, tap=tap, sm=sm, on_tick=on_tick,
-                     guards=LoopGuards.for_rate(config.camera.rate_hz))
-
-
-def run_once(config: Config, stop: threading.Event | None = None, record: str | None = None,
-             live_view: bool = False, sm: StateMachine | None = None,
-             wrappers: Wrappers | None = None) -> RunSummary:
-    """One servo run on the configured cell, recorded to `record` (or into `record.folder`). The state
-    machine goes IDLE → CONNECTING → READY → SERVOING → its end state; a failed connect latches FAULT."""
-    # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
-    from vservo.daemon.cell import Cell
-    from vservo.daemon.recording.session import open_run_recorder
-    from vservo.daemon.state_machine import State, StateMachine
-    from vservo.servo.errors import VservoError
-
-    sm = sm or StateMachine()
-    recorder = open_run_recorder(config, record, live_view=live_view)
-    try:
-        sm.transition(State.CONNECTING, f"opening the cell of {config.source}")
-        try:
-            with Cell(config, wrappers) as cell:
-                sm.transition(State.READY, "robot connected, camera delivering")
-                loop = make_loop(cell.parts, config, sm, stop, tap=recorder.write if recorder else None)
-                summary = loop.run()
-        except VservoError as exc:
-            if sm.state is State.CONNECTING:
-                sm.fault(f"connect: {exc.reason}")
-            raise
-    finally:
-        if recorder is not None:
-            recorder.close()
-    summary.recording = str(recorder.path) if recorder else None
-    return summary
-
-
 def format_summary(s: RunSummary) -> str:
     verdict = "converged" if s.converged else f"did not converge ({s.stop_reason})"
     line = (f"vservo run: {verdict} after {s.iterations} iterations in {s.duration_s:.1f} s; "
@@ -82,6 +35,8 @@ def format_summary(s: RunSummary) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
+    from vservo.daemon.app.run import run_once
     from vservo.daemon.service.signals import StopSignals
 
     config = load_config(args.config, args.overrides)

@@ -21,7 +21,6 @@ from numpy.typing import ArrayLike
 from vservo.servo.errors import HardwareError
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT = 10.0
 
 
@@ -123,7 +122,6 @@ class EmulatorProcess:
 
     def start(self) -> EmulatorProcess:
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PROJECT_ROOT), env.get("PYTHONPATH")]))
         with open(self.log_path, "ab") as log:
             self.proc = subprocess.Popen(
                 self.args,
@@ -132,7 +130,6 @@ class EmulatorProcess:
                 stdin=subprocess.DEVNULL,
                 text=True,
                 env=env,
-                cwd=PROJECT_ROOT,
             )
         ready = threading.Event()
         threading.Thread(target=self._watch_stdout, args=(ready,), daemon=True).start()

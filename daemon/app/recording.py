@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from vservo.daemon.config import Config
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.recording.codec import to_jsonable
-from vservo.daemon.recording.recorder import Recorder, default_run_path
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.codec import to_jsonable
+from vservo.drivers.recording.recorder import Recorder, default_run_path
 
 
 def open_run_recorder(config: Config, path: str | Path | None = None, *,

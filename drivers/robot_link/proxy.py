@@ -18,9 +18,9 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vservo.daemon.robot_link.child import LinkParams, child_main
-from vservo.daemon.robot_link.dashboard import Dashboard
 from vservo.drivers.interfaces import RobotState
+from vservo.drivers.robot_link.child import LinkParams, child_main
+from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.servo import errors
 from vservo.servo.errors import HardwareError, VservoError
 

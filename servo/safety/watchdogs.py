@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from vservo.drivers.interfaces import RobotState
+from vservo.servo.robot_state import RobotState
 
 
 @dataclass(frozen=True)

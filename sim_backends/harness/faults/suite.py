@@ -28,17 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-from vservo.daemon.cell import Cell, Wrappers, sim_initial_q
-from vservo.daemon.commands.run import make_loop
+from vservo.daemon.app.cell import Cell, Wrappers, sim_initial_q
+from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
-from vservo.daemon.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.daemon.loop import ServoLoop
-from vservo.daemon.robot_link.dashboard import Dashboard
-from vservo.daemon.robot_link.proxy import supervised_robot
 from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.robot_link.dashboard import Dashboard
+from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
+from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 log = logging.getLogger(__name__)
@@ -61,7 +61,6 @@ SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
 REST_RAD_S = 1e-6  # standstill: every joint speed below this
-REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -310,8 +309,7 @@ class FaultSuite:
         started through its API (its robot-link child must stop the arm, before the watchdog)."""
         sets = [*(a for o in self.overrides for a in ("--set", o)),
                 "--set", f"robot.host={self.config.robot.host}", "--set", "sim.emulator.start=false"]
-        path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
-        env = dict(os.environ, PYTHONPATH=path)
+        env = dict(os.environ)
         with tempfile.TemporaryDirectory(prefix="vservo-faults-") as tmp, SpeedProbe(self.link) as probe:
             if self.supervised:
                 port, token = _free_port(), "fault-suite-token-0123456789"
@@ -325,7 +323,7 @@ class FaultSuite:
                        "--set", "loop.max_duration_s=30"]
             log_path = Path(tmp) / "daemon.log"
             with open(log_path, "wb") as log_file:
-                proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL,
                                         stdout=log_file, stderr=subprocess.STDOUT)
             try:
                 if self.supervised:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
 
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.recording.reader import Recording
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.reader import Recording
 from vservo.servo.errors import InputError
 from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import inv

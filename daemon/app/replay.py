@@ -16,10 +16,10 @@ import numpy as np
 
 from vservo.daemon.config import Config, config_from_dict
 from vservo.daemon.pipeline import Pipeline
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.recording.reader import Recording
 from vservo.drivers.interfaces import Detector
-from vservo.drivers.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.reader import Recording
+from vservo.drivers.recording.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
 from vservo.servo.errors import HardwareError, InputError
 
 
@@ -54,7 +54,7 @@ def recorded_config(recording: Recording) -> Config:
 
 def make_pipeline(config: Config, detector: Detector) -> Pipeline:
     # the same wiring as daemon/cell.py Cell._open, without devices
-    from vservo.daemon.cell import make_law, make_safety, pipeline_settings
+    from vservo.daemon.app.cell import make_law, make_safety, pipeline_settings
 
     settings = pipeline_settings(config)
     return Pipeline(detector, make_law(config), make_safety(config), settings)

@@ -23,10 +23,10 @@ from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.recording import codec
-from vservo.daemon.recording.images import decode_image
 from vservo.drivers.interfaces import Frame
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording import codec
+from vservo.drivers.recording.images import decode_image
 from vservo.servo.errors import InputError
 
 _DECODERS = {

@@ -58,7 +58,7 @@ class _Child:
         if not self._gone.acquire(blocking=False):
             return
         log.error("parent gone (%s): stopping the arm and exiting", why)
-        from vservo.daemon.robot_link.dashboard import Dashboard
+        from vservo.drivers.robot_link.dashboard import Dashboard
 
         try:
             Dashboard(self.params.host, timeout=0.5).stop()

@@ -20,9 +20,9 @@ import numpy as np
 from foxglove import channels as fch
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.recording import codec, foxglove_views, images
 from vservo.drivers.interfaces import Detections, Frame, RobotState
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording import codec, foxglove_views, images
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.laws.base import Goal, LawOutput
 

@@ -15,11 +15,11 @@ import numpy as np
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
-from vservo.daemon.safety.filter import SafetyFilter
-from vservo.daemon.safety.limits import SafetyLimits
 from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.servo.errors import ConfigError
 from vservo.servo.laws.base import ControlLaw
+from vservo.servo.safety.filter import SafetyFilter
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv
 from vservo.servo.ur5e import ik
 
@@ -155,7 +155,7 @@ class Cell(contextlib.AbstractContextManager):
                             connect_timeout=rc.connect_timeout_s)
         robot.connect()
         self._stack.callback(robot.close)
-        from vservo.daemon.robot_link.dashboard import Dashboard
+        from vservo.drivers.robot_link.dashboard import Dashboard
 
         lim = self.config.limits
         brake_s = max(lim.max_linear_m_s, lim.max_angular_rad_s) / rc.stop_decel_m_s2 + 0.1

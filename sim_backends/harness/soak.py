@@ -16,17 +16,17 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from vservo.daemon.cell import Cell, make_law, make_safety, pipeline_settings, sim_initial_q
-from vservo.daemon.commands.run import make_loop
+from vservo.daemon.app.cell import Cell, make_law, make_safety, pipeline_settings, sim_initial_q
+from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import TickInfo
 from vservo.daemon.pipeline import Pipeline
-from vservo.daemon.recording import channels as ch
-from vservo.daemon.safety.limits import SafetyLimits
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.interfaces import RobotState
+from vservo.drivers.recording import channels as ch
 from vservo.servo import ur5e
 from vservo.servo.errors import VservoError
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 

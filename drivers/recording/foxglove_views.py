@@ -19,8 +19,8 @@ from foxglove.messages import (
 )
 from scipy.spatial.transform import Rotation
 
-from vservo.daemon.recording.images import timestamp
 from vservo.drivers.interfaces import Detections
+from vservo.drivers.recording.images import timestamp
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.daemon.safety import stages
-from vservo.daemon.safety.limits import SafetyLimits
-from vservo.daemon.safety.status import SafetyStatus, most_severe
-from vservo.drivers.interfaces import RobotState
 from vservo.servo import ur5e
+from vservo.servo.robot_state import RobotState
+from vservo.servo.safety import stages
+from vservo.servo.safety.limits import SafetyLimits
+from vservo.servo.safety.status import SafetyStatus, most_severe
 
 Array = NDArray[np.float64]
 Jacobian = Callable[[Array], Array]
