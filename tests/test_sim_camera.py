@@ -179,9 +179,9 @@ def test_a_missing_render_backend_is_a_one_line_hardware_error() -> None:
     if ctypes.util.find_library("OSMesa"):
         pytest.skip("OSMesa is installed here, so the osmesa backend does not fail")
     script = (
-        "from servo.errors import HardwareError\n"
+        "from vservo.servo.errors import HardwareError\n"
         "try:\n"
-        "    from sim_backends.sim_camera import SimCamera\n"
+        "    from vservo.sim_backends.sim_camera import SimCamera\n"
         "    SimCamera(lambda: [0.0] * 6, width=32, height=24).read(1.0)\n"
         "except HardwareError as exc:\n"
         "    print(exc.message)\n"
