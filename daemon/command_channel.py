@@ -28,6 +28,7 @@ import numpy as np
 
 from vservo.drivers.interfaces import Robot
 from vservo.servo.safety.watchdogs import CommandTimeout
+from vservo.servo.stop_reason import StopCode, StopReason
 
 log = logging.getLogger(__name__)
 REST_RAD_S = 1e-3  # every joint slower than this: at rest
@@ -35,7 +36,7 @@ REST_RAD_S = 1e-3  # every joint slower than this: at rest
 
 class CommandChannel:
     def __init__(self, robot: Robot, command_timeout_s: float, stop_decel: float,
-                 on_timeout: Callable[[str], None] | None = None, period_s: float = 0.01,
+                 on_timeout: Callable[[StopReason], None] | None = None, period_s: float = 0.01,
                  clock: Callable[[], float] = time.monotonic,
                  independent_stop: Callable[[], object] | None = None, stuck_after_s: float = 0.5,
                  brake_s: float = 0.5) -> None:
@@ -45,7 +46,8 @@ class CommandChannel:
         self.on_timeout = on_timeout
         self.period_s = period_s
         self.clock = clock
-        self.independent_stop = independent_stop
+        # the path that stops the arm when the RTDE link itself is in doubt (dashboard `stop`)
+        self.independent_stop = independent_stop or robot.independent_stop
         self.stuck_after_s = stuck_after_s
         self.brake_s = brake_s  # longest wait for standstill before speedStop is sent anyway
         self._lock = threading.Lock()
@@ -115,11 +117,7 @@ class CommandChannel:
             self._call_started = None
 
     def _brake(self) -> bool:
-        twist = getattr(self.robot, "command_twist", None)
-        if twist is None:
-            ok = self._call(lambda: self.robot.stop(self.stop_decel))
-        else:
-            ok = self._call(lambda: twist(np.zeros(6), self.stop_decel))
+        ok = self._call(lambda: self.robot.command_twist(np.zeros(6), self.stop_decel))
         self._note_sent(False)
         return bool(ok)
 
@@ -129,17 +127,13 @@ class CommandChannel:
         self._timeout.note_sent(now, moving)
 
     def _at_rest(self) -> bool:
-        read = getattr(self.robot, "state", None)
-        if read is None:
-            return False
         try:
-            return bool(np.max(np.abs(read().qd)) < REST_RAD_S)
+            return bool(np.max(np.abs(self.robot.state().qd)) < REST_RAD_S)
         except Exception:
             return False
 
     # ------------------------------------------------------------ keep-alive thread
     def _keep_alive(self) -> None:
-        kick = getattr(self.robot, "kick_watchdog", None)
         while not self._closed.wait(self.period_s):
             if not self._lock.acquire(timeout=self.period_s):
                 self._check_stuck()
@@ -150,7 +144,7 @@ class CommandChannel:
                 expired = self._timeout.check(now)
                 if expired is not None:
                     self.timeouts += 1
-                    reason = f"{expired.reason} ({expired.message})"
+                    reason = expired
                     log.warning("stopping: %s", reason)
                     self._guarded(self._brake)
                     self._confirm_by = now + self.brake_s
@@ -158,9 +152,9 @@ class CommandChannel:
                     self._confirm_by = None
                     self._guarded(lambda: self._call(lambda: self.robot.stop(self.stop_decel)))
                     self._note_sent(False)
-                elif kick is not None and now - self._last_command_t > self.period_s:
+                elif now - self._last_command_t > self.period_s:
                     try:
-                        kick()
+                        self.robot.kick_watchdog()
                     except Exception as exc:
                         log.debug("watchdog kick failed: %s", exc)
             finally:
@@ -184,9 +178,8 @@ class CommandChannel:
         if blocked <= self.stuck_after_s:
             return
         self._stuck_reported = True
-        reason = f"robot-link-stuck (a robot call blocked for {blocked * 1000:.0f} ms)"
+        reason = StopReason(StopCode.ROBOT_LINK_STUCK, f"a robot call blocked for {blocked * 1000:.0f} ms")
         log.error("%s: stopping through the independent path", reason)
-        if self.independent_stop is not None:
-            self._guarded(self.independent_stop)
+        self._guarded(self.independent_stop)
         if self.on_timeout:
             self.on_timeout(reason)

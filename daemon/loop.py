@@ -20,7 +20,8 @@ from vservo.daemon.state_machine import State, StateMachine, Transition, Transit
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo.errors import VservoError
-from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, StopReason, first_reason
+from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness
+from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,8 @@ class RunSummary:
     iterations: int
     final_error_px: float
     duration_s: float
-    stop_reason: str
+    stop_reason: str  # the StopReason's label (servo/stop_reason.py)
+    stop_message: str = ""  # its one line for the operator
     initial_error_px: float = float("nan")
     law: str = ""
     final_q: list[float] | None = None  # joint angles after the final stop (rad)
@@ -48,38 +50,23 @@ class RunSummary:
 
 Tap = Callable[[str, float, object], None]
 
-# Ends of a run that leave the arm able to resume (HOLDING) or that need an operator (FAULT); the
-# others: "converged" -> CONVERGED, "stop-requested"/"api: …" -> READY.
-_FAULT_REASONS = frozenset({
-    "emergency-stop", "protective-stop", "control-script-not-running", "robot-state-stale",
-    "robot-refused-command", "robot-link-stuck", "nan-command", "safety:robot-not-ready",
-    "safety:invalid-robot-state",
-})
+_END_STATE = {Outcome.CONVERGED: State.CONVERGED, Outcome.ENDED: State.READY, Outcome.FAULT: State.FAULT,
+              Outcome.HOLD: State.HOLDING}
 
 
-# the RTDE link cannot be trusted to carry the stop
-_LINK_FAULTS = frozenset({"robot-state-stale", "robot-link-stuck", "hardware:robot-link-lost",
-                          "hardware:robot-link-stuck"})
-
-
-def end_state(reason: str) -> State:
+def end_state(reason: StopReason) -> State:
     """The state a run ends in for its (first) stop reason."""
-    if reason == "converged":
-        return State.CONVERGED
-    if reason == "stop-requested" or reason.startswith("api:"):
-        return State.READY
-    if reason in _FAULT_REASONS or reason.startswith("exception:") or reason.startswith("hardware:"):
-        return State.FAULT
-    return State.HOLDING
+    return _END_STATE[reason.outcome]
 
 
-def controller_refusal(state: RobotState) -> str | None:
+def controller_refusal(state: RobotState) -> StopReason | None:
+    """The controller's own safety flags, as a stop reason."""
     if state.emergency_stopped:
-        return "emergency-stop"
+        return StopReason(StopCode.EMERGENCY_STOP, "emergency stop reported by the controller")
     if state.protective_stopped:
-        return "protective-stop"
+        return StopReason(StopCode.PROTECTIVE_STOP, "protective stop reported by the controller")
     if not state.program_running:
-        return "control-script-not-running"
+        return StopReason(StopCode.CONTROL_SCRIPT_NOT_RUNNING, "the control script is not running")
     return None
 
 
@@ -118,7 +105,7 @@ class ServoLoop:
     def __init__(self, camera: Camera, robot: Robot, pipeline: Pipeline, channel: CommandChannel, *,
                  accel: float, max_duration_s: float, frame_timeout_s: float,
                  tap: Tap | None = None, stop_event: threading.Event | None = None,
-                 law_name: str = "", sm: StateMachine | None = None, guards: LoopGuards | None = None,
+                 law_name: str = "", sm: StateMachine, guards: LoopGuards,
                  on_tick: Callable[[TickInfo], object] | None = None) -> None:
         self.camera = camera
         self.robot = robot
@@ -130,10 +117,10 @@ class ServoLoop:
         self.tap = tap or (lambda channel, t, message: None)
         self.stop_event = stop_event or threading.Event()
         self.law_name = law_name
-        self.sm = sm or _ready_machine()
+        self.sm = sm
         self.guards = guards
         self.on_tick = on_tick
-        self._async_reason: str | None = None  # a stop decided outside the loop's thread
+        self._async_reason: StopReason | None = None  # a stop decided outside the loop's thread
         self.stops: list[tuple[float, str]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
         self._transitions: list[Transition] = []
@@ -142,31 +129,30 @@ class ServoLoop:
         channel.on_timeout = self._on_channel_timeout
 
     # ------------------------------------------------------------ asynchronous events
-    def _on_channel_timeout(self, reason: str) -> None:
+    def _on_channel_timeout(self, reason: StopReason) -> None:
         """From the keep-alive thread, which already sent speedStop: the arm holds; the pipeline decides
         from the late frame whether the run goes on (daemon/pipeline.py, frame-late)."""
-        why = reason.split(" ", 1)[0]
-        if why == "robot-link-stuck":  # the loop's own call is blocked: the fault is latched from here
-            self._async_reason = why
-            self.stops.append((time.monotonic(), why))
-            self.sm.fault(reason)
+        if reason.code is StopCode.ROBOT_LINK_STUCK:  # the loop's own call is blocked: latch from here
+            self._async_reason = reason
+            self.stops.append((time.monotonic(), reason.label))
+            self.sm.fault(str(reason), code=reason.code)
             return
-        self._hold(why, reason)
+        self._hold(reason)
 
-    def _hold(self, why: str, reason: str) -> None:
-        """SERVOING → HOLDING once per hold; `why` (machine-readable) joins the run's stops."""
+    def _hold(self, reason: StopReason) -> None:
+        """SERVOING → HOLDING once per hold; the reason's label joins the run's stops."""
         if self.sm.state is State.SERVOING:
-            self.stops.append((time.monotonic(), why))
+            self.stops.append((time.monotonic(), reason.label))
             self._leave_servoing(State.HOLDING, reason)
 
-    def request_stop(self, reason: str) -> None:
+    def request_stop(self, reason: StopReason) -> None:
         """Ends the run with `reason` before its next command (any thread; the control API's stop). The
         caller stops the arm itself at once (CommandChannel.stop)."""
         self._async_reason = self._async_reason or reason
 
     def _resume(self) -> None:
         if self.sm.state is State.HOLDING:
-            self._leave_servoing(State.SERVOING, "resumed: fresh command")
+            self.sm.transition(State.SERVOING, "resumed: fresh command")
 
     def _queue_transition(self, t: Transition) -> None:
         # listeners may run in any thread; the recorder is written from the loop's thread only
@@ -179,11 +165,11 @@ class ServoLoop:
         for t in pending:
             self.tap(ch.STATE, t.t, {"from": t.src.value, "to": t.dst.value, "reason": t.reason})
 
-    def _leave_servoing(self, dst: State, reason: str) -> None:
+    def _leave_servoing(self, dst: State, reason: StopReason) -> None:
         """Moves to `dst` if the state machine allows it now (FAULT always; HOLDING only from SERVOING)."""
         try:
             if dst is State.FAULT or self.sm.state is not dst:
-                self.sm.transition(dst, reason)
+                self.sm.transition(dst, str(reason), code=reason.code)
         except TransitionError as exc:
             log.debug("state unchanged at the end of the run: %s", exc.message)
 
@@ -196,7 +182,7 @@ class ServoLoop:
         iterations = 0
         first_error = float("nan")
         last_error = float("nan")
-        reason = "unknown"
+        reason: StopReason | None = None
         converged = False
         try:
             while True:
@@ -219,7 +205,8 @@ class ServoLoop:
                     if not np.isfinite(first_error):
                         first_error = result.error_px
                 if result.converged:
-                    converged, reason = True, "converged"
+                    converged = True
+                    reason = StopReason(StopCode.CONVERGED, f"on the goal after {iterations} ticks")
                     break
                 if result.stop_reason:
                     reason = result.stop_reason
@@ -227,19 +214,16 @@ class ServoLoop:
                 reason = self._send(frame, result, t_in)
                 if reason:
                     break
-        except VservoError as exc:
-            log.error("%s", exc.message)
-            self._finish(f"hardware:{exc.reason}", exc.message)
-            self._detach()
-            raise
-        except BaseException as exc:
-            reason = f"exception:{type(exc).__name__}"
-            self._finish(reason, str(exc))
+        except BaseException as exc:  # a VservoError (hardware) or a bug: either way the arm stops first
+            if isinstance(exc, VservoError):
+                log.error("%s", exc.message)
+            self._finish(StopReason.from_error(exc))
             self._detach()
             raise
         self._finish(reason)
         summary = RunSummary(converged=converged, iterations=iterations, final_error_px=last_error,
-                             duration_s=time.monotonic() - t0, stop_reason=reason,
+                             duration_s=time.monotonic() - t0, stop_reason=reason.label,
+                             stop_message=reason.message,
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
                                     "holds": [why for _, why in self.stops]})
@@ -255,30 +239,28 @@ class ServoLoop:
         if self.channel.on_timeout == self._on_channel_timeout:
             self.channel.on_timeout = None
 
-    def _between_ticks(self, t0: float) -> str | None:
+    def _between_ticks(self, t0: float) -> StopReason | None:
         self._flush_transitions()
         if self._async_reason:
             return self._async_reason
         if self.stop_event.is_set():
-            return "stop-requested"
+            return StopReason(StopCode.STOP_REQUESTED, "stop requested (signal)")
         if time.monotonic() - t0 > self.max_duration_s:
-            return "max-duration"
+            return StopReason(StopCode.MAX_DURATION, f"no convergence within {self.max_duration_s:g} s")
         return None
 
-    def _input_guard(self, state: RobotState, now: float) -> str | None:
+    def _input_guard(self, state: RobotState, now: float) -> StopReason | None:
         """Controller safety flags, then the freshness of the robot state (its timestamp must advance)."""
-        found = first_reason(_as_reason(controller_refusal(state)),
-                             self.guards.state_freshness.check(state, now) if self.guards else None)
+        found = first_reason(controller_refusal(state), self.guards.state_freshness.check(state, now))
         if found is not None:
             log.warning("stop: %s", found)
-        return found.reason if found else None
+        return found
 
-    def _send(self, frame: Frame, result: TickResult, t_in: float) -> str | None:
+    def _send(self, frame: Frame, result: TickResult, t_in: float) -> StopReason | None:
         """Sends the tick's twist, or speedStop when this tick overran its budget (a command built on a
         frame that old is not sent); the reason to end the run, or None."""
-        guards = self.guards
-        overrun = guards.overrun.check(t_in, time.monotonic()) if guards is not None else None
-        late = guards is not None and guards.overrun.consecutive > 0
+        overrun = self.guards.overrun.check(t_in, time.monotonic())
+        late = self.guards.overrun.consecutive > 0
         V_B = np.zeros(6) if late else result.V_B_cmd
         if self._async_reason:  # a stop requested while this tick ran: its command is not sent
             return self._async_reason
@@ -288,34 +270,37 @@ class ServoLoop:
         t_sent = time.monotonic()
         if np.any(V_B):
             self._resume()
+        elif late:
+            self._hold(StopReason(StopCode.LOOP_OVERRUN, "holding: this tick overran its budget"))
         else:
-            why = "loop-overrun" if late else result.safety_status
-            self._hold(why, f"holding: {why}")
+            why = f"zero twist from the safety filter ({result.safety_status})"
+            self._hold(result.hold or StopReason(StopCode.SAFETY_HOLD, why))
         if self.on_tick is not None:
             self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status))
         if overrun is not None:
             log.warning("stop: %s", overrun)
-            return overrun.reason
+            return overrun
         return None
 
-    def _refusal_reason(self) -> str:
+    def _refusal_reason(self) -> StopReason:
         """Why the controller refused a command: its safety flags when they say, else a plain refusal."""
+        refused = StopReason(StopCode.ROBOT_REFUSED_COMMAND, "the controller refused the command")
         try:
-            return controller_refusal(self.robot.state()) or "robot-refused-command"
+            return controller_refusal(self.robot.state()) or refused
         except VservoError:
-            return "robot-refused-command"
+            return refused
 
-    def _finish(self, reason: str, message: str = "") -> None:
+    def _finish(self, reason: StopReason) -> None:
         """speedStop, then the state the run ends in (end_state), recorded. When the RTDE link itself is
         in doubt, the independent path (dashboard `stop`) goes first."""
-        self.stops.append((time.monotonic(), reason))
-        if reason in _LINK_FAULTS and self.channel.independent_stop is not None:
+        self.stops.append((time.monotonic(), reason.label))
+        if reason.link_in_doubt:
             try:
                 self.channel.independent_stop()
             except Exception as exc:
-                log.error("independent stop after '%s' failed: %s", reason, exc)
+                log.error("independent stop after '%s' failed: %s", reason.label, exc)
         self._stop(reason)
-        self._leave_servoing(end_state(reason), reason + (f": {message}" if message else ""))
+        self._leave_servoing(end_state(reason), reason)
         self._flush_transitions()
 
     def _final_q(self) -> list[float] | None:
@@ -325,12 +310,13 @@ class ServoLoop:
             log.warning("could not read the final joint state: %s", exc)
             return None
 
-    def _stop(self, reason: str) -> None:
+    def _stop(self, reason: StopReason) -> None:
         try:
-            self.channel.stop(reason)
+            self.channel.stop(str(reason))
         except Exception as exc:
-            log.error("speedStop after '%s' failed: %s", reason, exc)
-        self.tap(ch.STOP, time.monotonic(), {"reason": reason})
+            log.error("speedStop after '%s' failed: %s", reason.label, exc)
+        self.tap(ch.STOP, time.monotonic(), {"reason": reason.label, "code": reason.code.value,
+                                             "message": reason.message})
 
     def _record(self, frame: Frame, state: RobotState, now: float, result: TickResult) -> None:
         """One tick on the recorder's channels, the frame first (daemon/recording/channels.py)."""
@@ -347,10 +333,6 @@ class ServoLoop:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
         self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
-
-
-def _as_reason(reason: str | None) -> StopReason | None:
-    return StopReason(reason, "reported by the controller") if reason else None
 
 
 class _Forwarder:
@@ -377,11 +359,3 @@ def _listener_for(sm: StateMachine) -> _Forwarder:
             forwarder = _FORWARDERS[sm] = _Forwarder()
             sm.add_listener(forwarder)
         return forwarder
-
-
-def _ready_machine() -> StateMachine:
-    """A state machine already at READY, for callers that connected the cell themselves."""
-    sm = StateMachine()
-    sm.transition(State.CONNECTING, "cell opening")
-    sm.transition(State.READY, "cell connected")
-    return sm

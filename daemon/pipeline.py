@@ -19,8 +19,10 @@ from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, Ro
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
-from vservo.servo.safety.watchdogs import FrameAge
+from vservo.servo.safety.status import SafetyStatus
+from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
+from vservo.servo.stop_reason import StopCode, StopReason
 
 Array = np.ndarray
 ZERO_TWIST = np.zeros(6)
@@ -29,7 +31,8 @@ ZERO_TWIST = np.zeros(6)
 class SafetyResultLike(Protocol):
     V_B: Array
     stop: bool
-    status: object
+    status: SafetyStatus
+    message: str
 
 
 class SafetyFilterLike(Protocol):
@@ -72,7 +75,8 @@ class TickResult:
     V_B_cmd: Array  # twist after the safety filter (what is sent)
     error_px: float  # RMS corner error, NaN when the tag is not seen
     converged: bool = False
-    stop_reason: str | None = None  # set when the arm must stop now
+    stop_reason: StopReason | None = None  # set when the arm must stop now
+    hold: StopReason | None = None  # why the twist is zero while the run goes on (a lost tag, a late frame)
     safety_status: str = "ok"
     diagnostics: dict[str, float] = field(default_factory=dict)
 
@@ -108,6 +112,8 @@ class Pipeline:
         self.settings = settings
         self._pose_selector = PoseSelector()
         self._frame_age = FrameAge(settings.max_frame_age_s)
+        self._frame_interval = FrameInterval(settings.max_frame_interval_s)
+        self._target_loss = TargetLoss(settings.tag_lost_timeout_s)
         self.reset()
 
     def reset(self) -> None:
@@ -116,18 +122,15 @@ class Pipeline:
         self._goal: Goal | None = None
         self._goal_camera: PinholeCamera | None = None
         self._pose_selector.reset()
-        self._last_seen: float | None = None
+        self._target_loss.reset()
+        self._frame_interval.reset()
         self._below_threshold = 0
-        self._prev_capture: float | None = None
         self._late_ticks = 0
 
     def _lateness(self, frame: Frame, now: float, detections: Detections) -> TickResult | None:
         """A hold (or, after late_ticks_to_stop in a row, a stop) when the frame is late."""
-        st = self.settings
-        interval = frame.t_capture - self._prev_capture if self._prev_capture is not None else 0.0
-        self._prev_capture = frame.t_capture
-        stale = self._frame_age.check(frame.t_capture, now)
-        why = stale.reason if stale else "frame-interval" if interval > st.max_frame_interval_s else None
+        gap = self._frame_interval.check(frame.t_capture)  # every frame moves the interval rule on
+        why = self._frame_age.check(frame.t_capture, now) or gap
         if why is None:
             self._late_ticks = 0
             return None
@@ -135,8 +138,8 @@ class Pipeline:
         self._below_threshold = 0
         self.safety.reset()
         return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
-                          stop_reason=why if self._late_ticks >= st.late_ticks_to_stop else None,
-                          safety_status="frame-late")
+                          stop_reason=why if self._late_ticks >= self.settings.late_ticks_to_stop else None,
+                          hold=why, safety_status="frame-late")
 
     def goal(self, camera: PinholeCamera) -> Goal:
         if self._goal is None or camera != self._goal_camera:
@@ -165,38 +168,38 @@ class Pipeline:
         if late is not None:
             return late
         if tag is None:
-            return self._tag_missing(detections, "tag-lost", "tag-missing")
+            return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing", "tag not seen")
         if tag.reprojection_errors_px and min(tag.reprojection_errors_px) > self.settings.max_reprojection_px:
-            return self._tag_missing(detections, "detection-outlier", "outlier-rejected")
+            return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
+                                     "tag corners rejected as an outlier")
         observation = self.observe(frame, tag)
         if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess
-            return self._tag_missing(detections, "depth-invalid", "depth-invalid")
-        self._last_seen = frame.t_capture
+            return self._tag_missing(detections, StopCode.DEPTH_INVALID, "depth-invalid", "no valid depth")
+        self._target_loss.seen(frame.t_capture)
         out = self.law.step(observation, goal)
         V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC)
         if not np.all(np.isfinite(V_B_raw)):
             return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
-                              stop_reason="nan-command", safety_status="nan", diagnostics=out.diagnostics)
+                              stop_reason=StopReason(StopCode.NAN_COMMAND, "non-finite twist from the law"),
+                              safety_status="nan", diagnostics=out.diagnostics)
         self._below_threshold = self._below_threshold + 1 if out.error_px < self.settings.converge_px else 0
         if self._below_threshold >= self.settings.converge_frames:
             return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
                               converged=True, diagnostics=out.diagnostics)
         safe = self.safety.apply(V_B_raw, robot_state, now)
-        status = getattr(safe.status, "value", safe.status)
+        stop = StopReason.from_safety(safe.status, safe.message) if safe.stop else None
         return TickResult(detections, tag, observation, out, V_B_raw, np.asarray(safe.V_B, dtype=float),
-                          out.error_px, stop_reason=f"safety:{status}" if safe.stop else None,
-                          safety_status=str(status), diagnostics=out.diagnostics)
+                          out.error_px, stop_reason=stop, safety_status=safe.status.value,
+                          diagnostics=out.diagnostics)
 
-    def _tag_missing(self, detections: Detections, reason: str, status: str) -> TickResult:
+    def _tag_missing(self, detections: Detections, code: StopCode, status: str, what: str) -> TickResult:
         """Hold still (a zero twist: speedStop) while the tag is briefly unusable; stop for good with
-        `reason` after the timeout. The zero twist bypasses the filter, so its memory restarts at rest."""
+        `code` after the timeout (TargetLoss). The zero twist bypasses the filter, so its memory restarts
+        at rest."""
         self._below_threshold = 0
         self.safety.reset()
-        if self._last_seen is None:  # never seen yet: the grace period starts with the first frame
-            self._last_seen = detections.t_capture
-        lost_for = detections.t_capture - self._last_seen
-        stop = reason if lost_for > self.settings.tag_lost_timeout_s else None
+        stop = self._target_loss.check(detections.t_capture, code, what)
         return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
-                          stop_reason=stop, safety_status=status)
+                          stop_reason=stop, hold=StopReason(code, what), safety_status=status)

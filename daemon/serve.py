@@ -32,6 +32,7 @@ from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import ConfigError, HardwareError, VservoError
+from vservo.servo.stop_reason import StopCode, StopReason
 
 log = logging.getLogger(__name__)
 IDLE_POLL_S = 0.05
@@ -63,7 +64,7 @@ class ServoDaemon:
         self._pending = None
         loop, cell = self._loop, self._cell
         if loop is not None:
-            loop.request_stop(reason if reason.startswith("api:") else f"api: {reason}")
+            loop.request_stop(StopReason(StopCode.API_STOP, reason))
         if cell is not None and cell.parts is not None:
             cell.parts.channel.stop(reason)
 
@@ -111,7 +112,7 @@ class ServoDaemon:
         try:
             self._cell = Cell(self.config, Wrappers(robot=supervised_robot)).__enter__()
         except VservoError as exc:
-            self.sm.fault(f"connect: {exc.reason}: {exc.message}")
+            self.sm.fault(f"connect: {exc.stop_reason}", code=exc.stop_reason.code)
             raise
         self.sm.transition(State.READY, "robot connected, camera delivering")
 
@@ -124,15 +125,13 @@ class ServoDaemon:
                 robot = cell.parts.robot
                 if robot.state().protective_stopped:
                     Dashboard(self.config.robot.host).unlock_protective_stop()
-                restart = getattr(robot, "restart_control_script", None)
-                if restart is not None:
-                    restart()
+                robot.restart_control_script()
                 self.sm.transition(State.READY, "control script re-uploaded, RTDE watchdog re-armed")
                 return
         except VservoError as exc:
             log.warning("recovery on the open link failed (%s): reconnecting", exc.message)
             if exc.reason == "unlock-refused":
-                self.sm.fault(f"reset: {exc.message}")
+                self.sm.fault(f"reset: {exc.message}", code=exc.stop_reason.code)
                 return
         self._close_cell()
         if self.sm.state is State.CONNECTING:
@@ -180,9 +179,9 @@ class ServoDaemon:
         try:
             refusal = controller_refusal(cell.parts.robot.state())
         except VservoError as exc:
-            refusal = f"hardware:{exc.reason}"
+            refusal = exc.stop_reason
         if refusal:
-            self.sm.fault(refusal)
+            self.sm.fault(str(refusal), code=refusal.code)
 
     # ------------------------------------------------------------ shutdown
     def safe_stop(self, reason: str) -> None:

@@ -49,7 +49,8 @@ class Transition:
     t: float  # host-monotonic seconds
     src: State
     dst: State
-    reason: str
+    reason: str  # one line for the log, the recording and the API
+    code: str | None = None  # the StopCode value of a stop (servo/stop_reason.py); metrics label by it
 
 
 Listener = Callable[[Transition], None]
@@ -85,30 +86,31 @@ class StateMachine:
     def can(self, dst: State) -> bool:
         return dst in ALLOWED[self._state] or (dst is State.FAULT)
 
-    def transition(self, dst: State, reason: str, now: float | None = None) -> Transition:
+    def transition(self, dst: State, reason: str, now: float | None = None, *,
+                   code: str | None = None) -> Transition:
         """Moves to `dst`; TransitionError when not allowed (nothing changes then)."""
         if dst is State.FAULT:
-            return self.fault(reason, now)
+            return self.fault(reason, now, code=code)
         with self._lock:
             if dst not in ALLOWED[self._state]:
                 latched = self._state is State.FAULT
                 detail = f" (latched: {self._fault_reason}; reset first)" if latched else ""
                 raise TransitionError(f"cannot go from {self._state} to {dst}{detail}")
-            record = self._record(dst, reason, now)
+            record = self._record(dst, reason, now, code)
             self._notify(record)
         return record
 
-    def fault(self, reason: str, now: float | None = None) -> Transition:
+    def fault(self, reason: str, now: float | None = None, *, code: str | None = None) -> Transition:
         """Latches FAULT with `reason`. A fault while already in FAULT keeps the first reason (the root
         cause) and is only logged and recorded."""
         with self._lock:
             if self._state is State.FAULT:
-                record = Transition(self._now(now), State.FAULT, State.FAULT, f"also: {reason}")
+                record = Transition(self._now(now), State.FAULT, State.FAULT, f"also: {reason}", code)
                 self._log.append(record)
                 log.warning("further fault while latched on '%s': %s", self._fault_reason, reason)
             else:
                 self._fault_reason = reason
-                record = self._record(State.FAULT, reason, now)
+                record = self._record(State.FAULT, reason, now, code)
             self._notify(record)
         return record
 
@@ -125,8 +127,8 @@ class StateMachine:
     def _now(self, now: float | None) -> float:
         return self._clock() if now is None else now
 
-    def _record(self, dst: State, reason: str, now: float | None) -> Transition:
-        record = Transition(self._now(now), self._state, dst, reason)
+    def _record(self, dst: State, reason: str, now: float | None, code: str | None = None) -> Transition:
+        record = Transition(self._now(now), self._state, dst, reason, code)
         self._state = dst
         self._log.append(record)
         level = logging.ERROR if dst is State.FAULT else logging.INFO

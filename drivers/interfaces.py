@@ -87,4 +87,18 @@ class Robot(Protocol):
         """Decelerates to standstill (speedStop)."""
         ...
 
+    def kick_watchdog(self) -> bool:
+        """Feeds the controller's RTDE watchdog between commands (the command channel's keep-alive)."""
+        ...
+
+    def restart_control_script(self) -> None:
+        """Re-uploads the control script and re-arms the RTDE watchdog (operator reset, recovery);
+        HardwareError when the controller refuses."""
+        ...
+
+    def independent_stop(self) -> str | None:
+        """Stops the arm by a path that does not depend on the RTDE link (the dashboard's `stop`);
+        the controller's answer, or None where there is no arm to stop (replay)."""
+        ...
+
     def close(self) -> None: ...

@@ -277,6 +277,12 @@ class URRobot:
             return bool(self._control().isProgramRunning())
         return self._command("kickWatchdog")
 
+    def independent_stop(self) -> str:
+        """Dashboard `stop`: ends the control program whatever the RTDE link does."""
+        from vservo.drivers.robot_link.dashboard import Dashboard
+
+        return Dashboard(self.host).stop()
+
     # ------------------------------------------------------------ recovery
     def restart_control_script(self, timeout: float = 2.0) -> None:
         """Re-upload the control script (after a program or protective stop), wait until it runs and

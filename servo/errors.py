@@ -35,3 +35,13 @@ class SafetyStopError(VservoError):
     """The arm was stopped by the safety layer; `reason` is the status code recorded."""
 
     exit_code = 4
+
+
+def _stop_reason(self: VservoError):  # -> vservo.servo.stop_reason.StopReason
+    """The typed stop reason this error ends a run with (servo/stop_reason.py)."""
+    from vservo.servo.stop_reason import StopReason
+
+    return StopReason.from_error(self)
+
+
+VservoError.stop_reason = property(_stop_reason)  # type: ignore[attr-defined]

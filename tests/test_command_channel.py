@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from vservo.daemon.command_channel import CommandChannel
+from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.sim_backends.ur_emulator.link import wait_until
 
 
@@ -30,6 +31,13 @@ class RecordingRobot:
     def kick_watchdog(self) -> bool:
         return self._log("kick")
 
+    def restart_control_script(self) -> None:
+        self._log("restart")
+
+    def independent_stop(self) -> str:
+        self._log("dashboard-stop")
+        return "Stopped"
+
     def names(self) -> list[str]:
         with self.lock:
             return [n for n, _ in self.calls]
@@ -37,13 +45,13 @@ class RecordingRobot:
 
 def test_stale_twist_is_stopped_and_reported():
     robot = RecordingRobot()
-    reasons: list[str] = []
+    reasons: list[StopReason] = []
     channel = CommandChannel(robot, command_timeout_s=0.05, stop_decel=2.0, on_timeout=reasons.append)
     channel.start()
     try:
         assert channel.send(np.array([0.1, 0, 0, 0, 0, 0]), 0.5)
         assert wait_until(lambda: "speedStop" in robot.names())
-        assert reasons and reasons[0].startswith("command-timeout")
+        assert reasons and reasons[0].code is StopCode.COMMAND_TIMEOUT
         sent = dict((n, t) for n, t in robot.calls if n in ("speedL", "speedStop"))
         assert sent["speedStop"] - sent["speedL"] >= 0.05
         assert channel.timeouts == 1

@@ -21,6 +21,7 @@ from vservo.daemon.api.server import ControlServer, unix_connection_socket
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.servo.errors import ConfigError, HardwareError, InputError
 from vservo.servo.se3 import pose_from_rotvec
+from vservo.servo.stop_reason import StopCode
 
 TOKEN = "s3cret-token-0123456789"
 
@@ -166,8 +167,9 @@ def test_metrics_are_prometheus_text(api) -> None:
     for k in range(31):  # 30 Hz ticks with 40 ms latency, one overrun
         daemon.m.observe_tick(100.0 + k / 30.0, latency_s=0.04, overrun=(k == 5))
     daemon.m.count_fault("protective-stop")
-    daemon.m.count_fault('odd "reason"\nwith newline')
+    daemon.m.count_fault('odd "reason"\nwith newline')  # not a stop code: counted as unclassified
     daemon.m.count_safety("speed-capped")
+    daemon.m.count_safety('odd "status"\nwith newline')  # label values are escaped
     status, text, kind = call(server, "GET", "/metrics")
     assert status == 200 and kind.startswith("text/plain; version=0.0.4")
     fams = {f.name: f for f in text_string_to_metric_families(text)}
@@ -178,7 +180,9 @@ def test_metrics_are_prometheus_text(api) -> None:
     assert lat[("vservo_loop_latency_seconds_bucket", "+Inf")] == 31
     assert lat[("vservo_loop_latency_seconds_sum", None)] == pytest.approx(31 * 0.04)
     faults = {s.labels["reason"]: s.value for s in fams["vservo_faults"].samples}
-    assert faults == {"protective-stop": 1, 'odd "reason"\nwith newline': 1}
+    assert faults == {"protective-stop": 1, "unclassified": 1}
+    safety = {s.labels["status"]: s.value for s in fams["vservo_safety_interventions"].samples}
+    assert safety == {"speed-capped": 1, 'odd "status"\nwith newline': 1}
     states = {s.labels["state"]: s.value for s in fams["vservo_state"].samples}
     assert states["ready"] == 1 and sum(states.values()) == 1 and len(states) == len(State)
     assert fams["vservo_loop_overruns"].samples[0].value == 1
@@ -251,7 +255,7 @@ def test_daemon_control_over_http_moves_the_state_machine() -> None:
         assert call(server, "POST", "/start", {"target_id": 2})[0] == 409  # already servoing
         assert call(server, "POST", "/stop", {"reason": "door opened"})[0] == 200
         assert stopped == ["api: door opened"] and sm.state is State.READY
-        sm.fault("protective-stop")
+        sm.fault("protective-stop", code=StopCode.PROTECTIVE_STOP)
         assert call(server, "POST", "/stop")[0] == 200 and stopped[-1] == "api: operator stop"
         status = call(server, "GET", "/status")[1]
         assert status["state"] == "fault" and status["transitions"][-1]["reason"] == "protective-stop"
@@ -268,3 +272,17 @@ def test_a_start_the_loop_refuses_stops_the_arm_and_returns_to_ready() -> None:
         status, body, _ = call(server, "POST", "/start", {"target_id": 1})
     assert status == 503 and body["error"] == "camera unplugged"
     assert sm.state is State.READY and stopped == ["start refused: camera unplugged"]
+
+
+def test_fault_metrics_have_a_bounded_set_of_reason_labels() -> None:
+    """Free-text fault messages must never become label values (unbounded cardinality)."""
+    sm, metrics = StateMachine(), ServoMetrics(states=[s.value for s in State])
+    bind_metrics(sm, metrics)
+    codes = list(StopCode)
+    for k in range(100):
+        sm.fault(f"stop number {k}: something different each time", code=codes[k % 7])
+        sm.reset()
+    fams = {f.name: f for f in text_string_to_metric_families(metrics.render())}
+    labels = {s.labels["reason"] for s in fams["vservo_faults"].samples}
+    assert labels == {c.value for c in codes[:7]}
+    assert sum(s.value for s in fams["vservo_faults"].samples) == 100

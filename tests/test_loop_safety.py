@@ -23,9 +23,11 @@ from vservo.drivers.apriltag_cv import tag_corners_T, tag_poses_CT
 from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import HardwareError
 from vservo.servo.laws.registry import make_law
 from vservo.servo.safety import SafetyFilter, SafetyLimits
 from vservo.servo.se3 import inv, pose_from_rotvec, transform_points
+from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.servo.ur5e import fk
 
 CAM = PinholeCamera.from_fovy(320, 240, np.deg2rad(60.0))
@@ -117,6 +119,13 @@ class BoundaryRobot:
     def kick_watchdog(self) -> bool:
         return True
 
+    def restart_control_script(self) -> None:
+        self.calls.append(("restart", None))
+
+    def independent_stop(self) -> str:
+        self.calls.append(("dashboard-stop", None))
+        return "Stopped"
+
     def moving_twists(self) -> int:
         return sum(1 for name, V in self.calls if name == "speedL" and np.any(V))
 
@@ -152,14 +161,25 @@ def states_recorded(recorded) -> list[str]:
 
 
 def test_end_states():
-    assert end_state("converged") is State.CONVERGED
-    assert end_state("stop-requested") is State.READY and end_state("api: operator") is State.READY
-    for reason in ("protective-stop", "emergency-stop", "robot-state-stale", "robot-link-stuck",
-                   "safety:robot-not-ready", "hardware:camera-stall", "exception:ValueError"):
-        assert end_state(reason) is State.FAULT, reason
-    for reason in ("tag-lost", "detection-outlier", "depth-invalid", "frame-stale", "frame-interval",
-                   "loop-overrun", "max-duration", "safety:singularity-halt"):
-        assert end_state(reason) is State.HOLDING, reason
+    def end(code: StopCode, detail: str | None = None) -> State:
+        return end_state(StopReason(code, "why", detail))
+
+    assert end(StopCode.CONVERGED) is State.CONVERGED
+    assert end(StopCode.STOP_REQUESTED) is State.READY and end(StopCode.API_STOP) is State.READY
+    for code in (StopCode.PROTECTIVE_STOP, StopCode.EMERGENCY_STOP, StopCode.ROBOT_STATE_STALE,
+                 StopCode.ROBOT_LINK_STUCK, StopCode.SAFETY_ROBOT_NOT_READY, StopCode.HARDWARE,
+                 StopCode.EXCEPTION):
+        assert end(code) is State.FAULT, code
+    for code in (StopCode.TAG_LOST, StopCode.DETECTION_OUTLIER, StopCode.DEPTH_INVALID, StopCode.FRAME_STALE,
+                 StopCode.FRAME_INTERVAL, StopCode.LOOP_OVERRUN, StopCode.MAX_DURATION,
+                 StopCode.SAFETY_SINGULARITY_HALT):
+        assert end(code) is State.HOLDING, code
+    # errors keep their own reason as the detail of the label; robot-link errors get their own code
+    stall = HardwareError("stalled", reason="camera-stall")
+    lost = HardwareError("gone", reason="robot-link-lost")
+    assert StopReason.from_error(stall).label == "hardware:camera-stall"
+    assert StopReason.from_error(lost).code is StopCode.ROBOT_LINK_LOST
+    assert StopReason.from_error(ValueError("bug")).label == "exception:ValueError"
 
 
 def test_a_lost_tag_holds_with_a_zero_twist_then_resumes_then_stops_for_good():
@@ -250,7 +270,7 @@ def test_late_frames_hold_then_stop_and_the_decision_replays_identically():
     assert [s for s, _, _ in first][6] == "frame-late"  # one long interval: hold, no stop
     assert first[6][1] is None and first[7][0] != "frame-late"
     assert first[9][0] == first[10][0] == "frame-late" and first[10][1] is None
-    assert first[11][1] == "frame-stale"  # the third late tick in a row ends the run
+    assert first[11][1].code is StopCode.FRAME_STALE  # the third late tick in a row ends the run
     assert feed(make_pipeline(ScriptedDetector())) == first  # pure: replay decides the same, bit for bit
 
 
@@ -268,7 +288,7 @@ def test_a_stop_requested_mid_run_ends_it_before_the_next_command():
 
     def stop_soon():
         time.sleep(0.3)
-        loop.request_stop("api: operator stop")
+        loop.request_stop(StopReason(StopCode.API_STOP, "operator stop"))
         with robot.lock:
             holder.append(len(robot.calls))
 
@@ -277,7 +297,8 @@ def test_a_stop_requested_mid_run_ends_it_before_the_next_command():
         summary = loop.run()
     finally:
         channel.close()
-    assert summary.stop_reason == "api: operator stop" and sm.state is State.READY
+    assert summary.stop_reason == "api-stop" and summary.stop_message == "operator stop"
+    assert sm.state is State.READY
     n_at_request = holder[1]
     later = [name for name, V in robot.calls[n_at_request:] if name == "speedL" and np.any(V)]
     assert len(later) <= 1  # at most the one command already on its way
@@ -309,7 +330,7 @@ def test_a_blocked_robot_call_takes_the_independent_stop_path():
         while not independent and time.monotonic() < deadline:
             time.sleep(0.01)
         assert independent and independent[0] - t0 >= 0.3  # not before stuck_after_s
-        assert reasons and reasons[0].startswith("robot-link-stuck")
+        assert reasons and reasons[0].code is StopCode.ROBOT_LINK_STUCK
     finally:
         robot.release.set()
         channel.close()

@@ -5,18 +5,17 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from vservo.drivers.interfaces import RobotState
 from vservo.servo.safety.watchdogs import (
     CommandTimeout,
-    ControllerWatchdogArming,
-    DetectionAge,
     FrameAge,
+    FrameInterval,
     LoopOverrun,
     RobotStateFreshness,
-    first_reason,
+    TargetLoss,
 )
+from vservo.servo.stop_reason import StopCode, first_reason
 
 
 def robot_state(stamp: float, t_received: float) -> RobotState:
@@ -24,12 +23,11 @@ def robot_state(stamp: float, t_received: float) -> RobotState:
                       t_received=t_received)
 
 
-@pytest.mark.parametrize("cls, reason", [(FrameAge, "frame-stale"), (DetectionAge, "detection-stale")])
-def test_age_limits(cls, reason: str) -> None:
-    w = cls(0.1)
+def test_age_limits() -> None:
+    w = FrameAge(0.1)
     assert w.check(10.0, 10.1) is None  # exactly at the limit is still fine
     late = w.check(10.0, 10.1001)
-    assert late is not None and late.reason == reason and "100 ms" in late.message
+    assert late is not None and late.code is StopCode.FRAME_STALE and "100 ms" in late.message
     assert w.check(10.0, 9.95) is None  # 50 ms "in the future": clock jitter
     future = w.check(10.0, 9.8)
     assert future is not None and "future" in future.message
@@ -41,7 +39,7 @@ def test_loop_overrun_needs_consecutive_overruns() -> None:
     ticks = [0.01, 0.07, 0.07, 0.01, 0.07, 0.07, 0.07]  # tick durations in s; budget 66 ms
     results = [w.check(0.0, took) for took in ticks]
     assert [r is not None for r in results] == [False] * 6 + [True]
-    assert w.total == 5 and results[-1].reason == "loop-overrun"
+    assert w.total == 5 and results[-1].code is StopCode.LOOP_OVERRUN
 
 
 def test_robot_state_must_advance() -> None:
@@ -69,7 +67,7 @@ def test_command_timeout_fires_once_per_latched_twist() -> None:
     w.note_sent(1.0, moving=True)
     assert w.armed and w.check(1.099) is None
     fired = w.check(1.15)
-    assert fired is not None and fired.reason == "command-timeout" and "150 ms" in fired.message
+    assert fired is not None and fired.code is StopCode.COMMAND_TIMEOUT and "150 ms" in fired.message
     assert w.check(2.0) is None and not w.armed  # speedStop went out: nothing latched any more
     w.note_sent(3.0, moving=False)  # a stop command never arms it
     assert w.check(9.0) is None
@@ -77,20 +75,29 @@ def test_command_timeout_fires_once_per_latched_twist() -> None:
     assert w.check(10.2) is not None
 
 
-def test_controller_watchdog_must_be_rearmed_after_every_upload() -> None:
-    w = ControllerWatchdogArming()
-    assert w.check() is not None
-    w.note_script_upload()
-    assert w.check() is not None
-    w.note_armed()
-    assert w.check() is None
-    w.note_script_upload()  # reconnect: ur-rtde re-uploads without re-arming
-    assert "re-armed" in w.check().message
-    w.note_armed()
-    assert w.check() is None
+def test_frame_interval_judges_consecutive_capture_times() -> None:
+    w = FrameInterval(0.125)
+    assert w.check(1.0) is None  # the first frame has no predecessor
+    assert w.check(1.125) is None  # exactly at the limit
+    gap = w.check(1.3)
+    assert gap is not None and gap.code is StopCode.FRAME_INTERVAL and "175 ms between frames" in gap.message
+    assert w.check(1.375) is None  # judged against the frame before, not the first one
+    w.reset()
+    assert w.check(9.0) is None
+
+
+def test_target_loss_grace_period_starts_with_the_first_frame_and_restarts_when_seen() -> None:
+    w = TargetLoss(0.5)
+    assert w.check(10.0, StopCode.TAG_LOST, "tag not seen") is None  # the grace period starts here
+    assert w.check(10.5, StopCode.TAG_LOST, "tag not seen") is None  # at the limit
+    lost = w.check(10.51, StopCode.DETECTION_OUTLIER, "outlier")
+    assert lost is not None and lost.code is StopCode.DETECTION_OUTLIER and "510 ms" in lost.message
+    w.seen(11.0)
+    assert w.check(11.4, StopCode.TAG_LOST, "tag not seen") is None
+    assert w.check(11.6, StopCode.TAG_LOST, "tag not seen").code is StopCode.TAG_LOST
 
 
 def test_first_reason_keeps_order() -> None:
-    a, b = FrameAge(0.1).check(0.0, 1.0), DetectionAge(0.1).check(0.0, 1.0)
+    a, b = FrameAge(0.1).check(0.0, 1.0), FrameAge(0.2).check(0.0, 1.0)
     assert first_reason(None, a, b) is a and first_reason(None, None) is None
     assert str(replace(a, message="x")) == "frame-stale: x"

@@ -16,13 +16,13 @@ _MOVING = (State.SERVOING, State.CONVERGED, State.HOLDING)
 
 
 def bind_metrics(sm: StateMachine, metrics: ServoMetrics) -> None:
-    """Keeps the state gauge current and counts every fault by its reason."""
+    """Keeps the state gauge current and counts every fault by its stop code (a bounded label set)."""
     metrics.set_state(sm.state.value)
 
     def on_transition(t: Transition) -> None:
         metrics.set_state(t.dst.value)
         if t.dst is State.FAULT and t.src is not State.FAULT:
-            metrics.count_fault(t.reason)
+            metrics.count_fault(t.code)
 
     sm.add_listener(on_transition)
 

@@ -9,6 +9,8 @@ from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+from vservo.servo.stop_reason import StopCode
+
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 LATENCY_BUCKETS_S = (0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0)
 
@@ -29,6 +31,10 @@ def _labels(labels: Sequence[tuple[str, str]]) -> str:
     if not labels:
         return ""
     return "{" + ",".join(f'{k}="{_label_value(v)}"' for k, v in labels) + "}"
+
+
+UNCLASSIFIED = "unclassified"  # a fault latched without a stop code
+_FAULT_LABELS = frozenset(code.value for code in StopCode)
 
 
 @dataclass
@@ -108,9 +114,12 @@ class ServoMetrics:
             if latency_s is not None:
                 self._latency.observe(latency_s)
 
-    def count_fault(self, reason: str) -> None:
+    def count_fault(self, code: str | None) -> None:
+        """One latched fault, by its StopCode value (servo/stop_reason.py); anything else counts as
+        "unclassified", so the label set stays bounded whatever the messages say."""
+        label = code if code in _FAULT_LABELS else UNCLASSIFIED
         with self._lock:
-            self._faults[reason] = self._faults.get(reason, 0) + 1
+            self._faults[label] = self._faults.get(label, 0) + 1
 
     def count_safety(self, status: str) -> None:
         with self._lock:
@@ -134,9 +143,9 @@ class ServoMetrics:
 
     def families(self) -> list[Family]:
         with self._lock:
-            faults = Family("vservo_faults_total", "counter", "Faults latched, by reason.")
-            for reason, n in sorted(self._faults.items()):
-                faults.add(n, reason=reason)
+            faults = Family("vservo_faults_total", "counter", "Faults latched, by stop code.")
+            for code, n in sorted(self._faults.items()):
+                faults.add(n, reason=code)
             safety = Family("vservo_safety_interventions_total", "counter",
                             "Ticks in which the safety filter acted, by status.")
             for status, n in sorted(self._safety.items()):

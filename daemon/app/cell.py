@@ -155,12 +155,10 @@ class Cell(contextlib.AbstractContextManager):
                             connect_timeout=rc.connect_timeout_s)
         robot.connect()
         self._stack.callback(robot.close)
-        from vservo.drivers.robot_link.dashboard import Dashboard
-
         lim = self.config.limits
         brake_s = max(lim.max_linear_m_s, lim.max_angular_rad_s) / rc.stop_decel_m_s2 + 0.1
         channel = CommandChannel(robot, self.config.loop.command_timeout_s, rc.stop_decel_m_s2,
-                                 independent_stop=Dashboard(rc.host).stop, brake_s=brake_s)
+                                 brake_s=brake_s)
         channel.start()
         self._stack.callback(channel.close)
         return robot, channel

@@ -40,7 +40,7 @@ def run_once(config: Config, stop: threading.Event | None = None, record: str | 
                 summary = loop.run()
         except VservoError as exc:
             if sm.state is State.CONNECTING:
-                sm.fault(f"connect: {exc.reason}")
+                sm.fault(f"connect: {exc.stop_reason}", code=exc.stop_reason.code)
             raise
     finally:
         if recorder is not None:

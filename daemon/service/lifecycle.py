@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from vservo.daemon.service.sdnotify import Notifier
 from vservo.daemon.service.signals import StopSignals
+from vservo.servo.stop_reason import StopReason
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +59,7 @@ def run_service(main: Callable[[ServiceLifecycle], None], safe_stop: Callable[[s
         try:
             main(lc)
         except BaseException as exc:
-            reason = f"exception:{type(exc).__name__}"
+            reason = StopReason.from_error(exc).label
             raise
         finally:
             if lc.signals.received:

@@ -110,6 +110,15 @@ class ReplayRobot:
         self.commands.append(Command(self.cam.index, None, float(decel)))
         return True
 
+    def kick_watchdog(self) -> bool:
+        return True  # a recording has no controller watchdog to feed
+
+    def restart_control_script(self) -> None:
+        """Nothing to restart in a recording."""
+
+    def independent_stop(self) -> str | None:
+        return None  # no arm moves in a replay
+
     def close(self) -> None:
         self.connected = False
 

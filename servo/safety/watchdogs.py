@@ -1,5 +1,6 @@
-"""Pure watchdog checks (issue 4, item 3). Each takes the explicit time `now` (host-monotonic seconds)
-and returns None or a StopReason; none reads a clock, so tests and replay drive them tick by tick.
+"""Pure watchdog checks: every freshness rule of the servo loop lives here, once. Each takes explicit
+times (host-monotonic seconds) and returns None or a StopReason (servo/stop_reason.py); none reads a
+clock, so tests and replay drive them tick by tick.
 
 Why each exists (docs/facts/ur-rtde-facts.md): speedL latches the last twist forever, the controller
 removes its RTDE watchdog whenever the script stops, and a frozen receive stream still answers with the
@@ -8,30 +9,17 @@ last values — so the age of everything the next command is built from must be 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 from vservo.servo.robot_state import RobotState
-
-
-@dataclass(frozen=True)
-class StopReason:
-    reason: str  # machine-readable, recorded with the stop and counted in the metrics
-    message: str  # one line for the operator
-
-    def __str__(self) -> str:
-        return f"{self.reason}: {self.message}"
-
-
-def first_reason(*reasons: StopReason | None) -> StopReason | None:
-    return next((r for r in reasons if r is not None), None)
+from vservo.servo.stop_reason import StopCode, StopReason
 
 
 class _MaxAge:
     """Stop when the newest `what` is older than max_age_s, or stamped in the future by more than that
     (a clock mix-up between device and host, which would make every age look fine)."""
 
-    reason: ClassVar[str]
+    code: ClassVar[StopCode]
     what: ClassVar[str]
 
     def __init__(self, max_age_s: float) -> None:
@@ -41,36 +29,75 @@ class _MaxAge:
 
     def check(self, t_newest: float | None, now: float) -> StopReason | None:
         if t_newest is None:
-            return StopReason(self.reason, f"no {self.what} yet")
+            return StopReason(self.code, f"no {self.what} yet")
         age = now - t_newest
         if age > self.max_age_s:
-            return StopReason(self.reason, f"{self.what} is {age * 1e3:.0f} ms old "
+            return StopReason(self.code, f"{self.what} is {age * 1e3:.0f} ms old "
                               f"(limit {self.max_age_s * 1e3:.0f} ms)")
         if age < -self.max_age_s:
-            return StopReason(self.reason, f"{self.what} is stamped {-age * 1e3:.0f} ms in the future")
+            return StopReason(self.code, f"{self.what} is stamped {-age * 1e3:.0f} ms in the future")
         return None
 
 
 class FrameAge(_MaxAge):
     """Capture time of the frame the command is built from, to now."""
 
-    reason = "frame-stale"
+    code = StopCode.FRAME_STALE
     what = "camera frame"
 
 
-class DetectionAge(_MaxAge):
-    """Capture time of the last frame in which the target was detected, to now. Pass the servo start
-    time as `t_newest` until the first detection, so the grace period starts with the run."""
+class FrameInterval:
+    """Two frames further apart (capture times) than max_interval_s: the camera dropped frames or
+    stalled in between, so the view the next command is built from is late."""
 
-    reason = "detection-stale"
-    what = "target detection"
+    code = StopCode.FRAME_INTERVAL
+
+    def __init__(self, max_interval_s: float) -> None:
+        if not max_interval_s > 0:
+            raise ValueError("max_interval_s must be positive")
+        self.max_interval_s = max_interval_s
+        self._prev: float | None = None
+
+    def reset(self) -> None:
+        self._prev = None
+
+    def check(self, t_capture: float) -> StopReason | None:
+        prev, self._prev = self._prev, t_capture
+        if prev is None or t_capture - prev <= self.max_interval_s:
+            return None
+        return StopReason(self.code, f"{(t_capture - prev) * 1e3:.0f} ms between frames "
+                          f"(limit {self.max_interval_s * 1e3:.0f} ms)")
+
+
+class TargetLoss:
+    """The grace period of a target that is not usable (lost, an outlier, no depth): the arm holds, and
+    after timeout_s without a usable view the run stops with the cause. Judged on frame capture times
+    (not the host clock), so replay decides the same; the period starts with the first frame."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self._last_seen: float | None = None
+
+    def reset(self) -> None:
+        self._last_seen = None
+
+    def seen(self, t_capture: float) -> None:
+        self._last_seen = t_capture
+
+    def check(self, t_capture: float, code: StopCode, what: str) -> StopReason | None:
+        if self._last_seen is None:
+            self._last_seen = t_capture
+        lost_for = t_capture - self._last_seen
+        if lost_for <= self.timeout_s:
+            return None
+        return StopReason(code, f"{what} for {lost_for * 1e3:.0f} ms (limit {self.timeout_s * 1e3:.0f} ms)")
 
 
 class LoopOverrun:
     """A tick longer than overrun_factor × period is an overrun; max_consecutive in a row stop the arm
     (one late frame is normal, a loop that cannot keep up is not)."""
 
-    reason = "loop-overrun"
+    code = StopCode.LOOP_OVERRUN
 
     def __init__(self, period_s: float, overrun_factor: float = 2.0, max_consecutive: int = 3) -> None:
         self.budget_s = period_s * overrun_factor
@@ -87,7 +114,7 @@ class LoopOverrun:
         self.total += 1
         if self.consecutive < self.max_consecutive:
             return None
-        return StopReason(self.reason, f"{self.consecutive} ticks in a row over {self.budget_s * 1e3:.0f} ms "
+        return StopReason(self.code, f"{self.consecutive} ticks in a row over {self.budget_s * 1e3:.0f} ms "
                           f"(last {took * 1e3:.0f} ms)")
 
 
@@ -95,7 +122,7 @@ class RobotStateFreshness:
     """The controller's own timestamp must advance: a receive stream that froze keeps returning the last
     state with a fresh host read time. Also stops when the host has not read a state for max_stale_s."""
 
-    reason = "robot-state-stale"
+    code = StopCode.ROBOT_STATE_STALE
 
     def __init__(self, max_stale_s: float) -> None:
         self.max_stale_s = max_stale_s
@@ -105,16 +132,16 @@ class RobotStateFreshness:
     def check(self, state: RobotState, now: float) -> StopReason | None:
         stamp = float(state.timestamp)
         if self._last_stamp is not None and stamp < self._last_stamp:
-            return StopReason(self.reason, f"controller timestamp went back from {self._last_stamp:.3f} s "
+            return StopReason(self.code, f"controller timestamp went back from {self._last_stamp:.3f} s "
                               f"to {stamp:.3f} s (controller restarted?)")
         if self._last_stamp is None or stamp > self._last_stamp:
             self._last_stamp, self._advanced_at = stamp, now
         frozen = now - (self._advanced_at if self._advanced_at is not None else now)
         if frozen > self.max_stale_s:
-            return StopReason(self.reason, f"controller timestamp has not advanced for {frozen * 1e3:.0f} ms")
+            return StopReason(self.code, f"controller timestamp has not advanced for {frozen * 1e3:.0f} ms")
         read_age = now - state.t_received
         if read_age > self.max_stale_s:
-            return StopReason(self.reason, f"robot state was read {read_age * 1e3:.0f} ms ago")
+            return StopReason(self.code, f"robot state was read {read_age * 1e3:.0f} ms ago")
         return None
 
 
@@ -123,7 +150,7 @@ class CommandTimeout:
     for timeout_s, stop it (MoveIt Servo's incoming_command_timeout, UR ExternalControl's read timeout).
     Fires once per latched twist; the next moving command re-arms it."""
 
-    reason = "command-timeout"
+    code = StopCode.COMMAND_TIMEOUT
 
     def __init__(self, timeout_s: float) -> None:
         self.timeout_s = timeout_s
@@ -145,32 +172,5 @@ class CommandTimeout:
         if age <= self.timeout_s:
             return None
         self._moving = False  # the caller sends speedStop now; nothing is latched after that
-        return StopReason(self.reason, f"{age * 1e3:.0f} ms without a fresh command "
+        return StopReason(self.code, f"{age * 1e3:.0f} ms without a fresh command "
                           f"(limit {self.timeout_s * 1e3:.0f} ms)")
-
-
-class ControllerWatchdogArming:
-    """UR removes all watchdogs when a program stops, and ur-rtde re-uploads its script on reconnect
-    without re-arming (docs/facts/ur-rtde-facts.md): every script upload must be followed by setWatchdog
-    before the next motion command."""
-
-    reason = "rtde-watchdog-unarmed"
-
-    def __init__(self) -> None:
-        self.uploads = 0
-        self._armed_for: int | None = None
-
-    def note_script_upload(self) -> None:
-        """Call on connect and on every reuploadScript / reconnect."""
-        self.uploads += 1
-
-    def note_armed(self) -> None:
-        """Call after setWatchdog(f) returned True."""
-        self._armed_for = self.uploads
-
-    def check(self) -> StopReason | None:
-        if self.uploads == 0:
-            return StopReason(self.reason, "control script not uploaded yet")
-        if self._armed_for != self.uploads:
-            return StopReason(self.reason, "control script (re)uploaded and the RTDE watchdog not re-armed")
-        return None

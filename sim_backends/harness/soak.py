@@ -22,12 +22,13 @@ from vservo.daemon.config import Config
 from vservo.daemon.loop import TickInfo
 from vservo.daemon.pipeline import Pipeline
 from vservo.daemon.state_machine import State, StateMachine
-from vservo.drivers.interfaces import RobotState
+from vservo.drivers.interfaces import Robot, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo import ur5e
 from vservo.servo.errors import VservoError
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
+from vservo.servo.stop_reason import StopCode
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 log = logging.getLogger(__name__)
@@ -180,7 +181,7 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
                 summary = loop.run()
                 reason = summary.stop_reason
             except VservoError as exc:
-                reason = f"hardware:{exc.reason}"
+                reason = exc.stop_reason.label
             runs += 1
             converged += reason == "converged"
             ends[reason] = ends.get(reason, 0) + 1
@@ -188,7 +189,8 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
             if sm.state is State.FAULT:
                 faults[sm.fault_reason or "?"] = faults.get(sm.fault_reason or "?", 0) + 1
                 _recover(sm, parts.robot)
-            if reason in ("tag-lost", "detection-outlier") and link is not None and q0 is not None:
+            lost_view = reason in (StopCode.TAG_LOST, StopCode.DETECTION_OUTLIER)
+            if lost_view and link is not None and q0 is not None:
                 link.set_q(q0)  # the tag left the view: back to the start pose (sim only)
                 returns_to_start += 1
     elapsed = time.monotonic() - t0
@@ -206,15 +208,13 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
     }
 
 
-def _recover(sm: StateMachine, robot: object) -> None:
+def _recover(sm: StateMachine, robot: Robot) -> None:
     """As an operator would: reset, then re-upload the control script and re-arm the watchdog."""
     sm.reset("soak: automatic reset")
     sm.transition(State.CONNECTING, "soak: recovering")
-    restart = getattr(robot, "restart_control_script", None)
     try:
-        if restart is not None:
-            restart()
+        robot.restart_control_script()
         sm.transition(State.READY, "soak: recovered")
     except VservoError as exc:
-        sm.fault(f"soak: recovery failed: {exc.message}")
+        sm.fault(f"soak: recovery failed: {exc.message}", code=exc.stop_reason.code)
         raise

@@ -37,6 +37,7 @@ from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.stop_reason import StopReason
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
@@ -76,6 +77,7 @@ class FaultResult:
     reaction_ms: float | None = None  # injection → the arm braking (decelerating like a stop)
     end_reason: str = ""  # why the run ended (or "loop still blocked")
     reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
+    ended_early: bool = False  # the run had ended before the fault could hit it
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -197,7 +199,7 @@ class FaultSuite:
         for _ in range(attempts):
             self.heal()
             result = self._daemon_kill() if name == "daemon-kill" else self._in_process(name)
-            if not result.reason.startswith(EARLY_END) and result.speed_at_fault >= MOVING:
+            if not result.ended_early and result.speed_at_fault >= MOVING:
                 break  # else the run held (a late frame on a loaded machine) just when the fault hit
         return result
 
@@ -248,10 +250,11 @@ class FaultSuite:
             except VservoError as exc:
                 outcome["error"] = exc.reason
                 if sm.state is not State.FAULT:
-                    sm.fault(f"hardware:{exc.reason}")
+                    sm.fault(str(exc.stop_reason), code=exc.stop_reason.code)
             except Exception as exc:  # recorded, never a traceback for the suite's user
-                outcome["error"] = f"exception:{type(exc).__name__}: {exc}"
-                sm.fault(f"exception:{type(exc).__name__}")
+                why = StopReason.from_error(exc)
+                outcome["error"] = str(why)
+                sm.fault(str(why), code=why.code)
 
         with SpeedProbe(self.link) as probe:
             thread = threading.Thread(target=servo, name=f"fault-{name}", daemon=True)
@@ -278,7 +281,7 @@ class FaultSuite:
         if early:
             first = f"{EARLY_END}: {end}"
         reasons = [*stops, *transitions, f"end: {end}"]
-        return self._result(name, probe, t_fault, sm.state.value, first, end, reasons)
+        return self._result(name, probe, t_fault, sm.state.value, first, end, reasons, early)
 
     def _inject(self, name: str, cameras: list[FaultyCamera], detectors: list[FaultyDetector]) -> None:
         if name in CAMERA_FAULTS:
@@ -290,7 +293,7 @@ class FaultSuite:
             self.link.inject(fault, **kw)
 
     def _result(self, name: str, probe: SpeedProbe, t_fault: float, final_state: str, reason: str,
-                end_reason: str, reasons: list[str]) -> FaultResult:
+                end_reason: str, reasons: list[str], ended_early: bool) -> FaultResult:
         rest = probe.rest_since(t_fault)
         latency = None if rest is None else max(0.0, rest - t_fault) * 1e3
         v0 = probe.speed_before(t_fault)
@@ -301,7 +304,7 @@ class FaultSuite:
                            reaction_ms=reaction,
                            standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
                            within_bound=latency is not None and latency <= bound, end_reason=end_reason,
-                           reasons=reasons)
+                           reasons=reasons, ended_early=ended_early)
 
     # ------------------------------------------------------------ kill -9 of the daemon
     def _daemon_kill(self) -> FaultResult:
@@ -344,7 +347,7 @@ class FaultSuite:
         stop_reason = self.link.state().get("stop_reason") or "none"
         why = (f"{EARLY_END}: exit code {proc.returncode}: {last_line}" if early
                else f"controller: {stop_reason}")
-        return self._result("daemon-kill", probe, t_fault, "killed", why, why, [why])
+        return self._result("daemon-kill", probe, t_fault, "killed", why, why, [why], early)
 
 
 def _free_port() -> int:
