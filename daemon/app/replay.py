@@ -21,6 +21,7 @@ from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import Recording
 from vservo.drivers.recording.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
 from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.stop_reason import StopCode
 
 
 @dataclass
@@ -112,7 +113,7 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
                     max_diff = max(max_diff, float(np.max(np.abs(result.V_B_cmd - recorded_cmd))))
         raw_ok &= _same(np.asarray(result.V_B_raw, dtype=float), tick.get(ch.TWIST_RAW))
         if result.converged or result.stop_reason:
-            replay_stop = "converged" if result.converged else result.stop_reason
+            replay_stop = StopCode.CONVERGED.value if result.converged else result.stop_reason.label
             robot.stop(config.robot.stop_decel_m_s2)
             break
         robot.command_twist(result.V_B_cmd, config.robot.accel_m_s2)
