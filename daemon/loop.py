@@ -60,13 +60,13 @@ def end_state(reason: StopReason) -> State:
 
 
 def controller_refusal(state: RobotState) -> StopReason | None:
-    """The controller's own safety flags, as a stop reason."""
+    """The controller's own safety flags, as a stop reason (the code says it all: no message)."""
     if state.emergency_stopped:
-        return StopReason(StopCode.EMERGENCY_STOP, "emergency stop reported by the controller")
+        return StopReason(StopCode.EMERGENCY_STOP)
     if state.protective_stopped:
-        return StopReason(StopCode.PROTECTIVE_STOP, "protective stop reported by the controller")
+        return StopReason(StopCode.PROTECTIVE_STOP)
     if not state.program_running:
-        return StopReason(StopCode.CONTROL_SCRIPT_NOT_RUNNING, "the control script is not running")
+        return StopReason(StopCode.CONTROL_SCRIPT_NOT_RUNNING)
     return None
 
 
