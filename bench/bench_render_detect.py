@@ -18,8 +18,9 @@ from vservo.sim_backends import ur5e_mjcf
 
 # isort: split
 
-from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from vservo.drivers.apriltag_cv import ArucoTagDetector
 from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import fk
 from vservo.sim_backends.sim_camera import SimCamera
 

@@ -22,11 +22,11 @@ from numpy.typing import NDArray
 from vservo.calib.dataset import Dataset, View
 from vservo.calib.lattice import look_at
 from vservo.drivers.interfaces import Camera, Detector, Robot
-from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import ik
 
 Array = NDArray[np.float64]

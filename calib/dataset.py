@@ -17,10 +17,10 @@ from numpy.typing import NDArray
 
 from vservo.calib.handeye import HandEyeData
 from vservo.calib.lattice import Lattice
-from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
+from vservo.servo.target import tag_corners_T
 
 Array = NDArray[np.float64]
 

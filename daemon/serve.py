@@ -22,7 +22,7 @@ from dataclasses import replace
 from vservo.daemon.api.control import DaemonControl, bind_metrics
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.requests import StartRequest
-from vservo.daemon.app.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
+from vservo.daemon.app.cell import Cell, Wrappers, law_from_config, make_safety, pipeline_settings
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config, GoalConfig, PoseConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
@@ -80,7 +80,7 @@ class ServoDaemon:
     def _pipeline_for(self, cell: Cell, req: StartRequest) -> tuple[Config, Pipeline]:
         run_config = self._run_config(req)
         try:
-            law = make_law(run_config)
+            law = law_from_config(run_config)
         except ConfigError as exc:
             raise ConfigError(f"start: {exc.message}") from None
         pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config), pipeline_settings(run_config))

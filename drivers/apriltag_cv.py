@@ -24,16 +24,16 @@ from vservo.drivers.tag_conventions import (
     OPENCV_APRILTAG_REFINE,
     OPENCV_SUBPIX,
     CornerConvention,
-    tag_corners_T,
     to_opencv_corners,
 )
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.se3 import make_pose
+from vservo.servo.target import tag_corners_T
 
 Array = NDArray[np.float64]
 
-__all__ = ["ArucoTagDetector", "tag_corners_T"]
+__all__ = ["ArucoTagDetector"]
 
 FAMILIES = APRILTAG_DICTIONARIES
 _REFINE: dict[str, tuple[int, CornerConvention]] = {

@@ -2,9 +2,8 @@
 
 Ours (drivers/interfaces.py `Detection`): OpenCV's pixel-centre convention (pixel (0, 0) is the centre of
 the top-left pixel) and OpenCV's corner order: top-left, top-right, bottom-right, bottom-left of the
-marker as drawn by `cv2.aruco.generateImageMarker`. The tag frame T has its origin at the tag centre,
-x right, y up, z out of the tag towards the viewer, so those corners are at (−s/2, s/2, 0),
-(s/2, s/2, 0), (s/2, −s/2, 0), (−s/2, −s/2, 0) — the order `cv2.SOLVEPNP_IPPE_SQUARE` requires.
+marker as drawn by `cv2.aruco.generateImageMarker`. The tag frame T and the corners' coordinates in it
+are the pure core's (servo/target.py `tag_corners_T`).
 
 Other detectors, measured in docs/facts/sim-vision-notes.md ("Conventions that must be normalised"):
 - cv2 `CORNER_REFINE_APRILTAG`, pupil_apriltags and depthai's AprilTag node report corners +0.5 px
@@ -34,13 +33,6 @@ APRILTAG_DICTIONARIES = {
     "25h9": cv2.aruco.DICT_APRILTAG_25h9,
     "16h5": cv2.aruco.DICT_APRILTAG_16h5,
 }
-
-
-def tag_corners_T(tag_size_m: float) -> Array:
-    """(4, 3) corners of a tag of side `tag_size_m` (outer edge of the black border) in its frame T,
-    in our corner order."""
-    h = float(tag_size_m) / 2.0
-    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
 @dataclass(frozen=True)

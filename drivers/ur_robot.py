@@ -199,6 +199,11 @@ class URRobot:
         if not self._command("setWatchdog", self.watchdog_hz):
             raise HardwareError(f"robot at {self.host}: setWatchdog({self.watchdog_hz:g}) refused")
 
+    def control_connected(self) -> bool:
+        """True while the RTDE control interface is connected (False before connect and after close)."""
+        ctrl = self._ctrl
+        return ctrl is not None and _quietly_true(ctrl.isConnected)
+
     def _control(self):
         if self._ctrl is None:
             raise HardwareError(f"robot at {self.host}: not connected")

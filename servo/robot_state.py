@@ -10,6 +10,8 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+REST_RAD_S = 1e-3  # every joint slower than this (rad/s): the arm is at rest
+
 
 @dataclass
 class RobotState:
@@ -32,3 +34,8 @@ class RobotState:
     @property
     def stopped_by_safety(self) -> bool:
         return self.protective_stopped or self.emergency_stopped
+
+
+def joints_at_rest(qd: Array) -> bool:
+    """True when every joint speed (rad/s) is below REST_RAD_S."""
+    return bool(np.max(np.abs(np.asarray(qd, dtype=float))) < REST_RAD_S)

@@ -15,7 +15,7 @@ ArUco convention): origin at the tag centre, x right, y up, z out of the tag tow
 geom (normal +z) shows the marker drawn by `cv2.aruco.generateImageMarker` (8 cells incl. the 1-cell
 black border, 64 px per cell) padded with a white quiet zone of TAG_QUIET_CELLS cells; the black border's
 outer edge is `tag_size_m` wide, so the marker's drawn top-left corner lands at T = (−s/2, s/2, 0),
-as `drivers.tag_conventions.tag_corners_T` states (tests/test_apriltag_detector.py checks it).
+as `servo.target.tag_corners_T` states (tests/test_apriltag_detector.py checks it).
 
 Rendering is set for CPU speed: no shadows, no MSAA (offsamples 0), offscreen buffer ≥ render size.
 `MUJOCO_GL=egl` is set here (unless the user set it) because MuJoCo reads it at import.

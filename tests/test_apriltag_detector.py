@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+from vservo.drivers.apriltag_cv import ArucoTagDetector
 from vservo.drivers.interfaces import Detector, Frame
 from vservo.drivers.tag_conventions import (
     DEPTHAI_APRILTAG,
@@ -19,6 +19,7 @@ from vservo.drivers.tag_conventions import (
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import fk
 from vservo.sim_backends import ur5e_mjcf
 from vservo.sim_backends.sim_camera import SettableJoints, SimCamera

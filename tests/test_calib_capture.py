@@ -12,11 +12,11 @@ import pytest
 from vservo.calib import dataset as ds
 from vservo.calib.capture import GridSpec, approach_twist, check_plan, plan_poses
 from vservo.daemon.cli import main
-from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, make_pose, pose_distance, pose_from_rotvec, transform_points
+from vservo.servo.target import tag_corners_T
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.51"  # this module's emulator address (tests/conftest.py lists the others)

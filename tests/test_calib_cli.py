@@ -113,7 +113,7 @@ def _handeye_dataset(root: Path, X_BE, uv, board_size_m, camera) -> None:
 
 
 def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
-    from vservo.drivers.tag_conventions import tag_corners_T
+    from vservo.servo.target import tag_corners_T
 
     noise = NoiseModel(0.1, 1e-4, 1e-4)
     meas, exact = synthetic(12, np.random.default_rng(8), noise)

@@ -19,13 +19,14 @@ from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.loop import LoopGuards, ServoLoop, end_state
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.daemon.state_machine import State, StateMachine
-from vservo.drivers.apriltag_cv import tag_corners_T, tag_poses_CT
+from vservo.drivers.apriltag_cv import tag_poses_CT
 from vservo.drivers.interfaces import Detection, Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.registry import make_law
 from vservo.servo.safety import SafetyFilter, SafetyLimits
 from vservo.servo.se3 import inv, pose_from_rotvec, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import fk
 
 CAM = PinholeCamera.from_fovy(320, 240, np.deg2rad(60.0))

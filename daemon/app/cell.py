@@ -18,6 +18,7 @@ from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.servo.errors import ConfigError
 from vservo.servo.laws.base import ControlLaw
+from vservo.servo.laws.registry import make_law
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv
@@ -42,11 +43,10 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
     return q0
 
 
-def make_law(config: Config) -> ControlLaw:
-    from vservo.servo.laws.registry import make_law as registry_make_law
-
+def law_from_config(config: Config) -> ControlLaw:
+    """The configured law (servo.laws.registry.make_law builds it by name); errors name the file."""
     try:
-        return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params)
+        return make_law(config.law.name, gain=config.law.gain, **config.law.params)
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
 
@@ -113,7 +113,7 @@ class Cell(contextlib.AbstractContextManager):
 
     def _open(self) -> CellParts:
         config = self.config
-        law = make_law(config)
+        law = law_from_config(config)
         safety = make_safety(config)
         detector = self._detector()
         if self.wrappers.detector is not None:

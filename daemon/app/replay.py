@@ -54,10 +54,10 @@ def recorded_config(recording: Recording) -> Config:
 
 def make_pipeline(config: Config, detector: Detector) -> Pipeline:
     # the same wiring as daemon/cell.py Cell._open, without devices
-    from vservo.daemon.app.cell import make_law, make_safety, pipeline_settings
+    from vservo.daemon.app.cell import law_from_config, make_safety, pipeline_settings
 
     settings = pipeline_settings(config)
-    return Pipeline(detector, make_law(config), make_safety(config), settings)
+    return Pipeline(detector, law_from_config(config), make_safety(config), settings)
 
 
 def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector, str]:

@@ -10,36 +10,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vservo.drivers.interfaces import Detections, Frame, RobotState
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.reader import Recording, Tick
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
 
 Array = NDArray[np.float64]
 
 END_OF_RECORDING = "end-of-recording"
-# topic names as in daemon/recording/channels.py (drivers/ do not import daemon/)
-FRAME_TOPIC = "/camera/image"
-ROBOT_STATE_TOPIC = "/robot/state"
-DETECTIONS_TOPIC = "/vservo/detections"
-
-
-class TickLike(Protocol):
-    frame: Frame
-
-    def get(self, topic: str, default: Any = None) -> Any: ...
-
-
-class RecordingLike(Protocol):
-    """What the replay drivers need of daemon.recording.Recording."""
-
-    path: Any
-
-    def ticks(self, frame_topic: str = ...) -> Sequence[TickLike]: ...
 
 
 @dataclass
@@ -52,8 +35,8 @@ class Command:
 
 
 class ReplayCamera:
-    def __init__(self, recording: RecordingLike, frame_topic: str = FRAME_TOPIC) -> None:
-        self.ticks: Sequence[TickLike] = recording.ticks(frame_topic)
+    def __init__(self, recording: Recording, frame_topic: str = ch.FRAME) -> None:
+        self.ticks: Sequence[Tick] = recording.ticks(frame_topic)
         if not self.ticks:
             raise InputError(f"{recording.path}: the recording holds no frames on {frame_topic}")
         self.camera: PinholeCamera = self.ticks[0].frame.camera
@@ -64,7 +47,7 @@ class ReplayCamera:
         return len(self.ticks) - 1 - self.index
 
     @property
-    def current(self) -> TickLike:
+    def current(self) -> Tick:
         if self.index < 0:
             raise HardwareError("replay: no frame has been read yet", reason="replay-not-started")
         return self.ticks[self.index]
@@ -85,7 +68,7 @@ class ReplayCamera:
 class ReplayRobot:
     """Recorded robot states, paced by a ReplayCamera (the state of the tick of its last frame)."""
 
-    def __init__(self, camera: ReplayCamera, state_topic: str = ROBOT_STATE_TOPIC) -> None:
+    def __init__(self, camera: ReplayCamera, state_topic: str = ch.ROBOT_STATE) -> None:
         self.cam = camera
         self.state_topic = state_topic
         self.commands: list[Command] = []
@@ -119,8 +102,8 @@ class RecordedDetector:
     JPEG recording, whose decoded pixels differ from what the live detector saw, still replays the rest
     of the pipeline exactly."""
 
-    def __init__(self, recording: RecordingLike, detections_topic: str = DETECTIONS_TOPIC,
-                 frame_topic: str = FRAME_TOPIC) -> None:
+    def __init__(self, recording: Recording, detections_topic: str = ch.DETECTIONS,
+                 frame_topic: str = ch.FRAME) -> None:
         self._by_seq: dict[int, Detections] = {}
         for tick in recording.ticks(frame_topic):
             dets = tick.get(detections_topic)

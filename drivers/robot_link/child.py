@@ -73,8 +73,7 @@ class _Child:
                 self.parent_gone("parent process exited")
 
     def connected(self) -> None:
-        ctrl = getattr(self.robot, "_ctrl", None)
-        if ctrl is None or not ctrl.isConnected():
+        if not self.robot.control_connected():
             raise HardwareError(f"robot at {self.params.host}: control link lost (any reconnect is a fault)",
                                 reason="robot-link-lost")
 

@@ -23,10 +23,10 @@ from vservo.drivers.robot_link.child import LinkParams, child_main
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.servo import errors
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.robot_state import joints_at_rest
 
 log = logging.getLogger(__name__)
 SPAWN_TIMEOUT_S = 20.0  # a spawned interpreter imports numpy and ur-rtde before it connects
-REST_RAD_S = 1e-3
 
 
 class SupervisedRobot:
@@ -181,7 +181,7 @@ class SupervisedRobot:
         while time.monotonic() < deadline:
             time.sleep(0.01)
             now_stamp = rx.getTimestamp()
-            if now_stamp > stamp and float(np.max(np.abs(rx.getActualQd()))) < REST_RAD_S:
+            if now_stamp > stamp and joints_at_rest(rx.getActualQd()):
                 return True
             stamp = max(stamp, now_stamp)
         return False

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from vservo.daemon.app.cell import Cell, make_law, make_safety, pipeline_settings, sim_initial_q
+from vservo.daemon.app.cell import Cell, law_from_config, make_safety, pipeline_settings, sim_initial_q
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import TickInfo
@@ -171,7 +171,7 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
         sm.transition(State.READY, "connected")
         while time.monotonic() - t0 < minutes * 60.0 and not stop.is_set():
             settings = replace(pipeline_settings(config), X_TD=random_goal(X_TD0, rng))
-            pipeline = Pipeline(parts.detector, make_law(config), make_safety(config), settings)
+            pipeline = Pipeline(parts.detector, law_from_config(config), make_safety(config), settings)
             loop = make_loop(replace(parts, pipeline=pipeline), config, sm, stop, tap=audit.tap,
                              on_tick=timing.on_tick)
             loop.max_duration_s = run_timeout_s

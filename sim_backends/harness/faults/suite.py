@@ -37,6 +37,7 @@ from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.robot_state import REST_RAD_S
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
@@ -60,7 +61,6 @@ FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "
 SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
-REST_RAD_S = 1e-6  # standstill: every joint speed below this
 
 
 @dataclass
@@ -154,11 +154,11 @@ class SpeedProbe:
     def rest_since(self, t_fault: float) -> float | None:
         """Start of the final stretch at rest after t_fault (None when the last sample moves)."""
         after = [(ts, qd) for ts, qd, _ in self.samples if ts >= t_fault]
-        if not after or after[-1][1] > REST_RAD_S:
+        if not after or after[-1][1] >= REST_RAD_S:
             return None
         since = after[-1][0]
         for ts, qd in reversed(after):
-            if qd > REST_RAD_S:
+            if qd >= REST_RAD_S:
                 break
             since = ts
         return since
