@@ -21,9 +21,9 @@ from vservo.sim_backends import ur5e_mjcf
 import mujoco
 
 from vservo.drivers.interfaces import Camera, Frame
-from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.se3 import make_pose, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import fk
 from vservo.sim_backends.sim_camera import FramePacer, SettableJoints, SimCamera, add_sensor_noise
 
@@ -179,9 +179,9 @@ def test_a_missing_render_backend_is_a_one_line_hardware_error() -> None:
     if ctypes.util.find_library("OSMesa"):
         pytest.skip("OSMesa is installed here, so the osmesa backend does not fail")
     script = (
-        "from servo.errors import HardwareError\n"
+        "from vservo.servo.errors import HardwareError\n"
         "try:\n"
-        "    from sim_backends.sim_camera import SimCamera\n"
+        "    from vservo.sim_backends.sim_camera import SimCamera\n"
         "    SimCamera(lambda: [0.0] * 6, width=32, height=24).read(1.0)\n"
         "except HardwareError as exc:\n"
         "    print(exc.message)\n"

@@ -1,4 +1,4 @@
-"""`python -m sim_backends.ur_emulator --host 127.0.0.2 [--profile e-series|cb3] ...`
+"""`python -m vservo.sim_backends.ur_emulator --host 127.0.0.2 [--profile e-series|cb3] ...`
 
 Prints `READY <host>` on stdout once every port listens; exits cleanly on SIGTERM / SIGINT. Logs go to
 stderr. Failures end in one line and exit code 3.
@@ -23,7 +23,7 @@ from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m sim_backends.ur_emulator",
+        prog="python -m vservo.sim_backends.ur_emulator",
         description="UR controller emulator speaking RTDE, dashboard and script ports",
     )
     p.add_argument("--host", required=True, help="address to serve on, e.g. 127.0.0.2")
