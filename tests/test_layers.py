@@ -181,6 +181,24 @@ def test_every_package_folder_is_in_pyproject_packages() -> None:
     assert not stale, f"pyproject.toml lists packages with no folder: {stale}"
 
 
+def test_every_data_file_is_package_data() -> None:
+    """Each file beside the code that is not Python (shipped YAML, the unit, the scenarios) matches a
+    package-data glob of the package holding it, as setuptools resolves them, so a wheel carries it."""
+    tool = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    globs = tool["package-data"]
+    missing = []
+    for folder in _package_dirs().values():
+        for path in folder.rglob("*"):
+            if not path.is_file() or path.suffix in (".py", ".pyc") or "__pycache__" in path.parts:
+                continue
+            package_dir = next(d for d in path.parents if (d / "__init__.py").exists())
+            package = _module_name(package_dir / "__init__.py")
+            patterns = globs.get("*", []) + globs.get(package, [])
+            if not any(path in set(package_dir.glob(pattern)) for pattern in patterns):
+                missing.append(str(path.relative_to(REPO)))
+    assert not missing, f"not package data (a wheel would lack them): {missing}"
+
+
 def _run(args: list[str], cwd: Path, script_blocks: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     """Run in the project venv from `cwd` (not the repo: its folders would shadow the installed names),
     with PYTHONPATH cleared so only site-packages decides what imports."""

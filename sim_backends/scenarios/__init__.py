@@ -1,0 +1,1 @@
+"""The papers' benchmark scenarios (`vservo bench scenarios`), installed as package data."""
