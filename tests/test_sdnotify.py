@@ -131,6 +131,27 @@ def unit_settings() -> dict[str, str]:
     return settings
 
 
+PRODUCTION_VSERVO = "/opt/vservo/venv/bin/vservo"  # README.md, "Production install"
+
+
+def test_unit_execstart_is_the_installed_entry_point_with_arguments_serve_accepts() -> None:
+    """ExecStart runs the `vservo` console script of the production venv (pyproject's [project.scripts]),
+    and the CLI parses its arguments as `vservo serve` with the config and token paths."""
+    import shlex
+    import tomllib
+
+    from vservo.daemon.cli import build_parser
+
+    exe, *args = shlex.split(unit_settings()["Service.ExecStart"])
+    assert exe == PRODUCTION_VSERVO
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts[Path(exe).name] == "vservo.daemon.cli:main"
+    parsed = build_parser().parse_args(args)
+    assert parsed.command == "serve"
+    assert parsed.config == "/etc/vservo/cell.yaml"
+    assert str(parsed.api_token_file) == "/etc/vservo/api-token"
+
+
 def test_unit_is_a_notify_service_with_watchdog_and_restart() -> None:
     s = unit_settings()
     assert s["Service.Type"] == "notify" and s["Service.NotifyAccess"] == "main"
@@ -141,7 +162,7 @@ def test_unit_is_a_notify_service_with_watchdog_and_restart() -> None:
 @pytest.mark.skipif(not shutil.which("systemd-analyze"), reason="systemd-analyze not installed")
 def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
     # systemd checks that ExecStart exists: point it at this checkout's entry point
-    text = UNIT.read_text().replace("/opt/vservo/.venv/bin/vservo", str(ROOT / ".venv" / "bin" / "vservo"))
+    text = UNIT.read_text().replace(PRODUCTION_VSERVO, str(Path(sys.executable).parent / "vservo"))
     unit = tmp_path / "vservo.service"
     unit.write_text(text)
     done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True,
