@@ -1,7 +1,7 @@
 """The service (issue 4, items 1, 5, 6): one cell kept connected, servo runs started and stopped through
 the control API, the state machine latching faults until an operator reset, and the systemd lifecycle.
 
-The robot is behind the supervised link (daemon/robot_link/): the ur-rtde control client runs in a child
+The robot is behind the supervised link (drivers/robot_link/): the ur-rtde control client runs in a child
 process that stops the arm if this one dies.
 
 Threads: the main thread owns the cell and runs the servo loop (signals arrive there); the API thread

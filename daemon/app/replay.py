@@ -53,7 +53,7 @@ def recorded_config(recording: Recording) -> Config:
 
 
 def make_pipeline(config: Config, detector: Detector) -> Pipeline:
-    # the same wiring as daemon/cell.py Cell._open, without devices
+    # the same wiring as daemon/app/cell.py Cell._open, without devices
     from vservo.daemon.app.cell import law_from_config, make_safety, pipeline_settings
 
     settings = pipeline_settings(config)

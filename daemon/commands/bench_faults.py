@@ -1,5 +1,5 @@
 """`vservo bench faults`: the fault-injection suite on the emulator and the rendered camera
-(daemon/faults/suite.py), one JSON object per fault with --json."""
+(sim_backends/harness/faults/suite.py), one JSON object per fault with --json."""
 
 from __future__ import annotations
 

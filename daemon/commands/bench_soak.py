@@ -1,5 +1,5 @@
-"""`vservo bench soak`: random goals on the simulated cell for N minutes (daemon/soak.py): limit
-violations, faults, memory growth and loop-time percentiles."""
+"""`vservo bench soak`: random goals on the simulated cell for N minutes (sim_backends/harness/soak.py):
+limit violations, faults, memory growth and loop-time percentiles."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The parent side of the supervised robot link: `SupervisedRobot` implements drivers.interfaces.Robot
-by asking the child process (daemon/robot_link/child.py), with a timeout on every call.
+by asking the child process (drivers/robot_link/child.py), with a timeout on every call.
 
 A call that does not come back in time (the client blocked on a frozen stream), a child that died (the
 1.6.5 reconnect segfault) or a control link the child found disconnected is a fault: the parent stops the
@@ -188,7 +188,7 @@ class SupervisedRobot:
 
 
 def supervised_robot(config) -> SupervisedRobot:
-    """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot)."""
+    """The cell's robot behind the supervised link (daemon.app.cell.Wrappers.robot)."""
     rc = config.robot
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                            connect_timeout=rc.connect_timeout_s)

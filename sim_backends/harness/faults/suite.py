@@ -5,9 +5,9 @@ the daemon). Every fault must end in standstill within two frame periods plus th
 plus the braking time from the speed the arm had (v / stop deceleration; the bound of the issue counts
 reaction time only).
 
-Faults: camera (sim_backends/faulty_camera.py), detector (daemon/faults/injectors.py), controller
-(the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the RTDE
-watchdog armed at connect must stop the arm)."""
+Faults: camera (sim_backends/faulty_camera.py), detector (sim_backends/harness/faults/injectors.py),
+controller (the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the
+RTDE watchdog armed at connect must stop the arm)."""
 
 from __future__ import annotations
 
