@@ -154,8 +154,11 @@ def test_connect_to_a_stopped_arm_says_why(emu):
 
 def test_close_stops_the_script_and_never_raises(emu):
     r = URRobot(HOST)
+    assert not r.control_connected()
     r.connect()
+    assert r.control_connected()  # what the supervised link's child checks before every command
     r.close()
+    assert not r.control_connected()
     assert not emu.link.state()["program_running"]
     r.close()  # twice is fine
     with pytest.raises(HardwareError, match="not connected"):
