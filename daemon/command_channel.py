@@ -27,11 +27,11 @@ from collections.abc import Callable
 import numpy as np
 
 from vservo.drivers.interfaces import Robot
+from vservo.servo.robot_state import joints_at_rest
 from vservo.servo.safety.watchdogs import CommandTimeout
 from vservo.servo.stop_reason import StopCode, StopReason
 
 log = logging.getLogger(__name__)
-REST_RAD_S = 1e-3  # every joint slower than this: at rest
 
 
 class CommandChannel:
@@ -128,7 +128,7 @@ class CommandChannel:
 
     def _at_rest(self) -> bool:
         try:
-            return bool(np.max(np.abs(self.robot.state().qd)) < REST_RAD_S)
+            return joints_at_rest(self.robot.state().qd)
         except Exception:
             return False
 

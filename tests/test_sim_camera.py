@@ -21,9 +21,9 @@ from vservo.sim_backends import ur5e_mjcf
 import mujoco
 
 from vservo.drivers.interfaces import Camera, Frame
-from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.se3 import make_pose, transform_points
+from vservo.servo.target import tag_corners_T
 from vservo.servo.ur5e import fk
 from vservo.sim_backends.sim_camera import FramePacer, SettableJoints, SimCamera, add_sensor_noise
 

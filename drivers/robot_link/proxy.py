@@ -1,5 +1,5 @@
 """The parent side of the supervised robot link: `SupervisedRobot` implements drivers.interfaces.Robot
-by asking the child process (daemon/robot_link/child.py), with a timeout on every call.
+by asking the child process (drivers/robot_link/child.py), with a timeout on every call.
 
 A call that does not come back in time (the client blocked on a frozen stream), a child that died (the
 1.6.5 reconnect segfault) or a control link the child found disconnected is a fault: the parent stops the
@@ -23,10 +23,10 @@ from vservo.drivers.robot_link.child import LinkParams, child_main
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.servo import errors
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.robot_state import joints_at_rest
 
 log = logging.getLogger(__name__)
 SPAWN_TIMEOUT_S = 20.0  # a spawned interpreter imports numpy and ur-rtde before it connects
-REST_RAD_S = 1e-3
 
 
 class SupervisedRobot:
@@ -181,14 +181,14 @@ class SupervisedRobot:
         while time.monotonic() < deadline:
             time.sleep(0.01)
             now_stamp = rx.getTimestamp()
-            if now_stamp > stamp and float(np.max(np.abs(rx.getActualQd()))) < REST_RAD_S:
+            if now_stamp > stamp and joints_at_rest(rx.getActualQd()):
                 return True
             stamp = max(stamp, now_stamp)
         return False
 
 
 def supervised_robot(config) -> SupervisedRobot:
-    """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot)."""
+    """The cell's robot behind the supervised link (daemon.app.cell.Wrappers.robot)."""
     rc = config.robot
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                            connect_timeout=rc.connect_timeout_s)

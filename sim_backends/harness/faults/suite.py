@@ -5,9 +5,9 @@ the daemon). Every fault must end in standstill within two frame periods plus th
 plus the braking time from the speed the arm had (v / stop deceleration; the bound of the issue counts
 reaction time only).
 
-Faults: camera (sim_backends/faulty_camera.py), detector (daemon/faults/injectors.py), controller
-(the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the RTDE
-watchdog armed at connect must stop the arm)."""
+Faults: camera (sim_backends/faulty_camera.py), detector (sim_backends/harness/faults/injectors.py),
+controller (the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the
+RTDE watchdog armed at connect must stop the arm)."""
 
 from __future__ import annotations
 
@@ -37,6 +37,7 @@ from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.robot_state import REST_RAD_S
 from vservo.servo.stop_reason import StopReason
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
@@ -61,7 +62,6 @@ FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "
 SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
-REST_RAD_S = 1e-6  # standstill: every joint speed below this
 
 
 @dataclass
@@ -156,11 +156,11 @@ class SpeedProbe:
     def rest_since(self, t_fault: float) -> float | None:
         """Start of the final stretch at rest after t_fault (None when the last sample moves)."""
         after = [(ts, qd) for ts, qd, _ in self.samples if ts >= t_fault]
-        if not after or after[-1][1] > REST_RAD_S:
+        if not after or after[-1][1] >= REST_RAD_S:
             return None
         since = after[-1][0]
         for ts, qd in reversed(after):
-            if qd > REST_RAD_S:
+            if qd >= REST_RAD_S:
                 break
             since = ts
         return since
