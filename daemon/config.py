@@ -12,6 +12,8 @@ import numpy as np
 from vservo.daemon.overrides import apply_overrides
 from vservo.daemon.schema import load_into, read_yaml, spec
 from vservo.servo.errors import ConfigError
+from vservo.servo.kinematics import MODEL_NAMES, get_model
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
@@ -31,6 +33,7 @@ class PoseConfig:
 @dataclass(frozen=True)
 class RobotConfig:
     host: str = "127.0.0.1"
+    model: str = spec(default="ur5e", help=f"the arm, checked at connect: {', '.join(MODEL_NAMES)}")
     frequency_hz: float = spec(default=-1.0, help="-1: 500 Hz e-Series, 125 Hz CB3, as the controller says")
     watchdog_hz: float = spec(default=10.0, gt=0.0, help="RTDE watchdog armed at connect")
     connect_timeout_s: float = spec(default=5.0, gt=0.0, le=30.0)
@@ -72,21 +75,29 @@ class LawConfig:
     params: dict[str, object] = field(default_factory=dict)
 
 
+_SL = SafetyLimits  # class attributes: its field defaults
+
+
+def _deg(rad: float) -> float:
+    return round(float(np.degrees(rad)), 9)
+
+
 @dataclass(frozen=True)
 class LimitsConfig:
-    """The safety filter's limits (daemon/safety/limits.py), in config units."""
+    """The safety filter's limits (servo/safety/limits.py), in config units; the defaults are
+    SafetyLimits' (one source), the joint limits the robot model's."""
 
-    max_linear_m_s: float = spec(default=0.25, gt=0.0, le=1.0)
-    max_angular_deg_s: float = spec(default=45.0, gt=0.0, le=180.0)
-    max_linear_accel_m_s2: float = spec(default=0.5, gt=0.0, le=10.0)
-    max_angular_accel_deg_s2: float = spec(default=90.0, gt=0.0, le=1000.0)
-    workspace_min_m: Vec3 = spec(length=3, default=(-0.85, -0.85, -0.05))
-    workspace_max_m: Vec3 = spec(length=3, default=(0.85, 0.85, 1.0))
-    joint_margin_deg: float = spec(default=5.7, ge=0.0, le=45.0)
-    horizon_s: float = spec(default=0.5, gt=0.0, le=5.0)
-    singularity_slow: float = spec(default=17.0, ge=1.0)
-    singularity_stop: float = spec(default=30.0, ge=1.0)
-    joint_speed_fraction: float = spec(default=0.5, gt=0.0, le=1.0)
+    max_linear_m_s: float = spec(default=_SL.max_linear_m_s, gt=0.0, le=1.0)
+    max_angular_deg_s: float = spec(default=_deg(_SL.max_angular_rad_s), gt=0.0, le=180.0)
+    max_linear_accel_m_s2: float = spec(default=_SL.max_linear_accel_m_s2, gt=0.0, le=10.0)
+    max_angular_accel_deg_s2: float = spec(default=_deg(_SL.max_angular_accel_rad_s2), gt=0.0, le=1000.0)
+    workspace_min_m: Vec3 = spec(length=3, default=_SL.workspace_min_m)
+    workspace_max_m: Vec3 = spec(length=3, default=_SL.workspace_max_m)
+    joint_margin_deg: float = spec(default=_deg(_SL.joint_margin_rad), ge=0.0, le=45.0)
+    horizon_s: float = spec(default=_SL.horizon_s, gt=0.0, le=5.0)
+    singularity_slow: float = spec(default=_SL.singularity_slow, ge=1.0)
+    singularity_stop: float = spec(default=_SL.singularity_stop, ge=1.0)
+    joint_speed_fraction: float = spec(default=_SL.joint_speed_fraction, gt=0.0, le=1.0)
 
     @property
     def max_angular_rad_s(self) -> float:
@@ -106,6 +117,8 @@ class LoopConfig:
 class EmulatorConfig:
     start: bool = True
     profile: Literal["e-series", "cb3"] = "e-series"
+    model: str | None = spec(default=None, help="the emulated arm; default robot.model")
+    tcp_offset: PoseConfig = field(default_factory=PoseConfig)  # the emulated controller's TCP offset
 
 
 @dataclass(frozen=True)
@@ -152,7 +165,26 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
         data = {k: v for k, v in data.items() if k != "source"}
     data = _with_calibration_file(data, Path(path))
     config = load_into(Config, data, str(path))
+    _check_models(config, str(path))
     return _replace_source(config, str(path))
+
+
+def _check_models(config: Config, source: str) -> None:
+    """robot.model and sim.emulator.model name an arm vservo has figures for (one line otherwise)."""
+    keys = [("robot.model", config.robot.model)]
+    if config.sim is not None and config.sim.emulator.model is not None:
+        keys.append(("sim.emulator.model", config.sim.emulator.model))
+    for key, name in keys:
+        try:
+            get_model(name)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {key}: {exc.message}") from None
+
+
+def emulated_model(config: Config) -> str:
+    """The arm the simulated cell's emulator impersonates: sim.emulator.model, else robot.model."""
+    sim = config.sim
+    return sim.emulator.model if sim is not None and sim.emulator.model else config.robot.model
 
 
 def _with_calibration_file(data: dict, config_path: Path) -> dict:
@@ -172,7 +204,9 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
 
 
 def config_from_dict(data: dict, source: str = "(dict)") -> Config:
-    return _replace_source(load_into(Config, data, source), source)
+    config = load_into(Config, data, source)
+    _check_models(config, source)
+    return _replace_source(config, source)
 
 
 def _replace_source(config: Config, source: str) -> Config:

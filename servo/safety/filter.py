@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.servo import ur5e
+from vservo.servo.kinematics import MODELS
 from vservo.servo.robot_state import RobotState
 from vservo.servo.safety import stages
 from vservo.servo.safety.limits import SafetyLimits
@@ -28,6 +28,7 @@ from vservo.servo.safety.status import SafetyStatus, most_severe
 Array = NDArray[np.float64]
 Jacobian = Callable[[Array], Array]
 _ZERO = np.zeros(6)
+_DEFAULT_JACOBIAN = MODELS["ur5e"].jacobian  # callers pass their arm's TCP Jacobian
 _COND_STEP_RAD = 1e-4  # joint-space step of the finite-difference condition-number derivative
 _TOL = 1e-9
 _ROUNDING_M_S = 1e-15  # what the convex combination of two admissible twists may round past a wall
@@ -141,7 +142,7 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
 
 
 def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_state: RobotState, now: float,
-                jacobian: Jacobian = ur5e.jacobian) -> tuple[SafetyResult, FilterState]:
+                jacobian: Jacobian = _DEFAULT_JACOBIAN) -> tuple[SafetyResult, FilterState]:
     """One filter tick; pure. Returns the result and the filter's next state."""
     V = np.asarray(V_B, dtype=float) if isinstance(V_B, np.ndarray | list | tuple) else np.full(6, np.nan)
     if V.shape != (6,) or not np.all(np.isfinite(V)):
@@ -183,7 +184,7 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
 class SafetyFilter:
     """Holds the FilterState between ticks; `apply` is `safety_step` on it."""
 
-    def __init__(self, limits: SafetyLimits, jacobian: Jacobian = ur5e.jacobian) -> None:
+    def __init__(self, limits: SafetyLimits, jacobian: Jacobian = _DEFAULT_JACOBIAN) -> None:
         self.limits = limits
         self.jacobian = jacobian
         self.state = FilterState()

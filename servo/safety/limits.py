@@ -7,10 +7,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from vservo.servo import ur5e
 from vservo.servo.errors import ConfigError
+from vservo.servo.kinematics import MODELS, URModel
 
 Vec = tuple[float, ...]
+_DEFAULT_ARM = MODELS["ur5e"]  # the joint limits below are the model's: no second copy
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,9 @@ class SafetyLimits:
     joint_speed_fraction: float = 0.5  # of the datasheet joint speed limits
     period_s: float = 1.0 / 30.0  # nominal control period (first tick after reset)
     max_dt_s: float = 0.1  # a longer gap between ticks counts as this long for the accel limit
-    q_min_rad: Vec = tuple(float(v) for v in ur5e.Q_MIN)
-    q_max_rad: Vec = tuple(float(v) for v in ur5e.Q_MAX)
-    qd_max_rad_s: Vec = tuple(float(v) for v in ur5e.QD_MAX)
+    q_min_rad: Vec = _DEFAULT_ARM.q_min  # the arm's joint limits: set by from_config(model=...)
+    q_max_rad: Vec = _DEFAULT_ARM.q_max
+    qd_max_rad_s: Vec = _DEFAULT_ARM.qd_max
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -92,11 +93,14 @@ class SafetyLimits:
         return self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float)
 
     @classmethod
-    def from_config(cls, cfg: object, **extra: object) -> SafetyLimits:
-        """From the daemon's `limits:` config section (config units: degrees, m), plus `extra` values in
-        SI (e.g. the control period, which comes from the camera rate). Keys the section does not have
-        keep their defaults, so the config can grow one key at a time."""
+    def from_config(cls, cfg: object, model: URModel | None = None, **extra: object) -> SafetyLimits:
+        """From the daemon's `limits:` config section (config units: degrees, m), the arm `model`'s joint
+        position and speed limits, plus `extra` values in SI (e.g. the control period, which comes from
+        the camera rate). Keys the section does not have keep their defaults, so the config can grow one
+        key at a time."""
         given: dict[str, object] = {}
+        if model is not None:
+            given.update(q_min_rad=model.q_min, q_max_rad=model.q_max, qd_max_rad_s=model.qd_max)
         for f in fields(cls):
             deg_name = f.name.replace("_rad", "_deg")
             if deg_name != f.name and hasattr(cfg, deg_name):
