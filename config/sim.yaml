@@ -4,6 +4,7 @@
 
 robot:
   host: 127.0.0.1          # the emulator listens here (29999 dashboard, 30003 script, 30004 RTDE)
+  model: ur5e              # the arm (ur_type), checked against the controller at connect
   frequency_hz: -1         # -1: 500 Hz e-Series / 125 Hz CB3, as the controller reports
   watchdog_hz: 10          # RTDE watchdog: the controller stops the arm 100 ms after the daemon goes silent
   connect_timeout_s: 5
@@ -47,7 +48,7 @@ loop:
 sim:
   emulator:
     start: true            # start the UR controller emulator on robot.host
-    profile: e-series      # e-series (500 Hz) | cb3 (125 Hz)
+    # model: ur5e           # the emulated arm (default robot.model); profile: e-series | cb3 follows it
   fovy_deg: 60
   noise_std: 0.0           # Gaussian sensor noise (grey levels)
   target_in_base:          # where the tag lies on the table, X_BT

@@ -116,7 +116,7 @@ class LoopConfig:
 @dataclass(frozen=True)
 class EmulatorConfig:
     start: bool = True
-    profile: Literal["e-series", "cb3"] = "e-series"
+    profile: Literal["e-series", "cb3"] | None = spec(default=None, help="default: the model's generation")
     model: str | None = spec(default=None, help="the emulated arm; default robot.model")
     tcp_offset: PoseConfig = field(default_factory=PoseConfig)  # the emulated controller's TCP offset
 

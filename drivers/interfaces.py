@@ -79,6 +79,10 @@ class Robot(Protocol):
 
     def state(self) -> RobotState: ...
 
+    def tcp_offset(self) -> Array:
+        """X_EP, the TCP's pose in the flange (4x4), as the controller reported it at connect."""
+        ...
+
     def command_twist(self, V_B: Array, accel: float) -> bool:
         """Commands a TCP twist (v, ω) in the base frame (speedL). False when the robot refused it."""
         ...

@@ -117,7 +117,8 @@ class URRobot:
     """A UR arm. `frequency=-1` lets ur-rtde pick 500 Hz (e-Series) or 125 Hz (CB3)."""
 
     def __init__(
-        self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0, connect_timeout: float = 5.0
+        self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0, connect_timeout: float = 5.0,
+        model: str | None = None,
     ) -> None:
         if watchdog_hz <= 0:
             raise InputError(f"robot watchdog_hz must be > 0, got {watchdog_hz}")
@@ -128,6 +129,9 @@ class URRobot:
         # one caller at a time: the client writes commands to its socket without a lock of its own
         self._lock = threading.RLock()
         self._last_command = -np.inf  # host-monotonic time of the last real-time command
+        self.model = model  # the configured arm (ur_type): a controller that is another one is refused
+        self.identity = None  # drivers.ur_identity.ControllerIdentity, read at connect
+        self.X_EP = np.eye(4)  # the controller's TCP offset, read at connect
 
     # ------------------------------------------------------------ connection
     def connect(self) -> None:
@@ -135,6 +139,10 @@ class URRobot:
         import rtde_receive
 
         probe_rtde(self.host, self.connect_timeout)
+        if self.model is not None:  # before any script upload or motion
+            from vservo.drivers.ur_identity import require_model
+
+            self.identity = require_model(self.host, self.model, min(2.0, self.connect_timeout))
         try:
             with client_output_to_log():
                 self._rx = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
@@ -145,6 +153,7 @@ class URRobot:
                 self._ctrl = rtde_control.RTDEControlInterface(self.host, self.frequency)
                 if not self._ctrl.isProgramRunning():
                     raise HardwareError(f"robot at {self.host}: control script is not running")
+                self.X_EP = ur_pose_to_matrix(self._ctrl.getTCPOffset())
                 self._arm_watchdog()
         except HardwareError:
             self.close()
@@ -154,6 +163,10 @@ class URRobot:
             msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise HardwareError(f"robot at {self.host}: {msg}", reason="robot-connect-failed") from None
         log.info("connected to robot at %s, watchdog %.3g Hz", self.host, self.watchdog_hz)
+
+    def tcp_offset(self) -> Array:
+        """X_EP: the TCP's pose in the flange, as the controller reported it at connect."""
+        return self.X_EP.copy()
 
     def _require_advancing_stream(self) -> None:
         """The control constructor waits forever for a first package: check that time advances first."""

@@ -31,8 +31,8 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError, VservoError
+from vservo.servo.kinematics import URModel
 from vservo.servo.se3 import inv
-from vservo.servo.ur5e import fk
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
@@ -113,6 +113,7 @@ class SimCamera:
         noise_std: float = 0.0,
         seed: int = 0,
         tag_family: str = "36h11",
+        arm: URModel = ur5e_mjcf.DEFAULT_ARM,
     ) -> None:
         if not (width > 0 and height > 0 and 0 < fovy_deg < 180 and rate_hz > 0 and noise_std >= 0):
             raise InputError(
@@ -120,6 +121,7 @@ class SimCamera:
                 f"(got {width}x{height}, fovy {fovy_deg}°, {rate_hz} Hz, noise {noise_std})"
             )
         self._joint_state = joint_state
+        self.arm = arm  # the rendered arm; the camera rides on its flange
         self.X_EC = np.asarray(X_EC, dtype=float).copy()
         self.X_BT = np.asarray(X_BT, dtype=float).copy()
         self.tag_id = int(tag_id)
@@ -129,7 +131,7 @@ class SimCamera:
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
             ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
-                            int(width), int(height))
+                            int(width), int(height), arm)
         )
         self._data = mujoco.MjData(self._model)
         self._renderer: mujoco.Renderer | None = None
@@ -146,11 +148,11 @@ class SimCamera:
 
     def set_tag_pose_from_camera(self, X_CT: ArrayLike, q: ArrayLike) -> None:
         """Moves the tag to X_CT as seen by the camera when the arm is at q (scenario start poses)."""
-        self.set_tag_pose(fk(q) @ self.X_EC @ np.asarray(X_CT, dtype=float))
+        self.set_tag_pose(self.arm.flange(q) @ self.X_EC @ np.asarray(X_CT, dtype=float))
 
     def true_X_CT(self, q: ArrayLike) -> Array:
         """Ground-truth tag pose in the camera frame at joint angles q."""
-        return inv(fk(q) @ self.X_EC) @ self.X_BT
+        return inv(self.arm.flange(q) @ self.X_EC) @ self.X_BT
 
     def render(self, q: ArrayLike) -> NDArray[np.uint8]:
         """The noiseless RGB image (H, W, 3) at joint angles q, top row first."""

@@ -1,10 +1,11 @@
-"""Our own UR5e MJCF, built from the DH table in servo/ur5e.py, with an eye-in-hand camera and a tag.
+"""Our own UR arm MJCF (the UR5e unless `Scene.arm` names another servo.kinematics model), built from the
+model's DH table, with an eye-in-hand camera and a tag.
 
 Kinematics: one body per DH joint. Body `link{i}` sits at DH frame i−1 and carries the hinge about its
 own z (the DH θ_i rotation); its child is placed at (a_i, 0, d_i) rotated by α_i about x, which is
 exactly `Rot_z(θ) Trans_z(d) Trans_x(a) Rot_x(α)`. The body `flange` is DH frame 6, so MuJoCo's flange
-pose equals `servo.ur5e.fk(q)` (tests/test_ur5e_kinematics.py checks it to 1e-9). The robot base B is
-MuJoCo's world frame.
+pose equals the model's flange pose `arm.flange(q)` (tests/test_ur5e_kinematics.py checks it to 1e-9).
+The robot base B is MuJoCo's world frame.
 
 Camera: body `camera` on the flange at X_EC; its frame is the OpenCV camera frame C (x right, y down,
 z along the optical axis). MuJoCo cameras look down their −z with +y up, so the MuJoCo camera `eye`
@@ -35,8 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from vservo.drivers.tag_conventions import APRILTAG_DICTIONARIES
 from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.kinematics import MODELS, URModel
 from vservo.servo.se3 import make_pose
-from vservo.servo.ur5e import DH_A, DH_ALPHA, DH_D, fk
 
 try:
     import mujoco
@@ -69,7 +70,8 @@ Q_VIEW = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 DEFAULT_X_EC = make_pose(np.eye(3), [0.0, -0.04, 0.03])
 # The tag 0.35 m along the optical axis of the camera at Q_VIEW, facing it: R_CT = diag(1, −1, −1).
 DEFAULT_X_CT_VIEW = make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
-DEFAULT_X_BT = fk(Q_VIEW) @ DEFAULT_X_EC @ DEFAULT_X_CT_VIEW
+DEFAULT_ARM = MODELS["ur5e"]
+DEFAULT_X_BT = DEFAULT_ARM.flange(Q_VIEW) @ DEFAULT_X_EC @ DEFAULT_X_CT_VIEW
 
 def tag_texture(tag_id: int, family: str = "36h11") -> NDArray[np.uint8]:
     """RGB texture (H, W, 3) of the marker as drawn by OpenCV plus the white quiet zone."""
@@ -97,8 +99,9 @@ def _pose_attrs(X: ArrayLike) -> str:
     return f'pos="{_f(X[:3, 3])}" quat="{_f(_quat(X[:3, :3]))}"'
 
 
-def _arm_xml(camera_xml: str) -> str:
+def _arm_xml(camera_xml: str, arm: URModel) -> str:
     """Nested DH bodies; the camera body goes inside the flange."""
+    DH_D, DH_A, DH_ALPHA = arm.d, arm.a, arm.alpha
     radii = (0.06, 0.05, 0.04, 0.035, 0.035, 0.03)
     opening, closing = [], []
     for i in range(6):
@@ -135,6 +138,7 @@ class Scene:
     fovy_deg: float = 60.0
     width: int = 640
     height: int = 480
+    arm: URModel = DEFAULT_ARM
 
 
 def build_mjcf(scene: Scene) -> str:
@@ -144,7 +148,7 @@ def build_mjcf(scene: Scene) -> str:
         f'<body name="{CAMERA_BODY}" {_pose_attrs(scene.X_EC)}>'
         f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(scene.fovy_deg)!r}"/></body>'
     )
-    return f"""<mujoco model="vservo_ur5e">
+    return f"""<mujoco model="vservo_{scene.arm.name}">
   <compiler angle="radian"/>
   <visual>
     <global offwidth="{int(scene.width)}" offheight="{int(scene.height)}"/>
@@ -159,7 +163,7 @@ def build_mjcf(scene: Scene) -> str:
   </asset>
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
-    {_arm_xml(camera_xml)}
+    {_arm_xml(camera_xml, scene.arm)}
     <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>
       <geom name="tag" type="plane" size="{plane_half!r} {plane_half!r} 0.01" material="tag"/>
     </body>

@@ -13,15 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from vservo.daemon.command_channel import CommandChannel
-from vservo.daemon.config import Config, SimConfig
+from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.servo.errors import ConfigError
+from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv
-from vservo.servo.ur5e import ik
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
     X_BT = sim.target_in_base.matrix()
     X_TD = config.goal.camera_in_target.matrix()
     X_BE0 = X_BT @ X_TD @ sim.start_offset.matrix() @ inv(X_EC_of(config))
-    q0 = ik(X_BE0, np.deg2rad(sim.home_q_deg))
+    q0 = get_model(emulated_model(config)).ik(X_BE0, np.deg2rad(sim.home_q_deg))  # the flange: X_EP = I
     if q0 is None:
         raise ConfigError(f"{config.source}: sim.start_offset: the start pose is out of the arm's reach")
     return q0
@@ -51,13 +51,24 @@ def make_law(config: Config) -> ControlLaw:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
 
 
-def make_safety(config: Config) -> SafetyFilter:
+def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:
+    """The filter for `arm` (default: robot.model with a zero TCP offset): its joint limits and its TCP
+    Jacobian."""
+    arm = arm or get_model(config.robot.model)
     period = 1.0 / config.camera.rate_hz
     try:
-        limits = SafetyLimits.from_config(config.limits, period_s=period, max_dt_s=max(0.1, period))
+        limits = SafetyLimits.from_config(config.limits, model=arm, period_s=period,
+                                          max_dt_s=max(0.1, period))
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: limits: {exc.message}") from None
-    return SafetyFilter(limits)
+    return SafetyFilter(limits, arm.jacobian)
+
+
+def connected_arm(config: Config, robot: Robot) -> URModel:
+    """robot.model with the TCP offset the connected controller reported."""
+    arm = get_model(config.robot.model)
+    X_EP = robot.tcp_offset() if hasattr(robot, "tcp_offset") else None
+    return arm if X_EP is None else arm.with_tcp(X_EP)
 
 
 def pipeline_settings(config: Config) -> PipelineSettings:
@@ -114,7 +125,7 @@ class Cell(contextlib.AbstractContextManager):
     def _open(self) -> CellParts:
         config = self.config
         law = make_law(config)
-        safety = make_safety(config)
+        make_safety(config)  # bad limits fail before any device is opened
         detector = self._detector()
         if self.wrappers.detector is not None:
             detector = self.wrappers.detector(detector)
@@ -127,6 +138,10 @@ class Cell(contextlib.AbstractContextManager):
             camera = self.wrappers.camera(camera)
         camera.read(config.camera.frame_timeout_s + 5.0)
         robot, channel = self._robot()
+        arm = connected_arm(config, robot)
+        log.info("arm %s, TCP offset %s m from the controller", arm.name,
+                 np.round(arm.X_EP[:3, 3], 4).tolist())
+        safety = make_safety(config, arm)
         settings = pipeline_settings(config)
         return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
 
@@ -139,8 +154,11 @@ class Cell(contextlib.AbstractContextManager):
         from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
         q0 = sim_initial_q(self.config, sim)
+        tcp = sim.emulator.tcp_offset
         self.emulator = self._stack.enter_context(
-            EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0)
+            EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0,
+                            model=emulated_model(self.config),
+                            tcp_offset=[*tcp.translation_m, *np.deg2rad(tcp.rotation_uthetadeg)])
         )
 
     def _robot(self) -> tuple[Robot, CommandChannel]:
@@ -152,7 +170,7 @@ class Cell(contextlib.AbstractContextManager):
             from vservo.drivers.ur_robot import URRobot
 
             robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                            connect_timeout=rc.connect_timeout_s)
+                            connect_timeout=rc.connect_timeout_s, model=rc.model)
         robot.connect()
         self._stack.callback(robot.close)
         from vservo.drivers.robot_link.dashboard import Dashboard
@@ -194,4 +212,5 @@ class Cell(contextlib.AbstractContextManager):
             width=cc.width, height=cc.height, fovy_deg=sim.fovy_deg, X_EC=X_EC_of(self.config),
             X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
+            arm=get_model(emulated_model(self.config)),
         )

@@ -32,6 +32,7 @@ class LinkParams:
     frequency: float = -1.0
     watchdog_hz: float = 10.0
     connect_timeout: float = 5.0
+    model: str | None = None  # the configured arm, checked at connect
 
 
 def _die_with_parent() -> None:
@@ -49,7 +50,7 @@ class _Child:
 
         self.conn, self.params, self.parent_pid = conn, params, parent_pid
         self.robot = URRobot(params.host, frequency=params.frequency, watchdog_hz=params.watchdog_hz,
-                             connect_timeout=params.connect_timeout)
+                             connect_timeout=params.connect_timeout, model=params.model)
         self._gone = threading.Lock()
 
     def parent_gone(self, why: str) -> None:
@@ -81,6 +82,8 @@ class _Child:
     def dispatch(self, op: str, args: tuple) -> object:
         if op == "state":
             return self.robot.state()
+        if op == "tcp_offset":
+            return self.robot.tcp_offset()
         self.connected()
         if op == "command_twist":
             return self.robot.command_twist(*args)

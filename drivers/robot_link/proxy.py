@@ -32,8 +32,8 @@ REST_RAD_S = 1e-3
 class SupervisedRobot:
     def __init__(self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0,
                  connect_timeout: float = 5.0, call_timeout_s: float = 0.5,
-                 stop_timeout_s: float = 1.0) -> None:
-        self.params = LinkParams(host, float(frequency), float(watchdog_hz), float(connect_timeout))
+                 stop_timeout_s: float = 1.0, model: str | None = None) -> None:
+        self.params = LinkParams(host, float(frequency), float(watchdog_hz), float(connect_timeout), model)
         self.host = host
         self.call_timeout_s = call_timeout_s
         # speedStop blocks until standstill; the command channel brakes first and sends it at rest
@@ -154,6 +154,9 @@ class SupervisedRobot:
     def state(self) -> RobotState:
         return self._call("state")  # type: ignore[return-value]
 
+    def tcp_offset(self) -> np.ndarray:
+        return np.asarray(self._call("tcp_offset"), dtype=float)
+
     def command_twist(self, V_B: ArrayLike, accel: float) -> bool:
         return bool(self._call("command_twist", np.asarray(V_B, dtype=float), float(accel)))
 
@@ -191,4 +194,4 @@ def supervised_robot(config) -> SupervisedRobot:
     """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot)."""
     rc = config.robot
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                           connect_timeout=rc.connect_timeout_s)
+                           connect_timeout=rc.connect_timeout_s, model=rc.model)

@@ -27,7 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="UR controller emulator speaking RTDE, dashboard and script ports",
     )
     p.add_argument("--host", required=True, help="address to serve on, e.g. 127.0.0.2")
-    p.add_argument("--profile", choices=sorted(PROFILES), default="e-series")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="controller generation (default: the model's)")
+    p.add_argument("--model", default="ur5e", help="the emulated arm (ur_type), e.g. ur10e")
+    p.add_argument("--tcp-offset", type=float, nargs=6, metavar="P",
+                   help="TCP offset as a UR pose: x y z (m) rx ry rz (rotation vector, rad)")
     p.add_argument("--initial-q-deg", type=float, nargs=6, metavar="Q", help="initial joint angles (deg)")
     p.add_argument("--sim-port", type=int, default=SIM_PORT, help="sim channel port (JSON lines)")
     p.add_argument(
@@ -58,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: done.set())
     q0 = None if args.initial_q_deg is None else np.radians(args.initial_q_deg)
     try:
-        emulator = Emulator(args.host, args.profile, q0, args.sim_port, args.unlock_delay)
+        emulator = Emulator(args.host, args.profile, q0, args.sim_port, args.unlock_delay, args.model,
+                            args.tcp_offset)
         emulator.start()
     except (VservoError, ValueError) as exc:
         print(f"ur-emulator: error: {exc}", file=sys.stderr)

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vservo.servo import ur5e
-from vservo.servo.se3 import matrix_to_ur_pose
+from vservo.servo.kinematics import MODELS, URModel
+from vservo.servo.se3 import matrix_to_ur_pose, ur_pose_to_matrix
 from vservo.sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, PROTECTIVE_STOP_DECEL, Motion
 from vservo.sim_backends.ur_emulator.profiles import Profile
 from vservo.sim_backends.ur_emulator.rtde_types import N_REGISTERS, register_ref
@@ -31,6 +31,7 @@ log = logging.getLogger("ur_emulator.controller")
 CMD_NONE, CMD_SPEEDJ, CMD_SPEEDL, CMD_SERVOJ = 0, 9, 10, 11
 CMD_SPEED_STOP, CMD_SERVO_STOP, CMD_PROTECTIVE_STOP = 15, 16, 31
 CMD_STOPL, CMD_STOPJ, CMD_SET_WATCHDOG, CMD_STOP_SCRIPT = 33, 34, 35, 255
+CMD_SET_TCP, CMD_GET_TCP_OFFSET = 29, 40  # set_tcp(pose); get_tcp_offset() to output float registers 0-5
 # real-time ids: processed every period, answered with "ready" (1) instead of "done" (2)
 RT_IDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
 READY, DONE = 1, 2
@@ -79,9 +80,11 @@ def parse_program(text: str) -> Program:
 
 
 class Controller:
-    def __init__(self, profile: Profile, q0: ArrayLike, unlock_delay: float = 5.0) -> None:
+    def __init__(self, profile: Profile, q0: ArrayLike, unlock_delay: float = 5.0,
+                 arm: URModel | None = None) -> None:
         self.lock = threading.RLock()
         self.profile = profile
+        self.arm = arm or MODELS["ur5e"]  # the arm and its TCP offset (arm.X_EP)
         self.dt = profile.dt
         self.unlock_delay = float(unlock_delay)
         self.t = 0.0
@@ -119,7 +122,7 @@ class Controller:
     def _kinematics(self) -> tuple[list[Array], Array]:
         """(DH frames, geometric Jacobian) at the current q, recomputed only when q changed."""
         if self._kin_q is None or not np.array_equal(self._kin_q, self.q):
-            self._kin = (ur5e.joint_frames(self.q), ur5e.jacobian(self.q))
+            self._kin = (self.arm.joint_frames(self.q), self.arm.jacobian(self.q))
             self._kin_q = self.q.copy()
         return self._kin
 
@@ -317,6 +320,11 @@ class Controller:
             log.info("watchdog armed on %s at %.3g Hz", register, hz)
         elif cmd == CMD_STOP_SCRIPT:
             self.stop_program("stopScript")
+        elif cmd == CMD_GET_TCP_OFFSET:
+            self.out_double[off : off + 6] = [float(v) for v in matrix_to_ur_pose(self.arm.X_EP)]
+        elif cmd == CMD_SET_TCP:
+            self.arm = self.arm.with_tcp(ur_pose_to_matrix(self._floats(off, 6)))
+            self._kin_q = None
         elif cmd not in self._warned:
             self._warned.add(cmd)
             log.warning("command %d accepted but not emulated (no motion, no result)", cmd)
@@ -342,17 +350,17 @@ class Controller:
         dt = self.dt
         J = self._kinematics()[1]
         qd_new = self.motion.joint_velocity(J, self.qd, dt)
-        over = np.abs(qd_new) > ur5e.QD_MAX * (1 + 1e-9)
+        over = np.abs(qd_new) > self.arm.qd_cap * (1 + 1e-9)
         if over.any():
             j = int(np.argmax(over))
             self.protective_stop(f"joint {j} speed {np.degrees(qd_new[j]):.1f} deg/s over the limit")
             qd_new = self.motion.joint_velocity(J, self.qd, dt)  # halting from the last valid speed
         q_new = self.q + qd_new * dt
-        outside = (q_new < ur5e.Q_MIN) | (q_new > ur5e.Q_MAX)
+        outside = (q_new < self.arm.q_lo) | (q_new > self.arm.q_hi)
         if outside.any():
             j = int(np.argmax(outside))
             self.protective_stop(f"joint {j} position {np.degrees(q_new[j]):.1f} deg outside its limits")
-            q_new = np.clip(q_new, ur5e.Q_MIN, ur5e.Q_MAX)
+            q_new = np.clip(q_new, self.arm.q_lo, self.arm.q_hi)
             qd_new = np.zeros(6)  # hard stop at the limit
             self.motion = Motion()
         self.qdd = (qd_new - self.qd) / dt
@@ -381,7 +389,7 @@ class Controller:
 
     def _make_snapshot(self) -> dict:
         frames, J = self._kinematics()
-        X_BE = frames[-1]
+        X_BP = frames[-1] @ self.arm.X_EP  # the TCP, as a controller reports it
         V_B = J @ self.qd
         elbow = frames[2][:3, 3]
         robot_bits, safety_bits = self._status_bits()
@@ -390,7 +398,7 @@ class Controller:
             "q": self.q.copy(),
             "qd": self.qd.copy(),
             "qdd": self.qdd.copy(),
-            "tcp_pose": matrix_to_ur_pose(X_BE),
+            "tcp_pose": matrix_to_ur_pose(X_BP),
             "V_B": V_B,
             "elbow_position": elbow,
             "elbow_velocity": (elbow - self._elbow_prev) / self.dt,
@@ -430,5 +438,6 @@ class Controller:
                 "stop_reason": self.stop_reason,
                 "stop_t": self.stop_t,
                 "profile": self.profile.name,
+                "model": self.arm.name,
                 "rate_hz": self.profile.rate_hz,
             }

@@ -52,7 +52,7 @@ class Dashboard:
         if cmd == "is in remote control":
             return "true"
         if cmd == "get robot model":
-            return "UR5"
+            return c.arm.dashboard_name  # the size only ("UR5" for ur5 and ur5e): the version tells e
         if cmd == "stop":
             c.stop_program("dashboard stop")
             return "Stopped"

@@ -10,6 +10,8 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vservo.servo.kinematics import get_model
+from vservo.servo.se3 import ur_pose_to_matrix
 from vservo.sim_backends.ur_emulator.controller import Controller
 from vservo.sim_backends.ur_emulator.dashboard import Dashboard
 from vservo.sim_backends.ur_emulator.net import TcpServer
@@ -29,16 +31,24 @@ class Emulator:
     def __init__(
         self,
         host: str,
-        profile: str = "e-series",
+        profile: str | None = None,
         initial_q: ArrayLike | None = None,
         sim_port: int = SIM_PORT,
         unlock_delay: float = 5.0,
+        model: str = "ur5e",
+        tcp_offset: ArrayLike | None = None,
     ) -> None:
+        arm = get_model(model)
+        profile = profile or arm.generation
         if profile not in PROFILES:
             raise ValueError(f"unknown profile {profile!r}; known: {', '.join(PROFILES)}")
+        if profile != arm.generation:
+            raise ValueError(f"a {arm.name} runs on a {arm.generation} controller, not {profile}")
+        if tcp_offset is not None:  # UR pose (x, y, z, rx, ry, rz) of the TCP in the flange
+            arm = arm.with_tcp(ur_pose_to_matrix(tcp_offset))
         self.host = host
         q0 = DEFAULT_Q if initial_q is None else np.asarray(initial_q, dtype=float)
-        self.controller = Controller(PROFILES[profile], q0, unlock_delay)
+        self.controller = Controller(PROFILES[profile], q0, unlock_delay, arm)
         self.rtde = RtdeServer(host, self.controller)
         self.dashboard = Dashboard(host, self.controller)
         self.script = ScriptServer(host, self.controller)

@@ -85,12 +85,14 @@ class EmulatorProcess:
     def __init__(
         self,
         host: str,
-        profile: str = "e-series",
+        profile: str | None = None,
         initial_q: ArrayLike | None = None,
         sim_port: int = SIM_PORT,
         unlock_delay: float = 5.0,
         log_path: str | os.PathLike[str] | None = None,
         log_level: str = "INFO",
+        model: str = "ur5e",
+        tcp_offset: ArrayLike | None = None,
     ) -> None:
         self.host, self.profile, self.sim_port = host, profile, sim_port
         self.args = [
@@ -99,8 +101,8 @@ class EmulatorProcess:
             "vservo.sim_backends.ur_emulator",
             "--host",
             host,
-            "--profile",
-            profile,
+            "--model",
+            model,
             "--sim-port",
             str(sim_port),
             "--unlock-delay",
@@ -110,6 +112,10 @@ class EmulatorProcess:
             "--parent-pid",
             str(os.getpid()),
         ]
+        if profile is not None:
+            self.args += ["--profile", profile]
+        if tcp_offset is not None:
+            self.args += ["--tcp-offset", *(f"{v:.12g}" for v in np.asarray(tcp_offset, dtype=float))]
         if initial_q is not None:
             self.args += ["--initial-q-deg", *(f"{v:.12g}" for v in np.degrees(np.asarray(initial_q, float)))]
         self._temp_log = log_path is None
