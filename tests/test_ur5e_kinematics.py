@@ -66,3 +66,16 @@ def test_ik_round_trip_from_a_nearby_seed() -> None:
 def test_ik_reports_an_unreachable_pose_as_none() -> None:
     X_far = make_pose(np.eye(3), [2.0, 0.0, 0.5])  # reach of a UR5e is 0.85 m
     assert ik(X_far, ur5e_mjcf.Q_VIEW, iterations=50) is None
+
+
+@pytest.mark.parametrize("name", ["ur3", "ur5", "ur10", "ur3e", "ur10e", "ur16e", "ur20", "ur30"])
+def test_every_models_mujoco_arm_matches_its_fk(name: str) -> None:
+    """The MuJoCo arm of every other model (Scene.arm) against that model's own DH flange pose."""
+    from vservo.servo.kinematics import MODELS
+
+    arm = MODELS[name]
+    model = ur5e_mjcf.load_model(ur5e_mjcf.Scene(arm=arm))
+    data = mujoco.MjData(model)
+    for q in RANDOM_Q[:10]:
+        ur5e_mjcf.set_joints(model, data, q)
+        np.testing.assert_allclose(ur5e_mjcf.body_pose(data, ur5e_mjcf.FLANGE_BODY), arm.flange(q), atol=1e-9)
