@@ -83,7 +83,9 @@ class ServoDaemon:
             law = make_law(run_config)
         except ConfigError as exc:
             raise ConfigError(f"start: {exc.message}") from None
-        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config), pipeline_settings(run_config))
+        arm = cell.parts.arm
+        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config, arm),
+                            pipeline_settings(run_config, arm.X_EP))
         return run_config, pipeline
 
     # ------------------------------------------------------------ the main thread

@@ -10,6 +10,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.53, .54    tests/test_recording.py (record-then-replay, kill -9 of vservo run)
   127.0.0.59         tests/test_cli_bad_input.py (never served)
   127.0.0.60–.79     safety, service and fault-injection tests
+  127.0.0.81–.85     tests/test_robot_models.py (model and TCP offset at connect)
 Pick a free address for a new module and add it here.
 """
 

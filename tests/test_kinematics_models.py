@@ -104,7 +104,8 @@ def test_filter_slows_a_ur10e_base_joint_to_its_own_speed_limit():
                                            "max_angular_deg_s": 180.0, "joint_speed_fraction": 0.2,
                                            "max_angular_accel_deg_s2": 1000.0, "horizon_s": 1.0}})
         safety = make_safety(cfg, model)
-        state = RobotState(q=q, qd=np.zeros(6), X_BE=model.fk(q), V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
+        state = RobotState(q=q, qd=np.zeros(6), X_BE=model.fk(q), V_B=np.zeros(6), timestamp=0.0,
+                           t_received=0.0)
         V = model.jacobian(q) @ np.deg2rad([30.0, 0, 0, 0, 0, 0])  # base joint at 30°/s
         out = None
         for k in range(200):  # past the acceleration ramp

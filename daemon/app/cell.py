@@ -71,13 +71,15 @@ def connected_arm(config: Config, robot: Robot) -> URModel:
     return arm if X_EP is None else arm.with_tcp(X_EP)
 
 
-def pipeline_settings(config: Config) -> PipelineSettings:
+def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> PipelineSettings:
     """The pipeline's settings, shared by the live cell and replay (so both decide the same). A frame is
     late when older than 3 periods or more than 4 periods after the previous one (the command timeout
-    has stopped the arm by then)."""
+    has stopped the arm by then). The controller reports and commands the TCP P, not the flange E: with
+    a TCP offset X_EP the camera's pose in that frame is X_PC = X_EP⁻¹ · X_EC."""
     period = 1.0 / config.camera.rate_hz
+    X_PC = X_EC_of(config) if X_EP is None else inv(X_EP) @ X_EC_of(config)
     return PipelineSettings(
-        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
+        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_PC,
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
@@ -101,6 +103,7 @@ class CellParts:
     channel: CommandChannel  # the only path for commands; its keep-alive runs from connect on
     detector: Detector
     pipeline: Pipeline
+    arm: URModel  # robot.model with the controller's TCP offset: build further pipelines for it
 
 
 class Cell(contextlib.AbstractContextManager):
@@ -142,8 +145,8 @@ class Cell(contextlib.AbstractContextManager):
         log.info("arm %s, TCP offset %s m from the controller", arm.name,
                  np.round(arm.X_EP[:3, 3], 4).tolist())
         safety = make_safety(config, arm)
-        settings = pipeline_settings(config)
-        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
+        settings = pipeline_settings(config, arm.X_EP)
+        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings), arm)
 
     def _detector(self) -> Detector:
         from vservo.drivers.apriltag_cv import ArucoTagDetector

@@ -170,8 +170,8 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
         sm.transition(State.CONNECTING, "soak")
         sm.transition(State.READY, "connected")
         while time.monotonic() - t0 < minutes * 60.0 and not stop.is_set():
-            settings = replace(pipeline_settings(config), X_TD=random_goal(X_TD0, rng))
-            pipeline = Pipeline(parts.detector, make_law(config), make_safety(config), settings)
+            settings = replace(pipeline_settings(config, parts.arm.X_EP), X_TD=random_goal(X_TD0, rng))
+            pipeline = Pipeline(parts.detector, make_law(config), make_safety(config, parts.arm), settings)
             loop = make_loop(replace(parts, pipeline=pipeline), config, sm, stop, tap=audit.tap,
                              on_tick=timing.on_tick)
             loop.max_duration_s = run_timeout_s
