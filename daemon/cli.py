@@ -21,6 +21,8 @@ COMMAND_MODULES = [
     "vservo.daemon.commands.calib",
     "vservo.daemon.commands.serve",
     "vservo.daemon.commands.reset",
+    "vservo.daemon.commands.check",
+    "vservo.daemon.commands.config",
 ]
 
 
@@ -29,12 +31,39 @@ def build_parser() -> argparse.ArgumentParser:
         prog="vservo",
         description="Visual-servoing daemon for Universal Robots arms with an eye-in-hand camera.",
     )
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    parser.add_argument("--version", action="version", version=f"vservo {_version()}")
+    _add_global_flags(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    _global_flags_on_subcommands(parser)
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("vservo")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _add_global_flags(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument("-v", "--verbose", action="store_true", default=default,
+                        help="log debug messages to stderr")
+    parser.add_argument("--debug", action="store_true", default=default,
+                        help="show tracebacks instead of one-line errors")
+
+
+def _global_flags_on_subcommands(parser: argparse.ArgumentParser) -> None:
+    """-v and --debug also after the subcommand (`vservo run -v ...`): every subparser, at any depth,
+    takes them with a suppressed default, so that a flag given before the subcommand is not reset."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _add_global_flags(child, argparse.SUPPRESS)
+                _global_flags_on_subcommands(child)
 
 
 def setup_logging(verbose: bool) -> None:

@@ -38,7 +38,7 @@ def test_the_controller_tells_its_model_and_tcp_offset(ur_emulator_factory):
         np.testing.assert_allclose(state.X_BE, MODELS["ur10e"].with_tcp(X_EP).fk(state.q), atol=1e-9)
     finally:
         robot.close()
-    with pytest.raises(HardwareError, match="robot.model is ur5e: refusing") as err:
+    with pytest.raises(HardwareError, match=r"robot\.model is ur5e: refusing") as err:
         URRobot("127.0.0.81", model="ur5e").connect()
     assert err.value.reason == "robot-model-mismatch"
     assert emu.link.state()["scripts_sha256"][-1:] == emu.link.state()["scripts_sha256"][:1]  # one upload
@@ -55,8 +55,8 @@ def test_run_with_another_model_than_the_emulated_arm_exits_3_and_never_moves(ur
     emu = ur_emulator_factory("127.0.0.83", model="ur5e", initial_q=sim_initial_q(config, config.sim))
     before = emu.link.state()
     proc = subprocess.run(
-        [sys.executable, "-m", "vservo", "run", "--config", "config/sim.yaml", "--set", "robot.host=127.0.0.83",
-         "--set", "robot.model=ur10e", "--set", "sim.emulator.start=false"],
+        [sys.executable, "-m", "vservo", "run", "--config", "config/sim.yaml", "--set",
+         "robot.host=127.0.0.83", "--set", "robot.model=ur10e", "--set", "sim.emulator.start=false"],
         cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 3, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith("vservo: error:")]

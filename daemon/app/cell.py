@@ -133,10 +133,10 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.detector is not None:
             detector = self.wrappers.detector(detector)
         if config.sim is not None and config.sim.emulator.start:
-            self._start_emulator(config.sim)
+            self.start_emulator(config.sim)
         # the camera first, and one frame read: a missing camera fails before the robot is touched, and
         # its slow first frame (renderer or pipeline start) cannot starve the watchdog keep-alive
-        camera = self._camera()
+        camera = self.open_camera()
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
         camera.read(config.camera.frame_timeout_s + 5.0)
@@ -153,7 +153,7 @@ class Cell(contextlib.AbstractContextManager):
 
         return ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
 
-    def _start_emulator(self, sim: SimConfig) -> None:
+    def start_emulator(self, sim: SimConfig) -> None:
         from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
         q0 = sim_initial_q(self.config, sim)
@@ -186,7 +186,7 @@ class Cell(contextlib.AbstractContextManager):
         self._stack.callback(channel.close)
         return robot, channel
 
-    def _camera(self) -> Camera:
+    def open_camera(self) -> Camera:
         cc = self.config.camera
         if cc.driver == "sim":
             camera = self._sim_camera()

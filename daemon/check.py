@@ -1,0 +1,204 @@
+"""`vservo check`: the preflight an integrator runs first. Each check gives one `Check` (ok, warn or
+fail, what was found, and a fix). Nothing here moves the arm or uploads a program: the robot is probed,
+asked over the dashboard and read through an RTDE receive interface only. Every network step has a
+timeout of at most ROBOT_TIMEOUT_S, so an unreachable robot is reported within seconds."""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import stat
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vservo.daemon.app.cell import Cell
+from vservo.daemon.config import Config, load_config
+from vservo.servo.errors import VservoError
+from vservo.servo.kinematics import get_model
+from vservo.servo.se3 import inv, matrix_to_ur_pose, ur_pose_to_matrix
+
+ROBOT_TIMEOUT_S = 3.0
+RATE_FRAMES = 15  # frames timed for the rate check
+RATE_OK, RATE_WARN = 0.9, 0.6  # fraction of camera.rate_hz measured: ok above, warn above, fail below
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    status: str  # "ok", "warn", "fail"
+    detail: str
+    fix: str = ""
+
+    def line(self) -> str:
+        return f"{self.status:<4} {self.name}: {self.detail}" + (f" (fix: {self.fix})" if self.fix else "")
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _guard(name: str, fix: str, fn: Callable[[], list[Check]]) -> list[Check]:
+    try:
+        return fn()
+    except VservoError as exc:
+        return [Check(name, "fail", exc.message, fix)]
+
+
+# ------------------------------------------------------------------ robot
+def check_robot(config: Config) -> list[Check]:
+    from vservo.drivers.robot_link.dashboard import Dashboard
+    from vservo.drivers.ur_identity import identify
+    from vservo.drivers.ur_robot import probe_rtde
+
+    rc = config.robot
+    timeout = min(rc.connect_timeout_s, ROBOT_TIMEOUT_S)
+    probe_rtde(rc.host, timeout)
+    out = [Check("robot", "ok", f"controller at {rc.host} answers on RTDE, dashboard and script ports")]
+    ident = identify(rc.host, timeout)
+    remote = Dashboard(rc.host, timeout=timeout).command("is in remote control")
+    out.append(Check("robot.remote_control", "ok", "on") if "true" in remote.lower() else
+               Check("robot.remote_control", "fail", f"dashboard says {remote!r}",
+                     "switch the pendant to Remote Control"))
+    if ident.model is None:
+        out.append(Check("robot.model", "warn", f"the controller cannot tell its model ({ident.describe()})",
+                         f"make sure the arm is a {rc.model}"))
+    elif ident.model != rc.model:
+        out.append(Check("robot.model", "fail", f"the controller is {ident.describe()}, robot.model is "
+                         f"{rc.model}", f"set robot.model: {ident.model}"))
+    else:
+        out.append(Check("robot.model", "ok", f"{ident.describe()}; generation {ident.generation}"))
+    out.append(_tcp_offset(config, ident.model == rc.model))
+    return out
+
+
+def _tcp_offset(config: Config, model_known: bool) -> Check:
+    """The controller's TCP offset from its own report: X_EP = X_BE(q)⁻¹ · X_BP(actual TCP)."""
+    import rtde_receive
+
+    from vservo.drivers.ur_robot import client_output_to_log
+
+    if not model_known:
+        return Check("robot.tcp_offset", "warn", "not read: the arm's model is not confirmed", "")
+    rc = config.robot
+    try:
+        with client_output_to_log():
+            rx = rtde_receive.RTDEReceiveInterface(rc.host, rc.frequency_hz)
+            q, X_BP = np.asarray(rx.getActualQ()), ur_pose_to_matrix(rx.getActualTCPPose())
+            rx.disconnect()
+    except RuntimeError as exc:
+        return Check("robot.tcp_offset", "fail", f"RTDE receive: {exc}", "check the RTDE interface")
+    pose = matrix_to_ur_pose(inv(get_model(rc.model).flange(q)) @ X_BP)
+    values = ", ".join(f"{v:.4f}" for v in pose)
+    return Check("robot.tcp_offset", "ok", f"[{values}] (x y z m, rx ry rz rad); the filter uses it")
+
+
+# ------------------------------------------------------------------ camera, tag
+def check_camera(config: Config, cell: Cell) -> list[Check]:
+    from vservo.drivers.apriltag_cv import ArucoTagDetector
+
+    cc = config.camera
+    camera = cell.open_camera()
+    frames = [camera.read(cc.frame_timeout_s + 5.0)]  # the first frame may be slow (pipeline start)
+    t0 = time.monotonic()
+    frames += [camera.read(cc.frame_timeout_s) for _ in range(RATE_FRAMES)]
+    rate = RATE_FRAMES / max(time.monotonic() - t0, 1e-9)
+    cam = frames[-1].camera
+    intr = f"fx {cam.fx:.1f} fy {cam.fy:.1f} cx {cam.cx:.1f} cy {cam.cy:.1f} px, {cam.width}x{cam.height}"
+    status = "ok" if rate >= RATE_OK * cc.rate_hz else "warn" if rate >= RATE_WARN * cc.rate_hz else "fail"
+    out = [Check("camera", status, f"{cc.driver} delivers {rate:.1f} Hz (configured {cc.rate_hz:g} Hz); "
+                 f"intrinsics in use: {intr}",
+                 "" if status == "ok" else "lower camera.rate_hz or free the USB bus / CPU")]
+    if (cam.width, cam.height) != (cc.width, cc.height):
+        out.append(Check("camera.size", "fail", f"frames are {cam.width}x{cam.height}, camera.width/height "
+                         f"say {cc.width}x{cc.height}", "set camera.width and camera.height to the frames"))
+    detector = ArucoTagDetector(tag_size_m=config.target.tag_size_m)
+    seen = sum(detector.detect(f).find(config.target.tag_id) is not None for f in frames[-5:])
+    tag = config.target.tag_id
+    out.append(Check("tag", "ok", f"tag {tag} seen in {seen} of the last 5 frames") if seen else
+               Check("tag", "fail", f"tag {config.target.tag_id} not seen in the last 5 frames",
+                     "put the tag in view, check target.tag_id and the lighting"))
+    return out
+
+
+def check_calibration(config: Config) -> Check:
+    from vservo.calib.calibration_file import load
+
+    cc = config.camera
+    if cc.calibration_file is None:
+        if cc.driver == "sim":
+            return Check("calibration", "ok", "none needed: the sim camera's intrinsics come from "
+                         "sim.fovy_deg")
+        return Check("calibration", "warn", "no camera.calibration_file: intrinsics from the driver, X_EC "
+                     "from camera.camera_in_flange", "run vservo calib and set camera.calibration_file")
+    cal = load(cc.calibration_file)
+    if cal.camera is None:
+        return Check("calibration", "fail", f"{cc.calibration_file} has no intrinsics",
+                     "run vservo calib intrinsics")
+    size = f"{cal.camera.width}x{cal.camera.height}"
+    if (cal.camera.width, cal.camera.height) != (cc.width, cc.height):
+        return Check("calibration", "fail", f"{cc.calibration_file} is for {size}, the camera is set to "
+                     f"{cc.width}x{cc.height}", "recalibrate at this resolution")
+    serial = cal.intrinsics.get("camera_serial")
+    if serial and cc.device and str(serial) != cc.device:
+        return Check("calibration", "fail", f"{cc.calibration_file} was made for camera {serial}, "
+                     f"camera.device is {cc.device}", "recalibrate this camera or fix camera.device")
+    return Check("calibration", "ok", f"{cc.calibration_file} ({size})")
+
+
+def check_egl() -> Check:
+    backend = os.environ.get("MUJOCO_GL") or "egl"
+    if backend == "egl" and ctypes.util.find_library("EGL") is None:
+        return Check("sim.egl", "fail", "libEGL not found", "install Mesa EGL: scripts/ensure-system-libs.sh")
+    try:
+        import vservo.sim_backends.ur5e_mjcf  # noqa: F401  (loads MuJoCo's GL backend)
+    except VservoError as exc:
+        return Check("sim.egl", "fail", exc.message, "install Mesa EGL: scripts/ensure-system-libs.sh")
+    return Check("sim.egl", "ok", f"MuJoCo renders with MUJOCO_GL={os.environ.get('MUJOCO_GL', backend)}")
+
+
+def check_token(path: str) -> Check:
+    p = Path(path)
+    try:
+        mode = stat.S_IMODE(p.stat().st_mode)
+    except OSError as exc:
+        return Check("api_token", "fail", f"{p}: {exc.strerror}",
+                     "create it: head -c 32 /dev/urandom | base64")
+    if mode & 0o077:
+        return Check("api_token", "fail", f"{p} has mode {mode:04o}",
+                     f"chmod 600 {p} (or use LoadCredential=)")
+    return Check("api_token", "ok", f"{p} has mode {mode:04o}")
+
+
+# ------------------------------------------------------------------ all of them
+def run_checks(config_path: str, overrides: list[str], token_file: str | None = None) -> list[Check]:
+    try:
+        config = load_config(config_path, overrides)
+    except VservoError as exc:
+        return [Check("config", "fail", exc.message, "fix the key named")]
+    checks = [Check("config", "ok", f"{config.source} is valid (robot.model {config.robot.model})")]
+    if token_file is not None:
+        checks.append(check_token(token_file))
+    checks.append(_guard("calibration", "fix camera.calibration_file", lambda: [check_calibration(config)]))
+    if config.camera.driver == "sim":
+        checks.append(check_egl())
+    cell = Cell(config)  # only its emulator and camera are opened: the robot is not connected
+    try:
+        if config.sim is not None and config.sim.emulator.start:
+            checks += _guard("sim.emulator", "free the emulator's ports on robot.host",
+                             lambda: _start_emulator(cell, config))
+        checks += _guard("robot", f"check robot.host ({config.robot.host}), the network and that the "
+                         "controller is on", lambda: check_robot(config))
+        checks += _guard("camera", "check camera.driver, camera.device and the cable",
+                         lambda: check_camera(config, cell))
+    finally:
+        cell.__exit__(None, None, None)
+    return checks
+
+
+def _start_emulator(cell: Cell, config: Config) -> list[Check]:
+    assert config.sim is not None
+    cell.start_emulator(config.sim)
+    return [Check("sim.emulator", "ok", f"emulated {config.robot.model} started on {config.robot.host}")]
