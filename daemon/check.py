@@ -21,7 +21,7 @@ from vservo.servo.errors import VservoError
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import inv, matrix_to_ur_pose, ur_pose_to_matrix
 
-ROBOT_TIMEOUT_S = 3.0
+ROBOT_TIMEOUT_S = 2.0
 RATE_FRAMES = 15  # frames timed for the rate check
 RATE_OK, RATE_WARN = 0.9, 0.6  # fraction of camera.rate_hz measured: ok above, warn above, fail below
 
@@ -108,9 +108,11 @@ def check_camera(config: Config, cell: Cell) -> list[Check]:
     cam = frames[-1].camera
     intr = f"fx {cam.fx:.1f} fy {cam.fy:.1f} cx {cam.cx:.1f} cy {cam.cy:.1f} px, {cam.width}x{cam.height}"
     status = "ok" if rate >= RATE_OK * cc.rate_hz else "warn" if rate >= RATE_WARN * cc.rate_hz else "fail"
+    if status == "fail" and cc.driver == "sim":
+        status = "warn"  # rendered on this CPU: a slow machine, not a broken camera
     out = [Check("camera", status, f"{cc.driver} delivers {rate:.1f} Hz (configured {cc.rate_hz:g} Hz); "
                  f"intrinsics in use: {intr}",
-                 "" if status == "ok" else "lower camera.rate_hz or free the USB bus / CPU")]
+                 "" if status == "ok" else "lower camera.rate_hz, or free the USB bus or the CPU")]
     if (cam.width, cam.height) != (cc.width, cc.height):
         out.append(Check("camera.size", "fail", f"frames are {cam.width}x{cam.height}, camera.width/height "
                          f"say {cc.width}x{cc.height}", "set camera.width and camera.height to the frames"))
@@ -181,7 +183,7 @@ def run_checks(config_path: str, overrides: list[str], token_file: str | None = 
     checks = [Check("config", "ok", f"{config.source} is valid (robot.model {config.robot.model})")]
     if token_file is not None:
         checks.append(check_token(token_file))
-    checks.append(_guard("calibration", "fix camera.calibration_file", lambda: [check_calibration(config)]))
+    checks += _guard("calibration", "fix camera.calibration_file", lambda: [check_calibration(config)])
     if config.camera.driver == "sim":
         checks.append(check_egl())
     cell = Cell(config)  # only its emulator and camera are opened: the robot is not connected
@@ -191,8 +193,12 @@ def run_checks(config_path: str, overrides: list[str], token_file: str | None = 
                              lambda: _start_emulator(cell, config))
         checks += _guard("robot", f"check robot.host ({config.robot.host}), the network and that the "
                          "controller is on", lambda: check_robot(config))
-        checks += _guard("camera", "check camera.driver, camera.device and the cable",
-                         lambda: check_camera(config, cell))
+        if config.camera.driver == "sim" and any(c.name == "robot" and c.status == "fail" for c in checks):
+            checks.append(Check("camera", "fail", "not checked: the sim camera renders the emulator's joints",
+                                "start the emulator (sim.emulator.start: true) or fix robot.host"))
+        else:
+            checks += _guard("camera", "check camera.driver, camera.device and the cable",
+                             lambda: check_camera(config, cell))
     finally:
         cell.__exit__(None, None, None)
     return checks

@@ -98,7 +98,8 @@ class ServoDaemon:
         while not lc.stop_event.is_set():
             state, pending = self.sm.state, self._pending
             if state is State.IDLE:
-                self._recover()
+                with lc.pinging():  # a reconnect takes longer than WatchdogSec
+                    self._recover()
             elif state is State.SERVOING and pending is not None:
                 self._pending = None
                 self._servo(*pending, lc)

@@ -11,6 +11,8 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.59         tests/test_cli_bad_input.py (never served)
   127.0.0.60–.79     safety, service and fault-injection tests
   127.0.0.81–.85     tests/test_robot_models.py (model and TCP offset at connect)
+  127.0.0.86, .87    tests/test_check_and_config.py (sim cell, silent robot)
+  127.0.0.88         tests/test_serve_watchdog.py (watchdog pings during a reconnect)
 Pick a free address for a new module and add it here.
 """
 

@@ -3,10 +3,11 @@ STOPPING then a safe stop of the arm on SIGTERM/SIGINT, and exit 0 (issue 4, ite
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 from vservo.daemon.service.sdnotify import Notifier
 from vservo.daemon.service.signals import StopSignals
@@ -24,6 +25,7 @@ class ServiceLifecycle:
         self.signals = signals or StopSignals()
         self.clock = clock
         self._last_ping: float | None = None
+        self._ping_lock = threading.Lock()
 
     @property
     def stop_event(self) -> threading.Event:
@@ -39,11 +41,35 @@ class ServiceLifecycle:
         interval = self.notifier.watchdog_s
         if interval is None:
             return False
-        now = self.clock() if now is None else now
-        if self._last_ping is not None and now - self._last_ping < interval / 2:
-            return False
-        self._last_ping = now
-        return self.notifier.watchdog()
+        with self._ping_lock:
+            now = self.clock() if now is None else now
+            if self._last_ping is not None and now - self._last_ping < interval / 2:
+                return False
+            self._last_ping = now
+            return self.notifier.watchdog()
+
+    @contextlib.contextmanager
+    def pinging(self) -> Iterator[None]:
+        """Feeds the watchdog from a thread while a slow but bounded step runs in the main thread: a
+        reconnect or an operator reset takes 5–10 s (the link child's spawn, ur-rtde's connect) against
+        WatchdogSec=2 s. Each of those steps has its own timeouts, so this cannot hide a hang for long."""
+        interval = self.notifier.watchdog_s
+        if interval is None:
+            yield
+            return
+        done = threading.Event()
+
+        def feed() -> None:
+            while not done.wait(interval / 4):
+                self.tick()
+
+        pinger = threading.Thread(target=feed, name="watchdog-pinger", daemon=True)
+        pinger.start()
+        try:
+            yield
+        finally:
+            done.set()
+            pinger.join()
 
 
 def run_service(main: Callable[[ServiceLifecycle], None], safe_stop: Callable[[str], None],

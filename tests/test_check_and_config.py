@@ -1,0 +1,144 @@
+"""`vservo check` (the preflight), `vservo config schema` and `vservo config show`, through the real CLI
+(and the real emulator where a robot is needed)."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vservo.daemon.check import check_token
+from vservo.daemon.config import Config, load_config
+from vservo.daemon.config_tools import json_schema, unit_of
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def vservo(*args: str, timeout: float = 120.0) -> tuple[subprocess.CompletedProcess, float]:
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "vservo", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+    return proc, time.monotonic() - t0
+
+
+@pytest.mark.sim
+def test_check_of_the_sim_cell_is_all_ok():
+    proc, _ = vservo("check", "--config", "config/sim.yaml", "--set", "robot.host=127.0.0.86", "--json")
+    report = json.loads(proc.stdout)
+    statuses = {c["name"]: c["status"] for c in report["checks"]}
+    assert proc.returncode == 0 and report["ok"], proc.stdout
+    for name in ("config", "calibration", "sim.egl", "sim.emulator", "robot", "robot.remote_control",
+                 "robot.model", "robot.tcp_offset", "tag"):
+        assert statuses[name] == "ok", (name, report)
+    # the rendered camera's rate depends on this machine's CPU: ok, or a warning on a loaded one
+    assert statuses["camera"] in ("ok", "warn"), report
+    assert "fx 415.7" in next(c["detail"] for c in report["checks"] if c["name"] == "camera")
+
+
+def test_check_names_a_silent_robot_within_10_s():
+    """A robot host that accepts connections and never answers (the worst case: no refusal to react
+    to). The preflight's RTDE probe gives up after its timeout and names the robot check."""
+    host = "127.0.0.87"
+    listeners = []
+    try:
+        for port in (30004, 29999, 30003):
+            s = socket.socket()
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+            s.listen(8)
+            listeners.append(s)
+        proc, elapsed = vservo("check", "--config", "config/sim.yaml", "--set",
+                               f"robot.host={host}",
+                               "--set", "sim.emulator.start=false", "--json", timeout=60)
+    finally:
+        for s in listeners:
+            s.close()
+    report = json.loads(proc.stdout)
+    robot = next(c for c in report["checks"] if c["name"] == "robot")
+    assert proc.returncode == 3 and not report["ok"]
+    assert robot["status"] == "fail" and host in robot["detail"] and robot["fix"]
+    print(f"check of a silent robot: {elapsed:.1f} s")
+    assert elapsed < 10.0  # issue 10: within 10 s when something is unreachable
+
+
+def test_check_of_an_invalid_config_fails_on_the_config_line():
+    proc, _ = vservo("check", "--config", "config/sim.yaml", "--set", "robot.model=ur15")
+    assert proc.returncode == 2
+    assert proc.stdout.startswith("fail config: config/sim.yaml: robot.model: robot model ur15 is not "
+                                  "supported")
+
+
+def test_token_file_mode(tmp_path):
+    token = tmp_path / "token"
+    token.write_text("secret\n")
+    os.chmod(token, 0o644)
+    assert check_token(str(token)).status == "fail"
+    os.chmod(token, 0o600)
+    assert check_token(str(token)).status == "ok"
+    assert check_token(str(tmp_path / "none")).status == "fail"
+
+
+def _validate(schema: dict, data, path: str = "") -> None:
+    """A small JSON Schema check (the keywords json_schema emits), independent of the loader."""
+    if "anyOf" in schema:
+        errors = []
+        for option in schema["anyOf"]:
+            try:
+                return _validate(option, data, path)
+            except AssertionError as exc:
+                errors.append(str(exc))
+        raise AssertionError(f"{path}: {errors}")
+    if "enum" in schema:
+        assert data in schema["enum"], path
+        return
+    kind = schema["type"]
+    checks = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+    if kind in checks:
+        assert isinstance(data, checks[kind]), (path, data)
+    else:
+        assert isinstance(data, int | float) and not isinstance(data, bool), (path, data)
+        assert kind != "integer" or float(data).is_integer(), path
+        assert data >= schema.get("minimum", -float("inf")) and data <= schema.get("maximum", float("inf"))
+        assert data > schema.get("exclusiveMinimum", -float("inf")), path
+    if kind == "object" and "properties" in schema:
+        assert set(data) <= set(schema["properties"]), (path, set(data) - set(schema["properties"]))
+        for key, value in data.items():
+            _validate(schema["properties"][key], value, f"{path}.{key}")
+    if kind == "array":
+        assert schema.get("minItems", 0) <= len(data) <= schema.get("maxItems", 10**9), path
+        for i, item in enumerate(data):
+            _validate(schema["items"], item, f"{path}[{i}]")
+
+
+def test_config_schema_accepts_the_shipped_configs_and_refuses_a_bad_one():
+    proc, _ = vservo("config", "schema")
+    schema = json.loads(proc.stdout)
+    assert proc.returncode == 0 and schema == json.loads(json.dumps(json_schema(Config)))
+    for name in ("sim.yaml", "cell-example.yaml"):
+        _validate(schema, yaml.safe_load((REPO / "config" / name).read_text()))
+    bad = yaml.safe_load((REPO / "config" / "sim.yaml").read_text())
+    bad["camera"]["rate_hz"] = 0  # the loader says: must be > 0
+    with pytest.raises(AssertionError):
+        _validate(schema, bad)
+    bad = yaml.safe_load((REPO / "config" / "sim.yaml").read_text())
+    bad["robot"]["hots"] = "x"
+    with pytest.raises(AssertionError):
+        _validate(schema, bad)
+
+
+def test_config_show_prints_the_effective_config_with_units():
+    proc, _ = vservo("config", "show", "--config", "config/sim.yaml", "--set", "robot.model=ur10e",
+                     "--set", "law.gain=0.7")
+    assert proc.returncode == 0, proc.stderr
+    shown = yaml.safe_load(proc.stdout)  # the unit comments are YAML comments
+    config = load_config(REPO / "config" / "sim.yaml", ["robot.model=ur10e", "law.gain=0.7"])
+    assert shown["robot"]["model"] == "ur10e" and shown["law"]["gain"] == 0.7
+    assert shown["limits"]["joint_margin_deg"] == pytest.approx(config.limits.joint_margin_deg)  # a default
+    assert "  max_angular_deg_s: 45.0  # deg/s" in proc.stdout.splitlines()
+    assert "  rate_hz: 30.0  # Hz" in proc.stdout.splitlines()
+    assert unit_of("max_linear_accel_m_s2") == "m/s²" and unit_of("tag_id") is None
