@@ -139,6 +139,8 @@ class SimConfig:
 class RecordConfig:
     folder: str | None = None
     image_encoding: Literal["jpeg", "raw"] = "jpeg"
+    live_view_port: int = spec(default=8765, ge=0, le=65535, help="--live-view's Foxglove websocket port "
+                               "(0: any free port); printed at start")
 
 
 @dataclass(frozen=True)

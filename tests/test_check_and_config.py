@@ -142,3 +142,60 @@ def test_config_show_prints_the_effective_config_with_units():
     assert "  max_angular_deg_s: 45.0  # deg/s" in proc.stdout.splitlines()
     assert "  rate_hz: 30.0  # Hz" in proc.stdout.splitlines()
     assert unit_of("max_linear_accel_m_s2") == "m/s²" and unit_of("tag_id") is None
+
+
+def test_the_service_unit_and_its_install_files():
+    """What systemd reads: no restart on a config error, the token as a credential, the user."""
+    unit = (REPO / "config" / "vservo.service").read_text()
+    keys = [line.split("=", 1) for line in unit.splitlines() if "=" in line and not line.startswith("#")]
+    values = {k: v for k, v in keys}
+    assert values["RestartPreventExitStatus"] == "2"
+    assert values["LoadCredential"] == "api-token:/etc/vservo/api-token"
+    assert "--api-token-file %d/api-token" in values["ExecStart"]
+    assert values["User"] == "vservo" and "plugdev" in values["SupplementaryGroups"]
+    sysusers = (REPO / "config" / "vservo.sysusers").read_text()
+    assert any(line.startswith("u vservo ") for line in sysusers.splitlines())
+    rules = (REPO / "config" / "99-vservo-oak.rules").read_text()
+    assert 'ATTRS{idVendor}=="03e7"' in rules and 'GROUP="plugdev"' in rules
+    layout = json.loads((REPO / "config" / "foxglove-layout.json").read_text())
+    assert "/camera/image" in json.dumps(layout)
+
+
+def test_serve_takes_the_token_from_the_systemd_credential(tmp_path, monkeypatch):
+    from vservo.daemon.commands.serve import token_file
+    from vservo.servo.errors import InputError
+
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path))
+    assert token_file(None) == str(tmp_path / "api-token")
+    assert token_file("/etc/x") == "/etc/x"
+    monkeypatch.delenv("CREDENTIALS_DIRECTORY")
+    with pytest.raises(InputError, match="LoadCredential"):
+        token_file(None)
+
+
+def test_global_flags_after_the_subcommand_and_version():
+    proc, _ = vservo("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("vservo ")
+    proc, _ = vservo("config", "show", "--config", "nothere.yaml", "-v")
+    assert proc.returncode == 2 and "vservo: error: nothere.yaml: config file not found" in proc.stderr
+    proc, _ = vservo("config", "show", "--config", "nothere.yaml", "--debug")
+    assert "Traceback" in proc.stderr  # --debug after the subcommand took effect
+
+
+def test_live_view_serves_on_the_configured_port_and_says_where(tmp_path, capfd):
+    from vservo.daemon.app.recording import open_run_recorder
+    from vservo.daemon.config import config_from_dict
+
+    assert config_from_dict({}).record.live_view_port == 8765  # Foxglove's usual port
+    with socket.socket() as s:  # a port free right now
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    config = config_from_dict({"record": {"live_view_port": port}})
+    recorder = open_run_recorder(config, tmp_path / "run.mcap", live_view=True)
+    try:
+        assert recorder.live_port == port
+        with socket.create_connection(("127.0.0.1", port), timeout=2.0):
+            pass  # the Foxglove websocket server listens
+    finally:
+        recorder.close()
+    assert f"vservo: live view on ws://127.0.0.1:{port}" in capfd.readouterr().err

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from vservo.daemon.config import Config
@@ -20,7 +21,11 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
     if path is None:
         folder = config.record.folder or "."
         path = default_run_path(folder)
-    recorder = Recorder(path, image_encoding=config.record.image_encoding, live_view=live_view)
+    recorder = Recorder(path, image_encoding=config.record.image_encoding, live_view=live_view,
+                        live_port=config.record.live_view_port)
+    if recorder.live_port is not None:
+        print(f"vservo: live view on ws://127.0.0.1:{recorder.live_port} (Foxglove: Open connection; "
+              "layout: config/foxglove-layout.json)", file=sys.stderr, flush=True)
     recorder.write(ch.CONFIG, 0.0, to_jsonable(config))
     recorder.write(ch.CALIBRATION, 0.0, {
         "X_EC": config.camera.camera_in_flange.matrix(),

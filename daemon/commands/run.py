@@ -23,7 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", metavar="PATH",
                    help="write the run's MCAP recording to PATH (default: a new file in record.folder)")
     p.add_argument("--live-view", action="store_true",
-                   help="serve the recording's channels to the Foxglove app on ws://127.0.0.1")
+                   help="serve the recording's channels to the Foxglove app on ws://127.0.0.1:8765 "
+                        "(record.live_view_port), printed at start")
     p.set_defaults(func=run)
 
 

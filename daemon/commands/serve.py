@@ -19,11 +19,30 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "WATCHDOG and STOPPING. SIGTERM/SIGINT stop the arm, then exit 0.")
     p.add_argument("--config", required=True, help="cell config YAML")
     add_set_argument(p)
-    p.add_argument("--api-token-file", required=True, help="file holding the API token (mode 0600)")
+    p.add_argument("--api-token-file", help="file holding the API token (mode 0600); default: the "
+                   "systemd credential $CREDENTIALS_DIRECTORY/api-token (LoadCredential=api-token:FILE)")
     p.add_argument("--api-host", default="127.0.0.1", help="API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, default=DEFAULT_PORT, help=f"API port (default {DEFAULT_PORT})")
     p.add_argument("--api-socket", metavar="PATH", help="serve the API on this unix socket instead of TCP")
+    p.add_argument("--live-view", action="store_true",
+                   help="serve each run's channels to the Foxglove app on ws://127.0.0.1:8765 "
+                        "(record.live_view_port)")
     p.set_defaults(func=serve)
+
+
+def token_file(given: str | None) -> str:
+    """--api-token-file, else the credential systemd passed (LoadCredential=api-token:/etc/vservo/...)."""
+    import os
+
+    from vservo.servo.errors import InputError
+
+    if given:
+        return given
+    creds = os.environ.get("CREDENTIALS_DIRECTORY")
+    if creds:
+        return os.path.join(creds, "api-token")
+    raise InputError("serve: no API token: give --api-token-file FILE, or run under systemd with "
+                     "LoadCredential=api-token:FILE")
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -35,11 +54,12 @@ def serve(args: argparse.Namespace) -> int:
     from vservo.servo.errors import InputError
 
     config = load_config(args.config, args.overrides)
-    token = read_token(args.api_token_file)
+    token = read_token(token_file(args.api_token_file))
     if not 0 <= args.api_port <= 65535:
         raise InputError(f"--api-port {args.api_port}: not a port number")
     lifecycle = ServiceLifecycle()  # takes NOTIFY_SOCKET out of the environment before children start
     daemon = ServoDaemon(config)
+    daemon.live_view = args.live_view
     server = ControlServer(daemon.control, token, host=args.api_host, port=args.api_port,
                            unix_socket=args.api_socket)
     with server:
