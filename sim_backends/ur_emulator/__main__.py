@@ -29,7 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", required=True, help="address to serve on, e.g. 127.0.0.2")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
                    help="controller generation (default: the model's)")
-    p.add_argument("--model", default="ur5e", help="the emulated arm (ur_type), e.g. ur10e")
+    p.add_argument("--model", default=None,
+                   help="the emulated arm (ur_type), e.g. ur10e (default: ur5e, or ur5 with --profile cb3)")
     p.add_argument("--tcp-offset", type=float, nargs=6, metavar="P",
                    help="TCP offset as a UR pose: x y z (m) rx ry rz (rotation vector, rad)")
     p.add_argument("--initial-q-deg", type=float, nargs=6, metavar="Q", help="initial joint angles (deg)")

@@ -35,10 +35,11 @@ class Emulator:
         initial_q: ArrayLike | None = None,
         sim_port: int = SIM_PORT,
         unlock_delay: float = 5.0,
-        model: str = "ur5e",
+        model: str | None = None,
         tcp_offset: ArrayLike | None = None,
     ) -> None:
-        arm = get_model(model)
+        # no model: the UR5 of the profile's generation (ur5e on e-Series, ur5 on CB3)
+        arm = get_model(model or ("ur5" if profile == "cb3" else "ur5e"))
         profile = profile or arm.generation
         if profile not in PROFILES:
             raise ValueError(f"unknown profile {profile!r}; known: {', '.join(PROFILES)}")

@@ -91,7 +91,7 @@ class EmulatorProcess:
         unlock_delay: float = 5.0,
         log_path: str | os.PathLike[str] | None = None,
         log_level: str = "INFO",
-        model: str = "ur5e",
+        model: str | None = None,
         tcp_offset: ArrayLike | None = None,
     ) -> None:
         self.host, self.profile, self.sim_port = host, profile, sim_port
@@ -101,8 +101,6 @@ class EmulatorProcess:
             "vservo.sim_backends.ur_emulator",
             "--host",
             host,
-            "--model",
-            model,
             "--sim-port",
             str(sim_port),
             "--unlock-delay",
@@ -114,6 +112,8 @@ class EmulatorProcess:
         ]
         if profile is not None:
             self.args += ["--profile", profile]
+        if model is not None:
+            self.args += ["--model", model]
         if tcp_offset is not None:
             self.args += ["--tcp-offset", *(f"{v:.12g}" for v in np.asarray(tcp_offset, dtype=float))]
         if initial_q is not None:
