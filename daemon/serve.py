@@ -50,6 +50,7 @@ class ServoDaemon:
         self._loop: ServoLoop | None = None
         self._wake = threading.Event()
         self._lc: ServiceLifecycle | None = None
+        self.live_view = False  # each run's channels to the Foxglove app (vservo serve --live-view)
 
     # ------------------------------------------------------------ called from the API thread
     def _on_start(self, req: StartRequest) -> None:
@@ -84,7 +85,9 @@ class ServoDaemon:
             law = law_from_config(run_config)
         except ConfigError as exc:
             raise ConfigError(f"start: {exc.message}") from None
-        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config), pipeline_settings(run_config))
+        arm = cell.parts.arm
+        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config, arm),
+                            pipeline_settings(run_config, arm.X_EP))
         return run_config, pipeline
 
     # ------------------------------------------------------------ the main thread
@@ -97,7 +100,8 @@ class ServoDaemon:
         while not lc.stop_event.is_set():
             state, pending = self.sm.state, self._pending
             if state is State.IDLE:
-                self._recover()
+                with lc.pinging():  # a reconnect takes longer than WatchdogSec
+                    self._recover()
             elif state is State.SERVOING and pending is not None:
                 self._pending = None
                 self._servo(*pending, lc)
@@ -148,7 +152,7 @@ class ServoDaemon:
         cell = self._cell
         assert cell is not None and cell.parts is not None
         parts = replace(cell.parts, pipeline=pipeline)
-        recorder = open_run_recorder(run_config)
+        recorder = open_run_recorder(run_config, live_view=self.live_view)
         loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
                          tap=recorder.write if recorder else None)
         loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault

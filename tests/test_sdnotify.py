@@ -149,7 +149,9 @@ def test_unit_execstart_is_the_installed_entry_point_with_arguments_serve_accept
     parsed = build_parser().parse_args(args)
     assert parsed.command == "serve"
     assert parsed.config == "/etc/vservo/cell.yaml"
-    assert str(parsed.api_token_file) == "/etc/vservo/api-token"
+    # the token arrives as a systemd credential (%d: the credentials directory), from a root-only file
+    assert str(parsed.api_token_file) == "%d/api-token"
+    assert unit_settings()["Service.LoadCredential"] == "api-token:/etc/vservo/api-token"
 
 
 def test_unit_is_a_notify_service_with_watchdog_and_restart() -> None:

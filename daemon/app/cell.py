@@ -13,16 +13,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from vservo.daemon.command_channel import CommandChannel
-from vservo.daemon.config import Config, SimConfig
+from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.servo.errors import ConfigError
+from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.laws.registry import make_law
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv
-from vservo.servo.ur5e import ik
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +37,7 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
     X_BT = sim.target_in_base.matrix()
     X_TD = config.goal.camera_in_target.matrix()
     X_BE0 = X_BT @ X_TD @ sim.start_offset.matrix() @ inv(X_EC_of(config))
-    q0 = ik(X_BE0, np.deg2rad(sim.home_q_deg))
+    q0 = get_model(emulated_model(config)).ik(X_BE0, np.deg2rad(sim.home_q_deg))  # the flange: X_EP = I
     if q0 is None:
         raise ConfigError(f"{config.source}: sim.start_offset: the start pose is out of the arm's reach")
     return q0
@@ -51,22 +51,35 @@ def law_from_config(config: Config) -> ControlLaw:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
 
 
-def make_safety(config: Config) -> SafetyFilter:
+def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:
+    """The filter for `arm` (default: robot.model with a zero TCP offset): its joint limits and its TCP
+    Jacobian."""
+    arm = arm or get_model(config.robot.model)
     period = 1.0 / config.camera.rate_hz
     try:
-        limits = SafetyLimits.from_config(config.limits, period_s=period, max_dt_s=max(0.1, period))
+        limits = SafetyLimits.from_config(config.limits, model=arm, period_s=period,
+                                          max_dt_s=max(0.1, period))
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: limits: {exc.message}") from None
-    return SafetyFilter(limits)
+    return SafetyFilter(limits, arm.jacobian)
 
 
-def pipeline_settings(config: Config) -> PipelineSettings:
+def connected_arm(config: Config, robot: Robot) -> URModel:
+    """robot.model with the TCP offset the connected controller reported."""
+    arm = get_model(config.robot.model)
+    X_EP = robot.tcp_offset() if hasattr(robot, "tcp_offset") else None
+    return arm if X_EP is None else arm.with_tcp(X_EP)
+
+
+def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> PipelineSettings:
     """The pipeline's settings, shared by the live cell and replay (so both decide the same). A frame is
     late when older than 3 periods or more than 4 periods after the previous one (the command timeout
-    has stopped the arm by then)."""
+    has stopped the arm by then). The controller reports and commands the TCP P, not the flange E: with
+    a TCP offset X_EP the camera's pose in that frame is X_PC = X_EP⁻¹ · X_EC."""
     period = 1.0 / config.camera.rate_hz
+    X_PC = X_EC_of(config) if X_EP is None else inv(X_EP) @ X_EC_of(config)
     return PipelineSettings(
-        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_EC_of(config),
+        tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_PC,
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
@@ -90,6 +103,7 @@ class CellParts:
     channel: CommandChannel  # the only path for commands; its keep-alive runs from connect on
     detector: Detector
     pipeline: Pipeline
+    arm: URModel  # robot.model with the controller's TCP offset: build further pipelines for it
 
 
 class Cell(contextlib.AbstractContextManager):
@@ -114,33 +128,40 @@ class Cell(contextlib.AbstractContextManager):
     def _open(self) -> CellParts:
         config = self.config
         law = law_from_config(config)
-        safety = make_safety(config)
+        make_safety(config)  # bad limits fail before any device is opened
         detector = self._detector()
         if self.wrappers.detector is not None:
             detector = self.wrappers.detector(detector)
         if config.sim is not None and config.sim.emulator.start:
-            self._start_emulator(config.sim)
+            self.start_emulator(config.sim)
         # the camera first, and one frame read: a missing camera fails before the robot is touched, and
         # its slow first frame (renderer or pipeline start) cannot starve the watchdog keep-alive
-        camera = self._camera()
+        camera = self.open_camera()
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
         camera.read(config.camera.frame_timeout_s + 5.0)
         robot, channel = self._robot()
-        settings = pipeline_settings(config)
-        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
+        arm = connected_arm(config, robot)
+        log.info("arm %s, TCP offset %s m from the controller", arm.name,
+                 np.round(arm.X_EP[:3, 3], 4).tolist())
+        safety = make_safety(config, arm)
+        settings = pipeline_settings(config, arm.X_EP)
+        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings), arm)
 
     def _detector(self) -> Detector:
         from vservo.drivers.apriltag_cv import ArucoTagDetector
 
         return ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
 
-    def _start_emulator(self, sim: SimConfig) -> None:
+    def start_emulator(self, sim: SimConfig) -> None:
         from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
         q0 = sim_initial_q(self.config, sim)
+        tcp = sim.emulator.tcp_offset
         self.emulator = self._stack.enter_context(
-            EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0)
+            EmulatorProcess(self.config.robot.host, profile=sim.emulator.profile, initial_q=q0,
+                            model=emulated_model(self.config),
+                            tcp_offset=[*tcp.translation_m, *np.deg2rad(tcp.rotation_uthetadeg)])
         )
 
     def _robot(self) -> tuple[Robot, CommandChannel]:
@@ -152,7 +173,7 @@ class Cell(contextlib.AbstractContextManager):
             from vservo.drivers.ur_robot import URRobot
 
             robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                            connect_timeout=rc.connect_timeout_s)
+                            connect_timeout=rc.connect_timeout_s, model=rc.model)
         robot.connect()
         self._stack.callback(robot.close)
         lim = self.config.limits
@@ -163,7 +184,7 @@ class Cell(contextlib.AbstractContextManager):
         self._stack.callback(channel.close)
         return robot, channel
 
-    def _camera(self) -> Camera:
+    def open_camera(self) -> Camera:
         cc = self.config.camera
         if cc.driver == "sim":
             camera = self._sim_camera()
@@ -192,4 +213,5 @@ class Cell(contextlib.AbstractContextManager):
             width=cc.width, height=cc.height, fovy_deg=sim.fovy_deg, X_EC=X_EC_of(self.config),
             X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
+            arm=get_model(emulated_model(self.config)),
         )
