@@ -1,0 +1,39 @@
+"""Every control law keeps today's results to 1e-9 on the scenario benchmark (issue 12, item 2): the
+outputs recorded by tests/fixtures/make_law_reference.py before the fast core are recomputed here, step
+by step (twist, error, diagnostics) and at the end of a full run (final twist and camera pose)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vservo.servo.laws.registry import REGISTERED
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+_spec = importlib.util.spec_from_file_location("make_law_reference", FIXTURES / "make_law_reference.py")
+ref = importlib.util.module_from_spec(_spec)
+sys.modules["make_law_reference"] = ref  # dataclasses look their module up
+_spec.loader.exec_module(ref)  # type: ignore[union-attr]
+
+REFERENCE = np.load(ref.OUT)
+CASES = list(ref.cases())
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+@pytest.mark.parametrize("law_name", REGISTERED)
+def test_law_matches_reference(case, law_name: str) -> None:
+    paths = [p for p in ref.builtin_scenarios() if case.name != "full" or p.stem == "corke-rotation-0.3rad"]
+    for path in paths:
+        prefix = f"{case.name}|{path.stem}|{law_name}|"
+        expected = {k[len(prefix):]: REFERENCE[k] for k in REFERENCE.files if k.startswith(prefix)}
+        got = ref.record_case(case, path, law_name)
+        assert sorted(got) == sorted(expected), f"{prefix}: recorded outputs differ"
+        for key, want in expected.items():
+            if want.dtype.kind in "US" or want.dtype.kind == "i":
+                assert got[key] == want, f"{prefix}{key}: {got[key]} != {want}"
+            else:
+                np.testing.assert_allclose(got[key], want, rtol=1e-9, atol=1e-9, err_msg=prefix + key)
