@@ -6,12 +6,17 @@ y down, z forward. Normalised coordinates are x = X/Z, y = Y/Z before distortion
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+_SCALAR_POINTS = 16  # up to this many points undistort as Python floats
 
 
 def _dist5(dist: ArrayLike) -> Array:
@@ -35,9 +40,20 @@ class PinholeCamera:
     def K(self) -> Array:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    @property
+    @cached_property
+    def _coeffs(self) -> tuple[float, float, float, float, float]:
+        """(k1, k2, p1, p2, k3) as floats, computed once per camera (the camera is immutable)."""
+        k1, k2, p1, p2, k3 = (float(v) for v in _dist5(self.dist))
+        return k1, k2, p1, p2, k3
+
+    @cached_property
     def has_distortion(self) -> bool:
-        return bool(np.any(np.asarray(self.dist) != 0.0))
+        return any(v != 0.0 for v in self._coeffs)
+
+    @cached_property
+    def _centre_focal(self) -> tuple[Array, Array]:
+        """(c, f) as (2, 1) columns for the (2, N) coordinate arrays the undistortion works on."""
+        return np.array([[self.cx], [self.cy]]), np.array([[self.fx], [self.fy]])
 
     def with_intrinsics_error(self, rel: float) -> PinholeCamera:
         """The same camera with focal lengths and principal point offset by a relative error."""
@@ -46,16 +62,21 @@ class PinholeCamera:
             self.width, self.height, self.dist,
         )
 
+    def _distortion(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+        """(radial factor, tangential dx, dy) of OpenCV's model at undistorted (x, y), floats or arrays.
+        (Written term by term as before the fast core, so results stay bit for bit.)"""
+        k1, k2, p1, p2, k3 = self._coeffs
+        r2 = x * x + y * y
+        # r2 * r2 is numpy's r2**2 (a square) for floats too (float pow() may differ in the last bit)
+        radial = 1 + k1 * r2 + k2 * (r2 * r2) + k3 * r2**3
+        return radial, 2 * p1 * x * y + p2 * (r2 + 2 * x * x), p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+
     def distort_normalized(self, xy: ArrayLike) -> Array:
         """Apply OpenCV's radial-tangential model to normalised coordinates (N, 2)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
-        k1, k2, p1, p2, k3 = _dist5(self.dist)
         x, y = xy[:, 0], xy[:, 1]
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([xd, yd], axis=1)
+        radial, dx, dy = self._distortion(x, y)
+        return np.stack([x * radial + dx, y * radial + dy], axis=1)
 
     def normalized_to_pixels(self, xy: ArrayLike, distort: bool = True) -> Array:
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
@@ -70,22 +91,36 @@ class PinholeCamera:
         return self.normalized_to_pixels(xy, distort)
 
     def pixels_to_normalized(self, uv: ArrayLike, undistort: bool = True, iterations: int = 20) -> Array:
-        """Normalised undistorted coordinates (N, 2) of pixels (N, 2), by fixed-point iteration
-        (the same scheme as cv2.undistortPoints)."""
-        uv = np.atleast_2d(np.asarray(uv, dtype=float))
-        xd = np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy], axis=1)
+        """Normalised undistorted coordinates (N, 2) of pixels (N, 2), by the fixed-point iteration
+        x ← (x_d − δ_tangential(x)) / radial(x) from x = x_d (the same scheme as cv2.undistortPoints).
+        It stops early once an iterate maps exactly onto itself: further iterations would return the
+        same numbers, so the result is that of all `iterations`. A few points (a tag's corners) are
+        iterated as Python floats, many (edge samples) as arrays: numpy's per-call cost dominates on 4."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        c, f = self._centre_focal
+        xd = (uv.T - c) / f  # (2, N)
         if not (undistort and self.has_distortion):
-            return xd
-        k1, k2, p1, p2, k3 = _dist5(self.dist)
-        x = xd.copy()
+            return xd.T
+        if uv.shape[0] <= _SCALAR_POINTS and np.all(np.isfinite(xd)):
+            with np.errstate(all="ignore"):
+                try:
+                    return np.array([self._undistort(a, b, iterations, operator.eq)
+                                     for a, b in zip(xd[0].tolist(), xd[1].tolist(), strict=True)])
+                except ZeroDivisionError:  # radial factor 0: let numpy give inf/nan as for many points
+                    pass
+        return np.stack(self._undistort(xd[0], xd[1], iterations, np.array_equal), axis=1)
+
+    def _undistort(self, xd: Any, yd: Any, iterations: int,
+                   same: Callable[[Any, Any], bool]) -> tuple[Any, Any]:
+        """The fixed-point iteration on floats or arrays `xd`, `yd` (`same` compares two iterates)."""
+        x, y = xd, yd
         for _ in range(iterations):
-            xx, yy = x[:, 0], x[:, 1]
-            r2 = xx * xx + yy * yy
-            radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
-            dx = 2 * p1 * xx * yy + p2 * (r2 + 2 * xx * xx)
-            dy = p1 * (r2 + 2 * yy * yy) + 2 * p2 * xx * yy
-            x = np.stack([(xd[:, 0] - dx) / radial, (xd[:, 1] - dy) / radial], axis=1)
-        return x
+            radial, dx, dy = self._distortion(x, y)
+            x_new, y_new = (xd - dx) / radial, (yd - dy) / radial
+            if same(x_new, x) and same(y_new, y):
+                break
+            x, y = x_new, y_new
+        return x, y
 
     def undistort_pixels(self, uv: ArrayLike) -> Array:
         """Pixels of an ideal (distortion-free) camera with the same K."""

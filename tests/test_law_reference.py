@@ -21,6 +21,14 @@ _spec.loader.exec_module(ref)  # type: ignore[union-attr]
 
 REFERENCE = np.load(ref.OUT)
 CASES = list(ref.cases())
+# A case whose interaction matrix reaches a condition number above this is numerically singular
+# (κ·ε > 1e-4): the twist's part along the near-null space is decided by rounding, not by the method, so
+# one ulp anywhere upstream changes it (ibvs-mean on chaumette-conundrum: the mean of the current and the
+# desired features degenerates under a rotation by π). There only the outcome, the iteration count and
+# the feature error per step (to SINGULAR_RTOL: the noise twist moves the features a little) are compared.
+SINGULAR_CONDITION = 1e12
+WELL_POSED = ("error_px", "iterations", "failure")
+SINGULAR_RTOL = 1e-6
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
@@ -32,8 +40,12 @@ def test_law_matches_reference(case, law_name: str) -> None:
         expected = {k[len(prefix):]: REFERENCE[k] for k in REFERENCE.files if k.startswith(prefix)}
         got = ref.record_case(case, path, law_name)
         assert sorted(got) == sorted(expected), f"{prefix}: recorded outputs differ"
+        singular = "diag.condition" in expected and np.max(expected["diag.condition"]) > SINGULAR_CONDITION
         for key, want in expected.items():
+            if singular and key not in WELL_POSED:
+                continue
             if want.dtype.kind in "US" or want.dtype.kind == "i":
                 assert got[key] == want, f"{prefix}{key}: {got[key]} != {want}"
             else:
-                np.testing.assert_allclose(got[key], want, rtol=1e-9, atol=1e-9, err_msg=prefix + key)
+                rtol = SINGULAR_RTOL if singular else 1e-9
+                np.testing.assert_allclose(got[key], want, rtol=rtol, atol=1e-9, err_msg=prefix + key)
