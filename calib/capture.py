@@ -27,6 +27,7 @@ from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
+from vservo.servo.twist import saturate
 from vservo.servo.ur5e import ik
 
 Array = NDArray[np.float64]
@@ -123,12 +124,7 @@ def approach_twist(e_p: Array, e_r: Array, limits: SafetyLimits, gain: float = 2
     dp, dr = float(np.linalg.norm(e_p)), float(np.linalg.norm(e_r))
     cap_v = min(limits.max_linear_m_s, 0.15, np.sqrt(2 * decel_m_s2 * dp))
     cap_w = min(limits.max_angular_rad_s, np.deg2rad(30.0), np.sqrt(2 * decel_rad_s2 * dr))
-    s = 1.0
-    if np.linalg.norm(V[:3]) > cap_v:
-        s = min(s, cap_v / np.linalg.norm(V[:3]))
-    if np.linalg.norm(V[3:]) > cap_w:
-        s = min(s, cap_w / np.linalg.norm(V[3:]))
-    return s * V
+    return saturate(V, float(cap_v), float(cap_w))[0]
 
 
 def move_to(robot: Robot, mover: Mover, X_goal: Array, limits: SafetyLimits, tol_m: float = 1e-3,

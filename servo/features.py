@@ -14,36 +14,42 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.se3 import inv, log_so3, skew
+from vservo.servo.se3 import inv, log_so3
 
 Array = NDArray[np.float64]
 InteractionAt = Literal["current", "desired", "mean"]
 INTERACTION_AT: tuple[str, ...] = ("current", "desired", "mean")
 
 
-def point_interaction(xy: ArrayLike, Z: ArrayLike) -> Array:
-    """Stacked (2N, 6) interaction matrix of normalised image points xy (N, 2) at depths Z (N,).
-    001_fe7eab1d737ac024.txt eq. (2) with A = I."""
+def point_interaction(xy: ArrayLike, Z: ArrayLike, scale: tuple[float, float] = (1.0, 1.0)) -> Array:
+    """Stacked (2N, 6) interaction matrix of normalised image points xy (N, 2) at depths Z (N,), rows
+    of x and y multiplied by `scale` (1 for normalised coordinates).
+    001_fe7eab1d737ac024.txt eq. (2) with A = I; filled column by column, no per-point loop."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
-    Z = np.broadcast_to(np.asarray(Z, dtype=float), (xy.shape[0],))
+    n = xy.shape[0]
+    Z = np.broadcast_to(np.asarray(Z, dtype=float), (n,))
     x, y = xy[:, 0], xy[:, 1]
     iz = 1.0 / Z
-    L = np.zeros((xy.shape[0], 2, 6))
-    L[:, 0] = np.stack([-iz, 0 * x, x * iz, x * y, -(1 + x * x), y], axis=1)
-    L[:, 1] = np.stack([0 * x, -iz, y * iz, 1 + y * y, -x * y, -x], axis=1)
+    L = np.empty((n, 2, 6))
+    Lx, Ly = L[:, 0], L[:, 1]
+    xy_, zero = x * y, 0.0 * x  # 0·x, not 0: the SVD's last bits depend on the sign of a zero
+    Lx[:, 0], Lx[:, 1], Lx[:, 2], Lx[:, 3], Lx[:, 4], Lx[:, 5] = -iz, zero, x * iz, xy_, -(1 + x * x), y
+    Ly[:, 0], Ly[:, 1], Ly[:, 2], Ly[:, 3], Ly[:, 4], Ly[:, 5] = zero, -iz, y * iz, 1 + y * y, -xy_, -x
+    if scale != (1.0, 1.0):
+        Lx *= scale[0]
+        Ly *= scale[1]
     return L.reshape(-1, 6)
 
 
 def point_interaction_px(xy: ArrayLike, Z: ArrayLike, camera: PinholeCamera) -> Array:
     """(2N, 6) interaction matrix of pixel coordinates: the intrinsic block of A times eq. (2).
     001_fe7eab1d737ac024.txt eqs. (2)–(3) (no skew: α_uv = 0)."""
-    L = point_interaction(xy, Z).reshape(-1, 2, 6)
-    L = L * np.array([camera.fx, camera.fy])[None, :, None]
-    return L.reshape(-1, 6)
+    return point_interaction(xy, Z, (camera.fx, camera.fy))
 
 
-def interaction_at(L_current: Array, L_desired: Array, at: str) -> Array:
-    """The interaction matrix used by the law: at the current or desired features, or their mean."""
+def interaction_at(L_current: Array | None, L_desired: Array | None, at: str) -> Array:
+    """The interaction matrix used by the law: at the current or desired features, or their mean (only
+    the one(s) `at` needs must be given)."""
     if at == "current":
         return L_current
     if at == "desired":
@@ -146,7 +152,14 @@ def linear_point_interaction(A: ArrayLike, p_C: ArrayLike) -> Array:
     """(3N, 6) interaction matrix of s_i = A p_i: rows [−A, A[p_i]×]. 001 eqs. (5), (15), (16)."""
     A = np.asarray(A, dtype=float)
     p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
-    return np.vstack([np.hstack([-A, A @ skew(p)]) for p in p_C])
+    n = p_C.shape[0]
+    S = np.zeros((n, 3, 3))  # [p_i]× for every point at once
+    x, y, z = p_C[:, 0], p_C[:, 1], p_C[:, 2]
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 0], S[:, 1, 2], S[:, 2, 0], S[:, 2, 1] = -z, y, z, -x, -y, x
+    L = np.empty((n, 3, 6))
+    L[:, :, :3] = -A
+    L[:, :, 3:] = A @ S
+    return L.reshape(-1, 6)
 
 
 def depth2d_matrix(camera: PinholeCamera) -> Array:

@@ -18,8 +18,8 @@ from vservo.servo.features import (
     pose_in_fp,
     stereo_pixels,
 )
-from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
-from vservo.servo.laws.common import GainLaw, point_views
+from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.common import GainLaw, pinv_solve
 from vservo.servo.se3 import skew
 
 Array = NDArray[np.float64]
@@ -37,12 +37,12 @@ class LinearPointLaw(GainLaw):
         return p_C @ self.matrix(camera).T
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
-        pv = point_views(observation, goal)
+        pv = self.views(observation, goal)
         cam = observation.camera
         p, p_star = points_3d(pv.xy, pv.Z), points_3d(pv.xy_star, pv.Z_star)
         e = (self.feature(p, cam) - self.feature(p_star, cam)).ravel()
         L = linear_point_interaction(self.matrix(cam), p)
-        V = -self.gain * np.linalg.pinv(L) @ e
+        V = -self.gain * pinv_solve(L, e)[0]
         return self.output(V, pv.error_px, feature_error=float(np.linalg.norm(e)))
 
 
@@ -100,7 +100,6 @@ class PoseFp(GainLaw):
         R_DT, p_CT, p_DT = X_DT[:3, :3], X_CT[:3, 3], X_DT[:3, 3]
         w = R_DT @ s[3:]
         V = -self.gain * np.concatenate([p_DT - p_CT - skew(p_CT) @ w, -w])
-        err = rms_error_px(observation.camera.undistort_pixels(observation.points_px),
-                           observation.camera.undistort_pixels(goal.points_px))
+        err = self.pixel_error(observation, goal)
         return self.output(V, err, position_error_m=float(np.linalg.norm(s[:3])),
                            rotation_error_rad=float(np.linalg.norm(s[3:])))

@@ -1,17 +1,20 @@
-"""Pieces every law shares: undistorted features of observation and goal, depth resolution and
-direction-preserving saturation."""
+"""Pieces every law shares: undistorted features of observation and goal (the goal's cached), depth
+resolution, a pseudo-inverse solve from one SVD and direction-preserving saturation (servo/twist.py)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.estimation import depths_on_plane
-from vservo.servo.features import ideal_pixels
+from vservo.servo.features import ideal_pixels, point_interaction, sqrt_area
 from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from vservo.servo.twist import saturate
 
 Array = NDArray[np.float64]
 
@@ -27,6 +30,30 @@ class PointViews:
     uv_star: Array
     Z_star: Array
     error_px: float
+    goal: GoalViews
+
+
+@dataclass(frozen=True)
+class GoalViews:
+    """What depends only on the goal and the camera: the desired points undistorted, their depths and
+    (built on first use) their pixel interaction matrix."""
+
+    xy: Array
+    uv: Array
+    Z: Array | None
+    focal: tuple[float, float]  # (fx, fy) of the camera
+
+    @cached_property
+    def L_px(self) -> Array:
+        """(2N, 6) pixel interaction matrix at the desired features and depths (features.py)."""
+        L = point_interaction(self.xy, self.Z, self.focal)
+        L.flags.writeable = False
+        return L
+
+    @cached_property
+    def sqrt_area(self) -> float:
+        """σ* = √area of the desired points' convex hull (000_95bdf1f8cc59db75.txt eq. (11))."""
+        return sqrt_area(self.uv)
 
 
 def _depths(given: Array | None, xy: Array, X: Array | None) -> Array | None:
@@ -39,37 +66,67 @@ def _depths(given: Array | None, xy: Array, X: Array | None) -> Array | None:
     return None
 
 
-def point_views(obs: Observation, goal: Goal) -> PointViews:
+def _bytes(a: Array | None) -> bytes | None:
+    return None if a is None else np.asarray(a, dtype=float).tobytes()
+
+
+class GoalCache:
+    """The last goal's GoalViews, recomputed only when the goal's numbers or the camera change (keyed
+    on their values, not on object identity, so a goal edited in place is never served stale)."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._views: GoalViews | None = None
+
+    def views(self, goal: Goal, camera: PinholeCamera) -> GoalViews:
+        pts = np.asarray(goal.points_px, dtype=float)
+        key = (camera, pts.shape, pts.tobytes(), _bytes(goal.depths_m), _bytes(goal.X_DT))
+        if self._views is None or key != self._key:
+            xy, uv = ideal_pixels(pts, camera)
+            Z = _depths(goal.depths_m, xy, goal.X_DT)
+            Z = None if Z is None else np.array(Z)  # a copy: the goal's own array stays writeable
+            for a in (xy, uv) + ((Z,) if Z is not None else ()):
+                a.flags.writeable = False  # shared between ticks: nobody may edit them
+            self._key, self._views = key, GoalViews(xy, uv, Z, (camera.fx, camera.fy))
+        return self._views
+
+
+def point_views(obs: Observation, goal: Goal, cache: GoalCache | None = None) -> PointViews:
     """Undistorts both views with the observation's camera and resolves depths: the observation's own,
     else from its tag pose X_CT (ray–plane), else the goal depths (IBVS at the desired depth)."""
     if obs.points_px.shape != goal.points_px.shape:
         raise InputError(
             f"observation has {obs.points_px.shape[0]} points, the goal {goal.points_px.shape[0]}"
         )
+    g = (cache or GoalCache()).views(goal, obs.camera)
     xy, uv = ideal_pixels(obs.points_px, obs.camera)
-    xy_s, uv_s = ideal_pixels(goal.points_px, obs.camera)
-    Z_s = _depths(goal.depths_m, xy_s, goal.X_DT)
     Z = _depths(obs.depths_m, xy, obs.X_CT)
     if Z is None:
-        Z = Z_s
-    if Z is None or Z_s is None:
+        Z = g.Z
+    if Z is None or g.Z is None:
         raise InputError("no depth for the feature points: give depths, a tag pose or goal depths")
-    return PointViews(xy, uv, Z, xy_s, uv_s, Z_s, rms_error_px(uv, uv_s))
+    return PointViews(xy, uv, Z, g.xy, g.uv, g.Z, rms_error_px(uv, g.uv), g)
 
 
-def saturate(V_C: Array, max_linear: float | None, max_angular: float | None) -> tuple[Array, float]:
-    """Scales the whole twist so that |v| ≤ max_linear and |ω| ≤ max_angular (direction kept)."""
-    scale = 1.0
-    nv, nw = float(np.linalg.norm(V_C[:3])), float(np.linalg.norm(V_C[3:]))
-    if max_linear is not None and nv > max_linear:
-        scale = min(scale, max_linear / nv)
-    if max_angular is not None and nw > max_angular:
-        scale = min(scale, max_angular / nw)
-    return V_C * scale, scale
+def pinv_solve(L: Array, e: Array, rcond: float = 1e-15) -> tuple[Array, Array]:
+    """(L⁺ e, singular values of L) from one SVD, so cond(L) = σ[0]/σ[-1] costs nothing more. L⁺ is
+    formed as np.linalg.pinv forms it (singular values at most rcond·σ_max dropped, same products): the
+    same numbers, which matters where L is nearly singular and rounding decides the result."""
+    U, sv, Vt = np.linalg.svd(L, full_matrices=False)
+    large = sv > rcond * sv[0]
+    inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
+    return (Vt.T @ (inv_sv[:, None] * U.T)) @ e, sv
+
+
+def condition(sv: Array) -> float:
+    """cond₂ from singular values (largest first), as np.linalg.cond (inf when singular)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(sv[0] / sv[-1])
 
 
 class GainLaw:
-    """Base of the laws: a gain λ and optional direction-preserving speed limits on the output."""
+    """Base of the laws: a gain λ and optional direction-preserving speed limits on the output, and the
+    goal's cached views."""
 
     name = "law"
 
@@ -80,9 +137,18 @@ class GainLaw:
         self.gain = float(gain)
         self.max_linear = max_linear
         self.max_angular = max_angular
+        self.goal_cache = GoalCache()
 
     def reset(self) -> None:
-        """Stateless by default."""
+        """Stateless by default (the goal cache is keyed on values: nothing to clear)."""
+
+    def views(self, observation: Observation, goal: Goal) -> PointViews:
+        return point_views(observation, goal, self.goal_cache)
+
+    def pixel_error(self, observation: Observation, goal: Goal) -> float:
+        """RMS distance between the undistorted (ideal) pixels of the observation and of the goal."""
+        uv = observation.camera.undistort_pixels(observation.points_px)
+        return rms_error_px(uv, self.goal_cache.views(goal, observation.camera).uv)
 
     def output(self, V_C: Array, error_px: float, **diagnostics: float) -> LawOutput:
         V, scale = saturate(np.asarray(V_C, dtype=float), self.max_linear, self.max_angular)

@@ -3,11 +3,9 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from vservo.servo.features import INTERACTION_AT, interaction_at, point_interaction_px
 from vservo.servo.laws.base import Goal, LawOutput, Observation
-from vservo.servo.laws.common import GainLaw, point_views
+from vservo.servo.laws.common import GainLaw, condition, pinv_solve
 
 
 class ClassicIBVS(GainLaw):
@@ -22,10 +20,9 @@ class ClassicIBVS(GainLaw):
         self.interaction = interaction
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
-        pv = point_views(observation, goal)
-        cam = observation.camera
-        L = interaction_at(point_interaction_px(pv.xy, pv.Z, cam),
-                           point_interaction_px(pv.xy_star, pv.Z_star, cam), self.interaction)
-        e = (pv.uv - pv.uv_star).ravel()
-        V = -self.gain * np.linalg.pinv(L) @ e
-        return self.output(V, pv.error_px, condition=float(np.linalg.cond(L)))
+        pv = self.views(observation, goal)
+        at = self.interaction
+        L_current = None if at == "desired" else point_interaction_px(pv.xy, pv.Z, observation.camera)
+        L = interaction_at(L_current, None if at == "current" else pv.goal.L_px, at)  # L_px: built once
+        x, sv = pinv_solve(L, (pv.uv - pv.uv_star).ravel())  # one SVD: L⁺e and cond(L)
+        return self.output(-self.gain * x, pv.error_px, condition=condition(sv))

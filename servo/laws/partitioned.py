@@ -16,7 +16,7 @@ from vservo.servo.features import (
     wrap_angle,
 )
 from vservo.servo.laws.base import Goal, LawOutput, Observation
-from vservo.servo.laws.common import GainLaw, point_views
+from vservo.servo.laws.common import GainLaw, pinv_solve
 
 Array = NDArray[np.float64]
 
@@ -93,9 +93,9 @@ class PartitionedIBVS(GainLaw):
         return float(np.clip(self.tz_smoothed, -self.retreat_rate * Z_mean, self.approach_rate * Z_mean))
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
-        pv = point_views(observation, goal)
+        pv = self.views(observation, goal)
         theta_err = self._theta_error(pv.uv, pv.uv_star)
-        sigma, sigma_star = sqrt_area(pv.uv), sqrt_area(pv.uv_star)
+        sigma, sigma_star = sqrt_area(pv.uv), pv.goal.sqrt_area
         force = 0.0
         if self.potential:
             margins = observation.camera.border_margin(observation.points_px)
@@ -106,7 +106,7 @@ class PartitionedIBVS(GainLaw):
         # eq. (10). Directions of J_xy below rcond·σ_max (the T_x/ω_y, T_y/ω_x ambiguity of a small,
         # distant target) are dropped: the residual's radial part under a large ω_z otherwise drives them
         # unstably (chaumette-conundrum with the full pseudo-inverse: 5 m of sideways drift).
-        r_xy = np.linalg.pinv(J[:, XY_AXES], rcond=self.rcond) @ (f_dot - J[:, Z_AXES] @ r_z)
+        r_xy = pinv_solve(J[:, XY_AXES], f_dot - J[:, Z_AXES] @ r_z, self.rcond)[0]
         V = np.zeros(6)
         V[XY_AXES], V[Z_AXES] = r_xy, r_z
         return self.output(V, pv.error_px, theta_error=theta_err, sigma=sigma, sigma_star=sigma_star,

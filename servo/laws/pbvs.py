@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from vservo.servo.errors import InputError
-from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
+from vservo.servo.laws.base import Goal, LawOutput, Observation
 from vservo.servo.laws.common import GainLaw
 from vservo.servo.se3 import inv, log_so3
 
@@ -22,7 +22,5 @@ class PBVS(GainLaw):
         X_CD = observation.X_CT @ inv(goal.X_DT)
         t, theta_u = X_CD[:3, 3], log_so3(X_CD[:3, :3])
         V = self.gain * np.concatenate([t, theta_u])
-        cam = observation.camera
-        err = rms_error_px(cam.undistort_pixels(observation.points_px), cam.undistort_pixels(goal.points_px))
-        return self.output(V, err, position_error_m=float(np.linalg.norm(t)),
+        return self.output(V, self.pixel_error(observation, goal), position_error_m=float(np.linalg.norm(t)),
                            rotation_error_rad=float(np.linalg.norm(theta_u)))

@@ -8,25 +8,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.servo.twist import ratio_cap, safe_norm, speed_scale  # noqa: F401 (speed_scale: a stage)
+
 Array = NDArray[np.float64]
-
-
-def safe_norm(x: Array) -> float:
-    """Euclidean norm without overflow for huge finite components (1e200 stays 1e200·√n, not inf)."""
-    m = float(np.max(np.abs(x))) if x.size else 0.0
-    if m == 0.0 or not math.isfinite(m):
-        return m
-    return m * float(np.linalg.norm(x / m))
-
-
-def ratio_cap(magnitude: float, cap: float) -> float:
-    """Largest s in [0, 1] with s·magnitude <= cap."""
-    return 1.0 if magnitude <= cap else cap / magnitude
-
-
-def speed_scale(V: Array, max_linear: float, max_angular: float) -> float:
-    """One factor for the whole twist, so the screw (direction of V) is kept, as ViSP's saturation."""
-    return min(ratio_cap(safe_norm(V[:3]), max_linear), ratio_cap(safe_norm(V[3:]), max_angular))
 
 
 def joint_speed_scale(qd: Array, qd_cap: Array) -> float:
