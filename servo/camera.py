@@ -82,7 +82,8 @@ class PinholeCamera:
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
         if distort and self.has_distortion:
             xy = self.distort_normalized(xy)
-        return np.stack([self.fx * xy[:, 0] + self.cx, self.fy * xy[:, 1] + self.cy], axis=1)
+        c, f = self._centre_focal
+        return xy * f.T + c.T
 
     def project(self, p_C: ArrayLike, distort: bool = True) -> Array:
         """Pixels (N, 2) of points (N, 3) given in the camera frame. Points need Z > 0."""

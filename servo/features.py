@@ -27,7 +27,9 @@ def point_interaction(xy: ArrayLike, Z: ArrayLike, scale: tuple[float, float] = 
     001_fe7eab1d737ac024.txt eq. (2) with A = I; filled column by column, no per-point loop."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     n = xy.shape[0]
-    Z = np.broadcast_to(np.asarray(Z, dtype=float), (n,))
+    Z = np.asarray(Z, dtype=float)
+    if Z.shape != (n,):
+        Z = np.broadcast_to(Z, (n,))
     x, y = xy[:, 0], xy[:, 1]
     iz = 1.0 / Z
     L = np.empty((n, 2, 6))
@@ -101,19 +103,20 @@ def wrap_angle(a: float, direction: str = "shortest") -> float:
     raise ValueError(f"rotation direction must be shortest, positive or negative, got {direction!r}")
 
 
-def _turn(a: Array, b: Array, c: Array) -> float:
+def _turn(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]) -> float:
     """z of (b − a) × (c − a): positive for a counter-clockwise turn."""
-    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 
 
 def convex_hull(points: ArrayLike) -> Array:
-    """Vertices (M, 2) of the convex hull, counter-clockwise in (u, v) (Andrew's monotone chain)."""
-    P = np.unique(np.asarray(points, dtype=float), axis=0)
-    if P.shape[0] < 3:
-        return P
+    """Vertices (M, 2) of the convex hull, counter-clockwise in (u, v) (Andrew's monotone chain), on
+    Python floats: a tag's handful of points costs less than numpy's per-call overhead."""
+    P = sorted(set(map(tuple, np.asarray(points, dtype=float).reshape(-1, 2).tolist())))
+    if len(P) < 3:
+        return np.array(P, dtype=float).reshape(-1, 2)
 
-    def half(seq: Array) -> list[Array]:
-        out: list[Array] = []
+    def half(seq: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        out: list[tuple[float, float]] = []
         for p in seq:
             while len(out) >= 2 and _turn(out[-2], out[-1], p) <= 0:
                 out.pop()
@@ -130,7 +133,8 @@ def polygon_area(vertices: ArrayLike) -> float:
     if V.shape[0] < 3:
         return 0.0
     x, y = V[:, 0], V[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    nxt = V[np.r_[1 : V.shape[0], 0]]  # the next vertex of each (np.roll(V, -1, axis=0))
+    return 0.5 * abs(float(np.dot(x, nxt[:, 1]) - np.dot(y, nxt[:, 0])))
 
 
 def sqrt_area(points: ArrayLike) -> float:
