@@ -14,10 +14,11 @@ Array = NDArray[np.float64]
 
 def safe_norm(x: Array) -> float:
     """Euclidean norm without overflow for huge finite components (1e200 stays 1e200·√n, not inf)."""
-    m = float(np.max(np.abs(x))) if x.size else 0.0
+    m = float(np.abs(x).max()) if x.size else 0.0
     if m == 0.0 or not math.isfinite(m):
         return m
-    return m * float(np.linalg.norm(x / m))
+    y = x / m
+    return m * math.sqrt(float(y @ y))  # np.linalg.norm's own sum (x·x) and a correctly rounded sqrt
 
 
 def ratio_cap(magnitude: float, cap: float) -> float:

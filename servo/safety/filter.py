@@ -77,9 +77,20 @@ def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | No
     if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(X_BE))):
         return None
     J = jacobian(q)
-    cond = float(np.linalg.cond(J))
-    return _Kinematics(q, X_BE[:3, 3].copy(), J, np.linalg.pinv(J), cond if math.isfinite(cond) else math.inf,
-                       jacobian)
+    J_pinv, cond = _pinv_cond(J)
+    return _Kinematics(q, X_BE[:3, 3].copy(), J, J_pinv, cond if math.isfinite(cond) else math.inf, jacobian)
+
+
+def _pinv_cond(J: Array) -> tuple[Array, float]:
+    """(J⁺, cond₂(J)) from one SVD; J⁺ formed as np.linalg.pinv forms it (same numbers)."""
+    if not np.all(np.isfinite(J)):
+        return np.linalg.pinv(J), math.nan
+    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    large = sv > 1e-15 * sv[0]
+    inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = float(sv[0] / sv[-1])
+    return Vt.T @ (inv_sv[:, None] * U.T), cond
 
 
 def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, cond: float = math.nan,
@@ -90,7 +101,8 @@ def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, co
             FilterState(t_prev=t))
 
 
-def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, float, list[SafetyStatus]]:
+def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
+           ) -> tuple[Array, float, list[SafetyStatus]]:
     """The target twist: the asked one capped, clamped at the workspace walls, then scaled by the
     singularity and joint slow-downs. Those come last and scale uniformly, so they see the clamped
     direction (a clamp can speed up a joint) and keep every wall constraint (v_i <= allowed_i, allowed_i
@@ -103,8 +115,7 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics) -> tuple[Array, flo
         return s
 
     # the caps first, so that nothing downstream sees a huge (overflowing) twist
-    scale = scaled(stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s),
-                   SafetyStatus.SPEED_CAPPED)
+    scale = scaled(cap, SafetyStatus.SPEED_CAPPED)  # cap: speed_scale(V, the speed limits)
     target = scale * V
     v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
     if np.any(v != target[:3]):
@@ -156,13 +167,14 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
     if kin is None:
         return _stop(state, SafetyStatus.INVALID_ROBOT_STATE,
                      "robot state has no finite q (6) and X_BE (4x4)", now)
-    V_capped = stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s) * V
+    cap = stages.speed_scale(V, limits.max_linear_m_s, limits.max_angular_rad_s)
+    V_capped = cap * V
     if kin.cond >= limits.singularity_stop and kin.dcond(V_capped) > 0.0:
         return _stop(state, SafetyStatus.SINGULARITY_HALT,
                      f"Jacobian condition number {kin.cond:.1f} >= {limits.singularity_stop:g} and the "
                      "command moves toward the singularity", now, kin.cond)
     dt = limits.period_s if state.t_prev is None else min(now - state.t_prev, limits.max_dt_s)
-    target, scale, reasons = _shape(limits, V, kin)
+    target, scale, reasons = _shape(limits, V, kin, cap)
     out, jerk_met = stages.dynamics_step(
         state.V_prev, target, state.accel_prev, dt,
         (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),

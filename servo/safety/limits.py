@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
@@ -71,25 +72,26 @@ class SafetyLimits:
                  f"horizon_s = {self.horizon_s:g} s is shorter than the braking time {brake:g} s "
                  "(max speed / max accel)")
 
-    @property
+    # the arrays the filter reads every tick: built once per (immutable) limits object, read-only
+    @cached_property
     def lower_box(self) -> np.ndarray:
-        return np.asarray(self.workspace_min_m, dtype=float)
+        return _frozen(self.workspace_min_m)
 
-    @property
+    @cached_property
     def upper_box(self) -> np.ndarray:
-        return np.asarray(self.workspace_max_m, dtype=float)
+        return _frozen(self.workspace_max_m)
 
-    @property
+    @cached_property
     def q_lo(self) -> np.ndarray:
-        return np.asarray(self.q_min_rad, dtype=float)
+        return _frozen(self.q_min_rad)
 
-    @property
+    @cached_property
     def q_hi(self) -> np.ndarray:
-        return np.asarray(self.q_max_rad, dtype=float)
+        return _frozen(self.q_max_rad)
 
-    @property
+    @cached_property
     def qd_cap(self) -> np.ndarray:
-        return self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float)
+        return _frozen(self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float))
 
     @classmethod
     def from_config(cls, cfg: object, **extra: object) -> SafetyLimits:
@@ -107,6 +109,12 @@ class SafetyLimits:
                 given[f.name] = tuple(float(v) for v in value) if isinstance(value, list | tuple) else value
         given.update(extra)
         return cls(**given)  # type: ignore[arg-type]
+
+
+def _frozen(values: object) -> np.ndarray:
+    a = np.array(values, dtype=float)
+    a.flags.writeable = False
+    return a
 
 
 def _deg2rad(value: object) -> object:

@@ -13,8 +13,18 @@ from vservo.servo.twist import ratio_cap, safe_norm, speed_scale  # noqa: F401 (
 Array = NDArray[np.float64]
 
 
+def _min_ratio_cap(magnitudes: Array, caps: Array) -> float:
+    """min over coordinates of ratio_cap(magnitude, cap), all at once (1 for none)."""
+    if magnitudes.shape != caps.shape:
+        raise ValueError(f"shapes differ: {magnitudes.shape} and {caps.shape}")
+    over = magnitudes > caps
+    if not over.any():
+        return 1.0
+    return min(1.0, float(np.min(caps[over] / magnitudes[over])))
+
+
 def joint_speed_scale(qd: Array, qd_cap: Array) -> float:
-    return min((ratio_cap(abs(float(r)), float(c)) for r, c in zip(qd, qd_cap, strict=True)), default=1.0)
+    return _min_ratio_cap(np.abs(qd), np.asarray(qd_cap, dtype=float))
 
 
 def allowed_rate_toward_bound(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> Array:
@@ -28,8 +38,7 @@ def bound_scale(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> floa
     """Largest s in [0, 1] such that every coordinate moving toward a bound keeps x + s·rate·tau inside
     it (coordinates already past the bound they move toward give s = 0); the prediction q + J⁺V·dt of
     issue 4 over the horizon tau."""
-    allowed = allowed_rate_toward_bound(x, rate, lo, hi, tau)
-    return min((ratio_cap(abs(float(r)), float(a)) for r, a in zip(rate, allowed, strict=True)), default=1.0)
+    return _min_ratio_cap(np.abs(rate), allowed_rate_toward_bound(x, rate, lo, hi, tau))
 
 
 def clamp_toward_walls(v: Array, p: Array, lo: Array, hi: Array, tau: float) -> Array:
