@@ -115,7 +115,7 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
         if camera.has_distortion:
             points = camera.undistort_pixels(points)
         mean = points.mean(axis=0)
-        direction = np.linalg.svd(points - mean)[2][0]
+        direction = np.linalg.svd(points - mean, full_matrices=False)[2][0]  # not the N×N U
         lines.append((mean, direction))
     refined = np.empty((4, 2))
     for i in range(4):  # corner i joins side i−1 (from corner i−1) and side i (to corner i+1)
