@@ -15,6 +15,7 @@ from vservo.servo.errors import InputError
 SUBCOMMAND_MODULES: list[str] = [
     "vservo.daemon.commands.bench_faults",
     "vservo.daemon.commands.bench_soak",
+    "vservo.daemon.commands.bench_perf",
 ]
 
 
