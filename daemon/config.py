@@ -48,6 +48,8 @@ class CameraConfig:
     device: str = spec(default="0", help="uvc: index or path; oak: device id or empty")
     calibration_file: str | None = None
     camera_in_flange: PoseConfig = field(default_factory=lambda: PoseConfig((0.0, 0.05, 0.02)))
+    roi_tracking: bool = spec(default=False, help="search each frame only in a window around the tag's "
+                              "predicted corners (drivers/tag_roi.py); the full frame when lost")
 
 
 @dataclass(frozen=True)

@@ -133,7 +133,12 @@ class Cell(contextlib.AbstractContextManager):
     def _detector(self) -> Detector:
         from vservo.drivers.apriltag_cv import ArucoTagDetector
 
-        return ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
+        detector = ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
+        if self.config.camera.roi_tracking:
+            from vservo.drivers.tag_roi import RoiTagDetector
+
+            return RoiTagDetector(detector, tag_id=self.config.target.tag_id)
+        return detector
 
     def _start_emulator(self, sim: SimConfig) -> None:
         from vservo.sim_backends.ur_emulator.link import EmulatorProcess

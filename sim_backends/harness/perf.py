@@ -327,10 +327,12 @@ def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[
     except Exception as exc:  # no emulator (ports taken, no ur-rtde), no renderer
         return skipped(name, f"the simulated cell did not run: {exc}")
     intervals = np.diff(ticks) * 1e3 if len(ticks) > 1 else np.array([])
+    if not intervals.size:
+        return skipped(name, f"the run ended after {len(ticks)} tick(s): {summary.stop_reason}")
     return timer.samples(name, latencies, ticks=len(latencies), stop_reason=str(summary.stop_reason),
                          rate_hz=config.camera.rate_hz,
-                         tick_interval_ms_p99=round(float(np.percentile(intervals, 99)), 2)
-                         if intervals.size else None)
+                         achieved_hz=round(len(intervals) / float(np.sum(intervals)) * 1e3, 1),
+                         tick_interval_ms_p99=round(float(np.percentile(intervals, 99)), 2))
 
 
 def run(calls: int = 2000, frames: int = 30, cell: bool = True, host: str = "127.0.0.78",
