@@ -143,6 +143,11 @@ def law_stages(timer: Timer) -> Iterator[StageResult]:
             yield skipped(f"law:{name}", f"cannot step on a single view: {exc}")
             continue
         yield timer.time(f"law:{name}", lambda law=law: law.step(obs, goal))
+    # the same view through a distortion-free camera (rectified images, the sim cell): no undistortion
+    cam = replace(obs.camera, dist=(0.0,) * 5)
+    plain = Observation(obs.points_px, cam, obs.depths_m, obs.X_CT)
+    law = make_law("ibvs")
+    yield timer.time("law:ibvs:no-distortion", lambda: law.step(plain, goal))
 
 
 def safety_stages(timer: Timer) -> Iterator[StageResult]:
@@ -359,3 +364,12 @@ def run(calls: int = 2000, frames: int = 30, cell: bool = True, host: str = "127
                 results.append(r)
                 log.info("%s", r.to_json())
     return results
+
+
+if __name__ == "__main__":  # python perf.py [STAGE_PREFIX] [CALLS]: JSON lines, no cell (side-by-side runs)
+    import json
+    import sys
+
+    prefix = sys.argv[1] if len(sys.argv) > 1 else None
+    for r in run(calls=int(sys.argv[2]) if len(sys.argv) > 2 else 2000, cell=False, only=prefix):
+        print(json.dumps(r.to_json()), flush=True)
