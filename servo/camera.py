@@ -137,13 +137,9 @@ class PinholeCamera:
     def border_margin(self, uv: ArrayLike) -> Array:
         """Signed distance (px) of each pixel to the nearest image edge; negative outside."""
         uv = np.atleast_2d(np.asarray(uv, dtype=float))
-        return np.min(
-            np.stack(
-                [uv[:, 0] + 0.5, self.width - 0.5 - uv[:, 0], uv[:, 1] + 0.5, self.height - 0.5 - uv[:, 1]],
-                axis=1,
-            ),
-            axis=1,
-        )
+        u, v = uv[:, 0], uv[:, 1]
+        to_u = np.minimum(u + 0.5, self.width - 0.5 - u)
+        return np.minimum(to_u, np.minimum(v + 0.5, self.height - 0.5 - v))
 
     @staticmethod
     def from_fovy(width: int, height: int, fovy_rad: float) -> PinholeCamera:

@@ -72,11 +72,15 @@ def ideal_pixels(points_px: ArrayLike, camera: PinholeCamera) -> tuple[Array, Ar
 
 def longest_segment(points: ArrayLike) -> tuple[int, int]:
     """Indices (i, j), i < j, of the longest segment between feature points (000 Sec. V)."""
-    P = np.asarray(points, dtype=float)
-    d2 = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2)
-    iu = np.triu_indices(P.shape[0], k=1)
-    k = int(np.argmax(d2[iu]))
-    return int(iu[0][k]), int(iu[1][k])
+    P = np.asarray(points, dtype=float).reshape(-1, 2).tolist()  # a handful of points: Python floats
+    best, pair = -1.0, (0, 1)
+    for i, (ui, vi) in enumerate(P):
+        for j in range(i + 1, len(P)):
+            du, dv = ui - P[j][0], vi - P[j][1]
+            d2 = du * du + dv * dv
+            if d2 > best:  # the first of equal lengths, in (i, j) row order
+                best, pair = d2, (i, j)
+    return pair
 
 
 def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
@@ -133,7 +137,7 @@ def polygon_area(vertices: ArrayLike) -> float:
     if V.shape[0] < 3:
         return 0.0
     x, y = V[:, 0], V[:, 1]
-    nxt = V[np.r_[1 : V.shape[0], 0]]  # the next vertex of each (np.roll(V, -1, axis=0))
+    nxt = np.concatenate([V[1:], V[:1]])  # the next vertex of each (np.roll(V, -1, axis=0))
     return 0.5 * abs(float(np.dot(x, nxt[:, 1]) - np.dot(y, nxt[:, 0])))
 
 
