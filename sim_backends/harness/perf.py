@@ -93,15 +93,21 @@ class Timer:
         med, ref = float(np.median(t_fn)) / 1e3, float(np.median(t_ref)) / 1e3
         return StageResult(name, med, float(np.percentile(t_fn, 99)) / 1e3, med / ref, dict(extra))
 
-    def samples(self, name: str, samples_us: list[float], ref_calls: int = 200, **extra: Any) -> StageResult:
-        """A stage timed elsewhere (samples in µs), with a reference timed now."""
-        if not samples_us:
-            return skipped(name, "no samples")
-        ref = []
-        for _ in range(ref_calls):
+    def reference_us(self, calls: int) -> list[float]:
+        """`calls` timings (µs) of the reference, now."""
+        out = []
+        for _ in range(calls):
             t0 = time.perf_counter_ns()
             self.reference()
-            ref.append((time.perf_counter_ns() - t0) / 1e3)
+            out.append((time.perf_counter_ns() - t0) / 1e3)
+        return out
+
+    def samples(self, name: str, samples_us: list[float], ref_us: list[float] | None = None,
+                **extra: Any) -> StageResult:
+        """A stage timed elsewhere (samples in µs), against reference timings taken beside it (or now)."""
+        if not samples_us:
+            return skipped(name, "no samples")
+        ref = ref_us or self.reference_us(200)
         med = float(np.median(samples_us))
         return StageResult(name, med, float(np.percentile(samples_us, 99)), med / float(np.median(ref)),
                            dict(extra))
@@ -269,11 +275,12 @@ def detection_stages(timer: Timer, frames: int) -> Iterator[StageResult]:
             det = ArucoTagDetector(tag_size_m=0.1)
             if mode == "roi":
                 det = RoiTagDetector(det, tag_id=0)
-            us, rms, missed = [], [], 0
+            us, ref_us, rms, missed = [], [], [], 0
             for frame, truth in shots:
                 t0 = time.perf_counter_ns()
                 tag = det.detect(frame).find(0)
                 us.append((time.perf_counter_ns() - t0) / 1e3)
+                ref_us += timer.reference_us(5)  # interleaved, as for the other stages
                 if tag is None:
                     missed += 1
                 else:
@@ -283,7 +290,7 @@ def detection_stages(timer: Timer, frames: int) -> Iterator[StageResult]:
                      "frames": frames, "missed": missed}
             if mode == "roi":
                 extra["windows"] = det.stats.window
-            yield timer.samples(f"detect:{w}x{h}:{mode}", us, **extra)
+            yield timer.samples(f"detect:{w}x{h}:{mode}", us, ref_us, **extra)
 
 
 def planner_stages(timer: Timer) -> Iterator[StageResult]:
