@@ -20,7 +20,8 @@ def _run(capsys, *args: str) -> list[dict]:
 
 def test_every_law_and_the_reference_have_median_p99_and_ratio(capsys):
     rows = _run(capsys, "--stage", "law")
-    assert [r["stage"] for r in rows] == ["numpy-ibvs-reference"] + [f"law:{n}" for n in LAW_NAMES]
+    assert [r["stage"] for r in rows] == ["numpy-ibvs-reference", *(f"law:{n}" for n in LAW_NAMES),
+                                         "law:ibvs:no-distortion"]
     for r in rows:
         assert set(r) >= KEYS
         assert 0 < r["median_us"] <= r["p99_us"] and r["ratio_to_numpy_ibvs"] > 0
