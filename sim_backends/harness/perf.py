@@ -38,7 +38,9 @@ class StageResult:
     median_us: float | None
     p99_us: float | None
     ratio_to_numpy_ibvs: float | None
-    extra: dict[str, Any] = field(default_factory=dict)  # corner error, counts, or why it was skipped
+    # the reference's median beside this stage (how loaded the machine was), corner error, counts, or
+    # why the stage was skipped
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         r = {"stage": self.stage, "median_us": _round(self.median_us), "p99_us": _round(self.p99_us),
@@ -91,7 +93,8 @@ class Timer:
             t2 = clock()
             t_fn[k], t_ref[k] = t1 - t0, t2 - t1
         med, ref = float(np.median(t_fn)) / 1e3, float(np.median(t_ref)) / 1e3
-        return StageResult(name, med, float(np.percentile(t_fn, 99)) / 1e3, med / ref, dict(extra))
+        return StageResult(name, med, float(np.percentile(t_fn, 99)) / 1e3, med / ref,
+                           {"ref_median_us": round(ref, 1), **extra})
 
     def reference_us(self, calls: int) -> list[float]:
         """`calls` timings (µs) of the reference, now."""
@@ -107,10 +110,10 @@ class Timer:
         """A stage timed elsewhere (samples in µs), against reference timings taken beside it (or now)."""
         if not samples_us:
             return skipped(name, "no samples")
-        ref = ref_us or self.reference_us(200)
+        ref = float(np.median(ref_us or self.reference_us(200)))
         med = float(np.median(samples_us))
-        return StageResult(name, med, float(np.percentile(samples_us, 99)), med / float(np.median(ref)),
-                           dict(extra))
+        return StageResult(name, med, float(np.percentile(samples_us, 99)), med / ref,
+                           {"ref_median_us": round(ref, 1), **extra})
 
 
 def skipped(name: str, why: str) -> StageResult:
