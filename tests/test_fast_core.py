@@ -11,8 +11,9 @@ import pytest
 
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal, Observation
-from vservo.servo.laws.common import GoalCache, pinv_solve
+from vservo.servo.laws.common import GoalCache
 from vservo.servo.laws.registry import make_law
+from vservo.servo.linalg import pinv_solve
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 from vservo.servo.twist import saturate
 

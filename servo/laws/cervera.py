@@ -19,7 +19,8 @@ from vservo.servo.features import (
     stereo_pixels,
 )
 from vservo.servo.laws.base import Goal, LawOutput, Observation
-from vservo.servo.laws.common import GainLaw, pinv_solve
+from vservo.servo.laws.common import GainLaw
+from vservo.servo.linalg import pinv_solve
 from vservo.servo.se3 import skew
 
 Array = NDArray[np.float64]

@@ -1,5 +1,5 @@
 """Pieces every law shares: undistorted features of observation and goal (the goal's cached), depth
-resolution, a pseudo-inverse solve from one SVD and direction-preserving saturation (servo/twist.py)."""
+resolution, the one-SVD solve (servo/linalg.py) and direction-preserving saturation (servo/twist.py)."""
 
 from __future__ import annotations
 
@@ -106,22 +106,6 @@ def point_views(obs: Observation, goal: Goal, cache: GoalCache | None = None) ->
     if Z is None or g.Z is None:
         raise InputError("no depth for the feature points: give depths, a tag pose or goal depths")
     return PointViews(xy, uv, Z, g.xy, g.uv, g.Z, rms_error_px(uv, g.uv), g)
-
-
-def pinv_solve(L: Array, e: Array, rcond: float = 1e-15) -> tuple[Array, Array]:
-    """(L⁺ e, singular values of L) from one SVD, so cond(L) = σ[0]/σ[-1] costs nothing more. L⁺ is
-    formed as np.linalg.pinv forms it (singular values at most rcond·σ_max dropped, same products): the
-    same numbers, which matters where L is nearly singular and rounding decides the result."""
-    U, sv, Vt = np.linalg.svd(L, full_matrices=False)
-    large = sv > rcond * sv[0]
-    inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
-    return (Vt.T @ (inv_sv[:, None] * U.T)) @ e, sv
-
-
-def condition(sv: Array) -> float:
-    """cond₂ from singular values (largest first), as np.linalg.cond (inf when singular)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return float(sv[0] / sv[-1])
 
 
 class GainLaw:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from vservo.servo.features import INTERACTION_AT, interaction_at, point_interaction_px
 from vservo.servo.laws.base import Goal, LawOutput, Observation
-from vservo.servo.laws.common import GainLaw, condition, pinv_solve
+from vservo.servo.laws.common import GainLaw
+from vservo.servo.linalg import condition, pinv_solve
 
 
 class ClassicIBVS(GainLaw):

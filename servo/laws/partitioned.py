@@ -16,7 +16,8 @@ from vservo.servo.features import (
     wrap_angle,
 )
 from vservo.servo.laws.base import Goal, LawOutput, Observation
-from vservo.servo.laws.common import GainLaw, pinv_solve
+from vservo.servo.laws.common import GainLaw
+from vservo.servo.linalg import pinv_solve
 
 Array = NDArray[np.float64]
 

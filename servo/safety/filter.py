@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo import ur5e
+from vservo.servo.linalg import condition, pinv_svd
 from vservo.servo.robot_state import RobotState
 from vservo.servo.safety import stages
 from vservo.servo.safety.limits import SafetyLimits
@@ -77,20 +78,11 @@ def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | No
     if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(X_BE))):
         return None
     J = jacobian(q)
-    J_pinv, cond = _pinv_cond(J)
-    return _Kinematics(q, X_BE[:3, 3].copy(), J, J_pinv, cond if math.isfinite(cond) else math.inf, jacobian)
-
-
-def _pinv_cond(J: Array) -> tuple[Array, float]:
-    """(J⁺, cond₂(J)) from one SVD; J⁺ formed as np.linalg.pinv forms it (same numbers)."""
     if not np.all(np.isfinite(J)):
-        return np.linalg.pinv(J), math.nan
-    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    large = sv > 1e-15 * sv[0]
-    inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = float(sv[0] / sv[-1])
-    return Vt.T @ (inv_sv[:, None] * U.T), cond
+        return None
+    J_pinv, sv = pinv_svd(J)  # one SVD: J⁺ (as np.linalg.pinv) and cond(J)
+    cond = condition(sv)
+    return _Kinematics(q, X_BE[:3, 3].copy(), J, J_pinv, cond if math.isfinite(cond) else math.inf, jacobian)
 
 
 def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, cond: float = math.nan,
