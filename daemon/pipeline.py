@@ -14,7 +14,6 @@ from typing import Protocol
 
 import numpy as np
 
-from vservo.drivers.apriltag_cv import tag_corners_T
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
@@ -23,6 +22,7 @@ from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
 from vservo.servo.stop_reason import StopCode, StopReason
+from vservo.servo.target import tag_corners_T
 
 Array = np.ndarray
 ZERO_TWIST = np.zeros(6)
