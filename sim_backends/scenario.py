@@ -16,11 +16,42 @@ from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError, VservoError
 from vservo.servo.estimation import depths_from_model, refine_pose
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
+from vservo.servo.planning.planner import PlannerConfig, RobotKinematics
 from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
 
 Array = NDArray[np.float64]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass(frozen=True)
+class CalibrationCase:
+    """One calibration of the planned scheme (002 §VII-C): relative intrinsics error and the d̂* used."""
+
+    name: str
+    intrinsics_error: float
+    d_star_m: float
+
+
+@dataclass(frozen=True)
+class ScenarioRobot:
+    """The arm carrying the camera: base pose in the target frame X_TB, initial joints, joint limits
+    (the model's, or tighter software limits of the cell) and the camera on the flange X_EC (derived
+    from the initial camera pose)."""
+
+    model: str
+    X_TB: Array
+    q0: Array
+    q_min: Array
+    q_max: Array
+    X_EC: Array
+
+    def kinematics(self) -> RobotKinematics:
+        mod = robot_model(self.model)
+        return RobotKinematics(mod.fk, mod.jacobian, self.q_min, self.q_max, self.X_EC)
+
+    def camera_in_target(self, q: Array) -> Array:
+        return self.X_TB @ robot_model(self.model).fk(q) @ self.X_EC
 
 
 @dataclass(frozen=True)
@@ -35,6 +66,19 @@ class Scenario:
     source: str = ""
     notes: str = ""
     path: str = ""
+    planner: dict[str, Any] = field(default_factory=dict)  # PlannerConfig keys for the `planned` law
+    calibration_cases: tuple[CalibrationCase, ...] = ()
+    robot: ScenarioRobot | None = None
+
+
+# robot models a scenario may name: module with fk, jacobian, Q_MIN, Q_MAX (servo/ur5e.py's interface)
+ROBOT_MODELS: dict[str, str] = {"ur5e": "vservo.servo.ur5e"}
+
+
+def robot_model(name: str) -> Any:
+    import importlib
+
+    return importlib.import_module(ROBOT_MODELS[name])
 
 
 # --- loading ------------------------------------------------------------------------------------------
@@ -81,11 +125,110 @@ class _Fields:
         return make_pose(exp_so3(r), p)
 
 
+# the keys a scenario file may hold (docs/facts/papers.md); anything else is refused, as in the config
+_KEYS: dict[str, tuple[str, ...]] = {
+    "": ("name", "source", "notes", "camera", "target", "initial", "desired", "planner", "robot"),
+    "camera": ("fx", "fy", "cx", "cy", "width", "height"),
+    "target": ("points_m",),
+    "initial": ("camera_in_target",),
+    "desired": ("camera_in_target",),
+    "initial.camera_in_target": ("translation_m", "rotation_uthetadeg"),
+    "desired.camera_in_target": ("translation_m", "rotation_uthetadeg"),
+    "planner": ("waypoints", "calibration_cases", "target", "margin_px", "influence_px", "gamma", "chi",
+                "period_s", "joint_margin_deg", "joint_influence_deg"),
+    "robot": ("model", "base_in_target", "q0_deg", "q_min_deg", "q_max_deg"),
+    "robot.base_in_target": ("translation_m", "rotation_uthetadeg"),
+}
+_CASE_KEYS = ("name", "intrinsics_error", "d_star_m")
+
+
+def _refuse_unknown_keys(f: _Fields, data: dict) -> None:
+    for where, allowed in _KEYS.items():
+        node = data if not where else None
+        if where:
+            try:
+                node = f.get(data, where)
+            except InputError:
+                continue  # missing sections are reported where they are read
+        if not isinstance(node, dict):
+            continue
+        for key in node:
+            if key not in allowed:
+                name = f"{where}.{key}" if where else str(key)
+                raise f.fail(name, f"unknown key (known here: {', '.join(allowed)})")
+
+
+def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[CalibrationCase, ...]]:
+    sec = data.get("planner")
+    if sec is None:
+        return {}, ()
+    if not isinstance(sec, dict):
+        raise f.fail("planner", "must be a mapping")
+    kw: dict[str, Any] = {}
+    for key in ("margin_px", "influence_px", "gamma", "chi", "period_s"):
+        if key in sec:
+            kw[key] = f.number(sec, key)
+    for key in ("joint_margin_deg", "joint_influence_deg"):
+        if key in sec:
+            kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key)))
+    if "waypoints" in sec:
+        w = sec["waypoints"]
+        if isinstance(w, bool) or not isinstance(w, int):
+            raise f.fail("planner.waypoints", f"must be an integer, got {w!r}")
+        kw["waypoints"] = w
+    if "target" in sec:
+        kw["target"] = sec["target"]
+    try:
+        PlannerConfig(**kw)
+    except InputError as exc:
+        raise InputError(f"{f.origin}: {exc.message}") from None
+    cases = []
+    raw = sec.get("calibration_cases", [])
+    if not isinstance(raw, list):
+        raise f.fail("planner.calibration_cases", "must be a list")
+    for k, c in enumerate(raw):
+        where = f"planner.calibration_cases[{k}]"
+        if not isinstance(c, dict):
+            raise f.fail(where, "must be a mapping {name, intrinsics_error, d_star_m}")
+        for key in c:
+            if key not in _CASE_KEYS:
+                raise f.fail(f"{where}.{key}", f"unknown key (known here: {', '.join(_CASE_KEYS)})")
+        name = f.get(c, "name")
+        if not isinstance(name, str):
+            raise f.fail(f"{where}.name", f"must be a string, got {name!r}")
+        err = f.number(c, "intrinsics_error")
+        if not 0 <= err < 1:
+            raise f.fail(f"{where}.intrinsics_error", f"must be in [0, 1), got {err!r}")
+        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", True)))
+    return kw, tuple(cases)
+
+
+def _robot_section(f: _Fields, data: dict, X_TC0: Array) -> ScenarioRobot | None:
+    sec = data.get("robot")
+    if sec is None:
+        return None
+    if not isinstance(sec, dict):
+        raise f.fail("robot", "must be a mapping")
+    model = f.get(sec, "model")
+    if model not in ROBOT_MODELS:
+        raise f.fail("robot.model", f"unknown robot model {model!r} (known: {', '.join(ROBOT_MODELS)})")
+    mod = robot_model(model)
+    X_TB = f.pose(sec, "base_in_target")
+    q0 = np.deg2rad(f.vector(sec, "q0_deg", 6))
+    q_min = np.deg2rad(f.vector(sec, "q_min_deg", 6)) if "q_min_deg" in sec else np.asarray(mod.Q_MIN)
+    q_max = np.deg2rad(f.vector(sec, "q_max_deg", 6)) if "q_max_deg" in sec else np.asarray(mod.Q_MAX)
+    if np.any(q_min >= q_max) or np.any(q0 <= q_min) or np.any(q0 >= q_max):
+        raise f.fail("robot.q0_deg", "must lie strictly inside [q_min_deg, q_max_deg]")
+    X_EC = inv(X_TB @ mod.fk(q0)) @ X_TC0  # the camera on the flange, from the initial camera pose
+    return ScenarioRobot(model, X_TB, q0, q_min, q_max, X_EC)
+
+
 def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     """A Scenario from the parsed YAML mapping; InputError names `origin` and the offending field."""
     f = _Fields(origin)
     if not isinstance(data, dict):
         raise InputError(f"{origin}: not a scenario (expected a mapping at the top level)")
+    _refuse_unknown_keys(f, data)
     cam = PinholeCamera(
         f.number(data, "camera.fx", True), f.number(data, "camera.fy", True),
         f.number(data, "camera.cx"), f.number(data, "camera.cy"),
@@ -102,8 +245,9 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     name = data.get("name", Path(origin).stem)
     if not isinstance(name, str):
         raise f.fail("name", f"must be a string, got {name!r}")
+    planner, cases = _planner_section(f, data)
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
-                    origin)
+                    origin, planner, cases, _robot_section(f, data, X0))
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -143,7 +287,6 @@ class RunConfig:
     seed: int = 0
     retreat_bound: float = 5.0  # runaway: distance along the optical axis over the desired one
     stall_iterations: int = 400  # runaway: no new 1 % error minimum for this many ticks
-    stop_when_lost: bool = False  # fail as soon as a point leaves the image
     depth_source: str = "pose"  # "pose": depths of the model at the (estimated) pose; "image": per corner
     depth_noise_m: float = 0.0  # with depth_source "image": uniform ± noise of the depth camera
 
@@ -166,11 +309,17 @@ class RunResult:
     error_px: Array = field(repr=False)  # (K,) true RMS error
     V_C: Array = field(repr=False)  # (K, 6) commanded twists (K−1 applied)
     desired_px: Array = field(repr=False)
+    q: Array | None = field(default=None, repr=False)  # (K, 6) joint path, when the scenario has a robot
+    max_tracking_error_px: float | None = None  # `planned`: largest measured-to-planned point distance
+    calibration_case: str | None = None
 
     def summary(self) -> dict[str, Any]:
         keys = ("scenario", "law", "converged", "failure", "iterations", "final_error_px",
                 "max_retreat_ratio", "min_border_margin_px", "path_length_ratio", "centroid_line_deviation")
-        return {k: _plain(getattr(self, k)) for k in keys}
+        extra = ("calibration_case", "max_tracking_error_px")
+        out = {k: _plain(getattr(self, k)) for k in keys}
+        out.update({k: _plain(getattr(self, k)) for k in extra if getattr(self, k) is not None})
+        return out
 
 
 def _plain(v: Any) -> Any:
@@ -205,7 +354,7 @@ class _Sensor:
         xy = self.camera.pixels_to_normalized(uv)
         return refine_pose(X_CT_true if start is None else start, self.sc.points_T, xy)
 
-    def observe(self, X_CT: Array, uv_true: Array, t: float) -> Observation:
+    def observe(self, X_CT: Array, uv_true: Array, t: float, q: Array | None = None) -> Observation:
         uv = self.pixels(uv_true)
         self.X_CT_est = self.pose(X_CT, uv, self.X_CT_est)
         if self.cfg.depth_source == "image":  # a depth camera read at each corner
@@ -213,7 +362,7 @@ class _Sensor:
             Z = Z + self.rng.uniform(-1, 1, Z.shape) * self.cfg.depth_noise_m
         else:
             Z = depths_from_model(self.X_CT_est, self.sc.points_T)
-        return Observation(uv, self.camera, Z, self.X_CT_est, t)
+        return Observation(uv, self.camera, Z, self.X_CT_est, t, q=q)
 
 
 def goal_of(sc: Scenario, sensor: _Sensor | None = None) -> Goal:
@@ -225,9 +374,12 @@ def goal_of(sc: Scenario, sensor: _Sensor | None = None) -> Goal:
     return Goal(uv, depths_from_model(X_DT, sc.points_T), X_DT)
 
 
-def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) -> RunResult:
-    """Closed loop: observe, step the law, move the camera by exp(V_C dt) (exact on SE(3)), until
-    converged or a runaway (retreat beyond the bound, a point behind the camera, no progress)."""
+def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
+                 calibration_case: str | None = None) -> RunResult:
+    """Closed loop: observe, step the law, move the camera by exp(V_C dt) (exact on SE(3)), or, when the
+    scenario has a robot, the joints by J_C⁺ V_C dt, until converged or a failure: a point leaves the
+    image (`visibility-lost`: it could not be measured), a joint leaves its range, a runaway (retreat
+    beyond the bound, a point behind the camera, no progress)."""
     cfg = cfg or RunConfig()
     if cfg.depth_source not in ("pose", "image"):
         raise InputError(f"depth_source must be 'pose' or 'image', got {cfg.depth_source!r}")
@@ -237,14 +389,18 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) ->
     true_goal_px = sc.camera.project(transform_points(inv(sc.X_TC_desired), sc.points_T))
     c_T = sc.points_T.mean(axis=0)
     z_desired = float(transform_points(inv(sc.X_TC_desired), c_T)[0, 2])
+    robot = sc.robot.kinematics() if sc.robot is not None else None
+    q = None if sc.robot is None else sc.robot.q0.copy()
     X_TC = sc.X_TC_initial.copy()
-    poses, pixels, errors, twists = [], [], [], []
+    poses, pixels, errors, twists, joints = [], [], [], [], []
     failure: str | None = None
     best, best_k, settled = np.inf, 0, 0
+    tracking_max: float | None = None
     for k in range(cfg.max_iterations + 1):
         X_CT = inv(X_TC)
         p_C = transform_points(X_CT, sc.points_T)
         poses.append(X_TC)
+        joints.append(q)
         if np.any(p_C[:, 2] <= 1e-3 * z_desired):
             failure = "a feature point went behind the camera"
             pixels.append(np.full_like(true_goal_px, np.nan))
@@ -254,6 +410,13 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) ->
         err = rms_error_px(uv, true_goal_px)
         pixels.append(uv)
         errors.append(err)
+        if np.any(sc.camera.border_margin(uv) < 0):  # a point outside the image cannot be measured
+            failure = "visibility-lost"
+            break
+        if sc.robot is not None and (np.any(q < sc.robot.q_min) or np.any(q > sc.robot.q_max)):
+            j = int(np.argmax((q < sc.robot.q_min) | (q > sc.robot.q_max)))
+            failure = f"joint-limit: q{j + 1} left its range"
+            break
         settled = settled + 1 if err < cfg.tolerance_px else 0
         if settled >= cfg.settle_iterations:
             break
@@ -265,24 +428,34 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None) ->
         elif k - best_k > cfg.stall_iterations:
             failure = f"no progress for {cfg.stall_iterations} iterations"
             break
-        if cfg.stop_when_lost and np.any(sc.camera.border_margin(uv) < 0):
-            failure = "a feature point left the image"
-            break
         if k == cfg.max_iterations:
             failure = f"not converged after {cfg.max_iterations} iterations"
             break
         try:
-            V = law.step(sensor.observe(X_CT, uv, k * cfg.dt), goal).V_C
+            out = law.step(sensor.observe(X_CT, uv, k * cfg.dt, q), goal)
         except VservoError as exc:
             failure = f"law failed: {exc.message}"
             break
+        V = out.V_C
+        if "tracking_error_px" in out.diagnostics:
+            tracking_max = max(tracking_max or 0.0, out.diagnostics["tracking_error_px"])
+        if out.diagnostics.get("tracking"):  # following a plan: progress is along the plan
+            best_k = k
         if not np.all(np.isfinite(V)):
             failure = "law returned a non-finite twist"
             break
         twists.append(V)
-        X_TC = X_TC @ exp_se3(V, cfg.dt)
-    return _result(sc, law, cfg, failure, np.array(poses), np.array(pixels), np.array(errors),
-                   np.array(twists).reshape(-1, 6), true_goal_px, z_desired)
+        if robot is None:
+            X_TC = X_TC @ exp_se3(V, cfg.dt)
+        else:
+            q = q + np.linalg.pinv(robot.camera_jacobian(q)) @ V * cfg.dt
+            X_TC = sc.robot.camera_in_target(q)
+    res = _result(sc, law, cfg, failure, np.array(poses), np.array(pixels), np.array(errors),
+                  np.array(twists).reshape(-1, 6), true_goal_px, z_desired)
+    res.q = None if sc.robot is None else np.array(joints)
+    res.max_tracking_error_px = tracking_max
+    res.calibration_case = calibration_case
+    return res
 
 
 def _result(sc: Scenario, law: ControlLaw, cfg: RunConfig, failure: str | None, X: Array, uv: Array,
@@ -313,3 +486,23 @@ def line_deviation(path: Array, end: Array) -> float | None:
         return None
     s = np.clip((path - a) @ d / n**2, 0.0, 1.0)
     return float(np.max(np.linalg.norm(path - a - s[:, None] * d, axis=1)) / n)
+
+
+def planned_runs(sc: Scenario, cfg: RunConfig, gain: float = 0.5, **planner: Any) -> list[RunResult]:
+    """The `planned` law on a scenario: one run per `planner.calibration_cases` entry (its intrinsics
+    error for the law's camera, its d̂*), else one run with the known target. `planner` overrides the
+    scenario's planner keys; the waypoint period defaults to the control period."""
+    from dataclasses import replace
+
+    from vservo.servo.laws.planned import PlannedIBVS
+
+    keys = {"period_s": cfg.dt, **sc.planner, **planner}
+    robot = sc.robot.kinematics() if sc.robot is not None else None
+    if not sc.calibration_cases:
+        keys.setdefault("target", "known")
+        return [run_scenario(sc, PlannedIBVS(gain, robot=robot, **keys), cfg)]
+    runs = []
+    for case in sc.calibration_cases:
+        law = PlannedIBVS(gain, robot=robot, **{**keys, "d_star_m": case.d_star_m})
+        runs.append(run_scenario(sc, law, replace(cfg, intrinsics_error=case.intrinsics_error), case.name))
+    return runs

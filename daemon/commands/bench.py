@@ -34,8 +34,9 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
         "scenarios", help="run control laws on the papers' scenarios",
         description="Run control laws in a kinematic closed loop (camera twist integrated exactly on SE(3)) "
                     "on scenario files; runaways are reported as failures. Without --scenario: the "
-                    "project's copies of the papers' scenarios. Exit code 0 when every run finished "
-                    "(converged or not), 2 for a bad scenario file or option.")
+                    "project's copies of the papers' scenarios. A point leaving the image ends the run as "
+                    "visibility-lost. `planned` gives one row per planner.calibration_cases entry. Exit code 0 "
+                    "when every run finished (converged or not), 2 for a bad scenario file or option.")
     p.add_argument("--law", action="append", choices=REGISTERED, metavar="NAME",
                    help=f"law to run (repeatable; default all of: {', '.join(LAW_NAMES)})")
     p.add_argument("--scenario", action="append", metavar="FILE", help="scenario YAML file (repeatable)")
@@ -50,15 +51,19 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth-noise-mm", type=float, default=None,
                    help="take depths per corner from a simulated depth camera with this ± noise (mm) "
                         "instead of from the (estimated) tag pose")
-    p.add_argument("--stop-when-lost", action="store_true",
-                   help="count a point leaving the image as a failure (a real detector loses it)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_scenarios)
 
 
 def run_scenarios(args: argparse.Namespace) -> int:
     from vservo.servo.laws.registry import LAW_NAMES, make_law
-    from vservo.sim_backends.scenario import RunConfig, builtin_scenarios, load_scenario, run_scenario
+    from vservo.sim_backends.scenario import (
+        RunConfig,
+        builtin_scenarios,
+        load_scenario,
+        planned_runs,
+        run_scenario,
+    )
 
     if args.dt <= 0 or args.max_iterations < 1 or args.gain <= 0:
         raise InputError("--dt, --gain and --max-iterations must be positive")
@@ -67,18 +72,23 @@ def run_scenarios(args: argparse.Namespace) -> int:
     cfg = RunConfig(dt=args.dt, max_iterations=args.max_iterations, noise_px=args.noise_px,
                     quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
                     seed=args.seed, depth_source="pose" if args.depth_noise_mm is None else "image",
-                    depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0, stop_when_lost=args.stop_when_lost)
+                    depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0)
     rows = []
     for sc in scenarios:
         for name in args.law or LAW_NAMES:
-            result = run_scenario(sc, make_law(name, gain=args.gain), cfg)
-            rows.append(result.summary())
-            if args.plot:
-                from vservo.sim_backends.plots import plot_run
+            if name == "planned":  # one row per calibration case of the scenario (002 §VII-C)
+                results = planned_runs(sc, cfg, args.gain)
+            else:
+                results = [run_scenario(sc, make_law(name, gain=args.gain), cfg)]
+            for result in results:
+                rows.append(result.summary())
+                if args.plot:
+                    from vservo.sim_backends.plots import plot_run
 
-                plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}.png")
-            if not args.json:
-                _print_row(rows[-1])
+                    tag = f"_{result.calibration_case}" if result.calibration_case else ""
+                    plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}{tag}.png")
+                if not args.json:
+                    _print_row(rows[-1])
     if args.json:
         print(json.dumps(rows, indent=1), flush=True)
     return 0
@@ -90,7 +100,10 @@ def _fmt(v: object, spec: str) -> str:
 
 def _print_row(r: dict) -> None:
     status = "ok" if r["converged"] else f"FAIL ({r['failure']})"
-    print(f"{r['scenario']:26s} {r['law']:24s} it={r['iterations']:5d} "
+    law = r["law"] + (f"[{r['calibration_case']}]" if "calibration_case" in r else "")
+    if "max_tracking_error_px" in r:
+        status += f" tracking<={_fmt(r['max_tracking_error_px'], '.2f')}px"
+    print(f"{r['scenario']:26s} {law:24s} it={r['iterations']:5d} "
           f"err={_fmt(r['final_error_px'], '8.3f')}px retreat={_fmt(r['max_retreat_ratio'], '7.3f')} "
           f"margin={_fmt(r['min_border_margin_px'], '8.1f')}px path={_fmt(r['path_length_ratio'], '6.3f')} "
           f"{status}", flush=True)

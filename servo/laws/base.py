@@ -21,6 +21,7 @@ class Observation:
     `points_px` (N, 2): feature points (tag corners) in pixels, OpenCV convention.
     `depths_m` (N,): depth Z of each point in the camera frame, when known (tag pose or depth image).
     `X_CT`: target pose in the camera frame, when estimated.
+    `q`: the arm's joint angles, for laws that plan in joint space (`planned` with joint limits).
     """
 
     points_px: Array
@@ -28,6 +29,7 @@ class Observation:
     depths_m: Array | None = None
     X_CT: Array | None = None
     t: float = 0.0
+    q: Array | None = None  # joint angles (rad) at the time of the frame, when the robot is known
 
 
 @dataclass

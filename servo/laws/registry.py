@@ -11,6 +11,7 @@ from vservo.servo.laws.cervera import Depth2D, Disparity, Points3D, PoseFp
 from vservo.servo.laws.ibvs import ClassicIBVS
 from vservo.servo.laws.partitioned import PartitionedIBVS
 from vservo.servo.laws.pbvs import PBVS
+from vservo.servo.laws.planned import PlannedIBVS
 
 _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
     "ibvs": lambda **p: ClassicIBVS(interaction="current", **p),
@@ -22,6 +23,7 @@ _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
     "points3d": Points3D,
     "pose": PoseFp,
     "pbvs": PBVS,
+    "planned": PlannedIBVS,  # 002: potential-field plan + tracking of its C² image trajectories
     # not a law of its own: the partitioned scheme without the image-boundary potential, for comparison
     "partitioned-nopotential": lambda **p: PartitionedIBVS(potential=False, **p),
 }
@@ -29,6 +31,7 @@ _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
 # the laws of issue 3, in the order `vservo bench scenarios` runs them
 LAW_NAMES: tuple[str, ...] = (
     "ibvs", "ibvs-desired", "ibvs-mean", "partitioned", "depth2d", "disparity", "points3d", "pose", "pbvs",
+    "planned",
 )
 
 # every name make_law accepts

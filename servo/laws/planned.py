@@ -1,0 +1,83 @@
+"""The `planned` law: the planner of 002_26c9a03aa09f40ed.txt and its tracking law (§VI).
+
+At its first step the law plans from the first observation (known target: the tag poses; unknown
+target: the homography between the first and the goal image), then tracks the C² image trajectory
+s*(t) with T_c = −λ e + L̂⁺ ∂s*/∂t, e = L̂⁺ (s − s*(t)) and L̂ at the current desired point (eq. (33)
+and following). After the end of the trajectory it is classic IBVS on the final goal (s* = goal,
+∂s*/∂t = 0). A plan that cannot be made raises PlanningError before any twist is returned."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from vservo.servo.errors import InputError
+from vservo.servo.features import ideal_pixels, point_interaction_px
+from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.common import GainLaw
+from vservo.servo.planning.planner import Plan, PlannerConfig, RobotKinematics, plan_known, plan_unknown
+from vservo.servo.planning.trajectory import ImageTrajectory
+from vservo.servo.se3 import inv, transform_points
+
+
+class PlannedIBVS(GainLaw):
+    name = "planned"
+
+    def __init__(self, gain: float = 0.5, max_linear: float | None = None, max_angular: float | None = None,
+                 robot: RobotKinematics | None = None, config: PlannerConfig | None = None,
+                 **planner: Any) -> None:
+        super().__init__(gain, max_linear, max_angular)
+        if config is not None and planner:
+            raise InputError("planned: give either a PlannerConfig or planner keys, not both")
+        self.config = config or PlannerConfig(**planner)
+        self.robot = robot
+        self.reset()
+
+    def reset(self) -> None:
+        self.plan: Plan | None = None
+        self.trajectory: ImageTrajectory | None = None
+        self.t0 = 0.0
+
+    def make_plan(self, obs: Observation, goal: Goal) -> Plan:
+        """The plan from this observation to the goal (known or unknown target, by config)."""
+        cam = obs.camera
+        q0 = obs.q if self.robot is not None else None
+        if self.robot is not None and q0 is None:
+            raise InputError("planned: joint planning needs the joint angles in the observation")
+        _, uv = ideal_pixels(obs.points_px, cam)
+        xy_s, uv_s = ideal_pixels(goal.points_px, cam)
+        if self.config.target == "known":
+            if obs.X_CT is None or goal.X_DT is None or goal.depths_m is None:
+                raise InputError("planned (known target) needs the tag pose and the goal depths")
+            points_T = transform_points(inv(goal.X_DT), _points_from_depths(xy_s, goal.depths_m))
+            return plan_known(cam, obs.X_CT, goal.X_DT, points_T, self.config, self.robot, q0)
+        return plan_unknown(cam, uv, uv_s, self.config, self.robot, q0)
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        cam = observation.camera
+        if self.plan is None:
+            self.plan = self.make_plan(observation, goal)
+            self.trajectory = ImageTrajectory(self.plan)
+            self.t0 = observation.t
+        assert self.trajectory is not None
+        t = observation.t - self.t0
+        _, uv = ideal_pixels(observation.points_px, cam)
+        s_star, ds_star, Z_star = self.trajectory.at(t)
+        tracking = t < self.trajectory.duration
+        if not tracking:  # classic IBVS on the final goal
+            _, s_star = ideal_pixels(goal.points_px, cam)
+        L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
+        L_pinv = np.linalg.pinv(L)
+        e = L_pinv @ (uv - s_star).ravel()
+        V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
+        err = np.linalg.norm(uv - s_star, axis=1)
+        _, uv_goal = ideal_pixels(goal.points_px, cam)
+        rms = float(np.sqrt(np.mean(np.sum((uv - uv_goal) ** 2, axis=1))))
+        return self.output(V, rms, tracking_error_px=float(np.max(err)) if tracking else 0.0,
+                           tracking=float(tracking), plan_time_s=t)
+
+
+def _points_from_depths(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Points (N, 3) in the camera frame from normalised coordinates and depths."""
+    return np.column_stack([xy * Z[:, None], Z])

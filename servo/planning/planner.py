@@ -1,0 +1,295 @@
+"""The pose-space potential-field planner of 002_26c9a03aa09f40ed.txt (§II-B, §III, §IV).
+
+The camera path is a sequence of parameters Υ_k = (t, θu) of the current camera in the desired one
+(X_DC; t divided by d* in the unknown-target version), built by the transition equation (1)
+
+    Υ_{k+1} = Υ_k + ε F/‖F‖,   F = F_Υ + γ F_s + χ F_q                               (eq. (7))
+
+with F_Υ = −Υ (eq. (11)), F_s = −(L M)⁺ ∇_s V_s (eqs. (8), (14)) and F_q = −M⁺ J ∇_q V_q (eq. (8)),
+ε = ‖Υ_i‖/N constant. Without repulsion the camera moves on a straight line in D. The joint path
+follows q_{k+1} = q_k + J⁺(q_k) M (Υ_{k+1} − Υ_k) (§III-C). A plan that does not reach Υ = 0 (step
+budget spent, a local minimum, a wall that cannot be kept) raises PlanningError: no partial plans.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError, VservoError
+from vservo.servo.features import point_interaction
+from vservo.servo.planning.homography import decompose, depth_ratios, estimate_homography, image_of
+from vservo.servo.planning.potentials import (
+    image_distances,
+    joint_gradient,
+    parameterisation_jacobian,
+    visibility_gradient,
+)
+from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
+
+Array = NDArray[np.float64]
+
+TARGETS: tuple[str, ...] = ("known", "unknown")
+
+
+class PlanningError(VservoError):
+    """No plan reaches the goal within the constraints; `reason` says why (one word)."""
+
+    exit_code = 1
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The planner's settings (SI units, pixels). Invalid values raise InputError naming the key."""
+
+    waypoints: int = 500  # N: ε = ‖Υ_i‖/N
+    target: str = "unknown"  # "known": poses from the tag pose; "unknown": homography (§IV)
+    d_star_m: float = 0.3  # d̂*, the estimated distance of the target plane from the desired camera
+    margin_px: float = 20.0  # α: every planned point stays at least this far inside the image
+    influence_px: float = 20.0  # width of the band (beyond the margin) where V_s acts
+    gamma: float = 1.0  # weight of the visibility force (eq. (7))
+    chi: float = 1.0  # weight of the joint-limit force (eq. (7)); 0 turns V_q off
+    joint_margin_rad: float = float(np.deg2rad(5.0))  # every planned joint stays this far from its limit
+    joint_influence_rad: float = float(np.deg2rad(20.0))  # band (beyond the margin) where V_q acts
+    period_s: float = 0.05  # T: time between waypoints, the timing law of §V
+    max_steps_factor: float = 5.0  # step budget: this many times N
+    stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
+    stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.waypoints, bool) or not isinstance(self.waypoints, int) or self.waypoints < 2:
+            raise InputError(f"planner.waypoints must be an integer ≥ 2, got {self.waypoints!r}")
+        if self.target not in TARGETS:
+            raise InputError(f"planner.target must be one of {TARGETS}, got {self.target!r}")
+        for name in ("d_star_m", "margin_px", "influence_px", "joint_influence_rad", "period_s",
+                     "max_steps_factor", "stall_window", "stall_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+                raise InputError(f"planner.{name} must be a positive number, got {v!r}")
+        for name in ("gamma", "chi", "joint_margin_rad"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
+                raise InputError(f"planner.{name} must be a number ≥ 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class RobotKinematics:
+    """What the planner needs of the arm: flange pose X_BE = fk(q), the flange Jacobian (v of the flange
+    point, ω; base components) = jacobian(q), joint limits and the camera on the flange X_EC. Pass
+    servo/ur5e.py's fk and jacobian (or any UR model's)."""
+
+    fk: Callable[[Array], Array]
+    jacobian: Callable[[Array], Array]
+    q_min: Array
+    q_max: Array
+    X_EC: Array
+
+    def camera_pose(self, q: ArrayLike) -> Array:
+        return self.fk(np.asarray(q, dtype=float)) @ self.X_EC
+
+    def camera_jacobian(self, q: ArrayLike) -> Array:
+        """J_C with V_C = J_C q̇: the camera twist (v of the camera origin, ω), camera components."""
+        q = np.asarray(q, dtype=float)
+        X_BE = self.fk(q)
+        J = self.jacobian(q)
+        R_BC = X_BE[:3, :3] @ self.X_EC[:3, :3]
+        r = X_BE[:3, :3] @ self.X_EC[:3, 3]  # flange → camera origin, base components
+        v_C = J[:3] + np.cross(J[3:].T, r).T  # v_C = v_E + ω × r
+        return np.vstack([R_BC.T @ v_C, R_BC.T @ J[3:]])
+
+
+@dataclass
+class Plan:
+    """A planned path: waypoint k at time t[k]. `depths_m` is Z (known target) or ρ d̂* (unknown)."""
+
+    t: Array  # (K,)
+    upsilon: Array  # (K, 6)
+    points_px: Array  # (K, N, 2) ideal pixels of the planning camera
+    depths_m: Array  # (K, N)
+    target: str
+    min_margin_px: float  # smallest planned distance of a point to the image edge
+    q: Array | None = None  # (K, 6) planned joint path, when a robot was given
+    shortened_steps: int = 0  # steps halved to keep a wall
+    info: dict[str, float] = field(default_factory=dict)
+
+
+class _KnownTarget:
+    """Υ = (ᴰt_C, θu); images by projecting the target model (eq. (9))."""
+
+    d_star = 1.0
+
+    def __init__(self, camera: PinholeCamera, X_DT: Array, points_T: Array) -> None:
+        self.camera, self.X_DT, self.points_T = camera, X_DT, points_T
+
+    def view(self, ups: Array) -> tuple[Array, Array]:
+        X_CT = inv(make_pose(exp_so3(ups[3:]), ups[:3])) @ self.X_DT
+        p = transform_points(X_CT, self.points_T)
+        Z = p[:, 2]
+        if np.any(Z <= 0):
+            return np.full((p.shape[0], 2), np.nan), Z
+        return self.camera.project(p, distort=False), Z
+
+
+class _UnknownTarget:
+    """Υ = (ᴰt_C/d*, θu); images by the homography of the plane (eqs. (22)–(24)), depths ρ d̂*."""
+
+    def __init__(self, camera: PinholeCamera, n: Array, goal_px: Array, d_star: float) -> None:
+        self.camera, self.n, self.goal_px, self.d_star = camera, n, goal_px, d_star
+
+    def view(self, ups: Array) -> tuple[Array, Array]:
+        R = exp_so3(ups[3:])
+        uv = image_of(R, ups[:3], self.n, self.camera.K, self.goal_px)
+        rho = depth_ratios(R, ups[:3], self.n, self.camera.pixels_to_normalized(uv, undistort=False))
+        return uv, rho * self.d_star
+
+
+def _image_walls(camera: PinholeCamera, margin: float) -> tuple[float, float, float, float]:
+    # the image spans [−0.5, w − 0.5] × [−0.5, h − 0.5] (PinholeCamera.border_margin); walls α inside
+    return (-0.5 + margin, camera.width - 0.5 - margin, -0.5 + margin, camera.height - 0.5 - margin)
+
+
+def plan_known(camera: PinholeCamera, X_CT: ArrayLike, X_DT: ArrayLike, points_T: ArrayLike,
+               cfg: PlannerConfig, robot: RobotKinematics | None = None,
+               q0: ArrayLike | None = None) -> Plan:
+    """Known target (§III): Υ_i from the tag poses in the initial and the desired view."""
+    X_DC = np.asarray(X_DT, dtype=float) @ inv(X_CT)
+    ups = np.concatenate([X_DC[:3, 3], log_so3(X_DC[:3, :3])])
+    model = _KnownTarget(camera, np.asarray(X_DT, dtype=float), np.asarray(points_T, dtype=float))
+    return plan_path(model, ups, camera, cfg, robot, q0)
+
+
+def plan_unknown(camera: PinholeCamera, points_px: ArrayLike, goal_px: ArrayLike, cfg: PlannerConfig,
+                 robot: RobotKinematics | None = None, q0: ArrayLike | None = None) -> Plan:
+    """Unknown planar target (§IV): G from the initial and desired images, H = Â⁻¹ G Â (eq. (17)),
+    decomposed into R, t_d, n* (eq. (18)); d̂* only scales M (eq. (20)) and the depths."""
+    p_i, p_s = np.asarray(points_px, dtype=float), np.asarray(goal_px, dtype=float)
+    G = estimate_homography(p_s, p_i)
+    K = camera.K
+    H = np.linalg.inv(K) @ G @ K
+    m_i = camera.pixels_to_normalized(p_i, undistort=False)
+    m_s = camera.pixels_to_normalized(p_s, undistort=False)
+    R, t_d, n = decompose(H, m_s, m_i)
+    ups = np.concatenate([t_d, log_so3(R)])
+    model = _UnknownTarget(camera, n, p_s, cfg.d_star_m)
+    return plan_path(model, ups, camera, cfg, robot, q0)
+
+
+def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: PinholeCamera,
+              cfg: PlannerConfig, robot: RobotKinematics | None = None,
+              q0: ArrayLike | None = None) -> Plan:
+    """The transition equation (1) from Υ_i to Υ = 0, with the joint path when a robot is given."""
+    if (robot is None) != (q0 is None):
+        raise InputError("joint planning needs both the robot kinematics and the initial joints q0")
+    walls = _image_walls(camera, cfg.margin_px)
+    q_lo = q_hi = None
+    if robot is not None:
+        q_lo = np.asarray(robot.q_min, dtype=float) + cfg.joint_margin_rad
+        q_hi = np.asarray(robot.q_max, dtype=float) - cfg.joint_margin_rad
+    use_joints = robot is not None and cfg.chi > 0
+
+    def admissible(uv: Array, Z: Array, q: Array | None) -> bool:
+        if np.any(~np.isfinite(uv)) or np.any(Z <= 0) or np.any(image_distances(uv, walls) <= 0):
+            return False
+        return not (use_joints and q is not None and (np.any(q <= q_lo) or np.any(q >= q_hi)))
+
+    ups = np.asarray(ups_i, dtype=float)
+    q = None if q0 is None else np.asarray(q0, dtype=float)
+    uv, Z = model.view(ups)
+    if not admissible(uv, Z, q):
+        raise PlanningError(f"the initial view is outside the acceptable set (a point within "
+                            f"{cfg.margin_px:g} px of the image edge, or a joint within the margin of "
+                            f"its limit)", reason="start-not-admissible")
+    eps = float(np.linalg.norm(ups)) / cfg.waypoints
+    path, views, depths, joints = [ups], [uv], [Z], [q]
+    shortened, walked = 0, [0.0]  # walked[k]: path length stepped up to waypoint k
+    max_steps = int(cfg.max_steps_factor * cfg.waypoints)
+    W = int(cfg.stall_window)
+    for k in range(max_steps):
+        norm = float(np.linalg.norm(ups))
+        if norm <= eps:  # the last step lands on the goal Υ* = 0
+            step_to = np.zeros(6)
+        else:
+            F = -ups  # eq. (11)
+            M = parameterisation_jacobian(ups, model.d_star)
+            _, g_s = visibility_gradient(uv, walls, cfg.influence_px)
+            if cfg.gamma > 0 and np.any(g_s):
+                # s in normalised coordinates, as the paper's L (§II): ∇_xy V_s = f ∇_uv V_s
+                L = point_interaction(camera.pixels_to_normalized(uv, undistort=False), Z)
+                g_xy = (g_s.reshape(-1, 2) * np.array([camera.fx, camera.fy])).ravel()
+                F = F - cfg.gamma * np.linalg.pinv(L @ M) @ g_xy  # eqs. (8), (14)
+            if use_joints:
+                _, g_q = joint_gradient(q, q_lo, q_hi, cfg.joint_influence_rad)
+                if np.any(g_q):
+                    F = F - cfg.chi * np.linalg.solve(M, robot.camera_jacobian(q) @ g_q)  # eq. (8)
+            nF = float(np.linalg.norm(F))
+            if nF < 1e-12:
+                raise PlanningError(f"local minimum at waypoint {k}: the forces cancel (‖Υ‖ = {norm:.4g})",
+                                    reason="local-minimum")
+            step_to = None
+            step = eps
+            for _ in range(10):  # halve the step when a full one would jump over a wall
+                trial = ups + step * F / nF
+                tuv, tZ = model.view(trial)
+                tq = _joint_step(robot, model, q, ups, trial)
+                if admissible(tuv, tZ, tq):
+                    step_to = trial
+                    break
+                step /= 2
+                shortened += 1
+            if step_to is None:
+                raise PlanningError(f"waypoint {k}: no step keeps every point {cfg.margin_px:g} px inside "
+                                    "the image and every joint inside its margin", reason="wall")
+        q = _joint_step(robot, model, q, ups, step_to)
+        ups = step_to
+        uv, Z = model.view(ups)
+        if not admissible(uv, Z, q):
+            raise PlanningError("the goal view is outside the acceptable set (a point within "
+                                f"{cfg.margin_px:g} px of the image edge)", reason="goal-not-admissible")
+        path.append(ups)
+        views.append(uv)
+        depths.append(Z)
+        joints.append(q)
+        if not np.any(ups):
+            break
+        walked.append(walked[-1] + float(np.linalg.norm(path[-1] - path[-2])))
+        if len(path) > W and np.linalg.norm(path[-1] - path[-1 - W]) < cfg.stall_fraction * (
+                walked[-1] - walked[-1 - W]):
+            raise PlanningError(f"local minimum near waypoint {k}: the path oscillates in place "
+                                f"(‖Υ‖ = {float(np.linalg.norm(ups)):.4g})", reason="local-minimum")
+    else:
+        raise PlanningError(f"step budget spent: {max_steps} steps without reaching the goal "
+                            f"(‖Υ‖ = {float(np.linalg.norm(ups)):.4g})", reason="step-budget")
+    Q = None if robot is None else np.array(joints)
+    if Q is not None:
+        _check_joints(Q, robot)
+    S = np.array(views)
+    margin = float(np.min(image_distances(S.reshape(-1, 2), _image_walls(camera, 0.0))))
+    return Plan(np.arange(len(path)) * cfg.period_s, np.array(path), S, np.array(depths), _target_name(model),
+                margin, Q, shortened, {"epsilon": eps})
+
+
+def _target_name(model: _KnownTarget | _UnknownTarget) -> str:
+    return "known" if isinstance(model, _KnownTarget) else "unknown"
+
+
+def _joint_step(robot: RobotKinematics | None, model: _KnownTarget | _UnknownTarget, q: Array | None,
+                ups: Array, ups_next: Array) -> Array | None:
+    """q_{k+1} = q_k + J⁺(q_k) M (Υ_{k+1} − Υ_k) (§III-C; M(d̂*) of eq. (20) for an unknown target)."""
+    if robot is None or q is None:
+        return None
+    T_c = parameterisation_jacobian(ups, model.d_star) @ (ups_next - ups)
+    return q + np.linalg.pinv(robot.camera_jacobian(q)) @ T_c
+
+
+def _check_joints(Q: Array, robot: RobotKinematics) -> None:
+    lo, hi = np.asarray(robot.q_min, dtype=float), np.asarray(robot.q_max, dtype=float)
+    out = (Q < lo) | (Q > hi)
+    if np.any(out):
+        k, j = (int(v) for v in np.argwhere(out)[0])
+        raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k} "
+                            f"({np.rad2deg(Q[k, j]):.1f}° outside [{np.rad2deg(lo[j]):.1f}°, "
+                            f"{np.rad2deg(hi[j]):.1f}°])", reason="joint-limit")
