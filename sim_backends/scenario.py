@@ -396,6 +396,7 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
     failure: str | None = None
     best, best_k, settled = np.inf, 0, 0
     tracking_max: float | None = None
+    following = False  # the law follows a plan: its retreat and detours are planned, not a runaway
     for k in range(cfg.max_iterations + 1):
         X_CT = inv(X_TC)
         p_C = transform_points(X_CT, sc.points_T)
@@ -420,7 +421,7 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
         settled = settled + 1 if err < cfg.tolerance_px else 0
         if settled >= cfg.settle_iterations:
             break
-        if transform_points(X_CT, c_T)[0, 2] > cfg.retreat_bound * z_desired:
+        if not following and transform_points(X_CT, c_T)[0, 2] > cfg.retreat_bound * z_desired:
             failure = f"runaway: camera retreated beyond {cfg.retreat_bound:g}x the desired distance"
             break
         if err < 0.99 * best:
@@ -439,7 +440,8 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
         V = out.V_C
         if "tracking_error_px" in out.diagnostics:
             tracking_max = max(tracking_max or 0.0, out.diagnostics["tracking_error_px"])
-        if out.diagnostics.get("tracking"):  # following a plan: progress is along the plan
+        following = bool(out.diagnostics.get("tracking"))
+        if following:  # progress is along the plan
             best_k = k
         if not np.all(np.isfinite(V)):
             failure = "law returned a non-finite twist"

@@ -1,0 +1,272 @@
+"""The planner of 002_26c9a03aa09f40ed.txt (Mezouar & Chaumette): its pieces against finite differences
+and closed forms, and the paper's findings on the scenarios (fixed seeds: the runs are deterministic)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import yaml
+
+from vservo.servo.errors import InputError
+from vservo.servo.features import point_interaction
+from vservo.servo.laws.registry import make_law
+from vservo.servo.planning.homography import decompose, depth_ratios, estimate_homography, image_of
+from vservo.servo.planning.planner import (
+    Plan,
+    PlannerConfig,
+    PlanningError,
+    plan_known,
+    plan_unknown,
+)
+from vservo.servo.planning.potentials import barrier, parameterisation_jacobian, visibility_gradient
+from vservo.servo.planning.trajectory import ImageTrajectory
+from vservo.servo.se3 import exp_so3, inv, transform_points
+from vservo.sim_backends.scenario import (
+    SCENARIO_DIR,
+    RunConfig,
+    load_scenario,
+    parse_scenario,
+    planned_runs,
+    run_scenario,
+)
+
+RNG = np.random.default_rng(20261215)
+
+
+def _sc(name: str):
+    return load_scenario(SCENARIO_DIR / f"{name}.yaml")
+
+
+def _views(sc):
+    X_CT, X_DT = inv(sc.X_TC_initial), inv(sc.X_TC_desired)
+    return (sc.camera.project(transform_points(X_CT, sc.points_T)),
+            sc.camera.project(transform_points(X_DT, sc.points_T)))
+
+
+# --- pieces -------------------------------------------------------------------------------------------
+
+
+def test_barrier_is_zero_outside_its_band_infinite_at_the_wall_and_its_slope_is_the_derivative() -> None:
+    w = 20.0
+    d = np.array([25.0, 20.0, 10.0, 1.0, 1e-3, 0.0, -1.0])
+    V, dV = barrier(d, w)
+    assert V[0] == V[1] == 0.0 and np.all(V[2:5] > 0) and np.all(np.isinf(V[5:]))
+    assert V[4] > V[3] > V[2]  # grows toward the wall
+    x = np.linspace(0.5, 19.5, 40)
+    h = 1e-6
+    fd = (barrier(x + h, w)[0] - barrier(x - h, w)[0]) / (2 * h)
+    assert np.allclose(barrier(x, w)[1], fd, rtol=1e-6, atol=1e-9)
+
+
+def test_visibility_gradient_matches_finite_differences() -> None:
+    uv = np.array([[30.0, 200.0], [600.0, 25.0], [320.0, 240.0], [15.0, 455.0]])
+    bounds = (10.0, 629.5, 10.0, 469.5)
+    _, g = visibility_gradient(uv, bounds, 30.0)
+    fd = np.zeros(8)
+    for i in range(8):
+        e = np.zeros(8)
+        e[i] = 1e-6
+        fd[i] = (visibility_gradient(uv + e.reshape(4, 2), bounds, 30.0)[0]
+                 - visibility_gradient(uv - e.reshape(4, 2), bounds, 30.0)[0]) / 2e-6
+    assert np.allclose(g, fd, rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", range(5))
+def test_parameterisation_jacobian_maps_upsilon_rates_to_the_camera_twist(k: int) -> None:
+    """T_c = M Υ̇ (002 §III-C, eq. (20)): the image velocity L M Υ̇ equals finite differences of the
+    projection of the poses Υ ± h."""
+    sc = _sc("mezouar-planar-large")
+    X_DT = inv(sc.X_TC_desired)
+    ups = np.concatenate([RNG.normal(size=3) * 0.05, RNG.normal(size=3) * 0.6])
+
+    def xy(u: np.ndarray) -> np.ndarray:
+        from vservo.servo.se3 import make_pose
+
+        p = transform_points(inv(make_pose(exp_so3(u[3:]), u[:3])) @ X_DT, sc.points_T)
+        return p[:, :2] / p[:, 2:3], p[:, 2]
+
+    m, Z = xy(ups)
+    A = point_interaction(m, Z) @ parameterisation_jacobian(ups)
+    fd = np.column_stack([(xy(ups + h)[0] - xy(ups - h)[0]).ravel() / 2e-7 for h in np.eye(6) * 1e-7])
+    assert np.allclose(A, fd, atol=1e-6)
+
+
+def _planar_pair(d_star: float = 0.4):
+    """A random plane seen from D and from C (R = R_DC, t = t_DC), normal facing D."""
+    while True:
+        R, t = exp_so3(RNG.normal(size=3) * 0.6), RNG.normal(size=3) * 0.2
+        n = np.array([0.0, 0.0, 1.0]) + RNG.normal(size=3) * 0.15
+        n /= np.linalg.norm(n)
+        m = np.column_stack([RNG.uniform(-0.3, 0.3, (5, 2)), np.ones(5)])
+        P = m * (d_star / (m @ n))[:, None]
+        Pc = (P - t) @ R
+        if np.all(Pc[:, 2] > 0.05):
+            return R, t, n, P, Pc
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_homography_decomposition_recovers_the_partial_pose_and_depth_ratios(k: int) -> None:
+    """002 eqs. (17)–(19), (22)–(24): G from 5 point pairs, decomposed into R, t/d*, n*; ρ = Z/d*."""
+    d = 0.4
+    R, t, n, P, Pc = _planar_pair(d)
+    ms, mc = P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3]
+    R_e, td_e, n_e = decompose(estimate_homography(ms, mc), ms, mc)
+    assert np.allclose(R_e, R, atol=1e-8) and np.allclose(td_e, t / d, atol=1e-8)
+    assert np.allclose(n_e, n, atol=1e-8)
+    assert np.allclose(depth_ratios(R_e, td_e, n_e, mc), Pc[:, 2] / d, rtol=1e-8)
+    assert np.allclose(image_of(R_e, td_e, n_e, np.eye(3), ms), mc, atol=1e-10)
+
+
+def test_a_non_planar_target_is_refused_by_the_homography() -> None:
+    R, t, n, P, Pc = _planar_pair()
+    P[0] *= 1.3  # off the plane
+    Pc = (P - t) @ R
+    with pytest.raises(InputError, match="planar"):
+        estimate_homography(P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3])
+
+
+def _random_plan(K: int = 40, N: int = 4) -> Plan:
+    t = np.arange(K) * 0.05
+    S = np.cumsum(RNG.normal(size=(K, N, 2)), axis=0) + 300.0
+    Z = 0.5 + 0.1 * np.sin(np.arange(K))[:, None] * np.ones(N)
+    return Plan(t, np.zeros((K, 6)), S, Z, "known", 0.0)
+
+
+def test_image_trajectory_is_c2_at_the_knots_and_natural_at_the_ends() -> None:
+    """002 §V, eq. (32): value, slope and curvature of neighbouring cubics agree at every knot to 1e-9;
+    the curve passes through every waypoint; the end curvature is zero (natural spline)."""
+    plan = _random_plan()
+    tr = ImageTrajectory(plan)
+    c, T = tr.c, tr.T
+    left = [((c[0] * T + c[1]) * T + c[2]) * T + c[3], (3 * c[0] * T + 2 * c[1]) * T + c[2], 6 * c[0] * T + 2 * c[1]]
+    right = [c[3], c[2], 2 * c[1]]
+    for lo, hi in zip(left, right, strict=True):
+        assert np.max(np.abs(lo[:-1] - hi[1:])) < 1e-9 * max(1.0, np.max(np.abs(hi)))
+    assert np.max(np.abs(2 * c[1, 0])) < 1e-9 and np.max(np.abs(left[2][-1])) < 1e-9
+    for k in (0, 7, 20, 38):
+        s, _, Z = tr.at(float(plan.t[k]))
+        assert np.allclose(s, plan.points_px[k], atol=1e-9) and np.allclose(Z, plan.depths_m[k], atol=1e-9)
+    t0, h = 0.512, 1e-6
+    fd = (tr.at(t0 + h)[0] - tr.at(t0 - h)[0]) / (2 * h)
+    assert np.allclose(tr.at(t0)[1], fd, atol=1e-5)
+
+
+# --- the planner --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def large():
+    return _sc("mezouar-planar-large")
+
+
+def test_without_the_visibility_potential_the_straight_line_leaves_the_image(large) -> None:
+    """002 Fig. 11(c): the plan without repulsion is the straight line in Υ and loses the points; the
+    planner refuses it instead of returning it."""
+    with pytest.raises(PlanningError) as exc:
+        plan_known(large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T,
+                   PlannerConfig(target="known", gamma=0.0))
+    assert exc.value.reason == "wall"
+
+
+@pytest.mark.parametrize("target", ["known", "unknown"])
+def test_plan_keeps_every_point_alpha_inside_and_reaches_the_goal(large, target: str) -> None:
+    cfg = PlannerConfig(target=target)
+    p_i, p_s = _views(large)
+    if target == "known":
+        plan = plan_known(large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T, cfg)
+    else:
+        plan = plan_unknown(large.camera, p_i, p_s, cfg)
+    assert plan.min_margin_px >= cfg.margin_px
+    assert np.allclose(plan.points_px[0], p_i, atol=1e-6) and np.allclose(plan.points_px[-1], p_s, atol=1e-6)
+    assert not np.any(plan.upsilon[-1]) and np.all(plan.depths_m > 0)
+    assert np.allclose(np.diff(plan.t), cfg.period_s)
+
+
+def test_unknown_target_image_trajectories_do_not_depend_on_d_star(large) -> None:
+    """002 §IV-D: with joint limits off, W = (L M)⁺ does not depend on d*: same image path to 1e-6 px."""
+    p_i, p_s = _views(large)
+    paths = [plan_unknown(large.camera, p_i, p_s, PlannerConfig(d_star_m=d)).points_px for d in (0.2, 0.3, 0.7)]
+    assert paths[0].shape == paths[1].shape == paths[2].shape
+    assert np.max(np.abs(paths[0] - paths[1])) < 1e-6 and np.max(np.abs(paths[2] - paths[1])) < 1e-6
+
+
+def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:
+    args = (large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T)
+    with pytest.raises(PlanningError) as exc:
+        plan_known(*args, PlannerConfig(target="known", max_steps_factor=1.0))
+    assert exc.value.reason == "step-budget" and "step budget" in exc.value.message
+    with pytest.raises(PlanningError) as exc:  # the start is not admissible with a 200 px margin
+        plan_known(*args, PlannerConfig(target="known", margin_px=200.0))
+    assert exc.value.reason == "start-not-admissible"
+
+
+def test_planner_config_rejects_bad_values() -> None:
+    for bad in ({"waypoints": 1}, {"target": "maybe"}, {"margin_px": -1.0}, {"gamma": float("nan")},
+                {"d_star_m": 0.0}):
+        with pytest.raises(InputError, match="planner"):
+            PlannerConfig(**bad)
+
+
+# --- the findings on the scenarios --------------------------------------------------------------------
+
+
+def test_planned_converges_on_mezouar_planar_large_with_every_point_alpha_inside(large) -> None:
+    """002 §VII-B: the planned scheme keeps the target in view with a tracking error < 5 px."""
+    alpha = PlannerConfig().margin_px
+    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=()), RunConfig(seed=1))
+    assert r.converged, r.failure
+    assert r.final_error_px < 0.5 and r.min_border_margin_px >= alpha
+    assert r.max_tracking_error_px < 5.0
+
+
+def test_planned_correct_calibration_case_with_the_unknown_target(large) -> None:
+    """002 §VII-C case 1 (correct intrinsics and d*): unknown-target plan, tracking error < 5 px."""
+    case = large.calibration_cases[0]
+    assert case.intrinsics_error == 0.0
+    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=(case,)), RunConfig(seed=1))
+    assert r.converged, r.failure
+    assert r.calibration_case == case.name and r.max_tracking_error_px < 5.0
+    assert r.min_border_margin_px >= PlannerConfig().margin_px
+
+
+def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None:
+    r = run_scenario(large, make_law("pbvs"))
+    assert not r.converged and r.failure == "visibility-lost"
+    assert r.summary()["failure"] == "visibility-lost"
+
+
+def test_joint_limit_case_needs_the_joint_potential() -> None:
+    """002 §VII-E: without V_q the planned joint path leaves the range (here the elbow's software limit);
+    with it every joint stays its margin inside the limits, and the run converges."""
+    sc = _sc("mezouar-joint-limit")
+    assert sc.robot is not None
+    robot = sc.robot.kinematics()
+    args = (sc.camera, inv(sc.X_TC_initial), inv(sc.X_TC_desired), sc.points_T)
+    with pytest.raises(PlanningError) as exc:
+        plan_known(*args, PlannerConfig(target="known", chi=0.0), robot, sc.robot.q0)
+    assert exc.value.reason == "joint-limit" and "q3" in exc.value.message
+    cfg = PlannerConfig(target="known", chi=1.0, joint_margin_rad=np.deg2rad(5.0))
+    plan = plan_known(*args, cfg, robot, sc.robot.q0)
+    assert np.all(plan.q <= sc.robot.q_max - cfg.joint_margin_rad)
+    assert np.all(plan.q >= sc.robot.q_min + cfg.joint_margin_rad)
+    (r,) = planned_runs(sc, RunConfig())
+    assert r.converged, r.failure
+    assert np.all(r.q <= sc.robot.q_max) and np.all(r.q >= sc.robot.q_min)
+
+
+def test_scenario_loader_refuses_unknown_keys() -> None:
+    data = yaml.safe_load((SCENARIO_DIR / "mezouar-planar-large.yaml").read_text())
+    for path, where in ((("camera",), "camera.fooo"), ((), "bogus_top"), (("planner",), "planner.wapoints")):
+        bad = yaml.safe_load(yaml.safe_dump(data))
+        node = bad
+        for p in path:
+            node = node[p]
+        node[where.split(".")[-1]] = 3
+        with pytest.raises(InputError, match=where.replace(".", r"\.")):
+            parse_scenario(bad, "x.yaml")
+    bad = yaml.safe_load(yaml.safe_dump(data))
+    bad["planner"]["calibration_cases"][0]["d_star"] = 0.3
+    with pytest.raises(InputError, match="d_star"):
+        parse_scenario(bad, "x.yaml")
