@@ -51,7 +51,7 @@ def _views(sc):
 def test_barrier_is_zero_outside_its_band_infinite_at_the_wall_and_its_slope_is_the_derivative() -> None:
     w = 20.0
     d = np.array([25.0, 20.0, 10.0, 1.0, 1e-3, 0.0, -1.0])
-    V, dV = barrier(d, w)
+    V, _ = barrier(d, w)
     assert V[0] == V[1] == 0.0 and np.all(V[2:5] > 0) and np.all(np.isinf(V[5:]))
     assert V[4] > V[3] > V[2]  # grows toward the wall
     x = np.linspace(0.5, 19.5, 40)
@@ -120,7 +120,7 @@ def test_homography_decomposition_recovers_the_partial_pose_and_depth_ratios(k: 
 
 
 def test_a_non_planar_target_is_refused_by_the_homography() -> None:
-    R, t, n, P, Pc = _planar_pair()
+    R, t, _, P, Pc = _planar_pair()
     P[0] *= 1.3  # off the plane
     Pc = (P - t) @ R
     with pytest.raises(InputError, match="planar"):
@@ -140,7 +140,8 @@ def test_image_trajectory_is_c2_at_the_knots_and_natural_at_the_ends() -> None:
     plan = _random_plan()
     tr = ImageTrajectory(plan)
     c, T = tr.c, tr.T
-    left = [((c[0] * T + c[1]) * T + c[2]) * T + c[3], (3 * c[0] * T + 2 * c[1]) * T + c[2], 6 * c[0] * T + 2 * c[1]]
+    left = [((c[0] * T + c[1]) * T + c[2]) * T + c[3], (3 * c[0] * T + 2 * c[1]) * T + c[2],
+            6 * c[0] * T + 2 * c[1]]
     right = [c[3], c[2], 2 * c[1]]
     for lo, hi in zip(left, right, strict=True):
         assert np.max(np.abs(lo[:-1] - hi[1:])) < 1e-9 * max(1.0, np.max(np.abs(hi)))
@@ -187,7 +188,8 @@ def test_plan_keeps_every_point_alpha_inside_and_reaches_the_goal(large, target:
 def test_unknown_target_image_trajectories_do_not_depend_on_d_star(large) -> None:
     """002 §IV-D: with joint limits off, W = (L M)⁺ does not depend on d*: same image path to 1e-6 px."""
     p_i, p_s = _views(large)
-    paths = [plan_unknown(large.camera, p_i, p_s, PlannerConfig(d_star_m=d)).points_px for d in (0.2, 0.3, 0.7)]
+    paths = [plan_unknown(large.camera, p_i, p_s, PlannerConfig(d_star_m=d)).points_px
+             for d in (0.2, 0.3, 0.7)]
     assert paths[0].shape == paths[1].shape == paths[2].shape
     assert np.max(np.abs(paths[0] - paths[1])) < 1e-6 and np.max(np.abs(paths[2] - paths[1])) < 1e-6
 

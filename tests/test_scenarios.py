@@ -121,7 +121,7 @@ class _Constant:
 
 def test_runner_integrates_exactly_on_se3() -> None:
     sc = _sc("cervera-table1")
-    V = np.array([0.01, -0.02, 0.005, 0.1, -0.05, 0.2])
+    V = np.array([0.01, -0.02, 0.005, 0.1, -0.05, 0.2]) / 4  # small enough to keep every point in view
     r = run_scenario(sc, _Constant(V), RunConfig(max_iterations=30, dt=0.1))
     assert r.failure.startswith("not converged")
     np.testing.assert_allclose(r.X_TC[-1], sc.X_TC_initial @ exp_se3(V, 3.0), atol=1e-12)
@@ -129,7 +129,7 @@ def test_runner_integrates_exactly_on_se3() -> None:
 
 def test_runner_stops_runaways() -> None:
     sc = _sc("cervera-table1")
-    ahead = run_scenario(sc, _Constant(np.array([0, 0, 1.0, 0, 0, 0])))
+    ahead = run_scenario(sc, _Constant(np.array([0, 0, 1.0, 0, 0, 0])), RunConfig(dt=1.0))  # in one tick
     assert "behind the camera" in ahead.failure
     back = run_scenario(sc, _Constant(np.array([0, 0, -1.0, 0, 0, 0])))
     assert "retreat" in back.failure and back.max_retreat_ratio > 5

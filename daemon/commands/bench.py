@@ -35,8 +35,8 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
         description="Run control laws in a kinematic closed loop (camera twist integrated exactly on SE(3)) "
                     "on scenario files; runaways are reported as failures. Without --scenario: the "
                     "project's copies of the papers' scenarios. A point leaving the image ends the run as "
-                    "visibility-lost. `planned` gives one row per planner.calibration_cases entry. Exit code 0 "
-                    "when every run finished (converged or not), 2 for a bad scenario file or option.")
+                    "visibility-lost. `planned` gives one row per planner.calibration_cases entry. Exit "
+                    "code 0 when every run finished (converged or not), 2 for a bad scenario file or option.")
     p.add_argument("--law", action="append", choices=REGISTERED, metavar="NAME",
                    help=f"law to run (repeatable; default all of: {', '.join(LAW_NAMES)})")
     p.add_argument("--scenario", action="append", metavar="FILE", help="scenario YAML file (repeatable)")

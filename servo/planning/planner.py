@@ -212,6 +212,8 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
         norm = float(np.linalg.norm(ups))
         if norm <= eps:  # the last step lands on the goal Υ* = 0
             step_to = np.zeros(6)
+            tuv, tZ = model.view(step_to)
+            tq = _joint_step(robot, model, q, ups, step_to)
         else:
             F = -ups  # eq. (11)
             M = parameterisation_jacobian(ups, model.d_star)
@@ -243,9 +245,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
             if step_to is None:
                 raise PlanningError(f"waypoint {k}: no step keeps every point {cfg.margin_px:g} px inside "
                                     "the image and every joint inside its margin", reason="wall")
-        q = _joint_step(robot, model, q, ups, step_to)
-        ups = step_to
-        uv, Z = model.view(ups)
+        ups, uv, Z, q = step_to, tuv, tZ, tq
         if not admissible(uv, Z, q):
             raise PlanningError("the goal view is outside the acceptable set (a point within "
                                 f"{cfg.margin_px:g} px of the image edge)", reason="goal-not-admissible")
@@ -287,7 +287,7 @@ def _joint_step(robot: RobotKinematics | None, model: _KnownTarget | _UnknownTar
 
 def _check_joints(Q: Array, robot: RobotKinematics) -> None:
     lo, hi = np.asarray(robot.q_min, dtype=float), np.asarray(robot.q_max, dtype=float)
-    out = (Q < lo) | (Q > hi)
+    out = (lo > Q) | (hi < Q)
     if np.any(out):
         k, j = (int(v) for v in np.argwhere(out)[0])
         raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k} "
