@@ -185,6 +185,17 @@ def test_plan_keeps_every_point_alpha_inside_and_reaches_the_goal(large, target:
     assert np.allclose(np.diff(plan.t), cfg.period_s)
 
 
+@pytest.mark.parametrize("error", [0.2, 0.5])
+def test_unknown_target_plan_with_an_intrinsics_error_still_keeps_alpha(large, error: float) -> None:
+    """002 §IV-E, the coarse and bad calibrations: the plan made with the wrong camera still starts at the
+    measured image, ends at the goal image and keeps every point α inside."""
+    p_i, p_s = _views(large)
+    cfg = PlannerConfig()
+    plan = plan_unknown(large.camera.with_intrinsics_error(error), p_i, p_s, cfg)
+    assert plan.min_margin_px >= cfg.margin_px
+    assert np.allclose(plan.points_px[0], p_i, atol=1e-6) and np.allclose(plan.points_px[-1], p_s, atol=1e-6)
+
+
 def test_unknown_target_image_trajectories_do_not_depend_on_d_star(large) -> None:
     """002 §IV-D: with joint limits off, W = (L M)⁺ does not depend on d*: same image path to 1e-6 px."""
     p_i, p_s = _views(large)
@@ -240,7 +251,7 @@ def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None
 
 
 def test_joint_limit_case_needs_the_joint_potential() -> None:
-    """002 §VII-E: without V_q the planned joint path leaves the range (here the elbow's software limit);
+    """002 §VII-E: without V_q the planned joint path leaves the range (here wrist 1's software limit);
     with it every joint stays its margin inside the limits, and the run converges."""
     sc = _sc("mezouar-joint-limit")
     assert sc.robot is not None
@@ -248,8 +259,9 @@ def test_joint_limit_case_needs_the_joint_potential() -> None:
     args = (sc.camera, inv(sc.X_TC_initial), inv(sc.X_TC_desired), sc.points_T)
     with pytest.raises(PlanningError) as exc:
         plan_known(*args, PlannerConfig(target="known", chi=0.0), robot, sc.robot.q0)
-    assert exc.value.reason == "joint-limit" and "q3" in exc.value.message
-    cfg = PlannerConfig(target="known", chi=1.0, joint_margin_rad=np.deg2rad(5.0))
+    assert exc.value.reason == "joint-limit" and "q4" in exc.value.message
+    cfg = PlannerConfig(target="known", chi=1.0, joint_margin_rad=np.deg2rad(3.0),
+                        joint_influence_rad=np.deg2rad(10.0))
     plan = plan_known(*args, cfg, robot, sc.robot.q0)
     assert np.all(plan.q <= sc.robot.q_max - cfg.joint_margin_rad)
     assert np.all(plan.q >= sc.robot.q_min + cfg.joint_margin_rad)

@@ -50,7 +50,8 @@ class PlannerConfig:
     target: str = "unknown"  # "known": poses from the tag pose; "unknown": homography (§IV)
     d_star_m: float = 0.3  # d̂*, the estimated distance of the target plane from the desired camera
     margin_px: float = 20.0  # α: every planned point stays at least this far inside the image
-    influence_px: float = 20.0  # width of the band (beyond the margin) where V_s acts
+    influence_px: float = 40.0  # width of the band (beyond the margin) where V_s acts
+    damping: float = 0.2  # F_s through a damped (L M)⁺, μ = damping·σ_max (0: the paper's pseudo-inverse)
     gamma: float = 1.0  # weight of the visibility force (eq. (7))
     chi: float = 1.0  # weight of the joint-limit force (eq. (7)); 0 turns V_q off
     joint_margin_rad: float = float(np.deg2rad(5.0))  # every planned joint stays this far from its limit
@@ -70,7 +71,7 @@ class PlannerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
                 raise InputError(f"planner.{name} must be a positive number, got {v!r}")
-        for name in ("gamma", "chi", "joint_margin_rad"):
+        for name in ("gamma", "chi", "joint_margin_rad", "damping"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
                 raise InputError(f"planner.{name} must be a number ≥ 0, got {v!r}")
@@ -222,7 +223,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
                 # s in normalised coordinates, as the paper's L (§II): ∇_xy V_s = f ∇_uv V_s
                 L = point_interaction(camera.pixels_to_normalized(uv, undistort=False), Z)
                 g_xy = (g_s.reshape(-1, 2) * np.array([camera.fx, camera.fy])).ravel()
-                F = F - cfg.gamma * np.linalg.pinv(L @ M) @ g_xy  # eqs. (8), (14)
+                F = F - cfg.gamma * _damped_pinv(L @ M, cfg.damping) @ g_xy  # eqs. (8), (14)
             if use_joints:
                 _, g_q = joint_gradient(q, q_lo, q_hi, cfg.joint_influence_rad)
                 if np.any(g_q):
@@ -270,6 +271,18 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     margin = float(np.min(image_distances(S.reshape(-1, 2), _image_walls(camera, 0.0))))
     return Plan(np.arange(len(path)) * cfg.period_s, np.array(path), S, np.array(depths), _target_name(model),
                 margin, Q, shortened, {"epsilon": eps})
+
+
+def _damped_pinv(A: Array, damping: float) -> Array:
+    """Damped least-squares inverse Aᵀ(AAᵀ + μ²I)⁻¹ with μ = damping · σ_max(A); damping 0 is A⁺.
+
+    The paper's F_s uses (L M)⁺. With a small target image L is ill-conditioned (t_x against ω_y, t_y
+    against ω_x) and A⁺ amplifies those weakly observable modes by 1/σ: on mezouar-planar-large with a
+    20 % intrinsics error the path then drifts away along them (‖Υ‖ from 3.6 to 17 in 5 N steps). Damping
+    at 0.2 σ_max keeps the dominant directions and the dominance property of eq. (6) for them."""
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    mu = damping * sv[0]
+    return (Vt.T * (sv / (sv**2 + mu**2))) @ U.T
 
 
 def _target_name(model: _KnownTarget | _UnknownTarget) -> str:
