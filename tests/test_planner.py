@@ -284,3 +284,34 @@ def test_scenario_loader_refuses_unknown_keys() -> None:
     bad["planner"]["calibration_cases"][0]["d_star"] = 0.3
     with pytest.raises(InputError, match="d_star"):
         parse_scenario(bad, "x.yaml")
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    ({"workspace_max_m": (0.85, 0.85, 0.3)}, "workspace"),
+    ({"singularity_slow": 5.0, "singularity_stop": 12.0}, "singularity"),
+    ({"q_max_rad": (6.3, 6.3, np.deg2rad(125.0), 6.3, 6.3, 6.3)}, "joint-limit"),
+])
+def test_a_plan_the_safety_limits_refuse_ends_before_any_motion(change: dict, reason: str) -> None:
+    """Issue 11: the plan is checked along its joint path before the first twist (TCP box, joint margin,
+    condition number); refused, the run ends with one line and the arm never moved."""
+    from vservo.servo.laws.planned import PlannedIBVS
+    from vservo.servo.planning.check import check_plan
+    from vservo.servo.safety.limits import SafetyLimits
+
+    sc = _sc("mezouar-joint-limit")
+    robot = sc.robot.kinematics()
+    keys = {**sc.planner, "period_s": 0.05}
+    ok = PlannedIBVS(robot=robot, limits=SafetyLimits(), **keys)
+    assert run_scenario(sc, ok).converged  # the default limits accept this plan
+    limits = SafetyLimits(**change)
+    law = PlannedIBVS(robot=robot, limits=limits, **keys)
+    r = run_scenario(sc, law)
+    assert not r.converged and r.failure.startswith("law failed: plan refused")
+    assert r.iterations == 0 and len(r.V_C) == 0
+    assert np.array_equal(r.X_TC[-1], sc.X_TC_initial) and np.array_equal(r.q[-1], sc.robot.q0)
+    assert "\n" not in r.failure
+    plan = plan_known(sc.camera, inv(sc.X_TC_initial), inv(sc.X_TC_desired), sc.points_T,
+                      PlannerConfig(**keys), robot, sc.robot.q0)
+    with pytest.raises(PlanningError) as exc:
+        check_plan(plan, robot, limits)
+    assert exc.value.reason == reason

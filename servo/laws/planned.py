@@ -4,7 +4,8 @@ At its first step the law plans from the first observation (known target: the ta
 target: the homography between the first and the goal image), then tracks the C² image trajectory
 s*(t) with T_c = −λ e + L̂⁺ ∂s*/∂t, e = L̂⁺ (s − s*(t)) and L̂ at the current desired point (eq. (33)
 and following). After the end of the trajectory it is classic IBVS on the final goal (s* = goal,
-∂s*/∂t = 0). A plan that cannot be made raises PlanningError before any twist is returned."""
+∂s*/∂t = 0). A plan that cannot be made, or that the safety limits (given with the robot kinematics)
+refuse along its joint path, raises PlanningError before any twist is returned."""
 
 from __future__ import annotations
 
@@ -16,8 +17,10 @@ from vservo.servo.errors import InputError
 from vservo.servo.features import ideal_pixels, point_interaction_px
 from vservo.servo.laws.base import Goal, LawOutput, Observation
 from vservo.servo.laws.common import GainLaw
+from vservo.servo.planning.check import check_plan
 from vservo.servo.planning.planner import Plan, PlannerConfig, RobotKinematics, plan_known, plan_unknown
 from vservo.servo.planning.trajectory import ImageTrajectory
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, transform_points
 
 
@@ -26,12 +29,15 @@ class PlannedIBVS(GainLaw):
 
     def __init__(self, gain: float = 0.5, max_linear: float | None = None, max_angular: float | None = None,
                  robot: RobotKinematics | None = None, config: PlannerConfig | None = None,
-                 **planner: Any) -> None:
+                 limits: SafetyLimits | None = None, **planner: Any) -> None:
         super().__init__(gain, max_linear, max_angular)
         if config is not None and planner:
             raise InputError("planned: give either a PlannerConfig or planner keys, not both")
         self.config = config or PlannerConfig(**planner)
+        if limits is not None and robot is None:
+            raise InputError("planned: checking the plan against safety limits needs the robot kinematics")
         self.robot = robot
+        self.limits = limits
         self.reset()
 
     def reset(self) -> None:
@@ -56,9 +62,12 @@ class PlannedIBVS(GainLaw):
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
         cam = observation.camera
-        if self.plan is None:
-            self.plan = self.make_plan(observation, goal)
-            self.trajectory = ImageTrajectory(self.plan)
+        if self.plan is None:  # plan, and check the plan, before the first twist
+            plan = self.make_plan(observation, goal)
+            if self.limits is not None and self.robot is not None:
+                check_plan(plan, self.robot, self.limits)
+            self.plan = plan
+            self.trajectory = ImageTrajectory(plan)
             self.t0 = observation.t
         assert self.trajectory is not None
         t = observation.t - self.t0
