@@ -135,7 +135,8 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "initial.camera_in_target": ("translation_m", "rotation_uthetadeg"),
     "desired.camera_in_target": ("translation_m", "rotation_uthetadeg"),
     "planner": ("waypoints", "calibration_cases", "target", "margin_px", "influence_px", "gamma", "chi",
-                "period_s", "joint_margin_deg", "joint_influence_deg"),
+                "damping", "period_s", "joint_margin_deg", "joint_influence_deg", "replan_threshold_px",
+                "max_replans"),
     "robot": ("model", "base_in_target", "q0_deg", "q_min_deg", "q_max_deg"),
     "robot.base_in_target": ("translation_m", "rotation_uthetadeg"),
 }
@@ -165,17 +166,18 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
     if not isinstance(sec, dict):
         raise f.fail("planner", "must be a mapping")
     kw: dict[str, Any] = {}
-    for key in ("margin_px", "influence_px", "gamma", "chi", "period_s"):
+    for key in ("margin_px", "influence_px", "gamma", "chi", "damping", "period_s", "replan_threshold_px"):
         if key in sec:
             kw[key] = f.number(sec, key)
     for key in ("joint_margin_deg", "joint_influence_deg"):
         if key in sec:
             kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key)))
-    if "waypoints" in sec:
-        w = sec["waypoints"]
-        if isinstance(w, bool) or not isinstance(w, int):
-            raise f.fail("planner.waypoints", f"must be an integer, got {w!r}")
-        kw["waypoints"] = w
+    for key in ("waypoints", "max_replans"):
+        if key in sec:
+            w = sec[key]
+            if isinstance(w, bool) or not isinstance(w, int):
+                raise f.fail(f"planner.{key}", f"must be an integer, got {w!r}")
+            kw[key] = w
     if "target" in sec:
         kw["target"] = sec["target"]
     try:

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from vservo.servo.errors import InputError
-from vservo.servo.features import point_interaction
+from vservo.servo.features import ideal_pixels, point_interaction
 from vservo.servo.laws.registry import make_law
 from vservo.servo.planning.homography import decompose, depth_ratios, estimate_homography, image_of
 from vservo.servo.planning.planner import (
@@ -315,3 +315,31 @@ def test_a_plan_the_safety_limits_refuse_ends_before_any_motion(change: dict, re
     with pytest.raises(PlanningError) as exc:
         check_plan(plan, robot, limits)
     assert exc.value.reason == reason
+
+
+def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None:
+    """Issue 11: beyond the tracking threshold the law re-plans from the current view (its new plan starts
+    at the measured points), at most max_replans times, then stops with a reason."""
+    from vservo.servo.laws.planned import PlannedIBVS
+
+    case = large.calibration_cases[1]  # coarse: its tracking error grows beyond 10 px
+    sc = dataclasses.replace(large, calibration_cases=(case,))
+    (r,) = planned_runs(sc, RunConfig(), replan_threshold_px=10.0, max_replans=2)
+    assert not r.converged and "after 2 re-plans" in r.failure
+    law = PlannedIBVS(0.5, period_s=0.05, d_star_m=case.d_star_m, replan_threshold_px=10.0, max_replans=50)
+    seen = []
+    step = law.step
+
+    def spy(obs, goal):
+        out = step(obs, goal)
+        if out.diagnostics["replans"] > len(seen):
+            _, uv = ideal_pixels(obs.points_px, obs.camera)
+            seen.append(float(np.max(np.abs(law.plan.points_px[0] - uv))))
+        return out
+
+    law.step = spy
+    run_scenario(sc, law, RunConfig(intrinsics_error=case.intrinsics_error, max_iterations=200))
+    assert seen and max(seen) < 1e-6
+    (ok,) = planned_runs(dataclasses.replace(large, calibration_cases=large.calibration_cases[:1]), RunConfig(),
+                         replan_threshold_px=10.0)
+    assert ok.converged  # with the correct calibration it never needs to

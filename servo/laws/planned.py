@@ -18,7 +18,14 @@ from vservo.servo.features import ideal_pixels, point_interaction_px
 from vservo.servo.laws.base import Goal, LawOutput, Observation
 from vservo.servo.laws.common import GainLaw
 from vservo.servo.planning.check import check_plan
-from vservo.servo.planning.planner import Plan, PlannerConfig, RobotKinematics, plan_known, plan_unknown
+from vservo.servo.planning.planner import (
+    Plan,
+    PlannerConfig,
+    PlanningError,
+    RobotKinematics,
+    plan_known,
+    plan_unknown,
+)
 from vservo.servo.planning.trajectory import ImageTrajectory
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, transform_points
@@ -44,6 +51,7 @@ class PlannedIBVS(GainLaw):
         self.plan: Plan | None = None
         self.trajectory: ImageTrajectory | None = None
         self.t0 = 0.0
+        self.replans = 0
 
     def make_plan(self, obs: Observation, goal: Goal) -> Plan:
         """The plan from this observation to the goal (known or unknown target, by config)."""
@@ -60,31 +68,46 @@ class PlannedIBVS(GainLaw):
             return plan_known(cam, obs.X_CT, goal.X_DT, points_T, self.config, self.robot, q0)
         return plan_unknown(cam, uv, uv_s, self.config, self.robot, q0)
 
-    def step(self, observation: Observation, goal: Goal) -> LawOutput:
-        cam = observation.camera
-        if self.plan is None:  # plan, and check the plan, before the first twist
-            plan = self.make_plan(observation, goal)
-            if self.limits is not None and self.robot is not None:
-                check_plan(plan, self.robot, self.limits)
-            self.plan = plan
-            self.trajectory = ImageTrajectory(plan)
-            self.t0 = observation.t
+    def _start(self, observation: Observation, goal: Goal) -> None:
+        """Plan, and check the plan, from this observation; time restarts at its stamp."""
+        plan = self.make_plan(observation, goal)
+        if self.limits is not None and self.robot is not None:
+            check_plan(plan, self.robot, self.limits)
+        self.plan = plan
+        self.trajectory = ImageTrajectory(plan)
+        self.t0 = observation.t
+
+    def _desired(self, t: float, goal: Goal, cam: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         assert self.trajectory is not None
-        t = observation.t - self.t0
-        _, uv = ideal_pixels(observation.points_px, cam)
         s_star, ds_star, Z_star = self.trajectory.at(t)
         tracking = t < self.trajectory.duration
         if not tracking:  # classic IBVS on the final goal
             _, s_star = ideal_pixels(goal.points_px, cam)
+        return s_star, ds_star, Z_star, tracking
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        cam = observation.camera
+        if self.plan is None:  # before the first twist
+            self._start(observation, goal)
+        _, uv = ideal_pixels(observation.points_px, cam)
+        s_star, ds_star, Z_star, tracking = self._desired(observation.t - self.t0, goal, cam)
+        err = float(np.max(np.linalg.norm(uv - s_star, axis=1)))
+        threshold = self.config.replan_threshold_px
+        if tracking and threshold > 0 and err > threshold:  # re-plan from the current view, bounded
+            if self.replans >= self.config.max_replans:
+                raise PlanningError(f"tracking error {err:.1f} px over {threshold:g} px after "
+                                    f"{self.replans} re-plans", reason="tracking")
+            self.replans += 1
+            self._start(observation, goal)
+            s_star, ds_star, Z_star, tracking = self._desired(0.0, goal, cam)
         L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
         L_pinv = np.linalg.pinv(L)
         e = L_pinv @ (uv - s_star).ravel()
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
-        err = np.linalg.norm(uv - s_star, axis=1)
         _, uv_goal = ideal_pixels(goal.points_px, cam)
         rms = float(np.sqrt(np.mean(np.sum((uv - uv_goal) ** 2, axis=1))))
-        return self.output(V, rms, tracking_error_px=float(np.max(err)) if tracking else 0.0,
-                           tracking=float(tracking), plan_time_s=t)
+        return self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
+                           replans=float(self.replans))
 
 
 def _points_from_depths(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:

@@ -58,6 +58,9 @@ class PlannerConfig:
     joint_influence_rad: float = float(np.deg2rad(20.0))  # band (beyond the margin) where V_q acts
     period_s: float = 0.05  # T: time between waypoints, the timing law of §V
     max_steps_factor: float = 5.0  # step budget: this many times N
+    replan_threshold_px: float = 0.0  # the law re-plans from the current view beyond this tracking
+    # error (0: off) ...
+    max_replans: int = 3  # ... at most this many times, then stops with a reason
     stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
     stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)
 
@@ -71,7 +74,10 @@ class PlannerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
                 raise InputError(f"planner.{name} must be a positive number, got {v!r}")
-        for name in ("gamma", "chi", "joint_margin_rad", "damping"):
+        n = self.max_replans
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise InputError(f"planner.max_replans must be an integer ≥ 0, got {self.max_replans!r}")
+        for name in ("gamma", "chi", "joint_margin_rad", "damping", "replan_threshold_px"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
                 raise InputError(f"planner.{name} must be a number ≥ 0, got {v!r}")
