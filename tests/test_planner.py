@@ -340,6 +340,6 @@ def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None
     law.step = spy
     run_scenario(sc, law, RunConfig(intrinsics_error=case.intrinsics_error, max_iterations=200))
     assert seen and max(seen) < 1e-6
-    (ok,) = planned_runs(dataclasses.replace(large, calibration_cases=large.calibration_cases[:1]), RunConfig(),
-                         replan_threshold_px=10.0)
+    correct = dataclasses.replace(large, calibration_cases=large.calibration_cases[:1])
+    (ok,) = planned_runs(correct, RunConfig(), replan_threshold_px=10.0)
     assert ok.converged  # with the correct calibration it never needs to
