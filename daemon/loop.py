@@ -199,6 +199,9 @@ class ServoLoop:
         reason = "unknown"
         converged = False
         try:
+            prepare = getattr(self.pipeline, "prepare", None)
+            if prepare is not None and hasattr(getattr(self.pipeline, "law", None), "prepare"):
+                prepare(self.camera.read(self.frame_timeout_s), self.robot.state())  # plan before moving
             while True:
                 reason = self._between_ticks(t0)
                 if reason:

@@ -157,6 +157,19 @@ class Pipeline:
         return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
                            depths_m=depths, X_CT=X_CT, t=frame.t_capture)
 
+    def prepare(self, frame: Frame, robot_state: RobotState) -> bool:
+        """Lets a law that plans (`prepare(observation, goal)`) do so on this frame before the loop's
+        first tick; False when the law does not plan or the tag is not seen (it then plans in its first
+        step). The law's PlanningError propagates: the run ends before any command."""
+        prepare = getattr(self.law, "prepare", None)
+        tag = self.detector.detect(frame).find(self.settings.tag_id) if prepare is not None else None
+        if tag is None:
+            return False
+        observation = self.observe(frame, tag)
+        observation.q = robot_state.q
+        prepare(observation, self.goal(frame.camera))
+        return True
+
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)
         tag = detections.find(self.settings.tag_id)
@@ -169,6 +182,7 @@ class Pipeline:
         if tag.reprojection_errors_px and min(tag.reprojection_errors_px) > self.settings.max_reprojection_px:
             return self._tag_missing(detections, "detection-outlier", "outlier-rejected")
         observation = self.observe(frame, tag)
+        observation.q = robot_state.q  # for laws that plan in joint space (`planned`)
         if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess

@@ -16,7 +16,7 @@ from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Robot
-from vservo.servo.errors import ConfigError
+from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
@@ -45,19 +45,32 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
 def make_law(config: Config) -> ControlLaw:
     from vservo.servo.laws.registry import make_law as registry_make_law
 
+    extra: dict[str, object] = {}
+    if config.law.name == "planned":  # plans in joint space and checks the plan against the limits
+        from vservo.servo import ur5e
+        from vservo.servo.planning.planner import RobotKinematics
+
+        limits = make_limits(config)
+        extra = {"robot": RobotKinematics(ur5e.fk, ur5e.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
+                 "limits": limits}
     try:
-        return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params)
+        return registry_make_law(config.law.name, gain=config.law.gain, **config.law.params, **extra)
     except ConfigError as exc:
+        raise ConfigError(f"{config.source}: law: {exc.message}") from None
+    except InputError as exc:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
 
 
-def make_safety(config: Config) -> SafetyFilter:
+def make_limits(config: Config) -> SafetyLimits:
     period = 1.0 / config.camera.rate_hz
     try:
-        limits = SafetyLimits.from_config(config.limits, period_s=period, max_dt_s=max(0.1, period))
+        return SafetyLimits.from_config(config.limits, period_s=period, max_dt_s=max(0.1, period))
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: limits: {exc.message}") from None
-    return SafetyFilter(limits)
+
+
+def make_safety(config: Config) -> SafetyFilter:
+    return SafetyFilter(make_limits(config))
 
 
 def pipeline_settings(config: Config) -> PipelineSettings:

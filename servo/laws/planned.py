@@ -52,6 +52,7 @@ class PlannedIBVS(GainLaw):
         self.trajectory: ImageTrajectory | None = None
         self.t0 = 0.0
         self.replans = 0
+        self.clock_pending = False
 
     def make_plan(self, obs: Observation, goal: Goal) -> Plan:
         """The plan from this observation to the goal (known or unknown target, by config)."""
@@ -77,6 +78,12 @@ class PlannedIBVS(GainLaw):
         self.trajectory = ImageTrajectory(plan)
         self.t0 = observation.t
 
+    def prepare(self, observation: Observation, goal: Goal) -> None:
+        """Plans (and checks the plan) before the servo loop starts, so that planning time is not spent
+        inside a control tick; the plan's clock starts at the next step. Raises PlanningError."""
+        self._start(observation, goal)
+        self.clock_pending = True
+
     def _desired(self, t: float, goal: Goal, cam: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         assert self.trajectory is not None
         s_star, ds_star, Z_star = self.trajectory.at(t)
@@ -89,6 +96,9 @@ class PlannedIBVS(GainLaw):
         cam = observation.camera
         if self.plan is None:  # before the first twist
             self._start(observation, goal)
+        elif self.clock_pending:  # planned by prepare(): the trajectory starts now
+            self.t0 = observation.t
+        self.clock_pending = False
         _, uv = ideal_pixels(observation.points_px, cam)
         s_star, ds_star, Z_star, tracking = self._desired(observation.t - self.t0, goal, cam)
         err = float(np.max(np.linalg.norm(uv - s_star, axis=1)))

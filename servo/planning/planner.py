@@ -207,9 +207,11 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     q = None if q0 is None else np.asarray(q0, dtype=float)
     uv, Z = model.view(ups)
     if not admissible(uv, Z, q):
-        raise PlanningError(f"the initial view is outside the acceptable set (a point within "
-                            f"{cfg.margin_px:g} px of the image edge, or a joint within the margin of "
-                            f"its limit)", reason="start-not-admissible")
+        near = float(np.min(image_distances(uv, walls))) + cfg.margin_px if np.all(np.isfinite(uv)) else -1.0
+        what = (f"a point {near:.1f} px from the image edge (margin {cfg.margin_px:g} px)"
+                if near <= cfg.margin_px else "a joint within the margin of its limit")
+        raise PlanningError(f"the initial view is outside the acceptable set: {what}",
+                            reason="start-not-admissible")
     eps = float(np.linalg.norm(ups)) / cfg.waypoints
     path, views, depths, joints = [ups], [uv], [Z], [q]
     shortened, walked = 0, [0.0]  # walked[k]: path length stepped up to waypoint k

@@ -1,0 +1,82 @@
+"""The `planned` law in the daemon's loop (issue 11, item 2) without hardware: the real Pipeline and
+ServoLoop between the scripted detector, the clock camera and the recording robot of test_loop_safety.
+The plan is made and checked before the first tick; a plan the safety limits refuse ends the run in one
+line with the arm never commanded to move."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_loop_safety import (
+    RATE,
+    TAG,
+    X_EC,
+    X_TD,
+    BoundaryRobot,
+    ClockCamera,
+    ScriptedDetector,
+)
+from vservo.daemon.command_channel import CommandChannel
+from vservo.daemon.loop import LoopGuards, ServoLoop
+from vservo.daemon.pipeline import Pipeline, PipelineSettings
+from vservo.daemon.state_machine import State, StateMachine
+from vservo.servo import ur5e
+from vservo.servo.laws.planned import PlannedIBVS
+from vservo.servo.planning.planner import PlanningError, RobotKinematics
+from vservo.servo.safety import SafetyFilter, SafetyLimits
+
+
+def _run(limits: SafetyLimits, max_duration_s: float = 1.0):
+    robot = BoundaryRobot()
+    law = PlannedIBVS(1.0, robot=RobotKinematics(ur5e.fk, ur5e.jacobian, limits.q_lo, limits.q_hi, X_EC),
+                      limits=limits, target="known", margin_px=5.0, influence_px=20.0, waypoints=100,
+                      period_s=1.0 / RATE)
+    settings = PipelineSettings(tag_id=0, tag_size_m=TAG, X_EC=X_EC, X_TD=X_TD, converge_px=0.01,
+                                converge_frames=3, tag_lost_timeout_s=0.3, max_frame_age_s=3.0 / RATE,
+                                max_frame_interval_s=4.0 / RATE)
+    pipeline = Pipeline(ScriptedDetector(), law, SafetyFilter(limits), settings)
+    channel = CommandChannel(robot, command_timeout_s=0.1, stop_decel=2.0, brake_s=0.05)
+    channel.start()
+    sm = StateMachine()
+    sm.transition(State.CONNECTING, "test")
+    sm.transition(State.READY, "test")
+    loop = ServoLoop(ClockCamera(), robot, pipeline, channel, accel=0.5, max_duration_s=max_duration_s,
+                     frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE))
+    return loop.run, law, robot, sm, channel
+
+
+def test_a_plan_refused_by_the_safety_limits_stops_the_run_before_any_motion() -> None:
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1, workspace_max_m=(0.85, 0.85, 0.2))
+    run, _, robot, sm, channel = _run(limits)
+    try:
+        with pytest.raises(PlanningError) as exc:
+            run()
+    finally:
+        channel.close()
+    assert exc.value.reason == "workspace" and "\n" not in exc.value.message
+    assert robot.moving_twists() == 0
+    assert sm.state is State.FAULT
+
+
+def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    run, law, robot, _, channel = _run(limits, max_duration_s=0.5)
+    planned_at_first_step: list[bool] = []
+    step = law.step
+
+    def spy(observation, goal):
+        if not planned_at_first_step:
+            planned_at_first_step.append(law.plan is not None)
+        return step(observation, goal)
+
+    law.step = spy
+    try:
+        run()
+    finally:
+        channel.close()
+    assert planned_at_first_step == [True]  # planned by the loop's prepare, not inside a tick
+    assert law.plan is not None and law.plan.q is not None
+    assert robot.moving_twists() > 0
+    first = next(V for name, V in robot.calls if name == "speedL" and np.any(V))
+    assert np.all(np.isfinite(first))
