@@ -185,6 +185,8 @@ class ServoLoop:
         reason: StopReason | None = None
         converged = False
         try:
+            if self.pipeline.plans_ahead:  # plan (and check the plan) before anything moves
+                self.pipeline.prepare(self.camera.read(self.frame_timeout_s), self.robot.state())
             while True:
                 reason = self._between_ticks(t0)
                 if reason:

@@ -18,6 +18,7 @@ from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, Ro
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
+from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
@@ -160,6 +161,23 @@ class Pipeline:
         return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
                            depths_m=depths, X_CT=X_CT, t=frame.t_capture)
 
+    @property
+    def plans_ahead(self) -> bool:
+        """The law plans its path before it moves (the planner of 002, servo/laws/planned.py)."""
+        return isinstance(self.law, PlannedIBVS)
+
+    def prepare(self, frame: Frame, robot_state: RobotState) -> bool:
+        """Lets a law that plans do so on this frame before the loop's first tick; False when the law
+        does not plan or the tag is not seen (it then plans in its first step). The law's PlanningError
+        propagates: the run ends before any command."""
+        tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
+        if tag is None:
+            return False
+        observation = self.observe(frame, tag)
+        observation.q = robot_state.q
+        self.law.prepare(observation, self.goal(frame.camera))
+        return True
+
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)
         tag = detections.find(self.settings.tag_id)
@@ -173,6 +191,7 @@ class Pipeline:
             return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                      "tag corners rejected as an outlier")
         observation = self.observe(frame, tag)
+        observation.q = robot_state.q  # for laws that plan in joint space (`planned`)
         if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess

@@ -7,6 +7,7 @@ class VservoError(Exception):
     """A failure a user can understand from one line. `exit_code` is what the CLI returns."""
 
     exit_code = 1
+    stop_code: str | None = None  # a StopCode value (servo/stop_reason.py) when the error has its own
 
     def __init__(self, message: str, *, reason: str | None = None) -> None:
         super().__init__(message)

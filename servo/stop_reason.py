@@ -52,6 +52,7 @@ class StopCode(StrEnum):
     SAFETY_INVALID_ROBOT_STATE = "safety:invalid-robot-state"
     SAFETY_INVALID_COMMAND = "safety:invalid-command"
     SAFETY_HOLD = "safety:hold"  # the filter brought the twist to zero without a stop (at a wall or limit)
+    PLAN_REFUSED = "plan-refused"  # no admissible path (the reason is the detail); nothing moved
     HARDWARE = "hardware"  # any other HardwareError / VservoError (its own reason is the detail)
     EXCEPTION = "exception"  # a bug: any other exception (its type is the detail)
 
@@ -125,6 +126,8 @@ class StopReason:
     def from_error(cls, exc: BaseException) -> StopReason:
         """A VservoError by its machine-readable reason; anything else is an exception (a bug)."""
         if isinstance(exc, VservoError):
+            if exc.stop_code is not None:  # an error that names its own code (PlanningError)
+                return cls(StopCode(exc.stop_code), exc.message, detail=exc.reason)
             code = _ERROR_CODES.get(exc.reason)
             return cls(code, exc.message) if code else cls(StopCode.HARDWARE, exc.message, detail=exc.reason)
         return cls(StopCode.EXCEPTION, str(exc), detail=type(exc).__name__)

@@ -72,3 +72,11 @@ def test_labels_and_outcomes_of_errors() -> None:
     assert not StopReason(StopCode.TAG_LOST).link_in_doubt
     assert str(StopReason(StopCode.API_STOP, "operator stop")) == "api-stop: operator stop"
     assert {c.outcome for c in StopCode} == set(Outcome)
+
+
+def test_a_refused_plan_is_its_own_code_and_no_fault() -> None:
+    from vservo.servo.planning.planner import PlanningError
+
+    why = PlanningError("no path keeps every point in view", reason="local-minimum").stop_reason
+    assert why.code is StopCode.PLAN_REFUSED and why.label == "plan-refused:local-minimum"
+    assert why.outcome is Outcome.HOLD

@@ -16,7 +16,7 @@ from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Robot
-from vservo.servo.errors import ConfigError
+from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.laws.registry import make_law
@@ -45,23 +45,37 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
 
 def law_from_config(config: Config) -> ControlLaw:
     """The configured law (servo.laws.registry.make_law builds it by name); errors name the file."""
+    extra: dict[str, object] = {}
+    if config.law.name == "planned":  # plans in joint space and checks the plan against the limits
+        from vservo.servo.planning.planner import RobotKinematics
+
+        arm = get_model(config.robot.model)  # the flange (no TCP offset): X_EC is flange to camera
+        limits = make_limits(config, arm)
+        extra = {"robot": RobotKinematics(arm.fk, arm.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
+                 "limits": limits}
     try:
-        return make_law(config.law.name, gain=config.law.gain, **config.law.params)
+        return make_law(config.law.name, gain=config.law.gain, **config.law.params, **extra)
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
+    except InputError as exc:
+        raise ConfigError(f"{config.source}: law: {exc.message}") from None
+
+
+def make_limits(config: Config, arm: URModel | None = None) -> SafetyLimits:
+    """The safety limits of the config for `arm` (default: robot.model): its joint limits."""
+    arm = arm or get_model(config.robot.model)
+    period = 1.0 / config.camera.rate_hz
+    try:
+        return SafetyLimits.from_config(config.limits, model=arm, period_s=period, max_dt_s=max(0.1, period))
+    except ConfigError as exc:
+        raise ConfigError(f"{config.source}: limits: {exc.message}") from None
 
 
 def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:
     """The filter for `arm` (default: robot.model with a zero TCP offset): its joint limits and its TCP
     Jacobian."""
     arm = arm or get_model(config.robot.model)
-    period = 1.0 / config.camera.rate_hz
-    try:
-        limits = SafetyLimits.from_config(config.limits, model=arm, period_s=period,
-                                          max_dt_s=max(0.1, period))
-    except ConfigError as exc:
-        raise ConfigError(f"{config.source}: limits: {exc.message}") from None
-    return SafetyFilter(limits, arm.jacobian)
+    return SafetyFilter(make_limits(config, arm), arm.jacobian)
 
 
 def connected_arm(config: Config, robot: Robot) -> URModel:
