@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     except VservoError as exc:
         if args.debug:
             raise
-        print(f"vservo: error: {exc.message}", file=sys.stderr)
+        for line in exc.message.splitlines():  # several only when a file has several errors
+            print(f"vservo: error: {line}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("vservo: interrupted", file=sys.stderr)

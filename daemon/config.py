@@ -12,6 +12,8 @@ import numpy as np
 from vservo.daemon.overrides import apply_overrides
 from vservo.daemon.schema import load_into, read_yaml, spec
 from vservo.servo.errors import ConfigError
+from vservo.servo.laws.params import param_errors
+from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
 from vservo.servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
@@ -32,7 +34,8 @@ class PoseConfig:
 class RobotConfig:
     host: str = "127.0.0.1"
     frequency_hz: float = spec(default=-1.0, help="-1: 500 Hz e-Series, 125 Hz CB3, as the controller says")
-    watchdog_hz: float = spec(default=10.0, gt=0.0, help="RTDE watchdog armed at connect")
+    # a dead daemon's arm stops within 1/watchdog_hz s: at most 0.5 s
+    watchdog_hz: float = spec(default=10.0, ge=2.0, le=1000.0, help="RTDE watchdog armed at connect")
     connect_timeout_s: float = spec(default=5.0, gt=0.0, le=30.0)
     accel_m_s2: float = spec(default=0.5, gt=0.0, le=5.0, help="speedL acceleration")
     stop_decel_m_s2: float = spec(default=2.0, gt=0.0, le=10.0, help="speedStop deceleration")
@@ -151,8 +154,7 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     if "source" in data:
         data = {k: v for k, v in data.items() if k != "source"}
     data = _with_calibration_file(data, Path(path))
-    config = load_into(Config, data, str(path))
-    return _replace_source(config, str(path))
+    return config_from_dict(data, str(path))
 
 
 def _with_calibration_file(data: dict, config_path: Path) -> dict:
@@ -172,7 +174,30 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
 
 
 def config_from_dict(data: dict, source: str = "(dict)") -> Config:
-    return _replace_source(load_into(Config, data, source), source)
+    """Validates `data` (schema, law and its parameters); every error of it in one ConfigError, one line
+    each."""
+    errors = _law_errors(data.get("law"), source)
+    try:
+        config = load_into(Config, data, source)
+    except ConfigError as exc:
+        raise ConfigError("\n".join([*exc.message.splitlines(), *errors])) from None
+    if errors:
+        raise ConfigError("\n".join(errors))
+    return _replace_source(config, source)
+
+
+def _law_errors(law: object, source: str) -> list[str]:
+    """law.name must be a registered law and law.params its declared parameters (servo/laws/params.py)."""
+    if not isinstance(law, dict):
+        return []  # the schema reports a wrong type
+    name, params = law.get("name", LawConfig.name), law.get("params")
+    if not isinstance(name, str):
+        return []
+    if name not in REGISTERED:
+        return [f"{source}: law.name: unknown control law {name!r} (known: {', '.join(LAW_NAMES)})"]
+    if not isinstance(params, dict):
+        return []
+    return [f"{source}: law.params.{key}: {what}" for key, what in param_errors(name, params)]
 
 
 def _replace_source(config: Config, source: str) -> Config:

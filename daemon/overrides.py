@@ -1,13 +1,13 @@
 """`--set section.key=value` overrides applied to the raw config mapping before validation; values are
-parsed as YAML (`--set sim.start_offset.translation_m=[0.05,0,0]`)."""
+parsed as YAML (`--set sim.start_offset.translation_m=[0.05,0,0]`). A mapping merges into the section it
+replaces (`--set 'limits={max_linear_m_s: 0.1}'` keeps the file's other limits)."""
 
 from __future__ import annotations
 
 import argparse
 import copy
 
-import yaml
-
+from vservo.drivers.yaml_file import parse_yaml
 from vservo.servo.errors import ConfigError
 
 
@@ -20,10 +20,7 @@ def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:
         parts = key.strip().split(".")
         if not all(parts):
             raise ConfigError(f"{source}: --set {item!r}: empty key")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            raise ConfigError(f"{source}: --set {key}: value {raw!r} is not valid YAML") from None
+        value = parse_yaml(raw, f"{source}: --set {key.strip()}", error=ConfigError)
         node = data
         for i, part in enumerate(parts[:-1]):
             child = node.get(part)
@@ -32,8 +29,15 @@ def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:
             if not isinstance(child, dict):
                 raise ConfigError(f"{source}: --set {'.'.join(parts[: i + 1])}: is not a section")
             node = child
-        node[parts[-1]] = value
+        node[parts[-1]] = _merged(node.get(parts[-1]), value)
     return data
+
+
+def _merged(old: object, new: object) -> object:
+    """`new` over `old`: mappings merge key by key (recursively), anything else replaces."""
+    if not isinstance(old, dict) or not isinstance(new, dict):
+        return new
+    return {**old, **{k: _merged(old.get(k), v) for k, v in new.items()}}
 
 
 def add_set_argument(parser: argparse.ArgumentParser) -> None:

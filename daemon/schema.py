@@ -10,8 +10,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
-import yaml
-
+from vservo.drivers import yaml_file
 from vservo.servo.errors import ConfigError
 
 T = TypeVar("T")
@@ -28,96 +27,119 @@ def spec(*, length: int | None = None, ge: float | None = None, gt: float | None
 
 
 def read_yaml(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
+    """A config (or calibration) file as a mapping: bounded, UTF-8, no duplicate keys (drivers/yaml_file)."""
+    data = yaml_file.read_yaml(path, "config file", error=ConfigError)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level")
     return data
 
 
+class _InvalidError(Exception):
+    """One wrong value; load_into collects them so that a file's errors are reported all at once."""
+
+
 def load_into(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
-    """Builds dataclass `cls` from `data`, validating recursively."""
+    """Builds dataclass `cls` from `data`, validating recursively. Every wrong key or value of `data` is
+    reported in one ConfigError, one line each: `<source>: <dotted key>: <what is wrong>`."""
+    errors: list[str] = []
+    try:
+        result = _load(cls, data, source, prefix, errors)
+    except _InvalidError as exc:
+        errors.append(str(exc))
+    if errors:
+        raise ConfigError("\n".join(errors))
+    return result
+
+
+def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) -> T:
     where = prefix or "(top level)"
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: {where}: expected a mapping, got {type(data).__name__}")
+        raise _InvalidError(f"{source}: {where}: expected a mapping, got {type(data).__name__}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise ConfigError(f"{source}: {key}: unknown key (expected one of: {', '.join(fields)})")
+    for name in sorted(set(data) - set(fields), key=str):
+        key = f"{prefix}.{name}" if prefix else str(name)
+        errors.append(f"{source}: {key}: unknown key (expected one of: {', '.join(fields)})")
     values = {}
     for name, f in fields.items():
         key = f"{prefix}.{name}" if prefix else name
         if name not in data:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"{source}: {key}: required key is missing")
+                errors.append(f"{source}: {key}: required key is missing")
             continue
-        values[name] = _convert(hints[name], data[name], source, key, f.metadata)
+        try:
+            values[name] = _convert(hints[name], data[name], source, key, f.metadata, errors)
+        except _InvalidError as exc:
+            errors.append(str(exc))
+    if errors:
+        return None  # type: ignore[return-value]  # never built: load_into raises
     return cls(**values)
 
 
-def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[str, Any]) -> Any:
+def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[str, Any],
+             errors: list[str]) -> Any:
     origin = get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, source, key, meta)
+        return _convert(args[0], value, source, key, meta, errors)
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices:
-            raise ConfigError(f"{source}: {key}: {value!r} is not one of {', '.join(map(str, choices))}")
+            names = ", ".join(map(str, choices))
+            raise _InvalidError(f"{source}: {key}: {_show(value)} is not one of {names}")
         return value
     if dataclasses.is_dataclass(tp):
-        return load_into(tp, value, source, key)
+        return _load(tp, value, source, key, errors)
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{source}: {key}: expected a list, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: expected a list, got {_show(value)}")
         n = meta.get("length")
         if n is not None and len(value) != n:
-            raise ConfigError(f"{source}: {key}: expected {n} values, got {len(value)}")
+            raise _InvalidError(f"{source}: {key}: expected {n} values, got {len(value)}")
         item = get_args(tp)[0]
-        return tuple(_convert(item, v, source, f"{key}[{i}]", meta) for i, v in enumerate(value))
+        return tuple(_convert(item, v, source, f"{key}[{i}]", meta, errors) for i, v in enumerate(value))
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{source}: {key}: expected a mapping, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: expected a mapping, got {_show(value)}")
         return dict(value)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{source}: {key}: expected true or false, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: expected true or false, got {_show(value)}")
         return value
     if tp in (int, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{source}: {key}: expected a number, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: expected a number, got {_show(value)}")
         if tp is int and not float(value).is_integer():
-            raise ConfigError(f"{source}: {key}: expected an integer, got {value!r}")
-        number = tp(value)
+            raise _InvalidError(f"{source}: {key}: expected an integer, got {_show(value)}")
+        try:
+            number = tp(value)
+        except OverflowError:
+            raise _InvalidError(f"{source}: {key}: out of range ({len(str(value))} digits)") from None
         if not math.isfinite(number):
-            raise ConfigError(f"{source}: {key}: must be finite, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: must be finite, got {_show(value)}")
         _check_bounds(number, source, key, meta)
         return number
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{source}: {key}: expected a string, got {value!r}")
+            raise _InvalidError(f"{source}: {key}: expected a string, got {_show(value)}")
         return value
     raise TypeError(f"schema type {tp!r} for {key} is not supported")
 
 
+def _show(value: Any) -> str:
+    """A value for an error line: its repr, cut to 60 characters (a list of 10⁵ items stays one line)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _check_bounds(number: float, source: str, key: str, meta: typing.Mapping[str, Any]) -> None:
     if meta.get("ge") is not None and number < meta["ge"]:
-        raise ConfigError(f"{source}: {key}: must be >= {meta['ge']}, got {number}")
+        raise _InvalidError(f"{source}: {key}: must be >= {meta['ge']}, got {number}")
     if meta.get("gt") is not None and number <= meta["gt"]:
-        raise ConfigError(f"{source}: {key}: must be > {meta['gt']}, got {number}")
+        raise _InvalidError(f"{source}: {key}: must be > {meta['gt']}, got {number}")
     if meta.get("le") is not None and number > meta["le"]:
-        raise ConfigError(f"{source}: {key}: must be <= {meta['le']}, got {number}")
+        raise _InvalidError(f"{source}: {key}: must be <= {meta['le']}, got {number}")

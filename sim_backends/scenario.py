@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
+from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError, VservoError
 from vservo.servo.estimation import depths_from_model, refine_pose
@@ -109,16 +109,7 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Reads one scenario file; a missing, unreadable or malformed file raises a one-line InputError."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{path}: not valid YAML{where}") from None
+    data = yaml_file.read_yaml(path, "scenario")  # bounded, UTF-8, no duplicate keys or alias bombs
     return parse_scenario(data, str(path))
 
 

@@ -62,3 +62,43 @@ def test_help_lists_commands():
     proc, _ = vservo("--help")
     assert proc.returncode == 0
     assert "run" in proc.stdout
+
+
+# --- issue 9: every bad input ends in one line per error and exit 2, never "internal error" -----------
+
+
+def assert_bad_input(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    assert "internal error" not in proc.stderr
+    assert_one_clear_line(proc, *needles)
+
+
+def test_each_error_of_a_config_gets_its_own_line(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("robot:\n  watchdog_hz: 0.001\nlaw:\n  params: {max_linear: abc}\n")
+    proc, _ = vservo("run", "--config", str(path))
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("vservo: ")]
+    assert len(lines) == 2, proc.stderr
+    assert all(line.startswith(f"vservo: error: {path}: ") for line in lines)
+    assert "robot.watchdog_hz" in lines[0] and "law.params.max_linear" in lines[1]
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b"robot:\n  host: \xff\xfe\n", "not UTF-8 text"),
+        (b"limits:\n  max_linear_m_s: 0.05\nlimits:\n  max_linear_m_s: 0.5\n", "duplicate key 'limits'"),
+        (b"a: &a ['x', 'x', 'x', 'x', 'x', 'x', 'x', 'x', 'x', 'x']\n" + b"".join(
+            f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n".encode() for p, c in zip("abcdefgh", "bcdefghi",
+                                                                                  strict=True))
+         + b"law:\n  params: {notes: *i}\n", "aliases expand the document beyond"),
+        (b"robot:\n  watchdog_hz: " + b"9" * 400 + b"\n", "out of range"),
+    ],
+)
+def test_hostile_config_is_refused_in_one_line(tmp_path, content, needle):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(content)
+    proc, _ = vservo("run", "--config", str(path), "--record", str(tmp_path / "run.mcap"))
+    assert_bad_input(proc, str(path), needle)
+    assert not (tmp_path / "run.mcap").exists()

@@ -90,3 +90,161 @@ def test_shipped_real_cell_example_is_valid(tmp_path):
     config = load_config(path)
     assert config.camera.driver == "oak" and config.sim is None
     assert config.limits.max_linear_m_s == 0.10
+
+
+# --- issue 9 item 3: values that would switch safety off -------------------------------------------------
+
+
+def _errors(tmp_path, text, overrides=None):
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path, overrides)
+    assert info.value.exit_code == 2
+    lines = info.value.message.splitlines()
+    assert all(line.startswith(str(path)) for line in lines)
+    return lines
+
+
+def test_watchdog_slower_than_half_a_second_is_refused(tmp_path):
+    # a dead daemon's arm must stop within 0.5 s: the RTDE watchdog period 1/watchdog_hz <= 0.5 s
+    (line,) = _errors(tmp_path, "robot:\n  watchdog_hz: 0.001\n")
+    assert "robot.watchdog_hz: must be >= 2" in line
+    path = tmp_path / "ok.yaml"
+    path.write_text("robot:\n  watchdog_hz: 2\n")
+    assert 1.0 / load_config(path).robot.watchdog_hz <= 0.5
+
+
+def test_duplicate_section_is_an_error_naming_both_lines(tmp_path):
+    text = "limits:\n  max_linear_m_s: 0.05\nrobot:\n  host: 127.0.0.1\nlimits:\n  max_linear_m_s: 0.5\n"
+    (line,) = _errors(tmp_path, text)
+    assert "line 5: duplicate key 'limits' (first at line 1)" in line
+
+
+def test_duplicate_key_inside_a_section_is_an_error(tmp_path):
+    (line,) = _errors(tmp_path, "limits:\n  max_linear_m_s: 0.05\n  max_linear_m_s: 0.5\n")
+    assert "line 3: duplicate key 'max_linear_m_s' (first at line 2)" in line
+
+
+def test_yaml_merge_keys_may_still_be_overridden(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("goal:\n  camera_in_target: &p\n    translation_m: [0, 0, 0.3]\n"
+                    "    rotation_uthetadeg: [180, 0, 0]\nsim:\n  start_offset:\n    <<: *p\n"
+                    "    translation_m: [0.01, 0, 0]\n")
+    config = load_config(path)
+    assert config.sim.start_offset.translation_m == (0.01, 0.0, 0.0)
+    assert config.sim.start_offset.rotation_uthetadeg == (180.0, 0.0, 0.0)
+
+
+def test_set_of_a_section_merges_into_it(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("limits:\n  max_linear_m_s: 0.05\n  max_angular_deg_s: 10\n")
+    config = load_config(path, ["limits={max_linear_m_s: 0.04}"])
+    assert config.limits.max_linear_m_s == 0.04
+    assert config.limits.max_angular_deg_s == 10.0  # the file's stricter value, not the default 45
+    path.write_text("sim:\n  start_offset:\n    translation_m: [0, 0, 0.1]\n"
+                    "    rotation_uthetadeg: [1, 2, 3]\n")
+    nested = load_config(path, ["sim={start_offset: {translation_m: [0.01, 0, 0]}}"])
+    assert nested.sim.start_offset.translation_m == (0.01, 0.0, 0.0)
+    assert nested.sim.start_offset.rotation_uthetadeg == (1.0, 2.0, 3.0)  # the file's, kept
+
+
+@pytest.mark.parametrize(
+    ("params", "expected"),
+    [
+        ("{max_linear: abc}", "law.params.max_linear: expected a number, got 'abc'"),
+        ("{max_linear: .nan}", "law.params.max_linear: must be finite"),
+        ("{max_angular: -1}", "law.params.max_angular: must be > 0"),
+        ("{gain_tz: -5}", "law.params.gain_tz: must be > 0"),
+        ("{potential: maybe}", "law.params.potential: expected true or false"),
+        ("{rotation_direction: up}", "law.params.rotation_direction: expected one of shortest"),
+        ("{mu: 1.0}", "law.params.mu: must be < 1"),
+        ("{speed: 3}", "law.params.speed: unknown parameter of partitioned"),
+        ("{gain: 3}", "law.params.gain: unknown parameter of partitioned (the gain is law.gain)"),
+    ],
+)
+def test_law_params_are_checked_at_load(tmp_path, params, expected):
+    (line,) = _errors(tmp_path, f"law:\n  name: partitioned\n  params: {params}\n")
+    assert expected in line
+
+
+def test_law_params_through_set_are_checked(tmp_path):
+    (line,) = _errors(tmp_path, "law:\n  name: ibvs\n", ["law.params.max_linear=.inf"])
+    assert "law.params.max_linear: must be finite" in line
+
+
+def test_every_declared_law_parameter_is_one_the_law_takes():
+    """The declarations (servo/laws/params.py) and the constructors agree: each declared parameter, at a
+    value inside its bounds, builds the law, and each constructor keyword is declared."""
+    import inspect
+
+    from vservo.servo.laws import registry
+    from vservo.servo.laws.params import LAW_PARAMS
+
+    def inside(spec):
+        if spec.kind is bool:
+            return True
+        if spec.choices:
+            return spec.choices[0]
+        lo = spec.ge if spec.ge is not None else spec.gt
+        hi = spec.le if spec.le is not None else spec.lt
+        return (lo + hi) / 2
+
+    for name in registry.REGISTERED:
+        for key, spec in LAW_PARAMS[name].items():
+            value = inside(spec)
+            assert spec.check(value) is None
+            law = registry.make_law(name, gain=1.0, **{key: value})
+            assert law.step  # built
+        law = registry.make_law(name)
+        accepted = set(inspect.signature(type(law).__init__).parameters) - {"self", "gain", "interaction"}
+        if name == "partitioned-nopotential":
+            accepted.discard("potential")
+        assert accepted == set(LAW_PARAMS[name]), name
+
+
+def test_make_law_refuses_bad_parameters_itself():
+    from vservo.servo.laws.registry import make_law
+
+    with pytest.raises(ConfigError, match="max_linear: must be finite"):
+        make_law("ibvs", max_linear=float("nan"))
+
+
+def test_all_errors_of_a_file_are_reported_at_once(tmp_path):
+    text = ("robot:\n  watchdog_hz: 0.5\n  hots: x\ncamera:\n  width: wide\n"
+            "law:\n  name: ibvs\n  params: {max_linear: abc}\n")
+    lines = _errors(tmp_path, text)
+    assert len(lines) == 4, lines
+    for needle in ("robot.watchdog_hz: must be >= 2", "robot.hots: unknown key", "camera.width: expected a "
+                   "number", "law.params.max_linear: expected a number"):
+        assert sum(needle in line for line in lines) == 1, (needle, lines)
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (b"robot:\n  host: caf\xe9\n", "not UTF-8 text (byte 0xe9 at offset 18)"),
+        ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(
+            f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdef", "bcdefg", strict=True)),
+         "aliases expand the document beyond"),
+        (b"a: " + b"1" * 400 + b"\n", "a: unknown key"),
+        ("robot:\n  watchdog_hz: " + "9" * 400 + "\n", "robot.watchdog_hz: out of range"),
+        ("robot:\n  watchdog_hz: " + "9" * 5000 + "\n", "not valid YAML"),
+        ("limits: " + "[" * 100 + "]" * 100 + "\n", "nested deeper than"),
+        ("a: &a [*a]\n", "an alias refers to itself"),
+        ("#" * 300_000, "config file is larger than 256 KB"),
+    ],
+)
+def test_hostile_config_files_end_in_one_line(tmp_path, content, expected):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert expected in info.value.message
+    assert "\n" not in info.value.message
+
+
+def test_utf8_bom_is_accepted(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(b"\xef\xbb\xbfrobot:\n  host: 127.0.0.9\n")
+    assert load_config(path).robot.host == "127.0.0.9"

@@ -172,7 +172,7 @@ def test_malformed_scenarios_name_the_field(edit, field: str) -> None:
 
 
 def test_unreadable_scenarios(tmp_path) -> None:
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(InputError, match=r"none\.yaml: scenario not found"):
         load_scenario(tmp_path / "none.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("camera: [1, 2\n")

@@ -9,6 +9,7 @@ from vservo.servo.errors import ConfigError
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.laws.cervera import Depth2D, Disparity, Points3D, PoseFp
 from vservo.servo.laws.ibvs import ClassicIBVS
+from vservo.servo.laws.params import LAW_PARAMS, param_errors
 from vservo.servo.laws.partitioned import PartitionedIBVS
 from vservo.servo.laws.pbvs import PBVS
 
@@ -31,8 +32,9 @@ LAW_NAMES: tuple[str, ...] = (
     "ibvs", "ibvs-desired", "ibvs-mean", "partitioned", "depth2d", "disparity", "points3d", "pose", "pbvs",
 )
 
-# every name make_law accepts
+# every name make_law accepts; each declares its parameters in servo/laws/params.py
 REGISTERED: tuple[str, ...] = tuple(_FACTORIES)
+assert set(LAW_PARAMS) == set(REGISTERED), "a registered law without declared parameters"
 
 
 def make_law(name: str, **params: Any) -> ControlLaw:
@@ -42,6 +44,9 @@ def make_law(name: str, **params: Any) -> ControlLaw:
         factory = _FACTORIES[name]
     except KeyError:
         raise ConfigError(f"unknown control law {name!r} (known: {', '.join(LAW_NAMES)})") from None
+    errors = param_errors(name, {k: v for k, v in params.items() if k != "gain"})
+    if errors:
+        raise ConfigError(f"control law {name!r}: {errors[0][0]}: {errors[0][1]}")
     try:
         return factory(**params)
     except TypeError as exc:

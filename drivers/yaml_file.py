@@ -1,0 +1,142 @@
+"""The one YAML reader for the files a user gives us (cell configs, calibration files, scenarios) and for
+`--set` values: bounded and strict, every refusal one line naming the file.
+
+- the file must be at most `max_bytes` long (read no further) and UTF-8 (a BOM is allowed);
+- a key given twice in one mapping is an error naming both lines (PyYAML keeps the last one silently);
+- aliases may not expand the document beyond `max_nodes` values (a 2 KB "billion laughs" file otherwise
+  becomes gigabytes as soon as anything walks it), nor refer to themselves, nor nest beyond `max_depth`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from yaml.nodes import MappingNode, Node, SequenceNode
+
+from vservo.servo.errors import InputError
+
+try:  # libyaml's parser (C) with PyYAML's safe constructor; the same results, 10× faster
+    _BaseLoader: type = yaml.CSafeLoader
+except AttributeError:  # pragma: no cover - PyYAML built without libyaml
+    _BaseLoader = yaml.SafeLoader
+
+MAX_BYTES = 256 * 1024  # configs and scenarios are a few KB
+MAX_NODES = 100_000  # values after alias expansion
+MAX_DEPTH = 64
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class _RefusedError(Exception):
+    def __init__(self, line: int, message: str) -> None:
+        super().__init__(message)
+        self.line, self.message = line, message
+
+
+def _line(node: Node) -> int:
+    return node.start_mark.line + 1
+
+
+class _StrictLoader(_BaseLoader):  # type: ignore[misc,valid-type]
+    """The safe loader, refusing duplicate keys."""
+
+    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict:
+        first: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == _MERGE_TAG:
+                continue  # `<<: *base` keys may be overridden: that is what merges are for
+            key = self.construct_object(key_node, deep=True)
+            try:
+                if key in first:
+                    what = f"duplicate key {key!r} (first at line {first[key]})"
+                    raise _RefusedError(_line(key_node), what)
+                first[key] = _line(key_node)
+            except TypeError:
+                continue  # an unhashable key: the constructor below reports it
+        return super().construct_mapping(node, deep=deep)
+
+
+def _children(node: Node) -> list[Node]:
+    if isinstance(node, SequenceNode):
+        return list(node.value)
+    if isinstance(node, MappingNode):
+        return [n for pair in node.value for n in pair]
+    return []
+
+
+def check_expansion(root: Node, max_nodes: int = MAX_NODES, max_depth: int = MAX_DEPTH) -> int:
+    """The number of values `root` expands to, each alias counted as a full copy of its anchor (shared
+    nodes are counted once per use, computed once). Raises _RefusedError when over `max_nodes`, deeper than
+    `max_depth` or recursive."""
+    size: dict[int, int] = {}
+    active: set[int] = set()  # the nodes on the current path (an alias to one of them is a cycle)
+    stack: list[tuple[Node, bool]] = [(root, False)]
+    while stack:
+        node, finished = stack.pop()
+        key = id(node)
+        if finished:
+            active.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in _children(node))
+            if size[key] > max_nodes:
+                raise _RefusedError(_line(node), f"aliases expand the document beyond {max_nodes} values")
+            continue
+        if key in size:
+            continue
+        if key in active:
+            raise _RefusedError(_line(node), "an alias refers to itself")
+        active.add(key)
+        if len(active) > max_depth:
+            raise _RefusedError(_line(node), f"nested deeper than {max_depth} levels")
+        stack.append((node, True))
+        stack.extend((c, False) for c in _children(node) if id(c) not in size)
+    return size[id(root)]
+
+
+def parse_yaml(text: str, origin: str, *, error: type[InputError] = InputError,
+               max_nodes: int = MAX_NODES) -> Any:
+    """The one document in `text`; `error(f"{origin}: …")` on bad YAML, duplicate keys or alias bombs."""
+    loader = _StrictLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        check_expansion(node, max_nodes)
+        return loader.construct_document(node)
+    except _RefusedError as exc:
+        raise error(f"{origin}: line {exc.line}: {exc.message}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise error(f"{origin}: not valid YAML{where}: {problem}") from None
+    except (ValueError, OverflowError, RecursionError) as exc:  # e.g. an integer of 5000 digits
+        raise error(f"{origin}: not valid YAML: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+    finally:
+        loader.dispose()
+
+
+def read_text(path: str | Path, what: str, *, error: type[InputError] = InputError,
+              max_bytes: int = MAX_BYTES) -> str:
+    """A user's text file, at most `max_bytes` long and UTF-8 (with or without BOM)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = f.read(max_bytes + 1)
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise error(f"{path}: {what} is larger than {max_bytes // 1024} KB")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+
+
+def read_yaml(path: str | Path, what: str, *, error: type[InputError] = InputError,
+              max_bytes: int = MAX_BYTES, max_nodes: int = MAX_NODES) -> Any:
+    """`read_text` then `parse_yaml`: a user's YAML (or JSON) file, bounded and strict."""
+    return parse_yaml(read_text(path, what, error=error, max_bytes=max_bytes), str(path), error=error,
+                      max_nodes=max_nodes)
