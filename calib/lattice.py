@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.drivers.yaml_file import read_text
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import inv, make_pose, transform_points
@@ -98,24 +99,66 @@ def default_view(distance_m: float = 0.62, yaw_rad: float = 0.0) -> Array:
     return inv(look_at(eye, np.zeros(3)))
 
 
+MAX_FILE_BYTES = 16 * 1024 * 1024
+MIN_POINTS = 12  # 24 equations: at least twice the unknowns of the smallest model (the DLT's 11)
+MAX_POINTS = 100_000
+MAX_POSITION_M = 100.0  # lattice positions are metres around the lattice origin
+MIN_EXTENT_M = 1e-3
+
+
 def read_csv(path: str | Path, width: int, height: int) -> Lattice:
-    """A lattice file with a header row naming X,Y,Z,u,v (any order, extra columns ignored)."""
+    """A lattice file with a header row naming X,Y,Z,u,v (any order, extra columns ignored; UTF-8, a BOM
+    allowed). Every row must have as many values as the header; InputError names the file and the line."""
     path = Path(path)
-    try:
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise InputError(f"cannot read lattice file {path}: {exc.strerror}") from None
+    text = read_text(path, "lattice file", max_bytes=MAX_FILE_BYTES)
+    rows = [(n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1) if any(v.strip() for v in r)]
     need = ("X", "Y", "Z", "u", "v")
-    if not rows or any(k not in rows[0] for k in need):
-        raise InputError(f"lattice file {path} needs a header with columns {','.join(need)}")
-    try:
-        data = np.array([[float(r[k]) for k in need] for r in rows])
-    except (TypeError, ValueError):
-        raise InputError(f"lattice file {path} has a non-numeric value") from None
-    if not np.all(np.isfinite(data)):
-        raise InputError(f"lattice file {path} has a non-finite value")
-    return Lattice(data[:, :3], data[:, 3:], width, height)
+    header = [v.strip() for v in rows[0][1]] if rows else []
+    if any(k not in header for k in need):
+        raise InputError(f"{path}: lattice file needs a header with columns {','.join(need)}")
+    if len(rows) - 1 > MAX_POINTS:
+        raise InputError(f"{path}: {len(rows) - 1} lattice points; at most {MAX_POINTS} are read")
+    cols = [header.index(k) for k in need]
+    data = np.empty((len(rows) - 1, 5))
+    for i, (n, row) in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise InputError(f"{path}: line {n}: {len(row)} values, the header names {len(header)}")
+        try:
+            data[i] = [float(row[c]) for c in cols]
+        except ValueError:
+            raise InputError(f"{path}: line {n}: a value is not a number") from None
+        if not np.all(np.isfinite(data[i])):
+            raise InputError(f"{path}: line {n}: a value is not finite")
+    lattice = Lattice(data[:, :3], data[:, 3:], width, height)
+    check_lattice(lattice, str(path))
+    return lattice
+
+
+def check_lattice(lattice: Lattice, source: str) -> None:
+    """Refuses lattices no method can calibrate from (InputError naming `source`): too few points,
+    positions that are not metres near the origin, all points at one place or on one plane (a single view
+    of a planar target does not determine the intrinsics), pixels far outside the image."""
+    X, uv, n = lattice.X_W, lattice.uv, len(lattice.X_W)
+    if n < MIN_POINTS:
+        raise InputError(f"{source}: {n} lattice points; a calibration needs at least {MIN_POINTS}")
+    far = float(np.max(np.abs(X)))
+    if far > MAX_POSITION_M:
+        raise InputError(f"{source}: a lattice position of {far:.3g} m; positions are metres, at most "
+                         f"{MAX_POSITION_M:g} m from the origin")
+    s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
+    extent = float(np.ptp(X, axis=0).max())
+    if extent < MIN_EXTENT_M:
+        raise InputError(f"{source}: the lattice spans {extent:.3g} m (all points at one place?); "
+                         f"it must span at least {MIN_EXTENT_M * 1e3:g} mm")
+    if s[2] < 1e-6 * s[0]:
+        raise InputError(f"{source}: lattice points are coplanar (or collinear): a calibration from one "
+                         "view needs a 3-D lattice")
+    w, h = lattice.width, lattice.height
+    outside = (uv[:, 0] < -w) | (uv[:, 0] > 2 * w) | (uv[:, 1] < -h) | (uv[:, 1] > 2 * h)
+    if np.any(outside):
+        u, v = uv[np.argmax(outside)]
+        raise InputError(f"{source}: pixel ({u:.4g}, {v:.4g}) is far outside the {w}x{h} image "
+                         "(wrong --image-size, or columns u,v not in pixels?)")
 
 
 def write_csv(path: str | Path, X_W: Array, uv: Array) -> None:

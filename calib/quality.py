@@ -135,13 +135,46 @@ def cross_validation(lattice: Lattice, method: Callable[[Lattice], IntrinsicsRes
     return CrossValidation(rms, float(d.max()), expected, ratio, d.reshape(gu.shape))
 
 
+CV_RATIO_MAX = 3.0  # halves differing by more than 3× what their uncertainty explains disagree
+
+
+def gate_failures(result: IntrinsicsResult, quality: dict) -> list[str]:
+    """Why a calibration must not be used (empty when it passes): a camera that is not one (a degenerate
+    lattice), fewer residual degrees of freedom than parameters, the χ² test's upper tail,
+    cross-validation."""
+    c, fails = result.camera, []
+    size = max(c.width, c.height)
+    values = np.array([c.fx, c.fy, c.cx, c.cy], dtype=float)
+    if not (np.all(np.isfinite(values)) and 0.05 * size <= min(c.fx, c.fy) and max(c.fx, c.fy) <= 100 * size):
+        fails.append(f"fx = {c.fx:.3g} px, fy = {c.fy:.3g} px is not the focal length of a "
+                     f"{c.width}x{c.height} camera (a degenerate lattice?)")
+    elif not (0 <= c.cx <= c.width and 0 <= c.cy <= c.height):
+        fails.append(f"principal point ({c.cx:.4g}, {c.cy:.4g}) px is outside the {c.width}x{c.height} image")
+    chi2 = quality["chi2"]
+    if chi2["dof"] < result.n_params:
+        fails.append(f"too few points: {chi2['dof'] + result.n_params} residuals for {result.n_params} "
+                     "parameters")
+    elif chi2["rms_px"] > chi2["interval_px"][1]:
+        # only the upper tail rejects: residuals the noise cannot explain. Residuals below the interval
+        # mean the assumed σ is pessimistic; the covariance is then conservative, the result usable.
+        lo, hi = chi2["interval_px"]
+        fails.append(f"χ² test failed: residual RMS {chi2['rms_px']:.3g} px per coordinate, expected "
+                     f"{lo:.3g}–{hi:.3g} px at σ = {quality['sigma_px_assumed']:g} px (outliers, a model "
+                     "without distortion, or a wrong --sigma-px)")
+    ratio = quality.get("cross_validation", {}).get("ratio", 1.0)
+    if ratio > CV_RATIO_MAX:
+        fails.append(f"cross-validation failed: the two halves differ {ratio:.3g}× more than their "
+                     f"uncertainty explains (at most {CV_RATIO_MAX:g}×)")
+    return fails
+
+
 def quality_score(quality: dict) -> float:
     """One number to rank calibrations of the same camera (lower is better): the median projection
     uncertainty, times a penalty when the χ² test failed or cross-validation disagrees."""
     score = float(quality.get("uncertainty", {}).get("median_px", np.inf))
     if not quality.get("chi2", {}).get("passed", False):
         score *= 10.0
-    if quality.get("cross_validation", {}).get("ratio", 1.0) > 3.0:
+    if quality.get("cross_validation", {}).get("ratio", 1.0) > CV_RATIO_MAX:
         score *= 10.0
     return score
 

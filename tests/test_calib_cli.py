@@ -32,8 +32,9 @@ def lattice_csv(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["linear", "eigen", "nonlinear"])
 def test_json_result_per_method(lattice_csv, method, capsys):
+    # the linear method ignores distortion: its χ² gate fails, it still prints its figures, exits 2
     assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
-                 "--method", method, "--json"]) == 0
+                 "--method", method, "--json"]) == (2 if method == "linear" else 0)
     s = json.loads(capsys.readouterr().out)
     assert s["method"] == method and len(s["dist"]) == 5 and len(s["std"]["dist"]) == 5
     for k in ("fx", "fy", "cx", "cy"):
@@ -58,17 +59,21 @@ def test_compare_prints_the_three_methods(lattice_csv, capsys):
 
 def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv, tmp_path, capsys):
     cal = tmp_path / "camera.yaml"
-    base = ["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
-            "--out", str(cal)]
-    assert main([*base, "--method", "nonlinear"]) == 0
+    base = ["calib", "intrinsics", "--image-size", "1280x1024", "--out", str(cal)]
+    assert main([*base, "--lattice", str(lattice_csv), "--method", "nonlinear"]) == 0
     written = yaml.safe_load(cal.read_text())
     assert written["camera"]["fx"] == pytest.approx(CAM.fx, rel=2e-3)
-    assert main([*base, "--method", "linear"]) == 2
+    # a noisier lattice: passes its gates at its σ, but projects with a larger uncertainty
+    X = grid_points((7, 7, 4))
+    uv, _ = observe(CAM, default_view(), X, 1.0, np.random.default_rng(5))
+    write_csv(tmp_path / "noisy.csv", X, uv)
+    worse = [*base, "--lattice", str(tmp_path / "noisy.csv"), "--sigma-px", "1.0", "--method", "eigen"]
+    assert main(worse) == 2
     assert "holds a better calibration" in capsys.readouterr().err
     assert yaml.safe_load(cal.read_text()) == written
-    assert main([*base, "--method", "linear", "--force"]) == 0
+    assert main([*worse, "--force"]) == 0
     assert (tmp_path / "camera.yaml.prev").exists()
-    assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "linear"
+    assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "eigen"
     # the daemon's UVC driver reads the same file
     from vservo.drivers.uvc import load_intrinsics
 
@@ -87,7 +92,7 @@ def test_report_files(lattice_csv, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--lattice", "missing.csv", "--image-size", "640x480"], "cannot read lattice file"),
+    (["--lattice", "missing.csv", "--image-size", "640x480"], "lattice file not found"),
     (["--lattice", "LAT"], "--lattice needs --image-size"),
     (["--lattice", "LAT", "--image-size", "640by480"], "is not WxH"),
     (["--lattice", "BAD", "--image-size", "640x480"], "needs a header with columns X,Y,Z,u,v"),
@@ -147,3 +152,114 @@ def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2
     assert "lack rotation diversity" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+# --- issue 9 item 5: a calibration its own gates reject is never written -------------------------------
+
+
+def _intrinsics(tmp_path, X, uv, *extra):
+    path = tmp_path / "lattice.csv"
+    write_csv(path, X, uv)
+    out = tmp_path / "cam.yaml"
+    code = main(["calib", "intrinsics", "--lattice", str(path), "--image-size", "1280x1024",
+                 "--out", str(out), "--report", str(tmp_path / "report"), *extra])
+    return code, out
+
+
+def _refused(capsys, code, out, *needles):
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = [line for line in err.splitlines() if line.startswith("vservo: ")]
+    assert len(lines) == 1 and "nothing written" in lines[0], err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    assert not out.exists() and not (out.parent / "report").exists()
+
+
+def test_outliers_failing_the_chi2_gate_write_nothing(tmp_path, capsys):
+    X = grid_points((7, 7, 4))
+    uv, _ = observe(CAM, default_view(), X, 0.2, np.random.default_rng(5), outlier_fraction=0.4,
+                    outlier_px=(5.0, 100.0))
+    code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear")
+    _refused(capsys, code, out, "nonlinear calibration rejected: χ² test failed")
+
+
+def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tmp_path, capsys):
+    out = tmp_path / "cam.yaml"
+    code = main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+                 "--method", "linear", "--out", str(out), "--force"])
+    _refused(capsys, code, out, "linear calibration rejected: χ² test failed")
+
+
+def test_degenerate_lattice_giving_no_focal_length_writes_nothing(tmp_path, capsys):
+    # 18 points in 3-D, all imaged at (nearly) one pixel: the fit "succeeds" with fx ≈ 0
+    X = grid_points((3, 3, 2))
+    uv = np.array([640.0, 512.0]) + np.random.default_rng(0).normal(0.0, 1e-3, (len(X), 2))
+    for method in ("linear", "eigen", "nonlinear"):
+        code, out = _intrinsics(tmp_path, X, uv, "--method", method)
+        _refused(capsys, code, out, "is not the focal length of a 1280x1024 camera")
+
+
+def test_too_few_points_write_nothing(tmp_path, capsys):
+    X = np.random.default_rng(1).uniform(-0.2, 0.2, (6, 3))
+    uv, _ = observe(CAM, default_view(), X)
+    code, out = _intrinsics(tmp_path, X, uv, "--method", "linear")
+    err = capsys.readouterr().err
+    assert code == 2 and "6 lattice points; a calibration needs at least 12" in err
+    assert not out.exists()
+
+
+def test_few_points_leave_too_few_residuals_for_the_model():
+    from vservo.calib.lattice import Lattice
+    from vservo.calib.pipeline import METHODS, assess
+    from vservo.calib.quality import gate_failures
+
+    X = np.random.default_rng(1).uniform(-0.2, 0.2, (6, 3))
+    lattice = Lattice(X, observe(CAM, default_view(), X)[0], 1280, 1024)
+    result = METHODS["linear"](lattice)
+    assert any("too few points: 12 residuals for 10 parameters" in f
+               for f in gate_failures(result, assess(result, lattice, 0.2)[0]))
+
+
+def _grid_rows(scale=1.0):
+    X = grid_points((3, 3, 2))
+    uv, _ = observe(CAM, default_view(), X)
+    return X * scale, uv
+
+
+def _csv(X, uv, u_scale=1.0):
+    return "X,Y,Z,u,v\n" + "".join(f"{x!r},{y!r},{z!r},{u * u_scale!r},{v!r}\n"
+                                    for (x, y, z), (u, v) in zip(X.tolist(), uv.tolist(), strict=True))
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"X,Y,Z,u,v\n1,2,3,\xff\xfe,5\n", "not UTF-8 text"),
+    (_csv(*_grid_rows(1e200)), "positions are metres"),
+    (_csv(*_grid_rows(1e-200)), "all points at one place?"),
+    (_csv(*_grid_rows(0.0)), "all points at one place?"),
+    (_csv(*_grid_rows(), u_scale=1e9), "far outside the 1280x1024 image"),
+    ("X,Y,Z,u,v\n1,2,3,4,5,6,7,8\n", "line 2: 8 values, the header names 5"),
+    ("X,Y,Z,u,v\n1,2,3\n", "line 2: 3 values, the header names 5"),
+    ("X,Y,Z,u,v\n1,2,3,4,1e999\n", "line 2: a value is not finite"),
+    ("X,Y,Z,u,v\n" + "1,2,3,4,5\n" * 100_001, "at most 100000 are read"),
+])
+def test_bad_lattice_files_are_one_line_and_exit_2(tmp_path, content, message):
+    path = tmp_path / "bad.csv"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    proc = subprocess.run([sys.executable, "-m", "vservo", "calib", "intrinsics", "--lattice", str(path),
+                           "--image-size", "1280x1024", "--out", str(tmp_path / "cam.yaml")],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "cam.yaml").exists()
+
+
+def test_lattice_file_with_a_bom_header_is_read(tmp_path):
+    from vservo.calib.lattice import read_csv
+
+    X, uv = _grid_rows()
+    path = tmp_path / "bom.csv"
+    write_csv(path, X, uv)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    np.testing.assert_array_equal(read_csv(path, 1280, 1024).X_W, X)

@@ -143,18 +143,32 @@ def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
 
 def _load_lattice(args: argparse.Namespace):
     from vservo.calib import dataset as ds
-    from vservo.calib.lattice import parse_image_size, read_csv
+    from vservo.calib.lattice import check_lattice, parse_image_size, read_csv
 
     if args.lattice:
         if not args.image_size:
             raise InputError("--lattice needs --image-size WxH")
         return read_csv(args.lattice, *parse_image_size(args.image_size))
-    return ds.load(args.dataset).to_lattice(args.target_in_base)
+    lattice = ds.load(args.dataset).to_lattice(args.target_in_base)
+    check_lattice(lattice, args.dataset)
+    return lattice
+
+
+def _calibrate(method: str, lattice):
+    """One method on the lattice; a numerically degenerate lattice is bad input, not a crash."""
+    from vservo.calib.pipeline import METHODS
+
+    try:
+        return METHODS[method](lattice)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        raise InputError(f"{method} calibration failed on a degenerate lattice ({exc}); nothing written") \
+            from None
 
 
 def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.calibration_file import save_intrinsics
-    from vservo.calib.pipeline import METHODS, assess, compare_table, opencv_camera, summary
+    from vservo.calib.pipeline import METHODS, assess, opencv_camera, summary
+    from vservo.calib.quality import gate_failures
     from vservo.calib.report import write_report
 
     if args.sigma_px <= 0:
@@ -163,15 +177,23 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     methods = list(METHODS) if args.compare else [args.method]
     results, summaries, objs = {}, {}, {}
     for m in methods:
-        results[m] = METHODS[m](lattice)
-        quality, objs[m] = assess(results[m], lattice, args.sigma_px)
+        results[m] = _calibrate(m, lattice)
+        try:
+            quality, objs[m] = assess(results[m], lattice, args.sigma_px)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise InputError(f"{m} calibration: its quality cannot be assessed on this lattice ({exc}); "
+                             "nothing written") from None
         summaries[m] = summary(results[m], lattice, quality)
         if args.dataset:  # the lattice lives in the flange frame: its camera pose is X_CE
             from vservo.servo.se3 import inv, matrix_to_ur_pose
 
             summaries[m]["X_EC_from_lattice"] = matrix_to_ur_pose(inv(results[m].X_CW)).tolist()
     chosen = args.method
+    failed = gate_failures(results[chosen], summaries[chosen]["quality"])
     notes = []
+    if failed:  # print the figures, write nothing, exit 2 saying why
+        _print_intrinsics(args, summaries, chosen, [])
+        raise InputError(f"{chosen} calibration rejected: {'; '.join(failed)}; nothing written")
     if args.out:
         cam, _ = opencv_camera(results[chosen])
         s = {k: v for k, v in summaries[chosen].items() if k not in ("fx", "fy", "cx", "cy", "dist", "width",
@@ -181,17 +203,20 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         r = results[chosen]
         notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
                                                           objs[chosen]["cv"], summaries[chosen])))
+    _print_intrinsics(args, summaries, chosen, notes)
+    return 0
+
+
+def _print_intrinsics(args: argparse.Namespace, summaries: dict, chosen: str, notes: list[str]) -> None:
+    from vservo.calib.pipeline import compare_table
+
     if args.json:
         out = summaries if args.compare else summaries[chosen]
         print(json.dumps(_without_covariance(out) if args.compare else out))
-    else:
-        if args.compare:
-            print(compare_table(summaries))
-        else:
-            print(_intrinsics_line(summaries[chosen]))
-        for n in notes:
-            print(n)
-    return 0
+        return
+    print(compare_table(summaries) if args.compare else _intrinsics_line(summaries[chosen]))
+    for n in notes:
+        print(n)
 
 
 def _without_covariance(summaries: dict) -> dict:
