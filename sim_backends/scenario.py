@@ -65,6 +65,12 @@ class _Fields:
             raise self.fail(name, f"must be positive, got {v!r}")
         return float(v)
 
+    def integer(self, d: Any, name: str, low: int, high: int) -> int:
+        v = self.get(d, name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not low <= v <= high or v != int(v):
+            raise self.fail(name, f"must be an integer in {low}..{high}, got {v!r}")
+        return int(v)
+
     def vector(self, d: Any, name: str, n: int) -> Array:
         return self.as_vector(self.get(d, name), name, n)
 
@@ -89,12 +95,13 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     cam = PinholeCamera(
         f.number(data, "camera.fx", True), f.number(data, "camera.fy", True),
         f.number(data, "camera.cx"), f.number(data, "camera.cy"),
-        int(f.number(data, "camera.width", True)), int(f.number(data, "camera.height", True)),
+        f.integer(data, "camera.width", 1, MAX_IMAGE_PX), f.integer(data, "camera.height", 1, MAX_IMAGE_PX),
     )
     pts = f.get(data, "target.points_m")
-    if not isinstance(pts, list) or len(pts) < 3:
-        raise f.fail("target.points_m", "must be a list of at least 3 points [x, y, z]")
+    if not isinstance(pts, list) or not 3 <= len(pts) <= MAX_POINTS:
+        raise f.fail("target.points_m", f"must be a list of 3 to {MAX_POINTS} points [x, y, z]")
     points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3) for k, p in enumerate(pts)])
+    _check_points(points_T, f)
     X0, Xd = f.pose(data, "initial.camera_in_target"), f.pose(data, "desired.camera_in_target")
     for name, X in (("initial", X0), ("desired", Xd)):
         if np.any(transform_points(inv(X), points_T)[:, 2] <= 0):
@@ -104,6 +111,23 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
         raise f.fail("name", f"must be a string, got {name!r}")
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
                     origin)
+
+
+MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
+MAX_IMAGE_PX = 100_000
+
+
+def _check_points(points_T: Array, f: _Fields) -> None:
+    """The target must be a target: no point given twice, not all on one line (the image of a line does not
+    determine the camera's rotation about it, and the interaction matrix of coincident points is singular)."""
+    d = np.linalg.norm(points_T[:, None, :] - points_T[None, :, :], axis=2)
+    same = np.argwhere(np.triu(d <= 1e-9 * max(float(d.max()), 1.0), k=1))
+    if len(same):
+        i, j = same[0]
+        raise f.fail(f"target.points_m[{j}]", f"is the same point as target.points_m[{i}]")
+    s = np.linalg.svd(points_T - points_T.mean(axis=0), compute_uv=False)
+    if s[1] <= 1e-9 * s[0]:
+        raise f.fail("target.points_m", "the points are on one line; a target needs points in a plane or 3-D")
 
 
 def load_scenario(path: str | Path) -> Scenario:

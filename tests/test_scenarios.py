@@ -213,3 +213,74 @@ def test_cli_malformed_scenario_is_one_line_exit_2(tmp_path, capsys) -> None:
     assert code == 2
     assert len(err.splitlines()) == 1
     assert str(bad) in err and "desired.camera_in_target.rotation_uthetadeg" in err
+
+
+# --- issue 9 item 6/7: scenario values and resource bounds ---------------------------------------------
+
+
+def _conundrum() -> dict:
+    return yaml.safe_load((SCENARIO_DIR / "chaumette-conundrum.yaml").read_text())
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["target"].update(points_m=[[-0.5, -0.5, 0.0]] * 4),
+         "field 'target.points_m[1]': is the same point as target.points_m[0]"),
+        (lambda d: d["target"]["points_m"].append([0.5, 0.5, 0.0]),
+         "field 'target.points_m[4]': is the same point as target.points_m[2]"),
+        (lambda d: d["target"].update(points_m=[[0.1 * i, 0.2 * i, 0.0] for i in range(4)]),
+         "field 'target.points_m': the points are on one line"),
+        (lambda d: d["camera"].update(width=0.5), "field 'camera.width': must be an integer in 1..100000"),
+        (lambda d: d["camera"].update(height=480.5), "field 'camera.height': must be an integer"),
+        (lambda d: d["camera"].update(width=10**12), "field 'camera.width': must be an integer"),
+        (lambda d: d["target"].update(points_m=[[0.01 * (i % 100), 0.01 * (i // 100), 0.0]
+                                                for i in range(10_000)]),
+         "field 'target.points_m': must be a list of 3 to 1000 points"),
+    ],
+)
+def test_degenerate_scenarios_are_refused(tmp_path, edit, message) -> None:
+    data = _conundrum()
+    edit(data)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data, default_flow_style=True, width=10**9))
+    with pytest.raises(InputError) as info:
+        load_scenario(path)
+    assert info.value.message.startswith(f"{path}: ") and message in info.value.message
+    assert "\n" not in info.value.message
+
+
+def _bomb(levels: int = 9) -> str:
+    lines = ["a0: &a0 [lol, lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    lines += [f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * 10)}]" for k in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (lambda text: (_bomb() + text.replace("notes: ", "notes: *a8\nnotes_: ")).encode(),
+         "aliases expand the document beyond"),
+        (lambda text: text.encode().replace(b"Pure rotation", b"Pure rotat\xe9on"), "not UTF-8 text"),
+        (lambda text: (text + "name: again\n").encode(), "duplicate key 'name' (first at line 1)"),
+        (lambda text: (text + "# " + "x" * 300_000 + "\n").encode(), "scenario is larger than 256 KB"),
+    ],
+)
+def test_hostile_scenario_files_are_refused_quickly(tmp_path, content, message) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(content((SCENARIO_DIR / "chaumette-conundrum.yaml").read_text()))
+    with pytest.raises(InputError) as info:
+        load_scenario(path)
+    assert message in info.value.message and "\n" not in info.value.message
+
+
+def test_cli_refuses_identical_points_in_one_line(tmp_path, capsys) -> None:
+    from vservo.daemon.cli import main
+
+    data = _conundrum()
+    data["target"]["points_m"] = [[0.0, 0.0, 0.0]] * 4
+    path = tmp_path / "same.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["bench", "scenarios", "--law", "ibvs", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is the same point as" in err[0]
