@@ -513,3 +513,142 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
     report = json.loads(result.stdout)
     assert result.returncode == 0 and report["commands_match"] and not report["complete"]
     assert report["commands"] >= 3
+
+
+# --- issue 9 items 6, 7: malformed replays and decompression bombs end in one line, exit 2 --------------
+
+FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_raw.mcap"
+
+
+def rewrite(src: Path, dst: Path, edit) -> Path:
+    """A copy of an MCAP file, message by message in file order, with `edit(topic, dict)` applied to
+    every JSON message (it returns the dict to write)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f, dst.open("wb") as g:
+        reader, writer = make_reader(f), Writer(g)
+        writer.start(profile="vservo")
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, dict(m.metadata))
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas.get(channel.schema_id, 0))
+            data = message.data
+            if channel.message_encoding == "json":
+                data = json.dumps(edit(channel.topic, json.loads(data))).encode()
+            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+    return dst
+
+
+def _first(topic: str, change):
+    """An edit applying `change(dict)` to the first message on `topic`."""
+    done = []
+
+    def edit(t, d):
+        if t == topic and not done:
+            done.append(True)
+            change(d)
+        return d
+
+    return edit
+
+
+def test_unedited_rewrite_still_replays_bit_identically(tmp_path, capsys):
+    from vservo.daemon.cli import main
+
+    copy = rewrite(FIXTURE, tmp_path / "copy.mcap", lambda t, d: d)
+    assert main(["replay", str(copy), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["commands_match"] is True
+
+
+@pytest.mark.parametrize(
+    ("topic", "change", "message"),
+    [
+        (ch.ROBOT_STATE, lambda d: d.pop("q"), "malformed message on /robot/state"),
+        (ch.ROBOT_STATE, lambda d: d.update(q="abc"), "malformed message on /robot/state"),
+        (ch.ROBOT_STATE, lambda d: d.update(q=[1, 2, 3]), "q: expected 6 numbers, got shape 3"),
+        (ch.ROBOT_STATE, lambda d: d.update(X_BE={"a": 1}), "malformed message on /robot/state"),
+        (ch.ROBOT_STATE, lambda d: d["q"].__setitem__(2, None), "robot state q: not finite"),
+        (ch.FRAME + ch.META, lambda d: d["camera"].update(fx=0), "camera.fx: must be a positive number"),
+        (ch.FRAME + ch.META, lambda d: d["camera"].pop("cy"), "field 'cy' is missing"),
+        (ch.FRAME + ch.META, lambda d: d.update(seq="first"), "malformed message on /camera/image/meta"),
+        (ch.FRAME + ch.META, lambda d: d.update(camera=[1, 2]), "malformed message on /camera/image/meta"),
+        (ch.DETECTIONS, lambda d: d.update(tags=[{"tag_id": 0, "corners": [[1, 2]]}]),
+         "tags[0].corners: expected 4x2 numbers"),
+        (ch.DETECTIONS, lambda d: d.pop("frame_seq"), "field 'frame_seq' is missing"),
+        (ch.TWIST_CMD, lambda d: d.update(V=[1, "x"]), "malformed message on /vservo/twist_cmd"),
+        (ch.TICK, lambda d: d.update(now="soon"), "/vservo/tick: frame_seq must be an integer and now"),
+        (ch.CONFIG, lambda d: d["law"].update(gain="fast"), "law.gain: expected a number"),
+    ],
+)
+def test_malformed_replays_are_one_line_and_exit_2(tmp_path, capsys, topic, change, message):
+    from vservo.daemon.cli import main
+
+    bad = rewrite(FIXTURE, tmp_path / "bad.mcap", _first(topic, change))
+    assert main(["replay", str(bad), "--json"]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"vservo: error: {bad}"), captured.err
+    assert message in lines[0] and "internal error" not in lines[0], lines[0]
+    assert captured.out == ""
+
+
+def test_a_nan_joint_angle_in_the_cli_is_one_line_and_exit_2(tmp_path):
+    nan_q = _first(ch.ROBOT_STATE, lambda d: d["q"].__setitem__(0, None))  # NaN is written as null
+    bad = rewrite(FIXTURE, tmp_path / "nan.mcap", nan_q)
+    proc = subprocess.run([sys.executable, "-m", "vservo", "replay", str(bad)], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "tick 0 (frame" in lines[0] and "robot state q: not finite" in lines[0]
+
+
+def _chunk_bomb(path: Path, expanded: int, declared: int) -> Path:
+    """A small MCAP file with one zstd chunk of zeros that expands to `expanded` bytes and declares
+    `declared`."""
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, DataEnd, Footer, Header
+
+    z = zstandard.ZstdCompressor(level=3).compressobj()
+    block = bytes(1 << 20)
+    data = b"".join(z.compress(block) for _ in range(expanded >> 20)) + z.flush()
+    out = RecordBuilder()
+    out.write(b"\x89MCAP0\r\n")
+    for record in (Header(profile="vservo", library="test"),
+                   Chunk(compression="zstd", data=data, message_end_time=0, message_start_time=0,
+                         uncompressed_crc=0, uncompressed_size=declared),
+                   DataEnd(data_section_crc=0),
+                   Footer(summary_start=0, summary_offset_start=0, summary_crc=0)):
+        record.write(out)
+    out.write(b"\x89MCAP0\r\n")
+    path.write_bytes(out.end())
+    return path
+
+
+@pytest.mark.parametrize(("expanded", "declared", "message"), [
+    (300 << 20, 300 << 20, "a chunk declares 314572800 bytes uncompressed (at most 268435456 are read)"),
+    (300 << 20, 1 << 20, "a chunk decompresses to more bytes, not the 1048576 it declares"),
+])
+def test_a_decompression_bomb_is_refused_without_expanding_it(tmp_path, expanded, declared, message):
+    bomb = _chunk_bomb(tmp_path / "bomb.mcap", expanded, declared)
+    assert bomb.stat().st_size < 64 * 1024
+    code = ("import resource, sys\nfrom vservo.drivers.recording import read_recording\n"
+            "try:\n    read_recording(sys.argv[1])\nexcept Exception as exc:\n    print(exc)\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+
+    def read(path: Path) -> list[str]:
+        proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
+                              timeout=120)
+        return proc.stdout.strip().splitlines()
+
+    baseline_kb = int(read(FIXTURE)[-1])  # the same imports, a real 300 KB recording
+    error, maxrss_kb = read(bomb)
+    assert message in error and "truncated or corrupt recording" in error
+    assert int(maxrss_kb) - baseline_kb < 100 * 1024, (maxrss_kb, baseline_kb)  # never held 300 MB

@@ -10,15 +10,17 @@ not what the live detector saw).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from vservo.daemon.config import Config, config_from_dict
 from vservo.daemon.pipeline import Pipeline
-from vservo.drivers.interfaces import Detector
+from vservo.drivers.interfaces import Detector, RobotState
 from vservo.drivers.recording import channels as ch
-from vservo.drivers.recording.reader import Recording
+from vservo.drivers.recording.checks import MessageError, check_replayable_state
+from vservo.drivers.recording.reader import Recording, Tick
 from vservo.drivers.recording.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
 from vservo.servo.errors import HardwareError, InputError
 
@@ -70,6 +72,34 @@ def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector
     return ArucoTagDetector(tag_size_m=config.target.tag_size_m), mode
 
 
+def _tick_times(recording: Recording) -> dict[int, float]:
+    """The time each frame was ticked with, by frame seq (`/vservo/tick`; absent in older recordings)."""
+    times = {}
+    for v in recording.values(ch.TICK):
+        if not isinstance(v, dict) or "frame_seq" not in v or "now" not in v:
+            continue
+        seq, now = v["frame_seq"], v["now"]
+        if (isinstance(seq, bool) or not isinstance(seq, int) or isinstance(now, bool)
+                or not isinstance(now, int | float) or not math.isfinite(now)):
+            raise InputError(f"{recording.path}: {ch.TICK}: frame_seq must be an integer and now a finite "
+                             f"number, got {str(v)[:80]}")
+        times[seq] = float(now)
+    return times
+
+
+def _replayable_state(recording: Recording, index: int, tick: Tick) -> RobotState:
+    """The tick's recorded robot state, if the pipeline can be ticked with it (InputError otherwise)."""
+    state = tick.get(ch.ROBOT_STATE)
+    where = f"{recording.path}: tick {index} (frame {tick.frame.seq})"
+    if state is None:
+        raise InputError(f"{where}: no robot state recorded")
+    try:
+        check_replayable_state(state)
+    except MessageError as exc:
+        raise InputError(f"{where}: robot state {exc}") from None
+    return state
+
+
 def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     if a is None or b is None:
         return a is None and b is None
@@ -83,9 +113,7 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
     camera = ReplayCamera(recording)
     robot = ReplayRobot(camera)
     robot.connect()
-    # tick times by frame seq
-    now_of = {int(v["frame_seq"]): float(v["now"]) for v in recording.values(ch.TICK)
-              if isinstance(v, dict) and "frame_seq" in v and "now" in v}
+    now_of = _tick_times(recording)
     compared = mismatches = 0
     raw_ok, first_bad, max_diff = True, None, 0.0
     replay_stop, have_times = None, True
@@ -101,7 +129,7 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
             break  # the tick the crash cut short: its frame made it to disk, the rest did not
         have_times &= frame.seq in now_of
         now = now_of.get(frame.seq, frame.t_capture)
-        result = pipeline.tick(frame, robot.state(), now)
+        result = pipeline.tick(frame, _replayable_state(recording, camera.index, tick), now)
         recorded_cmd = tick.get(ch.TWIST_CMD)
         if recorded_cmd is not None or ch.TWIST_CMD in tick.values:
             compared += 1

@@ -9,6 +9,8 @@ InputError("<file>: truncated or corrupt recording: …"); with it, what was rea
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import os
 import struct
 import zlib
@@ -17,7 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import lz4.frame
 import numpy as np
+import zstandard
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -26,6 +30,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from vservo.drivers.interfaces import Frame
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording import codec
+from vservo.drivers.recording.checks import MessageError, check_message
 from vservo.drivers.recording.images import decode_image
 from vservo.servo.errors import InputError
 
@@ -115,8 +120,22 @@ class _ExactReads:
         return self._f.tell()
 
 
+class _BadMessageError(Exception):
+    def __init__(self, topic: str, t: float, what: str) -> None:
+        super().__init__(what)
+        self.topic, self.t, self.what = topic, t, what
+
+
+def _what(exc: BaseException) -> str:
+    if isinstance(exc, KeyError):
+        return f"field {exc.args[0]!r} is missing"
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
 class _Assembler:
-    """Turns decoded MCAP messages into entries; a frame is complete when its meta message arrives."""
+    """Turns decoded MCAP messages into entries; a frame is complete when its meta message arrives.
+    Every decoded value is checked (checks.py); a malformed one raises _BadMessageError."""
 
     def __init__(self) -> None:
         self.entries: list[Entry] = []
@@ -124,6 +143,16 @@ class _Assembler:
         self._proto = DecoderFactory()
 
     def add(self, topic: str, schema: Schema | None, encoding: str, log_time: int, data: bytes) -> None:
+        n = len(self.entries)
+        try:
+            self._add(topic, schema, encoding, log_time, data)
+            for entry in self.entries[n:]:
+                check_message(entry.value)
+        except (MessageError, KeyError, TypeError, ValueError, IndexError, AttributeError,
+                OverflowError) as exc:
+            raise _BadMessageError(topic, log_time * 1e-9, _what(exc)) from None
+
+    def _add(self, topic: str, schema: Schema | None, encoding: str, log_time: int, data: bytes) -> None:
         name = schema.name if schema else ""
         t = log_time * 1e-9
         if name in _IMAGE_SCHEMAS:
@@ -141,10 +170,39 @@ class _Assembler:
         # Foxglove views (annotations, calibration, transforms) are derived data: skipped
 
 
+MAX_CHUNK_BYTES = 256 * 2**20  # a chunk holds ~1 MB of messages, or one large raw frame
+
+
 def _records(path: Path) -> Iterator[object]:
     with path.open("rb") as f:
+        # no size limit here: _ExactReads refuses every read past the end of the file (a record cut short
+        # declares 2^64 - 1 bytes: that is truncation, not damage); chunks are bounded by _decompressed
         reader = StreamReader(_ExactReads(f), validate_crcs=True, emit_chunks=True, record_size_limit=None)
         yield from reader.records
+
+
+def _decompressed(chunk: Chunk) -> Chunk:
+    """The chunk with its records decompressed, reading at most its declared size (itself at most
+    MAX_CHUNK_BYTES): the mcap library trusts the size a zstd or lz4 frame declares, so a 17 KB file
+    could make it allocate gigabytes."""
+    size = chunk.uncompressed_size
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(f"a chunk declares {size} bytes uncompressed (at most {MAX_CHUNK_BYTES} are read)")
+    try:
+        if chunk.compression == "zstd":
+            data = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)).read(size + 1)
+        elif chunk.compression == "lz4":
+            data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise ValueError(f"unknown chunk compression {chunk.compression!r}")
+    except (zstandard.ZstdError, RuntimeError) as exc:
+        raise ValueError(f"a chunk does not decompress ({exc})") from None
+    if len(data) != size:
+        raise ValueError(f"a chunk decompresses to {'more' if len(data) > size else len(data)} bytes, "
+                         f"not the {size} it declares")
+    return dataclasses.replace(chunk, compression="", data=data)
 
 
 def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
@@ -181,7 +239,7 @@ def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
     try:
         for record in _records(path):
             if isinstance(record, Chunk):
-                for r in breakup_chunk(record, validate_crc=True):
+                for r in breakup_chunk(_decompressed(record), validate_crc=True):
                     handle(r)
                 chunks += 1
                 kept = len(asm.entries)
@@ -189,6 +247,9 @@ def read_recording(path: str | Path, *, salvage: bool = False) -> Recording:
                 complete = True
             else:
                 handle(record)
+    except _BadMessageError as exc:
+        raise InputError(f"{path}: malformed message on {exc.topic} at t = {exc.t:.6f} s: "
+                         f"{exc.what}") from None
     except EndOfFile:
         problem = f"ends without a footer after {chunks} complete chunks"
     except (McapError, ValueError, KeyError, struct.error, zlib.error, RuntimeError, UnicodeError) as exc:
