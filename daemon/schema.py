@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from vservo.drivers import yaml_file
-from vservo.servo.errors import ConfigError
+from vservo.servo.errors import ConfigError, shown
 
 T = TypeVar("T")
 
@@ -90,13 +90,13 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[st
         choices = get_args(tp)
         if value not in choices:
             names = ", ".join(map(str, choices))
-            raise _InvalidError(f"{source}: {key}: {_show(value)} is not one of {names}")
+            raise _InvalidError(f"{source}: {key}: {shown(value)} is not one of {names}")
         return value
     if dataclasses.is_dataclass(tp):
         return _load(tp, value, source, key, errors)
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise _InvalidError(f"{source}: {key}: expected a list, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected a list, got {shown(value)}")
         n = meta.get("length")
         if n is not None and len(value) != n:
             raise _InvalidError(f"{source}: {key}: expected {n} values, got {len(value)}")
@@ -104,36 +104,32 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[st
         return tuple(_convert(item, v, source, f"{key}[{i}]", meta, errors) for i, v in enumerate(value))
     if origin is dict:
         if not isinstance(value, dict):
-            raise _InvalidError(f"{source}: {key}: expected a mapping, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected a mapping, got {shown(value)}")
         return dict(value)
     if tp is bool:
         if not isinstance(value, bool):
-            raise _InvalidError(f"{source}: {key}: expected true or false, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected true or false, got {shown(value)}")
         return value
     if tp in (int, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _InvalidError(f"{source}: {key}: expected a number, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected a number, got {shown(value)}")
         if tp is int and not float(value).is_integer():
-            raise _InvalidError(f"{source}: {key}: expected an integer, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected an integer, got {shown(value)}")
         try:
             number = tp(value)
         except OverflowError:
             raise _InvalidError(f"{source}: {key}: out of range ({len(str(value))} digits)") from None
         if not math.isfinite(number):
-            raise _InvalidError(f"{source}: {key}: must be finite, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: must be finite, got {shown(value)}")
         _check_bounds(number, source, key, meta)
         return number
     if tp is str:
         if not isinstance(value, str):
-            raise _InvalidError(f"{source}: {key}: expected a string, got {_show(value)}")
+            raise _InvalidError(f"{source}: {key}: expected a string, got {shown(value)}")
         return value
     raise TypeError(f"schema type {tp!r} for {key} is not supported")
 
 
-def _show(value: Any) -> str:
-    """A value for an error line: its repr, cut to 60 characters (a list of 10⁵ items stays one line)."""
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _check_bounds(number: float, source: str, key: str, meta: typing.Mapping[str, Any]) -> None:

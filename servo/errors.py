@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
+import reprlib
+
+_REPR = reprlib.Repr()  # Python 3.11's takes no arguments
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxdict, _REPR.maxstring, _REPR.maxother = 3, 6, 4, 40, 40
+
+
+def shown(value: object) -> str:
+    """A value for a one-line error message: at most 60 characters, bounded in items and depth (a shared,
+    aliased structure of 10^10 values stays short)."""
+    text = _REPR.repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
 
 class VservoError(Exception):
     """A failure a user can understand from one line. `exit_code` is what the CLI returns."""

@@ -652,3 +652,48 @@ def test_a_decompression_bomb_is_refused_without_expanding_it(tmp_path, expanded
     error, maxrss_kb = read(bomb)
     assert message in error and "truncated or corrupt recording" in error
     assert int(maxrss_kb) - baseline_kb < 100 * 1024, (maxrss_kb, baseline_kb)  # never held 300 MB
+
+
+def _shared_bomb(levels: int = 10) -> list:
+    """What a YAML alias bomb becomes in memory: 10 references to one list, nested `levels` deep (10^levels
+    values once written out)."""
+    a: list = ["lol"] * 10
+    for _ in range(levels - 1):
+        a = [a] * 10
+    return a
+
+
+def test_expanded_items_counts_every_reference_like_the_json_written():
+    from vservo.drivers.recording import codec
+
+    small = {"p": _shared_bomb(3), "q": np.zeros((4, 2)), "r": (1.0, None)}
+
+    def written(v):  # an independent count: walk the JSON actually produced
+        if isinstance(v, dict):
+            return 1 + sum(written(x) for x in v.values())
+        if isinstance(v, list):
+            return 1 + sum(written(x) for x in v)
+        return 1
+
+    plain = json.loads(codec.dumps(small))
+    assert codec.expanded_items(small) == written(plain)
+    assert codec.expanded_items(_shared_bomb(12), limit=1000) > 1000
+
+
+def test_recorder_refuses_a_message_that_expands_too_far(tmp_path):
+    path = tmp_path / "bomb.mcap"
+    with Recorder(path) as rec, pytest.raises(InputError, match="more than 1000000 values"):
+        rec.write(ch.CONFIG, 0.0, {"law": {"params": {"notes": _shared_bomb()}}})
+    assert read_recording(path).entries == []
+
+
+def test_no_recording_is_created_for_a_config_the_cell_refuses(tmp_path):
+    cell = tmp_path / "cell.yaml"
+    cell.write_text("limits:\n  workspace_min_m: [0.5, 0, 0]\n  workspace_max_m: [0, 1, 1]\n")
+    run = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, "-m", "vservo", "run", "--config", str(cell),
+                           "--record", str(run)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "limits: safety limits:" in lines[0], proc.stderr
+    assert not run.exists()

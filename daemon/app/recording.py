@@ -7,8 +7,18 @@ from pathlib import Path
 
 from vservo.daemon.config import Config
 from vservo.drivers.recording import channels as ch
-from vservo.drivers.recording.codec import to_jsonable
+from vservo.drivers.recording.codec import bounded_jsonable
 from vservo.drivers.recording.recorder import Recorder, default_run_path
+from vservo.servo.errors import InputError
+
+
+def check_runnable(config: Config) -> None:
+    """What the cell would refuse before any device opens (the law and its parameters, the safety limits
+    with the camera rate), checked before a recording is created: a refused config leaves no file."""
+    from vservo.daemon.app.cell import make_law, make_safety
+
+    make_law(config)
+    make_safety(config)
 
 
 def open_run_recorder(config: Config, path: str | Path | None = None, *,
@@ -17,11 +27,16 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
     else none. The config and the calibration used are its first messages."""
     if path is None and config.record.folder is None and not live_view:
         return None
+    check_runnable(config)
     if path is None:
         folder = config.record.folder or "."
         path = default_run_path(folder)
+    try:
+        config_json = bounded_jsonable(config)
+    except ValueError as exc:
+        raise InputError(f"{config.source}: cannot record the config: {exc}") from None
     recorder = Recorder(path, image_encoding=config.record.image_encoding, live_view=live_view)
-    recorder.write(ch.CONFIG, 0.0, to_jsonable(config))
+    recorder.write(ch.CONFIG, 0.0, config_json)
     recorder.write(ch.CALIBRATION, 0.0, {
         "X_EC": config.camera.camera_in_flange.matrix(),
         "camera_calibration_file": config.camera.calibration_file,

@@ -47,8 +47,50 @@ def to_jsonable(value: Any) -> Any:
     return str(value)
 
 
-def dumps(message: Any) -> bytes:
-    return json.dumps(to_jsonable(message), separators=(",", ":"), allow_nan=False).encode()
+MAX_ITEMS = 1_000_000  # values in one message: a 640x480 depth image is 0.3 M
+
+
+def expanded_items(value: Any, limit: int = MAX_ITEMS) -> int:
+    """How many values `value` becomes in JSON, each shared list or dict counted once per reference (as
+    to_jsonable writes it), without expanding it; stops counting past `limit`. A config holding a YAML
+    alias bomb is a few KB in memory and 10^10 values in JSON."""
+    size: dict[int, int] = {}
+
+    def count(v: Any, depth: int) -> int:
+        if isinstance(v, np.ndarray):  # nested lists, as tolist() writes it
+            n = 1
+            for d in reversed(v.shape):
+                n = 1 + d * n
+            return n
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            v = {f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
+        if not isinstance(v, dict | list | tuple):
+            return 1
+        if id(v) in size:
+            return size[id(v)]
+        if depth > 100:
+            return limit + 1  # deeper than any message: refuse
+        n = 1
+        for item in v.values() if isinstance(v, dict) else v:
+            n += count(item, depth + 1)
+            if n > limit:
+                break
+        size[id(v)] = n
+        return n
+
+    return count(value, 0)
+
+
+def bounded_jsonable(value: Any, max_items: int = MAX_ITEMS) -> Any:
+    """to_jsonable, refusing (ValueError) a value that would expand to more than `max_items` values."""
+    if expanded_items(value, max_items) > max_items:
+        raise ValueError(f"a message of more than {max_items} values")
+    return to_jsonable(value)
+
+
+def dumps(message: Any, max_items: int = MAX_ITEMS) -> bytes:
+    """Strict JSON; ValueError when the message would expand to more than `max_items` values."""
+    return json.dumps(bounded_jsonable(message, max_items), separators=(",", ":"), allow_nan=False).encode()
 
 
 def loads(data: bytes) -> Any:

@@ -99,7 +99,11 @@ class Recorder:
         return channel
 
     def _json(self, topic: str, schema: str, t_ns: int, message: Any) -> None:
-        self._channel(topic, schema).log(codec.dumps(message), log_time=t_ns)
+        try:
+            data = codec.dumps(message)  # bounded: refuses a message that expands beyond codec.MAX_ITEMS
+        except ValueError as exc:
+            raise InputError(f"recorder: cannot record {topic}: {exc}") from None
+        self._channel(topic, schema).log(data, log_time=t_ns)
 
     # -- writing --------------------------------------------------------------------------------
     def write(self, channel: str, t: float, message: object) -> None:

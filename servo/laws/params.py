@@ -9,6 +9,8 @@ import operator
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from vservo.servo.errors import shown
+
 
 @dataclass(frozen=True)
 class Param:
@@ -28,19 +30,19 @@ class Param:
         if value is None:
             return None if self.optional else "must be given (null is not allowed)"
         if self.kind is bool:
-            return None if isinstance(value, bool) else f"expected true or false, got {_show(value)}"
+            return None if isinstance(value, bool) else f"expected true or false, got {shown(value)}"
         if self.kind is str:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
-                return f"expected one of {', '.join(self.choices)}, got {_show(value)}"
+                return f"expected one of {', '.join(self.choices)}, got {shown(value)}"
             return None
         if isinstance(value, bool) or not isinstance(value, int | float):
-            return f"expected a number, got {_show(value)}"
+            return f"expected a number, got {shown(value)}"
         try:
             x = float(value)
         except OverflowError:
             return "out of range"
         if not math.isfinite(x):
-            return f"must be finite, got {_show(value)}"
+            return f"must be finite, got {shown(value)}"
         checks = ((self.gt, ">", operator.gt), (self.ge, ">=", operator.ge), (self.lt, "<", operator.lt),
                   (self.le, "<=", operator.le))
         for bound, op, holds in checks:
@@ -49,9 +51,6 @@ class Param:
         return None
 
 
-def _show(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 # every law's output cap (servo/laws/common.py GainLaw): m/s and rad/s, null for none
