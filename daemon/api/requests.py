@@ -60,14 +60,18 @@ _LAW_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,31}")
 MAX_BODY_BYTES = 64 * 1024
 
 
+MAX_INT_DIGITS = 18  # any id or coordinate fits; a 400-digit integer would overflow float()
+
+
 def parse_json(body: bytes) -> dict[str, Any]:
-    """An empty body is {}; anything but a JSON object is a 400."""
+    """An empty body is {}; anything but a JSON object is a 400 (so is an integer too long for a float;
+    ±inf from 1e999 fails the range checks, a 422)."""
     if not body.strip():
         return {}
     try:
-        data = json.loads(body, parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
-        raise RequestError(400, f"body is not valid JSON: {exc}") from None
+        data = json.loads(body, parse_constant=_reject_constant, parse_int=_bounded_int)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError, RecursionError) as exc:
+        raise RequestError(400, f"body is not valid JSON: {str(exc)[:120]}") from None
     if not isinstance(data, dict):
         raise RequestError(400, f"body must be a JSON object, got {type(data).__name__}")
     return data
@@ -75,6 +79,12 @@ def parse_json(body: bytes) -> dict[str, Any]:
 
 def _reject_constant(name: str) -> None:
     raise ValueError(f"{name} is not a number")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"an integer of {len(text.lstrip('-'))} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
 
 
 def _only(data: dict[str, Any], allowed: set[str]) -> None:

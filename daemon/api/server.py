@@ -11,9 +11,11 @@ import ipaddress
 import json
 import logging
 import os
+import re
 import socket
 import socketserver
 import stat
+import sys
 import threading
 from collections.abc import Callable
 from http import HTTPStatus
@@ -36,6 +38,7 @@ from vservo.daemon.state_machine import State, TransitionError
 from vservo.servo.errors import ConfigError, HardwareError, InputError, VservoError
 
 log = logging.getLogger(__name__)
+_DECIMAL = re.compile(r"[0-9]+")
 
 
 class _App:
@@ -120,14 +123,22 @@ class _Handler(BaseHTTPRequestHandler):
             if self.headers.get("Transfer-Encoding"):
                 raise RequestError(411, "send the body with a Content-Length")
             return b""
-        if not length.isdigit():
+        if not _DECIMAL.fullmatch(length):  # ASCII digits only: str.isdigit() accepts "²", int() not
             raise RequestError(400, "Content-Length is not a number")
-        if int(length) > MAX_BODY_BYTES:
+        if len(length) > 12 or int(length) > MAX_BODY_BYTES:  # int() refuses over 4300 digits
             raise RequestError(413, f"body over {MAX_BODY_BYTES} bytes")
+        size = int(length)
         kind = self.headers.get("Content-Type", "application/json").split(";")[0].strip().lower()
-        if int(length) and kind != "application/json":
+        if size and kind != "application/json":
             raise RequestError(415, f"Content-Type must be application/json, not {kind}")
-        return self.rfile.read(int(length))
+        try:
+            body = self.rfile.read(size)
+        except OSError:  # the client sent less than it announced and went quiet (self.timeout)
+            body = b""
+        if len(body) != size:  # a cut body is never read as an empty one (POST /stop {} is a stop)
+            self.close_connection = True
+            raise RequestError(400, f"body is {len(body)} bytes, Content-Length said {size}")
+        return body
 
     def _serve(self, action: Callable[[], tuple[int, Any]]) -> None:
         if not authorized(self.headers.get("Authorization"), self.app.token):
@@ -161,12 +172,26 @@ class _Handler(BaseHTTPRequestHandler):
         self.wfile.write(body)
 
 
-class _TcpServer(ThreadingHTTPServer):
-    daemon_threads = True
+# connections the kernel queues before accept(): socketserver's default of 5 makes every 6th client
+# of a burst wait for a SYN retransmit (1 s)
+LISTEN_BACKLOG = 128
 
 
-class _UnixServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+class _QuietErrors:
+    """A client that hangs up mid-request is one debug line, not a traceback on stderr."""
+
+    def handle_error(self, request: object, client_address: object) -> None:
+        log.debug("control API: connection %s failed: %s", client_address, sys.exc_info()[1])
+
+
+class _TcpServer(_QuietErrors, ThreadingHTTPServer):
     daemon_threads = True
+    request_queue_size = LISTEN_BACKLOG
+
+
+class _UnixServer(_QuietErrors, socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+    daemon_threads = True
+    request_queue_size = LISTEN_BACKLOG
 
 
 def _check_host(host: str, allow_remote: bool) -> None:
