@@ -29,6 +29,9 @@ def apply_overrides(data: dict, assignments: list[str], source: str) -> dict:
             if not isinstance(child, dict):
                 raise ConfigError(f"{source}: --set {'.'.join(parts[: i + 1])}: is not a section")
             node = child
+        if isinstance(node.get(parts[-1]), dict) and value is None:
+            raise ConfigError(f"{source}: --set {key.strip()}: a section cannot be set to null (it would "
+                              "drop every key the file gives it); set its keys instead")
         node[parts[-1]] = _merged(node.get(parts[-1]), value)
     return data
 

@@ -147,6 +147,8 @@ def test_set_of_a_section_merges_into_it(tmp_path):
     nested = load_config(path, ["sim={start_offset: {translation_m: [0.01, 0, 0]}}"])
     assert nested.sim.start_offset.translation_m == (0.01, 0.0, 0.0)
     assert nested.sim.start_offset.rotation_uthetadeg == (1.0, 2.0, 3.0)  # the file's, kept
+    with pytest.raises(ConfigError, match="a section cannot be set to null"):
+        load_config(path, ["sim=null"])
 
 
 @pytest.mark.parametrize(
