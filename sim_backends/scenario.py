@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import InputError, VservoError
+from vservo.servo.errors import InputError, VservoError, shown
 from vservo.servo.estimation import depths_from_model, refine_pose
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
 from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
@@ -40,6 +40,12 @@ class Scenario:
 # --- loading ------------------------------------------------------------------------------------------
 
 
+MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
+MAX_IMAGE_PX = 100_000
+MAX_FOCAL_PX = 1e6  # focal lengths 1..1e6 px, principal point within ±1e6 px
+MAX_DISTANCE_M = 1000.0  # target points and camera positions
+
+
 class _Fields:
     """Reads nested fields and raises InputError naming the file and the dotted field."""
 
@@ -57,33 +63,36 @@ class _Fields:
             node = node[part]
         return node
 
-    def number(self, d: Any, name: str, positive: bool = False) -> float:
+    def number(self, d: Any, name: str, low: float, high: float) -> float:
         v = self.get(d, name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-            raise self.fail(name, f"must be a number, got {v!r}")
-        if positive and v <= 0:
-            raise self.fail(name, f"must be positive, got {v!r}")
+            raise self.fail(name, f"must be a number, got {shown(v)}")
+        if not low <= v <= high:
+            raise self.fail(name, f"must be in {low:g}..{high:g}, got {v:g}")
         return float(v)
 
     def integer(self, d: Any, name: str, low: int, high: int) -> int:
         v = self.get(d, name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not low <= v <= high or v != int(v):
-            raise self.fail(name, f"must be an integer in {low}..{high}, got {v!r}")
+            raise self.fail(name, f"must be an integer in {low}..{high}, got {shown(v)}")
         return int(v)
 
-    def vector(self, d: Any, name: str, n: int) -> Array:
-        return self.as_vector(self.get(d, name), name, n)
+    def vector(self, d: Any, name: str, n: int, limit: float) -> Array:
+        return self.as_vector(self.get(d, name), name, n, limit)
 
-    def as_vector(self, v: Any, name: str, n: int) -> Array:
+    def as_vector(self, v: Any, name: str, n: int, limit: float) -> Array:
+        """n finite numbers, each at most `limit` in magnitude."""
         ok = isinstance(v, list) and len(v) == n
         ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
         if not ok or not np.all(np.isfinite(v)):
-            raise self.fail(name, f"must be a list of {n} numbers, got {v!r}")
+            raise self.fail(name, f"must be a list of {n} numbers, got {shown(v)}")
+        if np.max(np.abs(v)) > limit:
+            raise self.fail(name, f"values must be within ±{limit:g}, got {shown(v)}")
         return np.asarray(v, dtype=float)
 
     def pose(self, d: Any, name: str) -> Array:
-        p = self.vector(d, f"{name}.translation_m", 3)
-        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3))
+        p = self.vector(d, f"{name}.translation_m", 3, MAX_DISTANCE_M)
+        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3, 360.0))
         return make_pose(exp_so3(r), p)
 
 
@@ -93,14 +102,16 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     if not isinstance(data, dict):
         raise InputError(f"{origin}: not a scenario (expected a mapping at the top level)")
     cam = PinholeCamera(
-        f.number(data, "camera.fx", True), f.number(data, "camera.fy", True),
-        f.number(data, "camera.cx"), f.number(data, "camera.cy"),
+        f.number(data, "camera.fx", 1.0, MAX_FOCAL_PX), f.number(data, "camera.fy", 1.0, MAX_FOCAL_PX),
+        f.number(data, "camera.cx", -MAX_FOCAL_PX, MAX_FOCAL_PX),
+        f.number(data, "camera.cy", -MAX_FOCAL_PX, MAX_FOCAL_PX),
         f.integer(data, "camera.width", 1, MAX_IMAGE_PX), f.integer(data, "camera.height", 1, MAX_IMAGE_PX),
     )
     pts = f.get(data, "target.points_m")
     if not isinstance(pts, list) or not 3 <= len(pts) <= MAX_POINTS:
         raise f.fail("target.points_m", f"must be a list of 3 to {MAX_POINTS} points [x, y, z]")
-    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3) for k, p in enumerate(pts)])
+    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3, MAX_DISTANCE_M)
+                         for k, p in enumerate(pts)])
     _check_points(points_T, f)
     X0, Xd = f.pose(data, "initial.camera_in_target"), f.pose(data, "desired.camera_in_target")
     for name, X in (("initial", X0), ("desired", Xd)):
@@ -108,13 +119,9 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
             raise f.fail(f"{name}.camera_in_target", "puts target points behind the camera")
     name = data.get("name", Path(origin).stem)
     if not isinstance(name, str):
-        raise f.fail("name", f"must be a string, got {name!r}")
+        raise f.fail("name", f"must be a string, got {shown(name)}")
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
                     origin)
-
-
-MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
-MAX_IMAGE_PX = 100_000
 
 
 def _check_points(points_T: Array, f: _Fields) -> None:

@@ -234,6 +234,12 @@ def _conundrum() -> dict:
         (lambda d: d["camera"].update(width=0.5), "field 'camera.width': must be an integer in 1..100000"),
         (lambda d: d["camera"].update(height=480.5), "field 'camera.height': must be an integer"),
         (lambda d: d["camera"].update(width=10**12), "field 'camera.width': must be an integer"),
+        (lambda d: d["camera"].update(fx=1e-300), "field 'camera.fx': must be in 1..1e+06"),
+        (lambda d: d["camera"].update(cx=1e300), "field 'camera.cx': must be in -1e+06..1e+06"),
+        (lambda d: d["target"].update(points_m=[[1e200 * x for x in p] for p in d["target"]["points_m"]]),
+         "field 'target.points_m[0]': values must be within ±1000"),
+        (lambda d: d["initial"]["camera_in_target"].update(rotation_uthetadeg=[1e300, 0, 0]),
+         "field 'initial.camera_in_target.rotation_uthetadeg': values must be within ±360"),
         (lambda d: d["target"].update(points_m=[[0.01 * (i % 100), 0.01 * (i // 100), 0.0]
                                                 for i in range(10_000)]),
          "field 'target.points_m': must be a list of 3 to 1000 points"),
