@@ -9,12 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
+from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import InputError, VservoError
+from vservo.servo.errors import InputError, VservoError, shown
 from vservo.servo.estimation import depths_from_model, refine_pose
+from vservo.servo.kinematics import get_model
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
 from vservo.servo.planning.planner import PlannerConfig, RobotKinematics
 from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
@@ -47,11 +48,11 @@ class ScenarioRobot:
     X_EC: Array
 
     def kinematics(self) -> RobotKinematics:
-        mod = robot_model(self.model)
-        return RobotKinematics(mod.fk, mod.jacobian, self.q_min, self.q_max, self.X_EC)
+        arm = get_model(self.model)
+        return RobotKinematics(arm.fk, arm.jacobian, self.q_min, self.q_max, self.X_EC)
 
     def camera_in_target(self, q: Array) -> Array:
-        return self.X_TB @ robot_model(self.model).fk(q) @ self.X_EC
+        return self.X_TB @ get_model(self.model).fk(q) @ self.X_EC
 
 
 @dataclass(frozen=True)
@@ -72,16 +73,13 @@ class Scenario:
 
 
 # robot models a scenario may name: module with fk, jacobian, Q_MIN, Q_MAX (servo/ur5e.py's interface)
-ROBOT_MODELS: dict[str, str] = {"ur5e": "vservo.servo.ur5e"}
-
-
-def robot_model(name: str) -> Any:
-    import importlib
-
-    return importlib.import_module(ROBOT_MODELS[name])
-
-
 # --- loading ------------------------------------------------------------------------------------------
+
+
+MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
+MAX_IMAGE_PX = 100_000
+MAX_FOCAL_PX = 1e6  # focal lengths 1..1e6 px, principal point within ±1e6 px
+MAX_DISTANCE_M = 1000.0  # target points and camera positions
 
 
 class _Fields:
@@ -101,27 +99,36 @@ class _Fields:
             node = node[part]
         return node
 
-    def number(self, d: Any, name: str, positive: bool = False) -> float:
+    def number(self, d: Any, name: str, low: float, high: float) -> float:
         v = self.get(d, name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-            raise self.fail(name, f"must be a number, got {v!r}")
-        if positive and v <= 0:
-            raise self.fail(name, f"must be positive, got {v!r}")
+            raise self.fail(name, f"must be a number, got {shown(v)}")
+        if not low <= v <= high:
+            raise self.fail(name, f"must be in {low:g}..{high:g}, got {v:g}")
         return float(v)
 
-    def vector(self, d: Any, name: str, n: int) -> Array:
-        return self.as_vector(self.get(d, name), name, n)
+    def integer(self, d: Any, name: str, low: int, high: int) -> int:
+        v = self.get(d, name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not low <= v <= high or v != int(v):
+            raise self.fail(name, f"must be an integer in {low}..{high}, got {shown(v)}")
+        return int(v)
 
-    def as_vector(self, v: Any, name: str, n: int) -> Array:
+    def vector(self, d: Any, name: str, n: int, limit: float) -> Array:
+        return self.as_vector(self.get(d, name), name, n, limit)
+
+    def as_vector(self, v: Any, name: str, n: int, limit: float) -> Array:
+        """n finite numbers, each at most `limit` in magnitude."""
         ok = isinstance(v, list) and len(v) == n
         ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
         if not ok or not np.all(np.isfinite(v)):
-            raise self.fail(name, f"must be a list of {n} numbers, got {v!r}")
+            raise self.fail(name, f"must be a list of {n} numbers, got {shown(v)}")
+        if np.max(np.abs(v)) > limit:
+            raise self.fail(name, f"values must be within ±{limit:g}, got {shown(v)}")
         return np.asarray(v, dtype=float)
 
     def pose(self, d: Any, name: str) -> Array:
-        p = self.vector(d, f"{name}.translation_m", 3)
-        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3))
+        p = self.vector(d, f"{name}.translation_m", 3, MAX_DISTANCE_M)
+        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3, 360.0))
         return make_pose(exp_so3(r), p)
 
 
@@ -168,16 +175,13 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
     kw: dict[str, Any] = {}
     for key in ("margin_px", "influence_px", "gamma", "chi", "damping", "period_s", "replan_threshold_px"):
         if key in sec:
-            kw[key] = f.number(sec, key)
+            kw[key] = f.number(sec, key, 0.0, 1e6)  # PlannerConfig checks each one's own range below
     for key in ("joint_margin_deg", "joint_influence_deg"):
         if key in sec:
-            kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key)))
-    for key in ("waypoints", "max_replans"):
+            kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key, 0.0, 180.0)))
+    for key, high in (("waypoints", 100_000), ("max_replans", 100)):
         if key in sec:
-            w = sec[key]
-            if isinstance(w, bool) or not isinstance(w, int):
-                raise f.fail(f"planner.{key}", f"must be an integer, got {w!r}")
-            kw[key] = w
+            kw[key] = f.integer(sec, key, 0, high)
     if "target" in sec:
         kw["target"] = sec["target"]
     try:
@@ -198,10 +202,8 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
         name = f.get(c, "name")
         if not isinstance(name, str):
             raise f.fail(f"{where}.name", f"must be a string, got {name!r}")
-        err = f.number(c, "intrinsics_error")
-        if not 0 <= err < 1:
-            raise f.fail(f"{where}.intrinsics_error", f"must be in [0, 1), got {err!r}")
-        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", True)))
+        err = f.number(c, "intrinsics_error", 0.0, 0.99)
+        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", 1e-3, MAX_DISTANCE_M)))
     return kw, tuple(cases)
 
 
@@ -212,16 +214,17 @@ def _robot_section(f: _Fields, data: dict, X_TC0: Array) -> ScenarioRobot | None
     if not isinstance(sec, dict):
         raise f.fail("robot", "must be a mapping")
     model = f.get(sec, "model")
-    if model not in ROBOT_MODELS:
-        raise f.fail("robot.model", f"unknown robot model {model!r} (known: {', '.join(ROBOT_MODELS)})")
-    mod = robot_model(model)
+    try:
+        arm = get_model(model)
+    except InputError as exc:
+        raise f.fail("robot.model", exc.message) from None
     X_TB = f.pose(sec, "base_in_target")
-    q0 = np.deg2rad(f.vector(sec, "q0_deg", 6))
-    q_min = np.deg2rad(f.vector(sec, "q_min_deg", 6)) if "q_min_deg" in sec else np.asarray(mod.Q_MIN)
-    q_max = np.deg2rad(f.vector(sec, "q_max_deg", 6)) if "q_max_deg" in sec else np.asarray(mod.Q_MAX)
+    q0 = np.deg2rad(f.vector(sec, "q0_deg", 6, 720.0))
+    q_min = np.deg2rad(f.vector(sec, "q_min_deg", 6, 720.0)) if "q_min_deg" in sec else arm.q_lo
+    q_max = np.deg2rad(f.vector(sec, "q_max_deg", 6, 720.0)) if "q_max_deg" in sec else arm.q_hi
     if np.any(q_min >= q_max) or np.any(q0 <= q_min) or np.any(q0 >= q_max):
         raise f.fail("robot.q0_deg", "must lie strictly inside [q_min_deg, q_max_deg]")
-    X_EC = inv(X_TB @ mod.fk(q0)) @ X_TC0  # the camera on the flange, from the initial camera pose
+    X_EC = inv(X_TB @ arm.fk(q0)) @ X_TC0  # the camera on the flange, from the initial camera pose
     return ScenarioRobot(model, X_TB, q0, q_min, q_max, X_EC)
 
 
@@ -232,39 +235,46 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
         raise InputError(f"{origin}: not a scenario (expected a mapping at the top level)")
     _refuse_unknown_keys(f, data)
     cam = PinholeCamera(
-        f.number(data, "camera.fx", True), f.number(data, "camera.fy", True),
-        f.number(data, "camera.cx"), f.number(data, "camera.cy"),
-        int(f.number(data, "camera.width", True)), int(f.number(data, "camera.height", True)),
+        f.number(data, "camera.fx", 1.0, MAX_FOCAL_PX), f.number(data, "camera.fy", 1.0, MAX_FOCAL_PX),
+        f.number(data, "camera.cx", -MAX_FOCAL_PX, MAX_FOCAL_PX),
+        f.number(data, "camera.cy", -MAX_FOCAL_PX, MAX_FOCAL_PX),
+        f.integer(data, "camera.width", 1, MAX_IMAGE_PX), f.integer(data, "camera.height", 1, MAX_IMAGE_PX),
     )
     pts = f.get(data, "target.points_m")
-    if not isinstance(pts, list) or len(pts) < 3:
-        raise f.fail("target.points_m", "must be a list of at least 3 points [x, y, z]")
-    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3) for k, p in enumerate(pts)])
+    if not isinstance(pts, list) or not 3 <= len(pts) <= MAX_POINTS:
+        raise f.fail("target.points_m", f"must be a list of 3 to {MAX_POINTS} points [x, y, z]")
+    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3, MAX_DISTANCE_M)
+                         for k, p in enumerate(pts)])
+    _check_points(points_T, f)
     X0, Xd = f.pose(data, "initial.camera_in_target"), f.pose(data, "desired.camera_in_target")
     for name, X in (("initial", X0), ("desired", Xd)):
         if np.any(transform_points(inv(X), points_T)[:, 2] <= 0):
             raise f.fail(f"{name}.camera_in_target", "puts target points behind the camera")
     name = data.get("name", Path(origin).stem)
     if not isinstance(name, str):
-        raise f.fail("name", f"must be a string, got {name!r}")
+        raise f.fail("name", f"must be a string, got {shown(name)}")
     planner, cases = _planner_section(f, data)
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
                     origin, planner, cases, _robot_section(f, data, X0))
 
 
+def _check_points(points_T: Array, f: _Fields) -> None:
+    """The target must be a target: no point given twice, not all on one line (the image of a line does not
+    determine the camera's rotation about it, and the interaction matrix of coincident points is singular)."""
+    d = np.linalg.norm(points_T[:, None, :] - points_T[None, :, :], axis=2)
+    same = np.argwhere(np.triu(d <= 1e-9 * max(float(d.max()), 1.0), k=1))
+    if len(same):
+        i, j = same[0]
+        raise f.fail(f"target.points_m[{j}]", f"is the same point as target.points_m[{i}]")
+    s = np.linalg.svd(points_T - points_T.mean(axis=0), compute_uv=False)
+    if s[1] <= 1e-9 * s[0]:
+        raise f.fail("target.points_m", "the points are on one line; a target needs points in a plane or 3-D")
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Reads one scenario file; a missing, unreadable or malformed file raises a one-line InputError."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{path}: not valid YAML{where}") from None
+    data = yaml_file.read_yaml(path, "scenario")  # bounded, UTF-8, no duplicate keys or alias bombs
     return parse_scenario(data, str(path))
 
 
