@@ -23,6 +23,7 @@ from vservo.daemon.api.control import DaemonControl, bind_metrics
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.requests import StartRequest
 from vservo.daemon.app.cell import Cell, Wrappers, make_law, make_safety, pipeline_settings
+from vservo.daemon.app.gc_policy import no_full_collections
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config, GoalConfig, PoseConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
@@ -155,7 +156,8 @@ class ServoDaemon:
         loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
         self._loop = loop
         try:
-            summary = loop.run()
+            with no_full_collections():
+                summary = loop.run()
             log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
                      f"; recorded to {recorder.path}" if recorder else "")
         except VservoError as exc:  # latched by the loop; the service goes on

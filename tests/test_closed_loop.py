@@ -66,3 +66,26 @@ def test_laws_from_the_papers_run_in_the_daemon_loop(law, host):
     config, summary = servo_from(host, translation, rotation, law)
     assert summary.law == law
     assert_converged_onto_goal(config, summary)
+
+
+def test_the_demo_converges_beside_a_cpu_burner():
+    """Issue 9 item 1: beside one CPU-busy process, `vservo run` on the demo config used to end with a
+    command timeout and the RTDE watchdog stopping the program (a full collection held the GIL for over
+    100 ms). The CLI's robot link child feeds the watchdog, and no full collection runs in the loop."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        command = [sys.executable, "-m", "vservo", "run", "--config", str(REPO / "config" / "sim.yaml"),
+                   "--json", "--set", "robot.host=127.0.0.46"]
+        proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=180,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+    finally:
+        burner.kill()
+        burner.wait()
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["stop_reason"] == "converged" and proc.returncode == 0, summary
+    assert summary["extra"]["final_state"] == "converged"

@@ -481,6 +481,17 @@ def test_non_finite_numbers_round_trip_and_the_json_stays_strict(tmp_path):
 
 
 @pytest.mark.sim
+def _early_end(proc: subprocess.Popen, log_path: Path) -> str:
+    """Why a run ended by itself: its stop reason (the --json summary), else its last log lines."""
+    out = proc.stdout.read() if proc.stdout else ""
+    try:
+        summary = json.loads(out.strip().splitlines()[-1])
+        return f"stop reason {summary['stop_reason']!r} after {summary['iterations']} iterations"
+    except (IndexError, ValueError, KeyError):
+        tail = log_path.read_text(errors="replace").strip().splitlines()[-5:]
+        return f"exit {proc.returncode}, no summary; last log lines: " + " | ".join(tail)
+
+
 def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
     """The daemon itself, killed with SIGKILL mid-run (with its emulator: one process group), leaves a
     recording that `vservo replay --salvage` replays up to its last chunk with matching commands."""
@@ -488,17 +499,20 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
     import time
 
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vservo", "run", "--config", str(REPO / "config" / "sim.yaml"),
-         "--record", str(path), "--set", "robot.host=127.0.0.54", "--set", "camera.width=320",
-         "--set", "camera.height=240", "--set", "record.image_encoding=raw"],
-        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL, start_new_session=True)
+    log_path = tmp_path / "run.log"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vservo", "run", "--config", str(REPO / "config" / "sim.yaml"), "--json",
+             "--record", str(path), "--set", "robot.host=127.0.0.54", "--set", "camera.width=320",
+             "--set", "camera.height=240", "--set", "record.image_encoding=raw"],
+            cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE, stderr=log,
+            text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
         # a few chunks on disk: the recorder flushes at least every 0.5 s
         while not (path.exists() and path.stat().st_size > 150_000) and time.monotonic() < deadline:
-            assert proc.poll() is None, "vservo run ended before it could be killed"
+            if proc.poll() is not None:
+                pytest.fail(f"vservo run ended before it could be killed: {_early_end(proc, log_path)}")
             time.sleep(0.05)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)

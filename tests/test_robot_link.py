@@ -147,3 +147,49 @@ def test_kill_9_of_the_parent_makes_the_child_stop_the_arm_and_exit(emu, tmp_pat
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def _hold_the_gil(seconds: float) -> None:
+    """A pause of this interpreter as a full garbage collection makes one (issue 9 item 1): the main
+    thread keeps the GIL for `seconds`, so no other thread of this process (the keep-alive) runs."""
+    saved = sys.getswitchinterval()
+    sys.setswitchinterval(10.0)
+    try:
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            pass
+    finally:
+        sys.setswitchinterval(saved)
+
+
+def test_a_pause_of_the_parent_interpreter_does_not_starve_the_rtde_watchdog(link):
+    """The child feeds the controller's watchdog itself: a 250 ms GIL pause of the parent (over the
+    100 ms watchdog period, under the 500 ms heartbeat deadline) leaves the program running; the twist
+    latched before the pause is braked from the child once the parent is silent for its 100 ms."""
+    _, channel, emu = link
+    assert channel.send(V_SLOW, 0.5)
+    assert wait_until(lambda: moving(emu), 2.0)
+    _hold_the_gil(0.25)
+    state = emu.state()
+    assert state["program_running"], f"the RTDE watchdog stopped the program: {state['stop_reason']}"
+    assert wait_until(lambda: at_rest(emu), 1.0)  # braked, not latched
+    assert emu.state()["program_running"]
+    assert channel.send(V_SLOW, 0.5)  # the link is still usable
+    assert wait_until(lambda: moving(emu), 2.0)
+
+
+def test_a_parent_silent_past_the_heartbeat_deadline_lets_the_watchdog_end_the_program(emu):
+    """A parent that hangs (alive, silent) must not keep the program enabled through its child: past the
+    heartbeat deadline the child stops feeding and the controller's watchdog ends the program."""
+    emu.link.inject("unfreeze-stream")
+    robot = SupervisedRobot(HOST, heartbeat_deadline_s=0.3)
+    robot.connect()
+    try:
+        robot.command_twist(V_SLOW, 0.5)
+        assert wait_until(lambda: moving(emu.link), 2.0)
+        assert wait_until(lambda: not emu.link.state()["program_running"], 2.0)
+        assert "watchdog" in emu.link.state()["stop_reason"]
+        assert wait_until(lambda: at_rest(emu.link), 1.0)
+    finally:
+        robot.close()
+        emu.link.inject("unfreeze-stream")

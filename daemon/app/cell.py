@@ -15,7 +15,7 @@ import numpy as np
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
-from vservo.drivers.interfaces import Camera, Detector, Robot
+from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
 from vservo.servo.errors import ConfigError
 from vservo.servo.laws.base import ControlLaw
 from vservo.servo.safety.filter import SafetyFilter
@@ -73,6 +73,21 @@ def pipeline_settings(config: Config) -> PipelineSettings:
     )
 
 
+def warm_up(pipeline: Pipeline, frame: Frame) -> None:
+    """One tick on the first frame before the robot is connected (so before the RTDE watchdog is
+    armed), its result dropped: the first detection and law step pay one-time costs (lazy imports,
+    OpenCV and BLAS set-up, 50–65 ms measured) that would otherwise fall on the first servo tick. The
+    robot state is a neutral one (base pose, at rest); the pipeline is reset afterwards."""
+    rest = RobotState(q=np.zeros(6), qd=np.zeros(6), X_BE=np.eye(4), V_B=np.zeros(6), timestamp=0.0,
+                      t_received=frame.t_capture)
+    try:
+        pipeline.tick(frame, rest, frame.t_capture)
+    except Exception as exc:  # a bad first frame is the loop's to judge, with the arm connected
+        log.warning("warm-up tick: %s: %s", type(exc).__name__, exc)
+    finally:
+        pipeline.reset()
+
+
 @dataclass(frozen=True)
 class Wrappers:
     """Hooks at the hardware boundary (fault injection, tests): each gets the real device, returns the
@@ -125,10 +140,11 @@ class Cell(contextlib.AbstractContextManager):
         camera = self._camera()
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
-        camera.read(config.camera.frame_timeout_s + 5.0)
+        frame = camera.read(config.camera.frame_timeout_s + 5.0)
+        pipeline = Pipeline(detector, law, safety, pipeline_settings(config))
+        warm_up(pipeline, frame)
         robot, channel = self._robot()
-        settings = pipeline_settings(config)
-        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings))
+        return CellParts(camera, robot, channel, detector, pipeline)
 
     def _detector(self) -> Detector:
         from vservo.drivers.apriltag_cv import ArucoTagDetector

@@ -7,6 +7,7 @@ import threading
 from collections.abc import Callable
 
 from vservo.daemon.app.cell import Cell, CellParts, Wrappers
+from vservo.daemon.app.gc_policy import no_full_collections
 from vservo.daemon.app.recording import open_run_recorder
 from vservo.daemon.config import Config
 from vservo.daemon.loop import LoopGuards, RunSummary, ServoLoop, Tap, TickInfo
@@ -37,7 +38,8 @@ def run_once(config: Config, stop: threading.Event | None = None, record: str | 
             with Cell(config, wrappers) as cell:
                 sm.transition(State.READY, "robot connected, camera delivering")
                 loop = make_loop(cell.parts, config, sm, stop, tap=recorder.write if recorder else None)
-                summary = loop.run()
+                with no_full_collections():
+                    summary = loop.run()
         except VservoError as exc:
             if sm.state is State.CONNECTING:
                 sm.fault(f"connect: {exc.reason}")

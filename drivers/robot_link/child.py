@@ -5,7 +5,13 @@ ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe 
 - refuses to command a control client that lost its connection (ur-rtde would silently reconnect,
   re-upload its script without the RTDE watchdog and may resend the last command): "robot-link-lost";
 - stops the arm and exits the moment its parent dies (PR_SET_PDEATHSIG, a getppid watcher, pipe EOF),
-  through the dashboard `stop` (safe while the control client may be mid-call) and then speedStop.
+  through the dashboard `stop` (safe while the control client may be mid-call) and then speedStop;
+- feeds the controller's RTDE watchdog itself, from a thread of its own (issue 9 item 1: a pause of the
+  parent's interpreter, a full garbage collection holding its GIL for 150 ms, must not stop the
+  program). Every request from the parent is a heartbeat (its command channel sends one every 10 ms).
+  A parent silent for `brake_after_s` (its command timeout) gets the arm braked to rest from here, so a
+  latched twist never outlives that; silent for `heartbeat_deadline_s`, the child stops feeding and the
+  controller's watchdog ends the program: a parent that hangs cannot keep the arm enabled.
 """
 
 from __future__ import annotations
@@ -32,6 +38,10 @@ class LinkParams:
     frequency: float = -1.0
     watchdog_hz: float = 10.0
     connect_timeout: float = 5.0
+    brake_after_s: float = 0.1  # parent silent this long: brake (zero twist at stop_decel)
+    heartbeat_deadline_s: float = 0.5  # parent silent this long: stop feeding the RTDE watchdog
+    stop_decel: float = 2.0
+    kick_period_s: float = 0.01
 
 
 def _die_with_parent() -> None:
@@ -51,6 +61,11 @@ class _Child:
         self.robot = URRobot(params.host, frequency=params.frequency, watchdog_hz=params.watchdog_hz,
                              connect_timeout=params.connect_timeout)
         self._gone = threading.Lock()
+        self._closing = threading.Event()
+        # host time of the parent's last request; None until its first one after connect (the arm is at
+        # rest until the parent commands it, and the parent may still be opening its own interfaces)
+        self.heartbeat: float | None = None
+        self.kick_ok = True  # the last kick reached a running program
 
     def parent_gone(self, why: str) -> None:
         """Stop commanding: dashboard stop (ends the program, so the arm halts whatever the control
@@ -72,6 +87,31 @@ class _Child:
             if os.getppid() != self.parent_pid:
                 self.parent_gone("parent process exited")
 
+    def feed_watchdog(self) -> None:
+        """The kicker thread: feeds the RTDE watchdog while the parent's heartbeat is fresh (above)."""
+        braked_for: float | None = None  # the heartbeat the last brake was for
+        while not self._closing.wait(self.params.kick_period_s):
+            beat = self.heartbeat
+            silent = time.monotonic() - beat if beat is not None else 0.0
+            if silent > self.params.heartbeat_deadline_s:
+                continue  # the controller's watchdog ends the program: the parent has to recover it
+            try:
+                with self.robot._lock:  # check and kick as one: never kick a lost link (it would reconnect)
+                    self.connected()
+                    if silent > self.params.brake_after_s and braked_for != beat:
+                        log.error("parent silent for %.0f ms: braking", silent * 1e3)
+                        braked_for = beat
+                        self.robot.command_twist([0.0] * 6, self.params.stop_decel)
+                    self.kick_ok = self.robot.kick_watchdog()
+            except VservoError as exc:
+                log.error("watchdog feed stopped: %s", exc.message)
+                self.kick_ok = False
+                return
+            except Exception as exc:  # a C++ client error: stop feeding, the parent sees the link fail
+                log.error("watchdog feed stopped: %s", exc)
+                self.kick_ok = False
+                return
+
     def connected(self) -> None:
         ctrl = getattr(self.robot, "_ctrl", None)
         if ctrl is None or not ctrl.isConnected():
@@ -86,8 +126,8 @@ class _Child:
             return self.robot.command_twist(*args)
         if op == "stop":
             return self.robot.stop(*args)
-        if op == "kick_watchdog":
-            return self.robot.kick_watchdog()
+        if op == "kick_watchdog":  # a heartbeat: the kicker thread feeds the controller
+            return self.kick_ok
         if op == "restart_control_script":
             return self.robot.restart_control_script(*args)
         raise InputError(f"robot link: unknown request {op!r}")
@@ -100,13 +140,16 @@ class _Child:
             self.conn.send(("error", type(exc).__name__, exc.reason, exc.message))
             return
         self.conn.send(("ok", None))
+        threading.Thread(target=self.feed_watchdog, name="watchdog-feed", daemon=True).start()
         while True:
             try:
                 op, args = self.conn.recv()
             except (EOFError, OSError):
                 self.parent_gone("pipe closed")
                 return
+            self.heartbeat = time.monotonic()
             if op == "close":
+                self._closing.set()
                 self.robot.close()
                 self.conn.send(("ok", None))
                 return

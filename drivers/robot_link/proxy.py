@@ -32,8 +32,11 @@ REST_RAD_S = 1e-3
 class SupervisedRobot:
     def __init__(self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0,
                  connect_timeout: float = 5.0, call_timeout_s: float = 0.5,
-                 stop_timeout_s: float = 1.0) -> None:
-        self.params = LinkParams(host, float(frequency), float(watchdog_hz), float(connect_timeout))
+                 stop_timeout_s: float = 1.0, brake_after_s: float = 0.1, stop_decel: float = 2.0,
+                 heartbeat_deadline_s: float = 0.5) -> None:
+        self.params = LinkParams(host, float(frequency), float(watchdog_hz), float(connect_timeout),
+                                 brake_after_s=float(brake_after_s), stop_decel=float(stop_decel),
+                                 heartbeat_deadline_s=float(heartbeat_deadline_s))
         self.host = host
         self.call_timeout_s = call_timeout_s
         # speedStop blocks until standstill; the command channel brakes first and sends it at rest
@@ -161,6 +164,8 @@ class SupervisedRobot:
         return bool(self._call("stop", float(decel), timeout=self.stop_timeout_s))
 
     def kick_watchdog(self) -> bool:
+        """A heartbeat to the child, which feeds the controller's watchdog itself (child.py); False when
+        its last kick did not reach a running program."""
         return bool(self._call("kick_watchdog"))
 
     def restart_control_script(self, timeout: float = 2.0) -> None:
@@ -188,7 +193,9 @@ class SupervisedRobot:
 
 
 def supervised_robot(config) -> SupervisedRobot:
-    """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot)."""
+    """The cell's robot behind the supervised link (daemon.cell.Wrappers.robot): the child brakes the
+    arm when this process is silent for its command timeout."""
     rc = config.robot
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                           connect_timeout=rc.connect_timeout_s)
+                           connect_timeout=rc.connect_timeout_s, brake_after_s=config.loop.command_timeout_s,
+                           stop_decel=rc.stop_decel_m_s2)
