@@ -62,6 +62,12 @@ def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
     return True
 
 
+def observation_finite(obs: Observation) -> bool:
+    """Every number the law would read is finite (issue 9 item 2: NaN depths reached pinv)."""
+    parts = [obs.points_px] + [a for a in (obs.depths_m, obs.X_CT) if a is not None]
+    return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in parts)
+
+
 @dataclass
 class TickResult:
     detections: Detections
@@ -166,9 +172,12 @@ class Pipeline:
             return late
         if tag is None:
             return self._tag_missing(detections, "tag-lost", "tag-missing")
-        if tag.reprojection_errors_px and min(tag.reprojection_errors_px) > self.settings.max_reprojection_px:
+        errors = tag.reprojection_errors_px
+        if errors and not (np.all(np.isfinite(errors)) and min(errors) <= self.settings.max_reprojection_px):
             return self._tag_missing(detections, "detection-outlier", "outlier-rejected")
         observation = self.observe(frame, tag)
+        if not observation_finite(observation):  # NaN/inf corners, depths or pose never reach the law
+            return self._tag_missing(detections, "detection-outlier", "outlier-rejected")
         if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess

@@ -44,7 +44,8 @@ class ServoDaemon:
         self.sm = StateMachine()
         self.metrics = ServoMetrics(states=[s.value for s in State])
         bind_metrics(self.sm, self.metrics)
-        self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop)
+        self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop,
+                                     run_in_progress=lambda: self._loop is not None)
         self._cell: Cell | None = None
         self._pending: tuple[Config, Pipeline] | None = None
         self._loop: ServoLoop | None = None
@@ -150,22 +151,39 @@ class ServoDaemon:
         cell = self._cell
         assert cell is not None and cell.parts is not None
         parts = replace(cell.parts, pipeline=pipeline)
-        recorder = open_run_recorder(run_config)
-        loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
-                         tap=recorder.write if recorder else None)
-        loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
-        self._loop = loop
+        recorder = None
         try:
+            recorder = open_run_recorder(run_config)
+            loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
+                             tap=recorder.write if recorder else None)
+            loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
+            self._loop = loop
             with no_full_collections():
                 summary = loop.run()
             log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
                      f"; recorded to {recorder.path}" if recorder else "")
         except VservoError as exc:  # latched by the loop; the service goes on
             log.error("run ended in a fault: %s", exc.message)
+            self._latch(f"hardware:{exc.reason}")
+        except Exception as exc:  # any other failure (issue 9 item 2) latches FAULT too; the service goes on
+            log.error("run ended in a fault: internal error: %s: %s", type(exc).__name__, exc)
+            self._latch(f"exception:{type(exc).__name__}")
         finally:
             self._loop = None
             if recorder is not None:
                 recorder.close()
+
+    def _latch(self, reason: str) -> None:
+        """FAULT and the arm stopped, unless the loop did both already (the failure was outside it)."""
+        if self.sm.state is State.FAULT:
+            return
+        self.sm.fault(reason)
+        cell = self._cell
+        if cell is not None and cell.parts is not None:
+            try:
+                cell.parts.channel.stop(reason)
+            except Exception as exc:
+                log.error("speedStop after '%s' failed: %s", reason, exc)
 
     def _on_tick(self, info: TickInfo) -> None:
         self.metrics.observe_tick(info.t, info.latency_s, info.overrun)

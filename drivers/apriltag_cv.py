@@ -129,20 +129,39 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
     return refined
 
 
+def _solve(corners: Array, tag_size_m: float, camera: PinholeCamera, flags: int) -> list[tuple[float, Array]]:
+    """(reprojection error, X_CT) of every finite solution of one OpenCV PnP method."""
+    try:
+        n, rvecs, tvecs, errors = cv2.solvePnPGeneric(
+            tag_corners_T(tag_size_m), corners.reshape(4, 1, 2), camera.K, np.asarray(camera.dist, float),
+            flags=flags,
+        )
+    except cv2.error:
+        return []
+    found = []
+    for i in range(int(n)):
+        # OpenCV's error is the RMS over the 8 coordinates; ours is the RMS corner distance: × √2
+        error = float(errors[i].ravel()[0]) * np.sqrt(2.0)
+        rvec, tvec = np.asarray(rvecs[i], float).ravel(), np.asarray(tvecs[i], float).ravel()
+        if np.isfinite(error) and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
+            found.append((error, make_pose(cv2.Rodrigues(rvec)[0], tvec)))
+    return found
+
+
 def tag_poses_CT(
     corners: Array, tag_size_m: float, camera: PinholeCamera
 ) -> tuple[list[Array], list[float]]:
     """Both IPPE solutions X_CT for our-convention corners, best first, with their reprojection errors
-    (RMS corner distance, px)."""
-    n, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-        tag_corners_T(tag_size_m), corners.reshape(4, 1, 2), camera.K, np.asarray(camera.dist, float),
-        flags=cv2.SOLVEPNP_IPPE_SQUARE,
-    )
-    # OpenCV's error is the RMS over the 8 coordinates; ours is the RMS corner distance: × √2
-    found = [
-        (float(errors[i].ravel()[0]) * np.sqrt(2.0), make_pose(cv2.Rodrigues(rvecs[i])[0], tvecs[i].ravel()))
-        for i in range(int(n))
-    ]
+    (RMS corner distance, px). Only finite solutions count: IPPE_SQUARE returns NaN poses and errors
+    for some fronto-parallel tags centred on the principal point (about 1 rendered view in 30 between
+    0.25 and 0.45 m, issue 9 item 2); SQPNP (one solution) stands in then. Empty when neither gives a
+    finite pose: the detection has no pose (ArucoTagDetector drops it)."""
+    corners = np.asarray(corners, dtype=float)
+    if not np.all(np.isfinite(corners)):
+        return [], []
+    found = _solve(corners, tag_size_m, camera, cv2.SOLVEPNP_IPPE_SQUARE)
+    if not found:
+        found = _solve(corners, tag_size_m, camera, cv2.SOLVEPNP_SQPNP)
     found.sort(key=lambda item: item[0])
     return [X for _, X in found], [e for e, _ in found]
 
@@ -199,5 +218,7 @@ class ArucoTagDetector:
             poses, errors = ([], [])
             if self.compute_pose:
                 poses, errors = tag_poses_CT(corners, self.tag_size_m, frame.camera)
+                if not poses:  # no finite pose from any solver: a rejected detection
+                    continue
             tags.append(Detection(int(tag_id), corners, poses, errors))
         return Detections(frame.seq, frame.t_capture, tags)

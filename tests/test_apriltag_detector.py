@@ -221,3 +221,30 @@ def test_unknown_family_or_refinement_is_a_config_error() -> None:
         ArucoTagDetector("41h12", tag_size_m=TAG_SIZE)
     with pytest.raises(ConfigError, match="corner_refine"):
         ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="magic")
+
+
+# camera distances (m) at which IPPE_SQUARE returned NaN poses and errors for the rendered corners of a
+# frontal tag centred on the principal point (a scan of 0.250–0.399 m in 1 mm steps found 0.312)
+FRONTAL_CENTRED_NAN_Z = (0.312,)
+
+
+def test_a_frontal_tag_centred_on_the_principal_point_gets_a_finite_pose(
+    cam: SimCamera, joints: SettableJoints, detector: ArucoTagDetector
+) -> None:
+    """Issue 9 item 2: IPPE_SQUARE's NaN pose (and NaN error, which passed the outlier check) is not a
+    pose: the detector falls back to SQPNP, and the pose it returns matches the truth."""
+    hit = 0
+    for z in FRONTAL_CENTRED_NAN_Z:
+        frame, truth = _show(cam, joints, _X_CT((0, 0, 0), (0.0, 0.0, z)))
+        tag = detector.detect(frame).find(0)
+        assert tag is not None
+        _, _, _, raw_errors = cv2.solvePnPGeneric(
+            tag_corners_T(TAG_SIZE), tag.corners.reshape(4, 1, 2), frame.camera.K,
+            np.asarray(frame.camera.dist, float), flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        hit += not np.all(np.isfinite(raw_errors))
+        assert tag.poses_CT and all(np.all(np.isfinite(X)) for X in tag.poses_CT)
+        assert all(np.isfinite(e) and e < 0.1 for e in tag.reprojection_errors_px)
+        dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
+        assert dp < 1e-3 and np.rad2deg(dtheta) < 0.5
+        assert _rms(tag.corners, truth) < 0.1
+    assert hit, "IPPE no longer returns NaN at these distances: rescan FRONTAL_CENTRED_NAN_Z"

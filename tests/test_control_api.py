@@ -33,7 +33,8 @@ class FakeDaemon:
         self.sm = StateMachine()
         self.sm.transition(State.CONNECTING, "test")
         self.sm.transition(State.READY, "test")
-        self.m = ServoMetrics(states=[s.value for s in State])
+        self.now = 0.0  # the metrics' clock (host time, s)
+        self.m = ServoMetrics(states=[s.value for s in State], clock=lambda: self.now)
 
     def status(self) -> dict[str, Any]:
         return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason}
@@ -165,6 +166,7 @@ def test_metrics_are_prometheus_text(api) -> None:
     server, daemon = api
     for k in range(31):  # 30 Hz ticks with 40 ms latency, one overrun
         daemon.m.observe_tick(100.0 + k / 30.0, latency_s=0.04, overrun=(k == 5))
+    daemon.now = 101.0 + 1 / 30.0  # one period after the last tick
     daemon.m.count_fault("protective-stop")
     daemon.m.count_fault('odd "reason"\nwith newline')
     daemon.m.count_safety("speed-capped")
@@ -182,6 +184,22 @@ def test_metrics_are_prometheus_text(api) -> None:
     states = {s.labels["state"]: s.value for s in fams["vservo_state"].samples}
     assert states["ready"] == 1 and sum(states.values()) == 1 and len(states) == len(State)
     assert fams["vservo_loop_overruns"].samples[0].value == 1
+
+
+def test_loop_rate_drops_to_zero_once_the_loop_stops_ticking(api) -> None:
+    """Issue 9 item 4: a stopped loop must not look healthy by keeping its last rate."""
+    server, daemon = api
+
+    def rate() -> float:
+        fams = {f.name: f for f in text_string_to_metric_families(call(server, "GET", "/metrics")[1])}
+        return fams["vservo_loop_rate_hz"].samples[0].value
+
+    for k in range(31):
+        daemon.m.observe_tick(100.0 + k / 30.0)
+    daemon.now = 101.2
+    assert rate() == pytest.approx(30.0)
+    daemon.now = 102.5  # 1.5 s without a tick
+    assert rate() == 0.0
 
 
 def test_unix_socket_api(tmp_path: Path) -> None:
@@ -268,3 +286,172 @@ def test_a_start_the_loop_refuses_stops_the_arm_and_returns_to_ready() -> None:
         status, body, _ = call(server, "POST", "/start", {"target_id": 1})
     assert status == 503 and body["error"] == "camera unplugged"
     assert sm.state is State.READY and stopped == ["start refused: camera unplugged"]
+
+
+# -- the real service behind the API (issue 9 items 2 and 4) ------------------------------------------
+# ServoDaemon in this process, its main thread in a thread of the test, the real cell (emulator, MuJoCo
+# camera, detector, supervised robot link) and the real ControlServer: what FakeDaemon cannot show.
+
+REAL_HOST = "127.0.0.48"
+REAL_OVERRIDES = [f"robot.host={REAL_HOST}", "sim.emulator.start=false", "camera.width=320",
+                  "camera.height=240", "loop.tag_lost_timeout_s=3.0"]
+# camera distances (m) straight above the tag, centred on the principal point, at which IPPE_SQUARE gave
+# NaN poses for the rendered 320×240 corners (a scan of 150 distances from 0.26 to 0.40 m found these)
+FRONTO_PARALLEL_NAN_Z = (0.31261744966442956, 0.3295302013422819, 0.33234899328859063, 0.26093959731543626)
+
+
+@pytest.fixture(scope="module")
+def service(ur_emulator_factory):
+    import threading
+
+    from vservo.daemon.app.cell import sim_initial_q
+    from vservo.daemon.config import load_config
+    from vservo.daemon.serve import ServoDaemon
+    from vservo.daemon.service.lifecycle import ServiceLifecycle
+    from vservo.daemon.service.sdnotify import Notifier
+
+    repo = Path(__file__).resolve().parents[1]
+    config = load_config(repo / "config" / "sim.yaml", REAL_OVERRIDES)
+    q0 = sim_initial_q(config, config.sim)
+    emu = ur_emulator_factory(REAL_HOST, initial_q=q0, unlock_delay=0.0)
+    daemon = ServoDaemon(config)
+    lc = ServiceLifecycle(notifier=Notifier({}))
+    errors: list[BaseException] = []
+
+    def main() -> None:
+        try:
+            daemon.main(lc)
+        except BaseException as exc:  # the test asserts the service never ends by itself
+            errors.append(exc)
+
+    thread = threading.Thread(target=main, name="servo-daemon-main", daemon=True)
+    thread.start()
+    with ControlServer(daemon.control, TOKEN) as server:
+        assert wait_for(lambda: daemon.sm.state is State.READY or not thread.is_alive(), 60.0), errors
+        yield {"server": server, "daemon": daemon, "thread": thread, "errors": errors, "emu": emu.link,
+               "config": config, "q0": q0}
+        lc.stop_event.set()
+        thread.join(timeout=10.0)
+        daemon.safe_stop("test over")
+
+
+def wait_for(predicate, timeout: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return bool(predicate())
+
+
+def state_of(server: ControlServer) -> str:
+    return call(server, "GET", "/status")[1]["state"]
+
+
+def alive(service) -> bool:
+    return service["thread"].is_alive() and not service["errors"]
+
+
+def q_above_tag(config, z: float) -> np.ndarray:
+    """Joint angles that put the camera at the goal orientation, z metres straight above the tag."""
+    from vservo.daemon.app.cell import X_EC_of
+    from vservo.servo.se3 import inv
+    from vservo.servo.ur5e import ik
+
+    X_TD = config.goal.camera_in_target.matrix().copy()
+    X_TD[:3, 3] = (0.0, 0.0, z)
+    X_BE = config.sim.target_in_base.matrix() @ X_TD @ inv(X_EC_of(config))
+    return ik(X_BE, np.deg2rad(config.sim.home_q_deg))
+
+
+def ippe_is_nan_on(frame) -> bool:
+    """What the detector gave before issue 9: raw IPPE_SQUARE on the refined corners."""
+    import cv2
+
+    from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
+
+    tag = ArucoTagDetector(tag_size_m=0.1, compute_pose=False).detect(frame).find(0)
+    assert tag is not None
+    _, _, _, errors = cv2.solvePnPGeneric(tag_corners_T(0.1), tag.corners.reshape(4, 1, 2), frame.camera.K,
+                                         np.asarray(frame.camera.dist, float), flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    return not np.all(np.isfinite(errors))
+
+
+@pytest.mark.sim
+def test_two_starts_on_a_fronto_parallel_centred_tag_leave_the_service_running(service) -> None:
+    """Issue 9 item 2: with the camera straight above the tag, centred, IPPE gave NaN poses, NaN depths
+    reached the IBVS pinv (LinAlgError) and the service process ended. Two POST /start in a row now
+    converge and the service keeps serving."""
+    server, daemon, emu, config = service["server"], service["daemon"], service["emu"], service["config"]
+    camera = daemon._cell.parts.camera
+    z_nan = None
+    for z in FRONTO_PARALLEL_NAN_Z:
+        emu.set_q(q_above_tag(config, z))
+        camera.read(1.0)  # a frame rendered before set_q may still be queued
+        if ippe_is_nan_on(camera.read(1.0)):
+            z_nan = z
+            break
+    assert z_nan is not None, "no listed distance makes IPPE return NaN any more: rescan the distances"
+    goal = {"translation_m": [0.0, 0.0, z_nan], "rotation_uthetadeg": [180.0, 0.0, 0.0]}
+    for _ in range(2):
+        status, body, _ = call(server, "POST", "/start", {"target_id": 0, "goal": goal})
+        assert status == 200, body
+        assert wait_for(lambda: state_of(server) not in ("servoing", "holding"), 30.0)
+        assert state_of(server) == "converged", call(server, "GET", "/status")[1]
+        assert alive(service), service["errors"]
+
+
+@pytest.mark.sim
+def test_an_exception_inside_a_run_latches_fault_and_the_service_keeps_serving(service, monkeypatch) -> None:
+    """Issue 9 item 2: any exception in a run (not only VservoError) is a latched FAULT, the arm stops,
+    and the service answers and recovers after a reset."""
+    from vservo.servo.laws.ibvs import ClassicIBVS
+
+    server, emu = service["server"], service["emu"]
+    emu.set_q(service["q0"])
+
+    def broken_step(self, obs, goal):
+        raise np.linalg.LinAlgError("SVD did not converge")
+
+    monkeypatch.setattr(ClassicIBVS, "step", broken_step)
+    assert call(server, "POST", "/start", {"target_id": 0})[0] == 200
+    assert wait_for(lambda: state_of(server) == "fault", 10.0)
+    status = call(server, "GET", "/status")[1]
+    assert status["fault_reason"].startswith("exception:LinAlgError"), status
+    assert alive(service), service["errors"]
+    assert wait_for(lambda: float(np.max(np.abs(emu.state()["qd"]))) < 1e-9, 2.0)
+    monkeypatch.undo()
+    assert call(server, "POST", "/reset")[0] == 200
+    assert wait_for(lambda: state_of(server) == "ready", 15.0), call(server, "GET", "/status")[1]
+    assert call(server, "POST", "/start", {"target_id": 0})[0] == 200
+    assert wait_for(lambda: state_of(server) not in ("servoing", "holding"), 30.0)
+    assert state_of(server) == "converged", call(server, "GET", "/status")[1]
+
+
+@pytest.mark.sim
+def test_start_while_a_run_holds_is_409_and_after_the_run_it_is_carried_out(service) -> None:
+    """Issue 9 item 4: POST /start while a run holds (tag out of view) answered 200 and was never
+    carried out; it is a 409 like a start while servoing. Once that run has ended (tag lost) a start is
+    carried out: the arm servos to the goal. Then the loop rate falls to 0 while idle."""
+    server, daemon, emu = service["server"], service["daemon"], service["emu"]
+    q_away = np.asarray(service["q0"], dtype=float) + np.array([0.0, 0.0, 0.0, 0.0, 1.2, 0.0])
+    emu.set_q(q_away)  # the camera looks away from the tag
+    assert call(server, "POST", "/start", {"target_id": 0})[0] == 200
+    assert wait_for(lambda: state_of(server) == "holding", 10.0), call(server, "GET", "/status")[1]
+    assert daemon._loop is not None  # the run is in progress, holding
+    status, body, _ = call(server, "POST", "/start", {"target_id": 0})
+    assert status == 409 and "holding" in body["error"], body
+    assert wait_for(lambda: daemon._loop is None, 10.0)  # the run ends: tag lost for 3 s
+    assert state_of(server) == "holding"
+    emu.set_q(service["q0"])
+    assert call(server, "POST", "/start", {"target_id": 0})[0] == 200
+    assert wait_for(lambda: state_of(server) == "converged", 30.0), call(server, "GET", "/status")[1]
+    assert wait_for(lambda: daemon._loop is None, 5.0)
+
+    def rate() -> float:
+        fams = {f.name: f for f in text_string_to_metric_families(call(server, "GET", "/metrics")[1])}
+        return fams["vservo_loop_rate_hz"].samples[0].value
+
+    assert wait_for(lambda: rate() == 0.0, 3.0)

@@ -14,6 +14,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.loop import LoopGuards, ServoLoop, end_state
@@ -356,3 +357,36 @@ def test_runs_on_one_state_machine_do_not_keep_their_loops_alive():
     gc.collect()
     assert all(r() is None for r in refs)
     assert sm.state is State.HOLDING
+
+
+def _nan_pose() -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :] = np.nan
+    return X
+
+
+NON_FINITE = {  # what a detector (or a replayed file) may hand the pipeline
+    "ippe-nan-pose-and-error": lambda c: Detection(0, c, [_nan_pose(), _nan_pose()], [np.nan, np.nan]),
+    "finite-error-nan-pose": lambda c: Detection(0, c, [_nan_pose()], [0.0]),
+    "nan-error-after-a-good-one": lambda c: Detection(0, c, [OFFSET_X_CT, OFFSET_X_CT], [0.0, np.nan]),
+    "infinite-corner": lambda c: Detection(0, np.vstack([c[:3], [np.inf, 1.0]]), [], []),
+}
+
+
+@pytest.mark.parametrize("case", list(NON_FINITE))
+def test_non_finite_detections_are_rejected_before_the_law_runs(case):
+    """Issue 9 item 2: NaN passed `min(errors) > 4` and NaN depths reached the IBVS pinv (LinAlgError)."""
+    tag = NON_FINITE[case](corners_at(OFFSET_X_CT))
+
+    class Fixed:
+        def detect(self, frame: Frame) -> Detections:
+            return Detections(frame.seq, frame.t_capture, [tag])
+
+    pipeline = make_pipeline(Fixed())
+    steps = []
+    law_step = pipeline.law.step
+    pipeline.law.step = lambda obs, goal: steps.append(obs) or law_step(obs, goal)
+    robot = BoundaryRobot()
+    result = pipeline.tick(frame(0, 10.0), robot.state(), 10.0)
+    assert steps == []
+    assert result.safety_status == "outlier-rejected" and not np.any(result.V_B_cmd)

@@ -10,7 +10,7 @@ from typing import Any
 
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.requests import GoalSpec, StartRequest
-from vservo.daemon.state_machine import State, StateMachine, Transition
+from vservo.daemon.state_machine import State, StateMachine, Transition, TransitionError
 
 _MOVING = (State.SERVOING, State.CONVERGED, State.HOLDING)
 
@@ -29,9 +29,11 @@ def bind_metrics(sm: StateMachine, metrics: ServoMetrics) -> None:
 
 class DaemonControl:
     def __init__(self, sm: StateMachine, metrics: ServoMetrics, on_start: Callable[[StartRequest], None],
-                 on_stop: Callable[[str], None], history: int = 10) -> None:
+                 on_stop: Callable[[str], None], history: int = 10,
+                 run_in_progress: Callable[[], bool] = lambda: False) -> None:
         self.sm, self._metrics = sm, metrics
         self._on_start, self._on_stop = on_start, on_stop
+        self._run_in_progress = run_in_progress  # a servo loop is running (it may be holding)
         self._history = history
         self._lock = threading.Lock()  # one API command at a time
 
@@ -43,8 +45,12 @@ class DaemonControl:
 
     def start(self, target_id: int, goal: GoalSpec | None, law: str | None) -> dict[str, Any]:
         """READY (or converged/holding) → SERVOING, then hands the request to the loop; if the loop
-        refuses it the state goes back to READY with that reason and the error reaches the client."""
+        refuses it the state goes back to READY with that reason and the error reaches the client.
+        HOLDING inside a run is refused like SERVOING (409): that run's loop would never take the
+        request; HOLDING after a run ended (tag lost, late frames) starts a new one."""
         with self._lock:
+            if self.sm.state is State.HOLDING and self._run_in_progress():
+                raise TransitionError("cannot start while holding: a run is in progress; POST /stop first")
             self.sm.transition(State.SERVOING, f"api start: tag {target_id}, law {law or 'configured'}")
             try:
                 self._on_start(StartRequest(target_id, goal, law))

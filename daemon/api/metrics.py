@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
@@ -88,7 +89,10 @@ class ServoMetrics:
     """What the loop reports each tick and each fault; `render()` is the /metrics body."""
 
     def __init__(self, states: Iterable[str] = (), rate_window: int = 60,
-                 latency_buckets_s: Sequence[float] = LATENCY_BUCKETS_S) -> None:
+                 latency_buckets_s: Sequence[float] = LATENCY_BUCKETS_S, idle_after_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        # no tick for idle_after_s (the longest frame timeout): the loop is not running, its rate is 0
+        self._idle_after_s, self._clock = idle_after_s, clock
         self._lock = threading.Lock()
         self._ticks: deque[float] = deque(maxlen=rate_window)
         self._latency = Histogram(latency_buckets_s)
@@ -129,6 +133,8 @@ class ServoMetrics:
 
     def _rate(self) -> float:
         if len(self._ticks) < 2 or self._ticks[-1] <= self._ticks[0]:
+            return 0.0
+        if self._clock() - self._ticks[-1] > self._idle_after_s:
             return 0.0
         return (len(self._ticks) - 1) / (self._ticks[-1] - self._ticks[0])
 
