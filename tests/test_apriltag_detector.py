@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vservo.drivers.apriltag_cv import ArucoTagDetector, tag_corners_T
-from vservo.drivers.interfaces import Detector, Frame
+from vservo.drivers.interfaces import Frame
 from vservo.drivers.tag_conventions import (
     DEPTHAI_APRILTAG,
     OPENCV_APRILTAG_REFINE,
@@ -76,7 +76,8 @@ def _rms(a: np.ndarray, b: np.ndarray) -> float:
 def test_corners_and_ippe_pose_match_the_truth(
     cam: SimCamera, joints: SettableJoints, detector: ArucoTagDetector, view: str
 ) -> None:
-    assert isinstance(detector, Detector)
+    # the Detector contract, by behaviour (not by isinstance on a runtime-checkable Protocol, which only
+    # sees that a method named detect exists): Detections of this frame, with its seq and capture time
     frame, truth = _show(cam, joints, VIEWS[view])
     detections = detector.detect(frame)
     assert (detections.frame_seq, detections.t_capture) == (frame.seq, frame.t_capture)

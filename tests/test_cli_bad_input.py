@@ -21,6 +21,8 @@ def assert_one_clear_line(proc: subprocess.CompletedProcess, *needles: str) -> N
     assert "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("vservo: ")]
     assert len(lines) == 1, proc.stderr
+    # "internal error" is the CLI's last resort for an exception nobody turned into a clear message
+    assert "internal error" not in lines[0], proc.stderr
     for needle in needles:
         assert needle in lines[0]
 
@@ -62,3 +64,13 @@ def test_help_lists_commands():
     proc, _ = vservo("--help")
     assert proc.returncode == 0
     assert "run" in proc.stdout
+
+
+def test_the_clear_line_check_refuses_an_internal_error():
+    """Issue 9 item 8: the CLI's last-resort line must not count as the clear message a test asks for."""
+    internal = subprocess.CompletedProcess(
+        ["vservo"], 1, "", "vservo: internal error: LinAlgError: SVD did not converge (rerun with --debug)\n")
+    with pytest.raises(AssertionError):
+        assert_one_clear_line(internal, "SVD")
+    clear = subprocess.CompletedProcess(["vservo"], 2, "", "vservo: error: cell.yaml: line 3: bad value\n")
+    assert_one_clear_line(clear, "line 3")

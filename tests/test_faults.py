@@ -4,14 +4,20 @@ judged from the emulator's own joint speeds, not from the daemon — within two 
 watchdog period plus the braking time from the speed the arm had, in the state and with the reason the
 fault calls for. One emulator and one suite run for the module (~55 s), a 15 s soak (~20 s)."""
 
+from __future__ import annotations
+
+import threading
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vservo.daemon.app.cell import sim_initial_q
 from vservo.daemon.config import load_config
+from vservo.servo.errors import HardwareError
 from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
-from vservo.sim_backends.ur_emulator.link import EmulatorProcess
+from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.70"
@@ -25,11 +31,57 @@ EXPECTED = {
     "corner-outlier": ("holding", {"detection-outlier"}),
     "nan-depth": ("holding", {"depth-invalid"}),
     "robot-stream-frozen": ("fault", {"robot-link-stuck", "robot-state-stale"}),
-    "sockets-dropped": ("fault", {"robot-link-lost", "control-script-not-running", "robot-refused-command"}),
+    # a lost link must be reported as one: the controller's refusal of a client that silently reconnected
+    # ("control-script-not-running", "robot-refused-command") is the defect the supervised link prevents
+    "sockets-dropped": ("fault", {"robot-link-lost"}),
     "protective-stop": ("fault", {"protective-stop"}),
     "e-stop": ("fault", {"emergency-stop"}),
     "loop-overrun": ("holding", {"loop-overrun"}),
 }
+
+
+class EmulatorTrace:
+    """The test's own record of the arm, independent of the suite's probe and of our kinematics: every
+    5 ms, the emulator's joint speeds and the TCP twist the emulator itself computes."""
+
+    def __init__(self, host: str, period_s: float = 0.005) -> None:
+        self.link, self.period_s = EmulatorLink(host), period_s
+        self.samples: list[tuple[float, float, float]] = []  # (host time, max |qd|, max(|v|, |ω|))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="test-emulator-trace", daemon=True)
+
+    def __enter__(self) -> EmulatorTrace:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                s = self.link.state()
+            except HardwareError:
+                continue
+            V = np.asarray(s["tcp_twist"], dtype=float)
+            speed = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
+            self.samples.append((time.monotonic(), float(np.max(np.abs(s["qd"]))), speed))
+
+    def speed_at(self, t: float) -> float:
+        """The braking speed of the last sample at or before t."""
+        before = [v for ts, _, v in self.samples if ts <= t]
+        return before[-1] if before else 0.0
+
+    def rest_after(self, t: float, hold_s: float = 0.2) -> float | None:
+        """The first time after t every joint is at rest and stays so for hold_s (None if never)."""
+        after = [(ts, qd) for ts, qd, _ in self.samples if ts >= t]
+        for i, (ts, qd) in enumerate(after):
+            if qd <= 1e-9:
+                stays = [q for tt, q in after[i:] if tt <= ts + hold_s]
+                if after[-1][0] >= ts + hold_s and max(stays) <= 1e-9:
+                    return ts
+        return None
 
 
 @pytest.fixture(scope="module")
@@ -38,20 +90,26 @@ def results():
     config = load_config(REPO / "config" / "sim.yaml", overrides)
     with EmulatorProcess(HOST, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
         suite = FaultSuite(config, overrides)
-        yield {r.fault: r for r in suite.run()}, suite
+        with EmulatorTrace(HOST) as trace:
+            by_name = {r.fault: r for r in suite.run()}
+        yield by_name, suite, trace
 
 
 @pytest.mark.parametrize("fault", FAULT_NAMES)
 def test_fault_ends_in_standstill_within_the_bound(results, fault):
-    by_name, suite = results
+    """Judged on the test's own trace of the emulator (EmulatorTrace), against the bound the issue
+    states: two frame periods + the RTDE watchdog period + braking from the speed the arm had at the
+    stop deceleration (speedStop(a) ramps |v| and |ω| down at a: ur_emulator/motion.py)."""
+    by_name, suite, trace = results
     r = by_name[fault]
     assert not r.reason.startswith("run ended before the fault"), r
-    assert r.speed_at_fault > 0.02, r  # the fault hit a moving arm
-    assert r.standstill, r
-    # two frame periods + the watchdog period, plus braking from speed_at_fault at the stop deceleration
-    braking_ms = 1e3 * r.speed_at_fault / suite.config.robot.stop_decel_m_s2
-    assert r.bound_ms == pytest.approx(2e3 / 30 + 1e3 / 10 + braking_ms, rel=1e-3)
-    assert r.stop_latency_ms <= r.bound_ms, r
+    config = suite.config
+    v0 = trace.speed_at(r.t_fault)
+    assert v0 > 0.02, (v0, r)  # the fault hit a moving arm
+    rest = trace.rest_after(r.t_fault)
+    assert rest is not None, r  # standstill, and it stayed at rest
+    bound_s = 2.0 / config.camera.rate_hz + 1.0 / config.robot.watchdog_hz + v0 / config.robot.stop_decel_m_s2
+    assert rest - r.t_fault <= bound_s, (rest - r.t_fault, bound_s, r)
     # the issue's bound on the reaction: braking as hard as a stop within 2 frame periods + watchdog period
     assert r.reaction_ms is not None and r.reaction_ms <= suite.reaction_bound_s * 1e3, r
 
@@ -72,13 +130,13 @@ def test_kill_9_of_vservo_serve_is_stopped_by_its_robot_link_child(results):
     assert r.reason == "controller: dashboard stop", r
 
 
-def test_kill_9_of_vservo_run_is_stopped_by_the_rtde_watchdog(results):
-    """The in-process client of `vservo run` (no link child): the watchdog armed at connect stops it."""
-    _, suite = results
+def test_kill_9_of_vservo_run_is_stopped_by_its_robot_link_child(results):
+    """`vservo run` holds its robot behind the supervised link too (issue 9 item 1): killed, its link
+    child stops the program through the dashboard, before the 100 ms RTDE watchdog would have."""
+    _, suite, _ = results
     r = FaultSuite(suite.config, suite.overrides, supervised=False).run_one("daemon-kill")
     assert r.standstill and r.within_bound, r
-    assert "RTDE watchdog" in r.reason, r
-    assert r.stop_latency_ms >= 50.0, r  # 10 Hz: it trips 100 ms after the last kick
+    assert r.reason == "controller: dashboard stop", r
 
 
 def test_a_short_soak_of_random_goals_stays_within_every_limit():

@@ -208,10 +208,15 @@ def test_every_service_run_is_recorded_and_replays_bit_for_bit(cell):
 
 
 def test_systemd_watchdog_is_pinged_at_half_its_interval(cell):
-    pings = [t for t, m in cell["notify"].messages if "WATCHDOG=1" in m.splitlines()]
+    """WATCHDOG_USEC = 1 s: pinged at most every 0.5 s, and never a gap over 1 s (systemd would kill
+    the service) from READY=1 to now, through the runs above and the idle time between them."""
+    messages = cell["notify"].messages
+    ready = next(t for t, m in messages if "READY=1" in m.splitlines())
+    pings = [t for t, m in messages if "WATCHDOG=1" in m.splitlines()]
     assert len(pings) >= 3
-    gaps = np.diff(pings)
-    assert np.all(gaps >= 0.5 - 0.05)  # WATCHDOG_USEC = 1 s: at most every 0.5 s
+    gaps = np.diff([ready, *pings, time.monotonic()])
+    assert np.all(gaps[1:-1] >= 0.5 - 0.05), gaps  # not more often than half the interval
+    assert np.max(gaps) < 1.0, gaps  # and never late enough for systemd to restart the service
 
 
 def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):

@@ -20,7 +20,7 @@ from vservo.sim_backends import ur5e_mjcf
 
 import mujoco
 
-from vservo.drivers.interfaces import Camera, Frame
+from vservo.drivers.interfaces import Frame
 from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.se3 import make_pose, transform_points
@@ -48,7 +48,7 @@ def cam(joints: SettableJoints):
 
 
 def test_frame_fields_and_intrinsics(cam: SimCamera, joints: SettableJoints) -> None:
-    assert isinstance(cam, Camera)
+    # the Camera contract, by behaviour: read() gives successive Frames of `camera`, stamped in order
     t_before = time.monotonic()
     frames = [cam.read(timeout=1.0) for _ in range(3)]
     t_after = time.monotonic()

@@ -8,7 +8,6 @@ import dashboard_client
 import numpy as np
 import pytest
 
-from vservo.drivers.interfaces import Robot
 from vservo.drivers.ur_robot import URRobot
 from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, InputError
@@ -45,8 +44,18 @@ def ready(robot, emu):
     return robot
 
 
-def test_is_a_robot():
-    assert isinstance(URRobot(HOST), Robot)
+def test_an_unconnected_robot_refuses_every_call_and_closes_quietly():
+    """The Robot contract before connect, by behaviour (an isinstance check on the runtime-checkable
+    Protocol only sees that the method names exist): no state, no command, no stop, no kick reaches a
+    controller that was never connected; each says so; close() never raises."""
+    robot = URRobot(HOST)
+    calls = (robot.state, lambda: robot.command_twist(np.full(6, 0.01), 0.5), lambda: robot.stop(2.0),
+             robot.kick_watchdog)
+    for call in calls:
+        with pytest.raises(HardwareError, match="not connected"):
+            call()
+    robot.close()
+    robot.close()
 
 
 def test_connect_arms_the_watchdog_and_state_matches_the_arm(ready, emu):

@@ -418,6 +418,7 @@ class Controller:
                 "t": s["t"],
                 "tcp_pose": s["tcp_pose"].tolist(),
                 "tcp_speed": float(np.linalg.norm(s["V_B"][:3])),
+                "tcp_twist": s["V_B"].tolist(),  # (v, ω) in the base frame, as the controller computes it
                 "safety_mode": self.safety_mode,
                 "robot_mode": self.robot_mode,
                 "runtime_state": self.runtime_state,

@@ -6,8 +6,8 @@ plus the braking time from the speed the arm had (v / stop deceleration; the bou
 reaction time only).
 
 Faults: camera (sim_backends/faulty_camera.py), detector (daemon/faults/injectors.py), controller
-(the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the RTDE
-watchdog armed at connect must stop the arm)."""
+(the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo serve` or `vservo run`
+process: its robot-link child must stop the arm)."""
 
 from __future__ import annotations
 
@@ -76,6 +76,7 @@ class FaultResult:
     reaction_ms: float | None = None  # injection → the arm braking (decelerating like a stop)
     end_reason: str = ""  # why the run ended (or "loop still blocked")
     reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
+    t_fault: float = 0.0  # host-monotonic time of the injection (for checks on samples of one's own)
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -179,9 +180,10 @@ class FaultSuite:
         self.q0 = sim_initial_q(config, config.sim)
         self.settle_s = settle_s
         self._blocked: threading.Thread | None = None
-        # supervised (default): the robot behind the child-process link (as `vservo serve` runs it), and
-        # the daemon killed is a `vservo serve`; else the in-process client of `vservo run`, whose
-        # blocked calls (frozen stream) leave a run, its camera and its EGL context behind in this process
+        # supervised (default): the robot behind the child-process link (as `vservo serve` and `vservo
+        # run` run it), and the daemon killed is a `vservo serve`; else the in-process client (URRobot),
+        # whose blocked calls (frozen stream) leave a run, its camera and its EGL context behind in this
+        # process, and the daemon killed is a `vservo run`
         self.supervised = supervised
         period = 1.0 / config.camera.rate_hz
         self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
@@ -301,7 +303,7 @@ class FaultSuite:
                            reaction_ms=reaction,
                            standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
                            within_bound=latency is not None and latency <= bound, end_reason=end_reason,
-                           reasons=reasons)
+                           reasons=reasons, t_fault=t_fault)
 
     # ------------------------------------------------------------ kill -9 of the daemon
     def _daemon_kill(self) -> FaultResult:
