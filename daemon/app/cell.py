@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vservo.daemon.app.gc_policy import freeze_heap
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
@@ -143,6 +144,9 @@ class Cell(contextlib.AbstractContextManager):
         frame = camera.read(config.camera.frame_timeout_s + 5.0)
         pipeline = Pipeline(detector, law, safety, pipeline_settings(config))
         warm_up(pipeline, frame)
+        # the start-up heap (numpy, OpenCV, MuJoCo, ur-rtde) frozen before the watchdog is armed: the one
+        # full collection that walks it runs now (240 ms measured under load), none after (gc_policy.py)
+        freeze_heap()
         robot, channel = self._robot()
         return CellParts(camera, robot, channel, detector, pipeline)
 
