@@ -24,11 +24,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vservo.daemon.app.cell import Wrappers
+from vservo.daemon.app.cell import Wrappers, in_process_robot
 from vservo.daemon.app.run import run_once
 from vservo.daemon.config import load_config
 from vservo.daemon.loop import RunSummary, ServoLoop
-from vservo.drivers.robot_link.proxy import supervised_robot
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -109,7 +108,7 @@ def main() -> int:
                     help="the ur-rtde client in this process (URRobot) instead of the supervised link child "
                          "that `vservo run` uses")
     args = ap.parse_args()
-    wrappers = None if args.in_process else Wrappers(robot=supervised_robot)
+    wrappers = Wrappers(robot=in_process_robot) if args.in_process else None
     config = load_config(args.config, [f"robot.host={args.host}"])
     half_watchdog_ms = 1e3 / (2.0 * config.robot.watchdog_hz)
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.burners)]

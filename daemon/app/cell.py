@@ -74,6 +74,16 @@ def pipeline_settings(config: Config) -> PipelineSettings:
     )
 
 
+def in_process_robot(config: Config) -> Robot:
+    """The ur-rtde clients in this process (URRobot), for Wrappers.robot: a pause of this interpreter
+    (a long GIL hold) can then starve the RTDE watchdog."""
+    from vservo.drivers.ur_robot import URRobot
+
+    rc = config.robot
+    return URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
+                   connect_timeout=rc.connect_timeout_s)
+
+
 def warm_up(pipeline: Pipeline, frame: Frame) -> None:
     """One tick on the first frame before the robot is connected (so before the RTDE watchdog is
     armed), its result dropped: the first detection and law step pay one-time costs (lazy imports,
@@ -96,7 +106,9 @@ class Wrappers:
 
     camera: Callable[[Camera], Camera] | None = None
     detector: Callable[[Detector], Detector] | None = None
-    robot: Callable[[Config], Robot] | None = None  # builds the robot instead of URRobot (not connected)
+    # builds the robot (not connected); default: the supervised link (drivers/robot_link/proxy.py), whose
+    # child process feeds the RTDE watchdog whatever this process does (issue 9 item 1)
+    robot: Callable[[Config], Robot] | None = None
 
 
 @dataclass
@@ -169,10 +181,9 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.robot is not None:
             robot = self.wrappers.robot(self.config)
         else:
-            from vservo.drivers.ur_robot import URRobot
+            from vservo.drivers.robot_link.proxy import supervised_robot
 
-            robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                            connect_timeout=rc.connect_timeout_s)
+            robot = supervised_robot(self.config)
         robot.connect()
         self._stack.callback(robot.close)
         from vservo.drivers.robot_link.dashboard import Dashboard

@@ -36,17 +36,14 @@ def format_summary(s: RunSummary) -> str:
 
 def run(args: argparse.Namespace) -> int:
     # imported here so that `vservo --help` does not load OpenCV, MuJoCo and ur-rtde
-    from vservo.daemon.app.cell import Wrappers
     from vservo.daemon.app.run import run_once
     from vservo.daemon.service.signals import StopSignals
-    from vservo.drivers.robot_link.proxy import supervised_robot
 
     config = load_config(args.config, args.overrides)
-    # the robot behind the supervised link, as in `vservo serve`: its child process feeds the RTDE
-    # watchdog, so no pause of this process can stop the program (issue 9 item 1)
+    # the robot is behind the supervised link (the cell's default), as in `vservo serve`: its child
+    # process feeds the RTDE watchdog, so no pause of this process can stop the program (issue 9 item 1)
     with StopSignals() as signals:  # SIGTERM and SIGINT end the loop, which stops the arm first
-        summary = run_once(config, signals.event, record=args.record, live_view=args.live_view,
-                           wrappers=Wrappers(robot=supervised_robot))
+        summary = run_once(config, signals.event, record=args.record, live_view=args.live_view)
     print(json.dumps(summary.to_json()) if args.json else format_summary(summary), flush=True)
     if summary.converged or summary.stop_reason == "stop-requested":
         return 0

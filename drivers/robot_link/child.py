@@ -30,7 +30,6 @@ from vservo.servo.errors import HardwareError, InputError, VservoError
 log = logging.getLogger("vservo.robot_link.child")
 PR_SET_PDEATHSIG = 1
 PARENT_POLL_S = 0.02
-FEED_RT_PRIORITY = 80
 
 
 @dataclass(frozen=True)
@@ -52,17 +51,6 @@ def _die_with_parent() -> None:
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-def _real_time_thread() -> None:
-    """SCHED_FIFO for the calling thread (Linux: pid 0 is the thread), so that a busy machine cannot hold
-    the watchdog feed off the CPU for a watchdog period (measured: 140 ms with every process starved at
-    load 10 on 2 cores). Allowed by RLIMIT_RTPRIO (the unit's LimitRTPRIO=95) or root; below the 90 that
-    ur-rtde gives its own threads on a PREEMPT_RT kernel. Without the right it runs at normal priority."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FEED_RT_PRIORITY))
-    except (AttributeError, OSError) as exc:
-        log.info("watchdog feed at normal priority (no real-time right: %s)", exc)
 
 
 class _Child:
@@ -101,7 +89,6 @@ class _Child:
 
     def feed_watchdog(self) -> None:
         """The kicker thread: feeds the RTDE watchdog while the parent's heartbeat is fresh (above)."""
-        _real_time_thread()
         braked_for: float | None = None  # the heartbeat the last brake was for
         while not self._closing.wait(self.params.kick_period_s):
             beat = self.heartbeat

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vservo.daemon.app.cell import Cell, Wrappers, sim_initial_q
+from vservo.daemon.app.cell import Cell, Wrappers, in_process_robot, sim_initial_q
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import ServoLoop
@@ -242,7 +242,7 @@ class FaultSuite:
         def servo() -> None:
             try:
                 sm.transition(State.CONNECTING, "fault suite")
-                robot = supervised_robot if self.supervised else None
+                robot = supervised_robot if self.supervised else in_process_robot
                 with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector, robot=robot)) as cell:
                     sm.transition(State.READY, "connected")
                     loop_box.append(make_loop(cell.parts, config, sm, stop))
