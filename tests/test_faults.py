@@ -6,8 +6,7 @@ fault calls for. One emulator and one suite run for the module (~55 s), a 15 s s
 
 from __future__ import annotations
 
-import threading
-import time
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +14,7 @@ import pytest
 
 from vservo.daemon.app.cell import sim_initial_q
 from vservo.daemon.config import load_config
-from vservo.servo.errors import HardwareError
-from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite, SpeedProbe
 from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,48 +38,22 @@ EXPECTED = {
 }
 
 
-class EmulatorTrace:
-    """The test's own record of the arm, independent of the suite's probe and of our kinematics: every
-    5 ms, the emulator's joint speeds and the TCP twist the emulator itself computes."""
+def emulator_twist_speed(state: dict) -> float:
+    """max(|v|, |ω|) of the TCP twist the emulator itself computes (not our kinematics)."""
+    V = np.asarray(state["tcp_twist"], dtype=float)
+    return max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
 
-    def __init__(self, host: str, period_s: float = 0.005) -> None:
-        self.link, self.period_s = EmulatorLink(host), period_s
-        self.samples: list[tuple[float, float, float]] = []  # (host time, max |qd|, max(|v|, |ω|))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="test-emulator-trace", daemon=True)
 
-    def __enter__(self) -> EmulatorTrace:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
-            try:
-                s = self.link.state()
-            except HardwareError:
-                continue
-            V = np.asarray(s["tcp_twist"], dtype=float)
-            speed = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
-            self.samples.append((time.monotonic(), float(np.max(np.abs(s["qd"]))), speed))
-
-    def speed_at(self, t: float) -> float:
-        """The braking speed of the last sample at or before t."""
-        before = [v for ts, _, v in self.samples if ts <= t]
-        return before[-1] if before else 0.0
-
-    def rest_after(self, t: float, hold_s: float = 0.2) -> float | None:
-        """The first time after t every joint is at rest and stays so for hold_s (None if never)."""
-        after = [(ts, qd) for ts, qd, _ in self.samples if ts >= t]
-        for i, (ts, qd) in enumerate(after):
-            if qd <= 1e-9:
-                stays = [q for tt, q in after[i:] if tt <= ts + hold_s]
-                if after[-1][0] >= ts + hold_s and max(stays) <= 1e-9:
-                    return ts
-        return None
+def rest_after(samples: list[tuple[float, float, float]], t: float, hold_s: float = 0.2) -> float | None:
+    """The first time after t every joint is at rest and stays so for hold_s (None if never)."""
+    after = [(ts, qd) for ts, qd, _ in samples if ts >= t]
+    for i, (ts, qd) in enumerate(after):
+        if qd > 1e-9 or after[-1][0] < ts + hold_s:
+            continue
+        window = itertools.takewhile(lambda sample, end=ts + hold_s: sample[0] <= end, after[i:])
+        if max(q for _, q in window) <= 1e-9:
+            return ts
+    return None
 
 
 @pytest.fixture(scope="module")
@@ -90,23 +62,24 @@ def results():
     config = load_config(REPO / "config" / "sim.yaml", overrides)
     with EmulatorProcess(HOST, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
         suite = FaultSuite(config, overrides)
-        with EmulatorTrace(HOST) as trace:
+        # the test's own record of the arm, sampled apart from the suite's probe, with the emulator's twist
+        with SpeedProbe(EmulatorLink(HOST), period_s=0.005, speed=emulator_twist_speed) as trace:
             by_name = {r.fault: r for r in suite.run()}
         yield by_name, suite, trace
 
 
 @pytest.mark.parametrize("fault", FAULT_NAMES)
 def test_fault_ends_in_standstill_within_the_bound(results, fault):
-    """Judged on the test's own trace of the emulator (EmulatorTrace), against the bound the issue
-    states: two frame periods + the RTDE watchdog period + braking from the speed the arm had at the
-    stop deceleration (speedStop(a) ramps |v| and |ω| down at a: ur_emulator/motion.py)."""
+    """Judged on the test's own trace of the emulator (its joint speeds and its own TCP twist), against
+    the bound the issue states: two frame periods + the RTDE watchdog period + braking from the speed the
+    arm had, at the stop deceleration (speedStop(a) ramps |v| and |ω| down at a: ur_emulator/motion.py)."""
     by_name, suite, trace = results
     r = by_name[fault]
     assert not r.reason.startswith("run ended before the fault"), r
     config = suite.config
-    v0 = trace.speed_at(r.t_fault)
+    v0 = trace.speed_before(r.t_fault)
     assert v0 > 0.02, (v0, r)  # the fault hit a moving arm
-    rest = trace.rest_after(r.t_fault)
+    rest = rest_after(trace.samples, r.t_fault)
     assert rest is not None, r  # standstill, and it stayed at rest
     bound_s = 2.0 / config.camera.rate_hz + 1.0 / config.robot.watchdog_hz + v0 / config.robot.stop_decel_m_s2
     assert rest - r.t_fault <= bound_s, (rest - r.t_fault, bound_s, r)

@@ -23,6 +23,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -85,13 +86,21 @@ class FaultResult:
         return d
 
 
+def _braking_speed(state: dict) -> float:
+    """max(|v|, |ω|) of the TCP twist J(q)·qd, from an emulator state."""
+    V = ur5e.jacobian(np.asarray(state["q"], dtype=float)) @ np.asarray(state["qd"], dtype=float)
+    return max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
+
+
 class SpeedProbe:
     """Samples the emulator's joint speeds every `period_s` in a thread: (host time, max |qd|, braking
     speed), the braking speed being max(|v|, |ω|) of the TCP twist J(q)·qd, since speedStop(a)
     decelerates both at a (sim_backends/ur_emulator/motion.py ramp_twist)."""
 
-    def __init__(self, link: EmulatorLink, period_s: float = 0.004) -> None:
+    def __init__(self, link: EmulatorLink, period_s: float = 0.004,
+                 speed: Callable[[dict], float] | None = None) -> None:
         self.link, self.period_s = link, period_s
+        self.speed = speed or _braking_speed  # of one emulator state
         self.samples: list[tuple[float, float, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-probe", daemon=True)
@@ -111,9 +120,7 @@ class SpeedProbe:
             except HardwareError:
                 continue
             qd = np.asarray(s["qd"], dtype=float)
-            V = ur5e.jacobian(np.asarray(s["q"], dtype=float)) @ qd
-            braking = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
-            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), braking))
+            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), self.speed(s)))
 
     def speed_before(self, t: float) -> float:
         before = [v for ts, _, v in self.samples if ts <= t]
