@@ -41,6 +41,11 @@ def _churn() -> None:
 
 def test_a_servo_run_has_no_full_collection_and_the_thresholds_come_back():
     saved = gc.get_threshold()
+    # whatever the process holds so far frozen: CPython runs a full collection only when the objects
+    # that survived since the last one exceed 25 % of the long-lived heap, which a large test process
+    # (all tests of the suite in it) would otherwise make too big for the churn to reach
+    gc.freeze()
+    gc.collect()
     baseline = _collections_by_generation(_churn)
     assert baseline[2] > 0  # the churn does trigger full collections without the policy
 
