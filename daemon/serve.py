@@ -23,6 +23,7 @@ from vservo.daemon.api.control import DaemonControl, bind_metrics
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.requests import StartRequest
 from vservo.daemon.app.cell import Cell, Wrappers, law_from_config, make_safety, pipeline_settings
+from vservo.daemon.app.gc_policy import no_full_collections
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config, GoalConfig, PoseConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
@@ -32,7 +33,7 @@ from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import ConfigError, HardwareError, VservoError
-from vservo.servo.stop_reason import StopCode, StopReason
+from vservo.servo.stop_reason import Outcome, StopCode, StopReason
 
 log = logging.getLogger(__name__)
 IDLE_POLL_S = 0.05
@@ -44,7 +45,8 @@ class ServoDaemon:
         self.sm = StateMachine()
         self.metrics = ServoMetrics(states=[s.value for s in State])
         bind_metrics(self.sm, self.metrics)
-        self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop)
+        self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop,
+                                     run_in_progress=lambda: self._loop is not None)
         self._cell: Cell | None = None
         self._pending: tuple[Config, Pipeline] | None = None
         self._loop: ServoLoop | None = None
@@ -152,21 +154,38 @@ class ServoDaemon:
         cell = self._cell
         assert cell is not None and cell.parts is not None
         parts = replace(cell.parts, pipeline=pipeline)
-        recorder = open_run_recorder(run_config, live_view=self.live_view)
-        loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
-                         tap=recorder.write if recorder else None)
-        loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
-        self._loop = loop
+        recorder = None
         try:
-            summary = loop.run()
+            recorder = open_run_recorder(run_config, live_view=self.live_view)
+            loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
+                             tap=recorder.write if recorder else None)
+            loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault
+            self._loop = loop
+            with no_full_collections():
+                summary = loop.run()
             log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
                      f"; recorded to {recorder.path}" if recorder else "")
-        except VservoError as exc:  # latched by the loop; the service goes on
-            log.error("run ended in a fault: %s", exc.message)
+        except Exception as exc:  # the service goes on; a failure outside the loop latches FAULT too
+            why = StopReason.from_error(exc)
+            log.error("run ended: %s", why)
+            if why.outcome is Outcome.FAULT:  # a refused plan (a hold) moved nothing and latches nothing
+                self._latch(why)
         finally:
             self._loop = None
             if recorder is not None:
                 recorder.close()
+
+    def _latch(self, reason: StopReason) -> None:
+        """FAULT and the arm stopped, unless the loop did both already (the failure was outside it)."""
+        if self.sm.state is State.FAULT:
+            return
+        self.sm.fault(str(reason), code=reason.code)
+        cell = self._cell
+        if cell is not None and cell.parts is not None:
+            try:
+                cell.parts.channel.stop(str(reason))
+            except Exception as exc:
+                log.error("speedStop after '%s' failed: %s", reason.label, exc)
 
     def _on_tick(self, info: TickInfo) -> None:
         self.metrics.observe_tick(info.t, info.latency_s, info.overrun)

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vservo.daemon.app.gc_policy import freeze_heap
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
-from vservo.drivers.interfaces import Camera, Detector, Robot
+from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
@@ -81,7 +82,7 @@ def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:
 def connected_arm(config: Config, robot: Robot) -> URModel:
     """robot.model with the TCP offset the connected controller reported."""
     arm = get_model(config.robot.model)
-    X_EP = robot.tcp_offset() if hasattr(robot, "tcp_offset") else None
+    X_EP = robot.tcp_offset()
     return arm if X_EP is None else arm.with_tcp(X_EP)
 
 
@@ -100,6 +101,31 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
     )
 
 
+def in_process_robot(config: Config) -> Robot:
+    """The ur-rtde clients in this process (URRobot), for Wrappers.robot: a pause of this interpreter
+    (a long GIL hold) can then starve the RTDE watchdog."""
+    from vservo.drivers.ur_robot import URRobot
+
+    rc = config.robot
+    return URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
+                   connect_timeout=rc.connect_timeout_s, model=rc.model)
+
+
+def warm_up(pipeline: Pipeline, frame: Frame) -> None:
+    """One tick on the first frame before the robot is connected (so before the RTDE watchdog is
+    armed), its result dropped: the first detection and law step pay one-time costs (lazy imports,
+    OpenCV and BLAS set-up, 50–65 ms measured) that would otherwise fall on the first servo tick. The
+    robot state is a neutral one (base pose, at rest); the pipeline is reset afterwards."""
+    rest = RobotState(q=np.zeros(6), qd=np.zeros(6), X_BE=np.eye(4), V_B=np.zeros(6), timestamp=0.0,
+                      t_received=frame.t_capture)
+    try:
+        pipeline.tick(frame, rest, frame.t_capture)
+    except Exception as exc:  # a bad first frame is the loop's to judge, with the arm connected
+        log.warning("warm-up tick: %s: %s", type(exc).__name__, exc)
+    finally:
+        pipeline.reset()
+
+
 @dataclass(frozen=True)
 class Wrappers:
     """Hooks at the hardware boundary (fault injection, tests): each gets the real device, returns the
@@ -107,7 +133,9 @@ class Wrappers:
 
     camera: Callable[[Camera], Camera] | None = None
     detector: Callable[[Detector], Detector] | None = None
-    robot: Callable[[Config], Robot] | None = None  # builds the robot instead of URRobot (not connected)
+    # builds the robot (not connected); default: the supervised link (drivers/robot_link/proxy.py), whose
+    # child process feeds the RTDE watchdog whatever this process does (issue 9 item 1)
+    robot: Callable[[Config], Robot] | None = None
 
 
 @dataclass
@@ -153,8 +181,13 @@ class Cell(contextlib.AbstractContextManager):
         camera = self.open_camera()
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
-        camera.read(config.camera.frame_timeout_s + 5.0)
+        frame = camera.read(config.camera.frame_timeout_s + 5.0)
+        warm_up(Pipeline(detector, law, make_safety(config), pipeline_settings(config)), frame)
+        # the start-up heap (numpy, OpenCV, MuJoCo, ur-rtde) frozen before the watchdog is armed: the one
+        # full collection that walks it runs now (240 ms measured under load), none after (gc_policy.py)
+        freeze_heap()
         robot, channel = self._robot()
+        # the filter and the frame change for the arm really connected (its TCP offset)
         arm = connected_arm(config, robot)
         log.info("arm %s, TCP offset %s m from the controller", arm.name,
                  np.round(arm.X_EP[:3, 3], 4).tolist())
@@ -189,10 +222,8 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.robot is not None:
             robot = self.wrappers.robot(self.config)
         else:
-            from vservo.drivers.ur_robot import URRobot
-
-            robot = URRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
-                            connect_timeout=rc.connect_timeout_s, model=rc.model)
+            from vservo.drivers.robot_link.proxy import supervised_robot
+            robot = supervised_robot(self.config)
         robot.connect()
         self._stack.callback(robot.close)
         lim = self.config.limits

@@ -6,8 +6,8 @@ plus the braking time from the speed the arm had (v / stop deceleration; the bou
 reaction time only).
 
 Faults: camera (sim_backends/faulty_camera.py), detector (sim_backends/harness/faults/injectors.py),
-controller (the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo run` process: the
-RTDE watchdog armed at connect must stop the arm)."""
+controller (the emulator's fault injection) and `daemon-kill` (kill -9 of a `vservo serve` or `vservo run`
+process: its robot-link child must stop the arm)."""
 
 from __future__ import annotations
 
@@ -23,12 +23,13 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from vservo.daemon.app.cell import Cell, Wrappers, sim_initial_q
+from vservo.daemon.app.cell import Cell, Wrappers, in_process_robot, sim_initial_q
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import ServoLoop
@@ -78,6 +79,7 @@ class FaultResult:
     end_reason: str = ""  # why the run ended (or "loop still blocked")
     reasons: list[str] = field(default_factory=list)  # every stop, hold and transition reason after it
     ended_early: bool = False  # the run had ended before the fault could hit it
+    t_fault: float = 0.0  # host-monotonic time of the injection (for checks on samples of one's own)
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -86,13 +88,21 @@ class FaultResult:
         return d
 
 
+def _braking_speed(state: dict) -> float:
+    """max(|v|, |ω|) of the TCP twist J(q)·qd, from an emulator state."""
+    V = ur5e.jacobian(np.asarray(state["q"], dtype=float)) @ np.asarray(state["qd"], dtype=float)
+    return max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
+
+
 class SpeedProbe:
     """Samples the emulator's joint speeds every `period_s` in a thread: (host time, max |qd|, braking
     speed), the braking speed being max(|v|, |ω|) of the TCP twist J(q)·qd, since speedStop(a)
     decelerates both at a (sim_backends/ur_emulator/motion.py ramp_twist)."""
 
-    def __init__(self, link: EmulatorLink, period_s: float = 0.004) -> None:
+    def __init__(self, link: EmulatorLink, period_s: float = 0.004,
+                 speed: Callable[[dict], float] | None = None) -> None:
         self.link, self.period_s = link, period_s
+        self.speed = speed or _braking_speed  # of one emulator state
         self.samples: list[tuple[float, float, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-probe", daemon=True)
@@ -112,9 +122,7 @@ class SpeedProbe:
             except HardwareError:
                 continue
             qd = np.asarray(s["qd"], dtype=float)
-            V = ur5e.jacobian(np.asarray(s["q"], dtype=float)) @ qd
-            braking = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
-            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), braking))
+            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), self.speed(s)))
 
     def speed_before(self, t: float) -> float:
         before = [v for ts, _, v in self.samples if ts <= t]
@@ -181,9 +189,10 @@ class FaultSuite:
         self.q0 = sim_initial_q(config, config.sim)
         self.settle_s = settle_s
         self._blocked: threading.Thread | None = None
-        # supervised (default): the robot behind the child-process link (as `vservo serve` runs it), and
-        # the daemon killed is a `vservo serve`; else the in-process client of `vservo run`, whose
-        # blocked calls (frozen stream) leave a run, its camera and its EGL context behind in this process
+        # supervised (default): the robot behind the child-process link (as `vservo serve` and `vservo
+        # run` run it), and the daemon killed is a `vservo serve`; else the in-process client (URRobot),
+        # whose blocked calls (frozen stream) leave a run, its camera and its EGL context behind in this
+        # process, and the daemon killed is a `vservo run`
         self.supervised = supervised
         period = 1.0 / config.camera.rate_hz
         self.reaction_bound_s = 2.0 * period + 1.0 / config.robot.watchdog_hz
@@ -242,7 +251,7 @@ class FaultSuite:
         def servo() -> None:
             try:
                 sm.transition(State.CONNECTING, "fault suite")
-                robot = supervised_robot if self.supervised else None
+                robot = supervised_robot if self.supervised else in_process_robot
                 with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector, robot=robot)) as cell:
                     sm.transition(State.READY, "connected")
                     loop_box.append(make_loop(cell.parts, config, sm, stop))
@@ -304,7 +313,7 @@ class FaultSuite:
                            reaction_ms=reaction,
                            standstill=rest is not None, bound_ms=bound, speed_at_fault=round(v0, 4),
                            within_bound=latency is not None and latency <= bound, end_reason=end_reason,
-                           reasons=reasons, ended_early=ended_early)
+                           reasons=reasons, ended_early=ended_early, t_fault=t_fault)
 
     # ------------------------------------------------------------ kill -9 of the daemon
     def _daemon_kill(self) -> FaultResult:
