@@ -208,7 +208,7 @@ def _run(args: list[str], cwd: Path, script_blocks: tuple[str, ...] = ()) -> sub
 
 def test_import_daemon_is_python_daemon_never_our_folder(tmp_path: Path) -> None:
     """`import daemon` from outside the source tree finds python-daemon (or nothing), never vservo's
-    daemon/ folder; `import vservo.daemon` finds ours."""
+    daemon/ folder; `import vservo.daemon` finds ours; the distribution's one top-level name is vservo."""
     script = (
         "import importlib.util, pathlib\n"
         f"repo = pathlib.Path({str(REPO)!r})\n"
@@ -219,11 +219,14 @@ def test_import_daemon_is_python_daemon_never_our_folder(tmp_path: Path) -> None
         "    print('daemon', origin)\n"
         "else:\n"
         "    print('daemon absent')\n"
-        "import vservo.daemon\n"
-        "ours = pathlib.Path(vservo.daemon.__file__).resolve()\n"
-        "assert ours == repo / 'daemon' / '__init__.py', ours\n"
+        "import vservo.daemon.cli\n"  # ours: the source folder (editable) or site-packages/vservo/daemon
+        "ours = pathlib.Path(vservo.daemon.__file__).resolve().parent\n"
+        "assert ours in (repo / 'daemon', pathlib.Path(vservo.__file__).resolve().parent / 'daemon'), ours\n"
         "for name in ('servo', 'drivers', 'calib', 'sim_backends'):\n"
         "    assert importlib.util.find_spec(name) is None, name\n"
+        "import importlib.metadata\n"
+        "top = importlib.metadata.distribution('vservo').read_text('top_level.txt').split()\n"
+        "assert top == ['vservo'], top\n"
         "print('ok')\n"
     )
     out = _run([sys.executable, "-c", script], cwd=tmp_path)
