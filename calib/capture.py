@@ -25,9 +25,9 @@ from vservo.drivers.interfaces import Camera, Detector, Robot
 from vservo.drivers.tag_conventions import tag_corners_T
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.kinematics import MODELS, URModel
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
-from vservo.servo.ur5e import ik
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -73,8 +73,10 @@ def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
 
 
 def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera: PinholeCamera, X_EC: Array,
-               X_BT: Array, tag_size_m: float, margin_px: float = 10.0) -> list[Array]:
-    """Joint solutions of every pose, or InputError naming the first pose that breaks a limit:
+               X_BT: Array, tag_size_m: float, margin_px: float = 10.0,
+               arm: URModel = MODELS["ur5e"]) -> list[Array]:
+    """Joint solutions (flange poses, IK of `arm`) of every pose, or InputError naming the first pose
+    that breaks a limit:
     out of reach, a joint within the margin of its limit, the TCP outside the workspace box, or the
     tag not fully inside the image."""
     lo, hi = np.asarray(limits.workspace_min_m), np.asarray(limits.workspace_max_m)
@@ -88,7 +90,7 @@ def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera:
         if np.any(p < lo) or np.any(p > hi):
             raise InputError(f"{where}: TCP {np.round(p, 3).tolist()} m is outside the workspace box; "
                              "shrink the grid or move the target")
-        q_i = ik(X_BE, q)
+        q_i = arm.ik(X_BE, q)
         if q_i is None:
             raise InputError(f"{where} is out of the arm's reach; shrink the grid or move the target")
         if np.any(q_i < qlo) or np.any(q_i > qhi):

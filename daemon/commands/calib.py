@@ -83,6 +83,7 @@ def run_capture(args: argparse.Namespace) -> int:
     from vservo.daemon.app.calibration import SafeMover
     from vservo.daemon.app.cell import Cell, X_EC_of, make_safety
     from vservo.daemon.config import load_config
+    from vservo.servo.kinematics import get_model
 
     config = load_config(args.config, args.overrides)
     if args.frames < 1 or min(args.grid) < 1 or args.standoff_mm <= 0:
@@ -100,7 +101,8 @@ def run_capture(args: argparse.Namespace) -> int:
     with Cell(config) as cell:
         parts = cell.parts
         camera = parts.camera.camera
-        qs = check_plan(poses, parts.robot.state().q, limits, camera, X_EC, X_BT, config.target.tag_size_m)
+        qs = check_plan(poses, parts.robot.state().q, limits, camera, X_EC, X_BT, config.target.tag_size_m,
+                        arm=get_model(config.robot.model))
         meta = {"grid": spec.to_dict(), "config": str(config.source), "tag_id": config.target.tag_id,
                 "X_EC_nominal": X_EC.tolist()}
         data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta)
