@@ -1,8 +1,9 @@
 # A real cell: UR5e e-Series with a Luxonis OAK on the flange. Copy to /etc/vservo/cell.yaml and edit.
-# Before the first run: calibrate (README "Calibration") and walk through the hardware acceptance checklist.
+# Before the first run: `vservo check --config /etc/vservo/cell.yaml`, calibrate (README "Calibration") and walk through the hardware acceptance checklist.
 
 robot:
   host: 192.168.1.10       # the controller's address (remote control enabled on the pendant)
+  model: ur5e              # the arm (ur_type, README "Robot models"); a controller that is another is refused
   frequency_hz: -1
   watchdog_hz: 10          # the controller stops the arm 100 ms after the daemon goes silent
   connect_timeout_s: 5
