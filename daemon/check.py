@@ -58,10 +58,7 @@ def check_robot(config: Config) -> list[Check]:
     probe_rtde(rc.host, timeout)
     out = [Check("robot", "ok", f"controller at {rc.host} answers on RTDE, dashboard and script ports")]
     ident = identify(rc.host, timeout)
-    remote = Dashboard(rc.host, timeout=timeout).command("is in remote control")
-    out.append(Check("robot.remote_control", "ok", "on") if "true" in remote.lower() else
-               Check("robot.remote_control", "fail", f"dashboard says {remote!r}",
-                     "switch the pendant to Remote Control"))
+    out.append(_remote_control(Dashboard(rc.host, timeout=timeout), ident.version[0]))
     if ident.model is None:
         out.append(Check("robot.model", "warn", f"the controller cannot tell its model ({ident.describe()})",
                          f"make sure the arm is a {rc.model}"))
@@ -72,6 +69,20 @@ def check_robot(config: Config) -> list[Check]:
         out.append(Check("robot.model", "ok", f"{ident.describe()}; generation {ident.generation}"))
     out.append(_tcp_offset(config, ident.model == rc.model))
     return out
+
+
+def _remote_control(dashboard, major: int) -> Check:
+    """e-Series: the dashboard's `is in remote control`; CB3 has no such mode, PolyScope X no dashboard."""
+    if major >= 10:
+        return Check("robot.remote_control", "warn", f"controller major {major} has no dashboard to ask",
+                     "check Remote Control on the pendant")
+    reply = dashboard.command("is in remote control").lower()
+    if "true" in reply:
+        return Check("robot.remote_control", "ok", "on")
+    if "false" in reply:
+        return Check("robot.remote_control", "fail", "off", "switch the pendant to Remote Control")
+    return Check("robot.remote_control", "warn" if major <= 3 else "fail", f"dashboard says {reply!r}",
+                 "" if major <= 3 else "switch the pendant to Remote Control")
 
 
 def _tcp_offset(config: Config, model_known: bool) -> Check:
