@@ -22,6 +22,9 @@ from vservo.servo.se3 import pose_distance, pose_from_rotvec
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.sim
 TCP_POSE = [0.01, -0.02, 0.15, 0.0, 0.2, 0.1]  # x y z (m), rotation vector (rad)
+# as tests/test_serve.py: a smaller image and a 5 Hz RTDE watchdog, so that this shared 2-core machine's
+# load does not starve the loop (the convergence criteria are the closed-loop tests')
+LIGHT = ["camera.width=320", "camera.height=240", "robot.watchdog_hz=5", "loop.max_duration_s=40"]
 
 
 def test_the_controller_tells_its_model_and_tcp_offset(ur_emulator_factory):
@@ -70,7 +73,7 @@ def test_run_with_another_model_than_the_emulated_arm_exits_3_and_never_moves(ur
 
 def test_a_ur10e_cell_converges_onto_the_goal():
     config = load_config(REPO / "config" / "sim.yaml", [
-        "robot.host=127.0.0.84", "robot.model=ur10e", "sim.emulator.model=ur10e", "loop.max_duration_s=40"])
+        "robot.host=127.0.0.84", "robot.model=ur10e", "sim.emulator.model=ur10e", *LIGHT])
     summary = run_once(config)
     assert summary.converged, summary
     assert summary.initial_error_px > 20.0 and summary.final_error_px < 1.0
@@ -85,7 +88,7 @@ def test_a_tcp_offset_read_from_the_controller_is_servoed_with():
     which rides on the flange, still ends on the goal."""
     tcp = "{translation_m: [0.0, 0.0, 0.15], rotation_uthetadeg: [0.0, 0.0, 30.0]}"
     config = load_config(REPO / "config" / "sim.yaml", [
-        "robot.host=127.0.0.85", f"sim.emulator.tcp_offset={tcp}", "loop.max_duration_s=40"])
+        "robot.host=127.0.0.85", f"sim.emulator.tcp_offset={tcp}", *LIGHT])
     summary = run_once(config)
     assert summary.converged, summary
     X_BC = MODELS["ur5e"].flange(np.asarray(summary.final_q)) @ X_EC_of(config)

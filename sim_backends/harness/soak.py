@@ -24,8 +24,8 @@ from vservo.daemon.pipeline import Pipeline
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.interfaces import RobotState
 from vservo.drivers.recording import channels as ch
-from vservo.servo import ur5e
 from vservo.servo.errors import VservoError
+from vservo.servo.kinematics import MODELS, URModel, get_model
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
@@ -55,6 +55,7 @@ class LimitAudit:
     joints inside their limits."""
 
     limits: SafetyLimits
+    arm: URModel = field(default_factory=lambda: MODELS["ur5e"])  # the cell's arm (robot.model)
     violations: dict[str, int] = field(default_factory=dict)
     worst: dict[str, float] = field(default_factory=dict)  # largest ratio to its limit, per kind
     checked: int = 0
@@ -84,7 +85,7 @@ class LimitAudit:
         self.checked += 1
         self._note("linear-speed", float(np.linalg.norm(V[:3])), lim.max_linear_m_s)
         self._note("angular-speed", float(np.linalg.norm(V[3:])), lim.max_angular_rad_s)
-        qd = np.linalg.pinv(ur5e.jacobian(state.q)) @ V
+        qd = np.linalg.pinv(self.arm.jacobian(state.q)) @ V
         self._note("joint-speed", float(np.max(np.abs(qd) / lim.qd_cap)), 1.0)
         if np.any(V):
             dt = lim.period_s if self._t_prev is None else min(max(now - self._t_prev, 0.0), lim.max_dt_s)
@@ -155,7 +156,7 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
     config.robot.host, or started by the cell). Returns the figures."""
     rng = np.random.default_rng(seed)
     stop = stop or threading.Event()
-    audit, timing = LimitAudit(limits_of(config)), Timing()
+    audit, timing = LimitAudit(limits_of(config), get_model(config.robot.model)), Timing()
     ends: dict[str, int] = {}
     faults: dict[str, int] = {}
     rss: list[tuple[float, float]] = []

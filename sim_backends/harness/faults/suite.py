@@ -35,8 +35,8 @@ from vservo.daemon.loop import ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
-from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.kinematics import get_model
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
@@ -110,7 +110,7 @@ class SpeedProbe:
             except HardwareError:
                 continue
             qd = np.asarray(s["qd"], dtype=float)
-            V = ur5e.jacobian(np.asarray(s["q"], dtype=float)) @ qd
+            V = get_model(s.get("model", "ur5e")).jacobian(np.asarray(s["q"], dtype=float)) @ qd
             braking = max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
             self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), braking))
 
