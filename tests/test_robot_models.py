@@ -84,9 +84,10 @@ def test_a_ur10e_cell_converges_onto_the_goal():
 
 
 def test_a_tcp_offset_read_from_the_controller_is_servoed_with():
-    """With a 15 cm tool on the flange the commands are the TCP's (speedL moves the TCP): the camera,
-    which rides on the flange, still ends on the goal."""
-    tcp = "{translation_m: [0.0, 0.0, 0.15], rotation_uthetadeg: [0.0, 0.0, 30.0]}"
+    """With a 15 cm tool turned 120° about the flange z the commands are the TCP's (speedL moves the
+    TCP): the camera, which rides on the flange, still ends on the goal. (Commands computed for the
+    flange, X_EC instead of X_EP⁻¹ X_EC, are turned by 120° and lose the tag: checked.)"""
+    tcp = "{translation_m: [0.0, 0.0, 0.15], rotation_uthetadeg: [0.0, 0.0, 120.0]}"
     config = load_config(REPO / "config" / "sim.yaml", [
         "robot.host=127.0.0.85", f"sim.emulator.tcp_offset={tcp}", *LIGHT])
     summary = run_once(config)
