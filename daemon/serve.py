@@ -153,7 +153,7 @@ class ServoDaemon:
         cell = self._cell
         assert cell is not None and cell.parts is not None
         parts = replace(cell.parts, pipeline=pipeline)
-        recorder = open_run_recorder(run_config, live_view=self.live_view)
+        recorder = open_run_recorder(run_config, live_view=self.live_view, X_EP=cell.parts.arm.X_EP)
         loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
                          tap=recorder.write if recorder else None)
         loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault

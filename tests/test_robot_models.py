@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from vservo.daemon.app.cell import X_EC_of, sim_initial_q
+from vservo.daemon.app.replay import replay
 from vservo.daemon.app.run import run_once
 from vservo.daemon.config import load_config
+from vservo.drivers.recording import read_recording
 from vservo.drivers.ur_identity import identify
 from vservo.drivers.ur_robot import URRobot
 from vservo.servo.errors import HardwareError
@@ -83,15 +85,19 @@ def test_a_ur10e_cell_converges_onto_the_goal():
     assert dist_m < 0.005 and np.rad2deg(angle_rad) < 1.0
 
 
-def test_a_tcp_offset_read_from_the_controller_is_servoed_with():
+def test_a_tcp_offset_read_from_the_controller_is_servoed_with(tmp_path):
     """With a 15 cm tool turned 120° about the flange z the commands are the TCP's (speedL moves the
     TCP): the camera, which rides on the flange, still ends on the goal. (Commands computed for the
     flange, X_EC instead of X_EP⁻¹ X_EC, are turned by 120° and lose the tag: checked.)"""
     tcp = "{translation_m: [0.0, 0.0, 0.15], rotation_uthetadeg: [0.0, 0.0, 120.0]}"
     config = load_config(REPO / "config" / "sim.yaml", [
-        "robot.host=127.0.0.85", f"sim.emulator.tcp_offset={tcp}", *LIGHT])
-    summary = run_once(config)
+        "robot.host=127.0.0.85", f"sim.emulator.tcp_offset={tcp}", "camera.width=320",
+        "camera.height=240", "robot.watchdog_hz=5", "loop.max_duration_s=40"])
+    summary = run_once(config, record=str(tmp_path / "run.mcap"))
     assert summary.converged, summary
+    # the recording holds the TCP offset: replay commands the same TCP twists, bit for bit
+    report = replay(read_recording(tmp_path / "run.mcap"))
+    assert report.commands_match and report.max_abs_diff == 0.0, report
     X_BC = MODELS["ur5e"].flange(np.asarray(summary.final_q)) @ X_EC_of(config)
     X_BD = config.sim.target_in_base.matrix() @ config.goal.camera_in_target.matrix()
     dist_m, angle_rad = pose_distance(X_BC, X_BD)

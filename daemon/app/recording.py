@@ -6,6 +6,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from vservo.daemon.config import Config
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.codec import to_jsonable
@@ -13,7 +15,7 @@ from vservo.drivers.recording.recorder import Recorder, default_run_path
 
 
 def open_run_recorder(config: Config, path: str | Path | None = None, *,
-                      live_view: bool = False) -> Recorder | None:
+                      live_view: bool = False, X_EP: np.ndarray | None = None) -> Recorder | None:
     """The run's recorder: at `path` (`vservo run --record PATH`), else a new file in `record.folder`,
     else none. The config and the calibration used are its first messages."""
     if path is None and config.record.folder is None and not live_view:
@@ -27,8 +29,21 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
         print(f"vservo: live view on ws://127.0.0.1:{recorder.live_port} (Foxglove: Open connection; "
               "layout: config/foxglove-layout.json)", file=sys.stderr, flush=True)
     recorder.write(ch.CONFIG, 0.0, to_jsonable(config))
-    recorder.write(ch.CALIBRATION, 0.0, {
-        "X_EC": config.camera.camera_in_flange.matrix(),
-        "camera_calibration_file": config.camera.calibration_file,
-    })
+    recorder.write(ch.CALIBRATION, 0.0, calibration_message(config, X_EP))
     return recorder
+
+
+def calibration_message(config: Config, X_EP: np.ndarray | None = None) -> dict:
+    """The calibration the run used; X_EP, the controller's TCP offset, once the robot is connected
+    (written again then: replay needs it to command the same TCP twists)."""
+    message: dict = {"X_EC": config.camera.camera_in_flange.matrix(),
+                     "camera_calibration_file": config.camera.calibration_file}
+    if X_EP is not None:
+        message["X_EP"] = np.asarray(X_EP, dtype=float)
+    return message
+
+
+def recorded_tcp_offset(values: list) -> np.ndarray | None:
+    """The last X_EP among a recording's calibration messages (None: recorded before TCP offsets)."""
+    found = [v["X_EP"] for v in values if isinstance(v, dict) and v.get("X_EP") is not None]
+    return np.asarray(found[-1], dtype=float) if found else None

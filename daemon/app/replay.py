@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from vservo.daemon.app.recording import recorded_tcp_offset
 from vservo.daemon.config import Config, config_from_dict
 from vservo.daemon.pipeline import Pipeline
 from vservo.drivers.interfaces import Detector
@@ -52,12 +53,14 @@ def recorded_config(recording: Recording) -> Config:
     return config_from_dict(data, f"{recording.path}:{ch.CONFIG}")
 
 
-def make_pipeline(config: Config, detector: Detector) -> Pipeline:
-    # the same wiring as daemon/cell.py Cell._open, without devices
+def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = None) -> Pipeline:
+    # the same wiring as daemon/cell.py Cell._open, without devices; X_EP: the recorded TCP offset
     from vservo.daemon.app.cell import make_law, make_safety, pipeline_settings
+    from vservo.servo.kinematics import get_model
 
-    settings = pipeline_settings(config)
-    return Pipeline(detector, make_law(config), make_safety(config), settings)
+    arm = get_model(config.robot.model)
+    arm = arm if X_EP is None else arm.with_tcp(X_EP)
+    return Pipeline(detector, make_law(config), make_safety(config, arm), pipeline_settings(config, X_EP))
 
 
 def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector, str]:
@@ -79,7 +82,7 @@ def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
 def replay(recording: Recording, config: Config | None = None, detections: str = "auto") -> ReplayReport:
     config = config or recorded_config(recording)
     detector, mode = _detector(config, recording, detections)
-    pipeline = make_pipeline(config, detector)
+    pipeline = make_pipeline(config, detector, recorded_tcp_offset(recording.values(ch.CALIBRATION)))
     camera = ReplayCamera(recording)
     robot = ReplayRobot(camera)
     robot.connect()

@@ -7,10 +7,11 @@ import threading
 from collections.abc import Callable
 
 from vservo.daemon.app.cell import Cell, CellParts, Wrappers
-from vservo.daemon.app.recording import open_run_recorder
+from vservo.daemon.app.recording import calibration_message, open_run_recorder
 from vservo.daemon.config import Config
 from vservo.daemon.loop import LoopGuards, RunSummary, ServoLoop, Tap, TickInfo
 from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.recording import channels as ch
 from vservo.servo.errors import VservoError
 
 
@@ -36,6 +37,8 @@ def run_once(config: Config, stop: threading.Event | None = None, record: str | 
         try:
             with Cell(config, wrappers) as cell:
                 sm.transition(State.READY, "robot connected, camera delivering")
+                if recorder is not None:
+                    recorder.write(ch.CALIBRATION, 0.0, calibration_message(config, cell.parts.arm.X_EP))
                 loop = make_loop(cell.parts, config, sm, stop, tap=recorder.write if recorder else None)
                 summary = loop.run()
         except VservoError as exc:
