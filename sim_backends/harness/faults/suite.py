@@ -36,8 +36,8 @@ from vservo.daemon.loop import ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
-from vservo.servo import ur5e
 from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.kinematics import get_model
 from vservo.servo.robot_state import REST_RAD_S
 from vservo.servo.stop_reason import StopReason
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
@@ -90,7 +90,8 @@ class FaultResult:
 
 def _braking_speed(state: dict) -> float:
     """max(|v|, |ω|) of the TCP twist J(q)·qd, from an emulator state."""
-    V = ur5e.jacobian(np.asarray(state["q"], dtype=float)) @ np.asarray(state["qd"], dtype=float)
+    V = get_model(state.get("model", "ur5e")).jacobian(np.asarray(state["q"], dtype=float)) \
+        @ np.asarray(state["qd"], dtype=float)
     return max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
 
 
