@@ -3,6 +3,7 @@ out (that is what makes replay bit-identical)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -60,4 +61,7 @@ class ControlLaw(Protocol):
 def rms_error_px(points_px: Array, goal_px: Array) -> float:
     """RMS over feature points of the pixel distance to the goal."""
     d = np.asarray(points_px, dtype=float) - np.asarray(goal_px, dtype=float)
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    per_point = np.add.reduce(d * d, axis=1)  # np.mean(np.sum(…)) without their wrappers: same sums
+    if per_point.size == 0:
+        return math.nan
+    return math.sqrt(float(np.add.reduce(per_point)) / per_point.shape[0])

@@ -3,6 +3,7 @@ resolution, the one-SVD solve (servo/linalg.py) and direction-preserving saturat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -59,7 +60,7 @@ class GoalViews:
 def _depths(given: Array | None, xy: Array, X: Array | None) -> Array | None:
     if given is not None:
         Z = np.asarray(given, dtype=float)
-        if Z.shape == (xy.shape[0],) and np.all(np.isfinite(Z)) and np.all(Z > 0):
+        if Z.shape == (xy.shape[0],) and all(0.0 < z < math.inf for z in Z.tolist()):  # finite, positive
             return Z
     if X is not None:
         return depths_on_plane(xy, X)
