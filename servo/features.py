@@ -8,6 +8,7 @@ and the pose in F_p are Cervera's (001 eqs. (4)–(6), (12)–(16), (21)–(25))
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -24,23 +25,21 @@ INTERACTION_AT: tuple[str, ...] = ("current", "desired", "mean")
 def point_interaction(xy: ArrayLike, Z: ArrayLike, scale: tuple[float, float] = (1.0, 1.0)) -> Array:
     """Stacked (2N, 6) interaction matrix of normalised image points xy (N, 2) at depths Z (N,), rows
     of x and y multiplied by `scale` (1 for normalised coordinates).
-    001_fe7eab1d737ac024.txt eq. (2) with A = I; filled column by column, no per-point loop."""
+    001_fe7eab1d737ac024.txt eq. (2) with A = I. Built on Python floats, row by row: for a tag's few
+    points that is cheaper than a dozen numpy column operations, with the same IEEE operations."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     n = xy.shape[0]
     Z = np.asarray(Z, dtype=float)
     if Z.shape != (n,):
         Z = np.broadcast_to(Z, (n,))
-    x, y = xy[:, 0], xy[:, 1]
-    iz = 1.0 / Z
-    L = np.empty((n, 2, 6))
-    Lx, Ly = L[:, 0], L[:, 1]
-    xy_, zero = x * y, 0.0 * x  # 0·x, not 0: the SVD's last bits depend on the sign of a zero
-    Lx[:, 0], Lx[:, 1], Lx[:, 2], Lx[:, 3], Lx[:, 4], Lx[:, 5] = -iz, zero, x * iz, xy_, -(1 + x * x), y
-    Ly[:, 0], Ly[:, 1], Ly[:, 2], Ly[:, 3], Ly[:, 4], Ly[:, 5] = zero, -iz, y * iz, 1 + y * y, -xy_, -x
-    if scale != (1.0, 1.0):
-        Lx *= scale[0]
-        Ly *= scale[1]
-    return L.reshape(-1, 6)
+    sx, sy = float(scale[0]), float(scale[1])
+    rows: list[list[float]] = []
+    for (x, y), z in zip(xy.tolist(), Z.tolist(), strict=True):
+        iz = 1.0 / z if z != 0.0 else math.copysign(math.inf, z)  # as numpy's 1/0
+        xy_, zero = x * y, 0.0 * x  # 0·x, not 0: the SVD's last bits depend on the sign of a zero
+        rows.append([-iz * sx, zero * sx, x * iz * sx, xy_ * sx, -(1 + x * x) * sx, y * sx])
+        rows.append([zero * sy, -iz * sy, y * iz * sy, (1 + y * y) * sy, -xy_ * sy, -x * sy])
+    return np.array(rows, dtype=float).reshape(-1, 6)
 
 
 def point_interaction_px(xy: ArrayLike, Z: ArrayLike, camera: PinholeCamera) -> Array:
