@@ -16,13 +16,14 @@ DETECTOR_FAULTS = ("corner-outlier", "loop-overrun")
 
 
 class FaultyDetector:
-    def __init__(self, detector: Detector, tag_size_m: float, jump_px: float = 50.0,
-                 overrun_s: float = 0.115) -> None:
+    def __init__(self, detector: Detector, tag_size_m: float, overrun_s: float,
+                 jump_px: float = 50.0) -> None:
         self.inner = detector
         self.tag_size_m = tag_size_m
         self.jump_px = jump_px
         # extra processing time per frame under "loop-overrun": over the loop's 3-period budget (100 ms
-        # at 30 Hz, daemon/loop.py LoopGuards) but under the pipeline's frame-interval limit (133 ms)
+        # at 30 Hz, daemon/loop.py LoopGuards), with the rest of the tick under the pipeline's
+        # frame-interval limit (133 ms); the suite passes suite.overrun_delay_s for its camera rate
         self.overrun_s = overrun_s
         self.fault: str | None = None
 

@@ -32,7 +32,7 @@ import numpy as np
 from vservo.daemon.app.cell import Cell, Wrappers, in_process_robot, sim_initial_q
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
-from vservo.daemon.loop import ServoLoop
+from vservo.daemon.loop import LoopGuards, ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
@@ -63,6 +63,15 @@ FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "
 SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
+
+
+def overrun_delay_s(rate_hz: float) -> float:
+    """The processing time the loop-overrun fault adds to each tick: just over the loop's overrun budget
+    (3 periods, daemon/loop.py LoopGuards), which the sleep alone exceeds, so every tick overruns. The
+    rest of the tick (render, detection, command: 10-25 ms at 320x240) comes on top and must stay under
+    the pipeline's frame-interval limit (4 periods, 133 ms at 30 Hz), or the run would end on late frames
+    before five overruns in a row end it (115 ms left as little as -2 ms of headroom there)."""
+    return LoopGuards.for_rate(rate_hz).overrun.budget_s + 0.003
 
 
 @dataclass
@@ -241,7 +250,8 @@ class FaultSuite:
             return camera_box[0]
 
         def wrap_detector(detector):
-            detector_box.append(FaultyDetector(detector, config.target.tag_size_m))
+            detector_box.append(FaultyDetector(detector, config.target.tag_size_m,
+                                               overrun_s=overrun_delay_s(config.camera.rate_hz)))
             return detector_box[0]
 
         sm = StateMachine()
