@@ -27,6 +27,13 @@ class VservoError(Exception):
         # machine-readable reason recorded with every stop (e.g. "robot-unreachable")
         self.reason = reason or type(self).__name__
 
+    @property
+    def stop_reason(self):  # -> vservo.servo.stop_reason.StopReason (which imports this module)
+        """The typed stop reason this error ends a run with (servo/stop_reason.py)."""
+        from vservo.servo.stop_reason import StopReason
+
+        return StopReason.from_error(self)
+
 
 class InputError(VservoError):
     """A file, argument or value given by the user is wrong (config, scenario, recording, lattice)."""
@@ -48,13 +55,3 @@ class SafetyStopError(VservoError):
     """The arm was stopped by the safety layer; `reason` is the status code recorded."""
 
     exit_code = 4
-
-
-def _stop_reason(self: VservoError):  # -> vservo.servo.stop_reason.StopReason
-    """The typed stop reason this error ends a run with (servo/stop_reason.py)."""
-    from vservo.servo.stop_reason import StopReason
-
-    return StopReason.from_error(self)
-
-
-VservoError.stop_reason = property(_stop_reason)  # type: ignore[attr-defined]

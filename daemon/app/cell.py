@@ -170,7 +170,7 @@ class Cell(contextlib.AbstractContextManager):
     def _open(self) -> CellParts:
         config = self.config
         law = law_from_config(config)
-        make_safety(config)  # bad limits fail before any device is opened
+        safety = make_safety(config)  # bad limits fail before any device is opened
         detector = self._detector()
         if self.wrappers.detector is not None:
             detector = self.wrappers.detector(detector)
@@ -182,7 +182,7 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
         frame = camera.read(config.camera.frame_timeout_s + 5.0)
-        warm_up(Pipeline(detector, law, make_safety(config), pipeline_settings(config)), frame)
+        warm_up(Pipeline(detector, law, safety, pipeline_settings(config)), frame)
         # the start-up heap (numpy, OpenCV, MuJoCo, ur-rtde) frozen before the watchdog is armed: the one
         # full collection that walks it runs now (240 ms measured under load), none after (gc_policy.py)
         freeze_heap()
