@@ -20,7 +20,7 @@ from vservo.daemon.state_machine import State, StateMachine, Transition, Transit
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo.errors import VservoError
-from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness
+from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
 
 log = logging.getLogger(__name__)
@@ -80,14 +80,14 @@ class LoopGuards:
 
     @classmethod
     def for_rate(cls, rate_hz: float) -> LoopGuards:
-        """Controller timestamp frozen for at most 3 periods (100 ms at least, the RTDE watchdog
-        period: a controller silent that long has stopped the program anyway); processing (frame in →
-        command out) over 3 periods (the command timeout has stopped the arm by then): that tick's
-        command is held, five in a row end the run. The first ticks of a run take ~75 ms on a loaded
+        """Controller timestamp frozen for at most robot_state_max_stale_s (servo/safety/watchdogs.py;
+        the robot link child checks the same every 10 ms); processing (frame in → command out) over 3
+        periods (the command timeout has stopped the arm by then): that tick's command is held, five in
+        a row end the run. The first ticks of a run take ~75 ms on a loaded
         machine, so tighter budgets stop healthy runs; the arm's safety does not depend on them (the
         command timeout and the holds do that)."""
         period = 1.0 / rate_hz
-        return cls(RobotStateFreshness(max(0.1, 3.0 * period)),
+        return cls(RobotStateFreshness(robot_state_max_stale_s(rate_hz)),
                    LoopOverrun(period, overrun_factor=3.0, max_consecutive=5))
 
 

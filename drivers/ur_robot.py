@@ -240,6 +240,11 @@ class URRobot:
                 break
         return s
 
+    def controller_timestamp(self) -> float:
+        """The controller's time (s) in the newest package of the receive stream: stands still when the
+        stream froze (a stale stream still answers every getter with the last values)."""
+        return float(self._receive().getTimestamp())
+
     @staticmethod
     def _read_state(rx) -> RobotState:
         timestamp = float(rx.getTimestamp())

@@ -90,6 +90,7 @@ if _missing:  # pragma: no cover - a programming error caught by any import
 _ERROR_CODES: dict[str, StopCode] = {
     "robot-link-lost": StopCode.ROBOT_LINK_LOST,
     "robot-link-stuck": StopCode.ROBOT_LINK_STUCK,
+    "robot-state-stale": StopCode.ROBOT_STATE_STALE,  # the robot link child found the stream frozen
 }
 _LINK_DOUBT = frozenset({StopCode.ROBOT_STATE_STALE, StopCode.ROBOT_LINK_STUCK, StopCode.ROBOT_LINK_LOST})
 

@@ -193,3 +193,33 @@ def test_a_parent_silent_past_the_heartbeat_deadline_lets_the_watchdog_end_the_p
     finally:
         robot.close()
         emu.link.inject("unfreeze-stream")
+
+
+def test_a_frozen_stream_is_braked_by_the_link_child_and_motion_refused_until_a_restart(emu):
+    """The child watches the controller's timestamp itself (every 10 ms, not at the parent's next tick):
+    frozen for the loop's limit, the arm is braked with the program still running (neither the heartbeat
+    brake, 5 s here, nor the RTDE watchdog did it), twists are refused as "robot-state-stale", and only a
+    control-script restart on a stream that advances again lifts that."""
+    emu.link.inject("unfreeze-stream")
+    robot = SupervisedRobot(HOST, brake_after_s=5.0, heartbeat_deadline_s=10.0)
+    robot.connect()
+    try:
+        robot.command_twist(V_SLOW, 0.5)
+        assert wait_until(lambda: moving(emu.link), 2.0)
+        emu.link.inject("freeze-stream", mode="stale")
+        assert wait_until(lambda: at_rest(emu.link), 1.0)
+        state = emu.link.state()
+        assert state["program_running"], state["stop_reason"]
+        with pytest.raises(HardwareError) as err:
+            robot.command_twist(V_SLOW, 0.5)
+        assert err.value.reason == "robot-state-stale"
+        with pytest.raises(HardwareError) as err:  # still frozen: no restart lifts the latch
+            robot.restart_control_script()
+        assert err.value.reason == "robot-state-stale"
+        emu.link.inject("unfreeze-stream")
+        robot.restart_control_script()
+        robot.command_twist(V_SLOW, 0.5)
+        assert wait_until(lambda: moving(emu.link), 2.0)
+    finally:
+        emu.link.inject("unfreeze-stream")
+        robot.close()

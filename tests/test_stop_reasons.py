@@ -69,6 +69,9 @@ def test_labels_and_outcomes_of_errors() -> None:
     assert InputError("bad").stop_reason.code is StopCode.HARDWARE
     lost = HardwareError("link lost", reason="robot-link-lost").stop_reason
     assert lost.code is StopCode.ROBOT_LINK_LOST and lost.link_in_doubt
+    # the robot link child's own frozen-stream latch is the loop's stale-state fault, link in doubt
+    stale = HardwareError("stream frozen", reason="robot-state-stale").stop_reason
+    assert stale.code is StopCode.ROBOT_STATE_STALE and stale.link_in_doubt and stale.outcome is Outcome.FAULT
     assert not StopReason(StopCode.TAG_LOST).link_in_doubt
     assert str(StopReason(StopCode.API_STOP, "operator stop")) == "api-stop: operator stop"
     assert {c.outcome for c in StopCode} == set(Outcome)

@@ -12,6 +12,10 @@ ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe 
   A parent silent for `brake_after_s` (its command timeout) gets the arm braked to rest from here, so a
   latched twist never outlives that; silent for `heartbeat_deadline_s`, the child stops feeding and the
   controller's watchdog ends the program: a parent that hangs cannot keep the arm enabled.
+- watches the controller's timestamp from the same thread, every 10 ms (issue 9): a stream frozen for
+  `state_stale_after_s` (the loop's own limit, servo/safety/watchdogs.py) gets the arm braked from here at
+  once, not at the parent's next tick (up to a frame period later), and the link refuses motion
+  ("robot-state-stale") until a control-script restart on a stream that advances again.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
 from vservo.servo.errors import HardwareError, InputError, VservoError
+from vservo.servo.safety.watchdogs import RobotStateFreshness
 
 log = logging.getLogger("vservo.robot_link.child")
 PR_SET_PDEATHSIG = 1
@@ -43,6 +48,7 @@ class LinkParams:
     heartbeat_deadline_s: float = 0.5  # parent silent this long: stop feeding the RTDE watchdog
     stop_decel: float = 2.0
     kick_period_s: float = 0.01
+    state_stale_after_s: float = 0.1  # controller timestamp frozen this long: brake, refuse motion
 
 
 def _die_with_parent() -> None:
@@ -67,6 +73,8 @@ class _Child:
         # rest until the parent commands it, and the parent may still be opening its own interfaces)
         self.heartbeat: float | None = None
         self.kick_ok = True  # the last kick reached a running program
+        self.freshness = RobotStateFreshness(params.state_stale_after_s)
+        self.stale: str | None = None  # why the stream is judged frozen (latched until a restart)
 
     def parent_gone(self, why: str) -> None:
         """Stop commanding: dashboard stop (ends the program, so the arm halts whatever the control
@@ -89,7 +97,8 @@ class _Child:
                 self.parent_gone("parent process exited")
 
     def feed_watchdog(self) -> None:
-        """The kicker thread: feeds the RTDE watchdog while the parent's heartbeat is fresh (above)."""
+        """The kicker thread: feeds the RTDE watchdog while the parent's heartbeat is fresh (above), and
+        brakes once on a frozen stream."""
         braked_for: float | None = None  # the heartbeat the last brake was for
         while not self._closing.wait(self.params.kick_period_s):
             beat = self.heartbeat
@@ -99,6 +108,7 @@ class _Child:
             try:
                 with self.robot._lock:  # check and kick as one: never kick a lost link (it would reconnect)
                     self.connected()
+                    self.watch_stream()
                     if silent > self.params.brake_after_s and braked_for != beat:
                         log.error("parent silent for %.0f ms: braking", silent * 1e3)
                         braked_for = beat
@@ -113,6 +123,34 @@ class _Child:
                 self.kick_ok = False
                 return
 
+    def watch_stream(self) -> None:
+        """Brake the first time the controller's timestamp is found frozen (speedL(0) does not wait for
+        the controller's reply, speedStop would block on the frozen stream), and latch."""
+        frozen = self.freshness.check_stamp(self.robot.controller_timestamp(), time.monotonic())
+        if frozen is None or self.stale is not None:
+            return
+        self.stale = frozen.message
+        log.error("%s: braking, motion refused until a restart", frozen.message)
+        self.robot.command_twist([0.0] * 6, self.params.stop_decel)
+
+    def refuse_if_stale(self) -> None:
+        if self.stale is not None:
+            raise HardwareError(f"robot at {self.params.host}: {self.stale}", reason="robot-state-stale")
+
+    def restart(self, timeout: float) -> None:
+        """restart_control_script, on a stream that advances again (which clears the latch)."""
+        with self.robot._lock:
+            if self.stale is not None:
+                self.freshness = RobotStateFreshness(self.params.state_stale_after_s)
+                stamp = self.robot.controller_timestamp()
+                deadline = time.monotonic() + self.params.state_stale_after_s
+                while self.robot.controller_timestamp() == stamp:
+                    if time.monotonic() > deadline:
+                        self.refuse_if_stale()
+                    time.sleep(0.002)
+                self.stale = None
+            self.robot.restart_control_script(timeout)
+
     def connected(self) -> None:
         if not self.robot.control_connected():
             raise HardwareError(f"robot at {self.params.host}: control link lost (any reconnect is a fault)",
@@ -125,13 +163,14 @@ class _Child:
             return self.robot.tcp_offset()
         self.connected()
         if op == "command_twist":
+            self.refuse_if_stale()
             return self.robot.command_twist(*args)
         if op == "stop":
             return self.robot.stop(*args)
         if op == "kick_watchdog":  # a heartbeat: the kicker thread feeds the controller
             return self.kick_ok
         if op == "restart_control_script":
-            return self.robot.restart_control_script(*args)
+            return self.restart(*args)
         raise InputError(f"robot link: unknown request {op!r}")
 
     def serve(self) -> None:

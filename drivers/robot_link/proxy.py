@@ -24,6 +24,7 @@ from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.servo import errors
 from vservo.servo.errors import HardwareError, VservoError
 from vservo.servo.robot_state import joints_at_rest
+from vservo.servo.safety.watchdogs import robot_state_max_stale_s
 
 log = logging.getLogger(__name__)
 SPAWN_TIMEOUT_S = 20.0  # a spawned interpreter imports numpy and ur-rtde before it connects
@@ -33,10 +34,12 @@ class SupervisedRobot:
     def __init__(self, host: str, frequency: float = -1.0, watchdog_hz: float = 10.0,
                  connect_timeout: float = 5.0, call_timeout_s: float = 0.5,
                  stop_timeout_s: float = 1.0, model: str | None = None, brake_after_s: float = 0.1,
-                 stop_decel: float = 2.0, heartbeat_deadline_s: float = 0.5) -> None:
+                 stop_decel: float = 2.0, heartbeat_deadline_s: float = 0.5,
+                 state_stale_after_s: float = 0.1) -> None:
         self.params = LinkParams(host, float(frequency), float(watchdog_hz), float(connect_timeout), model,
                                  brake_after_s=float(brake_after_s), stop_decel=float(stop_decel),
-                                 heartbeat_deadline_s=float(heartbeat_deadline_s))
+                                 heartbeat_deadline_s=float(heartbeat_deadline_s),
+                                 state_stale_after_s=float(state_stale_after_s))
         self.host = host
         self.call_timeout_s = call_timeout_s
         # speedStop blocks until standstill; the command channel brakes first and sends it at rest
@@ -197,8 +200,10 @@ class SupervisedRobot:
 
 def supervised_robot(config) -> SupervisedRobot:
     """The cell's robot behind the supervised link (the default of daemon.app.cell.Wrappers.robot): the
-    child brakes the arm when this process is silent for its command timeout."""
+    child brakes the arm when this process is silent for its command timeout, or when the controller's
+    timestamp stands still as long as the loop allows."""
     rc = config.robot
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                            connect_timeout=rc.connect_timeout_s, model=rc.model,
-                           brake_after_s=config.loop.command_timeout_s, stop_decel=rc.stop_decel_m_s2)
+                           brake_after_s=config.loop.command_timeout_s, stop_decel=rc.stop_decel_m_s2,
+                           state_stale_after_s=robot_state_max_stale_s(config.camera.rate_hz))

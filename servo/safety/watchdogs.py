@@ -118,6 +118,13 @@ class LoopOverrun:
                           f"(last {took * 1e3:.0f} ms)")
 
 
+def robot_state_max_stale_s(rate_hz: float) -> float:
+    """How long the controller's timestamp may stand still: 3 loop periods, 100 ms at least (the RTDE
+    watchdog period: a controller silent that long has stopped the program anyway). One value for the
+    loop's check and the robot link child's own (drivers/robot_link/child.py)."""
+    return max(0.1, 3.0 / rate_hz)
+
+
 class RobotStateFreshness:
     """The controller's own timestamp must advance: a receive stream that froze keeps returning the last
     state with a fresh host read time. Also stops when the host has not read a state for max_stale_s."""
@@ -130,7 +137,16 @@ class RobotStateFreshness:
         self._advanced_at: float | None = None
 
     def check(self, state: RobotState, now: float) -> StopReason | None:
-        stamp = float(state.timestamp)
+        frozen = self.check_stamp(float(state.timestamp), now)
+        if frozen is not None:
+            return frozen
+        read_age = now - state.t_received
+        if read_age > self.max_stale_s:
+            return StopReason(self.code, f"robot state was read {read_age * 1e3:.0f} ms ago")
+        return None
+
+    def check_stamp(self, stamp: float, now: float) -> StopReason | None:
+        """The timestamp rule alone, for a caller that reads nothing but the controller's timestamp."""
         if self._last_stamp is not None and stamp < self._last_stamp:
             return StopReason(self.code, f"controller timestamp went back from {self._last_stamp:.3f} s "
                               f"to {stamp:.3f} s (controller restarted?)")
@@ -139,9 +155,6 @@ class RobotStateFreshness:
         frozen = now - (self._advanced_at if self._advanced_at is not None else now)
         if frozen > self.max_stale_s:
             return StopReason(self.code, f"controller timestamp has not advanced for {frozen * 1e3:.0f} ms")
-        read_age = now - state.t_received
-        if read_age > self.max_stale_s:
-            return StopReason(self.code, f"robot state was read {read_age * 1e3:.0f} ms ago")
         return None
 
 
