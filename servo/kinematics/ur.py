@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,18 +21,6 @@ Vec6 = tuple[float, float, float, float, float, float]
 # every UR arm has the same twists: α = (π/2, 0, 0, π/2, −π/2, 0) (UR, "DH parameters for calculations
 # of kinematics and dynamics"); only d1, a2, a3, d4, d5, d6 differ between models
 UR_ALPHA: Vec6 = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
-
-
-def _dh(theta: float, d: float, a: float, alpha: float) -> Array:
-    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-    return np.array(
-        [
-            [ct, -st * ca, st * sa, a * ct],
-            [st, ct * ca, -ct * sa, a * st],
-            [0.0, sa, ca, d],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,13 +68,29 @@ class URModel:
         return replace(self, X_EP=X.copy())
 
     # ------------------------------------------------------------------ kinematics
-    def joint_frames(self, q: ArrayLike) -> list[Array]:
-        """Poses X_B0 (identity), X_B1, …, X_B6 of the DH link frames; X_B6 is the flange X_BE."""
+    def joint_frames(self, q: ArrayLike) -> Array:
+        """Poses X_B0 (identity), X_B1, …, X_B6 of the DH link frames, stacked (7, 4, 4); X_B6 is the
+        flange X_BE. The six DH transforms are built at once from vectors of cos/sin (the safety filter
+        and the emulator call this every tick)."""
         q = np.asarray(q, dtype=float)
-        frames = [np.eye(4)]
+        d, a, ca, sa = self._dh_columns
+        ct, st = np.cos(q), np.sin(q)
+        A = np.zeros((6, 4, 4))
+        A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 0, 3] = ct, -st * ca, st * sa, a * ct
+        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = st, ct * ca, -ct * sa, a * st
+        A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sa, ca, d
+        A[:, 3, 3] = 1.0
+        frames = np.empty((7, 4, 4))
+        frames[0] = np.eye(4)
         for i in range(6):
-            frames.append(frames[-1] @ _dh(q[i], self.d[i], self.a[i], self.alpha[i]))
+            np.matmul(frames[i], A[i], out=frames[i + 1])
         return frames
+
+    @cached_property
+    def _dh_columns(self) -> tuple[Array, Array, Array, Array]:
+        """(d, a, cos α, sin α) as arrays, once per model (the model is immutable)."""
+        alpha = np.asarray(self.alpha, dtype=float)
+        return np.asarray(self.d, dtype=float), np.asarray(self.a, dtype=float), np.cos(alpha), np.sin(alpha)
 
     def flange(self, q: ArrayLike) -> Array:
         """Flange pose X_BE."""
@@ -96,14 +101,16 @@ class URModel:
         return self.flange(q) @ self.X_EP
 
     def jacobian(self, q: ArrayLike) -> Array:
-        """Geometric Jacobian (6x6) of the TCP point: [v; ω] in base-frame components = J @ qd."""
+        """Geometric Jacobian (6x6) of the TCP point: [v; ω] in base-frame components = J @ qd; column i
+        is (z_i × (p − o_i), z_i) with z_i, o_i the axis and origin of DH frame i."""
         frames = self.joint_frames(q)
         p = (frames[-1] @ self.X_EP)[:3, 3]
-        J = np.zeros((6, 6))
-        for i in range(6):
-            z = frames[i][:3, 2]
-            J[:3, i] = np.cross(z, p - frames[i][:3, 3])
-            J[3:, i] = z
+        z, r = frames[:6, :3, 2], p - frames[:6, :3, 3]  # (6, 3) each
+        J = np.empty((6, 6))
+        J[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
+        J[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
+        J[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+        J[3:] = z.T
         return J
 
     def manipulability_condition(self, q: ArrayLike) -> float:
