@@ -76,10 +76,10 @@ class _Kinematics:
 def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | None:
     q = np.asarray(robot_state.q, dtype=float)
     X_BE = np.asarray(robot_state.X_BE, dtype=float)
-    if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(X_BE))):
+    if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.isfinite(q).all() and np.isfinite(X_BE).all()):
         return None
     J = jacobian(q)
-    if not np.all(np.isfinite(J)):
+    if not np.isfinite(J).all():
         return None
     J_pinv, sv = pinv_svd(J)  # one SVD: J⁺ (as np.linalg.pinv) and cond(J)
     cond = condition(sv)
@@ -148,7 +148,7 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
                 jacobian: Jacobian = _DEFAULT_JACOBIAN) -> tuple[SafetyResult, FilterState]:
     """One filter tick; pure. Returns the result and the filter's next state."""
     V = np.asarray(V_B, dtype=float) if isinstance(V_B, np.ndarray | list | tuple) else np.full(6, np.nan)
-    if V.shape != (6,) or not np.all(np.isfinite(V)):
+    if V.shape != (6,) or not np.isfinite(V).all():
         return _stop(state, SafetyStatus.INVALID_COMMAND, "commanded twist is not six finite numbers", now)
     if not math.isfinite(now) or (state.t_prev is not None and now < state.t_prev):
         return _stop(state, SafetyStatus.CLOCK_ERROR, f"time went backwards ({now} after {state.t_prev})",
