@@ -102,22 +102,27 @@ class PinholeCamera:
         xd = (uv.T - c) / f  # (2, N)
         if not (undistort and self.has_distortion):
             return xd.T
-        if uv.shape[0] <= _SCALAR_POINTS and np.all(np.isfinite(xd)):
-            with np.errstate(all="ignore"):
-                try:
-                    return np.array([self._undistort(a, b, iterations, operator.eq)
-                                     for a, b in zip(xd[0].tolist(), xd[1].tolist(), strict=True)])
-                except ZeroDivisionError:  # radial factor 0: let numpy give inf/nan as for many points
-                    pass
-        return np.stack(self._undistort(xd[0], xd[1], iterations, np.array_equal), axis=1)
+        if uv.shape[0] <= _SCALAR_POINTS and np.isfinite(xd).all():
+            try:  # Python floats: no numpy error state to manage
+                return np.array([self._undistort(a, b, iterations, operator.eq)
+                                 for a, b in zip(xd[0].tolist(), xd[1].tolist(), strict=True)])
+            except (ZeroDivisionError, OverflowError):  # let numpy give inf/nan as for many points
+                pass
+        with np.errstate(all="ignore"):
+            return np.stack(self._undistort(xd[0], xd[1], iterations, np.array_equal), axis=1)
 
     def _undistort(self, xd: Any, yd: Any, iterations: int,
                    same: Callable[[Any, Any], bool]) -> tuple[Any, Any]:
-        """The fixed-point iteration on floats or arrays `xd`, `yd` (`same` compares two iterates)."""
+        """The fixed-point iteration on floats or arrays `xd`, `yd` (`same` compares two iterates), with
+        `_distortion`'s expressions written out in the loop (the same expressions, so the same numbers: a
+        call per iteration cost a fifth of an IBVS step)."""
+        k1, k2, p1, p2, k3 = self._coeffs
         x, y = xd, yd
         for _ in range(iterations):
-            radial, dx, dy = self._distortion(x, y)
-            x_new, y_new = (xd - dx) / radial, (yd - dy) / radial
+            r2 = x * x + y * y
+            radial = 1 + k1 * r2 + k2 * (r2 * r2) + k3 * r2**3
+            x_new = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
+            y_new = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
             if same(x_new, x) and same(y_new, y):
                 break
             x, y = x_new, y_new
