@@ -201,9 +201,13 @@ class SupervisedRobot:
 def supervised_robot(config) -> SupervisedRobot:
     """The cell's robot behind the supervised link (the default of daemon.app.cell.Wrappers.robot): the
     child brakes the arm when this process is silent for its command timeout, or when the controller's
-    timestamp stands still as long as the loop allows."""
+    timestamp stands still for the loop's limit plus one frame period: the loop judges at its ticks, so
+    it fires up to a period after its limit, and the child, checking every 10 ms, must not stop a run on
+    a short stall the loop would let go on (a loaded host delays the stream too); it only bounds the
+    reaction when the loop is late."""
     rc = config.robot
+    period = 1.0 / config.camera.rate_hz
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                            connect_timeout=rc.connect_timeout_s, model=rc.model,
                            brake_after_s=config.loop.command_timeout_s, stop_decel=rc.stop_decel_m_s2,
-                           state_stale_after_s=robot_state_max_stale_s(config.camera.rate_hz))
+                           state_stale_after_s=robot_state_max_stale_s(config.camera.rate_hz) + period)
