@@ -143,7 +143,7 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "desired.camera_in_target": ("translation_m", "rotation_uthetadeg"),
     "planner": ("waypoints", "calibration_cases", "target", "margin_px", "influence_px", "gamma", "chi",
                 "damping", "period_s", "joint_margin_deg", "joint_influence_deg", "replan_threshold_px",
-                "max_replans"),
+                "max_replans", "secant_rate", "secant_window"),
     "robot": ("model", "base_in_target", "q0_deg", "q_min_deg", "q_max_deg"),
     "robot.base_in_target": ("translation_m", "rotation_uthetadeg"),
 }
@@ -173,13 +173,14 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
     if not isinstance(sec, dict):
         raise f.fail("planner", "must be a mapping")
     kw: dict[str, Any] = {}
-    for key in ("margin_px", "influence_px", "gamma", "chi", "damping", "period_s", "replan_threshold_px"):
+    for key in ("margin_px", "influence_px", "gamma", "chi", "damping", "period_s", "replan_threshold_px",
+                "secant_rate"):
         if key in sec:
             kw[key] = f.number(sec, key, 0.0, 1e6)  # PlannerConfig checks each one's own range below
     for key in ("joint_margin_deg", "joint_influence_deg"):
         if key in sec:
             kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key, 0.0, 180.0)))
-    for key, high in (("waypoints", 100_000), ("max_replans", 100)):
+    for key, high in (("waypoints", 100_000), ("max_replans", 100), ("secant_window", 10_000)):
         if key in sec:
             kw[key] = f.integer(sec, key, 0, high)
     if "target" in sec:

@@ -234,14 +234,55 @@ def test_planned_converges_on_mezouar_planar_large_with_every_point_alpha_inside
     assert r.max_tracking_error_px < 5.0
 
 
-def test_planned_correct_calibration_case_with_the_unknown_target(large) -> None:
-    """002 §VII-C case 1 (correct intrinsics and d*): unknown-target plan, tracking error < 5 px."""
-    case = large.calibration_cases[0]
-    assert case.intrinsics_error == 0.0
-    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=(case,)), RunConfig(seed=1))
+# 002 §VII-C: correct calibration; 20 % intrinsics error with d̂* = 0.2 m; 50 % error with d̂* = 0.7 m
+PAPER_TRACKING_BOUND_PX = {"correct": 5.0, "coarse": 5.0, "bad": 10.0}
+
+
+@pytest.mark.parametrize("case", ["correct", "coarse", "bad"])
+def test_planned_calibration_cases_keep_the_papers_tracking_error(large, case: str) -> None:
+    """002 §VII-C, the three calibrations of the unknown-target planner (Figs. 13–15): the run converges,
+    every point stays α inside the image and the tracking error stays under the paper's bound (the
+    scenario's tracking law corrects L̂ by the secant update, servo/planning/secant.py)."""
+    (c,) = [c for c in large.calibration_cases if c.name == case]
+    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=(c,)), RunConfig(seed=1))
     assert r.converged, r.failure
-    assert r.calibration_case == case.name and r.max_tracking_error_px < 5.0
+    assert r.calibration_case == case and r.max_tracking_error_px < PAPER_TRACKING_BOUND_PX[case]
     assert r.min_border_margin_px >= PlannerConfig().margin_px
+
+
+def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(large) -> None:
+    """The root cause the secant update removes: with the fixed L̂(Â, d̂*) of eq. (33) the feed-forward
+    moves the true image by L L̂⁺ ∂s*/∂t, and −λ e only catches up with a lag: far beyond 5 px."""
+    coarse = dataclasses.replace(large, calibration_cases=large.calibration_cases[1:2])
+    (fixed,) = planned_runs(coarse, RunConfig(seed=1), secant_rate=0.0)
+    (corrected,) = planned_runs(coarse, RunConfig(seed=1))
+    assert fixed.max_tracking_error_px > 4 * corrected.max_tracking_error_px
+    assert fixed.max_tracking_error_px > 20.0
+
+
+def test_secant_update_learns_the_true_response_along_the_directions_moved() -> None:
+    """servo/planning/secant.py: image motion from a true model L̂ + D; after windows along enough twist
+    directions Δ = D (Broyden with β = 1 on a linear map), and each update makes its window exact."""
+    from vservo.servo.planning.secant import SecantCorrection
+
+    L = RNG.normal(size=(8, 6))
+    D = 0.3 * RNG.normal(size=(8, 6))
+    sec = SecantCorrection(1.0, 2)
+    s, t = np.zeros(8), 0.0
+    sec.observe(s, t)
+    for _ in range(200):  # E ← E (I − r rᵀ/rᵀr): about 1/6 of ‖E‖² gone per random direction
+        V = RNG.normal(size=6)
+        for _ in range(2):  # one window: V held for two ticks of 50 ms
+            sec.commanded(V, L)
+            s, t = s + (L + D) @ V * 0.05, t + 0.05
+            sec.observe(s, t)
+        assert np.allclose(sec.model(L) @ V, (L + D) @ V, atol=1e-9)  # the window it closed is exact
+    assert np.allclose(sec.delta, D, atol=1e-6)
+    off = SecantCorrection(0.0, 1)
+    off.observe(s, t)
+    off.commanded(np.ones(6), L)
+    off.observe(s + 1.0, t + 0.05)
+    assert off.model(L) is L
 
 
 def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None:
@@ -322,8 +363,8 @@ def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None
     at the measured points), at most max_replans times, then stops with a reason."""
     from vservo.servo.laws.planned import PlannedIBVS
 
-    case = large.calibration_cases[1]  # coarse: its tracking error grows beyond 10 px
-    sc = dataclasses.replace(large, calibration_cases=(case,))
+    case = large.calibration_cases[1]  # coarse: with the paper's fixed L̂ its error grows beyond 10 px
+    sc = dataclasses.replace(large, calibration_cases=(case,), planner={**large.planner, "secant_rate": 0.0})
     (r,) = planned_runs(sc, RunConfig(), replan_threshold_px=10.0, max_replans=2)
     assert not r.converged and "after 2 re-plans" in r.failure
     law = PlannedIBVS(0.5, period_s=0.05, d_star_m=case.d_star_m, replan_threshold_px=10.0, max_replans=50)

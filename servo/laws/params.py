@@ -90,6 +90,8 @@ _PLANNED = {
     "max_steps_factor": Param(float, ge=1.0, le=1000.0),
     "replan_threshold_px": Param(float, ge=0.0, le=1e4),
     "max_replans": Param(int, ge=0, le=100),
+    "secant_rate": Param(float, ge=0.0, le=1.0),  # β of the secant update of L̂ (servo/planning/secant.py)
+    "secant_window": Param(int, ge=1, le=10_000),
     "stall_window": Param(int, ge=2, le=1_000_000),
     "stall_fraction": Param(float, gt=0.0, lt=1.0),
 }

@@ -26,6 +26,7 @@ from vservo.servo.planning.planner import (
     plan_known,
     plan_unknown,
 )
+from vservo.servo.planning.secant import SecantCorrection
 from vservo.servo.planning.trajectory import ImageTrajectory
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, transform_points
@@ -53,6 +54,7 @@ class PlannedIBVS(GainLaw):
         self.t0 = 0.0
         self.replans = 0
         self.clock_pending = False
+        self.secant = SecantCorrection(self.config.secant_rate, self.config.secant_window)
 
     def make_plan(self, obs: Observation, goal: Goal) -> Plan:
         """The plan from this observation to the goal (known or unknown target, by config)."""
@@ -77,6 +79,7 @@ class PlannedIBVS(GainLaw):
         self.plan = plan
         self.trajectory = ImageTrajectory(plan)
         self.t0 = observation.t
+        self.secant.reset()  # a new plan: the model's correction is learned again along it
 
     def prepare(self, observation: Observation, goal: Goal) -> None:
         """Plans (and checks the plan) before the servo loop starts, so that planning time is not spent
@@ -111,13 +114,21 @@ class PlannedIBVS(GainLaw):
             self._start(observation, goal)
             s_star, ds_star, Z_star, tracking = self._desired(0.0, goal, cam)
         L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
-        L_pinv = np.linalg.pinv(L)
+        if tracking:  # the secant correction of L̂ along the plan (servo/planning/secant.py; β = 0: off)
+            self.secant.observe(uv.ravel(), observation.t)
+            L_model = self.secant.model(L)
+        else:  # classic IBVS on the final goal with the paper's L̂
+            L_model = L
+        L_pinv = np.linalg.pinv(L_model)
         e = L_pinv @ (uv - s_star).ravel()
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
         _, uv_goal = ideal_pixels(goal.points_px, cam)
         rms = float(np.sqrt(np.mean(np.sum((uv - uv_goal) ** 2, axis=1))))
-        return self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
-                           replans=float(self.replans))
+        out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
+                          replans=float(self.replans))
+        if tracking:
+            self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
+        return out
 
 
 def _points_from_depths(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:

@@ -62,6 +62,8 @@ class PlannerConfig:
     replan_threshold_px: float = 0.0  # the law re-plans from the current view beyond this tracking
     # error (0: off) ...
     max_replans: int = 3  # ... at most this many times, then stops with a reason
+    secant_rate: float = 0.0  # β of the tracking law's secant (Broyden) update of L̂ (0: the paper's L̂)
+    secant_window: int = 1  # ... over the image displacement of this many ticks (more: less noise, later)
     stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
     stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)
 
@@ -75,9 +77,13 @@ class PlannerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
                 raise InputError(f"planner.{name} must be a positive number, got {v!r}")
-        n = self.max_replans
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise InputError(f"planner.max_replans must be an integer ≥ 0, got {self.max_replans!r}")
+        for name, low in (("max_replans", 0), ("secant_window", 1)):
+            n = getattr(self, name)
+            if isinstance(n, bool) or not isinstance(n, int) or n < low:
+                raise InputError(f"planner.{name} must be an integer ≥ {low}, got {n!r}")
+        if isinstance(self.secant_rate, bool) or not isinstance(self.secant_rate, int | float) or not (
+                0.0 <= self.secant_rate <= 1.0):
+            raise InputError(f"planner.secant_rate must be a number in [0, 1], got {self.secant_rate!r}")
         for name in ("gamma", "chi", "joint_margin_rad", "damping", "replan_threshold_px"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
