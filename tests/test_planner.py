@@ -205,6 +205,43 @@ def test_unknown_target_image_trajectories_do_not_depend_on_d_star(large) -> Non
     assert np.max(np.abs(paths[0] - paths[1])) < 1e-6 and np.max(np.abs(paths[2] - paths[1])) < 1e-6
 
 
+def _turn_about_the_optical_axis():
+    """A fronto-parallel square seen from D (0.4 m) and from C: 120° about the optical axis plus a shift,
+    so that δA R δA⁻¹ = R for a focal-length error (δA = diag(k, k, 1)): the paper's assumption (27)."""
+    from vservo.servo.camera import PinholeCamera
+    from vservo.servo.se3 import make_pose
+
+    cam = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
+    P = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])
+    X_TD = make_pose(np.eye(3), [0.0, 0.0, -0.4])
+    X_TC = X_TD @ make_pose(exp_so3([0.0, 0.0, np.deg2rad(120.0)]), [0.04, -0.03, -0.12])
+    return cam, cam.project(transform_points(inv(X_TC), P)), cam.project(transform_points(inv(X_TD), P))
+
+
+def test_unknown_target_image_trajectories_do_not_depend_on_the_intrinsics_where_27_holds() -> None:
+    """002 §IV-D/E: where Ĥ_k = δA H_k δA⁻¹ holds (27), the image trajectories are those of the correct
+    camera and d*, to 1e-6 px, for focal errors of −30 %, 20 %, 50 % and d̂* of 0.2 and 0.7 m.
+
+    (27) is an assumption, not a property: for an error that moves the principal point, or a rotation not
+    about the optical axis, δA R δA⁻¹ is not a rotation, the decomposition returns another one and the
+    planned path differs (on this pair by 38 px with the 20 % error of with_intrinsics_error)."""
+    from vservo.servo.camera import PinholeCamera
+
+    cam, p_i, p_s = _turn_about_the_optical_axis()
+    ref = plan_unknown(cam, p_i, p_s, PlannerConfig(d_star_m=0.4)).points_px
+    for err in (-0.3, 0.2, 0.5):
+        wrong = PinholeCamera(cam.fx * (1 + err), cam.fy * (1 + err), cam.cx, cam.cy, cam.width, cam.height)
+        for d in (0.2, 0.7):
+            path = plan_unknown(wrong, p_i, p_s, PlannerConfig(d_star_m=d)).points_px
+            assert path.shape == ref.shape and np.max(np.abs(path - ref)) < 1e-6
+    general = plan_unknown(cam.with_intrinsics_error(0.2), p_i, p_s, PlannerConfig(d_star_m=0.4)).points_px
+    assert general.shape != ref.shape or np.max(np.abs(general - ref)) > 1.0  # (27) does not hold there
+    dA = np.linalg.inv(cam.with_intrinsics_error(0.2).K) @ cam.K
+    R = exp_so3([0.5, 1.4, 2.6])  # mezouar-planar-large's rotation
+    Rs = dA @ R @ np.linalg.inv(dA)
+    assert np.linalg.norm(Rs.T @ Rs - np.eye(3)) > 0.1
+
+
 def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:
     args = (large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T)
     with pytest.raises(PlanningError) as exc:
