@@ -3,7 +3,7 @@ here (config units) and are converted to SI by the accessors."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
@@ -11,10 +11,11 @@ import numpy as np
 
 from vservo.daemon.overrides import apply_overrides
 from vservo.daemon.schema import load_into, read_yaml, spec
-from vservo.servo.errors import ConfigError
+from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import MODEL_NAMES, get_model
 from vservo.servo.laws.params import param_errors
 from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
+from vservo.servo.planning.planner import PlannerConfig
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
 
@@ -109,6 +110,41 @@ class LimitsConfig:
         return float(np.deg2rad(self.max_angular_deg_s))
 
 
+_PC = PlannerConfig  # class attributes: its field defaults
+
+
+@dataclass(frozen=True)
+class PlannerSection:
+    """The planner of `law.name: planned` (002_26c9a03aa09f40ed.txt; servo/planning/planner.py), in config
+    units; the defaults are PlannerConfig's (one source), which checks the values again on load."""
+
+    waypoints: int = spec(default=_PC.waypoints, ge=10, le=100_000, help="N: step ε = ‖Υ_i‖/N")
+    target: Literal["known", "unknown"] = spec(default=_PC.target, help="tag pose, or the homography (§IV)")
+    d_star_m: float = spec(default=_PC.d_star_m, gt=0.0, le=100.0, help="d̂* of the unknown target")
+    margin_px: float = spec(default=_PC.margin_px, ge=0.0, le=1e4, help="α (eqs. 13–14)")
+    influence_px: float = spec(default=_PC.influence_px, gt=0.0, le=1e4)
+    damping: float = spec(default=_PC.damping, ge=0.0, le=10.0)
+    gamma: float = spec(default=_PC.gamma, ge=0.0, le=1e6, help="γ (eq. 7)")
+    chi: float = spec(default=_PC.chi, ge=0.0, le=1e6, help="χ (eq. 7)")
+    joint_margin_deg: float = spec(default=_deg(_PC.joint_margin_rad), ge=0.0, le=90.0)
+    joint_influence_deg: float = spec(default=_deg(_PC.joint_influence_rad), gt=0.0, le=180.0)
+    period_s: float = spec(default=_PC.period_s, gt=0.0, le=10.0, help="T between waypoints (eq. 32)")
+    max_steps_factor: float = spec(default=_PC.max_steps_factor, ge=1.0, le=1000.0)
+    replan_threshold_px: float = spec(default=_PC.replan_threshold_px, ge=0.0, le=1e4, help="0: off")
+    max_replans: int = spec(default=_PC.max_replans, ge=0, le=100)
+    stall_window: int = spec(default=_PC.stall_window, ge=2, le=1_000_000)
+    stall_fraction: float = spec(default=_PC.stall_fraction, gt=0.0, le=1.0)
+    secant_rate: float = spec(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ update (0: off)")
+    secant_window: int = spec(default=_PC.secant_window, ge=1, le=10_000)
+
+    def planner_config(self) -> PlannerConfig:
+        """The section in SI units (raises InputError naming a `planner.` key)."""
+        kw = {f.name: getattr(self, f.name) for f in fields(self)}
+        for key in ("joint_margin", "joint_influence"):
+            kw[f"{key}_rad"] = float(np.deg2rad(kw.pop(f"{key}_deg")))
+        return PlannerConfig(**kw)
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     converge_px: float = spec(default=1.0, gt=0.0)
@@ -155,6 +191,7 @@ class Config:
     target: TargetConfig = field(default_factory=TargetConfig)
     goal: GoalConfig = field(default_factory=GoalConfig)
     law: LawConfig = field(default_factory=LawConfig)
+    planner: PlannerSection = field(default_factory=PlannerSection)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     sim: SimConfig | None = None
@@ -219,6 +256,10 @@ def config_from_dict(data: dict, source: str = "(dict)") -> Config:
     if errors:
         raise ConfigError("\n".join(errors))
     _check_models(config, source)
+    try:
+        config.planner.planner_config()  # its own cross-checks, at load, not at the first tick
+    except InputError as exc:
+        raise ConfigError(f"{source}: {exc.message}") from None
     return _replace_source(config, source)
 
 

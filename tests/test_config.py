@@ -202,13 +202,8 @@ def test_every_declared_law_parameter_is_one_the_law_takes():
         accepted = set(inspect.signature(type(law).__init__).parameters) - {"self", "gain", "interaction"}
         if name == "partitioned-nopotential":
             accepted.discard("potential")
-        if name == "planned":  # the planner's keys (**planner), not robot/limits: the daemon wires those
-            from dataclasses import fields
-
-            from vservo.servo.planning.planner import PlannerConfig
-
-            wired = {"planner", "robot", "config", "limits"}
-            accepted = (accepted - wired) | {f.name for f in fields(PlannerConfig)}
+        if name == "planned":  # its planner keys come from the planner: section, wired as `config`
+            accepted -= {"planner", "robot", "config", "limits"}
         assert accepted == set(LAW_PARAMS[name]), name
 
 

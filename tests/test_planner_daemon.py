@@ -5,6 +5,8 @@ line with the arm never commanded to move."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -25,6 +27,8 @@ from vservo.servo import ur5e
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.planning.planner import PlanningError, RobotKinematics
 from vservo.servo.safety import SafetyFilter, SafetyLimits
+
+_SIM_YAML = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
 
 
 def _run(limits: SafetyLimits, max_duration_s: float = 1.0):
@@ -81,3 +85,42 @@ def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
     assert robot.moving_twists() > 0
     first = next(V for name, V in robot.calls if name == "speedL" and np.any(V))
     assert np.all(np.isfinite(first))
+
+
+# --- the planner: config section (daemon/config.py PlannerSection) ----------------------------------------
+
+
+def test_planner_section_defaults_are_the_planners_own() -> None:
+    """One source of defaults: an empty `planner:` section is PlannerConfig()."""
+    from vservo.daemon.config import PlannerSection
+    from vservo.servo.planning.planner import PlannerConfig
+
+    assert PlannerSection().planner_config() == PlannerConfig()
+
+
+def test_planner_section_is_validated_at_load_one_line_per_error(tmp_path) -> None:
+    from tests.test_config import _errors
+
+    lines = _errors(tmp_path, "law: {name: planned}\nplanner:\n  waypoints: 2.5\n  targt: known\n"
+                    "  margin_px: -3\n  secant_rate: 1.5\n  target: maybe\n")
+    for needle in ("planner.waypoints: expected an integer", "planner.targt: unknown key",
+                   "planner.margin_px: must be >= 0", "planner.secant_rate: must be <= 1",
+                   "planner.target: 'maybe' is not one of known, unknown"):
+        assert sum(needle in line for line in lines) == 1, (needle, lines)
+    assert len(lines) == 5, lines
+    (line,) = _errors(tmp_path, "law: {name: planned, params: {margin_px: 5}}\n")
+    assert "law.params.margin_px" in line and "planner.margin_px" in line
+
+
+def test_the_daemon_builds_planned_from_the_planner_section() -> None:
+    from vservo.daemon.app.cell import law_from_config
+    from vservo.daemon.config import load_config
+    from vservo.servo.planning.planner import PlannerConfig
+
+    config = load_config(_SIM_YAML, ["law.name=planned", "planner.margin_px=7", "planner.target=known",
+                                     "planner.joint_margin_deg=3", "planner.max_replans=1"])
+    law = law_from_config(config)
+    assert law.config == PlannerConfig(margin_px=7.0, target="known", joint_margin_rad=np.deg2rad(3.0),
+                                       max_replans=1)
+    assert law.robot is not None and law.limits is not None  # the plan is checked against the limits
+

@@ -46,16 +46,16 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
 
 def law_from_config(config: Config) -> ControlLaw:
     """The configured law (servo.laws.registry.make_law builds it by name); errors name the file."""
-    extra: dict[str, object] = {}
+    wiring: dict[str, object] = {}
     if config.law.name == "planned":  # plans in joint space and checks the plan against the limits
         from vservo.servo.planning.planner import RobotKinematics
 
         arm = get_model(config.robot.model)  # the flange (no TCP offset): X_EC is flange to camera
         limits = make_limits(config, arm)
-        extra = {"robot": RobotKinematics(arm.fk, arm.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
-                 "limits": limits}
+        wiring = {"robot": RobotKinematics(arm.fk, arm.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
+                  "limits": limits, "config": config.planner.planner_config()}
     try:
-        return make_law(config.law.name, gain=config.law.gain, **config.law.params, **extra)
+        return make_law(config.law.name, wiring, gain=config.law.gain, **config.law.params)
     except ConfigError as exc:
         raise ConfigError(f"{config.source}: law: {exc.message}") from None
     except InputError as exc:

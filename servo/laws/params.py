@@ -73,28 +73,12 @@ _PARTITIONED = {
     "rcond": Param(float, gt=0.0, lt=1.0),
 }
 
-# the planner of Mezouar & Chaumette (002_26c9a03aa09f40ed.txt; servo/planning/planner.py PlannerConfig)
-_PLANNED = {
-    **_CAPS,
-    "waypoints": Param(int, ge=10, le=100_000),  # N
-    "target": Param(str, choices=("known", "unknown")),
-    "d_star_m": Param(float, gt=0.0, le=100.0),  # d̂* (§IV)
-    "margin_px": Param(float, ge=0.0, le=1e4),  # α (eqs. 13–14)
-    "influence_px": Param(float, gt=0.0, le=1e4),
-    "damping": Param(float, ge=0.0, le=10.0),
-    "gamma": Param(float, ge=0.0, le=1e6),  # γ (eq. 7)
-    "chi": Param(float, ge=0.0, le=1e6),  # χ (eq. 7)
-    "joint_margin_rad": Param(float, ge=0.0, le=math.pi),
-    "joint_influence_rad": Param(float, gt=0.0, le=math.pi),
-    "period_s": Param(float, gt=0.0, le=10.0),  # T (eq. 32)
-    "max_steps_factor": Param(float, ge=1.0, le=1000.0),
-    "replan_threshold_px": Param(float, ge=0.0, le=1e4),
-    "max_replans": Param(int, ge=0, le=100),
-    "secant_rate": Param(float, ge=0.0, le=1.0),  # β of the secant update of L̂ (servo/planning/secant.py)
-    "secant_window": Param(int, ge=1, le=10_000),
-    "stall_window": Param(int, ge=2, le=1_000_000),
-    "stall_fraction": Param(float, gt=0.0, lt=1.0),
-}
+# the planner of Mezouar & Chaumette (002_26c9a03aa09f40ed.txt) takes its keys from the config's `planner:`
+# section (daemon/config.py PlannerSection, defaults and checks of servo/planning/planner.py PlannerConfig)
+_PLANNER_KEYS = ("waypoints", "target", "d_star_m", "margin_px", "influence_px", "damping", "gamma", "chi",
+                 "joint_margin_deg", "joint_influence_deg", "period_s", "max_steps_factor",
+                 "replan_threshold_px", "max_replans", "stall_window", "stall_fraction", "secant_rate",
+                 "secant_window")
 
 LAW_PARAMS: dict[str, dict[str, Param]] = {
     "ibvs": _CAPS, "ibvs-desired": _CAPS, "ibvs-mean": _CAPS,
@@ -102,7 +86,7 @@ LAW_PARAMS: dict[str, dict[str, Param]] = {
     "partitioned-nopotential": _PARTITIONED,
     "depth2d": _CAPS, "points3d": _CAPS, "pose": _CAPS, "pbvs": _CAPS,
     "disparity": {**_CAPS, "baseline_m": Param(float, gt=0.0, le=10.0)},  # stereo baseline (001 eq. 12)
-    "planned": _PLANNED,
+    "planned": _CAPS,
 }
 
 
@@ -115,6 +99,8 @@ def param_errors(law: str, params: Mapping[object, object]) -> list[tuple[str, s
         if spec is None:
             known = ", ".join(declared)
             hint = " (the gain is law.gain)" if name == "gain" else ""
+            if law == "planned" and name in _PLANNER_KEYS:
+                hint = f" (a planner key: set it as planner.{name})"
             errors.append((str(name), f"unknown parameter of {law}{hint} (expected one of: {known})"))
         elif (problem := spec.check(value)) is not None:
             errors.append((name, problem))

@@ -40,9 +40,10 @@ REGISTERED: tuple[str, ...] = tuple(_FACTORIES)
 assert set(LAW_PARAMS) == set(REGISTERED), "a registered law without declared parameters"
 
 
-def make_law(name: str, **params: Any) -> ControlLaw:
-    """A fresh law by name with keyword parameters (gain, max_linear, max_angular, law-specific ones).
-    Raises ConfigError naming the law or the parameter."""
+def make_law(name: str, wiring: dict[str, Any] | None = None, **params: Any) -> ControlLaw:
+    """A fresh law by name with keyword parameters (gain, max_linear, max_angular, law-specific ones), checked
+    against servo/laws/params.py, and `wiring`: objects the caller builds (the planner's robot kinematics,
+    limits and PlannerConfig), passed unchecked. Raises ConfigError naming the law or the parameter."""
     try:
         factory = _FACTORIES[name]
     except KeyError:
@@ -51,7 +52,7 @@ def make_law(name: str, **params: Any) -> ControlLaw:
     if errors:
         raise ConfigError(f"control law {name!r}: {errors[0][0]}: {errors[0][1]}")
     try:
-        return factory(**params)
+        return factory(**params, **(wiring or {}))
     except TypeError as exc:
         raise ConfigError(f"control law {name!r}: bad parameter ({exc})") from None
     except ValueError as exc:
