@@ -123,6 +123,7 @@ class ServoLoop:
         self._async_reason: StopReason | None = None  # a stop decided outside the loop's thread
         self.stops: list[tuple[float, str]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
+        self._recorded_plan: object | None = None
         self._transitions: list[Transition] = []
         self._transitions_lock = threading.Lock()
         _listener_for(self.sm).target = self
@@ -331,6 +332,10 @@ class ServoLoop:
         if goal is not self._recorded_goal:
             self.tap(ch.GOAL, t, goal)
             self._recorded_goal = goal
+        plan = getattr(self.pipeline.law, "plan", None)  # the `planned` law: its plan, when (re-)made
+        if plan is not None and plan is not self._recorded_plan:
+            self.tap(ch.PLAN, t, self.pipeline.law.plan_message())
+            self._recorded_plan = plan
         if result.law_output is not None:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)

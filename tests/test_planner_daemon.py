@@ -31,7 +31,7 @@ from vservo.servo.safety import SafetyFilter, SafetyLimits
 _SIM_YAML = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
 
 
-def _run(limits: SafetyLimits, max_duration_s: float = 1.0):
+def _run(limits: SafetyLimits, max_duration_s: float = 1.0, tap=None):
     robot = BoundaryRobot()
     law = PlannedIBVS(1.0, robot=RobotKinematics(ur5e.fk, ur5e.jacobian, limits.q_lo, limits.q_hi, X_EC),
                       limits=limits, target="known", margin_px=5.0, influence_px=20.0, waypoints=100,
@@ -46,7 +46,7 @@ def _run(limits: SafetyLimits, max_duration_s: float = 1.0):
     sm.transition(State.CONNECTING, "test")
     sm.transition(State.READY, "test")
     loop = ServoLoop(ClockCamera(), robot, pipeline, channel, accel=0.5, max_duration_s=max_duration_s,
-                     frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE))
+                     frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE), tap=tap)
     return loop.run, law, robot, sm, channel
 
 
@@ -85,6 +85,41 @@ def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
     assert robot.moving_twists() > 0
     first = next(V for name, V in robot.calls if name == "speedL" and np.any(V))
     assert np.all(np.isfinite(first))
+
+
+def test_the_plan_is_recorded_with_its_annotations_and_plotted(tmp_path) -> None:
+    """Issue 11: the plan goes into the recording (planned image paths, their Foxglove annotations, the
+    planned camera path) of a real MCAP file written by the real loop, and `vservo plot` draws it."""
+    from vservo.daemon.app.plots import PLAN_PLOT, plot_run
+    from vservo.drivers.recording import channels as ch
+    from vservo.drivers.recording.reader import read_recording
+    from vservo.drivers.recording.recorder import Recorder
+
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    path = tmp_path / "planned.mcap"
+    with Recorder(path, image_encoding="raw") as rec:
+        run, law, _, _, channel = _run(limits, max_duration_s=0.5, tap=rec.write)
+        try:
+            run()
+        finally:
+            channel.close()
+    recording = read_recording(path)
+    (plan,) = recording.values(ch.PLAN)  # made once, before the first tick
+    assert np.array_equal(np.asarray(plan["points_px"]), law.plan.points_px)
+    assert np.array_equal(np.asarray(plan["q"]), law.plan.q)
+    X_BC = np.array([law.robot.camera_pose(q) for q in law.plan.q])
+    assert np.allclose(np.asarray(plan["camera_in_base_m"]), X_BC[:, :3, 3], atol=1e-12)
+    # the planned camera path in D: its last waypoint is the goal, its first the start
+    assert np.allclose(np.asarray(plan["camera_in_desired_m"])[-1], 0.0)
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    (annotations,) = [c for c in summary.channels.values() if c.topic == ch.PLAN + ch.ANNOTATIONS]
+    assert summary.schemas[annotations.schema_id].name == "foxglove.ImageAnnotations"
+    assert summary.statistics.channel_message_counts[annotations.id] == 1
+    files = plot_run(recording, tmp_path / "plots")
+    assert files[-1].name == PLAN_PLOT and files[-1].stat().st_size > 10_000
 
 
 # --- the planner: config section (daemon/config.py PlannerSection) ----------------------------------------

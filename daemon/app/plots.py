@@ -14,6 +14,7 @@ from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import inv
 
 PLOTS = ("feature_paths.png", "feature_errors.png", "twists.png", "camera_path_3d.png")
+PLAN_PLOT = "plan.png"  # written too when the run recorded a plan (law `planned`)
 
 
 def _config_value(recording: Recording, *keys: str):
@@ -124,4 +125,44 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     ax.set(xlabel="x_B (m)", ylabel="y_B (m)", zlabel="z_B (m)", title="camera path in the base frame")
     ax.legend(loc="best", fontsize=8)
     fig.savefig(files[3], dpi=100)
+    plans = recording.of(ch.PLAN)
+    if plans:
+        files.append(out / PLAN_PLOT)
+        _plot_plan(plans, t, corners, t0, np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
     return files
+
+
+def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, t0: float, t_robot: np.ndarray,
+               camera_path: np.ndarray, cam, path: Path) -> None:
+    """Each recorded plan (the first, then re-plans) against the run: planned image paths (dashed) over the
+    measured corners, the tracking error (measured − planned at the same time) and the planned camera
+    path in the base frame against the measured one."""
+    fig = Figure(figsize=(12, 4.5))
+    ax_img, ax_err, ax_cam = fig.subplots(1, 3)
+    for i in range(corners.shape[1]):
+        ax_img.plot(corners[:, i, 0], corners[:, i, 1], "-", color=f"C{i}", lw=1.2)
+    for k, entry in enumerate(plans):
+        plan, start = entry.value, entry.t - t0
+        P, tp = np.asarray(plan["points_px"], dtype=float), np.asarray(plan["t"], dtype=float) + start
+        for i in range(P.shape[1]):
+            ax_img.plot(P[:, i, 0], P[:, i, 1], "--", color=f"C{i}", lw=1, alpha=0.8)
+            inside = (t >= tp[0]) & (t <= tp[-1])
+            planned = np.column_stack([np.interp(t[inside], tp, P[:, i, c]) for c in (0, 1)])
+            ax_err.plot(t[inside], np.linalg.norm(corners[inside, i] - planned, axis=1), color=f"C{i}", lw=1,
+                        label=f"corner {i}" if k == 0 else None)
+        if "camera_in_base_m" in plan:
+            C = np.asarray(plan["camera_in_base_m"], dtype=float)
+            for c, name in enumerate("xyz"):
+                label = f"{name} planned" if k == 0 else None
+                ax_cam.plot(tp, C[:, c], "--", color=f"C{c}", lw=1, label=label)
+    for c, name in enumerate("xyz"):
+        if len(camera_path):
+            ax_cam.plot(t_robot, camera_path[:, c], "-", color=f"C{c}", lw=1.2, label=f"{name} measured")
+    ax_img.set(xlim=(-0.5, cam.width - 0.5), ylim=(cam.height - 0.5, -0.5), xlabel="u (px)", ylabel="v (px)",
+               title="planned (dashed) and followed image paths", aspect="equal")
+    ax_err.set(xlabel="t (s)", ylabel="|s − s*(t)| (px)", title=f"tracking error ({len(plans)} plan(s))")
+    ax_cam.set(xlabel="t (s)", ylabel="camera origin in the base frame (m)", title="camera path")
+    for a in (ax_err, ax_cam):
+        a.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)

@@ -13,6 +13,7 @@ message type decides the encoding, so any topic may carry any of the project's t
 | `LawOutput` | `<topic>` | vservo.LawOutput |
 | numpy twist (6,) | `<topic>` | vservo.Twist |
 | dict (config, calibration, transitions, anything JSON) | `<topic>` | vservo.Json |
+| dict on PLAN (a plan) | `<topic>`, `<topic>/annotations` | vservo.Json, foxglove.ImageAnnotations |
 
 Per tick the loop writes FRAME first and everything belonging to that tick after it, so the reader can
 group a run into ticks by file order.
@@ -28,6 +29,7 @@ TWIST_RAW = "/vservo/twist_raw"  # speedL twist asked by the control law, before
 TWIST_CMD = "/vservo/twist_cmd"  # after the safety filter: what was sent
 GOAL = "/vservo/goal"  # desired features
 LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
+PLAN = "/vservo/plan"  # the `planned` law's plan, when made or re-made (servo/laws/planned.py plan_message)
 TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it)
 STATE = "/vservo/state"  # state-machine transitions {"from", "to", "reason"}
 STOP = "/vservo/stop"

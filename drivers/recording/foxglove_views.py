@@ -26,6 +26,7 @@ from vservo.servo.laws.base import Goal
 
 _GREEN = Color(r=0.1, g=0.9, b=0.2, a=1.0)
 _MAGENTA = Color(r=1.0, g=0.2, b=0.9, a=1.0)
+_ORANGE = Color(r=1.0, g=0.6, b=0.1, a=1.0)
 
 
 def camera_calibration(camera: PinholeCamera, t: float, frame_id: str) -> CameraCalibration:
@@ -69,6 +70,17 @@ def goal_annotations(goal: Goal, t: float) -> ImageAnnotations:
         PointsAnnotation(timestamp=ts, type=PointsAnnotationType.Points, points=pts,
                          outline_color=_MAGENTA, thickness=6.0),
     ])
+
+
+def plan_annotations(points_px: np.ndarray, t: float) -> ImageAnnotations:
+    """The planned image path of each point (K, N, 2) as a line strip, its end as a dot."""
+    ts = timestamp(t)
+    paths = np.asarray(points_px, dtype=float)
+    strips = [PointsAnnotation(timestamp=ts, type=PointsAnnotationType.LineStrip, points=_points(paths[:, j]),
+                               outline_color=_ORANGE, thickness=1.0) for j in range(paths.shape[1])]
+    ends = PointsAnnotation(timestamp=ts, type=PointsAnnotationType.Points, points=_points(paths[-1]),
+                            outline_color=_ORANGE, thickness=5.0)
+    return ImageAnnotations(timestamp=ts, points=[*strips, ends])
 
 
 def frame_transform(X_AB: np.ndarray, t: float, parent: str, child: str) -> FrameTransform:

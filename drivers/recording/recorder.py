@@ -140,6 +140,9 @@ class Recorder:
             if topic == ch.CALIBRATION and "X_EC" in message:
                 self._X_EC = np.asarray(message["X_EC"], dtype=float)
             self._json(topic, ch.S_JSON, t_ns, message)
+            if topic == ch.PLAN and "points_px" in message:
+                self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
+                    foxglove_views.plan_annotations(message["points_px"], t), log_time=t_ns)
         else:
             raise InputError(f"recorder: cannot record a {type(message).__name__} on {topic}")
 

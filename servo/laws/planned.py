@@ -81,6 +81,24 @@ class PlannedIBVS(GainLaw):
         self.t0 = observation.t
         self.secant.reset()  # a new plan: the model's correction is learned again along it
 
+    def plan_message(self) -> dict[str, Any] | None:
+        """The current plan for a recording (drivers/recording/channels.py PLAN): waypoint times, planned
+        pixels (K, N, 2) and depths, the planned camera path in the desired frame D (metres: Υ's
+        translation times d̂* for an unknown target) and, with a robot, the joint path and the camera path
+        in the base frame."""
+        plan = self.plan
+        if plan is None:
+            return None
+        message: dict[str, Any] = {
+            "target": plan.target, "t": plan.t, "points_px": plan.points_px, "depths_m": plan.depths_m,
+            "camera_in_desired_m": plan.upsilon[:, :3] * plan.scale_m, "theta_u_rad": plan.upsilon[:, 3:],
+            "min_margin_px": plan.min_margin_px, "replans": self.replans,
+        }
+        if plan.q is not None and self.robot is not None:
+            message["q"] = plan.q
+            message["camera_in_base_m"] = np.array([self.robot.camera_pose(q)[:3, 3] for q in plan.q])
+        return message
+
     def prepare(self, observation: Observation, goal: Goal) -> None:
         """Plans (and checks the plan) before the servo loop starts, so that planning time is not spent
         inside a control tick; the plan's clock starts at the next step. Raises PlanningError."""

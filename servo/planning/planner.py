@@ -128,6 +128,7 @@ class Plan:
     min_margin_px: float  # smallest planned distance of a point to the image edge
     q: Array | None = None  # (K, 6) planned joint path, when a robot was given
     shortened_steps: int = 0  # steps halved to keep a wall
+    scale_m: float = 1.0  # metres per unit of Υ's translation: 1 (known target) or d̂* (unknown)
     info: dict[str, float] = field(default_factory=dict)
 
 
@@ -285,7 +286,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     S = np.array(views)
     margin = float(np.min(image_distances(S.reshape(-1, 2), _image_walls(camera, 0.0))))
     return Plan(np.arange(len(path)) * cfg.period_s, np.array(path), S, np.array(depths), _target_name(model),
-                margin, Q, shortened, {"epsilon": eps})
+                margin, Q, shortened, model.d_star, {"epsilon": eps})
 
 
 def _damped_pinv(A: Array, damping: float) -> Array:
