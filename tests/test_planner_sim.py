@@ -1,0 +1,59 @@
+"""The planner of 002_26c9a03aa09f40ed.txt end to end on the simulated cell (issue 11, item 4): MuJoCo frames
+-> AprilTag detector -> `planned` -> safety filter -> real ur-rtde client -> UR controller emulator, from a
+start where classic IBVS fails (a 160° turn about the optical axis). Judged by the final camera pose from
+the emulator's joints, by every recorded frame (all four corners detected, inside the image) and by every
+recorded robot state (joints inside their limits, TCP inside the workspace box)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_closed_loop import REPO, final_camera_error
+from vservo.daemon.app.cell import make_limits
+from vservo.daemon.app.run import run_once
+from vservo.daemon.config import load_config
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.reader import read_recording
+
+pytestmark = pytest.mark.sim
+
+# 160° about the optical axis of the goal view, 6 cm off: every corner stays ≥ 100 px inside the image
+# at the start (the planner's 20 px margin admits it), and classic IBVS retreats until the filter stops it
+START = ("[0.03,-0.02,0.05]", "[0,0,160]")
+
+
+def _config(law: str, host: str):
+    return load_config(REPO / "config" / "sim.yaml", [
+        f"robot.host={host}", f"law.name={law}", f"sim.start_offset.translation_m={START[0]}",
+        f"sim.start_offset.rotation_uthetadeg={START[1]}", "loop.max_duration_s=60",
+    ])
+
+
+def test_planned_converges_where_ibvs_fails_with_every_corner_in_view_and_inside_the_limits(tmp_path):
+    ibvs = run_once(_config("ibvs", "127.0.0.51"))
+    assert not ibvs.converged and ibvs.final_error_px > 50.0, ibvs
+
+    config = _config("planned", "127.0.0.52")
+    summary = run_once(config, record=str(tmp_path / "planned.mcap"))
+    assert summary.converged and summary.law == "planned", summary
+    dist_m, angle_rad = final_camera_error(config, np.asarray(summary.final_q))
+    assert dist_m < 0.005 and np.rad2deg(angle_rad) < 1.0
+    assert not any(h.startswith("safety:") for h in summary.to_json()["extra"]["holds"])
+
+    recording = read_recording(tmp_path / "planned.mcap")
+    (plan,) = recording.values(ch.PLAN)  # no re-plan was needed
+    assert plan["min_margin_px"] >= config.planner.margin_px
+    cam = recording.frames[0].camera
+    ticks = recording.ticks()
+    assert len(ticks) >= summary.iterations
+    for tick in ticks:
+        tag = tick.get(ch.DETECTIONS).find(config.target.tag_id)
+        assert tag is not None, f"frame {tick.frame.seq}: the tag was not detected"
+        assert np.min(cam.border_margin(tag.corners)) > 0.0
+    limits = make_limits(config)
+    states = recording.values(ch.ROBOT_STATE)
+    q = np.array([s.q for s in states])
+    assert np.all(q >= limits.q_lo) and np.all(q <= limits.q_hi)
+    p = np.array([s.X_BE[:3, 3] for s in states])
+    assert np.all(p >= limits.lower_box) and np.all(p <= limits.upper_box)
