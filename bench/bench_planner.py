@@ -43,18 +43,18 @@ def main() -> None:
     for t in ts:
         tr.at(t)
     print(f"spline evaluation (s*, ds*/dt, Z*): {(time.perf_counter() - t0) / args.ticks * 1e6:.1f} µs/tick")
-    law = PlannedIBVS(target="known")
-    sensor = _Sensor(sc, RunConfig())
-    obs = sensor.observe(X_CT, p_i, 0.0)
     goal = goal_of(sc)
-    law.step(obs, goal)  # plans
-    steps = 2000
-    t0 = time.perf_counter()
-    for k in range(steps):
-        obs.t = 0.05 * k
-        law.step(obs, goal)
-    print(f"planned tracking-law step: {(time.perf_counter() - t0) / steps * 1e3:.3f} ms")
-
+    for rate in (0.0, 1.0):  # the paper's fixed L̂, and with the secant update (servo/planning/secant.py)
+        law = PlannedIBVS(target="known", secant_rate=rate)
+        obs = _Sensor(sc, RunConfig()).observe(X_CT, p_i, 0.0)
+        law.step(obs, goal)  # plans
+        steps = 2000
+        t0 = time.perf_counter()
+        for k in range(steps):
+            obs.t = 0.05 * k
+            law.step(obs, goal)
+        print(f"planned tracking-law step (secant_rate {rate:g}): "
+              f"{(time.perf_counter() - t0) / steps * 1e3:.3f} ms")
 
 if __name__ == "__main__":
     main()
