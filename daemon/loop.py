@@ -20,6 +20,7 @@ from vservo.daemon.state_machine import State, StateMachine, Transition, Transit
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.servo.errors import VservoError
+from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
 
@@ -332,10 +333,10 @@ class ServoLoop:
         if goal is not self._recorded_goal:
             self.tap(ch.GOAL, t, goal)
             self._recorded_goal = goal
-        plan = getattr(self.pipeline.law, "plan", None)  # the `planned` law: its plan, when (re-)made
-        if plan is not None and plan is not self._recorded_plan:
-            self.tap(ch.PLAN, t, self.pipeline.law.plan_message())
-            self._recorded_plan = plan
+        law = self.pipeline.law
+        if isinstance(law, PlannedIBVS) and law.plan is not None and law.plan is not self._recorded_plan:
+            self.tap(ch.PLAN, t, law.plan_message())  # the `planned` law's plan, when made or re-made
+            self._recorded_plan = law.plan
         if result.law_output is not None:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
