@@ -205,6 +205,43 @@ def test_unknown_target_image_trajectories_do_not_depend_on_d_star(large) -> Non
     assert np.max(np.abs(paths[0] - paths[1])) < 1e-6 and np.max(np.abs(paths[2] - paths[1])) < 1e-6
 
 
+def _turn_about_the_optical_axis():
+    """A fronto-parallel square seen from D (0.4 m) and from C: 120° about the optical axis plus a shift,
+    so that δA R δA⁻¹ = R for a focal-length error (δA = diag(k, k, 1)): the paper's assumption (27)."""
+    from vservo.servo.camera import PinholeCamera
+    from vservo.servo.se3 import make_pose
+
+    cam = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
+    P = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])
+    X_TD = make_pose(np.eye(3), [0.0, 0.0, -0.4])
+    X_TC = X_TD @ make_pose(exp_so3([0.0, 0.0, np.deg2rad(120.0)]), [0.04, -0.03, -0.12])
+    return cam, cam.project(transform_points(inv(X_TC), P)), cam.project(transform_points(inv(X_TD), P))
+
+
+def test_unknown_target_image_trajectories_do_not_depend_on_the_intrinsics_where_27_holds() -> None:
+    """002 §IV-D/E: where Ĥ_k = δA H_k δA⁻¹ holds (27), the image trajectories are those of the correct
+    camera and d*, to 1e-6 px, for focal errors of −30 %, 20 %, 50 % and d̂* of 0.2 and 0.7 m.
+
+    (27) is an assumption, not a property: for an error that moves the principal point, or a rotation not
+    about the optical axis, δA R δA⁻¹ is not a rotation, the decomposition returns another one and the
+    planned path differs (on this pair by 38 px with the 20 % error of with_intrinsics_error)."""
+    from vservo.servo.camera import PinholeCamera
+
+    cam, p_i, p_s = _turn_about_the_optical_axis()
+    ref = plan_unknown(cam, p_i, p_s, PlannerConfig(d_star_m=0.4)).points_px
+    for err in (-0.3, 0.2, 0.5):
+        wrong = PinholeCamera(cam.fx * (1 + err), cam.fy * (1 + err), cam.cx, cam.cy, cam.width, cam.height)
+        for d in (0.2, 0.7):
+            path = plan_unknown(wrong, p_i, p_s, PlannerConfig(d_star_m=d)).points_px
+            assert path.shape == ref.shape and np.max(np.abs(path - ref)) < 1e-6
+    general = plan_unknown(cam.with_intrinsics_error(0.2), p_i, p_s, PlannerConfig(d_star_m=0.4)).points_px
+    assert general.shape != ref.shape or np.max(np.abs(general - ref)) > 1.0  # (27) does not hold there
+    dA = np.linalg.inv(cam.with_intrinsics_error(0.2).K) @ cam.K
+    R = exp_so3([0.5, 1.4, 2.6])  # mezouar-planar-large's rotation
+    Rs = dA @ R @ np.linalg.inv(dA)
+    assert np.linalg.norm(Rs.T @ Rs - np.eye(3)) > 0.1
+
+
 def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:
     args = (large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T)
     with pytest.raises(PlanningError) as exc:
@@ -234,14 +271,55 @@ def test_planned_converges_on_mezouar_planar_large_with_every_point_alpha_inside
     assert r.max_tracking_error_px < 5.0
 
 
-def test_planned_correct_calibration_case_with_the_unknown_target(large) -> None:
-    """002 §VII-C case 1 (correct intrinsics and d*): unknown-target plan, tracking error < 5 px."""
-    case = large.calibration_cases[0]
-    assert case.intrinsics_error == 0.0
-    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=(case,)), RunConfig(seed=1))
+# 002 §VII-C: correct calibration; 20 % intrinsics error with d̂* = 0.2 m; 50 % error with d̂* = 0.7 m
+PAPER_TRACKING_BOUND_PX = {"correct": 5.0, "coarse": 5.0, "bad": 10.0}
+
+
+@pytest.mark.parametrize("case", ["correct", "coarse", "bad"])
+def test_planned_calibration_cases_keep_the_papers_tracking_error(large, case: str) -> None:
+    """002 §VII-C, the three calibrations of the unknown-target planner (Figs. 13–15): the run converges,
+    every point stays α inside the image and the tracking error stays under the paper's bound (the
+    scenario's tracking law corrects L̂ by the secant update, servo/planning/secant.py)."""
+    (c,) = [c for c in large.calibration_cases if c.name == case]
+    (r,) = planned_runs(dataclasses.replace(large, calibration_cases=(c,)), RunConfig(seed=1))
     assert r.converged, r.failure
-    assert r.calibration_case == case.name and r.max_tracking_error_px < 5.0
+    assert r.calibration_case == case and r.max_tracking_error_px < PAPER_TRACKING_BOUND_PX[case]
     assert r.min_border_margin_px >= PlannerConfig().margin_px
+
+
+def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(large) -> None:
+    """The root cause the secant update removes: with the fixed L̂(Â, d̂*) of eq. (33) the feed-forward
+    moves the true image by L L̂⁺ ∂s*/∂t, and −λ e only catches up with a lag: far beyond 5 px."""
+    coarse = dataclasses.replace(large, calibration_cases=large.calibration_cases[1:2])
+    (fixed,) = planned_runs(coarse, RunConfig(seed=1), secant_rate=0.0)
+    (corrected,) = planned_runs(coarse, RunConfig(seed=1))
+    assert fixed.max_tracking_error_px > 4 * corrected.max_tracking_error_px
+    assert fixed.max_tracking_error_px > 20.0
+
+
+def test_secant_update_learns_the_true_response_along_the_directions_moved() -> None:
+    """servo/planning/secant.py: image motion from a true model L̂ + D; after windows along enough twist
+    directions Δ = D (Broyden with β = 1 on a linear map), and each update makes its window exact."""
+    from vservo.servo.planning.secant import SecantCorrection
+
+    L = RNG.normal(size=(8, 6))
+    D = 0.3 * RNG.normal(size=(8, 6))
+    sec = SecantCorrection(1.0, 2)
+    s, t = np.zeros(8), 0.0
+    sec.observe(s, t)
+    for _ in range(200):  # E ← E (I − r rᵀ/rᵀr): about 1/6 of ‖E‖² gone per random direction
+        V = RNG.normal(size=6)
+        for _ in range(2):  # one window: V held for two ticks of 50 ms
+            sec.commanded(V, L)
+            s, t = s + (L + D) @ V * 0.05, t + 0.05
+            sec.observe(s, t)
+        assert np.allclose(sec.model(L) @ V, (L + D) @ V, atol=1e-9)  # the window it closed is exact
+    assert np.allclose(sec.delta, D, atol=1e-6)
+    off = SecantCorrection(0.0, 1)
+    off.observe(s, t)
+    off.commanded(np.ones(6), L)
+    off.observe(s + 1.0, t + 0.05)
+    assert off.model(L) is L
 
 
 def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None:
@@ -322,8 +400,8 @@ def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None
     at the measured points), at most max_replans times, then stops with a reason."""
     from vservo.servo.laws.planned import PlannedIBVS
 
-    case = large.calibration_cases[1]  # coarse: its tracking error grows beyond 10 px
-    sc = dataclasses.replace(large, calibration_cases=(case,))
+    case = large.calibration_cases[1]  # coarse: with the paper's fixed L̂ its error grows beyond 10 px
+    sc = dataclasses.replace(large, calibration_cases=(case,), planner={**large.planner, "secant_rate": 0.0})
     (r,) = planned_runs(sc, RunConfig(), replan_threshold_px=10.0, max_replans=2)
     assert not r.converged and "after 2 re-plans" in r.failure
     law = PlannedIBVS(0.5, period_s=0.05, d_star_m=case.d_star_m, replan_threshold_px=10.0, max_replans=50)
