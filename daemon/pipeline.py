@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from vservo.drivers.board_pose import BoardFit, fit_board
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
@@ -23,7 +24,7 @@ from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
 from vservo.servo.stop_reason import StopCode, StopReason
-from vservo.servo.target import tag_corners_T
+from vservo.servo.target import Board, tag_corners_T
 
 Array = np.ndarray
 ZERO_TWIST = np.zeros(6)
@@ -53,6 +54,18 @@ def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goa
     """Desired corners, depths and target pose as seen from the desired camera pose D."""
     p_D = transform_points(X_DT, tag_corners_T(tag_size_m))
     return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
+
+
+def goal_from_board(camera: PinholeCamera, X_DT: Array, board: Board) -> Goal:
+    """The desired view of every corner of the board (4 per marker, board order) from D."""
+    p_D = transform_points(X_DT, board.corners_T())
+    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
+
+
+def goal_subset(goal: Goal, rows: Array) -> Goal:
+    """The goal's points (and depths) at `rows`: the desired view of the markers seen now."""
+    depths = None if goal.depths_m is None else goal.depths_m[rows]
+    return Goal(points_px=goal.points_px[rows], depths_m=depths, X_DT=goal.X_DT)
 
 
 def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
@@ -86,6 +99,10 @@ class TickResult:
     hold: StopReason | None = None  # why the twist is zero while the run goes on (a lost tag, a late frame)
     safety_status: str = "ok"
     diagnostics: dict[str, float] = field(default_factory=dict)
+    # a board target (PipelineSettings.board): the ids of the markers servoed on, and of those seen but
+    # rejected as outliers of the board pose (both empty for a single tag)
+    markers_used: tuple[int, ...] = ()
+    markers_rejected: tuple[int, ...] = ()
 
 
 @dataclass
@@ -106,6 +123,10 @@ class PipelineSettings:
     max_frame_age_s: float = float("inf")
     max_frame_interval_s: float = float("inf")
     late_ticks_to_stop: int = 3
+    # a rigid board of markers instead of the one tag (tag_id is then unused): servo on the corners of the
+    # markers that agree with the board's pose while at least min_markers of them are seen
+    board: Board | None = None
+    min_markers: int = 1
 
 
 class Pipeline:
@@ -150,7 +171,9 @@ class Pipeline:
 
     def goal(self, camera: PinholeCamera) -> Goal:
         if self._goal is None or camera != self._goal_camera:
-            self._goal = goal_from_pose(camera, inv(self.settings.X_TD), self.settings.tag_size_m)
+            board = self.settings.board
+            self._goal = (goal_from_pose(camera, inv(self.settings.X_TD), self.settings.tag_size_m)
+                          if board is None else goal_from_board(camera, inv(self.settings.X_TD), board))
             self._goal_camera = camera
         return self._goal
 
@@ -176,7 +199,18 @@ class Pipeline:
         """Lets a law that plans do so on this frame before the loop's first tick; False when the law
         does not plan or the tag is not seen (it then plans in its first step). The law's PlanningError
         propagates: the run ends before any command."""
-        tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
+        if not self.plans_ahead:
+            return False
+        detections = self.detector.detect(frame)
+        if self.settings.board is not None:
+            fit = self._fit(frame, detections)
+            if fit is None or not fit.used:
+                return False
+            observation, goal = self.observe_board(frame, fit)
+            observation.q = robot_state.q
+            self.law.prepare(observation, goal)
+            return True
+        tag = detections.find(self.settings.tag_id)
         if tag is None:
             return False
         observation = self.observe(frame, tag)
@@ -184,44 +218,89 @@ class Pipeline:
         self.law.prepare(observation, self.goal(frame.camera))
         return True
 
+    def _fit(self, frame: Frame, detections: Detections) -> BoardFit | None:
+        assert self.settings.board is not None
+        return fit_board(detections, self.settings.board, frame.camera, self.settings.max_reprojection_px)
+
+    def observe_board(self, frame: Frame, fit: BoardFit) -> tuple[Observation, Goal]:
+        """The used markers' corners with depths from the board pose (or the depth image), and the goal's
+        matching subset."""
+        depths = depths_from_model(fit.X_CT, fit.points_T)
+        if frame.depth_m is not None:
+            measured = depths_from_image(frame.depth_m, fit.points_px)
+            depths = np.where(np.isfinite(measured), measured, depths)
+        observation = Observation(points_px=fit.points_px, camera=frame.camera, depths_m=depths,
+                                  X_CT=fit.X_CT, t=frame.t_capture)
+        return observation, goal_subset(self.goal(frame.camera), fit.rows)
+
+    def _board_observation(self, frame: Frame, detections: Detections
+                           ) -> tuple[Observation, Goal, tuple[int, ...], tuple[int, ...]] | TickResult:
+        """The board's observation and goal subset, or the hold when too few markers agree."""
+        board = self.settings.board
+        assert board is not None
+        fit = self._fit(frame, detections)
+        used = tuple(board.ids[k] for k in fit.used) if fit else ()
+        rejected = tuple(board.ids[k] for k in fit.rejected) if fit else ()
+        if len(used) < self.settings.min_markers:
+            outlier = len(used) + len(rejected) >= self.settings.min_markers
+            code, status = ((StopCode.DETECTION_OUTLIER, "outlier-rejected") if outlier
+                            else (StopCode.TAG_LOST, "tag-missing"))
+            what = (f"{len(used)} of the board's {len(board)} markers usable (rejected: {list(rejected)}), "
+                    f"fewer than min_markers {self.settings.min_markers}")
+            missing = self._tag_missing(detections, code, status, what)
+            missing.markers_rejected = rejected
+            return missing
+        assert fit is not None
+        observation, goal = self.observe_board(frame, fit)
+        return observation, goal, used, rejected
+
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)
-        tag = detections.find(self.settings.tag_id)
         goal = self.goal(frame.camera)
         late = self._lateness(frame, now, detections)
         if late is not None:
             return late
-        if tag is None:
-            return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing", "tag not seen")
-        errors = tag.reprojection_errors_px
-        if errors and not (np.all(np.isfinite(errors)) and min(errors) <= self.settings.max_reprojection_px):
-            return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
-                                     "tag corners rejected as an outlier")
-        observation = self.observe(frame, tag)
+        tag, used, rejected = None, (), ()
+        if self.settings.board is not None:
+            found = self._board_observation(frame, detections)
+            if isinstance(found, TickResult):
+                return found
+            observation, goal, used, rejected = found
+        else:
+            tag = detections.find(self.settings.tag_id)
+            if tag is None:
+                return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing", "tag not seen")
+            errors = tag.reprojection_errors_px
+            if errors and not (np.all(np.isfinite(errors))
+                               and min(errors) <= self.settings.max_reprojection_px):
+                return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
+                                         "tag corners rejected as an outlier")
+            observation = self.observe(frame, tag)
         if not observation_finite(observation):  # NaN/inf corners, depths or pose never reach the law
             return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                      "non-finite corners, depths or pose")
         observation.q = robot_state.q  # for laws that plan in joint space (`planned`)
-        if frame.depth_m is not None and depth_all_nan(frame.depth_m, tag.corners):
+        if frame.depth_m is not None and depth_all_nan(frame.depth_m, observation.points_px):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess
             return self._tag_missing(detections, StopCode.DEPTH_INVALID, "depth-invalid", "no valid depth")
         self._target_loss.seen(frame.t_capture)
         out = self.law.step(observation, goal)
         V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC)
+        markers = {"markers_used": used, "markers_rejected": rejected}
         if not np.all(np.isfinite(V_B_raw)):
             return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
                               stop_reason=StopReason(StopCode.NAN_COMMAND, "non-finite twist from the law"),
-                              safety_status="nan", diagnostics=out.diagnostics)
+                              safety_status="nan", diagnostics=out.diagnostics, **markers)
         self._below_threshold = self._below_threshold + 1 if out.error_px < self.settings.converge_px else 0
         if self._below_threshold >= self.settings.converge_frames:
             return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
-                              converged=True, diagnostics=out.diagnostics)
+                              converged=True, diagnostics=out.diagnostics, **markers)
         safe = self.safety.apply(V_B_raw, robot_state, now)
         stop = StopReason.from_safety(safe.status, safe.message) if safe.stop else None
         return TickResult(detections, tag, observation, out, V_B_raw, np.asarray(safe.V_B, dtype=float),
                           out.error_px, stop_reason=stop, safety_status=safe.status.value,
-                          diagnostics=out.diagnostics)
+                          diagnostics=out.diagnostics, **markers)
 
     def _tag_missing(self, detections: Detections, code: StopCode, status: str, what: str) -> TickResult:
         """Hold still (a zero twist: speedStop) while the tag is briefly unusable; stop for good with

@@ -20,10 +20,12 @@ from numpy.typing import NDArray
 
 from vservo.drivers.interfaces import Detection, Detections, Frame
 from vservo.drivers.tag_conventions import (
-    APRILTAG_DICTIONARIES,
+    MARKER_DICTIONARIES,
     OPENCV_APRILTAG_REFINE,
     OPENCV_SUBPIX,
     CornerConvention,
+    marker_cells,
+    marker_dictionary,
     to_opencv_corners,
 )
 from vservo.servo.camera import PinholeCamera
@@ -35,7 +37,7 @@ Array = NDArray[np.float64]
 
 __all__ = ["ArucoTagDetector"]
 
-FAMILIES = APRILTAG_DICTIONARIES
+FAMILIES = MARKER_DICTIONARIES  # AprilTag families and OpenCV ArUco dictionaries (tag_conventions)
 _REFINE: dict[str, tuple[int, CornerConvention]] = {
     "edges": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),  # then refine_corners_on_edges
     "subpix": (cv2.aruco.CORNER_REFINE_SUBPIX, OPENCV_SUBPIX),
@@ -69,7 +71,8 @@ def _bilinear(image: NDArray[np.float32], x: Array, y: Array) -> Array:
     return top * (1 - fy) + bottom * fy
 
 
-def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) -> tuple[Array, Array] | None:
+def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array,
+               cells: int = 8) -> tuple[Array, Array] | None:
     """Point and direction of the black border's outer edge from corner a to corner b: the gradient
     centroid across the edge at samples along the middle 70 % of the side, fitted by total least squares.
     Stays within 0.35 cell of the edge, so neither the data cells nor the far side of the quiet zone
@@ -77,7 +80,7 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) ->
     length = float(np.linalg.norm(b - a))
     d = (b - a) / length
     n = outward
-    reach = min(3.0, 0.35 * length / 8)  # ≤ 0.35 cell: 36h11 has 8 cells across, smaller families fewer
+    reach = min(3.0, 0.35 * length / cells)  # ≤ 0.35 cell: `cells` across the marker (36h11: 8)
     s = np.arange(-reach, reach + 1e-9, 0.25)
     t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
     base = a + (t * length)[:, None] * d
@@ -92,7 +95,8 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array) ->
     return base[good] + offset[:, None] * n, d
 
 
-def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera) -> Array:
+def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
+                            cells: int = 8) -> Array:
     """Corners as intersections of lines fitted to the four outer border edges (what AprilTag's own
     edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
     alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
@@ -108,7 +112,7 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
         n = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
         if np.dot(n, (a + b) / 2 - centre) < 0:
             n = -n
-        found = _edge_line(roi, a, b, n)
+        found = _edge_line(roi, a, b, n, cells)
         if found is None:
             return corners
         points = found[0] + lo
@@ -167,8 +171,9 @@ def tag_poses_CT(
 
 
 class ArucoTagDetector:
-    """`Detector` for AprilTags (or any cv2 AprilTag dictionary) of one known size `tag_size_m` (outer
-    edge of the black border). `corner_refine` is one of "edges" (default), "subpix", "apriltag",
+    """`Detector` for markers of one AprilTag family or OpenCV ArUco dictionary (`FAMILIES`), of one
+    known size `tag_size_m` (outer edge of the black border), or of the size `tag_sizes_m` gives for an
+    id (a board of several sizes). `corner_refine` is one of "edges" (default), "subpix", "apriltag",
     "contour", "none" (module docstring); `compute_pose=False` skips IPPE.
 
     `subpix_window` is the half-size (px) of the cornerSubPix search window: 4 gave the lowest corner
@@ -183,6 +188,7 @@ class ArucoTagDetector:
         corner_refine: str = "edges",
         subpix_window: int = 4,
         compute_pose: bool = True,
+        tag_sizes_m: dict[int, float] | None = None,
     ) -> None:
         if family not in FAMILIES:
             raise ConfigError(f"detector: unknown tag family {family!r} (known: {', '.join(FAMILIES)})")
@@ -201,9 +207,11 @@ class ArucoTagDetector:
         # background) shadow the tag itself; when that outline then touches the image border both are
         # lost. 0.05 (OpenCV 4's value) missed none of 360 close views where 0.125 missed 21.
         params.minMarkerDistanceRate = 0.05
-        self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(FAMILIES[family]), params)
+        self._detector = cv2.aruco.ArucoDetector(marker_dictionary(family), params)
         self.family = family
+        self.cells = marker_cells(family)
         self.tag_size_m = float(tag_size_m)
+        self.tag_sizes_m = {int(k): float(v) for k, v in (tag_sizes_m or {}).items()}
         self.compute_pose = compute_pose
         self.fit_edges = corner_refine == "edges"
 
@@ -214,10 +222,11 @@ class ArucoTagDetector:
         for raw, tag_id in zip(corners_list, [] if ids is None else ids.ravel(), strict=True):
             corners = to_opencv_corners(raw, self._convention)
             if self.fit_edges:
-                corners = refine_corners_on_edges(gray, corners, frame.camera)
+                corners = refine_corners_on_edges(gray, corners, frame.camera, self.cells)
             poses, errors = ([], [])
             if self.compute_pose:
-                poses, errors = tag_poses_CT(corners, self.tag_size_m, frame.camera)
+                size = self.tag_sizes_m.get(int(tag_id), self.tag_size_m)
+                poses, errors = tag_poses_CT(corners, size, frame.camera)
                 if not poses:  # no finite pose from any solver: a rejected detection
                     continue
             tags.append(Detection(int(tag_id), corners, poses, errors))

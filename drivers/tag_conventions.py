@@ -33,6 +33,44 @@ APRILTAG_DICTIONARIES = {
     "25h9": cv2.aruco.DICT_APRILTAG_25h9,
     "16h5": cv2.aruco.DICT_APRILTAG_16h5,
 }
+# OpenCV's ArUco dictionaries: aruco_<n>x<n>_<count>, the MIP 36h12 set and the original ArUco one.
+ARUCO_DICTIONARIES = {
+    **{f"aruco_{n}x{n}_{count}": getattr(cv2.aruco, f"DICT_{n}X{n}_{count}")
+       for n in (4, 5, 6, 7) for count in (50, 100, 250, 1000)},
+    "aruco_mip_36h12": cv2.aruco.DICT_ARUCO_MIP_36h12,
+    "aruco_original": cv2.aruco.DICT_ARUCO_ORIGINAL,
+}
+MARKER_DICTIONARIES = {**APRILTAG_DICTIONARIES, **ARUCO_DICTIONARIES}
+
+
+def marker_dictionary(family: str) -> cv2.aruco.Dictionary:
+    """OpenCV's dictionary of an AprilTag family or ArUco dictionary name; InputError when unknown."""
+    if family not in MARKER_DICTIONARIES:
+        raise InputError(f"unknown tag family {family!r} (known: {', '.join(MARKER_DICTIONARIES)})")
+    return cv2.aruco.getPredefinedDictionary(MARKER_DICTIONARIES[family])
+
+
+def marker_cells(family: str) -> int:
+    """Cells across a marker of `family`: its data bits plus the one-cell black border on each side."""
+    return int(marker_dictionary(family).markerSize) + 2
+
+
+def dictionary_size(family: str) -> int:
+    """How many ids `family` has (ids 0 … size − 1)."""
+    return int(marker_dictionary(family).bytesList.shape[0])
+
+
+def marker_image(family: str, tag_id: int, cell_px: int, quiet_px: int = 0) -> NDArray[np.uint8]:
+    """The marker as drawn by `cv2.aruco.generateImageMarker` (what our corner order refers to), `cell_px`
+    pixels per cell, one-cell border, inside a white quiet zone `quiet_px` wide: the one drawing of a
+    marker (simulator textures, printable boards, calibration targets). Its top-left black corner is our
+    corner 0, at pixel edge (quiet_px, quiet_px); the marker's outer edge is cells × cell_px wide."""
+    if not 0 <= tag_id < dictionary_size(family):
+        raise InputError(f"tag id {tag_id} is not in {family} (ids 0..{dictionary_size(family) - 1})")
+    side = marker_cells(family) * int(cell_px)
+    marker = cv2.aruco.generateImageMarker(marker_dictionary(family), int(tag_id), side, borderBits=1)
+    q = int(quiet_px)
+    return cv2.copyMakeBorder(marker, q, q, q, q, cv2.BORDER_CONSTANT, value=255)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Target geometry: the fiducial tag the camera servos on, in its own frame T.
+"""Target geometry: the fiducial tag (or board of tags, `Board`) the camera servos on, in its frame T.
 
 The tag frame T has its origin at the tag centre, x right, y up, z out of the tag towards the viewer
 (OpenCV's ArUco convention). Its corners, in our corner order (top-left, top-right, bottom-right,
@@ -20,3 +20,111 @@ def tag_corners_T(tag_size_m: float) -> Array:
     in our corner order."""
     h = float(tag_size_m) / 2.0
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+class Board:
+    """A rigid target of several square markers with known poses X_TM in the target frame T (a marker's
+    frame M is the tag frame above, its corners `tag_corners_T(size)` in M). `ids`, `sizes_m` and `X_TM`
+    are in board order; the board's feature points are the markers' corners, 4 per marker, in that
+    order."""
+
+    def __init__(self, ids: list[int], sizes_m: list[float], X_TM: list[Array]) -> None:
+        self.ids = [int(i) for i in ids]
+        self.sizes_m = [float(s) for s in sizes_m]
+        self.X_TM = [np.asarray(X, dtype=float) for X in X_TM]
+        self._index = {tag_id: k for k, tag_id in enumerate(self.ids)}
+
+    @classmethod
+    def grid(cls, rows: int, cols: int, marker_size_m: float, gap_m: float, first_id: int = 0) -> Board:
+        """Markers in `rows` x `cols`, `gap_m` apart, centred on T's origin, all facing +z; ids from
+        `first_id` left to right, top (+y) row first, as OpenCV's GridBoard numbers them."""
+        pitch = marker_size_m + gap_m
+        ids, X_TM = [], []
+        for r in range(rows):
+            for c in range(cols):
+                X = np.eye(4)
+                X[:2, 3] = ((c - (cols - 1) / 2) * pitch, ((rows - 1) / 2 - r) * pitch)
+                ids.append(first_id + r * cols + c)
+                X_TM.append(X)
+        return cls(ids, [marker_size_m] * len(ids), X_TM)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def index(self, tag_id: int) -> int | None:
+        """Board position of marker `tag_id`, None when it is not on the board."""
+        return self._index.get(int(tag_id))
+
+    def marker_corners_T(self, k: int) -> Array:
+        """(4, 3) corners of the board's k-th marker in T, in our corner order."""
+        X = self.X_TM[k]
+        return tag_corners_T(self.sizes_m[k]) @ X[:3, :3].T + X[:3, 3]
+
+    def corners_T(self, ks: list[int] | None = None) -> Array:
+        """(4k, 3) corners in T of the markers at board positions `ks` (default: all), 4 per marker."""
+        ks = range(len(self)) if ks is None else ks
+        return np.concatenate([self.marker_corners_T(k) for k in ks]) if len(ks) else np.zeros((0, 3))
+
+    def extent_m(self) -> float:
+        """Largest distance between two corners of the board (its size, for tolerances)."""
+        p = self.corners_T()
+        return float(np.max(np.linalg.norm(p[:, None] - p[None], axis=2)))
+
+    def overlapping(self, tol_m: float = 1e-9) -> tuple[int, int] | None:
+        """Board positions (i, j) of the first two coplanar markers whose squares overlap (more than
+        touch), None when none do. Markers in different planes are not compared."""
+        for i in range(len(self)):
+            for j in range(i + 1, len(self)):
+                if _coplanar(self.X_TM[i], self.X_TM[j], tol_m) and _squares_overlap(
+                        self.marker_corners_T(i), self.marker_corners_T(j), self.X_TM[i], tol_m):
+                    return i, j
+        return None
+
+    def clearance_m(self, k: int) -> float:
+        """Distance in its plane from marker k's square to the nearest coplanar marker's square (inf when
+        none): how wide a white margin around it may be drawn without covering another marker."""
+        best = np.inf
+        for j in range(len(self)):
+            if j != k and _coplanar(self.X_TM[k], self.X_TM[j], 1e-9):
+                a = _in_plane(self.marker_corners_T(k), self.X_TM[k])
+                b = _in_plane(self.marker_corners_T(j), self.X_TM[k])
+                best = min(best, _polygon_distance(a, b))
+        return float(best)
+
+
+def _coplanar(X_a: Array, X_b: Array, tol_m: float) -> bool:
+    """Both markers lie in one plane (normals parallel, b's origin on a's plane)."""
+    n_a, n_b = X_a[:3, 2], X_b[:3, 2]
+    return bool(abs(abs(n_a @ n_b) - 1.0) < 1e-9 and abs(n_a @ (X_b[:3, 3] - X_a[:3, 3])) <= max(tol_m, 1e-9))
+
+
+def _in_plane(p_T: Array, X_TM: Array) -> Array:
+    """2D coordinates of points of M's plane in M's x, y axes."""
+    return (p_T - X_TM[:3, 3]) @ X_TM[:3, :2]
+
+
+def _squares_overlap(a_T: Array, b_T: Array, X_TM: Array, tol_m: float) -> bool:
+    """Separating-axis test of two convex quadrilaterals in one plane: they overlap unless an edge normal
+    of one of them separates them (by more than -tol, so touching edges do not count)."""
+    a, b = _in_plane(a_T, X_TM), _in_plane(b_T, X_TM)
+    for poly in (a, b):
+        for k in range(4):
+            edge = poly[(k + 1) % 4] - poly[k]
+            n = np.array([-edge[1], edge[0]])
+            pa, pb = a @ n, b @ n
+            margin = tol_m * np.linalg.norm(n)
+            if pa.max() <= pb.min() + margin or pb.max() <= pa.min() + margin:
+                return False
+    return True
+
+
+def _polygon_distance(a: Array, b: Array) -> float:
+    """Distance between two disjoint convex polygons: the least vertex-to-edge distance either way."""
+    best = np.inf
+    for p, q in ((a, b), (b, a)):
+        for k in range(len(q)):
+            s, e = q[k], q[(k + 1) % len(q)]
+            d = e - s
+            t = np.clip((p - s) @ d / (d @ d), 0.0, 1.0)
+            best = min(best, float(np.min(np.linalg.norm(p - (s + t[:, None] * d), axis=1))))
+    return best

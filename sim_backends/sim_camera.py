@@ -33,6 +33,7 @@ from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import URModel
 from vservo.servo.se3 import inv
+from vservo.servo.target import Board
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
@@ -97,7 +98,8 @@ class FramePacer:
 
 
 class SimCamera:
-    """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base."""
+    """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base;
+    `board`: several markers in the target frame T instead of the one tag."""
 
     def __init__(
         self,
@@ -114,6 +116,7 @@ class SimCamera:
         seed: int = 0,
         tag_family: str = "36h11",
         arm: URModel = ur5e_mjcf.DEFAULT_ARM,
+        board: Board | None = None,
     ) -> None:
         if not (width > 0 and height > 0 and 0 < fovy_deg < 180 and rate_hz > 0 and noise_std >= 0):
             raise InputError(
@@ -131,7 +134,7 @@ class SimCamera:
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
             ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
-                            int(width), int(height), arm)
+                            int(width), int(height), arm, board=board)
         )
         self._data = mujoco.MjData(self._model)
         self._renderer: mujoco.Renderer | None = None

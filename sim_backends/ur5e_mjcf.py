@@ -13,10 +13,12 @@ inside it carries the quaternion `0 1 0 0` (180° about x) and coincides with C 
 
 Tag: body `tag` at X_BT; its frame is the tag frame T of drivers/interfaces.py `Detection` (OpenCV's
 ArUco convention): origin at the tag centre, x right, y up, z out of the tag towards the viewer. A plane
-geom (normal +z) shows the marker drawn by `cv2.aruco.generateImageMarker` (8 cells incl. the 1-cell
-black border, 64 px per cell) padded with a white quiet zone of TAG_QUIET_CELLS cells; the black border's
-outer edge is `tag_size_m` wide, so the marker's drawn top-left corner lands at T = (−s/2, s/2, 0),
-as `servo.target.tag_corners_T` states (tests/test_apriltag_detector.py checks it).
+geom (normal +z) shows the marker drawn by `cv2.aruco.generateImageMarker` (drivers/tag_conventions.py
+`marker_image`: the family's cells incl. the 1-cell black border, 64 px per cell) padded with a white
+quiet zone of TAG_QUIET_CELLS cells; the black border's outer edge is `tag_size_m` wide, so the
+marker's drawn top-left corner lands at T = (−s/2, s/2, 0), as `servo.target.tag_corners_T` states
+(tests/test_apriltag_detector.py checks it). A board (`Scene.board`) puts one such plane per marker in
+the tag body, at the marker's X_TM.
 
 Rendering is set for CPU speed: no shadows, no MSAA (offsamples 0), offscreen buffer ≥ render size.
 `MUJOCO_GL=egl` is set here (unless the user set it) because MuJoCo reads it at import.
@@ -34,10 +36,11 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vservo.drivers.tag_conventions import APRILTAG_DICTIONARIES
+from vservo.drivers.tag_conventions import MARKER_DICTIONARIES, marker_cells, marker_image
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.kinematics import MODELS, URModel
 from vservo.servo.se3 import make_pose
+from vservo.servo.target import Board
 
 try:
     import mujoco
@@ -60,7 +63,6 @@ CAMERA_BODY = "camera"
 CAMERA_NAME = "eye"
 TAG_BODY = "tag"
 
-TAG_CELLS = 8  # 36h11: 6x6 data cells + 1-cell black border on each side (borderBits=1)
 TAG_CELL_PX = 64
 TAG_QUIET_CELLS = 2  # white margin on each side, in cells
 
@@ -72,16 +74,6 @@ DEFAULT_X_EC = make_pose(np.eye(3), [0.0, -0.04, 0.03])
 DEFAULT_X_CT_VIEW = make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
 DEFAULT_ARM = MODELS["ur5e"]
 DEFAULT_X_BT = DEFAULT_ARM.flange(Q_VIEW) @ DEFAULT_X_EC @ DEFAULT_X_CT_VIEW
-
-def tag_texture(tag_id: int, family: str = "36h11") -> NDArray[np.uint8]:
-    """RGB texture (H, W, 3) of the marker as drawn by OpenCV plus the white quiet zone."""
-    dictionary = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[family])
-    marker = cv2.aruco.generateImageMarker(dictionary, tag_id, TAG_CELLS * TAG_CELL_PX, borderBits=1)
-    pad = TAG_QUIET_CELLS * TAG_CELL_PX
-    padded = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
-    # MuJoCo maps texture row 0 (the drawn top) to the plane's +y edge and column 0 to −x: T as stated.
-    return np.ascontiguousarray(np.repeat(padded[:, :, None], 3, axis=2))
-
 
 def _f(values: ArrayLike) -> str:
     return " ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
@@ -139,15 +131,53 @@ class Scene:
     width: int = 640
     height: int = 480
     arm: URModel = DEFAULT_ARM
+    board: Board | None = None  # several markers at X_TM in T instead of the one tag (servo/target.py)
+
+
+def marker_layout(scene: Scene) -> list[tuple[int, float, Array, int]]:
+    """(id, size_m, X_TM, quiet_px) of each marker of the scene: its board's, or the one tag at T. The
+    white quiet zone is TAG_QUIET_CELLS cells wide, less where a coplanar neighbour is closer (half the
+    clearance each, so margins never cover a marker), in whole texels."""
+    board = scene.board or Board([scene.tag_id], [scene.tag_size_m], [np.eye(4)])
+    cells = marker_cells(scene.family)
+    layout = []
+    for k, (tag_id, size) in enumerate(zip(board.ids, board.sizes_m, strict=True)):
+        quiet_cells = min(TAG_QUIET_CELLS, board.clearance_m(k) / 2 / (size / cells))
+        layout.append((tag_id, size, board.X_TM[k], int(np.floor(quiet_cells * TAG_CELL_PX + 1e-9))))
+    return layout
+
+
+def tag_texture(tag_id: int, family: str = "36h11", quiet_px: int = TAG_QUIET_CELLS * TAG_CELL_PX
+                ) -> NDArray[np.uint8]:
+    """RGB texture (H, W, 3) of the marker as drawn by OpenCV plus the white quiet zone."""
+    padded = marker_image(family, tag_id, TAG_CELL_PX, quiet_px)
+    # MuJoCo maps texture row 0 (the drawn top) to the plane's +y edge and column 0 to −x: T as stated.
+    return np.ascontiguousarray(np.repeat(padded[:, :, None], 3, axis=2))
+
+
+def _markers_xml(scene: Scene) -> tuple[str, str]:
+    """Texture/material assets and plane geoms (children of the target body, at X_TM) of the markers."""
+    assets, geoms = [], []
+    cells = marker_cells(scene.family)
+    for k, (_, size, X_TM, quiet_px) in enumerate(marker_layout(scene)):
+        half = size * (cells * TAG_CELL_PX + 2 * quiet_px) / (cells * TAG_CELL_PX) / 2
+        assets.append(
+            f'<texture name="tag{k}" type="2d" file="tag{k}.png"/>'
+            f'<material name="tag{k}" texture="tag{k}" texrepeat="1 1" texuniform="false" emission="1" '
+            'specular="0" shininess="0" reflectance="0"/>'
+        )
+        geoms.append(f'<geom name="tag{k}" type="plane" size="{half!r} {half!r} 0.01" material="tag{k}" '
+                     f'{_pose_attrs(X_TM)}/>')
+    return "".join(assets), "".join(geoms)
 
 
 def build_mjcf(scene: Scene) -> str:
-    """MJCF text of the arm, the eye-in-hand camera and the tag plane (texture asset `tag.png`)."""
-    plane_half = scene.tag_size_m * (TAG_CELLS + 2 * TAG_QUIET_CELLS) / TAG_CELLS / 2
+    """MJCF text of the arm, the eye-in-hand camera and the marker planes (texture assets `tag{k}.png`)."""
     camera_xml = (
         f'<body name="{CAMERA_BODY}" {_pose_attrs(scene.X_EC)}>'
         f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(scene.fovy_deg)!r}"/></body>'
     )
+    assets, geoms = _markers_xml(scene)
     return f"""<mujoco model="vservo_{scene.arm.name}">
   <compiler angle="radian"/>
   <visual>
@@ -156,17 +186,11 @@ def build_mjcf(scene: Scene) -> str:
     <headlight ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
   <default><geom contype="0" conaffinity="0" rgba="0.6 0.62 0.65 1"/></default>
-  <asset>
-    <texture name="tag" type="2d" file="tag.png"/>
-    <material name="tag" texture="tag" texrepeat="1 1" texuniform="false" emission="1" specular="0"
-              shininess="0" reflectance="0"/>
-  </asset>
+  <asset>{assets}</asset>
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
     {_arm_xml(camera_xml, scene.arm)}
-    <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>
-      <geom name="tag" type="plane" size="{plane_half!r} {plane_half!r} 0.01" material="tag"/>
-    </body>
+    <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>{geoms}</body>
   </worldbody>
 </mujoco>
 """
@@ -175,13 +199,16 @@ def build_mjcf(scene: Scene) -> str:
 def load_model(scene: Scene | None = None) -> mujoco.MjModel:
     """Compiled model, with shadows off on every light (sim-vision-notes.md: 5 ms instead of 150 ms)."""
     scene = scene or Scene()
-    if scene.family not in APRILTAG_DICTIONARIES:
-        known = ", ".join(APRILTAG_DICTIONARIES)
+    if scene.family not in MARKER_DICTIONARIES:
+        known = ", ".join(MARKER_DICTIONARIES)
         raise InputError(f"sim camera: unknown tag family {scene.family!r} (known: {known})")
-    ok, png = cv2.imencode(".png", tag_texture(scene.tag_id, scene.family))
-    if not ok:
-        raise InputError(f"sim camera: cannot encode the texture of tag {scene.tag_id} ({scene.family})")
-    model = mujoco.MjModel.from_xml_string(build_mjcf(scene), {"tag.png": png.tobytes()})
+    files = {}
+    for k, (tag_id, _, _, quiet_px) in enumerate(marker_layout(scene)):
+        ok, png = cv2.imencode(".png", tag_texture(tag_id, scene.family, quiet_px))
+        if not ok:
+            raise InputError(f"sim camera: cannot encode the texture of tag {tag_id} ({scene.family})")
+        files[f"tag{k}.png"] = png.tobytes()
+    model = mujoco.MjModel.from_xml_string(build_mjcf(scene), files)
     model.light_castshadow[:] = 0
     model.vis.quality.offsamples = 0
     return model
