@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vservo.daemon.app.cell import Cell
+from vservo.daemon.app.cell import Cell, make_tag_detector, target_board
 from vservo.daemon.config import Config, load_config
 from vservo.servo.errors import VservoError
 from vservo.servo.kinematics import get_model
@@ -108,7 +108,6 @@ def _tcp_offset(config: Config, model_known: bool) -> Check:
 
 # ------------------------------------------------------------------ camera, tag
 def check_camera(config: Config, cell: Cell) -> list[Check]:
-    from vservo.drivers.apriltag_cv import ArucoTagDetector
 
     cc = config.camera
     camera = cell.open_camera()
@@ -127,12 +126,14 @@ def check_camera(config: Config, cell: Cell) -> list[Check]:
     if (cam.width, cam.height) != (cc.width, cc.height):
         out.append(Check("camera.size", "fail", f"frames are {cam.width}x{cam.height}, camera.width/height "
                          f"say {cc.width}x{cc.height}", "set camera.width and camera.height to the frames"))
-    detector = ArucoTagDetector(tag_size_m=config.target.tag_size_m)
-    seen = sum(detector.detect(f).find(config.target.tag_id) is not None for f in frames[-5:])
-    tag = config.target.tag_id
-    out.append(Check("tag", "ok", f"tag {tag} seen in {seen} of the last 5 frames") if seen else
-               Check("tag", "fail", f"tag {config.target.tag_id} not seen in the last 5 frames",
-                     "put the tag in view, check target.tag_id and the lighting"))
+    detector = make_tag_detector(config)
+    board = target_board(config)
+    ids = [config.target.tag_id] if board is None else board.ids
+    seen = sum(any(d.find(i) is not None for i in ids) for d in map(detector.detect, frames[-5:]))
+    tag = f"tag {config.target.tag_id}" if board is None else f"a marker of the board ({len(ids)} markers)"
+    out.append(Check("tag", "ok", f"{tag} seen in {seen} of the last 5 frames") if seen else
+               Check("tag", "fail", f"{tag} not seen in the last 5 frames",
+                     "put the tag in view, check target.tag_id (or target.board) and the lighting"))
     return out
 
 

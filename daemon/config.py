@@ -9,8 +9,16 @@ from typing import Literal
 
 import numpy as np
 
+from vservo.daemon.board_config import (
+    DETECTOR_FAMILIES,
+    BoardConfig,
+    board_errors,
+    family_errors,
+    with_board_file,
+)
 from vservo.daemon.overrides import apply_overrides
 from vservo.daemon.schema import load_into, read_yaml, spec
+from vservo.drivers.tag_conventions import dictionary_size
 from vservo.servo.errors import ConfigError
 from vservo.servo.kinematics import MODEL_NAMES, get_model
 from vservo.servo.laws.params import param_errors
@@ -60,8 +68,17 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class TargetConfig:
-    tag_id: int = spec(default=0, ge=0, le=586)
+    family: str = spec(default="36h11", help="AprilTag family or OpenCV ArUco dictionary: "
+                       f"{', '.join(DETECTOR_FAMILIES)}")
+    tag_id: int = spec(default=0, ge=0, help="the one tag's id (unused with a board)")
     tag_size_m: float = spec(default=0.10, gt=0.0, le=2.0)
+    board: BoardConfig | None = spec(default=None, help="several markers (daemon/board_config.py), inline "
+                                     "or the path of a board file")
+
+    @property
+    def marker_family(self) -> str:
+        """The markers' family: the board's own when it names one, else `family`."""
+        return self.board.family if self.board is not None and self.board.family else self.family
 
 
 @dataclass(frozen=True)
@@ -171,6 +188,7 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     if "source" in data:
         data = {k: v for k, v in data.items() if k != "source"}
     data = _with_calibration_file(data, Path(path))
+    data = with_board_file(data, Path(path))
     return config_from_dict(data, str(path))
 
 
@@ -219,7 +237,23 @@ def config_from_dict(data: dict, source: str = "(dict)") -> Config:
     if errors:
         raise ConfigError("\n".join(errors))
     _check_models(config, source)
+    _check_target(config, source)
     return _replace_source(config, source)
+
+
+def _check_target(config: Config, source: str) -> None:
+    """target.family is one the detector knows, tag_id is in it, the board is sound (board_config.py)."""
+    t = config.target
+    errors = family_errors(t.family, "target.family", source)
+    if not errors and t.board is not None:
+        errors = board_errors(t.board, t.family, source, "target.board")
+        if not errors and config.camera.roi_tracking:
+            errors = [f"{source}: camera.roi_tracking: follows one tag, not a target.board; set it false"]
+    elif not errors and t.tag_id >= dictionary_size(t.family):
+        errors = [f"{source}: target.tag_id: {t.tag_id} is not in {t.family} "
+                  f"(ids 0..{dictionary_size(t.family) - 1})"]
+    if errors:
+        raise ConfigError("\n".join(errors))
 
 
 def _law_errors(law: object, source: str) -> list[str]:

@@ -324,7 +324,10 @@ class ServoLoop:
         """One tick on the recorder's channels, the frame first (daemon/recording/channels.py)."""
         t = frame.t_capture
         self.tap(ch.FRAME, t, frame)
-        self.tap(ch.TICK, t, {"now": now, "frame_seq": frame.seq})
+        tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
+        if self.pipeline.settings.board is not None:  # which markers of the board this tick rests on
+            tick.update(markers_used=list(result.markers_used), markers_rejected=list(result.markers_rejected))
+        self.tap(ch.TICK, t, tick)
         self.tap(ch.DETECTIONS, t, result.detections)
         self.tap(ch.ROBOT_STATE, state.t_received, state)
         goal = self.pipeline.goal(frame.camera)

@@ -24,6 +24,7 @@ from vservo.servo.laws.registry import make_law
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv
+from vservo.servo.target import Board
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,21 @@ def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
     if q0 is None:
         raise ConfigError(f"{config.source}: sim.start_offset: the start pose is out of the arm's reach")
     return q0
+
+
+def target_board(config: Config) -> Board | None:
+    """The target's board of markers, None for a single tag."""
+    return config.target.board.board() if config.target.board is not None else None
+
+
+def make_tag_detector(config: Config) -> Detector:
+    """The OpenCV detector for the target's family, with each board marker's own size for its pose."""
+    from vservo.drivers.apriltag_cv import ArucoTagDetector
+
+    board = target_board(config)
+    sizes = None if board is None else dict(zip(board.ids, board.sizes_m, strict=True))
+    return ArucoTagDetector(config.target.marker_family, tag_size_m=config.target.tag_size_m,
+                            tag_sizes_m=sizes)
 
 
 def law_from_config(config: Config) -> ControlLaw:
@@ -98,6 +114,8 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
+        board=target_board(config),
+        min_markers=config.target.board.min_markers if config.target.board is not None else 1,
     )
 
 
@@ -196,9 +214,7 @@ class Cell(contextlib.AbstractContextManager):
         return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings), arm)
 
     def _detector(self) -> Detector:
-        from vservo.drivers.apriltag_cv import ArucoTagDetector
-
-        detector = ArucoTagDetector(tag_size_m=self.config.target.tag_size_m)
+        detector = make_tag_detector(self.config)
         if self.config.camera.roi_tracking:
             from vservo.drivers.tag_roi import RoiTagDetector
 
@@ -263,5 +279,6 @@ class Cell(contextlib.AbstractContextManager):
             width=cc.width, height=cc.height, fovy_deg=sim.fovy_deg, X_EC=X_EC_of(self.config),
             X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
-            arm=get_model(emulated_model(self.config)),
+            arm=get_model(emulated_model(self.config)), tag_family=self.config.target.marker_family,
+            board=target_board(self.config),
         )

@@ -72,9 +72,9 @@ def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector
         mode = "recorded" if recording.image_encoding == "jpeg" else "rerun"
     if mode == "recorded":
         return RecordedDetector(recording), mode
-    from vservo.drivers.apriltag_cv import ArucoTagDetector
+    from vservo.daemon.app.cell import make_tag_detector
 
-    return ArucoTagDetector(tag_size_m=config.target.tag_size_m), mode
+    return make_tag_detector(config), mode
 
 
 def _tick_times(recording: Recording) -> dict[int, float]:

@@ -28,7 +28,8 @@ TWIST_RAW = "/vservo/twist_raw"  # speedL twist asked by the control law, before
 TWIST_CMD = "/vservo/twist_cmd"  # after the safety filter: what was sent
 GOAL = "/vservo/goal"  # desired features
 LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
-TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it)
+TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it); with a board
+# also "markers_used" and "markers_rejected": the ids of the markers servoed on and rejected as outliers
 STATE = "/vservo/state"  # state-machine transitions {"from", "to", "reason"}
 STOP = "/vservo/stop"
 SUMMARY = "/vservo/summary"
