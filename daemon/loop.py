@@ -326,7 +326,8 @@ class ServoLoop:
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
         if self.pipeline.settings.board is not None:  # which markers of the board this tick rests on
-            tick.update(markers_used=list(result.markers_used), markers_rejected=list(result.markers_rejected))
+            tick.update(markers_used=list(result.markers_used),
+                        markers_rejected=list(result.markers_rejected))
         self.tap(ch.TICK, t, tick)
         self.tap(ch.DETECTIONS, t, result.detections)
         self.tap(ch.ROBOT_STATE, state.t_received, state)
