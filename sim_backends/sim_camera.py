@@ -137,6 +137,10 @@ class SimCamera:
                             int(width), int(height), arm, board=board)
         )
         self._data = mujoco.MjData(self._model)
+        self._marker_ids = [tag_id for tag_id, *_ in ur5e_mjcf.marker_layout(ur5e_mjcf.Scene(
+            tag_id=self.tag_id, tag_size_m=self.tag_size_m, family=tag_family, board=board))]
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[ur5e_mjcf.HIDDEN_GROUP] = 0
         self._renderer: mujoco.Renderer | None = None
         self._gl_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-camera-gl")
         self._closed = False
@@ -148,6 +152,12 @@ class SimCamera:
         X_BT = np.asarray(X_BT, dtype=float).copy()
         self._in_gl_thread(ur5e_mjcf.place_body, self._model, ur5e_mjcf.TAG_BODY, X_BT)
         self.X_BT = X_BT
+
+    def hide_markers(self, ids: list[int]) -> None:
+        """Covers the markers with these ids (they vanish from the view: a hand over them); every other
+        marker is shown."""
+        groups = [ur5e_mjcf.HIDDEN_GROUP if tag_id in set(ids) else 0 for tag_id in self._marker_ids]
+        self._in_gl_thread(ur5e_mjcf.set_marker_groups, self._model, groups)
 
     def set_tag_pose_from_camera(self, X_CT: ArrayLike, q: ArrayLike) -> None:
         """Moves the tag to X_CT as seen by the camera when the arm is at q (scenario start poses)."""
@@ -174,7 +184,7 @@ class SimCamera:
         if self._renderer is None:
             self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
         ur5e_mjcf.set_joints(self._model, self._data, q)
-        self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
+        self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME, scene_option=self._option)
         return self._renderer.render()
 
     def read(self, timeout: float = 1.0) -> Frame:

@@ -65,6 +65,7 @@ TAG_BODY = "tag"
 
 TAG_CELL_PX = 64
 TAG_QUIET_CELLS = 2  # white margin on each side, in cells
+HIDDEN_GROUP = 5  # geom group the camera does not render: covered markers (SimCamera.hide_markers)
 
 # A viewing pose: the flange points straight down above the table (flange at z ≈ 0.49 m).
 Q_VIEW = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
@@ -220,6 +221,12 @@ def set_joints(model: mujoco.MjModel, data: mujoco.MjData, q: ArrayLike) -> None
         data.qpos[model.joint(name).qposadr[0]] = value
     mujoco.mj_kinematics(model, data)
     mujoco.mj_camlight(model, data)
+
+
+def set_marker_groups(model: mujoco.MjModel, groups: list[int]) -> None:
+    """Geom group of each marker plane `tag{k}`, in scene order (HIDDEN_GROUP: not rendered)."""
+    for k, group in enumerate(groups):
+        model.geom(f"tag{k}").group = group
 
 
 def place_body(model: mujoco.MjModel, name: str, X_parent_body: ArrayLike) -> None:

@@ -1,0 +1,198 @@
+"""Issue 15: any AprilTag family or ArUco dictionary, and rigid boards of markers. On rendered frames
+through the real detector: every family's corners within 0.1 px, the board's pose from one PnP over its
+markers, an outlier marker rejected, the pipeline servoing on the markers it sees (with the goal's
+matching subset) and holding when too few are seen. Bad board files are refused through the CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vservo.daemon.cli import main
+from vservo.daemon.pipeline import Pipeline, PipelineSettings, goal_from_board
+from vservo.drivers.apriltag_cv import FAMILIES, ArucoTagDetector, tag_poses_CT
+from vservo.drivers.board_pose import fit_board
+from vservo.drivers.interfaces import Detections, RobotState
+from vservo.drivers.tag_conventions import dictionary_size
+from vservo.servo.laws.registry import make_law
+from vservo.servo.safety.filter import SafetyFilter
+from vservo.servo.safety.limits import SafetyLimits
+from vservo.servo.se3 import exp_so3, inv, make_pose, pose_distance, transform_points
+from vservo.servo.stop_reason import StopCode
+from vservo.servo.target import Board, tag_corners_T
+from vservo.servo.ur5e import fk
+from vservo.sim_backends import ur5e_mjcf
+from vservo.sim_backends.sim_camera import SettableJoints, SimCamera
+
+R_FACING = np.diag([1.0, -1.0, -1.0])
+X_CT_TILTED = make_pose(R_FACING @ exp_so3(np.deg2rad((20.0, -15.0, 35.0))), (0.02, -0.01, 0.35))
+BOARD = Board.grid(2, 2, marker_size_m=0.05, gap_m=0.01, first_id=3)
+
+
+def _rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def joints() -> SettableJoints:
+    return SettableJoints(ur5e_mjcf.Q_VIEW)
+
+
+@pytest.fixture(scope="module")
+def board_cam(joints: SettableJoints):
+    camera = SimCamera(joints, rate_hz=1000.0, board=BOARD)
+    camera.set_tag_pose_from_camera(X_CT_TILTED, joints.q)
+    yield camera
+    camera.close()
+
+
+def _detector() -> ArucoTagDetector:
+    return ArucoTagDetector("36h11", tag_sizes_m=dict(zip(BOARD.ids, BOARD.sizes_m, strict=True)))
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_every_family_and_dictionary_is_detected_with_corner_error_below_a_tenth_of_a_pixel(
+        joints: SettableJoints, family: str) -> None:
+    tag_id = dictionary_size(family) - 1  # the last id: the whole dictionary is drawn and decoded
+    camera = SimCamera(joints, tag_size_m=0.1, rate_hz=1000.0, tag_family=family, tag_id=tag_id)
+    try:
+        camera.set_tag_pose_from_camera(X_CT_TILTED, joints.q)
+        frame = camera.read(1.0)
+        truth = camera.camera.project(transform_points(camera.true_X_CT(joints.q), tag_corners_T(0.1)))
+    finally:
+        camera.close()
+    found = ArucoTagDetector(family, tag_size_m=0.1).detect(frame)
+    assert [t.tag_id for t in found.tags] == [tag_id]
+    assert _rms(found.tags[0].corners, truth) < 0.1
+
+
+@pytest.mark.sim
+def test_board_markers_render_where_the_board_says_and_one_pnp_gives_its_pose(
+        board_cam: SimCamera, joints: SettableJoints) -> None:
+    frame = board_cam.read(1.0)
+    found = _detector().detect(frame)
+    X_CT = board_cam.true_X_CT(joints.q)
+    assert sorted(t.tag_id for t in found.tags) == BOARD.ids
+    for tag in found.tags:  # each marker's corners where X_CT · X_TM puts them
+        k = BOARD.index(tag.tag_id)
+        truth = board_cam.camera.project(transform_points(X_CT, BOARD.marker_corners_T(k)))
+        assert _rms(tag.corners, truth) < 0.1
+    fit = fit_board(found, BOARD, frame.camera, max_reprojection_px=4.0)
+    assert sorted(fit.used) == [0, 1, 2, 3] and fit.rejected == []
+    dp, dtheta = pose_distance(X_CT, fit.X_CT)
+    assert dp < 5e-4 and np.rad2deg(dtheta) < 0.2
+    assert fit.error_px < 0.1
+
+
+@pytest.mark.sim
+def test_a_marker_that_disagrees_with_the_board_is_rejected(board_cam: SimCamera, joints: SettableJoints):
+    frame = board_cam.read(1.0)
+    found = _detector().detect(frame)
+    bad = found.tags[1]
+    bad.corners = bad.corners + np.array([25.0, -10.0])  # a marker 27 px off where the board puts it
+    bad.poses_CT, bad.reprojection_errors_px = tag_poses_CT(bad.corners, 0.05, frame.camera)
+    fit = fit_board(found, BOARD, frame.camera, max_reprojection_px=4.0)
+    assert [BOARD.ids[k] for k in fit.rejected] == [bad.tag_id]
+    assert len(fit.used) == 3
+    dp, dtheta = pose_distance(board_cam.true_X_CT(joints.q), fit.X_CT)
+    assert dp < 1e-3 and np.rad2deg(dtheta) < 0.3
+
+
+def _pipeline(min_markers: int = 2) -> Pipeline:
+    X_EC = ur5e_mjcf.DEFAULT_X_EC
+    X_TD = make_pose(R_FACING.T, (0.0, 0.0, 0.3))
+    settings = PipelineSettings(tag_id=0, tag_size_m=0.05, X_EC=X_EC, X_TD=X_TD, converge_px=0.01,
+                                converge_frames=3, tag_lost_timeout_s=0.3, board=BOARD,
+                                min_markers=min_markers)
+    safety = SafetyFilter(SafetyLimits(period_s=1 / 30, max_dt_s=0.1))
+    return Pipeline(_detector(), make_law("ibvs", gain=1.0), safety, settings)
+
+
+def _state(q: np.ndarray, t: float) -> RobotState:
+    return RobotState(q=q.copy(), qd=np.zeros(6), X_BE=fk(q), V_B=np.zeros(6), timestamp=t, t_received=t)
+
+
+@pytest.mark.sim
+def test_the_pipeline_servos_on_the_markers_it_sees_with_the_goals_matching_subset(
+        board_cam: SimCamera, joints: SettableJoints) -> None:
+    pipeline = _pipeline(min_markers=2)
+    board_cam.hide_markers([3, 6])  # half the board covered
+    try:
+        frame = board_cam.read(1.0)
+    finally:
+        board_cam.hide_markers([])
+    result = pipeline.tick(frame, _state(joints.q, frame.t_capture), frame.t_capture)
+    assert result.hold is None and result.stop_reason is None
+    assert sorted(result.markers_used) == [4, 5] and result.markers_rejected == ()
+    assert result.observation.points_px.shape == (8, 2)
+    # the law compared them with the desired view of the same two markers
+    goal = goal_from_board(frame.camera, inv(pipeline.settings.X_TD), BOARD)
+    rows = [4 * BOARD.index(i) + c for i in result.markers_used for c in range(4)]
+    expected = _rms(result.observation.points_px, goal.points_px[rows])
+    assert result.error_px == pytest.approx(expected, rel=1e-6)
+    assert np.any(result.V_B_cmd)
+    dp, _ = pose_distance(board_cam.true_X_CT(joints.q), result.observation.X_CT)
+    assert dp < 1e-3
+
+
+@pytest.mark.sim
+def test_fewer_markers_than_min_markers_is_a_hold_then_tag_lost(board_cam: SimCamera, joints: SettableJoints):
+    pipeline = _pipeline(min_markers=3)
+    board_cam.hide_markers([3, 6])
+    try:
+        frames = [board_cam.read(1.0) for _ in range(2)]
+    finally:
+        board_cam.hide_markers([])
+    first = pipeline.tick(frames[0], _state(joints.q, 0.0), frames[0].t_capture)
+    assert first.hold is not None and first.hold.code is StopCode.TAG_LOST and first.stop_reason is None
+    assert not np.any(first.V_B_cmd)
+    later = Detections(frames[1].seq, frames[0].t_capture + 1.0, [])  # past tag_lost_timeout_s
+    pipeline.detector.detect = lambda frame: later  # type: ignore[method-assign]
+    last = pipeline.tick(frames[1], _state(joints.q, 1.0), frames[0].t_capture + 1.0)
+    assert last.stop_reason is not None and last.stop_reason.code is StopCode.TAG_LOST
+
+
+BAD_BOARDS = {
+    "duplicate-ids": ("markers:\n  - {id: 1, size_m: 0.05}\n"
+                      "  - {id: 1, size_m: 0.05, X_TM: {translation_m: [0.1, 0, 0]}}\n",
+                      "markers[1].id: duplicate id 1"),
+    "overlapping": ("markers:\n  - {id: 1, size_m: 0.05}\n"
+                    "  - {id: 2, size_m: 0.05, X_TM: {translation_m: [0.04, 0.01, 0], "
+                    "rotation_uthetadeg: [0, 0, 45]}}\n",
+                    "markers: markers[0] (id 1) and markers[1] (id 2) overlap"),
+    "unknown-dictionary": ("family: aruco_9x9_50\n"
+                           "grid: {rows: 2, cols: 2, marker_size_m: 0.05, gap_m: 0.01}\n",
+                           "family: unknown tag family 'aruco_9x9_50'"),
+    "id-outside-the-dictionary": ("family: aruco_4x4_50\ngrid: {rows: 2, cols: 2, "
+                                  "marker_size_m: 0.05, gap_m: 0.01, first_id: 48}\n",
+                                  "grid: id 50 is not in aruco_4x4_50"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_BOARDS))
+def test_a_bad_board_file_is_refused_with_one_line_and_exit_2(tmp_path: Path, capsys, case: str) -> None:
+    text, expected = BAD_BOARDS[case]
+    (tmp_path / "board.yaml").write_text(text)
+    (tmp_path / "cell.yaml").write_text("target: {board: board.yaml}\n")
+    code = main(["config", "show", "--config", str(tmp_path / "cell.yaml")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith(f"vservo: error: {tmp_path / 'board.yaml'}: ")
+    assert expected in err[0]
+
+
+def test_a_good_board_file_loads_and_a_bad_family_or_id_of_one_tag_is_refused(tmp_path: Path, capsys):
+    (tmp_path / "board.yaml").write_text("markers:\n  - {id: 1, size_m: 0.05}\n"
+                                         "  - {id: 2, size_m: 0.05, X_TM: {translation_m: [0.06, 0, 0]}}\n")
+    (tmp_path / "cell.yaml").write_text("target: {family: aruco_original, board: board.yaml}\n")
+    assert main(["config", "show", "--config", str(tmp_path / "cell.yaml")]) == 0
+    for target, expected in (("{family: 36h12}", "target.family: unknown tag family '36h12'"),
+                             ("{family: 16h5, tag_id: 30}", "target.tag_id: 30 is not in 16h5 (ids 0..29)")):
+        (tmp_path / "cell.yaml").write_text(f"target: {target}\n")
+        capsys.readouterr()
+        assert main(["config", "show", "--config", str(tmp_path / "cell.yaml")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0]
