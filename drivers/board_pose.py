@@ -95,8 +95,8 @@ def fit_board(detections: Detections, board: Board, camera: PinholeCamera,
         if np.array_equal(again, inliers):
             break
         inliers = again
-    used = [seen[i] for i in np.flatnonzero(inliers)]
-    rejected = [k for i, (k, _) in enumerate(seen) if not inliers[i]]
+    used = sorted((seen[i] for i in np.flatnonzero(inliers)), key=lambda item: item[0])  # board order
+    rejected = sorted(k for i, (k, _) in enumerate(seen) if not inliers[i])
     ks = [k for k, _ in used]
     points_px = np.concatenate([np.asarray(t.corners, float) for _, t in used]) if used else np.zeros((0, 2))
     points_T = board.corners_T(ks)

@@ -15,13 +15,18 @@ from vservo.drivers.interfaces import Camera, Frame
 from vservo.servo.errors import HardwareError
 
 CAMERA_FAULTS = ("camera-stall", "frame-drop", "tag-occluded", "nan-depth")
+# faults the run must ride through: "partial-occlusion" covers `cover_ids` (half a board's markers) of a
+# camera that can hide markers (SimCamera.hide_markers)
+CONTINUING_CAMERA_FAULTS = ("partial-occlusion",)
 
 
 class FaultyCamera:
     """`FaultyCamera(camera, rate_hz).inject("camera-stall")`; `clear()` heals it."""
 
-    def __init__(self, camera: Camera, rate_hz: float, drop_factor: int = 6) -> None:
+    def __init__(self, camera: Camera, rate_hz: float, drop_factor: int = 6,
+                 cover_ids: list[int] | None = None) -> None:
         self.inner = camera
+        self.cover_ids = list(cover_ids or [])
         self.camera = camera.camera
         self.period_s = 1.0 / rate_hz
         self.drop_factor = int(drop_factor)  # frame-drop: one frame in drop_factor gets through
@@ -34,14 +39,19 @@ class FaultyCamera:
         return self._fault
 
     def inject(self, name: str) -> None:
-        if name not in CAMERA_FAULTS:
-            raise ValueError(f"unknown camera fault {name!r}; known: {', '.join(CAMERA_FAULTS)}")
+        if name not in CAMERA_FAULTS + CONTINUING_CAMERA_FAULTS:
+            known = ", ".join(CAMERA_FAULTS + CONTINUING_CAMERA_FAULTS)
+            raise ValueError(f"unknown camera fault {name!r}; known: {known}")
+        if name == "partial-occlusion":
+            self.inner.hide_markers(self.cover_ids)  # type: ignore[attr-defined]
         with self._lock:
             self._fault = name
             self._healed.clear()
 
     def clear(self) -> None:
         with self._lock:
+            if self._fault == "partial-occlusion":
+                self.inner.hide_markers([])  # type: ignore[attr-defined]
             self._fault = None
             self._healed.set()
 

@@ -1,0 +1,71 @@
+"""Issue 15 item 3: the simulated cell servoing on a 2x2 board (config/board_2x2.yaml) through the real
+path (rendered frames, detector, board PnP, IBVS, safety filter, ur-rtde client, emulator). Half the
+board covered mid-run (FaultyCamera "partial-occlusion"): the run goes on without a hold and converges,
+and the recording says which markers each tick used. The whole board covered: a hold, then tag-lost."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vservo.daemon.app.cell import Wrappers
+from vservo.daemon.app.run import run_once
+from vservo.daemon.config import load_config
+from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.reader import read_recording
+from vservo.sim_backends.faulty_camera import FaultyCamera
+from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.sim
+TARGET_HOLDS = {"tag-lost", "detection-outlier"}
+COVER_AT_FRAME = 15  # well before convergence (about 60 frames from sim.yaml's start offset)
+
+
+class CoverAfter(FaultyCamera):
+    """Injects `fault` once COVER_AT_FRAME frames were read."""
+
+    def __init__(self, camera, rate_hz: float, fault: str, cover_ids: list[int]) -> None:
+        super().__init__(camera, rate_hz, cover_ids=cover_ids)
+        self.pending = fault
+        self.reads = 0
+
+    def read(self, timeout: float):
+        self.reads += 1
+        if self.reads == COVER_AT_FRAME:
+            self.inject(self.pending)
+        return super().read(timeout)
+
+
+def _run(host: str, fault: str, tmp_path: Path):
+    config = load_config(REPO / "config" / "sim.yaml", [
+        f"robot.host={host}", "target.board=board_2x2.yaml", "loop.max_duration_s=30",
+        *SUITE_OVERRIDES])  # 320x240, as the fault suite: the run, not a starved 2-core machine
+    cover = [0, 3]  # a diagonal half of the board
+    wrappers = Wrappers(camera=lambda camera: CoverAfter(camera, config.camera.rate_hz, fault, cover))
+    summary = run_once(config, record=str(tmp_path / "run.mcap"), wrappers=wrappers)
+    return summary, read_recording(tmp_path / "run.mcap")
+
+
+def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path) -> None:
+    summary, recording = _run("127.0.0.61", "partial-occlusion", tmp_path)
+    assert summary.converged, summary
+    assert summary.final_error_px < 1.0
+    # no hold for the target: the loop never lost it (a late frame or a command timeout of a loaded
+    # machine would be the timing watchdogs' holds, not the target's)
+    holds = summary.extra["holds"]
+    assert holds[-1] == "converged" and not set(holds) & TARGET_HOLDS, holds
+    used = [tuple(v["markers_used"]) for v in recording.values(ch.TICK)]
+    assert set(used[: COVER_AT_FRAME - 2]) == {(0, 1, 2, 3)}  # the warm-up and first ticks: all four
+    assert set(used[COVER_AT_FRAME:]) == {(1, 2)}  # then the two left uncovered, to the end
+    assert all(v["markers_rejected"] == [] for v in recording.values(ch.TICK))
+
+
+def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) -> None:
+    summary, recording = _run("127.0.0.62", "tag-occluded", tmp_path)
+    assert not summary.converged
+    assert summary.stop_reason == "tag-lost"
+    assert summary.extra["holds"][0] == "tag-lost" and summary.extra["final_state"] == "holding"
+    assert np.all([v["markers_used"] == [] for v in recording.values(ch.TICK)[COVER_AT_FRAME:]])
