@@ -325,7 +325,8 @@ class ServoLoop:
         t = frame.t_capture
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
-        if self.pipeline.settings.board is not None:  # which markers of the board this tick rests on
+        # which markers of the board this tick rests on (a late frame is not looked at)
+        if self.pipeline.settings.board is not None and result.safety_status != "frame-late":
             tick.update(markers_used=list(result.markers_used),
                         markers_rejected=list(result.markers_rejected))
         self.tap(ch.TICK, t, tick)

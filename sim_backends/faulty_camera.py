@@ -5,6 +5,7 @@ injects from another thread while the servo loop reads."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from dataclasses import replace
@@ -51,7 +52,8 @@ class FaultyCamera:
     def clear(self) -> None:
         with self._lock:
             if self._fault == "partial-occlusion":
-                self.inner.hide_markers([])  # type: ignore[attr-defined]
+                with contextlib.suppress(HardwareError):  # a closed camera has nothing to uncover
+                    self.inner.hide_markers([])  # type: ignore[attr-defined]
             self._fault = None
             self._healed.set()
 

@@ -7,16 +7,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from vservo.daemon.app.cell import Wrappers
+from vservo.daemon.app.cell import Wrappers, sim_initial_q
 from vservo.daemon.app.run import run_once
 from vservo.daemon.config import load_config
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import read_recording
 from vservo.sim_backends.faulty_camera import FaultyCamera
-from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES
+from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES, FaultSuite
+from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.sim
@@ -57,10 +57,11 @@ def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path) -
     # machine would be the timing watchdogs' holds, not the target's)
     holds = summary.extra["holds"]
     assert holds[-1] == "converged" and not set(holds) & TARGET_HOLDS, holds
-    used = [tuple(v["markers_used"]) for v in recording.values(ch.TICK)]
-    assert set(used[: COVER_AT_FRAME - 2]) == {(0, 1, 2, 3)}  # the warm-up and first ticks: all four
-    assert set(used[COVER_AT_FRAME:]) == {(1, 2)}  # then the two left uncovered, to the end
-    assert all(v["markers_rejected"] == [] for v in recording.values(ch.TICK))
+    ticks = [v for v in recording.values(ch.TICK) if "markers_used" in v]  # none on a late frame
+    before = [tuple(v["markers_used"]) for v in ticks if v["frame_seq"] < COVER_AT_FRAME - 1]
+    after = [tuple(v["markers_used"]) for v in ticks if v["frame_seq"] >= COVER_AT_FRAME]
+    assert set(before) == {(0, 1, 2, 3)} and set(after) == {(1, 2)}  # all four, then the uncovered two
+    assert len(after) > 20 and all(v["markers_rejected"] == [] for v in ticks)
 
 
 def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) -> None:
@@ -68,4 +69,22 @@ def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) 
     assert not summary.converged
     assert summary.stop_reason == "tag-lost"
     assert summary.extra["holds"][0] == "tag-lost" and summary.extra["final_state"] == "holding"
-    assert np.all([v["markers_used"] == [] for v in recording.values(ch.TICK)[COVER_AT_FRAME:]])
+    after = [v for v in recording.values(ch.TICK) if v["frame_seq"] >= COVER_AT_FRAME and "markers_used" in v]
+    assert after and all(v["markers_used"] == [] for v in after)
+
+
+def test_the_fault_suite_partial_occlusion_converges_within_the_limits() -> None:
+    """The suite's own run (`vservo bench faults --fault partial-occlusion`): covered once the arm moves,
+    the run converges on the other half with no hold for the target and the TCP within the limits."""
+    host = "127.0.0.63"
+    overrides = [*SUITE_OVERRIDES, f"robot.host={host}", "sim.emulator.start=false",
+                 "target.board=board_2x2.yaml"]
+    config = load_config(REPO / "config" / "sim.yaml", overrides)
+    with EmulatorProcess(host, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
+        result = FaultSuite(config, overrides).run_continuing("partial-occlusion")
+    assert result.covered == [0, 2]
+    assert result.converged and result.end_reason == "converged", result
+    assert result.target_holds == [] and not result.ended_early, result
+    assert result.markers_used == [[1, 3]]  # after the fault: the uncovered half only
+    assert 0.0 < result.peak_limit_fraction <= 1.01
+    assert result.ok

@@ -13,7 +13,7 @@ DEFAULT_HOST = "127.0.0.77"
 
 
 def register(bench_sub: argparse._SubParsersAction) -> None:
-    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES
+    from vservo.sim_backends.harness.faults.suite import CONTINUING_FAULTS, FAULT_NAMES
 
     p = bench_sub.add_parser(
         "faults", help="inject each fault into a servoing simulated cell and time the stop",
@@ -22,8 +22,10 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
                     "speeds), the final state and the recorded reason. Exit code 0 when every fault "
                     "ended in standstill within its bound.")
     sim_cell_arguments(p, DEFAULT_HOST)
-    p.add_argument("--fault", action="append", choices=FAULT_NAMES, metavar="NAME",
-                   help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)})")
+    p.add_argument("--fault", action="append", choices=FAULT_NAMES + CONTINUING_FAULTS, metavar="NAME",
+                   help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)}); "
+                        f"{', '.join(CONTINUING_FAULTS)}: half a board's markers covered, the run must "
+                        "converge with no hold within the limits (needs --set target.board=board_2x2.yaml)")
     p.add_argument("--in-process", action="store_true",
                    help="the ur-rtde client in this process and daemon-kill kills `vservo run` (default: "
                         "the robot behind the child-process link, daemon-kill kills `vservo serve`)")
@@ -57,7 +59,12 @@ def sim_cell_config(args: argparse.Namespace, *overrides: str):
 
 def run_faults(args: argparse.Namespace) -> int:
     from vservo.daemon.app.cell import sim_initial_q
-    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
+    from vservo.sim_backends.harness.faults.suite import (
+        CONTINUING_FAULTS,
+        FAULT_NAMES,
+        SUITE_OVERRIDES,
+        FaultSuite,
+    )
     from vservo.sim_backends.ur_emulator.link import EmulatorProcess
 
     config = sim_cell_config(args, *SUITE_OVERRIDES, "sim.emulator.start=false")
@@ -67,6 +74,14 @@ def run_faults(args: argparse.Namespace) -> int:
                          initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
         suite = FaultSuite(config, overrides, supervised=not args.in_process)
         for name in args.fault or FAULT_NAMES:
+            if name in CONTINUING_FAULTS:
+                c = suite.run_continuing(name)
+                ok &= c.ok
+                print(json.dumps(c.to_json()) if args.json else
+                      f"{c.fault:20s} converged={c.converged!s:5s} target holds={c.target_holds} "
+                      f"markers used after the fault={c.markers_used} peak speed={c.peak_limit_fraction:.2f} "
+                      f"of the limit end={c.end_reason}", flush=True)
+                continue
             r = suite.run_one(name)
             ok &= r.standstill and r.within_bound
             if args.json:

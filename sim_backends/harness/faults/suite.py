@@ -34,13 +34,14 @@ from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import LoopGuards, ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.recording import channels as ch
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
-from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import get_model
 from vservo.servo.robot_state import REST_RAD_S
 from vservo.servo.stop_reason import StopReason
-from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, FaultyCamera
+from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, CONTINUING_CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
@@ -60,6 +61,10 @@ FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "
 # speedStop, which blocks until standstill, finish from the ~0.27 rad/s the sim arm reaches within the
 # 100 ms RTDE watchdog period (with the sim.yaml default of 2 the controller stops the program
 # mid-brake: still a standstill, but the program must be re-uploaded).
+# Faults the servo must ride through (no hold, convergence, the same limits) rather than stop on; they
+# need a board target (`--set target.board=board_2x2.yaml`): half its markers are covered mid-run.
+CONTINUING_FAULTS = CONTINUING_CAMERA_FAULTS
+TARGET_HOLDS = ("tag-lost", "detection-outlier")
 SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
@@ -95,6 +100,30 @@ class FaultResult:
         d["stop_latency_ms"] = None if self.stop_latency_ms is None else round(self.stop_latency_ms, 1)
         d["bound_ms"] = round(self.bound_ms, 1)
         return d
+
+
+@dataclass
+class ContinuingResult:
+    """A fault the run must ride through: did it converge, with no hold for the target, within the
+    limits, and on which markers after the fault."""
+
+    fault: str
+    converged: bool
+    end_reason: str
+    target_holds: list[str]  # holds for the target (tag-lost, detection-outlier) after the fault
+    holds: list[str]  # every stop and hold after the fault
+    covered: list[int]
+    markers_used: list[list[int]]  # the set of markers each tick after the fault rested on (distinct)
+    peak_limit_fraction: float  # max over the run of max(|v| / max_linear, |ω| / max_angular)
+    ended_early: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return (self.converged and not self.target_holds and not self.ended_early
+                and self.peak_limit_fraction <= 1.01)
+
+    def to_json(self) -> dict:
+        return {**asdict(self), "peak_limit_fraction": round(self.peak_limit_fraction, 4), "ok": self.ok}
 
 
 def _braking_speed(state: dict) -> float:
@@ -221,6 +250,71 @@ class FaultSuite:
             if not result.ended_early and result.speed_at_fault >= MOVING:
                 break  # else the run held (a late frame on a loaded machine) just when the fault hit
         return result
+
+    def run_continuing(self, name: str) -> ContinuingResult:
+        """A fault the run must ride through (CONTINUING_FAULTS): injected once the arm moves, then the
+        run is left to end by itself (converged, or its own stop)."""
+        if name not in CONTINUING_FAULTS:
+            raise ValueError(f"unknown continuing fault {name!r}; known: {', '.join(CONTINUING_FAULTS)}")
+        config = self.config
+        if config.target.board is None:
+            raise InputError(f"fault {name}: needs a board target (--set target.board=board_2x2.yaml)")
+        ids = config.target.board.board().ids
+        covered = ids[::2]  # every other marker: half the board
+        self.heal()
+        lim = config.limits
+
+        def limit_fraction(state: dict) -> float:
+            V = get_model(state.get("model", "ur5e")).jacobian(np.asarray(state["q"], dtype=float)) \
+                @ np.asarray(state["qd"], dtype=float)
+            return max(float(np.linalg.norm(V[:3])) / lim.max_linear_m_s,
+                       float(np.linalg.norm(V[3:])) / lim.max_angular_rad_s)
+
+        camera_box: list[FaultyCamera] = []
+        ticks: list[tuple[float, list[int]]] = []
+        outcome: dict[str, object] = {}
+        loop_box: list[ServoLoop] = []
+        sm = StateMachine()
+
+        def wrap_camera(camera):
+            camera_box.append(FaultyCamera(camera, config.camera.rate_hz, cover_ids=covered))
+            return camera_box[0]
+
+        def tap(channel: str, t: float, message: object) -> None:
+            if channel == ch.TICK and isinstance(message, dict) and "markers_used" in message:
+                ticks.append((t, list(message["markers_used"])))  # none on a late frame
+
+        def servo() -> None:
+            try:
+                sm.transition(State.CONNECTING, "fault suite")
+                robot = supervised_robot if self.supervised else in_process_robot
+                with Cell(config, Wrappers(camera=wrap_camera, robot=robot)) as cell:
+                    sm.transition(State.READY, "connected")
+                    loop_box.append(make_loop(cell.parts, config, sm, None, tap=tap))
+                    outcome["summary"] = loop_box[0].run()
+            except VservoError as exc:
+                outcome["error"] = exc.reason
+            except Exception as exc:  # recorded, never a traceback for the suite's user
+                outcome["error"] = str(StopReason.from_error(exc))
+
+        with SpeedProbe(self.link, speed=limit_fraction) as probe:
+            thread = threading.Thread(target=servo, name=f"fault-{name}", daemon=True)
+            thread.start()
+            probe.wait_moving(MOVING, timeout=8.0, alive=thread)
+            t_fault = time.monotonic()
+            early = not thread.is_alive() or sm.state not in (State.SERVOING, State.HOLDING)
+            camera_box[0].inject(name)
+            thread.join(timeout=config.loop.max_duration_s + 10.0)
+        camera_box[0].clear()
+        summary = outcome.get("summary")
+        holds = [why for t, why in (loop_box[0].stops if loop_box else []) if t >= t_fault]
+        used = sorted({tuple(m) for t, m in ticks if t >= t_fault + 0.1})  # a frame in flight at t_fault
+        return ContinuingResult(
+            fault=name, converged=bool(summary and summary.converged),
+            end_reason=summary.stop_reason if summary else str(outcome.get("error", "loop still running")),
+            target_holds=[h for h in holds if h.split(":")[0] in TARGET_HOLDS], holds=holds,
+            covered=covered, markers_used=[list(m) for m in used],
+            peak_limit_fraction=max((v for _, _, v in probe.samples), default=0.0), ended_early=early)
 
     # ------------------------------------------------------------ emulator between faults
     def heal(self) -> None:
