@@ -65,6 +65,7 @@ TAG_BODY = "tag"
 
 TAG_CELL_PX = 64
 TAG_QUIET_CELLS = 2  # white margin on each side, in cells
+SHEET_BEHIND_M = 1e-4  # a board's white backing sheet, behind its markers' planes
 HIDDEN_GROUP = 5  # geom group the camera does not render: covered markers (SimCamera.hide_markers)
 
 # A viewing pose: the flange points straight down above the table (flange at z ≈ 0.49 m).
@@ -137,14 +138,18 @@ class Scene:
 
 def marker_layout(scene: Scene) -> list[tuple[int, float, Array, int]]:
     """(id, size_m, X_TM, quiet_px) of each marker of the scene: its board's, or the one tag at T. The
-    white quiet zone is TAG_QUIET_CELLS cells wide, less where a coplanar neighbour is closer (half the
-    clearance each, so margins never cover a marker), in whole texels."""
+    white quiet zone is TAG_QUIET_CELLS cells wide, less where a coplanar neighbour is closer (at most
+    half the clearance each, so margins never cover a marker), in whole half cells."""
     board = scene.board or Board([scene.tag_id], [scene.tag_size_m], [np.eye(4)])
     cells = marker_cells(scene.family)
     layout = []
     for k, (tag_id, size) in enumerate(zip(board.ids, board.sizes_m, strict=True)):
         quiet_cells = min(TAG_QUIET_CELLS, board.clearance_m(k) / 2 / (size / cells))
-        layout.append((tag_id, size, board.X_TM[k], int(np.floor(quiet_cells * TAG_CELL_PX + 1e-9))))
+        # whole half cells: the texture's side stays a multiple of 64 texels, so that every mipmap level
+        # down to 1 texel per cell keeps the cell edges on texel edges (a margin of 56 texels gave a
+        # 0.25 px corner bias at 0.5 m, where trilinear filtering reads the misregistered levels)
+        half_cells = np.floor(quiet_cells * 2 + 1e-9) / 2
+        layout.append((tag_id, size, board.X_TM[k], int(half_cells * TAG_CELL_PX)))
     return layout
 
 
@@ -169,7 +174,28 @@ def _markers_xml(scene: Scene) -> tuple[str, str]:
         )
         geoms.append(f'<geom name="tag{k}" type="plane" size="{half!r} {half!r} 0.01" material="tag{k}" '
                      f'{_pose_attrs(X_TM)}/>')
+    if scene.board is not None and _in_T_plane(scene.board):
+        assets.append('<material name="sheet" rgba="1 1 1 1" emission="1" specular="0" shininess="0" '
+                      'reflectance="0"/>')
+        geoms.append(_sheet_xml(scene.board, cells))
     return "".join(assets), "".join(geoms)
+
+
+def _in_T_plane(board: Board) -> bool:
+    """Every marker lies in T's z = 0 plane, facing +z (a printed board)."""
+    return all(abs(X[2, 3]) < 1e-9 and X[2, 2] > 1 - 1e-9 for X in board.X_TM)
+
+
+def _sheet_xml(board: Board, cells: int) -> str:
+    """The white sheet a printed board's markers sit on, SHEET_BEHIND_M behind them: their quiet zones
+    then join into one white surface, as on paper, instead of showing the dark background through the
+    one-pixel seams between the marker planes."""
+    p = board.corners_T()[:, :2]
+    margin = TAG_QUIET_CELLS * min(board.sizes_m) / cells
+    lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+    return (f'<geom name="sheet" type="plane" size="{_f(half)} 0.01" material="sheet" '
+            f'pos="{_f([centre[0], centre[1], -SHEET_BEHIND_M])}"/>')
 
 
 def build_mjcf(scene: Scene) -> str:

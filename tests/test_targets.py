@@ -196,3 +196,15 @@ def test_a_good_board_file_loads_and_a_bad_family_or_id_of_one_tag_is_refused(tm
         assert main(["config", "show", "--config", str(tmp_path / "cell.yaml")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0]
+
+
+@pytest.mark.sim
+def test_a_2x2_boards_pose_error_is_at_least_1_5_times_smaller_than_one_tags() -> None:
+    """bench/bench_board_accuracy.py's comparison (printed there), asserted loosely: 40 rendered views at
+    0.5 m with 3 grey levels of noise; measured 4.0x (translation) and 2.2x (rotation)."""
+    from vservo.sim_backends.harness.board_accuracy import compare
+
+    tag, board = compare(frames=40, distance_m=0.5, noise_std=3.0, seed=0)
+    assert tag.frames == board.frames == 40
+    assert tag.median_translation_mm >= 1.5 * board.median_translation_mm
+    assert tag.median_rotation_deg >= 1.5 * board.median_rotation_deg
