@@ -75,15 +75,15 @@ def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
 
 def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera: PinholeCamera, X_EC: Array,
                X_BT: Array, tag_size_m: float, margin_px: float = 10.0,
-               arm: URModel = MODELS["ur5e"]) -> list[Array]:
+               arm: URModel = MODELS["ur5e"], points_T: Array | None = None) -> list[Array]:
     """Joint solutions (flange poses, IK of `arm`) of every pose, or InputError naming the first pose
     that breaks a limit:
     out of reach, a joint within the margin of its limit, the TCP outside the workspace box, or the
-    tag not fully inside the image."""
+    tag (or every point of `points_T`, a board's corners) not fully inside the image."""
     lo, hi = np.asarray(limits.workspace_min_m), np.asarray(limits.workspace_max_m)
     qlo = np.asarray(limits.q_min_rad) + limits.joint_margin_rad
     qhi = np.asarray(limits.q_max_rad) - limits.joint_margin_rad
-    corners = tag_corners_T(tag_size_m)
+    corners = tag_corners_T(tag_size_m) if points_T is None else np.asarray(points_T, float)
     qs, q = [], np.asarray(q_start, float)
     for i, X_BE in enumerate(poses):
         where = f"calibration pose {i + 1} of {len(poses)}"

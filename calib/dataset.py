@@ -1,6 +1,7 @@
 """A capture session on disk, appendable and resumable:
 
-    DIR/dataset.json   plan and context: nominal camera, tag size, X_BT (when known), planned X_BE
+    DIR/dataset.json   plan and context: nominal camera, tag size (or the board), X_BT (when known),
+                       planned X_BE
     DIR/views.jsonl    one line per captured pose: index, X_BE (UR 6-vector), q, detections
     DIR/images/        pose_NNN_frame_K.png (optional)
 
@@ -20,7 +21,7 @@ from vservo.calib.lattice import Lattice
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
-from vservo.servo.target import tag_corners_T
+from vservo.servo.target import Board, tag_corners_T
 
 Array = NDArray[np.float64]
 
@@ -57,6 +58,14 @@ class Dataset:
     X_BT: Array | None = None
     meta: dict = field(default_factory=dict)
     views: list[View] = field(default_factory=list)
+    board: Board | None = None  # the target is a board: each id's corners are its marker's in T
+
+    def corners_T(self, tag_id: int) -> Array | None:
+        """Corners in T of marker `tag_id`: the board's (None when not on it), or the one tag's."""
+        if self.board is None:
+            return tag_corners_T(self.tag_size_m)
+        k = self.board.index(tag_id)
+        return None if k is None else self.board.marker_corners_T(k)
 
     @property
     def done(self) -> set[int]:
@@ -67,6 +76,7 @@ class Dataset:
             "version": 1, "camera": self.camera.to_dict(), "tag_size_m": self.tag_size_m,
             "X_BT": None if self.X_BT is None else matrix_to_ur_pose(self.X_BT).tolist(),
             "planned_X_BE": [matrix_to_ur_pose(X).tolist() for X in self.planned_X_BE], "meta": self.meta,
+            **({} if self.board is None else {"board": self.board.to_dict()}),
         }
 
     def same_plan(self, other: Dataset) -> bool:
@@ -88,31 +98,33 @@ class Dataset:
             raise InputError(f"{self.root}: the lattice needs the target pose in the base (X_BT); "
                              "give --target-in-base")
         pts, uvs = [], []
-        p_T = tag_corners_T(self.tag_size_m)
         for v in self.views:
-            for corners in v.tags.values():
-                pts.append(transform_points(inv(v.X_BE) @ X_BT, p_T))
-                uvs.append(corners)
+            for tag_id, corners in v.tags.items():
+                p_T = self.corners_T(tag_id)
+                if p_T is not None:  # every marker of a board: 4 points each
+                    pts.append(transform_points(inv(v.X_BE) @ X_BT, p_T))
+                    uvs.append(corners)
         if not pts:
             raise InputError(f"{self.root}: no detections in the dataset")
         return Lattice(np.vstack(pts), np.vstack(uvs), self.camera.width, self.camera.height)
 
     def to_handeye(self, camera: PinholeCamera, tag_id: int | None = None) -> HandEyeData:
         """Views of one tag (the first id seen when not given) as hand-eye data with known intrinsics."""
-        ids = sorted({k for v in self.views for k in v.tags})
+        ids = sorted({k for v in self.views for k in v.tags if self.corners_T(k) is not None})
         if not ids:
             raise InputError(f"{self.root}: no detections in the dataset")
         tag = ids[0] if tag_id is None else tag_id
         views = [v for v in self.views if tag in v.tags]
         uv = np.array([v.tags[tag] for v in views])
-        return HandEyeData(np.array([v.X_BE for v in views]), uv, tag_corners_T(self.tag_size_m), camera)
+        return HandEyeData(np.array([v.X_BE for v in views]), uv, self.corners_T(tag), camera)
 
 
 def create(root: str | Path, camera: PinholeCamera, tag_size_m: float, planned_X_BE: list[Array],
-           X_BT: Array | None, meta: dict | None = None, resume: bool = True) -> Dataset:
+           X_BT: Array | None, meta: dict | None = None, resume: bool = True,
+           board: Board | None = None) -> Dataset:
     """A new dataset, or the existing one in `root` when it holds the same plan (resume)."""
     root = Path(root)
-    new = Dataset(root, camera, tag_size_m, list(planned_X_BE), X_BT, meta or {})
+    new = Dataset(root, camera, tag_size_m, list(planned_X_BE), X_BT, meta or {}, board=board)
     if (root / "dataset.json").exists():
         old = load(root)
         if not resume:
@@ -131,7 +143,8 @@ def load(root: str | Path) -> Dataset:
         h = json.loads((root / "dataset.json").read_text())
         ds = Dataset(root, PinholeCamera.from_dict(h["camera"]), float(h["tag_size_m"]),
                      [ur_pose_to_matrix(p) for p in h["planned_X_BE"]],
-                     None if h.get("X_BT") is None else ur_pose_to_matrix(h["X_BT"]), h.get("meta", {}))
+                     None if h.get("X_BT") is None else ur_pose_to_matrix(h["X_BT"]), h.get("meta", {}),
+                     board=None if h.get("board") is None else Board.from_dict(h["board"]))
         path = root / "views.jsonl"
         if path.exists():
             for line in path.read_text().splitlines():

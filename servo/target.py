@@ -51,6 +51,15 @@ class Board:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def to_dict(self) -> dict:
+        """Plain data (ids, sizes, 4x4 X_TM) for files (calibration datasets)."""
+        return {"ids": self.ids, "sizes_m": self.sizes_m, "X_TM": [X.tolist() for X in self.X_TM]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Board:
+        return cls(list(d["ids"]), list(d["sizes_m"]), [np.asarray(X, dtype=float).reshape(4, 4)
+                                                        for X in d["X_TM"]])
+
     def index(self, tag_id: int) -> int | None:
         """Board position of marker `tag_id`, None when it is not on the board."""
         return self._index.get(int(tag_id))

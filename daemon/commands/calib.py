@@ -62,6 +62,8 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
                                    "capture frames, detect and append to a dataset; rerun to resume.")
     p.add_argument("--config", required=True, help="cell config YAML (e.g. config/sim.yaml)")
     add_set_argument(p)
+    p.add_argument("--board", metavar="FILE", help="a board file (as target.board): every marker seen gives "
+                   "4 points, and `calib intrinsics --dataset` uses them all (default: the config's target)")
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed when it exists)")
     p.add_argument("--grid", type=lambda s: _triple(s, int), default=(3, 3, 2), help="poses per axis (3x3x2)")
     p.add_argument("--extent-mm", type=_triple, default=(100.0, 100.0, 80.0), help="grid size (100x100x80)")
@@ -81,11 +83,12 @@ def run_capture(args: argparse.Namespace) -> int:
     from vservo.calib import dataset as ds
     from vservo.calib.capture import GridSpec, capture, check_plan, plan_poses
     from vservo.daemon.app.calibration import SafeMover
-    from vservo.daemon.app.cell import Cell, X_EC_of, make_safety
+    from vservo.daemon.app.cell import Cell, X_EC_of, make_safety, target_board
     from vservo.daemon.config import load_config
     from vservo.servo.kinematics import get_model
 
-    config = load_config(args.config, args.overrides)
+    board_set = [f"target.board={Path(args.board).resolve()}"] if args.board else []
+    config = load_config(args.config, [*args.overrides, *board_set])
     if args.frames < 1 or min(args.grid) < 1 or args.standoff_mm <= 0:
         raise InputError("--frames, --grid and --standoff-mm must be positive")
     X_BT = args.target_in_base
@@ -98,14 +101,16 @@ def run_capture(args: argparse.Namespace) -> int:
     X_EC = X_EC_of(config)
     poses = plan_poses(spec, X_BT, X_EC)
     limits = make_safety(config).limits
+    board = target_board(config)  # a board gives 4 points per marker seen instead of 4 per view
     with Cell(config) as cell:
         parts = cell.parts
         camera = parts.camera.camera
         qs = check_plan(poses, parts.robot.state().q, limits, camera, X_EC, X_BT, config.target.tag_size_m,
-                        arm=get_model(config.robot.model))
+                        arm=get_model(config.robot.model),
+                        points_T=None if board is None else board.corners_T())
         meta = {"grid": spec.to_dict(), "config": str(config.source), "tag_id": config.target.tag_id,
                 "X_EC_nominal": X_EC.tolist()}
-        data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta)
+        data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta, board=board)
         mover = SafeMover(parts.robot, parts.channel, make_safety(config), config.robot.accel_m_s2)
         result = capture(parts.robot, parts.camera, parts.detector, mover, data, qs, spec, limits,
                          save_images=args.save_images, progress=not args.no_progress and sys.stderr.isatty())
