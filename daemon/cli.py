@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "vservo.daemon.commands.reset",
     "vservo.daemon.commands.check",
     "vservo.daemon.commands.config",
+    "vservo.daemon.commands.target",
 ]
 
 

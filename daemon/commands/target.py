@@ -1,0 +1,91 @@
+"""`vservo target render`: a printable target (a board file, the config's target, or one tag) at true
+scale, as PNG (its resolution stored in the file) or PDF (page = sheet size); drivers/board_print.py."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from vservo.daemon.overrides import add_set_argument
+from vservo.servo.errors import InputError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("target", help="target tooling: a printable board or tag",
+                       description="`render` draws the target at true scale for printing.")
+    tsub = p.add_subparsers(dest="target_command", metavar="SUBCOMMAND", required=True)
+    r = tsub.add_parser("render", help="write a printable PNG or PDF of a board or a tag at true scale",
+                        description="Draw a board file (--board), the target of a cell config (--config), or "
+                                    "one tag (--family/--tag-id/--tag-size-mm) on a white sheet at --dpi. "
+                                    "Print at 100 % (no fit-to-page) and measure one marker to check.")
+    src = r.add_mutually_exclusive_group()
+    src.add_argument("--board", metavar="FILE", help="a board file (as target.board)")
+    src.add_argument("--config", metavar="FILE", help="a cell config: its target.board, or its one tag")
+    add_set_argument(r)
+    r.add_argument("--family", default="36h11", help="tag family / dictionary for --board files without "
+                   "one, and for one tag (36h11)")
+    r.add_argument("--tag-id", type=int, default=0, help="one tag: its id (0)")
+    r.add_argument("--tag-size-mm", type=float, default=100.0, help="one tag: its black border's size (100)")
+    r.add_argument("--dpi", type=float, default=300.0, help="print resolution (300)")
+    r.add_argument("--margin-mm", type=float, default=None, help="white margin (default 2 cells)")
+    r.add_argument("--out", required=True, help="output file: .png or .pdf")
+    r.add_argument("--json", action="store_true", help="print the sheet's size and T's origin as JSON")
+    r.set_defaults(func=render)
+
+
+def _target(args: argparse.Namespace):
+    import numpy as np
+
+    from vservo.servo.target import Board
+
+    if args.board:
+        from vservo.daemon.board_config import family_errors, load_board
+
+        if errors := family_errors(args.family, "--family", "target render"):
+            raise InputError(errors[0])
+        board, family, _ = load_board(args.board, args.family)
+        return board, family
+    if args.config:
+        from vservo.daemon.app.cell import target_board
+        from vservo.daemon.config import load_config
+
+        config = load_config(args.config, args.overrides)
+        t = config.target
+        board = target_board(config) or Board([t.tag_id], [t.tag_size_m], [np.eye(4)])
+        return board, t.marker_family
+    from vservo.daemon.board_config import family_errors
+    from vservo.drivers.tag_conventions import dictionary_size
+
+    if errors := family_errors(args.family, "--family", "target render"):
+        raise InputError(errors[0])
+    if not 0 <= args.tag_id < dictionary_size(args.family) or not 0 < args.tag_size_mm <= 2000:
+        raise InputError(f"target render: --tag-id must be within 0..{dictionary_size(args.family) - 1} and "
+                         "--tag-size-mm within 0..2000")
+    return Board([args.tag_id], [args.tag_size_mm / 1000.0], [np.eye(4)]), args.family
+
+
+def render(args: argparse.Namespace) -> int:
+    from vservo.drivers.board_print import pdf_bytes, png_bytes, render_board
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".pdf"):
+        raise InputError(f"--out {out}: give a .png or .pdf file")
+    board, family = _target(args)
+    sheet = render_board(board, family, args.dpi, None if args.margin_mm is None else args.margin_mm / 1000)
+    try:
+        out.write_bytes(png_bytes(sheet) if out.suffix.lower() == ".png" else pdf_bytes(sheet))
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write ({exc.strerror})") from None
+    w, h = sheet.size_m()
+    origin_mm = [round((c + 0.5) / sheet.px_per_m * 1000, 3) for c in sheet.origin_px]
+    info = {"out": str(out), "family": family, "markers": len(board), "dpi": args.dpi,
+            "size_mm": [round(w * 1000, 3), round(h * 1000, 3)], "pixels": list(sheet.image.shape[::-1]),
+            "origin_mm_from_top_left": origin_mm}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"vservo target render: {out} ({len(board)} {family} markers, {info['size_mm'][0]:.1f} x "
+              f"{info['size_mm'][1]:.1f} mm at {args.dpi:g} dpi; the target frame's origin is "
+              f"{origin_mm[0]:.1f} mm right of and {origin_mm[1]:.1f} mm below the top-left corner)")
+    return 0

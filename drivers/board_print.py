@@ -1,0 +1,122 @@
+"""A printable board: its markers drawn at true scale on a white sheet (PNG with its resolution in the
+file, or a one-page PDF whose page is the sheet's true size), for `vservo target render`.
+
+Each marker is drawn by drivers/tag_conventions.py `marker_image` (the one drawing, so the printed
+corner order is the one the detector reports) and placed by the affine map of its pixels onto the sheet:
+marker pixel centres (a, b) -> M (x right, y up) -> T through X_TM -> sheet pixels (u right, v down, the
+pixel-centre convention). Markers must lie in T's z = 0 plane, facing +z (one sheet of paper)."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vservo.drivers.tag_conventions import marker_cells, marker_image
+from vservo.servo.errors import InputError
+from vservo.servo.target import Board
+
+Array = NDArray[np.float64]
+M_PER_INCH = 0.0254
+
+
+@dataclass
+class Sheet:
+    image: NDArray[np.uint8]  # grey, top row first
+    dpi: float
+    origin_px: tuple[float, float]  # where T's origin lies on the sheet (pixel-centre convention)
+
+    @property
+    def px_per_m(self) -> float:
+        return self.dpi / M_PER_INCH
+
+    def size_m(self) -> tuple[float, float]:
+        h, w = self.image.shape
+        return w / self.px_per_m, h / self.px_per_m
+
+    def to_px(self, p_T: Array) -> Array:
+        """Sheet pixels (pixel-centre convention) of points of T's z = 0 plane."""
+        p = np.asarray(p_T, dtype=float)[..., :2]
+        return np.stack([self.origin_px[0] + p[..., 0] * self.px_per_m,
+                         self.origin_px[1] - p[..., 1] * self.px_per_m], axis=-1)
+
+
+def render_board(board: Board, family: str, dpi: float = 300.0, margin_m: float | None = None) -> Sheet:
+    """The board on a white sheet at `dpi`, with a white margin around the markers (default: two cells
+    of the smallest marker, the quiet zone detectors need)."""
+    if not 50 <= dpi <= 2400:
+        raise InputError(f"target render: dpi must be within 50..2400, got {dpi:g}")
+    for k, X in enumerate(board.X_TM):
+        if abs(X[2, 3]) > 1e-9 or X[2, 2] < 1 - 1e-9:
+            raise InputError(f"target render: marker id {board.ids[k]} is not in the board's z = 0 plane "
+                             "facing +z; only a flat board prints on one sheet")
+    cells = marker_cells(family)
+    margin = 2 * min(board.sizes_m) / cells if margin_m is None else float(margin_m)
+    s = dpi / M_PER_INCH
+    p = board.corners_T()[:, :2]
+    lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+    width, height = (int(np.ceil((hi[0] - lo[0]) * s)), int(np.ceil((hi[1] - lo[1]) * s)))
+    if width * height > 20000 * 20000:
+        raise InputError(f"target render: {width}x{height} px is too large; lower the dpi")
+    # sheet pixel u of T's x: pixel 0 spans [lo_x, lo_x + 1/s), its centre at u = 0
+    origin = (-lo[0] * s - 0.5, hi[1] * s - 0.5)
+    sheet = np.full((height, width), 255, dtype=np.uint8)
+    for k, tag_id in enumerate(board.ids):
+        size = board.sizes_m[k]
+        cell_px = max(4, int(np.ceil(size / cells * s)) * 2)  # drawn finer than the sheet, then resampled
+        drawn = marker_image(family, tag_id, cell_px)
+        n = drawn.shape[0]
+        R, t = board.X_TM[k][:2, :2], board.X_TM[k][:2, 3]
+        # marker pixel (a, b) -> M: x = ((a + 0.5)/n − 0.5)·size, y = (0.5 − (b + 0.5)/n)·size
+        A_M = np.array([[size / n, 0.0, (0.5 / n - 0.5) * size], [0.0, -size / n, (0.5 - 0.5 / n) * size]])
+        A_T = np.hstack([R @ A_M[:, :2], (R @ A_M[:, 2] + t)[:, None]])
+        A_px = np.array([[s, 0.0], [0.0, -s]]) @ A_T + np.array([[0, 0, origin[0]], [0, 0, origin[1]]])
+        placed = cv2.warpAffine(drawn, A_px, (width, height), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+        np.minimum(sheet, placed, out=sheet)
+    return Sheet(sheet, float(dpi), origin)
+
+
+def png_bytes(sheet: Sheet) -> bytes:
+    """PNG of the sheet with a pHYs chunk (pixels per metre), so that printing it at 100 % gives the
+    true size."""
+    ok, png = cv2.imencode(".png", sheet.image)
+    if not ok:
+        raise InputError("target render: PNG encoding failed")
+    data = png.tobytes()
+    ppm = round(sheet.px_per_m)
+    body = b"pHYs" + struct.pack(">IIB", ppm, ppm, 1)
+    chunk = struct.pack(">I", 9) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+    return data[:33] + chunk + data[33:]  # after the 8-byte signature and the 25-byte IHDR chunk
+
+
+def pdf_bytes(sheet: Sheet) -> bytes:
+    """A one-page PDF whose page is the sheet's true size (points of 1/72 inch), the image filling it."""
+    h, w = sheet.image.shape
+    w_pt, h_pt = (v / M_PER_INCH * 72.0 for v in sheet.size_m())
+    pixels = zlib.compress(np.ascontiguousarray(sheet.image).tobytes())
+    content = f"q {w_pt:.4f} 0 0 {h_pt:.4f} 0 0 cm /Im0 Do Q".encode()
+    objects = [
+        b"<< /Type /Catalog /Pages 2 0 R >>",
+        b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
+        (f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w_pt:.4f} {h_pt:.4f}] "
+         "/Resources << /XObject << /Im0 4 0 R >> >> /Contents 5 0 R >>").encode(),
+        (f"<< /Type /XObject /Subtype /Image /Width {w} /Height {h} /ColorSpace /DeviceGray "
+         f"/BitsPerComponent 8 /Filter /FlateDecode /Length {len(pixels)} >>\nstream\n").encode()
+        + pixels + b"\nendstream",
+        f"<< /Length {len(content)} >>\nstream\n".encode() + content + b"\nendstream",
+    ]
+    out = bytearray(b"%PDF-1.4\n")
+    offsets = []
+    for i, body in enumerate(objects, start=1):
+        offsets.append(len(out))
+        out += f"{i} 0 obj\n".encode() + body + b"\nendobj\n"
+    xref = len(out)
+    out += f"xref\n0 {len(objects) + 1}\n0000000000 65535 f \n".encode()
+    out += b"".join(f"{o:010d} 00000 n \n".encode() for o in offsets)
+    out += f"trailer\n<< /Size {len(objects) + 1} /Root 1 0 R >>\nstartxref\n{xref}\n%%EOF\n".encode()
+    return bytes(out)
