@@ -41,6 +41,11 @@ def test_the_rendered_board_puts_every_marker_at_its_true_place_and_size(tmp_pat
     camera = PinholeCamera(1000.0, 1000.0, w / 2, h / 2, w, h)
     found = ArucoTagDetector(family, compute_pose=False).detect(Frame(image, 0.0, 0, camera))
     assert sorted(t.tag_id for t in found.tags) == board.ids
+    # independently of the sheet's own mapping: marker 0's top-left corner lies one margin (2 cells,
+    # 11.25 mm) right of and below the sheet's top-left edge, pixel-centre convention (edge at -0.5)
+    edge_px = 2 * 0.045 / 8 * sheet.px_per_m - 0.5
+    assert np.allclose(found.find(0).corners[0], [edge_px, edge_px], atol=0.3)
+    assert np.allclose(info["origin_mm_from_top_left"], [w / sheet.px_per_m * 500, h / sheet.px_per_m * 500])
     for tag in found.tags:
         k = board.index(tag.tag_id)
         expected = sheet.to_px(board.marker_corners_T(k))
