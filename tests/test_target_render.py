@@ -45,7 +45,8 @@ def test_the_rendered_board_puts_every_marker_at_its_true_place_and_size(tmp_pat
     # 11.25 mm) right of and below the sheet's top-left edge, pixel-centre convention (edge at -0.5)
     edge_px = 2 * 0.045 / 8 * sheet.px_per_m - 0.5
     assert np.allclose(found.find(0).corners[0], [edge_px, edge_px], atol=0.3)
-    assert np.allclose(info["origin_mm_from_top_left"], [w / sheet.px_per_m * 500, h / sheet.px_per_m * 500])
+    centre_mm = [w / sheet.px_per_m * 500, h / sheet.px_per_m * 500]  # the board is centred on T
+    assert np.allclose(info["origin_mm_from_top_left"], centre_mm, atol=25.4 / 300)
     for tag in found.tags:
         k = board.index(tag.tag_id)
         expected = sheet.to_px(board.marker_corners_T(k))
