@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vservo.daemon.schema import load_into, read_yaml, spec
+from vservo.daemon.schema import load_into, read_yaml, resolve_beside, spec
 from vservo.drivers.tag_conventions import MARKER_DICTIONARIES, dictionary_size
 from vservo.servo.errors import ConfigError
 from vservo.servo.se3 import pose_from_rotvec
@@ -131,9 +131,7 @@ def with_board_file(data: dict, config_path: Path) -> dict:
     target = data.get("target")
     if not isinstance(target, dict) or not isinstance(target.get("board"), str):
         return data
-    path = Path(target["board"]).expanduser()
-    if not path.is_absolute():
-        path = (config_path.parent / path).resolve()
+    path = resolve_beside(target["board"], config_path)
     family = target.get("family", "36h11")
     board, _ = read_board_file(path, family if isinstance(family, str) else "36h11")
     return {**data, "target": {**target, "board": board}}

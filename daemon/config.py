@@ -17,7 +17,7 @@ from vservo.daemon.board_config import (
     with_board_file,
 )
 from vservo.daemon.overrides import apply_overrides
-from vservo.daemon.schema import load_into, read_yaml, spec
+from vservo.daemon.schema import load_into, read_yaml, resolve_beside, spec
 from vservo.drivers.tag_conventions import dictionary_size
 from vservo.servo.errors import ConfigError
 from vservo.servo.kinematics import MODEL_NAMES, get_model
@@ -214,9 +214,7 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     camera = data.get("camera")
     if not isinstance(camera, dict) or not isinstance(camera.get("calibration_file"), str):
         return data
-    calib_path = Path(camera["calibration_file"]).expanduser()
-    if not calib_path.is_absolute():
-        calib_path = (config_path.parent / calib_path).resolve()
+    calib_path = resolve_beside(camera["calibration_file"], config_path)
     if not calib_path.is_file():
         raise ConfigError(f"{config_path}: camera.calibration_file: {calib_path} not found")
     calib = read_yaml(calib_path)  # JSON is YAML too
@@ -249,6 +247,9 @@ def _check_target(config: Config, source: str) -> None:
         errors = board_errors(t.board, t.family, source, "target.board")
         if not errors and config.camera.roi_tracking:
             errors = [f"{source}: camera.roi_tracking: follows one tag, not a target.board; set it false"]
+        if not errors and config.law.name == "planned":  # its plan is of a fixed set of points
+            errors = [f"{source}: law.name: planned plans the corners of one tag; with a target.board the "
+                      "markers seen change from tick to tick: choose another law"]
     elif not errors and t.tag_id >= dictionary_size(t.family):
         errors = [f"{source}: target.tag_id: {t.tag_id} is not in {t.family} "
                   f"(ids 0..{dictionary_size(t.family) - 1})"]

@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from vservo.drivers.board_pose import BoardFit, fit_board
+from vservo.daemon.board_target import goal_from_board, view_board
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
@@ -54,18 +54,6 @@ def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goa
     """Desired corners, depths and target pose as seen from the desired camera pose D."""
     p_D = transform_points(X_DT, tag_corners_T(tag_size_m))
     return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
-
-
-def goal_from_board(camera: PinholeCamera, X_DT: Array, board: Board) -> Goal:
-    """The desired view of every corner of the board (4 per marker, board order) from D."""
-    p_D = transform_points(X_DT, board.corners_T())
-    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
-
-
-def goal_subset(goal: Goal, rows: Array) -> Goal:
-    """The goal's points (and depths) at `rows`: the desired view of the markers seen now."""
-    depths = None if goal.depths_m is None else goal.depths_m[rows]
-    return Goal(points_px=goal.points_px[rows], depths_m=depths, X_DT=goal.X_DT)
 
 
 def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
@@ -199,18 +187,7 @@ class Pipeline:
         """Lets a law that plans do so on this frame before the loop's first tick; False when the law
         does not plan or the tag is not seen (it then plans in its first step). The law's PlanningError
         propagates: the run ends before any command."""
-        if not self.plans_ahead:
-            return False
-        detections = self.detector.detect(frame)
-        if self.settings.board is not None:
-            fit = self._fit(frame, detections)
-            if fit is None or not fit.used:
-                return False
-            observation, goal = self.observe_board(frame, fit)
-            observation.q = robot_state.q
-            self.law.prepare(observation, goal)
-            return True
-        tag = detections.find(self.settings.tag_id)
+        tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
         if tag is None:
             return False
         observation = self.observe(frame, tag)
@@ -218,30 +195,15 @@ class Pipeline:
         self.law.prepare(observation, self.goal(frame.camera))
         return True
 
-    def _fit(self, frame: Frame, detections: Detections) -> BoardFit | None:
-        assert self.settings.board is not None
-        return fit_board(detections, self.settings.board, frame.camera, self.settings.max_reprojection_px)
-
-    def observe_board(self, frame: Frame, fit: BoardFit) -> tuple[Observation, Goal]:
-        """The used markers' corners with depths from the board pose (or the depth image), and the goal's
-        matching subset."""
-        depths = depths_from_model(fit.X_CT, fit.points_T)
-        if frame.depth_m is not None:
-            measured = depths_from_image(frame.depth_m, fit.points_px)
-            depths = np.where(np.isfinite(measured), measured, depths)
-        observation = Observation(points_px=fit.points_px, camera=frame.camera, depths_m=depths,
-                                  X_CT=fit.X_CT, t=frame.t_capture)
-        return observation, goal_subset(self.goal(frame.camera), fit.rows)
-
     def _board_observation(self, frame: Frame, detections: Detections
                            ) -> tuple[Observation, Goal, tuple[int, ...], tuple[int, ...]] | TickResult:
         """The board's observation and goal subset, or the hold when too few markers agree."""
         board = self.settings.board
         assert board is not None
-        fit = self._fit(frame, detections)
-        used = tuple(board.ids[k] for k in fit.used) if fit else ()
-        rejected = tuple(board.ids[k] for k in fit.rejected) if fit else ()
-        if len(used) < self.settings.min_markers:
+        view = view_board(frame, detections, board, self.goal(frame.camera),
+                          self.settings.max_reprojection_px)
+        used, rejected = view.used, view.rejected
+        if len(used) < self.settings.min_markers or view.observation is None or view.goal is None:
             outlier = len(used) + len(rejected) >= self.settings.min_markers
             code, status = ((StopCode.DETECTION_OUTLIER, "outlier-rejected") if outlier
                             else (StopCode.TAG_LOST, "tag-missing"))
@@ -250,9 +212,7 @@ class Pipeline:
             missing = self._tag_missing(detections, code, status, what)
             missing.markers_rejected = rejected
             return missing
-        assert fit is not None
-        observation, goal = self.observe_board(frame, fit)
-        return observation, goal, used, rejected
+        return view.observation, view.goal, used, rejected
 
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)

@@ -34,6 +34,12 @@ def read_yaml(path: str | Path) -> dict:
     return data
 
 
+def resolve_beside(name: str, config_path: Path) -> Path:
+    """A file named in a config: `~` expanded, a relative path taken from the config file's folder."""
+    path = Path(name).expanduser()
+    return path if path.is_absolute() else (config_path.parent / path).resolve()
+
+
 class _InvalidError(Exception):
     """One wrong value; load_into collects them so that a file's errors are reported all at once."""
 

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vservo.daemon.board_target import goal_from_board
 from vservo.daemon.cli import main
-from vservo.daemon.pipeline import Pipeline, PipelineSettings, goal_from_board
+from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.apriltag_cv import FAMILIES, ArucoTagDetector, tag_poses_CT
 from vservo.drivers.board_pose import fit_board
 from vservo.drivers.interfaces import Detections, RobotState
