@@ -31,7 +31,7 @@ class GoalBounds:
     min_distance_m: float = 0.05
     max_distance_m: float = 2.0
     max_lateral_m: float = 1.0
-    max_tag_id: int = 586  # AprilTag 36h11 has ids 0..586
+    max_tag_id: int = 586  # AprilTag 36h11 has ids 0..586 (`vservo serve` sets the target family's)
 
 
 @dataclass(frozen=True)

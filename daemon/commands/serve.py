@@ -60,8 +60,12 @@ def serve(args: argparse.Namespace) -> int:
     lifecycle = ServiceLifecycle()  # takes NOTIFY_SOCKET out of the environment before children start
     daemon = ServoDaemon(config)
     daemon.live_view = args.live_view
+    from vservo.daemon.api.requests import GoalBounds
+    from vservo.drivers.tag_conventions import dictionary_size
+
+    bounds = GoalBounds(max_tag_id=dictionary_size(config.target.marker_family) - 1)  # the family's ids
     server = ControlServer(daemon.control, token, host=args.api_host, port=args.api_port,
-                           unix_socket=args.api_socket)
+                           unix_socket=args.api_socket, bounds=bounds)
     with server:
         where = args.api_socket or server.url
         print(f"vservo serve: control API on {where}", flush=True)
