@@ -5,12 +5,14 @@ and the recording says which markers each tick used. The whole board covered: a 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
 from vservo.daemon.app.cell import Wrappers, sim_initial_q
 from vservo.daemon.app.run import run_once
+from vservo.daemon.cli import main
 from vservo.daemon.config import load_config
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import read_recording
@@ -49,7 +51,7 @@ def _run(host: str, fault: str, tmp_path: Path):
     return summary, read_recording(tmp_path / "run.mcap")
 
 
-def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path) -> None:
+def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path, capsys) -> None:
     summary, recording = _run("127.0.0.61", "partial-occlusion", tmp_path)
     assert summary.converged, summary
     assert summary.final_error_px < 1.0
@@ -62,6 +64,10 @@ def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path) -
     after = [tuple(v["markers_used"]) for v in ticks if v["frame_seq"] >= COVER_AT_FRAME]
     assert set(before) == {(0, 1, 2, 3)} and set(after) == {(1, 2)}  # all four, then the uncovered two
     assert len(after) > 20 and all(v["markers_rejected"] == [] for v in ticks)
+    # the recorded config carries the board: replay rebuilds the same pipeline, command for command
+    assert main(["replay", str(tmp_path / "run.mcap"), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    assert replayed["commands_match"] and replayed["mismatches"] == 0 and replayed["complete"]
 
 
 def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) -> None:
