@@ -156,6 +156,38 @@ def test_fewer_markers_than_min_markers_is_a_hold_then_tag_lost(board_cam: SimCa
     assert last.stop_reason is not None and last.stop_reason.code is StopCode.TAG_LOST
 
 
+class _ShiftOne:
+    """The real detector, with marker `tag_id` reported 20 px off (its pose refitted, as a detector
+    would): a wrong decode or a marker stuck on top of the board."""
+
+    def __init__(self, inner: ArucoTagDetector, tag_id: int) -> None:
+        self.inner, self.tag_id = inner, tag_id
+
+    def detect(self, frame):
+        found = self.inner.detect(frame)
+        for tag in found.tags:
+            if tag.tag_id == self.tag_id:
+                tag.corners = tag.corners + np.array([20.0, 0.0])
+                tag.poses_CT, tag.reprojection_errors_px = tag_poses_CT(tag.corners, 0.05, frame.camera)
+        return found
+
+
+@pytest.mark.sim
+def test_the_pipeline_rejects_an_outlier_marker_and_holds_when_too_few_agree(
+        board_cam: SimCamera, joints: SettableJoints) -> None:
+    frame = board_cam.read(1.0)
+    pipeline = _pipeline(min_markers=3)
+    pipeline.detector = _ShiftOne(_detector(), 5)
+    result = pipeline.tick(frame, _state(joints.q, frame.t_capture), frame.t_capture)
+    assert result.markers_rejected == (5,) and result.markers_used == (3, 4, 6)
+    assert result.hold is None and np.any(result.V_B_cmd)
+    pipeline = _pipeline(min_markers=4)  # the three that agree are too few now
+    pipeline.detector = _ShiftOne(_detector(), 5)
+    result = pipeline.tick(frame, _state(joints.q, frame.t_capture), frame.t_capture)
+    assert result.hold is not None and result.hold.code is StopCode.DETECTION_OUTLIER
+    assert result.markers_rejected == (5,) and not np.any(result.V_B_cmd)
+
+
 BAD_BOARDS = {
     "duplicate-ids": ("markers:\n  - {id: 1, size_m: 0.05}\n"
                       "  - {id: 1, size_m: 0.05, X_TM: {translation_m: [0.1, 0, 0]}}\n",
