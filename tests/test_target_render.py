@@ -18,6 +18,8 @@ from vservo.drivers.apriltag_cv import ArucoTagDetector
 from vservo.drivers.board_print import render_board
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import pose_from_rotvec
+from vservo.servo.target import Board
 
 REPO = Path(__file__).resolve().parents[1]
 BOARD_FILE = REPO / "config" / "board_2x2.yaml"
@@ -53,6 +55,19 @@ def test_the_rendered_board_puts_every_marker_at_its_true_place_and_size(tmp_pat
         assert np.max(np.linalg.norm(tag.corners - expected, axis=1)) < 0.3
         side_m = np.linalg.norm(tag.corners[1] - tag.corners[0]) / sheet.px_per_m
         assert abs(side_m - board.sizes_m[k]) < 0.1e-3  # true scale: within 0.1 mm
+
+
+def test_markers_turned_in_the_board_plane_are_drawn_where_their_poses_say() -> None:
+    board = Board([5, 7], [0.04, 0.03], [pose_from_rotvec([0, 0, 0], np.deg2rad([0, 0, 30])),
+                                         pose_from_rotvec([0.06, 0.01, 0], np.deg2rad([0, 0, -100]))])
+    sheet = render_board(board, "aruco_5x5_50", 300.0)
+    h, w = sheet.image.shape
+    camera = PinholeCamera(1000.0, 1000.0, w / 2, h / 2, w, h)
+    found = ArucoTagDetector("aruco_5x5_50", compute_pose=False).detect(Frame(sheet.image, 0.0, 0, camera))
+    assert sorted(t.tag_id for t in found.tags) == [5, 7]
+    for tag in found.tags:  # corner 0 is the marker's own top-left, wherever it is turned to
+        expected = sheet.to_px(board.marker_corners_T(board.index(tag.tag_id)))
+        assert np.max(np.linalg.norm(tag.corners - expected, axis=1)) < 0.3
 
 
 def test_the_pdf_page_is_the_sheets_true_size_and_a_tilted_board_is_refused(tmp_path: Path, capsys):
