@@ -20,8 +20,10 @@ camera:
   calibration_file: /etc/vservo/camera.yaml   # from `vservo calib intrinsics/handeye`: K, dist and X_EC
 
 target:
+  family: 36h11            # AprilTag 36h11 | 36h10 | 25h9 | 16h5, or aruco_4x4_50 ... aruco_original
   tag_id: 3
   tag_size_m: 0.080
+  # board: board_2x2.yaml  # several markers instead (a board file beside this one; README "Targets")
 
 goal:
   camera_in_target:
