@@ -108,7 +108,6 @@ def _tcp_offset(config: Config, model_known: bool) -> Check:
 
 # ------------------------------------------------------------------ camera, tag
 def check_camera(config: Config, cell: Cell) -> list[Check]:
-
     cc = config.camera
     camera = cell.open_camera()
     frames = [camera.read(cc.frame_timeout_s + 5.0)]  # the first frame may be slow (pipeline start)
