@@ -30,7 +30,8 @@ TWIST_CMD = "/vservo/twist_cmd"  # after the safety filter: what was sent
 GOAL = "/vservo/goal"  # desired features
 LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
 PLAN = "/vservo/plan"  # the `planned` law's plan, when made or re-made (servo/laws/planned.py plan_message)
-TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it)
+TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it); with a board
+# also "markers_used" and "markers_rejected": the ids of the markers servoed on and rejected as outliers
 STATE = "/vservo/state"  # state-machine transitions {"from", "to", "reason"}
 STOP = "/vservo/stop"
 SUMMARY = "/vservo/summary"
