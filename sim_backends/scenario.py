@@ -19,6 +19,7 @@ from vservo.servo.kinematics import get_model
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
 from vservo.servo.planning.planner import PlannerConfig, RobotKinematics
 from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
+from vservo.servo.stereo import StereoView, fit_pose, triangulate
 
 Array = NDArray[np.float64]
 
@@ -56,6 +57,26 @@ class ScenarioRobot:
 
 
 @dataclass(frozen=True)
+class ScenarioStereo:
+    """A rectified stereo rig (001 Sec. 4.2): the scenario's camera is the left one, the right one sits
+    `baseline_m` along its x axis with the same intrinsics. Each pixel coordinate of both views gets
+    independent uniform noise of ±noise_px (u, v), then is rounded to the `quantisation_px` grid."""
+
+    baseline_m: float = 0.075  # the OAK's
+    noise_px: tuple[float, float] = (0.0, 0.0)
+    quantisation_px: float = 0.0
+
+    @property
+    def X_RL(self) -> Array:
+        return make_pose(None, [-self.baseline_m, 0.0, 0.0])
+
+    @property
+    def sigma_px(self) -> Array:
+        """Standard deviation (u, v) of the uniform noise: half-width / √3."""
+        return np.asarray(self.noise_px) / np.sqrt(3.0)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One benchmark case: camera, target model points in T, initial and desired camera poses X_TC."""
 
@@ -70,6 +91,7 @@ class Scenario:
     planner: dict[str, Any] = field(default_factory=dict)  # PlannerConfig keys for the `planned` law
     calibration_cases: tuple[CalibrationCase, ...] = ()
     robot: ScenarioRobot | None = None
+    stereo: ScenarioStereo | None = None
 
 
 # robot models a scenario may name: module with fk, jacobian, Q_MIN, Q_MAX (servo/ur5e.py's interface)
@@ -135,7 +157,8 @@ class _Fields:
 # the keys a scenario file may hold (docs/facts/papers.md); anything else is refused, as in the config
 _KEYS: dict[str, tuple[str, ...]] = {
     "": ("name", "source", "notes", "camera", "target", "initial", "desired", "planner", "robot"),
-    "camera": ("fx", "fy", "cx", "cy", "width", "height"),
+    "camera": ("fx", "fy", "cx", "cy", "width", "height", "stereo"),
+    "camera.stereo": ("baseline_m", "noise_px", "quantisation_px"),
     "target": ("points_m",),
     "initial": ("camera_in_target",),
     "desired": ("camera_in_target",),
@@ -207,6 +230,21 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
     return kw, tuple(cases)
 
 
+def _stereo_section(f: _Fields, data: dict) -> ScenarioStereo | None:
+    sec = data["camera"].get("stereo") if isinstance(data.get("camera"), dict) else None
+    if sec is None:
+        return None
+    if not isinstance(sec, dict):
+        raise f.fail("camera.stereo", "must be a mapping {baseline_m, noise_px: [u, v], quantisation_px}")
+    d, key = ScenarioStereo(), "camera.stereo."
+    b = f.number(data, key + "baseline_m", 1e-3, 10.0) if "baseline_m" in sec else d.baseline_m
+    noise = tuple(f.vector(data, key + "noise_px", 2, 100.0)) if "noise_px" in sec else d.noise_px
+    if min(noise) < 0:
+        raise f.fail(key + "noise_px", f"must be >= 0, got {shown(list(noise))}")
+    q = f.number(data, key + "quantisation_px", 0.0, 100.0) if "quantisation_px" in sec else 0.0
+    return ScenarioStereo(b, (float(noise[0]), float(noise[1])), q)
+
+
 def _robot_section(f: _Fields, data: dict, X_TC0: Array) -> ScenarioRobot | None:
     sec = data.get("robot")
     if sec is None:
@@ -255,7 +293,7 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
         raise f.fail("name", f"must be a string, got {shown(name)}")
     planner, cases = _planner_section(f, data)
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
-                    origin, planner, cases, _robot_section(f, data, X0))
+                    origin, planner, cases, _robot_section(f, data, X0), _stereo_section(f, data))
 
 
 def _check_points(points_T: Array, f: _Fields) -> None:
@@ -348,6 +386,7 @@ class _Sensor:
         self.camera = sc.camera.with_intrinsics_error(cfg.intrinsics_error)
         self.rng = np.random.default_rng(cfg.seed)
         self.estimate = bool(cfg.noise_px or cfg.noise_v_px or cfg.quantisation_px or cfg.intrinsics_error)
+        self.estimate = self.estimate or sc.stereo is not None
         self.X_CT_est: Array | None = None
 
     def pixels(self, uv: Array) -> Array:
@@ -366,7 +405,29 @@ class _Sensor:
         xy = self.camera.pixels_to_normalized(uv)
         return refine_pose(X_CT_true if start is None else start, self.sc.points_T, xy)
 
+    def rig_pixels(self, uv: Array) -> Array:
+        """One view of the stereo rig as measured: uniform ±noise_px (u, v), then the pixel grid."""
+        rig = self.sc.stereo
+        uv = uv + self.rng.uniform(-1, 1, uv.shape) * np.asarray(rig.noise_px)
+        if rig.quantisation_px:
+            uv = np.round(uv / rig.quantisation_px) * rig.quantisation_px
+        return uv
+
+    def observe_stereo(self, X_CT: Array, t: float, q: Array | None) -> Observation:
+        """Both views measured, the points triangulated (servo/stereo.py): depths from them, the pose
+        fitted to them; the right view goes to the law (disparity)."""
+        rig = self.sc.stereo
+        p_L = transform_points(X_CT, self.sc.points_T)
+        uv_l = self.rig_pixels(self.sc.camera.project(p_L))
+        uv_r = self.rig_pixels(self.sc.camera.project(transform_points(rig.X_RL, p_L)))
+        P, _ = triangulate(uv_l, self.camera, uv_r, self.camera, rig.X_RL, rig.sigma_px)
+        self.X_CT_est = fit_pose(self.sc.points_T, P)
+        return Observation(uv_l, self.camera, P[:, 2], self.X_CT_est, t, q=q,
+                           stereo=StereoView(uv_r, self.camera, rig.X_RL))
+
     def observe(self, X_CT: Array, uv_true: Array, t: float, q: Array | None = None) -> Observation:
+        if self.sc.stereo is not None:
+            return self.observe_stereo(X_CT, t, q)
         uv = self.pixels(uv_true)
         self.X_CT_est = self.pose(X_CT, uv, self.X_CT_est)
         if self.cfg.depth_source == "image":  # a depth camera read at each corner
@@ -425,6 +486,10 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
         errors.append(err)
         if np.any(sc.camera.border_margin(uv) < 0):  # a point outside the image cannot be measured
             failure = "visibility-lost"
+            break
+        if sc.stereo is not None and np.any(
+                sc.camera.border_margin(sc.camera.project(transform_points(sc.stereo.X_RL, p_C))) < 0):
+            failure = "visibility-lost: right view"
             break
         if sc.robot is not None and (np.any(q < sc.robot.q_min) or np.any(q > sc.robot.q_max)):
             j = int(np.argmax((q < sc.robot.q_min) | (q > sc.robot.q_max)))

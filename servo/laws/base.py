@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.stereo import StereoView
 
 Array = NDArray[np.float64]
 
@@ -23,6 +24,7 @@ class Observation:
     `depths_m` (N,): depth Z of each point in the camera frame, when known (tag pose or depth image).
     `X_CT`: target pose in the camera frame, when estimated.
     `q`: the arm's joint angles, for laws that plan in joint space (`planned` with joint limits).
+    `stereo`: the right camera's view of the same points (servo/stereo.py), when the camera is a pair.
     """
 
     points_px: Array
@@ -31,6 +33,7 @@ class Observation:
     X_CT: Array | None = None
     t: float = 0.0
     q: Array | None = None  # joint angles (rad) at the time of the frame, when the robot is known
+    stereo: StereoView | None = None  # the right view (001 Sec. 2.2), matched corner for corner
 
 
 @dataclass

@@ -21,7 +21,8 @@ from vservo.servo.features import (
 from vservo.servo.laws.base import Goal, LawOutput, Observation
 from vservo.servo.laws.common import GainLaw
 from vservo.servo.linalg import pinv_solve
-from vservo.servo.se3 import skew
+from vservo.servo.se3 import adjoint, skew
+from vservo.servo.stereo import X_LM, rectified_baseline
 
 Array = NDArray[np.float64]
 
@@ -67,8 +68,10 @@ class Points3D(LinearPointLaw):
 
 class Disparity(LinearPointLaw):
     """Stereo feature s_i = ((u_l + u_r), (v_l + v_r), 1)/(u_l − u_r) of a parallel rig with baseline b
-    centred on C (001 eqs. (12)–(15)). With a mono camera and depth the law renders the rig's two views
-    from the measured points (a virtual rig), so the feature is measured as the paper's would be."""
+    centred on C (001 eqs. (12)–(15)). With a real (rectified) pair in the observation the feature comes
+    from the two measured views, b from their calibration, and the rig frame M sits midway between the
+    cameras, so the twist is moved to the left camera C: V_C = Ad(X_CM) V_M. With a mono camera and depth
+    the law renders the rig's two views from the measured points (a virtual rig centred on C)."""
 
     name = "disparity"
 
@@ -84,6 +87,23 @@ class Disparity(LinearPointLaw):
 
     def feature(self, p_C: Array, camera: PinholeCamera) -> Array:
         return disparity_feature(*stereo_pixels(p_C, camera, self.baseline_m))
+
+    def step(self, observation: Observation, goal: Goal) -> LawOutput:
+        st = observation.stereo
+        if st is None:
+            return super().step(observation, goal)
+        cam = observation.camera
+        b = rectified_baseline(st.X_RL, cam, st.camera)
+        pv = self.views(observation, goal)
+        A = disparity_matrix(cam, b)  # 001 eq. (14)
+        s = disparity_feature(pv.uv, st.camera.undistort_pixels(st.points_px))  # eq. (12), measured
+        half = np.array([b / 2.0, 0.0, 0.0])
+        s_star = (points_3d(pv.xy_star, pv.Z_star) - half) @ A.T  # the goal's points in M, eq. (13)
+        e = (s - s_star).ravel()
+        L = linear_point_interaction(A, np.linalg.solve(A, s.T).T)  # eq. (15): p_i = A⁻¹ s_i
+        V_M = -self.gain * pinv_solve(L, e)[0]
+        V = adjoint(X_LM(b)) @ V_M
+        return self.output(V, pv.error_px, feature_error=float(np.linalg.norm(e)), baseline_m=b)
 
 
 class PoseFp(GainLaw):

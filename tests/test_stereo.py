@@ -1,0 +1,213 @@
+"""Stereo as Cervera's 3-D sensor (001_fe7eab1d737ac024.txt Sec. 2.2, 4.2): triangulation and its
+covariance against the rectified closed form and finite differences, a χ² test of the covariance, the
+disparity law on two real views, and the stereo Table 2 scenario."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
+from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.laws.cervera import Disparity, Points3D, PoseFp
+from vservo.servo.se3 import exp_so3, make_pose, transform_points
+from vservo.servo.stereo import StereoView, fit_pose, rectified_baseline, triangulate
+from vservo.sim_backends.scenario import (
+    SCENARIO_DIR,
+    RunConfig,
+    ScenarioStereo,
+    load_scenario,
+    parse_scenario,
+    run_scenario,
+)
+
+CAM = PinholeCamera(300.0, 450.0, 99.5, 99.5, 200, 200)
+B = 0.118
+X_RL = make_pose(None, [-B, 0.0, 0.0])  # rectified: right camera 118 mm along the left one's x
+SQUARE = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [0, 0, 0]], float) * 0.055
+TABLE2 = SCENARIO_DIR / "cervera-table2-stereo.yaml"
+
+
+def _views(p_L: np.ndarray, X: np.ndarray = X_RL, cam: PinholeCamera = CAM) -> tuple[np.ndarray, np.ndarray]:
+    return cam.project(p_L), cam.project(transform_points(X, p_L))
+
+
+def _numeric_jacobian(uv_l: np.ndarray, uv_r: np.ndarray, X: np.ndarray, cam: PinholeCamera,
+                      h: float = 1e-4) -> np.ndarray:
+    """∂p/∂(u_l, v_l, u_r, v_r) per point (N, 3, 4) by central differences of `triangulate`."""
+    J = np.zeros((uv_l.shape[0], 3, 4))
+    for k in range(4):
+        d = np.zeros((uv_l.shape[0], 4))
+        d[:, k] = h
+        plus = triangulate(uv_l + d[:, :2], cam, uv_r + d[:, 2:], cam, X)[0]
+        minus = triangulate(uv_l - d[:, :2], cam, uv_r - d[:, 2:], cam, X)[0]
+        J[:, :, k] = (plus - minus) / (2 * h)
+    return J
+
+
+def test_rectified_triangulation_matches_the_closed_form() -> None:
+    """Parallel rig: Z = f_u b / d, X = Z x_l, Y = Z y_l, σ_Z = Z² / (f_u b) · √2 σ_u."""
+    p = np.array([[0.02, -0.03, 0.3], [-0.05, 0.04, 0.6], [0.0, 0.0, 1.0]])
+    uv_l, uv_r = _views(p)
+    sigma = (0.7, 1.3)
+    P, C = triangulate(uv_l, CAM, uv_r, CAM, X_RL, sigma)
+    d = uv_l[:, 0] - uv_r[:, 0]
+    Z = CAM.fx * B / d
+    np.testing.assert_allclose(P[:, 2], Z, rtol=1e-12)
+    np.testing.assert_allclose(P, p, atol=1e-12)
+    np.testing.assert_allclose(np.sqrt(C[:, 2, 2]), Z**2 / (CAM.fx * B) * np.sqrt(2) * sigma[0], rtol=1e-9)
+
+
+@pytest.mark.parametrize("rectified", [True, False])
+def test_covariance_is_the_first_order_propagation(rectified: bool) -> None:
+    """C = J Σ Jᵀ with J the finite-difference derivative of the triangulation, also off the epipolar
+    line (noisy pixels: the least-squares residual is not zero) and for a general (verged) rig."""
+    rng = np.random.default_rng(3)
+    X = X_RL if rectified else make_pose(exp_so3([0.02, -0.15, 0.03]), [-0.09, 0.004, 0.01])
+    cam = CAM if rectified else PinholeCamera(300, 450, 99.5, 99.5, 200, 200, (-0.2, 0.05, 0.001, 0, 0))
+    p = np.column_stack([rng.uniform(-0.1, 0.1, (6, 2)), rng.uniform(0.3, 1.0, 6)])
+    uv_l, uv_r = _views(p, X, cam)
+    uv_l, uv_r = uv_l + rng.normal(0, 1.5, uv_l.shape), uv_r + rng.normal(0, 1.5, uv_r.shape)
+    sigma = np.array([0.8, 1.6])
+    _, C = triangulate(uv_l, cam, uv_r, cam, X, sigma)
+    J = _numeric_jacobian(uv_l, uv_r, X, cam)
+    expected = J @ np.diag(np.tile(sigma**2, 2)) @ J.transpose(0, 2, 1)
+    np.testing.assert_allclose(C, expected, rtol=2e-5, atol=1e-14)
+
+
+def test_covariance_is_consistent_with_the_observed_error_chi2() -> None:
+    """200 frames of the square at 0.3–1 m, Gaussian pixel noise (σ_u, σ_v) = (1, 2)/√3 (the paper's
+    ±1/±2 px uniform noise's σ): Σ eᵀ C⁻¹ e over frames and corners follows χ²(3·N) (two-sided 0.1 %)."""
+    rng = np.random.default_rng(13)
+    sigma = np.array([1.0, 2.0]) / np.sqrt(3)
+    total, dof = 0.0, 0
+    for _ in range(200):
+        t = [*rng.uniform(-0.03, 0.03, 2), rng.uniform(0.3, 1.0)]
+        X_CT = make_pose(exp_so3(rng.uniform(-0.3, 0.3, 3)), t)
+        p = transform_points(X_CT, SQUARE)
+        uv_l, uv_r = _views(p)
+        uv_l, uv_r = uv_l + rng.normal(0, sigma, uv_l.shape), uv_r + rng.normal(0, sigma, uv_r.shape)
+        P, C = triangulate(uv_l, CAM, uv_r, CAM, X_RL, sigma)
+        e = P - p
+        total += float(np.einsum("ni,nij,nj->", e, np.linalg.inv(C), e))
+        dof += 3 * len(p)
+    assert stats.chi2.ppf(0.0005, dof) < total < stats.chi2.ppf(0.9995, dof), (total, dof)
+
+
+def test_unrectified_or_mismatched_pairs_are_refused_by_the_disparity_feature() -> None:
+    assert rectified_baseline(X_RL, CAM, CAM) == pytest.approx(B)
+    with pytest.raises(InputError, match="not rectified"):
+        rectified_baseline(make_pose(exp_so3([0, 0.01, 0]), [-B, 0, 0]), CAM, CAM)
+    with pytest.raises(InputError, match="equal"):
+        rectified_baseline(X_RL, CAM, dataclasses.replace(CAM, fx=301.0))
+    with pytest.raises(InputError, match="do not match"):
+        triangulate(np.zeros((4, 2)), CAM, np.zeros((3, 2)), CAM, X_RL)
+
+
+def test_fit_pose_recovers_the_pose_from_points() -> None:
+    X = make_pose(exp_so3([0.3, -2.0, 1.1]), [0.1, -0.2, 0.7])
+    np.testing.assert_allclose(fit_pose(SQUARE, transform_points(X, SQUARE)), X, atol=1e-12)
+
+
+def _stereo_obs_goal(X_CT: np.ndarray, X_DT: np.ndarray) -> tuple[Observation, Goal]:
+    p, p_s = transform_points(X_CT, SQUARE), transform_points(X_DT, SQUARE)
+    uv_l, uv_r = _views(p)
+    obs = Observation(uv_l, CAM, p[:, 2], X_CT, stereo=StereoView(uv_r, CAM, X_RL))
+    return obs, Goal(CAM.project(p_s), p_s[:, 2], X_DT)
+
+
+def test_disparity_law_on_real_views_is_the_rig_law_moved_to_the_left_camera() -> None:
+    """The feature measured from two views (eq. 12) is the mono law's virtual rig centred on M = L + b/2:
+    the twist equals Ad(X_LM) V_M, V_M the virtual-rig law on the points seen from M; and the rig
+    centroid moves straight, ṗ = λ(p* − p) (eq. 11 via 15)."""
+    X_CT = make_pose(exp_so3([0.1, -0.3, 0.6]), [0.02, 0.01, 0.55])
+    X_DT = make_pose(exp_so3([0.0, 0.2, -0.2]), [-0.01, 0.02, 0.45])
+    obs, goal = _stereo_obs_goal(X_CT, X_DT)
+    V_L = Disparity(0.5).step(obs, goal).V_C
+    X_ML = make_pose(None, [-B / 2, 0, 0])
+    pm, pm_s = transform_points(X_ML @ X_CT, SQUARE), transform_points(X_ML @ X_DT, SQUARE)
+    mono = Observation(CAM.project(pm), CAM, pm[:, 2])
+    V_M = Disparity(0.5, baseline_m=B).step(mono, Goal(CAM.project(pm_s), pm_s[:, 2])).V_C
+    np.testing.assert_allclose(V_L[3:], V_M[3:], atol=1e-12)
+    np.testing.assert_allclose(V_L[:3], V_M[:3] + np.cross([B / 2, 0, 0], V_M[3:]), atol=1e-12)
+    c, c_s = transform_points(X_CT, SQUARE).mean(0), transform_points(X_DT, SQUARE).mean(0)
+    np.testing.assert_allclose(-V_L[:3] - np.cross(V_L[3:], c), 0.5 * (c_s - c), atol=1e-12)
+
+
+def test_disparity_law_reads_the_right_view() -> None:
+    """A disparity that says the target is farther (right view shifted left) makes the law approach."""
+    X = make_pose(None, [0.0, 0.0, 0.5])
+    obs, goal = _stereo_obs_goal(X, X)
+    assert np.linalg.norm(Disparity(0.5).step(obs, goal).V_C) < 1e-12
+    obs.stereo.points_px = obs.stereo.points_px + np.array([5.0, 0.0])  # smaller disparity: farther
+    assert Disparity(0.5).step(obs, goal).V_C[2] > 0
+
+
+# --- the stereo Table 2 case (scenario file) ----------------------------------------------------------
+
+
+def test_table2_stereo_scenario_is_the_papers_rig() -> None:
+    sc = load_scenario(TABLE2)
+    assert (sc.camera.fx, sc.camera.fy, sc.camera.width, sc.camera.height) == (300, 450, 200, 200)
+    assert sc.stereo == ScenarioStereo(0.118, (1.0, 2.0), 1.0)
+    assert len(sc.points_T) == 5
+
+
+def test_scenario_stereo_keys_are_checked() -> None:
+    data = yaml.safe_load(TABLE2.read_text())
+    data["camera"]["stereo"]["noise"] = [1, 2]
+    with pytest.raises(InputError, match=r"field 'camera.stereo.noise': unknown key"):
+        parse_scenario(data, "bad.yaml")
+    data["camera"]["stereo"] = {"baseline_m": -0.1}
+    with pytest.raises(InputError, match=r"field 'camera.stereo.baseline_m'"):
+        parse_scenario(data, "bad.yaml")
+
+
+@pytest.mark.parametrize("law", [Points3D(0.5), PoseFp(0.5)], ids=lambda law: law.name)
+def test_table2_stereo_converges_on_a_straight_centroid_line(law) -> None:
+    """Sec. 4.2 noise (±1 px u, ±2 px v uniform, both views), 200×200 grid, λ = 0.5, points and pose from
+    triangulation: converges below 1 px, the target centroid on a straight line in the camera frame
+    (eqs. 11, 26) within 2 % of the path."""
+    sc = load_scenario(TABLE2)
+    r = run_scenario(sc, law, RunConfig(tolerance_px=1.0, seed=7))
+    assert r.converged, r.failure
+    assert r.final_error_px < 1.0
+    assert r.centroid_line_deviation < 0.02
+
+
+def _table2_without_tilt() -> object:
+    """The stereo Table 2 case with the desired rotation (0, 26, −50)° instead of (−6, 26, −50)°, rig
+    aimed at the target at Table 2's distance. With the tilt, A of eq. (14) weights depth 1/(2F_u) as
+    much as x, ‖A(p − p*)‖ is far from a rotation-invariant metric, and disparity (as depth2d, with or
+    without stereo, with or without noise) stops at a stationary point L⁺e = 0 at 2.3 px (README)."""
+    R = exp_so3(np.deg2rad([0.0, 26.0, -50.0]))
+    d = float(np.linalg.norm([-0.304, 0.251, -0.366]))
+    return dataclasses.replace(load_scenario(TABLE2), X_TC_desired=make_pose(R, R @ [-B / 2, 0, -d]))
+
+
+def test_table2_stereo_disparity_converges_on_the_grid() -> None:
+    """disparity with its features from the two quantised views (200×200 grid) converges below 1 px,
+    the rig centroid on a straight line (eq. 11 holds for the disparity feature, Sec. 2.2)."""
+    sc = _table2_without_tilt()
+    sc = dataclasses.replace(sc, stereo=dataclasses.replace(sc.stereo, noise_px=(0.0, 0.0)))
+    r = run_scenario(sc, Disparity(0.5), RunConfig(tolerance_px=1.0))
+    assert r.converged, r.failure
+    assert r.final_error_px < 1.0
+    assert r.centroid_line_deviation < 0.02
+
+
+def test_table2_stereo_disparity_noise_floor() -> None:
+    """Under the paper's noise disparity settles, on a straight centroid line, at a noise floor above
+    1 px (measured 2.4 px RMS): per-corner disparity noise of 1.3 % reads as depth noise that the
+    A-weighted fit turns into camera tilt (points3d, Euclidean, does not; the paper: 'quality is worse
+    with the stereo 2D features'). Asserted: bounded, straight, and not below 1 px."""
+    r = run_scenario(_table2_without_tilt(), Disparity(0.5),
+                     RunConfig(tolerance_px=1.0, max_iterations=1200, stall_iterations=5000, seed=3))
+    tail = r.error_px[600:]
+    assert 1.0 < float(np.mean(tail)) < 3.5
+    assert r.centroid_line_deviation < 0.02
