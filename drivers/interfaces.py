@@ -29,6 +29,10 @@ class Frame:
     seq: int
     camera: PinholeCamera
     depth_m: NDArray[np.float32] | None = None  # HxW metres aligned to `image`, 0 or NaN = no data
+    # a stereo camera: this frame is the left view, `right` the right one (its own image and camera
+    # model, same capture), X_RL the calibrated left->right transform (p_R = X_RL p_L, servo/stereo.py)
+    right: Frame | None = None
+    X_RL: NDArray[np.float64] | None = None
 
 
 @dataclass

@@ -4,7 +4,9 @@
 drivers). Each `read` waits for the next frame time at `rate_hz`, asks `joint_state()` for the arm's
 joint angles (the daemon passes the emulator's sim channel), renders, adds optional Gaussian sensor noise
 and returns an RGB uint8 frame, top row first, with the intrinsics MuJoCo's `fovy` camera really has
-(sim-vision-notes.md: fx = fy = (H/2)/tan(fovy/2), cx = W/2 − 0.5, cy = H/2 − 0.5).
+(sim-vision-notes.md: fx = fy = (H/2)/tan(fovy/2), cx = W/2 − 0.5, cy = H/2 − 0.5). With
+`stereo_baseline_m` it is a rectified stereo pair (the OAK's two mono cameras, 001 Sec. 2.2): the camera
+is the left one, a second image is rendered from `stereo_baseline_m` along its x axis (Frame.right).
 
 The renderer (0.2–0.8 s to create) is made once, on the first frame, and all MuJoCo work runs in one
 worker thread owned by the camera: an EGL context can be current in one thread only (another thread's
@@ -32,7 +34,7 @@ from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import URModel
-from vservo.servo.se3 import inv
+from vservo.servo.se3 import inv, make_pose
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
@@ -114,7 +116,12 @@ class SimCamera:
         seed: int = 0,
         tag_family: str = "36h11",
         arm: URModel = ur5e_mjcf.DEFAULT_ARM,
+        stereo_baseline_m: float | None = None,
     ) -> None:
+        if stereo_baseline_m is not None and not 0 < stereo_baseline_m <= 1.0:
+            raise InputError(f"sim camera: stereo_baseline_m must be in (0, 1] m, got {stereo_baseline_m}")
+        # the right camera of a rectified pair: b along the left one's x (p_R = X_RL p_L)
+        self.X_RL = None if stereo_baseline_m is None else make_pose(None, [-float(stereo_baseline_m), 0, 0])
         if not (width > 0 and height > 0 and 0 < fovy_deg < 180 and rate_hz > 0 and noise_std >= 0):
             raise InputError(
                 f"sim camera: need width, height, rate_hz > 0, 0 < fovy_deg < 180 and noise_std >= 0 "
@@ -155,7 +162,11 @@ class SimCamera:
         return inv(self.arm.flange(q) @ self.X_EC) @ self.X_BT
 
     def render(self, q: ArrayLike) -> NDArray[np.uint8]:
-        """The noiseless RGB image (H, W, 3) at joint angles q, top row first."""
+        """The noiseless RGB image (H, W, 3) at joint angles q, top row first (the left one of a pair)."""
+        return self.render_pair(q)[0]
+
+    def render_pair(self, q: ArrayLike) -> tuple[NDArray[np.uint8], NDArray[np.uint8] | None]:
+        """The noiseless left and right images at q (right None for a mono camera)."""
         q = np.asarray(q, dtype=float).ravel()
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise HardwareError(f"sim camera: joint state must be 6 finite angles, got {q!r}")
@@ -167,12 +178,18 @@ class SimCamera:
             raise HardwareError("sim camera: used after close")
         return self._gl_thread.submit(fn, *args).result()
 
-    def _render_in_gl_thread(self, q: Array) -> NDArray[np.uint8]:
+    def _render_in_gl_thread(self, q: Array) -> tuple[NDArray[np.uint8], NDArray[np.uint8] | None]:
         if self._renderer is None:
             self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
         ur5e_mjcf.set_joints(self._model, self._data, q)
         self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
-        return self._renderer.render()
+        left = self._renderer.render()
+        if self.X_RL is None:
+            return left, None
+        eye = self._data.cam(ur5e_mjcf.CAMERA_NAME)  # MuJoCo's camera x axis is C's x axis
+        eye.xpos[:] = eye.xpos - eye.xmat.reshape(3, 3) @ self.X_RL[:3, 3]  # set_joints restores it
+        self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME)
+        return left, self._renderer.render()
 
     def read(self, timeout: float = 1.0) -> Frame:
         self._pacer.wait(timeout)
@@ -183,10 +200,15 @@ class SimCamera:
         except Exception as exc:
             raise HardwareError(f"sim camera: joint state unavailable: {exc}") from exc
         t_capture = time.monotonic()  # the image shows the arm at q, sampled now
-        image = self.render(q)
+        image, right = self.render_pair(q)
         image = add_sensor_noise(image, self.noise_std, self._rng)
         seq, self._seq = self._seq, self._seq + 1
-        return Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
+        frame = Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
+        if right is not None:
+            right = add_sensor_noise(right, self.noise_std, self._rng)
+            frame.right = Frame(image=right, t_capture=t_capture, seq=seq, camera=self.camera)
+            frame.X_RL = self.X_RL.copy()
+        return frame
 
     def close(self) -> None:
         """Frees the renderer; the camera cannot be read afterwards. Closing twice is harmless."""

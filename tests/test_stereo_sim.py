@@ -1,0 +1,65 @@
+"""The rendered stereo pair (sim camera with a baseline, the OAK's 7.5 cm by default in the daemon):
+corners detected in both real rendered views, matched by id and order, triangulate to the true depth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vservo.sim_backends import ur5e_mjcf
+
+# isort: split
+
+from vservo.drivers.apriltag_cv import ArucoTagDetector
+from vservo.servo.errors import InputError
+from vservo.servo.se3 import exp_so3, make_pose, transform_points
+from vservo.servo.stereo import triangulate
+from vservo.servo.target import tag_corners_T
+from vservo.sim_backends.sim_camera import SettableJoints, SimCamera
+
+pytestmark = pytest.mark.sim
+
+R_FACING = np.diag([1.0, -1.0, -1.0])  # tag facing the camera
+
+
+@pytest.fixture(scope="module")
+def rig():
+    joints = SettableJoints(ur5e_mjcf.Q_VIEW)
+    camera = SimCamera(joints, tag_size_m=0.1, rate_hz=1000.0, stereo_baseline_m=0.075)
+    yield camera, joints
+    camera.close()
+
+
+def test_stereo_frames_carry_the_right_view_and_its_calibration(rig) -> None:
+    cam, _ = rig
+    frame = cam.read(timeout=1.0)
+    assert frame.right is not None and frame.right.image.shape == frame.image.shape
+    assert frame.right.t_capture == frame.t_capture and frame.right.seq == frame.seq
+    np.testing.assert_allclose(frame.X_RL, make_pose(None, [-0.075, 0.0, 0.0]))
+    with pytest.raises(InputError, match="stereo_baseline_m"):
+        SimCamera(lambda: ur5e_mjcf.Q_VIEW, stereo_baseline_m=-0.1)
+
+
+def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig) -> None:
+    """Tags at 0.3–1 m, tilted up to ±17°, in the overlap of the two views: the triangulated depth of
+    the corners within 0.5 % of the true one, all but one in a hundred, none beyond 1 %. (Measured on
+    these 96 corners: all ≤ 0.35 % but one, 0.67 % at 1 m, where the edge fit put one corner of the
+    right view 0.22 px off; a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
+    cam, joints = rig
+    det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
+    rng = np.random.default_rng(0)
+    errors = []
+    for z in np.linspace(0.3, 1.0, 8):
+        for _ in range(3):
+            t = [0.037 + rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), z]
+            R = R_FACING @ exp_so3(rng.uniform(-0.3, 0.3, 3))
+            cam.set_tag_pose_from_camera(make_pose(R, t), joints.q)
+            frame = cam.read(timeout=1.0)
+            left, right = det.detect(frame).find(0), det.detect(frame.right).find(0)
+            assert left is not None and right is not None, z
+            P, _ = triangulate(left.corners, frame.camera, right.corners, frame.right.camera, frame.X_RL)
+            Z_true = transform_points(cam.true_X_CT(joints.q), tag_corners_T(0.1))[:, 2]
+            errors.extend(np.abs(P[:, 2] / Z_true - 1.0).tolist())
+    assert len(errors) == 96
+    assert max(errors) < 0.01
+    assert sum(e > 0.005 for e in errors) <= 1, sorted(errors)[-3:]
