@@ -56,6 +56,15 @@ class CameraConfig:
     camera_in_flange: PoseConfig = field(default_factory=lambda: PoseConfig((0.0, 0.05, 0.02)))
     roi_tracking: bool = spec(default=False, help="search each frame only in a window around the tag's "
                               "predicted corners (drivers/tag_roi.py); the full frame when lost")
+    stereo: bool = spec(default=False, help="a stereo pair: the sim renders a right view, the OAK delivers "
+                        "its rectified left/right mono cameras; the tag is matched in both views")
+    stereo_baseline_m: float = spec(default=0.075, gt=0.0, le=1.0, help="sim: the pair's baseline (the "
+                                    "OAK's 7.5 cm); an OAK's comes from its calibration")
+    stereo_noise_px: tuple[float, ...] = spec(default=(0.3, 0.3), length=2, ge=0.0, le=100.0, help="corner "
+                                              "pixel noise σ (u, v) for the triangulated points' covariance")
+    depth_source: Literal["tag-pose", "depth-map", "stereo"] = spec(
+        default="depth-map", help="per-corner depth: tag pose only, depth image where valid (else tag pose), "
+        "or triangulated from the stereo pair (needs camera.stereo)")
 
 
 @dataclass(frozen=True)
@@ -219,7 +228,16 @@ def config_from_dict(data: dict, source: str = "(dict)") -> Config:
     if errors:
         raise ConfigError("\n".join(errors))
     _check_models(config, source)
+    _check_stereo(config, source)
     return _replace_source(config, source)
+
+
+def _check_stereo(config: Config, source: str) -> None:
+    cc = config.camera
+    if cc.depth_source == "stereo" and not cc.stereo:
+        raise ConfigError(f"{source}: camera.depth_source: 'stereo' needs camera.stereo: true")
+    if cc.stereo and cc.driver == "uvc":
+        raise ConfigError(f"{source}: camera.stereo: the uvc driver has one view (use oak or sim)")
 
 
 def _law_errors(law: object, source: str) -> list[str]:

@@ -16,12 +16,14 @@ import numpy as np
 
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.errors import InputError
 from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
+from vservo.servo.stereo import StereoView, fit_pose, triangulate
 from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.servo.target import tag_corners_T
 
@@ -69,6 +71,7 @@ def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
 def observation_finite(obs: Observation) -> bool:
     """Every number the law would read is finite (issue 9 item 2: NaN depths reached pinv)."""
     parts = [obs.points_px] + [a for a in (obs.depths_m, obs.X_CT) if a is not None]
+    parts += [obs.stereo.points_px] if obs.stereo is not None else []
     return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in parts)
 
 
@@ -106,14 +109,20 @@ class PipelineSettings:
     max_frame_age_s: float = float("inf")
     max_frame_interval_s: float = float("inf")
     late_ticks_to_stop: int = 3
+    # per-corner depth (config camera.depth_source): "tag-pose", "depth-map" (the depth image where valid,
+    # else the tag pose) or "stereo" (triangulated from Frame.right, the pose fitted to those points)
+    depth_source: str = "depth-map"
+    stereo_noise_px: tuple[float, float] = (0.3, 0.3)  # corner noise σ (u, v) for the covariance
 
 
 class Pipeline:
     """Detector + pose disambiguation + control law + frame change + safety filter."""
 
     def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
-                 settings: PipelineSettings) -> None:
+                 settings: PipelineSettings, right_detector: Detector | None = None) -> None:
         self.detector = detector
+        # the right view of a stereo frame: a full-frame search (a tracking wrapper's inner detector)
+        self.right_detector = right_detector or getattr(detector, "detector", detector)
         self.law = law
         self.safety = safety
         self.settings = settings
@@ -154,18 +163,34 @@ class Pipeline:
             self._goal_camera = camera
         return self._goal
 
-    def observe(self, frame: Frame, tag: Detection) -> Observation:
+    def right_view(self, frame: Frame) -> StereoView | None:
+        """The tag in a stereo frame's right view, its corners matched by tag id and corner order (both
+        detections give OpenCV's order), or None when the frame is mono or the right view misses it."""
+        if frame.right is None or frame.X_RL is None:
+            return None
+        right = self.right_detector.detect(frame.right).find(self.settings.tag_id)
+        if right is None:
+            return None
+        return StereoView(np.asarray(right.corners, dtype=float), frame.right.camera, frame.X_RL)
+
+    def observe(self, frame: Frame, tag: Detection, stereo: StereoView | None = None) -> Observation:
         """Corners, the tag pose (one IPPE solution, chosen consistently over time) and per-corner
-        depths: from the depth image where it has data, else from the tag pose."""
+        depths: from the depth image where it has data, else from the tag pose; or, with depth_source
+        "stereo", the corners triangulated from the two views and the pose fitted to them."""
         X_CT = self._pose_selector.choose(tag.poses_CT, tag.reprojection_errors_px) if tag.poses_CT else None
         depths = None
+        corners_T = tag_corners_T(self.settings.tag_size_m)
         if X_CT is not None:
-            depths = depths_from_model(X_CT, tag_corners_T(self.settings.tag_size_m))
-        if frame.depth_m is not None:
+            depths = depths_from_model(X_CT, corners_T)
+        if frame.depth_m is not None and self.settings.depth_source == "depth-map":
             measured = depths_from_image(frame.depth_m, tag.corners)
             depths = measured if depths is None else np.where(np.isfinite(measured), measured, depths)
+        if stereo is not None and self.settings.depth_source == "stereo":
+            P, _ = triangulate(tag.corners, frame.camera, stereo.points_px, stereo.camera, stereo.X_RL,
+                               self.settings.stereo_noise_px)
+            depths, X_CT = P[:, 2], fit_pose(corners_T, P)
         return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
-                           depths_m=depths, X_CT=X_CT, t=frame.t_capture)
+                           depths_m=depths, X_CT=X_CT, t=frame.t_capture, stereo=stereo)
 
     @property
     def plans_ahead(self) -> bool:
@@ -179,7 +204,7 @@ class Pipeline:
         tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
         if tag is None:
             return False
-        observation = self.observe(frame, tag)
+        observation = self.observe(frame, tag, self.right_view(frame))
         observation.q = robot_state.q
         self.law.prepare(observation, self.goal(frame.camera))
         return True
@@ -197,7 +222,15 @@ class Pipeline:
         if errors and not (np.all(np.isfinite(errors)) and min(errors) <= self.settings.max_reprojection_px):
             return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                      "tag corners rejected as an outlier")
-        observation = self.observe(frame, tag)
+        stereo = self.right_view(frame)
+        if frame.right is not None and stereo is None:  # never a mono guess in a stereo run
+            return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing",
+                                     "tag not seen in the right view")
+        try:
+            observation = self.observe(frame, tag, stereo)
+        except InputError:  # a right-view match that triangulates behind the camera
+            return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
+                                     "stereo match rejected")
         if not observation_finite(observation):  # NaN/inf corners, depths or pose never reach the law
             return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                      "non-finite corners, depths or pose")

@@ -211,3 +211,83 @@ def test_table2_stereo_disparity_noise_floor() -> None:
     tail = r.error_px[600:]
     assert 1.0 < float(np.mean(tail)) < 3.5
     assert r.centroid_line_deviation < 0.02
+
+
+# --- the daemon's pipeline: the right view detected, matched and triangulated ---------------------------
+
+
+class _TwoViewDetector:
+    """Corners of a tag at X_CT in whichever view the frame is (the right one's image is all ones)."""
+
+    def __init__(self, X_CT: np.ndarray, right_seen: bool = True) -> None:
+        self.X_CT, self.right_seen = X_CT, right_seen
+
+    def detect(self, frame):
+        from vservo.drivers.interfaces import Detection, Detections
+        from vservo.servo.target import tag_corners_T
+
+        p = transform_points(self.X_CT, tag_corners_T(0.1))
+        is_right = bool(frame.image[0, 0])
+        if is_right and not self.right_seen:
+            return Detections(frame.seq, frame.t_capture, [])
+        uv = CAM.project(transform_points(X_RL, p) if is_right else p)
+        return Detections(frame.seq, frame.t_capture, [Detection(0, uv)])
+
+
+def _stereo_tick(detector, depth_source: str, law: str = "points3d"):
+    from vservo.daemon.pipeline import Pipeline, PipelineSettings
+    from vservo.drivers.interfaces import Frame
+    from vservo.servo.laws.registry import make_law
+    from vservo.servo.robot_state import RobotState
+    from vservo.servo.safety.filter import SafetyFilter
+    from vservo.servo.safety.limits import SafetyLimits
+
+    settings = PipelineSettings(tag_id=0, tag_size_m=0.1, X_EC=np.eye(4), X_TD=make_pose(None, [0, 0, 0.4]),
+                                converge_px=0.01, converge_frames=3, tag_lost_timeout_s=0.3,
+                                depth_source=depth_source)
+    pipe = Pipeline(detector, make_law(law, gain=0.5), SafetyFilter(SafetyLimits(period_s=0.05)), settings)
+    frame = Frame(np.zeros((200, 200), np.uint8), 1.0, 0, CAM)
+    frame.right, frame.X_RL = Frame(np.ones((200, 200), np.uint8), 1.0, 0, CAM), X_RL
+    state = RobotState(q=np.zeros(6), qd=np.zeros(6), X_BE=np.eye(4), V_B=np.zeros(6), timestamp=0.0,
+                       t_received=1.0)
+    return pipe.tick(frame, state, 1.0)
+
+
+def test_pipeline_triangulates_the_tag_matched_in_the_right_view() -> None:
+    from vservo.servo.target import tag_corners_T
+
+    X_CT = make_pose(exp_so3([2.9, 0.2, 0.1]), [0.03, -0.02, 0.6])
+    out = _stereo_tick(_TwoViewDetector(X_CT), "stereo")
+    obs = out.observation
+    assert obs.stereo is not None and out.hold is None
+    np.testing.assert_allclose(obs.depths_m, transform_points(X_CT, tag_corners_T(0.1))[:, 2], rtol=1e-9)
+    np.testing.assert_allclose(obs.X_CT, X_CT, atol=1e-9)  # no IPPE pose given: fitted to the points
+    assert _stereo_tick(_TwoViewDetector(X_CT), "tag-pose").observation.depths_m is None
+
+
+def test_pipeline_holds_when_the_right_view_misses_the_tag() -> None:
+    X_CT = make_pose(exp_so3([2.9, 0.2, 0.1]), [0.03, -0.02, 0.6])
+    out = _stereo_tick(_TwoViewDetector(X_CT, right_seen=False), "stereo", law="disparity")
+    assert out.observation is None and np.all(out.V_B_cmd == 0)
+    assert out.hold is not None and "right view" in out.hold.message
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["camera.depth_source=stereo"], "camera.depth_source: 'stereo' needs camera.stereo: true"),
+    (["camera.depth_source=sonar"], "camera.depth_source: 'sonar' is not one of tag-pose, depth-map, stereo"),
+    (["camera.stereo=true", "camera.driver=uvc"], "camera.stereo: the uvc driver has one view"),
+    (["camera.stereo_noise_px=[1.0]"], "camera.stereo_noise_px: expected 2 values"),
+    (["camera.stereo_baseline_m=0"], "camera.stereo_baseline_m: must be > 0.0"),
+])
+def test_stereo_config_is_checked_at_load(overrides: list[str], message: str) -> None:
+    from pathlib import Path
+
+    from vservo.daemon.config import load_config
+    from vservo.servo.errors import ConfigError
+
+    sim = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
+    with pytest.raises(ConfigError) as info:
+        load_config(sim, overrides)
+    assert message in info.value.message and "\n" not in info.value.message
+    good = load_config(sim, ["camera.stereo=true", "camera.depth_source=stereo"])
+    assert good.camera.depth_source == "stereo"

@@ -98,6 +98,8 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
+        depth_source=config.camera.depth_source,
+        stereo_noise_px=(config.camera.stereo_noise_px[0], config.camera.stereo_noise_px[1]),
     )
 
 
@@ -264,4 +266,5 @@ class Cell(contextlib.AbstractContextManager):
             X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
             arm=get_model(emulated_model(self.config)),
+            stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None,
         )

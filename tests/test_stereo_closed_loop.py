@@ -1,0 +1,44 @@
+"""Issue 13 end to end: `vservo run --config config/sim.yaml --set camera.stereo=true --set
+law.name=disparity` in the simulated cell (MuJoCo stereo pair -> detector in both views -> disparity from
+the two views, or points triangulated for points3d -> ur-rtde -> emulator), judged by the final camera
+pose from the emulator's joints."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.test_closed_loop import assert_converged_onto_goal
+from vservo.daemon.app.cell import Wrappers
+from vservo.daemon.app.run import run_once
+from vservo.daemon.config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.sim
+
+
+class CountingDetector:
+    """The real detector, counting the images it is given (left and right views alike)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.calls = inner, 0
+
+    def detect(self, frame):
+        self.calls += 1
+        return self.inner.detect(frame)
+
+
+@pytest.mark.parametrize(("law", "depth_source", "host"),
+                         [("disparity", "depth-map", "127.0.0.61"), ("points3d", "stereo", "127.0.0.62")])
+def test_stereo_run_converges_onto_the_goal_pose(law: str, depth_source: str, host: str) -> None:
+    config = load_config(REPO / "config" / "sim.yaml", [
+        f"robot.host={host}", "camera.stereo=true", f"law.name={law}",
+        f"camera.depth_source={depth_source}", "loop.max_duration_s=40",
+    ])
+    spy: list[CountingDetector] = []
+    wrappers = Wrappers(detector=lambda d: spy.append(CountingDetector(d)) or spy[-1])
+    summary = run_once(config, wrappers=wrappers)
+    assert summary.law == law
+    assert_converged_onto_goal(config, summary)
+    assert spy[0].calls >= 2 * summary.iterations  # every tick detected the tag in both views
+    assert np.isfinite(summary.final_error_px)
