@@ -1,7 +1,10 @@
 """Luxonis OAK cameras through depthai v3: a colour or mono stream at the configured size and rate,
 stereo depth aligned to that camera (per-corner depth), intrinsics from each frame's own
 transformation (device calibration, already accounting for crop and resize), host-synchronised
-timestamps, and an optional AprilTag node (on the device, or on the host for replayed frames).
+timestamps, and an optional AprilTag node (on the device, or on the host for replayed frames). With
+`stereo` it delivers the rectified left/right mono pair of its StereoDepth node as one Frame (the left
+view, `Frame.right` the right one, `Frame.X_RL` the calibrated baseline): the stereo rig of Cervera et al.
+(001_fe7eab1d737ac024.txt Sec. 2.2); the pipeline detects the tag in both views and matches the corners.
 
 With no device the driver fails at once with one line: it asks `getAllAvailableDevices()` (0.5 s)
 instead of letting `dai.Device()` search for 11.5 s (docs/facts/sim-vision-notes.md).
@@ -25,6 +28,7 @@ from vservo.drivers.interfaces import Detection, Detections, Frame
 from vservo.drivers.tag_conventions import DEPTHAI_APRILTAG, to_opencv_corners
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import ConfigError, HardwareError
+from vservo.servo.se3 import make_pose
 
 os.environ.setdefault("DEPTHAI_LEVEL", "off")  # no USB warning at import (sim-vision-notes.md)
 
@@ -61,6 +65,39 @@ def camera_from_calibration(calib: Any, socket: str, width: int, height: int) ->
                             f"supported (Perspective only)", reason="camera-calibration")
     return _camera(calib.getCameraIntrinsics(sock, width, height), calib.getDistortionCoefficients(sock),
                    width, height, f"OAK {socket} calibration")
+
+
+def stereo_rig_from_calibration(calib: Any, width: int, height: int, left: str = "CAM_B",
+                                right: str = "CAM_C") -> tuple[PinholeCamera, np.ndarray]:
+    """The rectified pair StereoDepth delivers at width x height: both views with the right camera's
+    intrinsics (depthai rectifies both onto them), distortion-free, and X_RL (p_R = X_RL p_L) the shift
+    (−b, 0, 0) by the calibrated baseline b (getCameraExtrinsics, in cm)."""
+    dai = _dai()
+    sock_l, sock_r = getattr(dai.CameraBoardSocket, left), getattr(dai.CameraBoardSocket, right)
+    try:
+        K = np.asarray(calib.getCameraIntrinsics(sock_r, width, height), dtype=float)
+        T = np.asarray(calib.getCameraExtrinsics(sock_l, sock_r), dtype=float)
+        b = float(np.linalg.norm(T[:3, 3])) / 100.0
+    except RuntimeError:  # no intrinsics or extrinsics for these sockets in the EEPROM
+        b = 0.0
+    if not 0.0 < b < 1.0:
+        raise HardwareError(f"OAK {left}/{right}: no usable stereo calibration (baseline {b:.4g} m)",
+                            reason="camera-calibration")
+    cam = PinholeCamera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(width), int(height))
+    return cam, make_pose(None, [-b, 0.0, 0.0])
+
+
+def stereo_frame_from_imgframes(left: Any, right: Any, camera: PinholeCamera, X_RL: np.ndarray) -> Frame:
+    """The rectified pair of one exposure as one Frame (left view, `right` the other); the two must be
+    the same exposure (sequence number), else HardwareError: an unsynchronised pair triangulates a
+    moving scene wrong."""
+    if left.getSequenceNum() != right.getSequenceNum():
+        raise HardwareError(f"OAK stereo: left frame {left.getSequenceNum()} and right frame "
+                            f"{right.getSequenceNum()} are not one exposure", reason="camera-sync")
+    frame = frame_from_imgframe(left, camera=camera)
+    frame.right = frame_from_imgframe(right, camera=camera)
+    frame.X_RL = np.asarray(X_RL, dtype=float).copy()
+    return frame
 
 
 def load_calibration(path: str) -> Any:
@@ -171,6 +208,7 @@ class OakSettings:
     socket: str = "CAM_A"
     mono: bool = False
     depth: bool = True  # stereo depth from CAM_B/CAM_C aligned to `socket`
+    stereo: bool = False  # the rectified CAM_B/CAM_C pair instead of `socket` (Frame.right, X_RL)
     apriltag_on_device: bool = False
     tag_family: str = "36h11"
     quad_decimate: int = 2
@@ -210,11 +248,34 @@ class OakCamera:
             raise HardwareError(f"OAK camera {info.getDeviceId()}: {str(exc).splitlines()[0]}",
                                 reason="camera-unavailable") from exc
         calib = self._device.readCalibration()
-        self.camera = camera_from_calibration(calib, settings.socket, settings.width, settings.height)
+        self.X_RL: np.ndarray | None = None
+        if settings.stereo:
+            self.camera, self.X_RL = stereo_rig_from_calibration(calib, settings.width, settings.height)
+        else:
+            self.camera = camera_from_calibration(calib, settings.socket, settings.width, settings.height)
         self.detections: Detections | None = None
+
+    def _build_stereo(self, dai: Any) -> None:
+        """CAM_B/CAM_C through StereoDepth: its rectified outputs, grouped per exposure by a Sync node."""
+        s, p = self.settings, self._pipeline
+        left = p.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_B)
+        right = p.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_C)
+        kind = dai.ImgFrame.Type.GRAY8
+        stereo = p.create(dai.node.StereoDepth).build(
+            left.requestOutput((s.width, s.height), type=kind, fps=s.rate_hz),
+            right.requestOutput((s.width, s.height), type=kind, fps=s.rate_hz),
+            presetMode=dai.node.StereoDepth.PresetMode.ROBOTICS)
+        sync = p.create(dai.node.Sync)
+        stereo.rectifiedLeft.link(sync.inputs["image"])
+        stereo.rectifiedRight.link(sync.inputs["right"])
+        self._grouped = True
+        self._queue = sync.out.createOutputQueue(maxSize=2, blocking=False)
 
     def _build(self, dai: Any) -> None:
         s, p = self.settings, self._pipeline
+        if s.stereo:
+            self._build_stereo(dai)
+            return
         sock = getattr(dai.CameraBoardSocket, s.socket)
         kind = dai.ImgFrame.Type.GRAY8 if s.mono else dai.ImgFrame.Type.RGB888i
         cam = p.create(dai.node.Camera).build(sock)
@@ -259,6 +320,8 @@ class OakCamera:
             self.camera = frame.camera
             return frame
         names = set(group.getMessageNames())
+        if "right" in names:
+            return stereo_frame_from_imgframes(group["image"], group["right"], self.camera, self.X_RL)
         frame = frame_from_imgframe(group["image"], group["depth"] if "depth" in names else None)
         self.camera = frame.camera
         if "tags" in names:
@@ -273,7 +336,8 @@ class OakCamera:
 
 def open_oak_camera(cc: Any) -> OakCamera:
     """From the daemon's camera config (driver oak): `device` (id or empty), `width`, `height`,
-    `rate_hz`."""
+    `rate_hz`, `stereo` (the rectified mono pair; no depth map then)."""
     device = "" if str(cc.device) in ("", "0") else str(cc.device)
+    stereo = bool(getattr(cc, "stereo", False))
     return OakCamera(OakSettings(width=int(cc.width), height=int(cc.height), rate_hz=float(cc.rate_hz),
-                                 device_id=device))
+                                 device_id=device, stereo=stereo, depth=not stereo))
