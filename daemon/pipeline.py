@@ -9,7 +9,7 @@ replayed run reproduce the recorded commands bit for bit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -23,7 +23,7 @@ from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
-from vservo.servo.stereo import StereoView, fit_pose, triangulate
+from vservo.servo.stereo import StereoView, epipolar_band, fit_pose, rectified_baseline, triangulate
 from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.servo.target import tag_corners_T
 
@@ -73,6 +73,22 @@ def observation_finite(obs: Observation) -> bool:
     parts = [obs.points_px] + [a for a in (obs.depths_m, obs.X_CT) if a is not None]
     parts += [obs.stereo.points_px] if obs.stereo is not None else []
     return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in parts)
+
+
+def right_search_view(frame: Frame, left: Detection | None) -> tuple[Frame, Array]:
+    """Where to look for the tag in the right view, and that window's offset (u0, v0): in a rectified
+    pair only the epipolar band of the left corners (servo/stereo.py), else the whole right image."""
+    r = frame.right
+    try:
+        rectified_baseline(frame.X_RL, frame.camera, r.camera)
+    except InputError:
+        left = None
+    if left is None:
+        return r, np.zeros(2)
+    u0, u1, v0, v1 = epipolar_band(left.corners, r.camera.width, r.camera.height)
+    cam = replace(r.camera, cx=r.camera.cx - u0, cy=r.camera.cy - v0, width=u1 - u0, height=v1 - v0)
+    window = replace(r, image=r.image[v0:v1, u0:u1], camera=cam, right=None, X_RL=None)
+    return window, np.array([u0, v0], dtype=float)
 
 
 @dataclass
@@ -163,15 +179,16 @@ class Pipeline:
             self._goal_camera = camera
         return self._goal
 
-    def right_view(self, frame: Frame) -> StereoView | None:
+    def right_view(self, frame: Frame, left: Detection | None = None) -> StereoView | None:
         """The tag in a stereo frame's right view, its corners matched by tag id and corner order (both
         detections give OpenCV's order), or None when the frame is mono or the right view misses it."""
         if frame.right is None or frame.X_RL is None:
             return None
-        right = self.right_detector.detect(frame.right).find(self.settings.tag_id)
+        view, offset = right_search_view(frame, left)
+        right = self.right_detector.detect(view).find(self.settings.tag_id)
         if right is None:
             return None
-        return StereoView(np.asarray(right.corners, dtype=float), frame.right.camera, frame.X_RL)
+        return StereoView(np.asarray(right.corners, dtype=float) + offset, frame.right.camera, frame.X_RL)
 
     def observe(self, frame: Frame, tag: Detection, stereo: StereoView | None = None) -> Observation:
         """Corners, the tag pose (one IPPE solution, chosen consistently over time) and per-corner
@@ -204,7 +221,7 @@ class Pipeline:
         tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
         if tag is None:
             return False
-        observation = self.observe(frame, tag, self.right_view(frame))
+        observation = self.observe(frame, tag, self.right_view(frame, tag))
         observation.q = robot_state.q
         self.law.prepare(observation, self.goal(frame.camera))
         return True
@@ -222,7 +239,7 @@ class Pipeline:
         if errors and not (np.all(np.isfinite(errors)) and min(errors) <= self.settings.max_reprojection_px):
             return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                      "tag corners rejected as an outlier")
-        stereo = self.right_view(frame)
+        stereo = self.right_view(frame, tag)
         if frame.right is not None and stereo is None:  # never a mono guess in a stereo run
             return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing",
                                      "tag not seen in the right view")

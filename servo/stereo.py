@@ -47,6 +47,17 @@ def rectified_baseline(X_RL: ArrayLike, left: PinholeCamera, right: PinholeCamer
     return b
 
 
+def epipolar_band(uv_left: ArrayLike, width: int, height: int,
+                  margin_px: float = 24.0) -> tuple[int, int, int, int]:
+    """(u0, u1, v0, v1): the window of a rectified right image where the points seen at `uv_left` can
+    be: the same rows (v_r = v_l), columns left of them (u_r = u_l − d, d > 0), `margin_px` around."""
+    uv = np.atleast_2d(np.asarray(uv_left, dtype=float))
+    v0 = int(max(np.floor(uv[:, 1].min() - margin_px), 0))
+    v1 = int(min(np.ceil(uv[:, 1].max() + margin_px) + 1, height))
+    u1 = int(min(np.ceil(uv[:, 0].max() + margin_px) + 1, width))
+    return 0, max(u1, 1), v0, max(v1, v0 + 1)
+
+
 def X_LM(baseline_m: float) -> Array:
     """Pose of the rig frame M (midway between the cameras, axes of L) in L."""
     return make_pose(None, [baseline_m / 2.0, 0.0, 0.0])

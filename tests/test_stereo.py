@@ -217,10 +217,11 @@ def test_table2_stereo_disparity_noise_floor() -> None:
 
 
 class _TwoViewDetector:
-    """Corners of a tag at X_CT in whichever view the frame is (the right one's image is all ones)."""
+    """Corners of a tag at X_CT in whichever view the frame is (the right one's image is all ones), in
+    the frame's own pixels (a window of the image has its own principal point)."""
 
     def __init__(self, X_CT: np.ndarray, right_seen: bool = True) -> None:
-        self.X_CT, self.right_seen = X_CT, right_seen
+        self.X_CT, self.right_seen, self.right_shapes = X_CT, right_seen, []
 
     def detect(self, frame):
         from vservo.drivers.interfaces import Detection, Detections
@@ -228,9 +229,11 @@ class _TwoViewDetector:
 
         p = transform_points(self.X_CT, tag_corners_T(0.1))
         is_right = bool(frame.image[0, 0])
+        if is_right:
+            self.right_shapes.append(frame.image.shape)
         if is_right and not self.right_seen:
             return Detections(frame.seq, frame.t_capture, [])
-        uv = CAM.project(transform_points(X_RL, p) if is_right else p)
+        uv = frame.camera.project(transform_points(X_RL, p) if is_right else p)
         return Detections(frame.seq, frame.t_capture, [Detection(0, uv)])
 
 
@@ -257,8 +260,11 @@ def test_pipeline_triangulates_the_tag_matched_in_the_right_view() -> None:
     from vservo.servo.target import tag_corners_T
 
     X_CT = make_pose(exp_so3([2.9, 0.2, 0.1]), [0.03, -0.02, 0.6])
-    out = _stereo_tick(_TwoViewDetector(X_CT), "stereo")
+    detector = _TwoViewDetector(X_CT)
+    out = _stereo_tick(detector, "stereo")
     obs = out.observation
+    (h, w), = detector.right_shapes  # searched in the epipolar band of the left corners only
+    assert h < 200 and w < 200
     assert obs.stereo is not None and out.hold is None
     np.testing.assert_allclose(obs.depths_m, transform_points(X_CT, tag_corners_T(0.1))[:, 2], rtol=1e-9)
     np.testing.assert_allclose(obs.X_CT, X_CT, atol=1e-9)  # no IPPE pose given: fitted to the points
