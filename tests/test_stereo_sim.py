@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from vservo.sim_backends import ur5e_mjcf
 
@@ -63,3 +64,38 @@ def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig
     assert len(errors) == 96
     assert max(errors) < 0.01
     assert sum(e > 0.005 for e in errors) <= 1, sorted(errors)[-3:]
+
+
+def test_depth_covariance_is_consistent_on_rendered_frames_chi2() -> None:
+    """200 rendered stereo frames with sensor noise (8 grey levels), tag at 0.3–1 m: the corner pixel
+    noise σ (u, v) is measured on the first 100 (RMS residual to the true projections, both views;
+    ≈ 0.016 px: the edge fit averages the grey noise), and on the other 100 the triangulated depths'
+    errors against the reported variance follow χ²(400) (two-sided 0.1 %). Measured: χ²/dof 0.95."""
+    joints = SettableJoints(ur5e_mjcf.Q_VIEW)
+    cam = SimCamera(joints, tag_size_m=0.1, rate_hz=1000.0, stereo_baseline_m=0.075, noise_std=8.0, seed=5)
+    det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
+    rng = np.random.default_rng(1)
+    views = []
+    try:
+        for _ in range(200):
+            t = [0.037 + rng.uniform(-0.04, 0.04), rng.uniform(-0.04, 0.04), rng.uniform(0.3, 1.0)]
+            R = R_FACING @ exp_so3(rng.uniform(-0.3, 0.3, 3))
+            cam.set_tag_pose_from_camera(make_pose(R, t), joints.q)
+            frame = cam.read(timeout=1.0)
+            left, right = det.detect(frame).find(0), det.detect(frame.right).find(0)
+            assert left is not None and right is not None
+            views.append((left.corners, right.corners, transform_points(cam.true_X_CT(joints.q),
+                                                                        tag_corners_T(0.1))))
+    finally:
+        cam.close()
+    residuals = np.concatenate([np.concatenate([uv_l - cam.camera.project(p),
+                                                uv_r - cam.camera.project(transform_points(cam.X_RL, p))])
+                                for uv_l, uv_r, p in views[:100]])
+    sigma = np.sqrt(np.mean(residuals**2, axis=0))
+    chi2 = []
+    for uv_l, uv_r, p in views[100:]:
+        P, C = triangulate(uv_l, cam.camera, uv_r, cam.camera, cam.X_RL, sigma)
+        chi2.extend(((P[:, 2] - p[:, 2]) ** 2 / C[:, 2, 2]).tolist())
+    dof = len(chi2)
+    assert dof == 400
+    assert stats.chi2.ppf(0.0005, dof) < sum(chi2) < stats.chi2.ppf(0.9995, dof), sum(chi2) / dof
