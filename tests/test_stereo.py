@@ -297,3 +297,28 @@ def test_stereo_config_is_checked_at_load(overrides: list[str], message: str) ->
     assert message in info.value.message and "\n" not in info.value.message
     good = load_config(sim, ["camera.stereo=true", "camera.depth_source=stereo"])
     assert good.camera.depth_source == "stereo"
+
+
+def test_a_stereo_frame_is_recorded_and_replayed_with_its_right_view(tmp_path) -> None:
+    """Replay ticks the pipeline on recorded frames: a stereo run's frames keep their right view, its
+    camera and X_RL (raw encoding: bit for bit), so the replayed disparity law sees what the live one did."""
+    from vservo.drivers.interfaces import Frame
+    from vservo.drivers.recording import Recorder, read_recording
+    from vservo.drivers.recording import channels as ch
+    from vservo.drivers.recording.replay import ReplayCamera
+
+    rng = np.random.default_rng(2)
+    left, right = (rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(2))
+    cam_r = dataclasses.replace(CAM, fx=301.0)
+    frame = Frame(left, 2.5, 9, CAM)
+    frame.right, frame.X_RL = Frame(right, 2.5, 9, cam_r), X_RL
+    path = tmp_path / "stereo.mcap"
+    with Recorder(path, image_encoding="raw") as rec:
+        rec.write(ch.FRAME, frame.t_capture, frame)
+        rec.write(ch.FRAME, 2.6, Frame(left, 2.6, 10, CAM))  # a mono frame stays mono
+    camera = ReplayCamera(read_recording(path))
+    back, mono = camera.read(0.1), camera.read(0.1)
+    np.testing.assert_array_equal(back.right.image, right)
+    assert back.right.camera == cam_r and back.right.seq == 9 and back.right.t_capture == 2.5
+    np.testing.assert_array_equal(back.X_RL, X_RL)
+    assert mono.right is None and mono.X_RL is None

@@ -7,6 +7,7 @@ message type decides the encoding, so any topic may carry any of the project's t
 |---|---|---|
 | `Frame` | `<topic>`, `<topic>/meta` | foxglove.CompressedImage or .RawImage, vservo.FrameMeta |
 |  | `<topic>/calibration`, `<topic>/depth` | foxglove.CameraCalibration, foxglove.RawImage 32FC1 |
+|  | `<topic>/right` (a stereo frame's right view) | as `<topic>` |
 | `Detections` | `<topic>`, `<topic>/annotations` | vservo.Detections, foxglove.ImageAnnotations |
 | `Goal` | `<topic>`, `<topic>/annotations` | vservo.Goal, foxglove.ImageAnnotations |
 | `RobotState` | `<topic>`, `/tf` | vservo.RobotState, foxglove.FrameTransforms (base -> flange) |
@@ -40,6 +41,7 @@ TF = "/tf"
 META = "/meta"
 CAMERA_INFO = "/calibration"
 DEPTH = "/depth"
+RIGHT = "/right"  # the right view of a stereo frame (its camera and X_RL are in the frame's meta)
 ANNOTATIONS = "/annotations"
 
 # schema names of the project's JSON messages

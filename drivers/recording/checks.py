@@ -58,6 +58,9 @@ def check_message(value: object) -> None:
         _number(value.t_capture, "t_capture")
         if value.image.ndim not in (2, 3) or value.image.size == 0:
             raise MessageError(f"image: shape {value.image.shape} is not an image")
+        if value.right is not None:  # a stereo frame: the right view's camera and the pair's X_RL
+            check_camera(value.right.camera)
+            _array(value.X_RL, "X_RL", (4, 4))
     elif isinstance(value, RobotState):  # shapes only: a recording keeps what the robot sent, NaN too
         for name, n in (("q", 6), ("qd", 6), ("V_B", 6)):
             _array(getattr(value, name), name, (n,), finite=False)

@@ -106,12 +106,20 @@ def frame_meta(frame: Frame, encoding: str) -> dict:
     return {
         "seq": int(frame.seq), "t_capture": float(frame.t_capture), "camera": frame.camera.to_dict(),
         "shape": list(frame.image.shape), "encoding": encoding, "has_depth": frame.depth_m is not None,
+        **({} if frame.right is None or frame.X_RL is None else {"right": {
+            "camera": frame.right.camera.to_dict(), "X_RL": np.asarray(frame.X_RL, dtype=float).tolist()}}),
     }
 
 
-def frame_from_meta(meta: dict, image: np.ndarray, depth_m: np.ndarray | None) -> Frame:
-    return Frame(image=image, t_capture=_float(meta["t_capture"]), seq=int(meta["seq"]),
-                 camera=PinholeCamera.from_dict(meta["camera"]), depth_m=depth_m)
+def frame_from_meta(meta: dict, image: np.ndarray, depth_m: np.ndarray | None,
+                    right_image: np.ndarray | None = None) -> Frame:
+    frame = Frame(image=image, t_capture=_float(meta["t_capture"]), seq=int(meta["seq"]),
+                  camera=PinholeCamera.from_dict(meta["camera"]), depth_m=depth_m)
+    if right_image is not None and "right" in meta:  # a stereo frame: its right view
+        frame.right = Frame(image=right_image, t_capture=frame.t_capture, seq=frame.seq,
+                            camera=PinholeCamera.from_dict(meta["right"]["camera"]))
+        frame.X_RL = np.asarray(meta["right"]["X_RL"], dtype=float).reshape(4, 4)
+    return frame
 
 
 def detections_from_json(d: dict) -> Detections:

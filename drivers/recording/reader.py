@@ -163,8 +163,9 @@ class _Assembler:
             meta = codec.loads(data)
             image = self._pending.pop(base, None)
             depth = self._pending.pop(base + ch.DEPTH, None) if meta["has_depth"] else None
+            right = self._pending.pop(base + ch.RIGHT, None) if "right" in meta else None
             if image is not None:
-                self.entries.append(Entry(base, t, codec.frame_from_meta(meta, image, depth)))
+                self.entries.append(Entry(base, t, codec.frame_from_meta(meta, image, depth, right)))
         elif name in _DECODERS:
             self.entries.append(Entry(topic, t, _DECODERS[name](codec.loads(data))))
         # Foxglove views (annotations, calibration, transforms) are derived data: skipped

@@ -150,6 +150,10 @@ class Recorder:
         if frame.depth_m is not None:
             self._channel(topic + ch.DEPTH, fch.RawImageChannel).log(
                 images.depth_message(frame.depth_m, t, ch.FRAME_CAMERA), log_time=t_ns)
+        if frame.right is not None:
+            right = images.image_message(frame.right.image, t, self.image_encoding, ch.FRAME_CAMERA,
+                                         self.jpeg_quality)
+            self._channel(topic + ch.RIGHT, kind).log(right, log_time=t_ns)
         if self._cameras.get(topic) != frame.camera:
             self._cameras[topic] = frame.camera
             self._channel(topic + ch.CAMERA_INFO, fch.CameraCalibrationChannel).log(
