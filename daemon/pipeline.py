@@ -23,7 +23,14 @@ from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
-from vservo.servo.stereo import StereoView, epipolar_band, fit_pose, rectified_baseline, triangulate
+from vservo.servo.stereo import (
+    StereoView,
+    check_match,
+    epipolar_band,
+    fit_pose,
+    rectified_baseline,
+    triangulate,
+)
 from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.servo.target import tag_corners_T
 
@@ -202,6 +209,8 @@ class Pipeline:
         if frame.depth_m is not None and self.settings.depth_source == "depth-map":
             measured = depths_from_image(frame.depth_m, tag.corners)
             depths = measured if depths is None else np.where(np.isfinite(measured), measured, depths)
+        if stereo is not None:
+            check_match(tag.corners, stereo, frame.camera)  # InputError: the tick rejects the match
         if stereo is not None and self.settings.depth_source == "stereo":
             P, _ = triangulate(tag.corners, frame.camera, stereo.points_px, stereo.camera, stereo.X_RL,
                                self.settings.stereo_noise_px)

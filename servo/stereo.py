@@ -58,6 +58,19 @@ def epipolar_band(uv_left: ArrayLike, width: int, height: int,
     return 0, max(u1, 1), v0, max(v1, v0 + 1)
 
 
+def check_match(uv_left: ArrayLike, view: StereoView, left: PinholeCamera) -> None:
+    """InputError unless every matched point of a rectified pair has a finite, positive disparity
+    u_l − u_r (a point in front of the rig); unrectified pairs are checked by `triangulate`."""
+    try:
+        rectified_baseline(view.X_RL, left, view.camera)
+    except InputError:
+        return
+    d = np.asarray(uv_left, dtype=float)[:, 0] - np.asarray(view.points_px, dtype=float)[:, 0]
+    if not np.all(np.isfinite(d) & (d > 0)):
+        raise InputError(f"stereo: a right-view match has a disparity of {float(np.min(d)):.3g} px "
+                         "(must be > 0)")
+
+
 def X_LM(baseline_m: float) -> Array:
     """Pose of the rig frame M (midway between the cameras, axes of L) in L."""
     return make_pose(None, [baseline_m / 2.0, 0.0, 0.0])

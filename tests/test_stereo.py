@@ -220,8 +220,8 @@ class _TwoViewDetector:
     """Corners of a tag at X_CT in whichever view the frame is (the right one's image is all ones), in
     the frame's own pixels (a window of the image has its own principal point)."""
 
-    def __init__(self, X_CT: np.ndarray, right_seen: bool = True) -> None:
-        self.X_CT, self.right_seen, self.right_shapes = X_CT, right_seen, []
+    def __init__(self, X_CT: np.ndarray, right_seen: bool = True, X_RL_seen: np.ndarray = X_RL) -> None:
+        self.X_CT, self.right_seen, self.right_shapes, self.X_RL_seen = X_CT, right_seen, [], X_RL_seen
 
     def detect(self, frame):
         from vservo.drivers.interfaces import Detection, Detections
@@ -233,7 +233,7 @@ class _TwoViewDetector:
             self.right_shapes.append(frame.image.shape)
         if is_right and not self.right_seen:
             return Detections(frame.seq, frame.t_capture, [])
-        uv = frame.camera.project(transform_points(X_RL, p) if is_right else p)
+        uv = frame.camera.project(transform_points(self.X_RL_seen, p) if is_right else p)
         return Detections(frame.seq, frame.t_capture, [Detection(0, uv)])
 
 
@@ -269,6 +269,20 @@ def test_pipeline_triangulates_the_tag_matched_in_the_right_view() -> None:
     np.testing.assert_allclose(obs.depths_m, transform_points(X_CT, tag_corners_T(0.1))[:, 2], rtol=1e-9)
     np.testing.assert_allclose(obs.X_CT, X_CT, atol=1e-9)  # no IPPE pose given: fitted to the points
     assert _stereo_tick(_TwoViewDetector(X_CT), "tag-pose").observation.depths_m is None
+
+
+@pytest.mark.parametrize("law", ["disparity", "points3d"])
+def test_pipeline_rejects_a_right_view_match_without_disparity(law: str) -> None:
+    """A right view that sees the tag where the left one does (d = 0: a wrong match, or the left image
+    twice) is an outlier the arm holds on, never a division by zero in eq. (12)."""
+    X_CT = make_pose(exp_so3([2.9, 0.2, 0.1]), [0.03, -0.02, 0.6])
+    out = _stereo_tick(_TwoViewDetector(X_CT, X_RL_seen=np.eye(4)), "stereo", law=law)
+    assert out.observation is None and np.all(out.V_B_cmd == 0) and out.stop_reason is None
+    assert out.hold is not None and out.hold.message == "stereo match rejected"
+    obs, goal = _stereo_obs_goal(X_CT, X_CT)
+    obs.stereo.points_px = obs.points_px.copy()
+    with pytest.raises(InputError, match="disparity of 0 px"):
+        Disparity(0.5).step(obs, goal)
 
 
 def test_pipeline_holds_when_the_right_view_misses_the_tag() -> None:

@@ -63,8 +63,13 @@ def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = 
 
     arm = get_model(config.robot.model)
     arm = arm if X_EP is None else arm.with_tcp(X_EP)
+    right = None  # a stereo run's right views were not recorded as detections: they are detected again
+    if isinstance(detector, RecordedDetector) and config.camera.stereo:
+        from vservo.drivers.apriltag_cv import ArucoTagDetector
+
+        right = ArucoTagDetector(tag_size_m=config.target.tag_size_m)
     return Pipeline(detector, law_from_config(config), make_safety(config, arm),
-                    pipeline_settings(config, X_EP))
+                    pipeline_settings(config, X_EP), right_detector=right)
 
 
 def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector, str]:

@@ -22,7 +22,7 @@ from vservo.servo.laws.base import Goal, LawOutput, Observation
 from vservo.servo.laws.common import GainLaw
 from vservo.servo.linalg import pinv_solve
 from vservo.servo.se3 import adjoint, skew
-from vservo.servo.stereo import X_LM, rectified_baseline
+from vservo.servo.stereo import X_LM, check_match, rectified_baseline
 
 Array = NDArray[np.float64]
 
@@ -94,6 +94,7 @@ class Disparity(LinearPointLaw):
             return super().step(observation, goal)
         cam = observation.camera
         b = rectified_baseline(st.X_RL, cam, st.camera)
+        check_match(observation.points_px, st, cam)  # eq. (12) divides by the disparity
         pv = self.views(observation, goal)
         A = disparity_matrix(cam, b)  # 001 eq. (14)
         s = disparity_feature(pv.uv, st.camera.undistort_pixels(st.points_px))  # eq. (12), measured
