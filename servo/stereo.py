@@ -121,7 +121,10 @@ def triangulate(uv_left: ArrayLike, left: PinholeCamera, uv_right: ArrayLike, ri
         c = np.array([0.0, 0.0, t[0] - xr * t[2], t[1] - yr * t[2]])
         dm = np.array([e[2], e[2], R[2], R[2]])
         dc = np.array([0.0, 0.0, -t[2], -t[2]])
-        N_inv = np.linalg.inv(m.T @ m)
+        try:
+            N_inv = np.linalg.inv(m.T @ m)
+        except np.linalg.LinAlgError:  # the two rays coincide (a degenerate match)
+            raise InputError("stereo: the two views' rays of a point are parallel (bad match)") from None
         p = N_inv @ (m.T @ c)
         r = c - m @ p
         J_theta = np.column_stack([N_inv @ (m[k] * (dc[k] - dm[k] @ p) + dm[k] * r[k]) for k in range(4)])

@@ -42,3 +42,21 @@ def test_stereo_run_converges_onto_the_goal_pose(law: str, depth_source: str, ho
     assert_converged_onto_goal(config, summary)
     assert spy[0].calls >= 2 * summary.iterations  # every tick detected the tag in both views
     assert np.isfinite(summary.final_error_px)
+
+
+def test_a_recorded_stereo_run_replays_bit_for_bit(tmp_path) -> None:
+    """The recording keeps each frame's right view: replay (detections rerun, or recorded ones for the
+    left view with the right view detected again) reproduces every command of the live run."""
+    from vservo.daemon.app.replay import replay
+    from vservo.drivers.recording import read_recording
+
+    config = load_config(REPO / "config" / "sim.yaml", [
+        "robot.host=127.0.0.63", "camera.stereo=true", "law.name=disparity", "record.image_encoding=raw",
+        "loop.max_duration_s=40",
+    ])
+    path = tmp_path / "stereo.mcap"
+    assert run_once(config, record=str(path)).converged
+    for mode in ("rerun", "recorded"):
+        report = replay(read_recording(path), detections=mode)
+        assert report.commands_match and report.raw_match and report.mismatches == 0, (mode, report)
+        assert report.frames > 20
