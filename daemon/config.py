@@ -238,6 +238,9 @@ def _check_stereo(config: Config, source: str) -> None:
         raise ConfigError(f"{source}: camera.depth_source: 'stereo' needs camera.stereo: true")
     if cc.stereo and cc.driver == "uvc":
         raise ConfigError(f"{source}: camera.stereo: the uvc driver has one view (use oak or sim)")
+    if cc.stereo and cc.roi_tracking:  # the tracker follows one view; the right one is a band search
+        raise ConfigError(f"{source}: camera.roi_tracking: not with camera.stereo (the right view is "
+                          "searched in the left corners' epipolar band)")
 
 
 def _law_errors(law: object, source: str) -> list[str]:

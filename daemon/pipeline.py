@@ -144,8 +144,8 @@ class Pipeline:
     def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
                  settings: PipelineSettings, right_detector: Detector | None = None) -> None:
         self.detector = detector
-        # the right view of a stereo frame: a full-frame search (a tracking wrapper's inner detector)
-        self.right_detector = right_detector or getattr(detector, "detector", detector)
+        # detects the tag in a stereo frame's right view (default: the same, stateless, detector)
+        self.right_detector = right_detector or detector
         self.law = law
         self.safety = safety
         self.settings = settings

@@ -297,6 +297,7 @@ def test_pipeline_holds_when_the_right_view_misses_the_tag() -> None:
     (["camera.depth_source=sonar"], "camera.depth_source: 'sonar' is not one of tag-pose, depth-map, stereo"),
     (["camera.stereo=true", "camera.driver=uvc"], "camera.stereo: the uvc driver has one view"),
     (["camera.stereo_noise_px=[1.0]"], "camera.stereo_noise_px: expected 2 values"),
+    (["camera.stereo=true", "camera.roi_tracking=true"], "camera.roi_tracking: not with camera.stereo"),
     (["camera.stereo_baseline_m=0"], "camera.stereo_baseline_m: must be > 0.0"),
 ])
 def test_stereo_config_is_checked_at_load(overrides: list[str], message: str) -> None:
