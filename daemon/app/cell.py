@@ -116,6 +116,8 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
         max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
         board=target_board(config),
         min_markers=config.target.board.min_markers if config.target.board is not None else 1,
+        depth_source=config.camera.depth_source,
+        stereo_noise_px=(config.camera.stereo_noise_px[0], config.camera.stereo_noise_px[1]),
     )
 
 
@@ -281,4 +283,5 @@ class Cell(contextlib.AbstractContextManager):
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
             arm=get_model(emulated_model(self.config)), tag_family=self.config.target.marker_family,
             board=target_board(self.config),
+            stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None,
         )
