@@ -9,6 +9,7 @@ replayed run reproduce the recorded commands bit for bit.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -57,6 +58,12 @@ def camera_twist_to_speedl(V_C: Array, X_BE: Array, X_EC: Array) -> Array:
     velocity, both in base-frame components. V_E = Ad(X_EC) V_C, then rotate into B."""
     V_E = adjoint(X_EC) @ np.asarray(V_C, dtype=float)
     return rotate_twist(X_BE[:3, :3], V_E)
+
+
+def speedl_to_camera_twist(V_B: Array, X_BE: Array, X_EC: Array) -> Array:
+    """The inverse of camera_twist_to_speedl: the camera twist in C that a speedL twist V_B makes."""
+    V_E = rotate_twist(np.asarray(X_BE, dtype=float)[:3, :3].T, np.asarray(V_B, dtype=float))
+    return adjoint(inv(X_EC)) @ V_E
 
 
 def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goal:
@@ -151,8 +158,12 @@ class Pipeline:
     """Detector + pose disambiguation + control law + frame change + safety filter."""
 
     def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
-                 settings: PipelineSettings, right_detector: Detector | None = None) -> None:
+                 settings: PipelineSettings, right_detector: Detector | None = None,
+                 on_command: Callable[[Array], object] | None = None) -> None:
         self.detector = detector
+        # told the camera twist each tick commands (zero on a hold): the ROI tracker predicts the next
+        # window from it (drivers/tag_roi.py RoiTagDetector.note_twist)
+        self.on_command = on_command
         # detects the tag in a stereo frame's right view (default: the same, stateless, detector)
         self.right_detector = right_detector or detector
         self.law = law
@@ -266,6 +277,12 @@ class Pipeline:
         return view.observation, view.goal, used, rejected
 
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
+        result = self._tick(frame, robot_state, now)
+        if self.on_command is not None:
+            self.on_command(speedl_to_camera_twist(result.V_B_cmd, robot_state.X_BE, self.settings.X_EC))
+        return result
+
+    def _tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)
         goal = self.goal(frame.camera)
         late = self._lateness(frame, now, detections)

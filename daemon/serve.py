@@ -88,8 +88,8 @@ class ServoDaemon:
         except ConfigError as exc:
             raise ConfigError(f"start: {exc.message}") from None
         arm = cell.parts.arm
-        pipeline = Pipeline(cell.parts.detector, law, make_safety(run_config, arm),
-                            pipeline_settings(run_config, arm.X_EP))
+        pipeline = cell.parts.pipeline_for(law, make_safety(run_config, arm),
+                                           pipeline_settings(run_config, arm.X_EP))
         return run_config, pipeline
 
     # ------------------------------------------------------------ the main thread

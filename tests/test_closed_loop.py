@@ -89,3 +89,26 @@ def test_the_demo_converges_beside_a_cpu_burner():
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["stop_reason"] == "converged" and proc.returncode == 0, summary
     assert summary["extra"]["final_state"] == "converged"
+
+
+def test_roi_tracking_in_the_live_loop_searches_windows_moved_by_the_commanded_twist():
+    """camera.roi_tracking in the simulated cell: the tracker is told every commanded camera twist by the
+    pipeline, finds the tag in its window on nearly every frame, and the run converges onto the goal."""
+    import threading
+
+    from vservo.daemon.app.cell import Cell
+    from vservo.daemon.app.run import make_loop
+    from vservo.daemon.state_machine import State, StateMachine
+
+    config = load_config(REPO / "config" / "sim.yaml", [
+        "robot.host=127.0.0.49", "camera.roi_tracking=true", "loop.max_duration_s=40"])
+    with Cell(config) as cell:
+        roi = cell.parts.roi
+        assert roi is not None and cell.parts.pipeline.on_command == roi.note_twist
+        sm = StateMachine()
+        sm.transition(State.CONNECTING, "test")
+        sm.transition(State.READY, "connected")
+        summary = make_loop(cell.parts, config, sm, threading.Event()).run()
+    assert_converged_onto_goal(config, summary)
+    searches = roi.stats.window + roi.stats.full_no_track + roi.stats.full_too_large
+    assert roi.stats.window >= 0.9 * (searches + roi.stats.full_window_failed), roi.stats

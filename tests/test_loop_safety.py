@@ -412,3 +412,26 @@ def test_non_finite_detections_are_rejected_before_the_law_runs(case):
     result = pipeline.tick(frame(0, 10.0), robot.state(), 10.0)
     assert steps == []
     assert result.safety_status == "outlier-rejected" and not np.any(result.V_B_cmd)
+
+
+def test_the_pipeline_tells_the_tracker_the_camera_twist_it_commanded():
+    """on_command (the ROI tracker's note_twist) gets, each tick, the camera twist in C of what was sent:
+    mapped back to speedL form it is the sent V_B_cmd; zero on a hold (the tag missing)."""
+    from vservo.daemon.pipeline import camera_twist_to_speedl
+    from vservo.servo import ur5e
+
+    noted: list[np.ndarray] = []
+    pipeline = make_pipeline(ScriptedDetector(lambda seq: "missing" if seq == 3 else "ok"))
+    pipeline.on_command = noted.append
+    q = np.array([0.3, -1.4, 1.5, -1.7, -1.5, 0.4])
+    rs = RobotState(q=q, qd=np.zeros(6), X_BE=ur5e.fk(q), V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
+    image = np.zeros((CAM.height, CAM.width), np.uint8)
+    for seq in range(6):
+        t = seq / RATE
+        result = pipeline.tick(Frame(image=image, t_capture=t, seq=seq, camera=CAM), rs, t + 1e-3)
+        assert len(noted) == seq + 1
+        np.testing.assert_allclose(camera_twist_to_speedl(noted[-1], rs.X_BE, X_EC), result.V_B_cmd,
+                                   atol=1e-12)
+        assert (result.hold is not None) == (seq == 3)
+        assert np.any(noted[-1]) == (seq != 3 and np.any(result.V_B_cmd))
+    assert np.linalg.norm(noted[2]) > 1e-3  # the twists were not all zero

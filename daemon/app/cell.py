@@ -17,6 +17,7 @@ from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
+from vservo.drivers.tag_roi import RoiTagDetector
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
@@ -158,6 +159,11 @@ class Wrappers:
     robot: Callable[[Config], Robot] | None = None
 
 
+def tracker_hook(roi: RoiTagDetector | None) -> Callable[[np.ndarray], None] | None:
+    """What the pipeline tells each commanded camera twist: the ROI tracker's prediction input."""
+    return roi.note_twist if roi is not None else None
+
+
 @dataclass
 class CellParts:
     camera: Camera
@@ -166,6 +172,12 @@ class CellParts:
     detector: Detector
     pipeline: Pipeline
     arm: URModel  # robot.model with the controller's TCP offset: build further pipelines for it
+    # camera.roi_tracking: the tracker inside `detector`, told every commanded camera twist
+    roi: RoiTagDetector | None = None
+
+    def pipeline_for(self, law: ControlLaw, safety: SafetyFilter, settings: PipelineSettings) -> Pipeline:
+        """A pipeline on this cell's detector (another law, goal or limits for the next run)."""
+        return Pipeline(self.detector, law, safety, settings, on_command=tracker_hook(self.roi))
 
 
 class Cell(contextlib.AbstractContextManager):
@@ -191,7 +203,7 @@ class Cell(contextlib.AbstractContextManager):
         config = self.config
         law = law_from_config(config)
         safety = make_safety(config)  # bad limits fail before any device is opened
-        detector = self._detector()
+        detector, roi = self._detector()
         if self.wrappers.detector is not None:
             detector = self.wrappers.detector(detector)
         if config.sim is not None and config.sim.emulator.start:
@@ -213,15 +225,16 @@ class Cell(contextlib.AbstractContextManager):
                  np.round(arm.X_EP[:3, 3], 4).tolist())
         safety = make_safety(config, arm)
         settings = pipeline_settings(config, arm.X_EP)
-        return CellParts(camera, robot, channel, detector, Pipeline(detector, law, safety, settings), arm)
+        pipeline = Pipeline(detector, law, safety, settings, on_command=tracker_hook(roi))
+        return CellParts(camera, robot, channel, detector, pipeline, arm, roi)
 
-    def _detector(self) -> Detector:
+    def _detector(self) -> tuple[Detector, RoiTagDetector | None]:
+        """The configured detector, and its ROI tracker when camera.roi_tracking (the same object)."""
         detector = make_tag_detector(self.config)
         if self.config.camera.roi_tracking:
-            from vservo.drivers.tag_roi import RoiTagDetector
-
-            return RoiTagDetector(detector, tag_id=self.config.target.tag_id)
-        return detector
+            roi = RoiTagDetector(detector, tag_id=self.config.target.tag_id)
+            return roi, roi
+        return detector, None
 
     def start_emulator(self, sim: SimConfig) -> None:
         from vservo.sim_backends.ur_emulator.link import EmulatorProcess

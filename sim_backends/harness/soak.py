@@ -20,7 +20,6 @@ from vservo.daemon.app.cell import Cell, law_from_config, make_safety, pipeline_
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import TickInfo
-from vservo.daemon.pipeline import Pipeline
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.interfaces import Robot, RobotState
 from vservo.drivers.recording import channels as ch
@@ -174,7 +173,7 @@ def soak(config: Config, minutes: float, seed: int = 0, run_timeout_s: float = 2
         while time.monotonic() - t0 < minutes * 60.0 and not stop.is_set():
             settings = replace(pipeline_settings(config, parts.arm.X_EP), X_TD=random_goal(X_TD0, rng))
             safety = make_safety(config, parts.arm)
-            pipeline = Pipeline(parts.detector, law_from_config(config), safety, settings)
+            pipeline = parts.pipeline_for(law_from_config(config), safety, settings)
             loop = make_loop(replace(parts, pipeline=pipeline), config, sm, stop, tap=audit.tap,
                              on_tick=timing.on_tick)
             loop.max_duration_s = run_timeout_s
