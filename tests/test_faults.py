@@ -34,8 +34,11 @@ EXPECTED = {
     "sockets-dropped": ("fault", {"robot-link-lost"}),
     "protective-stop": ("fault", {"protective-stop"}),
     "e-stop": ("fault", {"emergency-stop"}),
-    "loop-overrun": ("holding", {"loop-overrun"}),
+    # every tick overruns, and a slow tick also delays the next frame: the frame-interval rule (three late
+    # frames) may end the run before five overruns in a row do; the overrun rule must have held it first
+    "loop-overrun": ("holding", {"loop-overrun", "frame-interval"}),
 }
+HELD_BY = {"loop-overrun": "loop-overrun"}  # the rule the fault is named for held the arm, whatever ended it
 
 
 def emulator_twist_speed(state: dict) -> float:
@@ -93,6 +96,8 @@ def test_fault_final_state_and_reason(results, fault):
     state, reasons = EXPECTED[fault]
     assert r.final_state == state, r
     assert r.end_reason in reasons, r
+    if fault in HELD_BY:
+        assert HELD_BY[fault] in r.reasons, r
 
 
 def test_kill_9_of_vservo_serve_is_stopped_by_its_robot_link_child(results):
