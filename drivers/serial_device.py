@@ -29,7 +29,16 @@ import serial
 
 from vservo.servo.errors import HardwareError
 
+try:  # POSIX: pyserial's flush() calls tcdrain, whose error on a hung-up tty is neither OSError nor
+    import termios  # SerialException (seen on a cable pull in CI)
+
+    _TERMIOS_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
+except ImportError:  # pragma: no cover - Windows
+    _TERMIOS_ERRORS = ()
+
 log = logging.getLogger(__name__)
+# what a port that went away raises from read, write or flush
+LINK_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, TypeError, *_TERMIOS_ERRORS)
 
 
 class SerialLineDevice:
@@ -63,7 +72,7 @@ class SerialLineDevice:
                 return None
             try:
                 chunk = self._serial.read(self._serial.in_waiting or 1)
-            except (serial.SerialException, OSError, TypeError) as exc:
+            except LINK_ERRORS as exc:
                 raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected") from exc
             self._buf += chunk
         line, self._buf = self._buf.split(b"\n", 1)
@@ -78,7 +87,7 @@ class SerialLineDevice:
             try:
                 self._serial.write(command.encode("ascii") + b"\n")
                 self._serial.flush()
-            except (serial.SerialException, OSError, TypeError) as exc:
+            except LINK_ERRORS as exc:
                 raise self._fail(f"disconnected ({_first_line(exc)})", "serial-disconnected") from exc
             deadline = time.monotonic() + timeout_s
             while True:
@@ -138,11 +147,14 @@ class HeartbeatRelay:
         while not self._stop.is_set():
             try:
                 self.device.request(f"HB {self.sent}")
-            except HardwareError as exc:
-                self.fault = exc
-                log.error("%s", exc.message)
+            except Exception as exc:  # any failure ends the heartbeats as a fault, never a dead thread
+                fault = exc if isinstance(exc, HardwareError) else HardwareError(
+                    f"{self.device.name} {self.device.port}: heartbeat failed: {_first_line(exc)}",
+                    reason="serial-disconnected")
+                self.fault = fault
+                log.error("%s", fault.message)
                 if self.on_fault is not None:
-                    self.on_fault(exc)
+                    self.on_fault(fault)
                 return
             self.sent += 1
             next_t += self.period_s

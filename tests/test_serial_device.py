@@ -107,6 +107,28 @@ def test_heartbeats_are_numbered_and_consecutive(relay):
     dev.close()
 
 
+def test_a_tcdrain_error_on_a_hung_up_port_is_a_fault_not_a_dead_heartbeat_thread(relay):
+    """A cable pull can surface in pyserial's flush() as termios.error (tcdrain on a hung-up tty: EIO),
+    which is neither OSError nor SerialException: the request is a serial-disconnected fault, and the
+    heartbeat thread reports it instead of dying with a traceback (seen once in CI)."""
+    import termios
+
+    dev = SerialLineDevice(relay.port, timeout_s=0.5, name="relay")
+    faults: list[HardwareError] = []
+    hb = HeartbeatRelay(dev, period_s=0.01, on_fault=faults.append).start()
+    assert relay.got_heartbeats.wait(5)
+
+    def hung_up() -> None:
+        raise termios.error(5, "Input/output error")
+
+    dev._serial.flush = hung_up  # the kernel's answer on a hung-up tty, at the hardware boundary
+    hb._thread.join(5)
+    assert not hb.alive
+    assert len(faults) == 1 and faults[0] is hb.fault and hb.fault.reason == "serial-disconnected"
+    with pytest.raises(HardwareError, match="not open"):
+        dev.request("ID")
+
+
 def test_cable_pull_is_a_fault_not_a_hang(relay):
     dev = SerialLineDevice(relay.port, timeout_s=0.5, name="relay")
     faults: list[HardwareError] = []
