@@ -11,8 +11,8 @@ import time
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.planning.planner import PlannerConfig, plan_known, plan_unknown
 from vservo.servo.planning.trajectory import ImageTrajectory
-from vservo.servo.se3 import inv, transform_points
-from vservo.sim_backends.scenario import SCENARIO_DIR, RunConfig, _Sensor, goal_of, load_scenario
+from vservo.sim_backends.harness.perf import planner_case
+from vservo.sim_backends.scenario import RunConfig, _Sensor, goal_of
 
 
 def main() -> None:
@@ -20,10 +20,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--ticks", type=int, default=20000)
     args = ap.parse_args()
-    sc = load_scenario(SCENARIO_DIR / "mezouar-planar-large.yaml")
-    X_CT, X_DT = inv(sc.X_TC_initial), inv(sc.X_TC_desired)
-    p_i = sc.camera.project(transform_points(X_CT, sc.points_T))
-    p_s = sc.camera.project(transform_points(X_DT, sc.points_T))
+    sc, X_CT, X_DT, p_i, p_s = planner_case()
     print(f"{'target':8s} {'N':>5s} {'waypoints':>9s} {'s/plan':>8s}")
     plan = None
     for target in ("known", "unknown"):

@@ -35,6 +35,13 @@ def test_filter_pose_choice_and_pipeline_tick_stages(capsys):
                                                                             "pipeline-tick"}
 
 
+def test_the_planner_stages_time_a_plan_and_the_spline_evaluation(capsys):
+    rows = {r["stage"]: r for r in _run(capsys, "--stage", "planner")}
+    assert set(rows) == {"numpy-ibvs-reference", "planner:plan-known-N500", "planner:plan-unknown-N500",
+                         "planner:spline-eval"}
+    assert all(0 < r["median_us"] <= r["p99_us"] for r in rows.values())
+
+
 def test_a_skipped_stage_says_why(capsys):
     rows = _run(capsys, "--stage", "e2e")
     e2e = next(r for r in rows if r["stage"] == "e2e:frame-to-speedL")

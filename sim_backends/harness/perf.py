@@ -11,7 +11,6 @@ and the frame-capture → speedL latency of the simulated cell (emulator + rende
 
 from __future__ import annotations
 
-import importlib
 import logging
 import threading
 import time
@@ -296,20 +295,35 @@ def detection_stages(timer: Timer, frames: int) -> Iterator[StageResult]:
             yield timer.samples(f"detect:{w}x{h}:{mode}", us, ref_us, **extra)
 
 
+def planner_case(name: str = "mezouar-planar-large.yaml"):
+    """The planner's benchmark case: (scenario, X_CT initial, X_DT, initial pixels, desired pixels)."""
+    from vservo.servo.se3 import inv
+    from vservo.sim_backends.scenario import SCENARIO_DIR, load_scenario
+
+    sc = load_scenario(SCENARIO_DIR / name)
+    X_CT, X_DT = inv(sc.X_TC_initial), inv(sc.X_TC_desired)
+    p_i = sc.camera.project(transform_points(X_CT, sc.points_T))
+    p_s = sc.camera.project(transform_points(X_DT, sc.points_T))
+    return sc, X_CT, X_DT, p_i, p_s
+
+
 def planner_stages(timer: Timer) -> Iterator[StageResult]:
-    """The planner's plan and spline evaluation, when the project has a planner (servo.planning)
-    exposing `bench_stages() -> {name: callable}`."""
-    try:
-        planning = importlib.import_module("vservo.servo.planning")
-    except ImportError:
-        yield skipped("planner", "no planner in this build (vservo.servo.planning)")
-        return
-    stages = getattr(planning, "bench_stages", None)
-    if stages is None:
-        yield skipped("planner", "vservo.servo.planning has no bench_stages()")
-        return
-    for name, fn in stages().items():
-        yield timer.time(f"planner:{name}", fn, calls=max(20, timer.calls // 20))
+    """The planner of 002 on mezouar-planar-large: one plan of N = 500 waypoints, known and unknown
+    target (a handful of calls: each takes a fraction of a second), and one evaluation of the C² image
+    trajectory, as the `planned` law does every tick (bench/bench_planner.py has N = 800 too)."""
+    from vservo.servo.planning.planner import PlannerConfig, plan_known, plan_unknown
+    from vservo.servo.planning.trajectory import ImageTrajectory
+
+    sc, X_CT, X_DT, p_i, p_s = planner_case()
+    cfg = PlannerConfig(waypoints=500)
+    yield timer.time("planner:plan-known-N500", lambda: plan_known(sc.camera, X_CT, X_DT, sc.points_T, cfg),
+                     calls=5)
+    unknown = PlannerConfig(waypoints=500, target="unknown")
+    yield timer.time("planner:plan-unknown-N500", lambda: plan_unknown(sc.camera, p_i, p_s, unknown),
+                     calls=5)
+    trajectory = ImageTrajectory(plan_known(sc.camera, X_CT, X_DT, sc.points_T, cfg))
+    times = iter(np.resize(np.linspace(0.0, trajectory.duration, 997), 10**6))
+    yield timer.time("planner:spline-eval", lambda: trajectory.at(float(next(times))))
 
 
 class _FrameCounter:
