@@ -13,9 +13,9 @@ ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe 
   latched twist never outlives that; silent for `heartbeat_deadline_s`, the child stops feeding and the
   controller's watchdog ends the program: a parent that hangs cannot keep the arm enabled.
 - watches the controller's timestamp from the same thread, every 10 ms (issue 9): a stream frozen for
-  `state_stale_after_s` (the loop's own limit, servo/safety/watchdogs.py, plus the one frame period by which
-  the loop's tick-time check can be late: proxy.supervised_robot) gets the arm braked from here, whatever
-  the parent's ticks do, and the link refuses motion
+  `state_stale_after_s` (the loop's own limit, servo/safety/watchdogs.py, plus half the frame period by
+  which the loop's tick-time check is late on average: proxy.supervised_robot) gets the arm braked from
+  here, whatever the parent's ticks do, and the link refuses motion
   ("robot-state-stale") until a control-script restart on a stream that advances again.
 """
 

@@ -201,13 +201,14 @@ class SupervisedRobot:
 def supervised_robot(config) -> SupervisedRobot:
     """The cell's robot behind the supervised link (the default of daemon.app.cell.Wrappers.robot): the
     child brakes the arm when this process is silent for its command timeout, or when the controller's
-    timestamp stands still for the loop's limit plus one frame period: the loop judges at its ticks, so
-    it fires up to a period after its limit, and the child, checking every 10 ms, must not stop a run on
-    a short stall the loop would let go on (a loaded host delays the stream too); it only bounds the
-    reaction when the loop is late."""
+    timestamp stands still for the loop's limit plus half a frame period. The loop judges at its ticks, so
+    it fires at its limit plus up to one period (half a period on average), then takes the dashboard stop
+    (~20 ms); the child, checking every 10 ms, bounds the reaction to limit + P/2 + 10 ms + one speedL
+    (~130 ms at 30 Hz, within the 167 ms the fault suite allows) and stays out of the way of a short stall
+    of a loaded host that the loop would mostly let go on."""
     rc = config.robot
     period = 1.0 / config.camera.rate_hz
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,
                            connect_timeout=rc.connect_timeout_s, model=rc.model,
                            brake_after_s=config.loop.command_timeout_s, stop_decel=rc.stop_decel_m_s2,
-                           state_stale_after_s=robot_state_max_stale_s(config.camera.rate_hz) + period)
+                           state_stale_after_s=robot_state_max_stale_s(config.camera.rate_hz) + period / 2)
