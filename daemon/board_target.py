@@ -11,9 +11,8 @@ import numpy as np
 from vservo.drivers.board_pose import fit_board
 from vservo.drivers.interfaces import Detections, Frame
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.estimation import depths_from_image, depths_from_model
-from vservo.servo.laws.base import Goal, Observation
-from vservo.servo.se3 import transform_points
+from vservo.servo.estimation import depths_from_model, depths_measured_else_model
+from vservo.servo.laws.base import Goal, Observation, goal_from_points
 from vservo.servo.target import Board
 
 Array = np.ndarray
@@ -21,8 +20,7 @@ Array = np.ndarray
 
 def goal_from_board(camera: PinholeCamera, X_DT: Array, board: Board) -> Goal:
     """The desired view of every corner of the board (4 per marker, board order) from D."""
-    p_D = transform_points(X_DT, board.corners_T())
-    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
+    return goal_from_points(camera, X_DT, board.corners_T())
 
 
 def goal_subset(goal: Goal, rows: Array) -> Goal:
@@ -51,8 +49,7 @@ def view_board(frame: Frame, detections: Detections, board: Board, goal: Goal,
         return BoardView(used, rejected)
     depths = depths_from_model(fit.X_CT, fit.points_T)
     if frame.depth_m is not None:
-        measured = depths_from_image(frame.depth_m, fit.points_px)
-        depths = np.where(np.isfinite(measured), measured, depths)
+        depths = depths_measured_else_model(frame.depth_m, fit.points_px, depths)
     observation = Observation(points_px=fit.points_px, camera=frame.camera, depths_m=depths, X_CT=fit.X_CT,
                               t=frame.t_capture)
     return BoardView(used, rejected, observation, goal_subset(goal, fit.rows))

@@ -19,12 +19,12 @@ from vservo.daemon.board_target import goal_from_board, view_board
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
-from vservo.servo.estimation import PoseSelector, depths_from_image, depths_from_model
-from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation
+from vservo.servo.estimation import PoseSelector, depths_from_model, depths_measured_else_model
+from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
-from vservo.servo.se3 import adjoint, inv, rotate_twist, transform_points
+from vservo.servo.se3 import adjoint, inv, rotate_twist
 from vservo.servo.stereo import (
     StereoView,
     check_match,
@@ -68,8 +68,7 @@ def speedl_to_camera_twist(V_B: Array, X_BE: Array, X_EC: Array) -> Array:
 
 def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goal:
     """Desired corners, depths and target pose as seen from the desired camera pose D."""
-    p_D = transform_points(X_DT, tag_corners_T(tag_size_m))
-    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
+    return goal_from_points(camera, X_DT, tag_corners_T(tag_size_m))
 
 
 def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
@@ -229,8 +228,7 @@ class Pipeline:
         if X_CT is not None:
             depths = depths_from_model(X_CT, corners_T)
         if frame.depth_m is not None and self.settings.depth_source == "depth-map":
-            measured = depths_from_image(frame.depth_m, tag.corners)
-            depths = measured if depths is None else np.where(np.isfinite(measured), measured, depths)
+            depths = depths_measured_else_model(frame.depth_m, tag.corners, depths)
         if stereo is not None:
             check_match(tag.corners, stereo, frame.camera)  # InputError: the tick rejects the match
         if stereo is not None and self.settings.depth_source == "stereo":

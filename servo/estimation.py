@@ -45,6 +45,14 @@ def depths_from_image(depth_m: ArrayLike, points_px: ArrayLike, window: int = 2)
     return out
 
 
+def depths_measured_else_model(depth_m: ArrayLike, points_px: ArrayLike,
+                               model_depths: Array | None) -> Array:
+    """The depth image's value at each point where it has data, else the model's depth (NaN where
+    neither has one; model_depths None: the image's alone)."""
+    measured = depths_from_image(depth_m, points_px)
+    return measured if model_depths is None else np.where(np.isfinite(measured), measured, model_depths)
+
+
 def refine_pose(
     X_CT: ArrayLike, points_T: ArrayLike, xy: ArrayLike, iterations: int = 10, tol: float = 1e-12
 ) -> Array:

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.se3 import transform_points
 from vservo.servo.stereo import StereoView
 
 Array = NDArray[np.float64]
@@ -44,6 +45,12 @@ class Goal:
     points_px: Array
     depths_m: Array | None = None
     X_DT: Array | None = None
+
+
+def goal_from_points(camera: PinholeCamera, X_DT: Array, points_T: Array) -> Goal:
+    """The desired view of target points (N, 3, in T) from the desired camera pose D: pixels, depths."""
+    p_D = transform_points(X_DT, points_T)
+    return Goal(points_px=camera.project(p_D), depths_m=p_D[:, 2].copy(), X_DT=np.array(X_DT, dtype=float))
 
 
 @dataclass
