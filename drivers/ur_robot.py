@@ -170,15 +170,22 @@ class URRobot:
 
     def _require_advancing_stream(self) -> None:
         """The control constructor waits forever for a first package: check that time advances first."""
-        t0 = self._rx.getTimestamp()
-        deadline = time.monotonic() + min(1.0, self.connect_timeout)
-        while self._rx.getTimestamp() == t0:
+        if not self.stream_advances(min(1.0, self.connect_timeout)):
+            raise HardwareError(
+                f"robot at {self.host}: RTDE stream not advancing (timestamp {self._rx.getTimestamp():.3f})",
+                reason="robot-stale",
+            )
+
+    def stream_advances(self, within_s: float) -> bool:
+        """True once the controller's timestamp moves, False when it stands still for `within_s`."""
+        rx = self._receive()
+        t0 = rx.getTimestamp()
+        deadline = time.monotonic() + within_s
+        while rx.getTimestamp() == t0:
             if time.monotonic() > deadline:
-                raise HardwareError(
-                    f"robot at {self.host}: RTDE stream not advancing (timestamp {t0:.3f})",
-                    reason="robot-stale",
-                )
-            time.sleep(0.005)
+                return False
+            time.sleep(0.002)
+        return True
 
     def _require_ready_arm(self) -> None:
         """The control constructor would wait 5 s for a script that cannot start: say why at once."""

@@ -142,13 +142,9 @@ class _Child:
         """restart_control_script, on a stream that advances again (which clears the latch)."""
         with self.robot._lock:
             if self.stale is not None:
+                if not self.robot.stream_advances(self.params.state_stale_after_s):
+                    self.refuse_if_stale()
                 self.freshness = RobotStateFreshness(self.params.state_stale_after_s)
-                stamp = self.robot.controller_timestamp()
-                deadline = time.monotonic() + self.params.state_stale_after_s
-                while self.robot.controller_timestamp() == stamp:
-                    if time.monotonic() > deadline:
-                        self.refuse_if_stale()
-                    time.sleep(0.002)
                 self.stale = None
             self.robot.restart_control_script(timeout)
 
