@@ -195,6 +195,10 @@ class SimConfig:
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
     fovy_deg: float = spec(default=60.0, gt=5.0, le=150.0)
     noise_std: float = spec(default=0.0, ge=0.0, le=50.0)
+    camera_timing: Literal["on-demand", "free-running"] = spec(
+        default="on-demand", help="on-demand: a frame rendered when the loop asks (never dropped, a slow "
+        "loop slows the camera); free-running: frames on the camera's own clock at camera.rate_hz like a "
+        "real camera, the loop takes the newest, missed frames are dropped and counted")
     target_in_base: PoseConfig = field(default_factory=lambda: PoseConfig((-0.45, -0.15, 0.10)))
     start_offset: PoseConfig = field(
         default_factory=lambda: PoseConfig((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),

@@ -100,6 +100,7 @@ class TickInfo:
     latency_s: float | None  # frame capture to command sent
     overrun: bool
     safety_status: str
+    frames_dropped: int = 0  # frames the camera numbered between the previous tick's and this one's
 
 
 class ServoLoop:
@@ -125,6 +126,7 @@ class ServoLoop:
         self.stops: list[tuple[float, str]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
         self._recorded_plan: object | None = None
+        self._frames = FrameGaps()
         self._transitions: list[Transition] = []
         self._transitions_lock = threading.Lock()
         _listener_for(self.sm).target = self
@@ -188,12 +190,12 @@ class ServoLoop:
         converged = False
         try:
             if self.pipeline.plans_ahead:  # plan (and check the plan) before anything moves
-                self.pipeline.prepare(self.camera.read(self.frame_timeout_s), self.robot.state())
+                self.pipeline.prepare(self._read_frame(), self.robot.state())
             while True:
                 reason = self._between_ticks(t0)
                 if reason:
                     break
-                frame = self.camera.read(self.frame_timeout_s)
+                frame = self._read_frame()
                 t_in = time.monotonic()
                 state = self.robot.state()
                 now = time.monotonic()
@@ -230,10 +232,16 @@ class ServoLoop:
                              stop_message=reason.message,
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
-                                    "holds": [why for _, why in self.stops]})
+                                    "holds": [why for _, why in self.stops],
+                                    "frames_read": self._frames.read, "frames_dropped": self._frames.dropped})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         self._detach()
         return summary
+
+    def _read_frame(self) -> Frame:
+        frame = self.camera.read(self.frame_timeout_s)
+        self._frames.note(frame.seq)
+        return frame
 
     def _detach(self) -> None:
         """The run is over: the state machine and the channel (both outlive it) let go of this loop."""
@@ -280,7 +288,8 @@ class ServoLoop:
             why = f"zero twist from the safety filter ({result.safety_status})"
             self._hold(result.hold or StopReason(StopCode.SAFETY_HOLD, why))
         if self.on_tick is not None:
-            self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status))
+            self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status,
+                                  self._frames.last_gap))
         if overrun is not None:
             log.warning("stop: %s", overrun)
             return overrun
@@ -346,6 +355,21 @@ class ServoLoop:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
         self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
+
+
+class FrameGaps:
+    """Frames read in a run, and frames the camera numbered (Frame.seq) that the loop never got: a
+    free-running camera's frames that came while the loop was busy are dropped, and counted here."""
+
+    def __init__(self) -> None:
+        self.read = self.dropped = self.last_gap = 0
+        self._last_seq: int | None = None
+
+    def note(self, seq: int) -> None:
+        self.read += 1
+        self.last_gap = 0 if self._last_seq is None else max(0, seq - self._last_seq - 1)
+        self.dropped += self.last_gap
+        self._last_seq = seq
 
 
 class _Forwarder:

@@ -188,7 +188,7 @@ class ServoDaemon:
                 log.error("speedStop after '%s' failed: %s", reason.label, exc)
 
     def _on_tick(self, info: TickInfo) -> None:
-        self.metrics.observe_tick(info.t, info.latency_s, info.overrun)
+        self.metrics.observe_tick(info.t, info.latency_s, info.overrun, info.frames_dropped)
         if info.safety_status != "ok":
             self.metrics.count_safety(info.safety_status)
         if self._lc is not None:

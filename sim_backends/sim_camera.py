@@ -8,6 +8,12 @@ and returns an RGB uint8 frame, top row first, with the intrinsics MuJoCo's `fov
 `stereo_baseline_m` it is a rectified stereo pair (the OAK's two mono cameras, 001 Sec. 2.2): the camera
 is the left one, a second image is rendered from `stereo_baseline_m` along its x axis (Frame.right).
 
+Two timings (`timing`): "on-demand" renders when `read` is called, at most at `rate_hz` (the loop is never
+handed an old frame, and a slow loop slows the camera down instead of dropping frames); "free-running"
+renders on the camera's own clock, frame k at t0 + k/rate_hz whatever the reader does, like the OAK or a
+UVC camera: `read` returns the newest frame not yet handed out, and frames the reader was too busy to
+take are dropped (gaps in Frame.seq) — the loop then runs on every fresh frame (issue 12 item 4).
+
 The renderer (0.2–0.8 s to create) is made once, on the first frame, and all MuJoCo work runs in one
 worker thread owned by the camera: an EGL context can be current in one thread only (another thread's
 eglMakeCurrent fails with EGL_BAD_ACCESS), and the daemon may build and read the camera from different
@@ -17,10 +23,11 @@ threads.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 from vservo.sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
 
@@ -99,6 +106,56 @@ class FramePacer:
         self._t_last = time.monotonic()
 
 
+class CameraClock:
+    """A free-running sensor's clock: frame k is due at t0 + k·period. After a stall the missed slots are
+    skipped (dropped), never caught up."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = float(period_s)
+        self._t0: float | None = None
+        self._k = 0
+
+    def wait(self, stop: threading.Event) -> int | None:
+        """Sleeps until the next slot and returns its number k (the frame's seq), or None when `stop` was
+        set meanwhile."""
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now
+        else:
+            self._k = max(self._k + 1, int((now - self._t0) / self.period_s) + 1)
+        if stop.wait(max(0.0, self._t0 + self._k * self.period_s - time.monotonic())):
+            return None
+        return self._k
+
+
+class LatestFrame:
+    """The one-frame slot between a free-running producer and its reader: the newest frame (or the error
+    that replaced it) and whether it was handed out yet."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: Frame | VservoError | None = None
+        self._fresh = False
+
+    def put(self, item: Frame | VservoError) -> None:
+        with self._cond:
+            self._item, self._fresh = item, True
+            self._cond.notify_all()
+
+    def take(self, timeout: float) -> Frame:
+        """The newest frame not handed out yet, waiting up to `timeout` s for it; a producer's error is
+        raised here, once."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._fresh, timeout):
+                raise HardwareError(f"sim camera: no frame within {timeout:.3f} s")
+            self._fresh = False
+            item = self._item
+        if isinstance(item, VservoError):
+            raise item
+        assert item is not None
+        return item
+
+
 class SimCamera:
     """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base;
     `board`: several markers in the target frame T instead of the one tag."""
@@ -120,7 +177,10 @@ class SimCamera:
         arm: URModel = ur5e_mjcf.DEFAULT_ARM,
         board: Board | None = None,
         stereo_baseline_m: float | None = None,
+        timing: Literal["on-demand", "free-running"] = "on-demand",
     ) -> None:
+        if timing not in ("on-demand", "free-running"):
+            raise InputError(f"sim camera: timing must be on-demand or free-running, got {timing!r}")
         if stereo_baseline_m is not None and not 0 < stereo_baseline_m <= 1.0:
             raise InputError(f"sim camera: stereo_baseline_m must be in (0, 1] m, got {stereo_baseline_m}")
         # the right camera of a rectified pair: b along the left one's x (p_R = X_RL p_L)
@@ -136,7 +196,13 @@ class SimCamera:
         self.X_BT = np.asarray(X_BT, dtype=float).copy()
         self.tag_id = int(tag_id)
         self.tag_size_m = float(tag_size_m)
+        self.timing = timing
         self._pacer = FramePacer(1.0 / float(rate_hz))
+        self._clock = CameraClock(1.0 / float(rate_hz))
+        self._latest = LatestFrame()
+        self._producer: threading.Thread | None = None
+        self._producer_lock = threading.Lock()
+        self._stop_producing = threading.Event()
         self.noise_std = float(noise_std)
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
@@ -205,7 +271,35 @@ class SimCamera:
         return left, self._renderer.render()
 
     def read(self, timeout: float = 1.0) -> Frame:
+        if self.timing == "free-running":
+            with self._producer_lock:  # the clock starts with the first read, once
+                if self._closed:
+                    raise HardwareError("sim camera: used after close")
+                if self._producer is None:
+                    self._producer = threading.Thread(target=self._free_run, name="sim-camera-clock",
+                                                      daemon=True)
+                    self._producer.start()
+            return self._latest.take(timeout)
         self._pacer.wait(timeout)
+        seq, self._seq = self._seq, self._seq + 1
+        return self._capture(seq)
+
+    def _free_run(self) -> None:
+        """The free-running camera: a frame (or the error instead of it) into the slot at every clock
+        slot until close. A frame is numbered by its slot, so slots a stalled render missed count as
+        dropped frames too (a sensor exposes on its clock whatever the host does)."""
+        while (slot := self._clock.wait(self._stop_producing)) is not None:
+            try:
+                frame: Frame | VservoError = self._capture(slot)
+            except VservoError as exc:
+                frame = exc
+            except Exception as exc:  # a bug must reach the reader as a fault, not end this thread silently
+                frame = HardwareError(f"sim camera: frame failed: {type(exc).__name__}: {exc}")
+            if not self._stop_producing.is_set():
+                self._latest.put(frame)
+
+    def _capture(self, seq: int) -> Frame:
+        """Frame number `seq` of the arm as it is now: joint state, render, sensor noise."""
         try:
             q = self._joint_state()
         except VservoError:
@@ -215,7 +309,6 @@ class SimCamera:
         t_capture = time.monotonic()  # the image shows the arm at q, sampled now
         image, right = self.render_pair(q)
         image = add_sensor_noise(image, self.noise_std, self._rng)
-        seq, self._seq = self._seq, self._seq + 1
         frame = Frame(image=image, t_capture=t_capture, seq=seq, camera=self.camera)
         if right is not None:
             right = add_sensor_noise(right, self.noise_std, self._rng)
@@ -227,6 +320,11 @@ class SimCamera:
         """Frees the renderer; the camera cannot be read afterwards. Closing twice is harmless."""
         if self._closed:
             return
+        self._stop_producing.set()
+        with self._producer_lock:
+            producer = self._producer
+        if producer is not None:
+            producer.join(timeout=5.0)
         self._in_gl_thread(self._close_in_gl_thread)
         self._closed = True
         self._gl_thread.shutdown()

@@ -4,6 +4,7 @@ detector -> classic IBVS -> safety filter -> the real ur-rtde client -> UR contr
 Convergence is judged twice: by the loop's own pixel error and, independently, by the final camera pose
 computed from the emulator's joint angles with our kinematics against the configured goal."""
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -112,3 +113,37 @@ def test_roi_tracking_in_the_live_loop_searches_windows_moved_by_the_commanded_t
     assert_converged_onto_goal(config, summary)
     searches = roi.stats.window + roi.stats.full_no_track + roi.stats.full_too_large
     assert roi.stats.window >= 0.9 * (searches + roi.stats.full_window_failed), roi.stats
+
+
+def test_a_120_hz_loop_on_a_free_running_camera_ticks_on_fresh_frames_counts_the_dropped_and_converges():
+    """Issue 12 item 4: the camera renders on its own clock at 120 Hz (like the OAK's mono cameras); the
+    loop runs the law, the filter and the command on each fresh frame, never on one it already used, and
+    the frames it was too busy to take are counted in the summary, not hidden."""
+    from vservo.daemon.app.cell import Wrappers
+
+    seqs: list[int] = []
+
+    def numbered(camera):
+        class Numbered:
+            def __init__(self) -> None:
+                self.camera = camera.camera
+
+            def read(self, timeout: float):
+                frame = camera.read(timeout)
+                seqs.append(frame.seq)
+                return frame
+
+            def __getattr__(self, name: str):
+                return getattr(camera, name)
+
+        return Numbered()
+
+    config = load_config(REPO / "config" / "sim.yaml", [
+        "robot.host=127.0.0.91", "camera.rate_hz=120", "sim.camera_timing=free-running",
+        "camera.roi_tracking=true", "loop.max_duration_s=40"])
+    summary = run_once(config, wrappers=Wrappers(camera=numbered))
+    assert_converged_onto_goal(config, summary)
+    assert summary.extra["frames_read"] == summary.iterations
+    run_seqs = seqs[-summary.iterations:]  # the cell read one frame before the run (its warm-up)
+    assert all(b > a for a, b in itertools.pairwise(seqs)), "a frame was used twice"
+    assert summary.extra["frames_dropped"] == sum(b - a - 1 for a, b in itertools.pairwise(run_seqs))

@@ -166,7 +166,7 @@ def test_state_conflicts_are_409_with_the_reason(api) -> None:
 def test_metrics_are_prometheus_text(api) -> None:
     server, daemon = api
     for k in range(31):  # 30 Hz ticks with 40 ms latency, one overrun
-        daemon.m.observe_tick(100.0 + k / 30.0, latency_s=0.04, overrun=(k == 5))
+        daemon.m.observe_tick(100.0 + k / 30.0, latency_s=0.04, overrun=(k == 5), frames_dropped=k % 2)
     daemon.now = 101.0 + 1 / 30.0  # one period after the last tick
     daemon.m.count_fault("protective-stop")
     daemon.m.count_fault('odd "reason"\nwith newline')  # not a stop code: counted as unclassified
@@ -188,6 +188,7 @@ def test_metrics_are_prometheus_text(api) -> None:
     states = {s.labels["state"]: s.value for s in fams["vservo_state"].samples}
     assert states["ready"] == 1 and sum(states.values()) == 1 and len(states) == len(State)
     assert fams["vservo_loop_overruns"].samples[0].value == 1
+    assert fams["vservo_frames_dropped"].samples[0].value == 15
 
 
 def test_loop_rate_drops_to_zero_once_the_loop_stops_ticking(api) -> None:

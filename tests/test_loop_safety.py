@@ -435,3 +435,26 @@ def test_the_pipeline_tells_the_tracker_the_camera_twist_it_commanded():
         assert (result.hold is not None) == (seq == 3)
         assert np.any(noted[-1]) == (seq != 3 and np.any(result.V_B_cmd))
     assert np.linalg.norm(noted[2]) > 1e-3  # the twists were not all zero
+
+
+def test_frame_age_limit_is_three_periods_but_never_below_the_command_timeout() -> None:
+    """At 30 Hz three periods (100 ms) as before; at 120 Hz the command timeout (100 ms), not 25 ms, so a
+    fast camera does not make the loop stop on frame ages a 30 Hz loop accepts."""
+    from vservo.config import shipped
+    from vservo.daemon.app.cell import pipeline_settings
+    from vservo.daemon.config import load_config
+
+    for rate_hz, timeout_s, expected_s in [(30.0, 0.1, 0.1), (120.0, 0.1, 0.1), (120.0, 0.05, 0.05),
+                                           (10.0, 0.1, 0.3)]:
+        config = load_config(str(shipped("sim.yaml")), [f"camera.rate_hz={rate_hz}",
+                                                        f"loop.command_timeout_s={timeout_s}"])
+        assert pipeline_settings(config).max_frame_age_s == pytest.approx(expected_s)
+
+
+def test_the_loop_counts_frames_the_camera_numbered_but_it_never_got() -> None:
+    from vservo.daemon.loop import FrameGaps
+
+    gaps = FrameGaps()
+    for seq in [7, 8, 11, 12, 20]:
+        gaps.note(seq)
+    assert (gaps.read, gaps.dropped, gaps.last_gap) == (5, 2 + 7, 7)

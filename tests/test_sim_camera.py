@@ -8,6 +8,7 @@ import itertools
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -192,3 +193,72 @@ def test_a_missing_render_backend_is_a_one_line_hardware_error() -> None:
     assert len(lines) == 1, out.stdout + out.stderr
     assert lines[0].startswith("sim camera: MuJoCo") and "MUJOCO_GL=osmesa" in lines[0]
     assert "libosmesa6" in lines[0]
+
+
+def _free_running(joints: SettableJoints, rate_hz: float) -> SimCamera:
+    return SimCamera(joints, width=160, height=120, fovy_deg=FOVY_DEG, tag_size_m=TAG_SIZE, rate_hz=rate_hz,
+                     timing="free-running")
+
+
+def test_a_free_running_camera_hands_a_slow_reader_the_newest_frame_and_numbers_the_ones_it_missed() -> None:
+    """Like a real camera: frames come on the camera's clock while the reader is busy; the reader gets the
+    newest (showing the arm as it is now), and the frames in between are gaps in seq, not a queue."""
+    joints = SettableJoints(ur5e_mjcf.Q_VIEW)
+    camera = _free_running(joints, rate_hz=50.0)
+    try:
+        for _ in range(3):  # the first frame makes the renderer (0.2-0.8 s): the clock skips those slots
+            first = camera.read(timeout=2.0)
+        q_moved = np.asarray(ur5e_mjcf.Q_VIEW) + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.3])
+        joints.q = q_moved
+        time.sleep(0.3)  # busy for about 15 of the camera's periods
+        t_read = time.monotonic()
+        newest = camera.read(timeout=2.0)
+        assert newest.seq >= first.seq + 3  # a queue would hand out first.seq + 1
+        assert newest.t_capture > first.t_capture + 0.2
+        assert newest.t_capture <= t_read + 2.0
+        np.testing.assert_array_equal(newest.image, camera.render(q_moved))
+    finally:
+        camera.close()
+
+
+def test_a_free_running_camera_never_hands_out_a_frame_twice_and_keeps_its_clock() -> None:
+    """A reader faster than the camera waits for each fresh frame; frame seq is the clock's slot, so
+    capture times are at least (seq difference) × period apart."""
+    camera = _free_running(SettableJoints(ur5e_mjcf.Q_VIEW), rate_hz=40.0)
+    try:
+        camera.read(timeout=2.0)  # makes the renderer
+        frames = [camera.read(timeout=2.0) for _ in range(6)]
+    finally:
+        camera.close()
+    seqs = [f.seq for f in frames]
+    assert seqs == sorted(set(seqs)), seqs
+    for f in frames[1:]:
+        assert f.t_capture - frames[0].t_capture >= (f.seq - frames[0].seq) / 40.0 - 1e-3
+
+
+def test_a_free_running_camera_reports_a_joint_state_failure_once_and_recovers_then_stops_on_close() -> None:
+    calls = {"n": 0}
+
+    def flaky() -> np.ndarray:
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise ConnectionError("emulator busy")
+        return np.asarray(ur5e_mjcf.Q_VIEW, dtype=float)
+
+    camera = SimCamera(flaky, width=64, height=48, rate_hz=20.0, timing="free-running")
+    with pytest.raises(HardwareError, match="joint state unavailable: emulator busy"):
+        camera.read(timeout=2.0)
+    frame = None
+    for _ in range(5):  # the error in the slot may be the second failure; then a frame comes
+        try:
+            frame = camera.read(timeout=2.0)
+            break
+        except HardwareError:
+            continue
+    assert frame is not None and frame.image.shape == (48, 64, 3)
+    camera.close()
+    assert not any(t.name == "sim-camera-clock" for t in threading.enumerate())
+    with pytest.raises(HardwareError, match="after close"):
+        camera.read(timeout=0.1)
+    with pytest.raises(InputError, match="timing"):
+        SimCamera(flaky, timing="sometimes")  # type: ignore[arg-type]

@@ -108,13 +108,17 @@ class ServoMetrics:
         self._state = ""
         self.ticks_total = 0
         self.overruns_total = 0
+        self.frames_dropped_total = 0
 
-    def observe_tick(self, t_tick: float, latency_s: float | None = None, overrun: bool = False) -> None:
-        """One loop tick at host time t_tick; latency = command sent − frame capture."""
+    def observe_tick(self, t_tick: float, latency_s: float | None = None, overrun: bool = False,
+                     frames_dropped: int = 0) -> None:
+        """One loop tick at host time t_tick; latency = command sent − frame capture; frames the camera
+        made since the previous tick that the loop never got."""
         with self._lock:
             self._ticks.append(t_tick)
             self.ticks_total += 1
             self.overruns_total += int(overrun)
+            self.frames_dropped_total += int(frames_dropped)
             if latency_s is not None:
                 self._latency.observe(latency_s)
 
@@ -165,6 +169,9 @@ class ServoMetrics:
                 Family("vservo_ticks_total", "counter", "Servo loop ticks.").add(self.ticks_total),
                 Family("vservo_loop_overruns_total", "counter", "Ticks over their time budget.")
                 .add(self.overruns_total),
+                Family("vservo_frames_dropped_total", "counter",
+                       "Camera frames made while the loop was busy, never used.")
+                .add(self.frames_dropped_total),
                 self._latency.family("vservo_loop_latency_seconds", "Frame capture to command sent."),
                 faults, safety, state,
             ]

@@ -105,16 +105,19 @@ def connected_arm(config: Config, robot: Robot) -> URModel:
 
 def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> PipelineSettings:
     """The pipeline's settings, shared by the live cell and replay (so both decide the same). A frame is
-    late when older than 3 periods or more than 4 periods after the previous one (the command timeout
-    has stopped the arm by then). The controller reports and commands the TCP P, not the flange E: with
-    a TCP offset X_EP the camera's pose in that frame is X_PC = X_EP⁻¹ · X_EC."""
+    late when older than 3 periods or more than 4 periods after the previous one, and never before the
+    command timeout (which has stopped the arm by then): at 30 Hz the periods decide, at 120 Hz the
+    timeout does, so a fast loop is not held for ages a 30 Hz loop would accept. The controller reports
+    and commands the TCP P, not the flange E: with a TCP offset X_EP the camera's pose in that frame is
+    X_PC = X_EP⁻¹ · X_EC."""
     period = 1.0 / config.camera.rate_hz
     X_PC = X_EC_of(config) if X_EP is None else inv(X_EP) @ X_EC_of(config)
     return PipelineSettings(
         tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_PC,
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
-        max_frame_age_s=3.0 * period, max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
+        max_frame_age_s=max(3.0 * period, config.loop.command_timeout_s),
+        max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
         board=target_board(config),
         min_markers=config.target.board.min_markers if config.target.board is not None else 1,
         depth_source=config.camera.depth_source,
@@ -296,5 +299,5 @@ class Cell(contextlib.AbstractContextManager):
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
             arm=get_model(emulated_model(self.config)), tag_family=self.config.target.marker_family,
             board=target_board(self.config),
-            stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None,
+            stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None, timing=sim.camera_timing,
         )

@@ -326,39 +326,6 @@ def planner_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("planner:spline-eval", lambda: trajectory.at(float(next(times))))
 
 
-class _FrameCounter:
-    """Wraps the cell's camera: frames read, and frames the camera numbered but the loop never got (gaps
-    in Frame.seq: dropped because the loop was busy). A camera rendered on demand (the sim) drops none;
-    it is slowed down instead, which the tick rate shows."""
-
-    def __init__(self) -> None:
-        self.read = self.dropped = 0
-        self._last_seq: int | None = None
-
-    def wrap(self, camera: Any) -> Any:
-        counter = self
-
-        class Counted:
-            def __init__(self) -> None:
-                self.camera = camera.camera
-
-            def read(self, timeout: float) -> Any:
-                frame = camera.read(timeout)
-                counter.note(frame.seq)
-                return frame
-
-            def __getattr__(self, name: str) -> Any:  # close(), set_tag_pose(), … of the real camera
-                return getattr(camera, name)
-
-        return Counted()
-
-    def note(self, seq: int) -> None:
-        self.read += 1
-        if self._last_seq is not None and seq > self._last_seq + 1:
-            self.dropped += seq - self._last_seq - 1
-        self._last_seq = seq
-
-
 def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[str]) -> StageResult:
     """Frame capture → speedL latency per tick in the simulated cell (emulator, rendered camera, the
     real ur-rtde client): TickInfo.latency_s of the live loop (daemon/loop.py)."""
@@ -376,11 +343,8 @@ def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[
         return skipped(name, f"no simulated cell: {exc}")
     latencies: list[float] = []
     ticks: list[float] = []
-    counter = _FrameCounter()
     try:
-        from vservo.daemon.app.cell import Wrappers
-
-        with Cell(config, Wrappers(camera=counter.wrap)) as cell:
+        with Cell(config) as cell:
             sm = StateMachine()
             sm.transition(State.CONNECTING, "bench perf")
             sm.transition(State.READY, "connected")
@@ -394,8 +358,9 @@ def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[
     intervals = np.diff(ticks) * 1e3 if len(ticks) > 1 else np.array([])
     if not intervals.size:
         return skipped(name, f"the run ended after {len(ticks)} tick(s): {summary.stop_reason}")
-    return timer.samples(name, latencies, ticks=len(latencies), frames_read=counter.read,
-                         frames_dropped=counter.dropped, stop_reason=str(summary.stop_reason),
+    return timer.samples(name, latencies, ticks=len(latencies), frames_read=summary.extra["frames_read"],
+                         frames_dropped=summary.extra["frames_dropped"], stop_reason=str(summary.stop_reason),
+                         camera_timing=config.sim.camera_timing,
                          rate_hz=config.camera.rate_hz,
                          achieved_hz=round(len(intervals) / float(np.sum(intervals)) * 1e3, 1),
                          tick_interval_ms_p99=round(float(np.percentile(intervals, 99)), 2))
