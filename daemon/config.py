@@ -71,6 +71,12 @@ class CameraConfig:
                                     "OAK's 7.5 cm); an OAK's comes from its calibration")
     stereo_noise_px: tuple[float, ...] = spec(default=(0.3, 0.3), length=2, ge=0.0, le=100.0, help="corner "
                                               "pixel noise σ (u, v) for the triangulated points' covariance")
+    oak_socket: Literal["CAM_A", "CAM_B", "CAM_C"] = spec(
+        default="CAM_A", help="oak: the camera servoed on: CAM_A the colour one, CAM_B/CAM_C the "
+        "global-shutter mono OV9282s (1280x800 up to 129 fps, 640x400 up to 255 fps)")
+    tag_detector: Literal["host", "oak-device"] = spec(
+        default="host", help="host: OpenCV on this computer; oak-device: the OAK's AprilTag node finds the "
+        "tags on the device, the host refines the corners (edge fit) and the pose")
     depth_source: Literal["tag-pose", "depth-map", "stereo"] = spec(
         default="depth-map", help="per-corner depth: tag pose only, depth image where valid (else tag pose), "
         "or triangulated from the stereo pair (needs camera.stereo)")
@@ -291,6 +297,7 @@ def config_from_dict(data: dict, source: str = "(dict)") -> Config:
         raise ConfigError(f"{source}: {exc.message}") from None
     _check_target(config, source)
     _check_stereo(config, source)
+    _check_oak(config, source)
     return _replace_source(config, source)
 
 
@@ -323,6 +330,41 @@ def _check_stereo(config: Config, source: str) -> None:
                           "searched in the left corners' epipolar band)")
     if cc.stereo and config.target.board is not None:  # the right view is matched to one tag's corners
         raise ConfigError(f"{source}: camera.stereo: servoes on one tag; not with a target.board")
+
+
+def _check_oak(config: Config, source: str) -> None:
+    """The OAK-only keys with an OAK; a mono camera at one of its modes and within its rate; the device's
+    AprilTag node for a family it knows, on one view."""
+    from vservo.drivers.oak import FAMILIES as OAK_FAMILIES
+    from vservo.drivers.oak import MONO_MAX_FPS, MONO_SOCKETS
+
+    cc, errors = config.camera, []
+    oak_only = [("oak_socket", cc.oak_socket, "CAM_A"), ("tag_detector", cc.tag_detector, "host")]
+    for key, value, default in oak_only:
+        if value != default and cc.driver != "oak":
+            errors.append(f"{source}: camera.{key}: {value!r} needs camera.driver: oak")
+    if cc.oak_socket in MONO_SOCKETS and cc.driver == "oak":
+        top = MONO_MAX_FPS.get((cc.width, cc.height))
+        modes = ", ".join(f"{w}x{h} (≤ {f:g} fps)" for (w, h), f in MONO_MAX_FPS.items())
+        if cc.stereo:
+            errors.append(f"{source}: camera.oak_socket: camera.stereo uses CAM_B and CAM_C as a pair; "
+                          "leave oak_socket at CAM_A")
+        elif top is None:
+            errors.append(f"{source}: camera.width/height: {cc.width}x{cc.height} is not a mode of the "
+                          f"{cc.oak_socket} mono camera: {modes}")
+        elif cc.rate_hz > top:
+            errors.append(f"{source}: camera.rate_hz: {cc.rate_hz:g} fps is over the {cc.oak_socket} mono "
+                          f"camera's {top:g} fps at {cc.width}x{cc.height}")
+    if cc.tag_detector == "oak-device" and cc.driver == "oak":
+        if config.target.marker_family not in OAK_FAMILIES:
+            errors.append(f"{source}: camera.tag_detector: the OAK's AprilTag node knows "
+                          f"{', '.join(OAK_FAMILIES)}, not {config.target.marker_family!r}")
+        if cc.stereo or cc.roi_tracking:
+            which = "camera.stereo" if cc.stereo else "camera.roi_tracking"
+            errors.append(f"{source}: camera.tag_detector: oak-device searches the one view on the device; "
+                          f"not with {which}")
+    if errors:
+        raise ConfigError("\n".join(errors))
 
 
 def _law_errors(law: object, source: str) -> list[str]:

@@ -33,6 +33,10 @@ from vservo.servo.se3 import make_pose
 os.environ.setdefault("DEPTHAI_LEVEL", "off")  # no USB warning at import (sim-vision-notes.md)
 
 FAMILIES = {"36h11": "TAG_36H11", "36h10": "TAG_36H10", "25h9": "TAG_25H9", "16h5": "TAG_16H5"}
+# the OV9282 global-shutter mono cameras on CAM_B/CAM_C: their modes and top rates on RVC2 devices
+# (docs.luxonis.com/hardware/sensors/OV9282): 1280x800 at 120 fps is the fast loop's camera (issue 12)
+MONO_SOCKETS = ("CAM_B", "CAM_C")
+MONO_MAX_FPS = {(1280, 800): 129.0, (1280, 720): 143.0, (640, 400): 255.0}
 
 
 def _dai() -> Any:
@@ -334,10 +338,14 @@ class OakCamera:
         self._device.close()
 
 
-def open_oak_camera(cc: Any) -> OakCamera:
+def open_oak_camera(cc: Any, tag_family: str = "36h11") -> OakCamera:
     """From the daemon's camera config (driver oak): `device` (id or empty), `width`, `height`,
-    `rate_hz`, `stereo` (the rectified mono pair; no depth map then)."""
+    `rate_hz`, `stereo` (the rectified mono pair; no depth map then), `oak_socket` (CAM_B/CAM_C: a
+    mono camera), `tag_detector` (oak-device: the AprilTag node on the device, of `tag_family`)."""
     device = "" if str(cc.device) in ("", "0") else str(cc.device)
     stereo = bool(getattr(cc, "stereo", False))
+    socket = str(getattr(cc, "oak_socket", "CAM_A"))
     return OakCamera(OakSettings(width=int(cc.width), height=int(cc.height), rate_hz=float(cc.rate_hz),
-                                 device_id=device, stereo=stereo, depth=not stereo))
+                                 device_id=device, stereo=stereo, depth=not stereo, socket=socket,
+                                 mono=socket in MONO_SOCKETS, tag_family=tag_family,
+                                 apriltag_on_device=getattr(cc, "tag_detector", "host") == "oak-device"))

@@ -181,3 +181,72 @@ def test_depthai_clock_is_the_host_monotonic_clock():
     now = dai.Clock.now().total_seconds()
     after = time.monotonic()
     assert before - 1e-3 <= now <= after + 1e-3
+
+
+OAK_120 = ["camera.driver=oak", "camera.oak_socket=CAM_B", "camera.width=1280", "camera.height=800",
+           "camera.rate_hz=120"]
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["camera.oak_socket=CAM_B"], "camera.oak_socket: 'CAM_B' needs camera.driver: oak"),
+    (["camera.tag_detector=oak-device"], "camera.tag_detector: 'oak-device' needs camera.driver: oak"),
+    ([*OAK_120[:-1], "camera.rate_hz=130"],
+     "camera.rate_hz: 130 fps is over the CAM_B mono camera's 129 fps"),
+    ([*OAK_120[:2], "camera.width=640", "camera.height=480"],
+     "640x480 is not a mode of the CAM_B mono camera"),
+    ([*OAK_120, "camera.stereo=true"], "camera.stereo uses CAM_B and CAM_C as a pair"),
+    ([*OAK_120, "camera.tag_detector=oak-device", "target.family=aruco_4x4_50"],
+     "the OAK's AprilTag node knows 36h11"),
+    ([*OAK_120, "camera.tag_detector=oak-device", "camera.roi_tracking=true"],
+     "not with camera.roi_tracking"),
+])
+def test_oak_camera_keys_are_checked_at_load(overrides: list[str], message: str) -> None:
+    """The mono camera's modes and top rates, and the device's AprilTag node, are refused at load with
+    one line each, not when the device refuses the pipeline."""
+    from vservo.daemon.config import load_config
+
+    sim = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
+    with pytest.raises(ConfigError) as info:
+        load_config(sim, overrides)
+    assert message in info.value.message and "\n" not in info.value.message
+    good = load_config(sim, [*OAK_120, "camera.tag_detector=oak-device"])
+    cc = good.camera
+    assert (cc.oak_socket, cc.tag_detector, cc.rate_hz) == ("CAM_B", "oak-device", 120)
+
+
+def test_device_tags_are_refined_on_the_host_like_the_opencv_detector_and_never_paired_with_another_frame():
+    """camera.tag_detector: oak-device: the device's AprilTag result (here the same node run on the host,
+    decimate 2 as on the device) for the frame read, corners refined by the host's edge fit: they agree
+    with the OpenCV detector's edge-fitted corners far better than the node's own, with a pose; a result
+    that belongs to another frame gives no tags (a hold), never corners of the wrong image."""
+    from vservo.drivers.oak_tags import DeviceTagDetector
+
+    camera = ReplayCamera(read_recording(FIXTURES / "sim_ibvs_raw.mcap"))
+    node = HostAprilTagDetector(quad_decimate=2)
+    ours = ArucoTagDetector(tag_size_m=0.1)
+    result: dict[str, object] = {}
+    device = DeviceTagDetector(lambda: result.get("tags"), tag_size_m=0.1)
+    raw_err, refined_err, compared = [], [], 0
+    try:
+        while camera.remaining and compared < 12:
+            frame = camera.read(0.1)
+            if frame.seq % 4:
+                continue
+            result["tags"] = node.detect(frame)
+            got, ref = device.detect(frame).find(0), ours.detect(frame).find(0)
+            raw = result["tags"].find(0)
+            assert got is not None and ref is not None and raw is not None
+            assert got.poses_CT and np.allclose(got.poses_CT[0][:3, 3], ref.poses_CT[0][:3, 3], atol=1e-3)
+            raw_err.append(float(np.max(np.linalg.norm(raw.corners - ref.corners, axis=1))))
+            refined_err.append(float(np.max(np.linalg.norm(got.corners - ref.corners, axis=1))))
+            compared += 1
+        result["tags"] = node.detect(frame)
+        other = Frame(image=frame.image, t_capture=frame.t_capture, seq=frame.seq + 1, camera=frame.camera)
+        assert device.detect(other).tags == []
+        result["tags"] = None  # a group that came without the tag result
+        assert device.detect(frame).tags == []
+    finally:
+        node.close()
+    assert compared >= 6
+    assert max(refined_err) < 0.02, refined_err
+    assert max(refined_err) < 0.5 * max(raw_err), (raw_err, refined_err)

@@ -51,14 +51,27 @@ def target_board(config: Config) -> Board | None:
     return config.target.board.board() if config.target.board is not None else None
 
 
+def _marker_sizes(config: Config) -> dict[int, float] | None:
+    """Each board marker's own size (for its pose), None for one tag."""
+    board = target_board(config)
+    return None if board is None else dict(zip(board.ids, board.sizes_m, strict=True))
+
+
 def make_tag_detector(config: Config) -> Detector:
     """The OpenCV detector for the target's family, with each board marker's own size for its pose."""
     from vservo.drivers.apriltag_cv import ArucoTagDetector
 
-    board = target_board(config)
-    sizes = None if board is None else dict(zip(board.ids, board.sizes_m, strict=True))
     return ArucoTagDetector(config.target.marker_family, tag_size_m=config.target.tag_size_m,
-                            tag_sizes_m=sizes)
+                            tag_sizes_m=_marker_sizes(config))
+
+
+def device_tag_detector(config: Config, camera: Camera) -> Detector:
+    """camera.tag_detector: oak-device: the tags the OAK's AprilTag node found in each frame, refined on
+    the host (drivers/oak_tags.py)."""
+    from vservo.drivers.oak_tags import DeviceTagDetector
+
+    return DeviceTagDetector(lambda: getattr(camera, "detections", None), config.target.marker_family,
+                             tag_size_m=config.target.tag_size_m, tag_sizes_m=_marker_sizes(config))
 
 
 def law_from_config(config: Config) -> ControlLaw:
@@ -207,13 +220,15 @@ class Cell(contextlib.AbstractContextManager):
         law = law_from_config(config)
         safety = make_safety(config)  # bad limits fail before any device is opened
         detector, roi = self._detector()
-        if self.wrappers.detector is not None:
-            detector = self.wrappers.detector(detector)
         if config.sim is not None and config.sim.emulator.start:
             self.start_emulator(config.sim)
         # the camera first, and one frame read: a missing camera fails before the robot is touched, and
         # its slow first frame (renderer or pipeline start) cannot starve the watchdog keep-alive
         camera = self.open_camera()
+        if config.camera.tag_detector == "oak-device":
+            detector = device_tag_detector(config, camera)
+        if self.wrappers.detector is not None:
+            detector = self.wrappers.detector(detector)
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
         frame = camera.read(config.camera.frame_timeout_s + 5.0)
@@ -279,7 +294,7 @@ class Cell(contextlib.AbstractContextManager):
         else:
             from vservo.drivers.oak import open_oak_camera
 
-            camera = open_oak_camera(cc)
+            camera = open_oak_camera(cc, self.config.target.marker_family)
         self._stack.callback(camera.close)
         return camera
 
