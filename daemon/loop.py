@@ -205,20 +205,18 @@ class ServoLoop:
                     break
                 result = self.pipeline.tick(frame, state, now)
                 iterations += 1
-                self._record(frame, state, now, result)
                 if np.isfinite(result.error_px):
                     last_error = result.error_px
                     if not np.isfinite(first_error):
                         first_error = result.error_px
-                if result.converged:
-                    converged = True
-                    reason = StopReason(StopCode.CONVERGED, f"on the goal after {iterations} ticks")
-                    break
-                if result.stop_reason:
-                    reason = result.stop_reason
-                    break
-                reason = self._send(frame, result, t_in)
+                reason = self._outcome(result, iterations)
+                try:
+                    if reason is None:
+                        reason = self._send(frame, result, t_in)
+                finally:  # the tick's record (JPEG, JSON) after its command: not in the latency
+                    self._record(frame, state, now, result)
                 if reason:
+                    converged = reason.code is StopCode.CONVERGED
                     break
         except BaseException as exc:  # a VservoError (hardware) or a bug: either way the arm stops first
             if isinstance(exc, VservoError):
@@ -260,6 +258,13 @@ class ServoLoop:
         if time.monotonic() - t0 > self.max_duration_s:
             return StopReason(StopCode.MAX_DURATION, f"no convergence within {self.max_duration_s:g} s")
         return None
+
+    @staticmethod
+    def _outcome(result: TickResult, iterations: int) -> StopReason | None:
+        """The run ends on this tick: on the goal, or the pipeline's stop (tag lost too long, …)."""
+        if result.converged:
+            return StopReason(StopCode.CONVERGED, f"on the goal after {iterations} ticks")
+        return result.stop_reason
 
     def _input_guard(self, state: RobotState, now: float) -> StopReason | None:
         """Controller safety flags, then the freshness of the robot state (its timestamp must advance)."""
