@@ -38,9 +38,9 @@ class BoardView:
 
 
 def view_board(frame: Frame, detections: Detections, board: Board, goal: Goal,
-               max_reprojection_px: float) -> BoardView:
-    """The used markers' corners with depths from the board pose (or the depth image where it has
-    data), and the goal's matching subset."""
+               max_reprojection_px: float, depth_map: bool = True) -> BoardView:
+    """The used markers' corners with depths from the board pose (or, with `depth_map`, the depth image
+    where it has data), and the goal's matching subset."""
     fit = fit_board(detections, board, frame.camera, max_reprojection_px)
     if fit is None:
         return BoardView((), ())
@@ -48,7 +48,7 @@ def view_board(frame: Frame, detections: Detections, board: Board, goal: Goal,
     if not fit.used:
         return BoardView(used, rejected)
     depths = depths_from_model(fit.X_CT, fit.points_T)
-    if frame.depth_m is not None:
+    if depth_map and frame.depth_m is not None:
         depths = depths_measured_else_model(frame.depth_m, fit.points_px, depths)
     observation = Observation(points_px=fit.points_px, camera=frame.camera, depths_m=depths, X_CT=fit.X_CT,
                               t=frame.t_capture)

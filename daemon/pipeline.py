@@ -261,7 +261,7 @@ class Pipeline:
         board = self.settings.board
         assert board is not None
         view = view_board(frame, detections, board, self.goal(frame.camera),
-                          self.settings.max_reprojection_px)
+                          self.settings.max_reprojection_px, self.settings.depth_source == "depth-map")
         used, rejected = view.used, view.rejected
         if len(used) < self.settings.min_markers or view.observation is None or view.goal is None:
             outlier = len(used) + len(rejected) >= self.settings.min_markers

@@ -102,12 +102,12 @@ def test_a_marker_that_disagrees_with_the_board_is_rejected(board_cam: SimCamera
     assert dp < 1e-3 and np.rad2deg(dtheta) < 0.3
 
 
-def _pipeline(min_markers: int = 2) -> Pipeline:
+def _pipeline(min_markers: int = 2, depth_source: str = "depth-map") -> Pipeline:
     X_EC = ur5e_mjcf.DEFAULT_X_EC
     X_TD = make_pose(R_FACING.T, (0.0, 0.0, 0.3))
     settings = PipelineSettings(tag_id=0, tag_size_m=0.05, X_EC=X_EC, X_TD=X_TD, converge_px=0.01,
                                 converge_frames=3, tag_lost_timeout_s=0.3, board=BOARD,
-                                min_markers=min_markers)
+                                min_markers=min_markers, depth_source=depth_source)
     safety = SafetyFilter(SafetyLimits(period_s=1 / 30, max_dt_s=0.1))
     return Pipeline(_detector(), make_law("ibvs", gain=1.0), safety, settings)
 
@@ -137,6 +137,26 @@ def test_the_pipeline_servos_on_the_markers_it_sees_with_the_goals_matching_subs
     assert np.any(result.V_B_cmd)
     dp, _ = pose_distance(board_cam.true_X_CT(joints.q), result.observation.X_CT)
     assert dp < 1e-3
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("depth_source", ["depth-map", "tag-pose"])
+def test_board_corner_depths_come_from_the_depth_image_only_when_depth_source_says_so(
+        board_cam: SimCamera, joints: SettableJoints, depth_source: str) -> None:
+    """camera.depth_source: tag-pose means the board pose's depths even when the frame has a depth image
+    (here one that says 2 m everywhere); depth-map takes the image's."""
+    from dataclasses import replace
+
+    frame = board_cam.read(1.0)
+    frame = replace(frame, depth_m=np.full(frame.image.shape[:2], 2.0, np.float32))
+    result = _pipeline(depth_source=depth_source).tick(frame, _state(joints.q, frame.t_capture),
+                                                       frame.t_capture)
+    depths = result.observation.depths_m
+    if depth_source == "depth-map":
+        assert np.allclose(depths, 2.0)
+    else:
+        points_C = transform_points(result.observation.X_CT, np.zeros((1, 3)))
+        assert np.all(np.abs(depths - points_C[0, 2]) < 0.05)  # the board's corners, near its centre
 
 
 @pytest.mark.sim
