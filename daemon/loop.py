@@ -80,16 +80,17 @@ class LoopGuards:
     overrun: LoopOverrun
 
     @classmethod
-    def for_rate(cls, rate_hz: float) -> LoopGuards:
+    def for_rate(cls, rate_hz: float, min_budget_s: float = 0.0) -> LoopGuards:
         """Controller timestamp frozen for at most robot_state_max_stale_s (servo/safety/watchdogs.py;
         the robot link child checks the same every 10 ms); processing (frame in → command out) over 3
-        periods (the command timeout has stopped the arm by then): that tick's command is held, five in
-        a row end the run. The first ticks of a run take ~75 ms on a loaded
-        machine, so tighter budgets stop healthy runs; the arm's safety does not depend on them (the
-        command timeout and the holds do that)."""
+        periods, and over `min_budget_s` (the command timeout, which has stopped the arm by then: a
+        120 Hz loop on a busy machine drops frames instead of ending where a 30 Hz one would go on):
+        that tick's command is held, five in a row end the run. The first ticks of a run take ~75 ms
+        on a loaded machine, so tighter budgets stop healthy runs; the arm's safety does not depend on
+        them (the command timeout and the holds do that)."""
         period = 1.0 / rate_hz
         return cls(RobotStateFreshness(robot_state_max_stale_s(rate_hz)),
-                   LoopOverrun(period, overrun_factor=3.0, max_consecutive=5))
+                   LoopOverrun(max(period, min_budget_s / 3.0), overrun_factor=3.0, max_consecutive=5))
 
 
 @dataclass

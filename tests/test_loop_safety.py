@@ -458,3 +458,13 @@ def test_the_loop_counts_frames_the_camera_numbered_but_it_never_got() -> None:
     for seq in [7, 8, 11, 12, 20]:
         gaps.note(seq)
     assert (gaps.read, gaps.dropped, gaps.last_gap) == (5, 2 + 7, 7)
+
+
+def test_overrun_budget_is_three_periods_but_never_below_the_command_timeout() -> None:
+    """Unchanged at 30 Hz (100 ms); a 120 Hz loop is held for ticks over 100 ms, not 25 ms, so on a busy
+    machine it drops frames where a 30 Hz loop would go on, instead of ending the run."""
+    from vservo.daemon.loop import LoopGuards
+
+    for rate_hz, timeout_s, expected_s in [(30.0, 0.1, 0.1), (120.0, 0.1, 0.1), (10.0, 0.1, 0.3),
+                                           (120.0, 0.0, 0.025)]:
+        assert LoopGuards.for_rate(rate_hz, timeout_s).overrun.budget_s == pytest.approx(expected_s)

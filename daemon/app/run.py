@@ -23,7 +23,7 @@ def make_loop(parts: CellParts, config: Config, sm: StateMachine, stop: threadin
                      accel=config.robot.accel_m_s2, max_duration_s=config.loop.max_duration_s,
                      frame_timeout_s=config.camera.frame_timeout_s, stop_event=stop,
                      law_name=config.law.name, tap=tap, sm=sm, on_tick=on_tick,
-                     guards=LoopGuards.for_rate(config.camera.rate_hz))
+                     guards=LoopGuards.for_rate(config.camera.rate_hz, config.loop.command_timeout_s))
 
 
 def run_once(config: Config, stop: threading.Event | None = None, record: str | None = None,

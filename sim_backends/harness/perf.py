@@ -326,10 +326,21 @@ def planner_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("planner:spline-eval", lambda: trajectory.at(float(next(times))))
 
 
-def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[str]) -> StageResult:
+# the fast loop of issue 12 item 4: a camera on its own clock at 120 Hz, the ROI tracker
+FAST_CELL = ["camera.rate_hz=120", "sim.camera_timing=free-running", "camera.roi_tracking=true"]
+
+
+def cell_stages(timer: Timer, host: str, seconds: float, overrides: list[str]) -> Iterator[StageResult]:
+    """The simulated cell as shipped (30 Hz, frames rendered on demand), then the fast loop (FAST_CELL);
+    `overrides` apply to both, after FAST_CELL's."""
+    yield cell_latency_stage(timer, host, seconds, overrides)
+    yield cell_latency_stage(timer, host, seconds, [*FAST_CELL, *overrides], "e2e:frame-to-speedL:120hz")
+
+
+def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[str],
+                       name: str = "e2e:frame-to-speedL") -> StageResult:
     """Frame capture → speedL latency per tick in the simulated cell (emulator, rendered camera, the
     real ur-rtde client): TickInfo.latency_s of the live loop (daemon/loop.py)."""
-    name = "e2e:frame-to-speedL"
     try:
         from vservo.config import shipped
         from vservo.daemon.app.cell import Cell
@@ -378,8 +389,8 @@ def run(calls: int = 2000, frames: int = 30, cell: bool = True, host: str = "127
         ("pipeline-tick", lambda: iter([pipeline_tick_stage(timer)])),
         ("detect", lambda: detection_stages(timer, frames)),
         ("planner", lambda: planner_stages(timer)),
-        ("e2e", lambda: iter([cell_latency_stage(timer, host, cell_seconds, cell_overrides or [])]
-                             if cell else [skipped("e2e:frame-to-speedL", "--no-cell")])),
+        ("e2e", lambda: cell_stages(timer, host, cell_seconds, cell_overrides or [])
+                 if cell else iter([skipped("e2e:frame-to-speedL", "--no-cell")])),
     ]
     results = [timer.time("numpy-ibvs-reference", timer.reference)]
     for prefix, stages in groups:
