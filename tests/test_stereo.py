@@ -13,9 +13,10 @@ from scipy import stats
 
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
+from vservo.servo.features import disparity_feature
 from vservo.servo.laws.base import Goal, Observation
 from vservo.servo.laws.cervera import Disparity, Points3D, PoseFp
-from vservo.servo.se3 import exp_so3, make_pose, transform_points
+from vservo.servo.se3 import exp_se3, exp_so3, inv, log_se3, make_pose, transform_points
 from vservo.servo.stereo import StereoView, fit_pose, rectified_baseline, triangulate
 from vservo.sim_backends.scenario import (
     SCENARIO_DIR,
@@ -182,12 +183,49 @@ def test_table2_stereo_converges_on_a_straight_centroid_line(law) -> None:
 
 def _table2_without_tilt() -> object:
     """The stereo Table 2 case with the desired rotation (0, 26, −50)° instead of (−6, 26, −50)°, rig
-    aimed at the target at Table 2's distance. With the tilt, A of eq. (14) weights depth 1/(2F_u) as
-    much as x, ‖A(p − p*)‖ is far from a rotation-invariant metric, and disparity (as depth2d, with or
-    without stereo, with or without noise) stops at a stationary point L⁺e = 0 at 2.3 px (README)."""
+    aimed at the target at Table 2's distance. With the 6° about x the noise-free disparity law stops at
+    a local minimum of its own feature error (test below)."""
     R = exp_so3(np.deg2rad([0.0, 26.0, -50.0]))
     d = float(np.linalg.norm([-0.304, 0.251, -0.366]))
     return dataclasses.replace(load_scenario(TABLE2), X_TC_desired=make_pose(R, R @ [-B / 2, 0, -d]))
+
+
+def _disparity_cost(X_TC: np.ndarray, X_TC_goal: np.ndarray, points_T: np.ndarray) -> float:
+    """‖s − s*‖² with s of eq. (12) from the two ideal views of a left camera at X_TC (independent of
+    the law's A: pixels of both cameras, then eq. (12))."""
+    def s(X: np.ndarray) -> np.ndarray:
+        return disparity_feature(*_views(transform_points(inv(X), points_T)))
+    return float(np.sum((s(X_TC) - s(X_TC_goal)) ** 2))
+
+
+def test_table2_stereo_disparity_stops_at_a_local_minimum_of_its_feature_error() -> None:
+    """On the exact Table 2 rotation, noise-free and unquantised, the paper's law (eq. (36) with L of
+    eq. (15) at the current features, as 001 Sec. 2.1-2.2 prescribe) stops at 2.3 px: a true local
+    minimum of ‖s − s*‖² (gradient zero, Hessian positive definite, a barrier towards the goal), 4-7 cm
+    and 9° from the goal. Gauss-Newton on that cost cannot leave it, so the issue's < 1 px is out of
+    reach for this law on this case. (The paper never ran disparity on Table 2: Table 2 is the
+    monocular pose experiment of Sec. 4.3 with a tetrahedron.)"""
+    sc = load_scenario(TABLE2)
+    sc = dataclasses.replace(sc, stereo=ScenarioStereo(B, (0.0, 0.0), 0.0))
+    r = run_scenario(sc, Disparity(0.5), RunConfig(tolerance_px=1.0, max_iterations=1500,
+                                                  stall_iterations=5000))
+    assert r.failure == "not converged after 1500 iterations"
+    assert 2.2 < r.final_error_px < 2.4
+    X, goal = r.X_TC[-1], sc.X_TC_desired
+    assert np.linalg.norm(X[:3, 3] - goal[:3, 3]) > 0.04  # not the goal, not a slow approach to it
+    cost = lambda xi: _disparity_cost(X @ exp_se3(xi, 1.0), goal, sc.points_T)  # noqa: E731
+    h, I6 = 1e-4, np.eye(6)
+    grad = np.array([(cost(h * I6[i]) - cost(-h * I6[i])) / (2 * h) for i in range(6)])
+    grad0 = np.array([(_disparity_cost(sc.X_TC_initial @ exp_se3(h * I6[i], 1.0), goal, sc.points_T)
+                       - _disparity_cost(sc.X_TC_initial @ exp_se3(-h * I6[i], 1.0), goal, sc.points_T))
+                      / (2 * h) for i in range(6)])
+    assert np.linalg.norm(grad) < 1e-6 * np.linalg.norm(grad0)
+    H = np.array([[(cost(h * (I6[i] + I6[j])) - cost(h * (I6[i] - I6[j])) - cost(h * (I6[j] - I6[i]))
+                    + cost(-h * (I6[i] + I6[j]))) / (4 * h * h) for j in range(6)] for i in range(6)])
+    assert np.min(np.linalg.eigvalsh((H + H.T) / 2)) > 0
+    xi = log_se3(inv(X) @ goal)  # the geodesic to the goal climbs before it reaches the zero there
+    along = [cost(a * xi) for a in np.linspace(0.0, 1.0, 11)]
+    assert max(along) > 100 * along[0] and along[-1] < 1e-12 < along[0]
 
 
 def test_table2_stereo_disparity_converges_on_the_grid() -> None:
@@ -201,16 +239,19 @@ def test_table2_stereo_disparity_converges_on_the_grid() -> None:
     assert r.centroid_line_deviation < 0.02
 
 
-def test_table2_stereo_disparity_noise_floor() -> None:
-    """Under the paper's noise disparity settles, on a straight centroid line, at a noise floor above
-    1 px (measured 2.4 px RMS): per-corner disparity noise of 1.3 % reads as depth noise that the
-    A-weighted fit turns into camera tilt (points3d, Euclidean, does not; the paper: 'quality is worse
-    with the stereo 2D features'). Asserted: bounded, straight, and not below 1 px."""
-    r = run_scenario(_table2_without_tilt(), Disparity(0.5),
+@pytest.mark.parametrize("tilt_deg", [0.0, -6.0], ids=["without-6deg", "table2"])
+def test_table2_stereo_disparity_under_the_papers_noise_stays_bounded_above_1px(tilt_deg: float) -> None:
+    """Under the paper's noise (Sec. 4.2) disparity settles at 2-2.6 px RMS and does not reach 1 px,
+    with or without the 6° about x, bounded and without a runaway. The feature weighs depth 1/(2F_u) as
+    much as x (eq. (14)), so the target's tilt has three weak directions in L (σ 0.06-0.19 against 66)
+    where noise displaces the camera by 7-9° (measured on 6 seeds). Asserted: bounded, not below 1 px."""
+    sc = _table2_without_tilt() if tilt_deg == 0.0 else load_scenario(TABLE2)
+    r = run_scenario(sc, Disparity(0.5),
                      RunConfig(tolerance_px=1.0, max_iterations=1200, stall_iterations=5000, seed=3))
+    assert r.failure == "not converged after 1200 iterations"
     tail = r.error_px[600:]
-    assert 1.0 < float(np.mean(tail)) < 3.5
-    assert r.centroid_line_deviation < 0.02
+    assert float(np.min(tail)) > 1.0 and float(np.mean(tail)) < 3.5
+    assert r.max_retreat_ratio < 1.2
 
 
 # --- the daemon's pipeline: the right view detected, matched and triangulated ---------------------------
