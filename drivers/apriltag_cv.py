@@ -95,16 +95,10 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array,
     return base[good] + offset[:, None] * n, d
 
 
-def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
-                            cells: int = 8) -> Array:
-    """Corners as intersections of lines fitted to the four outer border edges (what AprilTag's own
-    edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
-    alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
-    rendered tags. Falls back to the given corners when an edge is not found."""
-    lo = np.floor(corners.min(axis=0) - 5).astype(int).clip(0)
-    hi = np.ceil(corners.max(axis=0) + 6).astype(int)
-    roi = gray[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)
-    local = corners - lo
+def _fit_on_edges(roi: NDArray[np.float32], local: Array, camera: PinholeCamera, lo: Array,
+                  cells: int) -> Array | None:
+    """One fit: the four sides' lines sampled along the segments between the `local` (ROI) corners,
+    intersected; image pixels, or None when an edge is not found."""
     centre = local.mean(axis=0)
     lines = []
     for k in range(4):
@@ -114,7 +108,7 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
             n = -n
         found = _edge_line(roi, a, b, n, cells)
         if found is None:
-            return corners
+            return None
         points = found[0] + lo
         if camera.has_distortion:
             points = camera.undistort_pixels(points)
@@ -128,6 +122,29 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
         refined[i] = m1 + t[0] * d1
     if camera.has_distortion:
         refined = camera.normalized_to_pixels(camera.pixels_to_normalized(refined, undistort=False))
+    return refined
+
+
+def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
+                            cells: int = 8) -> Array:
+    """Corners as intersections of lines fitted to the four outer border edges (what AprilTag's own
+    edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
+    alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
+    rendered tags. Falls back to the given corners when an edge is not found.
+
+    The fit is made twice: each side is sampled in a band of ±0.35 cell around the segment between the
+    corners it starts from, so a starting corner off by a good part of that band (cornerSubPix is 1.5 px
+    off on some small tilted tags, where the band is ±1.8 px) leaves the edge near the band's end and
+    biases that line; the second fit starts from corners on the edges (on the 96 stereo corners of
+    tests/test_stereo_sim.py the worst corner goes from 0.22 to 0.10 px, a third fit changes nothing)."""
+    lo = np.floor(corners.min(axis=0) - 5).astype(int).clip(0)
+    hi = np.ceil(corners.max(axis=0) + 6).astype(int)
+    roi = gray[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)
+    refined = corners
+    for _ in range(2):
+        refined = _fit_on_edges(roi, refined - lo, camera, lo, cells)
+        if refined is None:
+            return corners
     if np.max(np.linalg.norm(refined - corners, axis=1)) > EDGE_MAX_SHIFT_PX:
         return corners
     return refined

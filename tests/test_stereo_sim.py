@@ -43,9 +43,9 @@ def test_stereo_frames_carry_the_right_view_and_its_calibration(rig) -> None:
 
 def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig) -> None:
     """Tags at 0.3–1 m, tilted up to ±17°, in the overlap of the two views: the triangulated depth of
-    the corners within 0.5 % of the true one, all but one in a hundred, none beyond 1 %. (Measured on
-    these 96 corners: all ≤ 0.35 % but one, 0.67 % at 1 m, where the edge fit put one corner of the
-    right view 0.22 px off; a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
+    every corner within 0.5 % of the true one. (Measured on these 96 corners: all ≤ 0.15 %, corners
+    within 0.10 px in both views; before the edge fit was made twice one right-view corner at 1 m was
+    0.22 px off, 0.67 %: a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
     cam, joints = rig
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
     rng = np.random.default_rng(0)
@@ -62,8 +62,7 @@ def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig
             Z_true = transform_points(cam.true_X_CT(joints.q), tag_corners_T(0.1))[:, 2]
             errors.extend(np.abs(P[:, 2] / Z_true - 1.0).tolist())
     assert len(errors) == 96
-    assert max(errors) < 0.01
-    assert sum(e > 0.005 for e in errors) <= 1, sorted(errors)[-3:]
+    assert max(errors) < 0.005, sorted(errors)[-3:]
 
 
 def test_depth_covariance_is_consistent_on_rendered_frames_chi2() -> None:
