@@ -46,6 +46,13 @@ _REFINE: dict[str, tuple[int, CornerConvention]] = {
     "none": (cv2.aruco.CORNER_REFINE_NONE, OPENCV_SUBPIX),
 }
 EDGE_MAX_SHIFT_PX = 2.0  # an edge fit moving a corner further than this is distrusted
+REFIT_BAND_FRACTION = 0.2  # an edge fit moving a corner by more than this part of its band is made again
+
+
+def _band_px(length: float, cells: int) -> float:
+    """Half-width (px) of the band sampled across a side of `length` px: ≤ 3 px and ≤ 0.35 cell
+    (`cells` across the marker, 36h11: 8), so neither the data cells nor the quiet zone's far side enter."""
+    return min(3.0, 0.35 * length / cells)
 
 
 def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -80,7 +87,7 @@ def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array,
     length = float(np.linalg.norm(b - a))
     d = (b - a) / length
     n = outward
-    reach = min(3.0, 0.35 * length / cells)  # ≤ 0.35 cell: `cells` across the marker (36h11: 8)
+    reach = _band_px(length, cells)
     s = np.arange(-reach, reach + 1e-9, 0.25)
     t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
     base = a + (t * length)[:, None] * d
@@ -132,19 +139,23 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
     alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
     rendered tags. Falls back to the given corners when an edge is not found.
 
-    The fit is made twice: each side is sampled in a band of ±0.35 cell around the segment between the
-    corners it starts from, so a starting corner off by a good part of that band (cornerSubPix is 1.5 px
-    off on some small tilted tags, where the band is ±1.8 px) leaves the edge near the band's end and
-    biases that line; the second fit starts from corners on the edges (on the 96 stereo corners of
-    tests/test_stereo_sim.py the worst corner goes from 0.22 to 0.10 px, a third fit changes nothing)."""
+    A fit that moved a corner by more than REFIT_BAND_FRACTION of the sampling band is made again from
+    its own corners: each side is sampled in a band of ±0.35 cell around the segment between the corners
+    it starts from, so a starting corner off by a good part of the band (cornerSubPix puts one 1.5 px off
+    on some small tilted tags, where the band is ±1.8 px) leaves the edge near the band's end and biases
+    that side's line (0.22 px at that corner; the second fit 0.10 px, a third changes nothing). On 60
+    random views at 0.2–1 m that happened 3 times; below the threshold a second fit moves a corner by
+    0.024 px at most."""
     lo = np.floor(corners.min(axis=0) - 5).astype(int).clip(0)
     hi = np.ceil(corners.max(axis=0) + 6).astype(int)
     roi = gray[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)
-    refined = corners
-    for _ in range(2):
-        refined = _fit_on_edges(roi, refined - lo, camera, lo, cells)
-        if refined is None:
-            return corners
+    refined = _fit_on_edges(roi, corners - lo, camera, lo, cells)
+    if refined is None:
+        return corners
+    band = _band_px(float(np.min(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1))), cells)
+    if np.max(np.linalg.norm(refined - corners, axis=1)) > REFIT_BAND_FRACTION * band:
+        again = _fit_on_edges(roi, refined - lo, camera, lo, cells)
+        refined = refined if again is None else again
     if np.max(np.linalg.norm(refined - corners, axis=1)) > EDGE_MAX_SHIFT_PX:
         return corners
     return refined

@@ -257,8 +257,8 @@ def test_edge_fit_lands_on_the_edges_when_cornersubpix_starts_far_off(
 ) -> None:
     """A small tilted tag (1 m, 41 px wide, ±1.8 px sampling band per side) where cornerSubPix puts a
     corner 1.5 px off: one edge fit from those corners leaves that corner 0.22 px off (the view of the
-    right camera that failed tests/test_stereo_sim.py); fitting again from the fitted corners, within
-    0.12 px."""
+    right camera that failed tests/test_stereo_sim.py); fitting again from the fitted corners (the
+    first moved a corner by more than a fifth of the band), within 0.12 px."""
     frame, truth = _show(cam, joints, _X_CT((7.536, -16.639, 8.868), (-0.026563, -0.047163, 1.0)))
     subpix = ArucoTagDetector(tag_size_m=TAG_SIZE, corner_refine="subpix").detect(frame).find(0)
     assert np.max(np.linalg.norm(subpix.corners - truth, axis=1)) > 1.0
