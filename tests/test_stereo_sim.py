@@ -68,8 +68,8 @@ def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig
 def test_depth_covariance_is_consistent_on_rendered_frames_chi2() -> None:
     """200 rendered stereo frames with sensor noise (8 grey levels), tag at 0.3–1 m: the corner pixel
     noise σ (u, v) is measured on the first 100 (RMS residual to the true projections, both views;
-    ≈ 0.016 px: the edge fit averages the grey noise), and on the other 100 the triangulated depths'
-    errors against the reported variance follow χ²(400) (two-sided 0.1 %). Measured: χ²/dof 0.95."""
+    ≈ (0.015, 0.017) px: the edge fit averages the grey noise), and on the other 100 the triangulated
+    depths' errors against the reported variance follow χ²(400) (two-sided 0.1 %). Measured: χ²/dof 0.89."""
     joints = SettableJoints(ur5e_mjcf.Q_VIEW)
     cam = SimCamera(joints, tag_size_m=0.1, rate_hz=1000.0, stereo_baseline_m=0.075, noise_std=8.0, seed=5)
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
