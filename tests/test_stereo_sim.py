@@ -44,8 +44,9 @@ def test_stereo_frames_carry_the_right_view_and_its_calibration(rig) -> None:
 def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig) -> None:
     """Tags at 0.3–1 m, tilted up to ±17°, in the overlap of the two views: the triangulated depth of
     every corner within 0.5 % of the true one. (Measured on these 96 corners: all ≤ 0.15 %, corners
-    within 0.10 px in both views; before the edge fit was made again after a large move one right-view corner at 1 m was
-    0.22 px off, 0.67 %: a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
+    within 0.10 px in both views. Before the edge fit was made again after a large move, one
+    right-view corner at 1 m was 0.22 px off, 0.67 %: a disparity of 31 px there makes 0.5 % a 0.16 px
+    budget.)"""
     cam, joints = rig
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
     rng = np.random.default_rng(0)
