@@ -201,7 +201,7 @@ def _disparity_cost(X_TC: np.ndarray, X_TC_goal: np.ndarray, points_T: np.ndarra
 def test_table2_stereo_disparity_stops_at_a_local_minimum_of_its_feature_error() -> None:
     """On the exact Table 2 rotation, noise-free and unquantised, the paper's law (eq. (36) with L of
     eq. (15) at the current features, as 001 Sec. 2.1-2.2 prescribe) stops at 2.3 px: a true local
-    minimum of ‖s − s*‖² (gradient zero, Hessian positive definite, a barrier towards the goal), 4-7 cm
+    minimum of ‖s − s*‖² (gradient zero, Hessian positive definite, a barrier towards the goal), 8 cm
     and 9° from the goal. Gauss-Newton on that cost cannot leave it, so the issue's < 1 px is out of
     reach for this law on this case. (The paper never ran disparity on Table 2: Table 2 is the
     monocular pose experiment of Sec. 4.3 with a tetrahedron.)"""
