@@ -43,9 +43,10 @@ def test_stereo_frames_carry_the_right_view_and_its_calibration(rig) -> None:
 
 def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig) -> None:
     """Tags at 0.3–1 m, tilted up to ±17°, in the overlap of the two views: the triangulated depth of
-    the corners within 0.5 % of the true one, all but one in a hundred, none beyond 1 %. (Measured on
-    these 96 corners: all ≤ 0.35 % but one, 0.67 % at 1 m, where the edge fit put one corner of the
-    right view 0.22 px off; a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
+    every corner within 0.5 % of the true one. (Measured on these 96 corners: all ≤ 0.15 %, corners
+    within 0.10 px in both views. Before the edge fit was made again after a large move, one
+    right-view corner at 1 m was 0.22 px off, 0.67 %: a disparity of 31 px there makes 0.5 % a 0.16 px
+    budget.)"""
     cam, joints = rig
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
     rng = np.random.default_rng(0)
@@ -62,15 +63,14 @@ def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig
             Z_true = transform_points(cam.true_X_CT(joints.q), tag_corners_T(0.1))[:, 2]
             errors.extend(np.abs(P[:, 2] / Z_true - 1.0).tolist())
     assert len(errors) == 96
-    assert max(errors) < 0.01
-    assert sum(e > 0.005 for e in errors) <= 1, sorted(errors)[-3:]
+    assert max(errors) < 0.005, sorted(errors)[-3:]
 
 
 def test_depth_covariance_is_consistent_on_rendered_frames_chi2() -> None:
     """200 rendered stereo frames with sensor noise (8 grey levels), tag at 0.3–1 m: the corner pixel
     noise σ (u, v) is measured on the first 100 (RMS residual to the true projections, both views;
-    ≈ 0.016 px: the edge fit averages the grey noise), and on the other 100 the triangulated depths'
-    errors against the reported variance follow χ²(400) (two-sided 0.1 %). Measured: χ²/dof 0.95."""
+    ≈ (0.015, 0.017) px: the edge fit averages the grey noise), and on the other 100 the triangulated
+    depths' errors against the reported variance follow χ²(400) (two-sided 0.1 %). Measured: χ²/dof 0.89."""
     joints = SettableJoints(ur5e_mjcf.Q_VIEW)
     cam = SimCamera(joints, tag_size_m=0.1, rate_hz=1000.0, stereo_baseline_m=0.075, noise_std=8.0, seed=5)
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
