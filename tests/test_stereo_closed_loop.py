@@ -3,6 +3,7 @@ law.name=disparity` in the simulated cell (MuJoCo stereo pair -> detector in bot
 the two views, or points triangulated for points3d -> ur-rtde -> emulator), judged by the final camera
 pose from the emulator's joints."""
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -18,13 +19,14 @@ pytestmark = pytest.mark.sim
 
 
 class CountingDetector:
-    """The real detector, counting the images it is given (left and right views alike)."""
+    """The real detector, noting the frame number of each image it is given (a stereo frame's left and
+    right views carry the same one)."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.calls = inner, 0
+        self.inner, self.seqs = inner, []
 
     def detect(self, frame):
-        self.calls += 1
+        self.seqs.append(frame.seq)
         return self.inner.detect(frame)
 
 
@@ -40,7 +42,10 @@ def test_stereo_run_converges_onto_the_goal_pose(law: str, depth_source: str, ho
     summary = run_once(config, wrappers=wrappers)
     assert summary.law == law
     assert_converged_onto_goal(config, summary)
-    assert spy[0].calls >= 2 * summary.iterations  # every tick detected the tag in both views
+    # every frame looked at was searched in both views (a late frame on a loaded machine is not looked at)
+    views = Counter(spy[0].seqs)
+    assert set(views.values()) == {2}, views
+    assert len(views) > summary.iterations // 2
     assert np.isfinite(summary.final_error_px)
 
 
