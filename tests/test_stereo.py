@@ -31,7 +31,8 @@ CAM = PinholeCamera(300.0, 450.0, 99.5, 99.5, 200, 200)
 B = 0.118
 X_RL = make_pose(None, [-B, 0.0, 0.0])  # rectified: right camera 118 mm along the left one's x
 SQUARE = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [0, 0, 0]], float) * 0.055
-TABLE2 = SCENARIO_DIR / "cervera-table2-stereo.yaml"
+TABLE2 = SCENARIO_DIR / "cervera-table2-stereo.yaml"  # Table 2's poses and its target, a tetrahedron
+TABLE2_SQUARE = SCENARIO_DIR / "cervera-table2-stereo-square.yaml"  # Sec. 4.2's planar square instead
 
 
 def _views(p_L: np.ndarray, X: np.ndarray = X_RL, cam: PinholeCamera = CAM) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +157,9 @@ def test_table2_stereo_scenario_is_the_papers_rig() -> None:
     sc = load_scenario(TABLE2)
     assert (sc.camera.fx, sc.camera.fy, sc.camera.width, sc.camera.height) == (300, 450, 200, 200)
     assert sc.stereo == ScenarioStereo(0.118, (1.0, 2.0), 1.0)
-    assert len(sc.points_T) == 5
+    assert len(sc.points_T) == 4  # Sec. 4.3: "four points which define a tetrahedron"
+    assert np.linalg.matrix_rank(sc.points_T[1:] - sc.points_T[0]) == 3  # not coplanar
+    assert len(load_scenario(TABLE2_SQUARE).points_T) == 5  # Sec. 4.2: an 11 cm square and its centre
 
 
 def test_scenario_stereo_keys_are_checked() -> None:
@@ -169,25 +172,37 @@ def test_scenario_stereo_keys_are_checked() -> None:
         parse_scenario(data, "bad.yaml")
 
 
+@pytest.mark.parametrize("scenario", [TABLE2, TABLE2_SQUARE], ids=["tetrahedron", "square"])
 @pytest.mark.parametrize("law", [Points3D(0.5), PoseFp(0.5)], ids=lambda law: law.name)
-def test_table2_stereo_converges_on_a_straight_centroid_line(law) -> None:
+def test_table2_stereo_converges_on_a_straight_centroid_line(law, scenario) -> None:
     """Sec. 4.2 noise (±1 px u, ±2 px v uniform, both views), 200×200 grid, λ = 0.5, points and pose from
     triangulation: converges below 1 px, the target centroid on a straight line in the camera frame
-    (eqs. 11, 26) within 2 % of the path."""
-    sc = load_scenario(TABLE2)
+    (eqs. 11, 26) within 2 % of the path, on Table 2's tetrahedron and on Sec. 4.2's square."""
+    sc = load_scenario(scenario)
     r = run_scenario(sc, law, RunConfig(tolerance_px=1.0, seed=7))
     assert r.converged, r.failure
     assert r.final_error_px < 1.0
     assert r.centroid_line_deviation < 0.02
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_table2_stereo_disparity_converges_below_1px_under_the_papers_noise(seed: int) -> None:
+    """The disparity law (eq. (36), L of eq. (15) at the current features) on Table 2's case with its own
+    target, the tetrahedron, under Sec. 4.2's stereo noise and grid: below 1 px, without a runaway. (On
+    the planar square it stops at a local minimum instead: the tests below.)"""
+    r = run_scenario(load_scenario(TABLE2), Disparity(0.5), RunConfig(tolerance_px=1.0, seed=seed))
+    assert r.converged, r.failure
+    assert r.final_error_px < 1.0
+    assert r.max_retreat_ratio < 1.05
+
+
 def _table2_without_tilt() -> object:
-    """The stereo Table 2 case with the desired rotation (0, 26, −50)° instead of (−6, 26, −50)°, rig
+    """The square on Table 2's poses with the desired rotation (0, 26, −50)° instead of (−6, 26, −50)°, rig
     aimed at the target at Table 2's distance. With the 6° about x the noise-free disparity law stops at
     a local minimum of its own feature error (test below)."""
     R = exp_so3(np.deg2rad([0.0, 26.0, -50.0]))
     d = float(np.linalg.norm([-0.304, 0.251, -0.366]))
-    return dataclasses.replace(load_scenario(TABLE2), X_TC_desired=make_pose(R, R @ [-B / 2, 0, -d]))
+    return dataclasses.replace(load_scenario(TABLE2_SQUARE), X_TC_desired=make_pose(R, R @ [-B / 2, 0, -d]))
 
 
 def _disparity_cost(X_TC: np.ndarray, X_TC_goal: np.ndarray, points_T: np.ndarray) -> float:
@@ -199,13 +214,13 @@ def _disparity_cost(X_TC: np.ndarray, X_TC_goal: np.ndarray, points_T: np.ndarra
 
 
 def test_table2_stereo_disparity_stops_at_a_local_minimum_of_its_feature_error() -> None:
-    """On the exact Table 2 rotation, noise-free and unquantised, the paper's law (eq. (36) with L of
-    eq. (15) at the current features, as 001 Sec. 2.1-2.2 prescribe) stops at 2.3 px: a true local
-    minimum of ‖s − s*‖² (gradient zero, Hessian positive definite, a barrier towards the goal), 8 cm
-    and 9° from the goal. Gauss-Newton on that cost cannot leave it, so the issue's < 1 px is out of
-    reach for this law on this case. (The paper never ran disparity on Table 2: Table 2 is the
-    monocular pose experiment of Sec. 4.3 with a tetrahedron.)"""
-    sc = load_scenario(TABLE2)
+    """With Sec. 4.2's planar square on Table 2's poses, noise-free and unquantised, the paper's law (eq.
+    (36) with L of eq. (15) at the current features, as 001 Sec. 2.1-2.2 prescribe) stops at 2.3 px: a
+    true local minimum of ‖s − s*‖² (gradient zero, Hessian positive definite, a barrier towards the
+    goal), 8 cm and 9° from the goal. Gauss-Newton on that cost cannot leave it, so < 1 px is out of reach
+    for this law with this target. (Table 2 is the pose experiment of Sec. 4.3, whose target is a
+    tetrahedron: the stereo Table 2 case, on which disparity converges, above.)"""
+    sc = load_scenario(TABLE2_SQUARE)
     sc = dataclasses.replace(sc, stereo=ScenarioStereo(B, (0.0, 0.0), 0.0))
     r = run_scenario(sc, Disparity(0.5), RunConfig(tolerance_px=1.0, max_iterations=1500,
                                                   stall_iterations=5000))
@@ -241,11 +256,12 @@ def test_table2_stereo_disparity_converges_on_the_grid() -> None:
 
 @pytest.mark.parametrize("tilt_deg", [0.0, -6.0], ids=["without-6deg", "table2"])
 def test_table2_stereo_disparity_under_the_papers_noise_stays_bounded_above_1px(tilt_deg: float) -> None:
-    """Under the paper's noise (Sec. 4.2) disparity settles at 2-2.6 px RMS and does not reach 1 px,
-    with or without the 6° about x, bounded and without a runaway. The feature weighs depth 1/(2F_u) as
-    much as x (eq. (14)), so the target's tilt has three weak directions in L (σ 0.06-0.19 against 66)
-    where noise displaces the camera by 7-9° (measured on 6 seeds). Asserted: bounded, not below 1 px."""
-    sc = _table2_without_tilt() if tilt_deg == 0.0 else load_scenario(TABLE2)
+    """On the planar square, under the paper's noise (Sec. 4.2) disparity settles at 2-2.6 px RMS and does
+    not reach 1 px, with or without the 6° about x, bounded and without a runaway. The feature weighs
+    depth 1/(2F_u) as much as x (eq. (14)), so the target's tilt has three weak directions in L (σ
+    0.06-0.19 against 66) where noise displaces the camera by 7-9° (measured on 6 seeds). Asserted:
+    bounded, not below 1 px."""
+    sc = _table2_without_tilt() if tilt_deg == 0.0 else load_scenario(TABLE2_SQUARE)
     r = run_scenario(sc, Disparity(0.5),
                      RunConfig(tolerance_px=1.0, max_iterations=1200, stall_iterations=5000, seed=3))
     assert r.failure == "not converged after 1200 iterations"

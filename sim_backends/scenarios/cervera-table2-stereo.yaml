@@ -1,13 +1,16 @@
 name: cervera-table2-stereo
 source: 001_fe7eab1d737ac024.txt, Cervera et al., Sec. 4.2 (stereo rig) and Sec. 4.3, Table 2 (poses)
-notes: 'The stereo experiment of Sec. 4.2 on the poses of Table 2: a rectified rig with F_u = 300, F_v = 450,
-  b = 118 mm (the scenario camera is the left one, the right one 118 mm along its x axis), 200x200 images,
-  almost-uniform noise of +-1 px in u and +-2 px in v in both views, pixel coordinates quantised to the
-  200x200 grid; target an 11 cm square and its centre point; lambda = 0.5. Features come from the two
-  views: disparity (eqs. 12-15), or triangulated points for 3D points (eq. 16) and the object pose (eqs. 21-25).
-  Poses are the left camera''s. Initial: Table 2''s, with the rig (not the left camera) centred on the target.
-  Desired: Table 2''s rotation at Table 2''s distance from the target (0.538 m), rig aimed at its centre (Table 2''s
-  own translation puts the target outside this 200x200, F_u = 300 view).'
+notes: 'Table 2 of Sec. 4.3 (its poses and its target: four points defining a tetrahedron) on the stereo rig
+  of Sec. 4.2: a rectified rig with F_u = 300, F_v = 450, b = 118 mm (the scenario camera is the left one, the right
+  one 118 mm along its x axis), 200x200 images, almost-uniform noise of +-1 px in u and +-2 px in v in both views,
+  pixel coordinates quantised to the 200x200 grid; lambda = 0.5. The paper gives no size for the tetrahedron: here
+  a base triangle of three 11 cm square corners (the stereo target''s size) and an apex 8 cm out of it, towards the
+  camera, with the object frame at the four points'' centroid (eq. (26) moves the object origin on a straight
+  line, eq. (11) the centroid: one point for both). Features come from the two views: disparity (eqs. 12-15), or triangulated points for 3D points (eq. 16)
+  and the object pose (eqs. 21-25). Poses are the left camera''s. Initial: Table 2''s, with the rig (not the left
+  camera) centred on the target. Desired: Table 2''s rotation at Table 2''s distance from the target (0.538 m), rig
+  aimed at the target (Table 2''s own translation puts it outside this 200x200, F_u = 300 view).
+  cervera-table2-stereo-square has Sec. 4.2''s planar target on the same poses.'
 camera:
   fx: 300.0
   fy: 450.0
@@ -18,11 +21,10 @@ camera:
   stereo: {baseline_m: 0.118, noise_px: [1.0, 2.0], quantisation_px: 1.0}
 target:
   points_m:
-  - [-0.055, -0.055, 0.0]
-  - [0.055, -0.055, 0.0]
-  - [0.055, 0.055, 0.0]
-  - [-0.055, 0.055, 0.0]
-  - [0.0, 0.0, 0.0]
+  - [-0.055, -0.04125, 0.02]
+  - [0.055, -0.04125, 0.02]
+  - [0.0, 0.06875, 0.02]
+  - [0.0, 0.01375, -0.06]
 initial:
   camera_in_target:
     translation_m: [-0.059, 0.0, -0.5]
