@@ -109,14 +109,20 @@ class Dataset:
         return Lattice(np.vstack(pts), np.vstack(uvs), self.camera.width, self.camera.height)
 
     def to_handeye(self, camera: PinholeCamera, tag_id: int | None = None) -> HandEyeData:
-        """Views of one tag (the first id seen when not given) as hand-eye data with known intrinsics."""
+        """The views as hand-eye data with known intrinsics: of a board, every marker at once (one rigid
+        target, 4 points each, NaN where a view missed a marker); of one tag, or of the one marker
+        `tag_id` names, its 4 corners (without a board and a tag_id: the lowest id seen)."""
         ids = sorted({k for v in self.views for k in v.tags if self.corners_T(k) is not None})
         if not ids:
             raise InputError(f"{self.root}: no detections in the dataset")
-        tag = ids[0] if tag_id is None else tag_id
-        views = [v for v in self.views if tag in v.tags]
-        uv = np.array([v.tags[tag] for v in views])
-        return HandEyeData(np.array([v.X_BE for v in views]), uv, self.corners_T(tag), camera)
+        if tag_id is not None and tag_id not in ids:
+            raise InputError(f"{self.root}: tag {tag_id} is not in the dataset (seen: {ids})")
+        tags = [tag_id] if tag_id is not None else ids if self.board is not None else ids[:1]
+        views = [v for v in self.views if any(k in v.tags for k in tags)]
+        unseen = np.full((4, 2), np.nan)
+        uv = np.array([np.vstack([v.tags.get(k, unseen) for k in tags]) for v in views])
+        points_T = np.vstack([self.corners_T(k) for k in tags])
+        return HandEyeData(np.array([v.X_BE for v in views]), uv, points_T, camera)
 
 
 def create(root: str | Path, camera: PinholeCamera, tag_size_m: float, planned_X_BE: list[Array],

@@ -44,3 +44,14 @@ def test_capture_with_a_board_then_calibrate_uses_every_marker(tmp_path, capsys)
         assert abs(s[k] - truth) < 2e-3 * CAM.fx, (k, s[k], truth)
     dt, dr = pose_distance(pose_from_rotvec(s["X_EC_from_lattice"][:3], s["X_EC_from_lattice"][3:]), X_EC)
     assert dt < 2e-3 and dr < np.deg2rad(0.3)
+    # hand-eye from every marker at once (one rigid target of 16 points), and from one marker alone
+    from vservo.calib.handeye import NoiseModel, calibrate_handeye
+
+    board_data, one = data.to_handeye(CAM), data.to_handeye(CAM, tag_id=2)
+    assert board_data.board.shape == (16, 3) and board_data.uv.shape == (8, 16, 2)
+    assert one.board.shape == (4, 3) and np.allclose(one.uv, board_data.uv[:, 8:12])
+    noise = NoiseModel(sigma_px=0.05, sigma_t_m=1e-5, sigma_r_rad=1e-5)
+    with_board, with_one = (calibrate_handeye(d, noise, min_diversity_deg=0.5) for d in (board_data, one))
+    dt, dr = pose_distance(with_board.X_EC, X_EC)
+    assert dt < 2e-3 and dr < np.deg2rad(0.3)
+    assert np.trace(with_board.cov) < 0.5 * np.trace(with_one.cov)  # 4x the points: a tighter estimate

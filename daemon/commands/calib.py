@@ -251,7 +251,8 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", required=True, metavar="FILE",
                    help="calibration file with the intrinsics; X_EC is written into it (or --out)")
     p.add_argument("--out", metavar="FILE", help="write here instead of --calibration")
-    p.add_argument("--tag-id", type=int, help="tag to use (default: the lowest id seen)")
+    p.add_argument("--tag-id", type=int, help="tag to use (default: every marker of a board dataset, else "
+                   "the lowest id seen)")
     p.add_argument("--sigma-px", type=float, default=0.2, help="corner noise per coordinate (0.2 px)")
     p.add_argument("--robot-sigma-mm", type=float, default=0.2, help="robot translation error per axis")
     p.add_argument("--robot-sigma-deg", type=float, default=0.0115, help="robot rotation error per axis")
