@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vservo.daemon.app.cell import Wrappers, sim_initial_q
@@ -68,6 +69,19 @@ def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path, c
     assert main(["replay", str(tmp_path / "run.mcap"), "--json"]) == 0
     replayed = json.loads(capsys.readouterr().out)
     assert replayed["commands_match"] and replayed["mismatches"] == 0 and replayed["complete"]
+    # `vservo plot` follows every marker of the board (it compared one tag's corners with the board's
+    # 16 goal points and failed), the covered ones ending where the cover came
+    from vservo.daemon.app.plots import _servoed_ids, _tracks
+
+    assert main(["plot", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "plots")]) == 0
+    assert (tmp_path / "plots" / "feature_errors.png").stat().st_size > 0
+    _, corners = _tracks(recording, _servoed_ids(recording))
+    seqs = np.array([tick.frame.seq for tick in recording.ticks()])
+    assert corners.shape == (len(seqs), 16, 2)
+    looked_at = ~np.isnan(corners[:, 4, 0])  # marker 1 (never covered) seen: not a late frame
+    covered = np.isnan(corners[:, [0, 12], 0]).all(axis=1)  # markers 0 and 3: rows 0-3 and 12-15
+    before, after = looked_at & (seqs < COVER_AT_FRAME - 1), looked_at & (seqs >= COVER_AT_FRAME)
+    assert before.sum() > 10 and not covered[before].any() and covered[after].all()
 
 
 def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI 
 
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import Recording
-from vservo.servo.errors import InputError
+from vservo.servo.errors import InputError, VservoError
 from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import inv
 
@@ -42,18 +42,46 @@ def _goal(recording: Recording) -> Goal | None:
     return goal_from_pose(recording.frames[0].camera, inv(pose), float(size))
 
 
-def _tracks(recording: Recording, tag_id: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """(times (N,), corners (N, 4, 2)) of the servoed tag, NaN where it was not seen."""
+def _servoed_ids(recording: Recording) -> list[int] | None:
+    """The marker ids the run servoed on, in the goal's order: a board's every marker (its recorded
+    config), else the one tag (None: whichever tag was seen first, for recordings without a config)."""
+    board = _config_value(recording, "target", "board")
+    if isinstance(board, dict):
+        from vservo.daemon.app.cell import target_board
+        from vservo.daemon.app.replay import recorded_config
+
+        try:
+            found = target_board(recorded_config(recording))
+        except VservoError:
+            found = None  # a config this version cannot read: follow the tag id as for one tag
+        if found is not None:
+            return list(found.ids)
+    tag_id = _config_value(recording, "target", "tag_id")
+    return None if tag_id is None else [int(tag_id)]
+
+
+def _tracks(recording: Recording, ids: list[int] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(times (N,), corners (N, 4 × markers, 2)) of the servoed markers, NaN where one was not seen."""
     times, corners = [], []
+    unseen = np.full((4, 2), np.nan)
     for tick in recording.ticks():
         dets = tick.get(ch.DETECTIONS)
-        tag = None
-        if dets is not None:
-            tag = dets.find(tag_id) if tag_id is not None else (dets.tags[0] if dets.tags else None)
+        if ids is None:
+            tags = [dets.tags[0] if dets is not None and dets.tags else None]
+        else:
+            tags = [dets.find(i) if dets is not None else None for i in ids]
         times.append(tick.frame.t_capture)
-        corners.append(tag.corners if tag is not None else np.full((4, 2), np.nan))
+        corners.append(np.vstack([tag.corners if tag is not None else unseen for tag in tags]))
     t = np.asarray(times)
-    return t - (t[0] if t.size else 0.0), np.asarray(corners).reshape(-1, 4, 2)
+    points = 4 * (1 if ids is None else len(ids))
+    return t - (t[0] if t.size else 0.0), np.asarray(corners).reshape(-1, points, 2)
+
+
+def _point_style(i: int, ids: list[int] | None) -> dict[str, str | None]:
+    """Colour and legend entry of point i: one per corner of one tag; one per marker of a board."""
+    if ids is None or len(ids) == 1:
+        return {"color": f"C{i}", "label": f"corner {i}"}
+    return {"color": f"C{i // 4}", "label": f"marker {ids[i // 4]}" if i % 4 == 0 else None}
 
 
 def _timed(recording: Recording, topic: str, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -68,8 +96,8 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
         raise InputError(f"{recording.path}: the recording holds no frames to plot")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tag_id = _config_value(recording, "target", "tag_id")
-    t, corners = _tracks(recording, tag_id)
+    ids = _servoed_ids(recording)
+    t, corners = _tracks(recording, ids)
     t0 = recording.frames[0].t_capture
     goal = _goal(recording)
     cam = recording.frames[0].camera
@@ -77,8 +105,8 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
 
     fig = Figure(figsize=(7, 5.5))
     ax = fig.subplots()
-    for i in range(4):
-        ax.plot(corners[:, i, 0], corners[:, i, 1], "-", lw=1.2, label=f"corner {i}")
+    for i in range(corners.shape[1]):
+        ax.plot(corners[:, i, 0], corners[:, i, 1], "-", lw=1.2, **_point_style(i, ids))
         ax.plot(corners[:1, i, 0], corners[:1, i, 1], "o", color=ax.lines[-1].get_color())
     if goal is not None:
         ax.plot(goal.points_px[:, 0], goal.points_px[:, 1], "k*", ms=10, label="desired")
@@ -89,11 +117,11 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
 
     fig = Figure(figsize=(7, 4))
     ax = fig.subplots()
-    if goal is not None:
+    if goal is not None and goal.points_px.shape == corners.shape[1:]:
         err = np.linalg.norm(corners - goal.points_px[None], axis=2)
-        for i in range(4):
-            ax.plot(t, err[:, i], lw=1, label=f"corner {i}")
-        ax.plot(t, np.sqrt(np.mean(err**2, axis=1)), "k", lw=2, label="RMS")
+        for i in range(err.shape[1]):
+            ax.plot(t, err[:, i], lw=1, **_point_style(i, ids))
+        ax.plot(t, np.sqrt(np.nanmean(err**2, axis=1)), "k", lw=2, label="RMS (markers seen)")
         ax.set_yscale("log")
     ax.set(xlabel="t (s)", ylabel="|s - s*| (px)", title="feature errors")
     ax.legend(loc="best", fontsize=8)
