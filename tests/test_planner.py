@@ -421,3 +421,31 @@ def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None
     correct = dataclasses.replace(large, calibration_cases=large.calibration_cases[:1])
     (ok,) = planned_runs(correct, RunConfig(), replan_threshold_px=10.0)
     assert ok.converged  # with the correct calibration it never needs to
+
+
+def test_the_plan_clock_waits_through_a_stall_instead_of_running_ahead_of_a_held_arm(large) -> None:
+    """A 2 s stall (late frames, a hold, a loaded machine) with the arm held: the plan's clock advances by
+    at most max_clock_step_s (the command timeout) over the gap, so after it the reference is where a
+    regular 0.1 s would have put it; a clock that runs on (the old behaviour, an unbounded step) is 2 s
+    ahead of the arm, with the tracking error of that."""
+    from vservo.servo.laws.base import Observation, goal_from_points
+
+    X_CT, X_DT = inv(large.X_TC_initial), inv(large.X_TC_desired)
+    goal = goal_from_points(large.camera, X_DT, large.points_T)
+    p_C = transform_points(X_CT, large.points_T)
+    start = Observation(points_px=large.camera.project(p_C), camera=large.camera, depths_m=p_C[:, 2],
+                        X_CT=X_CT)
+
+    def after_stall(cap_s: float, times: list[float]) -> tuple[float, float]:
+        """(τ, tracking error) of the last step, the camera never moving (every step sees the start)."""
+        wiring = {"config": PlannerConfig(waypoints=200), "max_clock_step_s": cap_s}
+        law = make_law("planned", wiring, gain=0.5)
+        for t in times:
+            out = law.step(dataclasses.replace(start, t=t), goal)
+        return law.plan_time_s, out.diagnostics["tracking_error_px"]
+
+    waits, runs_on = after_stall(0.1, [0.0, 0.04, 2.04]), after_stall(1e9, [0.0, 0.04, 2.04])
+    regular = after_stall(0.1, [0.0, 0.04, 0.14])
+    assert waits[0] == pytest.approx(0.14) and runs_on[0] == pytest.approx(2.04)
+    assert waits[1] == pytest.approx(regular[1], rel=1e-9)
+    assert runs_on[1] > 5.0 * waits[1]

@@ -83,7 +83,9 @@ def law_from_config(config: Config) -> ControlLaw:
         arm = get_model(config.robot.model)  # the flange (no TCP offset): X_EC is flange to camera
         limits = make_limits(config, arm)
         wiring = {"robot": RobotKinematics(arm.fk, arm.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
-                  "limits": limits, "config": config.planner.planner_config()}
+                  "limits": limits, "config": config.planner.planner_config(),
+                  # the plan waits through a stall longer than the command timeout (servo/laws/planned.py)
+                  "max_clock_step_s": config.loop.command_timeout_s}
     try:
         return make_law(config.law.name, wiring, gain=config.law.gain, **config.law.params)
     except ConfigError as exc:

@@ -156,14 +156,24 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     plans = recording.of(ch.PLAN)
     if plans:
         files.append(out / PLAN_PLOT)
-        _plot_plan(plans, t, corners, t0, np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
+        _plot_plan(plans, t, corners, _plan_clock(recording), t0,
+                   np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
     return files
 
 
-def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, t0: float, t_robot: np.ndarray,
-               camera_path: np.ndarray, cam, path: Path) -> None:
+def _plan_clock(recording: Recording) -> np.ndarray:
+    """τ of the `planned` law at each tick (its diagnostics' plan_time_s), NaN where not recorded."""
+    out = []
+    for tick in recording.ticks():
+        law = tick.get(ch.LAW)
+        out.append(law.diagnostics.get("plan_time_s", np.nan) if law is not None else np.nan)
+    return np.asarray(out, dtype=float)
+
+
+def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, plan_clock: np.ndarray, t0: float,
+               t_robot: np.ndarray, camera_path: np.ndarray, cam, path: Path) -> None:
     """Each recorded plan (the first, then re-plans) against the run: planned image paths (dashed) over the
-    measured corners, the tracking error (measured − planned at the same time) and the planned camera
+    measured corners, the tracking error (measured − planned at the law's plan clock) and the planned camera
     path in the base frame against the measured one."""
     fig = Figure(figsize=(12, 4.5))
     ax_img, ax_err, ax_cam = fig.subplots(1, 3)
@@ -172,10 +182,14 @@ def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, t0: float, t_rob
     for k, entry in enumerate(plans):
         plan, start = entry.value, entry.t - t0
         P, tp = np.asarray(plan["points_px"], dtype=float), np.asarray(plan["t"], dtype=float) + start
+        # each tick of this plan, at the law's own plan clock τ (it waits through stalls; older
+        # recordings without it: the time since the plan)
+        end = plans[k + 1].t - t0 if k + 1 < len(plans) else np.inf
+        tau = np.where(np.isfinite(plan_clock), plan_clock, t - start)
+        inside = (t >= start) & (t < end) & (tau <= tp[-1] - start)
         for i in range(P.shape[1]):
             ax_img.plot(P[:, i, 0], P[:, i, 1], "--", color=f"C{i}", lw=1, alpha=0.8)
-            inside = (t >= tp[0]) & (t <= tp[-1])
-            planned = np.column_stack([np.interp(t[inside], tp, P[:, i, c]) for c in (0, 1)])
+            planned = np.column_stack([np.interp(tau[inside], tp - start, P[:, i, c]) for c in (0, 1)])
             ax_err.plot(t[inside], np.linalg.norm(corners[inside, i] - planned, axis=1), color=f"C{i}", lw=1,
                         label=f"corner {i}" if k == 0 else None)
         if "camera_in_base_m" in plan:

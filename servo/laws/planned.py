@@ -37,8 +37,14 @@ class PlannedIBVS(GainLaw):
 
     def __init__(self, gain: float = 0.5, max_linear: float | None = None, max_angular: float | None = None,
                  robot: RobotKinematics | None = None, config: PlannerConfig | None = None,
-                 limits: SafetyLimits | None = None, **planner: Any) -> None:
+                 limits: SafetyLimits | None = None, max_clock_step_s: float = 0.1, **planner: Any) -> None:
         super().__init__(gain, max_linear, max_angular)
+        if not max_clock_step_s > 0:
+            raise InputError(f"planned: max_clock_step_s must be positive, got {max_clock_step_s}")
+        # the plan's clock advances by the time between steps, but by at most this (the command timeout,
+        # after which the command channel has stopped the arm): a longer gap is a stall (a late frame, a
+        # hold, a loaded machine) during which the arm did not follow the plan, so the plan waits for it
+        self.max_clock_step_s = float(max_clock_step_s)
         if config is not None and planner:
             raise InputError("planned: give either a PlannerConfig or planner keys, not both")
         self.config = config or PlannerConfig(**planner)
@@ -51,7 +57,8 @@ class PlannedIBVS(GainLaw):
     def reset(self) -> None:
         self.plan: Plan | None = None
         self.trajectory: ImageTrajectory | None = None
-        self.t0 = 0.0
+        self.t0 = 0.0  # the plan's start, moved later by each stall: τ = t − t0
+        self._t_last: float | None = None  # observation time of the last step
         self.replans = 0
         self.clock_pending = False
         self.secant = SecantCorrection(self.config.secant_rate, self.config.secant_window)
@@ -78,7 +85,7 @@ class PlannedIBVS(GainLaw):
             check_plan(plan, self.robot, self.limits)
         self.plan = plan
         self.trajectory = ImageTrajectory(plan)
-        self.t0 = observation.t
+        self.t0 = self._t_last = observation.t
         self.secant.reset()  # a new plan: the model's correction is learned again along it
 
     def plan_message(self) -> dict[str, Any] | None:
@@ -105,6 +112,19 @@ class PlannedIBVS(GainLaw):
         self._start(observation, goal)
         self.clock_pending = True
 
+    @property
+    def plan_time_s(self) -> float:
+        """τ of the last step: the time along the trajectory s*(τ)."""
+        return (self._t_last if self._t_last is not None else self.t0) - self.t0
+
+    def _advance_clock(self, t: float) -> None:
+        """τ advances by min(t − t_last, max_clock_step_s): the plan waits through a stall instead of
+        running ahead of an arm that was held (the tracking error would be the stall's, re-plans follow).
+        The start moves by the excess, so τ = t − t0 stays exact between stalls."""
+        if self._t_last is not None:
+            self.t0 += max(t - self._t_last - self.max_clock_step_s, 0.0)
+        self._t_last = t
+
     def _desired(self, t: float, goal: Goal, cam: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         assert self.trajectory is not None
         s_star, ds_star, Z_star = self.trajectory.at(t)
@@ -118,8 +138,9 @@ class PlannedIBVS(GainLaw):
         if self.plan is None:  # before the first twist
             self._start(observation, goal)
         elif self.clock_pending:  # planned by prepare(): the trajectory starts now
-            self.t0 = observation.t
+            self.t0 = self._t_last = observation.t
         self.clock_pending = False
+        self._advance_clock(observation.t)
         _, uv = ideal_pixels(observation.points_px, cam)
         s_star, ds_star, Z_star, tracking = self._desired(observation.t - self.t0, goal, cam)
         err = float(np.max(np.linalg.norm(uv - s_star, axis=1)))
@@ -143,7 +164,7 @@ class PlannedIBVS(GainLaw):
         _, uv_goal = ideal_pixels(goal.points_px, cam)
         rms = float(np.sqrt(np.mean(np.sum((uv - uv_goal) ** 2, axis=1))))
         out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
-                          replans=float(self.replans))
+                          replans=float(self.replans), plan_time_s=self.plan_time_s)
         if tracking:
             self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
         return out
