@@ -4,6 +4,7 @@ factorisation also gives the condition number, so no second SVD is needed for it
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -11,11 +12,51 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def _lapack(name: str) -> Callable[..., object] | None:
+    """The gufunc np.linalg calls for a float64 SVD (LAPACK gesdd): `svd_s` for the thin (U, σ, Vᵀ),
+    `svd` for σ alone; None when this numpy has no such name. Calling it directly skips np.linalg's type
+    dispatch and error-state context (a third of an 8x6 SVD); the factorisation is the same call."""
+    try:
+        from numpy.linalg import _umath_linalg
+    except ImportError:  # pragma: no cover (numpy without the private module)
+        return None
+    return getattr(_umath_linalg, name, None)
+
+
+_SVD_THIN, _SVD_VALUES = _lapack("svd_s"), _lapack("svd")
+
+
+def _fast(gufunc: Callable[..., object] | None, A: object) -> bool:
+    """Whether A may go to the gufunc: a 2-D float64 array with only finite entries (its sum is finite).
+    Anything else goes through np.linalg, which raises LinAlgError on NaN or inf as before."""
+    return (gufunc is not None and isinstance(A, np.ndarray) and A.dtype == np.float64 and A.ndim == 2
+            and math.isfinite(float(np.add.reduce(A, axis=None))))
+
+
+def svd(A: Array) -> tuple[Array, Array, Array]:
+    """(U, σ, Vᵀ), the thin SVD: np.linalg.svd(A, full_matrices=False), bit for bit."""
+    if _fast(_SVD_THIN, A):
+        U, sv, Vt = _SVD_THIN(A, signature="d->ddd")  # type: ignore[misc]
+        if sv[0] == sv[0]:  # NaN: LAPACK did not converge; np.linalg.svd raises its LinAlgError
+            return U, sv, Vt
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    return U, sv, Vt
+
+
+def singular_values(A: Array) -> Array:
+    """σ of A, largest first: np.linalg.svd(A, compute_uv=False), bit for bit (what np.linalg.cond uses)."""
+    if _fast(_SVD_VALUES, A):
+        sv = _SVD_VALUES(A, signature="d->d")  # type: ignore[misc]
+        if sv[0] == sv[0]:
+            return sv
+    return np.linalg.svd(A, compute_uv=False)
+
+
 def pinv_svd(A: Array, rcond: float = 1e-15) -> tuple[Array, Array]:
     """(A⁺, singular values of A, largest first). A⁺ is formed exactly as np.linalg.pinv forms it
     (singular values at most rcond·σ_max dropped, the same products), so the numbers are the same: that
     matters where A is nearly singular and rounding decides the result."""
-    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    U, sv, Vt = svd(A)
     large = sv > rcond * sv[0]
     inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
     return Vt.T @ (inv_sv[:, None] * U.T), sv
@@ -28,7 +69,8 @@ def pinv_solve(A: Array, b: Array, rcond: float = 1e-15) -> tuple[Array, Array]:
 
 
 def condition(sv: Array) -> float:
-    """cond₂ from singular values (largest first), as np.linalg.cond: inf when singular."""
+    """cond₂ from singular values (largest first), as np.linalg.cond: inf when singular.
+    (np.linalg.cond(A) is condition(singular_values(A)) for any finite A.)"""
     largest, smallest = float(sv[0]), float(sv[-1])
     if smallest == 0.0:  # (np.errstate would cost more than the division)
         return math.inf if largest != 0.0 else math.nan

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.kinematics import MODELS
-from vservo.servo.linalg import condition, pinv_svd
+from vservo.servo.linalg import condition, pinv_svd, singular_values
 from vservo.servo.robot_state import RobotState
 from vservo.servo.safety import stages
 from vservo.servo.safety.limits import SafetyLimits
@@ -70,7 +70,9 @@ class _Kinematics:
         n = stages.safe_norm(qd)
         if n == 0.0:
             return 0.0
-        return float(np.linalg.cond(self.jacobian(self.q + _COND_STEP_RAD * qd / n))) - self.cond
+        # np.linalg.cond(J) bit for bit without its wrapper (which also turns the 0/0 of J = 0 into inf)
+        cond = condition(singular_values(self.jacobian(self.q + _COND_STEP_RAD * qd / n)))
+        return (cond if cond == cond else math.inf) - self.cond
 
 
 def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | None:
