@@ -6,6 +6,7 @@ y down, z forward. Normalised coordinates are x = X/Z, y = Y/Z before distortion
 
 from __future__ import annotations
 
+import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -96,37 +97,62 @@ class PinholeCamera:
         x ← (x_d − δ_tangential(x)) / radial(x) from x = x_d (the same scheme as cv2.undistortPoints).
         It stops early once an iterate maps exactly onto itself: further iterations would return the
         same numbers, so the result is that of all `iterations`. A few points (a tag's corners) are
-        iterated as Python floats, many (edge samples) as arrays: numpy's per-call cost dominates on 4."""
+        iterated as Python complex numbers, many (edge samples) as a complex array: numpy's per-call
+        cost dominates on 4."""
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        if undistort and self.has_distortion and uv.shape[0] <= _SCALAR_POINTS:
+            flat = uv.ravel().tolist()
+            if math.isfinite(math.fsum(flat)):  # no NaN or inf (a huge sum goes the array way, as inf)
+                try:  # Python numbers: no numpy error state to manage
+                    fx, fy, cx, cy = self.fx, self.fy, self.cx, self.cy
+                    zs = [self._undistort(complex((u - cx) / fx, (v - cy) / fy), iterations, operator.eq)
+                          for u, v in zip(flat[::2], flat[1::2], strict=True)]
+                    return np.array(zs).view(np.float64).reshape(-1, 2)  # (re, im) pairs: (x, y)
+                except (ZeroDivisionError, OverflowError):  # let numpy give inf/nan as for many points
+                    pass
         c, f = self._centre_focal
         xd = (uv.T - c) / f  # (2, N)
         if not (undistort and self.has_distortion):
             return xd.T
-        if uv.shape[0] <= _SCALAR_POINTS and np.isfinite(xd).all():
-            try:  # Python floats: no numpy error state to manage
-                return np.array([self._undistort(a, b, iterations, operator.eq)
-                                 for a, b in zip(xd[0].tolist(), xd[1].tolist(), strict=True)])
-            except (ZeroDivisionError, OverflowError):  # let numpy give inf/nan as for many points
-                pass
         with np.errstate(all="ignore"):
-            return np.stack(self._undistort(xd[0], xd[1], iterations, np.array_equal), axis=1)
+            z = self._undistort(xd[0] + 1j * xd[1], iterations, np.array_equal)
+            return np.stack([z.real, z.imag], axis=1)
 
-    def _undistort(self, xd: Any, yd: Any, iterations: int,
-                   same: Callable[[Any, Any], bool]) -> tuple[Any, Any]:
-        """The fixed-point iteration on floats or arrays `xd`, `yd` (`same` compares two iterates), with
-        `_distortion`'s expressions written out in the loop (the same expressions, so the same numbers: a
-        call per iteration cost a fifth of an IBVS step)."""
-        k1, k2, p1, p2, k3 = self._coeffs
-        x, y = xd, yd
+    @cached_property
+    def _tangential(self) -> tuple[complex, complex]:
+        """(2P, P̄) with P = p2 + i·p1: OpenCV's tangential term in complex form (see `_undistort`)."""
+        _, _, p1, p2, _ = self._coeffs
+        return 2 * complex(p2, p1), complex(p2, -p1)
+
+    def _undistort(self, zd: Any, iterations: int, same: Callable[[Any, Any], bool]) -> Any:
+        """The fixed-point iteration on z = x + i·y, a Python complex or a complex array `zd` (`same`
+        compares two iterates): z ← (z_d − δ(z)) / radial(|z|²). `_distortion`'s tangential pair
+        (δx, δy) = (2p1xy + p2(r² + 2x²), p1(r² + 2y²) + 2p2xy) is, with P = p2 + i·p1,
+        δ = δx + i·δy = 2r²·P + P̄·z² (as r² + 2x² = 2r² + Re z², r² + 2y² = 2r² − Re z², 2xy = Im z²),
+        and radial = 1 + k1 r² + k2 r⁴ + k3 r⁶ in Horner form: a dozen operations a step instead of thirty
+        on separate x and y (the same iterates to rounding). Without tangential terms every iterate is
+        z_d scaled by a real s (z = z_d / radial), so only s is iterated."""
+        k1, k2, _, _, k3 = self._coeffs
+        P2, P_conj = self._tangential
+        if P2 == 0:  # radial only: z = s·z_d with one real unknown, s ← 1 / radial(|z_d|²·s²)
+            rd2 = zd.real * zd.real + zd.imag * zd.imag
+            s = 1.0
+            for _ in range(iterations):
+                r2 = rd2 * (s * s)
+                s_new = 1 / (1 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+                if same(s_new, s):
+                    break
+                s = s_new
+            return zd * s
+        z = zd
         for _ in range(iterations):
+            x, y = z.real, z.imag
             r2 = x * x + y * y
-            radial = 1 + k1 * r2 + k2 * (r2 * r2) + k3 * r2**3
-            x_new = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
-            y_new = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
-            if same(x_new, x) and same(y_new, y):
+            z_new = (zd - (r2 * P2 + P_conj * (z * z))) / (1 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+            if same(z_new, z):
                 break
-            x, y = x_new, y_new
-        return x, y
+            z = z_new
+        return z
 
     def undistort_pixels(self, uv: ArrayLike) -> Array:
         """Pixels of an ideal (distortion-free) camera with the same K."""

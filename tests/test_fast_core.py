@@ -19,6 +19,8 @@ from vservo.servo.twist import saturate
 
 DIST = (-0.28, 0.09, 1.2e-3, -8e-4, -0.012)
 CAM = PinholeCamera(610.0, 605.0, 321.3, 238.7, 640, 480, dist=DIST)
+# radial terms only: the undistortion then iterates one real scale factor per point (camera.py)
+RADIAL = PinholeCamera(610.0, 605.0, 321.3, 238.7, 640, 480, dist=(-0.28, 0.09, 0.0, 0.0, -0.012))
 
 
 def plain_undistort(cam: PinholeCamera, uv: np.ndarray, iterations: int = 20) -> np.ndarray:
@@ -36,23 +38,36 @@ def plain_undistort(cam: PinholeCamera, uv: np.ndarray, iterations: int = 20) ->
     return np.stack([x, y], axis=1)
 
 
+@pytest.mark.parametrize("cam", [CAM, RADIAL], ids=["radial-tangential", "radial"])
 @pytest.mark.parametrize("n", [1, 4, 16, 17, 500])
-def test_undistortion_equals_twenty_plain_iterations_and_opencv(n: int) -> None:
+def test_undistortion_equals_twenty_plain_iterations_and_opencv(n: int, cam: PinholeCamera) -> None:
     uv = np.random.default_rng(n).uniform([0, 0], [640, 480], (n, 2))
-    xy = CAM.pixels_to_normalized(uv)
-    np.testing.assert_allclose(xy, plain_undistort(CAM, uv), rtol=0, atol=1e-12)
+    xy = cam.pixels_to_normalized(uv)
+    np.testing.assert_allclose(xy, plain_undistort(cam, uv), rtol=0, atol=1e-12)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-16)
-    ocv = cv2.undistortPoints(uv.reshape(-1, 1, 2), CAM.K, np.array(DIST), R=np.eye(3),
+    ocv = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, np.array(cam.dist), R=np.eye(3),
                               P=np.eye(3), criteria=criteria)
     np.testing.assert_allclose(xy, ocv.reshape(-1, 2), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(CAM.normalized_to_pixels(xy), uv, rtol=0, atol=1e-7)  # the round trip
+    np.testing.assert_allclose(cam.normalized_to_pixels(xy), uv, rtol=0, atol=1e-7)  # the round trip
 
 
-def test_few_and_many_points_take_paths_with_the_same_numbers() -> None:
+@pytest.mark.parametrize("cam", [CAM, RADIAL], ids=["radial-tangential", "radial"])
+def test_few_and_many_points_take_paths_with_the_same_numbers(cam: PinholeCamera) -> None:
     uv = np.random.default_rng(1).uniform([0, 0], [640, 480], (64, 2))
-    many = CAM.pixels_to_normalized(uv)  # the array path
-    few = np.vstack([CAM.pixels_to_normalized(uv[k : k + 4]) for k in range(0, 64, 4)])  # Python floats
+    many = cam.pixels_to_normalized(uv)  # the array path
+    few = np.vstack([cam.pixels_to_normalized(uv[k : k + 4]) for k in range(0, 64, 4)])  # Python numbers
     np.testing.assert_allclose(few, many, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("cam", [CAM, RADIAL], ids=["radial-tangential", "radial"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_pixels_undistort_to_non_finite_numbers_on_both_paths(cam: PinholeCamera,
+                                                                         bad: float) -> None:
+    uv = np.random.default_rng(2).uniform([0, 0], [640, 480], (40, 2))
+    uv[3, 1] = bad
+    few, many = cam.pixels_to_normalized(uv[:4]), cam.pixels_to_normalized(uv)
+    assert not np.isfinite(few[3]).all() and not np.isfinite(many[3]).all()
+    np.testing.assert_allclose(few[:3], many[:3], rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize("shape,rcond", [((8, 6), 1e-15), ((8, 4), 1e-3), ((12, 6), 1e-15)])
