@@ -151,8 +151,10 @@ def sqrt_area(points: ArrayLike) -> float:
 def points_3d(xy: ArrayLike, Z: ArrayLike) -> Array:
     """p_i = Z_i (x_i, y_i, 1): 3-D points (N, 3) in C from normalised coordinates and depth."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
-    Z = np.broadcast_to(np.asarray(Z, dtype=float), (xy.shape[0],))
-    return np.column_stack([xy * Z[:, None], Z])
+    p = np.empty((xy.shape[0], 3))
+    p[:, 2] = Z  # broadcasts a scalar depth
+    p[:, :2] = xy * p[:, 2:]
+    return p
 
 
 def linear_point_interaction(A: ArrayLike, p_C: ArrayLike) -> Array:
@@ -185,16 +187,21 @@ def disparity_matrix(camera: PinholeCamera, baseline_m: float) -> Array:
 def stereo_pixels(p_C: ArrayLike, camera: PinholeCamera, baseline_m: float) -> tuple[Array, Array]:
     """Ideal pixels (N, 2) of points in the left and right cameras at x = ∓b/2 of C (parallel rig)."""
     p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
-    half = np.array([baseline_m / 2, 0.0, 0.0])
-    return (camera.project(p_C + half, distort=False), camera.project(p_C - half, distort=False))
+    half = np.array([baseline_m / 2, 0.0])
+    xy, Z = p_C[:, :2], p_C[:, 2:3]  # camera.project(p_C ± (b/2, 0, 0), distort=False), both at once:
+    return (camera.normalized_to_pixels((xy + half) / Z, distort=False),
+            camera.normalized_to_pixels((xy - half) / Z, distort=False))
 
 
 def disparity_feature(uv_left: ArrayLike, uv_right: ArrayLike) -> Array:
     """s_i = ((u_l + u_r), (v_l + v_r), 1) / (u_l − u_r), (N, 3). 001 eq. (12)."""
     L = np.atleast_2d(np.asarray(uv_left, dtype=float))
     R = np.atleast_2d(np.asarray(uv_right, dtype=float))
-    d = L[:, 0] - R[:, 0]
-    return np.column_stack([L[:, 0] + R[:, 0], L[:, 1] + R[:, 1], np.ones_like(d)]) / d[:, None]
+    s = np.empty((L.shape[0], 3))
+    s[:, :2] = L + R
+    s[:, 2] = 1.0
+    s /= (L[:, 0] - R[:, 0])[:, None]
+    return s
 
 
 def pose_in_fp(X_CT: ArrayLike, X_DT: ArrayLike) -> Array:

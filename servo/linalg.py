@@ -57,8 +57,11 @@ def pinv_svd(A: Array, rcond: float = 1e-15) -> tuple[Array, Array]:
     (singular values at most rcond·σ_max dropped, the same products), so the numbers are the same: that
     matters where A is nearly singular and rounding decides the result."""
     U, sv, Vt = svd(A)
-    large = sv > rcond * sv[0]
-    inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
+    if sv.shape[0] and float(sv[-1]) > rcond * float(sv[0]):  # none dropped (σ sorted): one division
+        inv_sv = 1.0 / sv
+    else:
+        large = sv > rcond * sv[0]
+        inv_sv = np.divide(1.0, sv, out=np.zeros_like(sv), where=large)
     return Vt.T @ (inv_sv[:, None] * U.T), sv
 
 

@@ -90,7 +90,8 @@ def _view(angle: float):
     return Observation(CAM.project(p), CAM, p[:, 2], X_CT), Goal(CAM.project(p_s), p_s[:, 2], X_DT)
 
 
-@pytest.mark.parametrize("law_name", ["ibvs", "ibvs-desired", "partitioned", "depth2d", "pose"])
+@pytest.mark.parametrize("law_name", ["ibvs", "ibvs-desired", "partitioned", "depth2d", "points3d",
+                                      "disparity", "pose"])
 def test_a_goal_edited_in_place_is_not_served_from_the_cache(law_name: str) -> None:
     obs, goal = _view(0.6)
     edited = Goal(goal.points_px + 7.0, goal.depths_m * 1.1, goal.X_DT)
@@ -101,6 +102,16 @@ def test_a_goal_edited_in_place_is_not_served_from_the_cache(law_name: str) -> N
     cached, fresh = law.step(obs, goal), twin.step(obs, edited)
     np.testing.assert_array_equal(cached.V_C, fresh.V_C)
     assert cached.error_px == fresh.error_px
+
+
+def test_the_cached_desired_feature_follows_the_laws_parameters() -> None:
+    obs, goal = _view(0.6)
+    law = make_law("disparity")
+    law.step(obs, goal)  # s* cached for the default baseline
+    law.baseline_m = 0.3
+    fresh = make_law("disparity")
+    fresh.baseline_m = 0.3
+    np.testing.assert_array_equal(law.step(obs, goal).V_C, fresh.step(obs, goal).V_C)
 
 
 def test_goal_cache_keeps_the_callers_arrays_writeable() -> None:

@@ -38,12 +38,20 @@ class LinearPointLaw(GainLaw):
         """s (N, 3) of points p_C (N, 3); by default A p_i."""
         return p_C @ self.matrix(camera).T
 
+    def parameters(self) -> tuple[float, ...]:
+        """The law's numbers A and s depend on besides the camera (the goal cache's key for s*, A)."""
+        return ()
+
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
         pv = self.views(observation, goal)
         cam = observation.camera
-        p, p_star = points_3d(pv.xy, pv.Z), points_3d(pv.xy_star, pv.Z_star)
-        e = (self.feature(p, cam) - self.feature(p_star, cam)).ravel()
-        L = linear_point_interaction(self.matrix(cam), p)
+        p = points_3d(pv.xy, pv.Z)
+        # A and s* depend on the goal, the camera and the parameters only: computed once for them
+        A = pv.goal.derived(("A", *self.parameters()), lambda: self.matrix(cam))
+        s_star = pv.goal.derived(("s*", *self.parameters()),
+                                 lambda: self.feature(points_3d(pv.xy_star, pv.Z_star), cam))
+        e = (self.feature(p, cam) - s_star).ravel()
+        L = linear_point_interaction(A, p)
         V = -self.gain * pinv_solve(L, e)[0]
         return self.output(V, pv.error_px, feature_error=float(np.linalg.norm(e)))
 
@@ -84,6 +92,9 @@ class Disparity(LinearPointLaw):
 
     def matrix(self, camera: PinholeCamera) -> Array:
         return disparity_matrix(camera, self.baseline_m)
+
+    def parameters(self) -> tuple[float, ...]:
+        return (self.baseline_m,)
 
     def feature(self, p_C: Array, camera: PinholeCamera) -> Array:
         return disparity_feature(*stereo_pixels(p_C, camera, self.baseline_m))

@@ -4,8 +4,10 @@ resolution, the one-SVD solve (servo/linalg.py) and direction-preserving saturat
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +20,7 @@ from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
 from vservo.servo.twist import saturate
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 
 @dataclass
@@ -43,6 +46,18 @@ class GoalViews:
     uv: Array
     Z: Array | None
     focal: tuple[float, float]  # (fx, fy) of the camera
+    _derived: dict[Hashable, object] = field(default_factory=dict, compare=False, repr=False)
+
+    def derived(self, key: Hashable, make: Callable[[], T]) -> T:
+        """`make()`, computed once per goal and camera: what a law derives from the goal alone (its
+        desired feature s*, the camera's A). `key` names it and the law's parameters it depends on;
+        the result is shared between ticks, so `make` returns a fresh array, frozen here."""
+        if key not in self._derived:
+            value = make()
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+            self._derived[key] = value
+        return self._derived[key]  # type: ignore[return-value]
 
     @cached_property
     def L_px(self) -> Array:
