@@ -15,8 +15,9 @@ import numpy as np
 
 from vservo.servo.errors import InputError
 from vservo.servo.features import ideal_pixels, point_interaction_px
-from vservo.servo.laws.base import Goal, LawOutput, Observation
+from vservo.servo.laws.base import Goal, LawOutput, Observation, rms_error_px
 from vservo.servo.laws.common import GainLaw
+from vservo.servo.linalg import pinv_svd
 from vservo.servo.planning.check import check_plan
 from vservo.servo.planning.planner import (
     Plan,
@@ -109,8 +110,8 @@ class PlannedIBVS(GainLaw):
         assert self.trajectory is not None
         s_star, ds_star, Z_star = self.trajectory.at(t)
         tracking = t < self.trajectory.duration
-        if not tracking:  # classic IBVS on the final goal
-            _, s_star = ideal_pixels(goal.points_px, cam)
+        if not tracking:  # classic IBVS on the final goal (its ideal pixels: undistorted once)
+            s_star = self.goal_cache.views(goal, cam).uv
         return s_star, ds_star, Z_star, tracking
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
@@ -137,11 +138,10 @@ class PlannedIBVS(GainLaw):
             L_model = self.secant.model(L)
         else:  # classic IBVS on the final goal with the paper's L̂
             L_model = L
-        L_pinv = np.linalg.pinv(L_model)
+        L_pinv = pinv_svd(L_model)[0]  # np.linalg.pinv, bit for bit
         e = L_pinv @ (uv - s_star).ravel()
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
-        _, uv_goal = ideal_pixels(goal.points_px, cam)
-        rms = float(np.sqrt(np.mean(np.sum((uv - uv_goal) ** 2, axis=1))))
+        rms = rms_error_px(uv, self.goal_cache.views(goal, cam).uv)
         out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
                           replans=float(self.replans))
         if tracking:
