@@ -20,6 +20,7 @@ from vservo.servo.se3 import inv, log_so3
 Array = NDArray[np.float64]
 InteractionAt = Literal["current", "desired", "mean"]
 INTERACTION_AT: tuple[str, ...] = ("current", "desired", "mean")
+_TWO_PI = 2 * math.pi
 
 
 def point_interaction(xy: ArrayLike, Z: ArrayLike, scale: tuple[float, float] = (1.0, 1.0)) -> Array:
@@ -82,27 +83,37 @@ def longest_segment(points: ArrayLike) -> tuple[int, int]:
     return pair
 
 
-def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
+def _segment(points: ArrayLike, pair: tuple[int, int]) -> tuple[float, float]:
+    """(du, dv) of the directed segment i→j, as Python floats (a tag's handful of points)."""
     P = np.asarray(points, dtype=float)
-    return float(np.linalg.norm(P[pair[1]] - P[pair[0]]))
+    (ui, vi), (uj, vj) = P[pair[0]].tolist(), P[pair[1]].tolist()
+    return uj - ui, vj - vi
 
 
+def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
+    du, dv = _segment(points, pair)
+    return math.sqrt(du * du + dv * dv)
+
+
+# Python's float % is np.mod (fmod, then the divisor's sign), so the angle folds below give numpy's numbers
 def segment_angle(points: ArrayLike, pair: tuple[int, int]) -> float:
     """θ_ij ∈ [0, 2π): angle from the u axis to the directed segment i→j (000 Fig. 5). With v pointing
-    down, θ grows clockwise on the screen; a camera rotation ω_z about its optical axis gives θ̇ = −ω_z."""
-    P = np.asarray(points, dtype=float)
-    d = P[pair[1]] - P[pair[0]]
-    return float(np.mod(np.arctan2(d[1], d[0]), 2 * np.pi))
+    down, θ grows clockwise on the screen; a camera rotation ω_z about its optical axis gives θ̇ = −ω_z.
+    (np.arctan2, not math.atan2: they differ in the last bit, and an error of exactly ±π is folded
+    by that bit.)"""
+    du, dv = _segment(points, pair)
+    return float(np.arctan2(dv, du)) % _TWO_PI
 
 
 def wrap_angle(a: float, direction: str = "shortest") -> float:
     """An angle error folded into (−π, π] ("shortest"), [0, 2π) ("positive") or (−2π, 0] ("negative")."""
+    a = float(a)
     if direction == "shortest":
-        return float(np.pi - np.mod(np.pi - a, 2 * np.pi))
+        return math.pi - (math.pi - a) % _TWO_PI
     if direction == "positive":
-        return float(np.mod(a, 2 * np.pi))
+        return a % _TWO_PI
     if direction == "negative":
-        return float(-np.mod(-a, 2 * np.pi))
+        return -((-a) % _TWO_PI)
     raise ValueError(f"rotation direction must be shortest, positive or negative, got {direction!r}")
 
 

@@ -23,14 +23,14 @@ Array = NDArray[np.float64]
 
 XY_AXES = [0, 1, 3, 4]  # T_x, T_y, ω_x, ω_y: columns {1, 2, 4, 5} of J, eq. (9)
 Z_AXES = [2, 5]  # T_z, ω_z: columns {3, 6}
+_TWO_PI = 2 * np.pi
 
 
 def boundary_force(margins_px: Array, eta: float, rho0: float) -> float:
     """Σ F over the points within ρ0 of the image edge, F = η (1/ρ − 1/ρ0) / ρ². 000 eqs. (12)–(14).
     A point on or beyond the edge counts as ρ = 0.5 px (the largest force the discrete image allows)."""
-    rho = np.maximum(np.asarray(margins_px, dtype=float), 0.5)
-    near = rho <= rho0
-    return float(np.sum(eta * (1.0 / rho[near] - 1.0 / rho0) / rho[near] ** 2))
+    rho = [max(m, 0.5) if m == m else m for m in np.asarray(margins_px, dtype=float).ravel().tolist()]
+    return float(sum(eta * (1.0 / r - 1.0 / rho0) / (r * r) for r in rho if r <= rho0))
 
 
 class PartitionedIBVS(GainLaw):
@@ -81,8 +81,8 @@ class PartitionedIBVS(GainLaw):
         e = wrap_angle(segment_angle(uv, pair) - segment_angle(uv_star, pair), self.rotation_direction)
         if self.rotation_direction == "shortest" and self.prev_theta_error is not None:
             # continuity across the ±π fold: take the 2π-equivalent nearest the last error
-            cands = e + 2 * np.pi * np.array([-1.0, 0.0, 1.0])
-            e = float(cands[np.argmin(np.abs(cands - self.prev_theta_error))])
+            prev = self.prev_theta_error
+            e = min((e - _TWO_PI, e, e + _TWO_PI), key=lambda c: abs(c - prev))  # the first of ties
         self.prev_theta_error = e
         return e
 
@@ -91,7 +91,7 @@ class PartitionedIBVS(GainLaw):
         if not self.potential:
             return raw  # eq. (11)
         self.tz_smoothed = self.mu * self.tz_smoothed + (1 - self.mu) * raw  # eq. (15)
-        return float(np.clip(self.tz_smoothed, -self.retreat_rate * Z_mean, self.approach_rate * Z_mean))
+        return min(max(self.tz_smoothed, -self.retreat_rate * Z_mean), self.approach_rate * Z_mean)
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
         pv = self.views(observation, goal)
@@ -101,7 +101,8 @@ class PartitionedIBVS(GainLaw):
         if self.potential:
             margins = observation.camera.border_margin(observation.points_px)
             force = boundary_force(margins, self.eta, self.rho0)
-        r_z = np.array([self._tz(sigma, sigma_star, force, float(np.mean(pv.Z))), self.gain_wz * theta_err])
+        Z_mean = float(np.add.reduce(pv.Z)) / pv.Z.shape[0]  # np.mean(Z)
+        r_z = np.array([self._tz(sigma, sigma_star, force, Z_mean), self.gain_wz * theta_err])
         J = point_interaction_px(pv.xy, pv.Z, observation.camera)
         f_dot = -self.gain * (pv.uv - pv.uv_star).ravel()
         # eq. (10). Directions of J_xy below rcond·σ_max (the T_x/ω_y, T_y/ω_x ambiguity of a small,
