@@ -18,6 +18,8 @@ from vservo.servo.se3 import log_so3
 
 Array = NDArray[np.float64]
 Vec6 = tuple[float, float, float, float, float, float]
+Vec3 = tuple[float, float, float]
+Rows = tuple[Vec3, Vec3, Vec3]  # a rotation matrix by rows
 # every UR arm has the same twists: α = (π/2, 0, 0, π/2, −π/2, 0) (UR, "DH parameters for calculations
 # of kinematics and dynamics"); only d1, a2, a3, d4, d5, d6 differ between models
 UR_ALPHA: Vec6 = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
@@ -68,29 +70,45 @@ class URModel:
         return replace(self, X_EP=X.copy())
 
     # ------------------------------------------------------------------ kinematics
-    def joint_frames(self, q: ArrayLike) -> Array:
-        """Poses X_B0 (identity), X_B1, …, X_B6 of the DH link frames, stacked (7, 4, 4); X_B6 is the
-        flange X_BE. The six DH transforms are built at once from vectors of cos/sin (the safety filter
-        and the emulator call this every tick)."""
-        q = np.asarray(q, dtype=float)
-        d, a, ca, sa = self._dh_columns
-        ct, st = np.cos(q), np.sin(q)
-        A = np.zeros((6, 4, 4))
-        A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 0, 3] = ct, -st * ca, st * sa, a * ct
-        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = st, ct * ca, -ct * sa, a * st
-        A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sa, ca, d
-        A[:, 3, 3] = 1.0
-        frames = np.empty((7, 4, 4))
-        frames[0] = np.eye(4)
-        for i in range(6):
-            np.matmul(frames[i], A[i], out=frames[i + 1])
-        return frames
+    def _chain(self, q: ArrayLike) -> list[tuple[Rows, Vec3]]:
+        """(R_Bi as three rows, o_Bi) of the DH frames 0 (the base) … 6 (the flange), on Python floats:
+        twelve numbers a joint cost less than the numpy calls on 4x4 arrays (the safety filter computes
+        the Jacobian once or twice a tick). X_B(i+1) = X_Bi · A_i with UR's standard DH transform
+        A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i) = [[cθ, −sθ cα, sθ sα, a cθ], [sθ, cθ cα, −cθ sα, a sθ],
+        [0, sα, cα, d]]: a row r of R_Bi gives the row of R_B(i+1)
+        (r0 cθ + r1 sθ, u cα + r2 sα, r2 cα − u sα) with u = r1 cθ − r0 sθ, and
+        o_B(i+1) = o_Bi + a·(R_Bi (cθ, sθ, 0)) + d·(R_Bi e_z)."""
+        angles = np.asarray(q, dtype=float).ravel().tolist()
+        if len(angles) != 6:
+            raise ValueError(f"q must have 6 joint angles, got {len(angles)}")
+        R: Rows = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        o: Vec3 = (0.0, 0.0, 0.0)
+        chain = [(R, o)]
+        for theta, d, a, ca, sa in zip(angles, self.d, self.a, *self._cos_sin_alpha, strict=True):
+            finite = theta - theta == 0.0  # math.cos(±inf) raises; np.cos gave NaN, and so do we
+            ct, st = (math.cos(theta), math.sin(theta)) if finite else (math.nan, math.nan)
+            rows = []
+            step = []
+            for r0, r1, r2 in R:
+                n0 = r0 * ct + r1 * st
+                u = r1 * ct - r0 * st
+                rows.append((n0, u * ca + r2 * sa, r2 * ca - u * sa))
+                step.append(a * n0 + d * r2)
+            o = (o[0] + step[0], o[1] + step[1], o[2] + step[2])
+            R = (rows[0], rows[1], rows[2])
+            chain.append((R, o))
+        return chain
 
     @cached_property
-    def _dh_columns(self) -> tuple[Array, Array, Array, Array]:
-        """(d, a, cos α, sin α) as arrays, once per model (the model is immutable)."""
-        alpha = np.asarray(self.alpha, dtype=float)
-        return np.asarray(self.d, dtype=float), np.asarray(self.a, dtype=float), np.cos(alpha), np.sin(alpha)
+    def _cos_sin_alpha(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(cos α_i, sin α_i), once per model (the model is immutable)."""
+        return tuple(math.cos(a) for a in self.alpha), tuple(math.sin(a) for a in self.alpha)
+
+    def joint_frames(self, q: ArrayLike) -> Array:
+        """Poses X_B0 (identity), X_B1, …, X_B6 of the DH link frames, stacked (7, 4, 4); X_B6 is the
+        flange X_BE."""
+        return np.array([((*r0, o[0]), (*r1, o[1]), (*r2, o[2]), (0.0, 0.0, 0.0, 1.0))
+                         for (r0, r1, r2), o in self._chain(q)])
 
     def flange(self, q: ArrayLike) -> Array:
         """Flange pose X_BE."""
@@ -103,15 +121,16 @@ class URModel:
     def jacobian(self, q: ArrayLike) -> Array:
         """Geometric Jacobian (6x6) of the TCP point: [v; ω] in base-frame components = J @ qd; column i
         is (z_i × (p − o_i), z_i) with z_i, o_i the axis and origin of DH frame i."""
-        frames = self.joint_frames(q)
-        p = (frames[-1] @ self.X_EP)[:3, 3]
-        z, r = frames[:6, :3, 2], p - frames[:6, :3, 3]  # (6, 3) each
-        J = np.empty((6, 6))
-        J[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
-        J[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
-        J[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
-        J[3:] = z.T
-        return J
+        chain = self._chain(q)
+        R6, o6 = chain[-1]
+        t = np.asarray(self.X_EP, dtype=float)[:3, 3].tolist()  # the TCP in the flange frame
+        p = [o6[k] + R6[k][0] * t[0] + R6[k][1] * t[1] + R6[k][2] * t[2] for k in range(3)]
+        columns = []
+        for R, o in chain[:6]:
+            z0, z1, z2 = R[0][2], R[1][2], R[2][2]
+            r0, r1, r2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
+            columns.append((z1 * r2 - z2 * r1, z2 * r0 - z0 * r2, z0 * r1 - z1 * r0, z0, z1, z2))
+        return np.array(columns).T.copy()
 
     def manipulability_condition(self, q: ArrayLike) -> float:
         """Condition number of the Jacobian (MoveIt Servo's singularity measure)."""

@@ -120,11 +120,11 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
     if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
         s_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(target), limits.singularity_slow,
                                                   limits.singularity_stop), SafetyStatus.SINGULARITY_SLOWDOWN)
-    qd = s_rest * (kin.J_pinv @ target)
-    s_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
-    margin = limits.joint_margin_rad
-    s_rest *= scaled(stages.bound_scale(kin.q, s_rest * (kin.J_pinv @ target), limits.q_lo + margin,
-                                        limits.q_hi - margin, limits.horizon_s), SafetyStatus.JOINT_LIMIT)
+    qd_target = kin.J_pinv @ target
+    s_rest *= scaled(stages.joint_speed_scale(s_rest * qd_target, limits.qd_cap),
+                     SafetyStatus.JOINT_SPEED_CAPPED)
+    s_rest *= scaled(stages.bound_scale(kin.q, s_rest * qd_target, limits.q_lo_margin, limits.q_hi_margin,
+                                        limits.horizon_s), SafetyStatus.JOINT_LIMIT)
     return s_rest * target, scale * s_rest, reasons
 
 

@@ -91,6 +91,15 @@ class SafetyLimits:
         return _frozen(self.q_max_rad)
 
     @cached_property
+    def q_lo_margin(self) -> np.ndarray:
+        """The joint limits moved joint_margin_rad inwards: where the joint-limit slow-down aims."""
+        return _frozen(self.q_lo + self.joint_margin_rad)
+
+    @cached_property
+    def q_hi_margin(self) -> np.ndarray:
+        return _frozen(self.q_hi - self.joint_margin_rad)
+
+    @cached_property
     def qd_cap(self) -> np.ndarray:
         return _frozen(self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float))
 

@@ -13,39 +13,61 @@ from vservo.servo.twist import ratio_cap, safe_norm, speed_scale  # noqa: F401 (
 Array = NDArray[np.float64]
 
 
-def _min_ratio_cap(magnitudes: Array, caps: Array) -> float:
-    """min over coordinates of ratio_cap(magnitude, cap), all at once (1 for none)."""
-    if magnitudes.shape != caps.shape:
-        raise ValueError(f"shapes differ: {magnitudes.shape} and {caps.shape}")
-    over = magnitudes > caps
-    if not over.any():
-        return 1.0
-    return min(1.0, float(np.min(caps[over] / magnitudes[over])))
+# The stages below take arrays (3- or 6-vectors) and loop over their numbers as Python floats: on six
+# numbers that is a few times cheaper than numpy's calls, with the same IEEE operations (NaN handling as
+# numpy's: a NaN compares false, np.maximum/np.minimum would return it).
+
+
+def _floats(a: Array) -> list[float]:
+    return np.asarray(a, dtype=float).ravel().tolist()
+
+
+def _min_ratio_cap(magnitudes: list[float], caps: list[float]) -> float:
+    """min over coordinates of ratio_cap(magnitude, cap) (1 for none)."""
+    if len(magnitudes) != len(caps):
+        raise ValueError(f"shapes differ: {len(magnitudes)} and {len(caps)} values")
+    s = 1.0
+    for m, c in zip(magnitudes, caps, strict=True):
+        if m > c:
+            s = min(s, c / m)
+    return s
 
 
 def joint_speed_scale(qd: Array, qd_cap: Array) -> float:
-    return _min_ratio_cap(np.abs(qd), np.asarray(qd_cap, dtype=float))
+    return _min_ratio_cap([abs(v) for v in _floats(qd)], _floats(qd_cap))
+
+
+def _allowed(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> list[float]:
+    """allowed_rate_toward_bound as Python floats."""
+    out = []
+    for xi, ri, l, h in zip(_floats(x), _floats(rate), _floats(lo), _floats(hi), strict=True):
+        room = h - xi if ri > 0 else (xi - l if ri < 0 else math.inf)
+        out.append((room if room > 0.0 or room != room else 0.0) / tau)  # np.maximum(room, 0) keeps NaN
+    return out
 
 
 def allowed_rate_toward_bound(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> Array:
     """Per coordinate, the largest speed allowed in the direction of `rate` so that x + rate·tau does not
     pass the bound it moves toward (zero at or beyond that bound); inf when moving away or still."""
-    room = np.where(rate > 0, hi - x, np.where(rate < 0, x - lo, np.inf))
-    return np.maximum(room, 0.0) / tau
+    return np.array(_allowed(x, rate, lo, hi, tau))
 
 
 def bound_scale(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> float:
     """Largest s in [0, 1] such that every coordinate moving toward a bound keeps x + s·rate·tau inside
     it (coordinates already past the bound they move toward give s = 0); the prediction q + J⁺V·dt of
     issue 4 over the horizon tau."""
-    return _min_ratio_cap(np.abs(rate), allowed_rate_toward_bound(x, rate, lo, hi, tau))
+    return _min_ratio_cap([abs(v) for v in _floats(rate)], _allowed(x, rate, lo, hi, tau))
 
 
 def clamp_toward_walls(v: Array, p: Array, lo: Array, hi: Array, tau: float) -> Array:
     """Linear velocity with each component toward a wall of the TCP box reduced to what keeps
     p + v·tau inside; components along or away from the walls are kept, so the TCP can slide."""
-    allowed = allowed_rate_toward_bound(p, v, lo, hi, tau)
-    return np.sign(v) * np.minimum(np.abs(v), allowed)
+    out = []
+    for vi, allowed in zip(_floats(v), _allowed(p, v, lo, hi, tau), strict=True):
+        m = abs(vi)
+        m = allowed if allowed < m or allowed != allowed else m  # np.minimum(|v|, allowed)
+        out.append(math.copysign(m, vi) if vi != 0.0 else 0.0 * m)  # np.sign(v)·m
+    return np.array(out)
 
 
 def singularity_scale(cond: float, dcond: float, slow: float, stop: float) -> float:
