@@ -28,6 +28,29 @@ def fd_twist(model, q, qd):
     return np.concatenate([v, w])
 
 
+def dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """The standard DH transform Rz(θ) Tz(d) Tx(a) Rx(α), as a 4x4 product (written independently of
+    URModel's row updates)."""
+    Rz, Tz, Tx, Rx = np.eye(4), np.eye(4), np.eye(4), np.eye(4)
+    Rz[:2, :2] = [[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]]
+    Tz[2, 3], Tx[0, 3] = d, a
+    Rx[1:3, 1:3] = [[np.cos(alpha), -np.sin(alpha)], [np.sin(alpha), np.cos(alpha)]]
+    return Rz @ Tz @ Tx @ Rx
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_joint_frames_are_the_products_of_the_dh_transforms(name):
+    model = MODELS[name]
+    for q in np.random.default_rng(4).uniform(-2 * np.pi, 2 * np.pi, (20, 6)):
+        X = np.eye(4)
+        frames = model.joint_frames(q)
+        np.testing.assert_array_equal(frames[0], np.eye(4))
+        for i in range(6):
+            X = X @ dh(q[i], model.d[i], model.a[i], model.alpha[i])
+            np.testing.assert_allclose(frames[i + 1], X, rtol=0, atol=1e-14)
+    assert np.isnan(model.jacobian([np.inf, 0, 0, 0, 0, 0])).any()  # NaN out, not an exception
+
+
 def test_every_ur_type_is_either_modelled_or_refused():
     assert set(MODEL_NAMES) == set(MODELS) | set(UNSUPPORTED)
     assert not set(MODELS) & set(UNSUPPORTED)

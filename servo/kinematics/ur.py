@@ -81,22 +81,23 @@ class URModel:
         angles = np.asarray(q, dtype=float).ravel().tolist()
         if len(angles) != 6:
             raise ValueError(f"q must have 6 joint angles, got {len(angles)}")
-        R: Rows = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-        o: Vec3 = (0.0, 0.0, 0.0)
-        chain = [(R, o)]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        o0 = o1 = o2 = 0.0
+        chain: list[tuple[Rows, Vec3]] = [(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), (o0, o1, o2))]
         for theta, d, a, ca, sa in zip(angles, self.d, self.a, *self._cos_sin_alpha, strict=True):
             finite = theta - theta == 0.0  # math.cos(±inf) raises; np.cos gave NaN, and so do we
             ct, st = (math.cos(theta), math.sin(theta)) if finite else (math.nan, math.nan)
-            rows = []
-            step = []
-            for r0, r1, r2 in R:
-                n0 = r0 * ct + r1 * st
-                u = r1 * ct - r0 * st
-                rows.append((n0, u * ca + r2 * sa, r2 * ca - u * sa))
-                step.append(a * n0 + d * r2)
-            o = (o[0] + step[0], o[1] + step[1], o[2] + step[2])
-            R = (rows[0], rows[1], rows[2])
-            chain.append((R, o))
+            # the row update of the docstring, row by row (the origin first: it reads the old r_i2)
+            n, u = r00 * ct + r01 * st, r01 * ct - r00 * st
+            o0 += a * n + d * r02
+            r00, r01, r02 = n, u * ca + r02 * sa, r02 * ca - u * sa
+            n, u = r10 * ct + r11 * st, r11 * ct - r10 * st
+            o1 += a * n + d * r12
+            r10, r11, r12 = n, u * ca + r12 * sa, r12 * ca - u * sa
+            n, u = r20 * ct + r21 * st, r21 * ct - r20 * st
+            o2 += a * n + d * r22
+            r20, r21, r22 = n, u * ca + r22 * sa, r22 * ca - u * sa
+            chain.append((((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), (o0, o1, o2)))
         return chain
 
     @cached_property
@@ -130,7 +131,7 @@ class URModel:
             z0, z1, z2 = R[0][2], R[1][2], R[2][2]
             r0, r1, r2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
             columns.append((z1 * r2 - z2 * r1, z2 * r0 - z0 * r2, z0 * r1 - z1 * r0, z0, z1, z2))
-        return np.array(columns).T.copy()
+        return np.array(list(zip(*columns, strict=True)))  # rows of J
 
     def manipulability_condition(self, q: ArrayLike) -> float:
         """Condition number of the Jacobian (MoveIt Servo's singularity measure)."""

@@ -113,7 +113,7 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
     scale = scaled(cap, SafetyStatus.SPEED_CAPPED)  # cap: speed_scale(V, the speed limits)
     target = scale * V
     v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
-    if np.any(v != target[:3]):
+    if (v != target[:3]).any():
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
     s_rest = 1.0
@@ -139,7 +139,7 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
     if stages.bound_scale(kin.q, qd, limits.q_lo, limits.q_hi, limits.horizon_s) < 1.0 - _TOL:
         return "joint limit within the prediction horizon"
     v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.lower_box, limits.upper_box, tau)
-    if np.any(np.abs(V[:3] - v_ok) > _ROUNDING_M_S):
+    if (np.abs(V[:3] - v_ok) > _ROUNDING_M_S).any():
         return "workspace wall within one tick"
     if kin.cond >= limits.singularity_stop and kin.dcond(V) > 0.0:
         return "motion toward a singularity"
@@ -174,7 +174,7 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
         state.V_prev, target, state.accel_prev, dt,
         (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),
         (limits.max_linear_jerk_m_s3, limits.max_angular_jerk_rad_s3))
-    if np.any(np.abs(out - target) > 0.0):
+    if (np.abs(out - target) > 0.0).any():
         reasons.append(SafetyStatus.ACCEL_LIMITED)
     if not jerk_met:
         reasons.append(SafetyStatus.JERK_RELAXED)

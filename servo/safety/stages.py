@@ -19,6 +19,8 @@ Array = NDArray[np.float64]
 
 
 def _floats(a: Array) -> list[float]:
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:  # the filter's vectors: no copy
+        return a.tolist()
     return np.asarray(a, dtype=float).ravel().tolist()
 
 
