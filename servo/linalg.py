@@ -26,6 +26,13 @@ def _lapack(name: str) -> Callable[..., object] | None:
 _SVD_THIN, _SVD_VALUES = _lapack("svd_s"), _lapack("svd")
 
 
+def all_finite(a: Array) -> bool:
+    """np.isfinite(a).all() of a float array, by its sum first (one reduction instead of two numpy
+    calls): a finite sum has no NaN or inf in it; a sum that is not finite (or overflowed) is checked
+    entry by entry."""
+    return math.isfinite(float(np.add.reduce(a, axis=None))) or bool(np.isfinite(a).all())
+
+
 def _fast(gufunc: Callable[..., object] | None, A: object) -> bool:
     """Whether A may go to the gufunc: a 2-D float64 array with only finite entries (its sum is finite).
     Anything else goes through np.linalg, which raises LinAlgError on NaN or inf as before."""

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.kinematics import MODELS
-from vservo.servo.linalg import condition, pinv_svd, singular_values
+from vservo.servo.linalg import all_finite, condition, pinv_svd, singular_values
 from vservo.servo.robot_state import RobotState
 from vservo.servo.safety import stages
 from vservo.servo.safety.limits import SafetyLimits
@@ -71,17 +71,18 @@ class _Kinematics:
         if n == 0.0:
             return 0.0
         # np.linalg.cond(J) bit for bit without its wrapper (which also turns the 0/0 of J = 0 into inf)
-        cond = condition(singular_values(self.jacobian(self.q + _COND_STEP_RAD * qd / n)))
+        step = [q + _COND_STEP_RAD * v / n for q, v in zip(self.q.tolist(), qd.tolist(), strict=True)]
+        cond = condition(singular_values(self.jacobian(np.array(step))))  # at q + h·q̇/|q̇|
         return (cond if cond == cond else math.inf) - self.cond
 
 
 def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | None:
     q = np.asarray(robot_state.q, dtype=float)
     X_BE = np.asarray(robot_state.X_BE, dtype=float)
-    if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.isfinite(q).all() and np.isfinite(X_BE).all()):
+    if q.shape != (6,) or X_BE.shape != (4, 4) or not (all_finite(q) and all_finite(X_BE)):
         return None
     J = jacobian(q)
-    if not np.isfinite(J).all():
+    if not all_finite(J):
         return None
     J_pinv, sv = pinv_svd(J)  # one SVD: J⁺ (as np.linalg.pinv) and cond(J)
     cond = condition(sv)
