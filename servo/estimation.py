@@ -89,13 +89,20 @@ class PoseSelector:
     def choose(self, poses_CT: list[Array], reprojection_errors_px: list[float] | None = None) -> Array:
         if not poses_CT:
             raise InputError("no pose solution to choose from")
-        errs = list(reprojection_errors_px or [0.0] * len(poses_CT))
-        best = int(np.argmin(errs))
+        errs = [float(e) for e in (reprojection_errors_px or [0.0] * len(poses_CT))]
+        best = _argmin(errs)
         pick = best
         if self.previous is not None:
-            near = int(np.argmin([sum(pose_distance(self.previous, X)) for X in poses_CT]))
+            near = _argmin([sum(pose_distance(self.previous, X)) for X in poses_CT])
             if errs[near] <= self.ambiguity_ratio * max(errs[best], 1e-9):
                 pick = near
         self.previous = np.asarray(poses_CT[pick], dtype=float)
         return self.previous
 
+
+def _argmin(values: list[float]) -> int:
+    """np.argmin of a short list of floats: the first smallest (the first NaN, as numpy, if any)."""
+    for k, v in enumerate(values):
+        if v != v:
+            return k
+    return min(range(len(values)), key=values.__getitem__)

@@ -6,6 +6,8 @@ Monogram notation (docs/architecture.md): `X_AB` is the pose of frame B in frame
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -155,7 +157,17 @@ def log_se3(X: ArrayLike) -> Array:
     return np.concatenate([Vinv @ X[:3, 3], w])
 
 
+def rotation_angle(R: ArrayLike) -> float:
+    """θ ∈ [0, π] of a rotation matrix, |log_so3(R)|: θ = atan2(|w|, tr R − 1) with w the vee of
+    R − Rᵀ (|w| = 2 sin θ, tr R − 1 = 2 cos θ), accurate at every angle (arccos of the trace alone
+    loses half the digits near 0 and π)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
+    return math.atan2(math.hypot(r21 - r12, r02 - r20, r10 - r01), r00 + r11 + r22 - 1.0)
+
+
 def pose_distance(X_A: ArrayLike, X_B: ArrayLike) -> tuple[float, float]:
-    """(translation distance in m, rotation angle in rad) between two poses."""
-    D = inv(X_A) @ np.asarray(X_B, dtype=float)
-    return float(np.linalg.norm(D[:3, 3])), float(np.linalg.norm(log_so3(D[:3, :3])))
+    """(translation distance in m, rotation angle in rad) between two poses: |p_B − p_A| (what
+    X_A⁻¹ X_B's translation R_Aᵀ(p_B − p_A) measures) and the angle of R_Aᵀ R_B."""
+    X_A, X_B = np.asarray(X_A, dtype=float), np.asarray(X_B, dtype=float)
+    (xa, ya, za), (xb, yb, zb) = X_A[:3, 3].tolist(), X_B[:3, 3].tolist()
+    return math.hypot(xb - xa, yb - ya, zb - za), rotation_angle(X_A[:3, :3].T @ X_B[:3, :3])

@@ -76,3 +76,19 @@ def test_transform_points_is_matrix_action():
     p = rng.normal(size=(5, 3))
     expected = (X @ np.column_stack([p, np.ones(5)]).T).T[:, :3]
     np.testing.assert_allclose(transform_points(X, p), expected, atol=1e-12)
+
+
+def test_rotation_angle_is_the_angle_of_exp_so3_at_every_angle() -> None:
+    """θ = atan2(|w|, tr R − 1) recovers |θu| to rounding, also near 0 and π where arccos of the trace
+    loses half the digits; pose_distance's angle is that of R_Aᵀ R_B and its distance |p_B − p_A|."""
+    from vservo.servo.se3 import exp_so3, make_pose, pose_distance, rotation_angle
+
+    rng = np.random.default_rng(5)
+    for theta in [0.0, 1e-12, 1e-7, 0.3, 2.0, np.pi - 1e-9, np.pi]:
+        u = rng.normal(size=3)
+        w = theta * u / np.linalg.norm(u)
+        assert abs(rotation_angle(exp_so3(w)) - theta) < 2e-15
+        X_A = make_pose(exp_so3(rng.normal(size=3)), rng.normal(size=3))
+        X_B = X_A @ make_pose(exp_so3(w), [0.3, -0.4, 1.2])
+        dist, angle = pose_distance(X_A, X_B)
+        assert abs(dist - 1.3) < 1e-14 and abs(angle - theta) < 1e-14
