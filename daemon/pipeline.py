@@ -9,6 +9,7 @@ replayed run reproduce the recorded commands bit for bit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Protocol
@@ -22,6 +23,7 @@ from vservo.servo.errors import InputError
 from vservo.servo.estimation import PoseSelector, depths_from_model, depths_measured_else_model
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
+from vservo.servo.linalg import all_finite
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist
@@ -53,17 +55,36 @@ class SafetyFilterLike(Protocol):
     def reset(self) -> None: ...
 
 
-def camera_twist_to_speedl(V_C: Array, X_BE: Array, X_EC: Array) -> Array:
+def camera_twist_to_speedl(V_C: Array, X_BE: Array, X_EC: Array, Ad_EC: Array | None = None) -> Array:
     """Camera twist (v, ω) in C at C's origin -> speedL twist: velocity of the TCP point and angular
-    velocity, both in base-frame components. V_E = Ad(X_EC) V_C, then rotate into B."""
-    V_E = adjoint(X_EC) @ np.asarray(V_C, dtype=float)
+    velocity, both in base-frame components. V_E = Ad(X_EC) V_C, then rotate into B. (`Ad_EC`:
+    adjoint(X_EC) when the caller has it already.)"""
+    V_E = (adjoint(X_EC) if Ad_EC is None else Ad_EC) @ np.asarray(V_C, dtype=float)
     return rotate_twist(X_BE[:3, :3], V_E)
 
 
-def speedl_to_camera_twist(V_B: Array, X_BE: Array, X_EC: Array) -> Array:
-    """The inverse of camera_twist_to_speedl: the camera twist in C that a speedL twist V_B makes."""
+def speedl_to_camera_twist(V_B: Array, X_BE: Array, X_EC: Array, Ad_CE: Array | None = None) -> Array:
+    """The inverse of camera_twist_to_speedl: the camera twist in C that a speedL twist V_B makes.
+    (`Ad_CE`: adjoint(inv(X_EC)) when the caller has it already.)"""
     V_E = rotate_twist(np.asarray(X_BE, dtype=float)[:3, :3].T, np.asarray(V_B, dtype=float))
-    return adjoint(inv(X_EC)) @ V_E
+    return (adjoint(inv(X_EC)) if Ad_CE is None else Ad_CE) @ V_E
+
+
+class _HandEye:
+    """What the pipeline derives from the settings' X_EC and tag size every tick, recomputed only when
+    their numbers change: Ad(X_EC), Ad(X_EC⁻¹) and the tag's corners in T."""
+
+    def __init__(self) -> None:
+        self._key: tuple[bytes, float] | None = None
+
+    def get(self, settings: PipelineSettings) -> _HandEye:
+        X_EC = np.asarray(settings.X_EC, dtype=float)
+        key = (X_EC.tobytes(), float(settings.tag_size_m))
+        if key != self._key:
+            self.Ad_EC, self.Ad_CE = adjoint(X_EC), adjoint(inv(X_EC))
+            self.corners_T = tag_corners_T(settings.tag_size_m)
+            self._key = key
+        return self
 
 
 def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goal:
@@ -86,7 +107,7 @@ def observation_finite(obs: Observation) -> bool:
     """Every number the law would read is finite (issue 9 item 2: NaN depths reached pinv)."""
     parts = [obs.points_px] + [a for a in (obs.depths_m, obs.X_CT) if a is not None]
     parts += [obs.stereo.points_px] if obs.stereo is not None else []
-    return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in parts)
+    return all(all_finite(np.asarray(a, dtype=float)) for a in parts)
 
 
 def right_search_view(frame: Frame, left: Detection | None) -> tuple[Frame, Array]:
@@ -172,6 +193,7 @@ class Pipeline:
         self._frame_age = FrameAge(settings.max_frame_age_s)
         self._frame_interval = FrameInterval(settings.max_frame_interval_s)
         self._target_loss = TargetLoss(settings.tag_lost_timeout_s)
+        self._hand_eye = _HandEye()
         self.reset()
 
     def reset(self) -> None:
@@ -224,7 +246,7 @@ class Pipeline:
         "stereo", the corners triangulated from the two views and the pose fitted to them."""
         X_CT = self._pose_selector.choose(tag.poses_CT, tag.reprojection_errors_px) if tag.poses_CT else None
         depths = None
-        corners_T = tag_corners_T(self.settings.tag_size_m)
+        corners_T = self._hand_eye.get(self.settings).corners_T
         if X_CT is not None:
             depths = depths_from_model(X_CT, corners_T)
         if frame.depth_m is not None and self.settings.depth_source == "depth-map":
@@ -277,7 +299,8 @@ class Pipeline:
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         result = self._tick(frame, robot_state, now)
         if self.on_command is not None:
-            self.on_command(speedl_to_camera_twist(result.V_B_cmd, robot_state.X_BE, self.settings.X_EC))
+            self.on_command(speedl_to_camera_twist(result.V_B_cmd, robot_state.X_BE, self.settings.X_EC,
+                                                   self._hand_eye.get(self.settings).Ad_CE))
         return result
 
     def _tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
@@ -297,7 +320,7 @@ class Pipeline:
             if tag is None:
                 return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing", "tag not seen")
             errors = tag.reprojection_errors_px
-            if errors and not (np.all(np.isfinite(errors))
+            if errors and not (all(math.isfinite(e) for e in errors)
                                and min(errors) <= self.settings.max_reprojection_px):
                 return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
                                          "tag corners rejected as an outlier")
@@ -320,9 +343,10 @@ class Pipeline:
             return self._tag_missing(detections, StopCode.DEPTH_INVALID, "depth-invalid", "no valid depth")
         self._target_loss.seen(frame.t_capture)
         out = self.law.step(observation, goal)
-        V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC)
+        V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC,
+                                         self._hand_eye.get(self.settings).Ad_EC)
         markers = {"markers_used": used, "markers_rejected": rejected}
-        if not np.all(np.isfinite(V_B_raw)):
+        if not all_finite(V_B_raw):
             return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
                               stop_reason=StopReason(StopCode.NAN_COMMAND, "non-finite twist from the law"),
                               safety_status="nan", diagnostics=out.diagnostics, **markers)
