@@ -55,7 +55,7 @@ class FilterState:
     t_prev: float | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # built every tick and never changed (a frozen dataclass's __init__ costs 4x)
 class _Kinematics:
     q: Array
     p: Array  # TCP position in B
