@@ -102,7 +102,7 @@ class PinholeCamera:
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
         if undistort and self.has_distortion and uv.shape[0] <= _SCALAR_POINTS:
             flat = uv.ravel().tolist()
-            if math.isfinite(math.fsum(flat)):  # no NaN or inf (a huge sum goes the array way, as inf)
+            if math.isfinite(sum(flat)):  # no NaN or inf (a sum that overflows goes the array way too)
                 try:  # Python numbers: no numpy error state to manage
                     fx, fy, cx, cy = self.fx, self.fy, self.cx, self.cy
                     zs = [self._undistort(complex((u - cx) / fx, (v - cy) / fy), iterations, operator.eq)

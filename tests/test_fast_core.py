@@ -60,11 +60,11 @@ def test_few_and_many_points_take_paths_with_the_same_numbers(cam: PinholeCamera
 
 
 @pytest.mark.parametrize("cam", [CAM, RADIAL], ids=["radial-tangential", "radial"])
-@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("bad", [(0.0, np.nan), (0.0, np.inf), (np.inf, -np.inf), (1e308, 1e308)])
 def test_non_finite_pixels_undistort_to_non_finite_numbers_on_both_paths(cam: PinholeCamera,
-                                                                         bad: float) -> None:
+                                                                         bad: tuple[float, float]) -> None:
     uv = np.random.default_rng(2).uniform([0, 0], [640, 480], (40, 2))
-    uv[3, 1] = bad
+    uv[3] = bad
     few, many = cam.pixels_to_normalized(uv[:4]), cam.pixels_to_normalized(uv)
     assert not np.isfinite(few[3]).all() and not np.isfinite(many[3]).all()
     np.testing.assert_allclose(few[:3], many[:3], rtol=0, atol=1e-15)
