@@ -113,7 +113,8 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
     # the caps first, so that nothing downstream sees a huge (overflowing) twist
     scale = scaled(cap, SafetyStatus.SPEED_CAPPED)  # cap: speed_scale(V, the speed limits)
     target = scale * V
-    v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
+    v = stages.clamp_toward_walls(target[:3], kin.p, limits.workspace_min_m, limits.workspace_max_m,
+                                  limits.horizon_s)
     if (v != target[:3]).any():
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
@@ -139,7 +140,7 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
         return "joint speed cap"
     if stages.bound_scale(kin.q, qd, limits.q_lo, limits.q_hi, limits.horizon_s) < 1.0 - _TOL:
         return "joint limit within the prediction horizon"
-    v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.lower_box, limits.upper_box, tau)
+    v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.workspace_min_m, limits.workspace_max_m, tau)
     if (np.abs(V[:3] - v_ok) > _ROUNDING_M_S).any():
         return "workspace wall within one tick"
     if kin.cond >= limits.singularity_stop and kin.dcond(V) > 0.0:

@@ -21,6 +21,8 @@ Array = NDArray[np.float64]
 def _floats(a: Array) -> list[float]:
     if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:  # the filter's vectors: no copy
         return a.tolist()
+    if type(a) is tuple and all(type(v) is float for v in a):  # SafetyLimits' own figures
+        return list(a)
     return np.asarray(a, dtype=float).ravel().tolist()
 
 
@@ -123,6 +125,8 @@ def dynamics_step(prev: Array, target: Array, accel_prev: Array, dt: float,
 def _jerk_met(out: Array, prev: Array, accel_prev: Array, dt: float,
               max_jerk: tuple[float | None, float | None]) -> bool:
     """Checks the jerk the output really implies (a tiny dt can round the planned step away)."""
+    if not any(j is not None and math.isfinite(j) for j in max_jerk):
+        return True  # no jerk limit set: nothing to check
     jerk_dt = (out - prev) / dt - accel_prev
     return all(j is None or not math.isfinite(j) or safe_norm(jerk_dt[part]) <= j * dt * (1 + 1e-9)
                for part, j in ((slice(0, 3), max_jerk[0]), (slice(3, 6), max_jerk[1])))
