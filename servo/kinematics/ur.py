@@ -7,6 +7,7 @@ point, components in B — what speedL takes and getActualTCPSpeed reports.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -131,7 +132,8 @@ class URModel:
             z0, z1, z2 = R[0][2], R[1][2], R[2][2]
             r0, r1, r2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
             columns.append((z1 * r2 - z2 * r1, z2 * r0 - z0 * r2, z0 * r1 - z1 * r0, z0, z1, z2))
-        return np.array(list(zip(*columns, strict=True)))  # rows of J
+        # column by column into a C-ordered J (np.fromiter on the flat floats: half np.array's cost)
+        return np.fromiter(itertools.chain.from_iterable(columns), float, 36).reshape(6, 6).T.copy()
 
     def manipulability_condition(self, q: ArrayLike) -> float:
         """Condition number of the Jacobian (MoveIt Servo's singularity measure)."""
