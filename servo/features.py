@@ -20,6 +20,7 @@ from vservo.servo.se3 import inv, log_so3
 Array = NDArray[np.float64]
 InteractionAt = Literal["current", "desired", "mean"]
 INTERACTION_AT: tuple[str, ...] = ("current", "desired", "mean")
+_TWO_PI = 2 * math.pi
 
 
 def point_interaction(xy: ArrayLike, Z: ArrayLike, scale: tuple[float, float] = (1.0, 1.0)) -> Array:
@@ -82,27 +83,37 @@ def longest_segment(points: ArrayLike) -> tuple[int, int]:
     return pair
 
 
-def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
+def _segment(points: ArrayLike, pair: tuple[int, int]) -> tuple[float, float]:
+    """(du, dv) of the directed segment i→j, as Python floats (a tag's handful of points)."""
     P = np.asarray(points, dtype=float)
-    return float(np.linalg.norm(P[pair[1]] - P[pair[0]]))
+    (ui, vi), (uj, vj) = P[pair[0]].tolist(), P[pair[1]].tolist()
+    return uj - ui, vj - vi
 
 
+def segment_length(points: ArrayLike, pair: tuple[int, int]) -> float:
+    du, dv = _segment(points, pair)
+    return math.sqrt(du * du + dv * dv)
+
+
+# Python's float % is np.mod (fmod, then the divisor's sign), so the angle folds below give numpy's numbers
 def segment_angle(points: ArrayLike, pair: tuple[int, int]) -> float:
     """θ_ij ∈ [0, 2π): angle from the u axis to the directed segment i→j (000 Fig. 5). With v pointing
-    down, θ grows clockwise on the screen; a camera rotation ω_z about its optical axis gives θ̇ = −ω_z."""
-    P = np.asarray(points, dtype=float)
-    d = P[pair[1]] - P[pair[0]]
-    return float(np.mod(np.arctan2(d[1], d[0]), 2 * np.pi))
+    down, θ grows clockwise on the screen; a camera rotation ω_z about its optical axis gives θ̇ = −ω_z.
+    (np.arctan2, not math.atan2: they differ in the last bit, and an error of exactly ±π is folded
+    by that bit.)"""
+    du, dv = _segment(points, pair)
+    return float(np.arctan2(dv, du)) % _TWO_PI
 
 
 def wrap_angle(a: float, direction: str = "shortest") -> float:
     """An angle error folded into (−π, π] ("shortest"), [0, 2π) ("positive") or (−2π, 0] ("negative")."""
+    a = float(a)
     if direction == "shortest":
-        return float(np.pi - np.mod(np.pi - a, 2 * np.pi))
+        return math.pi - (math.pi - a) % _TWO_PI
     if direction == "positive":
-        return float(np.mod(a, 2 * np.pi))
+        return a % _TWO_PI
     if direction == "negative":
-        return float(-np.mod(-a, 2 * np.pi))
+        return -((-a) % _TWO_PI)
     raise ValueError(f"rotation direction must be shortest, positive or negative, got {direction!r}")
 
 
@@ -151,8 +162,10 @@ def sqrt_area(points: ArrayLike) -> float:
 def points_3d(xy: ArrayLike, Z: ArrayLike) -> Array:
     """p_i = Z_i (x_i, y_i, 1): 3-D points (N, 3) in C from normalised coordinates and depth."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
-    Z = np.broadcast_to(np.asarray(Z, dtype=float), (xy.shape[0],))
-    return np.column_stack([xy * Z[:, None], Z])
+    p = np.empty((xy.shape[0], 3))
+    p[:, 2] = Z  # broadcasts a scalar depth
+    p[:, :2] = xy * p[:, 2:]
+    return p
 
 
 def linear_point_interaction(A: ArrayLike, p_C: ArrayLike) -> Array:
@@ -185,16 +198,21 @@ def disparity_matrix(camera: PinholeCamera, baseline_m: float) -> Array:
 def stereo_pixels(p_C: ArrayLike, camera: PinholeCamera, baseline_m: float) -> tuple[Array, Array]:
     """Ideal pixels (N, 2) of points in the left and right cameras at x = ∓b/2 of C (parallel rig)."""
     p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
-    half = np.array([baseline_m / 2, 0.0, 0.0])
-    return (camera.project(p_C + half, distort=False), camera.project(p_C - half, distort=False))
+    half = np.array([baseline_m / 2, 0.0])
+    xy, Z = p_C[:, :2], p_C[:, 2:3]  # camera.project(p_C ± (b/2, 0, 0), distort=False), both at once:
+    return (camera.normalized_to_pixels((xy + half) / Z, distort=False),
+            camera.normalized_to_pixels((xy - half) / Z, distort=False))
 
 
 def disparity_feature(uv_left: ArrayLike, uv_right: ArrayLike) -> Array:
     """s_i = ((u_l + u_r), (v_l + v_r), 1) / (u_l − u_r), (N, 3). 001 eq. (12)."""
     L = np.atleast_2d(np.asarray(uv_left, dtype=float))
     R = np.atleast_2d(np.asarray(uv_right, dtype=float))
-    d = L[:, 0] - R[:, 0]
-    return np.column_stack([L[:, 0] + R[:, 0], L[:, 1] + R[:, 1], np.ones_like(d)]) / d[:, None]
+    s = np.empty((L.shape[0], 3))
+    s[:, :2] = L + R
+    s[:, 2] = 1.0
+    s /= (L[:, 0] - R[:, 0])[:, None]
+    return s
 
 
 def pose_in_fp(X_CT: ArrayLike, X_DT: ArrayLike) -> Array:

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.kinematics import MODELS
-from vservo.servo.linalg import condition, pinv_svd
+from vservo.servo.linalg import all_finite, condition, pinv_svd, singular_values
 from vservo.servo.robot_state import RobotState
 from vservo.servo.safety import stages
 from vservo.servo.safety.limits import SafetyLimits
@@ -55,7 +55,7 @@ class FilterState:
     t_prev: float | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # built every tick and never changed (a frozen dataclass's __init__ costs 4x)
 class _Kinematics:
     q: Array
     p: Array  # TCP position in B
@@ -70,16 +70,19 @@ class _Kinematics:
         n = stages.safe_norm(qd)
         if n == 0.0:
             return 0.0
-        return float(np.linalg.cond(self.jacobian(self.q + _COND_STEP_RAD * qd / n))) - self.cond
+        # np.linalg.cond(J) bit for bit without its wrapper (which also turns the 0/0 of J = 0 into inf)
+        step = [q + _COND_STEP_RAD * v / n for q, v in zip(self.q.tolist(), qd.tolist(), strict=True)]
+        cond = condition(singular_values(self.jacobian(np.array(step))))  # at q + h·q̇/|q̇|
+        return (cond if cond == cond else math.inf) - self.cond
 
 
 def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | None:
     q = np.asarray(robot_state.q, dtype=float)
     X_BE = np.asarray(robot_state.X_BE, dtype=float)
-    if q.shape != (6,) or X_BE.shape != (4, 4) or not (np.isfinite(q).all() and np.isfinite(X_BE).all()):
+    if q.shape != (6,) or X_BE.shape != (4, 4) or not (all_finite(q) and all_finite(X_BE)):
         return None
     J = jacobian(q)
-    if not np.isfinite(J).all():
+    if not all_finite(J):
         return None
     J_pinv, sv = pinv_svd(J)  # one SVD: J⁺ (as np.linalg.pinv) and cond(J)
     cond = condition(sv)
@@ -110,19 +113,20 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
     # the caps first, so that nothing downstream sees a huge (overflowing) twist
     scale = scaled(cap, SafetyStatus.SPEED_CAPPED)  # cap: speed_scale(V, the speed limits)
     target = scale * V
-    v = stages.clamp_toward_walls(target[:3], kin.p, limits.lower_box, limits.upper_box, limits.horizon_s)
-    if np.any(v != target[:3]):
+    v = stages.clamp_toward_walls(target[:3], kin.p, limits.workspace_min_m, limits.workspace_max_m,
+                                  limits.horizon_s)
+    if (v != target[:3]).any():
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
     s_rest = 1.0
     if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
         s_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(target), limits.singularity_slow,
                                                   limits.singularity_stop), SafetyStatus.SINGULARITY_SLOWDOWN)
-    qd = s_rest * (kin.J_pinv @ target)
-    s_rest *= scaled(stages.joint_speed_scale(qd, limits.qd_cap), SafetyStatus.JOINT_SPEED_CAPPED)
-    margin = limits.joint_margin_rad
-    s_rest *= scaled(stages.bound_scale(kin.q, s_rest * (kin.J_pinv @ target), limits.q_lo + margin,
-                                        limits.q_hi - margin, limits.horizon_s), SafetyStatus.JOINT_LIMIT)
+    qd_target = kin.J_pinv @ target
+    s_rest *= scaled(stages.joint_speed_scale(s_rest * qd_target, limits.qd_cap),
+                     SafetyStatus.JOINT_SPEED_CAPPED)
+    s_rest *= scaled(stages.bound_scale(kin.q, s_rest * qd_target, limits.q_lo_margin, limits.q_hi_margin,
+                                        limits.horizon_s), SafetyStatus.JOINT_LIMIT)
     return s_rest * target, scale * s_rest, reasons
 
 
@@ -136,8 +140,8 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
         return "joint speed cap"
     if stages.bound_scale(kin.q, qd, limits.q_lo, limits.q_hi, limits.horizon_s) < 1.0 - _TOL:
         return "joint limit within the prediction horizon"
-    v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.lower_box, limits.upper_box, tau)
-    if np.any(np.abs(V[:3] - v_ok) > _ROUNDING_M_S):
+    v_ok = stages.clamp_toward_walls(V[:3], kin.p, limits.workspace_min_m, limits.workspace_max_m, tau)
+    if (np.abs(V[:3] - v_ok) > _ROUNDING_M_S).any():
         return "workspace wall within one tick"
     if kin.cond >= limits.singularity_stop and kin.dcond(V) > 0.0:
         return "motion toward a singularity"
@@ -172,7 +176,7 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
         state.V_prev, target, state.accel_prev, dt,
         (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),
         (limits.max_linear_jerk_m_s3, limits.max_angular_jerk_rad_s3))
-    if np.any(np.abs(out - target) > 0.0):
+    if (np.abs(out - target) > 0.0).any():
         reasons.append(SafetyStatus.ACCEL_LIMITED)
     if not jerk_met:
         reasons.append(SafetyStatus.JERK_RELAXED)
