@@ -202,8 +202,9 @@ def test_every_declared_law_parameter_is_one_the_law_takes():
         accepted = set(inspect.signature(type(law).__init__).parameters) - {"self", "gain", "interaction"}
         if name == "partitioned-nopotential":
             accepted.discard("potential")
-        if name == "planned":  # its planner keys come from the planner: section, wired as `config`
-            accepted -= {"planner", "robot", "config", "limits"}
+        if name == "planned":  # its planner keys come from the planner: section, wired as `config`, and
+            # its clock step from loop.command_timeout_s
+            accepted -= {"planner", "robot", "config", "limits", "max_clock_step_s"}
         assert accepted == set(LAW_PARAMS[name]), name
 
 
