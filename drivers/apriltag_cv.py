@@ -4,7 +4,7 @@ Corners come out in our convention (drivers/tag_conventions.py): OpenCV's pixel-
 corner order. `corner_refine`:
 - `"edges"` (default): cv2's CORNER_REFINE_SUBPIX, then each corner re-made as the intersection of lines
   fitted to the four outer border edges (`refine_corners_on_edges`): 0.007 px mean RMS on rendered tags
-  at 640x480 where cornerSubPix alone gives 0.18 px (bench/bench_render_detect.py), for about 1 ms more;
+  at 640x480 where cornerSubPix alone gives 0.18 px (bench/bench_render_detect.py), for about 0.4 ms more;
 - `"subpix"`: cornerSubPix only (1.5 ms at 640x480, docs/facts/sim-vision-notes.md);
 - `"apriltag"`: cv2's AprilTag refinement (12 ms), which reports +0.5 px, corrected in tag_conventions.
 The pose X_CT comes from `cv2.solvePnPGeneric` with `SOLVEPNP_IPPE_SQUARE`; both solutions of the
@@ -46,6 +46,7 @@ _REFINE: dict[str, tuple[int, CornerConvention]] = {
     "none": (cv2.aruco.CORNER_REFINE_NONE, OPENCV_SUBPIX),
 }
 EDGE_MAX_SHIFT_PX = 2.0  # an edge fit moving a corner further than this is distrusted
+_BAND = 2  # adjacent columns (rows) summed into one edge profile: halves the clipped noise's share
 
 
 def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -57,42 +58,89 @@ def to_gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     raise InputError(f"detector: expected a mono or RGB image, got shape {image.shape}")
 
 
-def _bilinear(image: NDArray[np.float32], x: Array, y: Array) -> Array:
-    """Bilinear samples of `image` at pixel-centre coordinates (x, y), clamped to the image. In numpy:
-    cv2.remap's thread pool costs more than it saves on a few thousand samples on a busy machine."""
-    h, w = image.shape
-    x = np.clip(x, 0.0, w - 1.0)
-    y = np.clip(y, 0.0, h - 1.0)
-    x0 = np.minimum(x.astype(np.intp), w - 2)
-    y0 = np.minimum(y.astype(np.intp), h - 2)
-    fx, fy = x - x0, y - y0
-    top = image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx
-    bottom = image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx
-    return top * (1 - fy) + bottom * fy
-
-
-def _edge_line(gray: NDArray[np.float32], a: Array, b: Array, outward: Array,
-               cells: int = 8) -> tuple[Array, Array] | None:
-    """Point and direction of the black border's outer edge from corner a to corner b: the gradient
-    centroid across the edge at samples along the middle 70 % of the side, fitted by total least squares.
-    Stays within 0.35 cell of the edge, so neither the data cells nor the far side of the quiet zone
-    enter the profiles."""
-    length = float(np.linalg.norm(b - a))
-    d = (b - a) / length
-    n = outward
-    reach = min(3.0, 0.35 * length / cells)  # ≤ 0.35 cell: `cells` across the marker (36h11: 8)
-    s = np.arange(-reach, reach + 1e-9, 0.25)
-    t = np.linspace(0.15, 0.85, max(8, int(0.7 * length)))
-    base = a + (t * length)[:, None] * d
-    pts = base[:, None, :] + s[None, :, None] * n
-    profiles = _bilinear(gray, pts[..., 0], pts[..., 1])
-    rise = np.clip(np.diff(profiles, axis=1), 0.0, None)  # dark inside to light outside
+def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
+                 cells: int) -> tuple[Array, NDArray[np.intp]] | None:
+    """Points on the black border's four outer edges (pixels, (N, 2)) and the side of each (N,): side k
+    runs from corner k to corner k+1. An edge within 45° of horizontal is crossed by pixel columns, any
+    other by pixel rows; in the middle 70 % of the side, the edge's crossing of each band of `_BAND`
+    columns (rows) is the centroid of the rises (dark inside to light outside) of their summed pixel
+    values. On a pixel-area sampled (or symmetrically blurred) straight edge that centroid is exactly the
+    crossing at the band's centre (summation by parts: Σ rise·midpoint = step · mean position of the
+    edge across the band), so no interpolation is needed: on 60 random rendered views at 1280x800,
+    0.004 px mean corner RMS where bilinear profiles along the normal gave 0.005, in a third of the time.
+    Profiles take the pixels within 0.35 cell + 1 px of the side across it (what bilinear profiles of
+    0.35 cell touch), at most 2.5 px: neither the data cells nor the far side of the quiet zone enter
+    them, and sensor noise in their flat tails stays small (2.5 rather than 3 px: 0.016 px instead of
+    0.020 at σ = 8 grey levels). None when a side has fewer than 4 such points."""
+    h, w = gray.shape
+    centre = corners.mean(axis=0)
+    steps, sides, params, guides = [], [], [], []
+    ideal = camera.undistort_pixels(corners) if camera.has_distortion else corners
+    for k in range(4):
+        (ax, ay), (bx, by) = corners[k].tolist(), corners[(k + 1) % 4].tolist()
+        dx, dy = bx - ax, by - ay
+        length = float(np.hypot(dx, dy))
+        across_rows = abs(dx) >= abs(dy)  # mostly horizontal: stepped along x, profiles along y (rows)
+        a_p, d_p = (ax, dx) if across_rows else (ay, dy)
+        n_q = -d_p / length if across_rows else d_p / length  # the unit normal (dy, −dx)/|d|, q component
+        mx, my = (ax + bx) / 2 - centre[0], (ay + by) / 2 - centre[1]
+        if (dy * mx - dx * my) < 0:  # outward normal: pointing away from the tag centre
+            n_q = -n_q
+        lo, hi = sorted((a_p + 0.15 * d_p, a_p + 0.85 * d_p))
+        i = np.arange(np.ceil(lo), np.floor(hi) + 2.0 - _BAND, _BAND) + (_BAND - 1) / 2  # band centres
+        reach = min(2.5, 0.35 * length / cells + 1.0) / abs(n_q)  # across the edge, over q
+        guide = _side_image(ideal[k], ideal[(k + 1) % 4], camera)
+        if not across_rows:
+            guide = guide[:, ::-1]
+        order = np.argsort(guide[:, 0])
+        steps.append(i)
+        sides.append(np.full(i.size, k))
+        guides.append(np.interp(i, guide[order, 0], guide[order, 1]))  # the side's q at each step
+        params.append((1.0 if n_q > 0 else -1.0, reach, across_rows))
+    i, side, q_line = np.concatenate(steps), np.concatenate(sides), np.concatenate(guides)
+    sign, reach, across_rows = (np.array(v)[side] for v in zip(*params, strict=True))
+    k_max = int(np.ceil(reach.max())) + 1
+    offsets = np.arange(-k_max, k_max + 1)
+    q0 = np.rint(q_line)
+    q = q0[:, None, None] + offsets[None, :, None]  # (N, S, 1) profile coordinates across the edge
+    p = i[:, None, None] + (np.arange(_BAND) - (_BAND - 1) / 2)[None, None, :]  # (N, 1, B) the band's steps
+    q, p = np.broadcast_arrays(q, p)
+    rows = np.where(across_rows[:, None, None], q, p).astype(np.intp).clip(0, h - 1)
+    cols = np.where(across_rows[:, None, None], p, q).astype(np.intp).clip(0, w - 1)
+    profiles = gray[rows, cols].astype(np.float32).sum(axis=2) / _BAND
+    inside = np.abs(q0[:, None] + offsets - q_line[:, None]) <= reach[:, None]  # (N, S): within reach
+    rise = np.diff(profiles, axis=1) * sign[:, None]  # dark inside to light outside
+    rise = np.where(inside[:, 1:] & inside[:, :-1] & (rise > 0), rise, 0.0)
     weight = rise.sum(axis=1)
-    good = (profiles.max(axis=1) - profiles.min(axis=1) > 20.0) & (weight > 0)
-    if np.count_nonzero(good) < 4:
+    contrast = np.where(inside, profiles, -1.0).max(axis=1) - np.where(inside, profiles, 256.0).min(axis=1)
+    good = (contrast > 20.0) & (weight > 0)
+    if np.any(np.bincount(side[good], minlength=4) < 4):
         return None
-    offset = (rise[good] * (s[:-1] + s[1:]) / 2).sum(axis=1) / weight[good]
-    return base[good] + offset[:, None] * n, d
+    crossing = q0[good] + (rise[good] @ ((offsets[:-1] + offsets[1:]) / 2)) / weight[good]
+    along = i[good]
+    rows_first = across_rows[good]
+    points = np.stack([np.where(rows_first, along, crossing), np.where(rows_first, crossing, along)], axis=1)
+    return points, side[good]
+
+
+def _side_image(a: Array, b: Array, camera: PinholeCamera) -> Array:
+    """Pixels along the image of the straight side from undistorted pixels a to b: the chord itself
+    without distortion, else 9 points of the distorted curve (a 360 px side near the image corner bows
+    2 px from its chord at k1 = −0.15, nearly the profiles' reach)."""
+    if not camera.has_distortion:
+        return np.stack([a, b])
+    t = np.linspace(0.0, 1.0, 9)[:, None]
+    return camera.normalized_to_pixels(camera.pixels_to_normalized(a + t * (b - a), undistort=False))
+
+
+def _fit_lines(points: Array, side: NDArray[np.intp]) -> tuple[Array, Array]:
+    """Total least squares line (mean point, unit direction) of each side's points: (4, 2) and (4, 2)."""
+    n = np.bincount(side, minlength=4).astype(float)
+    mean = np.stack([np.bincount(side, points[:, j], 4) for j in (0, 1)], axis=1) / n[:, None]
+    r = points - mean[side]
+    sxx, syy, sxy = (np.bincount(side, v, 4) for v in (r[:, 0] ** 2, r[:, 1] ** 2, r[:, 0] * r[:, 1]))
+    angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # the scatter matrix's major axis
+    return mean, np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
 
 def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
@@ -101,34 +149,24 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
     edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
     alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
     rendered tags. Falls back to the given corners when an edge is not found."""
-    lo = np.floor(corners.min(axis=0) - 5).astype(int).clip(0)
-    hi = np.ceil(corners.max(axis=0) + 6).astype(int)
-    roi = gray[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)
-    local = corners - lo
-    centre = local.mean(axis=0)
-    lines = []
-    for k in range(4):
-        a, b = local[k], local[(k + 1) % 4]
-        n = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
-        if np.dot(n, (a + b) / 2 - centre) < 0:
-            n = -n
-        found = _edge_line(roi, a, b, n, cells)
-        if found is None:
-            return corners
-        points = found[0] + lo
-        if camera.has_distortion:
-            points = camera.undistort_pixels(points)
-        mean = points.mean(axis=0)
-        direction = np.linalg.svd(points - mean, full_matrices=False)[2][0]  # not the N×N U
-        lines.append((mean, direction))
-    refined = np.empty((4, 2))
-    for i in range(4):  # corner i joins side i−1 (from corner i−1) and side i (to corner i+1)
-        (m1, d1), (m2, d2) = lines[i - 1], lines[i]
-        t = np.linalg.solve(np.stack([d1, -d2], axis=1), m2 - m1)
-        refined[i] = m1 + t[0] * d1
+    found = _edge_points(gray, np.asarray(corners, dtype=float), camera, cells)
+    if found is None:
+        return corners
+    points, side = found
+    if camera.has_distortion:
+        points = camera.undistort_pixels(points)
+    mean, direction = _fit_lines(points, side)
+    # corner i joins side i−1 (from corner i−1) and side i (to corner i+1): m1 + t d1 = m2 + s d2
+    m1, d1 = np.roll(mean, 1, axis=0), np.roll(direction, 1, axis=0)
+    m2, d2 = mean, direction
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    gap = m2 - m1
+    t = (gap[:, 0] * d2[:, 1] - gap[:, 1] * d2[:, 0]) / cross
+    refined = m1 + t[:, None] * d1
     if camera.has_distortion:
         refined = camera.normalized_to_pixels(camera.pixels_to_normalized(refined, undistort=False))
-    if np.max(np.linalg.norm(refined - corners, axis=1)) > EDGE_MAX_SHIFT_PX:
+    shift = np.linalg.norm(refined - corners, axis=1)
+    if not np.all(np.isfinite(shift)) or np.max(shift) > EDGE_MAX_SHIFT_PX:
         return corners
     return refined
 
