@@ -236,16 +236,9 @@ class ArucoTagDetector:
         if not tag_size_m > 0:
             raise ConfigError(f"detector: tag_size_m must be positive, got {tag_size_m}")
         method, self._convention = _REFINE[corner_refine]
-        params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = method
-        params.cornerRefinementWinSize = int(subpix_window)
-        params.cornerRefinementMaxIterations = 50
-        params.cornerRefinementMinAccuracy = 0.01
-        # OpenCV 5's default (0.125) lets the outline of the white quiet zone (tag on a darker
-        # background) shadow the tag itself; when that outline then touches the image border both are
-        # lost. 0.05 (OpenCV 4's value) missed none of 360 close views where 0.125 missed 21.
-        params.minMarkerDistanceRate = 0.05
-        self._detector = cv2.aruco.ArucoDetector(marker_dictionary(family), params)
+        self._refine = (method, int(subpix_window))
+        self._dictionary = marker_dictionary(family)
+        self._detector = cv2.aruco.ArucoDetector(self._dictionary, self._parameters())
         self.family = family
         self.cells = marker_cells(family)
         self.tag_size_m = float(tag_size_m)
@@ -253,9 +246,40 @@ class ArucoTagDetector:
         self.compute_pose = compute_pose
         self.fit_edges = corner_refine == "edges"
 
+    def _parameters(self) -> cv2.aruco.DetectorParameters:
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod, params.cornerRefinementWinSize = self._refine
+        params.cornerRefinementMaxIterations = 50
+        params.cornerRefinementMinAccuracy = 0.01
+        # OpenCV 5's default (0.125) lets the outline of the white quiet zone (tag on a darker
+        # background) shadow the tag itself; when that outline then touches the image border both are
+        # lost. 0.05 (OpenCV 4's value) missed none of 360 close views where 0.125 missed 21.
+        params.minMarkerDistanceRate = 0.05
+        return params
+
     def detect(self, frame: Frame) -> Detections:
+        return self._detect(frame, self._detector)
+
+    def detect_sized(self, frame: Frame, side_px: float) -> Detections:
+        """`detect` in a frame (a search window) whose tags' sides are about `side_px` long: one adaptive
+        threshold pass instead of the full search's three, with the full search's window size nearest
+        the tag's cell (where that search finds the tag too, so the corners agree), and contours shorter
+        than half or longer than twice the expected perimeter skipped. On the ROI benchmark's windows at
+        1280x800: 0.4 ms in cv2 instead of 1.3."""
+        params = self._parameters()
+        sizes = range(params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax + 1,
+                      params.adaptiveThreshWinSizeStep)
+        cell = side_px / self.cells
+        size = min(sizes, key=lambda s: abs(s - cell))
+        params.adaptiveThreshWinSizeMin = params.adaptiveThreshWinSizeMax = size
+        longest = float(max(frame.image.shape[:2]))  # the rates are relative to the image's longer side
+        params.minMarkerPerimeterRate = 0.5 * 4.0 * side_px / longest
+        params.maxMarkerPerimeterRate = max(2.0 * 4.0 * side_px / longest, params.minMarkerPerimeterRate)
+        return self._detect(frame, cv2.aruco.ArucoDetector(self._dictionary, params))
+
+    def _detect(self, frame: Frame, detector: cv2.aruco.ArucoDetector) -> Detections:
         gray = to_gray(frame.image)
-        corners_list, ids, _ = self._detector.detectMarkers(gray)
+        corners_list, ids, _ = detector.detectMarkers(gray)
         tags: list[Detection] = []
         for raw, tag_id in zip(corners_list, [] if ids is None else ids.ravel(), strict=True):
             corners = to_opencv_corners(raw, self._convention)

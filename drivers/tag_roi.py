@@ -112,7 +112,8 @@ class RoiTagDetector:
             if area > self.settings.max_window_frac * frame.camera.width * frame.camera.height:
                 self.stats.full_too_large += 1
             else:
-                result = self._detect_in(frame, (x0, y0, x1, y1))
+                side_px = float(np.mean(np.linalg.norm(predicted - np.roll(predicted, 1, axis=0), axis=1)))
+                result = self._detect_in(frame, (x0, y0, x1, y1), side_px)
                 if result is None:
                     self.stats.full_window_failed += 1
                 else:
@@ -122,17 +123,20 @@ class RoiTagDetector:
         self._update(result)
         return result
 
-    def _detect_in(self, frame: Frame, box: tuple[int, int, int, int]) -> Detections | None:
-        """The wrapped detector's result on the window, in full-frame pixels; None when it fails."""
+    def _detect_in(self, frame: Frame, box: tuple[int, int, int, int], side_px: float) -> Detections | None:
+        """The wrapped detector's result on the window (where the tag's sides are about `side_px`), in
+        full-frame pixels; None when it fails."""
         x0, y0, x1, y1 = box
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         cam = frame.camera
         crop_cam = dataclasses.replace(cam, cx=cam.cx - x0, cy=cam.cy - y0, width=x1 - x0, height=y1 - y0)
-        crop = Frame(image=np.ascontiguousarray(frame.image[y0:y1, x0:x1]), t_capture=frame.t_capture,
+        crop = Frame(image=frame.image[y0:y1, x0:x1], t_capture=frame.t_capture,  # a view: no copy
                      seq=frame.seq, camera=crop_cam,
                      depth_m=None if frame.depth_m is None else frame.depth_m[y0:y1, x0:x1])
-        found = self.detector.detect(crop)
+        # a detector told the tag's size searches the window faster (ArucoTagDetector.detect_sized)
+        sized = getattr(self.detector, "detect_sized", None)
+        found = self.detector.detect(crop) if sized is None else sized(crop, side_px)
         want = self._tracked_id()
         tag = found.find(want) if want is not None else None
         if tag is None or not self._passes(tag, box, cam):
