@@ -14,6 +14,9 @@ between them (sim-vision-notes.md).
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -72,42 +75,29 @@ def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
     0.35 cell touch), at most 2.5 px: neither the data cells nor the far side of the quiet zone enter
     them, and sensor noise in their flat tails stays small (2.5 rather than 3 px: 0.016 px instead of
     0.020 at σ = 8 grey levels). None when a side has fewer than 4 such points."""
-    h, w = gray.shape
-    centre = corners.mean(axis=0)
-    steps, sides, params, guides = [], [], [], []
-    ideal = camera.undistort_pixels(corners) if camera.has_distortion else corners
-    for k in range(4):
-        (ax, ay), (bx, by) = corners[k].tolist(), corners[(k + 1) % 4].tolist()
-        dx, dy = bx - ax, by - ay
-        length = float(np.hypot(dx, dy))
-        across_rows = abs(dx) >= abs(dy)  # mostly horizontal: stepped along x, profiles along y (rows)
-        a_p, d_p = (ax, dx) if across_rows else (ay, dy)
-        n_q = -d_p / length if across_rows else d_p / length  # the unit normal (dy, −dx)/|d|, q component
-        mx, my = (ax + bx) / 2 - centre[0], (ay + by) / 2 - centre[1]
-        if (dy * mx - dx * my) < 0:  # outward normal: pointing away from the tag centre
-            n_q = -n_q
-        lo, hi = sorted((a_p + 0.15 * d_p, a_p + 0.85 * d_p))
-        i = np.arange(np.ceil(lo), np.floor(hi) + 2.0 - _BAND, _BAND) + (_BAND - 1) / 2  # band centres
-        reach = min(2.5, 0.35 * length / cells + 1.0) / abs(n_q)  # across the edge, over q
-        guide = _side_image(ideal[k], ideal[(k + 1) % 4], camera)
-        if not across_rows:
-            guide = guide[:, ::-1]
-        order = np.argsort(guide[:, 0])
-        steps.append(i)
-        sides.append(np.full(i.size, k))
-        guides.append(np.interp(i, guide[order, 0], guide[order, 1]))  # the side's q at each step
-        params.append((1.0 if n_q > 0 else -1.0, reach, across_rows))
-    i, side, q_line = np.concatenate(steps), np.concatenate(sides), np.concatenate(guides)
-    sign, reach, across_rows = (np.array(v)[side] for v in zip(*params, strict=True))
+    sides = _side_steps(corners, camera, cells)
+    counts = [len(s.steps) for s in sides]
+    side = np.repeat(np.arange(4), counts)
+    i = np.concatenate([s.steps for s in sides])  # band centres along each side
+    q_line = np.concatenate([s.guide for s in sides])  # the side's q (across it) at each band centre
+    sign, reach, across_rows = (np.array(v)[side] for v in zip(*[(s.sign, s.reach, s.across_rows)
+                                                                    for s in sides], strict=True))
     k_max = int(np.ceil(reach.max())) + 1
     offsets = np.arange(-k_max, k_max + 1)
     q0 = np.rint(q_line)
-    q = q0[:, None, None] + offsets[None, :, None]  # (N, S, 1) profile coordinates across the edge
-    p = i[:, None, None] + (np.arange(_BAND) - (_BAND - 1) / 2)[None, None, :]  # (N, 1, B) the band's steps
-    q, p = np.broadcast_arrays(q, p)
-    rows = np.where(across_rows[:, None, None], q, p).astype(np.intp).clip(0, h - 1)
-    cols = np.where(across_rows[:, None, None], p, q).astype(np.intp).clip(0, w - 1)
-    profiles = gray[rows, cols].astype(np.float32).sum(axis=2) / _BAND
+    # pixel (row, col) of offset 0 in the band's first column (row), and the index steps across and along
+    first = i - (_BAND - 1) / 2
+    row0, col0 = np.where(across_rows, q0, first), np.where(across_rows, first, q0)
+    pad = k_max + _BAND
+    y0, x0 = int(row0.min()) - pad, int(col0.min()) - pad
+    y1, x1 = int(row0.max()) + pad + 1, int(col0.max()) + pad + 1
+    patch = _patch(gray, y0, x0, y1, x1)
+    width = x1 - x0
+    across_step = np.where(across_rows, width, 1)
+    index = ((row0 - y0) * width + (col0 - x0)).astype(np.intp)
+    index = (index[:, None, None] + across_step[:, None, None] * offsets[None, :, None]
+             + (width + 1 - across_step)[:, None, None] * np.arange(_BAND)[None, None, :])
+    profiles = np.add.reduce(patch.take(index), axis=2, dtype=np.float32) / _BAND  # (N, S)
     inside = np.abs(q0[:, None] + offsets - q_line[:, None]) <= reach[:, None]  # (N, S): within reach
     rise = np.diff(profiles, axis=1) * sign[:, None]  # dark inside to light outside
     rise = np.where(inside[:, 1:] & inside[:, :-1] & (rise > 0), rise, 0.0)
@@ -121,6 +111,54 @@ def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
     rows_first = across_rows[good]
     points = np.stack([np.where(rows_first, along, crossing), np.where(rows_first, crossing, along)], axis=1)
     return points, side[good]
+
+
+@dataclass(frozen=True)
+class _SideSteps:
+    steps: Array  # band centres along the side (x for a side within 45° of horizontal, else y)
+    guide: Array  # the side's other coordinate at each
+    sign: float  # +1 when the outward normal points to increasing q
+    reach: float  # profile half-length in q (px)
+    across_rows: bool  # stepped along x with profiles along y
+
+
+def _side_steps(corners: Array, camera: PinholeCamera, cells: int) -> list[_SideSteps]:
+    """Where `_edge_points` crosses each of the four sides."""
+    pts = corners.tolist()
+    cx, cy = (sum(p[0] for p in pts) / 4, sum(p[1] for p in pts) / 4)
+    ideal = camera.undistort_pixels(corners) if camera.has_distortion else None
+    out = []
+    for k in range(4):
+        (ax, ay), (bx, by) = pts[k], pts[(k + 1) % 4]
+        dx, dy = bx - ax, by - ay
+        length = math.hypot(dx, dy)
+        across_rows = abs(dx) >= abs(dy)  # mostly horizontal: stepped along x, profiles along y (rows)
+        a_p, a_q, d_p, d_q = (ax, ay, dx, dy) if across_rows else (ay, ax, dy, dx)
+        n_q = -d_p / length if across_rows else d_p / length  # the unit normal (dy, −dx)/|d|, q component
+        if dy * ((ax + bx) / 2 - cx) - dx * ((ay + by) / 2 - cy) < 0:  # outward: away from the centre
+            n_q = -n_q
+        lo, hi = sorted((a_p + 0.15 * d_p, a_p + 0.85 * d_p))
+        steps = np.arange(math.ceil(lo), math.floor(hi) + 2.0 - _BAND, _BAND) + (_BAND - 1) / 2
+        if ideal is None:
+            guide = a_q + (steps - a_p) * (d_q / d_p)
+        else:  # the distorted image of the straight side
+            curve = _side_image(ideal[k], ideal[(k + 1) % 4], camera)
+            if not across_rows:
+                curve = curve[:, ::-1]
+            order = np.argsort(curve[:, 0])
+            guide = np.interp(steps, curve[order, 0], curve[order, 1])
+        reach = min(2.5, 0.35 * length / cells + 1.0) / abs(n_q)  # across the edge, over q
+        out.append(_SideSteps(steps, guide, 1.0 if n_q > 0 else -1.0, reach, across_rows))
+    return out
+
+
+def _patch(gray: NDArray[np.uint8], y0: int, x0: int, y1: int, x1: int) -> NDArray[np.uint8]:
+    """gray[y0:y1, x0:x1] as a contiguous array, the image's edge pixels repeated where it reaches out."""
+    h, w = gray.shape
+    inner = gray[max(y0, 0) : min(y1, h), max(x0, 0) : min(x1, w)]
+    if y0 >= 0 and x0 >= 0 and y1 <= h and x1 <= w:
+        return np.ascontiguousarray(inner)
+    return np.pad(inner, ((max(-y0, 0), max(y1 - h, 0)), (max(-x0, 0), max(x1 - w, 0))), mode="edge")
 
 
 def _side_image(a: Array, b: Array, camera: PinholeCamera) -> Array:
