@@ -95,9 +95,12 @@ def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
     width = x1 - x0
     across_step = np.where(across_rows, width, 1)
     index = ((row0 - y0) * width + (col0 - x0)).astype(np.intp)
-    index = (index[:, None, None] + across_step[:, None, None] * offsets[None, :, None]
-             + (width + 1 - across_step)[:, None, None] * np.arange(_BAND)[None, None, :])
-    profiles = np.add.reduce(patch.take(index), axis=2, dtype=np.float32) / _BAND  # (N, S)
+    index = index[:, None] + across_step[:, None] * offsets  # (N, S) in the band's first column (row)
+    along_step = (width + 1 - across_step)[:, None]
+    profiles = patch.take(index).astype(np.float32)
+    for b in range(1, _BAND):  # a loop: numpy's reduce over a short last axis costs 10x more
+        profiles += patch.take(index + b * along_step)
+    profiles /= _BAND
     inside = np.abs(q0[:, None] + offsets - q_line[:, None]) <= reach[:, None]  # (N, S): within reach
     rise = np.diff(profiles, axis=1) * sign[:, None]  # dark inside to light outside
     rise = np.where(inside[:, 1:] & inside[:, :-1] & (rise > 0), rise, 0.0)
