@@ -196,20 +196,22 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
     points, side = found
     if camera.has_distortion:
         points = camera.undistort_pixels(points)
-    mean, direction = _fit_lines(points, side)
-    # corner i joins side i−1 (from corner i−1) and side i (to corner i+1): m1 + t d1 = m2 + s d2
-    m1, d1 = np.roll(mean, 1, axis=0), np.roll(direction, 1, axis=0)
-    m2, d2 = mean, direction
-    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-    gap = m2 - m1
-    t = (gap[:, 0] * d2[:, 1] - gap[:, 1] * d2[:, 0]) / cross
-    refined = m1 + t[:, None] * d1
+    mean, direction = (a.tolist() for a in _fit_lines(points, side))
+    refined = []
+    for k in range(4):  # corner k joins side k−1 (from corner k−1) and side k: m1 + t d1 = m2 + s d2
+        (m1x, m1y), (d1x, d1y), (m2x, m2y), (d2x, d2y) = mean[k - 1], direction[k - 1], mean[k], direction[k]
+        cross = d1x * d2y - d1y * d2x
+        if cross == 0.0:  # parallel sides: no corner
+            return corners
+        t = ((m2x - m1x) * d2y - (m2y - m1y) * d2x) / cross
+        refined.append((m1x + t * d1x, m1y + t * d1y))
+    out = np.array(refined)
     if camera.has_distortion:
-        refined = camera.normalized_to_pixels(camera.pixels_to_normalized(refined, undistort=False))
-    shift = np.linalg.norm(refined - corners, axis=1)
+        out = camera.normalized_to_pixels(camera.pixels_to_normalized(out, undistort=False))
+    shift = np.hypot(*(out - corners).T)
     if not np.all(np.isfinite(shift)) or np.max(shift) > EDGE_MAX_SHIFT_PX:
         return corners
-    return refined
+    return out
 
 
 def _solve(corners: Array, tag_size_m: float, camera: PinholeCamera, flags: int) -> list[tuple[float, Array]]:
