@@ -31,7 +31,10 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RoiSettings:
-    margin_frac: float = 0.5  # window margin around the predicted corners, as a fraction of the tag's size
+    # window margin around the predicted corners, as a fraction of the tag's size: the prediction missed
+    # by at most 2 px on perf.py's drifting tag at 120 fps (velocity only), where 0.25 of a 240 px tag is
+    # 60; the window's pixels cost the grey conversion and cv2's threshold and contours (0.5: +0.3 ms)
+    margin_frac: float = 0.25
     margin_min_px: float = 24.0  # and at least this (the quiet zone and the subpix/edge-fit reach)
     edge_clearance_px: float = 6.0  # a corner this close to a window edge that is not the image edge fails
     max_reprojection_px: float = 2.0  # a window result whose best IPPE fit is worse fails
