@@ -90,3 +90,28 @@ def test_full_frame_when_the_tag_jumps_out_of_the_window_or_is_lost(render):
     frame, truth = render(_pose(2))
     assert _rms(roi.detect(frame).find(0).corners, truth) < 0.02
     assert roi.stats.full_no_track == 2  # the first frame and the one after the loss
+
+
+def test_a_window_searched_for_a_tag_of_known_size_gives_the_full_searchs_corners(render):
+    """ArucoTagDetector.detect_sized (one threshold pass, perimeter bounds from the expected side) on the
+    window around tags from 0.2 to 1.3 m (sides 30–200 px): the full search's corners to 1e-3 px; a side
+    given three times too long or too short finds nothing (the bounds are the given size's)."""
+    det = ArucoTagDetector(tag_size_m=TAG)
+    rng = np.random.default_rng(4)
+    for z in np.linspace(0.2, 1.3, 23):
+        tilt = exp_so3(rng.uniform(-0.35, 0.35, 3))
+        R = np.diag([1.0, -1.0, -1.0]) @ tilt @ exp_so3([0.0, 0.0, rng.uniform(-3.0, 3.0)])
+        frame, truth = render(make_pose(R, [*rng.uniform(-0.03, 0.03, 2), z]))
+        full = det.detect(frame).find(0)
+        assert full is not None
+        side = float(np.mean(np.linalg.norm(truth - np.roll(truth, 1, axis=0), axis=1)))
+        x0, y0 = np.maximum(np.floor(truth.min(axis=0) - max(24.0, 0.25 * side)).astype(int), 0)
+        x1, y1 = np.ceil(truth.max(axis=0) + max(24.0, 0.25 * side)).astype(int)
+        cam = frame.camera
+        cam = replace(cam, cx=cam.cx - x0, cy=cam.cy - y0, width=x1 - x0, height=y1 - y0)
+        window = replace(frame, image=frame.image[y0:y1, x0:x1], camera=cam)
+        tag = det.detect_sized(window, side).find(0)
+        assert tag is not None, z
+        np.testing.assert_allclose(tag.corners + np.array([x0, y0]), full.corners, atol=1e-3, err_msg=z)
+        assert det.detect_sized(window, 3.0 * side).tags == []
+        assert det.detect_sized(window, side / 3.0).tags == []
