@@ -314,8 +314,9 @@ REAL_HOST = "127.0.0.48"
 REAL_OVERRIDES = [f"robot.host={REAL_HOST}", "sim.emulator.start=false", "camera.width=320",
                   "camera.height=240", "loop.tag_lost_timeout_s=3.0"]
 # camera distances (m) straight above the tag, centred on the principal point, at which IPPE_SQUARE gave
-# NaN poses for the rendered 320×240 corners (a scan of 150 distances from 0.26 to 0.40 m found these)
-FRONTO_PARALLEL_NAN_Z = (0.31261744966442956, 0.3295302013422819, 0.33234899328859063, 0.26093959731543626)
+# NaN poses for the rendered 320×240 corners (a scan of 150 distances from 0.26 to 0.40 m found these; it
+# found 0.2609…, 0.3126…, 0.3295…, 0.3323… with the bilinear edge fit before the pixel-band one)
+FRONTO_PARALLEL_NAN_Z = (0.28630872483221476, 0.30322147651006714, 0.3097986577181208)
 
 
 @pytest.fixture(scope="module")
