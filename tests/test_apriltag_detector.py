@@ -104,6 +104,16 @@ def test_subpix_only_corners_are_within_a_third_of_a_pixel(
     assert dp < 5e-3 and np.rad2deg(dtheta) < 2.0
 
 
+def _through_lens(frame: Frame, lens: PinholeCamera) -> Frame:
+    """A rendered (ideal pinhole) frame resampled into a distorted one: each distorted pixel takes the
+    ideal image at its undistorted position."""
+    v, u = np.mgrid[0 : lens.height, 0 : lens.width].astype(float)
+    source = lens.undistort_pixels(np.stack([u.ravel(), v.ravel()], axis=1)).astype(np.float32)
+    warped = cv2.remap(frame.image, source[:, 0].reshape(u.shape), source[:, 1].reshape(u.shape),
+                       cv2.INTER_LINEAR)
+    return Frame(warped, frame.t_capture, frame.seq, lens)
+
+
 def test_lens_distortion_is_handled_in_the_edge_fit_and_the_pose(
     cam: SimCamera, joints: SettableJoints, detector: ArucoTagDetector
 ) -> None:
@@ -113,17 +123,36 @@ def test_lens_distortion_is_handled_in_the_edge_fit_and_the_pose(
     lens = PinholeCamera(ideal.fx, ideal.fy, ideal.cx, ideal.cy, ideal.width, ideal.height,
                          (-0.15, 0.08, 0.001, -0.0008, 0.0))
     frame, _ = _show(cam, joints, _X_CT((20, -10, 35), (0.1, 0.06, 0.35)))  # off-centre: strong distortion
-    v, u = np.mgrid[0 : ideal.height, 0 : ideal.width].astype(float)
-    source = lens.undistort_pixels(np.stack([u.ravel(), v.ravel()], axis=1)).astype(np.float32)
-    warped = cv2.remap(frame.image, source[:, 0].reshape(u.shape), source[:, 1].reshape(u.shape),
-                       cv2.INTER_LINEAR)
-    distorted = Frame(warped, frame.t_capture, frame.seq, lens)
+    distorted = _through_lens(frame, lens)
     truth = lens.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))
     assert _rms(truth, ideal.project(transform_points(cam.true_X_CT(joints.q), tag_corners_T(TAG_SIZE)))) > 3
     tag = detector.detect(distorted).find(0)
     assert _rms(tag.corners, truth) < 0.1
     dp, dtheta = pose_distance(cam.true_X_CT(joints.q), tag.poses_CT[0])
     assert dp < 1e-3 and np.rad2deg(dtheta) < 0.5
+
+
+def test_a_side_bowed_by_distortion_is_fitted_along_its_curved_image(
+    joints: SettableJoints, detector: ArucoTagDetector
+) -> None:
+    """A 0.1 m tag 0.21 m from a 1280x800 camera, tilted 32°: sides of 290–360 px, which k1 = −0.15 bows
+    up to 2 px away from their chords, nearly the edge profiles' reach. The edge fit samples each side
+    along its distorted image: corners within 0.05 px (along the chords: 0.40 px off)."""
+    big = SimCamera(joints, width=1280, height=800, tag_size_m=TAG_SIZE, rate_hz=1000.0)
+    try:
+        spin = exp_so3([0.0, 0.0, np.deg2rad(41.17)])
+        tilt = exp_so3(np.deg2rad([-32.16, 16.24, 0.0]))
+        X_CT = make_pose(R_FACING @ tilt @ spin, [-0.0189, 0.0088, 0.208])
+        frame, _ = _show(big, joints, X_CT)
+    finally:
+        big.close()
+    ideal = big.camera
+    lens = PinholeCamera(ideal.fx, ideal.fy, ideal.cx, ideal.cy, ideal.width, ideal.height,
+                         (-0.15, 0.08, 0.001, -0.0008, 0.0))
+    truth = lens.project(transform_points(X_CT, tag_corners_T(TAG_SIZE)))
+    tag = detector.detect(_through_lens(frame, lens)).find(0)
+    assert tag is not None
+    assert np.max(np.linalg.norm(tag.corners - truth, axis=1)) < 0.05
 
 
 def test_arm_motion_moves_the_view_as_fk_predicts(cam: SimCamera, joints: SettableJoints, detector) -> None:
