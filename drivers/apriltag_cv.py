@@ -65,16 +65,18 @@ def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
                  cells: int) -> tuple[Array, NDArray[np.intp]] | None:
     """Points on the black border's four outer edges (pixels, (N, 2)) and the side of each (N,): side k
     runs from corner k to corner k+1. An edge within 45° of horizontal is crossed by pixel columns, any
-    other by pixel rows; in the middle 70 % of the side, the edge's crossing of each band of `_BAND`
-    columns (rows) is the centroid of the rises (dark inside to light outside) of their summed pixel
-    values. On a pixel-area sampled (or symmetrically blurred) straight edge that centroid is exactly the
-    crossing at the band's centre (summation by parts: Σ rise·midpoint = step · mean position of the
-    edge across the band), so no interpolation is needed: on 60 random rendered views at 1280x800,
-    0.004 px mean corner RMS where bilinear profiles along the normal gave 0.005, in a third of the time.
-    Profiles take the pixels within 0.35 cell + 1 px of the side across it (what bilinear profiles of
-    0.35 cell touch), at most 2.5 px: neither the data cells nor the far side of the quiet zone enter
-    them, and sensor noise in their flat tails stays small (2.5 rather than 3 px: 0.016 px instead of
-    0.020 at σ = 8 grey levels). None when a side has fewer than 4 such points."""
+    other by pixel rows; along the side but its last 5 % (at least 4 px) at either corner, the edge's
+    crossing of each band of `_BAND` columns (rows) is the centroid of the rises (dark inside to light
+    outside) of their summed pixel values. On a pixel-area sampled (or symmetrically blurred) straight
+    edge that centroid is exactly the crossing at the band's centre (summation by parts: Σ rise·midpoint
+    = step · mean position of the edge across the band), so no interpolation is needed. On 60 random
+    rendered views at 1280x800: 0.0027 px mean corner RMS, where bilinear profiles along the normal of
+    the middle 70 % gave 0.0048 (the middle 70 % here: 0.0041; the lines' slopes are what the longer
+    reach pins down), in a third of the time. Profiles take the pixels within 0.35 cell + 1 px of the
+    side across it (what bilinear profiles of 0.35 cell touch), at most 2.5 px: neither the data cells
+    nor the far side of the quiet zone enter them, and sensor noise in their flat tails stays small
+    (2.5 rather than 3 px: 0.016 px instead of 0.020 at σ = 8 grey levels). None when a side has fewer
+    than 4 such points."""
     sides = _side_steps(corners, camera, cells)
     counts = [len(s.steps) for s in sides]
     side = np.repeat(np.arange(4), counts)
@@ -140,7 +142,8 @@ def _side_steps(corners: Array, camera: PinholeCamera, cells: int) -> list[_Side
         n_q = -d_p / length if across_rows else d_p / length  # the unit normal (dy, −dx)/|d|, q component
         if dy * ((ax + bx) / 2 - cx) - dx * ((ay + by) / 2 - cy) < 0:  # outward: away from the centre
             n_q = -n_q
-        lo, hi = sorted((a_p + 0.15 * d_p, a_p + 0.85 * d_p))
+        end = max(0.05, 4.0 / length)  # clear of the corners by 5 % of the side, at least 4 px
+        lo, hi = sorted((a_p + end * d_p, a_p + (1.0 - end) * d_p))
         steps = np.arange(math.ceil(lo), math.floor(hi) + 2.0 - _BAND, _BAND) + (_BAND - 1) / 2
         if ideal is None:
             guide = a_q + (steps - a_p) * (d_q / d_p)

@@ -256,8 +256,8 @@ def test_unknown_family_or_refinement_is_a_config_error() -> None:
 
 # camera distances (m) at which IPPE_SQUARE returned NaN poses and errors for the rendered corners of a
 # frontal tag centred on the principal point (a scan of 0.250–0.399 m in 1 mm steps; 0.312 with the
-# bilinear edge fit before, these four with the pixel-band fit)
-FRONTAL_CENTRED_NAN_Z = (0.275, 0.316, 0.335, 0.352)
+# bilinear edge fit before, these with the pixel-band fit)
+FRONTAL_CENTRED_NAN_Z = (0.262, 0.314, 0.316, 0.317, 0.333)
 
 
 def test_a_frontal_tag_centred_on_the_principal_point_gets_a_finite_pose(

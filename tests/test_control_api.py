@@ -316,7 +316,7 @@ REAL_OVERRIDES = [f"robot.host={REAL_HOST}", "sim.emulator.start=false", "camera
 # camera distances (m) straight above the tag, centred on the principal point, at which IPPE_SQUARE gave
 # NaN poses for the rendered 320×240 corners (a scan of 150 distances from 0.26 to 0.40 m found these; it
 # found 0.2609…, 0.3126…, 0.3295…, 0.3323… with the bilinear edge fit before the pixel-band one)
-FRONTO_PARALLEL_NAN_Z = (0.28630872483221476, 0.30322147651006714, 0.3097986577181208)
+FRONTO_PARALLEL_NAN_Z = (0.30322147651006714, 0.3295302013422819, 0.39436241610738254)
 
 
 @pytest.fixture(scope="module")

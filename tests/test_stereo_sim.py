@@ -44,7 +44,7 @@ def test_stereo_frames_carry_the_right_view_and_its_calibration(rig) -> None:
 def test_triangulated_corner_depths_on_rendered_frames_within_half_a_percent(rig) -> None:
     """Tags at 0.3–1 m, tilted up to ±17°, in the overlap of the two views: the triangulated depth of
     the corners within 0.5 % of the true one, all but one in a hundred, none beyond 1 %. (Measured on
-    these 96 corners: all ≤ 0.15 %; with the bilinear edge fit before, all ≤ 0.35 % but one, 0.67 % at
+    these 96 corners: all ≤ 0.14 %; with the bilinear edge fit before, all ≤ 0.35 % but one, 0.67 % at
     1 m; a disparity of 31 px there makes 0.5 % a 0.16 px budget.)"""
     cam, joints = rig
     det = ArucoTagDetector(tag_size_m=0.1, compute_pose=False)
