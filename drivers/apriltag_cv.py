@@ -3,8 +3,8 @@
 Corners come out in our convention (drivers/tag_conventions.py): OpenCV's pixel-centre convention and
 corner order. `corner_refine`:
 - `"edges"` (default): cv2's CORNER_REFINE_SUBPIX, then each corner re-made as the intersection of lines
-  fitted to the four outer border edges (`refine_corners_on_edges`): 0.007 px mean RMS on rendered tags
-  at 640x480 where cornerSubPix alone gives 0.18 px (bench/bench_render_detect.py), for about 0.4 ms more;
+  fitted to the four outer border edges (`refine_corners_on_edges`): 0.005 px mean RMS on rendered tags
+  at 640x480 where cornerSubPix alone gives 0.21 px (bench/bench_render_detect.py), for about 0.2 ms more;
 - `"subpix"`: cornerSubPix only (1.5 ms at 640x480, docs/facts/sim-vision-notes.md);
 - `"apriltag"`: cv2's AprilTag refinement (12 ms), which reports +0.5 px, corrected in tag_conventions.
 The pose X_CT comes from `cv2.solvePnPGeneric` with `SOLVEPNP_IPPE_SQUARE`; both solutions of the
