@@ -79,6 +79,8 @@ def _edge_points(gray: NDArray[np.uint8], corners: Array, camera: PinholeCamera,
     than 4 such points."""
     sides = _side_steps(corners, camera, cells)
     counts = [len(s.steps) for s in sides]
+    if min(counts) < 4:
+        return None
     side = np.repeat(np.arange(4), counts)
     i = np.concatenate([s.steps for s in sides])  # band centres along each side
     q_line = np.concatenate([s.guide for s in sides])  # the side's q (across it) at each band centre
@@ -137,6 +139,8 @@ def _side_steps(corners: Array, camera: PinholeCamera, cells: int) -> list[_Side
         (ax, ay), (bx, by) = pts[k], pts[(k + 1) % 4]
         dx, dy = bx - ax, by - ay
         length = math.hypot(dx, dy)
+        if not length > 8.0:  # a side this short has no band clear of its corners
+            return [_SideSteps(np.empty(0), np.empty(0), 1.0, 1.0, True)] * 4
         across_rows = abs(dx) >= abs(dy)  # mostly horizontal: stepped along x, profiles along y (rows)
         a_p, a_q, d_p, d_q = (ax, ay, dx, dy) if across_rows else (ay, ax, dy, dx)
         n_q = -d_p / length if across_rows else d_p / length  # the unit normal (dy, −dx)/|d|, q component
@@ -193,7 +197,8 @@ def refine_corners_on_edges(gray: NDArray[np.uint8], corners: Array, camera: Pin
     edge refinement does). Lines are fitted in undistorted pixels, corners distorted back. cornerSubPix
     alone is biased about 0.17 px towards the tag centre on a step corner; this fit is within 0.01 px on
     rendered tags. Falls back to the given corners when an edge is not found."""
-    found = _edge_points(gray, np.asarray(corners, dtype=float), camera, cells)
+    corners = np.asarray(corners, dtype=float)
+    found = _edge_points(gray, corners, camera, cells) if np.all(np.isfinite(corners)) else None
     if found is None:
         return corners
     points, side = found
