@@ -2,10 +2,12 @@
 only in a window around where the tag is predicted to be; the full frame is searched when the tag was
 not seen on the last frame or when the window's result fails the checks.
 
-The window runs the wrapped detector itself on a crop, given the camera with its principal point moved
-by the crop's offset: pixel = f·x_d + c, so that camera is exactly the crop's, and the detector's corner
-refinement (the edge fit in undistorted pixels) and its IPPE pose are the same computation as on the
-full frame. Corners are shifted back; poses need no change.
+The window runs the wrapped detector itself on a crop (a view of the frame), given the camera with its
+principal point moved by the crop's offset: pixel = f·x_d + c, so that camera is exactly the crop's, and
+the detector's corner refinement (the edge fit in undistorted pixels) and its IPPE pose are the same
+computation as on the full frame. A detector with `detect_sized` (ArucoTagDetector) is told the predicted
+side length, and searches the window with one threshold pass sized to it. Corners are shifted back; poses
+need no change.
 
 Prediction: the last corners, moved by the image motion the commanded camera twist causes (u̇ = L_px V_C
 with the point interaction matrix at the corners' depths, 001_fe7eab1d737ac024.txt eqs. (2)–(3)) when
