@@ -2,10 +2,12 @@
 only in a window around where the tag is predicted to be; the full frame is searched when the tag was
 not seen on the last frame or when the window's result fails the checks.
 
-The window runs the wrapped detector itself on a crop, given the camera with its principal point moved
-by the crop's offset: pixel = f·x_d + c, so that camera is exactly the crop's, and the detector's corner
-refinement (the edge fit in undistorted pixels) and its IPPE pose are the same computation as on the
-full frame. Corners are shifted back; poses need no change.
+The window runs the wrapped detector itself on a crop (a view of the frame), given the camera with its
+principal point moved by the crop's offset: pixel = f·x_d + c, so that camera is exactly the crop's, and
+the detector's corner refinement (the edge fit in undistorted pixels) and its IPPE pose are the same
+computation as on the full frame. A detector with `detect_sized` (ArucoTagDetector) is told the predicted
+side length, and searches the window with one threshold pass sized to it. Corners are shifted back; poses
+need no change.
 
 Prediction: the last corners, moved by the image motion the commanded camera twist causes (u̇ = L_px V_C
 with the point interaction matrix at the corners' depths, 001_fe7eab1d737ac024.txt eqs. (2)–(3)) when
@@ -31,7 +33,10 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RoiSettings:
-    margin_frac: float = 0.5  # window margin around the predicted corners, as a fraction of the tag's size
+    # window margin around the predicted corners, as a fraction of the tag's size: the prediction missed
+    # by at most 2 px on perf.py's drifting tag at 120 fps (velocity only), where 0.25 of a 240 px tag is
+    # 60; the window's pixels cost the grey conversion and cv2's threshold and contours (0.5: +0.3 ms)
+    margin_frac: float = 0.25
     margin_min_px: float = 24.0  # and at least this (the quiet zone and the subpix/edge-fit reach)
     edge_clearance_px: float = 6.0  # a corner this close to a window edge that is not the image edge fails
     max_reprojection_px: float = 2.0  # a window result whose best IPPE fit is worse fails
@@ -112,7 +117,8 @@ class RoiTagDetector:
             if area > self.settings.max_window_frac * frame.camera.width * frame.camera.height:
                 self.stats.full_too_large += 1
             else:
-                result = self._detect_in(frame, (x0, y0, x1, y1))
+                side_px = float(np.mean(np.linalg.norm(predicted - np.roll(predicted, 1, axis=0), axis=1)))
+                result = self._detect_in(frame, (x0, y0, x1, y1), side_px)
                 if result is None:
                     self.stats.full_window_failed += 1
                 else:
@@ -122,17 +128,20 @@ class RoiTagDetector:
         self._update(result)
         return result
 
-    def _detect_in(self, frame: Frame, box: tuple[int, int, int, int]) -> Detections | None:
-        """The wrapped detector's result on the window, in full-frame pixels; None when it fails."""
+    def _detect_in(self, frame: Frame, box: tuple[int, int, int, int], side_px: float) -> Detections | None:
+        """The wrapped detector's result on the window (where the tag's sides are about `side_px`), in
+        full-frame pixels; None when it fails."""
         x0, y0, x1, y1 = box
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         cam = frame.camera
         crop_cam = dataclasses.replace(cam, cx=cam.cx - x0, cy=cam.cy - y0, width=x1 - x0, height=y1 - y0)
-        crop = Frame(image=np.ascontiguousarray(frame.image[y0:y1, x0:x1]), t_capture=frame.t_capture,
+        crop = Frame(image=frame.image[y0:y1, x0:x1], t_capture=frame.t_capture,  # a view: no copy
                      seq=frame.seq, camera=crop_cam,
                      depth_m=None if frame.depth_m is None else frame.depth_m[y0:y1, x0:x1])
-        found = self.detector.detect(crop)
+        # a detector told the tag's size searches the window faster (ArucoTagDetector.detect_sized)
+        sized = getattr(self.detector, "detect_sized", None)
+        found = self.detector.detect(crop) if sized is None else sized(crop, side_px)
         want = self._tracked_id()
         tag = found.find(want) if want is not None else None
         if tag is None or not self._passes(tag, box, cam):
