@@ -259,6 +259,19 @@ def tag_poses_CT(
     return [X for _, X in found], [e for e, _ in found]
 
 
+def finish_detection(gray: NDArray[np.uint8] | None, tag_id: int, corners: Array, camera: PinholeCamera,
+                     cells: int, tag_size_m: float | None) -> Detection | None:
+    """A found marker as a Detection: its corners (our convention) refined on its edges when `gray` is
+    given, and both IPPE poses when its size is; None when no solver gives a finite pose (a rejected
+    detection). One place for every detector that finds corners (this one, the OAK's node)."""
+    if gray is not None:
+        corners = refine_corners_on_edges(gray, corners, camera, cells)
+    if tag_size_m is None:
+        return Detection(tag_id, corners, [], [])
+    poses, errors = tag_poses_CT(corners, tag_size_m, camera)
+    return Detection(tag_id, corners, poses, errors) if poses else None
+
+
 class ArucoTagDetector:
     """`Detector` for markers of one AprilTag family or OpenCV ArUco dictionary (`FAMILIES`), of one
     known size `tag_size_m` (outer edge of the black border), or of the size `tag_sizes_m` gives for an
@@ -333,14 +346,9 @@ class ArucoTagDetector:
         corners_list, ids, _ = detector.detectMarkers(gray)
         tags: list[Detection] = []
         for raw, tag_id in zip(corners_list, [] if ids is None else ids.ravel(), strict=True):
-            corners = to_opencv_corners(raw, self._convention)
-            if self.fit_edges:
-                corners = refine_corners_on_edges(gray, corners, frame.camera, self.cells)
-            poses, errors = ([], [])
-            if self.compute_pose:
-                size = self.tag_sizes_m.get(int(tag_id), self.tag_size_m)
-                poses, errors = tag_poses_CT(corners, size, frame.camera)
-                if not poses:  # no finite pose from any solver: a rejected detection
-                    continue
-            tags.append(Detection(int(tag_id), corners, poses, errors))
+            size = self.tag_sizes_m.get(int(tag_id), self.tag_size_m) if self.compute_pose else None
+            tag = finish_detection(gray if self.fit_edges else None, int(tag_id),
+                                   to_opencv_corners(raw, self._convention), frame.camera, self.cells, size)
+            if tag is not None:
+                tags.append(tag)
         return Detections(frame.seq, frame.t_capture, tags)

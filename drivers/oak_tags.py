@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from vservo.drivers.apriltag_cv import refine_corners_on_edges, tag_poses_CT, to_gray
+from vservo.drivers.apriltag_cv import finish_detection, to_gray
 from vservo.drivers.interfaces import Detection, Detections, Frame
 from vservo.drivers.tag_conventions import marker_cells
 
@@ -36,11 +36,8 @@ class DeviceTagDetector:
         if found is not None and found.frame_seq == frame.seq:
             gray = to_gray(frame.image) if self.fit_edges and found.tags else None
             for tag in found.tags:
-                corners = tag.corners
-                if gray is not None:
-                    corners = refine_corners_on_edges(gray, corners, frame.camera, self.cells)
                 size = self.tag_sizes_m.get(tag.tag_id, self.tag_size_m)
-                poses, errors = tag_poses_CT(corners, size, frame.camera)
-                if poses:  # no finite pose: a rejected detection, as in ArucoTagDetector
-                    tags.append(Detection(tag.tag_id, corners, poses, errors))
+                done = finish_detection(gray, tag.tag_id, tag.corners, frame.camera, self.cells, size)
+                if done is not None:
+                    tags.append(done)
         return Detections(frame.seq, frame.t_capture, tags)
