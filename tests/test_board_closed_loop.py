@@ -75,7 +75,7 @@ def test_half_the_board_covered_mid_run_converges_with_no_hold(tmp_path: Path, c
 
     assert main(["plot", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "plots")]) == 0
     assert (tmp_path / "plots" / "feature_errors.png").stat().st_size > 0
-    _, corners = _tracks(recording, _servoed_ids(recording))
+    _, corners = _tracks(recording.ticks(), _servoed_ids(recording))
     seqs = np.array([tick.frame.seq for tick in recording.ticks()])
     assert corners.shape == (len(seqs), 16, 2)
     looked_at = ~np.isnan(corners[:, 4, 0])  # marker 1 (never covered) seen: not a late frame

@@ -8,7 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
 
 from vservo.drivers.recording import channels as ch
-from vservo.drivers.recording.reader import Recording
+from vservo.drivers.recording.reader import Recording, Tick
 from vservo.servo.errors import InputError, VservoError
 from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import inv
@@ -60,11 +60,11 @@ def _servoed_ids(recording: Recording) -> list[int] | None:
     return None if tag_id is None else [int(tag_id)]
 
 
-def _tracks(recording: Recording, ids: list[int] | None) -> tuple[np.ndarray, np.ndarray]:
+def _tracks(ticks: list[Tick], ids: list[int] | None) -> tuple[np.ndarray, np.ndarray]:
     """(times (N,), corners (N, 4 × markers, 2)) of the servoed markers, NaN where one was not seen."""
     times, corners = [], []
     unseen = np.full((4, 2), np.nan)
-    for tick in recording.ticks():
+    for tick in ticks:
         dets = tick.get(ch.DETECTIONS)
         if ids is None:
             tags = [dets.tags[0] if dets is not None and dets.tags else None]
@@ -97,7 +97,8 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ids = _servoed_ids(recording)
-    t, corners = _tracks(recording, ids)
+    ticks = recording.ticks()
+    t, corners = _tracks(ticks, ids)
     t0 = recording.frames[0].t_capture
     goal = _goal(recording)
     cam = recording.frames[0].camera
@@ -156,15 +157,15 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     plans = recording.of(ch.PLAN)
     if plans:
         files.append(out / PLAN_PLOT)
-        _plot_plan(plans, t, corners, _plan_clock(recording), t0,
+        _plot_plan(plans, t, corners, _plan_clock(ticks), t0,
                    np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
     return files
 
 
-def _plan_clock(recording: Recording) -> np.ndarray:
+def _plan_clock(ticks: list[Tick]) -> np.ndarray:
     """τ of the `planned` law at each tick (its diagnostics' plan_time_s), NaN where not recorded."""
     out = []
-    for tick in recording.ticks():
+    for tick in ticks:
         law = tick.get(ch.LAW)
         out.append(law.diagnostics.get("plan_time_s", np.nan) if law is not None else np.nan)
     return np.asarray(out, dtype=float)
@@ -181,22 +182,22 @@ def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, plan_clock: np.n
         ax_img.plot(corners[:, i, 0], corners[:, i, 1], "-", color=f"C{i}", lw=1.2)
     for k, entry in enumerate(plans):
         plan, start = entry.value, entry.t - t0
-        P, tp = np.asarray(plan["points_px"], dtype=float), np.asarray(plan["t"], dtype=float) + start
+        P, tau_plan = np.asarray(plan["points_px"], dtype=float), np.asarray(plan["t"], dtype=float)
         # each tick of this plan, at the law's own plan clock τ (it waits through stalls; older
         # recordings without it: the time since the plan)
         end = plans[k + 1].t - t0 if k + 1 < len(plans) else np.inf
         tau = np.where(np.isfinite(plan_clock), plan_clock, t - start)
-        inside = (t >= start) & (t < end) & (tau <= tp[-1] - start)
+        inside = (t >= start) & (t < end) & (tau <= tau_plan[-1])
         for i in range(P.shape[1]):
             ax_img.plot(P[:, i, 0], P[:, i, 1], "--", color=f"C{i}", lw=1, alpha=0.8)
-            planned = np.column_stack([np.interp(tau[inside], tp - start, P[:, i, c]) for c in (0, 1)])
+            planned = np.column_stack([np.interp(tau[inside], tau_plan, P[:, i, c]) for c in (0, 1)])
             ax_err.plot(t[inside], np.linalg.norm(corners[inside, i] - planned, axis=1), color=f"C{i}", lw=1,
                         label=f"corner {i}" if k == 0 else None)
         if "camera_in_base_m" in plan:
             C = np.asarray(plan["camera_in_base_m"], dtype=float)
             for c, name in enumerate("xyz"):
                 label = f"{name} planned" if k == 0 else None
-                ax_cam.plot(tp, C[:, c], "--", color=f"C{c}", lw=1, label=label)
+                ax_cam.plot(start + tau_plan, C[:, c], "--", color=f"C{c}", lw=1, label=label)
     for c, name in enumerate("xyz"):
         if len(camera_path):
             ax_cam.plot(t_robot, camera_path[:, c], "-", color=f"C{c}", lw=1.2, label=f"{name} measured")
