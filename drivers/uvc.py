@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import ConfigError, HardwareError
@@ -108,9 +109,7 @@ class UvcCamera:
         if isinstance(self.device, str) and not Path(self.device).exists():
             raise HardwareError(f"{self.name}: no such device or file", reason="camera-unavailable")
         self._cap = self._open(rate_hz)
-        self._cond = threading.Condition()
-        self._frame: Frame | None = None
-        self._error: str | None = None
+        self._latest = NewestFrame(self.name)
         self._seq = 0
         self._running = True
         self._thread = threading.Thread(target=self._grab_loop, name="uvc-capture", daemon=True)
@@ -141,25 +140,17 @@ class UvcCamera:
         while self._running:
             ok, bgr = self._cap.read()
             t = time.monotonic()
-            with self._cond:
-                if not ok or bgr is None:
-                    self._error = "stopped delivering frames (unplugged or end of stream)"
-                    self._cond.notify_all()
-                    return
-                image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else bgr
-                self._frame = Frame(image=image, t_capture=t, seq=self._seq, camera=self.camera)
-                self._seq += 1
-                self._cond.notify_all()
+            if not ok or bgr is None:
+                self._latest.end(HardwareError(f"{self.name}: stopped delivering frames (unplugged or end of "
+                                               "stream)", reason="camera-lost"))
+                return
+            image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else bgr
+            self._latest.put(Frame(image=image, t_capture=t, seq=self._seq, camera=self.camera))
+            self._seq += 1
 
     def read(self, timeout: float) -> Frame:
         """The newest frame not handed out before, waiting at most `timeout` seconds for it."""
-        with self._cond:
-            if not self._cond.wait_for(lambda: self._frame is not None or self._error is not None, timeout):
-                raise HardwareError(f"{self.name}: no frame within {timeout:.3g} s", reason="camera-timeout")
-            if self._frame is None:
-                raise HardwareError(f"{self.name}: {self._error}", reason="camera-lost")
-            frame, self._frame = self._frame, None
-            return frame
+        return self._latest.take(timeout)
 
     def close(self) -> None:
         self._running = False

@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import HardwareError, InputError, VservoError
@@ -128,34 +129,6 @@ class CameraClock:
         return self._k
 
 
-class LatestFrame:
-    """The one-frame slot between a free-running producer and its reader: the newest frame (or the error
-    that replaced it) and whether it was handed out yet."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._item: Frame | VservoError | None = None
-        self._fresh = False
-
-    def put(self, item: Frame | VservoError) -> None:
-        with self._cond:
-            self._item, self._fresh = item, True
-            self._cond.notify_all()
-
-    def take(self, timeout: float) -> Frame:
-        """The newest frame not handed out yet, waiting up to `timeout` s for it; a producer's error is
-        raised here, once."""
-        with self._cond:
-            if not self._cond.wait_for(lambda: self._fresh, timeout):
-                raise HardwareError(f"sim camera: no frame within {timeout:.3f} s")
-            self._fresh = False
-            item = self._item
-        if isinstance(item, VservoError):
-            raise item
-        assert item is not None
-        return item
-
-
 class SimCamera:
     """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base;
     `board`: several markers in the target frame T instead of the one tag."""
@@ -199,7 +172,7 @@ class SimCamera:
         self.timing = timing
         self._pacer = FramePacer(1.0 / float(rate_hz))
         self._clock = CameraClock(1.0 / float(rate_hz))
-        self._latest = LatestFrame()
+        self._latest = NewestFrame("sim camera")
         self._producer: threading.Thread | None = None
         self._producer_lock = threading.Lock()
         self._stop_producing = threading.Event()
@@ -290,13 +263,14 @@ class SimCamera:
         dropped frames too (a sensor exposes on its clock whatever the host does)."""
         while (slot := self._clock.wait(self._stop_producing)) is not None:
             try:
-                frame: Frame | VservoError = self._capture(slot)
+                frame = self._capture(slot)
             except VservoError as exc:
-                frame = exc
+                self._latest.fail(exc)
             except Exception as exc:  # a bug must reach the reader as a fault, not end this thread silently
-                frame = HardwareError(f"sim camera: frame failed: {type(exc).__name__}: {exc}")
-            if not self._stop_producing.is_set():
-                self._latest.put(frame)
+                self._latest.fail(HardwareError(f"sim camera: frame failed: {type(exc).__name__}: {exc}"))
+            else:
+                if not self._stop_producing.is_set():
+                    self._latest.put(frame)
 
     def _capture(self, seq: int) -> Frame:
         """Frame number `seq` of the arm as it is now: joint state, render, sensor noise."""
