@@ -90,7 +90,7 @@ class LoopGuards:
         them (the command timeout and the holds do that)."""
         period = 1.0 / rate_hz
         return cls(RobotStateFreshness(robot_state_max_stale_s(rate_hz)),
-                   LoopOverrun(max(period, min_budget_s / 3.0), overrun_factor=3.0, max_consecutive=5))
+                   LoopOverrun(period, overrun_factor=3.0, max_consecutive=5, min_budget_s=min_budget_s))
 
 
 @dataclass

@@ -24,6 +24,7 @@ from vservo.servo.laws.base import ControlLaw
 from vservo.servo.laws.registry import make_law
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
+from vservo.servo.safety.watchdogs import age_limit_s
 from vservo.servo.se3 import inv
 from vservo.servo.target import Board
 
@@ -125,14 +126,13 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
     timeout does, so a fast loop is not held for ages a 30 Hz loop would accept. The controller reports
     and commands the TCP P, not the flange E: with a TCP offset X_EP the camera's pose in that frame is
     X_PC = X_EP⁻¹ · X_EC."""
-    period = 1.0 / config.camera.rate_hz
     X_PC = X_EC_of(config) if X_EP is None else inv(X_EP) @ X_EC_of(config)
     return PipelineSettings(
         tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_PC,
         X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
-        max_frame_age_s=max(3.0 * period, config.loop.command_timeout_s),
-        max_frame_interval_s=max(4.0 * period, config.loop.command_timeout_s),
+        max_frame_age_s=age_limit_s(3.0, config.camera.rate_hz, config.loop.command_timeout_s),
+        max_frame_interval_s=age_limit_s(4.0, config.camera.rate_hz, config.loop.command_timeout_s),
         board=target_board(config),
         min_markers=config.target.board.min_markers if config.target.board is not None else 1,
         depth_source=config.camera.depth_source,

@@ -99,8 +99,9 @@ class LoopOverrun:
 
     code = StopCode.LOOP_OVERRUN
 
-    def __init__(self, period_s: float, overrun_factor: float = 2.0, max_consecutive: int = 3) -> None:
-        self.budget_s = period_s * overrun_factor
+    def __init__(self, period_s: float, overrun_factor: float = 2.0, max_consecutive: int = 3,
+                 min_budget_s: float = 0.0) -> None:
+        self.budget_s = max(period_s * overrun_factor, min_budget_s)  # as age_limit_s, on the period
         self.max_consecutive = max_consecutive
         self.consecutive = 0
         self.total = 0
@@ -118,11 +119,18 @@ class LoopOverrun:
                           f"(last {took * 1e3:.0f} ms)")
 
 
+def age_limit_s(periods: float, rate_hz: float, floor_s: float) -> float:
+    """The loop's age limits (frame age and interval, tick time, a frozen controller timestamp): so many
+    loop periods, never below `floor_s` (the time after which the arm has been stopped anyway): at
+    30 Hz the periods decide, a 120 Hz loop is not held for ages a 30 Hz one accepts."""
+    return max(periods / rate_hz, floor_s)
+
+
 def robot_state_max_stale_s(rate_hz: float) -> float:
     """How long the controller's timestamp may stand still: 3 loop periods, 100 ms at least (the RTDE
     watchdog period: a controller silent that long has stopped the program anyway). One value for the
     loop's check and the robot link child's own (drivers/robot_link/child.py)."""
-    return max(0.1, 3.0 / rate_hz)
+    return age_limit_s(3.0, rate_hz, 0.1)
 
 
 class RobotStateFreshness:
