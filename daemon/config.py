@@ -339,9 +339,9 @@ def _check_oak(config: Config, source: str) -> None:
     from vservo.drivers.oak import MONO_MAX_FPS, MONO_SOCKETS
 
     cc, errors = config.camera, []
-    oak_only = [("oak_socket", cc.oak_socket, "CAM_A"), ("tag_detector", cc.tag_detector, "host")]
-    for key, value, default in oak_only:
-        if value != default and cc.driver != "oak":
+    for key in ("oak_socket", "tag_detector"):  # set away from their defaults only for an OAK
+        value = getattr(cc, key)
+        if value != getattr(CameraConfig, key) and cc.driver != "oak":
             errors.append(f"{source}: camera.{key}: {value!r} needs camera.driver: oak")
     if cc.oak_socket in MONO_SOCKETS and cc.driver == "oak":
         top = MONO_MAX_FPS.get((cc.width, cc.height))
