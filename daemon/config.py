@@ -205,6 +205,9 @@ class SimConfig:
         default="on-demand", help="on-demand: a frame rendered when the loop asks (never dropped, a slow "
         "loop slows the camera); free-running: frames on the camera's own clock at camera.rate_hz like a "
         "real camera, the loop takes the newest, missed frames are dropped and counted")
+    render_process: bool = spec(
+        default=True, help="free-running frames rendered in a process of their own (a camera does not share "
+        "the loop's CPU time and interpreter lock); false: in a thread of the daemon's process")
     target_in_base: PoseConfig = field(default_factory=lambda: PoseConfig((-0.45, -0.15, 0.10)))
     start_offset: PoseConfig = field(
         default_factory=lambda: PoseConfig((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),

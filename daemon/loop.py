@@ -102,6 +102,7 @@ class TickInfo:
     overrun: bool
     safety_status: str
     frames_dropped: int = 0  # frames the camera numbered between the previous tick's and this one's
+    processing_s: float | None = None  # the frame handed to the loop (camera.read returned) to command sent
 
 
 class ServoLoop:
@@ -197,7 +198,7 @@ class ServoLoop:
                 if reason:
                     break
                 frame = self._read_frame()
-                t_in = time.monotonic()
+                t_in = time.monotonic()  # the frame is ours: the loop's own share of the latency starts
                 state = self.robot.state()
                 now = time.monotonic()
                 guard = self._input_guard(state, now)
@@ -295,7 +296,7 @@ class ServoLoop:
             self._hold(result.hold or StopReason(StopCode.SAFETY_HOLD, why))
         if self.on_tick is not None:
             self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status,
-                                  self._frames.last_gap))
+                                  self._frames.last_gap, processing_s=t_sent - t_in))
         if overrun is not None:
             log.warning("stop: %s", overrun)
             return overrun

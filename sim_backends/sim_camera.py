@@ -44,6 +44,7 @@ from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import URModel
 from vservo.servo.se3 import inv, make_pose
 from vservo.servo.target import Board
+from vservo.sim_backends.camera_clock import CameraClock, FramePacer, run_on_clock
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
@@ -85,48 +86,6 @@ class SettableJoints:
 
     def __call__(self) -> Array:
         return self.q.copy()
-
-
-class FramePacer:
-    """Frame times one period apart: each frame is due one period after the previous one was handed
-    out, so frames never come closer than a period, not even after a stall (no catching up). The rate
-    is rate_hz less the sleep overshoot (≈ 0.1 ms per frame on an idle machine)."""
-
-    def __init__(self, period_s: float) -> None:
-        self.period_s = float(period_s)
-        self._t_last: float | None = None  # monotonic time the previous frame was handed out
-
-    def wait(self, timeout: float) -> None:
-        """Sleeps until the next frame is due; HardwareError when that is more than `timeout` away."""
-        now = time.monotonic()
-        wait = 0.0 if self._t_last is None else self._t_last + self.period_s - now
-        if wait > timeout:
-            raise HardwareError(f"sim camera: no frame within {timeout:.3f} s (next in {wait:.3f} s)")
-        if wait > 0:
-            time.sleep(wait)
-        self._t_last = time.monotonic()
-
-
-class CameraClock:
-    """A free-running sensor's clock: frame k is due at t0 + k·period. After a stall the missed slots are
-    skipped (dropped), never caught up."""
-
-    def __init__(self, period_s: float) -> None:
-        self.period_s = float(period_s)
-        self._t0: float | None = None
-        self._k = 0
-
-    def wait(self, stop: threading.Event) -> int | None:
-        """Sleeps until the next slot and returns its number k (the frame's seq), or None when `stop` was
-        set meanwhile."""
-        now = time.monotonic()
-        if self._t0 is None:
-            self._t0 = now
-        else:
-            self._k = max(self._k + 1, int((now - self._t0) / self.period_s) + 1)
-        if stop.wait(max(0.0, self._t0 + self._k * self.period_s - time.monotonic())):
-            return None
-        return self._k
 
 
 class SimCamera:
@@ -255,24 +214,13 @@ class SimCamera:
             return self._latest.take(timeout)
         self._pacer.wait(timeout)
         seq, self._seq = self._seq, self._seq + 1
-        return self._capture(seq)
+        return self.capture(seq)
 
     def _free_run(self) -> None:
-        """The free-running camera: a frame (or the error instead of it) into the slot at every clock
-        slot until close. A frame is numbered by its slot, so slots a stalled render missed count as
-        dropped frames too (a sensor exposes on its clock whatever the host does)."""
-        while (slot := self._clock.wait(self._stop_producing)) is not None:
-            try:
-                frame = self._capture(slot)
-            except VservoError as exc:
-                self._latest.fail(exc)
-            except Exception as exc:  # a bug must reach the reader as a fault, not end this thread silently
-                self._latest.fail(HardwareError(f"sim camera: frame failed: {type(exc).__name__}: {exc}"))
-            else:
-                if not self._stop_producing.is_set():
-                    self._latest.put(frame)
+        """The free-running camera's producer thread: every clock slot's frame into the slot."""
+        run_on_clock(self._clock, self._stop_producing, self.capture, self._latest.put, self._latest.fail)
 
-    def _capture(self, seq: int) -> Frame:
+    def capture(self, seq: int) -> Frame:
         """Frame number `seq` of the arm as it is now: joint state, render, sensor noise."""
         try:
             q = self._joint_state()

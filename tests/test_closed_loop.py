@@ -5,6 +5,7 @@ Convergence is judged twice: by the loop's own pixel error and, independently, b
 computed from the emulator's joint angles with our kinematics against the configured goal."""
 
 import itertools
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +96,6 @@ def test_the_demo_converges_beside_a_cpu_burner():
 def test_roi_tracking_in_the_live_loop_searches_windows_moved_by_the_commanded_twist():
     """camera.roi_tracking in the simulated cell: the tracker is told every commanded camera twist by the
     pipeline, finds the tag in its window on nearly every frame, and the run converges onto the goal."""
-    import threading
 
     from vservo.daemon.app.cell import Cell
     from vservo.daemon.app.run import make_loop
@@ -116,14 +116,21 @@ def test_roi_tracking_in_the_live_loop_searches_windows_moved_by_the_commanded_t
 
 
 def test_a_120_hz_loop_on_a_free_running_camera_ticks_on_fresh_frames_counts_the_dropped_and_converges():
-    """Issue 12 item 4: the camera renders on its own clock at 120 Hz (like the OAK's mono cameras); the
-    loop runs the law, the filter and the command on each fresh frame, never on one it already used, and
-    the frames it was too busy to take are counted in the summary, not hidden."""
-    from vservo.daemon.app.cell import Wrappers
+    """Issue 12 item 4: the camera renders on its own clock at 120 Hz in a process of its own (like the
+    OAK's mono cameras); the loop runs the law, the filter and the command on each fresh frame, never on
+    one it already used, and the frames it was too busy to take are counted in the summary, not hidden.
+    Each tick's latency runs from the frame's capture, before the loop had it, to the command."""
+    from vservo.daemon.app.cell import Cell, Wrappers
+    from vservo.daemon.app.run import make_loop
+    from vservo.daemon.state_machine import State, StateMachine
+    from vservo.sim_backends.render_process import RenderProcessCamera
 
     seqs: list[int] = []
+    cameras: list[object] = []
 
     def numbered(camera):
+        cameras.append(camera)
+
         class Numbered:
             def __init__(self) -> None:
                 self.camera = camera.camera
@@ -141,9 +148,18 @@ def test_a_120_hz_loop_on_a_free_running_camera_ticks_on_fresh_frames_counts_the
     config = load_config(REPO / "config" / "sim.yaml", [
         "robot.host=127.0.0.91", "camera.rate_hz=120", "sim.camera_timing=free-running",
         "camera.roi_tracking=true", "loop.max_duration_s=40"])
-    summary = run_once(config, wrappers=Wrappers(camera=numbered))
+    ticks = []
+    with Cell(config, Wrappers(camera=numbered)) as cell:
+        sm = StateMachine()
+        sm.transition(State.CONNECTING, "test")
+        sm.transition(State.READY, "connected")
+        summary = make_loop(cell.parts, config, sm, threading.Event(), on_tick=ticks.append).run()
+    assert isinstance(cameras[0], RenderProcessCamera)
     assert_converged_onto_goal(config, summary)
-    assert summary.extra["frames_read"] == summary.iterations
+    assert summary.extra["frames_read"] == summary.iterations == len(ticks) + 1  # the last one converged
     run_seqs = seqs[-summary.iterations:]  # the cell read one frame before the run (its warm-up)
     assert all(b > a for a, b in itertools.pairwise(seqs)), "a frame was used twice"
     assert summary.extra["frames_dropped"] == sum(b - a - 1 for a, b in itertools.pairwise(run_seqs))
+    gaps = [b - a - 1 for a, b in itertools.pairwise(run_seqs)]
+    assert [t.frames_dropped for t in ticks[1:]] == gaps[:len(ticks) - 1]
+    assert all(0 < t.processing_s < t.latency_s for t in ticks)

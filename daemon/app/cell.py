@@ -301,16 +301,16 @@ class Cell(contextlib.AbstractContextManager):
         return camera
 
     def _sim_camera(self) -> Camera:
+        """The rendered camera; with sim.camera_timing free-running it renders in a process of its own
+        (sim_backends/render_process.py), as a real camera exposes whatever the loop is doing."""
         from vservo.sim_backends.sim_camera import SimCamera
         from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
         sim = self.config.sim
         if sim is None:
             raise ConfigError(f"{self.config.source}: camera.driver: 'sim' needs a sim section")
-        link = EmulatorLink(self.config.robot.host)
         cc = self.config.camera
-        return SimCamera(
-            joint_state=lambda: np.asarray(link.state()["q"], dtype=float),
+        kwargs = dict(
             width=cc.width, height=cc.height, fovy_deg=sim.fovy_deg, X_EC=X_EC_of(self.config),
             X_BT=sim.target_in_base.matrix(), tag_id=self.config.target.tag_id,
             tag_size_m=self.config.target.tag_size_m, rate_hz=cc.rate_hz, noise_std=sim.noise_std,
@@ -318,3 +318,9 @@ class Cell(contextlib.AbstractContextManager):
             board=target_board(self.config),
             stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None, timing=sim.camera_timing,
         )
+        if sim.camera_timing == "free-running" and sim.render_process:
+            from vservo.sim_backends.render_process import RenderProcessCamera
+
+            return RenderProcessCamera(self.config.robot.host, kwargs, np.deg2rad(sim.home_q_deg))
+        link = EmulatorLink(self.config.robot.host)
+        return SimCamera(joint_state=lambda: np.asarray(link.state()["q"], dtype=float), **kwargs)

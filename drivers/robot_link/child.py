@@ -21,7 +21,6 @@ ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe 
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
 import signal
@@ -30,11 +29,11 @@ import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
+from vservo.drivers.child_lifetime import die_with_parent
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.safety.watchdogs import RobotStateFreshness
 
 log = logging.getLogger("vservo.robot_link.child")
-PR_SET_PDEATHSIG = 1
 PARENT_POLL_S = 0.02
 
 
@@ -50,15 +49,6 @@ class LinkParams:
     stop_decel: float = 2.0
     kick_period_s: float = 0.01
     state_stale_after_s: float = 0.1  # controller timestamp frozen this long: brake, refuse motion
-
-
-def _die_with_parent() -> None:
-    """Linux: SIGTERM when the parent thread dies (the watcher below covers the rest)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
 
 
 class _Child:
@@ -204,7 +194,7 @@ def child_main(conn: Connection, params: LinkParams, parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the parent, which stops us in order
     child = _Child(conn, params, parent_pid)
     signal.signal(signal.SIGTERM, lambda *_: child.parent_gone("SIGTERM"))
-    _die_with_parent()
+    die_with_parent()
     if os.getppid() != parent_pid:  # the parent died before we got here
         child.parent_gone("parent process exited")
     child.serve()

@@ -27,6 +27,10 @@ from vservo.servo.robot_state import joints_at_rest
 from vservo.servo.safety.watchdogs import robot_state_max_stale_s
 
 log = logging.getLogger(__name__)
+# this process's own receive interface only confirms standstill when the child is gone (confirm_standstill):
+# two fields at 50 Hz, not the controller's full 500 Hz stream that the loop would pay for on every tick
+STANDSTILL_RX_HZ = 50.0
+STANDSTILL_RX_FIELDS = ["timestamp", "actual_qd"]
 SPAWN_TIMEOUT_S = 20.0  # a spawned interpreter imports numpy and ur-rtde before it connects
 
 
@@ -76,7 +80,8 @@ class SupervisedRobot:
 
         try:
             with client_output_to_log():
-                self._rx = rtde_receive.RTDEReceiveInterface(self.host, self.params.frequency)
+                self._rx = rtde_receive.RTDEReceiveInterface(self.host, STANDSTILL_RX_HZ,
+                                                             STANDSTILL_RX_FIELDS)
         except RuntimeError as exc:
             self.close()
             raise HardwareError(f"robot at {self.host}: standstill receive interface: {exc}",

@@ -16,13 +16,16 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal, Observation
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
+
+if TYPE_CHECKING:
+    from vservo.daemon.loop import TickInfo
 
 log = logging.getLogger(__name__)
 
@@ -331,16 +334,23 @@ FAST_CELL = ["camera.rate_hz=120", "sim.camera_timing=free-running", "camera.roi
 
 
 def cell_stages(timer: Timer, host: str, seconds: float, overrides: list[str]) -> Iterator[StageResult]:
-    """The simulated cell as shipped (30 Hz, frames rendered on demand), then the fast loop (FAST_CELL);
-    `overrides` apply to both, after FAST_CELL's."""
-    yield cell_latency_stage(timer, host, seconds, overrides)
-    yield cell_latency_stage(timer, host, seconds, [*FAST_CELL, *overrides], "e2e:frame-to-speedL:120hz")
+    """The simulated cell as shipped (30 Hz, frames rendered on demand), then the fast loop (FAST_CELL)
+    with the renderer in its own process (the default) and, beside it for the ratio, in a thread of the
+    daemon's process; `overrides` apply to every run, after FAST_CELL's."""
+    yield from cell_latency_stages(timer, host, seconds, overrides, "e2e:frame-to-speedL")
+    fast = "e2e:frame-to-speedL:120hz"
+    yield from cell_latency_stages(timer, host, seconds, [*FAST_CELL, *overrides], fast)
+    yield from cell_latency_stages(timer, host, seconds, [*FAST_CELL, "sim.render_process=false", *overrides],
+                                   f"{fast}-render-in-loop-process")
 
 
-def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[str],
-                       name: str = "e2e:frame-to-speedL") -> StageResult:
-    """Frame capture → speedL latency per tick in the simulated cell (emulator, rendered camera, the
-    real ur-rtde client): TickInfo.latency_s of the live loop (daemon/loop.py)."""
+def cell_latency_stages(timer: Timer, host: str, seconds: float, overrides: list[str],
+                        name: str) -> Iterator[StageResult]:
+    """One run of the simulated cell (emulator, rendered camera, the real ur-rtde client): frame capture
+    → speedL latency per tick (TickInfo.latency_s of the live loop, daemon/loop.py), and `name` with
+    "frame" made "read" for the loop's own share of it (TickInfo.processing_s: camera.read returned →
+    speedL), which leaves out the camera's (the render's) part."""
+    read_name = name.replace("frame-to", "read-to", 1)
     try:
         from vservo.config import shipped
         from vservo.daemon.app.cell import Cell
@@ -351,30 +361,33 @@ def cell_latency_stage(timer: Timer, host: str, seconds: float, overrides: list[
         config = load_config(str(shipped("sim.yaml")), [
             "sim.emulator.start=true", f"robot.host={host}", f"loop.max_duration_s={seconds}", *overrides])
     except Exception as exc:
-        return skipped(name, f"no simulated cell: {exc}")
-    latencies: list[float] = []
-    ticks: list[float] = []
+        yield skipped(name, f"no simulated cell: {exc}")
+        return
+    ticks: list[TickInfo] = []
     try:
         with Cell(config) as cell:
             sm = StateMachine()
             sm.transition(State.CONNECTING, "bench perf")
             sm.transition(State.READY, "connected")
-            loop = make_loop(cell.parts, config, sm, threading.Event(),
-                             on_tick=lambda info: (ticks.append(info.t),
-                                                   info.latency_s is not None
-                                                   and latencies.append(info.latency_s * 1e6)))
-            summary = loop.run()
+            summary = make_loop(cell.parts, config, sm, threading.Event(), on_tick=ticks.append).run()
     except Exception as exc:  # no emulator (ports taken, no ur-rtde), no renderer
-        return skipped(name, f"the simulated cell did not run: {exc}")
-    intervals = np.diff(ticks) * 1e3 if len(ticks) > 1 else np.array([])
+        yield skipped(name, f"the simulated cell did not run: {exc}")
+        return
+    intervals = np.diff([info.t for info in ticks]) * 1e3
     if not intervals.size:
-        return skipped(name, f"the run ended after {len(ticks)} tick(s): {summary.stop_reason}")
-    return timer.samples(name, latencies, ticks=len(latencies), frames_read=summary.extra["frames_read"],
-                         frames_dropped=summary.extra["frames_dropped"], stop_reason=str(summary.stop_reason),
-                         camera_timing=config.sim.camera_timing,
-                         rate_hz=config.camera.rate_hz,
-                         achieved_hz=round(len(intervals) / float(np.sum(intervals)) * 1e3, 1),
-                         tick_interval_ms_p99=round(float(np.percentile(intervals, 99)), 2))
+        yield skipped(name, f"the run ended after {len(ticks)} tick(s): {summary.stop_reason}")
+        return
+    latencies = [info.latency_s * 1e6 for info in ticks if info.latency_s is not None]
+    fast_camera = config.sim.camera_timing == "free-running"
+    yield timer.samples(name, latencies, ticks=len(latencies), frames_read=summary.extra["frames_read"],
+                        frames_dropped=summary.extra["frames_dropped"], stop_reason=str(summary.stop_reason),
+                        camera_timing=config.sim.camera_timing,
+                        render_process=bool(config.sim.render_process and fast_camera),
+                        rate_hz=config.camera.rate_hz,
+                        achieved_hz=round(len(intervals) / float(np.sum(intervals)) * 1e3, 1),
+                        tick_interval_ms_p99=round(float(np.percentile(intervals, 99)), 2))
+    shares = [info.processing_s * 1e6 for info in ticks if info.processing_s is not None]
+    yield timer.samples(read_name, shares, ticks=len(shares))
 
 
 def run(calls: int = 2000, frames: int = 30, cell: bool = True, host: str = "127.0.0.78",

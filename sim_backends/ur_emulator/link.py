@@ -35,30 +35,59 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 2.0, poll: float 
 
 
 class EmulatorLink:
-    """Newline-delimited JSON requests to an emulator's sim channel, one connection per request."""
+    """Newline-delimited JSON requests to an emulator's sim channel: one connection per request, or with
+    `keep_open` one connection for every request (a camera asking for the joint angles 120 times a
+    second; reopened on the next request after a failure). Thread-safe."""
 
-    def __init__(self, host: str, port: int = SIM_PORT, timeout: float = 1.0) -> None:
-        self.host, self.port, self.timeout = host, port, timeout
+    def __init__(self, host: str, port: int = SIM_PORT, timeout: float = 1.0,
+                 keep_open: bool = False) -> None:
+        self.host, self.port, self.timeout, self.keep_open = host, port, timeout, keep_open
+        self._lock = threading.Lock()
+        self._sock: socket.socket | None = None
+        self._buf = b""
 
     def request(self, **request: object) -> dict:
+        with self._lock:
+            try:
+                line = self._exchange((json.dumps(request) + "\n").encode())
+            except OSError as exc:
+                self._drop()
+                raise HardwareError(
+                    f"emulator sim channel {self.host}:{self.port} unreachable: {exc}") from None
+            finally:
+                if not self.keep_open:
+                    self._drop()
         try:
-            with socket.create_connection((self.host, self.port), timeout=self.timeout) as s:
-                s.sendall((json.dumps(request) + "\n").encode())
-                buf = b""
-                while not buf.endswith(b"\n"):
-                    chunk = s.recv(65536)
-                    if not chunk:
-                        break
-                    buf += chunk
-        except OSError as exc:
-            raise HardwareError(f"emulator sim channel {self.host}:{self.port} unreachable: {exc}") from None
-        try:
-            reply = json.loads(buf)
+            reply = json.loads(line)
         except ValueError:
             raise HardwareError(f"emulator sim channel {self.host}:{self.port} sent no valid reply") from None
         if not reply.get("ok"):
             raise HardwareError(f"emulator refused {request.get('cmd')}: {reply.get('error')}")
         return reply
+
+    def _exchange(self, data: bytes) -> bytes:
+        """Sends one request line and returns the reply line (b"" when the channel closed first)."""
+        if self._sock is None:
+            self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout)
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._buf = b""
+        self._sock.sendall(data)
+        while b"\n" not in self._buf:
+            chunk = self._sock.recv(65536)
+            if not chunk:
+                raise ConnectionResetError("the emulator closed the sim channel")
+            self._buf += chunk
+        line, _, self._buf = self._buf.partition(b"\n")
+        return line
+
+    def _drop(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def close(self) -> None:
+        with self._lock:
+            self._drop()
 
     def state(self) -> dict:
         return self.request(cmd="state")
