@@ -91,6 +91,8 @@ class RenderProcessCamera:
 
     def read(self, timeout: float = 1.0) -> Frame:
         """The newest frame not handed out yet, waiting up to `timeout` s for it."""
+        if self._closed:
+            raise HardwareError("sim camera: used after close")
         if not self._started:
             self._request("start")
             self._started = True
@@ -156,6 +158,7 @@ class RenderProcessCamera:
         self._control.close()
         self._ring.unlink()
         self._ring.close()
+        self._wake = None  # its named semaphore is unlinked with the last reference
 
 
 def render_main(control: Connection, wake: Any, host: str, camera_kwargs: dict[str, Any],

@@ -13,6 +13,8 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.81–.85     tests/test_robot_models.py (model and TCP offset at connect)
   127.0.0.86, .87    tests/test_check_and_config.py (sim cell, silent robot)
   127.0.0.88         tests/test_serve_watchdog.py (watchdog pings during a reconnect)
+  127.0.0.91         tests/test_closed_loop.py (the 120 Hz loop on the render process)
+  127.0.0.92, .93    tests/test_render_process.py (.93 never served)
 Pick a free address for a new module and add it here.
 """
 
