@@ -115,18 +115,15 @@ class FrameRing:
 
     # ------------------------------------------------------------ reader
     def newest(self) -> Event | None:
-        """The newest event, or None before the first one (retries while the writer is mid-record; None
-        too if it never finishes: a writer that died there)."""
-        for _ in range(100_000):
-            version = int(self._event[0])
-            if version % 2:
-                continue
-            number, kind, seq, slot = (int(v) for v in self._event[1:5])
-            t_capture = float(self._event_time[0])
-            error = bytes(self._error[:int(self._event[6])]).decode(errors="replace") if kind else ""
-            if int(self._event[0]) == version:
-                return Event(number, kind, seq, slot, t_capture, error) if number else None
-        return None
+        """The newest event; None before the first one, and while the writer is mid-record (it wakes
+        the reader when done: no spinning on a writer the scheduler preempted)."""
+        version = int(self._event[0])
+        number, kind, seq, slot = (int(v) for v in self._event[1:5])
+        t_capture = float(self._event_time[0])
+        error = bytes(self._error[:int(self._event[6])]).decode(errors="replace") if kind else ""
+        if version % 2 or int(self._event[0]) != version or not number:
+            return None
+        return Event(number, kind, seq, slot, t_capture, error)
 
     def images(self, event: Event) -> list[NDArray[np.uint8]] | None:
         """Copies of the frame's images, or None when its slot holds another frame by now (or is being

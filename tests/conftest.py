@@ -15,6 +15,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.88         tests/test_serve_watchdog.py (watchdog pings during a reconnect)
   127.0.0.91         tests/test_closed_loop.py (the 120 Hz loop on the render process)
   127.0.0.92, .93    tests/test_render_process.py (.93 never served)
+  127.0.0.96         tests/test_joint_mirror.py
 Pick a free address for a new module and add it here.
 """
 

@@ -100,6 +100,8 @@ def test_a_reader_racing_a_writer_in_another_process_never_gets_a_torn_or_wrong_
             time.sleep(0.001)
         while writer.is_alive():
             event = ring.newest()
+            if event is None:  # the writer is mid-record
+                continue
             images = ring.images(event)
             if images is None:
                 refused += 1

@@ -14,6 +14,7 @@ from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import ur_pose_to_matrix
 from vservo.sim_backends.ur_emulator.controller import Controller
 from vservo.sim_backends.ur_emulator.dashboard import Dashboard
+from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
 from vservo.sim_backends.ur_emulator.net import TcpServer
 from vservo.sim_backends.ur_emulator.profiles import PROFILES
 from vservo.sim_backends.ur_emulator.rtde_server import RtdeServer
@@ -56,6 +57,7 @@ class Emulator:
         self.sim = SimChannel(host, sim_port, self)
         self._stop = threading.Event()
         self._ticker: threading.Thread | None = None
+        self.joint_mirror: JointMirror | None = None  # the arm's angles for the simulated camera
 
     @property
     def ur_servers(self) -> list[TcpServer]:
@@ -69,6 +71,8 @@ class Emulator:
         except Exception:
             self.close()
             raise
+        self.joint_mirror = JointMirror.create(self.host)
+        self.joint_mirror.publish(self.controller.t, self.controller.q)
         self._ticker = threading.Thread(target=self._run, name="controller", daemon=True)
         self._ticker.start()
 
@@ -78,6 +82,9 @@ class Emulator:
             s.close()
         if self._ticker is not None:
             self._ticker.join(timeout=2.0)
+        if self.joint_mirror is not None:
+            self.joint_mirror.close(unlink=True)
+            self.joint_mirror = None
 
     def _run(self) -> None:
         dt = self.controller.dt
@@ -97,6 +104,8 @@ class Emulator:
                 try:
                     snapshot = self.controller.step(watchdog_grace_s=lateness)
                     self.rtde.publish(self.controller.ticks, snapshot)
+                    if self.joint_mirror is not None:
+                        self.joint_mirror.publish(snapshot["t"], snapshot["q"])
                 except Exception:  # a bug must show in the log, not silently end controller time
                     log.exception("controller period failed")
                 next_tick += dt

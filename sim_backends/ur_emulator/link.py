@@ -4,6 +4,7 @@ emulator as a child process (the ur-rtde constructors hold the GIL, so it cannot
 from __future__ import annotations
 
 import json
+import logging
 import os
 import socket
 import subprocess
@@ -19,9 +20,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vservo.servo.errors import HardwareError
+from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
 READY_TIMEOUT = 10.0
+log = logging.getLogger("vservo.sim.emulator_link")
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float = 2.0, poll: float = 0.001) -> bool:
@@ -104,6 +107,22 @@ class EmulatorLink:
 
     def script_text(self) -> str | None:
         return self.request(cmd="script")["text"]
+
+
+MIRROR_MAX_AGE_S = 0.5  # joint angles older than this: the emulator is gone, not just late
+
+
+def joint_angles_source(host: str, port: int = SIM_PORT) -> Callable[[], np.ndarray]:
+    """The emulated arm's joint angles for the simulated camera: read from the emulator's shared-memory
+    mirror (joint_mirror.py) when it runs on this host, else one kept-open sim-channel request a frame."""
+    link = EmulatorLink(host, port, keep_open=True)
+    try:
+        mirror = JointMirror.attach(link.request(cmd="mirror")["path"])
+    except HardwareError as exc:
+        log.info("no joint mirror (%s): the camera asks the sim channel every frame", exc.message)
+        return lambda: np.asarray(link.state()["q"], dtype=float)
+    link.close()
+    return lambda: mirror.q(MIRROR_MAX_AGE_S)
 
 
 class EmulatorProcess:

@@ -8,6 +8,7 @@ tests, the simulated camera and fault injection. Every reply carries "ok"; failu
   {"cmd": "fault", "name": ..., ...}  see faults.FAULTS (freeze-stream takes mode, refuse-connections on)
   {"cmd": "script"}                   -> text of the last uploaded script
   {"cmd": "config", "unlock_delay": s} protective-stop unlock refusal time
+  {"cmd": "mirror"}                   -> path: the joint angles in shared memory (joint_mirror.py)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Protocol
 
 from vservo.sim_backends.ur_emulator.controller import Controller
 from vservo.sim_backends.ur_emulator.faults import FaultTarget, inject
+from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
 from vservo.sim_backends.ur_emulator.net import TcpServer, read_lines
 
 log = logging.getLogger("ur_emulator.sim")
@@ -28,6 +30,7 @@ SIM_PORT = 30100
 
 class Emulated(FaultTarget, Protocol):
     controller: Controller
+    joint_mirror: JointMirror | None
 
 
 class SimChannel:
@@ -63,7 +66,11 @@ class SimChannel:
             if "unlock_delay" in request:
                 c.unlock_delay = float(request["unlock_delay"])
             return {"unlock_delay": c.unlock_delay}
+        if cmd == "mirror":
+            if self.emulator.joint_mirror is None:
+                raise ValueError("the controller is not running")
+            return {"path": self.emulator.joint_mirror.path}
         if cmd == "fault":
             kw = {k: v for k, v in request.items() if k not in ("cmd", "name")}
             return inject(self.emulator, str(request["name"]), **kw)
-        raise ValueError(f"unknown cmd {cmd!r} (state, set_q, script, config, fault)")
+        raise ValueError(f"unknown cmd {cmd!r} (state, set_q, script, config, fault, mirror)")
