@@ -87,3 +87,15 @@ def test_the_emulators_mirror_follows_its_arm_and_goes_with_it(ur_emulator_facto
     with pytest.raises(HardwareError, match="the emulator stopped"):
         time.sleep(0.6)
         joints()
+
+
+def test_a_new_mirror_removes_the_files_of_killed_emulators_and_keeps_the_living_ones(mirror):
+    folder = os.path.dirname(mirror.path)
+    dead = os.path.join(folder, "vservo-emulator-127.0.0.250-999999999.joints")  # no such process
+    open(dead, "w").close()
+    second = JointMirror.create("test-2")
+    try:
+        assert not os.path.exists(dead)
+        assert os.path.exists(mirror.path)  # this process is alive
+    finally:
+        second.close(unlink=True)

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from vservo.servo.errors import HardwareError
 
 Array = NDArray[np.float64]
+_PREFIX, _SUFFIX = "vservo-emulator-", ".joints"
 _SLOT_WORDS = 9  # write number, host time, controller time, q[6]
 _SIZE = 8 + 2 * _SLOT_WORDS * 8
 
@@ -51,9 +52,11 @@ class JointMirror:
 
     @classmethod
     def create(cls, host: str) -> JointMirror:
-        """The emulator's side: a new file named after the emulator's host and process."""
+        """The emulator's side: a new file named after the emulator's host and process (and the files of
+        emulators that were killed before they could remove theirs, removed)."""
         folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        return cls(os.path.join(folder, f"vservo-emulator-{host}-{os.getpid()}.joints"), create=True)
+        _remove_orphans(folder)
+        return cls(os.path.join(folder, f"{_PREFIX}{host}-{os.getpid()}{_SUFFIX}"), create=True)
 
     @classmethod
     def attach(cls, path: str) -> JointMirror:
@@ -95,3 +98,14 @@ class JointMirror:
         if unlink:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.path)
+
+
+def _remove_orphans(folder: str) -> None:
+    """Mirror files whose emulator process no longer exists (a SIGKILL leaves its file behind)."""
+    for name in os.listdir(folder):
+        if not (name.startswith(_PREFIX) and name.endswith(_SUFFIX)):
+            continue
+        pid = name[:-len(_SUFFIX)].rpartition("-")[2]
+        if pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(folder, name))
