@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike
 from vservo.drivers.child_lifetime import die_with_parent
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import HardwareError, VservoError
+from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.sim_backends.camera_clock import CameraClock, run_on_clock
 from vservo.sim_backends.frame_ring import KIND_ERROR, Event, FrameRing
 
@@ -54,8 +54,11 @@ class RenderProcessCamera:
     def __init__(self, host: str, camera_kwargs: dict[str, Any], warm_q: ArrayLike,
                  spawn_timeout_s: float = SPAWN_TIMEOUT_S) -> None:
         kwargs = {**camera_kwargs, "timing": "free-running"}
+        if not {"width", "height", "rate_hz"} <= set(kwargs):
+            raise InputError("sim camera: the render process needs width, height and rate_hz "
+                             f"(got {sorted(kwargs)})")
         views = 2 if kwargs.get("stereo_baseline_m") is not None else 1
-        shape = (int(kwargs.get("height", 480)), int(kwargs.get("width", 640)), 3)
+        shape = (int(kwargs["height"]), int(kwargs["width"]), 3)  # SimCamera's RGB frames
         self._ring = FrameRing.create(RING_SLOTS, views, shape)
         self._lock = threading.Lock()  # one control request at a time
         self._taken = 0  # the number of the last event handed out

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from vservo.servo.errors import HardwareError
+from vservo.servo.errors import HardwareError, InputError
 from vservo.sim_backends import ur5e_mjcf
 from vservo.sim_backends.render_process import RenderProcessCamera
 from vservo.sim_backends.sim_camera import SimCamera
@@ -57,6 +57,31 @@ def test_its_frames_are_what_the_camera_renders_in_process_at_the_emulators_join
     finally:
         local.close()
     assert t_read - 1.0 < frame.t_capture < t_read  # the child's monotonic clock is ours
+
+
+def test_a_stereo_pair_comes_whole_with_its_baseline(emulator):
+    kwargs = {**KWARGS, "stereo_baseline_m": 0.075}
+    camera = RenderProcessCamera(HOST, kwargs, ur5e_mjcf.Q_VIEW)
+    try:
+        q = np.asarray(EmulatorLink(HOST).state()["q"], dtype=float)
+        frame = camera.read(timeout=5.0)
+    finally:
+        camera.close()
+    local = SimCamera(lambda: q, **kwargs)
+    try:
+        left, right = local.render_pair(q)
+    finally:
+        local.close()
+    np.testing.assert_array_equal(frame.image, left)
+    np.testing.assert_array_equal(frame.right.image, right)
+    assert frame.right.seq == frame.seq and frame.right.t_capture == frame.t_capture
+    np.testing.assert_array_equal(frame.X_RL, local.X_RL)
+    assert not np.array_equal(left, right)
+
+
+def test_a_camera_without_its_size_or_rate_is_refused_before_any_process_starts():
+    with pytest.raises(InputError, match="needs width, height and rate_hz"):
+        RenderProcessCamera(HOST, {"width": 160}, ur5e_mjcf.Q_VIEW)
 
 
 def test_a_slow_reader_gets_the_newest_frame_and_the_missed_ones_are_gaps_in_seq(camera):
