@@ -56,11 +56,15 @@ class CameraClock:
 
 
 def run_on_clock(clock: CameraClock, stop: threading.Event, capture: Callable[[int], Frame],
-                 put: Callable[[Frame], None], fail: Callable[[VservoError], None]) -> None:
+                 put: Callable[[Frame], None], fail: Callable[[VservoError], None],
+                 wanted: Callable[[], bool] | None = None) -> None:
     """A free-running camera: `capture(slot)` at every clock slot, the frame to `put` (or the error
     instead of it to `fail`) until `stop`. A frame is numbered by its slot, so slots a stalled render
-    missed count as dropped frames too (a sensor exposes on its clock whatever the host does)."""
+    missed count as dropped frames too (a sensor exposes on its clock whatever the host does). Slots
+    when `wanted()` is false are skipped (nobody reads: no rendering for nobody)."""
     while (slot := clock.wait(stop)) is not None:
+        if wanted is not None and not wanted():
+            continue
         try:
             frame = capture(slot)
         except VservoError as exc:

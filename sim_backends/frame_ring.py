@@ -25,7 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 ERROR_TEXT_BYTES = 512
-# the newest-event record: version, event number (1, 2, …), kind, seq, slot, t_capture, error length
+# the newest-event record: version, event number (1, 2, …), kind, seq, slot, t_capture, error length,
+# and the reader's last read (host time)
 _EVENT_WORDS = 8
 KIND_FRAME, KIND_ERROR = 0, 1
 
@@ -61,6 +62,7 @@ class FrameRing:
         words = np.frombuffer(self._map, dtype=np.int64, count=_EVENT_WORDS + self.slots)
         self._event = words[:_EVENT_WORDS]
         self._event_time = np.frombuffer(self._map, dtype=np.float64, count=1, offset=5 * 8)
+        self._read_time = np.frombuffer(self._map, dtype=np.float64, count=1, offset=7 * 8)
         self._slot_seq = words[_EVENT_WORDS:]  # the seq of the frame in each slot
         if create:
             self._slot_seq[:] = -1
@@ -113,7 +115,19 @@ class FrameRing:
         self._error[:len(error)] = np.frombuffer(error, dtype=np.uint8)
         self._event[0] += 1
 
+    def published(self) -> int:
+        """How many events the writer has published."""
+        return int(self._event[1])
+
+    def last_read(self) -> float:
+        """Host time of the reader's last read (0 before the first)."""
+        return float(self._read_time[0])
+
     # ------------------------------------------------------------ reader
+    def note_read(self, t: float) -> None:
+        """The reader is reading now (the writer renders only for a reader: FrameRing.last_read)."""
+        self._read_time[0] = t
+
     def newest(self) -> Event | None:
         """The newest event; None before the first one, and while the writer is mid-record (it wakes
         the reader when done: no spinning on a writer the scheduler preempted)."""
@@ -134,5 +148,5 @@ class FrameRing:
         return copies if int(self._slot_seq[event.slot]) == event.seq else None
 
     def close(self) -> None:
-        self._event = self._event_time = self._slot_seq = self._error = self._images = None  # type: ignore[assignment]
+        self._event = self._event_time = self._read_time = self._slot_seq = self._error = self._images = None  # type: ignore[assignment]
         self._map.close()

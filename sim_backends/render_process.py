@@ -9,6 +9,11 @@ shared memory (sim_backends/frame_ring.py): the loop's `read` waits on a semapho
 frame and never blocks the renderer. `t_capture` is the child's time.monotonic() when it sampled the
 joint angles (CLOCK_MONOTONIC is one clock for every process on the host).
 
+Like a camera, it runs on its own clock (frame k due at t0 + k/rate_hz; frames the loop was too busy for
+are gaps in seq), but it renders only while someone reads: after IDLE_AFTER_S without a read (an idle
+service between runs) it skips its slots until the next read, which waits at most a period for a fresh
+frame and never gets one from before the pause.
+
 The child renders with llvmpipe on its calling thread (LP_NUM_THREADS=0, unless the user set it): on
 two cores shared with the loop and the emulator, rasteriser threads that hand each frame around cost
 more than they parallelise. It stops when told, when its control pipe closes, or when the parent dies.
@@ -41,6 +46,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("vservo.sim.render_process")
 
+# nobody read for this long: the child stops rendering until the next read, and a frame this old is
+# never handed out (it was made before such a pause)
+IDLE_AFTER_S = 0.5
 SPAWN_TIMEOUT_S = 60.0  # a spawned interpreter imports numpy, OpenCV and MuJoCo, then makes a renderer
 CONTROL_TIMEOUT_S = 5.0
 RING_SLOTS = 4
@@ -88,6 +96,11 @@ class RenderProcessCamera:
     def child_pid(self) -> int | None:
         return self._proc.pid
 
+    @property
+    def published(self) -> int:
+        """Frames and errors the child has published so far (it renders only while someone reads)."""
+        return self._ring.published()
+
     def hide_markers(self, ids: list[int]) -> None:
         """SimCamera.hide_markers in the child (the fault suite's partial occlusion)."""
         self._request("hide_markers", [int(i) for i in ids])
@@ -96,28 +109,32 @@ class RenderProcessCamera:
         """The newest frame not handed out yet, waiting up to `timeout` s for it."""
         if self._closed:
             raise HardwareError("sim camera: used after close")
+        now = time.monotonic()
+        self._ring.note_read(now)
         if not self._started:
             self._request("start")
             self._started = True
-        deadline = time.monotonic() + timeout
+        deadline = now + timeout
         while True:
             event = self._ring.newest()
             if event is not None and event.number > self._taken:
                 self._taken = event.number
-                frame = self._frame(event)
+                frame = self._frame(event, now)
                 if frame is not None:
                     return frame
-                continue  # overwritten while we were late: a newer one is there
+                continue  # overwritten while we were late, or from before a pause: a newer one comes
             if not self._wake.acquire(timeout=max(0.0, deadline - time.monotonic())):
                 if not self._proc.is_alive():
                     raise HardwareError(f"sim camera: the render process exited (code {self._proc.exitcode})",
                                         reason="camera-lost")
                 raise HardwareError(f"sim camera: no frame within {timeout:.3g} s", reason="camera-timeout")
 
-    def _frame(self, event: Event) -> Frame | None:
+    def _frame(self, event: Event, now: float) -> Frame | None:
         if event.kind == KIND_ERROR:
             reason, _, message = event.error.partition("\t")
             raise HardwareError(message, reason=reason or None)
+        if now - event.t_capture > IDLE_AFTER_S:
+            return None
         images = self._ring.images(event)
         if images is None:
             return None
@@ -193,7 +210,8 @@ def render_main(control: Connection, wake: Any, host: str, camera_kwargs: dict[s
                 stop.set()
         publisher = _Publisher(ring, wake)
         run_on_clock(CameraClock(1.0 / float(camera_kwargs["rate_hz"])), stop, camera.capture,
-                     publisher.frame, publisher.error)
+                     publisher.frame, publisher.error,
+                     wanted=lambda: time.monotonic() - ring.last_read() < IDLE_AFTER_S)
     finally:
         camera.close()
 

@@ -95,6 +95,19 @@ def test_a_slow_reader_gets_the_newest_frame_and_the_missed_ones_are_gaps_in_seq
     assert following == sorted(set(following)) and following[0] > newest.seq
 
 
+def test_nobody_reading_costs_no_rendering_and_the_next_read_is_a_fresh_frame(camera):
+    first = camera.read(timeout=5.0)
+    time.sleep(0.7)  # past IDLE_AFTER_S: the child pauses
+    idle_from = camera.published
+    time.sleep(0.5)
+    assert camera.published == idle_from  # 30 slots at 60 Hz, none rendered
+    t_read = time.monotonic()
+    fresh = camera.read(timeout=2.0)
+    assert fresh.t_capture > t_read  # made for this read, not kept from before the pause
+    assert fresh.seq >= first.seq + 60  # the paused slots count as dropped frames
+    assert camera.published > idle_from
+
+
 def test_covered_markers_vanish_from_its_frames_and_come_back(camera):
     shown = camera.read(timeout=5.0).image
     camera.hide_markers([0])
