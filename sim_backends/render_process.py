@@ -125,9 +125,17 @@ class RenderProcessCamera:
                 continue  # overwritten while we were late, or from before a pause: a newer one comes
             if not self._wake.acquire(timeout=max(0.0, deadline - time.monotonic())):
                 if not self._proc.is_alive():
-                    raise HardwareError(f"sim camera: the render process exited (code {self._proc.exitcode})",
+                    raise HardwareError(f"sim camera: the render process {self._exit_note()}",
                                         reason="camera-lost")
                 raise HardwareError(f"sim camera: no frame within {timeout:.3g} s", reason="camera-timeout")
+
+    def _exit_note(self) -> str:
+        """How the child ended, for a one-line error: "exited (code 1)", "was killed (signal 9)"."""
+        self._proc.join(timeout=0.5)  # its pipe closes a moment before it is reaped
+        code = self._proc.exitcode
+        if code is None:
+            return "stopped answering"
+        return f"was killed (signal {-code})" if code < 0 else f"exited (code {code})"
 
     def _frame(self, event: Event, now: float) -> Frame | None:
         if event.kind == KIND_ERROR:
@@ -156,8 +164,8 @@ class RenderProcessCamera:
                                         f"{timeout:.0f} s", reason="camera-unavailable")
                 reply = self._control.recv()
             except (EOFError, OSError):
-                raise HardwareError(f"sim camera: the render process exited (code {self._proc.exitcode}) "
-                                    f"during {op}", reason="camera-lost") from None
+                raise HardwareError(f"sim camera: the render process {self._exit_note()} during {op}",
+                                    reason="camera-lost") from None
         if reply[0] == "error":
             raise HardwareError(reply[2], reason=reply[1])
         return reply[1]

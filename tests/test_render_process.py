@@ -129,6 +129,7 @@ def test_a_child_that_dies_is_a_one_line_camera_lost_and_close_is_harmless(emula
         for _ in range(100):  # a frame published before the kill may still be handed out
             camera.read(timeout=0.5)
     assert info.value.reason == "camera-lost" and "\n" not in info.value.message
+    assert "was killed (signal 9)" in info.value.message
     camera.close()
     camera.close()
 
