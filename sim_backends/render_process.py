@@ -227,10 +227,10 @@ def render_main(control: Connection, wake: Any, host: str, camera_kwargs: dict[s
 def _open_child(host: str, camera_kwargs: dict[str, Any], warm_q: list[float], ring_path: str, views: int,
                 shape: tuple[int, ...]) -> tuple[SimCamera, FrameRing]:
     from vservo.sim_backends.sim_camera import SimCamera  # MuJoCo and its GL backend: errors reach "open"
-    from vservo.sim_backends.ur_emulator.link import joint_angles_source
+    from vservo.sim_backends.ur_emulator.link import EmulatorJoints
 
     # frames come from this process's clock (run_on_clock), the camera only captures them
-    camera = SimCamera(joint_state=joint_angles_source(host), **{**camera_kwargs, "timing": "on-demand"})
+    camera = SimCamera(joint_state=EmulatorJoints(host), **{**camera_kwargs, "timing": "on-demand"})
     for _ in range(3):  # the renderer made, and llvmpipe's first-frame shader compiles done, before "open"
         camera.render_pair(warm_q)
     return camera, FrameRing.attach(ring_path, RING_SLOTS, views, shape)

@@ -13,7 +13,7 @@ import pytest
 
 from vservo.servo.errors import HardwareError
 from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
-from vservo.sim_backends.ur_emulator.link import EmulatorLink, joint_angles_source
+from vservo.sim_backends.ur_emulator.link import EmulatorJoints, EmulatorLink
 
 HOST = "127.0.0.96"
 
@@ -70,13 +70,14 @@ def test_a_reader_racing_a_writer_process_never_gets_a_torn_set_of_angles(mirror
     assert reads > 1000
 
 
-def test_the_emulators_mirror_follows_its_arm_and_goes_with_it(ur_emulator_factory):
+def test_the_emulators_mirror_follows_its_arm_and_its_restart_and_a_gone_emulator_is_one_line(
+        ur_emulator_factory):
     emu = ur_emulator_factory(HOST)
     link = EmulatorLink(HOST)
     path = link.request(cmd="mirror")["path"]
     q_set = np.radians([10.0, -80.0, 70.0, -100.0, -90.0, 5.0])
     link.set_q(q_set)
-    joints = joint_angles_source(HOST)
+    joints = EmulatorJoints(HOST)
     deadline = time.monotonic() + 2.0
     while not np.allclose(joints(), q_set) and time.monotonic() < deadline:
         time.sleep(0.005)
@@ -84,9 +85,13 @@ def test_the_emulators_mirror_follows_its_arm_and_goes_with_it(ur_emulator_facto
     np.testing.assert_allclose(joints(), link.state()["q"])
     emu.stop()
     assert not os.path.exists(path)
-    with pytest.raises(HardwareError, match="the emulator stopped"):
-        time.sleep(0.6)
+    time.sleep(0.6)  # the old mirror is stale now
+    with pytest.raises(HardwareError, match="unreachable") as info:
         joints()
+    assert "\n" not in info.value.message
+    q_again = np.radians([0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+    ur_emulator_factory(HOST, initial_q=q_again)  # the same host, a new emulator and mirror
+    np.testing.assert_allclose(joints(), q_again)
 
 
 def test_a_new_mirror_removes_the_files_of_killed_emulators_and_keeps_the_living_ones(mirror):

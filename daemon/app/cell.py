@@ -304,7 +304,7 @@ class Cell(contextlib.AbstractContextManager):
         """The rendered camera; with sim.camera_timing free-running it renders in a process of its own
         (sim_backends/render_process.py), as a real camera exposes whatever the loop is doing."""
         from vservo.sim_backends.sim_camera import SimCamera
-        from vservo.sim_backends.ur_emulator.link import joint_angles_source
+        from vservo.sim_backends.ur_emulator.link import EmulatorJoints
 
         sim = self.config.sim
         if sim is None:
@@ -322,4 +322,4 @@ class Cell(contextlib.AbstractContextManager):
             from vservo.sim_backends.render_process import RenderProcessCamera
 
             return RenderProcessCamera(self.config.robot.host, kwargs, np.deg2rad(sim.home_q_deg))
-        return SimCamera(joint_state=joint_angles_source(self.config.robot.host), **kwargs)
+        return SimCamera(joint_state=EmulatorJoints(self.config.robot.host), **kwargs)

@@ -112,17 +112,32 @@ class EmulatorLink:
 MIRROR_MAX_AGE_S = 0.5  # joint angles older than this: the emulator is gone, not just late
 
 
-def joint_angles_source(host: str, port: int = SIM_PORT) -> Callable[[], np.ndarray]:
-    """The emulated arm's joint angles for the simulated camera: read from the emulator's shared-memory
-    mirror (joint_mirror.py) when it runs on this host, else one kept-open sim-channel request a frame."""
-    link = EmulatorLink(host, port, keep_open=True)
-    try:
-        mirror = JointMirror.attach(link.request(cmd="mirror")["path"])
-    except HardwareError as exc:
-        log.info("no joint mirror (%s): the camera asks the sim channel every frame", exc.message)
-        return lambda: np.asarray(link.state()["q"], dtype=float)
-    link.close()
-    return lambda: mirror.q(MIRROR_MAX_AGE_S)
+class EmulatorJoints:
+    """The emulated arm's joint angles for the simulated camera, `joints()`: read from the emulator's
+    shared-memory mirror (joint_mirror.py) when it runs on this host, else one kept-open sim-channel
+    request a frame. A mirror gone stale is looked up again (an emulator restarted on the same host has a
+    new one); an emulator that is gone is the sim channel's one-line error."""
+
+    def __init__(self, host: str, port: int = SIM_PORT) -> None:
+        self.link = EmulatorLink(host, port, keep_open=True)
+        self._mirror = self._attach()
+
+    def _attach(self) -> JointMirror | None:
+        try:
+            return JointMirror.attach(self.link.request(cmd="mirror")["path"])
+        except HardwareError as exc:
+            log.info("no joint mirror (%s): the camera asks the sim channel every frame", exc.message)
+            return None
+
+    def __call__(self) -> np.ndarray:
+        if self._mirror is not None:
+            try:
+                return self._mirror.q(MIRROR_MAX_AGE_S)
+            except HardwareError:
+                self._mirror = self._attach()
+                if self._mirror is not None:
+                    return self._mirror.q(MIRROR_MAX_AGE_S)
+        return np.asarray(self.link.state()["q"], dtype=float)
 
 
 class EmulatorProcess:
