@@ -41,21 +41,22 @@ class Event:
     error: str  # "reason\tmessage" for KIND_ERROR
 
 
+def _size(slots: int, views: int, shape: tuple[int, ...]) -> int:
+    return (_EVENT_WORDS + slots) * 8 + ERROR_TEXT_BYTES + slots * views * int(np.prod(shape))
+
+
 class FrameRing:
     """`slots` image slots of `views` images (left, and right for a stereo pair) of `shape` uint8."""
 
     def __init__(self, path: str, slots: int, views: int, shape: tuple[int, ...], create: bool) -> None:
+        """Maps the file at `path` (sized by `create`); `create`: this side initialises the slots."""
         if slots < 2 or views < 1:
             raise ValueError(f"frame ring: need slots >= 2 and views >= 1, got {slots}, {views}")
         self.path, self.slots, self.views, self.shape = path, int(slots), int(views), tuple(shape)
-        image_bytes = int(np.prod(self.shape))
         header = (_EVENT_WORDS + self.slots) * 8 + ERROR_TEXT_BYTES
-        self.size = header + self.slots * self.views * image_bytes
-        flags = os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0)
-        fd = os.open(path, flags, 0o600)
+        self.size = _size(self.slots, self.views, self.shape)
+        fd = os.open(path, os.O_RDWR)
         try:
-            if create:
-                os.ftruncate(fd, self.size)
             self._map = mmap.mmap(fd, self.size)
         finally:
             os.close(fd)
@@ -76,10 +77,15 @@ class FrameRing:
     def create(cls, slots: int, views: int, shape: tuple[int, ...]) -> FrameRing:
         """A new ring in /dev/shm (or the temp folder where there is none), owned by the caller."""
         folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        fd, path = tempfile.mkstemp(prefix="vservo-frames-", dir=folder)
-        os.close(fd)
-        os.unlink(path)  # mkstemp only picked a free name: O_EXCL below creates it
-        return cls(path, slots, views, shape, create=True)
+        fd, path = tempfile.mkstemp(prefix="vservo-frames-", dir=folder)  # a new file, ours alone (0600)
+        try:
+            os.ftruncate(fd, _size(slots, views, tuple(shape)))
+            return cls(path, slots, views, shape, create=True)
+        except BaseException:
+            os.unlink(path)
+            raise
+        finally:
+            os.close(fd)
 
     @classmethod
     def attach(cls, path: str, slots: int, views: int, shape: tuple[int, ...]) -> FrameRing:

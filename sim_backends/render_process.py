@@ -67,7 +67,11 @@ class RenderProcessCamera:
                              f"(got {sorted(kwargs)})")
         views = 2 if kwargs.get("stereo_baseline_m") is not None else 1
         shape = (int(kwargs["height"]), int(kwargs["width"]), 3)  # SimCamera's RGB frames
-        self._ring = FrameRing.create(RING_SLOTS, views, shape)
+        try:
+            self._ring = FrameRing.create(RING_SLOTS, views, shape)
+        except OSError as exc:
+            raise HardwareError(f"sim camera: no shared memory for its frames: {exc.strerror}",
+                                reason="camera-unavailable") from None
         self._lock = threading.Lock()  # one control request at a time
         self._taken = 0  # the number of the last event handed out
         self._started = False
