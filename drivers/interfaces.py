@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.robot_state import RobotState
 
-__all__ = ["Camera", "Detection", "Detections", "Detector", "Frame", "Robot", "RobotState"]
+__all__ = ["Camera", "Detection", "Detections", "Detector", "Frame", "Robot", "RobotState", "SizedDetector"]
 
 Array = NDArray[np.float64]
 
@@ -73,6 +73,14 @@ class Camera(Protocol):
 @runtime_checkable
 class Detector(Protocol):
     def detect(self, frame: Frame) -> Detections: ...
+
+
+@runtime_checkable
+class SizedDetector(Detector, Protocol):
+    """A detector that searches faster when told the tag's expected side in pixels (the ROI tracker's
+    window search, drivers/tag_roi.py; ArucoTagDetector)."""
+
+    def detect_sized(self, frame: Frame, side_px: float) -> Detections: ...
 
 
 @runtime_checkable

@@ -5,7 +5,7 @@ not seen on the last frame or when the window's result fails the checks.
 The window runs the wrapped detector itself on a crop (a view of the frame), given the camera with its
 principal point moved by the crop's offset: pixel = f·x_d + c, so that camera is exactly the crop's, and
 the detector's corner refinement (the edge fit in undistorted pixels) and its IPPE pose are the same
-computation as on the full frame. A detector with `detect_sized` (ArucoTagDetector) is told the predicted
+computation as on the full frame. A `SizedDetector` (ArucoTagDetector: `detect_sized`) is told the predicted
 side length, and searches the window with one threshold pass sized to it. Corners are shifted back; poses
 need no change.
 
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.drivers.interfaces import Detection, Detections, Detector, Frame
+from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, SizedDetector
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.estimation import depths_from_model
 from vservo.servo.features import point_interaction_px
@@ -60,6 +60,8 @@ class RoiTagDetector:
     def __init__(self, detector: Detector, tag_id: int | None = None, tag_size_m: float | None = None,
                  settings: RoiSettings | None = None) -> None:
         self.detector = detector
+        # told the tag's size, it searches a window faster (ArucoTagDetector.detect_sized)
+        self._sized = detector if isinstance(detector, SizedDetector) else None
         self.tag_id = tag_id
         self.tag_size_m = tag_size_m if tag_size_m is not None else getattr(detector, "tag_size_m", None)
         self.settings = settings or RoiSettings()
@@ -139,9 +141,7 @@ class RoiTagDetector:
         crop = Frame(image=frame.image[y0:y1, x0:x1], t_capture=frame.t_capture,  # a view: no copy
                      seq=frame.seq, camera=crop_cam,
                      depth_m=None if frame.depth_m is None else frame.depth_m[y0:y1, x0:x1])
-        # a detector told the tag's size searches the window faster (ArucoTagDetector.detect_sized)
-        sized = getattr(self.detector, "detect_sized", None)
-        found = self.detector.detect(crop) if sized is None else sized(crop, side_px)
+        found = self.detector.detect(crop) if self._sized is None else self._sized.detect_sized(crop, side_px)
         want = self._tracked_id()
         tag = found.find(want) if want is not None else None
         if tag is None or not self._passes(tag, box, cam):
