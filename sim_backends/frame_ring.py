@@ -16,13 +16,13 @@ that the owner unlinks as soon as the writer has opened it: nothing outlives the
 from __future__ import annotations
 
 import contextlib
-import mmap
 import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from vservo.sim_backends.shared_file import create_shared_file, map_shared_file
 
 ERROR_TEXT_BYTES = 512
 # the newest-event record: version, event number (1, 2, …), kind, seq, slot, t_capture, error length,
@@ -55,11 +55,7 @@ class FrameRing:
         self.path, self.slots, self.views, self.shape = path, int(slots), int(views), tuple(shape)
         header = (_EVENT_WORDS + self.slots) * 8 + ERROR_TEXT_BYTES
         self.size = _size(self.slots, self.views, self.shape)
-        fd = os.open(path, os.O_RDWR)
-        try:
-            self._map = mmap.mmap(fd, self.size)
-        finally:
-            os.close(fd)
+        self._map = map_shared_file(path, self.size)
         words = np.frombuffer(self._map, dtype=np.int64, count=_EVENT_WORDS + self.slots)
         self._event = words[:_EVENT_WORDS]
         self._event_time = np.frombuffer(self._map, dtype=np.float64, count=1, offset=5 * 8)
@@ -75,17 +71,13 @@ class FrameRing:
 
     @classmethod
     def create(cls, slots: int, views: int, shape: tuple[int, ...]) -> FrameRing:
-        """A new ring in /dev/shm (or the temp folder where there is none), owned by the caller."""
-        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        fd, path = tempfile.mkstemp(prefix="vservo-frames-", dir=folder)  # a new file, ours alone (0600)
+        """A new ring in the shared folder (/dev/shm), owned by the caller."""
+        path = create_shared_file(_size(slots, views, tuple(shape)), prefix="vservo-frames-")
         try:
-            os.ftruncate(fd, _size(slots, views, tuple(shape)))
             return cls(path, slots, views, shape, create=True)
         except BaseException:
             os.unlink(path)
             raise
-        finally:
-            os.close(fd)
 
     @classmethod
     def attach(cls, path: str, slots: int, views: int, shape: tuple[int, ...]) -> FrameRing:

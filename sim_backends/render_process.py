@@ -3,8 +3,9 @@ device that exposes on its own clock whatever the host is doing.
 
 In one process, the loop and the renderer share the GIL and two cores: beside a busy loop thread a 3 ms
 render waits for the interpreter lock at every Python step (bench/bench_gil_pause.py), and every tick
-waits for renders. `RenderProcessCamera` runs a `SimCamera(timing="free-running")` in a spawned child
-that reads the arm's joint angles from the emulator's sim channel itself; frames come back through
+waits for renders. `RenderProcessCamera` runs a `SimCamera` in a spawned child, which captures a frame
+at every slot of its own clock (camera_clock.run_on_clock) and reads the arm's joint angles itself, from
+the emulator's shared-memory mirror (ur_emulator/link.py EmulatorJoints); frames come back through
 shared memory (sim_backends/frame_ring.py): the loop's `read` waits on a semaphore, copies the newest
 frame and never blocks the renderer. `t_capture` is the child's time.monotonic() when it sampled the
 joint angles (CLOCK_MONOTONIC is one clock for every process on the host).
@@ -56,17 +57,17 @@ RING_SLOTS = 4
 
 class RenderProcessCamera:
     """A `drivers.interfaces.Camera`: `SimCamera(**camera_kwargs)` rendering in a child process that
-    reads the joint angles from the emulator at `host`. Opened (renderer made, first render done) by the
+    reads the joint angles from the emulator at `host` (the child's clock makes the timing: a `timing`
+    in camera_kwargs is ignored). Opened (renderer made, first render done) by the
     constructor; its clock starts with the first read, as SimCamera's own does."""
 
     def __init__(self, host: str, camera_kwargs: dict[str, Any], warm_q: ArrayLike,
                  spawn_timeout_s: float = SPAWN_TIMEOUT_S) -> None:
-        kwargs = {**camera_kwargs, "timing": "free-running"}
-        if not {"width", "height", "rate_hz"} <= set(kwargs):
+        if not {"width", "height", "rate_hz"} <= set(camera_kwargs):
             raise InputError("sim camera: the render process needs width, height and rate_hz "
-                             f"(got {sorted(kwargs)})")
-        views = 2 if kwargs.get("stereo_baseline_m") is not None else 1
-        shape = (int(kwargs["height"]), int(kwargs["width"]), 3)  # SimCamera's RGB frames
+                             f"(got {sorted(camera_kwargs)})")
+        views = 2 if camera_kwargs.get("stereo_baseline_m") is not None else 1
+        shape = (int(camera_kwargs["height"]), int(camera_kwargs["width"]), 3)  # SimCamera's RGB frames
         try:
             self._ring = FrameRing.create(RING_SLOTS, views, shape)
         except OSError as exc:
@@ -82,7 +83,7 @@ class RenderProcessCamera:
         self._control, child_control = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(
             target=render_main, name="vservo-render", daemon=True,
-            args=(child_control, self._wake, host, kwargs, [float(v) for v in np.ravel(warm_q)],
+            args=(child_control, self._wake, host, camera_kwargs, [float(v) for v in np.ravel(warm_q)],
                   self._ring.path, views, shape, os.getpid()))
         try:
             self._proc.start()

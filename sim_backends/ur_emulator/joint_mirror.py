@@ -14,15 +14,14 @@ whole, so a reader never waits on the emulator's scheduling. Its path comes from
 from __future__ import annotations
 
 import contextlib
-import mmap
 import os
-import tempfile
 import time
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vservo.servo.errors import HardwareError
+from vservo.sim_backends.shared_file import create_shared_file, map_shared_file, shared_folder
 
 Array = NDArray[np.float64]
 _PREFIX, _SUFFIX = "vservo-emulator-", ".joints"
@@ -32,14 +31,9 @@ _SIZE = 8 + 2 * _SLOT_WORDS * 8
 
 class JointMirror:
     def __init__(self, path: str, create: bool) -> None:
+        """Maps the mirror file at `path`; `create`: this side (the emulator's) initialises it."""
         self.path = path
-        fd = os.open(path, os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0), 0o600)
-        try:
-            if create:
-                os.ftruncate(fd, _SIZE)
-            self._map = mmap.mmap(fd, _SIZE)
-        finally:
-            os.close(fd)
+        self._map = map_shared_file(path, _SIZE)
         self._newest = np.frombuffer(self._map, dtype=np.int64, count=1)
         words = np.frombuffer(self._map, dtype=np.int64, count=2 * _SLOT_WORDS, offset=8)
         self._slot_write = words[::_SLOT_WORDS]  # the write number in each slot
@@ -54,9 +48,9 @@ class JointMirror:
     def create(cls, host: str) -> JointMirror:
         """The emulator's side: a new file named after the emulator's host and process (and the files of
         emulators that were killed before they could remove theirs, removed)."""
-        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        _remove_orphans(folder)
-        return cls(os.path.join(folder, f"{_PREFIX}{host}-{os.getpid()}{_SUFFIX}"), create=True)
+        _remove_orphans(shared_folder())
+        name = f"{_PREFIX}{host}-{os.getpid()}{_SUFFIX}"
+        return cls(create_shared_file(_SIZE, _PREFIX, name=name), create=True)
 
     @classmethod
     def attach(cls, path: str) -> JointMirror:

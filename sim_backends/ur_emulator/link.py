@@ -69,7 +69,8 @@ class EmulatorLink:
         return reply
 
     def _exchange(self, data: bytes) -> bytes:
-        """Sends one request line and returns the reply line (b"" when the channel closed first)."""
+        """Sends one request line and returns the reply line (ConnectionResetError when the channel
+        closed first)."""
         if self._sock is None:
             self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout)
             self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
