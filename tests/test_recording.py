@@ -389,16 +389,41 @@ def _load_make_fixtures():
     return module
 
 
-@pytest.mark.parametrize("name", ["sim_ibvs_raw.mcap", "sim_ibvs_jpeg.mcap"])
-def test_committed_sim_recordings_replay_bit_identically(name, capsys):
+@pytest.fixture(scope="module")
+def fresh_run(tmp_path_factory):
+    """A small simulated run recorded here, now (raw images): its replay on this machine is bit for bit."""
+    path = tmp_path_factory.mktemp("fresh") / "run.mcap"
+    summary = _load_make_fixtures().record_sim_run(path, "127.0.0.53", "raw", 1.0)
+    assert summary.recording == str(path) and summary.iterations >= 5, summary
+    return path, summary
+
+
+def _replay_cli(capsys, *argv: str) -> tuple[int, dict, str]:
     from vservo.daemon.cli import main
 
-    code = main(["replay", str(FIXTURES / name), "--json"])
-    report = json.loads(capsys.readouterr().out)
+    code = main(["replay", *argv, "--json"])
+    captured = capsys.readouterr()
+    return code, json.loads(captured.out), captured.err
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("name", ["sim_ibvs_raw.mcap", "sim_ibvs_jpeg.mcap"])
+def test_committed_sim_recordings_replay_on_any_cpu(name, capsys):
+    """A recording made on another machine replays within the tolerance, which is far above another
+    CPU's rounding (every SIMD path off and another BLAS core type move these twists by under 1e-14
+    m/s) and far below a change of the pipeline (test_replay_within_tolerance_still_catches_a_change);
+    bit for bit when this machine's numeric environment is the recording's."""
+    from vservo.daemon.app.replay import TOLERANCE
+    from vservo.drivers.recording.environment import numeric_environment
+
+    code, report, _ = _replay_cli(capsys, str(FIXTURES / name))
     assert report["frames"] >= 20 and report["commands"] == report["frames"]
     assert report["tick_times"] == "recorded"
     assert report["detections"] == ("recorded" if "jpeg" in name else "rerun")
+    same = read_recording(FIXTURES / name).environment == numeric_environment()
+    assert report["comparison"] == ("bitwise" if same else "tolerance"), report
     assert report["commands_match"] and report["raw_match"] and code == 0, REGENERATE
+    assert report["max_abs_diff"] <= (0.0 if same else TOLERANCE)
 
 
 def test_committed_sim_recording_is_a_real_servo_run():
@@ -415,39 +440,83 @@ def test_committed_sim_recording_is_a_real_servo_run():
     p = np.array([t.get(ch.ROBOT_STATE).X_BE[:3, 3] for t in ticks])
     assert np.linalg.norm(p[-1] - p[0]) > 1e-3
     assert rec.first(ch.GOAL) is not None and rec.first(ch.CALIBRATION)["X_EC"] is not None
-
-
-def test_a_salvaged_crashed_run_replays_up_to_its_last_chunk(tmp_path, capsys):
-    from vservo.daemon.cli import main
-
-    data = (FIXTURES / "sim_ibvs_raw.mcap").read_bytes()
-    cut = tmp_path / "crashed.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
-    assert main(["replay", str(cut), "--json"]) == 2
-    assert main(["replay", str(cut), "--json", "--salvage"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert not report["complete"] and 5 < report["commands"] < 31 and report["commands_match"], REGENERATE
+    assert rec.environment is not None and rec.environment["numpy"]
 
 
 @pytest.mark.sim
-def test_record_a_simulated_run_and_replay_it(tmp_path):
-    """`vservo run --record` on the simulator, then replay: the same commands bit for bit; with another
-    gain the replay notices (the comparison can fail)."""
+@pytest.mark.numerics
+def test_record_a_simulated_run_and_replay_it(fresh_run):
+    """`vservo run --record` on the simulator, then replay on the same machine: the same commands bit for
+    bit; with another gain the replay notices (the comparison can fail)."""
     from dataclasses import replace
 
     from vservo.daemon.app.replay import recorded_config, replay
 
-    path = tmp_path / "run.mcap"
-    summary = _load_make_fixtures().record_sim_run(path, "127.0.0.53", "raw", 1.0)
-    assert summary.recording == str(path) and summary.iterations >= 5, summary
+    path, summary = fresh_run
     rec = read_recording(path)
     report = replay(rec)
+    assert report.comparison == "bitwise" and report.environment_differences == [], report
     assert report.commands == summary.iterations == report.frames, (summary, report)
     assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0, report
     config = recorded_config(rec)
     other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
     # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
     assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0
+
+
+@pytest.mark.sim
+@pytest.mark.numerics
+def test_a_salvaged_crashed_run_replays_up_to_its_last_chunk(fresh_run, tmp_path, capsys):
+    path, summary = fresh_run
+    data = path.read_bytes()
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    from vservo.daemon.cli import main
+
+    assert main(["replay", str(cut), "--json"]) == 2
+    capsys.readouterr()
+    code, report, _ = _replay_cli(capsys, str(cut), "--salvage")
+    assert code == 0 and report["comparison"] == "bitwise", report
+    assert not report["complete"] and 3 < report["commands"] < summary.iterations and report["commands_match"]
+
+
+@pytest.mark.sim
+@pytest.mark.numerics
+def test_a_recording_from_another_numeric_environment_replays_within_the_tolerance(fresh_run, tmp_path,
+                                                                                   capsys):
+    """The same run, its environment record saying another CPU made it: compared within the tolerance,
+    said so in one line and in --json, exit 0; forced bit for bit it still matches (it was made here)."""
+    from vservo.daemon.app.replay import TOLERANCE
+
+    path, _ = fresh_run
+    def other_cpu(name: str, m: dict) -> dict:
+        return {**m, "numpy_simd": "X86_V2 X86_V3"} if name == "vservo.environment" else m
+
+    other = rewrite(path, tmp_path / "other.mcap", lambda t, d: d, metadata=other_cpu)
+    code, report, err = _replay_cli(capsys, str(other))
+    assert code == 0 and report["comparison"] == "tolerance" and report["tolerance"] == TOLERANCE, report
+    assert report["commands_match"] and report["environment_differences"] == [
+        f"numpy_simd: X86_V2 X86_V3 -> {read_recording(path).environment['numpy_simd']}"]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "another numeric environment (numpy_simd" in lines[0], err
+    assert "within 1e-09" in lines[0]
+    code, report, _ = _replay_cli(capsys, str(other), "--comparison", "bitwise")
+    assert code == 0 and report["comparison"] == "bitwise" and report["max_abs_diff"] == 0.0
+
+
+@pytest.mark.numerics
+def test_replay_within_tolerance_still_catches_a_change():
+    """The tolerance is no licence: the committed run replayed with the gain changed by one part in a
+    million differs by far more than it, and fails."""
+    from dataclasses import replace
+
+    from vservo.daemon.app.replay import TOLERANCE, recorded_config, replay
+
+    rec = read_recording(FIXTURES / "sim_ibvs_jpeg.mcap")
+    config = recorded_config(rec)
+    changed = replace(config, law=replace(config.law, gain=config.law.gain * (1 + 1e-6)))
+    report = replay(rec, changed, comparison="tolerance")
+    assert not report.commands_match and report.max_abs_diff > 100 * TOLERANCE, report
 
 
 def test_non_finite_numbers_round_trip_and_the_json_stays_strict(tmp_path):
@@ -480,7 +549,6 @@ def test_non_finite_numbers_round_trip_and_the_json_stays_strict(tmp_path):
                 json.loads(message.data, parse_constant=strict)
 
 
-@pytest.mark.sim
 def _early_end(proc: subprocess.Popen, log_path: Path) -> str:
     """Why a run ended by itself: its stop reason (the --json summary), else its last log lines."""
     out = proc.stdout.read() if proc.stdout else ""
@@ -492,6 +560,7 @@ def _early_end(proc: subprocess.Popen, log_path: Path) -> str:
         return f"exit {proc.returncode}, no summary; last log lines: " + " | ".join(tail)
 
 
+@pytest.mark.sim
 def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
     """The daemon itself, killed with SIGKILL mid-run (with its emulator: one process group), leaves a
     recording that `vservo replay --salvage` replays up to its last chunk with matching commands."""
@@ -534,9 +603,10 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
 FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_raw.mcap"
 
 
-def rewrite(src: Path, dst: Path, edit) -> Path:
+def rewrite(src: Path, dst: Path, edit, metadata=lambda name, m: m) -> Path:
     """A copy of an MCAP file, message by message in file order, with `edit(topic, dict)` applied to
-    every JSON message (it returns the dict to write)."""
+    every JSON message (it returns the dict to write) and `metadata(name, dict)` to every metadata
+    record."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -544,7 +614,7 @@ def rewrite(src: Path, dst: Path, edit) -> Path:
         reader, writer = make_reader(f), Writer(g)
         writer.start(profile="vservo")
         for m in reader.iter_metadata():
-            writer.add_metadata(m.name, dict(m.metadata))
+            writer.add_metadata(m.name, metadata(m.name, dict(m.metadata)))
         schemas, channels = {}, {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             if schema is not None and schema.id not in schemas:
@@ -573,12 +643,14 @@ def _first(topic: str, change):
     return edit
 
 
-def test_unedited_rewrite_still_replays_bit_identically(tmp_path, capsys):
-    from vservo.daemon.cli import main
-
-    copy = rewrite(FIXTURE, tmp_path / "copy.mcap", lambda t, d: d)
-    assert main(["replay", str(copy), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["commands_match"] is True
+@pytest.mark.sim
+@pytest.mark.numerics
+def test_unedited_rewrite_still_replays_bit_identically(fresh_run, tmp_path, capsys):
+    """The rewrite the malformed-replay tests edit changes nothing by itself: a copy of a run recorded
+    here replays bit for bit."""
+    copy = rewrite(fresh_run[0], tmp_path / "copy.mcap", lambda t, d: d)
+    code, report, _ = _replay_cli(capsys, str(copy))
+    assert code == 0 and report["comparison"] == "bitwise" and report["commands_match"] is True, report
 
 
 @pytest.mark.parametrize(

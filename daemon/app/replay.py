@@ -2,10 +2,12 @@
 
 Each recorded tick gives `Pipeline.tick(frame, robot_state, now)` the recorded frame, robot state and
 tick time (`/vservo/tick` {"now", "frame_seq"}, written by daemon/loop.py), as the live loop did; the
-replayed twists before (V_B_raw) and after (V_B_cmd) the safety filter must equal the recorded ones
-bit for bit. With `detections="recorded"` the
-detector is replaced by the recorded detections (needed for JPEG recordings, whose decoded pixels are
-not what the live detector saw).
+replayed twists before (V_B_raw) and after (V_B_cmd) the safety filter are compared with the recorded
+ones: bit for bit when the recording was made in this numeric environment
+(drivers/recording/environment.py), else to TOLERANCE on every component, since another CPU's SIMD and
+BLAS paths round differently (docs/recording.md). With `detections="recorded"` the detector is replaced
+by the recorded detections (needed for JPEG recordings, whose decoded pixels are not what the live
+detector saw).
 """
 
 from __future__ import annotations
@@ -21,10 +23,16 @@ from vservo.daemon.pipeline import Pipeline
 from vservo.drivers.interfaces import Detector, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.checks import MessageError, check_replayable_state
+from vservo.drivers.recording.environment import differences, numeric_environment
 from vservo.drivers.recording.reader import Recording, Tick
 from vservo.drivers.recording.replay import END_OF_RECORDING, RecordedDetector, ReplayCamera, ReplayRobot
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.stop_reason import StopCode
+
+# m/s and rad/s, per twist component: far above what another CPU's rounding moves a tick's twist, far
+# below what any change of the code or the config does (docs/recording.md gives the figures)
+TOLERANCE = 1e-9
+COMPARISONS = ("auto", "bitwise", "tolerance")
 
 
 @dataclass
@@ -32,8 +40,9 @@ class ReplayReport:
     recording: str
     frames: int  # frames in the recording
     commands: int  # recorded commands compared
-    commands_match: bool  # every V_B_cmd equal bit for bit, and the replay stopped where the run did
-    raw_match: bool  # every V_B_raw (before the safety filter) equal bit for bit
+    commands_match: bool  # every V_B_cmd the same (as `comparison` says), and the replay stopped where the
+    # run did
+    raw_match: bool  # every V_B_raw (before the safety filter) the same
     mismatches: int
     first_mismatch_tick: int | None
     max_abs_diff: float
@@ -43,6 +52,9 @@ class ReplayReport:
     image_encoding: str
     detections: str  # "rerun" or "recorded"
     tick_times: str  # "recorded" (/vservo/tick) or "frame-capture" (older recordings: safety dt differs)
+    comparison: str  # "bitwise" (recorded in this numeric environment) or "tolerance"
+    tolerance: float | None  # the largest difference allowed per twist component, for "tolerance"
+    environment_differences: list[str]  # what differs from the recording's numeric environment
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -110,13 +122,32 @@ def _replayable_state(recording: Recording, index: int, tick: Tick) -> RobotStat
     return state
 
 
-def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+def _same(a: np.ndarray | None, b: np.ndarray | None, tolerance: float | None) -> bool:
+    """Bit for bit (tolerance None), or every component within the tolerance."""
     if a is None or b is None:
         return a is None and b is None
-    return a.shape == b.shape and a.tobytes() == b.tobytes()
+    if a.shape != b.shape:
+        return False
+    if tolerance is None:
+        return a.tobytes() == b.tobytes()
+    return bool(np.all((np.abs(a - b) <= tolerance) | (a == b)))
 
 
-def replay(recording: Recording, config: Config | None = None, detections: str = "auto") -> ReplayReport:
+def choose_comparison(recording: Recording, comparison: str = "auto") -> tuple[str, list[str]]:
+    """("bitwise" or "tolerance", what differs from the recording's numeric environment): auto compares
+    bit for bit only when nothing differs."""
+    if comparison not in COMPARISONS:
+        raise InputError(f"comparison must be one of {', '.join(COMPARISONS)}, not {comparison!r}")
+    diffs = differences(recording.environment, numeric_environment())
+    if comparison == "auto":
+        comparison = "tolerance" if diffs else "bitwise"
+    return comparison, diffs
+
+
+def replay(recording: Recording, config: Config | None = None, detections: str = "auto",
+           comparison: str = "auto") -> ReplayReport:
+    comparison, diffs = choose_comparison(recording, comparison)
+    tolerance = TOLERANCE if comparison == "tolerance" else None
     config = config or recorded_config(recording)
     detector, mode = _detector(config, recording, detections)
     pipeline = make_pipeline(config, detector, recorded_tcp_offset(recording.values(ch.CALIBRATION)))
@@ -143,12 +174,13 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
         recorded_cmd = tick.get(ch.TWIST_CMD)
         if recorded_cmd is not None or ch.TWIST_CMD in tick.values:
             compared += 1
-            if not _same(np.asarray(result.V_B_cmd, dtype=float), recorded_cmd):
+            V_B_cmd = np.asarray(result.V_B_cmd, dtype=float)
+            if not _same(V_B_cmd, recorded_cmd, tolerance):
                 mismatches += 1
                 first_bad = camera.index if first_bad is None else first_bad
-                if recorded_cmd is not None:
-                    max_diff = max(max_diff, float(np.max(np.abs(result.V_B_cmd - recorded_cmd))))
-        raw_ok &= _same(np.asarray(result.V_B_raw, dtype=float), tick.get(ch.TWIST_RAW))
+            if recorded_cmd is not None and recorded_cmd.shape == V_B_cmd.shape:
+                max_diff = max(max_diff, float(np.max(np.abs(V_B_cmd - recorded_cmd), initial=0.0)))
+        raw_ok &= _same(np.asarray(result.V_B_raw, dtype=float), tick.get(ch.TWIST_RAW), tolerance)
         if result.converged or result.stop_reason:
             replay_stop = StopCode.CONVERGED.value if result.converged else result.stop_reason.label
             robot.stop(config.robot.stop_decel_m_s2)
@@ -162,5 +194,6 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
         mismatches=mismatches, first_mismatch_tick=first_bad, max_abs_diff=max_diff, replay_stop=replay_stop,
         recorded_stop=recorded_stop.get("reason") if isinstance(recorded_stop, dict) else None,
         complete=recording.complete, image_encoding=recording.image_encoding, detections=mode,
-        tick_times="recorded" if have_times else "frame-capture",
+        tick_times="recorded" if have_times else "frame-capture", comparison=comparison,
+        tolerance=tolerance, environment_differences=diffs,
     )

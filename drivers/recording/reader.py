@@ -31,6 +31,7 @@ from vservo.drivers.interfaces import Frame
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording import codec
 from vservo.drivers.recording.checks import MessageError, check_message
+from vservo.drivers.recording.environment import METADATA_NAME
 from vservo.drivers.recording.images import decode_image
 from vservo.servo.errors import InputError
 
@@ -76,6 +77,12 @@ class Recording:
     @property
     def image_encoding(self) -> str:
         return self.metadata.get("vservo", {}).get("image_encoding", "")
+
+    @property
+    def environment(self) -> dict[str, str] | None:
+        """The numeric environment the run was computed in (drivers/recording/environment.py); None for
+        recordings made before it was recorded."""
+        return self.metadata.get(METADATA_NAME)
 
     def topics(self) -> list[str]:
         return sorted({e.topic for e in self.entries})

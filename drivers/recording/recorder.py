@@ -23,6 +23,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from vservo.drivers.interfaces import Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording import codec, foxglove_views, images
+from vservo.drivers.recording.environment import METADATA_NAME, numeric_environment
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.laws.base import Goal, LawOutput
 
@@ -69,6 +70,7 @@ class Recorder:
             "recording_version": ch.RECORDING_VERSION, "image_encoding": image_encoding,
             "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         })
+        self._writer.write_metadata(METADATA_NAME, numeric_environment())
         self._last_flush = time.monotonic()
         self.server = None
         if live_view:
