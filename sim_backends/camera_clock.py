@@ -42,6 +42,10 @@ class CameraClock:
         self._t0: float | None = None
         self._k = 0
 
+    def slot_time(self, k: int) -> float | None:
+        """When slot k is due (host monotonic seconds), None before the clock started."""
+        return None if self._t0 is None else self._t0 + k * self.period_s
+
     def wait(self, stop: threading.Event) -> int | None:
         """Sleeps until the next slot and returns its number k (the frame's seq), or None when `stop` was
         set meanwhile."""

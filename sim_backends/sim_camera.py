@@ -130,7 +130,7 @@ class SimCamera:
         self.tag_size_m = float(tag_size_m)
         self.timing = timing
         self._pacer = FramePacer(1.0 / float(rate_hz))
-        self._clock = CameraClock(1.0 / float(rate_hz))
+        self.clock = CameraClock(1.0 / float(rate_hz))  # the free-running sensor's
         self._latest = NewestFrame("sim camera")
         self._producer: threading.Thread | None = None
         self._producer_lock = threading.Lock()
@@ -218,7 +218,7 @@ class SimCamera:
 
     def _free_run(self) -> None:
         """The free-running camera's producer thread: every clock slot's frame into the slot."""
-        run_on_clock(self._clock, self._stop_producing, self.capture, self._latest.put, self._latest.fail)
+        run_on_clock(self.clock, self._stop_producing, self.capture, self._latest.put, self._latest.fail)
 
     def capture(self, seq: int) -> Frame:
         """Frame number `seq` of the arm as it is now: joint state, render, sensor noise."""

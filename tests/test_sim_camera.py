@@ -222,8 +222,9 @@ def test_a_free_running_camera_hands_a_slow_reader_the_newest_frame_and_numbers_
 
 
 def test_a_free_running_camera_never_hands_out_a_frame_twice_and_keeps_its_clock() -> None:
-    """A reader faster than the camera waits for each fresh frame; frame seq is the clock's slot, so
-    capture times are at least (seq difference) × period apart."""
+    """A reader faster than the camera waits for each fresh frame; frame seq is the clock's slot, so a
+    frame is never captured before its slot is due (a busy machine may capture it later, never
+    earlier), and capture times grow with seq."""
     camera = _free_running(SettableJoints(ur5e_mjcf.Q_VIEW), rate_hz=40.0)
     try:
         camera.read(timeout=2.0)  # makes the renderer
@@ -232,8 +233,9 @@ def test_a_free_running_camera_never_hands_out_a_frame_twice_and_keeps_its_clock
         camera.close()
     seqs = [f.seq for f in frames]
     assert seqs == sorted(set(seqs)), seqs
-    for f in frames[1:]:
-        assert f.t_capture - frames[0].t_capture >= (f.seq - frames[0].seq) / 40.0 - 1e-3
+    assert [f.t_capture for f in frames] == sorted({f.t_capture for f in frames})
+    for f in frames:
+        assert f.t_capture >= camera.clock.slot_time(f.seq), (f.seq, f.t_capture - camera.clock.slot_time(0))
 
 
 def test_a_free_running_camera_reports_a_joint_state_failure_once_and_recovers_then_stops_on_close() -> None:
