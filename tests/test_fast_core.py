@@ -17,6 +17,8 @@ from vservo.servo.linalg import pinv_solve
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 from vservo.servo.twist import saturate
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 DIST = (-0.28, 0.09, 1.2e-3, -8e-4, -0.012)
 CAM = PinholeCamera(610.0, 605.0, 321.3, 238.7, 640, 480, dist=DIST)
 # radial terms only: the undistortion then iterates one real scale factor per point (camera.py)

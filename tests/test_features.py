@@ -10,6 +10,8 @@ from vservo.servo import features as F  # noqa: N812
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 CAM = PinholeCamera(600.0, 650.0, 320.0, 240.0, 640, 480)
 RNG = np.random.default_rng(7)
 

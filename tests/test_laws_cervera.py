@@ -11,6 +11,8 @@ from vservo.servo.laws.base import Goal, Observation
 from vservo.servo.laws.registry import make_law
 from vservo.servo.se3 import exp_se3, exp_so3, inv, log_so3, make_pose, skew, transform_points
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 CAM = PinholeCamera(600.0, 620.0, 320.0, 240.0, 640, 480)
 # regular tetrahedron centred on T's origin: Σ b_i b_iᵀ ∝ I, so M (eq. 19) is diagonal
 TETRA = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) * 0.04

@@ -16,6 +16,8 @@ from vservo.servo.estimation import (
 )
 from vservo.servo.se3 import exp_so3, make_pose, pose_distance, transform_points
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 TAG = np.array([[-0.05, 0.05, 0], [0.05, 0.05, 0], [0.05, -0.05, 0], [-0.05, -0.05, 0]])
 
 

@@ -13,6 +13,8 @@ from vservo.servo.laws.base import Goal, Observation
 from vservo.servo.laws.registry import LAW_NAMES, make_law
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 CAM = PinholeCamera(600.0, 600.0, 320.0, 240.0, 640, 480, dist=(-0.2, 0.05, 0.001, -0.001, 0.0))
 P_T = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])
 

@@ -13,6 +13,8 @@ from vservo.servo.laws.registry import make_law
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 from vservo.sim_backends.scenario import SCENARIO_DIR, load_scenario, run_scenario
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 CAM = PinholeCamera(800.0, 800.0, 256.0, 256.0, 512, 512)
 SQUARE = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]])
 

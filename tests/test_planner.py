@@ -32,6 +32,8 @@ from vservo.sim_backends.scenario import (
     run_scenario,
 )
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 RNG = np.random.default_rng(20261215)
 
 

@@ -17,6 +17,8 @@ from vservo.servo import ur5e
 from vservo.servo.errors import ConfigError
 from vservo.servo.safety import FilterState, SafetyFilter, SafetyLimits, SafetyStatus, safety_step
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 Q_HOME = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])  # cond(J) ≈ 8: far from singularities
 FREE = SafetyLimits(max_linear_accel_m_s2=math.inf, max_angular_accel_rad_s2=math.inf,
                     workspace_min_m=(-5.0, -5.0, -5.0), workspace_max_m=(5.0, 5.0, 5.0))

@@ -24,6 +24,8 @@ from vservo.sim_backends.scenario import (
     run_scenario,
 )
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 
 def _sc(name: str) -> Scenario:
     return load_scenario(SCENARIO_DIR / f"{name}.yaml")

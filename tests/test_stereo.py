@@ -27,6 +27,8 @@ from vservo.sim_backends.scenario import (
     run_scenario,
 )
 
+pytestmark = pytest.mark.numerics  # results decided by rounding: .ci/run reruns them
+
 CAM = PinholeCamera(300.0, 450.0, 99.5, 99.5, 200, 200)
 B = 0.118
 X_RL = make_pose(None, [-B, 0.0, 0.0])  # rectified: right camera 118 mm along the left one's x
