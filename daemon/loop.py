@@ -19,6 +19,7 @@ from vservo.daemon.pipeline import Pipeline, TickResult
 from vservo.daemon.state_machine import State, StateMachine, Transition, TransitionError
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
 from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
@@ -118,7 +119,8 @@ class ServoLoop:
         self.accel = accel
         self.max_duration_s = max_duration_s
         self.frame_timeout_s = frame_timeout_s
-        self.tap = tap or (lambda channel, t, message: None)
+        self._tap_to = tap or (lambda channel, t, message: None)
+        self._recording_failure: StopReason | None = None
         self.stop_event = stop_event or threading.Event()
         self.law_name = law_name
         self.sm = sm
@@ -133,6 +135,17 @@ class ServoLoop:
         self._transitions_lock = threading.Lock()
         _listener_for(self.sm).target = self
         channel.on_timeout = self._on_channel_timeout
+
+    def tap(self, channel: str, t: float, message: object) -> None:
+        """Records through the run's tap. A recording that cannot be written (a full disk) stops the
+        run with its own reason (recording-failed) at the end of the tick, never with an exception;
+        nothing more is recorded."""
+        if self._recording_failure is not None:
+            return
+        try:
+            self._tap_to(channel, t, message)
+        except RecordingError as exc:
+            self._recording_failure = exc.stop_reason
 
     # ------------------------------------------------------------ asynchronous events
     def _on_channel_timeout(self, reason: StopReason) -> None:
@@ -217,6 +230,7 @@ class ServoLoop:
                         reason = self._send(frame, result, t_in)
                 finally:  # the tick's record (JPEG, JSON) after its command: not in the latency
                     self._record(frame, state, now, result)
+                reason = reason or self._recording_failure
                 if reason:
                     converged = reason.code is StopCode.CONVERGED
                     break
@@ -253,8 +267,8 @@ class ServoLoop:
 
     def _between_ticks(self, t0: float) -> StopReason | None:
         self._flush_transitions()
-        if self._async_reason:
-            return self._async_reason
+        if self._async_reason or self._recording_failure:
+            return self._async_reason or self._recording_failure
         if self.stop_event.is_set():
             return StopReason(StopCode.STOP_REQUESTED, "stop requested (signal)")
         if time.monotonic() - t0 > self.max_duration_s:

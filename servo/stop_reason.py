@@ -53,6 +53,7 @@ class StopCode(StrEnum):
     SAFETY_INVALID_COMMAND = "safety:invalid-command"
     SAFETY_HOLD = "safety:hold"  # the filter brought the twist to zero without a stop (at a wall or limit)
     PLAN_REFUSED = "plan-refused"  # no admissible path (the reason is the detail); nothing moved
+    RECORDING_FAILED = "recording-failed"  # the run's recording cannot be written (a full disk)
     HARDWARE = "hardware"  # any other HardwareError / VservoError (its own reason is the detail)
     EXCEPTION = "exception"  # a bug: any other exception (its type is the detail)
 
@@ -69,7 +70,8 @@ _OUTCOME: dict[StopCode, Outcome] = {
         StopCode.EMERGENCY_STOP, StopCode.PROTECTIVE_STOP, StopCode.CONTROL_SCRIPT_NOT_RUNNING,
         StopCode.ROBOT_STATE_STALE, StopCode.ROBOT_REFUSED_COMMAND, StopCode.ROBOT_LINK_STUCK,
         StopCode.ROBOT_LINK_LOST, StopCode.NAN_COMMAND, StopCode.SAFETY_ROBOT_NOT_READY,
-        StopCode.SAFETY_INVALID_ROBOT_STATE, StopCode.HARDWARE, StopCode.EXCEPTION)},
+        StopCode.SAFETY_INVALID_ROBOT_STATE, StopCode.RECORDING_FAILED, StopCode.HARDWARE,
+        StopCode.EXCEPTION)},
 }
 
 # the safety filter's statuses that stop the arm, each with its own code: a status renamed or added
@@ -86,11 +88,13 @@ _missing = [s for s in SafetyStatus if s.stops and s not in _SAFETY_CODES]
 if _missing:  # pragma: no cover - a programming error caught by any import
     raise RuntimeError(f"stopping safety statuses without a StopCode: {_missing}")
 
-# HardwareError reasons that mean the RTDE link itself is in doubt (drivers/robot_link)
+# HardwareError reasons with a code of their own: the RTDE link in doubt (drivers/robot_link), the
+# recording
 _ERROR_CODES: dict[str, StopCode] = {
     "robot-link-lost": StopCode.ROBOT_LINK_LOST,
     "robot-link-stuck": StopCode.ROBOT_LINK_STUCK,
     "robot-state-stale": StopCode.ROBOT_STATE_STALE,  # the robot link child found the stream frozen
+    "recording-failed": StopCode.RECORDING_FAILED,  # drivers/recording/recorder.py RecordingError
 }
 _LINK_DOUBT = frozenset({StopCode.ROBOT_STATE_STALE, StopCode.ROBOT_LINK_STUCK, StopCode.ROBOT_LINK_LOST})
 

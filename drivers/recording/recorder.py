@@ -4,11 +4,19 @@ Crash safety: the writer closes a chunk and flushes it to the file at least ever
 (and after every dict message: config, calibration, transitions), so after a `kill -9` the file is
 readable up to its last chunk (reader.read_recording(path, salvage=True)). A clean close() adds the
 summary and footer.
+
+A write that fails (a full disk, an I/O error) raises RecordingError once, with what failed; the
+recorder then drops every later message and close() does not raise, so the run that was being
+recorded can stop and report (stop reason `recording-failed`) and the file stays readable up to its
+last flushed chunk.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
+import resource
 import threading
 import time
 from datetime import UTC, datetime
@@ -30,6 +38,44 @@ from vservo.servo.laws.base import Goal, LawOutput
 log = logging.getLogger(__name__)
 
 _JSON_SCHEMA = b'{"type":"object"}'
+
+
+class RecordingError(HardwareError):
+    """The recording cannot be written on (a full disk, an I/O error); the message says why and where."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, reason="recording-failed")
+
+
+def _mount_point(path: Path) -> Path:
+    path = path.resolve()
+    while not os.path.ismount(path) and path != path.parent:
+        path = path.parent
+    return path
+
+
+def why_write_failed(path: Path, exc: BaseException) -> str:
+    """One line on why writing `path` failed (the MCAP writer's own error says only "I/O error"): a full
+    file system by its mount point and free bytes, the process's file size limit, else the error."""
+    folder = path.parent
+    try:
+        st = os.statvfs(folder)
+        free = st.f_bavail * st.f_frsize
+    except OSError:
+        free = None
+    if (isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)) or (
+            free is not None and free < 1 << 20):
+        shown = "unknown" if free is None else f"{free // 1024} KiB"
+        return f"no space left on {_mount_point(folder)} ({shown} free) writing {path}"
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    try:
+        size = path.stat().st_size
+    except OSError:
+        size = 0
+    if (isinstance(exc, OSError) and exc.errno == errno.EFBIG) or (
+            limit != resource.RLIM_INFINITY and size >= limit - (1 << 16)):
+        return f"the file size limit ({limit // 1024} KiB: ulimit -f, LimitFSIZE=) is reached by {path}"
+    return f"cannot write {path}: {exc}"
 
 
 def default_run_path(folder: str | Path, now: datetime | None = None) -> Path:
@@ -59,6 +105,7 @@ class Recorder:
         self._cameras: dict[str, object] = {}
         self._X_EC: np.ndarray | None = None
         self._closed = False
+        self.failure: str | None = None  # why writing stopped (RecordingError's message), if it did
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             codecs = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
@@ -109,15 +156,31 @@ class Recorder:
 
     # -- writing --------------------------------------------------------------------------------
     def write(self, channel: str, t: float, message: object) -> None:
+        """Records one message; RecordingError the first time the file cannot be written."""
         with self._lock:
-            if self._closed:
+            if self._closed or self.failure is not None:
                 log.debug("recorder closed: dropped a message on %s", channel)
                 return
-            self._write(channel, float(t), message)
-            now = time.monotonic()
-            if isinstance(message, dict) or now - self._last_flush >= self.flush_interval_s:
-                self._writer.flush()
-                self._last_flush = now
+            try:
+                self._write(channel, float(t), message)
+                now = time.monotonic()
+                if isinstance(message, dict) or now - self._last_flush >= self.flush_interval_s:
+                    self._writer.flush()
+                    self._last_flush = now
+            except (OSError, RuntimeError) as exc:  # foxglove's writer raises RuntimeError(FoxgloveError)
+                raise self._failed(exc) from None
+
+    def _failed(self, exc: BaseException) -> RecordingError:
+        """Stops writing for good: later writes are dropped, the writer is let go (its close would only
+        fail again) and the file keeps what reached the disk."""
+        self.failure = why_write_failed(self.path, exc)
+        log.error("recording failed: %s; %s is readable up to its last chunk (vservo replay --salvage)",
+                  self.failure, self.path.name)
+        try:
+            self._writer.close()
+        except (OSError, RuntimeError) as close_exc:
+            log.debug("closing the failed recording: %s", close_exc)
+        return RecordingError(self.failure)
 
     def _write(self, topic: str, t: float, message: object) -> None:
         t_ns = max(0, round(t * 1e9))
@@ -173,14 +236,21 @@ class Recorder:
         self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms(items), log_time=t_ns)
 
     def close(self) -> None:
-        """Writes the summary and footer. Idempotent."""
+        """Writes the summary and footer. Idempotent; never raises: a footer that cannot be written is
+        logged and kept in `failure` (the file is then readable with --salvage)."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             if self.server is not None:
                 self.server.stop()
-            self._writer.close()
+            if self.failure is None:
+                try:
+                    self._writer.close()
+                except (OSError, RuntimeError) as exc:
+                    self.failure = why_write_failed(self.path, exc)
+                    log.error("recording not finished: %s; %s is readable up to its last chunk "
+                              "(vservo replay --salvage)", self.failure, self.path.name)
 
     def __enter__(self) -> Recorder:
         return self
