@@ -22,6 +22,7 @@ from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.planned import PlannedIBVS
+from vservo.servo.safety.blockage import Blockage
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
 
@@ -121,6 +122,7 @@ class ServoLoop:
         self.frame_timeout_s = frame_timeout_s
         self._tap_to = tap or (lambda channel, t, message: None)
         self._recording_failure: StopReason | None = None
+        self._blockage: Blockage | None = None  # the latest tick's (daemon/pipeline.py TickResult)
         self.stop_event = stop_event or threading.Event()
         self.law_name = law_name
         self.sm = sm
@@ -219,6 +221,7 @@ class ServoLoop:
                     reason = guard
                     break
                 result = self.pipeline.tick(frame, state, now)
+                self._note_blockage(result.blockage, now)
                 iterations += 1
                 if np.isfinite(result.error_px):
                     last_error = result.error_px
@@ -272,8 +275,20 @@ class ServoLoop:
         if self.stop_event.is_set():
             return StopReason(StopCode.STOP_REQUESTED, "stop requested (signal)")
         if time.monotonic() - t0 > self.max_duration_s:
-            return StopReason(StopCode.MAX_DURATION, f"no convergence within {self.max_duration_s:g} s")
+            timeout = f"no convergence within {self.max_duration_s:g} s"
+            if self._blockage is not None:  # the filter held the arm: that, not the time, is the reason
+                return StopReason(StopCode.BLOCKED, f"{self._blockage.describe(time.monotonic())}; {timeout}")
+            return StopReason(StopCode.MAX_DURATION, timeout)
         return None
+
+    def _note_blockage(self, blockage: Blockage | None, now: float) -> None:
+        """Logs when the safety filter starts holding the twist down for good, and when it lets go."""
+        before, self._blockage = self._blockage, blockage
+        if blockage is not None and (before is None or before.since != blockage.since):
+            log.warning("blocked: %s; the safety filter passes %.0f%% of the asked twist",
+                        blockage.describe(now), 100 * blockage.passed)
+        elif blockage is None and before is not None:
+            log.info("no longer blocked: %s", before.describe(now))
 
     @staticmethod
     def _outcome(result: TickResult, iterations: int) -> StopReason | None:

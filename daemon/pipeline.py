@@ -24,6 +24,8 @@ from vservo.servo.estimation import PoseSelector, depths_from_model, depths_meas
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.linalg import all_finite
+from vservo.servo.safety.blockage import Blockage, BlockageMonitor
+from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist
@@ -47,9 +49,13 @@ class SafetyResultLike(Protocol):
     stop: bool
     status: SafetyStatus
     message: str
+    reasons: tuple[SafetyStatus, ...]
+    condition: float
 
 
 class SafetyFilterLike(Protocol):
+    limits: SafetyLimits
+
     def apply(self, V_B: Array, robot_state: RobotState, now: float) -> SafetyResultLike: ...
 
     def reset(self) -> None: ...
@@ -144,6 +150,8 @@ class TickResult:
     # rejected as outliers of the board pose (both empty for a single tag)
     markers_used: tuple[int, ...] = ()
     markers_rejected: tuple[int, ...] = ()
+    # the safety filter has held the twist down for a while (servo/safety/blockage.py), None otherwise
+    blockage: Blockage | None = None
 
 
 @dataclass
@@ -194,6 +202,7 @@ class Pipeline:
         self._frame_interval = FrameInterval(settings.max_frame_interval_s)
         self._target_loss = TargetLoss(settings.tag_lost_timeout_s)
         self._hand_eye = _HandEye()
+        self._blockage = BlockageMonitor(safety.limits)
         self.reset()
 
     def reset(self) -> None:
@@ -206,6 +215,7 @@ class Pipeline:
         self._frame_interval.reset()
         self._below_threshold = 0
         self._late_ticks = 0
+        self._blockage.reset()
 
     def _lateness(self, frame: Frame, now: float, detections: Detections) -> TickResult | None:
         """A hold (or, after late_ticks_to_stop in a row, a stop) when the frame is late."""
@@ -356,9 +366,13 @@ class Pipeline:
                               converged=True, diagnostics=out.diagnostics, **markers)
         safe = self.safety.apply(V_B_raw, robot_state, now)
         stop = StopReason.from_safety(safe.status, safe.message) if safe.stop else None
-        return TickResult(detections, tag, observation, out, V_B_raw, np.asarray(safe.V_B, dtype=float),
-                          out.error_px, stop_reason=stop, safety_status=safe.status.value,
-                          diagnostics=out.diagnostics, **markers)
+        V_B_cmd = np.asarray(safe.V_B, dtype=float)
+        if not safe.stop:
+            self._blockage.update(now, V_B_raw, V_B_cmd, safe.reasons, robot_state.q, robot_state.X_BE[:3, 3],
+                                  safe.condition)
+        return TickResult(detections, tag, observation, out, V_B_raw, V_B_cmd, out.error_px, stop_reason=stop,
+                          safety_status=safe.status.value, diagnostics=out.diagnostics,
+                          blockage=self._blockage.current, **markers)
 
     def _tag_missing(self, detections: Detections, code: StopCode, status: str, what: str) -> TickResult:
         """Hold still (a zero twist: speedStop) while the tag is briefly unusable; stop for good with

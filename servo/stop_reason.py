@@ -30,6 +30,7 @@ class StopCode(StrEnum):
     STOP_REQUESTED = "stop-requested"  # SIGTERM / SIGINT
     API_STOP = "api-stop"  # the control API's POST /stop, or a service stopping
     MAX_DURATION = "max-duration"
+    BLOCKED = "blocked"  # max-duration while the safety filter held the twist down (servo/safety/blockage.py)
     TAG_LOST = "tag-lost"
     DETECTION_OUTLIER = "detection-outlier"
     DEPTH_INVALID = "depth-invalid"

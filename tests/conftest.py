@@ -17,6 +17,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.92, .93    tests/test_render_process.py (.93 never served)
   127.0.0.96         tests/test_joint_mirror.py
   127.0.0.101, .102  tests/test_full_disk.py (vservo run, vservo serve)
+  127.0.0.103        tests/test_blockage.py (a UR3e beyond its reach)
 Pick a free address for a new module and add it here.
 """
 
