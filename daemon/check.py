@@ -5,6 +5,7 @@ timeout of at most ROBOT_TIMEOUT_S, so an unreachable robot is reported within s
 
 from __future__ import annotations
 
+import contextlib
 import ctypes.util
 import os
 import stat
@@ -161,6 +162,49 @@ def check_calibration(config: Config) -> Check:
     return Check("calibration", "ok", f"{cc.calibration_file} ({size})")
 
 
+def check_goal(config: Config) -> Check:
+    """A simulated cell's goal is one the arm can hold: the flange pose X_BE = X_BT · X_TD · X_EC⁻¹ has a
+    joint solution (IK from the start pose) inside the joint limits less their margin, with the TCP
+    inside the workspace box and the Jacobian below the singularity stop (servo/safety/filter.py)."""
+    from vservo.daemon.app.cell import X_EC_of, emulated_model, make_limits, sim_initial_q
+
+    assert config.sim is not None
+    model = emulated_model(config)
+    arm = get_model(model)
+    X_BE = config.sim.target_in_base.matrix() @ config.goal.camera_in_target.matrix() @ inv(X_EC_of(config))
+    seeds = [np.deg2rad(config.sim.home_q_deg)]
+    with contextlib.suppress(VservoError):  # a start out of reach: the home pose seeds alone
+        seeds.insert(0, sim_initial_q(config, config.sim))
+    q = next((q for q in (arm.ik(X_BE, seed) for seed in seeds) if q is not None), None)
+    where = ", ".join(f"{v:.3f}" for v in X_BE[:3, 3])
+    fix = "move the target (sim.target_in_base) or the goal (goal.camera_in_target) within the arm's reach"
+    if q is None:
+        distance = float(np.linalg.norm(X_BE[:3, 3]))
+        return Check("goal", "fail", f"the goal puts the flange at [{where}] m, {distance:.3f} m from the "
+                     f"base origin: no joint solution for {model} (reach about {arm.reach_m:.2f} m)", fix)
+    tcp = arm.with_tcp(config.sim.emulator.tcp_offset.matrix())
+    limits = make_limits(config, tcp)
+    outside = [j for j in range(6) if not limits.q_lo_margin[j] <= q[j] <= limits.q_hi_margin[j]]
+    if outside:
+        j = outside[0]
+        return Check("goal", "fail", f"the goal needs joint {j + 1} at {np.degrees(q[j]):.1f}°, outside "
+                     f"[{np.degrees(limits.q_lo_margin[j]):.1f}°, {np.degrees(limits.q_hi_margin[j]):.1f}°] "
+                     "(its limits less limits.joint_margin_deg)", fix)
+    p = tcp.fk(q)[:3, 3]
+    if np.any(p < limits.lower_box) or np.any(p > limits.upper_box):
+        return Check("goal", "fail", f"the goal puts the TCP at [{', '.join(f'{v:.3f}' for v in p)}] m, "
+                     "outside the workspace box (limits.workspace_min_m/max_m)", fix)
+    cond = tcp.manipulability_condition(q)
+    angles = ", ".join(f"{v:.1f}" for v in np.degrees(q))
+    if cond >= limits.singularity_stop:
+        return Check("goal", "fail", f"the goal's joint solution [{angles}]° is singular (cond {cond:.0f} >= "
+                     f"limits.singularity_stop {limits.singularity_stop:g}): the filter stops before it", fix)
+    if cond >= limits.singularity_slow:
+        return Check("goal", "warn", f"the goal's joint solution [{angles}]° is near a singularity (cond "
+                     f"{cond:.0f}): the filter slows down there", fix)
+    return Check("goal", "ok", f"reachable by {model} at [{angles}]° (cond {cond:.1f})")
+
+
 def check_egl() -> Check:
     backend = os.environ.get("MUJOCO_GL") or "egl"
     if backend == "egl" and ctypes.util.find_library("EGL") is None:
@@ -197,6 +241,9 @@ def run_checks(config_path: str, overrides: list[str], token_file: str | None = 
     checks += _guard("calibration", "fix camera.calibration_file", lambda: [check_calibration(config)])
     if config.camera.driver == "sim":
         checks.append(check_egl())
+    if config.sim is not None:
+        checks += _guard("goal", "fix sim.target_in_base or goal.camera_in_target",
+                         lambda: [check_goal(config)])
     cell = Cell(config)  # only its emulator and camera are opened: the robot is not connected
     try:
         if config.sim is not None and config.sim.emulator.start:

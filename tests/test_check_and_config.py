@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -32,12 +33,35 @@ def test_check_of_the_sim_cell_is_all_ok():
     report = json.loads(proc.stdout)
     statuses = {c["name"]: c["status"] for c in report["checks"]}
     assert proc.returncode == 0 and report["ok"], proc.stdout
-    for name in ("config", "calibration", "sim.egl", "sim.emulator", "robot", "robot.remote_control",
-                 "robot.model", "robot.tcp_offset", "tag"):
+    for name in ("config", "calibration", "sim.egl", "goal", "sim.emulator", "robot",
+                 "robot.remote_control", "robot.model", "robot.tcp_offset", "tag"):
         assert statuses[name] == "ok", (name, report)
     # the rendered camera's rate depends on this machine's CPU: ok, or a warning on a loaded one
     assert statuses["camera"] in ("ok", "warn"), report
     assert "fx 415.7" in next(c["detail"] for c in report["checks"] if c["name"] == "camera")
+
+
+@pytest.mark.parametrize(("overrides", "status", "needle"), [
+    ([], "ok", "reachable by ur5e"),
+    (["robot.model=ur3e"], "fail", "no joint solution for ur3e (reach about 0.54 m)"),
+    (["limits.workspace_max_m=[0.85, 0.85, 0.3]"], "fail", "outside the workspace box"),
+])
+def test_check_knows_whether_the_simulated_goal_is_reachable(overrides, status, needle):
+    """The goal's flange pose by IK, judged against the arm's reach, the joint limits less their margin,
+    the workspace box; and the joint solution it finds really puts the camera on the goal."""
+    from vservo.daemon.app.cell import X_EC_of
+    from vservo.daemon.check import check_goal
+    from vservo.servo.kinematics import get_model
+    from vservo.servo.se3 import pose_distance
+
+    config = load_config(REPO / "config" / "sim.yaml", overrides)
+    check = check_goal(config)
+    assert check.status == status and needle in check.detail, check.line()
+    if status == "ok":
+        q = np.deg2rad([float(v) for v in check.detail.split("[")[1].split("]")[0].split(",")])
+        X_BC = get_model("ur5e").flange(q) @ X_EC_of(config)
+        X_BD = config.sim.target_in_base.matrix() @ config.goal.camera_in_target.matrix()
+        assert pose_distance(X_BC, X_BD)[0] < 1e-3  # to the printed 0.1° of each joint
 
 
 def test_check_names_a_silent_robot_within_10_s():
