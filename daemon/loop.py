@@ -378,6 +378,8 @@ class ServoLoop:
                         markers_rejected=list(result.markers_rejected))
         self.tap(ch.TICK, t, tick)
         self.tap(ch.DETECTIONS, t, result.detections)
+        if result.observation is not None and result.observation.X_CT is not None:
+            self.tap(ch.TARGET_POSE, t, {"X_CT": result.observation.X_CT})
         self.tap(ch.ROBOT_STATE, state.t_received, state)
         goal = self.pipeline.goal(frame.camera)
         if goal is not self._recorded_goal:

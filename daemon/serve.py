@@ -149,7 +149,7 @@ class ServoDaemon:
 
     def _servo(self, run_config: Config, pipeline: Pipeline, lc: ServiceLifecycle) -> None:
         """One run on the open cell; with `record.folder` set it writes one MCAP file, like `vservo run`."""
-        from vservo.daemon.app.recording import open_run_recorder
+        from vservo.daemon.app.recording import open_run_recorder, write_scene
 
         cell = self._cell
         assert cell is not None and cell.parts is not None
@@ -157,6 +157,8 @@ class ServoDaemon:
         recorder = None
         try:
             recorder = open_run_recorder(run_config, live_view=self.live_view, X_EP=cell.parts.arm.X_EP)
+            if recorder is not None:
+                write_scene(recorder, run_config, cell.parts.arm)
             loop = make_loop(parts, run_config, self.sm, lc.stop_event, on_tick=self._on_tick,
                              tap=recorder.write if recorder else None)
             loop.max_duration_s = float("inf")  # a service run ends on convergence, a stop or a fault

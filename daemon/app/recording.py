@@ -13,6 +13,7 @@ from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.codec import bounded_jsonable
 from vservo.drivers.recording.recorder import Recorder, default_run_path
 from vservo.servo.errors import InputError
+from vservo.servo.kinematics.ur import URModel
 
 
 def check_runnable(config: Config) -> None:
@@ -46,6 +47,14 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
     recorder.write(ch.CONFIG, 0.0, config_json)
     recorder.write(ch.CALIBRATION, 0.0, calibration_message(config, X_EP))
     return recorder
+
+
+def write_scene(recorder: Recorder, config: Config, arm: URModel) -> None:
+    """The connected cell's fixed frames and URDF (Recorder.write_scene): `arm` carries the controller's
+    TCP offset."""
+    tag_id = None if config.target.board is not None else config.target.tag_id
+    recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
+                         config.goal.camera_in_target.matrix())
 
 
 def calibration_message(config: Config, X_EP: np.ndarray | None = None) -> dict:

@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 from vservo.daemon.app.cell import Cell, CellParts, Wrappers
 from vservo.daemon.app.gc_policy import no_full_collections
-from vservo.daemon.app.recording import calibration_message, open_run_recorder
+from vservo.daemon.app.recording import calibration_message, open_run_recorder, write_scene
 from vservo.daemon.config import Config
 from vservo.daemon.loop import LoopGuards, RunSummary, ServoLoop, Tap, TickInfo
 from vservo.daemon.state_machine import State, StateMachine
@@ -40,6 +40,7 @@ def run_once(config: Config, stop: threading.Event | None = None, record: str | 
                 sm.transition(State.READY, "robot connected, camera delivering")
                 if recorder is not None:
                     recorder.write(ch.CALIBRATION, 0.0, calibration_message(config, cell.parts.arm.X_EP))
+                    write_scene(recorder, config, cell.parts.arm)
                 loop = make_loop(cell.parts, config, sm, stop, tap=recorder.write if recorder else None)
                 with no_full_collections():
                     summary = loop.run()

@@ -10,7 +10,11 @@ message type decides the encoding, so any topic may carry any of the project's t
 |  | `<topic>/right` (a stereo frame's right view) | as `<topic>` |
 | `Detections` | `<topic>`, `<topic>/annotations` | vservo.Detections, foxglove.ImageAnnotations |
 | `Goal` | `<topic>`, `<topic>/annotations` | vservo.Goal, foxglove.ImageAnnotations |
-| `RobotState` | `<topic>`, `/tf` | vservo.RobotState, foxglove.FrameTransforms (base -> flange) |
+| `RobotState` | `<topic>`, `/tf`, `/joint_states` | vservo.RobotState, foxglove.FrameTransforms, |
+|  |  | sensor_msgs/JointState (the arm's link frames at q: robot_scene.py) |
+| dict on TARGET_POSE | `<topic>`, `/tf` | vservo.Json, foxglove.FrameTransforms (optical -> tag) |
+| `write_scene` | `/tf_static`, `/robot_description` | foxglove.FrameTransforms (tool0, tcp, camera, |
+|  |  | goal), std_msgs/String (the URDF) |
 | `LawOutput` | `<topic>` | vservo.LawOutput |
 | numpy twist (6,) | `<topic>` | vservo.Twist |
 | dict (config, calibration, transitions, anything JSON) | `<topic>` | vservo.Json |
@@ -33,12 +37,16 @@ LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
 PLAN = "/vservo/plan"  # the `planned` law's plan, when made or re-made (servo/laws/planned.py plan_message)
 TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it); with a board
 # also "markers_used" and "markers_rejected": the ids of the markers servoed on and rejected as outliers
+TARGET_POSE = "/vservo/target_pose"  # {"X_CT"}: the target pose in the camera frame the tick servoed on
 STATE = "/vservo/state"  # state-machine transitions {"from", "to", "reason"}
 STOP = "/vservo/stop"
 SUMMARY = "/vservo/summary"
 CONFIG = "/vservo/config"
 CALIBRATION = "/vservo/calibration"
 TF = "/tf"
+TF_STATIC = "/tf_static"
+JOINT_STATES = "/joint_states"
+ROBOT_DESCRIPTION = "/robot_description"
 
 # companion topic suffixes
 META = "/meta"
@@ -55,11 +63,12 @@ S_ROBOT_STATE = "vservo.RobotState"
 S_LAW = "vservo.LawOutput"
 S_TWIST = "vservo.Twist"
 S_JSON = "vservo.Json"
+# the ROS schemas Foxglove's 3-D panel reads the arm from (JSON-encoded)
+S_JOINT_STATE = "sensor_msgs/JointState"
+S_STRING = "std_msgs/String"
 
-# Foxglove frame ids (3-D panel)
-FRAME_BASE = "base"
-FRAME_FLANGE = "flange"
-FRAME_CAMERA = "camera"
+# Foxglove frame id of the images and camera calibration: the optical frame (robot_scene.py)
+FRAME_CAMERA = "camera_optical_frame"
 
 IMAGE_ENCODINGS = ("jpeg", "raw")
 RECORDING_VERSION = "1"  # in the MCAP metadata record "vservo"; the reader refuses other versions

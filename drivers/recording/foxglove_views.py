@@ -93,3 +93,10 @@ def frame_transform(X_AB: np.ndarray, t: float, parent: str, child: str) -> Fram
 
 def transforms(items: list[FrameTransform]) -> FrameTransforms:
     return FrameTransforms(transforms=items)
+
+
+def joint_state(t: float, names: tuple[str, ...], q: np.ndarray, qd: np.ndarray) -> dict:
+    """A sensor_msgs/JointState as JSON (rad, rad/s): what Foxglove's URDF layer moves the arm by."""
+    ts = timestamp(t)
+    return {"header": {"stamp": {"sec": ts.sec, "nsec": ts.nsec}, "frame_id": ""}, "name": list(names),
+            "position": [float(v) for v in q], "velocity": [float(v) for v in qd], "effort": []}

@@ -30,9 +30,10 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from vservo.drivers.interfaces import Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
-from vservo.drivers.recording import codec, foxglove_views, images
+from vservo.drivers.recording import codec, foxglove_views, images, robot_scene
 from vservo.drivers.recording.environment import METADATA_NAME, numeric_environment
 from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.kinematics.ur import URModel
 from vservo.servo.laws.base import Goal, LawOutput
 
 log = logging.getLogger(__name__)
@@ -103,7 +104,8 @@ class Recorder:
         self._ctx = foxglove.Context()
         self._channels: dict[str, Any] = {}
         self._cameras: dict[str, object] = {}
-        self._X_EC: np.ndarray | None = None
+        self._arm: URModel | None = None  # the arm the scene's link frames follow (write_scene)
+        self._target_frame = robot_scene.target_frame(None)
         self._closed = False
         self.failure: str | None = None  # why writing stopped (RecordingError's message), if it did
         try:
@@ -196,15 +198,18 @@ class Recorder:
                 foxglove_views.goal_annotations(message, t), log_time=t_ns)
         elif isinstance(message, RobotState):
             self._json(topic, ch.S_ROBOT_STATE, t_ns, message)
-            self._write_tf(t, t_ns, message.X_BE)
+            self._write_arm(t, t_ns, message)
         elif isinstance(message, LawOutput):
             self._json(topic, ch.S_LAW, t_ns, message)
         elif isinstance(message, np.ndarray) or message is None:
             self._json(topic, ch.S_TWIST, t_ns, codec.twist_to_json(message))
         elif isinstance(message, dict):
-            if topic == ch.CALIBRATION and "X_EC" in message:
-                self._X_EC = np.asarray(message["X_EC"], dtype=float)
             self._json(topic, ch.S_JSON, t_ns, message)
+            if topic == ch.TARGET_POSE and message.get("X_CT") is not None:
+                tf = foxglove_views.frame_transform(np.asarray(message["X_CT"], dtype=float), t,
+                                                    robot_scene.CAMERA_OPTICAL, self._target_frame)
+                self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms([tf]),
+                                                                    log_time=t_ns)
             if topic == ch.PLAN and "points_px" in message:
                 self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
                     foxglove_views.plan_annotations(message["points_px"], t), log_time=t_ns)
@@ -229,10 +234,37 @@ class Recorder:
         # the meta message closes the frame: the reader assembles image + depth when it arrives
         self._json(topic + ch.META, ch.S_FRAME_META, t_ns, codec.frame_meta(frame, self.image_encoding))
 
-    def _write_tf(self, t: float, t_ns: int, X_BE: np.ndarray) -> None:
-        items = [foxglove_views.frame_transform(X_BE, t, ch.FRAME_BASE, ch.FRAME_FLANGE)]
-        if self._X_EC is not None:
-            items.append(foxglove_views.frame_transform(self._X_EC, t, ch.FRAME_FLANGE, ch.FRAME_CAMERA))
+    def write_scene(self, arm: URModel, X_EC: np.ndarray, tag_id: int | None, X_TD: np.ndarray,
+                    t: float = 0.0) -> None:
+        """The frames that do not move (robot_scene.py): the flange, the TCP offset `arm.X_EP`, the camera
+        X_EC, the goal X_TD in the target frame (`tag_<id>`, or `board` for tag_id None), and the arm's
+        URDF. From then on every robot state is drawn as the arm's link frames at its joint angles."""
+        with self._lock:
+            if self._closed or self.failure is not None:
+                return
+            t_ns = max(0, round(t * 1e9))
+            self._arm = arm.with_tcp(np.eye(4))
+            self._target_frame = robot_scene.target_frame(tag_id)
+            fixed = [*robot_scene.fixed_transforms(arm, arm.X_EP, X_EC),
+                     (self._target_frame, robot_scene.GOAL, np.asarray(X_TD, dtype=float))]
+            try:
+                self._channel(ch.TF_STATIC, fch.FrameTransformsChannel).log(foxglove_views.transforms(
+                    [foxglove_views.frame_transform(X, t, a, b) for a, b, X in fixed]), log_time=t_ns)
+                self._json(ch.ROBOT_DESCRIPTION, ch.S_STRING, t_ns, {"data": robot_scene.urdf(arm)})
+                self._writer.flush()
+            except (OSError, RuntimeError) as exc:
+                raise self._failed(exc) from None
+
+    def _write_arm(self, t: float, t_ns: int, state: RobotState) -> None:
+        """The arm's link frames at the state's joint angles and its joint state; before write_scene,
+        only the TCP pose the controller reported."""
+        if self._arm is None:
+            items = [foxglove_views.frame_transform(state.X_BE, t, robot_scene.BASE, robot_scene.TCP)]
+        else:
+            items = [foxglove_views.frame_transform(X, t, a, b)
+                     for a, b, X in robot_scene.link_transforms(self._arm, state.q)]
+            self._json(ch.JOINT_STATES, ch.S_JOINT_STATE, t_ns, foxglove_views.joint_state(
+                t, robot_scene.JOINTS, state.q, state.qd))
         self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms(items), log_time=t_ns)
 
     def close(self) -> None:
