@@ -1,18 +1,28 @@
 # vservo: one command to set up and run the demo, one to set up and run the tests.
+# `make setup` installs exactly requirements.lock (every extra) into .venv, then vservo itself (editable);
+# PYTHON=/path/to/python3.12 picks the interpreter (default: one the lock covers, scripts/setup-venv.sh).
+# `make lock` refreshes the lock (UPGRADE=1: newest versions pyproject.toml allows).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+LOCK   := requirements.lock
+PYTHON ?=
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup lock demo test lint bench clean
 
-setup: $(STAMP)
+setup:
+	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)'
+	@$(MAKE) --no-print-directory -q $(STAMP) || $(MAKE) --no-print-directory $(STAMP)
 
-$(STAMP): pyproject.toml
-	bash scripts/ensure-system-libs.sh
-	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[oak,sim,plots,dev]'
+$(STAMP): pyproject.toml $(LOCK)
+	bash scripts/ensure-system-libs.sh $(PY)
+	$(PY) -m pip install --quiet --disable-pip-version-check --require-hashes --only-binary :all: -r $(LOCK)
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+lock:
+	test -x $(PY) || $(or $(PYTHON),python3) -m venv $(VENV)
+	bash scripts/lock.sh $(PY) $(UPGRADE)
 
 demo: setup
 	$(VENV)/bin/vservo run --config config/sim.yaml

@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # Installs the system libraries vservo needs when they are missing: EGL/Mesa for MuJoCo's offscreen
 # CPU rendering (llvmpipe), and python3-venv for the project's virtual environment.
+# Usage: scripts/ensure-system-libs.sh [PYTHON]   (the interpreter that makes the venv; python3 if not given)
 set -euo pipefail
+py=${1:-python3}
 missing=()
 ldconfig -p | grep -q 'libEGL.so.1' || missing+=(libegl1)
 ldconfig -p | grep -q 'libEGL_mesa.so.0' || missing+=(libegl-mesa0)
 ldconfig -p | grep -q 'libGL.so.1' || missing+=(libgl1)
 [ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so ] || ls /usr/lib/*/dri/*swrast* >/dev/null 2>&1 \
     || missing+=(libgl1-mesa-dri)
-python3 -c 'import venv, ensurepip' 2>/dev/null || missing+=(python3-venv)
+"$py" -c 'import venv, ensurepip' 2>/dev/null || missing+=(python3-venv)
 if [ ${#missing[@]} -gt 0 ]; then
     echo "vservo setup: installing system packages: ${missing[*]}" >&2
     if [ "$(id -u)" -ne 0 ]; then SUDO=sudo; else SUDO=; fi
