@@ -10,13 +10,15 @@ import numpy as np
 
 from vservo.calib.quality import CrossValidation, UncertaintyMap
 from vservo.calib.result import IntrinsicsResult
+from vservo.servo.errors import needs_extra
 
 
 def _pyplot():
-    import matplotlib
+    with needs_extra("plotting"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
 
     return plt
 

@@ -17,12 +17,14 @@ import numpy as np
 
 from vservo.daemon.app.cell import Cell, make_tag_detector, target_board
 from vservo.daemon.config import Config, load_config
-from vservo.servo.errors import VservoError
+from vservo.servo.errors import MissingExtraError, VservoError
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import inv, matrix_to_ur_pose, ur_pose_to_matrix
+from vservo.sim_backends import EGL_FIX
 
 ROBOT_TIMEOUT_S = 2.0
 RATE_FRAMES = 15  # frames timed for the rate check
+EXTRAS_CHECK = "extras"  # a package of an extra the cell needs is missing: a bad install, not hardware
 RATE_OK, RATE_WARN = 0.9, 0.6  # fraction of camera.rate_hz measured: ok above, warn above, fail below
 
 
@@ -43,8 +45,14 @@ class Check:
 def _guard(name: str, fix: str, fn: Callable[[], list[Check]]) -> list[Check]:
     try:
         return fn()
+    except MissingExtraError as exc:
+        return [_missing_extra(exc)]
     except VservoError as exc:
         return [Check(name, "fail", exc.message, fix)]
+
+
+def _missing_extra(exc: MissingExtraError) -> Check:
+    return Check(EXTRAS_CHECK, "fail", exc.need, exc.fix)
 
 
 # ------------------------------------------------------------------ robot
@@ -163,12 +171,14 @@ def check_calibration(config: Config) -> Check:
 
 def check_egl() -> Check:
     backend = os.environ.get("MUJOCO_GL") or "egl"
-    if backend == "egl" and ctypes.util.find_library("EGL") is None:
-        return Check("sim.egl", "fail", "libEGL not found", "install Mesa EGL: scripts/ensure-system-libs.sh")
     try:
         import vservo.sim_backends.ur5e_mjcf  # noqa: F401  (loads MuJoCo's GL backend)
+    except MissingExtraError as exc:
+        return _missing_extra(exc)
     except VservoError as exc:
-        return Check("sim.egl", "fail", exc.message, "install Mesa EGL: scripts/ensure-system-libs.sh")
+        return Check("sim.egl", "fail", exc.message, EGL_FIX)
+    if backend == "egl" and ctypes.util.find_library("EGL") is None:
+        return Check("sim.egl", "fail", "libEGL not found", EGL_FIX)
     return Check("sim.egl", "ok", f"MuJoCo renders with MUJOCO_GL={os.environ.get('MUJOCO_GL', backend)}")
 
 
@@ -204,7 +214,9 @@ def run_checks(config_path: str, overrides: list[str], token_file: str | None = 
                              lambda: _start_emulator(cell, config))
         checks += _guard("robot", f"check robot.host ({config.robot.host}), the network and that the "
                          "controller is on", lambda: check_robot(config))
-        if config.camera.driver == "sim" and any(c.name == "robot" and c.status == "fail" for c in checks):
+        if any(c.name == EXTRAS_CHECK for c in checks):
+            checks.append(Check("camera", "warn", "not checked: its extra is missing", "install it (above)"))
+        elif config.camera.driver == "sim" and any(c.name == "robot" and c.status == "fail" for c in checks):
             checks.append(Check("camera", "fail", "not checked: the sim camera renders the emulator's joints",
                                 "start the emulator (sim.emulator.start: true) or fix robot.host"))
         else:

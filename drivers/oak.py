@@ -27,7 +27,7 @@ from vservo.drivers.apriltag_cv import to_gray
 from vservo.drivers.interfaces import Detection, Detections, Frame
 from vservo.drivers.tag_conventions import DEPTHAI_APRILTAG, to_opencv_corners
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import ConfigError, HardwareError
+from vservo.servo.errors import ConfigError, HardwareError, needs_extra
 from vservo.servo.se3 import make_pose
 
 os.environ.setdefault("DEPTHAI_LEVEL", "off")  # no USB warning at import (sim-vision-notes.md)
@@ -40,7 +40,8 @@ MONO_MAX_FPS = {(1280, 800): 129.0, (1280, 720): 143.0, (640, 400): 255.0}
 
 
 def _dai() -> Any:
-    import depthai
+    with needs_extra("the OAK camera"):
+        import depthai
 
     return depthai
 

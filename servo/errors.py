@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import reprlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 _REPR = reprlib.Repr()  # Python 3.11's takes no arguments
 _REPR.maxlevel, _REPR.maxlist, _REPR.maxdict, _REPR.maxstring, _REPR.maxother = 3, 6, 4, 40, 40
@@ -43,6 +45,34 @@ class InputError(VservoError):
 
 class ConfigError(InputError):
     """A configuration file is missing or invalid; the message names the file and the key."""
+
+
+# The optional packages and the pyproject.toml extra that installs each (tests/test_extras.py checks it).
+EXTRAS = {"mujoco": "sim", "matplotlib": "plots", "depthai": "oak"}
+
+
+class MissingExtraError(InputError):
+    """An optional package is not installed: `what` needs the extra that brings it."""
+
+    def __init__(self, what: str, package: str) -> None:
+        self.extra = EXTRAS[package]
+        self.need = f"{what} needs the {self.extra} extra"
+        self.fix = f"pip install 'vservo[{self.extra}]'"
+        super().__init__(f"{self.need}: {self.fix}", reason="missing-extra")
+
+
+@contextmanager
+def needs_extra(what: str) -> Iterator[None]:
+    """`with needs_extra("plotting"): import matplotlib` turns the import of a missing optional package
+    (one of EXTRAS, or a module of it) into a MissingExtraError naming its extra; any other import error,
+    a broken dependency of the package included, passes through."""
+    try:
+        yield
+    except ModuleNotFoundError as exc:
+        package = (exc.name or "").partition(".")[0]
+        if package not in EXTRAS:
+            raise
+        raise MissingExtraError(what, package) from exc
 
 
 class HardwareError(VservoError):

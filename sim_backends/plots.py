@@ -6,12 +6,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
+from vservo.servo.errors import needs_extra
 from vservo.sim_backends.scenario import RunResult, Scenario
+
+with needs_extra("plotting"):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
 
 def plot_run(result: RunResult, scenario: Scenario, path: str | Path) -> Path:

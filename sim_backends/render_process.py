@@ -23,6 +23,7 @@ more than they parallelise. It stops when told, when its control pipe closes, or
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import multiprocessing
 import os
@@ -38,7 +39,8 @@ from numpy.typing import ArrayLike
 from vservo.drivers.child_lifetime import die_with_parent
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import HardwareError, InputError, VservoError
+from vservo.servo.errors import HardwareError, InputError, MissingExtraError, VservoError
+from vservo.sim_backends import SIM_CAMERA
 from vservo.sim_backends.camera_clock import CameraClock, run_on_clock
 from vservo.sim_backends.frame_ring import KIND_ERROR, Event, FrameRing
 
@@ -66,6 +68,8 @@ class RenderProcessCamera:
         if not {"width", "height", "rate_hz"} <= set(camera_kwargs):
             raise InputError("sim camera: the render process needs width, height and rate_hz "
                              f"(got {sorted(camera_kwargs)})")
+        if importlib.util.find_spec("mujoco") is None:  # the child could not render: say so before it starts
+            raise MissingExtraError(SIM_CAMERA, "mujoco")
         views = 2 if camera_kwargs.get("stereo_baseline_m") is not None else 1
         shape = (int(camera_kwargs["height"]), int(camera_kwargs["width"]), 3)  # SimCamera's RGB frames
         try:

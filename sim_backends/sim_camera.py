@@ -29,7 +29,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal, TypeVar
 
-from vservo.sim_backends import ur5e_mjcf  # sets MUJOCO_GL before mujoco is imported
+from vservo.sim_backends import EGL_FIX, ur5e_mjcf  # ur5e_mjcf sets MUJOCO_GL before mujoco is imported
 
 # isort: split
 
@@ -58,8 +58,7 @@ def _make_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Ren
     except Exception as exc:  # EGL/OSMesa/GL failures come as several exception types
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         hint = (
-            "install Mesa EGL (scripts/ensure-system-libs.sh), or apt-get install libosmesa6 and run "
-            "with MUJOCO_GL=osmesa"
+            f"{EGL_FIX}, or apt-get install libosmesa6 and run with MUJOCO_GL=osmesa"
             if backend != "osmesa"
             else "apt-get install libosmesa6, or run with MUJOCO_GL=egl"
         )

@@ -37,18 +37,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vservo.drivers.tag_conventions import MARKER_DICTIONARIES, marker_cells, marker_image
-from vservo.servo.errors import HardwareError, InputError
+from vservo.servo.errors import HardwareError, InputError, MissingExtraError, needs_extra
 from vservo.servo.kinematics import MODELS, URModel
 from vservo.servo.se3 import make_pose
 from vservo.servo.target import Board
+from vservo.sim_backends import EGL_FIX, SIM_CAMERA
 
 try:
-    import mujoco
+    with needs_extra(SIM_CAMERA):
+        import mujoco
+except MissingExtraError:
+    raise
 except Exception as exc:  # PyOpenGL raises AttributeError, not ImportError, for a missing GL library
     raise HardwareError(
         f"sim camera: MuJoCo cannot load its GL backend MUJOCO_GL={os.environ['MUJOCO_GL']} ({exc}); "
-        "install Mesa EGL (scripts/ensure-system-libs.sh) and use MUJOCO_GL=egl, or apt-get install "
-        "libosmesa6 for MUJOCO_GL=osmesa",
+        f"{EGL_FIX} and use MUJOCO_GL=egl, or apt-get install libosmesa6 for MUJOCO_GL=osmesa",
         reason="render-backend",
     ) from exc
 

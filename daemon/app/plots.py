@@ -5,13 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
 
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import Recording, Tick
-from vservo.servo.errors import InputError, VservoError
+from vservo.servo.errors import InputError, VservoError, needs_extra
 from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import inv
+
+with needs_extra("plotting"):
+    from matplotlib.figure import Figure  # the object API: no pyplot state, no GUI backend
 
 PLOTS = ("feature_paths.png", "feature_errors.png", "twists.png", "camera_path_3d.png")
 PLAN_PLOT = "plan.png"  # written too when the run recorded a plan (law `planned`)

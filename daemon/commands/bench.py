@@ -74,6 +74,8 @@ def run_scenarios(args: argparse.Namespace) -> int:
                     quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
                     seed=args.seed, depth_source="pose" if args.depth_noise_mm is None else "image",
                     depth_noise_m=(args.depth_noise_mm or 0.0) / 1000.0)
+    if args.plot:  # a missing plots extra fails before anything runs
+        from vservo.sim_backends.plots import plot_run
     rows = []
     for sc in scenarios:
         for name in args.law or LAW_NAMES:
@@ -84,8 +86,6 @@ def run_scenarios(args: argparse.Namespace) -> int:
             for result in results:
                 rows.append(result.summary())
                 if args.plot:
-                    from vservo.sim_backends.plots import plot_run
-
                     tag = f"_{result.calibration_case}" if result.calibration_case else ""
                     plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}{tag}.png")
                 if not args.json:

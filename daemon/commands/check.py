@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vservo.daemon.check import run_checks
+    from vservo.daemon.check import EXTRAS_CHECK, run_checks
 
     checks = run_checks(args.config, args.overrides, args.api_token_file)
     ok = not any(c.status == "fail" for c in checks)
@@ -33,4 +33,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         for c in checks:
             print(c.line(), flush=True)
-    return 0 if ok else 3 if any(c.status == "fail" and c.name != "config" for c in checks) else 2
+    hardware = any(c.status == "fail" and c.name not in ("config", EXTRAS_CHECK) for c in checks)
+    return 0 if ok else 3 if hardware else 2
