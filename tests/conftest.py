@@ -16,6 +16,8 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.91         tests/test_closed_loop.py (the 120 Hz loop on the render process)
   127.0.0.92, .93    tests/test_render_process.py (.93 never served)
   127.0.0.96         tests/test_joint_mirror.py
+  127.0.0.97         tests/test_child_command.py (the emulator started from a folder shadowing vservo)
+  127.0.0.98         tests/test_wheel_install.py (the installed wheel's demo, inside and outside the checkout)
 Pick a free address for a new module and add it here.
 """
 

@@ -8,7 +8,6 @@ import logging
 import os
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -19,6 +18,7 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vservo.drivers.child_command import module_command
 from vservo.servo.errors import HardwareError
 from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
@@ -159,9 +159,7 @@ class EmulatorProcess:
         tcp_offset: ArrayLike | None = None,
     ) -> None:
         self.host, self.profile, self.sim_port = host, profile, sim_port
-        self.args = [
-            sys.executable,
-            "-m",
+        self.args = module_command(
             "vservo.sim_backends.ur_emulator",
             "--host",
             host,
@@ -173,7 +171,7 @@ class EmulatorProcess:
             log_level,
             "--parent-pid",
             str(os.getpid()),
-        ]
+        )
         if profile is not None:
             self.args += ["--profile", profile]
         if model is not None:

@@ -17,7 +17,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -34,6 +33,7 @@ from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config
 from vservo.daemon.loop import LoopGuards, ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
+from vservo.drivers.child_command import module_command
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
@@ -434,11 +434,11 @@ class FaultSuite:
                 token_file = Path(tmp) / "token"
                 token_file.write_text(token)
                 token_file.chmod(0o600)
-                cmd = [sys.executable, "-m", "vservo", "serve", "--config", self.config.source, *sets,
-                       "--api-port", str(port), "--api-token-file", str(token_file)]
+                cmd = module_command("vservo", "serve", "--config", self.config.source, *sets,
+                                     "--api-port", str(port), "--api-token-file", str(token_file))
             else:
-                cmd = [sys.executable, "-m", "vservo", "run", "--config", self.config.source, *sets,
-                       "--set", "loop.max_duration_s=30"]
+                cmd = module_command("vservo", "run", "--config", self.config.source, *sets,
+                                     "--set", "loop.max_duration_s=30")
             log_path = Path(tmp) / "daemon.log"
             with open(log_path, "wb") as log_file:
                 proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL,
