@@ -5,6 +5,8 @@
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+WHEELS := $(VENV)/wheelhouse
+PIP    := $(PY) -m pip --disable-pip-version-check
 LOCK   := requirements.lock
 PYTHON ?=
 
@@ -14,10 +16,15 @@ setup:
 	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)'
 	@$(MAKE) --no-print-directory -q $(STAMP) || $(MAKE) --no-print-directory $(STAMP)
 
-$(STAMP): pyproject.toml $(LOCK)
+# The lock's wheels for this Python and machine are downloaded (hash-checked) into $(WHEELS) first and
+# installed from there; tests/test_wheel_install.py installs the built wheel's dependencies from them too,
+# without the network.
+$(STAMP): pyproject.toml $(LOCK) Makefile
 	bash scripts/ensure-system-libs.sh $(PY)
-	$(PY) -m pip install --quiet --disable-pip-version-check --require-hashes --only-binary :all: -r $(LOCK)
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	rm -rf $(WHEELS)
+	$(PIP) download --quiet --require-hashes --only-binary :all: --no-deps -r $(LOCK) -d $(WHEELS)
+	$(PIP) install --quiet --require-hashes --only-binary :all: --no-index --find-links $(WHEELS) -r $(LOCK)
+	$(PIP) install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 lock:
