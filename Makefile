@@ -13,7 +13,7 @@ PYTHON ?=
 .PHONY: setup lock demo test lint bench clean
 
 setup:
-	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)'
+	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)' $(LOCK)
 	@$(MAKE) --no-print-directory -q $(STAMP) || $(MAKE) --no-print-directory $(STAMP)
 
 # The lock's wheels for this Python and machine are downloaded (hash-checked) into $(WHEELS) first and

@@ -4,11 +4,11 @@
 # by `make lock`). PYTHON if given, else the first of python3.<covered, newest first> and python3 whose
 # version is covered; when none is, one line naming the fix and exit 1. A venv of another version is
 # made anew (its stamp goes with it, so `make setup` reinstalls).
-# Usage: scripts/setup-venv.sh VENV [PYTHON]
+# Usage: scripts/setup-venv.sh VENV [PYTHON] [LOCK]   (LOCK: requirements.lock unless given)
 set -euo pipefail
 venv=$1
 want=${2:-}
-lock=requirements.lock
+lock=${3:-requirements.lock}
 arch=$(uname -m)
 
 fail() { echo "vservo: error: $*" >&2; exit 1; }
@@ -60,5 +60,5 @@ if [ -x "$venv/bin/python" ]; then
     [ "$old" = "$v" ] && exit 0
     echo "vservo setup: $venv has Python $old; making it anew with $chosen (Python $v)" >&2
 fi
-bash scripts/ensure-system-libs.sh "$chosen"
+bash "$(dirname "$0")/ensure-system-libs.sh" "$chosen"
 "$chosen" -m venv --clear "$venv"
