@@ -13,7 +13,8 @@ from vservo.calib.result import IntrinsicsResult
 from vservo.servo.errors import needs_extra
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display); MissingExtraError without the plots extra."""
     with needs_extra("plotting"):
         import matplotlib
 
@@ -25,7 +26,7 @@ def _pyplot():
 
 def residual_plot(result: IntrinsicsResult, uv: np.ndarray, path: Path) -> None:
     """Residual vectors over the image (scaled to be visible) and their histogram; outliers in red."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax, hx) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
     r, inl = result.residuals, result.inliers
     scale = 0.05 * result.camera.width / max(float(np.percentile(np.linalg.norm(r[inl], axis=1), 95)), 1e-12)
@@ -47,7 +48,7 @@ def residual_plot(result: IntrinsicsResult, uv: np.ndarray, path: Path) -> None:
 
 
 def map_plot(values: np.ndarray, width: int, height: int, title: str, path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 5.2))
     im = ax.imshow(values, extent=(0, width, height, 0), cmap="viridis", interpolation="bilinear")
     fig.colorbar(im, ax=ax, label="px")

@@ -1,8 +1,8 @@
 """A missing optional package is one line naming the extra that installs it (exit 2), never an internal
 error: each place that imports mujoco, matplotlib or depthai, run with that package made unimportable
-(`sys.modules[name] = None`, as tests/test_layers.py does), and `vservo plot` and `vservo bench
-scenarios --plot` through the CLI. tests/test_wheel_install.py does the same with the packages really
-absent, in a venv of the built wheel."""
+(`sys.modules[name] = None`, as tests/test_layers.py does), and `vservo plot`, `vservo bench scenarios
+--plot` and `vservo calib intrinsics --report` through the CLI. tests/test_wheel_install.py does the
+same with the packages really absent, in a venv of the built wheel."""
 
 from __future__ import annotations
 
@@ -12,13 +12,16 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from packaging.requirements import Requirement
 
+from vservo.calib.lattice import default_view, grid_points, observe, table3_camera, write_csv
 from vservo.servo.errors import EXTRAS, MissingExtraError, needs_extra
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_raw.mcap"
+CAM = table3_camera()
 
 
 def _blocked(package: str, code: str) -> str:
@@ -74,10 +77,15 @@ def test_a_missing_package_names_its_extra(tmp_path: Path, package: str, code: s
 @pytest.mark.parametrize("args", [
     ["plot", str(FIXTURE), "--out", "{tmp}/plots"],
     ["bench", "scenarios", "--law", "ibvs", "--plot", "{tmp}/plots"],
+    ["calib", "intrinsics", "--lattice", "{tmp}/lattice.csv", "--image-size", "1280x1024",
+     "--out", "{tmp}/cal.yaml", "--report", "{tmp}/plots/report"],
 ])
 def test_plotting_without_matplotlib_is_one_line(tmp_path: Path, args: list[str]) -> None:
-    """`vservo plot` and `vservo bench scenarios --plot` without matplotlib: the one line naming the
-    plots extra, exit 2, nothing on stdout and no plot folder."""
+    """`vservo plot`, `vservo bench scenarios --plot` and `vservo calib intrinsics --report` without
+    matplotlib: the one line naming the plots extra, exit 2, nothing on stdout, nothing written (the
+    calibration file included)."""
+    X = grid_points((7, 7, 4))
+    write_csv(tmp_path / "lattice.csv", X, observe(CAM, default_view(), X, 0.2, np.random.default_rng(4))[0])
     argv = [a.format(tmp=tmp_path) for a in args]
     code = f"import sys\nfrom vservo.daemon.cli import main\nsys.exit(main({argv!r}))\n"
     out = _run(_blocked("matplotlib", code), tmp_path)
@@ -85,7 +93,7 @@ def test_plotting_without_matplotlib_is_one_line(tmp_path: Path, args: list[str]
     assert out.stderr.strip().splitlines() == [
         "vservo: error: plotting needs the plots extra: pip install 'vservo[plots]'"]
     assert out.stdout == ""
-    assert not (tmp_path / "plots").exists()
+    assert not (tmp_path / "plots").exists() and not (tmp_path / "cal.yaml").exists()
 
 
 def test_a_broken_dependency_of_an_optional_package_is_not_called_missing() -> None:

@@ -176,10 +176,12 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.calibration_file import save_intrinsics
     from vservo.calib.pipeline import METHODS, assess, opencv_camera, summary
     from vservo.calib.quality import gate_failures
-    from vservo.calib.report import write_report
+    from vservo.calib.report import pyplot, write_report
 
     if args.sigma_px <= 0:
         raise InputError("--sigma-px must be positive")
+    if args.report:
+        pyplot()  # without the plots extra: its one-line error before anything is written
     lattice = _load_lattice(args)
     methods = list(METHODS) if args.compare else [args.method]
     results, summaries, objs = {}, {}, {}
