@@ -16,7 +16,7 @@ from vservo.sim_backends import ur5e_mjcf
 
 # isort: split
 
-from vservo.daemon.pipeline import right_search_view
+from vservo.daemon.target_views import right_search_view
 from vservo.drivers.apriltag_cv import ArucoTagDetector
 from vservo.servo.se3 import make_pose, transform_points
 from vservo.servo.stereo import triangulate

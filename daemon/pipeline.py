@@ -9,18 +9,17 @@ replayed run reproduce the recorded commands bit for bit.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-from vservo.daemon.board_target import goal_from_board, view_board
+from vservo.daemon.board_target import goal_from_board
+from vservo.daemon.target_views import BoardView, StereoTagView, TagView, TargetView, Unusable
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import InputError
-from vservo.servo.estimation import PoseSelector, depths_from_model, depths_measured_else_model
+from vservo.servo.estimation import PoseSelector
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.linalg import all_finite
@@ -29,14 +28,6 @@ from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import FrameAge, FrameInterval, TargetLoss
 from vservo.servo.se3 import adjoint, inv, rotate_twist
-from vservo.servo.stereo import (
-    StereoView,
-    check_match,
-    epipolar_band,
-    fit_pose,
-    rectified_baseline,
-    triangulate,
-)
 from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.servo.target import Board, tag_corners_T
 
@@ -116,22 +107,6 @@ def observation_finite(obs: Observation) -> bool:
     return all(all_finite(np.asarray(a, dtype=float)) for a in parts)
 
 
-def right_search_view(frame: Frame, left: Detection | None) -> tuple[Frame, Array]:
-    """Where to look for the tag in the right view, and that window's offset (u0, v0): in a rectified
-    pair only the epipolar band of the left corners (servo/stereo.py), else the whole right image."""
-    r = frame.right
-    try:
-        rectified_baseline(frame.X_RL, frame.camera, r.camera)
-    except InputError:
-        left = None
-    if left is None:
-        return r, np.zeros(2)
-    u0, u1, v0, v1 = epipolar_band(left.corners, r.camera.width, r.camera.height)
-    cam = replace(r.camera, cx=r.camera.cx - u0, cy=r.camera.cy - v0, width=u1 - u0, height=v1 - v0)
-    window = replace(r, image=r.image[v0:v1, u0:u1], camera=cam, right=None, X_RL=None)
-    return window, np.array([u0, v0], dtype=float)
-
-
 @dataclass
 class TickResult:
     detections: Detections
@@ -144,7 +119,7 @@ class TickResult:
     converged: bool = False
     stop_reason: StopReason | None = None  # set when the arm must stop now
     hold: StopReason | None = None  # why the twist is zero while the run goes on (a lost tag, a late frame)
-    safety_status: str = "ok"
+    safety_status: SafetyStatus | None = None  # the safety filter's, on the ticks it filtered
     diagnostics: dict[str, float] = field(default_factory=dict)
     # a board target (PipelineSettings.board): the ids of the markers servoed on, and of those seen but
     # rejected as outliers of the board pose (both empty for a single tag)
@@ -152,6 +127,11 @@ class TickResult:
     markers_rejected: tuple[int, ...] = ()
     # the safety filter has held the twist down for a while (servo/safety/blockage.py), None otherwise
     blockage: Blockage | None = None
+
+    @property
+    def frame_late(self) -> bool:
+        """The frame came too late to be looked at (the arm holds; FrameAge, FrameInterval)."""
+        return self.hold is not None and self.hold.code in (StopCode.FRAME_STALE, StopCode.FRAME_INTERVAL)
 
 
 @dataclass
@@ -183,7 +163,8 @@ class PipelineSettings:
 
 
 class Pipeline:
-    """Detector + pose disambiguation + control law + frame change + safety filter."""
+    """Detector + target view (one tag, a stereo pair, a board: daemon/target_views.py) + control law +
+    frame change + safety filter."""
 
     def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
                  settings: PipelineSettings, right_detector: Detector | None = None,
@@ -192,17 +173,20 @@ class Pipeline:
         # told the camera twist each tick commands (zero on a hold): the ROI tracker predicts the next
         # window from it (drivers/tag_roi.py RoiTagDetector.note_twist)
         self.on_command = on_command
-        # detects the tag in a stereo frame's right view (default: the same, stateless, detector)
-        self.right_detector = right_detector or detector
         self.law = law
         self.safety = safety
         self.settings = settings
-        self._pose_selector = PoseSelector()
         self._frame_age = FrameAge(settings.max_frame_age_s)
         self._frame_interval = FrameInterval(settings.max_frame_interval_s)
         self._target_loss = TargetLoss(settings.tag_lost_timeout_s)
         self._hand_eye = _HandEye()
         self._blockage = BlockageMonitor(safety.limits)
+        corners_T = lambda s: self._hand_eye.get(s).corners_T  # noqa: E731
+        selector = PoseSelector()
+        self._tag = TagView(corners_T, selector)
+        # detects the tag in a stereo frame's right view (default: the same, stateless, detector)
+        self._stereo = StereoTagView(corners_T, selector, right_detector or detector)
+        self._board = BoardView()
         self.reset()
 
     def reset(self) -> None:
@@ -210,12 +194,19 @@ class Pipeline:
         self.safety.reset()
         self._goal: Goal | None = None
         self._goal_camera: PinholeCamera | None = None
-        self._pose_selector.reset()
+        for view in (self._tag, self._stereo, self._board):
+            view.reset()
         self._target_loss.reset()
         self._frame_interval.reset()
         self._below_threshold = 0
         self._late_ticks = 0
         self._blockage.reset()
+
+    def target_view(self, frame: Frame) -> TargetView:
+        """The view of this frame's target: the board, the tag in a stereo pair, or the tag."""
+        if self.settings.board is not None:
+            return self._board
+        return self._stereo if frame.right is not None else self._tag
 
     def _lateness(self, frame: Frame, now: float, detections: Detections) -> TickResult | None:
         """A hold (or, after late_ticks_to_stop in a row, a stop) when the frame is late."""
@@ -229,7 +220,7 @@ class Pipeline:
         self.safety.reset()
         return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
                           stop_reason=why if self._late_ticks >= self.settings.late_ticks_to_stop else None,
-                          hold=why, safety_status="frame-late")
+                          hold=why)
 
     def goal(self, camera: PinholeCamera) -> Goal:
         if self._goal is None or camera != self._goal_camera:
@@ -239,37 +230,6 @@ class Pipeline:
             self._goal_camera = camera
         return self._goal
 
-    def right_view(self, frame: Frame, left: Detection | None = None) -> StereoView | None:
-        """The tag in a stereo frame's right view, its corners matched by tag id and corner order (both
-        detections give OpenCV's order), or None when the frame is mono or the right view misses it."""
-        if frame.right is None or frame.X_RL is None:
-            return None
-        view, offset = right_search_view(frame, left)
-        right = self.right_detector.detect(view).find(self.settings.tag_id)
-        if right is None:
-            return None
-        return StereoView(np.asarray(right.corners, dtype=float) + offset, frame.right.camera, frame.X_RL)
-
-    def observe(self, frame: Frame, tag: Detection, stereo: StereoView | None = None) -> Observation:
-        """Corners, the tag pose (one IPPE solution, chosen consistently over time) and per-corner
-        depths: from the depth image where it has data, else from the tag pose; or, with depth_source
-        "stereo", the corners triangulated from the two views and the pose fitted to them."""
-        X_CT = self._pose_selector.choose(tag.poses_CT, tag.reprojection_errors_px) if tag.poses_CT else None
-        depths = None
-        corners_T = self._hand_eye.get(self.settings).corners_T
-        if X_CT is not None:
-            depths = depths_from_model(X_CT, corners_T)
-        if frame.depth_m is not None and self.settings.depth_source == "depth-map":
-            depths = depths_measured_else_model(frame.depth_m, tag.corners, depths)
-        if stereo is not None:
-            check_match(tag.corners, stereo, frame.camera)  # InputError: the tick rejects the match
-        if stereo is not None and self.settings.depth_source == "stereo":
-            P, _ = triangulate(tag.corners, frame.camera, stereo.points_px, stereo.camera, stereo.X_RL,
-                               self.settings.stereo_noise_px)
-            depths, X_CT = P[:, 2], fit_pose(corners_T, P)
-        return Observation(points_px=np.asarray(tag.corners, dtype=float), camera=frame.camera,
-                           depths_m=depths, X_CT=X_CT, t=frame.t_capture, stereo=stereo)
-
     @property
     def plans_ahead(self) -> bool:
         """The law plans its path before it moves (the planner of 002, servo/laws/planned.py)."""
@@ -277,34 +237,17 @@ class Pipeline:
 
     def prepare(self, frame: Frame, robot_state: RobotState) -> bool:
         """Lets a law that plans do so on this frame before the loop's first tick; False when the law
-        does not plan or the tag is not seen (it then plans in its first step). The law's PlanningError
-        propagates: the run ends before any command."""
-        tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
-        if tag is None:
+        does not plan or the target is not usable in it (it then plans in its first step). The law's
+        PlanningError propagates: the run ends before any command."""
+        if not self.plans_ahead:
             return False
-        observation = self.observe(frame, tag, self.right_view(frame, tag))
-        observation.q = robot_state.q
-        self.law.prepare(observation, self.goal(frame.camera))
+        seen = self.target_view(frame).view(frame, self.detector.detect(frame), self.goal(frame.camera),
+                                            self.settings)
+        if isinstance(seen, Unusable):
+            return False
+        seen.observation.q = robot_state.q
+        self.law.prepare(seen.observation, seen.goal)
         return True
-
-    def _board_observation(self, frame: Frame, detections: Detections
-                           ) -> tuple[Observation, Goal, tuple[int, ...], tuple[int, ...]] | TickResult:
-        """The board's observation and goal subset, or the hold when too few markers agree."""
-        board = self.settings.board
-        assert board is not None
-        view = view_board(frame, detections, board, self.goal(frame.camera),
-                          self.settings.max_reprojection_px, self.settings.depth_source == "depth-map")
-        used, rejected = view.used, view.rejected
-        if len(used) < self.settings.min_markers or view.observation is None or view.goal is None:
-            outlier = len(used) + len(rejected) >= self.settings.min_markers
-            code, status = ((StopCode.DETECTION_OUTLIER, "outlier-rejected") if outlier
-                            else (StopCode.TAG_LOST, "tag-missing"))
-            what = (f"{len(used)} of the board's {len(board)} markers usable (rejected: {list(rejected)}), "
-                    f"fewer than min_markers {self.settings.min_markers}")
-            missing = self._tag_missing(detections, code, status, what)
-            missing.markers_rejected = rejected
-            return missing
-        return view.observation, view.goal, used, rejected
 
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         result = self._tick(frame, robot_state, now)
@@ -315,71 +258,52 @@ class Pipeline:
 
     def _tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         detections = self.detector.detect(frame)
-        goal = self.goal(frame.camera)
         late = self._lateness(frame, now, detections)
         if late is not None:
             return late
-        tag, used, rejected = None, (), ()
-        if self.settings.board is not None:
-            found = self._board_observation(frame, detections)
-            if isinstance(found, TickResult):
-                return found
-            observation, goal, used, rejected = found
-        else:
-            tag = detections.find(self.settings.tag_id)
-            if tag is None:
-                return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing", "tag not seen")
-            errors = tag.reprojection_errors_px
-            if errors and not (all(math.isfinite(e) for e in errors)
-                               and min(errors) <= self.settings.max_reprojection_px):
-                return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
-                                         "tag corners rejected as an outlier")
-            stereo = self.right_view(frame, tag)
-            if frame.right is not None and stereo is None:  # never a mono guess in a stereo run
-                return self._tag_missing(detections, StopCode.TAG_LOST, "tag-missing",
-                                         "tag not seen in the right view")
-            try:
-                observation = self.observe(frame, tag, stereo)
-            except InputError:  # a right-view match that triangulates behind the camera
-                return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
-                                         "stereo match rejected")
+        seen = self.target_view(frame).view(frame, detections, self.goal(frame.camera), self.settings)
+        if isinstance(seen, Unusable):
+            return self._held(detections, seen.code, seen.what, seen.markers_rejected)
+        observation = seen.observation
         if not observation_finite(observation):  # NaN/inf corners, depths or pose never reach the law
-            return self._tag_missing(detections, StopCode.DETECTION_OUTLIER, "outlier-rejected",
-                                     "non-finite corners, depths or pose")
+            return self._held(detections, StopCode.DETECTION_OUTLIER, "non-finite corners, depths or pose")
         observation.q = robot_state.q  # for laws that plan in joint space (`planned`)
         if frame.depth_m is not None and depth_all_nan(frame.depth_m, observation.points_px):
             # 0 means "no stereo match" (fall back to the tag pose); NaN at every corner means the depth
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess
-            return self._tag_missing(detections, StopCode.DEPTH_INVALID, "depth-invalid", "no valid depth")
+            return self._held(detections, StopCode.DEPTH_INVALID, "no valid depth")
         self._target_loss.seen(frame.t_capture)
-        out = self.law.step(observation, goal)
+        out = self.law.step(observation, seen.goal)
         V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC,
                                          self._hand_eye.get(self.settings).Ad_EC)
-        markers = {"markers_used": used, "markers_rejected": rejected}
+        result = TickResult(detections, seen.tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
+                            diagnostics=out.diagnostics, markers_used=seen.markers_used,
+                            markers_rejected=seen.markers_rejected)
         if not all_finite(V_B_raw):
-            return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
-                              stop_reason=StopReason(StopCode.NAN_COMMAND, "non-finite twist from the law"),
-                              safety_status="nan", diagnostics=out.diagnostics, **markers)
+            result.stop_reason = StopReason(StopCode.NAN_COMMAND, "non-finite twist from the law")
+            return result
         self._below_threshold = self._below_threshold + 1 if out.error_px < self.settings.converge_px else 0
         if self._below_threshold >= self.settings.converge_frames:
-            return TickResult(detections, tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
-                              converged=True, diagnostics=out.diagnostics, **markers)
+            result.converged = True
+            return result
         safe = self.safety.apply(V_B_raw, robot_state, now)
-        stop = StopReason.from_safety(safe.status, safe.message) if safe.stop else None
-        V_B_cmd = np.asarray(safe.V_B, dtype=float)
-        if not safe.stop:
-            self._blockage.update(now, V_B_raw, V_B_cmd, safe.reasons, robot_state.q, robot_state.X_BE[:3, 3],
-                                  safe.condition)
-        return TickResult(detections, tag, observation, out, V_B_raw, V_B_cmd, out.error_px, stop_reason=stop,
-                          safety_status=safe.status.value, diagnostics=out.diagnostics,
-                          blockage=self._blockage.current, **markers)
+        result.V_B_cmd = np.asarray(safe.V_B, dtype=float)
+        result.safety_status = safe.status
+        if safe.stop:
+            result.stop_reason = StopReason.from_safety(safe.status, safe.message)
+        else:
+            self._blockage.update(now, V_B_raw, result.V_B_cmd, safe.reasons, robot_state.q,
+                                  robot_state.X_BE[:3, 3], safe.condition)
+        result.blockage = self._blockage.current
+        return result
 
-    def _tag_missing(self, detections: Detections, code: StopCode, status: str, what: str) -> TickResult:
-        """Hold still (a zero twist: speedStop) while the tag is briefly unusable; stop for good with
+    def _held(self, detections: Detections, code: StopCode, what: str,
+              markers_rejected: tuple[int, ...] = ()) -> TickResult:
+        """Hold still (a zero twist: speedStop) while the target is briefly unusable; stop for good with
         `code` after the timeout (TargetLoss). The zero twist bypasses the filter, so its memory restarts
         at rest."""
         self._below_threshold = 0
         self.safety.reset()
         stop = self._target_loss.check(detections.t_capture, code, what)
         return TickResult(detections, None, None, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(), float("nan"),
-                          stop_reason=stop, hold=StopReason(code, what), safety_status=status)
+                          stop_reason=stop, hold=StopReason(code, what), markers_rejected=markers_rejected)
