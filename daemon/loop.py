@@ -23,6 +23,7 @@ from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.safety.blockage import Blockage
+from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
 
@@ -102,7 +103,8 @@ class TickInfo:
     t: float  # host time the tick ended
     latency_s: float | None  # frame capture to command sent
     overrun: bool
-    safety_status: str
+    safety_status: SafetyStatus | None  # the filter's, when it ran
+    hold: StopCode | None = None  # why the tick held the arm without the filter (a lost tag, a late frame)
     frames_dropped: int = 0  # frames the camera numbered between the previous tick's and this one's
     processing_s: float | None = None  # the frame handed to the loop (camera.read returned) to command sent
 
@@ -129,7 +131,7 @@ class ServoLoop:
         self.guards = guards
         self.on_tick = on_tick
         self._async_reason: StopReason | None = None  # a stop decided outside the loop's thread
-        self.stops: list[tuple[float, str]] = []  # (host time, reason) of every stop, holds included
+        self.stops: list[tuple[float, StopReason]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
         self._recorded_plan: object | None = None
         self._frames = FrameGaps()
@@ -155,7 +157,7 @@ class ServoLoop:
         from the late frame whether the run goes on (daemon/pipeline.py, frame-late)."""
         if reason.code is StopCode.ROBOT_LINK_STUCK:  # the loop's own call is blocked: latch from here
             self._async_reason = reason
-            self.stops.append((time.monotonic(), reason.label))
+            self.stops.append((time.monotonic(), reason))
             self.sm.fault(str(reason), code=reason.code)
             return
         self._hold(reason)
@@ -163,7 +165,7 @@ class ServoLoop:
     def _hold(self, reason: StopReason) -> None:
         """SERVOING → HOLDING once per hold; the reason's label joins the run's stops."""
         if self.sm.state is State.SERVOING:
-            self.stops.append((time.monotonic(), reason.label))
+            self.stops.append((time.monotonic(), reason))
             self._leave_servoing(State.HOLDING, reason)
 
     def request_stop(self, reason: StopReason) -> None:
@@ -249,7 +251,7 @@ class ServoLoop:
                              stop_message=reason.message,
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
-                                    "holds": [why for _, why in self.stops],
+                                    "holds": [why.label for _, why in self.stops],
                                     "frames_read": self._frames.read, "frames_dropped": self._frames.dropped})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         self._detach()
@@ -325,7 +327,8 @@ class ServoLoop:
             self._hold(result.hold or StopReason(StopCode.SAFETY_HOLD, why))
         if self.on_tick is not None:
             self.on_tick(TickInfo(t_sent, t_sent - frame.t_capture, late, result.safety_status,
-                                  self._frames.last_gap, processing_s=t_sent - t_in))
+                                  None if result.hold is None else result.hold.code, self._frames.last_gap,
+                                  processing_s=t_sent - t_in))
         if overrun is not None:
             log.warning("stop: %s", overrun)
             return overrun
@@ -342,7 +345,7 @@ class ServoLoop:
     def _finish(self, reason: StopReason) -> None:
         """speedStop, then the state the run ends in (end_state), recorded. When the RTDE link itself is
         in doubt, the independent path (dashboard `stop`) goes first."""
-        self.stops.append((time.monotonic(), reason.label))
+        self.stops.append((time.monotonic(), reason))
         if reason.link_in_doubt:
             try:
                 self.channel.independent_stop()
@@ -373,7 +376,7 @@ class ServoLoop:
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
         # which markers of the board this tick rests on (a late frame is not looked at)
-        if self.pipeline.settings.board is not None and result.safety_status != "frame-late":
+        if self.pipeline.settings.board is not None and not result.frame_late:
             tick.update(markers_used=list(result.markers_used),
                         markers_rejected=list(result.markers_rejected))
         self.tap(ch.TICK, t, tick)

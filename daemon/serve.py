@@ -33,6 +33,7 @@ from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import ConfigError, HardwareError, VservoError
+from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason
 
 log = logging.getLogger(__name__)
@@ -191,8 +192,10 @@ class ServoDaemon:
 
     def _on_tick(self, info: TickInfo) -> None:
         self.metrics.observe_tick(info.t, info.latency_s, info.overrun, info.frames_dropped)
-        if info.safety_status != "ok":
-            self.metrics.count_safety(info.safety_status)
+        if info.safety_status not in (None, SafetyStatus.OK):  # a filter stage acted
+            self.metrics.count_safety(info.safety_status.value)
+        elif info.hold is not None:  # the tick held without the filter: a lost tag, a late frame
+            self.metrics.count_safety(info.hold.value)
         if self._lc is not None:
             self._lc.tick(info.t)
 

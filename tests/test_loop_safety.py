@@ -265,13 +265,13 @@ def test_late_frames_hold_then_stop_and_the_decision_replays_identically():
             t += 1.0 / RATE if seq != 6 else 0.2  # frame 6 arrives 200 ms after frame 5
             now = t + (0.2 if seq >= 9 else 0.005)  # from frame 9 on, frames are 200 ms old when ticked
             r = pipeline.tick(frame(seq, t), BoundaryRobot().state(), now)
-            out.append((r.safety_status, r.stop_reason, r.V_B_cmd.tobytes()))
+            out.append((r.frame_late, r.stop_reason, r.V_B_cmd.tobytes()))
         return out
 
     first = feed(make_pipeline(ScriptedDetector()))
-    assert [s for s, _, _ in first][6] == "frame-late"  # one long interval: hold, no stop
-    assert first[6][1] is None and first[7][0] != "frame-late"
-    assert first[9][0] == first[10][0] == "frame-late" and first[10][1] is None
+    assert [late for late, _, _ in first][6]  # one long interval: hold, no stop
+    assert first[6][1] is None and not first[7][0]
+    assert first[9][0] and first[10][0] and first[10][1] is None
     assert first[11][1].code is StopCode.FRAME_STALE  # the third late tick in a row ends the run
     assert feed(make_pipeline(ScriptedDetector())) == first  # pure: replay decides the same, bit for bit
 
@@ -411,7 +411,8 @@ def test_non_finite_detections_are_rejected_before_the_law_runs(case):
     robot = BoundaryRobot()
     result = pipeline.tick(frame(0, 10.0), robot.state(), 10.0)
     assert steps == []
-    assert result.safety_status == "outlier-rejected" and not np.any(result.V_B_cmd)
+    assert result.hold.code is StopCode.DETECTION_OUTLIER and result.safety_status is None
+    assert not np.any(result.V_B_cmd)
 
 
 def test_the_pipeline_tells_the_tracker_the_camera_twist_it_commanded():
