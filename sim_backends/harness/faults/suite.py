@@ -23,7 +23,7 @@ import time
 import urllib.error
 import urllib.request
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import get_model
 from vservo.servo.robot_state import REST_RAD_S
-from vservo.servo.stop_reason import StopReason
+from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, CONTINUING_CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
@@ -64,7 +64,7 @@ FAULT_NAMES = ("camera-stall", "frame-drop", "tag-occluded", "corner-outlier", "
 # Faults the servo must ride through (no hold, convergence, the same limits) rather than stop on; they
 # need a board target (`--set target.board=board_2x2.yaml`): half its markers are covered mid-run.
 CONTINUING_FAULTS = CONTINUING_CAMERA_FAULTS
-TARGET_HOLDS = ("tag-lost", "detection-outlier")
+TARGET_HOLDS = (StopCode.TAG_LOST, StopCode.DETECTION_OUTLIER)
 SUITE_OVERRIDES = ("camera.width=320", "camera.height=240", "robot.stop_decel_m_s2=4")
 MOVING = 0.02  # inject once the TCP moves at least this fast (m/s or rad/s)
 EARLY_END = "run ended before the fault"
@@ -126,11 +126,61 @@ class ContinuingResult:
         return {**asdict(self), "peak_limit_fraction": round(self.peak_limit_fraction, 4), "ok": self.ok}
 
 
-def _braking_speed(state: dict) -> float:
-    """max(|v|, |ω|) of the TCP twist J(q)·qd, from an emulator state."""
+def _tcp_speeds(state: dict) -> tuple[float, float]:
+    """(|v| m/s, |ω| rad/s) of the TCP twist J(q)·qd, from an emulator state."""
     V = get_model(state.get("model", "ur5e")).jacobian(np.asarray(state["q"], dtype=float)) \
         @ np.asarray(state["qd"], dtype=float)
-    return max(float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:])))
+    return float(np.linalg.norm(V[:3])), float(np.linalg.norm(V[3:]))
+
+
+def _braking_speed(state: dict) -> float:
+    """max(|v|, |ω|) of the TCP twist, from an emulator state."""
+    return max(_tcp_speeds(state))
+
+
+class _ServoRun:
+    """One servo run of the suite in a thread of its own: the cell with the suite's camera and detector
+    wrappers, its loop, and how it ended (the summary, or the error, latched as a FAULT)."""
+
+    def __init__(self, config: Config, supervised: bool, wrappers: Wrappers, name: str,
+                 stop: threading.Event | None = None, tap=None) -> None:
+        self.config, self.supervised, self.wrappers = config, supervised, wrappers
+        self.stop, self.tap = stop, tap
+        self.sm = StateMachine()
+        self.loop: ServoLoop | None = None
+        self.summary = None
+        self.error: str | None = None
+        self.thread = threading.Thread(target=self._servo, name=f"fault-{name}", daemon=True)
+
+    def _servo(self) -> None:
+        sm = self.sm
+        try:
+            sm.transition(State.CONNECTING, "fault suite")
+            robot = supervised_robot if self.supervised else in_process_robot
+            with Cell(self.config, replace(self.wrappers, robot=robot)) as cell:
+                sm.transition(State.READY, "connected")
+                self.loop = make_loop(cell.parts, self.config, sm, self.stop, tap=self.tap)
+                self.summary = self.loop.run()
+        except VservoError as exc:
+            self.error = exc.reason
+            if sm.state is not State.FAULT:
+                sm.fault(str(exc.stop_reason), code=exc.stop_reason.code)
+        except Exception as exc:  # recorded, never a traceback for the suite's user
+            why = StopReason.from_error(exc)
+            self.error = str(why)
+            sm.fault(str(why), code=why.code)
+
+    def stops_since(self, t: float) -> list[StopReason]:
+        """Every stop and hold of the run from host time t on."""
+        return [why for ts, why in (self.loop.stops if self.loop else []) if ts >= t]
+
+    def end_reason(self, still: str) -> str:
+        """Why the run ended; `still` when it has not."""
+        return self.summary.stop_reason if self.summary else str(self.error or still)
+
+    @property
+    def ended_early(self) -> bool:
+        return not self.thread.is_alive() or self.sm.state not in (State.SERVOING, State.HOLDING)
 
 
 class SpeedProbe:
@@ -265,16 +315,11 @@ class FaultSuite:
         lim = config.limits
 
         def limit_fraction(state: dict) -> float:
-            V = get_model(state.get("model", "ur5e")).jacobian(np.asarray(state["q"], dtype=float)) \
-                @ np.asarray(state["qd"], dtype=float)
-            return max(float(np.linalg.norm(V[:3])) / lim.max_linear_m_s,
-                       float(np.linalg.norm(V[3:])) / lim.max_angular_rad_s)
+            v, w = _tcp_speeds(state)
+            return max(v / lim.max_linear_m_s, w / lim.max_angular_rad_s)
 
         camera_box: list[FaultyCamera] = []
         ticks: list[tuple[float, list[int]]] = []
-        outcome: dict[str, object] = {}
-        loop_box: list[ServoLoop] = []
-        sm = StateMachine()
 
         def wrap_camera(camera):
             camera_box.append(FaultyCamera(camera, config.camera.rate_hz, cover_ids=covered))
@@ -284,35 +329,21 @@ class FaultSuite:
             if channel == ch.TICK and isinstance(message, dict) and "markers_used" in message:
                 ticks.append((t, list(message["markers_used"])))  # none on a late frame
 
-        def servo() -> None:
-            try:
-                sm.transition(State.CONNECTING, "fault suite")
-                robot = supervised_robot if self.supervised else in_process_robot
-                with Cell(config, Wrappers(camera=wrap_camera, robot=robot)) as cell:
-                    sm.transition(State.READY, "connected")
-                    loop_box.append(make_loop(cell.parts, config, sm, None, tap=tap))
-                    outcome["summary"] = loop_box[0].run()
-            except VservoError as exc:
-                outcome["error"] = exc.reason
-            except Exception as exc:  # recorded, never a traceback for the suite's user
-                outcome["error"] = str(StopReason.from_error(exc))
-
+        run = _ServoRun(config, self.supervised, Wrappers(camera=wrap_camera), name, tap=tap)
         with SpeedProbe(self.link, speed=limit_fraction) as probe:
-            thread = threading.Thread(target=servo, name=f"fault-{name}", daemon=True)
-            thread.start()
-            probe.wait_moving(MOVING, timeout=8.0, alive=thread)
+            run.thread.start()
+            probe.wait_moving(MOVING, timeout=8.0, alive=run.thread)
             t_fault = time.monotonic()
-            early = not thread.is_alive() or sm.state not in (State.SERVOING, State.HOLDING)
+            early = run.ended_early
             camera_box[0].inject(name)
-            thread.join(timeout=config.loop.max_duration_s + 10.0)
+            run.thread.join(timeout=config.loop.max_duration_s + 10.0)
         camera_box[0].clear()
-        summary = outcome.get("summary")
-        holds = [why for t, why in (loop_box[0].stops if loop_box else []) if t >= t_fault]
+        holds = run.stops_since(t_fault)
         used = sorted({tuple(m) for t, m in ticks if t >= t_fault + 0.1})  # a frame in flight at t_fault
         return ContinuingResult(
-            fault=name, converged=bool(summary and summary.converged),
-            end_reason=summary.stop_reason if summary else str(outcome.get("error", "loop still running")),
-            target_holds=[h for h in holds if h.split(":")[0] in TARGET_HOLDS], holds=holds,
+            fault=name, converged=bool(run.summary and run.summary.converged),
+            end_reason=run.end_reason("loop still running"),
+            target_holds=[h.label for h in holds if h.code in TARGET_HOLDS], holds=[h.label for h in holds],
             covered=covered, markers_used=[list(m) for m in used],
             peak_limit_fraction=max((v for _, _, v in probe.samples), default=0.0), ended_early=early)
 
@@ -349,54 +380,33 @@ class FaultSuite:
                                                                          config.loop.command_timeout_s)))
             return detector_box[0]
 
-        sm = StateMachine()
         stop = threading.Event()
-        outcome: dict[str, object] = {}
-        loop_box: list[ServoLoop] = []
-
-        def servo() -> None:
-            try:
-                sm.transition(State.CONNECTING, "fault suite")
-                robot = supervised_robot if self.supervised else in_process_robot
-                with Cell(config, Wrappers(camera=wrap_camera, detector=wrap_detector, robot=robot)) as cell:
-                    sm.transition(State.READY, "connected")
-                    loop_box.append(make_loop(cell.parts, config, sm, stop))
-                    outcome["summary"] = loop_box[0].run()
-            except VservoError as exc:
-                outcome["error"] = exc.reason
-                if sm.state is not State.FAULT:
-                    sm.fault(str(exc.stop_reason), code=exc.stop_reason.code)
-            except Exception as exc:  # recorded, never a traceback for the suite's user
-                why = StopReason.from_error(exc)
-                outcome["error"] = str(why)
-                sm.fault(str(why), code=why.code)
-
+        run = _ServoRun(config, self.supervised, Wrappers(camera=wrap_camera, detector=wrap_detector), name,
+                        stop=stop)
         with SpeedProbe(self.link) as probe:
-            thread = threading.Thread(target=servo, name=f"fault-{name}", daemon=True)
-            thread.start()
-            if probe.wait_moving(MOVING, timeout=8.0, alive=thread):
+            run.thread.start()
+            if probe.wait_moving(MOVING, timeout=8.0, alive=run.thread):
                 probe.wait_peak(1.0)
             t_fault = time.monotonic()
-            early = not thread.is_alive() or sm.state not in (State.SERVOING, State.HOLDING)
+            early = run.ended_early
             self._inject(name, camera_box, detector_box)
-            thread.join(timeout=6.0)
-            if thread.is_alive():  # the loop hangs (e.g. in a blocked speedL): ask it to end
+            run.thread.join(timeout=6.0)
+            if run.thread.is_alive():  # the loop hangs (e.g. in a blocked speedL): ask it to end
                 stop.set()
-                thread.join(timeout=1.0)
-                self._blocked = thread if thread.is_alive() else None
+                run.thread.join(timeout=1.0)
+                self._blocked = run.thread if run.thread.is_alive() else None
             time.sleep(self.settle_s)
         for box in (camera_box, detector_box):
             if box:
                 box[0].clear()
-        stops = [why for t, why in (loop_box[0].stops if loop_box else []) if t >= t_fault]
-        transitions = [tr.reason for tr in sm.history if tr.t >= t_fault]
-        summary = outcome.get("summary")
-        end = summary.stop_reason if summary else str(outcome.get("error", "loop still blocked"))
+        stops = [why.label for why in run.stops_since(t_fault)]
+        transitions = [tr.reason for tr in run.sm.history if tr.t >= t_fault]
+        end = run.end_reason("loop still blocked")
         first = stops[0] if stops else end
         if early:
             first = f"{EARLY_END}: {end}"
         reasons = [*stops, *transitions, f"end: {end}"]
-        return self._result(name, probe, t_fault, sm.state.value, first, end, reasons, early)
+        return self._result(name, probe, t_fault, run.sm.state.value, first, end, reasons, early)
 
     def _inject(self, name: str, cameras: list[FaultyCamera], detectors: list[FaultyDetector]) -> None:
         if name in CAMERA_FAULTS:
