@@ -104,6 +104,7 @@ MIN_POINTS = 12  # 24 equations: at least twice the unknowns of the smallest mod
 MAX_POINTS = 100_000
 MAX_POSITION_M = 100.0  # lattice positions are metres around the lattice origin
 MIN_EXTENT_M = 1e-3
+MIN_PIXEL_SPAN_PX = 1.0
 
 
 def read_csv(path: str | Path, width: int, height: int) -> Lattice:
@@ -137,7 +138,8 @@ def read_csv(path: str | Path, width: int, height: int) -> Lattice:
 def check_lattice(lattice: Lattice, source: str) -> None:
     """Refuses lattices no method can calibrate from (InputError naming `source`): too few points,
     positions that are not metres near the origin, all points at one place or on one plane (a single view
-    of a planar target does not determine the intrinsics), pixels far outside the image."""
+    of a planar target does not determine the intrinsics), all pixels at one place, pixels far outside
+    the image."""
     X, uv, n = lattice.X_W, lattice.uv, len(lattice.X_W)
     if n < MIN_POINTS:
         raise InputError(f"{source}: {n} lattice points; a calibration needs at least {MIN_POINTS}")
@@ -153,6 +155,10 @@ def check_lattice(lattice: Lattice, source: str) -> None:
     if s[2] < 1e-6 * s[0]:
         raise InputError(f"{source}: lattice points are coplanar (or collinear): a calibration from one "
                          "view needs a 3-D lattice")
+    span = float(np.ptp(uv, axis=0).max())
+    if span < MIN_PIXEL_SPAN_PX:
+        raise InputError(f"{source}: the lattice's pixels span {span:.3g} px (all points imaged at one "
+                         f"place?); they must span at least {MIN_PIXEL_SPAN_PX:g} px")
     w, h = lattice.width, lattice.height
     outside = (uv[:, 0] < -w) | (uv[:, 0] > 2 * w) | (uv[:, 1] < -h) | (uv[:, 1] > 2 * h)
     if np.any(outside):

@@ -1,6 +1,8 @@
 """Nonlinear calibration, the source's "Nonlinear" column (000_95bdf1f8cc59db75.txt, Table III; Tsai /
 Weng et al. style): a linear start, then Levenberg–Marquardt-type minimisation of reprojection error with
-a robust loss, k-σ rejection and a final L2 pass (docs/facts/calibration-notes.md, "Nonlinear")."""
+a robust loss, k-σ rejection and a final L2 pass (docs/facts/calibration-notes.md, "Nonlinear"). The
+robust fit's linear start is computed from the points a least-median-of-squares projection explains
+(calib/lmeds.py), so outliers cannot move it out of the right minimum's basin."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from numpy.typing import NDArray
 from vservo.calib.dlt import calibrate_dlt
 from vservo.calib.eigen import calibrate_eigen, division_as_opencv
 from vservo.calib.lattice import Lattice
+from vservo.calib.lmeds import lmeds_inliers
 from vservo.calib.projection import Model, jacobian, pack, project
 from vservo.calib.result import IntrinsicsResult, make_result
 from vservo.servo.camera import PinholeCamera
@@ -20,6 +23,16 @@ from vservo.servo.errors import InputError
 Array = NDArray[np.float64]
 
 DEFAULT_MODEL = Model("opencv", ("k1", "k2", "p1", "p2"))
+
+
+def robust_start(lattice: Lattice, model: Model) -> Array:
+    """The linear start from the least-median-of-squares inliers (from every point when those alone are
+    degenerate)."""
+    subset = lattice.subset(lmeds_inliers(lattice))
+    try:
+        return linear_start(subset, model)
+    except InputError:
+        return linear_start(lattice, model)
 
 
 def linear_start(lattice: Lattice, model: Model) -> Array:
@@ -60,7 +73,10 @@ def calibrate_nonlinear(lattice: Lattice, model: Model = DEFAULT_MODEL, robust: 
     if model.kind != "opencv":
         raise InputError("the nonlinear method uses OpenCV's distortion model")
     X, uv = lattice.X_W, lattice.uv
-    theta = linear_start(lattice, model) if theta0 is None else np.asarray(theta0, float)
+    if theta0 is not None:
+        theta = np.asarray(theta0, float)
+    else:
+        theta = robust_start(lattice, model) if robust else linear_start(lattice, model)
     inliers = np.ones(len(X), dtype=bool)
     if robust:
         theta = _fit(model, theta, X, uv, "cauchy", f_scale_px)

@@ -42,3 +42,19 @@ def ur_emulator_factory() -> Iterator[Callable[..., EmulatorProcess]]:
     yield launch
     for emu in started:
         emu.stop()
+
+
+@pytest.fixture
+def gate_margin(record_property: Callable[[str, object], None]) -> Callable[[str, float, float], None]:
+    """`gate_margin(name, margin, at_least)` for a test of a quality gate: `margin` is the factor by which
+    the case clears the gate's threshold on the side it must land (a case that must fail: its figure over
+    the threshold; one that must pass: the threshold over its figure). Prints and records it (JUnit
+    property `gate_margin:<name>`), and fails unless the case is decided by at least `at_least`, so that
+    no other CPU's rounding can turn the outcome."""
+
+    def check(name: str, margin: float, at_least: float) -> None:
+        record_property(f"gate_margin:{name}", margin)
+        print(f"gate margin {name}: {margin:.4g} (at least {at_least:g})")
+        assert margin >= at_least, f"{name}: decided by a factor {margin:.4g} < {at_least:g}: not decisive"
+
+    return check

@@ -13,7 +13,14 @@ import yaml
 from vservo.calib import dataset as ds
 from vservo.calib.handeye import NoiseModel
 from vservo.calib.handeye_sim import X_EC_TRUE, synthetic
-from vservo.calib.lattice import default_view, grid_points, observe, table3_camera, write_csv
+from vservo.calib.lattice import (
+    default_view,
+    grid_points,
+    observe,
+    smooth_error_field,
+    table3_camera,
+    write_csv,
+)
 from vservo.daemon.cli import main
 from vservo.servo.se3 import exp_so3, make_pose, pose_distance, pose_from_rotvec
 
@@ -167,21 +174,62 @@ def _intrinsics(tmp_path, X, uv, *extra):
 
 
 def _refused(capsys, code, out, *needles):
-    err = capsys.readouterr().err
+    """The one-line refusal of a gate, nothing written; returns the figures printed (--json) or None."""
+    captured = capsys.readouterr()
+    err = captured.err
     assert code == 2, err
     lines = [line for line in err.splitlines() if line.startswith("vservo: ")]
     assert len(lines) == 1 and "nothing written" in lines[0], err
     for needle in needles:
         assert needle in lines[0], lines[0]
     assert not out.exists() and not (out.parent / "report").exists()
+    return json.loads(captured.out) if captured.out.strip() else None
 
 
-def test_outliers_failing_the_chi2_gate_write_nothing(tmp_path, capsys):
+def _chi2_over(s):
+    """A failing case's margin: the residual RMS over the upper end of the χ² interval."""
+    c = s["quality"]["chi2"]
+    return c["rms_px"] / c["interval_px"][1]
+
+
+def _chi2_under(s):
+    """A passing case's margin: the upper end of the χ² interval over the residual RMS."""
+    c = s["quality"]["chi2"]
+    return c["interval_px"][1] / c["rms_px"]
+
+
+def _outlier_lattice(seed=5):
     X = grid_points((7, 7, 4))
-    uv, _ = observe(CAM, default_view(), X, 0.2, np.random.default_rng(5), outlier_fraction=0.4,
-                    outlier_px=(5.0, 100.0))
-    code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear")
-    _refused(capsys, code, out, "nonlinear calibration rejected: χ² test failed")
+    uv, inliers = observe(CAM, default_view(), X, 0.2, np.random.default_rng(seed), outlier_fraction=0.4,
+                          outlier_px=(5.0, 100.0))
+    return X, uv, inliers
+
+
+@pytest.mark.numerics
+def test_robust_fit_passes_its_gate_with_40_percent_outliers(tmp_path, capsys, gate_margin):
+    X, uv, inliers = _outlier_lattice()
+    code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear", "--json")
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    s = json.loads(captured.out)
+    assert s["n_inliers"] == inliers.sum() == 118 and s["quality"]["chi2"]["passed"]
+    assert out.exists()
+    gate_margin("chi2 pass, 40 % outliers, nonlinear", _chi2_under(s), 1.1)
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("case", ["noise 5x the assumed sigma", "a 1 mm robot error field"])
+def test_residuals_the_noise_cannot_explain_fail_the_chi2_gate_and_write_nothing(tmp_path, capsys, case,
+                                                                                 gate_margin):
+    X = grid_points((7, 7, 4))
+    rng = np.random.default_rng(5)
+    if case == "noise 5x the assumed sigma":  # the detector's noise is 1 px, the user says 0.2 px
+        uv, _ = observe(CAM, default_view(), X, 1.0, rng)
+    else:  # the arm reports X, the tag is at X + e(X): an uncalibrated arm's smooth geometry error
+        uv, _ = observe(CAM, default_view(), X + smooth_error_field(X, 1e-3, rng), 0.2, rng)
+    code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear", "--json")
+    s = _refused(capsys, code, out, "nonlinear calibration rejected: χ² test failed")
+    gate_margin(f"chi2 fail, {case}", _chi2_over(s), 2.0)
 
 
 def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tmp_path, capsys):
@@ -191,13 +239,17 @@ def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tm
     _refused(capsys, code, out, "linear calibration rejected: χ² test failed")
 
 
-def test_degenerate_lattice_giving_no_focal_length_writes_nothing(tmp_path, capsys):
-    # 18 points in 3-D, all imaged at (nearly) one pixel: the fit "succeeds" with fx ≈ 0
+@pytest.mark.numerics
+@pytest.mark.parametrize("method", ["linear", "eigen", "nonlinear"])
+def test_pixels_in_the_wrong_unit_give_no_focal_length_and_write_nothing(tmp_path, capsys, method,
+                                                                         gate_margin):
+    # u,v in millimetres on a sensor of 4.8 µm pixels: every method fits a camera with fx ≈ 6.7 "px",
+    # well determined (the data fit it to their noise), and the gate knows no 1280x1024 camera has it
     X = grid_points((3, 3, 2))
-    uv = np.array([640.0, 512.0]) + np.random.default_rng(0).normal(0.0, 1e-3, (len(X), 2))
-    for method in ("linear", "eigen", "nonlinear"):
-        code, out = _intrinsics(tmp_path, X, uv, "--method", method)
-        _refused(capsys, code, out, "is not the focal length of a 1280x1024 camera")
+    uv, _ = observe(CAM, default_view(), X, 0.2, np.random.default_rng(0))
+    code, out = _intrinsics(tmp_path, X, 0.0048 * uv, "--method", method, "--json")
+    s = _refused(capsys, code, out, "is not the focal length of a 1280x1024 camera")
+    gate_margin(f"focal length fail, pixels in mm, {method}", 0.05 * 1280 / max(s["fx"], s["fy"]), 2.0)
 
 
 def test_too_few_points_write_nothing(tmp_path, capsys):
@@ -237,6 +289,8 @@ def _csv(X, uv, u_scale=1.0):
     (_csv(*_grid_rows(1e200)), "positions are metres"),
     (_csv(*_grid_rows(1e-200)), "all points at one place?"),
     (_csv(*_grid_rows(0.0)), "all points at one place?"),
+    (_csv(_grid_rows()[0], np.full((18, 2), 512.0) + np.linspace(0, 1e-3, 18)[:, None]),
+     "pixels span 0.001 px (all points imaged at one place?)"),
     (_csv(*_grid_rows(), u_scale=1e9), "far outside the 1280x1024 image"),
     ("X,Y,Z,u,v\n1,2,3,4,5,6,7,8\n", "line 2: 8 values, the header names 5"),
     ("X,Y,Z,u,v\n1,2,3\n", "line 2: 3 values, the header names 5"),

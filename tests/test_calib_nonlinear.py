@@ -3,6 +3,7 @@ independent implementation), and the CRB Jacobian against the pinhole closed for
 
 import cv2
 import numpy as np
+import pytest
 
 from vservo.calib.crb import crb, fisher_information
 from vservo.calib.dlt import PINHOLE
@@ -54,7 +55,7 @@ def test_agrees_with_cv2_calibrate_camera_on_noisy_data():
     theirs = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d.ravel()[:4]])
     std = np.sqrt(np.diag(r.cov)[:8])
     assert np.all(np.abs(ours - theirs) < 0.01 * std)  # same minimum, far inside the noise
-    assert rms == __import__("pytest").approx(r.rms_px, rel=1e-3)  # cv2's RMS is per point
+    assert rms == pytest.approx(r.rms_px, rel=1e-3)  # cv2's RMS is per point
 
 
 def test_crb_jacobian_matches_pinhole_closed_form():
@@ -94,3 +95,30 @@ def test_analytic_jacobian_matches_central_differences():
     Ja = jacobian_opencv(model, theta, X)
     Jn = jacobian_numeric(model, theta, X)
     assert np.all(np.abs(Ja - Jn).max(axis=0) < 1e-5 * np.abs(Jn).max(axis=0))
+
+
+# --- issue 21 item 1: the robust fit's outcome does not hang on the last bits of its input -------------
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("seed", [5, 13, 21])
+def test_robust_fit_rejects_40_percent_outliers_whatever_the_last_bits(seed):
+    """40 % gross outliers of 5–100 px on a 7×7×4 lattice: the fit rejects exactly the outliers and
+    lands on one minimum. The input is perturbed by 1e-9 px (far below any detector's precision, far
+    above what another CPU's rounding changes) to stand for another machine: the inliers must not change
+    and the parameters stay on the same minimum (within 1e-3 of their standard deviation; the fit's own
+    stopping tolerance moves them by about 1e-6 of it, another minimum by many). With the linear start
+    computed from every point, outliers included, each of these seeds ended on a minimum at residuals
+    near 1000 px for at least one of the perturbations."""
+    cam = PinholeCamera(1400.0, 1402.0, 651.5, 501.5, 1280, 1024, (-0.17, 0.07, 0.0, 0.0, 0.0))
+    X7 = grid_points((7, 7, 4))
+    uv, truth = observe(cam, default_view(), X7, 0.2, np.random.default_rng(seed), outlier_fraction=0.4,
+                        outlier_px=(5.0, 100.0))
+    ref = calibrate_nonlinear(Lattice(X7, uv, 1280, 1024))
+    assert np.array_equal(ref.inliers, truth)
+    std = np.sqrt(np.diag(ref.cov))
+    for k in range(3):
+        nudged = uv + 1e-9 * np.random.default_rng(100 + k).standard_normal(uv.shape)
+        r = calibrate_nonlinear(Lattice(X7, nudged, 1280, 1024))
+        assert np.array_equal(r.inliers, ref.inliers), k
+        assert np.all(np.abs(r.theta - ref.theta) < 1e-3 * std), (k, (r.theta - ref.theta) / std)
