@@ -16,11 +16,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.calib import dataset_fields as fields
+from vservo.calib.dataset_fields import FieldError
 from vservo.calib.handeye import HandEyeData
 from vservo.calib.lattice import Lattice
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
-from vservo.servo.se3 import inv, matrix_to_ur_pose, transform_points, ur_pose_to_matrix
+from vservo.servo.se3 import inv, matrix_to_ur_pose, transform_points
 from vservo.servo.target import Board, tag_corners_T
 
 Array = NDArray[np.float64]
@@ -43,10 +45,35 @@ class View:
         })
 
     @staticmethod
-    def from_json(d: dict) -> View:
-        return View(int(d["index"]), ur_pose_to_matrix(d["X_BE"]), np.asarray(d["q"], float),
-                    {int(k): np.asarray(v, float).reshape(4, 2) for k, v in d["tags"].items()},
-                    int(d.get("frames", 1)), float(d.get("corner_std_px", 0.0)))
+    def from_json(d: object, camera: PinholeCamera) -> View:
+        """A line of views.jsonl, every value checked (FieldError naming the key)."""
+        if not isinstance(d, dict):
+            raise FieldError("a view is a JSON object")
+        key = "index"
+        try:
+            index = fields.integer(d["index"], 0, 1_000_000)
+            key = "X_BE"
+            X_BE = fields.pose6(d["X_BE"])
+            key = "q"
+            q = fields.numbers(d["q"], (6,))
+            key = "tags"
+            if not isinstance(d["tags"], dict):
+                raise FieldError("expected a mapping of tag id to 4 corners")
+            tags = {}
+            for k, v in d["tags"].items():
+                key = f"tags.{k}"[:40]
+                if not k.isdigit() or len(k) > 10:
+                    raise FieldError("a tag id is a whole number")
+                tags[int(k)] = fields.corners(v, camera.width, camera.height)
+            key = "frames"
+            frames = fields.integer(d.get("frames", 1), 1, 1000)
+            key = "corner_std_px"
+            spread = fields.number(d.get("corner_std_px", 0.0), 0.0, 1e6)
+        except KeyError:
+            raise FieldError(f"{key}: missing") from None
+        except FieldError as exc:
+            raise FieldError(f"{key}: {exc}") from None
+        return View(index, X_BE, q, tags, frames, spread)
 
 
 @dataclass
@@ -137,30 +164,97 @@ def create(root: str | Path, camera: PinholeCamera, tag_size_m: float, planned_X
             raise InputError(f"{root} already holds a dataset; choose another --out or resume it")
         if not old.same_plan(new):
             raise InputError(f"{root} holds a dataset captured with another pose grid; use a new --out")
+        drop_cut_line(root, old.camera)
         return old
     root.mkdir(parents=True, exist_ok=True)
     (root / "dataset.json").write_text(json.dumps(new.header(), indent=1))
     return new
 
 
+def _header(h: object, root: Path) -> Dataset:
+    """dataset.json's values, each checked (FieldError naming the key)."""
+    if not isinstance(h, dict):
+        raise FieldError("not a JSON object")
+    key = "camera"
+    try:
+        cam = fields.camera(h["camera"])
+        key = "tag_size_m"
+        tag_size = fields.number(h["tag_size_m"], 0.0, fields.MAX_TAG_SIZE_M, low_open=True)
+        key = "planned_X_BE"
+        if not isinstance(h["planned_X_BE"], list):
+            raise FieldError("expected a list of poses")
+        planned = [fields.pose6(p) for p in h["planned_X_BE"]]
+        key = "X_BT"
+        X_BT = None if h.get("X_BT") is None else fields.pose6(h["X_BT"])
+        key = "board"
+        board = None if h.get("board") is None else fields.board(h["board"])
+        key = "meta"
+        meta = h.get("meta", {})
+        if not isinstance(meta, dict):
+            raise FieldError("expected a mapping")
+    except KeyError:
+        raise FieldError(f"{key}: missing") from None
+    except FieldError as exc:
+        raise FieldError(f"{key}: {exc}") from None
+    return Dataset(root, cam, tag_size, planned, X_BT, meta, board=board)
+
+
+def _views(path: Path, camera: PinholeCamera) -> tuple[list[View], int | None]:
+    """The views of views.jsonl and, when its last line was cut by an interruption (no newline, not a
+    whole view), the offset where that line starts (None otherwise)."""
+    if not path.exists():
+        return [], None
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    views, seen, offset = [], set(), 0
+    for n, raw in enumerate(lines, start=1):
+        last = n == len(lines)
+        if raw.strip():
+            try:
+                view = View.from_json(json.loads(raw), camera)
+            except (ValueError, RecursionError) as exc:  # JSONDecodeError and FieldError are ValueErrors
+                if last:  # a line cut by an interruption: that pose is captured again
+                    return views, offset
+                what = "not JSON" if isinstance(exc, json.JSONDecodeError) else str(exc)
+                raise InputError(f"{path}: line {n}: {what}") from None
+            if view.index in seen:
+                raise InputError(f"{path}: line {n}: view {view.index} appears twice")
+            seen.add(view.index)
+            views.append(view)
+        offset += len(raw) + 1
+    return views, None
+
+
 def load(root: str | Path) -> Dataset:
     root = Path(root)
     try:
         h = json.loads((root / "dataset.json").read_text())
-        ds = Dataset(root, PinholeCamera.from_dict(h["camera"]), float(h["tag_size_m"]),
-                     [ur_pose_to_matrix(p) for p in h["planned_X_BE"]],
-                     None if h.get("X_BT") is None else ur_pose_to_matrix(h["X_BT"]), h.get("meta", {}),
-                     board=None if h.get("board") is None else Board.from_dict(h["board"]))
-        path = root / "views.jsonl"
-        if path.exists():
-            for line in path.read_text().splitlines():
-                if line.strip():
-                    try:
-                        ds.views.append(View.from_json(json.loads(line)))
-                    except json.JSONDecodeError:
-                        break  # a line cut by an interruption: that pose is captured again
     except OSError:
         raise InputError(f"{root}: not a calibration dataset (no readable dataset.json)") from None
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{root}: malformed calibration dataset ({exc})") from None
+    except (ValueError, RecursionError):
+        raise InputError(f"{root}/dataset.json: not JSON") from None
+    try:
+        ds = _header(h, root)
+    except FieldError as exc:
+        raise InputError(f"{root}/dataset.json: {exc}") from None
+    try:
+        ds.views, _ = _views(root / "views.jsonl", ds.camera)
+    except OSError as exc:
+        raise InputError(f"{root}/views.jsonl: cannot read it ({exc.strerror})") from None
     return ds
+
+
+def drop_cut_line(root: str | Path, camera: PinholeCamera) -> None:
+    """Removes a last line that an interruption cut, so that appended views start on a line of their
+    own."""
+    path = Path(root) / "views.jsonl"
+    try:
+        _, cut = _views(path, camera)
+        if cut is not None:
+            with path.open("r+b") as f:
+                f.truncate(cut)
+        elif path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+            with path.open("ab") as f:
+                f.write(b"\n")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot repair its last line ({exc.strerror})") from None

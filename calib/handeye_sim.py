@@ -23,24 +23,28 @@ def board_points(n: int = 7, pitch_m: float = 0.025) -> Array:
     return np.stack([gx.ravel(), gy.ravel(), np.zeros(n * n)], axis=1)
 
 
-def camera_poses(n: int, tilt_deg: float, rng: np.random.Generator, distance_m: float = 0.35) -> Array:
-    """X_TC for n cameras around the target normal within `tilt_deg`, rolled up to ±45°."""
+def camera_poses(n: int, tilt_deg: float, rng: np.random.Generator,
+                 distance_m: float | tuple[float, float] = 0.35) -> Array:
+    """X_TC for n cameras around the target normal within `tilt_deg`, rolled up to ±45°, at
+    `distance_m` from the target's origin (a pair: uniform in that range, as a capture grid's layers)."""
     out = []
     for _ in range(n):
+        d = distance_m if np.isscalar(distance_m) else rng.uniform(*distance_m)
         tilt = np.deg2rad(rng.uniform(0.3, 1.0) * tilt_deg)
         az = rng.uniform(0, 2 * np.pi)
-        eye = distance_m * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        eye = d * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
         X_TC = look_at(eye, np.zeros(3), up=np.array([0.0, 1.0, 0.0]))
         out.append(X_TC @ make_pose(exp_so3([0, 0, np.deg2rad(rng.uniform(-45, 45))])))
     return np.array(out)
 
 
 def synthetic(n_views: int, rng: np.random.Generator, noise: NoiseModel, tilt_deg: float = 30.0,
-              camera: PinholeCamera | None = None) -> tuple[HandEyeData, HandEyeData]:
+              camera: PinholeCamera | None = None, distance_m: float | tuple[float, float] = 0.35
+              ) -> tuple[HandEyeData, HandEyeData]:
     """(measured data, exact data) of one eye-in-hand session."""
     cam = camera or PinholeCamera(900.0, 900.0, 639.5, 399.5, 1280, 800)
     board = board_points()
-    X_TC = camera_poses(n_views, tilt_deg, rng)
+    X_TC = camera_poses(n_views, tilt_deg, rng, distance_m)
     X_BE = np.array([X_BT_TRUE @ Xtc @ inv(X_EC_TRUE) for Xtc in X_TC])
     uv = np.array([cam.project(transform_points(inv(Xtc), board)) for Xtc in X_TC])
     exact = HandEyeData(X_BE, uv, board, cam)

@@ -112,7 +112,11 @@ def read_csv(path: str | Path, width: int, height: int) -> Lattice:
     allowed). Every row must have as many values as the header; InputError names the file and the line."""
     path = Path(path)
     text = read_text(path, "lattice file", max_bytes=MAX_FILE_BYTES)
-    rows = [(n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1) if any(v.strip() for v in r)]
+    reader = csv.reader(text.splitlines())
+    try:
+        rows = [(n, r) for n, r in enumerate(reader, start=1) if any(v.strip() for v in r)]
+    except csv.Error as exc:  # e.g. a field over the csv module's limit of 131072 characters
+        raise InputError(f"{path}: line {reader.line_num}: not a lattice row ({exc})") from None
     need = ("X", "Y", "Z", "u", "v")
     header = [v.strip() for v in rows[0][1]] if rows else []
     if any(k not in header for k in need):
@@ -175,12 +179,16 @@ def write_csv(path: str | Path, X_W: Array, uv: Array) -> None:
             w.writerow([repr(float(v)) for v in (*p, *q)])
 
 
+MAX_IMAGE_SIDE_PX = 20_000  # larger than any area camera sensor
+
+
 def parse_image_size(text: str) -> tuple[int, int]:
-    """'1280x1024' -> (1280, 1024)."""
+    """'1280x1024' -> (1280, 1024), each side 1..MAX_IMAGE_SIDE_PX."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise InputError(f"image size '{text}' is not WxH (e.g. 1280x1024)") from None
-    if w <= 0 or h <= 0:
-        raise InputError(f"image size '{text}' must be positive")
+    if not (0 < w <= MAX_IMAGE_SIDE_PX and 0 < h <= MAX_IMAGE_SIDE_PX):
+        raise InputError(f"image size '{text}': each side must be 1..{MAX_IMAGE_SIDE_PX} px (no camera "
+                         "sensor is larger)")
     return w, h

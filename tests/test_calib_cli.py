@@ -183,7 +183,7 @@ def _refused(capsys, code, out, *needles):
     for needle in needles:
         assert needle in lines[0], lines[0]
     assert not out.exists() and not (out.parent / "report").exists()
-    return json.loads(captured.out) if captured.out.strip() else None
+    return json.loads(captured.out) if captured.out.startswith("{") else None
 
 
 def _chi2_over(s):
@@ -317,3 +317,157 @@ def test_lattice_file_with_a_bom_header_is_read(tmp_path):
     write_csv(path, X, uv)
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     np.testing.assert_array_equal(read_csv(path, 1280, 1024).X_W, X)
+
+
+HANDEYE_NOISE = NoiseModel(0.1, 1e-4, 1e-4)  # 0.1 px; 0.1 mm and 0.1 mrad (0.0057°) per axis
+HANDEYE_FLAGS = ["--sigma-px", "0.1", "--robot-sigma-mm", "0.1", "--robot-sigma-deg", "0.0057"]
+
+
+@pytest.fixture(scope="module")
+def handeye_views():
+    """12 views of a 0.1 m tag (its 4 corners, 0.1 px noise) from 0.25–0.45 m, as a capture grid's
+    layers, from robot poses with 0.1 mm / 0.1 mrad errors: (measured X_BE, exact X_BE, corners, camera).
+    (From one distance alone a tag of the wrong size fits as well as the right one: the scale moves
+    X_EC along the optical axis and nothing else.)"""
+    from vservo.calib.handeye_sim import X_BT_TRUE
+    from vservo.servo.se3 import inv, transform_points
+    from vservo.servo.target import tag_corners_T
+
+    meas, exact = synthetic(12, np.random.default_rng(8), HANDEYE_NOISE, distance_m=(0.25, 0.45))
+    uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, tag_corners_T(0.1)))
+                   for Xb in exact.X_BE]) + 0.1 * np.random.default_rng(9).standard_normal((12, 4, 2))
+    return meas.X_BE, exact.X_BE, uv, meas.camera
+
+
+def _handeye_files(tmp_path, handeye_views, tag_size_m=0.1, X_BE=None):
+    X_meas, _, uv, camera = handeye_views
+    _handeye_dataset(tmp_path / "he", X_meas if X_BE is None else X_BE, uv, tag_size_m, camera)
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(yaml.safe_dump({"camera": camera.to_dict()}))
+    return tmp_path / "he", cal
+
+
+# --- issue 22 items 2 and 4: odd input is one line, exit 2, no traceback, nothing written ---------------
+
+
+def _one_line(proc, message):
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vservo: error: ") and "Traceback" not in proc.stderr, \
+        proc.stderr
+    assert "internal error" not in lines[0] and message in lines[0], lines[0]
+
+
+def _vservo(*argv, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "vservo", *argv], capture_output=True, text=True, cwd=cwd,
+                          timeout=120)
+
+
+@pytest.mark.parametrize(("step", "flag", "value", "message"), [
+    ("intrinsics", "--sigma-px", "nan", "argument --sigma-px: must be a number > 0 and ≤ 100 px, got 'nan'"),
+    ("intrinsics", "--sigma-px", "inf", "got 'inf'"),
+    ("intrinsics", "--sigma-px", "0", "got '0'"),
+    ("intrinsics", "--sigma-px", "-0.2", "got '-0.2'"),
+    ("handeye", "--sigma-px", "nan", "argument --sigma-px: must be a number > 0"),
+    ("handeye", "--sigma-px", "-1", "got '-1'"),
+    ("handeye", "--robot-sigma-mm", "nan", "argument --robot-sigma-mm: must be a number > 0"),
+    ("handeye", "--robot-sigma-mm", "0", "got '0'"),
+    ("handeye", "--robot-sigma-deg", "inf", "argument --robot-sigma-deg: must be a number > 0"),
+    ("handeye", "--min-diversity-deg", "nan", "argument --min-diversity-deg: must be a number ≥ 0"),
+    ("capture", "--standoff-mm", "nan", "argument --standoff-mm: must be a number > 0"),
+    ("capture", "--settle-s", "-1", "argument --settle-s: must be a number ≥ 0"),
+    ("capture", "--roll-deg", "inf", "argument --roll-deg"),
+    ("capture", "--extent-mm", "nanx1x1", "argument --extent-mm: 'nanx1x1': each value must be in 0..10000"),
+    ("capture", "--grid", "0x3x3", "argument --grid: '0x3x3': each value must be in 1..100"),
+    ("capture", "--target-in-base", "0,0,nan,0,0,0", "argument --target-in-base"),
+])
+def test_bad_numbers_are_refused_at_parse_time_in_one_line(tmp_path, step, flag, value, message):
+    required = {"intrinsics": ["--lattice", "LAT", "--image-size", "640x480"],
+                "handeye": ["--dataset", "D", "--calibration", "C"],
+                "capture": ["--config", "CFG", "--out", str(tmp_path / "o")]}[step]
+    proc = _vservo("calib", step, *required, f"{flag}={value}")
+    _one_line(proc, message)
+    assert f"(see `vservo calib {step} --help`)" in proc.stderr
+
+
+def _rewrite_view(dataset: Path, line: int, **changes):
+    path = dataset / "views.jsonl"
+    lines = path.read_text().splitlines()
+    view = json.loads(lines[line])
+    view.update(changes)
+    lines[line] = json.dumps(view)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _rewrite_header(dataset: Path, **changes):
+    path = dataset / "dataset.json"
+    h = json.loads(path.read_text())
+    h.update(changes)
+    path.write_text(json.dumps(h))
+
+
+NAN_POSE = [float("nan"), 0.0, 0.3, 0.0, 3.1, 0.0]
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: _rewrite_header(d, tag_size_m=-1), "dataset.json: tag_size_m: must be > 0 and ≤ 10, got -1.0"),
+    (lambda d: _rewrite_header(d, tag_size_m=0), "dataset.json: tag_size_m: must be > 0"),
+    (lambda d: _rewrite_header(d, tag_size_m=float("nan")), "dataset.json: tag_size_m: must be > 0"),
+    (lambda d: _rewrite_header(d, tag_size_m=1e300), "dataset.json: tag_size_m: must be > 0"),
+    (lambda d: _rewrite_header(d, tag_size_m="0.1"), "dataset.json: tag_size_m: expected a number, got str"),
+    (lambda d: _rewrite_header(d, camera={"fx": 900, "fy": 900, "cx": 640, "cy": 400, "width": 100_000_000,
+                                          "height": 800}),
+     "dataset.json: camera: expected an integer in 1..20000, got 100000000"),
+    (lambda d: _rewrite_view(d, 3, X_BE=NAN_POSE), "views.jsonl: line 4: X_BE: not finite"),
+    (lambda d: _rewrite_view(d, 3, X_BE=[1e300, 0, 0.3, 0, 3.1, 0]),
+     "views.jsonl: line 4: X_BE: not a rigid transform of a robot cell"),
+    (lambda d: _rewrite_view(d, 3, X_BE=[0.4, 0, 0.3, 1e300, 0, 0]),
+     "views.jsonl: line 4: X_BE: not a rigid transform of a robot cell"),
+    (lambda d: _rewrite_view(d, 5, tags={"0": [[float("nan"), 1]] * 4}),
+     "views.jsonl: line 6: tags.0: not finite"),
+    (lambda d: _rewrite_view(d, 2, q=[0, 0, 0]),
+     "views.jsonl: line 3: q: expected 6 numbers, got shape (3,)"),
+    (lambda d: _rewrite_view(d, 2, index=float("inf")), "views.jsonl: line 3: index: expected an integer"),
+    (lambda d: _rewrite_view(d, 2, frames=1e400), "views.jsonl: line 3: frames: expected an integer"),
+    (lambda d: _rewrite_view(d, 2, index=1), "views.jsonl: line 3: view 1 appears twice"),
+    (lambda d: _rewrite_view(d, 2, tags=[]), "views.jsonl: line 3: tags: expected a mapping"),
+    (lambda d: (d / "views.jsonl").write_text("{\n" + (d / "views.jsonl").read_text()),
+     "views.jsonl: line 1: not JSON"),
+])
+@pytest.mark.parametrize("step", ["handeye", "intrinsics"])
+def test_bad_dataset_values_are_one_line_naming_file_line_and_key(tmp_path, handeye_views, edit, message,
+                                                                   step):
+    dataset, cal = _handeye_files(tmp_path, handeye_views)
+    edit(dataset)
+    if step == "handeye":
+        proc = _vservo("calib", "handeye", "--dataset", str(dataset), "--calibration", str(cal))
+    else:
+        proc = _vservo("calib", "intrinsics", "--dataset", str(dataset), "--target-in-base",
+                       "450,50,20,180,0,0", "--out", str(tmp_path / "cam.yaml"))
+    _one_line(proc, message)
+    assert str(dataset) in proc.stderr
+    assert "camera_in_flange" not in yaml.safe_load(cal.read_text()) and not (tmp_path / "cam.yaml").exists()
+
+
+def test_a_resumed_dataset_keeps_the_views_after_an_interruption(tmp_path, handeye_views):
+    X_meas, _, uv, camera = handeye_views
+    d = ds.create(tmp_path / "d", camera, 0.1, list(X_meas), None)
+    for i in range(3):
+        d.append(ds.View(i, X_meas[i], np.zeros(6), {0: uv[i]}))
+    with (tmp_path / "d" / "views.jsonl").open("a") as f:
+        f.write('{"index": 3, "X_BE": [0.1, 0.2')  # cut by an interruption
+    assert ds.load(tmp_path / "d").done == {0, 1, 2}
+    again = ds.create(tmp_path / "d", camera, 0.1, list(X_meas), None)
+    for i in range(3, 6):
+        again.append(ds.View(i, X_meas[i], np.zeros(6), {0: uv[i]}))
+    assert ds.load(tmp_path / "d").done == set(range(6))
+
+
+def test_odd_lattice_inputs_are_one_line(tmp_path, lattice_csv):
+    long = tmp_path / "long.csv"
+    long.write_text("X,Y,Z,u,v\n" + "1" * 131_073 + ",0,0,0,0\n")
+    _one_line(_vservo("calib", "intrinsics", "--lattice", str(long), "--image-size", "640x480"),
+              f"{long}: line 2: not a lattice row (field larger than field limit (131072))")
+    _one_line(_vservo("calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size",
+                      "100000000x100000000"),
+              "image size '100000000x100000000': each side must be 1..20000 px (no camera sensor is larger)")

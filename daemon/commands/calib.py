@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -17,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calib", help="calibrate the camera (intrinsics) and the hand-eye transform",
                        description="CMM-style calibration: the arm carries the camera through a 3-D grid "
                                    "of poses; linear, eigenvalue and nonlinear intrinsics; hand-eye.")
-    calib_sub = p.add_subparsers(dest="calib_command", metavar="STEP", required=True)
+    calib_sub = p.add_subparsers(dest="calib_command", metavar="STEP", required=True,
+                                 parser_class=_OneLineParser)
     _register_capture(calib_sub)
     _register_intrinsics(calib_sub)
     _register_handeye(calib_sub)
@@ -25,13 +28,43 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------- argument helpers
 
-def _triple(text: str, kind: type = float) -> tuple:
+class _OneLineParser(argparse.ArgumentParser):
+    """A bad argument is one line, `vservo: error: calib STEP: …`, and exit 2 (no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        step = self.prog.removeprefix("vservo ")
+        self.exit(2, f"vservo: error: {step}: {message} (see `vservo {step} --help`)\n")
+
+
+def _number(low: float, high: float, unit: str = "", low_open: bool = True) -> Callable[[str], float]:
+    """An argument type: a finite number in (low, high] (or [low, high]); argparse names the option."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not (low < v <= high if low_open else low <= v <= high):
+            raise argparse.ArgumentTypeError(
+                f"must be a number {'>' if low_open else '≥'} {low:g} and ≤ {high:g}{unit}, got '{text}'")
+        return v
+
+    return parse
+
+
+SIGMA_PX = _number(0.0, 100.0, " px")
+
+
+def _triple(text: str, kind: type = float, high: float = 10_000.0) -> tuple:
+    """Three values 'AxBxC' (or 'A,B,C'), each finite in [0, high] ([1, high] for integers)."""
     try:
         v = tuple(kind(x) for x in text.lower().replace("x", ",").split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not three numbers like 3x3x2") from None
     if len(v) != 3:
         raise argparse.ArgumentTypeError(f"'{text}' needs three values")
+    low = 1 if kind is int else 0.0
+    if not all(low <= x <= high for x in v):
+        raise argparse.ArgumentTypeError(f"'{text}': each value must be in {low:g}..{high:g}")
     return v
 
 
@@ -45,6 +78,8 @@ def _pose6(text: str) -> np.ndarray:
         raise argparse.ArgumentTypeError(f"'{text}' is not x,y,z,rx,ry,rz (mm, degrees)") from None
     if len(v) != 6:
         raise argparse.ArgumentTypeError("a pose needs x,y,z,rx,ry,rz (mm, degrees)")
+    if not (all(abs(x) <= 100_000.0 for x in v[:3]) and all(abs(x) <= 360.0 for x in v[3:])):
+        raise argparse.ArgumentTypeError(f"'{text}': a pose within 100 m and 360° (mm, degrees)")
     return pose_from_rotvec(np.array(v[:3]) / 1000.0, np.deg2rad(v[3:]))
 
 
@@ -65,12 +100,15 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--board", metavar="FILE", help="a board file (as target.board): every marker seen gives "
                    "4 points, and `calib intrinsics --dataset` uses them all (default: the config's target)")
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed when it exists)")
-    p.add_argument("--grid", type=lambda s: _triple(s, int), default=(3, 3, 2), help="poses per axis (3x3x2)")
+    p.add_argument("--grid", type=lambda s: _triple(s, int, 100), default=(3, 3, 2),
+                   help="poses per axis (3x3x2)")
     p.add_argument("--extent-mm", type=_triple, default=(100.0, 100.0, 80.0), help="grid size (100x100x80)")
-    p.add_argument("--standoff-mm", type=float, default=300.0, help="grid centre above the tag (300)")
-    p.add_argument("--roll-deg", type=float, default=15.0, help="alternating roll about the optical axis")
+    p.add_argument("--standoff-mm", type=_number(0.0, 10_000.0, " mm"), default=300.0,
+                   help="grid centre above the tag (300)")
+    p.add_argument("--roll-deg", type=_number(-180.0, 180.0, "°", low_open=False), default=15.0,
+                   help="alternating roll about the optical axis")
     p.add_argument("--frames", type=int, default=3, help="frames averaged per pose (3)")
-    p.add_argument("--settle-s", type=float, default=0.3)
+    p.add_argument("--settle-s", type=_number(0.0, 60.0, " s", low_open=False), default=0.3)
     p.add_argument("--target-in-base", type=_pose6, metavar="X,Y,Z,RX,RY,RZ",
                    help="tag pose in the base (mm, degrees θu); default: sim.target_in_base")
     p.add_argument("--save-images", action="store_true", help="also write every frame as PNG")
@@ -89,8 +127,8 @@ def run_capture(args: argparse.Namespace) -> int:
 
     board_set = [f"target.board={Path(args.board).resolve()}"] if args.board else []
     config = load_config(args.config, [*args.overrides, *board_set])
-    if args.frames < 1 or min(args.grid) < 1 or args.standoff_mm <= 0:
-        raise InputError("--frames, --grid and --standoff-mm must be positive")
+    if not 1 <= args.frames <= 1000:
+        raise InputError("--frames must be 1..1000")
     X_BT = args.target_in_base
     if X_BT is None and config.sim is not None:
         X_BT = config.sim.target_in_base.matrix()
@@ -140,7 +178,7 @@ def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
                    help="with --dataset: the tag pose in the base, if the dataset does not hold it")
     p.add_argument("--method", choices=list(METHODS), default="nonlinear")
     p.add_argument("--compare", action="store_true", help="run all three methods and print a comparison")
-    p.add_argument("--sigma-px", type=float, default=0.2,
+    p.add_argument("--sigma-px", type=SIGMA_PX, default=0.2,
                    help="detector noise per coordinate assumed by the χ² test (0.2 px)")
     p.add_argument("--out", metavar="FILE", help="write the calibration file the daemon reads (YAML/JSON)")
     p.add_argument("--report", metavar="DIR", help="write residual and uncertainty PNGs and summary.json")
@@ -178,8 +216,6 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.quality import gate_failures
     from vservo.calib.report import write_report
 
-    if args.sigma_px <= 0:
-        raise InputError("--sigma-px must be positive")
     lattice = _load_lattice(args)
     methods = list(METHODS) if args.compare else [args.method]
     results, summaries, objs = {}, {}, {}
@@ -253,10 +289,12 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="FILE", help="write here instead of --calibration")
     p.add_argument("--tag-id", type=int, help="tag to use (default: every marker of a board dataset, else "
                    "the lowest id seen)")
-    p.add_argument("--sigma-px", type=float, default=0.2, help="corner noise per coordinate (0.2 px)")
-    p.add_argument("--robot-sigma-mm", type=float, default=0.2, help="robot translation error per axis")
-    p.add_argument("--robot-sigma-deg", type=float, default=0.0115, help="robot rotation error per axis")
-    p.add_argument("--min-diversity-deg", type=float, default=3.0,
+    p.add_argument("--sigma-px", type=SIGMA_PX, default=0.2, help="corner noise per coordinate (0.2 px)")
+    p.add_argument("--robot-sigma-mm", type=_number(0.0, 1000.0, " mm"), default=0.2,
+                   help="robot translation error per axis")
+    p.add_argument("--robot-sigma-deg", type=_number(0.0, 180.0, "°"), default=0.0115,
+                   help="robot rotation error per axis")
+    p.add_argument("--min-diversity-deg", type=_number(0.0, 180.0, "°", low_open=False), default=3.0,
                    help="refuse motion sets rotating less than this about a second axis")
     p.add_argument("--trust-robot", action="store_true", help="do not model robot pose errors")
     _common_output(p)
@@ -270,8 +308,6 @@ def run_handeye(args: argparse.Namespace) -> int:
     from vservo.calib.quality import chi2_test
     from vservo.servo.se3 import pose_to_rotvec
 
-    if min(args.sigma_px, args.robot_sigma_mm, args.robot_sigma_deg) <= 0:
-        raise InputError("--sigma-px, --robot-sigma-mm and --robot-sigma-deg must be positive")
     cal = load(args.calibration)
     if cal.camera is None:
         raise InputError(f"{args.calibration} holds no intrinsics: run `vservo calib intrinsics --out` first")
