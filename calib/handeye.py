@@ -220,7 +220,10 @@ def refine(data: HandEyeData, X_EC0: Array, X_BT0: Array, noise: NoiseModel,
 
     sol = scipy.optimize.least_squares(fun, x0, jac=lambda p: grouped_jacobian(p, data, noise, model_robot),
                                        method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10)
-    cov = np.linalg.inv(sol.jac.T @ sol.jac)
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac)
+    except np.linalg.LinAlgError:  # the views do not determine every parameter: the gate refuses it
+        cov = np.full((sol.x.size, sol.x.size), np.inf)
     x = sol.x if model_robot else np.concatenate([sol.x, np.zeros(6 * n)])
     X_EC, X_BT, deltas = unpack(x, n)
     return X_EC, X_BT, deltas, cov

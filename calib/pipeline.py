@@ -13,7 +13,14 @@ from vservo.calib.eigen import calibrate_eigen, division_as_opencv
 from vservo.calib.lattice import Lattice
 from vservo.calib.nonlinear import calibrate_nonlinear
 from vservo.calib.projection import OPENCV_TERMS
-from vservo.calib.quality import chi2_test, cross_validation, median_depth, quality_score, uncertainty_map
+from vservo.calib.quality import (
+    chi2_label,
+    chi2_test,
+    cross_validation,
+    median_depth,
+    quality_score,
+    uncertainty_map,
+)
 from vservo.calib.result import IntrinsicsResult
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.se3 import transform_points
@@ -94,7 +101,7 @@ COMPARE_ROWS = [
     ("k1", lambda s: f"{s['dist'][0]:.4f}"),
     ("k2", lambda s: f"{s['dist'][1]:.4f}"),
     ("RMS per point (px)", lambda s: f"{s['rms_px']:.3f}"),
-    ("χ² test", lambda s: "pass" if s["quality"]["chi2"]["passed"] else "FAIL"),
+    ("χ² test", lambda s: chi2_label(s["quality"]["chi2"], short=True)),
     ("cross-validation ratio", lambda s: f"{s['quality'].get('cross_validation', {}).get('ratio', np.nan):.2f}"),  # noqa: E501
     ("median uncertainty (px)", lambda s: f"{s['quality']['uncertainty']['median_px']:.4f}"),
     ("object-space error (µm)", lambda s: f"{1e6 * s['quality']['object_space_error_m']:.1f}"),

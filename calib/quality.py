@@ -11,12 +11,16 @@ import numpy as np
 import scipy.stats
 from numpy.typing import NDArray
 
+from vservo.calib.handeye import HandEyeResult, NoiseModel
 from vservo.calib.lattice import Lattice
 from vservo.calib.projection import jacobian, project
 from vservo.calib.result import IntrinsicsResult
 from vservo.servo.se3 import inv, transform_points
 
 Array = NDArray[np.float64]
+
+
+INSIDE, BELOW, ABOVE, NOT_FINITE = "inside", "below", "above", "not finite"
 
 
 @dataclass
@@ -27,10 +31,23 @@ class Chi2Result:
     rms_px: float  # per-coordinate RMS of the residuals
     expected_rms_px: float  # σ √(1 − p/2N)
     interval_px: tuple[float, float]  # the (1 − α) interval of the per-coordinate RMS
-    passed: bool
+    passed: bool  # inside the interval (the two-sided test)
+    outcome: str  # INSIDE, BELOW (σ pessimistic), ABOVE (residuals the noise cannot explain), NOT_FINITE
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def chi2_outcome(rms: float, interval: tuple[float, float]) -> str:
+    """Where the residual RMS lies against its interval; any NaN makes it NOT_FINITE (fails closed)."""
+    lo, hi = interval
+    if lo <= rms <= hi:
+        return INSIDE
+    if rms < lo <= hi:
+        return BELOW
+    if lo <= hi < rms:
+        return ABOVE
+    return NOT_FINITE
 
 
 def chi2_test(residuals: Array, sigma_px: float, n_params: int, alpha: float = 0.01) -> Chi2Result:
@@ -41,10 +58,59 @@ def chi2_test(residuals: Array, sigma_px: float, n_params: int, alpha: float = 0
     cdf = float(scipy.stats.chi2.cdf(stat, dof))
     lo, hi = scipy.stats.chi2.ppf([alpha / 2, 1 - alpha / 2], dof)
     n = r.size
-    return Chi2Result(
-        stat, dof, 2 * min(cdf, 1 - cdf), float(np.sqrt(np.mean(r * r))), sigma_px * np.sqrt(dof / n),
-        (float(sigma_px * np.sqrt(lo / n)), float(sigma_px * np.sqrt(hi / n))), bool(lo <= stat <= hi),
-    )
+    rms = float(np.sqrt(np.mean(r * r)))
+    interval = (float(sigma_px * np.sqrt(lo / n)), float(sigma_px * np.sqrt(hi / n)))
+    outcome = chi2_outcome(rms, interval)
+    return Chi2Result(stat, dof, 2 * min(cdf, 1 - cdf), rms, sigma_px * np.sqrt(dof / n), interval,
+                      outcome == INSIDE, outcome)
+
+
+def _outcome_of(chi2: dict) -> str:
+    """The outcome of a stored χ² result, from its figures and its recorded outcome: NOT_FINITE when
+    they disagree (one written before `outcome` existed: from its figures, or from `passed` alone)."""
+    stored = chi2.get("outcome")
+    if "rms_px" in chi2 and "interval_px" in chi2:
+        computed = chi2_outcome(float(chi2["rms_px"]), tuple(chi2["interval_px"]))
+        return computed if stored in (None, computed) else NOT_FINITE
+    if stored is not None:
+        return str(stored)
+    return INSIDE if chi2.get("passed") is True else NOT_FINITE
+
+
+def chi2_accepts(chi2: dict) -> bool:
+    """Only the upper tail (and figures that are not numbers) rejects: residuals below the interval mean
+    the assumed σ is pessimistic, not that the result is wrong."""
+    return _outcome_of(chi2) in (INSIDE, BELOW)
+
+
+def _figures(chi2: dict, unit: str, sigma: str) -> str:
+    lo, hi = chi2["interval_px"]
+    rms = chi2["rms_px"]
+    return f"residual RMS {rms:.3g}{unit} per coordinate, expected {lo:.3g}–{hi:.3g}{unit} at {sigma}"
+
+
+def chi2_failure(chi2: dict, unit: str, sigma: str, causes: str) -> str | None:
+    """The gate's one-line reason (None when it accepts). `unit` is the residuals' (" px", or "" for
+    whitened ones), `sigma` names the assumed noise, `causes` the likely reasons."""
+    if chi2_accepts(chi2):
+        return None
+    return f"χ² test failed: {_figures(chi2, unit, sigma)} ({causes})"
+
+
+def chi2_warning(chi2: dict, unit: str, sigma: str, suggest: Callable[[float], str]) -> str | None:
+    """The lower tail's one-line warning (None otherwise): `suggest(s)` names the assumed noise scaled
+    by s, the factor that puts the RMS at its expected value."""
+    if _outcome_of(chi2) != BELOW:
+        return None
+    hint = suggest(chi2["rms_px"] / chi2["expected_rms_px"])
+    return f"χ² below the interval (σ pessimistic): {_figures(chi2, unit, sigma)}; pass {hint} next time"
+
+
+def chi2_label(chi2: dict, short: bool = False) -> str:
+    """How the test reads in a summary line (short: in a table)."""
+    below = "below (σ pessimistic)" if short else "below the interval (σ pessimistic)"
+    return {INSIDE: "pass" if short else "passed", BELOW: below}.get(_outcome_of(chi2), "FAIL" if short else
+                                                                      "FAILED")
 
 
 def image_grid(width: int, height: int, step_px: float) -> tuple[Array, Array]:
@@ -138,45 +204,105 @@ def cross_validation(lattice: Lattice, method: Callable[[Lattice], IntrinsicsRes
 CV_RATIO_MAX = 3.0  # halves differing by more than 3× what their uncertainty explains disagree
 
 
+INTRINSICS_CAUSES = "outliers, a model without distortion, or a wrong --sigma-px"
+
+
+def intrinsics_warnings(quality: dict) -> list[str]:
+    """What a user should know about a calibration the gates accept: the χ² lower tail."""
+    sigma = quality["sigma_px_assumed"]
+    w = chi2_warning(quality["chi2"], " px", f"σ = {sigma:g} px", lambda s: f"--sigma-px {s * sigma:.3g}")
+    return [w] if w else []
+
+
 def gate_failures(result: IntrinsicsResult, quality: dict) -> list[str]:
     """Why a calibration must not be used (empty when it passes): a camera that is not one (a degenerate
-    lattice), fewer residual degrees of freedom than parameters, the χ² test's upper tail,
-    cross-validation."""
+    lattice), parameters the data do not determine, fewer residual degrees of freedom than parameters,
+    the χ² test's upper tail, cross-validation. Every test is written so that a NaN fails it."""
     c, fails = result.camera, []
     size = max(c.width, c.height)
-    values = np.array([c.fx, c.fy, c.cx, c.cy], dtype=float)
-    if not (np.all(np.isfinite(values)) and 0.05 * size <= min(c.fx, c.fy) and max(c.fx, c.fy) <= 100 * size):
+    if not (0.05 * size <= min(c.fx, c.fy) and max(c.fx, c.fy) <= 100 * size):
         fails.append(f"fx = {c.fx:.3g} px, fy = {c.fy:.3g} px is not the focal length of a "
-                     f"{c.width}x{c.height} camera (a degenerate lattice?)")
+                     f"{c.width}x{c.height} camera (a degenerate lattice, or u,v not in pixels?)")
     elif not (0 <= c.cx <= c.width and 0 <= c.cy <= c.height):
         fails.append(f"principal point ({c.cx:.4g}, {c.cy:.4g}) px is outside the {c.width}x{c.height} image")
+    if not np.all(np.isfinite(result.theta)) or not np.all(np.isfinite(result.cov)):
+        fails.append("the lattice does not determine every parameter (its covariance is not finite)")
     chi2 = quality["chi2"]
-    if chi2["dof"] < result.n_params:
+    if not chi2["dof"] >= result.n_params:
         fails.append(f"too few points: {chi2['dof'] + result.n_params} residuals for {result.n_params} "
                      "parameters")
-    elif chi2["rms_px"] > chi2["interval_px"][1]:
-        # only the upper tail rejects: residuals the noise cannot explain. Residuals below the interval
-        # mean the assumed σ is pessimistic; the covariance is then conservative, the result usable.
-        lo, hi = chi2["interval_px"]
-        fails.append(f"χ² test failed: residual RMS {chi2['rms_px']:.3g} px per coordinate, expected "
-                     f"{lo:.3g}–{hi:.3g} px at σ = {quality['sigma_px_assumed']:g} px (outliers, a model "
-                     "without distortion, or a wrong --sigma-px)")
+    else:
+        failure = chi2_failure(chi2, " px", f"σ = {quality['sigma_px_assumed']:g} px", INTRINSICS_CAUSES)
+        if failure:
+            fails.append(failure)
     ratio = quality.get("cross_validation", {}).get("ratio", 1.0)
-    if ratio > CV_RATIO_MAX:
+    if not ratio <= CV_RATIO_MAX:
         fails.append(f"cross-validation failed: the two halves differ {ratio:.3g}× more than their "
                      f"uncertainty explains (at most {CV_RATIO_MAX:g}×)")
     return fails
 
 
+HANDEYE_CAUSES = ("a wrong tag_size_m or intrinsics, robot poses worse than --robot-sigma-mm/-deg, or "
+                  "a wrong --sigma-px")
+
+
+def handeye_chi2(result: HandEyeResult, noise: NoiseModel, model_robot: bool) -> Chi2Result:
+    """χ² of the refinement's whitened residuals: the image residuals over σ_px and, with robot errors
+    modelled, the priors δᵢ over σ_robot. RSS ~ χ²(count − parameters): 12 for X_EC and X_BT, 6 per view
+    for δᵢ."""
+    seen = np.all(np.isfinite(result.residuals_px), axis=2)
+    white = [result.residuals_px[seen].ravel() / noise.sigma_px]
+    n_params = 12
+    if model_robot:
+        w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
+        white.append((result.robot_corrections / w).ravel())
+        n_params += result.robot_corrections.size
+    return chi2_test(np.concatenate(white), 1.0, n_params)
+
+
+def _noise_text(noise: NoiseModel, model_robot: bool) -> str:
+    robot = (f", {1e3 * noise.sigma_t_m:g} mm, {np.rad2deg(noise.sigma_r_rad):.3g}°" if model_robot
+             else " (robot poses trusted)")
+    return f"σ = {noise.sigma_px:g} px{robot}"
+
+
+def handeye_gate_failures(result: HandEyeResult, quality: dict, noise: NoiseModel,
+                          model_robot: bool) -> list[str]:
+    """Why a hand-eye result must not be used: X_EC or its covariance not finite, the χ² upper tail of
+    the whitened residuals (its image RMS in px alongside)."""
+    fails = []
+    if not (np.all(np.isfinite(result.X_EC)) and np.all(np.isfinite(result.cov))):
+        fails.append("the views do not determine X_EC (its covariance is not finite)")
+    sigma = f"{_noise_text(noise, model_robot)} (image RMS {result.rms_px:.3g} px per point)"
+    failure = chi2_failure(quality["chi2"], " σ", sigma, HANDEYE_CAUSES)
+    if failure:
+        fails.append(failure)
+    return fails
+
+
+def handeye_warnings(quality: dict, noise: NoiseModel, model_robot: bool) -> list[str]:
+    def suggest(s: float) -> str:
+        flags = f"--sigma-px {s * noise.sigma_px:.3g}"
+        if model_robot:
+            flags += (f" --robot-sigma-mm {s * 1e3 * noise.sigma_t_m:.3g} --robot-sigma-deg "
+                      f"{s * np.rad2deg(noise.sigma_r_rad):.3g}")
+        return flags
+
+    w = chi2_warning(quality["chi2"], " σ", _noise_text(noise, model_robot), suggest)
+    return [w] if w else []
+
+
 def quality_score(quality: dict) -> float:
     """One number to rank calibrations of the same camera (lower is better): the median projection
-    uncertainty, times a penalty when the χ² test failed or cross-validation disagrees."""
+    uncertainty, times a penalty when the χ² test rejected it or cross-validation disagrees. A figure
+    that is not a number ranks last (inf)."""
     score = float(quality.get("uncertainty", {}).get("median_px", np.inf))
-    if not quality.get("chi2", {}).get("passed", False):
+    chi2 = quality.get("chi2")
+    if not (chi2 and chi2_accepts(chi2)):
         score *= 10.0
-    if quality.get("cross_validation", {}).get("ratio", 1.0) > CV_RATIO_MAX:
+    if not quality.get("cross_validation", {}).get("ratio", 1.0) <= CV_RATIO_MAX:
         score *= 10.0
-    return score
+    return score if score == score else float(np.inf)
 
 
 def is_better(new_quality: dict, old_quality: dict) -> bool:

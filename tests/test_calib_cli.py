@@ -124,41 +124,114 @@ def _handeye_dataset(root: Path, X_BE, uv, board_size_m, camera) -> None:
         d.append(ds.View(i, X, np.zeros(6), {0: corners}))
 
 
-def test_handeye_cli_recovers_x_ec_and_refuses_weak_motions(tmp_path, capsys):
-    from vservo.servo.target import tag_corners_T
+HANDEYE_NOISE = NoiseModel(0.1, 1e-4, 1e-4)  # 0.1 px; 0.1 mm and 0.1 mrad (0.0057°) per axis
+HANDEYE_FLAGS = ["--sigma-px", "0.1", "--robot-sigma-mm", "0.1", "--robot-sigma-deg", "0.0057"]
 
-    noise = NoiseModel(0.1, 1e-4, 1e-4)
-    meas, exact = synthetic(12, np.random.default_rng(8), noise)
-    # the dataset format holds tags: use a 0.1 m tag's 4 corners as the target
-    board = tag_corners_T(0.1)
+
+@pytest.fixture(scope="module")
+def handeye_views():
+    """12 views of a 0.1 m tag (its 4 corners, 0.1 px noise) from 0.25–0.45 m, as a capture grid's
+    layers, from robot poses with 0.1 mm / 0.1 mrad errors: (measured X_BE, exact X_BE, corners, camera).
+    (From one distance alone a tag of the wrong size fits as well as the right one: the scale moves
+    X_EC along the optical axis and nothing else.)"""
     from vservo.calib.handeye_sim import X_BT_TRUE
     from vservo.servo.se3 import inv, transform_points
+    from vservo.servo.target import tag_corners_T
 
-    uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, board))
+    meas, exact = synthetic(12, np.random.default_rng(8), HANDEYE_NOISE, distance_m=(0.25, 0.45))
+    uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, tag_corners_T(0.1)))
                    for Xb in exact.X_BE]) + 0.1 * np.random.default_rng(9).standard_normal((12, 4, 2))
-    _handeye_dataset(tmp_path / "he", meas.X_BE, uv, 0.1, meas.camera)
+    return meas.X_BE, exact.X_BE, uv, meas.camera
+
+
+def _handeye_files(tmp_path, handeye_views, tag_size_m=0.1, X_BE=None):
+    X_meas, _, uv, camera = handeye_views
+    _handeye_dataset(tmp_path / "he", X_meas if X_BE is None else X_BE, uv, tag_size_m, camera)
     cal = tmp_path / "cal.yaml"
-    cal.write_text(yaml.safe_dump({"camera": meas.camera.to_dict()}))
-    assert main(["calib", "handeye", "--dataset", str(tmp_path / "he"), "--calibration", str(cal),
-                 "--json", "--sigma-px", "0.1", "--robot-sigma-mm", "0.1",
-                 "--robot-sigma-deg", "0.0057"]) == 0
-    h = json.loads(capsys.readouterr().out)
+    cal.write_text(yaml.safe_dump({"camera": camera.to_dict()}))
+    return tmp_path / "he", cal
+
+
+def _handeye(dataset, cal, *extra):
+    return main(["calib", "handeye", "--dataset", str(dataset), "--calibration", str(cal), "--json", *extra])
+
+
+@pytest.mark.numerics
+def test_handeye_cli_recovers_x_ec_and_passes_its_gate(tmp_path, capsys, handeye_views, gate_margin):
+    dataset, cal = _handeye_files(tmp_path, handeye_views)
+    assert _handeye(dataset, cal, *HANDEYE_FLAGS) == 0
+    captured = capsys.readouterr()
+    assert "warning" not in captured.err
+    h = json.loads(captured.out)
     X = pose_from_rotvec(np.array(h["translation_mm"]) / 1000, np.deg2rad(h["rotation_uthetadeg"]))
     dt, dr = pose_distance(X, X_EC_TRUE)
     assert dt < 5 * max(h["std_mm"]) / 1000 and dr < 5 * np.deg2rad(max(h["std_deg"]))
     written = yaml.safe_load(cal.read_text())
     assert written["camera_in_flange"]["translation_m"] == pytest.approx(list(X[:3, 3]), abs=1e-9)
     assert set(h["seeds"]) >= {"tsai", "park"}
+    assert h["quality"]["chi2"]["outcome"] == "inside"
+    gate_margin("hand-eye chi2 pass", _chi2_under(h), 1.02)
+
+
+@pytest.mark.numerics
+def test_handeye_refuses_motions_about_one_axis(tmp_path, handeye_views, gate_margin):
+    from vservo.calib.handeye import rotation_diversity_deg
 
     # the same views with every rotation replaced by one about the base z axis only
-    X_BE = np.array([make_pose(exp_so3([0, 0, a]) @ meas.X_BE[0][:3, :3], X[:3, 3])
-                     for a, X in zip(np.linspace(-0.6, 0.6, 12), meas.X_BE, strict=True)])
-    _handeye_dataset(tmp_path / "flat", X_BE, uv, 0.1, meas.camera)
-    proc = subprocess.run([sys.executable, "-m", "vservo", "calib", "handeye", "--dataset",
-                           str(tmp_path / "flat"), "--calibration", str(cal)],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    X_meas = handeye_views[0]
+    X_BE = np.array([make_pose(exp_so3([0, 0, a]) @ X_meas[0][:3, :3], X[:3, 3])
+                     for a, X in zip(np.linspace(-0.6, 0.6, 12), X_meas, strict=True)])
+    dataset, cal = _handeye_files(tmp_path, handeye_views, X_BE=X_BE)
+    proc = subprocess.run([sys.executable, "-m", "vservo", "calib", "handeye", "--dataset", str(dataset),
+                           "--calibration", str(cal)], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2
     assert "lack rotation diversity" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "camera_in_flange" not in yaml.safe_load(cal.read_text())
+    gate_margin("hand-eye rotation diversity fail", 3.0 / max(rotation_diversity_deg(X_BE), 1e-300), 2.0)
+
+
+@pytest.mark.numerics
+def test_handeye_with_a_wrong_tag_size_fails_the_chi2_gate_and_writes_nothing(tmp_path, capsys,
+                                                                             handeye_views, gate_margin):
+    # the dataset says 0.05 m, the printed tag is 0.10 m: X_EC comes out 167 mm off along z
+    dataset, cal = _handeye_files(tmp_path, handeye_views, tag_size_m=0.05)
+    before = cal.read_text()
+    code = _handeye(dataset, cal, *HANDEYE_FLAGS)
+    captured = capsys.readouterr()
+    assert code == 2, captured.err
+    lines = [line for line in captured.err.splitlines() if line.startswith("vservo: ")]
+    assert len(lines) == 1 and lines[0].startswith("vservo: error: hand-eye calibration rejected: χ² test "
+                                                   "failed: residual RMS ")
+    assert "image RMS" in lines[0] and "tag_size_m" in lines[0] and lines[0].endswith("; nothing written")
+    assert cal.read_text() == before and not list(tmp_path.glob("cal.yaml.*"))
+    h = json.loads(captured.out)  # the figures are still printed
+    assert h["quality"]["chi2"]["outcome"] == "above"
+    gate_margin("hand-eye chi2 fail, tag 0.05 m for 0.10 m", _chi2_over(h), 2.0)
+
+
+@pytest.mark.numerics
+def test_handeye_residuals_below_the_interval_write_with_a_warning(tmp_path, capsys, handeye_views,
+                                                                   gate_margin):
+    # every σ 10x pessimistic: the whitened residuals are a tenth of what the test expects
+    dataset, cal = _handeye_files(tmp_path, handeye_views)
+    assert _handeye(dataset, cal, "--sigma-px", "1", "--robot-sigma-mm", "1", "--robot-sigma-deg",
+                    "0.057") == 0
+    captured = capsys.readouterr()
+    h = json.loads(captured.out)
+    warning = [line for line in captured.err.splitlines() if line.startswith("vservo: ")]
+    assert len(warning) == 1 and warning[0].startswith("vservo: warning: hand-eye calibration accepted: χ² "
+                                                       "below the interval (σ pessimistic): residual RMS ")
+    assert "camera_in_flange" in yaml.safe_load(cal.read_text())
+    flags = warning[0].split(" pass ")[1].removesuffix(" next time").split()
+    assert flags[0::2] == ["--sigma-px", "--robot-sigma-mm", "--robot-sigma-deg"]
+    assert float(flags[1]) == pytest.approx(0.1, rel=0.3)  # the noise the views were made with
+    margin = h["quality"]["chi2"]["interval_px"][0] / h["quality"]["chi2"]["rms_px"]
+    # the flags it names pass the test
+    assert _handeye(dataset, cal, *flags, "--force") == 0
+    captured = capsys.readouterr()
+    assert "warning" not in captured.err
+    assert json.loads(captured.out)["quality"]["chi2"]["outcome"] == "inside"
+    gate_margin("hand-eye chi2 lower tail, sigmas 10x", margin, 2.0)
 
 
 # --- issue 9 item 5: a calibration its own gates reject is never written -------------------------------
@@ -232,11 +305,13 @@ def test_residuals_the_noise_cannot_explain_fail_the_chi2_gate_and_write_nothing
     gate_margin(f"chi2 fail, {case}", _chi2_over(s), 2.0)
 
 
-def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tmp_path, capsys):
+@pytest.mark.numerics
+def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tmp_path, capsys, gate_margin):
     out = tmp_path / "cam.yaml"
     code = main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
-                 "--method", "linear", "--out", str(out), "--force"])
-    _refused(capsys, code, out, "linear calibration rejected: χ² test failed")
+                 "--method", "linear", "--out", str(out), "--force", "--json"])
+    s = _refused(capsys, code, out, "linear calibration rejected: χ² test failed")
+    gate_margin("chi2 fail, linear (no distortion)", _chi2_over(s), 2.0)
 
 
 @pytest.mark.numerics
@@ -319,32 +394,37 @@ def test_lattice_file_with_a_bom_header_is_read(tmp_path):
     np.testing.assert_array_equal(read_csv(path, 1280, 1024).X_W, X)
 
 
-HANDEYE_NOISE = NoiseModel(0.1, 1e-4, 1e-4)  # 0.1 px; 0.1 mm and 0.1 mrad (0.0057°) per axis
-HANDEYE_FLAGS = ["--sigma-px", "0.1", "--robot-sigma-mm", "0.1", "--robot-sigma-deg", "0.0057"]
+# --- issue 24 item 4: the χ² lower tail means the assumed σ is pessimistic: written, with a warning ----
 
 
-@pytest.fixture(scope="module")
-def handeye_views():
-    """12 views of a 0.1 m tag (its 4 corners, 0.1 px noise) from 0.25–0.45 m, as a capture grid's
-    layers, from robot poses with 0.1 mm / 0.1 mrad errors: (measured X_BE, exact X_BE, corners, camera).
-    (From one distance alone a tag of the wrong size fits as well as the right one: the scale moves
-    X_EC along the optical axis and nothing else.)"""
-    from vservo.calib.handeye_sim import X_BT_TRUE
-    from vservo.servo.se3 import inv, transform_points
-    from vservo.servo.target import tag_corners_T
-
-    meas, exact = synthetic(12, np.random.default_rng(8), HANDEYE_NOISE, distance_m=(0.25, 0.45))
-    uv = np.array([meas.camera.project(transform_points(inv(Xb @ X_EC_TRUE) @ X_BT_TRUE, tag_corners_T(0.1)))
-                   for Xb in exact.X_BE]) + 0.1 * np.random.default_rng(9).standard_normal((12, 4, 2))
-    return meas.X_BE, exact.X_BE, uv, meas.camera
-
-
-def _handeye_files(tmp_path, handeye_views, tag_size_m=0.1, X_BE=None):
-    X_meas, _, uv, camera = handeye_views
-    _handeye_dataset(tmp_path / "he", X_meas if X_BE is None else X_BE, uv, tag_size_m, camera)
-    cal = tmp_path / "cal.yaml"
-    cal.write_text(yaml.safe_dump({"camera": camera.to_dict()}))
-    return tmp_path / "he", cal
+@pytest.mark.numerics
+def test_residuals_below_the_interval_write_with_a_warning_naming_the_sigma_that_passes(tmp_path, capsys,
+                                                                                       gate_margin):
+    # corners good to 0.0005 px, the user assumes 0.2 px: the χ² statistic is 1.6e5 times too small
+    X = grid_points((7, 7, 4))
+    uv, _ = observe(CAM, default_view(), X, 0.0005, np.random.default_rng(3))
+    code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear")
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert out.exists() and (tmp_path / "report" / "summary.json").exists()
+    assert "χ² below the interval (σ pessimistic)" in captured.out.splitlines()[0]
+    warning = [line for line in captured.err.splitlines() if line.startswith("vservo: ")]
+    assert len(warning) == 1 and warning[0].startswith("vservo: warning: nonlinear calibration accepted: "
+                                                       "χ² below the interval (σ pessimistic): residual RMS ")
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    c = summary["quality"]["chi2"]
+    assert c["outcome"] == "below" and not c["passed"]
+    assert f"residual RMS {c['rms_px']:.3g} px" in warning[0] and f"{c['interval_px'][0]:.3g}–" in warning[0]
+    # the σ it names passes the test: inside the interval, no warning
+    sigma = warning[0].split("pass --sigma-px ")[1].split()[0]
+    assert float(sigma) == pytest.approx(0.0005, rel=0.1)
+    again = tmp_path / "again"
+    again.mkdir()
+    code, out = _intrinsics(again, X, uv, "--method", "nonlinear", "--sigma-px", sigma, "--json")
+    captured = capsys.readouterr()
+    assert code == 0 and "warning" not in captured.err
+    assert json.loads(captured.out)["quality"]["chi2"]["outcome"] == "inside"
+    gate_margin("chi2 lower tail, 0.0005 px at sigma 0.2 px", c["interval_px"][0] / c["rms_px"], 2.0)
 
 
 # --- issue 22 items 2 and 4: odd input is one line, exit 2, no traceback, nothing written ---------------

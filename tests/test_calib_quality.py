@@ -96,3 +96,73 @@ def test_replacement_rule():
     assert is_better(good, worse) and not is_better(worse, good)
     assert not is_better(failed, good)  # a failed χ² test costs a factor 10
     assert is_better(good, {})  # anything beats a file without quality figures
+
+
+# --- issue 22 item 2: every gate fails closed: a figure that is not a number is a failure --------------
+
+
+def test_chi2_outcomes_cover_both_tails_and_nan():
+    r = np.random.default_rng(0).standard_normal((405, 2)) * 0.2
+    assert chi2_test(r, 0.2, 12).outcome == "inside"
+    assert chi2_test(r, 0.4, 12).outcome == "below"
+    assert chi2_test(r, 0.1, 12).outcome == "above"
+    bad = r.copy()
+    bad[7, 1] = np.nan
+    c = chi2_test(bad, 0.2, 12)
+    assert c.outcome == "not finite" and not c.passed
+    assert chi2_test(r, np.nan, 12).outcome == "not finite"
+
+
+@pytest.fixture(scope="module")
+def accepted():
+    """A calibration every gate accepts, and its quality figures."""
+    from vservo.calib.pipeline import assess
+
+    X = grid_points((6, 6, 4))
+    lattice = Lattice(X, observe(CAM, X_CW, X, 0.2, np.random.default_rng(0))[0], 1280, 1024)
+    result = calibrate_nonlinear(lattice)
+    return result, assess(result, lattice, 0.2)[0]
+
+
+@pytest.mark.parametrize(("figure", "message"), [
+    (("chi2", "rms_px"), "χ² test failed: residual RMS nan px"),
+    (("chi2", "interval_px"), "χ² test failed"),
+    (("chi2", "outcome"), "χ² test failed"),
+    (("cross_validation", "ratio"), "cross-validation failed: the two halves differ nan×"),
+    (("sigma_px_assumed",), "χ² test failed"),
+])
+def test_a_nan_in_any_gate_figure_is_a_failure(accepted, figure, message):
+    import copy
+
+    from vservo.calib.quality import gate_failures
+
+    result, quality = accepted
+    assert gate_failures(result, quality) == []
+    q = copy.deepcopy(quality)
+    where = q
+    for key in figure[:-1]:
+        where = where[key]
+    where[figure[-1]] = {"interval_px": (np.nan, np.nan), "outcome": "not finite"}.get(figure[-1], np.nan)
+    if figure == ("sigma_px_assumed",):  # a NaN σ makes every χ² figure NaN, as chi2_test computes them
+        from vservo.calib.quality import chi2_test as test
+
+        q["chi2"] = test(result.residuals[result.inliers], np.nan, result.n_params).to_dict()
+    fails = gate_failures(result, q)
+    assert any(message in f for f in fails), fails
+    assert not is_better(q, quality)  # and it never replaces a calibration that passed
+
+
+@pytest.mark.parametrize("param", ["fx", "cx", "theta", "cov"])
+def test_a_nan_camera_or_covariance_is_a_failure(accepted, param):
+    import dataclasses
+
+    from vservo.calib.quality import gate_failures
+
+    result, quality = accepted
+    if param in ("fx", "cx"):
+        r = dataclasses.replace(result, camera=dataclasses.replace(result.camera, **{param: np.nan}))
+    else:
+        bad = getattr(result, param).copy()
+        bad.flat[3] = np.nan
+        r = dataclasses.replace(result, **{param: bad})
+    assert gate_failures(r, quality), param

@@ -213,7 +213,7 @@ def _calibrate(method: str, lattice):
 def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.calibration_file import save_intrinsics
     from vservo.calib.pipeline import METHODS, assess, opencv_camera, summary
-    from vservo.calib.quality import gate_failures
+    from vservo.calib.quality import gate_failures, intrinsics_warnings
     from vservo.calib.report import write_report
 
     lattice = _load_lattice(args)
@@ -246,8 +246,14 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         r = results[chosen]
         notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
                                                           objs[chosen]["cv"], summaries[chosen])))
+    _warn(f"{chosen} calibration accepted", intrinsics_warnings(summaries[chosen]["quality"]))
     _print_intrinsics(args, summaries, chosen, notes)
     return 0
+
+
+def _warn(what: str, warnings: list[str]) -> None:
+    for w in warnings:
+        print(f"vservo: warning: {what}: {w}", file=sys.stderr)
 
 
 def _print_intrinsics(args: argparse.Namespace, summaries: dict, chosen: str, notes: list[str]) -> None:
@@ -267,9 +273,11 @@ def _without_covariance(summaries: dict) -> dict:
 
 
 def _intrinsics_line(s: dict) -> str:
+    from vservo.calib.quality import chi2_label
+
     sd = s["std"]
     q = s["quality"]
-    chi = "passed" if q["chi2"]["passed"] else "FAILED"
+    chi = chi2_label(q["chi2"])
     return (f"vservo calib intrinsics ({s['method']}): fx {s['fx']:.2f}±{sd['fx']:.2f}  fy {s['fy']:.2f}±"
             f"{sd['fy']:.2f}  cx {s['cx']:.2f}±{sd['cx']:.2f}  cy {s['cy']:.2f}±{sd['cy']:.2f} px; "
             f"k1 {s['dist'][0]:.4f} k2 {s['dist'][1]:.4f}; RMS {s['rms_px']:.3f} px over {s['n_inliers']}/"
@@ -305,7 +313,7 @@ def run_handeye(args: argparse.Namespace) -> int:
     from vservo.calib import dataset as ds
     from vservo.calib.calibration_file import load, now_iso, save_hand_eye
     from vservo.calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
-    from vservo.calib.quality import chi2_test
+    from vservo.calib.quality import handeye_chi2, handeye_gate_failures, handeye_warnings
     from vservo.servo.se3 import pose_to_rotvec
 
     cal = load(args.calibration)
@@ -313,20 +321,11 @@ def run_handeye(args: argparse.Namespace) -> int:
         raise InputError(f"{args.calibration} holds no intrinsics: run `vservo calib intrinsics --out` first")
     data = ds.load(args.dataset).to_handeye(cal.camera, args.tag_id)
     noise = NoiseModel(args.sigma_px, args.robot_sigma_mm / 1000.0, float(np.deg2rad(args.robot_sigma_deg)))
-    r = calibrate_handeye(data, noise, model_robot=not args.trust_robot,
-                          min_diversity_deg=args.min_diversity_deg)
+    model_robot = not args.trust_robot
+    r = calibrate_handeye(data, noise, model_robot=model_robot, min_diversity_deg=args.min_diversity_deg)
     p, u = pose_to_rotvec(r.X_EC)
     sd = np.sqrt(np.diag(r.cov))
-    # whitened residuals: image / σ_px and, with robot errors modelled, the priors δ / σ_robot;
-    # RSS ~ χ²(count − parameters) = χ²(2·points − 12) either way
-    seen = np.all(np.isfinite(r.residuals_px), axis=2)
-    white = [r.residuals_px[seen].ravel() / args.sigma_px]
-    n_params = 12
-    if not args.trust_robot:
-        w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
-        white.append((r.robot_corrections / w).ravel())
-        n_params += 6 * len(data.X_BE)
-    chi = chi2_test(np.concatenate(white), 1.0, n_params)
+    chi = handeye_chi2(r, noise, model_robot)
     out = {
         "date": now_iso(), "translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),
         "std_mm": (1e3 * sd[3:]).tolist(), "std_deg": np.rad2deg(sd[:3]).tolist(), "rms_px": r.rms_px,
@@ -334,17 +333,29 @@ def run_handeye(args: argparse.Namespace) -> int:
         "robot_correction_rms_mm": float(1e3 * np.sqrt(np.mean(r.robot_corrections[:, :3] ** 2))),
         "robot_correction_rms_deg": float(np.rad2deg(np.sqrt(np.mean(r.robot_corrections[:, 3:] ** 2)))),
         "seeds": {k: {"rms_px": v["rms_px"]} for k, v in r.seeds.items()},
-        "model_robot_errors": not args.trust_robot,
+        "model_robot_errors": model_robot,
         "quality": {"chi2": chi.to_dict(), "score": float(np.linalg.norm(1e3 * sd[3:]))},
     }
+    failed = handeye_gate_failures(r, out["quality"], noise, model_robot)
+    if failed:  # print the figures, write nothing, exit 2 saying why
+        _print_handeye(args, out, len(data.X_BE), None)
+        raise InputError(f"hand-eye calibration rejected: {'; '.join(failed)}; nothing written")
     note = save_hand_eye(args.out or args.calibration, r.X_EC, out, force=args.force)
+    _warn("hand-eye calibration accepted", handeye_warnings(out["quality"], noise, model_robot))
+    _print_handeye(args, out, len(data.X_BE), note)
+    return 0
+
+
+def _print_handeye(args: argparse.Namespace, out: dict, views: int, note: str | None) -> None:
+    from vservo.calib.quality import chi2_label
+
     if args.json:
         print(json.dumps(out))
-    else:
-        t, a = out["translation_mm"], out["rotation_uthetadeg"]
-        print(f"vservo calib handeye: X_EC t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± "
-              f"{max(out['std_mm']):.2f} mm, θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± "
-              f"{max(out['std_deg']):.3f}°; "
-              f"RMS {r.rms_px:.3f} px over {len(data.X_BE)} views")
+        return
+    t, a = out["translation_mm"], out["rotation_uthetadeg"]
+    print(f"vservo calib handeye: X_EC t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± "
+          f"{max(out['std_mm']):.2f} mm, θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± "
+          f"{max(out['std_deg']):.3f}°; RMS {out['rms_px']:.3f} px over {views} views; "
+          f"χ² {chi2_label(out['quality']['chi2'])}")
+    if note:
         print(note)
-    return 0
