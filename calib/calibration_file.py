@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import yaml
 from numpy.typing import NDArray
 
 from vservo.calib.quality import is_better, quality_score
+from vservo.calib.staged import Staged
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import pose_from_rotvec, pose_to_rotvec
@@ -96,18 +96,28 @@ def load(path: str | Path) -> CalibrationFile:
     return CalibrationFile.from_dict(d, str(path))
 
 
-def _write(path: Path, cal: CalibrationFile) -> None:
+def _write(path: Path, cal: CalibrationFile, staged: Staged | None) -> None:
+    """Stages the file (and the previous one as `.prev`); commits at once unless `staged` is given."""
     d = _plain(cal.to_dict())
     text = json.dumps(d, indent=2) if path.suffix.lower() == ".json" else yaml.safe_dump(d, sort_keys=False)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)  # atomic: a reader never sees half a file
+    own = staged is None
+    staged = Staged() if staged is None else staged
+    with staged:
+        if path.exists():
+            try:
+                staged.write(path.with_name(path.name + ".prev"), path.read_bytes())
+            except OSError as exc:
+                raise InputError(f"cannot read {path}: {exc.strerror}; nothing written") from None
+        staged.write(path, text)
+    if own:
+        staged.commit()
 
 
-def save_intrinsics(path: str | Path, camera: PinholeCamera, intrinsics: dict, force: bool = False) -> str:
-    """Writes (or updates the intrinsics of) a calibration file; returns a one-line note. Refuses to
-    replace better intrinsics unless forced. Replacing camera intrinsics drops a stored hand-eye
-    transform only if the image size changed."""
+def save_intrinsics(path: str | Path, camera: PinholeCamera, intrinsics: dict, force: bool = False,
+                    staged: Staged | None = None) -> str:
+    """Writes (or updates the intrinsics of) a calibration file, or stages it in `staged`; returns a
+    one-line note. Refuses to replace better intrinsics unless forced. Replacing camera intrinsics drops
+    a stored hand-eye transform only if the image size changed."""
     path = Path(path)
     old = load(path) if path.exists() else CalibrationFile()
     note = f"wrote {path}"
@@ -117,12 +127,12 @@ def save_intrinsics(path: str | Path, camera: PinholeCamera, intrinsics: dict, f
             raise InputError(
                 f"{path} holds a better calibration (score {quality_score(old_q):.4g} vs "
                 f"{quality_score(new_q):.4g} px); pass --force to replace it")
-        shutil.copyfile(path, path.with_name(path.name + ".prev"))
         note = f"replaced {path} (previous kept as {path.name}.prev)"
     X_EC = old.X_EC
     if old.camera is not None and (old.camera.width, old.camera.height) != (camera.width, camera.height):
         X_EC = None
-    _write(path, CalibrationFile(camera, _plain(intrinsics), X_EC, old.hand_eye if X_EC is not None else {}))
+    _write(path, CalibrationFile(camera, _plain(intrinsics), X_EC, old.hand_eye if X_EC is not None else {}),
+           staged)
     return note
 
 
@@ -135,10 +145,9 @@ def save_hand_eye(path: str | Path, X_EC: Array, hand_eye: dict, force: bool = F
     if old.X_EC is not None:
         new_s = float(hand_eye.get("quality", {}).get("score", np.inf))
         old_s = float(old.hand_eye.get("quality", {}).get("score", np.inf))
-        if not force and new_s > old_s:
+        if not force and not new_s <= old_s:
             raise InputError(f"{path} holds a better hand-eye calibration (score {old_s:.4g} vs "
                              f"{new_s:.4g}); pass --force to replace it")
-        shutil.copyfile(path, path.with_name(path.name + ".prev"))
         note = f"replaced the hand-eye transform in {path} (previous kept as {path.name}.prev)"
-    _write(path, CalibrationFile(old.camera, old.intrinsics, X_EC, _plain(hand_eye)))
+    _write(path, CalibrationFile(old.camera, old.intrinsics, X_EC, _plain(hand_eye)), None)
     return note

@@ -10,6 +10,8 @@ import numpy as np
 
 from vservo.calib.quality import CrossValidation, UncertaintyMap
 from vservo.calib.result import IntrinsicsResult
+from vservo.calib.staged import Staged
+from vservo.servo.errors import InputError
 
 
 def _pyplot():
@@ -40,7 +42,7 @@ def residual_plot(result: IntrinsicsResult, uv: np.ndarray, path: Path) -> None:
     hx.set_xlabel("residual per coordinate (px)")
     hx.set_title(f"σ̂ = {result.sigma_px:.3f} px")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
 
 
@@ -51,23 +53,29 @@ def map_plot(values: np.ndarray, width: int, height: int, title: str, path: Path
     fig.colorbar(im, ax=ax, label="px")
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
 
 
 def write_report(out_dir: str | Path, result: IntrinsicsResult, uv: np.ndarray, umap: UncertaintyMap,
-                 cv: CrossValidation | None, summary: dict) -> list[str]:
-    """Writes residuals.png, uncertainty.png, cross_validation.png (when given) and summary.json."""
+                 cv: CrossValidation | None, summary: dict, staged: Staged) -> list[str]:
+    """Stages residuals.png, uncertainty.png, cross_validation.png (when given) and summary.json in
+    `out_dir` (created on commit when it does not exist); returns their final paths."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    staged.folder(out)
     w, h = result.camera.width, result.camera.height
     paths = [out / "residuals.png", out / "uncertainty.png"]
-    residual_plot(result, uv, paths[0])
-    map_plot(umap.std_px, w, h, f"projection uncertainty at {umap.depth_m:.2f} m (worst direction)", paths[1])
-    if cv is not None:
-        paths.append(out / "cross_validation.png")
-        title = f"cross-validation difference (ratio to expected {cv.ratio:.2f})"
-        map_plot(cv.diff_px, w, h, title, paths[2])
+    try:
+        residual_plot(result, uv, staged.path(paths[0]))
+        map_plot(umap.std_px, w, h, f"projection uncertainty at {umap.depth_m:.2f} m (worst direction)",
+                 staged.path(paths[1]))
+        if cv is not None:
+            paths.append(out / "cross_validation.png")
+            title = f"cross-validation difference (ratio to expected {cv.ratio:.2f})"
+            map_plot(cv.diff_px, w, h, title, staged.path(paths[2]))
+    except OSError as exc:
+        raise InputError(f"cannot write the report in {out}: {exc.strerror or exc}; nothing written") \
+            from None
     paths.append(out / "summary.json")
-    paths[-1].write_text(json.dumps(summary, indent=2))
+    staged.write(paths[-1], json.dumps(summary, indent=2))
     return [str(p) for p in paths]

@@ -551,3 +551,24 @@ def test_odd_lattice_inputs_are_one_line(tmp_path, lattice_csv):
     _one_line(_vservo("calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size",
                       "100000000x100000000"),
               "image size '100000000x100000000': each side must be 1..20000 px (no camera sensor is larger)")
+
+
+@pytest.mark.parametrize("target", ["out", "report"])
+@pytest.mark.parametrize("where", ["/proc/vservo-x", "an existing file", "a missing folder"])
+def test_outputs_that_cannot_be_written_are_one_line_and_leave_nothing(tmp_path, lattice_csv, target, where):
+    existing = tmp_path / "existing.txt"
+    existing.write_text("keep me\n")
+    bad = {"/proc/vservo-x": "/proc/vservo-x", "an existing file": str(existing),
+           "a missing folder": str(tmp_path / "missing" / "x")}[where]
+    out, report = tmp_path / "cam.yaml", tmp_path / "report"
+    args = {"out": str(out), "report": str(report)}
+    args[target] = bad + (".yaml" if target == "out" and where != "an existing file" else "")
+    proc = _vservo("calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+                   "--out", args["out"], "--report", args["report"])
+    message = {"/proc/vservo-x": "cannot write /proc/vservo-x", "a missing folder": "cannot write",
+               "an existing file": "not a vservo calibration file" if target == "out" else
+               "it exists and is not a folder"}[where]
+    _one_line(proc, message)
+    assert "nothing written" in proc.stderr or where == "an existing file"
+    assert existing.read_text() == "keep me\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["existing.txt"]

@@ -215,6 +215,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.pipeline import METHODS, assess, opencv_camera, summary
     from vservo.calib.quality import gate_failures, intrinsics_warnings
     from vservo.calib.report import write_report
+    from vservo.calib.staged import Staged
 
     lattice = _load_lattice(args)
     methods = list(METHODS) if args.compare else [args.method]
@@ -237,15 +238,17 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     if failed:  # print the figures, write nothing, exit 2 saying why
         _print_intrinsics(args, summaries, chosen, [])
         raise InputError(f"{chosen} calibration rejected: {'; '.join(failed)}; nothing written")
-    if args.out:
-        cam, _ = opencv_camera(results[chosen])
-        s = {k: v for k, v in summaries[chosen].items() if k not in ("fx", "fy", "cx", "cy", "dist", "width",
-                                                                      "height")}
-        notes.append(save_intrinsics(args.out, cam, s, force=args.force))
-    if args.report:
-        r = results[chosen]
-        notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
-                                                          objs[chosen]["cv"], summaries[chosen])))
+    with Staged() as staged:  # the calibration file and the report, or neither
+        if args.out:
+            cam, _ = opencv_camera(results[chosen])
+            s = {k: v for k, v in summaries[chosen].items()
+                 if k not in ("fx", "fy", "cx", "cy", "dist", "width", "height")}
+            notes.append(save_intrinsics(args.out, cam, s, force=args.force, staged=staged))
+        if args.report:
+            r = results[chosen]
+            notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
+                                                              objs[chosen]["cv"], summaries[chosen], staged)))
+        staged.commit()
     _warn(f"{chosen} calibration accepted", intrinsics_warnings(summaries[chosen]["quality"]))
     _print_intrinsics(args, summaries, chosen, notes)
     return 0
