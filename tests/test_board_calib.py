@@ -20,7 +20,8 @@ X_EC = pose_from_rotvec([0.0, 0.05, 0.02], [0.0, 0.0, 0.0])
 pytestmark = pytest.mark.sim
 
 
-def test_capture_with_a_board_then_calibrate_uses_every_marker(tmp_path, capsys):
+@pytest.mark.numerics
+def test_capture_with_a_board_then_calibrate_uses_every_marker(tmp_path, capsys, gate_margin):
     out = tmp_path / "session"
     assert main(["calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--set",
                  f"robot.host={HOST}", "--board", str(REPO / "config" / "board_2x2.yaml"), "--out", str(out),
@@ -42,6 +43,8 @@ def test_capture_with_a_board_then_calibrate_uses_every_marker(tmp_path, capsys)
     s = json.loads(capsys.readouterr().out)
     for k, truth in (("fx", CAM.fx), ("fy", CAM.fy), ("cx", CAM.cx), ("cy", CAM.cy)):
         assert abs(s[k] - truth) < 2e-3 * CAM.fx, (k, s[k], truth)
+    chi2 = s["quality"]["chi2"]
+    gate_margin("chi2 pass, simulated board, nonlinear", chi2["interval_px"][1] / chi2["rms_px"], 1.02)
     dt, dr = pose_distance(pose_from_rotvec(s["X_EC_from_lattice"][:3], s["X_EC_from_lattice"][3:]), X_EC)
     assert dt < 2e-3 and dr < np.deg2rad(0.3)
     # hand-eye from every marker at once (one rigid target of 16 points), and from one marker alone

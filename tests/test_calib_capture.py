@@ -93,7 +93,8 @@ def test_dataset_resumes_the_same_plan_and_refuses_another(tmp_path):
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
+@pytest.mark.numerics
+def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys, gate_margin):
     out = tmp_path / "session"
     args = ["calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--set", f"robot.host={HOST}",
             "--out", str(out), "--grid", "2x2x2", "--frames", "2", "--settle-s", "0.05", "--json"]
@@ -105,10 +106,13 @@ def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["this_run"] == 0
 
     cal = tmp_path / "cal.yaml"
+    margins = []  # (gate, margin): checked at the end, after the output is read
     for method in ("linear", "nonlinear"):
         assert main(["calib", "intrinsics", "--dataset", str(out), "--method", method, "--json",
                      "--sigma-px", "0.05", "--out", str(tmp_path / f"{method}.yaml")]) == 0
         s = json.loads(capsys.readouterr().out)
+        chi2 = s["quality"]["chi2"]
+        margins.append((f"chi2 pass, simulated cell, {method}", chi2["interval_px"][1] / chi2["rms_px"]))
         for k, truth in (("fx", CAM.fx), ("fy", CAM.fy), ("cx", CAM.cx), ("cy", CAM.cy)):
             assert abs(s[k] - truth) < max(5 * s["std"][k], 1e-3 * CAM.fx), (method, k, s[k], truth)
         assert abs(s["fx"] - CAM.fx) < 2e-3 * CAM.fx
@@ -123,6 +127,10 @@ def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
     X = pose_from_rotvec(np.array(h["translation_mm"]) / 1000, np.deg2rad(h["rotation_uthetadeg"]))
     dt, dr = pose_distance(X, X_EC)
     assert dt < 2e-3 and dr < np.deg2rad(0.3)
+    chi2 = h["quality"]["chi2"]
+    margins.append(("chi2 pass, hand-eye, simulated cell", chi2["interval_px"][1] / chi2["rms_px"]))
+    for name, margin in margins:
+        gate_margin(name, margin, 1.02)
 
 
 class _TeleRobot:

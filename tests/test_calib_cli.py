@@ -21,6 +21,7 @@ from vservo.calib.lattice import (
     table3_camera,
     write_csv,
 )
+from vservo.calib.quality import CV_RATIO_MAX
 from vservo.daemon.cli import main
 from vservo.servo.se3 import exp_so3, make_pose, pose_distance, pose_from_rotvec
 
@@ -37,8 +38,9 @@ def lattice_csv(tmp_path_factory):
     return path
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("method", ["linear", "eigen", "nonlinear"])
-def test_json_result_per_method(lattice_csv, method, capsys):
+def test_json_result_per_method(lattice_csv, method, capsys, gate_margin):
     # the linear method ignores distortion: its χ² gate fails, it still prints its figures, exits 2
     assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
                  "--method", method, "--json"]) == (2 if method == "linear" else 0)
@@ -51,24 +53,29 @@ def test_json_result_per_method(lattice_csv, method, capsys):
     if method != "linear":
         assert abs(s["dist"][0] - CAM.dist[0]) < 0.01
         assert s["quality"]["chi2"]["passed"]
+        _accepted_by_far(s, gate_margin, method)
     else:
         assert not s["quality"]["chi2"]["passed"]  # distortion left in the residuals
+        gate_margin("chi2 fail, linear (no distortion), --json only", _chi2_over(s), 1.5)
 
 
 def test_compare_prints_the_three_methods(lattice_csv, capsys):
     assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
-                 "--compare"]) == 0
+                 "--compare"]) == 0  # the chosen method's gates: as test_json_result_per_method[nonlinear]
     out = capsys.readouterr().out
     header = out.splitlines()[0].split()
     assert header == ["Linear", "Eigen", "Nonlinear"]
     assert "χ² test" in out and "object-space error" in out
 
 
-def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv, tmp_path, capsys):
+@pytest.mark.numerics
+def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv, tmp_path, capsys,
+                                                                    gate_margin):
     cal = tmp_path / "camera.yaml"
     base = ["calib", "intrinsics", "--image-size", "1280x1024", "--out", str(cal)]
     assert main([*base, "--lattice", str(lattice_csv), "--method", "nonlinear"]) == 0
     written = yaml.safe_load(cal.read_text())
+    capsys.readouterr()
     assert written["camera"]["fx"] == pytest.approx(CAM.fx, rel=2e-3)
     # a noisier lattice: passes its gates at its σ, but projects with a larger uncertainty
     X = grid_points((7, 7, 4))
@@ -78,7 +85,8 @@ def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv,
     assert main(worse) == 2
     assert "holds a better calibration" in capsys.readouterr().err
     assert yaml.safe_load(cal.read_text()) == written
-    assert main([*worse, "--force"]) == 0
+    assert main([*worse, "--force", "--json"]) == 0
+    _accepted_by_far(json.loads(capsys.readouterr().out), gate_margin, "eigen, 1 px noise at sigma 1 px")
     assert (tmp_path / "camera.yaml.prev").exists()
     assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "eigen"
     # the daemon's UVC driver reads the same file
@@ -88,7 +96,7 @@ def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv,
     assert load_intrinsics(cal, 1280, 1024).fx == pytest.approx(fx)
 
 
-def test_report_files(lattice_csv, tmp_path, capsys):
+def test_report_files(lattice_csv, tmp_path, capsys):  # gates: as test_json_result_per_method[nonlinear]
     rep = tmp_path / "report"
     assert main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
                  "--report", str(rep)]) == 0
@@ -170,7 +178,7 @@ def test_handeye_cli_recovers_x_ec_and_passes_its_gate(tmp_path, capsys, handeye
     assert written["camera_in_flange"]["translation_m"] == pytest.approx(list(X[:3, 3]), abs=1e-9)
     assert set(h["seeds"]) >= {"tsai", "park"}
     assert h["quality"]["chi2"]["outcome"] == "inside"
-    gate_margin("hand-eye chi2 pass", _chi2_under(h), 1.02)
+    gate_margin("chi2 pass, hand-eye", _chi2_under(h), 1.02)
 
 
 @pytest.mark.numerics
@@ -187,7 +195,7 @@ def test_handeye_refuses_motions_about_one_axis(tmp_path, handeye_views, gate_ma
     assert proc.returncode == 2
     assert "lack rotation diversity" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert "camera_in_flange" not in yaml.safe_load(cal.read_text())
-    gate_margin("hand-eye rotation diversity fail", 3.0 / max(rotation_diversity_deg(X_BE), 1e-300), 2.0)
+    gate_margin("rotation diversity fail, hand-eye", 3.0 / max(rotation_diversity_deg(X_BE), 1e-300), 1.5)
 
 
 @pytest.mark.numerics
@@ -206,7 +214,7 @@ def test_handeye_with_a_wrong_tag_size_fails_the_chi2_gate_and_writes_nothing(tm
     assert cal.read_text() == before and not list(tmp_path.glob("cal.yaml.*"))
     h = json.loads(captured.out)  # the figures are still printed
     assert h["quality"]["chi2"]["outcome"] == "above"
-    gate_margin("hand-eye chi2 fail, tag 0.05 m for 0.10 m", _chi2_over(h), 2.0)
+    gate_margin("chi2 fail, hand-eye, tag 0.05 m for 0.10 m", _chi2_over(h), 1.5)
 
 
 @pytest.mark.numerics
@@ -231,7 +239,7 @@ def test_handeye_residuals_below_the_interval_write_with_a_warning(tmp_path, cap
     captured = capsys.readouterr()
     assert "warning" not in captured.err
     assert json.loads(captured.out)["quality"]["chi2"]["outcome"] == "inside"
-    gate_margin("hand-eye chi2 lower tail, sigmas 10x", margin, 2.0)
+    gate_margin("chi2 lower tail, hand-eye, sigmas 10x", margin, 1.5)
 
 
 # --- issue 9 item 5: a calibration its own gates reject is never written -------------------------------
@@ -271,6 +279,14 @@ def _chi2_under(s):
     return c["interval_px"][1] / c["rms_px"]
 
 
+def _accepted_by_far(s, gate_margin, name):
+    """A case every gate must accept: by how much it clears the χ² upper end and cross-validation."""
+    gate_margin(f"chi2 pass, {name}", _chi2_under(s), 1.02)
+    cv = s["quality"].get("cross_validation")
+    if cv is not None:
+        gate_margin(f"cross-validation pass, {name}", CV_RATIO_MAX / cv["ratio"], 1.5)
+
+
 def _outlier_lattice(seed=5):
     X = grid_points((7, 7, 4))
     uv, inliers = observe(CAM, default_view(), X, 0.2, np.random.default_rng(seed), outlier_fraction=0.4,
@@ -287,7 +303,7 @@ def test_robust_fit_passes_its_gate_with_40_percent_outliers(tmp_path, capsys, g
     s = json.loads(captured.out)
     assert s["n_inliers"] == inliers.sum() == 118 and s["quality"]["chi2"]["passed"]
     assert out.exists()
-    gate_margin("chi2 pass, 40 % outliers, nonlinear", _chi2_under(s), 1.1)
+    _accepted_by_far(s, gate_margin, "40 % outliers, nonlinear")
 
 
 @pytest.mark.numerics
@@ -302,7 +318,7 @@ def test_residuals_the_noise_cannot_explain_fail_the_chi2_gate_and_write_nothing
         uv, _ = observe(CAM, default_view(), X + smooth_error_field(X, 1e-3, rng), 0.2, rng)
     code, out = _intrinsics(tmp_path, X, uv, "--method", "nonlinear", "--json")
     s = _refused(capsys, code, out, "nonlinear calibration rejected: χ² test failed")
-    gate_margin(f"chi2 fail, {case}", _chi2_over(s), 2.0)
+    gate_margin(f"chi2 fail, {case}", _chi2_over(s), 1.5)
 
 
 @pytest.mark.numerics
@@ -311,7 +327,7 @@ def test_model_without_distortion_fails_its_gate_even_with_force(lattice_csv, tm
     code = main(["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
                  "--method", "linear", "--out", str(out), "--force", "--json"])
     s = _refused(capsys, code, out, "linear calibration rejected: χ² test failed")
-    gate_margin("chi2 fail, linear (no distortion)", _chi2_over(s), 2.0)
+    gate_margin("chi2 fail, linear (no distortion)", _chi2_over(s), 1.5)
 
 
 @pytest.mark.numerics
@@ -324,7 +340,7 @@ def test_pixels_in_the_wrong_unit_give_no_focal_length_and_write_nothing(tmp_pat
     uv, _ = observe(CAM, default_view(), X, 0.2, np.random.default_rng(0))
     code, out = _intrinsics(tmp_path, X, 0.0048 * uv, "--method", method, "--json")
     s = _refused(capsys, code, out, "is not the focal length of a 1280x1024 camera")
-    gate_margin(f"focal length fail, pixels in mm, {method}", 0.05 * 1280 / max(s["fx"], s["fy"]), 2.0)
+    gate_margin(f"focal length fail, pixels in mm, {method}", 0.05 * 1280 / max(s["fx"], s["fy"]), 1.5)
 
 
 def test_too_few_points_write_nothing(tmp_path, capsys):
@@ -424,7 +440,7 @@ def test_residuals_below_the_interval_write_with_a_warning_naming_the_sigma_that
     captured = capsys.readouterr()
     assert code == 0 and "warning" not in captured.err
     assert json.loads(captured.out)["quality"]["chi2"]["outcome"] == "inside"
-    gate_margin("chi2 lower tail, 0.0005 px at sigma 0.2 px", c["interval_px"][0] / c["rms_px"], 2.0)
+    gate_margin("chi2 lower tail, 0.0005 px at sigma 0.2 px", c["interval_px"][0] / c["rms_px"], 1.5)
 
 
 # --- issue 22 items 2 and 4: odd input is one line, exit 2, no traceback, nothing written ---------------

@@ -9,6 +9,7 @@ from vservo.calib.lattice import Lattice, default_view, grid_points, observe, sm
 from vservo.calib.nonlinear import DEFAULT_MODEL, calibrate_nonlinear
 from vservo.calib.projection import project
 from vservo.calib.quality import (
+    CV_RATIO_MAX,
     chi2_test,
     cross_validation,
     is_better,
@@ -34,35 +35,45 @@ def test_chi2_interval_matches_the_notes():
     assert c.dof == 798
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_chi2_passes_clean_data_and_flags_a_robot_error_field(seed):
+def test_chi2_passes_clean_data_and_flags_a_robot_error_field(seed, gate_margin):
+    """The smallest field the notes say the test catches (0.3 mm): 1.5–1.7x over the interval."""
     X = grid_points((9, 9, 5))
     rng = np.random.default_rng(seed)
     clean, _ = observe(CAM, X_CW, X, 0.2, rng)
     r = calibrate_nonlinear(Lattice(X, clean, 1280, 1024))
-    assert chi2_test(r.residuals[r.inliers], 0.2, r.n_params).passed
+    c = chi2_test(r.residuals[r.inliers], 0.2, r.n_params)
+    assert c.passed
     field = smooth_error_field(X, 3e-4, rng)  # the arm reports X, the target is at X + e(X)
     bent, _ = observe(CAM, X_CW, X + field, 0.2, rng)
     r = calibrate_nonlinear(Lattice(X, bent, 1280, 1024))
-    c = chi2_test(r.residuals[r.inliers], 0.2, r.n_params)
-    assert not c.passed
-    assert c.rms_px > 1.3 * c.expected_rms_px
+    b = chi2_test(r.residuals[r.inliers], 0.2, r.n_params)
+    assert not b.passed
+    assert b.rms_px > 1.3 * b.expected_rms_px
+    gate_margin(f"chi2 pass, clean, seed {seed} (upper end)", c.interval_px[1] / c.rms_px, 1.02)
+    gate_margin(f"chi2 pass, clean, seed {seed} (lower end)", c.rms_px / c.interval_px[0], 1.02)
+    gate_margin(f"chi2 fail, 0.3 mm robot error field, seed {seed}", b.rms_px / b.interval_px[1], 1.4)
 
 
-def test_cross_validation_is_explained_by_noise_when_the_model_is_right():
+@pytest.mark.numerics
+def test_cross_validation_is_explained_by_noise_when_the_model_is_right(gate_margin):
     X = grid_points((6, 6, 4))
     ratios = []
     for seed in range(8):
         uv, _ = observe(CAM, X_CW, X, 0.2, np.random.default_rng(seed))
         ratios.append(cross_validation(Lattice(X, uv, 1280, 1024), calibrate_nonlinear, seed=seed).ratio)
     assert 0.6 < np.sqrt(np.mean(np.square(ratios))) < 1.5
+    gate_margin("cross-validation pass, worst of 8 seeds", CV_RATIO_MAX / max(ratios), 1.5)
 
 
-def test_cross_validation_exposes_a_model_without_distortion():
+@pytest.mark.numerics
+def test_cross_validation_exposes_a_model_without_distortion(gate_margin):
     X = grid_points((6, 6, 4))
     uv, _ = observe(CAM, X_CW, X, 0.2, np.random.default_rng(0))
     cv = cross_validation(Lattice(X, uv, 1280, 1024), calibrate_dlt, how="image-halves")
     assert cv.ratio > 5
+    gate_margin("cross-validation fail, linear (no distortion)", cv.ratio / CV_RATIO_MAX, 1.5)
 
 
 def test_uncertainty_map_predicts_monte_carlo_scatter():
