@@ -23,6 +23,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from vservo.calib import fields
+from vservo.calib.fields import FieldError
 from vservo.calib.quality import is_better, quality_score
 from vservo.calib.staged import Staged
 from vservo.servo.camera import PinholeCamera
@@ -57,14 +59,27 @@ class CalibrationFile:
 
     @staticmethod
     def from_dict(d: dict, source: str = "calibration file") -> CalibrationFile:
+        """Every value checked: InputError naming `source` and the key."""
+        key = "camera"
         try:
-            cam = PinholeCamera.from_dict(d["camera"]) if "camera" in d else None
+            cam = fields.camera(d["camera"]) if "camera" in d else None
             X_EC = None
             if "camera_in_flange" in d:
+                key = "camera_in_flange"
                 c = d["camera_in_flange"]
-                X_EC = pose_from_rotvec(c["translation_m"], np.deg2rad(c["rotation_uthetadeg"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{source}: not a vservo calibration file ({exc})") from None
+                if not isinstance(c, dict):
+                    raise FieldError("expected a mapping translation_m, rotation_uthetadeg")
+                t, r = fields.numbers(c["translation_m"], (3,)), fields.numbers(c["rotation_uthetadeg"], (3,))
+                if np.abs(t).max() > fields.MAX_POSITION_M or np.abs(r).max() > 360.0:
+                    raise FieldError("not a camera pose on a flange (metres, degrees)")
+                X_EC = pose_from_rotvec(t, np.deg2rad(r))
+            for key in ("intrinsics", "hand_eye"):
+                if not isinstance(d.get(key, {}), dict):
+                    raise FieldError("expected a mapping")
+        except KeyError as exc:
+            raise InputError(f"{source}: {key}: {exc.args[0]} is missing") from None
+        except FieldError as exc:
+            raise InputError(f"{source}: {key}: {exc}") from None
         return CalibrationFile(cam, dict(d.get("intrinsics", {})), X_EC, dict(d.get("hand_eye", {})))
 
 

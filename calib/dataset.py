@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.calib import dataset_fields as fields
-from vservo.calib.dataset_fields import FieldError
+from vservo.calib import fields
+from vservo.calib.fields import FieldError
 from vservo.calib.handeye import HandEyeData
 from vservo.calib.lattice import Lattice
 from vservo.servo.camera import PinholeCamera
@@ -112,9 +112,14 @@ class Dataset:
         return same_poses and self.tag_size_m == other.tag_size_m
 
     def append(self, view: View) -> None:
-        with (self.root / "views.jsonl").open("a") as f:
-            f.write(view.to_json() + "\n")
-            f.flush()
+        path = self.root / "views.jsonl"
+        try:
+            with path.open("a") as f:
+                f.write(view.to_json() + "\n")
+                f.flush()
+        except OSError as exc:
+            raise InputError(f"cannot append to {path}: {exc.strerror}; the views before are kept, rerun to "
+                             "resume") from None
         self.views.append(view)
 
     def to_lattice(self, X_BT: Array | None = None) -> Lattice:
@@ -166,8 +171,11 @@ def create(root: str | Path, camera: PinholeCamera, tag_size_m: float, planned_X
             raise InputError(f"{root} holds a dataset captured with another pose grid; use a new --out")
         drop_cut_line(root, old.camera)
         return old
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "dataset.json").write_text(json.dumps(new.header(), indent=1))
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "dataset.json").write_text(json.dumps(new.header(), indent=1))
+    except OSError as exc:
+        raise InputError(f"cannot create the dataset {root}: {exc.strerror}") from None
     return new
 
 

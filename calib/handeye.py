@@ -135,14 +135,20 @@ def target_in_base(X_BE: Array, X_EC: Array, X_CT: list[Array]) -> Array:
 def closed_form_seeds(X_BE: Array, X_CT: list[Array]) -> dict[str, Array]:
     """X_EC from each of OpenCV's closed forms (its "cam2gripper" is X_EC, "gripper2base" X_BE)."""
     out = {}
-    for name, method in SEED_METHODS.items():
-        try:
-            R, t = cv2.calibrateHandEye([X[:3, :3] for X in X_BE], [X[:3, 3] for X in X_BE],
-                                        [X[:3, :3] for X in X_CT], [X[:3, 3] for X in X_CT], method=method)
-        except cv2.error:  # e.g. "Rotation normalization issue": that method has no answer here
-            continue
-        if np.all(np.isfinite(R)) and np.all(np.isfinite(t)):
-            out[name] = make_pose(R, t.ravel())
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a method that fails is skipped here
+    try:
+        for name, method in SEED_METHODS.items():
+            try:
+                R, t = cv2.calibrateHandEye([X[:3, :3] for X in X_BE], [X[:3, 3] for X in X_BE],
+                                            [X[:3, :3] for X in X_CT], [X[:3, 3] for X in X_CT],
+                                            method=method)
+            except cv2.error:  # e.g. "Rotation normalization issue": that method has no answer here
+                continue
+            if np.all(np.isfinite(R)) and np.all(np.isfinite(t)):
+                out[name] = make_pose(R, t.ravel())
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     return out
 
 

@@ -204,6 +204,17 @@ def cross_validation(lattice: Lattice, method: Callable[[Lattice], IntrinsicsRes
 CV_RATIO_MAX = 3.0  # halves differing by more than 3× what their uncertainty explains disagree
 
 
+def positive_definite(cov: Array) -> bool:
+    """A covariance the data determine: finite, every variance > 0, and its correlation matrix (free of
+    the parameters' units, whose variances span 20 orders of magnitude) positive definite."""
+    c = np.asarray(cov, float)
+    if not (np.all(np.isfinite(c)) and np.all(np.diag(c) > 0)):
+        return False
+    d = np.sqrt(np.diag(c))
+    r = c / np.outer(d, d)
+    return bool(np.linalg.eigvalsh((r + r.T) / 2).min() > 0)
+
+
 INTRINSICS_CAUSES = "outliers, a model without distortion, or a wrong --sigma-px"
 
 
@@ -225,8 +236,9 @@ def gate_failures(result: IntrinsicsResult, quality: dict) -> list[str]:
                      f"{c.width}x{c.height} camera (a degenerate lattice, or u,v not in pixels?)")
     elif not (0 <= c.cx <= c.width and 0 <= c.cy <= c.height):
         fails.append(f"principal point ({c.cx:.4g}, {c.cy:.4g}) px is outside the {c.width}x{c.height} image")
-    if not np.all(np.isfinite(result.theta)) or not np.all(np.isfinite(result.cov)):
-        fails.append("the lattice does not determine every parameter (its covariance is not finite)")
+    if not np.all(np.isfinite(result.theta)) or not positive_definite(result.cov):
+        fails.append("the lattice does not determine every parameter (its covariance is not finite and "
+                     "positive)")
     chi2 = quality["chi2"]
     if not chi2["dof"] >= result.n_params:
         fails.append(f"too few points: {chi2['dof'] + result.n_params} residuals for {result.n_params} "
@@ -271,8 +283,8 @@ def handeye_gate_failures(result: HandEyeResult, quality: dict, noise: NoiseMode
     """Why a hand-eye result must not be used: X_EC or its covariance not finite, the χ² upper tail of
     the whitened residuals (its image RMS in px alongside)."""
     fails = []
-    if not (np.all(np.isfinite(result.X_EC)) and np.all(np.isfinite(result.cov))):
-        fails.append("the views do not determine X_EC (its covariance is not finite)")
+    if not (np.all(np.isfinite(result.X_EC)) and positive_definite(result.cov)):
+        fails.append("the views do not determine X_EC (its covariance is not finite and positive)")
     sigma = f"{_noise_text(noise, model_robot)} (image RMS {result.rms_px:.3g} px per point)"
     failure = chi2_failure(quality["chi2"], " σ", sigma, HANDEYE_CAUSES)
     if failure:

@@ -15,7 +15,11 @@ from vservo.servo.errors import InputError
 
 
 def _pyplot():
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        raise InputError("--report needs the plots extra: pip install 'vservo[plots]'; nothing written") \
+            from None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

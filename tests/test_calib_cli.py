@@ -513,7 +513,7 @@ NAN_POSE = [float("nan"), 0.0, 0.3, 0.0, 3.1, 0.0]
     (lambda d: _rewrite_header(d, tag_size_m="0.1"), "dataset.json: tag_size_m: expected a number, got str"),
     (lambda d: _rewrite_header(d, camera={"fx": 900, "fy": 900, "cx": 640, "cy": 400, "width": 100_000_000,
                                           "height": 800}),
-     "dataset.json: camera: expected an integer in 1..20000, got 100000000"),
+     "dataset.json: camera: width: expected an integer in 1..20000, got 100000000"),
     (lambda d: _rewrite_view(d, 3, X_BE=NAN_POSE), "views.jsonl: line 4: X_BE: not finite"),
     (lambda d: _rewrite_view(d, 3, X_BE=[1e300, 0, 0.3, 0, 3.1, 0]),
      "views.jsonl: line 4: X_BE: not a rigid transform of a robot cell"),
@@ -588,3 +588,63 @@ def test_outputs_that_cannot_be_written_are_one_line_and_leave_nothing(tmp_path,
     assert "nothing written" in proc.stderr or where == "an existing file"
     assert existing.read_text() == "keep me\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["existing.txt"]
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ({"camera": {"fx": 900, "fy": 900, "cx": 640, "cy": 400, "width": 0, "height": 800}},
+     "camera: width: expected an integer in 1..20000, got 0"),
+    ({"camera": {"fx": float("nan"), "fy": 900, "cx": 640, "cy": 400, "width": 1280, "height": 800}},
+     "camera: fx: must be > 0"),
+    ({"camera": {"fx": 900, "fy": 900, "cx": 640, "cy": 400, "width": 1280, "height": 800, "dist": [1, 2]}},
+     "camera: dist: expected 5 numbers, got shape (2,)"),
+    ({"camera": [1, 2]}, "camera: expected a mapping"),
+    ({"camera": {"fx": 900, "fy": 900, "cx": 640, "cy": 400, "width": 1280, "height": 800},
+      "camera_in_flange": {"translation_m": [0, 0], "rotation_uthetadeg": [0, 0, 0]}},
+     "camera_in_flange: expected 3 numbers"),
+])
+def test_bad_calibration_files_are_one_line_naming_the_key(tmp_path, handeye_views, content, message):
+    dataset, _ = _handeye_files(tmp_path, handeye_views)
+    cal = tmp_path / "bad.yaml"
+    cal.write_text(yaml.safe_dump(content))
+    _one_line(_vservo("calib", "handeye", "--dataset", str(dataset), "--calibration", str(cal), "--out",
+                      str(tmp_path / "he.yaml")), f"{cal}: {message}")
+    assert not (tmp_path / "he.yaml").exists()
+
+
+def test_views_from_one_pose_determine_no_hand_eye_even_when_diversity_is_waived(tmp_path, handeye_views):
+    X_meas, _, uv, camera = handeye_views
+    _handeye_dataset(tmp_path / "he", np.repeat(X_meas[:1], 12, axis=0), np.repeat(uv[:1], 12, axis=0), 0.1,
+                     camera)
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(yaml.safe_dump({"camera": camera.to_dict()}))
+    _one_line(_vservo("calib", "handeye", "--dataset", str(tmp_path / "he"), "--calibration", str(cal),
+                      "--min-diversity-deg", "0"),
+              "hand-eye calibration rejected: the views do not determine X_EC (its covariance is not finite "
+              "and positive)")
+    assert "camera_in_flange" not in yaml.safe_load(cal.read_text())
+
+
+def test_a_report_without_matplotlib_is_one_line_and_writes_nothing(tmp_path, lattice_csv):
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from vservo.daemon.cli import main\n"
+            f"sys.exit(main(['calib', 'intrinsics', '--lattice', {str(lattice_csv)!r}, '--image-size', "
+            f"'1280x1024', '--out', {str(tmp_path / 'cam.yaml')!r}, '--report', {str(tmp_path / 'r')!r}]))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    _one_line(proc, "--report needs the plots extra: pip install 'vservo[plots]'; nothing written")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_dataset_folders_that_cannot_be_written_are_one_line(tmp_path, handeye_views):
+    from vservo.servo.errors import InputError
+
+    X_meas, _, uv, camera = handeye_views
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError, match=r"cannot create the dataset .*file/d: Not a directory"):
+        ds.create(tmp_path / "file" / "d", camera, 0.1, list(X_meas), None)
+    d = ds.create(tmp_path / "d", camera, 0.1, list(X_meas), None)
+    (tmp_path / "d" / "views.jsonl").mkdir()  # stands for a disk that refuses the write
+    with pytest.raises(InputError, match=r"cannot append to .*views\.jsonl: Is a directory; the views "
+                                         "before are kept, rerun to resume"):
+        d.append(ds.View(0, X_meas[0], np.zeros(6), {0: uv[0]}))
+    _one_line(_vservo("calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--out",
+                      str(tmp_path / "file")), "--out ")

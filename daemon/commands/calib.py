@@ -129,6 +129,9 @@ def run_capture(args: argparse.Namespace) -> int:
     config = load_config(args.config, [*args.overrides, *board_set])
     if not 1 <= args.frames <= 1000:
         raise InputError("--frames must be 1..1000")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: not a folder (a dataset is a folder, created or resumed)")
     X_BT = args.target_in_base
     if X_BT is None and config.sim is not None:
         X_BT = config.sim.target_in_base.matrix()
@@ -327,7 +330,8 @@ def run_handeye(args: argparse.Namespace) -> int:
     model_robot = not args.trust_robot
     r = calibrate_handeye(data, noise, model_robot=model_robot, min_diversity_deg=args.min_diversity_deg)
     p, u = pose_to_rotvec(r.X_EC)
-    sd = np.sqrt(np.diag(r.cov))
+    with np.errstate(invalid="ignore"):  # a negative variance: NaN here, refused by the gate below
+        sd = np.sqrt(np.diag(r.cov))
     chi = handeye_chi2(r, noise, model_robot)
     out = {
         "date": now_iso(), "translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),

@@ -1,6 +1,6 @@
-"""Checked readers for the values of a capture dataset's files (calib/dataset.py): each returns the
-value as the calibration uses it, or raises FieldError saying what is wrong with it (the caller names
-the file, the line and the key)."""
+"""Checked readers for the values of calibration inputs (a capture dataset's files, calib/dataset.py;
+a calibration file, calib/calibration_file.py): each returns the value as the calibration uses it, or
+raises FieldError saying what is wrong with it (the caller names the file, the line and the key)."""
 
 from __future__ import annotations
 
@@ -78,18 +78,29 @@ def rigid(value: object) -> Array:
 
 
 def camera(value: object) -> PinholeCamera:
+    """servo.camera.PinholeCamera.to_dict's mapping: a positive focal length, the principal point near
+    the image, 1..MAX_IMAGE_SIDE_PX pixels a side, 5 finite distortion terms."""
     if not isinstance(value, dict):
         raise FieldError("expected a mapping fx, fy, cx, cy, width, height, dist")
+    key = "width"
     try:
         w = integer(value["width"], 1, MAX_IMAGE_SIDE_PX)
+        key = "height"
         h = integer(value["height"], 1, MAX_IMAGE_SIDE_PX)
-        fx, fy = (number(value[k], 0.0, MAX_FOCAL_PX, low_open=True) for k in ("fx", "fy"))
+        f = []
+        for key in ("fx", "fy"):
+            f.append(number(value[key], 0.0, MAX_FOCAL_PX, low_open=True))
+        key = "cx"
         cx = number(value["cx"], -w, 2 * w)
+        key = "cy"
         cy = number(value["cy"], -h, 2 * h)
-    except KeyError as exc:
-        raise FieldError(f"{exc.args[0]} is missing") from None
-    dist = numbers(value.get("dist", [0.0] * 5), (5,))
-    return PinholeCamera(fx, fy, cx, cy, w, h, tuple(dist.tolist()))
+        key = "dist"
+        dist = numbers(value.get("dist", [0.0] * 5), (5,))
+    except KeyError:
+        raise FieldError(f"{key}: missing") from None
+    except FieldError as exc:
+        raise FieldError(f"{key}: {exc}") from None
+    return PinholeCamera(f[0], f[1], cx, cy, w, h, tuple(dist.tolist()))
 
 
 def board(value: object) -> Board:
