@@ -70,7 +70,11 @@ def _outcome_of(chi2: dict) -> str:
     they disagree (one written before `outcome` existed: from its figures, or from `passed` alone)."""
     stored = chi2.get("outcome")
     if "rms_px" in chi2 and "interval_px" in chi2:
-        computed = chi2_outcome(float(chi2["rms_px"]), tuple(chi2["interval_px"]))
+        try:
+            lo, hi = (float(v) for v in chi2["interval_px"])
+            computed = chi2_outcome(float(chi2["rms_px"]), (lo, hi))
+        except (TypeError, ValueError):  # not numbers, or not two of them
+            return NOT_FINITE
         return computed if stored in (None, computed) else NOT_FINITE
     if stored is not None:
         return str(stored)
@@ -306,14 +310,17 @@ def handeye_warnings(quality: dict, noise: NoiseModel, model_robot: bool) -> lis
 
 def quality_score(quality: dict) -> float:
     """One number to rank calibrations of the same camera (lower is better): the median projection
-    uncertainty, times a penalty when the χ² test rejected it or cross-validation disagrees. A figure
-    that is not a number ranks last (inf)."""
-    score = float(quality.get("uncertainty", {}).get("median_px", np.inf))
-    chi2 = quality.get("chi2")
-    if not (chi2 and chi2_accepts(chi2)):
-        score *= 10.0
-    if not quality.get("cross_validation", {}).get("ratio", 1.0) <= CV_RATIO_MAX:
-        score *= 10.0
+    uncertainty, times a penalty when the χ² test rejected it or cross-validation disagrees. Figures
+    that are not numbers, or quality that is not this mapping (a file edited by hand), rank last (inf)."""
+    try:
+        score = float(quality.get("uncertainty", {}).get("median_px", np.inf))
+        chi2 = quality.get("chi2")
+        if not (chi2 and chi2_accepts(chi2)):
+            score *= 10.0
+        if not float(quality.get("cross_validation", {}).get("ratio", 1.0)) <= CV_RATIO_MAX:
+            score *= 10.0
+    except (AttributeError, TypeError, ValueError):
+        return float(np.inf)
     return score if score == score else float(np.inf)
 
 

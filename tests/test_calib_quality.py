@@ -177,3 +177,13 @@ def test_a_nan_camera_or_covariance_is_a_failure(accepted, param):
         bad.flat[3] = np.nan
         r = dataclasses.replace(result, **{param: bad})
     assert gate_failures(r, quality), param
+
+
+@pytest.mark.parametrize("stored", [
+    "abc", {"uncertainty": "x"}, {"uncertainty": {"median_px": "x"}}, {"chi2": {"rms_px": None,
+                                                                               "interval_px": [0.1]}},
+    {"uncertainty": {"median_px": 0.01}, "chi2": {"passed": True}, "cross_validation": {"ratio": "x"}},
+])
+def test_quality_of_a_hand_edited_file_ranks_last(stored):
+    good = {"uncertainty": {"median_px": 0.03}, "chi2": {"passed": True}, "cross_validation": {"ratio": 1.1}}
+    assert is_better(good, stored) and not is_better(stored, good)
