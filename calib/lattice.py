@@ -104,6 +104,7 @@ MIN_POINTS = 12  # 24 equations: at least twice the unknowns of the smallest mod
 MAX_POINTS = 100_000
 MAX_POSITION_M = 100.0  # lattice positions are metres around the lattice origin
 MIN_EXTENT_M = 1e-3
+MIN_PIXEL_SPAN_PX = 1.0
 
 
 def read_csv(path: str | Path, width: int, height: int) -> Lattice:
@@ -111,7 +112,11 @@ def read_csv(path: str | Path, width: int, height: int) -> Lattice:
     allowed). Every row must have as many values as the header; InputError names the file and the line."""
     path = Path(path)
     text = read_text(path, "lattice file", max_bytes=MAX_FILE_BYTES)
-    rows = [(n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1) if any(v.strip() for v in r)]
+    reader = csv.reader(text.splitlines())
+    try:
+        rows = [(n, r) for n, r in enumerate(reader, start=1) if any(v.strip() for v in r)]
+    except csv.Error as exc:  # e.g. a field over the csv module's limit of 131072 characters
+        raise InputError(f"{path}: line {reader.line_num}: not a lattice row ({exc})") from None
     need = ("X", "Y", "Z", "u", "v")
     header = [v.strip() for v in rows[0][1]] if rows else []
     if any(k not in header for k in need):
@@ -137,7 +142,8 @@ def read_csv(path: str | Path, width: int, height: int) -> Lattice:
 def check_lattice(lattice: Lattice, source: str) -> None:
     """Refuses lattices no method can calibrate from (InputError naming `source`): too few points,
     positions that are not metres near the origin, all points at one place or on one plane (a single view
-    of a planar target does not determine the intrinsics), pixels far outside the image."""
+    of a planar target does not determine the intrinsics), all pixels at one place, pixels far outside
+    the image."""
     X, uv, n = lattice.X_W, lattice.uv, len(lattice.X_W)
     if n < MIN_POINTS:
         raise InputError(f"{source}: {n} lattice points; a calibration needs at least {MIN_POINTS}")
@@ -153,6 +159,10 @@ def check_lattice(lattice: Lattice, source: str) -> None:
     if s[2] < 1e-6 * s[0]:
         raise InputError(f"{source}: lattice points are coplanar (or collinear): a calibration from one "
                          "view needs a 3-D lattice")
+    span = float(np.ptp(uv, axis=0).max())
+    if span < MIN_PIXEL_SPAN_PX:
+        raise InputError(f"{source}: the lattice's pixels span {span:.3g} px (all points imaged at one "
+                         f"place?); they must span at least {MIN_PIXEL_SPAN_PX:g} px")
     w, h = lattice.width, lattice.height
     outside = (uv[:, 0] < -w) | (uv[:, 0] > 2 * w) | (uv[:, 1] < -h) | (uv[:, 1] > 2 * h)
     if np.any(outside):
@@ -169,12 +179,16 @@ def write_csv(path: str | Path, X_W: Array, uv: Array) -> None:
             w.writerow([repr(float(v)) for v in (*p, *q)])
 
 
+MAX_IMAGE_SIDE_PX = 20_000  # larger than any area camera sensor
+
+
 def parse_image_size(text: str) -> tuple[int, int]:
-    """'1280x1024' -> (1280, 1024)."""
+    """'1280x1024' -> (1280, 1024), each side 1..MAX_IMAGE_SIDE_PX."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise InputError(f"image size '{text}' is not WxH (e.g. 1280x1024)") from None
-    if w <= 0 or h <= 0:
-        raise InputError(f"image size '{text}' must be positive")
+    if not (0 < w <= MAX_IMAGE_SIDE_PX and 0 < h <= MAX_IMAGE_SIDE_PX):
+        raise InputError(f"image size '{text}': each side must be 1..{MAX_IMAGE_SIDE_PX} px (no camera "
+                         "sensor is larger)")
     return w, h

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -17,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calib", help="calibrate the camera (intrinsics) and the hand-eye transform",
                        description="CMM-style calibration: the arm carries the camera through a 3-D grid "
                                    "of poses; linear, eigenvalue and nonlinear intrinsics; hand-eye.")
-    calib_sub = p.add_subparsers(dest="calib_command", metavar="STEP", required=True)
+    calib_sub = p.add_subparsers(dest="calib_command", metavar="STEP", required=True,
+                                 parser_class=_OneLineParser)
     _register_capture(calib_sub)
     _register_intrinsics(calib_sub)
     _register_handeye(calib_sub)
@@ -25,13 +28,43 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------- argument helpers
 
-def _triple(text: str, kind: type = float) -> tuple:
+class _OneLineParser(argparse.ArgumentParser):
+    """A bad argument is one line, `vservo: error: calib STEP: …`, and exit 2 (no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        step = self.prog.removeprefix("vservo ")
+        self.exit(2, f"vservo: error: {step}: {message} (see `vservo {step} --help`)\n")
+
+
+def _number(low: float, high: float, unit: str = "", low_open: bool = True) -> Callable[[str], float]:
+    """An argument type: a finite number in (low, high] (or [low, high]); argparse names the option."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not (low < v <= high if low_open else low <= v <= high):
+            raise argparse.ArgumentTypeError(
+                f"must be a number {'>' if low_open else '≥'} {low:g} and ≤ {high:g}{unit}, got '{text}'")
+        return v
+
+    return parse
+
+
+SIGMA_PX = _number(0.0, 100.0, " px")
+
+
+def _triple(text: str, kind: type = float, high: float = 10_000.0) -> tuple:
+    """Three values 'AxBxC' (or 'A,B,C'), each finite in [0, high] ([1, high] for integers)."""
     try:
         v = tuple(kind(x) for x in text.lower().replace("x", ",").split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not three numbers like 3x3x2") from None
     if len(v) != 3:
         raise argparse.ArgumentTypeError(f"'{text}' needs three values")
+    low = 1 if kind is int else 0.0
+    if not all(low <= x <= high for x in v):
+        raise argparse.ArgumentTypeError(f"'{text}': each value must be in {low:g}..{high:g}")
     return v
 
 
@@ -45,6 +78,8 @@ def _pose6(text: str) -> np.ndarray:
         raise argparse.ArgumentTypeError(f"'{text}' is not x,y,z,rx,ry,rz (mm, degrees)") from None
     if len(v) != 6:
         raise argparse.ArgumentTypeError("a pose needs x,y,z,rx,ry,rz (mm, degrees)")
+    if not (all(abs(x) <= 100_000.0 for x in v[:3]) and all(abs(x) <= 360.0 for x in v[3:])):
+        raise argparse.ArgumentTypeError(f"'{text}': a pose within 100 m and 360° (mm, degrees)")
     return pose_from_rotvec(np.array(v[:3]) / 1000.0, np.deg2rad(v[3:]))
 
 
@@ -65,12 +100,15 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--board", metavar="FILE", help="a board file (as target.board): every marker seen gives "
                    "4 points, and `calib intrinsics --dataset` uses them all (default: the config's target)")
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed when it exists)")
-    p.add_argument("--grid", type=lambda s: _triple(s, int), default=(3, 3, 2), help="poses per axis (3x3x2)")
+    p.add_argument("--grid", type=lambda s: _triple(s, int, 100), default=(3, 3, 2),
+                   help="poses per axis (3x3x2)")
     p.add_argument("--extent-mm", type=_triple, default=(100.0, 100.0, 80.0), help="grid size (100x100x80)")
-    p.add_argument("--standoff-mm", type=float, default=300.0, help="grid centre above the tag (300)")
-    p.add_argument("--roll-deg", type=float, default=15.0, help="alternating roll about the optical axis")
+    p.add_argument("--standoff-mm", type=_number(0.0, 10_000.0, " mm"), default=300.0,
+                   help="grid centre above the tag (300)")
+    p.add_argument("--roll-deg", type=_number(-180.0, 180.0, "°", low_open=False), default=15.0,
+                   help="alternating roll about the optical axis")
     p.add_argument("--frames", type=int, default=3, help="frames averaged per pose (3)")
-    p.add_argument("--settle-s", type=float, default=0.3)
+    p.add_argument("--settle-s", type=_number(0.0, 60.0, " s", low_open=False), default=0.3)
     p.add_argument("--target-in-base", type=_pose6, metavar="X,Y,Z,RX,RY,RZ",
                    help="tag pose in the base (mm, degrees θu); default: sim.target_in_base")
     p.add_argument("--save-images", action="store_true", help="also write every frame as PNG")
@@ -89,8 +127,11 @@ def run_capture(args: argparse.Namespace) -> int:
 
     board_set = [f"target.board={Path(args.board).resolve()}"] if args.board else []
     config = load_config(args.config, [*args.overrides, *board_set])
-    if args.frames < 1 or min(args.grid) < 1 or args.standoff_mm <= 0:
-        raise InputError("--frames, --grid and --standoff-mm must be positive")
+    if not 1 <= args.frames <= 1000:
+        raise InputError("--frames must be 1..1000")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: not a folder (a dataset is a folder, created or resumed)")
     X_BT = args.target_in_base
     if X_BT is None and config.sim is not None:
         X_BT = config.sim.target_in_base.matrix()
@@ -140,7 +181,7 @@ def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
                    help="with --dataset: the tag pose in the base, if the dataset does not hold it")
     p.add_argument("--method", choices=list(METHODS), default="nonlinear")
     p.add_argument("--compare", action="store_true", help="run all three methods and print a comparison")
-    p.add_argument("--sigma-px", type=float, default=0.2,
+    p.add_argument("--sigma-px", type=SIGMA_PX, default=0.2,
                    help="detector noise per coordinate assumed by the χ² test (0.2 px)")
     p.add_argument("--out", metavar="FILE", help="write the calibration file the daemon reads (YAML/JSON)")
     p.add_argument("--report", metavar="DIR", help="write residual and uncertainty PNGs and summary.json")
@@ -175,11 +216,10 @@ def _calibrate(method: str, lattice):
 def run_intrinsics(args: argparse.Namespace) -> int:
     from vservo.calib.calibration_file import save_intrinsics
     from vservo.calib.pipeline import METHODS, assess, opencv_camera, summary
-    from vservo.calib.quality import gate_failures
+    from vservo.calib.quality import gate_failures, intrinsics_warnings
     from vservo.calib.report import pyplot, write_report
+    from vservo.calib.staged import Staged
 
-    if args.sigma_px <= 0:
-        raise InputError("--sigma-px must be positive")
     if args.report:
         pyplot()  # without the plots extra: its one-line error before anything is written
     lattice = _load_lattice(args)
@@ -203,17 +243,25 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     if failed:  # print the figures, write nothing, exit 2 saying why
         _print_intrinsics(args, summaries, chosen, [])
         raise InputError(f"{chosen} calibration rejected: {'; '.join(failed)}; nothing written")
-    if args.out:
-        cam, _ = opencv_camera(results[chosen])
-        s = {k: v for k, v in summaries[chosen].items() if k not in ("fx", "fy", "cx", "cy", "dist", "width",
-                                                                      "height")}
-        notes.append(save_intrinsics(args.out, cam, s, force=args.force))
-    if args.report:
-        r = results[chosen]
-        notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
-                                                          objs[chosen]["cv"], summaries[chosen])))
+    with Staged() as staged:  # the calibration file and the report, or neither
+        if args.out:
+            cam, _ = opencv_camera(results[chosen])
+            s = {k: v for k, v in summaries[chosen].items()
+                 if k not in ("fx", "fy", "cx", "cy", "dist", "width", "height")}
+            notes.append(save_intrinsics(args.out, cam, s, force=args.force, staged=staged))
+        if args.report:
+            r = results[chosen]
+            notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
+                                                              objs[chosen]["cv"], summaries[chosen], staged)))
+        staged.commit()
+    _warn(f"{chosen} calibration accepted", intrinsics_warnings(summaries[chosen]["quality"]))
     _print_intrinsics(args, summaries, chosen, notes)
     return 0
+
+
+def _warn(what: str, warnings: list[str]) -> None:
+    for w in warnings:
+        print(f"vservo: warning: {what}: {w}", file=sys.stderr)
 
 
 def _print_intrinsics(args: argparse.Namespace, summaries: dict, chosen: str, notes: list[str]) -> None:
@@ -233,9 +281,11 @@ def _without_covariance(summaries: dict) -> dict:
 
 
 def _intrinsics_line(s: dict) -> str:
+    from vservo.calib.quality import chi2_label
+
     sd = s["std"]
     q = s["quality"]
-    chi = "passed" if q["chi2"]["passed"] else "FAILED"
+    chi = chi2_label(q["chi2"])
     return (f"vservo calib intrinsics ({s['method']}): fx {s['fx']:.2f}±{sd['fx']:.2f}  fy {s['fy']:.2f}±"
             f"{sd['fy']:.2f}  cx {s['cx']:.2f}±{sd['cx']:.2f}  cy {s['cy']:.2f}±{sd['cy']:.2f} px; "
             f"k1 {s['dist'][0]:.4f} k2 {s['dist'][1]:.4f}; RMS {s['rms_px']:.3f} px over {s['n_inliers']}/"
@@ -255,10 +305,12 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="FILE", help="write here instead of --calibration")
     p.add_argument("--tag-id", type=int, help="tag to use (default: every marker of a board dataset, else "
                    "the lowest id seen)")
-    p.add_argument("--sigma-px", type=float, default=0.2, help="corner noise per coordinate (0.2 px)")
-    p.add_argument("--robot-sigma-mm", type=float, default=0.2, help="robot translation error per axis")
-    p.add_argument("--robot-sigma-deg", type=float, default=0.0115, help="robot rotation error per axis")
-    p.add_argument("--min-diversity-deg", type=float, default=3.0,
+    p.add_argument("--sigma-px", type=SIGMA_PX, default=0.2, help="corner noise per coordinate (0.2 px)")
+    p.add_argument("--robot-sigma-mm", type=_number(0.0, 1000.0, " mm"), default=0.2,
+                   help="robot translation error per axis")
+    p.add_argument("--robot-sigma-deg", type=_number(0.0, 180.0, "°"), default=0.0115,
+                   help="robot rotation error per axis")
+    p.add_argument("--min-diversity-deg", type=_number(0.0, 180.0, "°", low_open=False), default=3.0,
                    help="refuse motion sets rotating less than this about a second axis")
     p.add_argument("--trust-robot", action="store_true", help="do not model robot pose errors")
     _common_output(p)
@@ -269,30 +321,20 @@ def run_handeye(args: argparse.Namespace) -> int:
     from vservo.calib import dataset as ds
     from vservo.calib.calibration_file import load, now_iso, save_hand_eye
     from vservo.calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
-    from vservo.calib.quality import chi2_test
+    from vservo.calib.quality import handeye_chi2, handeye_gate_failures, handeye_warnings
     from vservo.servo.se3 import pose_to_rotvec
 
-    if min(args.sigma_px, args.robot_sigma_mm, args.robot_sigma_deg) <= 0:
-        raise InputError("--sigma-px, --robot-sigma-mm and --robot-sigma-deg must be positive")
     cal = load(args.calibration)
     if cal.camera is None:
         raise InputError(f"{args.calibration} holds no intrinsics: run `vservo calib intrinsics --out` first")
     data = ds.load(args.dataset).to_handeye(cal.camera, args.tag_id)
     noise = NoiseModel(args.sigma_px, args.robot_sigma_mm / 1000.0, float(np.deg2rad(args.robot_sigma_deg)))
-    r = calibrate_handeye(data, noise, model_robot=not args.trust_robot,
-                          min_diversity_deg=args.min_diversity_deg)
+    model_robot = not args.trust_robot
+    r = calibrate_handeye(data, noise, model_robot=model_robot, min_diversity_deg=args.min_diversity_deg)
     p, u = pose_to_rotvec(r.X_EC)
-    sd = np.sqrt(np.diag(r.cov))
-    # whitened residuals: image / σ_px and, with robot errors modelled, the priors δ / σ_robot;
-    # RSS ~ χ²(count − parameters) = χ²(2·points − 12) either way
-    seen = np.all(np.isfinite(r.residuals_px), axis=2)
-    white = [r.residuals_px[seen].ravel() / args.sigma_px]
-    n_params = 12
-    if not args.trust_robot:
-        w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
-        white.append((r.robot_corrections / w).ravel())
-        n_params += 6 * len(data.X_BE)
-    chi = chi2_test(np.concatenate(white), 1.0, n_params)
+    with np.errstate(invalid="ignore"):  # a negative variance: NaN here, refused by the gate below
+        sd = np.sqrt(np.diag(r.cov))
+    chi = handeye_chi2(r, noise, model_robot)
     out = {
         "date": now_iso(), "translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),
         "std_mm": (1e3 * sd[3:]).tolist(), "std_deg": np.rad2deg(sd[:3]).tolist(), "rms_px": r.rms_px,
@@ -300,17 +342,29 @@ def run_handeye(args: argparse.Namespace) -> int:
         "robot_correction_rms_mm": float(1e3 * np.sqrt(np.mean(r.robot_corrections[:, :3] ** 2))),
         "robot_correction_rms_deg": float(np.rad2deg(np.sqrt(np.mean(r.robot_corrections[:, 3:] ** 2)))),
         "seeds": {k: {"rms_px": v["rms_px"]} for k, v in r.seeds.items()},
-        "model_robot_errors": not args.trust_robot,
+        "model_robot_errors": model_robot,
         "quality": {"chi2": chi.to_dict(), "score": float(np.linalg.norm(1e3 * sd[3:]))},
     }
+    failed = handeye_gate_failures(r, out["quality"], noise, model_robot)
+    if failed:  # print the figures, write nothing, exit 2 saying why
+        _print_handeye(args, out, len(data.X_BE), None)
+        raise InputError(f"hand-eye calibration rejected: {'; '.join(failed)}; nothing written")
     note = save_hand_eye(args.out or args.calibration, r.X_EC, out, force=args.force)
+    _warn("hand-eye calibration accepted", handeye_warnings(out["quality"], noise, model_robot))
+    _print_handeye(args, out, len(data.X_BE), note)
+    return 0
+
+
+def _print_handeye(args: argparse.Namespace, out: dict, views: int, note: str | None) -> None:
+    from vservo.calib.quality import chi2_label
+
     if args.json:
         print(json.dumps(out))
-    else:
-        t, a = out["translation_mm"], out["rotation_uthetadeg"]
-        print(f"vservo calib handeye: X_EC t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± "
-              f"{max(out['std_mm']):.2f} mm, θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± "
-              f"{max(out['std_deg']):.3f}°; "
-              f"RMS {r.rms_px:.3f} px over {len(data.X_BE)} views")
+        return
+    t, a = out["translation_mm"], out["rotation_uthetadeg"]
+    print(f"vservo calib handeye: X_EC t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± "
+          f"{max(out['std_mm']):.2f} mm, θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± "
+          f"{max(out['std_deg']):.3f}°; RMS {out['rms_px']:.3f} px over {views} views; "
+          f"χ² {chi2_label(out['quality']['chi2'])}")
+    if note:
         print(note)
-    return 0
