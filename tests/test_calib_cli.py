@@ -630,7 +630,7 @@ def test_a_report_without_matplotlib_is_one_line_and_writes_nothing(tmp_path, la
             f"sys.exit(main(['calib', 'intrinsics', '--lattice', {str(lattice_csv)!r}, '--image-size', "
             f"'1280x1024', '--out', {str(tmp_path / 'cam.yaml')!r}, '--report', {str(tmp_path / 'r')!r}]))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
-    _one_line(proc, "--report needs the plots extra: pip install 'vservo[plots]'; nothing written")
+    _one_line(proc, "plotting needs the plots extra: pip install 'vservo[plots]'")
     assert list(tmp_path.iterdir()) == []
 
 
