@@ -117,16 +117,7 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[st
             raise _InvalidError(f"{source}: {key}: expected true or false, got {shown(value)}")
         return value
     if tp in (int, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _InvalidError(f"{source}: {key}: expected a number, got {shown(value)}")
-        if tp is int and not float(value).is_integer():
-            raise _InvalidError(f"{source}: {key}: expected an integer, got {shown(value)}")
-        try:
-            number = tp(value)
-        except OverflowError:
-            raise _InvalidError(f"{source}: {key}: out of range ({len(str(value))} digits)") from None
-        if not math.isfinite(number):
-            raise _InvalidError(f"{source}: {key}: must be finite, got {shown(value)}")
+        number = _number(tp, value, source, key)
         _check_bounds(number, source, key, meta)
         return number
     if tp is str:
@@ -136,6 +127,22 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[st
     raise TypeError(f"schema type {tp!r} for {key} is not supported")
 
 
+MAX_MAGNITUDE = 2**53  # every integer up to it is exact as a float: bounds and SI conversions stay exact
+
+
+def _number(tp: type, value: Any, source: str, key: str) -> int | float:
+    """`value` as a finite `tp` (int or float) of magnitude at most MAX_MAGNITUDE (an int of 400 digits
+    has no float; a float beyond 2**53 no longer counts units)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _InvalidError(f"{source}: {key}: expected a number, got {shown(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise _InvalidError(f"{source}: {key}: must be finite, got {shown(value)}")
+    if abs(value) > MAX_MAGNITUDE:
+        digits = f"{len(str(abs(value)))} digits" if isinstance(value, int) else shown(value)
+        raise _InvalidError(f"{source}: {key}: out of range ({digits}; at most 2**53 in magnitude)")
+    if tp is int and not float(value).is_integer():
+        raise _InvalidError(f"{source}: {key}: expected an integer, got {shown(value)}")
+    return tp(value)
 
 
 def _check_bounds(number: float, source: str, key: str, meta: typing.Mapping[str, Any]) -> None:

@@ -114,3 +114,23 @@ def test_the_clear_line_check_refuses_an_internal_error():
         assert_one_clear_line(internal, "SVD")
     clear = subprocess.CompletedProcess(["vservo"], 2, "", "vservo: error: cell.yaml: line 3: bad value\n")
     assert_one_clear_line(clear, "line 3")
+
+
+# --- issue 22 item 4: inputs that ended in "internal error" ------------------------------------------
+
+HUGE = "1" + "0" * 400  # an integer no float can hold
+
+
+@pytest.mark.parametrize("key", ["camera.width", "loop.converge_frames", "target.tag_id", "planner.waypoints",
+                                 "record.live_view_port"])
+def test_an_integer_of_400_digits_is_out_of_range(key):
+    proc, _ = vservo("config", "show", "--config", "config/sim.yaml", "--set", f"{key}={HUGE}")
+    assert_bad_input(proc, f"{key}: out of range (401 digits")
+
+
+def test_a_board_files_first_id_of_400_digits_is_out_of_range(tmp_path):
+    board = tmp_path / "board.yaml"
+    board.write_text(f"grid: {{rows: 2, cols: 2, marker_size_m: 0.045, gap_m: 0.01, first_id: {HUGE}}}\n")
+    proc, _ = vservo("target", "render", "--board", str(board), "--out", str(tmp_path / "b.png"))
+    assert_bad_input(proc, str(board), "grid.first_id: out of range (401 digits")
+    assert not (tmp_path / "b.png").exists()

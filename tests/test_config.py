@@ -253,3 +253,69 @@ def test_utf8_bom_is_accepted(tmp_path):
     path = tmp_path / "cell.yaml"
     path.write_bytes(b"\xef\xbb\xbfrobot:\n  host: 127.0.0.9\n")
     assert load_config(path).robot.host == "127.0.0.9"
+
+
+# --- issue 22 item 4: an integer no float can hold is "out of range" for every number key ---------------
+
+
+def _number_keys(cls: type, path: tuple = ()) -> list[tuple[tuple, type]]:
+    """Every int or float leaf of a schema dataclass, as a path of keys (an int n: a list of n zeros then
+    the leaf), walking optional sections and lists of sections too."""
+    import dataclasses
+    import types
+    import typing
+
+    keys = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp, where = hints[f.name], (*path, f.name)
+        if typing.get_origin(tp) in (typing.Union, types.UnionType):
+            tp = next(a for a in typing.get_args(tp) if a is not type(None))
+        if typing.get_origin(tp) is tuple:
+            tp, where = typing.get_args(tp)[0], (*where, (f.metadata.get("length") or 1) - 1)
+        if dataclasses.is_dataclass(tp):
+            keys += _number_keys(tp, where)
+        elif tp in (int, float):
+            keys.append((where, tp))
+    return keys
+
+
+def _nested(path: tuple, value: object) -> object:
+    for key in reversed(path):
+        value = [0] * key + [value] if isinstance(key, int) else {key: value}
+    return value
+
+
+def _dotted(path: tuple) -> str:
+    return "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path).lstrip(".")
+
+
+def test_the_walk_finds_the_number_keys_of_every_section():
+    from vservo.daemon.config import Config
+
+    found = {_dotted(p) for p, _ in _number_keys(Config)}
+    assert {"camera.width", "loop.converge_frames", "target.tag_id", "planner.waypoints",
+            "record.live_view_port", "target.board.grid.first_id", "target.board.markers[0].id",
+            "sim.home_q_deg[5]", "robot.frequency_hz"} <= found
+    assert len(found) > 60
+
+
+@pytest.mark.parametrize("value", [10**400, -(10**400), 2**53 + 1, 1e300], ids=["1e400", "-1e400", "2**53+1",
+                                                                              "1e300"])
+def test_a_number_no_float_holds_is_out_of_range_for_every_key(value):
+    from vservo.daemon.config import Config, config_from_dict
+
+    shown = f"{len(str(abs(value)))} digits" if isinstance(value, int) else "1e+300"
+    for path, _ in _number_keys(Config):
+        with pytest.raises(ConfigError) as info:
+            config_from_dict(_nested(path, value), "cell.yaml")
+        expected = f"cell.yaml: {_dotted(path)}: out of range ({shown}; at most 2**53 in magnitude)"
+        assert expected in info.value.message.splitlines(), info.value.message
+        assert info.value.exit_code == 2
+
+
+def test_the_magnitude_bound_keeps_every_integer_up_to_it():
+    from vservo.daemon.config import config_from_dict
+
+    assert config_from_dict({"loop": {"converge_frames": 2**53}}).loop.converge_frames == 2**53
+    assert config_from_dict({"loop": {"converge_frames": 7.0}}).loop.converge_frames == 7

@@ -671,6 +671,7 @@ def test_unedited_rewrite_still_replays_bit_identically(fresh_run, tmp_path, cap
         (ch.TWIST_CMD, lambda d: d.update(V=[1, "x"]), "malformed message on /vservo/twist_cmd"),
         (ch.TICK, lambda d: d.update(now="soon"), "/vservo/tick: frame_seq must be an integer and now"),
         (ch.CONFIG, lambda d: d["law"].update(gain="fast"), "law.gain: expected a number"),
+        (ch.CONFIG, lambda d: d["camera"].update(width=10**400), "camera.width: out of range (401 digits"),
     ],
 )
 def test_malformed_replays_are_one_line_and_exit_2(tmp_path, capsys, topic, change, message):
