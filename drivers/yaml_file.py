@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,22 @@ class _StrictLoader(_BaseLoader):  # type: ignore[misc,valid-type]
             except TypeError:
                 continue  # an unhashable key: the constructor below reports it
         return super().construct_mapping(node, deep=deep)
+
+    def construct_finite_float(self, node: Node) -> float:
+        """A float; one written with digits that no float holds (1e400) is refused, not taken as inf."""
+        value = self.construct_yaml_float(node)
+        if math.isinf(value) and "inf" not in node.value.lower():
+            raise _RefusedError(_line(node), f"{node.value[:24]} is out of range for a number")
+        return value
+
+
+# YAML 1.2's floats with an exponent and no dot, or an unsigned exponent (1e9, 2.5e-3, 1.0e9): YAML 1.1's
+# resolver in PyYAML takes only `1.0e+9`, and a config's `1e9` would be the string '1e9'
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+_StrictLoader.add_constructor("tag:yaml.org,2002:float", _StrictLoader.construct_finite_float)
 
 
 def _children(node: Node) -> list[Node]:

@@ -319,3 +319,26 @@ def test_the_magnitude_bound_keeps_every_integer_up_to_it():
 
     assert config_from_dict({"loop": {"converge_frames": 2**53}}).loop.converge_frames == 2**53
     assert config_from_dict({"loop": {"converge_frames": 7.0}}).loop.converge_frames == 7
+
+
+# --- issue 22 item 6: scientific notation is a number, in files and in --set --------------------------
+
+
+@pytest.mark.parametrize(("text", "value"), [("1e3", 1000.0), ("2.5E-1", 0.25), ("1.0e3", 1000.0),
+                                             (".5e1", 5.0), ("-0.5e+0", -0.5), ("1_0e2", 1000.0)])
+def test_scientific_notation_is_a_number_in_files_and_overrides(tmp_path, text, value):
+    path = tmp_path / "cell.yaml"
+    path.write_text(f"limits:\n  workspace_min_m: [{text}, -1, -1]\n")
+    assert load_config(path).limits.workspace_min_m[0] == value
+    assert load_config(REPO / "config" / "sim.yaml",
+                       [f"limits.workspace_max_m=[{text}, 1, 1]"]).limits.workspace_max_m[0] == value
+
+
+def test_a_quoted_exponent_stays_a_string_and_an_overflowing_one_is_refused(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("camera:\n  device: '1e9'\n")
+    assert load_config(path).camera.device == "1e9"
+    path.write_text("loop:\n  max_duration_s: 1e400\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.message == f"{path}: line 2: 1e400 is out of range for a number"
