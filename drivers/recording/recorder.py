@@ -95,8 +95,12 @@ class Recorder:
             raise InputError(f"recorder: image_encoding must be one of {ch.IMAGE_ENCODINGS}, "
                              f"not {image_encoding!r}")
         self.path = Path(path)
-        if self.path.exists():
-            raise InputError(f"{self.path}: a recording already exists there; choose another path")
+        if self.path.is_dir():
+            raise InputError(f"{self.path}: is a directory; give a file path (e.g. {self.path / 'run.mcap'}) "
+                             "or set record.folder to it")
+        if self.path.exists() or self.path.is_symlink():
+            raise InputError(f"{self.path}: a file already exists there (a recording is never overwritten); "
+                             "choose another path")
         self.image_encoding = image_encoding
         self.jpeg_quality = jpeg_quality
         self.flush_interval_s = flush_interval_s
