@@ -27,6 +27,7 @@ from vservo.calib import fields
 from vservo.calib.fields import FieldError
 from vservo.calib.quality import is_better, quality_score
 from vservo.calib.staged import Staged
+from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import pose_from_rotvec, pose_to_rotvec
@@ -98,14 +99,13 @@ def _plain(x: object) -> object:
 
 def load(path: str | Path) -> CalibrationFile:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read calibration file {path}: {exc.strerror}") from None
-    try:
-        d = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (ValueError, yaml.YAMLError) as exc:
-        raise InputError(f"{path}: unreadable calibration file ({str(exc).splitlines()[0]})") from None
+    if path.suffix.lower() != ".json":
+        d = yaml_file.read_yaml(path, "calibration file")  # bounded, strict; a device or folder refused
+    else:
+        try:
+            d = json.loads(yaml_file.read_text(path, "calibration file"))
+        except ValueError as exc:
+            raise InputError(f"{path}: unreadable calibration file ({str(exc).splitlines()[0]})") from None
     if not isinstance(d, dict):
         raise InputError(f"{path}: not a vservo calibration file")
     return CalibrationFile.from_dict(d, str(path))

@@ -108,9 +108,7 @@ def board_errors(board: BoardConfig, family: str, source: str, prefix: str) -> l
 def read_board_file(path: Path, family: str = "36h11") -> tuple[dict, BoardConfig]:
     """A board file's mapping and config, checked on its own (with `family` unless the file names its
     own) so that its errors name the board file."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: board file not found")
-    data = read_yaml(path)
+    data = read_yaml(path, "board file")
     board = load_into(BoardConfig, data, str(path))
     family = board.family or family
     errors = family_errors(family, "family", str(path)) or board_errors(board, family, str(path), "")
@@ -133,5 +131,9 @@ def with_board_file(data: dict, config_path: Path) -> dict:
         return data
     path = resolve_beside(target["board"], config_path)
     family = target.get("family", "36h11")
-    board, _ = read_board_file(path, family if isinstance(family, str) else "36h11")
+    try:
+        board, _ = read_board_file(path, family if isinstance(family, str) else "36h11")
+    except ConfigError as exc:  # each line names the config's key, then the board file's own
+        raise ConfigError("\n".join(f"{config_path}: target.board: {line}"
+                                     for line in exc.message.splitlines())) from None
     return {**data, "target": {**target, "board": board}}

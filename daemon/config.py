@@ -274,9 +274,10 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     if not isinstance(camera, dict) or not isinstance(camera.get("calibration_file"), str):
         return data
     calib_path = resolve_beside(camera["calibration_file"], config_path)
-    if not calib_path.is_file():
-        raise ConfigError(f"{config_path}: camera.calibration_file: {calib_path} not found")
-    calib = read_yaml(calib_path)  # JSON is YAML too
+    try:
+        calib = read_yaml(calib_path, "calibration file")  # JSON is YAML too
+    except ConfigError as exc:
+        raise ConfigError(f"{config_path}: camera.calibration_file: {exc.message}") from None
     camera = {**camera, "calibration_file": str(calib_path)}
     if "camera_in_flange" not in camera and "camera_in_flange" in calib:
         camera["camera_in_flange"] = calib["camera_in_flange"]

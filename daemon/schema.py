@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from vservo.drivers import yaml_file
-from vservo.servo.errors import ConfigError, shown
+from vservo.servo.errors import ConfigError, excerpt, shown, shown_key
 
 T = TypeVar("T")
 
@@ -26,9 +26,10 @@ def spec(*, length: int | None = None, ge: float | None = None, gt: float | None
     return dataclasses.field(default=default, metadata=meta)
 
 
-def read_yaml(path: str | Path) -> dict:
-    """A config (or calibration) file as a mapping: bounded, UTF-8, no duplicate keys (drivers/yaml_file)."""
-    data = yaml_file.read_yaml(path, "config file", error=ConfigError)
+def read_yaml(path: str | Path, what: str = "config file") -> dict:
+    """A config (or calibration, or board) file as a mapping: bounded, UTF-8, no duplicate keys
+    (drivers/yaml_file)."""
+    data = yaml_file.read_yaml(path, what, error=ConfigError)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level")
     return data
@@ -65,9 +66,7 @@ def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) 
         raise _InvalidError(f"{source}: {where}: expected a mapping, got {type(data).__name__}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    for name in sorted(set(data) - set(fields), key=str):
-        key = f"{prefix}.{name}" if prefix else str(name)
-        errors.append(f"{source}: {key}: unknown key (expected one of: {', '.join(fields)})")
+    errors += _unknown_key_errors(sorted(set(data) - set(fields), key=str), len(data), fields, source, prefix)
     values = {}
     for name, f in fields.items():
         key = f"{prefix}.{name}" if prefix else name
@@ -82,6 +81,30 @@ def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) 
     if errors:
         return None  # type: ignore[return-value]  # never built: load_into raises
     return cls(**values)
+
+
+MAX_UNKNOWN_KEYS = 3  # reported one line each; more are counted
+
+
+def _unknown_key_errors(unknown: list, n_keys: int, fields: typing.Iterable[str], source: str,
+                        prefix: str) -> list[str]:
+    """One line per unknown key, at most MAX_UNKNOWN_KEYS of them, keys quoted as short excerpts; a
+    mapping none of whose keys is known (not this kind of file at all: a password file, say) in one line
+    quoting only its first key."""
+    where, expected = prefix or "(top level)", f"expected one of: {', '.join(fields)}"
+    if len(unknown) > 1 and len(unknown) == n_keys:
+        return [f"{source}: {where}: none of its {n_keys} keys is known ({expected}; the first: "
+                f"{excerpt(unknown[0])})"]
+    lines = [f"{source}: {_dotted(prefix, name)}: unknown key ({expected})"
+             for name in unknown[:MAX_UNKNOWN_KEYS]]
+    if len(unknown) > MAX_UNKNOWN_KEYS:
+        more = len(unknown) - MAX_UNKNOWN_KEYS
+        lines.append(f"{source}: {where}: and {more} more unknown key{'s' if more > 1 else ''}")
+    return lines
+
+
+def _dotted(prefix: str, name: object) -> str:
+    return f"{prefix}.{shown_key(name)}" if prefix else shown_key(name)
 
 
 def _convert(tp: Any, value: Any, source: str, key: str, meta: typing.Mapping[str, Any],

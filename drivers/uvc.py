@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vservo.drivers import yaml_file
 from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
@@ -31,11 +32,9 @@ from vservo.servo.errors import ConfigError, HardwareError
 
 
 def _read_mapping(path: Path) -> dict:
-    text = path.read_text()
+    text = yaml_file.read_text(path, "camera calibration file", error=ConfigError)
     if path.suffix.lower() == ".json":
         return json.loads(text)
-    import yaml
-
     if text.lstrip().startswith("%YAML"):  # OpenCV FileStorage: read it with OpenCV
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         try:
@@ -46,7 +45,7 @@ def _read_mapping(path: Path) -> dict:
         if K is None:
             raise ConfigError(f"{path}: camera_matrix: missing in the OpenCV calibration file")
         return {"camera_matrix": K, "distortion_coefficients": D, "image_width": w, "image_height": h}
-    data = yaml.safe_load(text)
+    data = yaml_file.parse_yaml(text, str(path), error=ConfigError)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of calibration values")
     return data
@@ -82,8 +81,6 @@ def scale_camera(camera: PinholeCamera, width: int, height: int, source: str) ->
 
 def load_intrinsics(path: str | Path, width: int, height: int) -> PinholeCamera:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: camera calibration file not found")
     try:
         data = _read_mapping(path)
     except (OSError, ValueError, cv2.error) as exc:

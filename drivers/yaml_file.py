@@ -10,14 +10,16 @@
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 from pathlib import Path
 from typing import Any
 
 import yaml
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from vservo.servo.errors import InputError
+from vservo.servo.errors import InputError, excerpt
 
 try:  # libyaml's parser (C) with PyYAML's safe constructor; the same results, 10× faster
     _BaseLoader: type = yaml.CSafeLoader
@@ -51,7 +53,7 @@ class _StrictLoader(_BaseLoader):  # type: ignore[misc,valid-type]
             key = self.construct_object(key_node, deep=True)
             try:
                 if key in first:
-                    what = f"duplicate key {key!r} (first at line {first[key]})"
+                    what = f"duplicate key {excerpt(key)} (first at line {first[key]})"
                     raise _RefusedError(_line(key_node), what)
                 first[key] = _line(key_node)
             except TypeError:
@@ -127,18 +129,35 @@ def parse_yaml(text: str, origin: str, *, error: type[InputError] = InputError,
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise error(f"{origin}: not valid YAML{where}: {problem}") from None
+        raise error(f"{origin}: not valid YAML{where}: {_short(problem)}") from None
     except (ValueError, OverflowError, RecursionError) as exc:  # e.g. an integer of 5000 digits
-        raise error(f"{origin}: not valid YAML: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+        raise error(f"{origin}: not valid YAML: {_short(str(exc).splitlines()[0] if str(exc) else repr(exc))}"
+                    ) from None
     finally:
         loader.dispose()
 
 
+def _short(problem: str, limit: int = 100) -> str:
+    """A parser's message, which may quote the file (a tag, an alias), cut to `limit` characters."""
+    return problem if len(problem) <= limit else problem[: limit - 1] + "…"
+
+
+def _not_a_file(mode: int) -> str | None:
+    """What a path that is neither a regular file nor a pipe is ("a directory", …), else None."""
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), None)
+
+
 def read_text(path: str | Path, what: str, *, error: type[InputError] = InputError,
               max_bytes: int = MAX_BYTES) -> str:
-    """A user's text file, at most `max_bytes` long and UTF-8 (with or without BOM)."""
+    """A user's text file (or a pipe), at most `max_bytes` long and UTF-8 (with or without BOM); a
+    directory or a device (/dev/zero) is refused by its kind."""
     path = Path(path)
     try:
+        kind = _not_a_file(os.stat(path).st_mode)
+        if kind:
+            raise error(f"{path}: {what} is {kind}, not a file")
         with path.open("rb") as f:
             data = f.read(max_bytes + 1)
     except FileNotFoundError:

@@ -17,6 +17,21 @@ def shown(value: object) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def excerpt(text: object, limit: int = 16) -> str:
+    """A short, sanitised quote of what could not be parsed in a user's file (an unknown key, say): its
+    first `limit` characters, control characters escaped, `…` when cut. A file that is no config at all
+    (a password file) shows no more of itself than this."""
+    text = str(text)
+    return repr(text[:limit]) + ("…" if len(text) > limit else "")
+
+
+def shown_key(name: object) -> str:
+    """A mapping key of a user's file for a message: as it is when it reads as a key (an identifier of at
+    most 40 characters), else as an excerpt."""
+    plain = isinstance(name, str) and name.isidentifier() and len(name) <= 40
+    return str(name) if plain else excerpt(name)
+
+
 class VservoError(Exception):
     """A failure a user can understand from one line. `exit_code` is what the CLI returns."""
 

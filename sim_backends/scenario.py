@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import InputError, VservoError, shown
+from vservo.servo.errors import InputError, VservoError, shown, shown_key
 from vservo.servo.estimation import depths_from_model, refine_pose
 from vservo.servo.kinematics import get_model
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
@@ -185,8 +185,10 @@ def _refuse_unknown_keys(f: _Fields, data: dict) -> None:
             continue
         for key in node:
             if key not in allowed:
-                name = f"{where}.{key}" if where else str(key)
-                raise f.fail(name, f"unknown key (known here: {', '.join(allowed)})")
+                known = f"known here: {', '.join(allowed)}"
+                if shown_key(key) != key:  # not a key at all (a line of another kind of file): an excerpt
+                    raise f.fail(where or "(top level)", f"unknown key {shown_key(key)} ({known})")
+                raise f.fail(f"{where}.{key}" if where else str(key), f"unknown key ({known})")
 
 
 def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[CalibrationCase, ...]]:

@@ -134,3 +134,49 @@ def test_a_board_files_first_id_of_400_digits_is_out_of_range(tmp_path):
     proc, _ = vservo("target", "render", "--board", str(board), "--out", str(tmp_path / "b.png"))
     assert_bad_input(proc, str(board), "grid.first_id: out of range (401 digits")
     assert not (tmp_path / "b.png").exists()
+
+
+# --- issue 22 item 6: a file of another kind is named, never printed ---------------------------------
+
+
+def _password_file(path: Path) -> Path:
+    """30 lines shaped like /etc/shadow; every line's secret ("HASH…") starts after its 17th character."""
+    path.write_text("".join(f"user{i:02d}:$6$SALT{i:02d}$HASH{i:02d}secret:20228:0:99999:7:::\n"
+                            for i in range(30)))
+    return path
+
+
+FILE_ROLES = {  # (file, a folder for outputs) -> the command line that reads the file as one of its kind
+    "config": lambda f, _: ("config", "show", "--config", f),
+    "board of a config": lambda f, _: ("config", "show", "--config", "config/sim.yaml", "--set",
+                                       f"target.board={f}"),
+    "board file": lambda f, out: ("target", "render", "--board", f, "--out", f"{out}/board.png"),
+    "scenario": lambda f, _: ("bench", "scenarios", "--scenario", f),
+    "calibration file": lambda f, _: ("config", "show", "--config", "config/sim.yaml", "--set",
+                                      f"camera.calibration_file={f}"),
+}
+
+
+@pytest.mark.parametrize("role", [r for r in FILE_ROLES if r != "calibration file"])
+def test_a_password_file_given_as_any_file_is_one_short_line(tmp_path, role):
+    secret = _password_file(tmp_path / "shadow")
+    proc, _ = vservo(*FILE_ROLES[role](str(secret), tmp_path))
+    assert_bad_input(proc, str(secret), "key")
+    assert "HASH" not in proc.stderr and "user01" not in proc.stderr, proc.stderr
+    assert "'user00:$6$SALT00'…" in proc.stderr  # the one excerpt: 16 characters, quoted
+
+
+@pytest.mark.parametrize("role", list(FILE_ROLES))
+@pytest.mark.parametrize(("path", "kind"), [("/dev/zero", "a character device"), ("/", "a directory")])
+def test_a_device_or_a_folder_given_as_a_file_is_named_by_its_kind(tmp_path, role, path, kind):
+    proc, _ = vservo(*FILE_ROLES[role](path, tmp_path))
+    assert_bad_input(proc, f"{path}: ", f"is {kind}, not a file")
+    if role in ("board of a config", "calibration file"):
+        key = "target.board" if "board" in role else "camera.calibration_file"
+        assert_one_clear_line(proc, f"config/sim.yaml: {key}: {path}: ")
+
+
+def test_record_into_a_directory_says_it_is_one(tmp_path):
+    proc, _ = vservo("run", "--config", "config/sim.yaml", "--record", str(tmp_path))
+    assert_bad_input(proc, f"{tmp_path}: is a directory; give a file path (e.g. {tmp_path / 'run.mcap'})")
+    assert list(tmp_path.iterdir()) == []

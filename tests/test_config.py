@@ -77,7 +77,7 @@ def test_hand_eye_comes_from_the_calibration_file_unless_the_config_sets_it(tmp_
     explicit = load_config(path, ["camera.camera_in_flange.translation_m=[0, 0, 0.1]"])
     np.testing.assert_allclose(explicit.camera.camera_in_flange.matrix()[:3, 3], [0, 0, 0.1])
     path.write_text("camera:\n  calibration_file: missing.yaml\n")
-    with pytest.raises(ConfigError, match=r"camera\.calibration_file: .*missing\.yaml not found"):
+    with pytest.raises(ConfigError, match=r"calibration_file: .*missing\.yaml: calibration file not found"):
         load_config(path)
 
 
@@ -342,3 +342,18 @@ def test_a_quoted_exponent_stays_a_string_and_an_overflowing_one_is_refused(tmp_
     with pytest.raises(ConfigError) as info:
         load_config(path)
     assert info.value.message == f"{path}: line 2: 1e400 is out of range for a number"
+
+
+@pytest.mark.parametrize(("path", "kind"), [("/dev/zero", "a character device"), ("/", "a directory")])
+def test_both_calibration_file_readers_refuse_a_device_or_a_folder(path, kind):
+    """The daemon's calibration file (calib/calibration_file.py) and the UVC driver's reader of OpenCV's
+    files go through the one bounded reader too: /dev/zero is not read until memory runs out."""
+    from vservo.calib.calibration_file import load
+    from vservo.drivers.uvc import load_intrinsics
+    from vservo.servo.errors import InputError
+
+    for read in (load, lambda p: load_intrinsics(p, 640, 480)):
+        with pytest.raises(InputError) as info:
+            read(path)
+        assert info.value.message in (f"{path}: calibration file is {kind}, not a file",
+                                      f"{path}: camera calibration file is {kind}, not a file")

@@ -233,7 +233,9 @@ def test_a_bad_board_file_is_refused_with_one_line_and_exit_2(tmp_path: Path, ca
     code = main(["config", "show", "--config", str(tmp_path / "cell.yaml")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert len(err) == 1 and err[0].startswith(f"vservo: error: {tmp_path / 'board.yaml'}: ")
+    assert len(err) == 1, err
+    cell, board = tmp_path / "cell.yaml", tmp_path / "board.yaml"
+    assert err[0].startswith(f"vservo: error: {cell}: target.board: {board}: ")
     assert expected in err[0]
 
 
