@@ -94,6 +94,8 @@ def board_errors(board: BoardConfig, family: str, source: str, prefix: str) -> l
         if tag_id in first:
             errors.append(f"{source}: {where(k)}: duplicate id {tag_id} (also markers[{first[tag_id]}])")
         first.setdefault(tag_id, k)
+    if errors:  # ids first: the geometry of a board with wrong ids is not worth checking
+        return errors
     overlap = geometry.overlapping()
     if overlap is not None:
         i, j = overlap

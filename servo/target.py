@@ -9,6 +9,8 @@ How each detector's corner order and pixel offset map onto this order is drivers
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -80,14 +82,17 @@ class Board:
         return float(np.max(np.linalg.norm(p[:, None] - p[None], axis=2)))
 
     def overlapping(self, tol_m: float = 1e-9) -> tuple[int, int] | None:
-        """Board positions (i, j) of the first two coplanar markers whose squares overlap (more than
-        touch), None when none do. Markers in different planes are not compared."""
-        for i in range(len(self)):
-            for j in range(i + 1, len(self)):
-                if _coplanar(self.X_TM[i], self.X_TM[j], tol_m) and _squares_overlap(
-                        self.marker_corners_T(i), self.marker_corners_T(j), self.X_TM[i], tol_m):
-                    return i, j
-        return None
+        """Board positions (i, j), i < j, of the first two (in board order) coplanar markers whose squares
+        overlap (more than touch), None when none do. Markers in different planes are not compared; only
+        markers whose bounding boxes meet are (`_nearby_pairs`), so a board of n markers that do not
+        overlap is checked in O(n log n), not O(n²)."""
+        if len(self) < 2:
+            return None
+        corners = np.asarray([self.marker_corners_T(k) for k in range(len(self))])
+        pairs = _nearby_pairs(corners, tol_m)
+        normals = np.asarray([X[:3, 2] for X in self.X_TM])
+        hits = np.flatnonzero(_coplanar_overlap(corners, normals, pairs, tol_m))
+        return (int(pairs[hits[0], 0]), int(pairs[hits[0], 1])) if len(hits) else None
 
     def clearance_m(self, k: int) -> float:
         """Distance in its plane from marker k's square to the nearest coplanar marker's square (inf when
@@ -101,6 +106,55 @@ class Board:
         return float(best)
 
 
+_CELL_OFFSETS = np.array(list(itertools.product((0, 1), repeat=3)))  # the 2 x 2 x 2 cells a box may touch
+
+
+def _nearby_pairs(corners: Array, tol_m: float) -> NDArray[np.int_]:
+    """(m, 2) board positions (i, j), i < j, in lexicographic order, of the (n, 4, 3) markers' corners
+    whose axis-aligned bounding boxes (grown by `tol_m`) meet. A grid of cells per size class: a marker
+    whose box is at most 2^(L-1) wide lies in at most 2 x 2 x 2 cells of side 2^L of class L, and meets
+    the markers of its class and of the larger ones in the cells its box touches there. Markers that do
+    not overlap share a cell with a bounded number of others: the work is O(n log n) (the sorts)."""
+    lo, hi = corners.min(axis=1) - tol_m, corners.max(axis=1) + tol_m
+    lo, hi = lo - lo.min(axis=0), hi - lo.min(axis=0)  # cells counted from the board's corner
+    size_class = np.ceil(np.log2(np.max(hi - lo, axis=1))).astype(int) + 1
+    found = [np.zeros((0, 2), dtype=int)]
+    for level in np.unique(size_class):
+        first, last = np.floor(lo / 2.0**level).astype(np.int64), np.floor(hi / 2.0**level).astype(np.int64)
+        cells = first[:, None, :] + _CELL_OFFSETS  # (n, 8, 3)
+        touched = np.all(cells <= last[:, None, :], axis=2)
+        owner = np.broadcast_to(np.arange(len(lo))[:, None], touched.shape)
+        members = touched & (size_class == level)[:, None]
+        queries = touched & (size_class <= level)[:, None]  # its own class and the smaller ones
+        _, key = np.unique(np.concatenate([cells[members], cells[queries]]), axis=0, return_inverse=True)
+        key = key.ravel()
+        member_key, query_key = key[: members.sum()], key[members.sum():]
+        order = np.argsort(member_key, kind="stable")
+        member_key, member = member_key[order], owner[members][order]
+        start = np.searchsorted(member_key, query_key, "left")
+        count = np.searchsorted(member_key, query_key, "right") - start
+        k = np.repeat(owner[queries], count)
+        j = member[np.arange(count.sum()) - np.repeat(np.cumsum(count) - count - start, count)]
+        meet = (k != j) & np.all(lo[k] <= hi[j], axis=1) & np.all(lo[j] <= hi[k], axis=1)
+        found.append(np.sort(np.stack([k[meet], j[meet]], axis=1), axis=1))
+    return np.unique(np.concatenate(found), axis=0)
+
+
+def _coplanar_overlap(corners: Array, normals: Array, pairs: Array, tol_m: float) -> NDArray[np.bool_]:
+    """For each pair (i, j) of `pairs`: both markers lie in one plane (normals parallel, j's corners on
+    i's plane) and their squares overlap by more than `tol_m`: no edge normal of either, in i's plane,
+    separates them (the separating-axis test of two convex quadrilaterals; touching edges do not count)."""
+    a, b, n = corners[pairs[:, 0]], corners[pairs[:, 1]], normals[pairs[:, 0]]
+    coplanar = (np.abs(np.abs(np.sum(n * normals[pairs[:, 1]], axis=1)) - 1.0) < 1e-9) & (
+        np.abs(np.sum(n * (b[:, 0] - a[:, 0]), axis=1)) <= max(tol_m, 1e-9))
+    edges = np.concatenate([np.roll(a, -1, axis=1) - a, np.roll(b, -1, axis=1) - b], axis=1)  # (m, 8, 3)
+    axes = np.cross(n[:, None, :], edges)  # in i's plane, perpendicular to each edge, as long as it
+    pa, pb = np.einsum("mkd,mcd->mkc", axes, a), np.einsum("mkd,mcd->mkc", axes, b)
+    margin = tol_m * np.linalg.norm(axes, axis=2)
+    separated = (pa.max(axis=2) <= pb.min(axis=2) + margin) | (pb.max(axis=2) <= pa.min(axis=2) + margin)
+    return coplanar & ~separated.any(axis=1)
+
+
 def _coplanar(X_a: Array, X_b: Array, tol_m: float) -> bool:
     """Both markers lie in one plane (normals parallel, b's origin on a's plane)."""
     n_a, n_b = X_a[:3, 2], X_b[:3, 2]
@@ -110,21 +164,6 @@ def _coplanar(X_a: Array, X_b: Array, tol_m: float) -> bool:
 def _in_plane(p_T: Array, X_TM: Array) -> Array:
     """2D coordinates of points of M's plane in M's x, y axes."""
     return (p_T - X_TM[:3, 3]) @ X_TM[:3, :2]
-
-
-def _squares_overlap(a_T: Array, b_T: Array, X_TM: Array, tol_m: float) -> bool:
-    """Separating-axis test of two convex quadrilaterals in one plane: they overlap unless an edge normal
-    of one of them separates them (by more than -tol, so touching edges do not count)."""
-    a, b = _in_plane(a_T, X_TM), _in_plane(b_T, X_TM)
-    for poly in (a, b):
-        for k in range(4):
-            edge = poly[(k + 1) % 4] - poly[k]
-            n = np.array([-edge[1], edge[0]])
-            pa, pb = a @ n, b @ n
-            margin = tol_m * np.linalg.norm(n)
-            if pa.max() <= pb.min() + margin or pb.max() <= pa.min() + margin:
-                return False
-    return True
 
 
 def _polygon_distance(a: Array, b: Array) -> float:

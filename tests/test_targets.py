@@ -263,3 +263,86 @@ def test_a_2x2_boards_pose_error_is_at_least_1_5_times_smaller_than_one_tags() -
     assert tag.frames == board.frames == 40
     assert tag.median_translation_mm >= 1.5 * board.median_translation_mm
     assert tag.median_rotation_deg >= 1.5 * board.median_rotation_deg
+
+
+# --- issue 22 item 5: the overlap check in O(n log n), against an independent method -----------------
+
+
+def _first_overlap_by_area(board: Board) -> tuple[int, int] | None:
+    """The first pair in board order of coplanar markers whose squares share an area (OpenCV's convex
+    polygon intersection, in the first one's plane), by comparing every pair."""
+    import cv2
+
+    for i in range(len(board)):
+        for j in range(i + 1, len(board)):
+            X = board.X_TM[i]
+            n = X[:3, 2]
+            p_j = board.marker_corners_T(j)
+            if abs(abs(n @ board.X_TM[j][:3, 2]) - 1) > 1e-9 or np.max(np.abs((p_j - X[:3, 3]) @ n)) > 1e-9:
+                continue
+            unit = min(board.sizes_m[i], board.sizes_m[j])  # OpenCV's tolerances are absolute: scale to 1
+            a, b = ((p - X[:3, 3]) @ X[:3, :2] / unit for p in (board.marker_corners_T(i), p_j))
+            area, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+            if area > 1e-6:
+                return i, j
+    return None
+
+
+def _random_board(rng: np.random.Generator, n: int, spread_m: float) -> Board:
+    """n markers of sizes 2 mm .. 0.2 m (several size classes), each in one of three planes (two parallel,
+    one tilted), turned at random about its normal."""
+    planes = [np.eye(4), make_pose(np.eye(3), [0, 0, 0.05]), make_pose(exp_so3([0.4, 0.2, 0]), [0, 0, 0])]
+    X_TM = []
+    for _ in range(n):
+        turn, p = exp_so3([0, 0, rng.uniform(-np.pi, np.pi)]), [*rng.uniform(-spread_m, spread_m, 2), 0]
+        X_TM.append(planes[rng.integers(3)] @ make_pose(turn, p))
+    return Board(list(range(n)), list(np.exp(rng.uniform(np.log(0.002), np.log(0.2), n))), X_TM)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_first_overlapping_pair_is_the_one_every_pair_compared_finds(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    board = _random_board(rng, int(rng.integers(2, 40)), float(rng.choice([0.3, 1.0, 5.0])))
+    assert board.overlapping() == _first_overlap_by_area(board)
+
+
+@pytest.mark.parametrize(("gap_m", "expected"), [(0.002, None), (0.0, None), (-0.0005, (0, 1))])
+def test_a_grid_overlaps_only_when_its_gap_is_negative(gap_m: float, expected) -> None:
+    board = Board.grid(12, 9, 0.01, gap_m)  # touching edges (gap 0) do not count
+    assert board.overlapping() == _first_overlap_by_area(board) == expected
+
+
+def test_one_overlap_deep_in_a_large_board_is_found() -> None:
+    board = Board.grid(40, 40, 0.01, 0.002)
+    X = board.X_TM[1234].copy()
+    X[:3, :3] = exp_so3([0, 0, 0.3])
+    X[0, 3] += 0.006  # into its right neighbour (pitch 12 mm, half-diagonal 7 mm)
+    board.X_TM[1234] = X
+    assert board.overlapping() == (1234, 1235)
+
+
+def test_a_touching_grids_candidate_pairs_are_its_neighbours_only() -> None:
+    """Bounding boxes (grown by the tolerance) of a gap-0 grid meet exactly for the 8-neighbours:
+    rows·(cols−1) + (rows−1)·cols + 2·(rows−1)·(cols−1) pairs, not n²/2; with a gap, none."""
+    from vservo.servo.target import _nearby_pairs
+
+    rows, cols = 100, 100
+    for gap, expected in ((0.0, rows * (cols - 1) + (rows - 1) * cols + 2 * (rows - 1) * (cols - 1)),
+                          (0.002, 0)):
+        board = Board.grid(rows, cols, 0.01, gap)
+        corners = np.asarray([board.marker_corners_T(k) for k in range(len(board))])
+        pairs = _nearby_pairs(corners, 1e-9)
+        assert len(pairs) == expected
+        r, c = np.divmod(pairs, cols)
+        assert np.all(np.abs(r[:, 0] - r[:, 1]) <= 1) and np.all(np.abs(c[:, 0] - c[:, 1]) <= 1)
+
+
+def test_a_board_with_an_id_out_of_range_is_refused_before_its_geometry(monkeypatch) -> None:
+    from vservo.daemon.board_config import BoardConfig, GridConfig, board_errors
+
+    def never(self, tol_m=1e-9):
+        raise AssertionError("the overlap check ran on a board whose ids are wrong")
+
+    monkeypatch.setattr(Board, "overlapping", never)
+    board = BoardConfig(grid=GridConfig(rows=100, cols=100, marker_size_m=0.01, gap_m=0.002))
+    assert board_errors(board, "36h11", "b.yaml", "") == ["b.yaml: grid: id 587 is not in 36h11 (ids 0..586)"]
