@@ -22,6 +22,7 @@ from vservo.servo.target import Board
 
 Array = NDArray[np.float64]
 M_PER_INCH = 0.0254
+MAX_MARGIN_M = 1.0
 
 
 @dataclass
@@ -46,10 +47,13 @@ class Sheet:
 
 
 def render_board(board: Board, family: str, dpi: float = 300.0, margin_m: float | None = None) -> Sheet:
-    """The board on a white sheet at `dpi`, with a white margin around the markers (default: two cells
-    of the smallest marker, the quiet zone detectors need)."""
+    """The board on a white sheet at `dpi`, with a white margin of `margin_m` (0 .. MAX_MARGIN_M; default:
+    two cells of the smallest marker, the quiet zone detectors need) around the markers."""
     if not 50 <= dpi <= 2400:
         raise InputError(f"target render: dpi must be within 50..2400, got {dpi:g}")
+    if margin_m is not None and not 0 <= margin_m <= MAX_MARGIN_M:  # a negative one crops the markers
+        raise InputError(f"target render: the margin must be within 0..{MAX_MARGIN_M * 1000:g} mm, got "
+                         f"{margin_m * 1000:g} mm")
     for k, X in enumerate(board.X_TM):
         if abs(X[2, 3]) > 1e-9 or X[2, 2] < 1 - 1e-9:
             raise InputError(f"target render: marker id {board.ids[k]} is not in the board's z = 0 plane "

@@ -180,3 +180,11 @@ def test_record_into_a_directory_says_it_is_one(tmp_path):
     proc, _ = vservo("run", "--config", "config/sim.yaml", "--record", str(tmp_path))
     assert_bad_input(proc, f"{tmp_path}: is a directory; give a file path (e.g. {tmp_path / 'run.mcap'})")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("margin", ["nan", "inf", "-inf", "-10", "-1000", "1001"])
+def test_a_margin_outside_0_to_1000_mm_is_refused(tmp_path, margin):
+    out = tmp_path / "tag.png"
+    proc, _ = vservo("target", "render", f"--margin-mm={margin}", "--out", str(out))
+    assert_bad_input(proc, "target render: the margin must be within 0..1000 mm, got ")
+    assert not out.exists()
