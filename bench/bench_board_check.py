@@ -1,6 +1,7 @@
 """Time of a board's load-time checks (daemon/board_config.py board_errors: ids, then overlaps in
 O(n log n), servo/target.py Board.overlapping) for square grids of 10x10 up to 100x100 markers, with gaps
-(no candidate pairs), touching (the 8-neighbours are candidates) and overlapping.
+(no candidate pairs), touching (the 8-neighbours are candidates) and overlapping; and of printing the
+largest valid grid (48x48 of 36h10) at 300 dpi (drivers/board_print.py render_board).
 
     .venv/bin/python bench/bench_board_check.py [--sizes 10 30 48 100]
 """
@@ -11,6 +12,7 @@ import argparse
 import time
 
 from vservo.daemon.board_config import BoardConfig, GridConfig, board_errors
+from vservo.drivers.board_print import render_board
 from vservo.servo.target import Board
 
 
@@ -30,6 +32,9 @@ def main() -> None:
         t0 = time.perf_counter()
         errors = board_errors(config, family, "board", "")
         print(f"board_errors {n}x{n} {family}: {time.perf_counter() - t0:.3f} s, {errors or 'valid'}")
+    t0 = time.perf_counter()
+    sheet = render_board(Board.grid(48, 48, 0.01, 0.002), "36h10", 300.0)
+    print(f"render_board 48x48 36h10 at 300 dpi: {time.perf_counter() - t0:.3f} s, {sheet.image.shape} px")
 
 
 if __name__ == "__main__":

@@ -79,9 +79,15 @@ def render_board(board: Board, family: str, dpi: float = 300.0, margin_m: float 
         A_M = np.array([[size / n, 0.0, (0.5 / n - 0.5) * size], [0.0, -size / n, (0.5 - 0.5 / n) * size]])
         A_T = np.hstack([R @ A_M[:, :2], (R @ A_M[:, 2] + t)[:, None]])
         A_px = np.array([[s, 0.0], [0.0, -s]]) @ A_T + np.array([[0, 0, origin[0]], [0, 0, origin[1]]])
-        placed = cv2.warpAffine(drawn, A_px, (width, height), flags=cv2.INTER_LINEAR,
+        # warped into the window of the sheet it covers only (the whole sheet per marker is O(n²))
+        ends = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]]) @ A_px[:, :2].T
+        ends += A_px[:, 2]  # the marker image's outer edges on the sheet, one pixel more each way
+        u0, v0 = np.clip(np.floor(ends.min(axis=0)).astype(int) - 1, 0, [width, height])
+        u1, v1 = np.clip(np.ceil(ends.max(axis=0)).astype(int) + 2, 0, [width, height])
+        window = A_px - np.array([[0, 0, u0], [0, 0, v0]])
+        placed = cv2.warpAffine(drawn, window, (int(u1 - u0), int(v1 - v0)), flags=cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=255)
-        np.minimum(sheet, placed, out=sheet)
+        np.minimum(sheet[v0:v1, u0:u1], placed, out=sheet[v0:v1, u0:u1])
     return Sheet(sheet, float(dpi), origin)
 
 
