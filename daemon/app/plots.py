@@ -96,8 +96,7 @@ def _timed(recording: Recording, topic: str, t0: float) -> tuple[np.ndarray, np.
 def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     if not recording.frames:
         raise InputError(f"{recording.path}: the recording holds no frames to plot")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _folder(Path(out))
     ids = _servoed_ids(recording)
     ticks = recording.ticks()
     t, corners = _tracks(ticks, ids)
@@ -116,7 +115,7 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     ax.set(xlim=(-0.5, cam.width - 0.5), ylim=(cam.height - 0.5, -0.5), xlabel="u (px)", ylabel="v (px)",
            title="feature paths in the image (o start, * goal)", aspect="equal")
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[0], dpi=100)
+    _save(fig, files[0])
 
     fig = Figure(figsize=(7, 4))
     ax = fig.subplots()
@@ -128,7 +127,7 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
         ax.set_yscale("log")
     ax.set(xlabel="t (s)", ylabel="|s - s*| (px)", title="feature errors")
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[1], dpi=100)
+    _save(fig, files[1])
 
     fig = Figure(figsize=(7, 6))
     axes = fig.subplots(2, 1, sharex=True)
@@ -141,7 +140,7 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     axes[1].set(ylabel="rad/s", xlabel="t (s)")
     for a in axes:
         a.legend(loc="best", fontsize=7, ncol=2)
-    fig.savefig(files[2], dpi=100)
+    _save(fig, files[2])
 
     calib = recording.first(ch.CALIBRATION)
     X_EC = np.asarray(calib["X_EC"]) if isinstance(calib, dict) and "X_EC" in calib else np.eye(4)
@@ -155,13 +154,31 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
         ax.scatter(*p[-1], color="r", label="end")
     ax.set(xlabel="x_B (m)", ylabel="y_B (m)", zlabel="z_B (m)", title="camera path in the base frame")
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[3], dpi=100)
+    _save(fig, files[3])
     plans = recording.of(ch.PLAN)
     if plans:
         files.append(out / PLAN_PLOT)
         _plot_plan(plans, t, corners, _plan_clock(ticks), t0,
                    np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
     return files
+
+
+def _folder(out: Path) -> Path:
+    """The plots' folder, made if missing; an existing file, or a place no folder can be made, is one
+    line."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        what = "is a file, not a folder" if out.exists() else f"cannot make the folder ({exc.strerror})"
+        raise InputError(f"--out {out}: {what}") from None
+    return out
+
+
+def _save(fig: Figure, path: Path) -> None:
+    try:
+        fig.savefig(path, dpi=100)
+    except OSError as exc:
+        raise InputError(f"--out {path.parent}: cannot write {path.name} ({exc.strerror})") from None
 
 
 def _plan_clock(ticks: list[Tick]) -> np.ndarray:
@@ -210,4 +227,4 @@ def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, plan_clock: np.n
     for a in (ax_err, ax_cam):
         a.legend(loc="best", fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    _save(fig, path)
