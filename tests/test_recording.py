@@ -671,7 +671,8 @@ def test_unedited_rewrite_still_replays_bit_identically(fresh_run, tmp_path, cap
         (ch.TWIST_CMD, lambda d: d.update(V=[1, "x"]), "malformed message on /vservo/twist_cmd"),
         (ch.TICK, lambda d: d.update(now="soon"), "/vservo/tick: frame_seq must be an integer and now"),
         (ch.CONFIG, lambda d: d["law"].update(gain="fast"), "law.gain: expected a number"),
-        (ch.CONFIG, lambda d: d["camera"].update(width=10**400), "camera.width: out of range (401 digits"),
+        (ch.CONFIG, lambda d: d["loop"].update(converge_frames=10**400),
+         "loop.converge_frames: out of range (401 digits"),
     ],
 )
 def test_malformed_replays_are_one_line_and_exit_2(tmp_path, capsys, topic, change, message):
@@ -784,3 +785,133 @@ def test_no_recording_is_created_for_a_config_the_cell_refuses(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "limits: safety limits:" in lines[0], proc.stderr
     assert not run.exists()
+
+
+# --- issue 22 items 4, 5: an image message that is garbage, or not the recorded camera's size ---------
+
+JPEG_FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_jpeg.mcap"
+
+
+def rewrite_images(src: Path, dst: Path, edit) -> Path:
+    """A copy of an MCAP file with `edit(k, message)` applied to the k-th image message on /camera/image
+    (a decoded foxglove protobuf message, changed in place); it may return bytes to write instead."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+    from mcap_protobuf.decoder import DecoderFactory
+
+    decoders, k = DecoderFactory(), 0
+    with src.open("rb") as f, dst.open("wb") as g:
+        reader, writer = make_reader(f), Writer(g)
+        writer.start(profile="vservo")
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, dict(m.metadata))
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas.get(channel.schema_id, 0))
+            data = message.data
+            if channel.topic == ch.FRAME:
+                msg = decoders.decoder_for(channel.message_encoding, schema)(data)
+                changed = edit(k, msg)
+                data, k = changed if isinstance(changed, bytes) else msg.SerializeToString(), k + 1
+            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+    return dst
+
+
+def _encoded(ext: str, width: int, height: int, *params: int) -> bytes:
+    ok, buf = cv2.imencode(ext, np.zeros((height, width), np.uint8), list(params))
+    assert ok
+    return buf.tobytes()
+
+
+@pytest.mark.parametrize(("ext", "params"), [(".png", ()), (".jpg", ()),
+                                             (".jpg", (cv2.IMWRITE_JPEG_PROGRESSIVE, 1))])
+@pytest.mark.parametrize(("width", "height"), [(1, 1), (320, 240), (4095, 17), (8000, 8000)])
+def test_the_header_gives_the_size_opencv_decodes(ext, params, width, height):
+    from vservo.drivers.recording.images import encoded_size
+
+    data = _encoded(ext, width, height, *params)
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert encoded_size(data)[1:] == (decoded.shape[1], decoded.shape[0]) == (width, height)
+
+
+@pytest.mark.parametrize("command", ["replay", "plot"])
+def test_a_garbage_protobuf_image_is_one_line_and_exit_2(tmp_path, capsys, command):
+    from vservo.daemon.cli import main
+
+    garbage = b"\xff\xff\xff\xff"  # valid CRCs (the file is written anew), no protobuf message
+    bad = rewrite_images(FIXTURE, tmp_path / "bad.mcap", lambda k, msg: garbage if k == 3 else None)
+    args = [command, str(bad)] + (["--out", str(tmp_path / "plots")] if command == "plot" else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"vservo: error: {bad}: malformed message on /camera/image at "), err
+    assert not (tmp_path / "plots").exists()
+
+
+OVERSIZE = {  # how the k-th frame is made 8000x8000, and what the one line says
+    "PNG": (JPEG_FIXTURE, lambda msg: setattr(msg, "data", _encoded(".png", 8000, 8000)), "PNG header"),
+    "JPEG": (JPEG_FIXTURE, lambda msg: setattr(msg, "data", _encoded(".jpg", 8000, 8000)), "JPEG header"),
+    "RawImage": (FIXTURE, lambda msg: (setattr(msg, "width", 8000), setattr(msg, "height", 8000)),
+                 "RawImage header"),
+}
+
+
+@pytest.mark.parametrize("kind", list(OVERSIZE))
+def test_a_frame_not_of_the_recorded_cameras_size_is_refused_before_decoding(tmp_path, capsys, monkeypatch,
+                                                                             kind):
+    from vservo.daemon.cli import main
+    from vservo.drivers.recording import images
+
+    src, change, header = OVERSIZE[kind]
+    bad = rewrite_images(src, tmp_path / "big.mcap", lambda k, msg: change(msg) if k >= 2 else None)
+    decoded = []
+    real_imdecode = images.cv2.imdecode
+    monkeypatch.setattr(images.cv2, "imdecode", lambda buf, flags: decoded.append(len(buf)) or
+                        real_imdecode(buf, flags))
+    assert main(["replay", str(bad), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert f"image: 8000x8000 px ({header}), not the recorded camera's 320x240: not decoded" in err[0]
+    assert len(decoded) == (2 if kind != "RawImage" else 0)  # the two good frames before it only
+
+
+def test_a_frame_of_neither_png_nor_jpeg_is_refused(tmp_path, capsys):
+    from vservo.daemon.cli import main
+
+    bmp = _encoded(".bmp", 320, 240)
+    bad = rewrite_images(JPEG_FIXTURE, tmp_path / "bmp.mcap", lambda k, msg: setattr(msg, "data", bmp))
+    assert main(["replay", str(bad)]) == 2
+    assert "image: neither PNG nor JPEG" in capsys.readouterr().err
+
+
+def test_a_frame_camera_other_than_the_recorded_configs_is_refused(tmp_path, capsys):
+    from vservo.daemon.cli import main
+
+    def bigger(d):
+        d["camera"].update(width=8000, height=8000)
+
+    bad = rewrite(FIXTURE, tmp_path / "meta.mcap", _first(ch.FRAME + ch.META, bigger))
+    assert main(["replay", str(bad)]) == 2
+    assert "camera.width: 8000, not the recorded config's camera.width 320" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("out", "message"), [
+    ("a-file", "--out {out}: is a file, not a folder"),
+    ("/proc/vservo-plots", "--out {out}: cannot make the folder (No such file or directory)"),
+    ("a-file/sub", "--out {out}: cannot make the folder (Not a directory)"),
+    ("taken", "--out {out}: cannot write feature_paths.png (Is a directory)"),
+])
+def test_plot_into_a_place_it_cannot_write_is_one_line_and_exit_2(tmp_path, capsys, out, message):
+    from vservo.daemon.cli import main
+
+    (tmp_path / "a-file").write_text("not a folder")
+    (tmp_path / "taken" / "feature_paths.png").mkdir(parents=True)  # where the first plot goes
+    out = out if out.startswith("/") else str(tmp_path / out)
+    assert main(["plot", str(FIXTURE), "--out", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"vservo: error: {message.format(out=out)}"]

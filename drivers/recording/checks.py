@@ -13,6 +13,8 @@ from vservo.drivers.interfaces import Detections, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal, LawOutput
 
+MAX_SIDE_PX = 100_000  # an image side no camera has
+
 
 class MessageError(ValueError):
     """A decoded message that is not what its schema promises; the text names the field."""
@@ -38,7 +40,7 @@ def check_camera(camera: PinholeCamera, name: str = "camera") -> None:
     _number(camera.fy, f"{name}.fy", positive=True)
     _number(camera.cx, f"{name}.cx")
     _number(camera.cy, f"{name}.cy")
-    if not 1 <= camera.width <= 100_000 or not 1 <= camera.height <= 100_000:
+    if not 1 <= camera.width <= MAX_SIDE_PX or not 1 <= camera.height <= MAX_SIDE_PX:
         raise MessageError(f"{name}: image size {camera.width}x{camera.height} is not one")
     _array(camera.dist, f"{name}.dist", (5,))
 

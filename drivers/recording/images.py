@@ -42,12 +42,52 @@ def depth_message(depth_m: np.ndarray, t: float, frame_id: str) -> RawImage:
                     step=4 * w, data=depth.tobytes())
 
 
-def decode_image(msg: object) -> np.ndarray:
-    """Pixels of a decoded foxglove.CompressedImage or foxglove.RawImage protobuf message."""
+_PNG = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # start of frame
+
+
+def encoded_size(data: bytes) -> tuple[str, int, int]:
+    """(format, width, height) of a PNG (its IHDR chunk) or a JPEG (its first start-of-frame segment),
+    read from the header alone; ValueError for anything else."""
+    if data[:8] == _PNG and data[12:16] == b"IHDR" and len(data) >= 24:
+        return "PNG", int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] != b"\xff\xd8":
+        raise ValueError("image: neither PNG nor JPEG")
+    at = 2
+    while at + 4 <= len(data):
+        if data[at] != 0xFF:
+            break
+        marker = data[at + 1]
+        if marker == 0xFF:  # fill byte
+            at += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # no length
+            at += 2
+            continue
+        length = int.from_bytes(data[at + 2:at + 4], "big")
+        if marker in _JPEG_SOF and length >= 7 and at + 9 <= len(data):
+            height, width = (int.from_bytes(data[i:i + 2], "big") for i in (at + 5, at + 7))
+            return "JPEG", width, height
+        if marker in (0xD9, 0xDA) or length < 2:  # end of image, or the scan: no frame header before it
+            break
+        at += 2 + length
+    raise ValueError("image: a JPEG without a frame header")
+
+
+def decode_image(msg: object, size: tuple[int, int]) -> np.ndarray:
+    """Pixels of a decoded foxglove.CompressedImage (PNG or JPEG) or foxglove.RawImage protobuf message
+    whose header says it is `size` (width, height) pixels: another size is refused before decoding (a
+    small file can hold a huge PNG or JPEG)."""
     if hasattr(msg, "format"):
-        buf = np.frombuffer(msg.data, dtype=np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-        if img is None:
+        kind, w, h = encoded_size(msg.data)
+    else:
+        kind, w, h = "RawImage", int(msg.width), int(msg.height)
+    if (w, h) != tuple(size):
+        raise ValueError(f"image: {w}x{h} px ({kind} header), not the recorded camera's {size[0]}x{size[1]}: "
+                         "not decoded")
+    if hasattr(msg, "format"):
+        img = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None or img.shape[:2] != (h, w):
             raise ValueError(f"undecodable {msg.format} image")
         return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     dtype, channels = {"mono8": (np.uint8, 1), "rgb8": (np.uint8, 3), "32FC1": (np.float32, 1)}[msg.encoding]

@@ -22,6 +22,7 @@ from typing import IO, Any
 import lz4.frame
 import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -30,10 +31,10 @@ from mcap_protobuf.decoder import DecoderFactory
 from vservo.drivers.interfaces import Frame
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording import codec
-from vservo.drivers.recording.checks import MessageError, check_message
+from vservo.drivers.recording.checks import MAX_SIDE_PX, MessageError, check_message
 from vservo.drivers.recording.environment import METADATA_NAME
 from vservo.drivers.recording.images import decode_image
-from vservo.servo.errors import InputError
+from vservo.servo.errors import InputError, shown
 
 _DECODERS = {
     ch.S_DETECTIONS: codec.detections_from_json,
@@ -146,8 +147,25 @@ class _Assembler:
 
     def __init__(self) -> None:
         self.entries: list[Entry] = []
-        self._pending: dict[str, Any] = {}
+        self._pending: dict[str, Any] = {}  # image messages, not yet decoded
         self._proto = DecoderFactory()
+        self._config_camera: dict | None = None  # the recorded config's camera section
+
+    def _camera_size(self, camera: dict, name: str) -> tuple[int, int]:
+        """(width, height) of a frame's recorded camera, which must be the recorded config's."""
+        size = (camera["width"], camera["height"])
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_SIDE_PX for v in size):
+            raise MessageError(f"{name}: image size {shown(size[0])}x{shown(size[1])} is not one")
+        for key, value in zip(("width", "height"), size, strict=True):
+            expected = (self._config_camera or {}).get(key)
+            if expected is not None and expected != value:
+                raise MessageError(f"{name}.{key}: {value}, not the recorded config's camera.{key} "
+                                   f"{shown(expected)}")
+        return size
+
+    def _image(self, topic: str, size: tuple[int, int]) -> np.ndarray | None:
+        msg = self._pending.pop(topic, None)
+        return None if msg is None else decode_image(msg, size)
 
     def add(self, topic: str, schema: Schema | None, encoding: str, log_time: int, data: bytes) -> None:
         n = len(self.entries)
@@ -156,25 +174,29 @@ class _Assembler:
             for entry in self.entries[n:]:
                 check_message(entry.value)
         except (MessageError, KeyError, TypeError, ValueError, IndexError, AttributeError,
-                OverflowError) as exc:
+                OverflowError, DecodeError) as exc:
             raise _BadMessageError(topic, log_time * 1e-9, _what(exc)) from None
 
     def _add(self, topic: str, schema: Schema | None, encoding: str, log_time: int, data: bytes) -> None:
         name = schema.name if schema else ""
         t = log_time * 1e-9
-        if name in _IMAGE_SCHEMAS:
-            decode = self._proto.decoder_for(encoding, schema)
-            self._pending[topic] = decode_image(decode(data))
+        if name in _IMAGE_SCHEMAS:  # decoded when its frame's meta gives the camera's size
+            self._pending[topic] = self._proto.decoder_for(encoding, schema)(data)
         elif name == ch.S_FRAME_META:
             base = topic.removesuffix(ch.META)
             meta = codec.loads(data)
-            image = self._pending.pop(base, None)
-            depth = self._pending.pop(base + ch.DEPTH, None) if meta["has_depth"] else None
-            right = self._pending.pop(base + ch.RIGHT, None) if "right" in meta else None
+            size = self._camera_size(meta["camera"], "camera")
+            image = self._image(base, size)
+            depth = self._image(base + ch.DEPTH, size) if meta["has_depth"] else None
+            right = self._image(base + ch.RIGHT, self._camera_size(meta["right"]["camera"], "right.camera")
+                                ) if "right" in meta else None
             if image is not None:
                 self.entries.append(Entry(base, t, codec.frame_from_meta(meta, image, depth, right)))
         elif name in _DECODERS:
-            self.entries.append(Entry(topic, t, _DECODERS[name](codec.loads(data))))
+            value = _DECODERS[name](codec.loads(data))
+            if topic == ch.CONFIG and self._config_camera is None and isinstance(value, dict):
+                self._config_camera = value.get("camera") if isinstance(value.get("camera"), dict) else {}
+            self.entries.append(Entry(topic, t, value))
         # Foxglove views (annotations, calibration, transforms) are derived data: skipped
 
 
