@@ -8,14 +8,13 @@ from __future__ import annotations
 import contextlib
 import ctypes.util
 import os
-import stat
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
+from vservo.daemon.api.auth import GUESSABLE_BITS, estimated_bits, read_token
 from vservo.daemon.app.cell import Cell, make_tag_detector, target_board
 from vservo.daemon.config import Config, load_config
 from vservo.servo.errors import MissingExtraError, VservoError
@@ -227,16 +226,18 @@ def check_egl() -> Check:
 
 
 def check_token(path: str) -> Check:
-    p = Path(path)
+    """The service's token file as `vservo serve` reads it (mode, encoding, length, characters), and a
+    warning for a guessable token."""
+    make = "head -c 32 /dev/urandom | base64 > FILE; chmod 600 FILE (or use LoadCredential=)"
     try:
-        mode = stat.S_IMODE(p.stat().st_mode)
-    except OSError as exc:
-        return Check("api_token", "fail", f"{p}: {exc.strerror}",
-                     "create it: head -c 32 /dev/urandom | base64")
-    if mode & 0o077:
-        return Check("api_token", "fail", f"{p} has mode {mode:04o}",
-                     f"chmod 600 {p} (or use LoadCredential=)")
-    return Check("api_token", "ok", f"{p} has mode {mode:04o}")
+        token = read_token(path)
+    except VservoError as exc:
+        return Check("api_token", "fail", exc.message, make)
+    bits = estimated_bits(token)
+    if bits < GUESSABLE_BITS:
+        return Check("api_token", "warn", f"{path}: the token is guessable (about {bits:.0f} bits from "
+                     f"{len(token)} characters, {len(set(token))} distinct)", make)
+    return Check("api_token", "ok", f"{path}: mode 0600, {len(token)} characters, about {bits:.0f} bits")
 
 
 # ------------------------------------------------------------------ all of them

@@ -99,12 +99,29 @@ def test_check_of_an_invalid_config_fails_on_the_config_line():
 
 def test_token_file_mode(tmp_path):
     token = tmp_path / "token"
-    token.write_text("secret\n")
+    token.write_text("Zm9vYmFyLXJhbmRvbS1ieXRlcy0wMTIzNDU2Nzg5\n")
     os.chmod(token, 0o644)
     assert check_token(str(token)).status == "fail"
     os.chmod(token, 0o600)
     assert check_token(str(token)).status == "ok"
     assert check_token(str(tmp_path / "none")).status == "fail"
+
+
+@pytest.mark.parametrize(("content", "status", "detail"), [
+    (b"secret\n", "fail", "API token must be at least 16 characters"),  # `serve` refuses it
+    ("abcdefghijklmnop€\n".encode(), "fail", "printable ASCII without spaces: character 17 is not"),
+    (b"\xff\xfeabcdefghijklmnopqrstu\n", "fail", "not UTF-8 text"),
+    (b"aaaaaaaaaaaaaaaaaaaaaaaa\n", "warn", "the token is guessable (about 0 bits from 24 characters"),
+    (b"abcdefghijklmnopqrstuvwxyz\n", "warn", "the token is guessable (about 0 bits"),
+])
+def test_check_reads_the_token_as_serve_does_and_warns_of_a_guessable_one(tmp_path, content, status, detail):
+    """Issue 22 item 4: `check` said ok for tokens `serve` refuses or that never match a request."""
+    token = tmp_path / "token"
+    token.write_bytes(content)
+    os.chmod(token, 0o600)
+    check = check_token(str(token))
+    assert check.status == status and detail in check.detail, check
+    assert "head -c 32 /dev/urandom | base64" in check.fix
 
 
 def _validate(schema: dict, data, path: str = "") -> None:

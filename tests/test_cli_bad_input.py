@@ -188,3 +188,36 @@ def test_a_margin_outside_0_to_1000_mm_is_refused(tmp_path, margin):
     proc, _ = vservo("target", "render", f"--margin-mm={margin}", "--out", str(out))
     assert_bad_input(proc, "target render: the margin must be within 0..1000 mm, got ")
     assert not out.exists()
+
+
+# --- issue 22 item 4: tokens and addresses no HTTP request can carry --------------------------------
+
+GOOD_TOKEN = b"Zm9vYmFyLXJhbmRvbS1ieXRlcy0wMTIzNDU2Nzg5\n"
+
+
+def _token_file(tmp_path: Path, content: bytes) -> str:
+    path = tmp_path / "token"
+    path.write_bytes(content)
+    path.chmod(0o600)
+    return str(path)
+
+
+@pytest.mark.parametrize("command", ["serve", "reset"])
+@pytest.mark.parametrize(("content", "needle"), [
+    (b"\xff\xfeZm9vYmFyLXJhbmRvbS1ieXRlcw\n", "not UTF-8 text (byte 0xff at offset 0)"),
+    ("Zm9vYmFyLXJhbmRvbS1ieXRlcy0€\n".encode(), "API token must be printable ASCII without spaces"),
+])
+def test_a_token_file_no_request_can_carry_is_refused_at_start(tmp_path, command, content, needle):
+    token = _token_file(tmp_path, content)
+    args = ["--config", "config/sim.yaml"] if command == "serve" else ["--api-port", "9"]
+    proc, _ = vservo(command, *args, "--api-token-file", token)
+    assert_bad_input(proc, token, needle)
+
+
+@pytest.mark.parametrize(("flag", "value", "needle"), [
+    ("--api-host", "bad host name", "--api-host 'bad host name': not a host name or address"),
+    ("--api-port", "70000", "--api-port 70000: not a port number"),
+])
+def test_reset_to_an_address_that_is_none_is_bad_input(tmp_path, flag, value, needle):
+    proc, _ = vservo("reset", "--api-token-file", _token_file(tmp_path, GOOD_TOKEN), f"{flag}={value}")
+    assert_bad_input(proc, needle)

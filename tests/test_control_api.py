@@ -6,6 +6,7 @@ from __future__ import annotations
 import http.client
 import json
 import os
+import string
 from pathlib import Path
 from typing import Any
 
@@ -245,6 +246,38 @@ def test_token_file_rules(tmp_path: Path) -> None:
         read_token(f)
     with pytest.raises(ConfigError, match="cannot read"):
         read_token(tmp_path / "missing")
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("abcdefghijklmnop€".encode(), "API token must be printable ASCII without spaces: character 17 is not"),
+    (b"s3cret token 0123456789\n", "API token must be printable ASCII without spaces: character 7 is not"),
+    (b"\xff\xfes3cret-token-0123456789\n", "not UTF-8 text (byte 0xff at offset 0)"),
+    (b"s3cret-token-01234\t56789", "character 19 is not"),
+    (b"s3cret\n-token-0123456789", "at least 16 characters"),  # the first line is the token
+])
+def test_a_token_no_http_client_can_send_is_refused_without_quoting_it(tmp_path: Path, content, message):
+    """Issue 22 item 4: a "€" token was accepted, and every request got 401 (an HTTP header carries
+    bytes; a client encodes "€" as UTF-8 or cannot send it at all)."""
+    f = tmp_path / "token"
+    f.write_bytes(content)
+    os.chmod(f, 0o600)
+    with pytest.raises(ConfigError) as info:
+        read_token(f)
+    assert info.value.message.startswith(f"{f}: ") and message in info.value.message
+    assert "s3cret" not in info.value.message and "abcdefghijklmnop" not in info.value.message
+
+
+def test_the_guessability_estimate_is_the_entropy_of_random_characters() -> None:
+    """Random characters: about log2(alphabet) bits each (4 for hex, 6 for base64; the frequency estimate
+    of a short sample is a little less). Repeats and runs: 0 bits."""
+    from vservo.daemon.api.auth import estimated_bits
+
+    rng = np.random.default_rng(3)
+    for alphabet, bits in (("0123456789abcdef", 4.0), (string.ascii_letters + string.digits + "+/", 6.0)):
+        token = "".join(rng.choice(list(alphabet), 4096))
+        assert estimated_bits(token) == pytest.approx(4096 * bits, rel=0.01)
+    assert estimated_bits("a" * 40) == estimated_bits(string.ascii_lowercase) == 0.0
+    assert estimated_bits("ab" * 20) == pytest.approx(40.0, rel=0.01)  # about a bit a character: a or b
 
 
 # ---------------------------------------------------------------- the daemon-side glue

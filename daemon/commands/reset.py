@@ -38,8 +38,13 @@ class _UnixConnection(http.client.HTTPConnection):
 
 
 def post(args: argparse.Namespace, path: str, token: str) -> tuple[int, dict]:
-    conn = (_UnixConnection(args.api_socket, 10.0) if args.api_socket
-            else http.client.HTTPConnection(args.api_host, args.api_port, timeout=10.0))
+    if not args.api_socket and not 0 < args.api_port <= 65535:
+        raise InputError(f"--api-port {args.api_port}: not a port number")
+    try:
+        conn = (_UnixConnection(args.api_socket, 10.0) if args.api_socket
+                else http.client.HTTPConnection(args.api_host, args.api_port, timeout=10.0))
+    except http.client.InvalidURL:  # a space or a control character
+        raise InputError(f"--api-host {args.api_host!r}: not a host name or address") from None
     try:
         conn.request("POST", path, body=b"", headers={"Authorization": f"Bearer {token}"})
         resp = conn.getresponse()
