@@ -25,6 +25,7 @@ from vservo.servo.laws.params import param_errors
 from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
 from vservo.servo.planning.planner import PlannerConfig
 from vservo.servo.safety.limits import SafetyLimits
+from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ
 from vservo.servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
@@ -45,7 +46,8 @@ class PoseConfig:
 class RobotConfig:
     host: str = "127.0.0.1"
     model: str = spec(default="ur5e", help=f"the arm, checked at connect: {', '.join(MODEL_NAMES)}")
-    frequency_hz: float = spec(default=-1.0, help="-1: 500 Hz e-Series, 125 Hz CB3, as the controller says")
+    frequency_hz: float = spec(default=-1.0, ge=-1.0, le=500.0, help="RTDE rate: -1 the controller's own "
+                               f"(500 Hz e-Series, 125 Hz CB3), else {MIN_RTDE_RATE_HZ:g} Hz up to it")
     # a dead daemon's arm stops within 1/watchdog_hz s: at most 0.5 s
     watchdog_hz: float = spec(default=10.0, ge=2.0, le=1000.0, help="RTDE watchdog armed at connect")
     connect_timeout_s: float = spec(default=5.0, gt=0.0, le=30.0)
@@ -252,7 +254,8 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
 
 
 def _check_models(config: Config, source: str) -> None:
-    """robot.model and sim.emulator.model name an arm vservo has figures for (one line otherwise)."""
+    """robot.model and sim.emulator.model name an arm vservo has figures for (one line otherwise), and
+    robot.frequency_hz is a rate its controller streams at."""
     keys = [("robot.model", config.robot.model)]
     if config.sim is not None and config.sim.emulator.model is not None:
         keys.append(("sim.emulator.model", config.sim.emulator.model))
@@ -261,6 +264,12 @@ def _check_models(config: Config, source: str) -> None:
             get_model(name)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {key}: {exc.message}") from None
+    arm, rate = get_model(config.robot.model), config.robot.frequency_hz
+    if rate != -1 and not MIN_RTDE_RATE_HZ <= rate <= arm.controller_rate_hz:
+        top = arm.controller_rate_hz
+        raise ConfigError(f"{source}: robot.frequency_hz: {rate:g} Hz is not a rate of the {arm.name}'s "
+                          f"{arm.generation} controller: -1 (its own {top:g} Hz) or {MIN_RTDE_RATE_HZ:g}.."
+                          f"{top:g} Hz (a robot state at least every {1e3 / MIN_RTDE_RATE_HZ:g} ms)")
 
 
 def emulated_model(config: Config) -> str:

@@ -357,3 +357,35 @@ def test_both_calibration_file_readers_refuse_a_device_or_a_folder(path, kind):
             read(path)
         assert info.value.message in (f"{path}: calibration file is {kind}, not a file",
                                       f"{path}: camera calibration file is {kind}, not a file")
+
+
+# --- issue 22 item 6: robot.frequency_hz is a rate the arm's controller streams at --------------------
+
+
+@pytest.mark.parametrize(("model", "rate"), [("ur5e", 0), ("ur5e", 7), ("ur5e", -0.5), ("ur5e", 19.9),
+                                             ("ur5", 200), ("ur5", 500)])
+def test_an_rtde_rate_the_controller_cannot_stream_is_refused_at_load(tmp_path, model, rate):
+    path = tmp_path / "cell.yaml"
+    path.write_text(f"robot:\n  model: {model}\n  frequency_hz: {rate}\n")
+    top, generation = (125, "cb3") if model == "ur5" else (500, "e-series")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.message == (f"{path}: robot.frequency_hz: {rate:g} Hz is not a rate of the {model}'s "
+                                  f"{generation} controller: -1 (its own {top} Hz) or 20..{top} Hz (a robot "
+                                  "state at least every 50 ms)")
+
+
+@pytest.mark.parametrize(("model", "rate"), [("ur5e", -1), ("ur5e", 20), ("ur5e", 125), ("ur5e", 500),
+                                             ("ur5", 125), ("ur10", 20)])
+def test_the_controllers_own_rate_and_the_ones_below_it_load(tmp_path, model, rate):
+    path = tmp_path / "cell.yaml"
+    path.write_text(f"robot:\n  model: {model}\n  frequency_hz: {rate}\n")
+    assert load_config(path).robot.frequency_hz == rate
+
+
+def test_the_slowest_rate_gives_two_states_within_the_freshness_floor():
+    """MIN_RTDE_RATE_HZ against the loop's staleness rule (servo/safety/watchdogs.py): at it, the
+    controller's timestamp advances twice within the least time it may stand still."""
+    from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ, robot_state_max_stale_s
+
+    assert min(robot_state_max_stale_s(hz) for hz in (1, 30, 120, 240)) >= 2 / MIN_RTDE_RATE_HZ

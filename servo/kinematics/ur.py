@@ -58,6 +58,12 @@ class URModel:
         return np.asarray(self.qd_max, dtype=float)
 
     @property
+    def controller_rate_hz(self) -> float:
+        """The rate of the controller that runs this arm, and the most RTDE streams at: 125 Hz for CB3
+        (controller major 3), 500 Hz for the e-Series and later (docs/facts/ur-rtde-facts.md)."""
+        return 125.0 if self.generation == "cb3" else 500.0
+
+    @property
     def reach_m(self) -> float:
         """Distance from the shoulder axis to the flange at full stretch: |a2| + |a3| + d5 (an upper
         bound on the horizontal reach used for sanity checks)."""

@@ -126,11 +126,15 @@ def age_limit_s(periods: float, rate_hz: float, floor_s: float) -> float:
     return max(periods / rate_hz, floor_s)
 
 
+STATE_STALE_FLOOR_S = 0.1  # the RTDE watchdog period: a controller silent that long stopped the program
+MIN_RTDE_RATE_HZ = 2.0 / STATE_STALE_FLOOR_S  # two robot states within the floor: one late is no stop
+
+
 def robot_state_max_stale_s(rate_hz: float) -> float:
-    """How long the controller's timestamp may stand still: 3 loop periods, 100 ms at least (the RTDE
-    watchdog period: a controller silent that long has stopped the program anyway). One value for the
-    loop's check and the robot link child's own (drivers/robot_link/child.py)."""
-    return age_limit_s(3.0, rate_hz, 0.1)
+    """How long the controller's timestamp may stand still: 3 loop periods, STATE_STALE_FLOOR_S at least.
+    One value for the loop's check and the robot link child's own (drivers/robot_link/child.py). The RTDE
+    stream must be at least MIN_RTDE_RATE_HZ for it (robot.frequency_hz)."""
+    return age_limit_s(3.0, rate_hz, STATE_STALE_FLOOR_S)
 
 
 class RobotStateFreshness:
