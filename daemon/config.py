@@ -16,6 +16,7 @@ from vservo.daemon.board_config import (
     family_errors,
     with_board_file,
 )
+from vservo.daemon.goal_bounds import goal_problem
 from vservo.daemon.overrides import apply_overrides
 from vservo.daemon.schema import load_into, read_yaml, resolve_beside, spec
 from vservo.drivers.tag_conventions import dictionary_size
@@ -309,6 +310,7 @@ def config_from_dict(data: dict, source: str = "(dict)") -> Config:
     except InputError as exc:
         raise ConfigError(f"{source}: {exc.message}") from None
     _check_target(config, source)
+    _check_goal(config, source)
     _check_stereo(config, source)
     _check_oak(config, source)
     return _replace_source(config, source)
@@ -330,6 +332,15 @@ def _check_target(config: Config, source: str) -> None:
                   f"(ids 0..{dictionary_size(t.family) - 1})"]
     if errors:
         raise ConfigError("\n".join(errors))
+
+
+def _check_goal(config: Config, source: str) -> None:
+    """The goal is a camera pose a run can end at: the control API's rule (daemon/goal_bounds.py)."""
+    pose = config.goal.camera_in_target
+    problem = goal_problem(pose.translation_m, pose.rotation_uthetadeg)
+    if problem is not None:
+        key, what = problem
+        raise ConfigError(f"{source}: goal.camera_in_target{'.' + key if key else ''}: {what}")
 
 
 def _check_stereo(config: Config, source: str) -> None:

@@ -508,3 +508,41 @@ def test_start_while_a_run_holds_is_409_and_after_the_run_it_is_carried_out(serv
         return fams["vservo_loop_rate_hz"].samples[0].value
 
     assert wait_for(lambda: rate() == 0.0, 3.0)
+
+
+# --- issue 22 item 6: one rule for a goal, in the config and in the API -------------------------------
+
+GOALS = {  # (translation_m, rotation_uthetadeg) -> refused?
+    "the default": (([0, 0, 0.3], [180, 0, 0]), False),
+    "tilted, off axis": (([0.2, -0.1, 0.5], [170, 20, 5]), False),
+    "behind the tag": (([0, 0, -0.3], [180, 0, 0]), True),
+    "too close": (([0, 0, 0.01], [180, 0, 0]), True),
+    "too far": (([0, 0, 9], [180, 0, 0]), True),
+    "off the axis": (([3, 0, 0.3], [180, 0, 0]), True),
+    "looking away": (([0, 0, 0.3], [0, 0, 0]), True),
+    "an angle over 180°": (([0, 0, 0.3], [200, 0, 0]), True),
+}
+
+
+@pytest.mark.parametrize("name", list(GOALS))
+def test_a_goal_the_api_refuses_is_refused_in_a_config_too(tmp_path: Path, name: str) -> None:
+    from vservo.daemon.api.requests import RequestError, parse_goal
+    from vservo.daemon.config import load_config
+    from vservo.daemon.goal_bounds import GoalBounds, goal_problem
+
+    (translation, rotation), refused = GOALS[name]
+    path = tmp_path / "cell.yaml"
+    path.write_text(f"goal:\n  camera_in_target:\n    translation_m: {translation}\n"
+                    f"    rotation_uthetadeg: {rotation}\n")
+    goal = {"translation_m": translation, "rotation_uthetadeg": rotation}
+    if not refused:
+        assert parse_goal(goal, GoalBounds()).translation_m == tuple(translation)
+        assert load_config(path).goal.camera_in_target.translation_m == tuple(translation)
+        return
+    with pytest.raises(RequestError) as api:
+        parse_goal(goal, GoalBounds())
+    with pytest.raises(ConfigError) as config:
+        load_config(path)
+    key, what = goal_problem(translation, rotation)
+    assert api.value.status == 422 and api.value.message.endswith(what)  # the same words: one rule
+    assert config.value.message == f"{path}: goal.camera_in_target{'.' + key if key else ''}: {what}"

@@ -4,13 +4,13 @@ exactly right gets a 4xx with one clear line and never moves the arm."""
 from __future__ import annotations
 
 import json
-import math
 import re
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from vservo.daemon.goal_bounds import GoalBounds, goal_problem
 from vservo.servo.errors import InputError
 from vservo.servo.se3 import inv, pose_from_rotvec
 
@@ -21,17 +21,6 @@ class RequestError(InputError):
     def __init__(self, status: int, message: str) -> None:
         super().__init__(message, reason=f"http-{status}")
         self.status = status
-
-
-@dataclass(frozen=True)
-class GoalBounds:
-    """Where a desired camera pose may be: in front of the tag (its z axis points at the viewer) and
-    seeing it in front of the camera, not too close or far, not too far off the tag's axis."""
-
-    min_distance_m: float = 0.05
-    max_distance_m: float = 2.0
-    max_lateral_m: float = 1.0
-    max_tag_id: int = 586  # AprilTag 36h11 has ids 0..586 (`vservo serve` sets the target family's)
 
 
 @dataclass(frozen=True)
@@ -107,20 +96,10 @@ def parse_goal(data: object, bounds: GoalBounds) -> GoalSpec:
                            "(the camera pose in the target frame, as goal.camera_in_target in the config)")
     _only(data, {"translation_m", "rotation_uthetadeg"})
     goal = GoalSpec(_vector3(data, "translation_m"), _vector3(data, "rotation_uthetadeg"))
-    t, lo, hi = goal.translation_m, bounds.min_distance_m, bounds.max_distance_m
-    if not lo <= t[2] <= hi:
-        raise RequestError(422, f"goal.translation_m z = {t[2]:g} m: the camera must be {lo:g}..{hi:g} m "
-                           "in front of the tag (z out of the tag)")
-    if math.hypot(t[0], t[1]) > bounds.max_lateral_m:
-        raise RequestError(422, f"goal.translation_m is {math.hypot(t[0], t[1]):g} m off the tag's axis "
-                           f"(at most {bounds.max_lateral_m:g} m)")
-    if math.hypot(*goal.rotation_uthetadeg) > 180.0 + 1e-9:
-        raise RequestError(422, f"goal.rotation_uthetadeg has angle {math.hypot(*goal.rotation_uthetadeg):g}°"
-                           " (at most 180°)")
-    z_ahead = float(goal.X_DT()[2, 3])  # depth of the tag centre in the desired camera frame
-    if z_ahead < lo:
-        raise RequestError(422, f"goal: the tag would be {z_ahead:g} m along the camera's optical axis; "
-                           "the camera must face the tag (e.g. rotation_uthetadeg [180, 0, 0])")
+    problem = goal_problem(goal.translation_m, goal.rotation_uthetadeg, bounds)
+    if problem is not None:
+        key, what = problem
+        raise RequestError(422, f"goal.{key} {what}" if key else f"goal: {what}")
     return goal
 
 

@@ -27,13 +27,13 @@ from vservo.daemon.api import metrics as metrics_text
 from vservo.daemon.api.auth import authorized
 from vservo.daemon.api.requests import (
     MAX_BODY_BYTES,
-    GoalBounds,
     RequestError,
     parse_json,
     parse_start,
     parse_stop_reason,
 )
 from vservo.daemon.api.target import ControlTarget
+from vservo.daemon.goal_bounds import GoalBounds
 from vservo.daemon.state_machine import State, TransitionError
 from vservo.servo.errors import ConfigError, HardwareError, InputError, VservoError
 

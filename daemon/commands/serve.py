@@ -60,7 +60,7 @@ def serve(args: argparse.Namespace) -> int:
     lifecycle = ServiceLifecycle()  # takes NOTIFY_SOCKET out of the environment before children start
     daemon = ServoDaemon(config)
     daemon.live_view = args.live_view
-    from vservo.daemon.api.requests import GoalBounds
+    from vservo.daemon.goal_bounds import GoalBounds
     from vservo.drivers.tag_conventions import dictionary_size
 
     bounds = GoalBounds(max_tag_id=dictionary_size(config.target.marker_family) - 1)  # the family's ids
