@@ -10,7 +10,8 @@ feeds the RTDE watchdog the whole time. Every stop goes through the command chan
 
 Operator reset (POST /reset, `vservo reset`): FAULT → IDLE, then the main thread recovers: dashboard
 `unlock protective stop` when the controller shows one, re-upload of the control script and re-arming
-of the RTDE watchdog (URRobot.restart_control_script); a lost link gets a full reconnect instead.
+of the RTDE watchdog (URRobot.restart_control_script); a lost link gets a full reconnect instead. The
+API answers once the recovery ended, READY or FAULT again (DaemonControl.reset).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class ServoDaemon:
         self.metrics = ServoMetrics(states=[s.value for s in State])
         bind_metrics(self.sm, self.metrics)
         self.control = DaemonControl(self.sm, self.metrics, self._on_start, self._on_stop,
-                                     run_in_progress=lambda: self._loop is not None)
+                                     run_in_progress=lambda: self._loop is not None, recovers=True)
         self._cell: Cell | None = None
         self._pending: tuple[Config, Pipeline] | None = None
         self._loop: ServoLoop | None = None

@@ -318,6 +318,33 @@ def test_daemon_control_over_http_moves_the_state_machine() -> None:
         assert call(server, "POST", "/reset")[0] == 200 and sm.state is State.IDLE
 
 
+def test_a_reset_waits_for_the_recovery_and_says_when_it_did_not_end() -> None:
+    """DaemonControl(recovers=True).reset answers with the first READY or FAULT after the reset; none
+    within reset_wait_s is a 503 naming the state it is still in."""
+    import threading
+
+    sm, metrics = StateMachine(), ServoMetrics(states=[s.value for s in State])
+    control = DaemonControl(sm, metrics, lambda req: None, lambda reason: None, recovers=True,
+                            reset_wait_s=0.2)
+    sm.fault("protective-stop", code=StopCode.PROTECTIVE_STOP)
+    with pytest.raises(HardwareError, match=r"the recovery has not ended after 0.2 s \(state idle\)"):
+        control.reset()
+    sm.fault("protective-stop", code=StopCode.PROTECTIVE_STOP)
+    idle = threading.Event()
+    sm.add_listener(lambda t: idle.set() if t.dst is State.IDLE else None)
+
+    def recover() -> None:  # what the daemon's main thread does after a reset
+        idle.wait(10.0)
+        sm.transition(State.CONNECTING, "recovering")
+        sm.fault("reset: unlock refused", code=StopCode.PROTECTIVE_STOP)
+
+    threading.Thread(target=recover, daemon=True).start()
+    waiting = DaemonControl(sm, metrics, lambda req: None, lambda reason: None, recovers=True)
+    with pytest.raises(HardwareError, match="the fault is latched again: reset: unlock refused"):
+        waiting.reset()
+    assert sm.state is State.FAULT
+
+
 def test_a_start_the_loop_refuses_stops_the_arm_and_returns_to_ready() -> None:
     control, sm, _, stopped = make_control(HardwareError("camera unplugged"))
     with ControlServer(control, TOKEN) as server:
@@ -454,6 +481,35 @@ def test_two_starts_on_a_fronto_parallel_centred_tag_leave_the_service_running(s
         assert wait_for(lambda: state_of(server) not in ("servoing", "holding"), 30.0)
         assert state_of(server) == "converged", call(server, "GET", "/status")[1]
         assert alive(service), service["errors"]
+
+
+@pytest.mark.sim
+def test_a_reset_answers_with_the_recoverys_outcome(service, tmp_path: Path) -> None:
+    """Issue 22 item 6: POST /reset answered 200 before the recovery was tried, and `vservo reset` said
+    "fault cleared" while the unlock of the protective stop was refused a moment later. Now the answer is
+    the outcome: 503 with the refusal (exit 3), or 200 once READY."""
+    import subprocess
+    import sys
+
+    server, emu = service["server"], service["emu"]
+    emu.configure(unlock_delay=600.0)  # the controller refuses the unlock (UR: within 5 s of the stop)
+    try:
+        emu.inject("protective-stop")
+        assert wait_for(lambda: state_of(server) == "fault", 5.0)
+        token = tmp_path / "token"
+        token.write_text(TOKEN + "\n")
+        token.chmod(0o600)
+        done = subprocess.run([sys.executable, "-m", "vservo", "reset", "--api-port", str(server.address[1]),
+                               "--api-token-file", str(token)], capture_output=True, text=True, timeout=120)
+        lines = [line for line in done.stderr.splitlines() if line.startswith("vservo")]
+        assert done.returncode == 3 and len(lines) == 1, done.stderr
+        assert lines[0].startswith("vservo: error: reset failed (503): reset: the recovery failed, the fault "
+                                   "is latched again: reset: "), lines[0]
+        assert "unlock" in lines[0] and state_of(server) == "fault"
+    finally:
+        emu.configure(unlock_delay=0.0)
+    status, body, _ = call(server, "POST", "/reset")
+    assert (status, body["state"]) == (200, "ready") and state_of(server) == "ready", body
 
 
 @pytest.mark.sim

@@ -68,8 +68,7 @@ class _App:
         if path == "/reset":
             if data:
                 raise RequestError(400, "reset takes no fields")
-            self.target.reset()
-            return 200, {"ok": True}
+            return 200, {"ok": True, **(self.target.reset() or {})}
         raise RequestError(404, f"no such endpoint: POST {path}")
 
 

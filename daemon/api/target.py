@@ -21,8 +21,9 @@ class ControlTarget(Protocol):
         """Stops the arm (speedStop) and leaves servoing; always allowed."""
         ...
 
-    def reset(self) -> None:
-        """Clears a latched fault; TransitionError when there is none."""
+    def reset(self) -> dict[str, Any] | None:
+        """Clears a latched fault and returns once the recovery ended (JSON-able: its state); TransitionError
+        when there is none (→ 409), HardwareError when the recovery failed (→ 503)."""
         ...
 
     def metrics(self) -> str:

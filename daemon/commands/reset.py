@@ -37,12 +37,12 @@ class _UnixConnection(http.client.HTTPConnection):
         self.sock.connect(self._path)
 
 
-def post(args: argparse.Namespace, path: str, token: str) -> tuple[int, dict]:
+def post(args: argparse.Namespace, path: str, token: str, timeout_s: float = 10.0) -> tuple[int, dict]:
     if not args.api_socket and not 0 < args.api_port <= 65535:
         raise InputError(f"--api-port {args.api_port}: not a port number")
     try:
-        conn = (_UnixConnection(args.api_socket, 10.0) if args.api_socket
-                else http.client.HTTPConnection(args.api_host, args.api_port, timeout=10.0))
+        conn = (_UnixConnection(args.api_socket, timeout_s) if args.api_socket
+                else http.client.HTTPConnection(args.api_host, args.api_port, timeout=timeout_s))
     except http.client.InvalidURL:  # a space or a control character
         raise InputError(f"--api-host {args.api_host!r}: not a host name or address") from None
     try:
@@ -62,12 +62,16 @@ def post(args: argparse.Namespace, path: str, token: str) -> tuple[int, dict]:
 
 def reset(args: argparse.Namespace) -> int:
     from vservo.daemon.api.auth import read_token
+    from vservo.daemon.api.control import RESET_WAIT_S
 
-    status, body = post(args, "/reset", read_token(args.api_token_file))
+    # the service answers once its recovery ended (daemon/api/control.py DaemonControl.reset)
+    status, body = post(args, "/reset", read_token(args.api_token_file), timeout_s=RESET_WAIT_S + 10.0)
     if args.json:
         print(json.dumps({"status": status, **body}), flush=True)
     elif status == 200:
-        print("vservo reset: fault cleared; the service is recovering the robot link", flush=True)
+        print(f"vservo reset: fault cleared; the service is {body.get('state', 'ready')}", flush=True)
     if status == 200:
         return 0
+    if status == 503:  # the recovery was tried and failed: the robot, not the request
+        raise HardwareError(f"reset failed ({status}): {body.get('error', body)}")
     raise InputError(f"reset refused ({status}): {body.get('error', body)}")
