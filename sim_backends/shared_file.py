@@ -15,7 +15,9 @@ def shared_folder() -> str:
 
 def create_shared_file(size: int, prefix: str, name: str | None = None) -> str:
     """A new file of `size` zero bytes in the shared folder, for this user only (0600): `name`, or a name
-    of its own starting with `prefix`. Removed again when it cannot be sized."""
+    of its own starting with `prefix`. Its blocks are reserved now (posix_fallocate): a folder with too
+    little space is an OSError (ENOSPC) here, not a SIGBUS in whichever process first writes a page of
+    the mapping. Removed again when it cannot be sized."""
     folder = shared_folder()
     if name is None:
         fd, path = tempfile.mkstemp(prefix=prefix, dir=folder)
@@ -24,6 +26,7 @@ def create_shared_file(size: int, prefix: str, name: str | None = None) -> str:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
     try:
         os.ftruncate(fd, size)
+        os.posix_fallocate(fd, 0, size)
     except BaseException:
         os.unlink(path)
         raise

@@ -64,14 +64,15 @@ class Emulator:
         return [self.dashboard.server, self.script.server, self.rtde.server]
 
     def start(self) -> None:
-        """Listen on every port (HardwareError when one is taken) and start controller time."""
+        """Listen on every port (HardwareError when one is taken, or when there is no shared memory for
+        the joint mirror) and start controller time."""
         try:
             for s in [*self.ur_servers, self.sim.server]:
                 s.listen()
+            self.joint_mirror = JointMirror.create(self.host)
         except Exception:
             self.close()
             raise
-        self.joint_mirror = JointMirror.create(self.host)
         self.joint_mirror.publish(self.controller.t, self.controller.q)
         self._ticker = threading.Thread(target=self._run, name="controller", daemon=True)
         self._ticker.start()

@@ -48,9 +48,19 @@ class JointMirror:
     def create(cls, host: str) -> JointMirror:
         """The emulator's side: a new file named after the emulator's host and process (and the files of
         emulators that were killed before they could remove theirs, removed)."""
-        _remove_orphans(shared_folder())
+        folder = shared_folder()
+        _remove_orphans(folder)
         name = f"{_PREFIX}{host}-{os.getpid()}{_SUFFIX}"
-        return cls(create_shared_file(_SIZE, _PREFIX, name=name), create=True)
+        try:
+            path = create_shared_file(_SIZE, _PREFIX, name=name)
+        except OSError as exc:
+            raise HardwareError(f"emulator joint mirror: no shared memory in {folder} for the arm's joint "
+                                f"angles: {exc.strerror}", reason="camera-unavailable") from None
+        try:
+            return cls(path, create=True)
+        except BaseException:
+            os.unlink(path)
+            raise
 
     @classmethod
     def attach(cls, path: str) -> JointMirror:
