@@ -603,13 +603,16 @@ def test_kill_9_of_vservo_run_leaves_a_replayable_recording(tmp_path):
 FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_raw.mcap"
 
 
-def rewrite(src: Path, dst: Path, edit, metadata=lambda name, m: m) -> Path:
+def rewrite(src: Path, dst: Path, edit, metadata=lambda name, m: m, image=None) -> Path:
     """A copy of an MCAP file, message by message in file order, with `edit(topic, dict)` applied to
-    every JSON message (it returns the dict to write) and `metadata(name, dict)` to every metadata
-    record."""
+    every JSON message (it returns the dict to write), `metadata(name, dict)` to every metadata record
+    and `image(k, message)` to the k-th image message on /camera/image (a decoded foxglove protobuf
+    message, changed in place; it may return bytes to write instead)."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
+    from mcap_protobuf.decoder import DecoderFactory
 
+    decoders, k = DecoderFactory(), 0
     with src.open("rb") as f, dst.open("wb") as g:
         reader, writer = make_reader(f), Writer(g)
         writer.start(profile="vservo")
@@ -625,6 +628,10 @@ def rewrite(src: Path, dst: Path, edit, metadata=lambda name, m: m) -> Path:
             data = message.data
             if channel.message_encoding == "json":
                 data = json.dumps(edit(channel.topic, json.loads(data))).encode()
+            elif channel.topic == ch.FRAME and image is not None:
+                msg = decoders.decoder_for(channel.message_encoding, schema)(data)
+                changed = image(k, msg)
+                data, k = changed if isinstance(changed, bytes) else msg.SerializeToString(), k + 1
             writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
         writer.finish()
     return dst
@@ -792,34 +799,9 @@ def test_no_recording_is_created_for_a_config_the_cell_refuses(tmp_path):
 JPEG_FIXTURE = REPO / "tests" / "fixtures" / "sim_ibvs_jpeg.mcap"
 
 
-def rewrite_images(src: Path, dst: Path, edit) -> Path:
-    """A copy of an MCAP file with `edit(k, message)` applied to the k-th image message on /camera/image
-    (a decoded foxglove protobuf message, changed in place); it may return bytes to write instead."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-    from mcap_protobuf.decoder import DecoderFactory
-
-    decoders, k = DecoderFactory(), 0
-    with src.open("rb") as f, dst.open("wb") as g:
-        reader, writer = make_reader(f), Writer(g)
-        writer.start(profile="vservo")
-        for m in reader.iter_metadata():
-            writer.add_metadata(m.name, dict(m.metadata))
-        schemas, channels = {}, {}
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if schema is not None and schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
-                                                               schemas.get(channel.schema_id, 0))
-            data = message.data
-            if channel.topic == ch.FRAME:
-                msg = decoders.decoder_for(channel.message_encoding, schema)(data)
-                changed = edit(k, msg)
-                data, k = changed if isinstance(changed, bytes) else msg.SerializeToString(), k + 1
-            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
-        writer.finish()
-    return dst
+def rewrite_images(src: Path, dst: Path, image) -> Path:
+    """A copy of an MCAP file with `image(k, message)` applied to its k-th frame image (see rewrite)."""
+    return rewrite(src, dst, lambda topic, d: d, image=image)
 
 
 def _encoded(ext: str, width: int, height: int, *params: int) -> bytes:
