@@ -382,7 +382,7 @@ def test_a_stereo_frame_is_recorded_and_replayed_with_its_right_view(tmp_path) -
     from vservo.drivers.recording.replay import ReplayCamera
 
     rng = np.random.default_rng(2)
-    left, right = (rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(2))
+    left, right = (rng.integers(0, 255, (200, 200), dtype=np.uint8) for _ in range(2))  # CAM's size
     cam_r = dataclasses.replace(CAM, fx=301.0)
     frame = Frame(left, 2.5, 9, CAM)
     frame.right, frame.X_RL = Frame(right, 2.5, 9, cam_r), X_RL
