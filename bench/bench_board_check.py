@@ -1,4 +1,4 @@
-"""Time of a board's load-time checks (daemon/board_config.py board_errors: ids, then overlaps in
+"""Time of a board's load-time checks (daemon/board_config.py BoardConfig.problems: ids, then overlaps in
 O(n log n), servo/target.py Board.overlapping) for square grids of 10x10 up to 100x100 markers, with gaps
 (no candidate pairs), touching (the 8-neighbours are candidates) and overlapping; and of printing the
 largest valid grid (48x48 of 36h10) at 300 dpi (drivers/board_print.py render_board).
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from vservo.daemon.board_config import BoardConfig, GridConfig, board_errors
+from vservo.daemon.board_config import BoardConfig, GridConfig
 from vservo.drivers.board_print import render_board
 from vservo.servo.target import Board
 
@@ -30,8 +30,8 @@ def main() -> None:
     for n, family in ((48, "36h10"), (100, "36h11")):
         config = BoardConfig(grid=GridConfig(rows=n, cols=n, marker_size_m=0.01, gap_m=0.002), family=family)
         t0 = time.perf_counter()
-        errors = board_errors(config, family, "board", "")
-        print(f"board_errors {n}x{n} {family}: {time.perf_counter() - t0:.3f} s, {errors or 'valid'}")
+        errors = list(config.problems())
+        print(f"BoardConfig.problems {n}x{n} {family}: {time.perf_counter() - t0:.3f} s, {errors or 'valid'}")
     t0 = time.perf_counter()
     sheet = render_board(Board.grid(48, 48, 0.01, 0.002), "36h10", 300.0)
     print(f"render_board 48x48 36h10 at 300 dpi: {time.perf_counter() - t0:.3f} s, {sheet.image.shape} px")

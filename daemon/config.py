@@ -1,97 +1,108 @@
-"""The daemon's YAML configuration: schema, defaults and loading. Degrees and millimetres appear only
-here (config units) and are converted to SI by the accessors."""
+"""The daemon's YAML configuration: its sections as settings classes (servo/schema.py), loaded with every
+error reported at once; units as the file gives them (degrees) are converted to SI on load. The safety
+limits and the planner are their own classes' settings (servo/safety/limits.py,
+servo/planning/planner.py); the rules across sections are Config.problems()."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from collections.abc import Iterator
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from vservo.daemon.board_config import (
-    DETECTOR_FAMILIES,
-    BoardConfig,
-    board_errors,
-    family_errors,
-    with_board_file,
-)
+from vservo.daemon.board_config import DETECTOR_FAMILIES, BoardConfig, family_refusal, with_board_file
 from vservo.daemon.goal_bounds import goal_problem
 from vservo.daemon.overrides import apply_overrides
-from vservo.daemon.schema import load_into, read_yaml, resolve_beside, spec
 from vservo.drivers.tag_conventions import dictionary_size
+from vservo.drivers.yaml_file import read_mapping, resolve_beside
 from vservo.servo.errors import ConfigError, InputError
-from vservo.servo.kinematics import MODEL_NAMES, get_model
+from vservo.servo.kinematics import MODELS, get_model
 from vservo.servo.laws.params import param_errors
 from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
 from vservo.servo.planning.planner import PlannerConfig
+from vservo.servo.pose_setting import Pose
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ
-from vservo.servo.se3 import pose_from_rotvec
+from vservo.servo.schema import SettingsError, load, setting
 
 Vec3 = tuple[float, ...]
 
 
-@dataclass(frozen=True)
-class PoseConfig:
-    """A rigid transform as in the scenario files: translation (m) and θu rotation (degrees)."""
+def _model_refusal(name: str) -> str:
+    try:
+        get_model(name)
+    except ConfigError as exc:
+        return exc.message
+    return f"{name!r} is not a model vservo knows"
 
-    translation_m: Vec3 = spec(length=3, default=(0.0, 0.0, 0.0))
-    rotation_uthetadeg: Vec3 = spec(length=3, default=(0.0, 0.0, 0.0))
 
-    def matrix(self) -> np.ndarray:
-        return pose_from_rotvec(self.translation_m, np.deg2rad(self.rotation_uthetadeg))
+def _law_refusal(name: str) -> str:
+    return f"unknown control law {name!r} (known: {', '.join(LAW_NAMES)})"
 
 
 @dataclass(frozen=True)
 class RobotConfig:
     host: str = "127.0.0.1"
-    model: str = spec(default="ur5e", help=f"the arm, checked at connect: {', '.join(MODEL_NAMES)}")
-    frequency_hz: float = spec(default=-1.0, ge=-1.0, le=500.0, help="RTDE rate: -1 the controller's own "
+    model: str = setting(default="ur5e", choices=tuple(MODELS), refuse=_model_refusal,
+                         help="the arm, checked against the controller at connect")
+    frequency_hz: float = setting(default=-1.0, ge=-1.0, le=500.0, help="RTDE rate: -1 the controller's own "
                                f"(500 Hz e-Series, 125 Hz CB3), else {MIN_RTDE_RATE_HZ:g} Hz up to it")
     # a dead daemon's arm stops within 1/watchdog_hz s: at most 0.5 s
-    watchdog_hz: float = spec(default=10.0, ge=2.0, le=1000.0, help="RTDE watchdog armed at connect")
-    connect_timeout_s: float = spec(default=5.0, gt=0.0, le=30.0)
-    accel_m_s2: float = spec(default=0.5, gt=0.0, le=5.0, help="speedL acceleration")
-    stop_decel_m_s2: float = spec(default=2.0, gt=0.0, le=10.0, help="speedStop deceleration")
+    watchdog_hz: float = setting(default=10.0, ge=2.0, le=1000.0, help="RTDE watchdog armed at connect")
+    connect_timeout_s: float = setting(default=5.0, gt=0.0, le=30.0)
+    accel_m_s2: float = setting(default=0.5, gt=0.0, le=5.0, help="speedL acceleration")
+    stop_decel_m_s2: float = setting(default=2.0, gt=0.0, le=10.0, help="speedStop deceleration")
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """robot.frequency_hz is a rate the arm's controller streams at."""
+        arm, rate = get_model(self.model), self.frequency_hz
+        if rate != -1 and not MIN_RTDE_RATE_HZ <= rate <= arm.controller_rate_hz:
+            top = arm.controller_rate_hz
+            yield "frequency_hz", (f"{rate:g} Hz is not a rate of the {arm.name}'s {arm.generation} "
+                                   f"controller: -1 (its own {top:g} Hz) or {MIN_RTDE_RATE_HZ:g}..{top:g} Hz "
+                                   f"(a robot state at least every {1e3 / MIN_RTDE_RATE_HZ:g} ms)")
 
 
 @dataclass(frozen=True)
 class CameraConfig:
     driver: Literal["sim", "uvc", "oak"] = "sim"
-    width: int = spec(default=640, ge=64, le=4096)
-    height: int = spec(default=480, ge=64, le=4096)
-    rate_hz: float = spec(default=30.0, gt=0.0, le=240.0)
-    frame_timeout_s: float = spec(default=1.0, gt=0.0, le=10.0)
-    device: str = spec(default="0", help="uvc: index or path; oak: device id or empty")
+    width: int = setting(default=640, ge=64, le=4096)
+    height: int = setting(default=480, ge=64, le=4096)
+    rate_hz: float = setting(default=30.0, gt=0.0, le=240.0)
+    frame_timeout_s: float = setting(default=1.0, gt=0.0, le=10.0)
+    device: str = setting(default="0", help="uvc: index or path; oak: device id or empty")
     calibration_file: str | None = None
-    camera_in_flange: PoseConfig = field(default_factory=lambda: PoseConfig((0.0, 0.05, 0.02)))
-    roi_tracking: bool = spec(default=False, help="search each frame only in a window around the tag's "
+    camera_in_flange: Pose = setting(default_factory=lambda: Pose((0.0, 0.05, 0.02)),
+                                     help="the hand-eye X_EC (overrides the calibration file's)")
+    roi_tracking: bool = setting(default=False, help="search each frame only in a window around the tag's "
                               "predicted corners (drivers/tag_roi.py); the full frame when lost")
-    stereo: bool = spec(default=False, help="a stereo pair: the sim renders a right view, the OAK delivers "
-                        "its rectified left/right mono cameras; the tag is matched in both views")
-    stereo_baseline_m: float = spec(default=0.075, gt=0.0, le=1.0, help="sim: the pair's baseline (the "
+    stereo: bool = setting(default=False, help="a stereo pair: the sim renders a right view, the OAK "
+                           "delivers its rectified left/right mono cameras; the tag is matched in both views")
+    stereo_baseline_m: float = setting(default=0.075, gt=0.0, le=1.0, help="sim: the pair's baseline (the "
                                     "OAK's 7.5 cm); an OAK's comes from its calibration")
-    stereo_noise_px: tuple[float, ...] = spec(default=(0.3, 0.3), length=2, ge=0.0, le=100.0, help="corner "
-                                              "pixel noise σ (u, v) for the triangulated points' covariance")
-    oak_socket: Literal["CAM_A", "CAM_B", "CAM_C"] = spec(
+    stereo_noise_px: tuple[float, ...] = setting(default=(0.3, 0.3), length=2, ge=0.0, le=100.0,
+                                                 help="corner pixel noise σ (u, v) for the triangulated "
+                                                 "points' covariance")
+    oak_socket: Literal["CAM_A", "CAM_B", "CAM_C"] = setting(
         default="CAM_A", help="oak: the camera servoed on: CAM_A the colour one, CAM_B/CAM_C the "
         "global-shutter mono OV9282s (1280x800 up to 129 fps, 640x400 up to 255 fps)")
-    tag_detector: Literal["host", "oak-device"] = spec(
+    tag_detector: Literal["host", "oak-device"] = setting(
         default="host", help="host: OpenCV on this computer; oak-device: the OAK's AprilTag node finds the "
         "tags on the device, the host refines the corners (edge fit) and the pose")
-    depth_source: Literal["tag-pose", "depth-map", "stereo"] = spec(
+    depth_source: Literal["tag-pose", "depth-map", "stereo"] = setting(
         default="depth-map", help="per-corner depth: tag pose only, depth image where valid (else tag pose), "
         "or triangulated from the stereo pair (needs camera.stereo)")
 
 
 @dataclass(frozen=True)
 class TargetConfig:
-    family: str = spec(default="36h11", help="AprilTag family or OpenCV ArUco dictionary: "
-                       f"{', '.join(DETECTOR_FAMILIES)}")
-    tag_id: int = spec(default=0, ge=0, help="the one tag's id (unused with a board)")
-    tag_size_m: float = spec(default=0.10, gt=0.0, le=2.0)
-    board: BoardConfig | None = spec(default=None, help="several markers (daemon/board_config.py), inline "
+    family: str = setting(default="36h11", choices=DETECTOR_FAMILIES, refuse=family_refusal,
+                          help="AprilTag family or OpenCV ArUco dictionary")
+    tag_id: int = setting(default=0, ge=0, help="the one tag's id (unused with a board)")
+    tag_size_m: float = setting(default=0.10, gt=0.0, le=2.0)
+    board: BoardConfig | None = setting(default=None, help="several markers (daemon/board_config.py), inline "
                                      "or the path of a board file")
 
     @property
@@ -99,50 +110,44 @@ class TargetConfig:
         """The markers' family: the board's own when it names one, else `family`."""
         return self.board.family if self.board is not None and self.board.family else self.family
 
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """tag_id is in the family; the board's ids are in its family (board_config.py)."""
+        if self.board is not None:
+            yield from ((f"board.{k}" if k else "board", m) for k, m in self.board.id_problems(self.family))
+        elif self.tag_id >= (n := dictionary_size(self.family)):
+            yield "tag_id", f"{self.tag_id} is not in {self.family} (ids 0..{n - 1})"
+
 
 @dataclass(frozen=True)
 class GoalConfig:
     """Desired camera pose in the tag frame (OpenCV ArUco tag frame: z out of the tag)."""
 
-    camera_in_target: PoseConfig = field(
-        default_factory=lambda: PoseConfig((0.0, 0.0, 0.30), (180.0, 0.0, 0.0))
-    )
+    camera_in_target: Pose = setting(default_factory=lambda: Pose((0.0, 0.0, 0.30), (180.0, 0.0, 0.0)),
+                                     help="X_TD: the desired camera pose in the target frame")
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """The goal is a camera pose a run can end at: the control API's rule (daemon/goal_bounds.py)."""
+        pose = self.camera_in_target
+        problem = goal_problem(pose.translation_m, pose.rotation_uthetadeg)
+        if problem is not None:
+            key, what = problem
+            yield f"camera_in_target.{key}" if key else "camera_in_target", what
 
 
 @dataclass(frozen=True)
 class LawConfig:
-    name: str = "ibvs"
-    gain: float = spec(default=1.0, gt=0.0, le=20.0)
-    params: dict[str, object] = field(default_factory=dict)
+    name: str = setting(default="ibvs", choices=REGISTERED, refuse=_law_refusal, help="the control law")
+    gain: float = setting(default=1.0, gt=0.0, le=20.0, help="λ, 1/s")
+    params: dict[str, object] = setting(default_factory=dict, help="the law's own parameters "
+                                        "(servo/laws/params.py)")
 
-
-_SL = SafetyLimits  # class attributes: its field defaults
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """law.params are the law's declared parameters, each within its bounds."""
+        yield from ((f"params.{key}", what) for key, what in param_errors(self.name, self.params))
 
 
 def _deg(rad: float) -> float:
     return round(float(np.degrees(rad)), 9)
-
-
-@dataclass(frozen=True)
-class LimitsConfig:
-    """The safety filter's limits (servo/safety/limits.py), in config units; the defaults are
-    SafetyLimits' (one source), the joint limits the robot model's."""
-
-    max_linear_m_s: float = spec(default=_SL.max_linear_m_s, gt=0.0, le=1.0)
-    max_angular_deg_s: float = spec(default=_deg(_SL.max_angular_rad_s), gt=0.0, le=180.0)
-    max_linear_accel_m_s2: float = spec(default=_SL.max_linear_accel_m_s2, gt=0.0, le=10.0)
-    max_angular_accel_deg_s2: float = spec(default=_deg(_SL.max_angular_accel_rad_s2), gt=0.0, le=1000.0)
-    workspace_min_m: Vec3 = spec(length=3, default=_SL.workspace_min_m)
-    workspace_max_m: Vec3 = spec(length=3, default=_SL.workspace_max_m)
-    joint_margin_deg: float = spec(default=_deg(_SL.joint_margin_rad), ge=0.0, le=45.0)
-    horizon_s: float = spec(default=_SL.horizon_s, gt=0.0, le=5.0)
-    singularity_slow: float = spec(default=_SL.singularity_slow, ge=1.0)
-    singularity_stop: float = spec(default=_SL.singularity_stop, ge=1.0)
-    joint_speed_fraction: float = spec(default=_SL.joint_speed_fraction, gt=0.0, le=1.0)
-
-    @property
-    def max_angular_rad_s(self) -> float:
-        return float(np.deg2rad(self.max_angular_deg_s))
 
 
 _PC = PlannerConfig  # class attributes: its field defaults
@@ -153,24 +158,25 @@ class PlannerSection:
     """The planner of `law.name: planned` (002_26c9a03aa09f40ed.txt; servo/planning/planner.py), in config
     units; the defaults are PlannerConfig's (one source), which checks the values again on load."""
 
-    waypoints: int = spec(default=_PC.waypoints, ge=10, le=100_000, help="N: step ε = ‖Υ_i‖/N")
-    target: Literal["known", "unknown"] = spec(default=_PC.target, help="tag pose, or the homography (§IV)")
-    d_star_m: float = spec(default=_PC.d_star_m, gt=0.0, le=100.0, help="d̂* of the unknown target")
-    margin_px: float = spec(default=_PC.margin_px, ge=0.0, le=1e4, help="α (eqs. 13–14)")
-    influence_px: float = spec(default=_PC.influence_px, gt=0.0, le=1e4)
-    damping: float = spec(default=_PC.damping, ge=0.0, le=10.0)
-    gamma: float = spec(default=_PC.gamma, ge=0.0, le=1e6, help="γ (eq. 7)")
-    chi: float = spec(default=_PC.chi, ge=0.0, le=1e6, help="χ (eq. 7)")
-    joint_margin_deg: float = spec(default=_deg(_PC.joint_margin_rad), ge=0.0, le=90.0)
-    joint_influence_deg: float = spec(default=_deg(_PC.joint_influence_rad), gt=0.0, le=180.0)
-    period_s: float = spec(default=_PC.period_s, gt=0.0, le=10.0, help="T between waypoints (eq. 32)")
-    max_steps_factor: float = spec(default=_PC.max_steps_factor, ge=1.0, le=1000.0)
-    replan_threshold_px: float = spec(default=_PC.replan_threshold_px, ge=0.0, le=1e4, help="0: off")
-    max_replans: int = spec(default=_PC.max_replans, ge=0, le=100)
-    stall_window: int = spec(default=_PC.stall_window, ge=2, le=1_000_000)
-    stall_fraction: float = spec(default=_PC.stall_fraction, gt=0.0, le=1.0)
-    secant_rate: float = spec(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ update (0: off)")
-    secant_window: int = spec(default=_PC.secant_window, ge=1, le=10_000)
+    waypoints: int = setting(default=_PC.waypoints, ge=10, le=100_000, help="N: step ε = ‖Υ_i‖/N")
+    target: Literal["known", "unknown"] = setting(default=_PC.target,
+                                                  help="tag pose, or the homography (§IV)")
+    d_star_m: float = setting(default=_PC.d_star_m, gt=0.0, le=100.0, help="d̂* of the unknown target")
+    margin_px: float = setting(default=_PC.margin_px, ge=0.0, le=1e4, help="α (eqs. 13–14)")
+    influence_px: float = setting(default=_PC.influence_px, gt=0.0, le=1e4)
+    damping: float = setting(default=_PC.damping, ge=0.0, le=10.0)
+    gamma: float = setting(default=_PC.gamma, ge=0.0, le=1e6, help="γ (eq. 7)")
+    chi: float = setting(default=_PC.chi, ge=0.0, le=1e6, help="χ (eq. 7)")
+    joint_margin_deg: float = setting(default=_deg(_PC.joint_margin_rad), ge=0.0, le=90.0)
+    joint_influence_deg: float = setting(default=_deg(_PC.joint_influence_rad), gt=0.0, le=180.0)
+    period_s: float = setting(default=_PC.period_s, gt=0.0, le=10.0, help="T between waypoints (eq. 32)")
+    max_steps_factor: float = setting(default=_PC.max_steps_factor, ge=1.0, le=1000.0)
+    replan_threshold_px: float = setting(default=_PC.replan_threshold_px, ge=0.0, le=1e4, help="0: off")
+    max_replans: int = setting(default=_PC.max_replans, ge=0, le=100)
+    stall_window: int = setting(default=_PC.stall_window, ge=2, le=1_000_000)
+    stall_fraction: float = setting(default=_PC.stall_fraction, gt=0.0, le=1.0)
+    secant_rate: float = setting(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ update (0: off)")
+    secant_window: int = setting(default=_PC.secant_window, ge=1, le=10_000)
 
     def planner_config(self) -> PlannerConfig:
         """The section in SI units (raises InputError naming a `planner.` key)."""
@@ -182,19 +188,20 @@ class PlannerSection:
 
 @dataclass(frozen=True)
 class LoopConfig:
-    converge_px: float = spec(default=1.0, gt=0.0)
-    converge_frames: int = spec(default=3, ge=1)
-    tag_lost_timeout_s: float = spec(default=0.5, gt=0.0, le=10.0)
-    max_duration_s: float = spec(default=60.0, gt=0.0)
-    command_timeout_s: float = spec(default=0.1, gt=0.0, le=1.0, help="speedStop when no fresh command")
+    converge_px: float = setting(default=1.0, gt=0.0)
+    converge_frames: int = setting(default=3, ge=1)
+    tag_lost_timeout_s: float = setting(default=0.5, gt=0.0, le=10.0)
+    max_duration_s: float = setting(default=60.0, gt=0.0)
+    command_timeout_s: float = setting(default=0.1, gt=0.0, le=1.0, help="speedStop when no fresh command")
 
 
 @dataclass(frozen=True)
 class EmulatorConfig:
     start: bool = True
-    profile: Literal["e-series", "cb3"] | None = spec(default=None, help="default: the model's generation")
-    model: str | None = spec(default=None, help="the emulated arm; default robot.model")
-    tcp_offset: PoseConfig = field(default_factory=PoseConfig)  # the emulated controller's TCP offset
+    profile: Literal["e-series", "cb3"] | None = setting(default=None, help="default: the model's generation")
+    model: str | None = setting(default=None, choices=tuple(MODELS), refuse=_model_refusal,
+                                help="the emulated arm; default robot.model")
+    tcp_offset: Pose = setting(default_factory=Pose, help="the emulated controller's TCP offset X_EP")
 
 
 @dataclass(frozen=True)
@@ -202,27 +209,26 @@ class SimConfig:
     """Simulated cell: the emulator, the rendered camera and where the target and the arm start."""
 
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
-    fovy_deg: float = spec(default=60.0, gt=5.0, le=150.0)
-    noise_std: float = spec(default=0.0, ge=0.0, le=50.0)
-    camera_timing: Literal["on-demand", "free-running"] = spec(
+    fovy_deg: float = setting(default=60.0, gt=5.0, le=150.0)
+    noise_std: float = setting(default=0.0, ge=0.0, le=50.0)
+    camera_timing: Literal["on-demand", "free-running"] = setting(
         default="on-demand", help="on-demand: a frame rendered when the loop asks (never dropped, a slow "
         "loop slows the camera); free-running: frames on the camera's own clock at camera.rate_hz like a "
         "real camera, the loop takes the newest, missed frames are dropped and counted")
-    render_process: bool = spec(
+    render_process: bool = setting(
         default=True, help="free-running frames rendered in a process of their own (a camera does not share "
         "the loop's CPU time and interpreter lock); false: in a thread of the daemon's process")
-    target_in_base: PoseConfig = field(default_factory=lambda: PoseConfig((-0.45, -0.15, 0.10)))
-    start_offset: PoseConfig = field(
-        default_factory=lambda: PoseConfig((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),
-    )
-    home_q_deg: Vec3 = spec(length=6, default=(0.0, -90.0, 90.0, -90.0, -90.0, 0.0))
+    target_in_base: Pose = setting(default_factory=lambda: Pose((-0.45, -0.15, 0.10)), help="X_BT")
+    start_offset: Pose = setting(default_factory=lambda: Pose((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),
+                                 help="the start camera pose relative to the goal, X_DC0")
+    home_q_deg: Vec3 = setting(length=6, default=(0.0, -90.0, 90.0, -90.0, -90.0, 0.0))
 
 
 @dataclass(frozen=True)
 class RecordConfig:
     folder: str | None = None
     image_encoding: Literal["jpeg", "raw"] = "jpeg"
-    live_view_port: int = spec(default=8765, ge=0, le=65535, help="--live-view's Foxglove websocket port "
+    live_view_port: int = setting(default=8765, ge=0, le=65535, help="--live-view's Foxglove websocket port "
                                "(0: any free port); printed at start")
 
 
@@ -234,11 +240,78 @@ class Config:
     goal: GoalConfig = field(default_factory=GoalConfig)
     law: LawConfig = field(default_factory=LawConfig)
     planner: PlannerSection = field(default_factory=PlannerSection)
-    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
     loop: LoopConfig = field(default_factory=LoopConfig)
     sim: SimConfig | None = None
     record: RecordConfig = field(default_factory=RecordConfig)
-    source: str = "(defaults)"
+    source: str = setting(default="(defaults)", file=False)  # the file it was loaded from
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """The rules across sections: the planner's own, what a board, stereo and the OAK exclude."""
+        try:
+            self.planner.planner_config()
+        except InputError as exc:
+            yield "", exc.message
+        try:  # the limits with the arm's joints and the camera's period, as the cell will use them
+            self.limits.for_arm(get_model(self.robot.model), 1.0 / self.camera.rate_hz)
+        except SettingsError as exc:
+            yield from ((f"limits.{k}" if k else "limits", m) for k, m in exc.problems)
+        yield from _target_problems(self)
+        yield from _stereo_problems(self.camera, self.target)
+        yield from _oak_problems(self.camera, self.target)
+
+
+def _target_problems(config: Config) -> Iterator[tuple[str, str]]:
+    if config.target.board is None:
+        return
+    if config.camera.roi_tracking:
+        yield "camera.roi_tracking", "follows one tag, not a target.board; set it false"
+    if config.law.name == "planned":  # its plan is of a fixed set of points
+        yield "law.name", ("planned plans the corners of one tag; with a target.board the markers seen "
+                           "change from tick to tick: choose another law")
+
+
+def _stereo_problems(cc: CameraConfig, target: TargetConfig) -> Iterator[tuple[str, str]]:
+    if cc.depth_source == "stereo" and not cc.stereo:
+        yield "camera.depth_source", "'stereo' needs camera.stereo: true"
+    if cc.stereo and cc.driver == "uvc":
+        yield "camera.stereo", "the uvc driver has one view (use oak or sim)"
+    if cc.stereo and cc.roi_tracking:  # the tracker follows one view; the right one is a band search
+        yield "camera.roi_tracking", ("not with camera.stereo (the right view is searched in the left "
+                                      "corners' epipolar band)")
+    if cc.stereo and target.board is not None:  # the right view is matched to one tag's corners
+        yield "camera.stereo", "servoes on one tag; not with a target.board"
+
+
+def _oak_problems(cc: CameraConfig, target: TargetConfig) -> Iterator[tuple[str, str]]:
+    """The OAK-only keys with an OAK; a mono camera at one of its modes and within its rate; the device's
+    AprilTag node for a family it knows, on one view."""
+    from vservo.drivers.oak import FAMILIES as OAK_FAMILIES
+    from vservo.drivers.oak import MONO_MAX_FPS, MONO_SOCKETS
+
+    for key in ("oak_socket", "tag_detector"):  # set away from their defaults only for an OAK
+        value = getattr(cc, key)
+        if value != getattr(CameraConfig, key) and cc.driver != "oak":
+            yield f"camera.{key}", f"{value!r} needs camera.driver: oak"
+    if cc.oak_socket in MONO_SOCKETS and cc.driver == "oak":
+        top = MONO_MAX_FPS.get((cc.width, cc.height))
+        modes = ", ".join(f"{w}x{h} (≤ {f:g} fps)" for (w, h), f in MONO_MAX_FPS.items())
+        if cc.stereo:
+            yield "camera.oak_socket", ("camera.stereo uses CAM_B and CAM_C as a pair; leave oak_socket at "
+                                        "CAM_A")
+        elif top is None:
+            yield "camera.width/height", (f"{cc.width}x{cc.height} is not a mode of the {cc.oak_socket} mono "
+                                          f"camera: {modes}")
+        elif cc.rate_hz > top:
+            yield "camera.rate_hz", (f"{cc.rate_hz:g} fps is over the {cc.oak_socket} mono camera's {top:g} "
+                                     f"fps at {cc.width}x{cc.height}")
+    if cc.tag_detector == "oak-device" and cc.driver == "oak":
+        if target.marker_family not in OAK_FAMILIES:
+            yield "camera.tag_detector", (f"the OAK's AprilTag node knows {', '.join(OAK_FAMILIES)}, not "
+                                          f"{target.marker_family!r}")
+        if cc.stereo or cc.roi_tracking:
+            which = "camera.stereo" if cc.stereo else "camera.roi_tracking"
+            yield "camera.tag_detector", f"oak-device searches the one view on the device; not with {which}"
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
@@ -246,31 +319,10 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
 
     A `camera.calibration_file` (written by `vservo calib`) is resolved relative to the config file; its
     hand-eye pose `camera_in_flange` is used unless the config sets `camera.camera_in_flange` itself."""
-    data = apply_overrides(read_yaml(path), overrides or [], str(path))
-    if "source" in data:
-        data = {k: v for k, v in data.items() if k != "source"}
+    data = apply_overrides(read_mapping(path, "config file"), overrides or [], str(path))
     data = _with_calibration_file(data, Path(path))
     data = with_board_file(data, Path(path))
     return config_from_dict(data, str(path))
-
-
-def _check_models(config: Config, source: str) -> None:
-    """robot.model and sim.emulator.model name an arm vservo has figures for (one line otherwise), and
-    robot.frequency_hz is a rate its controller streams at."""
-    keys = [("robot.model", config.robot.model)]
-    if config.sim is not None and config.sim.emulator.model is not None:
-        keys.append(("sim.emulator.model", config.sim.emulator.model))
-    for key, name in keys:
-        try:
-            get_model(name)
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {key}: {exc.message}") from None
-    arm, rate = get_model(config.robot.model), config.robot.frequency_hz
-    if rate != -1 and not MIN_RTDE_RATE_HZ <= rate <= arm.controller_rate_hz:
-        top = arm.controller_rate_hz
-        raise ConfigError(f"{source}: robot.frequency_hz: {rate:g} Hz is not a rate of the {arm.name}'s "
-                          f"{arm.generation} controller: -1 (its own {top:g} Hz) or {MIN_RTDE_RATE_HZ:g}.."
-                          f"{top:g} Hz (a robot state at least every {1e3 / MIN_RTDE_RATE_HZ:g} ms)")
 
 
 def emulated_model(config: Config) -> str:
@@ -285,7 +337,7 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
         return data
     calib_path = resolve_beside(camera["calibration_file"], config_path)
     try:
-        calib = read_yaml(calib_path, "calibration file")  # JSON is YAML too
+        calib = read_mapping(calib_path, "calibration file")  # JSON is YAML too
     except ConfigError as exc:
         raise ConfigError(f"{config_path}: camera.calibration_file: {exc.message}") from None
     camera = {**camera, "calibration_file": str(calib_path)}
@@ -295,117 +347,6 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
 
 
 def config_from_dict(data: dict, source: str = "(dict)") -> Config:
-    """Validates `data` (schema, law and its parameters); every error of it in one ConfigError, one line
-    each."""
-    errors = _law_errors(data.get("law"), source)
-    try:
-        config = load_into(Config, data, source)
-    except ConfigError as exc:
-        raise ConfigError("\n".join([*exc.message.splitlines(), *errors])) from None
-    if errors:
-        raise ConfigError("\n".join(errors))
-    _check_models(config, source)
-    try:
-        config.planner.planner_config()  # its own cross-checks, at load, not at the first tick
-    except InputError as exc:
-        raise ConfigError(f"{source}: {exc.message}") from None
-    _check_target(config, source)
-    _check_goal(config, source)
-    _check_stereo(config, source)
-    _check_oak(config, source)
-    return _replace_source(config, source)
-
-
-def _check_target(config: Config, source: str) -> None:
-    """target.family is one the detector knows, tag_id is in it, the board is sound (board_config.py)."""
-    t = config.target
-    errors = family_errors(t.family, "target.family", source)
-    if not errors and t.board is not None:
-        errors = board_errors(t.board, t.family, source, "target.board")
-        if not errors and config.camera.roi_tracking:
-            errors = [f"{source}: camera.roi_tracking: follows one tag, not a target.board; set it false"]
-        if not errors and config.law.name == "planned":  # its plan is of a fixed set of points
-            errors = [f"{source}: law.name: planned plans the corners of one tag; with a target.board the "
-                      "markers seen change from tick to tick: choose another law"]
-    elif not errors and t.tag_id >= dictionary_size(t.family):
-        errors = [f"{source}: target.tag_id: {t.tag_id} is not in {t.family} "
-                  f"(ids 0..{dictionary_size(t.family) - 1})"]
-    if errors:
-        raise ConfigError("\n".join(errors))
-
-
-def _check_goal(config: Config, source: str) -> None:
-    """The goal is a camera pose a run can end at: the control API's rule (daemon/goal_bounds.py)."""
-    pose = config.goal.camera_in_target
-    problem = goal_problem(pose.translation_m, pose.rotation_uthetadeg)
-    if problem is not None:
-        key, what = problem
-        raise ConfigError(f"{source}: goal.camera_in_target{'.' + key if key else ''}: {what}")
-
-
-def _check_stereo(config: Config, source: str) -> None:
-    cc = config.camera
-    if cc.depth_source == "stereo" and not cc.stereo:
-        raise ConfigError(f"{source}: camera.depth_source: 'stereo' needs camera.stereo: true")
-    if cc.stereo and cc.driver == "uvc":
-        raise ConfigError(f"{source}: camera.stereo: the uvc driver has one view (use oak or sim)")
-    if cc.stereo and cc.roi_tracking:  # the tracker follows one view; the right one is a band search
-        raise ConfigError(f"{source}: camera.roi_tracking: not with camera.stereo (the right view is "
-                          "searched in the left corners' epipolar band)")
-    if cc.stereo and config.target.board is not None:  # the right view is matched to one tag's corners
-        raise ConfigError(f"{source}: camera.stereo: servoes on one tag; not with a target.board")
-
-
-def _check_oak(config: Config, source: str) -> None:
-    """The OAK-only keys with an OAK; a mono camera at one of its modes and within its rate; the device's
-    AprilTag node for a family it knows, on one view."""
-    from vservo.drivers.oak import FAMILIES as OAK_FAMILIES
-    from vservo.drivers.oak import MONO_MAX_FPS, MONO_SOCKETS
-
-    cc, errors = config.camera, []
-    for key in ("oak_socket", "tag_detector"):  # set away from their defaults only for an OAK
-        value = getattr(cc, key)
-        if value != getattr(CameraConfig, key) and cc.driver != "oak":
-            errors.append(f"{source}: camera.{key}: {value!r} needs camera.driver: oak")
-    if cc.oak_socket in MONO_SOCKETS and cc.driver == "oak":
-        top = MONO_MAX_FPS.get((cc.width, cc.height))
-        modes = ", ".join(f"{w}x{h} (≤ {f:g} fps)" for (w, h), f in MONO_MAX_FPS.items())
-        if cc.stereo:
-            errors.append(f"{source}: camera.oak_socket: camera.stereo uses CAM_B and CAM_C as a pair; "
-                          "leave oak_socket at CAM_A")
-        elif top is None:
-            errors.append(f"{source}: camera.width/height: {cc.width}x{cc.height} is not a mode of the "
-                          f"{cc.oak_socket} mono camera: {modes}")
-        elif cc.rate_hz > top:
-            errors.append(f"{source}: camera.rate_hz: {cc.rate_hz:g} fps is over the {cc.oak_socket} mono "
-                          f"camera's {top:g} fps at {cc.width}x{cc.height}")
-    if cc.tag_detector == "oak-device" and cc.driver == "oak":
-        if config.target.marker_family not in OAK_FAMILIES:
-            errors.append(f"{source}: camera.tag_detector: the OAK's AprilTag node knows "
-                          f"{', '.join(OAK_FAMILIES)}, not {config.target.marker_family!r}")
-        if cc.stereo or cc.roi_tracking:
-            which = "camera.stereo" if cc.stereo else "camera.roi_tracking"
-            errors.append(f"{source}: camera.tag_detector: oak-device searches the one view on the device; "
-                          f"not with {which}")
-    if errors:
-        raise ConfigError("\n".join(errors))
-
-
-def _law_errors(law: object, source: str) -> list[str]:
-    """law.name must be a registered law and law.params its declared parameters (servo/laws/params.py)."""
-    if not isinstance(law, dict):
-        return []  # the schema reports a wrong type
-    name, params = law.get("name", LawConfig.name), law.get("params")
-    if not isinstance(name, str):
-        return []
-    if name not in REGISTERED:
-        return [f"{source}: law.name: unknown control law {name!r} (known: {', '.join(LAW_NAMES)})"]
-    if not isinstance(params, dict):
-        return []
-    return [f"{source}: law.params.{key}: {what}" for key, what in param_errors(name, params)]
-
-
-def _replace_source(config: Config, source: str) -> Config:
-    from dataclasses import replace
-
-    return replace(config, source=source)
+    """Validates `data` (every section, the law and its parameters, the rules across sections); every error
+    of it in one ConfigError, one line each."""
+    return replace(load(Config, data, source), source=source)

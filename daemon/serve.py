@@ -26,7 +26,7 @@ from vservo.daemon.api.requests import StartRequest
 from vservo.daemon.app.cell import Cell, Wrappers, law_from_config, make_safety, pipeline_settings
 from vservo.daemon.app.gc_policy import no_full_collections
 from vservo.daemon.app.run import make_loop
-from vservo.daemon.config import Config, GoalConfig, PoseConfig
+from vservo.daemon.config import Config, GoalConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
 from vservo.daemon.pipeline import Pipeline
 from vservo.daemon.service.lifecycle import ServiceLifecycle
@@ -34,6 +34,7 @@ from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.robot_link.dashboard import Dashboard
 from vservo.drivers.robot_link.proxy import supervised_robot
 from vservo.servo.errors import ConfigError, HardwareError, VservoError
+from vservo.servo.pose_setting import Pose
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason
 
@@ -80,7 +81,7 @@ class ServoDaemon:
         name = req.law or c.law.name
         law = replace(c.law, name=name, params=c.law.params if name == c.law.name else {})
         goal = c.goal if req.goal is None else GoalConfig(
-            PoseConfig(tuple(req.goal.translation_m), tuple(req.goal.rotation_uthetadeg)))
+            Pose(tuple(req.goal.translation_m), tuple(req.goal.rotation_uthetadeg)))
         return replace(c, law=law, goal=goal, target=replace(c.target, tag_id=req.target_id))
 
     def _pipeline_for(self, cell: Cell, req: StartRequest) -> tuple[Config, Pipeline]:

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from vservo.servo.errors import InputError, excerpt
+from vservo.servo.errors import ConfigError, InputError, excerpt
 
 try:  # libyaml's parser (C) with PyYAML's safe constructor; the same results, 10× faster
     _BaseLoader: type = yaml.CSafeLoader
@@ -177,3 +177,18 @@ def read_yaml(path: str | Path, what: str, *, error: type[InputError] = InputErr
     """`read_text` then `parse_yaml`: a user's YAML (or JSON) file, bounded and strict."""
     return parse_yaml(read_text(path, what, error=error, max_bytes=max_bytes), str(path), error=error,
                       max_nodes=max_nodes)
+
+
+def read_mapping(path: str | Path, what: str) -> dict:
+    """A config, calibration or board file (`what` names it in errors): a mapping at the top level, read
+    by read_yaml; ConfigError otherwise."""
+    data = read_yaml(path, what, error=ConfigError)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections at the top level")
+    return data
+
+
+def resolve_beside(name: str, config_path: Path) -> Path:
+    """A file named in a config: `~` expanded, a relative path taken from the config file's folder."""
+    path = Path(name).expanduser()
+    return path if path.is_absolute() else (config_path.parent / path).resolve()

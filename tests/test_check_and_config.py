@@ -179,7 +179,7 @@ def test_config_show_prints_the_effective_config_with_units():
     shown = yaml.safe_load(proc.stdout)  # the unit comments are YAML comments
     config = load_config(REPO / "config" / "sim.yaml", ["robot.model=ur10e", "law.gain=0.7"])
     assert shown["robot"]["model"] == "ur10e" and shown["law"]["gain"] == 0.7
-    assert shown["limits"]["joint_margin_deg"] == pytest.approx(config.limits.joint_margin_deg)  # a default
+    assert shown["limits"]["joint_margin_deg"] == pytest.approx(np.degrees(config.limits.joint_margin_rad))
     assert "  max_angular_deg_s: 45.0  # deg/s" in proc.stdout.splitlines()
     assert "  rate_hz: 30.0  # Hz" in proc.stdout.splitlines()
     assert unit_of("max_linear_accel_m_s2") == "m/s²" and unit_of("tag_id") is None

@@ -141,7 +141,7 @@ def test_set_of_a_section_merges_into_it(tmp_path):
     path.write_text("limits:\n  max_linear_m_s: 0.05\n  max_angular_deg_s: 10\n")
     config = load_config(path, ["limits={max_linear_m_s: 0.04}"])
     assert config.limits.max_linear_m_s == 0.04
-    assert config.limits.max_angular_deg_s == 10.0  # the file's stricter value, not the default 45
+    assert config.limits.max_angular_rad_s == pytest.approx(np.deg2rad(10.0))  # the file's, not 45
     path.write_text("sim:\n  start_offset:\n    translation_m: [0, 0, 0.1]\n"
                     "    rotation_uthetadeg: [1, 2, 3]\n")
     nested = load_config(path, ["sim={start_offset: {translation_m: [0.01, 0, 0]}}"])
@@ -181,21 +181,23 @@ def test_every_declared_law_parameter_is_one_the_law_takes():
     import inspect
 
     from vservo.servo.laws import registry
-    from vservo.servo.laws.params import LAW_PARAMS
+    from vservo.servo.laws.params import LAW_PARAMS, param_errors
+    from vservo.servo.schema import file_fields
 
-    def inside(spec):
-        if spec.kind is bool:
-            return True
-        if spec.choices:
-            return spec.choices[0]
-        lo = spec.ge if spec.ge is not None else spec.gt
-        hi = spec.le if spec.le is not None else spec.lt
-        return (lo + hi) // 2 if spec.kind is int else (lo + hi) / 2
+    def inside(f):
+        m = f.metadata
+        if m.get("choices"):
+            return m["choices"][0]
+        lo = m["ge"] if m.get("ge") is not None else m.get("gt")
+        if lo is None:
+            return True  # a flag
+        hi = m["le"] if m.get("le") is not None else m["lt"]
+        return (lo + hi) / 2
 
     for name in registry.REGISTERED:
-        for key, spec in LAW_PARAMS[name].items():
-            value = inside(spec)
-            assert spec.check(value) is None
+        for key, f in file_fields(LAW_PARAMS[name]).items():
+            value = inside(f)
+            assert param_errors(name, {key: value}) == []
             law = registry.make_law(name, gain=1.0, **{key: value})
             assert law.step  # built
         law = registry.make_law(name)
@@ -205,7 +207,7 @@ def test_every_declared_law_parameter_is_one_the_law_takes():
         if name == "planned":  # its planner keys come from the planner: section, wired as `config`, and
             # its clock step from loop.command_timeout_s
             accepted -= {"planner", "robot", "config", "limits", "max_clock_step_s"}
-        assert accepted == set(LAW_PARAMS[name]), name
+        assert accepted == set(file_fields(LAW_PARAMS[name])), name
 
 
 def test_make_law_refuses_bad_parameters_itself():
@@ -265,10 +267,12 @@ def _number_keys(cls: type, path: tuple = ()) -> list[tuple[tuple, type]]:
     import types
     import typing
 
+    from vservo.servo.schema import file_fields
+
     keys = []
     hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        tp, where = hints[f.name], (*path, f.name)
+    for key, f in file_fields(cls).items():
+        tp, where = hints[f.name], (*path, key)
         if typing.get_origin(tp) in (typing.Union, types.UnionType):
             tp = next(a for a in typing.get_args(tp) if a is not type(None))
         if typing.get_origin(tp) is tuple:
@@ -328,10 +332,10 @@ def test_the_magnitude_bound_keeps_every_integer_up_to_it():
                                              (".5e1", 5.0), ("-0.5e+0", -0.5), ("1_0e2", 1000.0)])
 def test_scientific_notation_is_a_number_in_files_and_overrides(tmp_path, text, value):
     path = tmp_path / "cell.yaml"
-    path.write_text(f"limits:\n  workspace_min_m: [{text}, -1, -1]\n")
-    assert load_config(path).limits.workspace_min_m[0] == value
+    path.write_text(f"sim:\n  home_q_deg: [{text}, -90, 90, -90, -90, 0]\n")  # a number without bounds
+    assert load_config(path).sim.home_q_deg[0] == value
     assert load_config(REPO / "config" / "sim.yaml",
-                       [f"limits.workspace_max_m=[{text}, 1, 1]"]).limits.workspace_max_m[0] == value
+                       [f"sim.home_q_deg=[0, -90, 90, -90, -90, {text}]"]).sim.home_q_deg[5] == value
 
 
 def test_a_quoted_exponent_stays_a_string_and_an_overflowing_one_is_refused(tmp_path):

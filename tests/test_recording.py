@@ -790,7 +790,8 @@ def test_no_recording_is_created_for_a_config_the_cell_refuses(tmp_path):
                            "--record", str(run)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "limits: safety limits:" in lines[0], proc.stderr
+    assert len(lines) == 1 and "limits.workspace_min_m: must be below workspace_max_m" in lines[0], \
+        proc.stderr
     assert not run.exists()
 
 

@@ -305,13 +305,11 @@ def test_limits_reject_a_horizon_shorter_than_the_braking_time() -> None:
 
 
 def test_limits_from_config_convert_degrees() -> None:
-    class Cfg:
-        max_linear_m_s = 0.2
-        max_angular_deg_s = 30.0
-        joint_margin_deg = 10.0
-        workspace_min_m = (-0.4, -0.4, 0.0)
+    from vservo.servo.schema import load
 
-    limits = SafetyLimits.from_config(Cfg())
+    section = {"max_linear_m_s": 0.2, "max_angular_deg_s": 30.0, "joint_margin_deg": 10.0,
+               "workspace_min_m": [-0.4, -0.4, 0.0]}
+    limits = load(SafetyLimits, section, "cell.yaml", "limits")
     assert limits.max_angular_rad_s == pytest.approx(math.radians(30.0))
     assert limits.joint_margin_rad == pytest.approx(math.radians(10.0))
     assert limits.workspace_min_m == (-0.4, -0.4, 0.0) and limits.max_linear_m_s == 0.2

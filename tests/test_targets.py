@@ -338,11 +338,11 @@ def test_a_touching_grids_candidate_pairs_are_its_neighbours_only() -> None:
 
 
 def test_a_board_with_an_id_out_of_range_is_refused_before_its_geometry(monkeypatch) -> None:
-    from vservo.daemon.board_config import BoardConfig, GridConfig, board_errors
+    from vservo.daemon.board_config import BoardConfig, GridConfig
 
     def never(self, tol_m=1e-9):
         raise AssertionError("the overlap check ran on a board whose ids are wrong")
 
     monkeypatch.setattr(Board, "overlapping", never)
-    board = BoardConfig(grid=GridConfig(rows=100, cols=100, marker_size_m=0.01, gap_m=0.002))
-    assert board_errors(board, "36h11", "b.yaml", "") == ["b.yaml: grid: id 587 is not in 36h11 (ids 0..586)"]
+    board = BoardConfig(grid=GridConfig(rows=100, cols=100, marker_size_m=0.01, gap_m=0.002), family="36h11")
+    assert list(board.problems()) == [("grid", "id 587 is not in 36h11 (ids 0..586)")]

@@ -25,6 +25,7 @@ from vservo.servo.laws.registry import make_law
 from vservo.servo.safety.filter import SafetyFilter
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.watchdogs import age_limit_s
+from vservo.servo.schema import SettingsError
 from vservo.servo.se3 import inv
 from vservo.servo.target import Board
 
@@ -98,11 +99,10 @@ def law_from_config(config: Config) -> ControlLaw:
 def make_limits(config: Config, arm: URModel | None = None) -> SafetyLimits:
     """The safety limits of the config for `arm` (default: robot.model): its joint limits."""
     arm = arm or get_model(config.robot.model)
-    period = 1.0 / config.camera.rate_hz
     try:
-        return SafetyLimits.from_config(config.limits, model=arm, period_s=period, max_dt_s=max(0.1, period))
-    except ConfigError as exc:
-        raise ConfigError(f"{config.source}: limits: {exc.message}") from None
+        return config.limits.for_arm(arm, 1.0 / config.camera.rate_hz)
+    except SettingsError as exc:
+        raise SettingsError([(f"limits.{k}", m) for k, m in exc.problems], config.source) from None
 
 
 def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:

@@ -37,10 +37,10 @@ def _goal(recording: Recording) -> Goal | None:
     size = _config_value(recording, "target", "tag_size_m")
     if X_TD is None or size is None:
         return None
-    from vservo.daemon.config import PoseConfig
     from vservo.daemon.pipeline import goal_from_pose
+    from vservo.servo.pose_setting import Pose
 
-    pose = PoseConfig(tuple(X_TD["translation_m"]), tuple(X_TD["rotation_uthetadeg"])).matrix()
+    pose = Pose(tuple(X_TD["translation_m"]), tuple(X_TD["rotation_uthetadeg"])).matrix()
     return goal_from_pose(recording.frames[0].camera, inv(pose), float(size))
 
 

@@ -40,10 +40,10 @@ def _target(args: argparse.Namespace):
     from vservo.servo.target import Board
 
     if args.board:
-        from vservo.daemon.board_config import family_errors, load_board
+        from vservo.daemon.board_config import DETECTOR_FAMILIES, family_refusal, load_board
 
-        if errors := family_errors(args.family, "--family", "target render"):
-            raise InputError(errors[0])
+        if args.family not in DETECTOR_FAMILIES:
+            raise InputError(f"target render: --family: {family_refusal(args.family)}")
         board, family, _ = load_board(args.board, args.family)
         return board, family
     if args.config:
@@ -54,11 +54,11 @@ def _target(args: argparse.Namespace):
         t = config.target
         board = target_board(config) or Board([t.tag_id], [t.tag_size_m], [np.eye(4)])
         return board, t.marker_family
-    from vservo.daemon.board_config import family_errors
+    from vservo.daemon.board_config import DETECTOR_FAMILIES, family_refusal
     from vservo.drivers.tag_conventions import dictionary_size
 
-    if errors := family_errors(args.family, "--family", "target render"):
-        raise InputError(errors[0])
+    if args.family not in DETECTOR_FAMILIES:
+        raise InputError(f"target render: --family: {family_refusal(args.family)}")
     if not 0 <= args.tag_id < dictionary_size(args.family) or not 0 < args.tag_size_mm <= 2000:
         raise InputError(f"target render: --tag-id must be within 0..{dictionary_size(args.family) - 1} and "
                          "--tag-size-mm within 0..2000")

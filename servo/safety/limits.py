@@ -1,15 +1,17 @@
-"""The limits the safety filter enforces, validated once when the daemon loads its config."""
+"""The limits the safety filter enforces: each declared once, with its bounds and the unit a config gives
+it in (servo/schema.py), checked when a config is loaded and whenever limits are made in code."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from collections.abc import Iterator
+from dataclasses import dataclass, fields, replace
 from functools import cached_property
 
 import numpy as np
 
-from vservo.servo.errors import ConfigError
 from vservo.servo.kinematics import MODELS, URModel
+from vservo.servo.schema import file_key, setting, validate
 
 Vec = tuple[float, ...]
 _DEFAULT_ARM = MODELS["ur5e"]  # the joint limits below are the model's: no second copy
@@ -17,7 +19,8 @@ _DEFAULT_ARM = MODELS["ur5e"]  # the joint limits below are the model's: no seco
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """SI units. Accelerations and jerks may be math.inf (off); jerks None (off).
+    """SI units; a config's `limits:` section gives them in its units (degrees). Accelerations may be
+    math.inf (off) when set in code; jerks None (off).
 
     The position limits are enforced by prediction over `horizon_s`: a joint (TCP coordinate) moving
     toward its limit (wall) is slowed so that q + q̇·horizon stays `joint_margin_rad` inside the limit
@@ -25,53 +28,73 @@ class SafetyLimits:
     be at least max_linear/max_linear_accel and max_angular/max_angular_accel.
     """
 
-    max_linear_m_s: float = 0.25
-    max_angular_rad_s: float = math.radians(45.0)
-    max_linear_accel_m_s2: float = 0.5
-    max_angular_accel_rad_s2: float = math.radians(90.0)
-    max_linear_jerk_m_s3: float | None = None
-    max_angular_jerk_rad_s3: float | None = None
-    workspace_min_m: Vec = (-0.85, -0.85, -0.05)  # TCP box in B
-    workspace_max_m: Vec = (0.85, 0.85, 1.0)
-    joint_margin_rad: float = 0.1  # MoveIt Servo's default margin
-    horizon_s: float = 0.5
-    singularity_slow: float = 17.0  # MoveIt Servo: lower_singularity_threshold
-    singularity_stop: float = 30.0  # MoveIt Servo: hard_stop_singularity_threshold
-    joint_speed_fraction: float = 0.5  # of the datasheet joint speed limits
-    period_s: float = 1.0 / 30.0  # nominal control period (first tick after reset)
-    max_dt_s: float = 0.1  # a longer gap between ticks counts as this long for the accel limit
-    q_min_rad: Vec = _DEFAULT_ARM.q_min  # the arm's joint limits: set by from_config(model=...)
-    q_max_rad: Vec = _DEFAULT_ARM.q_max
-    qd_max_rad_s: Vec = _DEFAULT_ARM.qd_max
+    max_linear_m_s: float = setting(default=0.25, gt=0.0, le=1.0, help="TCP speed cap")
+    max_angular_rad_s: float = setting(default=math.radians(45.0), gt=0.0, le=180.0, unit="deg/s",
+                                       help="TCP angular speed cap")
+    max_linear_accel_m_s2: float = setting(default=0.5, gt=0.0, le=10.0)
+    max_angular_accel_rad_s2: float = setting(default=math.radians(90.0), gt=0.0, le=1000.0, unit="deg/s²")
+    max_linear_jerk_m_s3: float | None = setting(default=None, file=False)
+    max_angular_jerk_rad_s3: float | None = setting(default=None, file=False)
+    workspace_min_m: Vec = setting(length=3, default=(-0.85, -0.85, -0.05), help="TCP box in the base frame")
+    workspace_max_m: Vec = setting(length=3, default=(0.85, 0.85, 1.0))
+    joint_margin_rad: float = setting(default=0.1, ge=0.0, le=45.0, unit="deg",
+                                      help="joints are slowed to stay this far inside their limits")
+    horizon_s: float = setting(default=0.5, gt=0.0, le=5.0, help="joint and wall prediction")
+    singularity_slow: float = setting(default=17.0, ge=1.0, help="Jacobian condition number where the "
+                                      "slow-down starts (MoveIt Servo's lower_singularity_threshold)")
+    singularity_stop: float = setting(default=30.0, ge=1.0, help="... and where motion toward the "
+                                      "singularity stops (hard_stop_singularity_threshold)")
+    joint_speed_fraction: float = setting(default=0.5, gt=0.0, le=1.0,
+                                          help="of the datasheet joint speed limits")
+    period_s: float = setting(default=1.0 / 30.0, file=False)  # nominal control period (first tick)
+    max_dt_s: float = setting(default=0.1, file=False)  # a longer gap counts as this long (accel limit)
+    q_min_rad: Vec = setting(default=_DEFAULT_ARM.q_min, file=False)  # the arm's joint limits
+    q_max_rad: Vec = setting(default=_DEFAULT_ARM.q_max, file=False)
+    qd_max_rad_s: Vec = setting(default=_DEFAULT_ARM.qd_max, file=False)
 
     def __post_init__(self) -> None:
+        validate(self)
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """What breaks the rules across fields (and the bounds of the fields code sets), by file key."""
         for f in fields(self):
             value = getattr(self, f.name)
             values = value if isinstance(value, tuple) else (value,)
             if any(v is not None and (math.isnan(v) or (v < 0 and not f.name.startswith(("q_", "work"))))
                    for v in values):
-                raise ConfigError(f"safety limits: {f.name} = {value} is not a valid value")
-        _require(len(self.workspace_min_m) == 3 == len(self.workspace_max_m),
-                 "workspace corners need 3 values")
-        _require(all(lo < hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)),
-                 "workspace_min_m must be below workspace_max_m on every axis")
-        _require(len(self.q_min_rad) == len(self.q_max_rad) == len(self.qd_max_rad_s) == 6, "six joints")
-        _require(all(lo + 2 * self.joint_margin_rad < hi
-                     for lo, hi in zip(self.q_min_rad, self.q_max_rad, strict=True)),
-                 "joint_margin_rad leaves no room between the joint limits")
+                yield file_key(f), f"{value} is not a valid value"
+        if not (len(self.workspace_min_m) == 3 == len(self.workspace_max_m)):
+            yield "workspace_min_m", "workspace corners need 3 values"
+        elif not all(lo < hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
+            yield "workspace_min_m", "must be below workspace_max_m on every axis"
+        if not len(self.q_min_rad) == len(self.q_max_rad) == len(self.qd_max_rad_s) == 6:
+            yield "", "the arm's limits need six joints"
+        elif not all(lo + 2 * self.joint_margin_rad < hi
+                     for lo, hi in zip(self.q_min_rad, self.q_max_rad, strict=True)):
+            yield "joint_margin_deg", "leaves no room between the joint limits"
         for name in ("max_linear_m_s", "max_angular_rad_s", "max_linear_accel_m_s2",
                      "max_angular_accel_rad_s2", "horizon_s", "period_s", "max_dt_s", "joint_speed_fraction"):
-            _require(getattr(self, name) > 0, f"{name} must be positive")
-        _require(math.isfinite(self.max_linear_m_s) and math.isfinite(self.max_angular_rad_s),
-                 "speed caps must be finite")
-        _require(1.0 <= self.singularity_slow < self.singularity_stop,
-                 "need 1 <= singularity_slow < singularity_stop")
-        _require(self.period_s <= self.max_dt_s <= self.horizon_s, "need period_s <= max_dt_s <= horizon_s")
+            if not getattr(self, name) > 0:
+                yield _key(name), "must be positive"
+        if not (math.isfinite(self.max_linear_m_s) and math.isfinite(self.max_angular_rad_s)):
+            yield "max_linear_m_s", "speed caps must be finite"
+        if not 1.0 <= self.singularity_slow < self.singularity_stop:
+            yield "singularity_slow", (f"{self.singularity_slow:g} must be below singularity_stop "
+                                       f"{self.singularity_stop:g} (and at least 1)")
+        if not self.period_s <= self.max_dt_s <= self.horizon_s:
+            yield "horizon_s", (f"{self.horizon_s:g} s is shorter than the control period "
+                                f"{self.period_s:g} s or its longest step {self.max_dt_s:g} s")
         brake = max(self.max_linear_m_s / self.max_linear_accel_m_s2,
                     self.max_angular_rad_s / self.max_angular_accel_rad_s2)
-        _require(self.horizon_s >= brake,
-                 f"horizon_s = {self.horizon_s:g} s is shorter than the braking time {brake:g} s "
-                 "(max speed / max accel)")
+        if self.horizon_s < brake:
+            yield "horizon_s", (f"{self.horizon_s:g} s is shorter than the braking time {brake:g} s "
+                                "(max speed / max accel)")
+
+    def for_arm(self, model: URModel, period_s: float) -> SafetyLimits:
+        """These limits with `model`'s joint position and speed limits and the control period (s) of the
+        camera rate (a longer gap between ticks counts as max(0.1 s, one period))."""
+        return replace(self, q_min_rad=model.q_min, q_max_rad=model.q_max, qd_max_rad_s=model.qd_max,
+                       period_s=period_s, max_dt_s=max(0.1, period_s))
 
     # the arrays the filter reads every tick: built once per (immutable) limits object, read-only
     @cached_property
@@ -103,26 +126,6 @@ class SafetyLimits:
     def qd_cap(self) -> np.ndarray:
         return _frozen(self.joint_speed_fraction * np.asarray(self.qd_max_rad_s, dtype=float))
 
-    @classmethod
-    def from_config(cls, cfg: object, model: URModel | None = None, **extra: object) -> SafetyLimits:
-        """From the daemon's `limits:` config section (config units: degrees, m), the arm `model`'s joint
-        position and speed limits, plus `extra` values in SI (e.g. the control period, which comes from
-        the camera rate). Keys the section does not have keep their defaults, so the config can grow one
-        key at a time."""
-        given: dict[str, object] = {}
-        if model is not None:
-            given.update(q_min_rad=model.q_min, q_max_rad=model.q_max, qd_max_rad_s=model.qd_max)
-        for f in fields(cls):
-            deg_name = f.name.replace("_rad", "_deg")
-            if deg_name != f.name and hasattr(cfg, deg_name):
-                value = getattr(cfg, deg_name)
-                given[f.name] = None if value is None else _deg2rad(value)
-            elif hasattr(cfg, f.name):
-                value = getattr(cfg, f.name)
-                given[f.name] = tuple(float(v) for v in value) if isinstance(value, list | tuple) else value
-        given.update(extra)
-        return cls(**given)  # type: ignore[arg-type]
-
 
 def _frozen(values: object) -> np.ndarray:
     a = np.array(values, dtype=float)
@@ -130,12 +133,5 @@ def _frozen(values: object) -> np.ndarray:
     return a
 
 
-def _deg2rad(value: object) -> object:
-    if isinstance(value, list | tuple):
-        return tuple(math.radians(float(v)) for v in value)
-    return math.radians(float(value))  # type: ignore[arg-type]
-
-
-def _require(ok: bool, message: str) -> None:
-    if not ok:
-        raise ConfigError(f"safety limits: {message}")
+def _key(name: str) -> str:
+    return next(file_key(f) for f in fields(SafetyLimits) if f.name == name)
