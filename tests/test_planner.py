@@ -4,6 +4,7 @@ and closed forms, and the paper's findings on the scenarios (fixed seeds: the ru
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -340,6 +341,13 @@ def test_joint_limit_case_needs_the_joint_potential() -> None:
     with pytest.raises(PlanningError) as exc:
         plan_known(*args, PlannerConfig(target="known", chi=0.0), robot, sc.robot.q0)
     assert exc.value.reason == "joint-limit" and "q4" in exc.value.message
+    # which end, and by how much: the value, its distance beyond the limit and the limit agree
+    found = re.search(r"q4 at waypoint \d+: (-?\d+\.\d\d)° is (\d+\.\d\d)° beyond its upper limit "
+                      r"(-?\d+\.\d\d)°", exc.value.message)
+    assert found, exc.value.message
+    value, excess, limit = (float(g) for g in found.groups())
+    assert limit == pytest.approx(np.rad2deg(sc.robot.q_max[3]), abs=0.005) and excess > 0
+    assert value - limit == pytest.approx(excess, abs=0.011)  # each printed to 0.005°
     cfg = PlannerConfig(target="known", chi=1.0, joint_margin_rad=np.deg2rad(3.0),
                         joint_influence_rad=np.deg2rad(10.0))
     plan = plan_known(*args, cfg, robot, sc.robot.q0)
@@ -395,6 +403,14 @@ def test_a_plan_the_safety_limits_refuse_ends_before_any_motion(change: dict, re
     with pytest.raises(PlanningError) as exc:
         check_plan(plan, robot, limits)
     assert exc.value.reason == reason
+    if reason == "joint-limit":  # which end of which joint, and how far (here q0 itself is beyond it)
+        found = re.search(r"joint q3 within the (\d+\.\d)° safety margin of its limits: (-?\d+\.\d\d)° is "
+                          r"(\d+\.\d\d)° (beyond|inside) its upper limit 125\.00°", exc.value.message)
+        assert found, exc.value.message
+        margin, value, gap = (float(g) for g in found.groups()[:3])
+        sign = 1.0 if found.group(4) == "beyond" else -1.0
+        assert margin == pytest.approx(np.rad2deg(limits.joint_margin_rad), abs=0.05)
+        assert value - 125.0 == pytest.approx(sign * gap, abs=0.011)
 
 
 def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vservo.servo.planning.planner import Plan, PlanningError, RobotKinematics
+from vservo.servo.planning.planner import Plan, PlanningError, RobotKinematics, beyond_limit
 from vservo.servo.safety.limits import SafetyLimits
 
 
@@ -26,8 +26,11 @@ def check_plan(plan: Plan, robot: RobotKinematics, limits: SafetyLimits) -> None
         out = (q < lo) | (q > hi)
         if np.any(out):
             j = int(np.argmax(out))
-            raise PlanningError(f"plan refused: waypoint {k} puts joint q{j + 1} at {np.rad2deg(q[j]):.1f}°, "
-                                "within the safety margin of its limit", reason="joint-limit")
+            where = beyond_limit(float(q[j]), float(limits.q_lo[j]), float(limits.q_hi[j]))
+            margin = np.rad2deg(limits.joint_margin_rad)
+            raise PlanningError(f"plan refused: waypoint {k} puts joint q{j + 1} within the {margin:.1f}° "
+                                f"safety margin of its limits: {where}",
+                                reason="joint-limit")
         cond = float(np.linalg.cond(robot.jacobian(q)))
         if cond >= limits.singularity_stop:
             raise PlanningError(f"plan refused: waypoint {k} is near a singularity (condition {cond:.1f} ≥ "

@@ -319,6 +319,14 @@ def _check_joints(Q: Array, robot: RobotKinematics) -> None:
     out = (lo > Q) | (hi < Q)
     if np.any(out):
         k, j = (int(v) for v in np.argwhere(out)[0])
-        raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k} "
-                            f"({np.rad2deg(Q[k, j]):.1f}° outside [{np.rad2deg(lo[j]):.1f}°, "
-                            f"{np.rad2deg(hi[j]):.1f}°])", reason="joint-limit")
+        where = beyond_limit(float(Q[k, j]), float(lo[j]), float(hi[j]))
+        raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k}: "
+                            f"{where}", reason="joint-limit")
+
+
+def beyond_limit(q: float, lo: float, hi: float) -> str:
+    """Where joint angle q (rad) is against the range [lo, hi]: which end, and by how much (degrees)."""
+    end, limit = ("upper", hi) if abs(q - hi) < abs(q - lo) else ("lower", lo)
+    gap = np.rad2deg(q - limit) * (1.0 if end == "upper" else -1.0)  # > 0: beyond the end
+    where = f"{gap:.2f}° beyond" if gap > 0 else f"{-gap:.2f}° inside"
+    return f"{np.rad2deg(q):.2f}° is {where} its {end} limit {np.rad2deg(limit):.2f}°"
