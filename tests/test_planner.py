@@ -300,6 +300,32 @@ def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(la
     assert fixed.max_tracking_error_px > 20.0
 
 
+def test_the_switch_to_ibvs_at_the_end_of_the_plan_keeps_the_secant_correction(large) -> None:
+    """After the plan the law is classic IBVS on the goal, with the model it learned along the plan (and
+    goes on learning): in the bad case (50 % intrinsics error, d̂* = 0.7 m) the error to the goal falls
+    from the switch on. Without the correction it rose from 1.9 to 9.9 px and took 409 more ticks."""
+    from vservo.servo.laws.planned import PlannedIBVS
+
+    case = large.calibration_cases[2]
+    law = PlannedIBVS(0.5, **{"period_s": 0.05, **large.planner, "d_star_m": case.d_star_m})
+    tracking = []
+    step = law.step
+
+    def spy(obs, goal):
+        out = step(obs, goal)
+        tracking.append(bool(out.diagnostics["tracking"]))
+        return out
+
+    law.step = spy
+    r = run_scenario(large, law, RunConfig(seed=1, intrinsics_error=case.intrinsics_error))
+    assert r.converged, r.failure
+    end = tracking.index(False)  # the first tick after the plan
+    assert not any(tracking[end:])
+    after = r.error_px[end:]
+    assert np.max(after) <= after[0] + 0.05  # 0.05 px: one tick's step at the switch, not a rise
+    assert len(after) < 150  # 58 ticks to converge (10 of them settling), against 409 before
+
+
 def test_secant_update_learns_the_true_response_along_the_directions_moved() -> None:
     """servo/planning/secant.py: image motion from a true model L̂ + D; after windows along enough twist
     directions Δ = D (Broyden with β = 1 on a linear map), and each update makes its window exact."""

@@ -4,7 +4,8 @@ At its first step the law plans from the first observation (known target: the ta
 target: the homography between the first and the goal image), then tracks the C² image trajectory
 s*(t) with T_c = −λ e + L̂⁺ ∂s*/∂t, e = L̂⁺ (s − s*(t)) and L̂ at the current desired point (eq. (33)
 and following). After the end of the trajectory it is classic IBVS on the final goal (s* = goal,
-∂s*/∂t = 0). A plan that cannot be made, or that the safety limits (given with the robot kinematics)
+∂s*/∂t = 0), with the same model: L̂, plus the secant correction Δ when it is on, which goes on
+learning. A plan that cannot be made, or that the safety limits (given with the robot kinematics)
 refuse along its joint path, raises PlanningError before any twist is returned."""
 
 from __future__ import annotations
@@ -154,19 +155,16 @@ class PlannedIBVS(GainLaw):
             self._start(observation, goal)
             s_star, ds_star, Z_star, tracking = self._desired(0.0, goal, cam)
         L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
-        if tracking:  # the secant correction of L̂ along the plan (servo/planning/secant.py; β = 0: off)
-            self.secant.observe(uv.ravel(), observation.t)
-            L_model = self.secant.model(L)
-        else:  # classic IBVS on the final goal with the paper's L̂
-            L_model = L
+        # the secant correction of L̂ (servo/planning/secant.py; β = 0: off), along the plan and after it
+        self.secant.observe(uv.ravel(), observation.t)
+        L_model = self.secant.model(L)
         L_pinv = pinv_svd(L_model)[0]  # np.linalg.pinv, bit for bit
         e = L_pinv @ (uv - s_star).ravel()
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
         rms = rms_error_px(uv, self.goal_cache.views(goal, cam).uv)
         out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
                           replans=float(self.replans), plan_time_s=self.plan_time_s)
-        if tracking:
-            self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
+        self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
         return out
 
 
