@@ -159,3 +159,24 @@ def test_the_daemon_builds_planned_from_the_planner_section() -> None:
                                        max_replans=1)
     assert law.robot is not None and law.limits is not None  # the plan is checked against the limits
 
+
+
+def test_the_warm_up_tick_of_a_planned_cell_does_not_plan(caplog) -> None:
+    """The cell's warm-up tick (daemon/app/cell.py warm_up) runs before the robot is connected, with a
+    neutral robot state (q = 0): `planned` planned from it, a plan refused at the singularity of q = 0,
+    and logged a PlanningError on every planned run. It is warmed up as classic IBVS now."""
+    from vservo.daemon.app.cell import warm_up
+
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    law = PlannedIBVS(1.0, robot=RobotKinematics(ur5e.fk, ur5e.jacobian, limits.q_lo, limits.q_hi, X_EC),
+                      limits=limits, target="known", waypoints=100, period_s=1.0 / RATE)
+    settings = PipelineSettings(tag_id=0, tag_size_m=TAG, X_EC=X_EC, X_TD=X_TD, converge_px=0.01,
+                                converge_frames=3, tag_lost_timeout_s=0.3)
+    pipeline = Pipeline(ScriptedDetector(), law, SafetyFilter(limits), settings)
+    planned = []
+    make = law.make_plan
+    law.make_plan = lambda *a: planned.append(a) or make(*a)
+    with caplog.at_level("WARNING"):
+        warm_up(pipeline, ClockCamera().read(1.0))
+    assert not planned and law.plan is None
+    assert not [r for r in caplog.records if "warm-up" in r.getMessage()], caplog.text

@@ -154,7 +154,11 @@ def warm_up(pipeline: Pipeline, frame: Frame) -> None:
     """One tick on the first frame before the robot is connected (so before the RTDE watchdog is
     armed), its result dropped: the first detection and law step pay one-time costs (lazy imports,
     OpenCV and BLAS set-up, 50–65 ms measured) that would otherwise fall on the first servo tick. The
-    robot state is a neutral one (base pose, at rest); the pipeline is reset afterwards."""
+    robot state is a neutral one (base pose, at rest); the pipeline is reset afterwards. A law that plans
+    (`planned`) is warmed up as classic IBVS: a plan from that neutral state would mean nothing (its joint
+    path starts at q = 0, a singularity) and would take a while."""
+    if pipeline.plans_ahead:
+        pipeline = Pipeline(pipeline.detector, make_law("ibvs"), pipeline.safety, pipeline.settings)
     rest = RobotState(q=np.zeros(6), qd=np.zeros(6), X_BE=np.eye(4), V_B=np.zeros(6), timestamp=0.0,
                       t_received=frame.t_capture)
     try:
