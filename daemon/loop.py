@@ -22,6 +22,7 @@ from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.planned import PlannedIBVS
+from vservo.servo.planning.planner import PlanningError
 from vservo.servo.safety.blockage import Blockage
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
 from vservo.servo.stop_reason import Outcome, StopCode, StopReason, first_reason
@@ -237,6 +238,9 @@ class ServoLoop:
                 if reason:
                     converged = reason.code is StopCode.CONVERGED
                     break
+        except PlanningError as exc:  # no admissible plan: the arm stops, the run ends holding (a summary)
+            log.error("%s", exc.message)
+            reason = exc.stop_reason
         except BaseException as exc:  # a VservoError (hardware) or a bug: either way the arm stops first
             if isinstance(exc, VservoError):
                 log.error("%s", exc.message)

@@ -8,7 +8,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from tests.test_loop_safety import (
     RATE,
@@ -25,7 +24,7 @@ from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.servo import ur5e
 from vservo.servo.laws.planned import PlannedIBVS
-from vservo.servo.planning.planner import PlanningError, RobotKinematics
+from vservo.servo.planning.planner import RobotKinematics
 from vservo.servo.safety import SafetyFilter, SafetyLimits
 
 _SIM_YAML = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
@@ -54,11 +53,11 @@ def test_a_plan_refused_by_the_safety_limits_stops_the_run_before_any_motion() -
     limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1, workspace_max_m=(0.85, 0.85, 0.2))
     run, _, robot, sm, channel = _run(limits)
     try:
-        with pytest.raises(PlanningError) as exc:
-            run()
+        summary = run()  # a summary with the reason, never an exception
     finally:
         channel.close()
-    assert exc.value.reason == "workspace" and "\n" not in exc.value.message
+    assert not summary.converged and summary.stop_reason == "plan-refused:workspace", summary
+    assert summary.stop_message.startswith("plan refused: waypoint") and "\n" not in summary.stop_message
     assert robot.moving_twists() == 0
     # nothing is broken and nothing moved: the run holds (another goal may be tried), no fault latched
     assert sm.state is State.HOLDING and sm.history[-1].code == "plan-refused"

@@ -31,10 +31,10 @@ def _config(law: str, host: str):
 
 
 def test_planned_converges_where_ibvs_fails_with_every_corner_in_view_and_inside_the_limits(tmp_path):
-    ibvs = run_once(_config("ibvs", "127.0.0.51"))
+    ibvs = run_once(_config("ibvs", "127.0.0.105"))
     assert not ibvs.converged and ibvs.final_error_px > 50.0, ibvs
 
-    config = _config("planned", "127.0.0.52")
+    config = _config("planned", "127.0.0.106")
     summary = run_once(config, record=str(tmp_path / "planned.mcap"))
     assert summary.converged and summary.law == "planned", summary
     dist_m, angle_rad = final_camera_error(config, np.asarray(summary.final_q))
@@ -57,3 +57,23 @@ def test_planned_converges_where_ibvs_fails_with_every_corner_in_view_and_inside
     assert np.all(q >= limits.q_lo) and np.all(q <= limits.q_hi)
     p = np.array([s.X_BE[:3, 3] for s in states])
     assert np.all(p >= limits.lower_box) and np.all(p <= limits.upper_box)
+
+
+def test_vservo_run_json_prints_the_summary_of_a_refused_plan_and_exits_1():
+    """The shipped start offset puts a corner 6.7 px from the image edge, inside the planner's 20 px
+    margin: the plan is refused before anything moves. `vservo run --json` prints the summary with the
+    reason on stdout (it printed nothing: the refusal was raised as an error) and exits 1."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "vservo", "run", "--config", str(REPO / "config" / "sim.yaml"), "--json",
+         "--set", "robot.host=127.0.0.107", "--set", "law.name=planned"],
+        cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["stop_reason"] == "plan-refused:start-not-admissible", summary
+    assert "outside the acceptable set" in summary["stop_message"] and summary["iterations"] == 0
+    assert summary["extra"]["final_state"] == "holding" and summary["law"] == "planned"
