@@ -134,6 +134,7 @@ class ServoLoop:
         self._recorded_goal: object | None = None
         self._recorded_plan: object | None = None
         self._frames = FrameGaps()
+        self._margins = BorderMargins()
         self._transitions: list[Transition] = []
         self._transitions_lock = threading.Lock()
         _listener_for(self.sm).target = self
@@ -223,6 +224,7 @@ class ServoLoop:
                     break
                 result = self.pipeline.tick(frame, state, now)
                 self._note_blockage(result.blockage, now)
+                self._margins.note(frame, result)
                 iterations += 1
                 if np.isfinite(result.error_px):
                     last_error = result.error_px
@@ -254,7 +256,8 @@ class ServoLoop:
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
                                     "holds": [why for _, why in self.stops],
-                                    "frames_read": self._frames.read, "frames_dropped": self._frames.dropped})
+                                    "frames_read": self._frames.read, "frames_dropped": self._frames.dropped,
+                                    **self._margins.summary()})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         self._detach()
         return summary
@@ -397,6 +400,27 @@ class ServoLoop:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
         self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
+
+
+class BorderMargins:
+    """The smallest distance (px) of a servoed corner to the image edge over the run, and, for a law that
+    plans, its plan's (the law's `plan_margin_px` diagnostic): the tracked run may come closer to the
+    edge than the plan by its tracking error."""
+
+    def __init__(self) -> None:
+        self.executed = self.planned = float("inf")
+
+    def note(self, frame: Frame, result: TickResult) -> None:
+        if result.observation is not None:
+            margins = frame.camera.border_margin(result.observation.points_px)
+            self.executed = min(self.executed, float(np.min(margins, initial=np.inf)))
+        if result.law_output is not None and "plan_margin_px" in result.law_output.diagnostics:
+            self.planned = min(self.planned, result.law_output.diagnostics["plan_margin_px"])
+
+    def summary(self) -> dict[str, float]:
+        """{"min_border_margin_px", "plan_margin_px"}, each only when measured."""
+        out = {"min_border_margin_px": self.executed, "plan_margin_px": self.planned}
+        return {k: round(v, 3) for k, v in out.items() if np.isfinite(v)}
 
 
 class FrameGaps:

@@ -362,12 +362,13 @@ class RunResult:
     desired_px: Array = field(repr=False)
     q: Array | None = field(default=None, repr=False)  # (K, 6) joint path, when the scenario has a robot
     max_tracking_error_px: float | None = None  # `planned`: largest measured-to-planned point distance
+    planned_margin_px: float | None = None  # `planned`: the plan's smallest distance of a point to the edge
     calibration_case: str | None = None
 
     def summary(self) -> dict[str, Any]:
         keys = ("scenario", "law", "converged", "failure", "iterations", "final_error_px",
                 "max_retreat_ratio", "min_border_margin_px", "path_length_ratio", "centroid_line_deviation")
-        extra = ("calibration_case", "max_tracking_error_px")
+        extra = ("calibration_case", "max_tracking_error_px", "planned_margin_px")
         out = {k: _plain(getattr(self, k)) for k in keys}
         out.update({k: _plain(getattr(self, k)) for k in extra if getattr(self, k) is not None})
         return out
@@ -470,6 +471,7 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
     failure: str | None = None
     best, best_k, settled = np.inf, 0, 0
     tracking_max: float | None = None
+    planned_margin = np.inf
     following = False  # the law follows a plan: its retreat and detours are planned, not a runaway
     for k in range(cfg.max_iterations + 1):
         X_CT = inv(X_TC)
@@ -518,6 +520,8 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
         V = out.V_C
         if "tracking_error_px" in out.diagnostics:
             tracking_max = max(tracking_max or 0.0, out.diagnostics["tracking_error_px"])
+        if "plan_margin_px" in out.diagnostics:
+            planned_margin = min(planned_margin, out.diagnostics["plan_margin_px"])
         following = bool(out.diagnostics.get("tracking"))
         if following:  # progress is along the plan
             best_k = k
@@ -534,6 +538,7 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
                   np.array(twists).reshape(-1, 6), true_goal_px, z_desired)
     res.q = None if sc.robot is None else np.array(joints)
     res.max_tracking_error_px = tracking_max
+    res.planned_margin_px = float(planned_margin) if np.isfinite(planned_margin) else None
     res.calibration_case = calibration_case
     return res
 

@@ -288,6 +288,11 @@ def test_planned_calibration_cases_keep_the_papers_tracking_error(large, case: s
     assert r.converged, r.failure
     assert r.calibration_case == case and r.max_tracking_error_px < PAPER_TRACKING_BOUND_PX[case]
     assert r.min_border_margin_px >= PlannerConfig().margin_px
+    # the executed margin beside the planned one: the run lags the plan by at most its tracking error
+    # (0.1 px: the spline between two waypoints, and the IBVS after the plan, may dip below them)
+    summary = r.summary()
+    assert summary["planned_margin_px"] >= PlannerConfig().margin_px
+    assert summary["min_border_margin_px"] >= summary["planned_margin_px"] - r.max_tracking_error_px - 0.1
 
 
 def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(large) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests.test_loop_safety import (
     RATE,
@@ -69,17 +70,23 @@ def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
     planned_at_first_step: list[bool] = []
     step = law.step
 
+    seen: list[np.ndarray] = []
+
     def spy(observation, goal):
         if not planned_at_first_step:
             planned_at_first_step.append(law.plan is not None)
+        seen.append(observation.camera.border_margin(observation.points_px))
         return step(observation, goal)
 
     law.step = spy
     try:
-        run()
+        summary = run()
     finally:
         channel.close()
     assert planned_at_first_step == [True]  # planned by the loop's prepare, not inside a tick
+    # the summary reports the executed margin (of the detected corners) beside the planned one
+    assert summary.extra["plan_margin_px"] == pytest.approx(law.plan.min_margin_px, abs=1e-3)
+    assert summary.extra["min_border_margin_px"] == pytest.approx(float(np.min(seen)), abs=1e-3)
     assert law.plan is not None and law.plan.q is not None
     assert robot.moving_twists() > 0
     first = next(V for name, V in robot.calls if name == "speedL" and np.any(V))

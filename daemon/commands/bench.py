@@ -104,7 +104,8 @@ def _print_row(r: dict) -> None:
     law = r["law"] + (f"[{r['calibration_case']}]" if "calibration_case" in r else "")
     if "max_tracking_error_px" in r:
         status += f" tracking<={_fmt(r['max_tracking_error_px'], '.2f')}px"
+    planned = f" (plan {_fmt(r['planned_margin_px'], '.1f')})" if "planned_margin_px" in r else ""
     print(f"{r['scenario']:26s} {law:24s} it={r['iterations']:5d} "
           f"err={_fmt(r['final_error_px'], '8.3f')}px retreat={_fmt(r['max_retreat_ratio'], '7.3f')} "
-          f"margin={_fmt(r['min_border_margin_px'], '8.1f')}px path={_fmt(r['path_length_ratio'], '6.3f')} "
-          f"{status}", flush=True)
+          f"margin={_fmt(r['min_border_margin_px'], '8.1f')}px{planned} "
+          f"path={_fmt(r['path_length_ratio'], '6.3f')} {status}", flush=True)

@@ -163,7 +163,8 @@ class PlannedIBVS(GainLaw):
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
         rms = rms_error_px(uv, self.goal_cache.views(goal, cam).uv)
         out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
-                          replans=float(self.replans), plan_time_s=self.plan_time_s)
+                          replans=float(self.replans), plan_time_s=self.plan_time_s,
+                          plan_margin_px=self.plan.min_margin_px)
         self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
         return out
 
