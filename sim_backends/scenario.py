@@ -293,8 +293,21 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     if not isinstance(name, str):
         raise f.fail("name", f"must be a string, got {shown(name)}")
     planner, cases = _planner_section(f, data)
+    if "planner" in data:
+        _check_goal_margin(f, cam, points_T, Xd, planner.get("margin_px", PlannerConfig.margin_px))
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
                     origin, planner, cases, _robot_section(f, data, X0), _stereo_section(f, data))
+
+
+def _check_goal_margin(f: _Fields, camera: PinholeCamera, points_T: Array, X_TD: Array,
+                       margin: float) -> None:
+    """A planned scenario's goal view must keep every point the planner's margin inside the image: the plan
+    ends there (servo/planning/planner.py). Refused at load, naming the point and by how much."""
+    m = camera.border_margin(camera.project(transform_points(inv(X_TD), points_T)))
+    j = int(np.argmin(m))
+    if m[j] < margin:
+        raise f.fail("desired.camera_in_target", f"the goal view puts target point {j} {m[j]:.1f} px from "
+                     f"the image edge, {margin - m[j]:.1f} px inside planner.margin_px ({margin:g} px)")
 
 
 def _check_points(points_T: Array, f: _Fields) -> None:

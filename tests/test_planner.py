@@ -63,16 +63,20 @@ def test_barrier_is_zero_outside_its_band_infinite_at_the_wall_and_its_slope_is_
     assert np.allclose(barrier(x, w)[1], fd, rtol=1e-6, atol=1e-9)
 
 
-def test_visibility_gradient_matches_finite_differences() -> None:
+@pytest.mark.parametrize("width", [30.0, np.array([[30.0, 5.0, 30.0, 30.0], [30.0, 30.0, 20.0, 30.0],
+                                                   [30.0, 30.0, 30.0, 30.0], [30.0, 30.0, 30.0, 12.0]])])
+def test_visibility_gradient_matches_finite_differences(width) -> None:
+    """One band for every point and wall, or one per point and wall (narrowed at a goal near the edge)."""
     uv = np.array([[30.0, 200.0], [600.0, 25.0], [320.0, 240.0], [15.0, 455.0]])
     bounds = (10.0, 629.5, 10.0, 469.5)
-    _, g = visibility_gradient(uv, bounds, 30.0)
+    V, g = visibility_gradient(uv, bounds, width)
+    assert V > 0
     fd = np.zeros(8)
     for i in range(8):
         e = np.zeros(8)
         e[i] = 1e-6
-        fd[i] = (visibility_gradient(uv + e.reshape(4, 2), bounds, 30.0)[0]
-                 - visibility_gradient(uv - e.reshape(4, 2), bounds, 30.0)[0]) / 2e-6
+        fd[i] = (visibility_gradient(uv + e.reshape(4, 2), bounds, width)[0]
+                 - visibility_gradient(uv - e.reshape(4, 2), bounds, width)[0]) / 2e-6
     assert np.allclose(g, fd, rtol=1e-5, atol=1e-9)
 
 
@@ -243,6 +247,56 @@ def test_unknown_target_image_trajectories_do_not_depend_on_the_intrinsics_where
     R = exp_so3([0.5, 1.4, 2.6])  # mezouar-planar-large's rotation
     Rs = dA @ R @ np.linalg.inv(dA)
     assert np.linalg.norm(Rs.T @ Rs - np.eye(3)) > 0.1
+
+
+@pytest.mark.parametrize("target", ["known", "unknown"])
+def test_a_goal_near_the_image_edge_is_reached_the_potential_vanishing_there(target: str) -> None:
+    """002 eq. (13) acts within margin + influence of the edge; a goal view with points in that band
+    (mezouar-goal-near-edge: 26.2 px from the right edge) was refused as a local minimum: the potential
+    still pushed at Υ = 0. Its band is now narrowed to the goal's own distance from each wall: V_s is
+    zero at the goal, the plan reaches it keeping every point α inside, and the runs converge."""
+    from vservo.servo.planning.potentials import image_distances
+
+    sc = _sc("mezouar-goal-near-edge")
+    p_i, p_s = _views(sc)
+    cfg = PlannerConfig(target=target)
+    near = sc.camera.border_margin(p_s)
+    assert cfg.margin_px < np.min(near) < cfg.margin_px + cfg.influence_px  # the goal is in the band
+    if target == "known":
+        plan = plan_known(sc.camera, inv(sc.X_TC_initial), inv(sc.X_TC_desired), sc.points_T, cfg)
+    else:
+        plan = plan_unknown(sc.camera, p_i, p_s, cfg)
+    assert np.allclose(plan.points_px[-1], p_s, atol=1e-6) and plan.min_margin_px >= cfg.margin_px
+    walls = (-0.5 + cfg.margin_px, 639.5 - cfg.margin_px, -0.5 + cfg.margin_px, 479.5 - cfg.margin_px)
+    bands = np.minimum(cfg.influence_px, image_distances(p_s, walls))
+    V, g = visibility_gradient(p_s, walls, bands)
+    assert V == 0.0 and not np.any(g)  # at the goal view
+    assert visibility_gradient(p_s, walls, cfg.influence_px)[0] > 0  # the unshaped band acts there
+    if target == "unknown":
+        for r in planned_runs(sc, RunConfig(seed=1)):
+            assert r.converged, (r.calibration_case, r.failure)
+            assert r.min_border_margin_px > 0.0 and r.planned_margin_px >= cfg.margin_px
+
+
+def test_a_goal_inside_the_margin_is_refused_naming_the_edge_and_by_how_much() -> None:
+    """No plan can end inside the margin: the planner refuses before its first step, the scenario loader at
+    load, each naming the point, the edge and how far inside the margin it is."""
+    sc = _sc("mezouar-goal-near-edge")  # its goal is 26.2 px from the right edge
+    p_i, p_s = _views(sc)
+    with pytest.raises(PlanningError) as exc:
+        plan_unknown(sc.camera, p_i, p_s, PlannerConfig(margin_px=30.0))
+    assert exc.value.reason == "goal-not-admissible"
+    found = re.search(r"point (\d) (\d+\.\d) px from the image's right edge, (\d+\.\d) px inside the "
+                      r"planner's 30 px margin", exc.value.message)
+    assert found, exc.value.message
+    j, dist, inside = int(found.group(1)), float(found.group(2)), float(found.group(3))
+    assert dist == pytest.approx(639.5 - p_s[j, 0], abs=0.05)  # printed to 0.1 px
+    assert inside == pytest.approx(30.0 - dist, abs=0.11)
+    data = yaml.safe_load((SCENARIO_DIR / "mezouar-goal-near-edge.yaml").read_text())
+    data["planner"]["margin_px"] = 30.0
+    with pytest.raises(InputError, match=r"desired\.camera_in_target.*26\.2 px from the image edge, 3\.8 px "
+                       r"inside planner\.margin_px \(30 px\)"):
+        parse_scenario(data, "x.yaml")
 
 
 def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:

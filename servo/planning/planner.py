@@ -220,6 +220,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
                 if near <= cfg.margin_px else "a joint within the margin of its limit")
         raise PlanningError(f"the initial view is outside the acceptable set: {what}",
                             reason="start-not-admissible")
+    bands = _goal_bands(model, walls, cfg)
     eps = float(np.linalg.norm(ups)) / cfg.waypoints
     path, views, depths, joints = [ups], [uv], [Z], [q]
     shortened, walked = 0, [0.0]  # walked[k]: path length stepped up to waypoint k
@@ -234,7 +235,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
         else:
             F = -ups  # eq. (11)
             M = parameterisation_jacobian(ups, model.d_star)
-            _, g_s = visibility_gradient(uv, walls, cfg.influence_px)
+            _, g_s = visibility_gradient(uv, walls, bands)
             if cfg.gamma > 0 and np.any(g_s):
                 # s in normalised coordinates, as the paper's L (§II): ∇_xy V_s = f ∇_uv V_s
                 L = point_interaction(camera.pixels_to_normalized(uv, undistort=False), Z)
@@ -287,6 +288,29 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     margin = float(np.min(image_distances(S.reshape(-1, 2), _image_walls(camera, 0.0))))
     return Plan(np.arange(len(path)) * cfg.period_s, np.array(path), S, np.array(depths), _target_name(model),
                 margin, Q, shortened, model.d_star, {"epsilon": eps})
+
+
+_WALL_NAMES = ("left", "right", "top", "bottom")  # the order of image_distances
+
+
+def _goal_bands(model: _KnownTarget | _UnknownTarget, walls: tuple[float, float, float, float],
+                cfg: PlannerConfig) -> Array:
+    """(N, 4) band widths of V_s, per point and wall: `influence_px`, narrowed to the goal point's own
+    distance from the wall where it is closer, so that V_s vanishes at the goal view (Υ = 0) and the
+    attraction alone brings the path there. A goal point at or beyond a wall (inside the margin) makes
+    the goal unreachable for the plan: PlanningError naming the point, the edge and by how much."""
+    uv, Z = model.view(np.zeros(6))
+    if np.any(~np.isfinite(uv)) or np.any(Z <= 0):
+        raise PlanningError("the goal view puts a target point behind the camera",
+                            reason="goal-not-admissible")
+    d = image_distances(uv, walls)
+    if np.any(d <= 0):
+        j, w = (int(v) for v in np.unravel_index(int(np.argmin(d)), d.shape))
+        raise PlanningError(f"the goal view puts point {j} {d[j, w] + cfg.margin_px:.1f} px from the image's "
+                            f"{_WALL_NAMES[w]} edge, {-d[j, w]:.1f} px inside the planner's "
+                            f"{cfg.margin_px:g} px margin: the plan cannot end there (lower "
+                            "planner.margin_px or move the goal)", reason="goal-not-admissible")
+    return np.minimum(cfg.influence_px, d)
 
 
 def _damped_pinv(A: Array, damping: float) -> Array:

@@ -8,6 +8,9 @@ by the band width, so that their scale does not depend on the number of points o
 
 V is C¹ at d = w (value and slope 0 there) and → ∞ as d → 0. Unlike the paper, the wall (d = 0) sits a
 margin inside the hard limit (image edge, joint limit), so that the margin is a guarantee of the plan.
+The planner narrows an image band to the goal point's own distance from the wall where the goal view
+lies inside it (servo/planning/planner.py `_goal_bands`): V_s then vanishes at the goal, Υ = 0 stays the
+minimum of the total potential and the attraction alone ends the path there.
 """
 
 from __future__ import annotations
@@ -20,16 +23,19 @@ from vservo.servo.se3 import exp_so3, skew
 Array = NDArray[np.float64]
 
 
-def barrier(d: ArrayLike, width: float) -> tuple[Array, Array]:
-    """(V(d), dV/dd) of the normalised barrier, elementwise. d ≤ 0 gives V = inf (and slope −inf)."""
+def barrier(d: ArrayLike, width: ArrayLike) -> tuple[Array, Array]:
+    """(V(d), dV/dd) of the normalised barrier, elementwise; `width` a number or one per element (a
+    width ≤ 0 makes V zero wherever d > 0). d ≤ 0 gives V = inf (and slope −inf)."""
     d = np.asarray(d, dtype=float)
+    w = np.broadcast_to(np.asarray(width, dtype=float), d.shape)
     V = np.zeros_like(d)
     dV = np.zeros_like(d)
-    band = (d > 0) & (d < width)
-    x = d[band] / width
+    band = (d > 0) & (d < w)
+    wb = w[band]
+    x = d[band] / wb
     v = 1.0 - x
     V[band] = -(v**2) * np.log(x)
-    dV[band] = (2.0 * v * np.log(x) - v**2 / x) / width
+    dV[band] = (2.0 * v * np.log(x) - v**2 / x) / wb
     wall = d <= 0
     V[wall], dV[wall] = np.inf, -np.inf
     return V, dV
@@ -47,8 +53,9 @@ _WALL_SIGNS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 
 
 def visibility_gradient(uv: ArrayLike, bounds: tuple[float, float, float, float],
-                        width: float) -> tuple[float, Array]:
-    """V_s and ∇_s V_s (2N,) of the visibility potential. 002 eq. (13), per point and wall."""
+                        width: ArrayLike) -> tuple[float, Array]:
+    """V_s and ∇_s V_s (2N,) of the visibility potential. 002 eq. (13), per point and wall; `width` is
+    the band's, one number or (N, 4) in the order of image_distances."""
     d = image_distances(uv, bounds)
     V, dV = barrier(d, width)
     grad = np.einsum("nk,kc->nc", dV, _WALL_SIGNS)
