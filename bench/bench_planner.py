@@ -41,7 +41,7 @@ def main() -> None:
         tr.at(t)
     print(f"spline evaluation (s*, ds*/dt, Z*): {(time.perf_counter() - t0) / args.ticks * 1e6:.1f} µs/tick")
     goal = goal_of(sc)
-    for rate in (0.0, 1.0):  # the paper's fixed L̂, and with the secant update (servo/planning/secant.py)
+    for rate in (0.0, 1.0):  # the paper's fixed L̂, and with the secant estimate (servo/planning/secant.py)
         law = PlannedIBVS(target="known", secant_rate=rate)
         obs = _Sensor(sc, RunConfig()).observe(X_CT, p_i, 0.0)
         law.step(obs, goal)  # plans

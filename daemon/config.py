@@ -166,7 +166,7 @@ class PlannerSection:
     max_replans: int = spec(default=_PC.max_replans, ge=0, le=100)
     stall_window: int = spec(default=_PC.stall_window, ge=2, le=1_000_000)
     stall_fraction: float = spec(default=_PC.stall_fraction, gt=0.0, le=1.0)
-    secant_rate: float = spec(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ update (0: off)")
+    secant_rate: float = spec(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ estimate (0: off)")
     secant_window: int = spec(default=_PC.secant_window, ge=1, le=10_000)
 
     def planner_config(self) -> PlannerConfig:

@@ -28,11 +28,13 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
 @dataclass(frozen=True)
 class CalibrationCase:
-    """One calibration of the planned scheme (002 §VII-C): relative intrinsics error and the d̂* used."""
+    """One calibration of the planned scheme (002 §VII-C): relative intrinsics error and the d̂* used, and
+    the largest tracking error the paper reports for it (px), when it does."""
 
     name: str
     intrinsics_error: float
     d_star_m: float
+    paper_tracking_px: float | None = None
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ class Scenario:
     calibration_cases: tuple[CalibrationCase, ...] = ()
     robot: ScenarioRobot | None = None
     stereo: ScenarioStereo | None = None
+    noise_px: float = 0.0  # `planned` is also run with this uniform ± corner noise (planner.noise_px)
 
 
 # robot models a scenario may name: module with fk, jacobian, Q_MIN, Q_MAX (servo/ur5e.py's interface)
@@ -164,13 +167,13 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "desired": ("camera_in_target",),
     "initial.camera_in_target": ("translation_m", "rotation_uthetadeg"),
     "desired.camera_in_target": ("translation_m", "rotation_uthetadeg"),
-    "planner": ("waypoints", "calibration_cases", "target", "margin_px", "influence_px", "gamma", "chi",
-                "damping", "period_s", "joint_margin_deg", "joint_influence_deg", "replan_threshold_px",
-                "max_replans", "secant_rate", "secant_window"),
+    "planner": ("waypoints", "calibration_cases", "noise_px", "target", "margin_px", "influence_px", "gamma",
+                "chi", "damping", "period_s", "joint_margin_deg", "joint_influence_deg",
+                "replan_threshold_px", "max_replans", "secant_rate", "secant_window"),
     "robot": ("model", "base_in_target", "q0_deg", "q_min_deg", "q_max_deg"),
     "robot.base_in_target": ("translation_m", "rotation_uthetadeg"),
 }
-_CASE_KEYS = ("name", "intrinsics_error", "d_star_m")
+_CASE_KEYS = ("name", "intrinsics_error", "d_star_m", "paper_tracking_px")
 
 
 def _refuse_unknown_keys(f: _Fields, data: dict) -> None:
@@ -189,10 +192,11 @@ def _refuse_unknown_keys(f: _Fields, data: dict) -> None:
                 raise f.fail(name, f"unknown key (known here: {', '.join(allowed)})")
 
 
-def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[CalibrationCase, ...]]:
+def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[CalibrationCase, ...], float]:
+    """The PlannerConfig keys (SI), the calibration cases and the noise the cases are also run with."""
     sec = data.get("planner")
     if sec is None:
-        return {}, ()
+        return {}, (), 0.0
     if not isinstance(sec, dict):
         raise f.fail("planner", "must be a mapping")
     kw: dict[str, Any] = {}
@@ -227,8 +231,10 @@ def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[Cali
         if not isinstance(name, str):
             raise f.fail(f"{where}.name", f"must be a string, got {name!r}")
         err = f.number(c, "intrinsics_error", 0.0, 0.99)
-        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", 1e-3, MAX_DISTANCE_M)))
-    return kw, tuple(cases)
+        paper = f.number(c, "paper_tracking_px", 0.0, 1e4) if "paper_tracking_px" in c else None
+        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", 1e-3, MAX_DISTANCE_M), paper))
+    noise = f.number(sec, "noise_px", 0.0, 100.0) if "noise_px" in sec else 0.0
+    return kw, tuple(cases), noise
 
 
 def _stereo_section(f: _Fields, data: dict) -> ScenarioStereo | None:
@@ -292,11 +298,12 @@ def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
     name = data.get("name", Path(origin).stem)
     if not isinstance(name, str):
         raise f.fail("name", f"must be a string, got {shown(name)}")
-    planner, cases = _planner_section(f, data)
+    planner, cases, noise = _planner_section(f, data)
     if "planner" in data:
         _check_goal_margin(f, cam, points_T, Xd, planner.get("margin_px", PlannerConfig.margin_px))
     return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
-                    origin, planner, cases, _robot_section(f, data, X0), _stereo_section(f, data))
+                    origin, planner, cases, _robot_section(f, data, X0), _stereo_section(f, data),
+                    noise_px=noise)
 
 
 def _check_goal_margin(f: _Fields, camera: PinholeCamera, points_T: Array, X_TD: Array,
@@ -377,13 +384,17 @@ class RunResult:
     max_tracking_error_px: float | None = None  # `planned`: largest measured-to-planned point distance
     planned_margin_px: float | None = None  # `planned`: the plan's smallest distance of a point to the edge
     calibration_case: str | None = None
+    paper_tracking_px: float | None = None  # the paper's largest tracking error for the case
+    noise_px: float = 0.0  # the run's uniform ± corner noise
 
     def summary(self) -> dict[str, Any]:
         keys = ("scenario", "law", "converged", "failure", "iterations", "final_error_px",
                 "max_retreat_ratio", "min_border_margin_px", "path_length_ratio", "centroid_line_deviation")
-        extra = ("calibration_case", "max_tracking_error_px", "planned_margin_px")
+        extra = ("calibration_case", "max_tracking_error_px", "planned_margin_px", "paper_tracking_px")
         out = {k: _plain(getattr(self, k)) for k in keys}
         out.update({k: _plain(getattr(self, k)) for k in extra if getattr(self, k) is not None})
+        if self.noise_px:
+            out["noise_px"] = self.noise_px
         return out
 
 
@@ -553,6 +564,7 @@ def run_scenario(sc: Scenario, law: ControlLaw, cfg: RunConfig | None = None,
     res.max_tracking_error_px = tracking_max
     res.planned_margin_px = float(planned_margin) if np.isfinite(planned_margin) else None
     res.calibration_case = calibration_case
+    res.noise_px = cfg.noise_px
     return res
 
 
@@ -602,5 +614,18 @@ def planned_runs(sc: Scenario, cfg: RunConfig, gain: float = 0.5, **planner: Any
     runs = []
     for case in sc.calibration_cases:
         law = PlannedIBVS(gain, robot=robot, **{**keys, "d_star_m": case.d_star_m})
-        runs.append(run_scenario(sc, law, replace(cfg, intrinsics_error=case.intrinsics_error), case.name))
+        run = run_scenario(sc, law, replace(cfg, intrinsics_error=case.intrinsics_error), case.name)
+        run.paper_tracking_px = case.paper_tracking_px
+        runs.append(run)
+    return runs
+
+
+def planned_benchmark(sc: Scenario, cfg: RunConfig, gain: float = 0.5, **planner: Any) -> list[RunResult]:
+    """planned_runs, and again with the scenario's `planner.noise_px` when it has one and `cfg` is
+    noise-free (`vservo bench scenarios` reports both)."""
+    from dataclasses import replace
+
+    runs = planned_runs(sc, cfg, gain, **planner)
+    if sc.noise_px and not (cfg.noise_px or cfg.noise_v_px):
+        runs += planned_runs(sc, replace(cfg, noise_px=sc.noise_px), gain, **planner)
     return runs

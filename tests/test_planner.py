@@ -29,6 +29,7 @@ from vservo.sim_backends.scenario import (
     RunConfig,
     load_scenario,
     parse_scenario,
+    planned_benchmark,
     planned_runs,
     run_scenario,
 )
@@ -349,6 +350,29 @@ def test_planned_calibration_cases_keep_the_papers_tracking_error(large, case: s
     assert summary["min_border_margin_px"] >= summary["planned_margin_px"] - r.max_tracking_error_px - 0.1
 
 
+PLANNER_SCENARIOS = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml")
+                           if "planner" in yaml.safe_load(p.read_text()))
+
+
+@pytest.mark.parametrize("name", PLANNER_SCENARIOS)
+def test_every_planned_case_converges_in_view_under_corner_noise(name: str) -> None:
+    """Issue 25, item 2: with the scenario's ±noise_px (0.5 px) of uniform corner noise, every planned case
+    converges with every point in view, its tracking error within twice the noise-free one or 10 px,
+    whichever is larger. (The Broyden update of L̂ this replaces lagged 42, 31 and 55 px on
+    mezouar-planar-large; the noise-free and noisy runs are the two rows `vservo bench scenarios` prints.)"""
+    sc = _sc(name)
+    assert sc.noise_px == 0.5
+    runs = planned_benchmark(sc, RunConfig())
+    clean, noisy = runs[: len(runs) // 2], runs[len(runs) // 2:]
+    assert [r.noise_px for r in clean] == [0.0] * len(clean)
+    assert [r.noise_px for r in noisy] == [0.5] * len(clean)
+    for a, b in zip(clean, noisy, strict=True):
+        for r in (a, b):
+            assert r.converged and r.min_border_margin_px > 0.0, (name, r.calibration_case, r.noise_px,
+                                                                  r.failure)
+        assert b.max_tracking_error_px <= max(2.0 * a.max_tracking_error_px, 10.0), (name, b.calibration_case)
+
+
 def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(large) -> None:
     """The root cause the secant update removes: with the fixed L̂(Â, d̂*) of eq. (33) the feed-forward
     moves the true image by L L̂⁺ ∂s*/∂t, and −λ e only catches up with a lag: far beyond 5 px."""
@@ -385,29 +409,65 @@ def test_the_switch_to_ibvs_at_the_end_of_the_plan_keeps_the_secant_correction(l
     assert len(after) < 150  # 58 ticks to converge (10 of them settling), against 409 before
 
 
-def test_secant_update_learns_the_true_response_along_the_directions_moved() -> None:
-    """servo/planning/secant.py: image motion from a true model L̂ + D; after windows along enough twist
-    directions Δ = D (Broyden with β = 1 on a linear map), and each update makes its window exact."""
-    from vservo.servo.planning.secant import SecantCorrection
+def _secant_run(theta_true: np.ndarray, noise_px: float, windows: int, outlier_at: int | None = None,
+                rate: float = 1.0):
+    """servo/planning/secant.py fed with the image motion of a camera whose true L̂ has θ = theta_true,
+    the law starting from the intrinsics of a 20 %-off camera and a = 1: random twists held for one
+    tick of 50 ms each, four points moving as the true model says, measured with uniform noise."""
+    from vservo.servo.planning.secant import ModelEstimate, model_matrix
 
-    L = RNG.normal(size=(8, 6))
-    D = 0.3 * RNG.normal(size=(8, 6))
-    sec = SecantCorrection(1.0, 2)
-    s, t = np.zeros(8), 0.0
-    sec.observe(s, t)
-    for _ in range(200):  # E ← E (I − r rᵀ/rᵀr): about 1/6 of ‖E‖² gone per random direction
-        V = RNG.normal(size=6)
-        for _ in range(2):  # one window: V held for two ticks of 50 ms
-            sec.commanded(V, L)
-            s, t = s + (L + D) @ V * 0.05, t + 0.05
-            sec.observe(s, t)
-        assert np.allclose(sec.model(L) @ V, (L + D) @ V, atol=1e-9)  # the window it closed is exact
-    assert np.allclose(sec.delta, D, atol=1e-6)
-    off = SecantCorrection(0.0, 1)
-    off.observe(s, t)
-    off.commanded(np.ones(6), L)
-    off.observe(s + 1.0, t + 0.05)
-    assert off.model(L) is L
+    rng = np.random.default_rng(7)
+    est = ModelEstimate(rate, 1)
+    est.start(960.0, 960.0, 384.0, 288.0)
+    s = np.array([[250.0, 180.0], [390.0, 170.0], [400.0, 300.0], [240.0, 310.0]])
+    Z = np.array([0.5, 0.55, 0.6, 0.52])
+    t = 0.0
+    est.observe(s + rng.uniform(-noise_px, noise_px, s.shape), t)
+    for k in range(windows):
+        V = np.concatenate([rng.normal(size=3) * 0.03, rng.normal(size=3) * 0.1])
+        est.commanded(V, Z)
+        s_next = s
+        for _ in range(20):  # the motion the estimator's model makes, to its midpoint rule
+            s_next = s + (model_matrix(theta_true, (s + s_next) / 2, Z) @ V * 0.05).reshape(-1, 2)
+        s, t = s_next, t + 0.05
+        seen = s + rng.uniform(-noise_px, noise_px, s.shape)
+        if k == outlier_at:
+            seen[2] += 50.0  # one corner 50 px off
+        est.observe(seen, t)
+    return est
+
+
+THETA_TRUE = np.array([800.0, 820.0, 330.0, 230.0, np.log(0.6)])  # the true camera, d* 0.6 of d̂*
+
+
+def test_secant_estimate_recovers_the_intrinsics_and_the_depth_scale_without_noise() -> None:
+    """Noise-free image motion of the true model: θ converges on it from the 20 %-off camera (at the pace
+    the filter's assumed ±0.5 px noise allows: 0.06 px off after 300 windows, 0.005 after 1000)."""
+    est = _secant_run(THETA_TRUE, 0.0, 1000)
+    assert np.allclose(est.theta, THETA_TRUE, rtol=2e-5, atol=1e-5), est.theta
+    assert est.used == 1000 and est.gated == 0
+
+
+def test_secant_estimate_under_noise_stays_within_its_own_covariance() -> None:
+    """±0.5 px corner noise: the estimate is off by no more than its covariance says (the normalised
+    error below the 99.9 % point of χ²(5), 20.5: the filter is honest about what the noise leaves), and
+    its focal lengths within 2 %, its depth scale within 5 %."""
+    est = _secant_run(THETA_TRUE, 0.5, 300)
+    d = est.theta - THETA_TRUE
+    assert float(d @ np.linalg.solve(est.P, d)) < 20.5
+    assert np.all(np.abs(d[:2]) < 0.02 * THETA_TRUE[:2]) and abs(d[4]) < 0.05
+    assert est.gated == 0
+
+
+def test_secant_estimate_ignores_a_window_the_noise_cannot_explain() -> None:
+    """A corner 50 px off in one frame (an outlier, or a twist the safety filter held back): the two
+    windows it ends and starts are gated, θ is what it would have been without them."""
+    clean, hit = _secant_run(THETA_TRUE, 0.5, 60), _secant_run(THETA_TRUE, 0.5, 60, outlier_at=30)
+    assert hit.gated == 2 and hit.used == 58
+    assert np.allclose(hit.theta, clean.theta, rtol=0.01)
+    off = _secant_run(THETA_TRUE, 0.5, 20, rate=0.0)
+    fallback = np.zeros((8, 6))
+    assert off.model(np.zeros((4, 2)), np.ones(4), fallback) is fallback and off.used == 0
 
 
 def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None:
@@ -552,3 +612,35 @@ def test_the_plan_clock_waits_through_a_stall_instead_of_running_ahead_of_a_held
     assert waits[0] == pytest.approx(0.14) and runs_on[0] == pytest.approx(2.04)
     assert waits[1] == pytest.approx(regular[1], rel=1e-9)
     assert runs_on[1] > 5.0 * waits[1]
+
+
+def test_bench_reports_each_planned_case_noise_free_and_noisy_beside_the_papers_figure(tmp_path,
+                                                                                        capsys) -> None:
+    """`vservo bench scenarios --law planned`: a case row noise-free and one with the scenario's
+    planner.noise_px, the paper's tracking error printed beside ours; `--planner KEY=VALUE` overrides a
+    planner key (checked: a wrong key or value is one line, exit 2)."""
+    import json
+
+    from vservo.daemon.cli import main
+
+    data = yaml.safe_load((SCENARIO_DIR / "mezouar-planar-large.yaml").read_text())
+    data["planner"]["calibration_cases"] = data["planner"]["calibration_cases"][:1]
+    data["planner"]["waypoints"] = 200
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["bench", "scenarios", "--scenario", str(path), "--law", "planned"]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert len(rows) == 2 and "planned[correct]" in rows[0] and "planned[correct, ±0.5px]" in rows[1]
+    assert all("(paper <5)" in r and "(plan " in r for r in rows), rows
+    assert main(["bench", "scenarios", "--scenario", str(path), "--law", "planned", "--json",
+                 "--planner", "gamma=0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r.get("noise_px") for r in out] == [None, 0.5]
+    assert [r["paper_tracking_px"] for r in out] == [5.0] * 2
+    assert all("no step keeps every point 20 px inside" in r["failure"] for r in out)  # 002 Fig. 11(c)
+    for bad, needle in (("gama=1", "expected KEY=VALUE with KEY one of"),
+                        ("secant_rate=2", "planner.secant_rate")):
+        args = ["bench", "scenarios", "--scenario", str(path), "--law", "planned", "--planner", bad]
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err

@@ -53,7 +53,32 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
                    help="take depths per corner from a simulated depth camera with this ± noise (mm) "
                         "instead of from the (estimated) tag pose")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a planner key of the `planned` runs, in PlannerConfig's names and SI units "
+                        "(repeatable; e.g. secant_rate=0 for the paper's fixed L̂)")
     p.set_defaults(func=run_scenarios)
+
+
+def planner_overrides(items: list[str]) -> dict[str, object]:
+    """KEY=VALUE pairs of PlannerConfig fields (values in YAML), checked by PlannerConfig itself."""
+    from dataclasses import fields
+
+    import yaml
+
+    from vservo.servo.planning.planner import PlannerConfig
+
+    known = [f.name for f in fields(PlannerConfig)]
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise InputError(f"--planner {item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+        try:
+            out[key] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise InputError(f"--planner {item!r}: the value is not a number or a word") from None
+    PlannerConfig(**out)  # InputError naming the key
+    return out
 
 
 def run_scenarios(args: argparse.Namespace) -> int:
@@ -62,7 +87,7 @@ def run_scenarios(args: argparse.Namespace) -> int:
         RunConfig,
         builtin_scenarios,
         load_scenario,
-        planned_runs,
+        planned_benchmark,
         run_scenario,
     )
 
@@ -70,6 +95,7 @@ def run_scenarios(args: argparse.Namespace) -> int:
         raise InputError("--dt, --gain and --max-iterations must be positive")
     files = [Path(f) for f in args.scenario] if args.scenario else builtin_scenarios()
     scenarios = [load_scenario(f) for f in files]  # all validated before anything runs
+    overrides = planner_overrides(args.planner)
     cfg = RunConfig(dt=args.dt, max_iterations=args.max_iterations, noise_px=args.noise_px,
                     quantisation_px=args.quantisation_px, intrinsics_error=args.intrinsics_error,
                     seed=args.seed, depth_source="pose" if args.depth_noise_mm is None else "image",
@@ -79,14 +105,15 @@ def run_scenarios(args: argparse.Namespace) -> int:
     rows = []
     for sc in scenarios:
         for name in args.law or LAW_NAMES:
-            if name == "planned":  # one row per calibration case of the scenario (002 §VII-C)
-                results = planned_runs(sc, cfg, args.gain)
+            if name == "planned":  # one row per calibration case (002 §VII-C), noise-free and noisy
+                results = planned_benchmark(sc, cfg, args.gain, **overrides)
             else:
                 results = [run_scenario(sc, make_law(name, gain=args.gain), cfg)]
             for result in results:
                 rows.append(result.summary())
                 if args.plot:
                     tag = f"_{result.calibration_case}" if result.calibration_case else ""
+                    tag += f"_noise{result.noise_px:g}px" if result.noise_px else ""
                     plot_run(result, sc, Path(args.plot) / f"{sc.name}_{name}{tag}.png")
                 if not args.json:
                     _print_row(rows[-1])
@@ -101,9 +128,12 @@ def _fmt(v: object, spec: str) -> str:
 
 def _print_row(r: dict) -> None:
     status = "ok" if r["converged"] else f"FAIL ({r['failure']})"
-    law = r["law"] + (f"[{r['calibration_case']}]" if "calibration_case" in r else "")
+    tags = [t for t in (r.get("calibration_case"), f"±{r['noise_px']:g}px" if "noise_px" in r else None) if t]
+    law = r["law"] + (f"[{', '.join(tags)}]" if tags else "")
     if "max_tracking_error_px" in r:
         status += f" tracking<={_fmt(r['max_tracking_error_px'], '.2f')}px"
+        if "paper_tracking_px" in r:
+            status += f" (paper <{r['paper_tracking_px']:g})"
     planned = f" (plan {_fmt(r['planned_margin_px'], '.1f')})" if "planned_margin_px" in r else ""
     print(f"{r['scenario']:26s} {law:24s} it={r['iterations']:5d} "
           f"err={_fmt(r['final_error_px'], '8.3f')}px retreat={_fmt(r['max_retreat_ratio'], '7.3f')} "

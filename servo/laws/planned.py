@@ -4,9 +4,10 @@ At its first step the law plans from the first observation (known target: the ta
 target: the homography between the first and the goal image), then tracks the C² image trajectory
 s*(t) with T_c = −λ e + L̂⁺ ∂s*/∂t, e = L̂⁺ (s − s*(t)) and L̂ at the current desired point (eq. (33)
 and following). After the end of the trajectory it is classic IBVS on the final goal (s* = goal,
-∂s*/∂t = 0), with the same model: L̂, plus the secant correction Δ when it is on, which goes on
-learning. A plan that cannot be made, or that the safety limits (given with the robot kinematics)
-refuse along its joint path, raises PlanningError before any twist is returned."""
+∂s*/∂t = 0), with the same model: L̂, with the intrinsics and depth scale of the secant estimate
+(servo/planning/secant.py) when it is on, which goes on learning. A plan that cannot be made, or that
+the safety limits (given with the robot kinematics) refuse along its joint path, raises PlanningError
+before any twist is returned."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from vservo.servo.planning.planner import (
     plan_known,
     plan_unknown,
 )
-from vservo.servo.planning.secant import SecantCorrection
+from vservo.servo.planning.secant import ModelEstimate
 from vservo.servo.planning.trajectory import ImageTrajectory
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import inv, transform_points
@@ -63,7 +64,7 @@ class PlannedIBVS(GainLaw):
         self._t_last: float | None = None  # observation time of the last step
         self.replans = 0
         self.clock_pending = False
-        self.secant = SecantCorrection(self.config.secant_rate, self.config.secant_window)
+        self.model = ModelEstimate(self.config.secant_rate, self.config.secant_window)
 
     def make_plan(self, obs: Observation, goal: Goal) -> Plan:
         """The plan from this observation to the goal (known or unknown target, by config)."""
@@ -88,7 +89,7 @@ class PlannedIBVS(GainLaw):
         self.plan = plan
         self.trajectory = ImageTrajectory(plan)
         self.t0 = self._t_last = observation.t
-        self.secant.reset()  # a new plan: the model's correction is learned again along it
+        self.model.restart()  # a new plan: its first window starts with it; θ is kept
 
     def plan_message(self) -> dict[str, Any] | None:
         """The current plan for a recording (drivers/recording/channels.py PLAN): waypoint times, planned
@@ -155,9 +156,12 @@ class PlannedIBVS(GainLaw):
             self._start(observation, goal)
             s_star, ds_star, Z_star, tracking = self._desired(0.0, goal, cam)
         L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
-        # the secant correction of L̂ (servo/planning/secant.py; β = 0: off), along the plan and after it
-        self.secant.observe(uv.ravel(), observation.t)
-        L_model = self.secant.model(L)
+        # the secant estimate of L̂'s intrinsics and depth scale (servo/planning/secant.py; β = 0: off),
+        # along the plan and after it
+        if self.model.theta is None:
+            self.model.start(cam.fx, cam.fy, cam.cx, cam.cy)
+        self.model.observe(uv, observation.t)
+        L_model = self.model.model(s_star, Z_star, L)
         L_pinv = pinv_svd(L_model)[0]  # np.linalg.pinv, bit for bit
         e = L_pinv @ (uv - s_star).ravel()
         V = -self.gain * e + L_pinv @ ds_star.ravel()  # eq. (33) with ∂e/∂t = −L̂⁺ ∂s*/∂t
@@ -165,7 +169,7 @@ class PlannedIBVS(GainLaw):
         out = self.output(V, rms, tracking_error_px=err if tracking else 0.0, tracking=float(tracking),
                           replans=float(self.replans), plan_time_s=self.plan_time_s,
                           plan_margin_px=self.plan.min_margin_px)
-        self.secant.commanded(out.V_C, L)  # the twist actually sent (after the law's speed caps)
+        self.model.commanded(out.V_C, Z_star)  # the twist actually sent (after the law's speed caps)
         return out
 
 

@@ -62,7 +62,8 @@ class PlannerConfig:
     replan_threshold_px: float = 0.0  # the law re-plans from the current view beyond this tracking
     # error (0: off) ...
     max_replans: int = 3  # ... at most this many times, then stops with a reason
-    secant_rate: float = 0.0  # β of the tracking law's secant (Broyden) update of L̂ (0: the paper's L̂)
+    secant_rate: float = 0.0  # β of the tracking law's secant estimate of L̂'s intrinsics and depth scale
+    # (servo/planning/secant.py; 0: the paper's fixed L̂) ...
     secant_window: int = 1  # ... over the image displacement of this many ticks (more: less noise, later)
     stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
     stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)

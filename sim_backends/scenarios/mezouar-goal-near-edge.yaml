@@ -24,6 +24,7 @@ desired:
 planner:
   waypoints: 500
   secant_rate: 1.0
+  noise_px: 0.5
   calibration_cases:
   - {name: correct, intrinsics_error: 0.0, d_star_m: 0.3}
   - {name: coarse, intrinsics_error: 0.2, d_star_m: 0.2}

@@ -34,3 +34,5 @@ planner:
   chi: 1.0
   joint_margin_deg: 3.0
   joint_influence_deg: 10.0
+  noise_px: 0.5
+
