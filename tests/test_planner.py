@@ -135,6 +135,57 @@ def test_a_non_planar_target_is_refused_by_the_homography() -> None:
         estimate_homography(P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3])
 
 
+def _three_planes(trial: int):
+    """Nine points on three random planes seen from D and from a random C (R = R_DC, t = t_DC)."""
+    rng = np.random.default_rng(100 + trial)
+    while True:
+        P = []
+        for k in range(3):
+            n = np.array([0.0, 0.0, 1.0]) + rng.normal(size=3) * 0.3
+            n /= np.linalg.norm(n)
+            m = np.column_stack([rng.uniform(-0.3, 0.3, (3, 2)), np.ones(3)])
+            P.append(m * ((0.6 + 0.1 * k) / (m @ n))[:, None])
+        P = np.vstack(P)
+        R, t = exp_so3(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.2
+        Pc = (P - t) @ R
+        if np.all(Pc[:, 2] > 0.1):
+            return R, t, P, Pc
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_off_plane_pose_recovers_the_partial_pose_and_parallax_of_a_non_planar_target(trial: int) -> None:
+    """002 §IV-A, eqs. (15)–(16), (22)–(25) with β ≠ 0: from nine points on three planes, the homography
+    of the plane Π through the three outer points (F, then Hartley & Zisserman's Result 13.6) gives R,
+    t/d* (d* the distance of Π from D) and n*; with each point's parallax c = d(M, Π)/Z* the images and
+    depth ratios of any other pose are the true projections, to 1e-9."""
+    from vservo.servo.planning.homography import off_plane_pose, points_at
+
+    R, t, P, Pc = _three_planes(trial)
+    ms, mc = P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3]
+    R_e, td_e, n_e, c, ref = off_plane_pose(ms, mc)
+    A = P[ref]
+    n = np.cross(A[1] - A[0], A[2] - A[0])
+    n *= np.sign(n @ A[0]) / np.linalg.norm(n)  # facing D: n*ᵀ P = d* > 0 on Π
+    d = float(n @ A[0])
+    assert np.allclose(R_e, R, atol=1e-9) and np.allclose(td_e, t / d, atol=1e-9)
+    assert np.allclose(n_e, n, atol=1e-9)
+    assert np.allclose(c, (P @ n - d) / P[:, 2], atol=1e-9)  # eq. (16): d(M, Π)/Z*, 0 on Π
+    m0, rho0 = points_at(R_e, td_e, n_e, ms, c)
+    assert np.allclose(m0, mc, atol=1e-9) and np.allclose(rho0, Pc[:, 2] / d, rtol=1e-9)
+    R2, t2 = exp_so3(RNG.normal(size=3) * 0.2), RNG.normal(size=3) * 0.05
+    P2 = (P - t2) @ R2
+    m2, rho2 = points_at(R2, t2 / d, n_e, ms, c)
+    assert np.allclose(m2, P2[:, :2] / P2[:, 2:3], atol=1e-9) and np.allclose(rho2, P2[:, 2] / d, rtol=1e-9)
+
+
+def test_a_non_planar_target_needs_eight_points() -> None:
+    from vservo.servo.planning.homography import off_plane_pose
+
+    _, _, P, Pc = _three_planes(0)
+    with pytest.raises(InputError, match="a non-planar target needs at least 8 matched points"):
+        off_plane_pose(P[:7, :2] / P[:7, 2:3], Pc[:7, :2] / Pc[:7, 2:3])
+
+
 def _random_plan(K: int = 40, N: int = 4) -> Plan:
     t = np.arange(K) * 0.05
     S = np.cumsum(RNG.normal(size=(K, N, 2)), axis=0) + 300.0
@@ -298,6 +349,25 @@ def test_a_goal_inside_the_margin_is_refused_naming_the_edge_and_by_how_much() -
     with pytest.raises(InputError, match=r"desired\.camera_in_target.*26\.2 px from the image edge, 3\.8 px "
                        r"inside planner\.margin_px \(30 px\)"):
         parse_scenario(data, "x.yaml")
+
+
+def test_the_non_planar_unknown_target_of_vii_d_converges_in_its_three_calibrations() -> None:
+    """002 §VII-D: nine marks on three planes, no model, 800 waypoints, the displacement t = (−672, −1062,
+    ±468) mm, uθ = (30.6°, 56°, 137°), d̂* 0.7/0.5/1.0 m with correct, 20 % and 50 % intrinsics errors:
+    the plan starts at the measured image and ends at the goal, and every run converges with every
+    point α inside. (Refused before: "needs a planar target".)"""
+    sc = _sc("mezouar-nonplanar")
+    p_i, p_s = _views(sc)
+    plan = plan_unknown(sc.camera, p_i, p_s, PlannerConfig(waypoints=800, d_star_m=0.7))
+    assert np.allclose(plan.points_px[0], p_i, atol=1e-6) and np.allclose(plan.points_px[-1], p_s, atol=1e-6)
+    assert plan.min_margin_px >= PlannerConfig().margin_px and np.all(plan.depths_m > 0)
+    Z_goal = transform_points(inv(sc.X_TC_desired), sc.points_T)[:, 2]
+    assert np.allclose(plan.depths_m[-1], Z_goal, rtol=1e-6)  # ρ d̂* with the correct d̂*: the true depths
+    runs = planned_runs(sc, RunConfig())
+    assert [r.calibration_case for r in runs] == ["correct", "coarse", "bad"]
+    for r in runs:
+        assert r.converged, (r.calibration_case, r.failure)
+        assert r.min_border_margin_px >= PlannerConfig().margin_px and r.final_error_px < 0.5
 
 
 def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:

@@ -22,7 +22,15 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError, VservoError
 from vservo.servo.features import point_interaction
-from vservo.servo.planning.homography import decompose, depth_ratios, estimate_homography, image_of
+from vservo.servo.planning.homography import (
+    decompose,
+    depth_ratios,
+    estimate_homography,
+    fits_one_homography,
+    image_of,
+    off_plane_pose,
+    points_at,
+)
 from vservo.servo.planning.potentials import (
     image_distances,
     joint_gradient,
@@ -151,13 +159,20 @@ class _KnownTarget:
 
 
 class _UnknownTarget:
-    """Υ = (ᴰt_C/d*, θu); images by the homography of the plane (eqs. (22)–(24)), depths ρ d̂*."""
+    """Υ = (ᴰt_C/d*, θu); images by the homography of the plane Π (eqs. (22)–(24)) and, for points off
+    it, their parallax c = d(M, Π)/Z* along Rᵀ t_d (eqs. (24)–(25)); depths ρ d̂*."""
 
-    def __init__(self, camera: PinholeCamera, n: Array, goal_px: Array, d_star: float) -> None:
+    def __init__(self, camera: PinholeCamera, n: Array, goal_px: Array, d_star: float,
+                 parallax: Array | None = None) -> None:
         self.camera, self.n, self.goal_px, self.d_star = camera, n, goal_px, d_star
+        self.parallax = parallax  # None: a planar target
+        self.m_star = camera.pixels_to_normalized(goal_px, undistort=False)
 
     def view(self, ups: Array) -> tuple[Array, Array]:
         R = exp_so3(ups[3:])
+        if self.parallax is not None:
+            m, rho = points_at(R, ups[:3], self.n, self.m_star, self.parallax)
+            return self.camera.normalized_to_pixels(m, distort=False), rho * self.d_star
         uv = image_of(R, ups[:3], self.n, self.camera.K, self.goal_px)
         rho = depth_ratios(R, ups[:3], self.n, self.camera.pixels_to_normalized(uv, undistort=False))
         return uv, rho * self.d_star
@@ -180,17 +195,22 @@ def plan_known(camera: PinholeCamera, X_CT: ArrayLike, X_DT: ArrayLike, points_T
 
 def plan_unknown(camera: PinholeCamera, points_px: ArrayLike, goal_px: ArrayLike, cfg: PlannerConfig,
                  robot: RobotKinematics | None = None, q0: ArrayLike | None = None) -> Plan:
-    """Unknown planar target (§IV): G from the initial and desired images, H = Â⁻¹ G Â (eq. (17)),
-    decomposed into R, t_d, n* (eq. (18)); d̂* only scales M (eq. (20)) and the depths."""
+    """Unknown target (§IV): for a planar one, G from the initial and desired images, H = Â⁻¹ G Â
+    (eq. (17)), decomposed into R, t_d, n* (eq. (18)); for a non-planar one (points that fit no
+    homography, at least 8), the homography of the plane Π through three of them and each point's
+    parallax (eqs. (15), (24)–(25); homography.py off_plane_pose), d* then the distance of Π. d̂* only
+    scales M (eq. (20)) and the depths."""
     p_i, p_s = np.asarray(points_px, dtype=float), np.asarray(goal_px, dtype=float)
-    G = estimate_homography(p_s, p_i)
-    K = camera.K
-    H = np.linalg.inv(K) @ G @ K
     m_i = camera.pixels_to_normalized(p_i, undistort=False)
     m_s = camera.pixels_to_normalized(p_s, undistort=False)
-    R, t_d, n = decompose(H, m_s, m_i)
+    parallax = None
+    if fits_one_homography(p_s, p_i):
+        K = camera.K
+        R, t_d, n = decompose(np.linalg.inv(K) @ estimate_homography(p_s, p_i) @ K, m_s, m_i)
+    else:
+        R, t_d, n, parallax, _ = off_plane_pose(m_s, m_i)
     ups = np.concatenate([t_d, log_so3(R)])
-    model = _UnknownTarget(camera, n, p_s, cfg.d_star_m)
+    model = _UnknownTarget(camera, n, p_s, cfg.d_star_m, parallax)
     return plan_path(model, ups, camera, cfg, robot, q0)
 
 
