@@ -208,8 +208,6 @@ class ServoLoop:
         reason: StopReason | None = None
         converged = False
         try:
-            if self.pipeline.plans_ahead:  # plan (and check the plan) before anything moves
-                self.pipeline.prepare(self._read_frame(), self.robot.state())
             while True:
                 reason = self._between_ticks(t0)
                 if reason:
@@ -379,6 +377,8 @@ class ServoLoop:
         t = frame.t_capture
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
+        if result.plan_event is not None:  # replay switches plans in at the ticks the run did
+            tick["plan"] = result.plan_event
         # which markers of the board this tick rests on (a late frame is not looked at)
         if self.pipeline.settings.board is not None and result.safety_status != "frame-late":
             tick.update(markers_used=list(result.markers_used),

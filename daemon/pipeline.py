@@ -17,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from vservo.daemon.board_target import goal_from_board, view_board
+from vservo.daemon.plan_worker import PlanRequest, PlanWorker, ProcessPlanWorker
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
@@ -24,6 +25,7 @@ from vservo.servo.estimation import PoseSelector, depths_from_model, depths_meas
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.linalg import all_finite
+from vservo.servo.planning.planner import PlanningError
 from vservo.servo.safety.blockage import Blockage, BlockageMonitor
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.status import SafetyStatus
@@ -152,6 +154,9 @@ class TickResult:
     markers_rejected: tuple[int, ...] = ()
     # the safety filter has held the twist down for a while (servo/safety/blockage.py), None otherwise
     blockage: Blockage | None = None
+    # a law that plans: "requested" (this tick's view went to the planner), "switched" (the plan arrived
+    # and is tracked from this tick on) or "refused" (it could not be made); recorded for replay
+    plan_event: str | None = None
 
 
 @dataclass
@@ -187,7 +192,8 @@ class Pipeline:
 
     def __init__(self, detector: Detector, law: ControlLaw, safety: SafetyFilterLike,
                  settings: PipelineSettings, right_detector: Detector | None = None,
-                 on_command: Callable[[Array], object] | None = None) -> None:
+                 on_command: Callable[[Array], object] | None = None,
+                 plan_worker: PlanWorker | None = None) -> None:
         self.detector = detector
         # told the camera twist each tick commands (zero on a hold): the ROI tracker predicts the next
         # window from it (drivers/tag_roi.py RoiTagDetector.note_twist)
@@ -203,9 +209,20 @@ class Pipeline:
         self._target_loss = TargetLoss(settings.tag_lost_timeout_s)
         self._hand_eye = _HandEye()
         self._blockage = BlockageMonitor(safety.limits)
+        # where a law that plans has its plans made: given (the cell's, replay's), or a process of its own
+        self._own_worker = plan_worker is None and self.plans_ahead
+        self.plan_worker: PlanWorker | None = ProcessPlanWorker() if self._own_worker else plan_worker
         self.reset()
 
+    def close(self) -> None:
+        """Stops the plan worker the pipeline started itself (never one it was given)."""
+        if self._own_worker and self.plan_worker is not None:
+            self.plan_worker.close()
+
     def reset(self) -> None:
+        self._plan_pending_since: float | None = None  # the capture time of the view being planned from
+        if self.plan_worker is not None:
+            self.plan_worker.cancel()
         self.law.reset()
         self.safety.reset()
         self._goal: Goal | None = None
@@ -275,17 +292,53 @@ class Pipeline:
         """The law plans its path before it moves (the planner of 002, servo/laws/planned.py)."""
         return isinstance(self.law, PlannedIBVS)
 
-    def prepare(self, frame: Frame, robot_state: RobotState) -> bool:
-        """Lets a law that plans do so on this frame before the loop's first tick; False when the law
-        does not plan or the tag is not seen (it then plans in its first step). The law's PlanningError
-        propagates: the run ends before any command."""
-        tag = self.detector.detect(frame).find(self.settings.tag_id) if self.plans_ahead else None
-        if tag is None:
-            return False
-        observation = self.observe(frame, tag, self.right_view(frame, tag))
-        observation.q = robot_state.q
-        self.law.prepare(observation, self.goal(frame.camera))
-        return True
+    def _plan(self, frame: Frame, detections: Detections, tag: Detection | None, observation: Observation,
+              goal: Goal) -> TickResult | None:
+        """For a law that plans: the hold while its plan is being made (in the worker, from the view of
+        the tick that asked), and on the tick it arrives (switched in there, its clock starting at this
+        frame: the loop records the plan while the arm is at rest, and the law tracks it from the next
+        tick); the stop when it is refused; None when the law steps on this tick. Nothing moves without a
+        plan."""
+        law, worker = self.law, self.plan_worker
+        assert isinstance(law, PlannedIBVS) and worker is not None
+        event = None
+        if self._plan_pending_since is None:
+            try:
+                due = law.plan_due(observation, goal)
+            except PlanningError as exc:  # re-planned max_replans times: the run ends here
+                return self._plan_stop(detections, tag, observation, exc, None)
+            if not due:
+                return None
+            worker.submit(PlanRequest(law, replace(observation), goal))
+            self._plan_pending_since, event = frame.t_capture, "requested"
+        else:
+            result = worker.poll(frame.seq)
+            if result is not None:
+                self._plan_pending_since = None
+                if result.refusal is not None:
+                    return self._plan_stop(detections, tag, observation, result.refusal, "refused")
+                law.install(result.plan, observation.t)
+                return self._hold_for_plan(detections, tag, observation, goal, "switched", 0.0)
+        waited = frame.t_capture - self._plan_pending_since
+        return self._hold_for_plan(detections, tag, observation, goal, event, waited)
+
+    def _hold_for_plan(self, detections: Detections, tag: Detection | None, observation: Observation,
+                       goal: Goal, event: str | None, waited: float) -> TickResult:
+        self._below_threshold = 0
+        self.safety.reset()  # the zero twist bypasses the filter: its memory restarts at rest
+        what = "the plan arrived: tracking it from the next tick" if event == "switched" else (
+            f"holding for the plan (asked {waited:.2f} s ago)")
+        why = StopReason(StopCode.PLAN_PENDING, what)
+        return TickResult(detections, tag, observation, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(),
+                          self.law.pixel_error(observation, goal), hold=why,
+                          safety_status="plan-pending", plan_event=event)
+
+    def _plan_stop(self, detections: Detections, tag: Detection | None, observation: Observation,
+                   exc: PlanningError, event: str | None) -> TickResult:
+        self.safety.reset()
+        return TickResult(detections, tag, observation, None, ZERO_TWIST.copy(), ZERO_TWIST.copy(),
+                          float("nan"), stop_reason=exc.stop_reason, safety_status="plan-refused",
+                          plan_event=event)
 
     def _board_observation(self, frame: Frame, detections: Detections
                            ) -> tuple[Observation, Goal, tuple[int, ...], tuple[int, ...]] | TickResult:
@@ -352,6 +405,15 @@ class Pipeline:
             # stream itself broke (drivers deliver uint16 mm): hold instead of servoing on a guess
             return self._tag_missing(detections, StopCode.DEPTH_INVALID, "depth-invalid", "no valid depth")
         self._target_loss.seen(frame.t_capture)
+        planning = self._plan(frame, detections, tag, observation, goal) if self.plans_ahead else None
+        if planning is not None:
+            return planning
+        return self._step(detections, tag, observation, goal, robot_state, now, used, rejected)
+
+    def _step(self, detections: Detections, tag: Detection | None, observation: Observation, goal: Goal,
+              robot_state: RobotState, now: float, used: tuple[int, ...],
+              rejected: tuple[int, ...]) -> TickResult:
+        """The law's twist for this observation, through the frame change and the safety filter."""
         out = self.law.step(observation, goal)
         V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC,
                                          self._hand_eye.get(self.settings).Ad_EC)

@@ -54,6 +54,7 @@ class StopCode(StrEnum):
     SAFETY_INVALID_COMMAND = "safety:invalid-command"
     SAFETY_HOLD = "safety:hold"  # the filter brought the twist to zero without a stop (at a wall or limit)
     PLAN_REFUSED = "plan-refused"  # no admissible path (the reason is the detail); nothing moved
+    PLAN_PENDING = "plan-pending"  # the arm holds while the plan is being made (daemon/plan_worker.py)
     RECORDING_FAILED = "recording-failed"  # the run's recording cannot be written (a full disk)
     HARDWARE = "hardware"  # any other HardwareError / VservoError (its own reason is the detail)
     EXCEPTION = "exception"  # a bug: any other exception (its type is the detail)

@@ -5,6 +5,8 @@ line with the arm never commanded to move."""
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +33,29 @@ from vservo.servo.safety import SafetyFilter, SafetyLimits
 _SIM_YAML = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
 
 
-def _run(limits: SafetyLimits, max_duration_s: float = 1.0, tap=None):
-    robot = BoundaryRobot()
+class StoppingRobot(BoundaryRobot):
+    """Ends the run (the loop's stop event) after `moves` moving twists, so that a test does not depend
+    on how long the plan took to come."""
+
+    def __init__(self, moves: int) -> None:
+        super().__init__()
+        self.moves, self.stop_event = moves, threading.Event()
+
+    def command_twist(self, V_B, accel) -> bool:
+        ok = super().command_twist(V_B, accel)
+        if self.moving_twists() >= self.moves:
+            self.stop_event.set()
+        return ok
+
+
+def _run(limits: SafetyLimits, moves: int = 5, tap=None, robot: BoundaryRobot | None = None, **planner):
+    """The loop with `planned` on a still scene: it ends on a refusal, or after `moves` moving twists (the
+    60 s limit is a safety net only)."""
+    robot = robot or StoppingRobot(moves)
+    keys = {"target": "known", "margin_px": 5.0, "influence_px": 20.0, "waypoints": 100,
+            "period_s": 1.0 / RATE, **planner}
     law = PlannedIBVS(1.0, robot=RobotKinematics(ur5e.fk, ur5e.jacobian, limits.q_lo, limits.q_hi, X_EC),
-                      limits=limits, target="known", margin_px=5.0, influence_px=20.0, waypoints=100,
-                      period_s=1.0 / RATE)
+                      limits=limits, **keys)
     settings = PipelineSettings(tag_id=0, tag_size_m=TAG, X_EC=X_EC, X_TD=X_TD, converge_px=0.01,
                                 converge_frames=3, tag_lost_timeout_s=0.3, max_frame_age_s=3.0 / RATE,
                                 max_frame_interval_s=4.0 / RATE)
@@ -45,9 +65,17 @@ def _run(limits: SafetyLimits, max_duration_s: float = 1.0, tap=None):
     sm = StateMachine()
     sm.transition(State.CONNECTING, "test")
     sm.transition(State.READY, "test")
-    loop = ServoLoop(ClockCamera(), robot, pipeline, channel, accel=0.5, max_duration_s=max_duration_s,
-                     frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE), tap=tap)
-    return loop.run, law, robot, sm, channel
+    loop = ServoLoop(ClockCamera(), robot, pipeline, channel, accel=0.5, max_duration_s=60.0,
+                     frame_timeout_s=1.0, sm=sm, guards=LoopGuards.for_rate(RATE), tap=tap,
+                     stop_event=robot.stop_event)
+
+    def run():
+        try:
+            return loop.run()
+        finally:
+            pipeline.close()
+
+    return run, law, robot, sm, channel
 
 
 def test_a_plan_refused_by_the_safety_limits_stops_the_run_before_any_motion() -> None:
@@ -60,13 +88,15 @@ def test_a_plan_refused_by_the_safety_limits_stops_the_run_before_any_motion() -
     assert not summary.converged and summary.stop_reason == "plan-refused:workspace", summary
     assert summary.stop_message.startswith("plan refused: waypoint") and "\n" not in summary.stop_message
     assert robot.moving_twists() == 0
-    # nothing is broken and nothing moved: the run holds (another goal may be tried), no fault latched
-    assert sm.state is State.HOLDING and sm.history[-1].code == "plan-refused"
+    # nothing is broken and nothing moved: the run held while the plan was made (plan-pending) and ends
+    # holding (another goal may be tried), no fault latched
+    assert sm.state is State.HOLDING and [t.code for t in sm.history][-1] == "plan-pending"
+    assert summary.extra["holds"] == ["plan-pending", "plan-refused:workspace"]
 
 
 def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
     limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
-    run, law, robot, _, channel = _run(limits, max_duration_s=0.5)
+    run, law, robot, _, channel = _run(limits)
     planned_at_first_step: list[bool] = []
     step = law.step
 
@@ -93,6 +123,52 @@ def test_an_accepted_plan_is_made_before_the_first_tick_and_tracked() -> None:
     assert np.all(np.isfinite(first))
 
 
+class ReplanRobot(StoppingRobot):
+    """Ends the run a few moving twists after the second plan was switched in (the tap tells it)."""
+
+    def __init__(self) -> None:
+        super().__init__(moves=10**9)
+        self.ticks: list[tuple[float, str | None, bool]] = []  # (host time, plan event, moving twist sent)
+        self.switches, self.moves_after = 0, 0
+
+    def tap(self, channel, t, message) -> None:
+        from vservo.drivers.recording import channels as ch
+
+        if channel == ch.TICK:
+            self.ticks.append((time.monotonic(), message.get("plan"), False))
+            self.switches += message.get("plan") == "switched"
+        elif channel == ch.TWIST_CMD and np.any(message):
+            self.ticks[-1] = (*self.ticks[-1][:2], True)
+            self.moves_after += self.switches >= 2
+            if self.moves_after >= 5:
+                self.stop_event.set()
+
+
+def test_a_slow_replan_mid_run_holds_the_arm_and_never_trips_the_command_timeout() -> None:
+    """The scene stands still, so the tracking error grows past replan_threshold_px while the arm follows
+    the first plan: the law asks for a re-plan, which takes seconds (10000 waypoints). It is made in the
+    planner's process while the arm holds (plan-pending, zero twists), switched in at a tick boundary, and
+    tracked after: no command-timeout (made inside the tick before, it latched the moving arm's last twist
+    until the keep-alive stopped it after 100 ms)."""
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    robot = ReplanRobot()
+    run, law, _, _, channel = _run(limits, tap=robot.tap, robot=robot, waypoints=10_000, period_s=0.002,
+                                  replan_threshold_px=3.0, max_replans=1)
+    try:
+        summary = run()
+    finally:
+        channel.close()
+    assert summary.stop_reason == "stop-requested", summary
+    assert "command-timeout" not in summary.extra["holds"] and channel.timeouts == 0, summary.extra
+    assert summary.extra["holds"].count("plan-pending") == 2 and law.replans == 1
+    events = [(k, e) for k, (_, e, _) in enumerate(robot.ticks) if e]
+    assert [e for _, e in events] == ["requested", "switched", "requested", "switched"], events
+    (_, _), (first, _), (again, _), (second, _) = events
+    assert any(moving for _, _, moving in robot.ticks[first + 1:again])  # it tracked the first plan
+    assert not any(moving for _, _, moving in robot.ticks[again:second + 1])  # held while re-planning
+    assert robot.ticks[second][0] - robot.ticks[again][0] > 0.1  # longer than the command timeout
+
+
 def test_the_plan_is_recorded_with_its_annotations_and_plotted(tmp_path) -> None:
     """Issue 11: the plan goes into the recording (planned image paths, their Foxglove annotations, the
     planned camera path) of a real MCAP file written by the real loop, and `vservo plot` draws it."""
@@ -104,7 +180,7 @@ def test_the_plan_is_recorded_with_its_annotations_and_plotted(tmp_path) -> None
     limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
     path = tmp_path / "planned.mcap"
     with Recorder(path, image_encoding="raw") as rec:
-        run, law, _, _, channel = _run(limits, max_duration_s=0.5, tap=rec.write)
+        run, law, _, _, channel = _run(limits, tap=rec.write)
         try:
             run()
         finally:

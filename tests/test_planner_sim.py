@@ -75,5 +75,40 @@ def test_vservo_run_json_prints_the_summary_of_a_refused_plan_and_exits_1():
     assert proc.returncode == 1, proc.stderr[-2000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["stop_reason"] == "plan-refused:start-not-admissible", summary
-    assert "outside the acceptable set" in summary["stop_message"] and summary["iterations"] == 0
+    assert "outside the acceptable set" in summary["stop_message"]
     assert summary["extra"]["final_state"] == "holding" and summary["law"] == "planned"
+    # held while the planner looked at the first view, then refused: the arm never moved
+    assert summary["extra"]["holds"] == ["plan-pending", "plan-refused:start-not-admissible"], summary
+
+
+def test_a_slow_plan_holds_the_arm_never_trips_the_command_timeout_and_replays(tmp_path):
+    """Planning takes several command timeouts (5000 waypoints: about 2 s here). It runs in the planner's
+    process while the arm holds (`plan-pending`), the plan is switched in at a tick boundary and recorded
+    while the arm is still at rest, and tracking starts after it: no `command-timeout` hold
+    (before, the plan's recording after the first moving command took over 100 ms and tripped it). The
+    recording says at which tick the plan came (`/vservo/tick` "plan"), so `vservo replay` switches it in
+    at the same tick and reproduces every command."""
+    from vservo.daemon.app.replay import replay
+
+    config = load_config(REPO / "config" / "sim.yaml", [
+        "robot.host=127.0.0.108", "law.name=planned", f"sim.start_offset.translation_m={START[0]}",
+        f"sim.start_offset.rotation_uthetadeg={START[1]}", "loop.max_duration_s=120",
+        "planner.waypoints=5000", "planner.period_s=0.005",
+    ])
+    path = tmp_path / "slow-plan.mcap"
+    summary = run_once(config, record=str(path))
+    holds = summary.to_json()["extra"]["holds"]
+    assert summary.converged, summary
+    assert "command-timeout" not in holds and holds[0] == "plan-pending", holds
+    recording = read_recording(path)
+    ticks = recording.ticks()
+    events = [(k, t.get(ch.TICK)["plan"]) for k, t in enumerate(ticks) if "plan" in t.get(ch.TICK)]
+    assert [e for _, e in events] == ["requested", "switched"], events
+    (asked, _), (switched, _) = events
+    assert switched > asked + 1  # several ticks held while it was made
+    twists = [np.asarray(t.get(ch.TWIST_CMD)) for t in ticks]
+    assert not np.any(twists[: switched + 1]) and np.any(twists[switched + 1:])  # at rest until it came
+    (plan,) = recording.values(ch.PLAN)
+    assert len(plan["t"]) > 5000
+    report = replay(recording)
+    assert report.commands_match and report.raw_match and report.replay_stop == "converged", report

@@ -16,6 +16,7 @@ from vservo.daemon.app.gc_policy import freeze_heap
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig, emulated_model
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
+from vservo.daemon.plan_worker import ProcessPlanWorker
 from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
 from vservo.drivers.tag_roi import RoiTagDetector
 from vservo.servo.errors import ConfigError, InputError
@@ -196,10 +197,13 @@ class CellParts:
     arm: URModel  # robot.model with the controller's TCP offset: build further pipelines for it
     # camera.roi_tracking: the tracker inside `detector`, told every commanded camera twist
     roi: RoiTagDetector | None = None
+    # where a law that plans has its plans made (daemon/plan_worker.py); the cell stops it on close
+    plan_worker: ProcessPlanWorker | None = None
 
     def pipeline_for(self, law: ControlLaw, safety: SafetyFilter, settings: PipelineSettings) -> Pipeline:
         """A pipeline on this cell's detector (another law, goal or limits for the next run)."""
-        return Pipeline(self.detector, law, safety, settings, on_command=tracker_hook(self.roi))
+        return Pipeline(self.detector, law, safety, settings, on_command=tracker_hook(self.roi),
+                        plan_worker=self.plan_worker)
 
 
 class Cell(contextlib.AbstractContextManager):
@@ -226,6 +230,12 @@ class Cell(contextlib.AbstractContextManager):
         law = law_from_config(config)
         safety = make_safety(config)  # bad limits fail before any device is opened
         detector, roi = self._detector()
+        # the planner's process, started now when the configured law plans (its imports take a second),
+        # else on the first plan a run asks for (a service's run may name another law)
+        plan_worker = ProcessPlanWorker()
+        self._stack.callback(plan_worker.close)
+        if config.law.name == "planned":
+            plan_worker.start()
         if config.sim is not None and config.sim.emulator.start:
             self.start_emulator(config.sim)
         # the camera first, and one frame read: a missing camera fails before the robot is touched, and
@@ -238,7 +248,7 @@ class Cell(contextlib.AbstractContextManager):
         if self.wrappers.camera is not None:
             camera = self.wrappers.camera(camera)
         frame = camera.read(config.camera.frame_timeout_s + 5.0)
-        warm_up(Pipeline(detector, law, safety, pipeline_settings(config)), frame)
+        warm_up(Pipeline(detector, law, safety, pipeline_settings(config), plan_worker=plan_worker), frame)
         # the start-up heap (numpy, OpenCV, MuJoCo, ur-rtde) frozen before the watchdog is armed: the one
         # full collection that walks it runs now (240 ms measured under load), none after (gc_policy.py)
         freeze_heap()
@@ -249,8 +259,9 @@ class Cell(contextlib.AbstractContextManager):
                  np.round(arm.X_EP[:3, 3], 4).tolist())
         safety = make_safety(config, arm)
         settings = pipeline_settings(config, arm.X_EP)
-        pipeline = Pipeline(detector, law, safety, settings, on_command=tracker_hook(roi))
-        return CellParts(camera, robot, channel, detector, pipeline, arm, roi)
+        pipeline = Pipeline(detector, law, safety, settings, on_command=tracker_hook(roi),
+                            plan_worker=plan_worker)
+        return CellParts(camera, robot, channel, detector, pipeline, arm, roi, plan_worker)
 
     def _detector(self) -> tuple[Detector, RoiTagDetector | None]:
         """The configured detector, and its ROI tracker when camera.roi_tracking (the same object)."""

@@ -20,6 +20,7 @@ import numpy as np
 from vservo.daemon.app.recording import recorded_tcp_offset
 from vservo.daemon.config import Config, config_from_dict
 from vservo.daemon.pipeline import Pipeline
+from vservo.daemon.plan_worker import ReplayPlanWorker
 from vservo.drivers.interfaces import Detector, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.checks import MessageError, check_replayable_state
@@ -68,8 +69,10 @@ def recorded_config(recording: Recording) -> Config:
     return config_from_dict(data, f"{recording.path}:{ch.CONFIG}")
 
 
-def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = None) -> Pipeline:
-    # the same wiring as daemon/app/cell.py Cell._open, without devices; X_EP: the recorded TCP offset
+def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = None,
+                  plan_switches: list[int] | None = None) -> Pipeline:
+    # the same wiring as daemon/app/cell.py Cell._open, without devices; X_EP: the recorded TCP offset;
+    # a law that plans gets its plans at the ticks (frame seqs) the run switched them in
     from vservo.daemon.app.cell import law_from_config, make_safety, pipeline_settings
     from vservo.servo.kinematics import get_model
 
@@ -81,7 +84,8 @@ def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = 
 
         right = ArucoTagDetector(tag_size_m=config.target.tag_size_m)
     return Pipeline(detector, law_from_config(config), make_safety(config, arm),
-                    pipeline_settings(config, X_EP), right_detector=right)
+                    pipeline_settings(config, X_EP), right_detector=right,
+                    plan_worker=ReplayPlanWorker(plan_switches or []))
 
 
 def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector, str]:
@@ -94,9 +98,13 @@ def _detector(config: Config, recording: Recording, mode: str) -> tuple[Detector
     return make_tag_detector(config), mode
 
 
-def _tick_times(recording: Recording) -> dict[int, float]:
-    """The time each frame was ticked with, by frame seq (`/vservo/tick`; absent in older recordings)."""
-    times = {}
+PLAN_EVENTS = ("requested", "switched", "refused")  # daemon/pipeline.py TickResult.plan_event
+
+
+def _tick_times(recording: Recording) -> tuple[dict[int, float], list[int]]:
+    """The time each frame was ticked with, by frame seq (`/vservo/tick`; absent in older recordings),
+    and the frame seqs of the ticks at which a plan arrived (switched in or refused)."""
+    times, switches = {}, []
     for v in recording.values(ch.TICK):
         if not isinstance(v, dict) or "frame_seq" not in v or "now" not in v:
             continue
@@ -105,8 +113,14 @@ def _tick_times(recording: Recording) -> dict[int, float]:
                 or not isinstance(now, int | float) or not math.isfinite(now)):
             raise InputError(f"{recording.path}: {ch.TICK}: frame_seq must be an integer and now a finite "
                              f"number, got {str(v)[:80]}")
+        event = v.get("plan")
+        if event is not None and event not in PLAN_EVENTS:
+            raise InputError(f"{recording.path}: {ch.TICK}: plan must be one of {', '.join(PLAN_EVENTS)}, "
+                             f"got {str(event)[:40]}")
+        if event in ("switched", "refused"):
+            switches.append(seq)
         times[seq] = float(now)
-    return times
+    return times, switches
 
 
 def _replayable_state(recording: Recording, index: int, tick: Tick) -> RobotState:
@@ -150,11 +164,12 @@ def replay(recording: Recording, config: Config | None = None, detections: str =
     tolerance = TOLERANCE if comparison == "tolerance" else None
     config = config or recorded_config(recording)
     detector, mode = _detector(config, recording, detections)
-    pipeline = make_pipeline(config, detector, recorded_tcp_offset(recording.values(ch.CALIBRATION)))
+    now_of, plan_switches = _tick_times(recording)
+    pipeline = make_pipeline(config, detector, recorded_tcp_offset(recording.values(ch.CALIBRATION)),
+                             plan_switches)
     camera = ReplayCamera(recording)
     robot = ReplayRobot(camera)
     robot.connect()
-    now_of = _tick_times(recording)
     compared = mismatches = 0
     raw_ok, first_bad, max_diff = True, None, 0.0
     replay_stop, have_times = None, True

@@ -1,7 +1,8 @@
 """The `planned` law: the planner of 002_26c9a03aa09f40ed.txt and its tracking law (§VI).
 
 At its first step the law plans from the first observation (known target: the tag poses; unknown
-target: the homography between the first and the goal image), then tracks the C² image trajectory
+target: the homography between the first and the goal image), unless a plan was installed before it
+(the daemon plans in a worker, daemon/plan_worker.py), then tracks the C² image trajectory
 s*(t) with T_c = −λ e + L̂⁺ ∂s*/∂t, e = L̂⁺ (s − s*(t)) and L̂ at the current desired point (eq. (33)
 and following). After the end of the trajectory it is classic IBVS on the final goal (s* = goal,
 ∂s*/∂t = 0), with the same model: L̂, with the intrinsics and depth scale of the secant estimate
@@ -63,33 +64,40 @@ class PlannedIBVS(GainLaw):
         self.t0 = 0.0  # the plan's start, moved later by each stall: τ = t − t0
         self._t_last: float | None = None  # observation time of the last step
         self.replans = 0
-        self.clock_pending = False
         self.model = ModelEstimate(self.config.secant_rate, self.config.secant_window)
 
     def make_plan(self, obs: Observation, goal: Goal) -> Plan:
-        """The plan from this observation to the goal (known or unknown target, by config)."""
-        cam = obs.camera
-        q0 = obs.q if self.robot is not None else None
-        if self.robot is not None and q0 is None:
-            raise InputError("planned: joint planning needs the joint angles in the observation")
-        _, uv = ideal_pixels(obs.points_px, cam)
-        xy_s, uv_s = ideal_pixels(goal.points_px, cam)
-        if self.config.target == "known":
-            if obs.X_CT is None or goal.X_DT is None or goal.depths_m is None:
-                raise InputError("planned (known target) needs the tag pose and the goal depths")
-            points_T = transform_points(inv(goal.X_DT), _points_from_depths(xy_s, goal.depths_m))
-            return plan_known(cam, obs.X_CT, goal.X_DT, points_T, self.config, self.robot, q0)
-        return plan_unknown(cam, uv, uv_s, self.config, self.robot, q0)
+        """The plan from this observation to the goal, checked against the safety limits when given
+        (plan_from); pure, so that it can run in a worker. Raises PlanningError (InputError for an
+        observation it cannot plan from)."""
+        return plan_from(self.config, self.robot, self.limits, obs, goal)
 
-    def _start(self, observation: Observation, goal: Goal) -> None:
-        """Plan, and check the plan, from this observation; time restarts at its stamp."""
-        plan = self.make_plan(observation, goal)
-        if self.limits is not None and self.robot is not None:
-            check_plan(plan, self.robot, self.limits)
+    def install(self, plan: Plan, t: float) -> None:
+        """Switches to `plan` (made by make_plan), its trajectory starting at time t (τ = 0)."""
         self.plan = plan
         self.trajectory = ImageTrajectory(plan)
-        self.t0 = self._t_last = observation.t
+        self.t0 = self._t_last = t
         self.model.restart()  # a new plan: its first window starts with it; θ is kept
+
+    def plan_due(self, observation: Observation, goal: Goal) -> bool:
+        """A (re-)plan is needed at this observation: there is no plan yet, or the tracking error is over
+        `replan_threshold_px` while tracking (counted as a re-plan). Raises PlanningError (reason
+        `tracking`) when `max_replans` re-plans have been made. Does not advance the plan's clock."""
+        if self.plan is None:
+            return True
+        threshold = self.config.replan_threshold_px
+        tau = self._tau(observation.t)
+        if threshold <= 0 or tau >= self.trajectory.duration:
+            return False
+        _, uv = ideal_pixels(observation.points_px, observation.camera)
+        err = float(np.max(np.linalg.norm(uv - self.trajectory.at(tau)[0], axis=1)))
+        if err <= threshold:
+            return False
+        if self.replans >= self.config.max_replans:
+            raise PlanningError(f"tracking error {err:.1f} px over {threshold:g} px after "
+                                f"{self.replans} re-plans", reason="tracking")
+        self.replans += 1
+        return True
 
     def plan_message(self) -> dict[str, Any] | None:
         """The current plan for a recording (drivers/recording/channels.py PLAN): waypoint times, planned
@@ -109,23 +117,24 @@ class PlannedIBVS(GainLaw):
             message["camera_in_base_m"] = np.array([self.robot.camera_pose(q)[:3, 3] for q in plan.q])
         return message
 
-    def prepare(self, observation: Observation, goal: Goal) -> None:
-        """Plans (and checks the plan) before the servo loop starts, so that planning time is not spent
-        inside a control tick; the plan's clock starts at the next step. Raises PlanningError."""
-        self._start(observation, goal)
-        self.clock_pending = True
-
     @property
     def plan_time_s(self) -> float:
         """τ of the last step: the time along the trajectory s*(τ)."""
         return (self._t_last if self._t_last is not None else self.t0) - self.t0
 
+    def _stall(self, t: float) -> float:
+        """How much of the time since the last step was a stall: beyond max_clock_step_s."""
+        return 0.0 if self._t_last is None else max(t - self._t_last - self.max_clock_step_s, 0.0)
+
+    def _tau(self, t: float) -> float:
+        """τ of a step at time t (without taking the step)."""
+        return t - (self.t0 + self._stall(t))
+
     def _advance_clock(self, t: float) -> None:
         """τ advances by min(t − t_last, max_clock_step_s): the plan waits through a stall instead of
         running ahead of an arm that was held (the tracking error would be the stall's, re-plans follow).
         The start moves by the excess, so τ = t − t0 stays exact between stalls."""
-        if self._t_last is not None:
-            self.t0 += max(t - self._t_last - self.max_clock_step_s, 0.0)
+        self.t0 += self._stall(t)
         self._t_last = t
 
     def _desired(self, t: float, goal: Goal, cam: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -138,23 +147,14 @@ class PlannedIBVS(GainLaw):
 
     def step(self, observation: Observation, goal: Goal) -> LawOutput:
         cam = observation.camera
-        if self.plan is None:  # before the first twist
-            self._start(observation, goal)
-        elif self.clock_pending:  # planned by prepare(): the trajectory starts now
-            self.t0 = self._t_last = observation.t
-        self.clock_pending = False
+        # planned here, inside the step, when nobody planned ahead (the scenario runner); the daemon's
+        # pipeline plans in a worker and installs the plan at a tick boundary (daemon/pipeline.py)
+        if self.plan_due(observation, goal):
+            self.install(self.make_plan(observation, goal), observation.t)
         self._advance_clock(observation.t)
         _, uv = ideal_pixels(observation.points_px, cam)
         s_star, ds_star, Z_star, tracking = self._desired(observation.t - self.t0, goal, cam)
         err = float(np.max(np.linalg.norm(uv - s_star, axis=1)))
-        threshold = self.config.replan_threshold_px
-        if tracking and threshold > 0 and err > threshold:  # re-plan from the current view, bounded
-            if self.replans >= self.config.max_replans:
-                raise PlanningError(f"tracking error {err:.1f} px over {threshold:g} px after "
-                                    f"{self.replans} re-plans", reason="tracking")
-            self.replans += 1
-            self._start(observation, goal)
-            s_star, ds_star, Z_star, tracking = self._desired(0.0, goal, cam)
         L = point_interaction_px(cam.pixels_to_normalized(s_star, undistort=False), Z_star, cam)
         # the secant estimate of L̂'s intrinsics and depth scale (servo/planning/secant.py; β = 0: off),
         # along the plan and after it
@@ -171,6 +171,29 @@ class PlannedIBVS(GainLaw):
                           plan_margin_px=self.plan.min_margin_px)
         self.model.commanded(out.V_C, Z_star)  # the twist actually sent (after the law's speed caps)
         return out
+
+
+def plan_from(config: PlannerConfig, robot: RobotKinematics | None, limits: SafetyLimits | None,
+              obs: Observation, goal: Goal) -> Plan:
+    """The plan from an observation to the goal (known or unknown target, by config), its joint path
+    checked against the safety limits when they are given (servo/planning/check.py). Pure, and of
+    picklable arguments: a worker process runs it (daemon/plan_worker.py)."""
+    cam = obs.camera
+    q0 = obs.q if robot is not None else None
+    if robot is not None and q0 is None:
+        raise InputError("planned: joint planning needs the joint angles in the observation")
+    _, uv = ideal_pixels(obs.points_px, cam)
+    xy_s, uv_s = ideal_pixels(goal.points_px, cam)
+    if config.target == "known":
+        if obs.X_CT is None or goal.X_DT is None or goal.depths_m is None:
+            raise InputError("planned (known target) needs the tag pose and the goal depths")
+        points_T = transform_points(inv(goal.X_DT), _points_from_depths(xy_s, goal.depths_m))
+        plan = plan_known(cam, obs.X_CT, goal.X_DT, points_T, config, robot, q0)
+    else:
+        plan = plan_unknown(cam, uv, uv_s, config, robot, q0)
+    if limits is not None and robot is not None:
+        check_plan(plan, robot, limits)
+    return plan
 
 
 def _points_from_depths(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
