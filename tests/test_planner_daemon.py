@@ -262,3 +262,26 @@ def test_the_warm_up_tick_of_a_planned_cell_does_not_plan(caplog) -> None:
         warm_up(pipeline, ClockCamera().read(1.0))
     assert not planned and law.plan is None
     assert not [r for r in caplog.records if "warm-up" in r.getMessage()], caplog.text
+
+
+def test_the_planner_keys_agree_between_config_scenarios_and_the_planner() -> None:
+    """One set of planner keys: the config's `planner:` section, law.params' pointer list and a scenario's
+    `planner:` section all name PlannerConfig fields (degrees where it has radians); a scenario adds only
+    its own keys (the calibration cases, the noise the cases are also run with, and d̂* per case)."""
+    from dataclasses import fields
+
+    from vservo.daemon.config import PlannerSection
+    from vservo.servo.laws.params import _PLANNER_KEYS
+    from vservo.servo.planning.planner import PlannerConfig
+    from vservo.sim_backends.scenario import _KEYS
+
+    def si(name: str) -> str:
+        return name.replace("_deg", "_rad")
+
+    planner = {f.name for f in fields(PlannerConfig)}
+    section = {si(f.name) for f in fields(PlannerSection)}
+    assert section == planner
+    assert {si(k) for k in _PLANNER_KEYS} == planner
+    scenario = {si(k) for k in _KEYS["planner"]} - {"calibration_cases", "noise_px"}
+    assert scenario <= planner, scenario - planner
+    assert planner - scenario == {"d_star_m", "max_steps_factor", "stall_window", "stall_fraction"}
