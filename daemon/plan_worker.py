@@ -11,8 +11,9 @@ has it. Two workers:
 - `ReplayPlanWorker`: plans at the request, in the caller's thread, and hands the result over at the tick
   the recording says the live run switched it in (`/vservo/tick` "plan"): replay decides as the run did.
 
-A result is `PlanResult`: the plan, or the refusal (PlanningError; any VservoError of the planner is a
-refusal of the plan); a planner bug (any other exception) is raised in the loop's thread as RuntimeError.
+A result is `PlanResult`: the plan, or the refusal (PlanningError; any other VservoError of the planner,
+a view it cannot take a partial pose from, is a refusal too, reason `unplannable`); a planner bug (any
+other exception) is raised in the loop's thread as RuntimeError.
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def _plan(arguments: tuple) -> tuple:
     try:
         return ("plan", plan_from(*arguments))
     except VservoError as exc:  # the planner cannot plan from this view: a refusal, never a fault
-        return ("refused", exc.message, exc.reason)
+        return ("refused", exc.message, exc.reason if isinstance(exc, PlanningError) else "unplannable")
     except Exception as exc:
         return ("bug", type(exc).__name__, str(exc))
 
