@@ -16,6 +16,8 @@ from vservo.servo.laws.planned import PlannedIBVS, plan_from
 from vservo.servo.se3 import inv, transform_points
 from vservo.sim_backends.scenario import SCENARIO_DIR, load_scenario
 
+pytestmark = pytest.mark.numerics  # compares plans bit for bit (both processes share the numeric environment)
+
 WAIT_S = 120.0  # a generous bound on one plan of a loaded machine's spawned process: not a timing check
 
 
