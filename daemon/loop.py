@@ -22,6 +22,7 @@ from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.planned import PlannedIBVS
+from vservo.servo.planning.planner import PlanningError
 from vservo.servo.safety.blockage import Blockage
 from vservo.servo.safety.status import SafetyStatus
 from vservo.servo.safety.watchdogs import LoopOverrun, RobotStateFreshness, robot_state_max_stale_s
@@ -135,6 +136,7 @@ class ServoLoop:
         self._recorded_goal: object | None = None
         self._recorded_plan: object | None = None
         self._frames = FrameGaps()
+        self._margins = BorderMargins()
         self._transitions: list[Transition] = []
         self._transitions_lock = threading.Lock()
         _listener_for(self.sm).target = self
@@ -208,8 +210,6 @@ class ServoLoop:
         reason: StopReason | None = None
         converged = False
         try:
-            if self.pipeline.plans_ahead:  # plan (and check the plan) before anything moves
-                self.pipeline.prepare(self._read_frame(), self.robot.state())
             while True:
                 reason = self._between_ticks(t0)
                 if reason:
@@ -224,6 +224,7 @@ class ServoLoop:
                     break
                 result = self.pipeline.tick(frame, state, now)
                 self._note_blockage(result.blockage, now)
+                self._margins.note(frame, result)
                 iterations += 1
                 if np.isfinite(result.error_px):
                     last_error = result.error_px
@@ -239,6 +240,9 @@ class ServoLoop:
                 if reason:
                     converged = reason.code is StopCode.CONVERGED
                     break
+        except PlanningError as exc:  # no admissible plan: the arm stops, the run ends holding (a summary)
+            log.error("%s", exc.message)
+            reason = exc.stop_reason
         except BaseException as exc:  # a VservoError (hardware) or a bug: either way the arm stops first
             if isinstance(exc, VservoError):
                 log.error("%s", exc.message)
@@ -252,7 +256,8 @@ class ServoLoop:
                              initial_error_px=first_error, law=self.law_name, final_q=self._final_q(),
                              extra={"final_state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
                                     "holds": [why.label for _, why in self.stops],
-                                    "frames_read": self._frames.read, "frames_dropped": self._frames.dropped})
+                                    "frames_read": self._frames.read, "frames_dropped": self._frames.dropped,
+                                    **self._margins.summary()})
         self.tap(ch.SUMMARY, time.monotonic(), summary.to_json())
         self._detach()
         return summary
@@ -375,6 +380,8 @@ class ServoLoop:
         t = frame.t_capture
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}
+        if result.plan_event is not None:  # replay switches plans in at the ticks the run did
+            tick["plan"] = result.plan_event
         # which markers of the board this tick rests on (a late frame is not looked at)
         if self.pipeline.settings.board is not None and not result.frame_late:
             tick.update(markers_used=list(result.markers_used),
@@ -396,6 +403,27 @@ class ServoLoop:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)
         self.tap(ch.TWIST_CMD, t, result.V_B_cmd)
+
+
+class BorderMargins:
+    """The smallest distance (px) of a servoed corner to the image edge over the run, and, for a law that
+    plans, its plan's (the law's `plan_margin_px` diagnostic): the tracked run may come closer to the
+    edge than the plan by its tracking error."""
+
+    def __init__(self) -> None:
+        self.executed = self.planned = float("inf")
+
+    def note(self, frame: Frame, result: TickResult) -> None:
+        if result.observation is not None:
+            margins = frame.camera.border_margin(result.observation.points_px)
+            self.executed = min(self.executed, float(np.min(margins, initial=np.inf)))
+        if result.law_output is not None and "plan_margin_px" in result.law_output.diagnostics:
+            self.planned = min(self.planned, result.law_output.diagnostics["plan_margin_px"])
+
+    def summary(self) -> dict[str, float]:
+        """{"min_border_margin_px", "plan_margin_px"}, each only when measured."""
+        out = {"min_border_margin_px": self.executed, "plan_margin_px": self.planned}
+        return {k: round(v, 3) for k, v in out.items() if np.isfinite(v)}
 
 
 class FrameGaps:

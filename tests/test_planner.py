@@ -4,6 +4,7 @@ and closed forms, and the paper's findings on the scenarios (fixed seeds: the ru
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ from vservo.sim_backends.scenario import (
     RunConfig,
     load_scenario,
     parse_scenario,
+    planned_benchmark,
     planned_runs,
     run_scenario,
 )
@@ -62,16 +64,20 @@ def test_barrier_is_zero_outside_its_band_infinite_at_the_wall_and_its_slope_is_
     assert np.allclose(barrier(x, w)[1], fd, rtol=1e-6, atol=1e-9)
 
 
-def test_visibility_gradient_matches_finite_differences() -> None:
+@pytest.mark.parametrize("width", [30.0, np.array([[30.0, 5.0, 30.0, 30.0], [30.0, 30.0, 20.0, 30.0],
+                                                   [30.0, 30.0, 30.0, 30.0], [30.0, 30.0, 30.0, 12.0]])])
+def test_visibility_gradient_matches_finite_differences(width) -> None:
+    """One band for every point and wall, or one per point and wall (narrowed at a goal near the edge)."""
     uv = np.array([[30.0, 200.0], [600.0, 25.0], [320.0, 240.0], [15.0, 455.0]])
     bounds = (10.0, 629.5, 10.0, 469.5)
-    _, g = visibility_gradient(uv, bounds, 30.0)
+    V, g = visibility_gradient(uv, bounds, width)
+    assert V > 0
     fd = np.zeros(8)
     for i in range(8):
         e = np.zeros(8)
         e[i] = 1e-6
-        fd[i] = (visibility_gradient(uv + e.reshape(4, 2), bounds, 30.0)[0]
-                 - visibility_gradient(uv - e.reshape(4, 2), bounds, 30.0)[0]) / 2e-6
+        fd[i] = (visibility_gradient(uv + e.reshape(4, 2), bounds, width)[0]
+                 - visibility_gradient(uv - e.reshape(4, 2), bounds, width)[0]) / 2e-6
     assert np.allclose(g, fd, rtol=1e-5, atol=1e-9)
 
 
@@ -127,6 +133,57 @@ def test_a_non_planar_target_is_refused_by_the_homography() -> None:
     Pc = (P - t) @ R
     with pytest.raises(InputError, match="planar"):
         estimate_homography(P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3])
+
+
+def _three_planes(trial: int):
+    """Nine points on three random planes seen from D and from a random C (R = R_DC, t = t_DC)."""
+    rng = np.random.default_rng(100 + trial)
+    while True:
+        P = []
+        for k in range(3):
+            n = np.array([0.0, 0.0, 1.0]) + rng.normal(size=3) * 0.3
+            n /= np.linalg.norm(n)
+            m = np.column_stack([rng.uniform(-0.3, 0.3, (3, 2)), np.ones(3)])
+            P.append(m * ((0.6 + 0.1 * k) / (m @ n))[:, None])
+        P = np.vstack(P)
+        R, t = exp_so3(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.2
+        Pc = (P - t) @ R
+        if np.all(Pc[:, 2] > 0.1):
+            return R, t, P, Pc
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_off_plane_pose_recovers_the_partial_pose_and_parallax_of_a_non_planar_target(trial: int) -> None:
+    """002 §IV-A, eqs. (15)–(16), (22)–(25) with β ≠ 0: from nine points on three planes, the homography
+    of the plane Π through the three outer points (F, then Hartley & Zisserman's Result 13.6) gives R,
+    t/d* (d* the distance of Π from D) and n*; with each point's parallax c = d(M, Π)/Z* the images and
+    depth ratios of any other pose are the true projections, to 1e-9."""
+    from vservo.servo.planning.homography import off_plane_pose, points_at
+
+    R, t, P, Pc = _three_planes(trial)
+    ms, mc = P[:, :2] / P[:, 2:3], Pc[:, :2] / Pc[:, 2:3]
+    R_e, td_e, n_e, c, ref = off_plane_pose(ms, mc)
+    A = P[ref]
+    n = np.cross(A[1] - A[0], A[2] - A[0])
+    n *= np.sign(n @ A[0]) / np.linalg.norm(n)  # facing D: n*ᵀ P = d* > 0 on Π
+    d = float(n @ A[0])
+    assert np.allclose(R_e, R, atol=1e-9) and np.allclose(td_e, t / d, atol=1e-9)
+    assert np.allclose(n_e, n, atol=1e-9)
+    assert np.allclose(c, (P @ n - d) / P[:, 2], atol=1e-9)  # eq. (16): d(M, Π)/Z*, 0 on Π
+    m0, rho0 = points_at(R_e, td_e, n_e, ms, c)
+    assert np.allclose(m0, mc, atol=1e-9) and np.allclose(rho0, Pc[:, 2] / d, rtol=1e-9)
+    R2, t2 = exp_so3(RNG.normal(size=3) * 0.2), RNG.normal(size=3) * 0.05
+    P2 = (P - t2) @ R2
+    m2, rho2 = points_at(R2, t2 / d, n_e, ms, c)
+    assert np.allclose(m2, P2[:, :2] / P2[:, 2:3], atol=1e-9) and np.allclose(rho2, P2[:, 2] / d, rtol=1e-9)
+
+
+def test_a_non_planar_target_needs_eight_points() -> None:
+    from vservo.servo.planning.homography import off_plane_pose
+
+    _, _, P, Pc = _three_planes(0)
+    with pytest.raises(InputError, match="a non-planar target needs at least 8 matched points"):
+        off_plane_pose(P[:7, :2] / P[:7, 2:3], Pc[:7, :2] / Pc[:7, 2:3])
 
 
 def _random_plan(K: int = 40, N: int = 4) -> Plan:
@@ -244,6 +301,75 @@ def test_unknown_target_image_trajectories_do_not_depend_on_the_intrinsics_where
     assert np.linalg.norm(Rs.T @ Rs - np.eye(3)) > 0.1
 
 
+@pytest.mark.parametrize("target", ["known", "unknown"])
+def test_a_goal_near_the_image_edge_is_reached_the_potential_vanishing_there(target: str) -> None:
+    """002 eq. (13) acts within margin + influence of the edge; a goal view with points in that band
+    (mezouar-goal-near-edge: 26.2 px from the right edge) was refused as a local minimum: the potential
+    still pushed at Υ = 0. Its band is now narrowed to the goal's own distance from each wall: V_s is
+    zero at the goal, the plan reaches it keeping every point α inside, and the runs converge."""
+    from vservo.servo.planning.potentials import image_distances
+
+    sc = _sc("mezouar-goal-near-edge")
+    p_i, p_s = _views(sc)
+    cfg = PlannerConfig(target=target)
+    near = sc.camera.border_margin(p_s)
+    assert cfg.margin_px < np.min(near) < cfg.margin_px + cfg.influence_px  # the goal is in the band
+    if target == "known":
+        plan = plan_known(sc.camera, inv(sc.X_TC_initial), inv(sc.X_TC_desired), sc.points_T, cfg)
+    else:
+        plan = plan_unknown(sc.camera, p_i, p_s, cfg)
+    assert np.allclose(plan.points_px[-1], p_s, atol=1e-6) and plan.min_margin_px >= cfg.margin_px
+    walls = (-0.5 + cfg.margin_px, 639.5 - cfg.margin_px, -0.5 + cfg.margin_px, 479.5 - cfg.margin_px)
+    bands = np.minimum(cfg.influence_px, image_distances(p_s, walls))
+    V, g = visibility_gradient(p_s, walls, bands)
+    assert V == 0.0 and not np.any(g)  # at the goal view
+    assert visibility_gradient(p_s, walls, cfg.influence_px)[0] > 0  # the unshaped band acts there
+    if target == "unknown":
+        for r in planned_runs(sc, RunConfig(seed=1)):
+            assert r.converged, (r.calibration_case, r.failure)
+            assert r.min_border_margin_px > 0.0 and r.planned_margin_px >= cfg.margin_px
+
+
+def test_a_goal_inside_the_margin_is_refused_naming_the_edge_and_by_how_much() -> None:
+    """No plan can end inside the margin: the planner refuses before its first step, the scenario loader at
+    load, each naming the point, the edge and how far inside the margin it is."""
+    sc = _sc("mezouar-goal-near-edge")  # its goal is 26.2 px from the right edge
+    p_i, p_s = _views(sc)
+    with pytest.raises(PlanningError) as exc:
+        plan_unknown(sc.camera, p_i, p_s, PlannerConfig(margin_px=30.0))
+    assert exc.value.reason == "goal-not-admissible"
+    found = re.search(r"point (\d) (\d+\.\d) px from the image's right edge, (\d+\.\d) px inside the "
+                      r"planner's 30 px margin", exc.value.message)
+    assert found, exc.value.message
+    j, dist, inside = int(found.group(1)), float(found.group(2)), float(found.group(3))
+    assert dist == pytest.approx(639.5 - p_s[j, 0], abs=0.05)  # printed to 0.1 px
+    assert inside == pytest.approx(30.0 - dist, abs=0.11)
+    data = yaml.safe_load((SCENARIO_DIR / "mezouar-goal-near-edge.yaml").read_text())
+    data["planner"]["margin_px"] = 30.0
+    with pytest.raises(InputError, match=r"desired\.camera_in_target.*26\.2 px from the image edge, 3\.8 px "
+                       r"inside planner\.margin_px \(30 px\)"):
+        parse_scenario(data, "x.yaml")
+
+
+def test_the_non_planar_unknown_target_of_vii_d_converges_in_its_three_calibrations() -> None:
+    """002 §VII-D: nine marks on three planes, no model, 800 waypoints, the displacement t = (−672, −1062,
+    ±468) mm, uθ = (30.6°, 56°, 137°), d̂* 0.7/0.5/1.0 m with correct, 20 % and 50 % intrinsics errors:
+    the plan starts at the measured image and ends at the goal, and every run converges with every
+    point α inside. (Refused before: "needs a planar target".)"""
+    sc = _sc("mezouar-nonplanar")
+    p_i, p_s = _views(sc)
+    plan = plan_unknown(sc.camera, p_i, p_s, PlannerConfig(waypoints=800, d_star_m=0.7))
+    assert np.allclose(plan.points_px[0], p_i, atol=1e-6) and np.allclose(plan.points_px[-1], p_s, atol=1e-6)
+    assert plan.min_margin_px >= PlannerConfig().margin_px and np.all(plan.depths_m > 0)
+    Z_goal = transform_points(inv(sc.X_TC_desired), sc.points_T)[:, 2]
+    assert np.allclose(plan.depths_m[-1], Z_goal, rtol=1e-6)  # ρ d̂* with the correct d̂*: the true depths
+    runs = planned_runs(sc, RunConfig())
+    assert [r.calibration_case for r in runs] == ["correct", "coarse", "bad"]
+    for r in runs:
+        assert r.converged, (r.calibration_case, r.failure)
+        assert r.min_border_margin_px >= PlannerConfig().margin_px and r.final_error_px < 0.5
+
+
 def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:
     args = (large.camera, inv(large.X_TC_initial), inv(large.X_TC_desired), large.points_T)
     with pytest.raises(PlanningError) as exc:
@@ -287,6 +413,34 @@ def test_planned_calibration_cases_keep_the_papers_tracking_error(large, case: s
     assert r.converged, r.failure
     assert r.calibration_case == case and r.max_tracking_error_px < PAPER_TRACKING_BOUND_PX[case]
     assert r.min_border_margin_px >= PlannerConfig().margin_px
+    # the executed margin beside the planned one: the run lags the plan by at most its tracking error
+    # (0.1 px: the spline between two waypoints, and the IBVS after the plan, may dip below them)
+    summary = r.summary()
+    assert summary["planned_margin_px"] >= PlannerConfig().margin_px
+    assert summary["min_border_margin_px"] >= summary["planned_margin_px"] - r.max_tracking_error_px - 0.1
+
+
+PLANNER_SCENARIOS = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml")
+                           if "planner" in yaml.safe_load(p.read_text()))
+
+
+@pytest.mark.parametrize("name", PLANNER_SCENARIOS)
+def test_every_planned_case_converges_in_view_under_corner_noise(name: str) -> None:
+    """Issue 25, item 2: with the scenario's ±noise_px (0.5 px) of uniform corner noise, every planned case
+    converges with every point in view, its tracking error within twice the noise-free one or 10 px,
+    whichever is larger. (The Broyden update of L̂ this replaces lagged 42, 31 and 55 px on
+    mezouar-planar-large; the noise-free and noisy runs are the two rows `vservo bench scenarios` prints.)"""
+    sc = _sc(name)
+    assert sc.noise_px == 0.5
+    runs = planned_benchmark(sc, RunConfig())
+    clean, noisy = runs[: len(runs) // 2], runs[len(runs) // 2:]
+    assert [r.noise_px for r in clean] == [0.0] * len(clean)
+    assert [r.noise_px for r in noisy] == [0.5] * len(clean)
+    for a, b in zip(clean, noisy, strict=True):
+        for r in (a, b):
+            assert r.converged and r.min_border_margin_px > 0.0, (name, r.calibration_case, r.noise_px,
+                                                                  r.failure)
+        assert b.max_tracking_error_px <= max(2.0 * a.max_tracking_error_px, 10.0), (name, b.calibration_case)
 
 
 def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(large) -> None:
@@ -299,29 +453,91 @@ def test_the_papers_fixed_model_lags_behind_the_plan_with_a_wrong_calibration(la
     assert fixed.max_tracking_error_px > 20.0
 
 
-def test_secant_update_learns_the_true_response_along_the_directions_moved() -> None:
-    """servo/planning/secant.py: image motion from a true model L̂ + D; after windows along enough twist
-    directions Δ = D (Broyden with β = 1 on a linear map), and each update makes its window exact."""
-    from vservo.servo.planning.secant import SecantCorrection
+def test_the_switch_to_ibvs_at_the_end_of_the_plan_keeps_the_secant_correction(large) -> None:
+    """After the plan the law is classic IBVS on the goal, with the model it learned along the plan (and
+    goes on learning): in the bad case (50 % intrinsics error, d̂* = 0.7 m) the error to the goal falls
+    from the switch on. Without the correction it rose from 1.9 to 9.9 px and took 409 more ticks."""
+    from vservo.servo.laws.planned import PlannedIBVS
 
-    L = RNG.normal(size=(8, 6))
-    D = 0.3 * RNG.normal(size=(8, 6))
-    sec = SecantCorrection(1.0, 2)
-    s, t = np.zeros(8), 0.0
-    sec.observe(s, t)
-    for _ in range(200):  # E ← E (I − r rᵀ/rᵀr): about 1/6 of ‖E‖² gone per random direction
-        V = RNG.normal(size=6)
-        for _ in range(2):  # one window: V held for two ticks of 50 ms
-            sec.commanded(V, L)
-            s, t = s + (L + D) @ V * 0.05, t + 0.05
-            sec.observe(s, t)
-        assert np.allclose(sec.model(L) @ V, (L + D) @ V, atol=1e-9)  # the window it closed is exact
-    assert np.allclose(sec.delta, D, atol=1e-6)
-    off = SecantCorrection(0.0, 1)
-    off.observe(s, t)
-    off.commanded(np.ones(6), L)
-    off.observe(s + 1.0, t + 0.05)
-    assert off.model(L) is L
+    case = large.calibration_cases[2]
+    law = PlannedIBVS(0.5, **{"period_s": 0.05, **large.planner, "d_star_m": case.d_star_m})
+    tracking = []
+    step = law.step
+
+    def spy(obs, goal):
+        out = step(obs, goal)
+        tracking.append(bool(out.diagnostics["tracking"]))
+        return out
+
+    law.step = spy
+    r = run_scenario(large, law, RunConfig(seed=1, intrinsics_error=case.intrinsics_error))
+    assert r.converged, r.failure
+    end = tracking.index(False)  # the first tick after the plan
+    assert not any(tracking[end:])
+    after = r.error_px[end:]
+    assert np.max(after) <= after[0] + 0.05  # 0.05 px: one tick's step at the switch, not a rise
+    assert len(after) < 150  # 58 ticks to converge (10 of them settling), against 409 before
+
+
+def _secant_run(theta_true: np.ndarray, noise_px: float, windows: int, outlier_at: int | None = None,
+                rate: float = 1.0):
+    """servo/planning/secant.py fed with the image motion of a camera whose true L̂ has θ = theta_true,
+    the law starting from the intrinsics of a 20 %-off camera and a = 1: random twists held for one
+    tick of 50 ms each, four points moving as the true model says, measured with uniform noise."""
+    from vservo.servo.planning.secant import ModelEstimate, model_matrix
+
+    rng = np.random.default_rng(7)
+    est = ModelEstimate(rate, 1)
+    est.start(960.0, 960.0, 384.0, 288.0)
+    s = np.array([[250.0, 180.0], [390.0, 170.0], [400.0, 300.0], [240.0, 310.0]])
+    Z = np.array([0.5, 0.55, 0.6, 0.52])
+    t = 0.0
+    est.observe(s + rng.uniform(-noise_px, noise_px, s.shape), t)
+    for k in range(windows):
+        V = np.concatenate([rng.normal(size=3) * 0.03, rng.normal(size=3) * 0.1])
+        est.commanded(V, Z)
+        s_next = s
+        for _ in range(20):  # the motion the estimator's model makes, to its midpoint rule
+            s_next = s + (model_matrix(theta_true, (s + s_next) / 2, Z) @ V * 0.05).reshape(-1, 2)
+        s, t = s_next, t + 0.05
+        seen = s + rng.uniform(-noise_px, noise_px, s.shape)
+        if k == outlier_at:
+            seen[2] += 50.0  # one corner 50 px off
+        est.observe(seen, t)
+    return est
+
+
+THETA_TRUE = np.array([800.0, 820.0, 330.0, 230.0, np.log(0.6)])  # the true camera, d* 0.6 of d̂*
+
+
+def test_secant_estimate_recovers_the_intrinsics_and_the_depth_scale_without_noise() -> None:
+    """Noise-free image motion of the true model: θ converges on it from the 20 %-off camera (at the pace
+    the filter's assumed ±0.5 px noise allows: 0.06 px off after 300 windows, 0.005 after 1000)."""
+    est = _secant_run(THETA_TRUE, 0.0, 1000)
+    assert np.allclose(est.theta, THETA_TRUE, rtol=2e-5, atol=1e-5), est.theta
+    assert est.used == 1000 and est.gated == 0
+
+
+def test_secant_estimate_under_noise_stays_within_its_own_covariance() -> None:
+    """±0.5 px corner noise: the estimate is off by no more than its covariance says (the normalised
+    error below the 99.9 % point of χ²(5), 20.5: the filter is honest about what the noise leaves), and
+    its focal lengths within 2 %, its depth scale within 5 %."""
+    est = _secant_run(THETA_TRUE, 0.5, 300)
+    d = est.theta - THETA_TRUE
+    assert float(d @ np.linalg.solve(est.P, d)) < 20.5
+    assert np.all(np.abs(d[:2]) < 0.02 * THETA_TRUE[:2]) and abs(d[4]) < 0.05
+    assert est.gated == 0
+
+
+def test_secant_estimate_ignores_a_window_the_noise_cannot_explain() -> None:
+    """A corner 50 px off in one frame (an outlier, or a twist the safety filter held back): the two
+    windows it ends and starts are gated, θ is what it would have been without them."""
+    clean, hit = _secant_run(THETA_TRUE, 0.5, 60), _secant_run(THETA_TRUE, 0.5, 60, outlier_at=30)
+    assert hit.gated == 2 and hit.used == 58
+    assert np.allclose(hit.theta, clean.theta, rtol=0.01)
+    off = _secant_run(THETA_TRUE, 0.5, 20, rate=0.0)
+    fallback = np.zeros((8, 6))
+    assert off.model(np.zeros((4, 2)), np.ones(4), fallback) is fallback and off.used == 0
 
 
 def test_pbvs_on_mezouar_planar_large_is_reported_visibility_lost(large) -> None:
@@ -340,6 +556,13 @@ def test_joint_limit_case_needs_the_joint_potential() -> None:
     with pytest.raises(PlanningError) as exc:
         plan_known(*args, PlannerConfig(target="known", chi=0.0), robot, sc.robot.q0)
     assert exc.value.reason == "joint-limit" and "q4" in exc.value.message
+    # which end, and by how much: the value, its distance beyond the limit and the limit agree
+    found = re.search(r"q4 at waypoint \d+: (-?\d+\.\d\d)° is (\d+\.\d\d)° beyond its upper limit "
+                      r"(-?\d+\.\d\d)°", exc.value.message)
+    assert found, exc.value.message
+    value, excess, limit = (float(g) for g in found.groups())
+    assert limit == pytest.approx(np.rad2deg(sc.robot.q_max[3]), abs=0.005) and excess > 0
+    assert value - limit == pytest.approx(excess, abs=0.011)  # each printed to 0.005°
     cfg = PlannerConfig(target="known", chi=1.0, joint_margin_rad=np.deg2rad(3.0),
                         joint_influence_rad=np.deg2rad(10.0))
     plan = plan_known(*args, cfg, robot, sc.robot.q0)
@@ -395,6 +618,14 @@ def test_a_plan_the_safety_limits_refuse_ends_before_any_motion(change: dict, re
     with pytest.raises(PlanningError) as exc:
         check_plan(plan, robot, limits)
     assert exc.value.reason == reason
+    if reason == "joint-limit":  # which end of which joint, and how far (here q0 itself is beyond it)
+        found = re.search(r"joint q3 within the (\d+\.\d)° safety margin of its limits: (-?\d+\.\d\d)° is "
+                          r"(\d+\.\d\d)° (beyond|inside) its upper limit 125\.00°", exc.value.message)
+        assert found, exc.value.message
+        margin, value, gap = (float(g) for g in found.groups()[:3])
+        sign = 1.0 if found.group(4) == "beyond" else -1.0
+        assert margin == pytest.approx(np.rad2deg(limits.joint_margin_rad), abs=0.05)
+        assert value - 125.0 == pytest.approx(sign * gap, abs=0.011)
 
 
 def test_replanning_restarts_from_the_current_view_and_is_bounded(large) -> None:
@@ -451,3 +682,35 @@ def test_the_plan_clock_waits_through_a_stall_instead_of_running_ahead_of_a_held
     assert waits[0] == pytest.approx(0.14) and runs_on[0] == pytest.approx(2.04)
     assert waits[1] == pytest.approx(regular[1], rel=1e-9)
     assert runs_on[1] > 5.0 * waits[1]
+
+
+def test_bench_reports_each_planned_case_noise_free_and_noisy_beside_the_papers_figure(tmp_path,
+                                                                                        capsys) -> None:
+    """`vservo bench scenarios --law planned`: a case row noise-free and one with the scenario's
+    planner.noise_px, the paper's tracking error printed beside ours; `--planner KEY=VALUE` overrides a
+    planner key (checked: a wrong key or value is one line, exit 2)."""
+    import json
+
+    from vservo.daemon.cli import main
+
+    data = yaml.safe_load((SCENARIO_DIR / "mezouar-planar-large.yaml").read_text())
+    data["planner"]["calibration_cases"] = data["planner"]["calibration_cases"][:1]
+    data["planner"]["waypoints"] = 200
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["bench", "scenarios", "--scenario", str(path), "--law", "planned"]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert len(rows) == 2 and "planned[correct]" in rows[0] and "planned[correct, ±0.5px]" in rows[1]
+    assert all("(paper <5)" in r and "(plan " in r for r in rows), rows
+    assert main(["bench", "scenarios", "--scenario", str(path), "--law", "planned", "--json",
+                 "--planner", "gamma=0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r.get("noise_px") for r in out] == [None, 0.5]
+    assert [r["paper_tracking_px"] for r in out] == [5.0] * 2
+    assert all("no step keeps every point 20 px inside" in r["failure"] for r in out)  # 002 Fig. 11(c)
+    for bad, needle in (("gama=1", "expected KEY=VALUE with KEY one of"),
+                        ("secant_rate=2", "planner.secant_rate")):
+        args = ["bench", "scenarios", "--scenario", str(path), "--law", "planned", "--planner", bad]
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err

@@ -15,7 +15,7 @@ import pytest
 from vservo.sim_backends.shared_file import create_shared_file
 
 REPO = Path(__file__).resolve().parents[1]
-HOST = "127.0.0.105"
+HOST = "127.0.0.109"
 
 
 def _can_mount() -> bool:

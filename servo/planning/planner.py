@@ -22,7 +22,15 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError, VservoError
 from vservo.servo.features import point_interaction
-from vservo.servo.planning.homography import decompose, depth_ratios, estimate_homography, image_of
+from vservo.servo.planning.homography import (
+    decompose,
+    depth_ratios,
+    estimate_homography,
+    fits_one_homography,
+    image_of,
+    off_plane_pose,
+    points_at,
+)
 from vservo.servo.planning.potentials import (
     image_distances,
     joint_gradient,
@@ -62,7 +70,8 @@ class PlannerConfig:
     replan_threshold_px: float = 0.0  # the law re-plans from the current view beyond this tracking
     # error (0: off) ...
     max_replans: int = 3  # ... at most this many times, then stops with a reason
-    secant_rate: float = 0.0  # β of the tracking law's secant (Broyden) update of L̂ (0: the paper's L̂)
+    secant_rate: float = 0.0  # β of the tracking law's secant estimate of L̂'s intrinsics and depth scale
+    # (servo/planning/secant.py; 0: the paper's fixed L̂) ...
     secant_window: int = 1  # ... over the image displacement of this many ticks (more: less noise, later)
     stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
     stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)
@@ -150,13 +159,20 @@ class _KnownTarget:
 
 
 class _UnknownTarget:
-    """Υ = (ᴰt_C/d*, θu); images by the homography of the plane (eqs. (22)–(24)), depths ρ d̂*."""
+    """Υ = (ᴰt_C/d*, θu); images by the homography of the plane Π (eqs. (22)–(24)) and, for points off
+    it, their parallax c = d(M, Π)/Z* along Rᵀ t_d (eqs. (24)–(25)); depths ρ d̂*."""
 
-    def __init__(self, camera: PinholeCamera, n: Array, goal_px: Array, d_star: float) -> None:
+    def __init__(self, camera: PinholeCamera, n: Array, goal_px: Array, d_star: float,
+                 parallax: Array | None = None) -> None:
         self.camera, self.n, self.goal_px, self.d_star = camera, n, goal_px, d_star
+        self.parallax = parallax  # None: a planar target
+        self.m_star = camera.pixels_to_normalized(goal_px, undistort=False)
 
     def view(self, ups: Array) -> tuple[Array, Array]:
         R = exp_so3(ups[3:])
+        if self.parallax is not None:
+            m, rho = points_at(R, ups[:3], self.n, self.m_star, self.parallax)
+            return self.camera.normalized_to_pixels(m, distort=False), rho * self.d_star
         uv = image_of(R, ups[:3], self.n, self.camera.K, self.goal_px)
         rho = depth_ratios(R, ups[:3], self.n, self.camera.pixels_to_normalized(uv, undistort=False))
         return uv, rho * self.d_star
@@ -179,17 +195,22 @@ def plan_known(camera: PinholeCamera, X_CT: ArrayLike, X_DT: ArrayLike, points_T
 
 def plan_unknown(camera: PinholeCamera, points_px: ArrayLike, goal_px: ArrayLike, cfg: PlannerConfig,
                  robot: RobotKinematics | None = None, q0: ArrayLike | None = None) -> Plan:
-    """Unknown planar target (§IV): G from the initial and desired images, H = Â⁻¹ G Â (eq. (17)),
-    decomposed into R, t_d, n* (eq. (18)); d̂* only scales M (eq. (20)) and the depths."""
+    """Unknown target (§IV): for a planar one, G from the initial and desired images, H = Â⁻¹ G Â
+    (eq. (17)), decomposed into R, t_d, n* (eq. (18)); for a non-planar one (points that fit no
+    homography, at least 8), the homography of the plane Π through three of them and each point's
+    parallax (eqs. (15), (24)–(25); homography.py off_plane_pose), d* then the distance of Π. d̂* only
+    scales M (eq. (20)) and the depths."""
     p_i, p_s = np.asarray(points_px, dtype=float), np.asarray(goal_px, dtype=float)
-    G = estimate_homography(p_s, p_i)
-    K = camera.K
-    H = np.linalg.inv(K) @ G @ K
     m_i = camera.pixels_to_normalized(p_i, undistort=False)
     m_s = camera.pixels_to_normalized(p_s, undistort=False)
-    R, t_d, n = decompose(H, m_s, m_i)
+    parallax = None
+    if fits_one_homography(p_s, p_i):
+        K = camera.K
+        R, t_d, n = decompose(np.linalg.inv(K) @ estimate_homography(p_s, p_i) @ K, m_s, m_i)
+    else:
+        R, t_d, n, parallax, _ = off_plane_pose(m_s, m_i)
     ups = np.concatenate([t_d, log_so3(R)])
-    model = _UnknownTarget(camera, n, p_s, cfg.d_star_m)
+    model = _UnknownTarget(camera, n, p_s, cfg.d_star_m, parallax)
     return plan_path(model, ups, camera, cfg, robot, q0)
 
 
@@ -220,6 +241,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
                 if near <= cfg.margin_px else "a joint within the margin of its limit")
         raise PlanningError(f"the initial view is outside the acceptable set: {what}",
                             reason="start-not-admissible")
+    bands = _goal_bands(model, walls, cfg)
     eps = float(np.linalg.norm(ups)) / cfg.waypoints
     path, views, depths, joints = [ups], [uv], [Z], [q]
     shortened, walked = 0, [0.0]  # walked[k]: path length stepped up to waypoint k
@@ -234,7 +256,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
         else:
             F = -ups  # eq. (11)
             M = parameterisation_jacobian(ups, model.d_star)
-            _, g_s = visibility_gradient(uv, walls, cfg.influence_px)
+            _, g_s = visibility_gradient(uv, walls, bands)
             if cfg.gamma > 0 and np.any(g_s):
                 # s in normalised coordinates, as the paper's L (§II): ∇_xy V_s = f ∇_uv V_s
                 L = point_interaction(camera.pixels_to_normalized(uv, undistort=False), Z)
@@ -289,6 +311,29 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
                 margin, Q, shortened, model.d_star, {"epsilon": eps})
 
 
+_WALL_NAMES = ("left", "right", "top", "bottom")  # the order of image_distances
+
+
+def _goal_bands(model: _KnownTarget | _UnknownTarget, walls: tuple[float, float, float, float],
+                cfg: PlannerConfig) -> Array:
+    """(N, 4) band widths of V_s, per point and wall: `influence_px`, narrowed to the goal point's own
+    distance from the wall where it is closer, so that V_s vanishes at the goal view (Υ = 0) and the
+    attraction alone brings the path there. A goal point at or beyond a wall (inside the margin) makes
+    the goal unreachable for the plan: PlanningError naming the point, the edge and by how much."""
+    uv, Z = model.view(np.zeros(6))
+    if np.any(~np.isfinite(uv)) or np.any(Z <= 0):
+        raise PlanningError("the goal view puts a target point behind the camera",
+                            reason="goal-not-admissible")
+    d = image_distances(uv, walls)
+    if np.any(d <= 0):
+        j, w = (int(v) for v in np.unravel_index(int(np.argmin(d)), d.shape))
+        raise PlanningError(f"the goal view puts point {j} {d[j, w] + cfg.margin_px:.1f} px from the image's "
+                            f"{_WALL_NAMES[w]} edge, {-d[j, w]:.1f} px inside the planner's "
+                            f"{cfg.margin_px:g} px margin: the plan cannot end there (lower "
+                            "planner.margin_px or move the goal)", reason="goal-not-admissible")
+    return np.minimum(cfg.influence_px, d)
+
+
 def _damped_pinv(A: Array, damping: float) -> Array:
     """Damped least-squares inverse Aᵀ(AAᵀ + μ²I)⁻¹ with μ = damping · σ_max(A); damping 0 is A⁺.
 
@@ -319,6 +364,14 @@ def _check_joints(Q: Array, robot: RobotKinematics) -> None:
     out = (lo > Q) | (hi < Q)
     if np.any(out):
         k, j = (int(v) for v in np.argwhere(out)[0])
-        raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k} "
-                            f"({np.rad2deg(Q[k, j]):.1f}° outside [{np.rad2deg(lo[j]):.1f}°, "
-                            f"{np.rad2deg(hi[j]):.1f}°])", reason="joint-limit")
+        where = beyond_limit(float(Q[k, j]), float(lo[j]), float(hi[j]))
+        raise PlanningError(f"the planned joint path leaves the range of joint q{j + 1} at waypoint {k}: "
+                            f"{where}", reason="joint-limit")
+
+
+def beyond_limit(q: float, lo: float, hi: float) -> str:
+    """Where joint angle q (rad) is against the range [lo, hi]: which end, and by how much (degrees)."""
+    end, limit = ("upper", hi) if abs(q - hi) < abs(q - lo) else ("lower", lo)
+    gap = np.rad2deg(q - limit) * (1.0 if end == "upper" else -1.0)  # > 0: beyond the end
+    where = f"{gap:.2f}° beyond" if gap > 0 else f"{-gap:.2f}° inside"
+    return f"{np.rad2deg(q):.2f}° is {where} its {end} limit {np.rad2deg(limit):.2f}°"
