@@ -6,18 +6,16 @@ servo/planning/planner.py); the rules across sections are Config.problems()."""
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
-
-import numpy as np
 
 from vservo.daemon.board_config import DETECTOR_FAMILIES, BoardConfig, family_refusal, with_board_file
 from vservo.daemon.goal_bounds import goal_problem
 from vservo.daemon.overrides import apply_overrides
 from vservo.drivers.tag_conventions import dictionary_size
 from vservo.drivers.yaml_file import read_mapping, resolve_beside
-from vservo.servo.errors import ConfigError, InputError
+from vservo.servo.errors import ConfigError
 from vservo.servo.kinematics import MODELS, get_model
 from vservo.servo.laws.params import param_errors
 from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
@@ -146,46 +144,6 @@ class LawConfig:
         yield from ((f"params.{key}", what) for key, what in param_errors(self.name, self.params))
 
 
-def _deg(rad: float) -> float:
-    return round(float(np.degrees(rad)), 9)
-
-
-_PC = PlannerConfig  # class attributes: its field defaults
-
-
-@dataclass(frozen=True)
-class PlannerSection:
-    """The planner of `law.name: planned` (002_26c9a03aa09f40ed.txt; servo/planning/planner.py), in config
-    units; the defaults are PlannerConfig's (one source), which checks the values again on load."""
-
-    waypoints: int = setting(default=_PC.waypoints, ge=10, le=100_000, help="N: step ε = ‖Υ_i‖/N")
-    target: Literal["known", "unknown"] = setting(default=_PC.target,
-                                                  help="tag pose, or the homography (§IV)")
-    d_star_m: float = setting(default=_PC.d_star_m, gt=0.0, le=100.0, help="d̂* of the unknown target")
-    margin_px: float = setting(default=_PC.margin_px, ge=0.0, le=1e4, help="α (eqs. 13–14)")
-    influence_px: float = setting(default=_PC.influence_px, gt=0.0, le=1e4)
-    damping: float = setting(default=_PC.damping, ge=0.0, le=10.0)
-    gamma: float = setting(default=_PC.gamma, ge=0.0, le=1e6, help="γ (eq. 7)")
-    chi: float = setting(default=_PC.chi, ge=0.0, le=1e6, help="χ (eq. 7)")
-    joint_margin_deg: float = setting(default=_deg(_PC.joint_margin_rad), ge=0.0, le=90.0)
-    joint_influence_deg: float = setting(default=_deg(_PC.joint_influence_rad), gt=0.0, le=180.0)
-    period_s: float = setting(default=_PC.period_s, gt=0.0, le=10.0, help="T between waypoints (eq. 32)")
-    max_steps_factor: float = setting(default=_PC.max_steps_factor, ge=1.0, le=1000.0)
-    replan_threshold_px: float = setting(default=_PC.replan_threshold_px, ge=0.0, le=1e4, help="0: off")
-    max_replans: int = setting(default=_PC.max_replans, ge=0, le=100)
-    stall_window: int = setting(default=_PC.stall_window, ge=2, le=1_000_000)
-    stall_fraction: float = setting(default=_PC.stall_fraction, gt=0.0, le=1.0)
-    secant_rate: float = setting(default=_PC.secant_rate, ge=0.0, le=1.0, help="β of the L̂ estimate (0: off)")
-    secant_window: int = setting(default=_PC.secant_window, ge=1, le=10_000)
-
-    def planner_config(self) -> PlannerConfig:
-        """The section in SI units (raises InputError naming a `planner.` key)."""
-        kw = {f.name: getattr(self, f.name) for f in fields(self)}
-        for key in ("joint_margin", "joint_influence"):
-            kw[f"{key}_rad"] = float(np.deg2rad(kw.pop(f"{key}_deg")))
-        return PlannerConfig(**kw)
-
-
 @dataclass(frozen=True)
 class LoopConfig:
     converge_px: float = setting(default=1.0, gt=0.0)
@@ -239,7 +197,7 @@ class Config:
     target: TargetConfig = field(default_factory=TargetConfig)
     goal: GoalConfig = field(default_factory=GoalConfig)
     law: LawConfig = field(default_factory=LawConfig)
-    planner: PlannerSection = field(default_factory=PlannerSection)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     loop: LoopConfig = field(default_factory=LoopConfig)
     sim: SimConfig | None = None
@@ -247,11 +205,7 @@ class Config:
     source: str = setting(default="(defaults)", file=False)  # the file it was loaded from
 
     def problems(self) -> Iterator[tuple[str, str]]:
-        """The rules across sections: the planner's own, what a board, stereo and the OAK exclude."""
-        try:
-            self.planner.planner_config()
-        except InputError as exc:
-            yield "", exc.message
+        """The rules across sections: the limits with the arm, what a board, stereo and the OAK exclude."""
         try:  # the limits with the arm's joints and the camera's period, as the cell will use them
             self.limits.for_arm(get_model(self.robot.model), 1.0 / self.camera.rate_hz)
         except SettingsError as exc:
@@ -346,7 +300,7 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     return {**data, "camera": camera}
 
 
-def config_from_dict(data: dict, source: str = "(dict)") -> Config:
+def config_from_dict(data: dict, source: str = "(dict)", si: bool = False) -> Config:
     """Validates `data` (every section, the law and its parameters, the rules across sections); every error
-    of it in one ConfigError, one line each."""
-    return replace(load(Config, data, source), source=source)
+    of it in one ConfigError, one line each. `si`: a recording's copy (servo/schema.py si_values)."""
+    return replace(load(Config, data, source, si=si), source=source)

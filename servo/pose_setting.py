@@ -17,8 +17,9 @@ Vec3 = tuple[float, ...]
 class Pose:
     """X_AB of a frame B in a frame A: translation (m) and θu rotation (degrees)."""
 
-    translation_m: Vec3 = setting(length=3, default=(0.0, 0.0, 0.0), help="origin of B in A")
-    rotation_uthetadeg: Vec3 = setting(length=3, default=(0.0, 0.0, 0.0),
+    translation_m: Vec3 = setting(length=3, default=(0.0, 0.0, 0.0), ge=-1000.0, le=1000.0,
+                                  help="origin of B in A")
+    rotation_uthetadeg: Vec3 = setting(length=3, default=(0.0, 0.0, 0.0), ge=-360.0, le=360.0,
                                        help="θu: the rotation axis times the angle, degrees")
 
     def matrix(self) -> np.ndarray:

@@ -20,7 +20,7 @@ import math
 import operator
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from vservo.servo.errors import ConfigError, excerpt, shown, shown_key
@@ -49,14 +49,16 @@ def setting(*, default: Any = dataclasses.MISSING, default_factory: Any = datacl
             ge: float | None = None, gt: float | None = None, le: float | None = None,
             lt: float | None = None, length: int | tuple[int, int] | None = None,
             choices: tuple | None = None, refuse: Callable[[Any], str] | None = None,
-            unit: str | None = None, key: str | None = None, help: str = "", file: bool = True) -> Any:
+            unit: str | None = None, key: str | None = None, help: str = "", file: bool = True,
+            code_values: tuple = ()) -> Any:
     """A dataclass field with its rules. Bounds are in the file's unit. `length`: a vector's length, or a
     (min, max) count for a list. `choices`: the values a string may take; `refuse(value)` words the
-    refusal of another one. `file=False`: set by code, not by files (absent from the schema)."""
+    refusal of another one. `file=False`: set by code, not by files (absent from the schema).
+    `code_values`: values code may set beyond the rules (math.inf: a limit switched off), files never."""
     if unit is not None and unit not in UNITS:
         raise ValueError(f"unit {unit!r} is not one of {', '.join(UNITS)}")
     meta = {"ge": ge, "gt": gt, "le": le, "lt": lt, "length": length, "choices": choices, "refuse": refuse,
-            "unit": unit, "key": key, "help": help, "file": file}
+            "unit": unit, "key": key, "help": help, "file": file, "code_values": code_values}
     if default_factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -94,17 +96,40 @@ class SettingsError(ConfigError):
 
 
 def validate(obj: object) -> None:
-    """Runs `obj.problems()`: SettingsError when it finds any. For `__post_init__`."""
-    found = list(obj.problems())  # type: ignore[attr-defined]
+    """Checks a settings object made in code as the loader checks a file: each file field against its
+    own rules (type, bounds, choices), then `obj.problems()`; SettingsError when anything is wrong. For
+    `__post_init__`."""
+    found = list(field_problems(obj))
+    if not found and hasattr(obj, "problems"):
+        found = list(obj.problems())
     if found:
         raise SettingsError(found)
 
 
-def load(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
+def field_problems(obj: object) -> Iterator[tuple[str, str]]:
+    """(file key, what is wrong) for each file field of `obj` that breaks its declared rules, its value
+    taken back to the file's unit (nested settings objects check themselves)."""
+    hints = get_type_hints(type(obj))
+    for key, f in file_fields(type(obj)).items():
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value) or (isinstance(value, tuple) and value
+                                               and dataclasses.is_dataclass(value[0])):
+            continue
+        if value in f.metadata.get("code_values", ()):
+            continue
+        try:
+            # in the file's unit to 9 decimals: 1000 deg/s² there and back is 1000.0000000000001
+            _convert(hints[f.name], _in_file_units(value, _factor(f)), "", key, f.metadata, 1.0, [])
+        except _InvalidError as exc:
+            yield key, str(exc)
+
+
+def load(cls: type[T], data: Any, source: str, prefix: str = "", *, si: bool = False) -> T:
     """`cls` built from `data` (a parsed mapping), every wrong key and value reported in one ConfigError,
-    one line each."""
+    one line each. `si`: `data` is what si_values wrote (field names, SI values: a recording's copy of
+    the settings, read back bit for bit), not a file."""
     errors: list[str] = []
-    result = _load(cls, data, source, prefix, errors)
+    result = _load(cls, data, source, prefix, errors, si)
     if errors:
         raise ConfigError("\n".join(errors))
     return result
@@ -142,7 +167,7 @@ class _InvalidError(Exception):
     """One wrong value (its key is added where it is caught)."""
 
 
-def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) -> T:
+def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str], si: bool = False) -> T:
     where = prefix or "(top level)"
     if data is None:
         data = {}
@@ -150,9 +175,12 @@ def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) 
         errors.append(f"{source}: {where}: expected a mapping, got {shown(data)}")
         return None  # type: ignore[return-value]
     hints = get_type_hints(cls)
-    fields = file_fields(cls)
+    fields = {f.name: f for f in file_fields(cls).values()} if si else file_fields(cls)
     n_before = len(errors)
-    errors += _unknown_key_errors(sorted(set(data) - set(fields), key=str), len(data), fields, source, prefix)
+    unknown = sorted(set(data) - set(fields), key=str)
+    errors += _unknown_key_errors(unknown, len(data), fields, source, prefix)
+    if len(unknown) > 1 and len(unknown) == len(data):
+        return None  # type: ignore[return-value]  # not this kind of file: its one line says so
     values = {}
     for key, f in fields.items():
         full = _join(prefix, key)
@@ -161,7 +189,8 @@ def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) 
                 errors.append(f"{source}: {full}: required key is missing")
             continue
         try:
-            values[f.name] = _convert(hints[f.name], data[key], source, full, f.metadata, _factor(f), errors)
+            values[f.name] = _convert(hints[f.name], data[key], source, full, f.metadata, _factor(f), errors,
+                                      si)
         except _InvalidError as exc:
             errors.append(f"{source}: {full}: {exc}")
     if len(errors) > n_before:
@@ -178,20 +207,20 @@ def _load(cls: type[T], data: Any, source: str, prefix: str, errors: list[str]) 
 
 
 def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any], factor: float,
-             errors: list[str]) -> Any:
+             errors: list[str], si: bool = False) -> Any:
     origin = get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, source, key, meta, factor, errors)
+        return _convert(args[0], value, source, key, meta, factor, errors, si)
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices or isinstance(value, bool):
             raise _InvalidError(f"{shown(value)} is not one of {', '.join(map(str, choices))}")
         return value
     if dataclasses.is_dataclass(tp):
-        return _load(tp, value, source, key, errors)
+        return _load(tp, value, source, key, errors, si)
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise _InvalidError(f"expected a list, got {shown(value)}")
@@ -205,7 +234,7 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any]
         out = []
         for i, v in enumerate(value):
             try:
-                out.append(_convert(item, v, source, f"{key}[{i}]", item_meta, factor, errors))
+                out.append(_convert(item, v, source, f"{key}[{i}]", item_meta, factor, errors, si))
             except _InvalidError as exc:
                 errors.append(f"{source}: {key}[{i}]: {exc}")
         return tuple(out)
@@ -218,7 +247,12 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any]
             raise _InvalidError(f"expected true or false, got {shown(value)}")
         return value
     if tp in (int, float):
-        return _number(tp, value, meta) * (factor if tp is float else 1)
+        if tp is int or factor == 1.0:
+            return _number(tp, value, meta)
+        if si:  # an SI value: its bounds are the file's, in the file's unit
+            _number(tp, _in_file_units(value, factor) if isinstance(value, float) else value, meta)
+            return float(value)
+        return _number(tp, value, meta) * factor
     if tp is str:
         if not isinstance(value, str):
             raise _InvalidError(f"expected a string, got {shown(value)}")
@@ -258,6 +292,8 @@ def _number(tp: type, value: Any, meta: Mapping[str, Any]) -> Any:
 
 # ------------------------------------------------------------------------------------------ JSON Schema
 def _in_file_units(value: Any, factor: float) -> Any:
+    """A field's value in the file's unit, to 9 decimals (what a person reads, and what bounds compare:
+    a unit there and back is off by an ulp)."""
     if isinstance(value, tuple | list):
         return [_in_file_units(v, factor) for v in value]
     if isinstance(value, float) and factor != 1.0:
@@ -326,6 +362,20 @@ def json_schema(cls: type, title: str | None = None) -> dict:
         out.update(cls.json_schema_extra())
     if title is not None:
         out = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, **out}
+    return out
+
+
+def si_values(obj: object) -> dict:
+    """A settings object as `load(..., si=True)` reads it back bit for bit: field names, SI values."""
+    out = {}
+    for f in file_fields(type(obj)).values():
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = si_values(value)
+        elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+            out[f.name] = [si_values(v) for v in value]
+        else:
+            out[f.name] = list(value) if isinstance(value, tuple) else value
     return out
 
 

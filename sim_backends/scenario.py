@@ -4,6 +4,7 @@ reports."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,17 +14,23 @@ from numpy.typing import NDArray
 
 from vservo.drivers import yaml_file
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import InputError, VservoError, shown, shown_key
+from vservo.servo.errors import InputError, VservoError
 from vservo.servo.estimation import depths_from_model, refine_pose
-from vservo.servo.kinematics import get_model
+from vservo.servo.kinematics import MODELS, get_model
 from vservo.servo.laws.base import ControlLaw, Goal, Observation, rms_error_px
 from vservo.servo.planning.planner import PlannerConfig, RobotKinematics
-from vservo.servo.se3 import exp_se3, exp_so3, inv, make_pose, transform_points
+from vservo.servo.pose_setting import Pose
+from vservo.servo.schema import file_fields, load, setting
+from vservo.servo.se3 import exp_se3, inv, make_pose, transform_points
 from vservo.servo.stereo import StereoView, fit_pose, triangulate
 
 Array = NDArray[np.float64]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
+MAX_IMAGE_PX = 100_000
+MAX_FOCAL_PX = 1e6  # focal lengths 1..1e6 px, principal point within ±1e6 px
+MAX_DISTANCE_M = 1000.0  # target points and camera positions
 
 
 @dataclass(frozen=True)
@@ -31,10 +38,11 @@ class CalibrationCase:
     """One calibration of the planned scheme (002 §VII-C): relative intrinsics error and the d̂* used, and
     the largest tracking error the paper reports for it (px), when it does."""
 
-    name: str
-    intrinsics_error: float
-    d_star_m: float
-    paper_tracking_px: float | None = None
+    name: str = setting(help="the case's name (correct, coarse, bad)")
+    intrinsics_error: float = setting(ge=0.0, le=0.99, help="relative error of fx, fy, cx, cy")
+    d_star_m: float = setting(ge=1e-3, le=MAX_DISTANCE_M, help="the d̂* the planner is given")
+    paper_tracking_px: float | None = setting(default=None, ge=0.0, le=1e4,
+                                              help="the largest tracking error the paper reports")
 
 
 @dataclass(frozen=True)
@@ -64,9 +72,10 @@ class ScenarioStereo:
     `baseline_m` along its x axis with the same intrinsics. Each pixel coordinate of both views gets
     independent uniform noise of ±noise_px (u, v), then is rounded to the `quantisation_px` grid."""
 
-    baseline_m: float = 0.075  # the OAK's
-    noise_px: tuple[float, float] = (0.0, 0.0)
-    quantisation_px: float = 0.0
+    baseline_m: float = setting(default=0.075, ge=1e-3, le=10.0, help="the OAK's 7.5 cm by default")
+    noise_px: tuple[float, ...] = setting(default=(0.0, 0.0), length=2, ge=0.0, le=100.0,
+                                          help="uniform corner noise half-width (u, v)")
+    quantisation_px: float = setting(default=0.0, ge=0.0, le=100.0)
 
     @property
     def X_RL(self) -> Array:
@@ -97,239 +106,165 @@ class Scenario:
     noise_px: float = 0.0  # `planned` is also run with this uniform ± corner noise (planner.noise_px)
 
 
-# robot models a scenario may name: module with fk, jacobian, Q_MIN, Q_MAX (servo/ur5e.py's interface)
-# --- loading ------------------------------------------------------------------------------------------
+# --- loading: the scenario file's settings (servo/schema.py) -----------------------------------------------
 
 
-MAX_POINTS = 1000  # target points of a scenario (the papers use 4 to 8)
-MAX_IMAGE_PX = 100_000
-MAX_FOCAL_PX = 1e6  # focal lengths 1..1e6 px, principal point within ±1e6 px
-MAX_DISTANCE_M = 1000.0  # target points and camera positions
+@dataclass(frozen=True)
+class ScenarioCamera:
+    """The pinhole camera of a scenario (pixels); `stereo`: a rectified pair with this as its left view."""
+
+    fx: float = setting(ge=1.0, le=MAX_FOCAL_PX)
+    fy: float = setting(ge=1.0, le=MAX_FOCAL_PX)
+    cx: float = setting(ge=-MAX_FOCAL_PX, le=MAX_FOCAL_PX)
+    cy: float = setting(ge=-MAX_FOCAL_PX, le=MAX_FOCAL_PX)
+    width: int = setting(ge=1, le=MAX_IMAGE_PX)
+    height: int = setting(ge=1, le=MAX_IMAGE_PX)
+    stereo: ScenarioStereo | None = setting(default=None, help="a rectified stereo pair (001 Sec. 4.2)")
+
+    def pinhole(self) -> PinholeCamera:
+        return PinholeCamera(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
 
 
-class _Fields:
-    """Reads nested fields and raises InputError naming the file and the dotted field."""
+@dataclass(frozen=True)
+class ScenarioTarget:
+    points_m: tuple[tuple[float, ...], ...] = setting(length=(3, MAX_POINTS), ge=-MAX_DISTANCE_M,
+                                                      le=MAX_DISTANCE_M, help="the target's points in T")
 
-    def __init__(self, origin: str) -> None:
-        self.origin = origin
-
-    def fail(self, name: str, what: str) -> InputError:
-        return InputError(f"{self.origin}: field '{name}': {what}")
-
-    def get(self, d: Any, name: str) -> Any:
-        node = d
-        for part in name.split("."):
-            if not isinstance(node, dict) or part not in node:
-                raise self.fail(name, "missing")
-            node = node[part]
-        return node
-
-    def number(self, d: Any, name: str, low: float, high: float) -> float:
-        v = self.get(d, name)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-            raise self.fail(name, f"must be a number, got {shown(v)}")
-        if not low <= v <= high:
-            raise self.fail(name, f"must be in {low:g}..{high:g}, got {v:g}")
-        return float(v)
-
-    def integer(self, d: Any, name: str, low: int, high: int) -> int:
-        v = self.get(d, name)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not low <= v <= high or v != int(v):
-            raise self.fail(name, f"must be an integer in {low}..{high}, got {shown(v)}")
-        return int(v)
-
-    def vector(self, d: Any, name: str, n: int, limit: float) -> Array:
-        return self.as_vector(self.get(d, name), name, n, limit)
-
-    def as_vector(self, v: Any, name: str, n: int, limit: float) -> Array:
-        """n finite numbers, each at most `limit` in magnitude."""
-        ok = isinstance(v, list) and len(v) == n
-        ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
-        if not ok or not np.all(np.isfinite(v)):
-            raise self.fail(name, f"must be a list of {n} numbers, got {shown(v)}")
-        if np.max(np.abs(v)) > limit:
-            raise self.fail(name, f"values must be within ±{limit:g}, got {shown(v)}")
-        return np.asarray(v, dtype=float)
-
-    def pose(self, d: Any, name: str) -> Array:
-        p = self.vector(d, f"{name}.translation_m", 3, MAX_DISTANCE_M)
-        r = np.deg2rad(self.vector(d, f"{name}.rotation_uthetadeg", 3, 360.0))
-        return make_pose(exp_so3(r), p)
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """The target must be a target: each point [x, y, z], no point given twice, not all on one line
+        (the image of a line does not determine the camera's rotation about it, and the interaction
+        matrix of coincident points is singular)."""
+        bad = next((k for k, p in enumerate(self.points_m) if len(p) != 3), None)
+        if bad is not None:
+            yield f"points_m[{bad}]", f"expected 3 values [x, y, z], got {len(self.points_m[bad])}"
+            return
+        P = np.asarray(self.points_m, dtype=float)
+        d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
+        same = np.argwhere(np.triu(d <= 1e-9 * max(float(d.max()), 1.0), k=1))
+        if len(same):
+            i, j = same[0]
+            yield f"points_m[{j}]", f"is the same point as target.points_m[{i}]"
+        elif np.linalg.svd(P - P.mean(axis=0), compute_uv=False)[1] <= 1e-9 * np.linalg.norm(P - P.mean(0)):
+            yield "points_m", "the points are on one line; a target needs points in a plane or 3-D"
 
 
-# the keys a scenario file may hold (docs/facts/papers.md); anything else is refused, as in the config
-_KEYS: dict[str, tuple[str, ...]] = {
-    "": ("name", "source", "notes", "camera", "target", "initial", "desired", "planner", "robot"),
-    "camera": ("fx", "fy", "cx", "cy", "width", "height", "stereo"),
-    "camera.stereo": ("baseline_m", "noise_px", "quantisation_px"),
-    "target": ("points_m",),
-    "initial": ("camera_in_target",),
-    "desired": ("camera_in_target",),
-    "initial.camera_in_target": ("translation_m", "rotation_uthetadeg"),
-    "desired.camera_in_target": ("translation_m", "rotation_uthetadeg"),
-    "planner": ("waypoints", "calibration_cases", "noise_px", "target", "margin_px", "influence_px", "gamma",
-                "chi", "damping", "period_s", "joint_margin_deg", "joint_influence_deg",
-                "replan_threshold_px", "max_replans", "secant_rate", "secant_window"),
-    "robot": ("model", "base_in_target", "q0_deg", "q_min_deg", "q_max_deg"),
-    "robot.base_in_target": ("translation_m", "rotation_uthetadeg"),
-}
-_CASE_KEYS = ("name", "intrinsics_error", "d_star_m", "paper_tracking_px")
+@dataclass(frozen=True)
+class ScenarioView:
+    camera_in_target: Pose = setting(help="X_TC: the camera's pose in the target frame")
 
 
-def _refuse_unknown_keys(f: _Fields, data: dict) -> None:
-    for where, allowed in _KEYS.items():
-        node = data if not where else None
-        if where:
-            try:
-                node = f.get(data, where)
-            except InputError:
-                continue  # missing sections are reported where they are read
-        if not isinstance(node, dict):
-            continue
-        for key in node:
-            if key not in allowed:
-                known = f"known here: {', '.join(allowed)}"
-                if shown_key(key) != key:  # not a key at all (a line of another kind of file): an excerpt
-                    raise f.fail(where or "(top level)", f"unknown key {shown_key(key)} ({known})")
-                raise f.fail(f"{where}.{key}" if where else str(key), f"unknown key ({known})")
+@dataclass(frozen=True)
+class ScenarioPlanner(PlannerConfig):
+    """A scenario's `planner:` section: PlannerConfig's keys, and the calibration cases of §VII-C with the
+    corner noise the cases are also run with."""
+
+    calibration_cases: tuple[CalibrationCase, ...] = setting(default=(), help="the cases of §VII-C")
+    noise_px: float = setting(default=0.0, ge=0.0, le=100.0, help="the planned cases are also run with "
+                              "this uniform ± corner noise")
 
 
-def _planner_section(f: _Fields, data: dict) -> tuple[dict[str, Any], tuple[CalibrationCase, ...], float]:
-    """The PlannerConfig keys (SI), the calibration cases and the noise the cases are also run with."""
-    sec = data.get("planner")
-    if sec is None:
-        return {}, (), 0.0
-    if not isinstance(sec, dict):
-        raise f.fail("planner", "must be a mapping")
-    kw: dict[str, Any] = {}
-    for key in ("margin_px", "influence_px", "gamma", "chi", "damping", "period_s", "replan_threshold_px",
-                "secant_rate"):
-        if key in sec:
-            kw[key] = f.number(sec, key, 0.0, 1e6)  # PlannerConfig checks each one's own range below
-    for key in ("joint_margin_deg", "joint_influence_deg"):
-        if key in sec:
-            kw[key.replace("_deg", "_rad")] = float(np.deg2rad(f.number(sec, key, 0.0, 180.0)))
-    for key, high in (("waypoints", 100_000), ("max_replans", 100), ("secant_window", 10_000)):
-        if key in sec:
-            kw[key] = f.integer(sec, key, 0, high)
-    if "target" in sec:
-        kw["target"] = sec["target"]
+@dataclass(frozen=True)
+class ScenarioRobotFile:
+    """The arm carrying the camera: its model, the base in the target frame, the initial joints and,
+    optionally, tighter software joint limits (degrees)."""
+
+    model: str = setting(choices=tuple(MODELS), refuse=lambda v: _model_refusal(v))
+    base_in_target: Pose = setting(help="X_TB")
+    q0_deg: tuple[float, ...] = setting(length=6, ge=-720.0, le=720.0)
+    q_min_deg: tuple[float, ...] | None = setting(default=None, length=6, ge=-720.0, le=720.0)
+    q_max_deg: tuple[float, ...] | None = setting(default=None, length=6, ge=-720.0, le=720.0)
+
+    def limits_rad(self) -> tuple[Array, Array]:
+        arm = get_model(self.model)
+        lo = np.deg2rad(self.q_min_deg) if self.q_min_deg is not None else arm.q_lo
+        hi = np.deg2rad(self.q_max_deg) if self.q_max_deg is not None else arm.q_hi
+        return lo, hi
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        lo, hi = self.limits_rad()
+        q0 = np.deg2rad(self.q0_deg)
+        if np.any(lo >= hi) or np.any(q0 <= lo) or np.any(q0 >= hi):
+            yield "q0_deg", "must lie strictly inside [q_min_deg, q_max_deg]"
+
+
+@dataclass(frozen=True)
+class ScenarioFile:
+    """A scenario file (docs/facts/papers.md): the camera, the target, the initial and desired camera
+    poses, and for the planner and the arm their sections."""
+
+    camera: ScenarioCamera = setting()
+    target: ScenarioTarget = setting()
+    initial: ScenarioView = setting()
+    desired: ScenarioView = setting()
+    name: str | None = setting(default=None, help="default: the file's name")
+    source: str = setting(default="", help="the paper, section and figure")
+    notes: str = setting(default="")
+    planner: ScenarioPlanner | None = setting(default=None, help="the planner of 002 (law planned)")
+    robot: ScenarioRobotFile | None = setting(default=None, help="an arm carrying the camera")
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """The target in front of the camera at both poses; a planned goal inside the planner's margin."""
+        P = np.asarray(self.target.points_m, dtype=float)
+        for name, view in (("initial", self.initial), ("desired", self.desired)):
+            if np.any(transform_points(inv(view.camera_in_target.matrix()), P)[:, 2] <= 0):
+                yield f"{name}.camera_in_target", "puts target points behind the camera"
+                return
+        if self.planner is not None:
+            yield from _goal_margin_problems(self.camera.pinhole(), P, self.desired.camera_in_target.matrix(),
+                                             self.planner.margin_px)
+
+
+def _model_refusal(name: object) -> str:
     try:
-        PlannerConfig(**kw)
+        get_model(str(name))
     except InputError as exc:
-        raise InputError(f"{f.origin}: {exc.message}") from None
-    cases = []
-    raw = sec.get("calibration_cases", [])
-    if not isinstance(raw, list):
-        raise f.fail("planner.calibration_cases", "must be a list")
-    for k, c in enumerate(raw):
-        where = f"planner.calibration_cases[{k}]"
-        if not isinstance(c, dict):
-            raise f.fail(where, "must be a mapping {name, intrinsics_error, d_star_m}")
-        for key in c:
-            if key not in _CASE_KEYS:
-                raise f.fail(f"{where}.{key}", f"unknown key (known here: {', '.join(_CASE_KEYS)})")
-        name = f.get(c, "name")
-        if not isinstance(name, str):
-            raise f.fail(f"{where}.name", f"must be a string, got {name!r}")
-        err = f.number(c, "intrinsics_error", 0.0, 0.99)
-        paper = f.number(c, "paper_tracking_px", 0.0, 1e4) if "paper_tracking_px" in c else None
-        cases.append(CalibrationCase(name, err, f.number(c, "d_star_m", 1e-3, MAX_DISTANCE_M), paper))
-    noise = f.number(sec, "noise_px", 0.0, 100.0) if "noise_px" in sec else 0.0
-    return kw, tuple(cases), noise
+        return exc.message
+    return f"unknown robot model {name!r}"
 
 
-def _stereo_section(f: _Fields, data: dict) -> ScenarioStereo | None:
-    sec = data["camera"].get("stereo") if isinstance(data.get("camera"), dict) else None
-    if sec is None:
-        return None
-    if not isinstance(sec, dict):
-        raise f.fail("camera.stereo", "must be a mapping {baseline_m, noise_px: [u, v], quantisation_px}")
-    d, key = ScenarioStereo(), "camera.stereo."
-    b = f.number(data, key + "baseline_m", 1e-3, 10.0) if "baseline_m" in sec else d.baseline_m
-    noise = tuple(f.vector(data, key + "noise_px", 2, 100.0)) if "noise_px" in sec else d.noise_px
-    if min(noise) < 0:
-        raise f.fail(key + "noise_px", f"must be >= 0, got {shown(list(noise))}")
-    q = f.number(data, key + "quantisation_px", 0.0, 100.0) if "quantisation_px" in sec else 0.0
-    return ScenarioStereo(b, (float(noise[0]), float(noise[1])), q)
-
-
-def _robot_section(f: _Fields, data: dict, X_TC0: Array) -> ScenarioRobot | None:
-    sec = data.get("robot")
-    if sec is None:
-        return None
-    if not isinstance(sec, dict):
-        raise f.fail("robot", "must be a mapping")
-    model = f.get(sec, "model")
-    try:
-        arm = get_model(model)
-    except InputError as exc:
-        raise f.fail("robot.model", exc.message) from None
-    X_TB = f.pose(sec, "base_in_target")
-    q0 = np.deg2rad(f.vector(sec, "q0_deg", 6, 720.0))
-    q_min = np.deg2rad(f.vector(sec, "q_min_deg", 6, 720.0)) if "q_min_deg" in sec else arm.q_lo
-    q_max = np.deg2rad(f.vector(sec, "q_max_deg", 6, 720.0)) if "q_max_deg" in sec else arm.q_hi
-    if np.any(q_min >= q_max) or np.any(q0 <= q_min) or np.any(q0 >= q_max):
-        raise f.fail("robot.q0_deg", "must lie strictly inside [q_min_deg, q_max_deg]")
+def _robot_of(spec: ScenarioRobotFile, X_TC0: Array) -> ScenarioRobot:
+    arm = get_model(spec.model)
+    X_TB = spec.base_in_target.matrix()
+    q0 = np.deg2rad(spec.q0_deg)
+    q_min, q_max = spec.limits_rad()
     X_EC = inv(X_TB @ arm.fk(q0)) @ X_TC0  # the camera on the flange, from the initial camera pose
-    return ScenarioRobot(model, X_TB, q0, q_min, q_max, X_EC)
+    return ScenarioRobot(spec.model, X_TB, q0, q_min, q_max, X_EC)
+
+
+def _given_planner_keys(spec: ScenarioPlanner, raw: object) -> dict[str, Any]:
+    """The PlannerConfig settings the file gives (SI, by field name): the run's own defaults stay for
+    the others (the law's period is the run's dt, say)."""
+    given = raw if isinstance(raw, dict) else {}
+    planner_keys = file_fields(PlannerConfig)
+    return {planner_keys[k].name: getattr(spec, planner_keys[k].name) for k in given if k in planner_keys}
 
 
 def parse_scenario(data: Any, origin: str = "<scenario>") -> Scenario:
-    """A Scenario from the parsed YAML mapping; InputError names `origin` and the offending field."""
-    f = _Fields(origin)
+    """A Scenario from the parsed YAML mapping; InputError names `origin` and every offending key."""
     if not isinstance(data, dict):
         raise InputError(f"{origin}: not a scenario (expected a mapping at the top level)")
-    _refuse_unknown_keys(f, data)
-    cam = PinholeCamera(
-        f.number(data, "camera.fx", 1.0, MAX_FOCAL_PX), f.number(data, "camera.fy", 1.0, MAX_FOCAL_PX),
-        f.number(data, "camera.cx", -MAX_FOCAL_PX, MAX_FOCAL_PX),
-        f.number(data, "camera.cy", -MAX_FOCAL_PX, MAX_FOCAL_PX),
-        f.integer(data, "camera.width", 1, MAX_IMAGE_PX), f.integer(data, "camera.height", 1, MAX_IMAGE_PX),
-    )
-    pts = f.get(data, "target.points_m")
-    if not isinstance(pts, list) or not 3 <= len(pts) <= MAX_POINTS:
-        raise f.fail("target.points_m", f"must be a list of 3 to {MAX_POINTS} points [x, y, z]")
-    points_T = np.array([f.as_vector(p, f"target.points_m[{k}]", 3, MAX_DISTANCE_M)
-                         for k, p in enumerate(pts)])
-    _check_points(points_T, f)
-    X0, Xd = f.pose(data, "initial.camera_in_target"), f.pose(data, "desired.camera_in_target")
-    for name, X in (("initial", X0), ("desired", Xd)):
-        if np.any(transform_points(inv(X), points_T)[:, 2] <= 0):
-            raise f.fail(f"{name}.camera_in_target", "puts target points behind the camera")
-    name = data.get("name", Path(origin).stem)
-    if not isinstance(name, str):
-        raise f.fail("name", f"must be a string, got {shown(name)}")
-    planner, cases, noise = _planner_section(f, data)
-    if "planner" in data:
-        _check_goal_margin(f, cam, points_T, Xd, planner.get("margin_px", PlannerConfig.margin_px))
-    return Scenario(name, cam, points_T, X0, Xd, str(data.get("source", "")), str(data.get("notes", "")),
-                    origin, planner, cases, _robot_section(f, data, X0), _stereo_section(f, data),
-                    noise_px=noise)
+    spec = load(ScenarioFile, data, origin)
+    X0, Xd = spec.initial.camera_in_target.matrix(), spec.desired.camera_in_target.matrix()
+    planner = spec.planner
+    return Scenario(
+        spec.name if spec.name is not None else Path(origin).stem, spec.camera.pinhole(),
+        np.asarray(spec.target.points_m, dtype=float), X0, Xd, spec.source, spec.notes, origin,
+        {} if planner is None else _given_planner_keys(planner, data.get("planner")),
+        () if planner is None else planner.calibration_cases,
+        None if spec.robot is None else _robot_of(spec.robot, X0), spec.camera.stereo,
+        noise_px=0.0 if planner is None else planner.noise_px)
 
 
-def _check_goal_margin(f: _Fields, camera: PinholeCamera, points_T: Array, X_TD: Array,
-                       margin: float) -> None:
+def _goal_margin_problems(camera: PinholeCamera, points_T: Array, X_TD: Array, margin: float
+                          ) -> Iterator[tuple[str, str]]:
     """A planned scenario's goal view must keep every point the planner's margin inside the image: the plan
     ends there (servo/planning/planner.py). Refused at load, naming the point and by how much."""
     m = camera.border_margin(camera.project(transform_points(inv(X_TD), points_T)))
     j = int(np.argmin(m))
     if m[j] < margin:
-        raise f.fail("desired.camera_in_target", f"the goal view puts target point {j} {m[j]:.1f} px from "
-                     f"the image edge, {margin - m[j]:.1f} px inside planner.margin_px ({margin:g} px)")
-
-
-def _check_points(points_T: Array, f: _Fields) -> None:
-    """The target must be a target: no point given twice, not all on one line (the image of a line does not
-    determine the camera's rotation about it, and the interaction matrix of coincident points is singular)."""
-    d = np.linalg.norm(points_T[:, None, :] - points_T[None, :, :], axis=2)
-    same = np.argwhere(np.triu(d <= 1e-9 * max(float(d.max()), 1.0), k=1))
-    if len(same):
-        i, j = same[0]
-        raise f.fail(f"target.points_m[{j}]", f"is the same point as target.points_m[{i}]")
-    s = np.linalg.svd(points_T - points_T.mean(axis=0), compute_uv=False)
-    if s[1] <= 1e-9 * s[0]:
-        raise f.fail("target.points_m", "the points are on one line; a target needs points in a plane or 3-D")
+        yield "desired.camera_in_target", (f"the goal view puts target point {j} {m[j]:.1f} px from the "
+                                           f"image edge, {margin - m[j]:.1f} px inside planner.margin_px "
+                                           f"({margin:g} px)")
 
 
 def load_scenario(path: str | Path) -> Scenario:

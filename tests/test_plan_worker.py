@@ -83,7 +83,7 @@ def test_a_superseded_request_is_dropped(worker) -> None:
 
 def test_closing_stops_a_process_that_is_planning() -> None:
     w = ProcessPlanWorker()
-    w.submit(_request(waypoints=200_000))  # minutes of planning
+    w.submit(_request(waypoints=100_000))  # a minute of planning
     proc = w._proc
     w.close()
     assert proc is not None and not proc.is_alive()

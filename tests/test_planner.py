@@ -383,7 +383,8 @@ def test_a_plan_that_cannot_reach_the_goal_fails_with_its_reason(large) -> None:
 def test_planner_config_rejects_bad_values() -> None:
     for bad in ({"waypoints": 1}, {"target": "maybe"}, {"margin_px": -1.0}, {"gamma": float("nan")},
                 {"d_star_m": 0.0}):
-        with pytest.raises(InputError, match="planner"):
+        (key,) = bad
+        with pytest.raises(InputError, match=f"^{key}: "):
             PlannerConfig(**bad)
 
 

@@ -204,15 +204,23 @@ def test_the_plan_is_recorded_with_its_annotations_and_plotted(tmp_path) -> None
     assert files[-1].name == PLAN_PLOT and files[-1].stat().st_size > 10_000
 
 
-# --- the planner: config section (daemon/config.py PlannerSection) ----------------------------------------
+# --- the planner: the config's `planner:` section is PlannerConfig itself ------------------------------
 
 
 def test_planner_section_defaults_are_the_planners_own() -> None:
-    """One source of defaults: an empty `planner:` section is PlannerConfig()."""
-    from vservo.daemon.config import PlannerSection
-    from vservo.servo.planning.planner import PlannerConfig
+    """One class: the config's section, the scenarios' (with their own two keys) and the law's."""
+    import typing
 
-    assert PlannerSection().planner_config() == PlannerConfig()
+    from vservo.daemon.config import Config
+    from vservo.servo.planning.planner import PlannerConfig
+    from vservo.servo.schema import file_fields
+    from vservo.sim_backends.scenario import ScenarioPlanner
+
+    assert typing.get_type_hints(Config)["planner"] is PlannerConfig and Config().planner == PlannerConfig()
+    assert issubclass(ScenarioPlanner, PlannerConfig)
+    assert set(file_fields(ScenarioPlanner)) - set(file_fields(PlannerConfig)) == {"calibration_cases",
+                                                                                   "noise_px"}
+    assert "joint_margin_deg" in file_fields(PlannerConfig)  # degrees in files, radians in the class
 
 
 def test_planner_section_is_validated_at_load_one_line_per_error(tmp_path) -> None:
@@ -264,24 +272,3 @@ def test_the_warm_up_tick_of_a_planned_cell_does_not_plan(caplog) -> None:
     assert not [r for r in caplog.records if "warm-up" in r.getMessage()], caplog.text
 
 
-def test_the_planner_keys_agree_between_config_scenarios_and_the_planner() -> None:
-    """One set of planner keys: the config's `planner:` section, law.params' pointer list and a scenario's
-    `planner:` section all name PlannerConfig fields (degrees where it has radians); a scenario adds only
-    its own keys (the calibration cases, the noise the cases are also run with, and d̂* per case)."""
-    from dataclasses import fields
-
-    from vservo.daemon.config import PlannerSection
-    from vservo.servo.laws.params import _PLANNER_KEYS
-    from vservo.servo.planning.planner import PlannerConfig
-    from vservo.sim_backends.scenario import _KEYS
-
-    def si(name: str) -> str:
-        return name.replace("_deg", "_rad")
-
-    planner = {f.name for f in fields(PlannerConfig)}
-    section = {si(f.name) for f in fields(PlannerSection)}
-    assert section == planner
-    assert {si(k) for k in _PLANNER_KEYS} == planner
-    scenario = {si(k) for k in _KEYS["planner"]} - {"calibration_cases", "noise_px"}
-    assert scenario <= planner, scenario - planner
-    assert planner - scenario == {"d_star_m", "max_steps_factor", "stall_window", "stall_fraction"}

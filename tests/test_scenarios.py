@@ -157,7 +157,7 @@ def test_builtin_scenarios_load() -> None:
     [
         (lambda d: d["camera"].pop("fx"), "camera.fx"),
         (lambda d: d["camera"].update(width=-3), "camera.width"),
-        (lambda d: d["target"]["points_m"].__setitem__(1, [0.0, "a", 0.0]), "target.points_m[1]"),
+        (lambda d: d["target"]["points_m"].__setitem__(1, [0.0, "a", 0.0]), "target.points_m[1][1]"),
         (lambda d: d["initial"]["camera_in_target"].update(translation_m=[0, 0]),
          "initial.camera_in_target.translation_m"),
         (lambda d: d["desired"]["camera_in_target"].update(translation_m=[0, 0, 5.0]),
@@ -169,7 +169,7 @@ def test_malformed_scenarios_name_the_field(edit, field: str) -> None:
     edit(data)
     with pytest.raises(InputError) as info:
         parse_scenario(data, "bad.yaml")
-    assert info.value.message.startswith(f"bad.yaml: field '{field}'")
+    assert info.value.message.startswith(f"bad.yaml: {field}: ")
     assert "\n" not in info.value.message
 
 
@@ -228,23 +228,23 @@ def _conundrum() -> dict:
     ("edit", "message"),
     [
         (lambda d: d["target"].update(points_m=[[-0.5, -0.5, 0.0]] * 4),
-         "field 'target.points_m[1]': is the same point as target.points_m[0]"),
+         "target.points_m[1]: is the same point as target.points_m[0]"),
         (lambda d: d["target"]["points_m"].append([0.5, 0.5, 0.0]),
-         "field 'target.points_m[4]': is the same point as target.points_m[2]"),
+         "target.points_m[4]: is the same point as target.points_m[2]"),
         (lambda d: d["target"].update(points_m=[[0.1 * i, 0.2 * i, 0.0] for i in range(4)]),
-         "field 'target.points_m': the points are on one line"),
-        (lambda d: d["camera"].update(width=0.5), "field 'camera.width': must be an integer in 1..100000"),
-        (lambda d: d["camera"].update(height=480.5), "field 'camera.height': must be an integer"),
-        (lambda d: d["camera"].update(width=10**12), "field 'camera.width': must be an integer"),
-        (lambda d: d["camera"].update(fx=1e-300), "field 'camera.fx': must be in 1..1e+06"),
-        (lambda d: d["camera"].update(cx=1e300), "field 'camera.cx': must be in -1e+06..1e+06"),
+         "target.points_m: the points are on one line"),
+        (lambda d: d["camera"].update(width=0.5), "camera.width: expected an integer, got 0.5"),
+        (lambda d: d["camera"].update(height=480.5), "camera.height: expected an integer"),
+        (lambda d: d["camera"].update(width=10**12), "camera.width: must be <= 100000"),
+        (lambda d: d["camera"].update(fx=1e-300), "camera.fx: must be >= 1.0"),
+        (lambda d: d["camera"].update(cx=1e300), "camera.cx: out of range"),
         (lambda d: d["target"].update(points_m=[[1e200 * x for x in p] for p in d["target"]["points_m"]]),
-         "field 'target.points_m[0]': values must be within ±1000"),
+         "target.points_m[0][0]: out of range"),
         (lambda d: d["initial"]["camera_in_target"].update(rotation_uthetadeg=[1e300, 0, 0]),
-         "field 'initial.camera_in_target.rotation_uthetadeg': values must be within ±360"),
+         "initial.camera_in_target.rotation_uthetadeg[0]: out of range"),
         (lambda d: d["target"].update(points_m=[[0.01 * (i % 100), 0.01 * (i // 100), 0.0]
                                                 for i in range(10_000)]),
-         "field 'target.points_m': must be a list of 3 to 1000 points"),
+         "target.points_m: expected 3 to 1000 items, got 10000"),
     ],
 )
 def test_degenerate_scenarios_are_refused(tmp_path, edit, message) -> None:
@@ -254,8 +254,8 @@ def test_degenerate_scenarios_are_refused(tmp_path, edit, message) -> None:
     path.write_text(yaml.safe_dump(data, default_flow_style=True, width=10**9))
     with pytest.raises(InputError) as info:
         load_scenario(path)
-    assert info.value.message.startswith(f"{path}: ") and message in info.value.message
-    assert "\n" not in info.value.message
+    lines = info.value.message.splitlines()  # every wrong value, one line each
+    assert all(line.startswith(f"{path}: ") for line in lines) and message in lines[0], lines
 
 
 def _bomb(levels: int = 9) -> str:

@@ -167,10 +167,10 @@ def test_table2_stereo_scenario_is_the_papers_rig() -> None:
 def test_scenario_stereo_keys_are_checked() -> None:
     data = yaml.safe_load(TABLE2.read_text())
     data["camera"]["stereo"]["noise"] = [1, 2]
-    with pytest.raises(InputError, match=r"field 'camera.stereo.noise': unknown key"):
+    with pytest.raises(InputError, match=r"bad.yaml: camera.stereo.noise: unknown key"):
         parse_scenario(data, "bad.yaml")
     data["camera"]["stereo"] = {"baseline_m": -0.1}
-    with pytest.raises(InputError, match=r"field 'camera.stereo.baseline_m'"):
+    with pytest.raises(InputError, match=r"bad.yaml: camera.stereo.baseline_m: must be >= 0.001"):
         parse_scenario(data, "bad.yaml")
 
 

@@ -86,7 +86,7 @@ def law_from_config(config: Config) -> ControlLaw:
         arm = get_model(config.robot.model)  # the flange (no TCP offset): X_EC is flange to camera
         limits = make_limits(config, arm)
         wiring = {"robot": RobotKinematics(arm.fk, arm.jacobian, limits.q_lo, limits.q_hi, X_EC_of(config)),
-                  "limits": limits, "config": config.planner.planner_config(),
+                  "limits": limits, "config": config.planner,
                   # the plan waits through a stall longer than the command timeout (servo/laws/planned.py)
                   "max_clock_step_s": config.loop.command_timeout_s}
     try:

@@ -14,6 +14,7 @@ from vservo.drivers.recording.codec import bounded_jsonable
 from vservo.drivers.recording.recorder import Recorder, default_run_path
 from vservo.servo.errors import InputError
 from vservo.servo.kinematics.ur import URModel
+from vservo.servo.schema import si_values
 
 
 def check_runnable(config: Config) -> None:
@@ -36,7 +37,7 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
         folder = config.record.folder or "."
         path = default_run_path(folder)
     try:
-        config_json = bounded_jsonable(config)
+        config_json = bounded_jsonable(recorded_config_message(config))
     except ValueError as exc:
         raise InputError(f"{config.source}: cannot record the config: {exc}") from None
     recorder = Recorder(path, image_encoding=config.record.image_encoding, live_view=live_view,
@@ -47,6 +48,12 @@ def open_run_recorder(config: Config, path: str | Path | None = None, *,
     recorder.write(ch.CONFIG, 0.0, config_json)
     recorder.write(ch.CALIBRATION, 0.0, calibration_message(config, X_EP))
     return recorder
+
+
+def recorded_config_message(config: Config) -> dict:
+    """The config as a recording keeps it: field names and SI values (servo/schema.py si_values), so that
+    replay builds the very same numbers; `units` says so, `source` names the file it came from."""
+    return {"units": "si", "source": config.source, **si_values(config)}
 
 
 def write_scene(recorder: Recorder, config: Config, arm: URModel) -> None:

@@ -65,8 +65,9 @@ def recorded_config(recording: Recording) -> Config:
     data = recording.first(ch.CONFIG)
     if not isinstance(data, dict):
         raise InputError(f"{recording.path}: the recording holds no config ({ch.CONFIG}); pass --config")
-    data = {k: v for k, v in data.items() if k != "source"}
-    return config_from_dict(data, f"{recording.path}:{ch.CONFIG}")
+    si = data.get("units") == "si"  # else a file's keys and units (recordings made before)
+    data = {k: v for k, v in data.items() if k not in ("source", "units")}
+    return config_from_dict(data, f"{recording.path}:{ch.CONFIG}", si=si)
 
 
 def make_pipeline(config: Config, detector: Detector, X_EP: np.ndarray | None = None,

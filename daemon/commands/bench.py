@@ -60,25 +60,21 @@ def register_scenarios(bench_sub: argparse._SubParsersAction) -> None:
 
 
 def planner_overrides(items: list[str]) -> dict[str, object]:
-    """KEY=VALUE pairs of PlannerConfig fields (values in YAML), checked by PlannerConfig itself."""
-    from dataclasses import fields
-
-    import yaml
-
+    """KEY=VALUE pairs of the planner's settings as a config's `planner:` section gives them (values in
+    YAML, joint bands in degrees), checked as that section is; the given ones by PlannerConfig field (SI)."""
+    from vservo.drivers.yaml_file import parse_yaml
     from vservo.servo.planning.planner import PlannerConfig
+    from vservo.servo.schema import file_fields, load
 
-    known = [f.name for f in fields(PlannerConfig)]
-    out: dict[str, object] = {}
+    keys = file_fields(PlannerConfig)
+    given: dict[str, object] = {}
     for item in items:
         key, sep, value = item.partition("=")
-        if not sep or key not in known:
-            raise InputError(f"--planner {item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
-        try:
-            out[key] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise InputError(f"--planner {item!r}: the value is not a number or a word") from None
-    PlannerConfig(**out)  # InputError naming the key
-    return out
+        if not sep or key not in keys:
+            raise InputError(f"--planner {item!r}: expected KEY=VALUE with KEY one of {', '.join(keys)}")
+        given[key] = parse_yaml(value, f"--planner {key}")
+    spec = load(PlannerConfig, given, "--planner", "planner")
+    return {keys[k].name: getattr(spec, keys[k].name) for k in given}
 
 
 def run_scenarios(args: argparse.Namespace) -> int:

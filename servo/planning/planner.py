@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,6 +38,7 @@ from vservo.servo.planning.potentials import (
     parameterisation_jacobian,
     visibility_gradient,
 )
+from vservo.servo.schema import setting, validate
 from vservo.servo.se3 import exp_so3, inv, log_so3, make_pose, transform_points
 
 Array = NDArray[np.float64]
@@ -53,50 +55,45 @@ class PlanningError(VservoError):
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """The planner's settings (SI units, pixels). Invalid values raise InputError naming the key."""
+    """The planner's settings (SI units, pixels; a config's `planner:` section and a scenario's give the
+    joint bands in degrees). Invalid values raise SettingsError naming the key."""
 
-    waypoints: int = 500  # N: ε = ‖Υ_i‖/N
-    target: str = "unknown"  # "known": poses from the tag pose; "unknown": homography (§IV)
-    d_star_m: float = 0.3  # d̂*, the estimated distance of the target plane from the desired camera
-    margin_px: float = 20.0  # α: every planned point stays at least this far inside the image
-    influence_px: float = 40.0  # width of the band (beyond the margin) where V_s acts
-    damping: float = 0.2  # F_s through a damped (L M)⁺, μ = damping·σ_max (0: the paper's pseudo-inverse)
-    gamma: float = 1.0  # weight of the visibility force (eq. (7))
-    chi: float = 1.0  # weight of the joint-limit force (eq. (7)); 0 turns V_q off
-    joint_margin_rad: float = float(np.deg2rad(5.0))  # every planned joint stays this far from its limit
-    joint_influence_rad: float = float(np.deg2rad(20.0))  # band (beyond the margin) where V_q acts
-    period_s: float = 0.05  # T: time between waypoints, the timing law of §V
-    max_steps_factor: float = 5.0  # step budget: this many times N
-    replan_threshold_px: float = 0.0  # the law re-plans from the current view beyond this tracking
-    # error (0: off) ...
-    max_replans: int = 3  # ... at most this many times, then stops with a reason
-    secant_rate: float = 0.0  # β of the tracking law's secant estimate of L̂'s intrinsics and depth scale
-    # (servo/planning/secant.py; 0: the paper's fixed L̂) ...
-    secant_window: int = 1  # ... over the image displacement of this many ticks (more: less noise, later)
-    stall_window: int = 100  # local minimum: over this many steps the path moved less than ...
-    stall_fraction: float = 0.1  # ... this fraction of the distance it stepped (it oscillates in place)
+    waypoints: int = setting(default=500, ge=10, le=100_000, help="N: the step ε = ‖Υ_i‖/N")
+    target: Literal["known", "unknown"] = setting(default="unknown", help="known: poses from the tag pose; "
+                                                  "unknown: from the homography (§IV)")
+    d_star_m: float = setting(default=0.3, gt=0.0, le=100.0, help="d̂*, the estimated distance of the "
+                              "target plane from the desired camera")
+    margin_px: float = setting(default=20.0, ge=0.0, le=1e4, help="α: every planned point stays this far "
+                               "inside the image (eqs. 13–14)")
+    influence_px: float = setting(default=40.0, gt=0.0, le=1e4, help="width of the band beyond the margin "
+                                  "where V_s acts")
+    damping: float = setting(default=0.2, ge=0.0, le=10.0, help="F_s through a damped (L M)⁺, μ = "
+                             "damping·σ_max (0: the paper's pseudo-inverse)")
+    gamma: float = setting(default=1.0, ge=0.0, le=1e6, help="γ: weight of the visibility force (eq. 7)")
+    chi: float = setting(default=1.0, ge=0.0, le=1e6, help="χ: weight of the joint-limit force (eq. 7); "
+                         "0 turns V_q off")
+    joint_margin_rad: float = setting(default=float(np.deg2rad(5.0)), ge=0.0, le=90.0, unit="deg",
+                                      help="every planned joint stays this far from its limit")
+    joint_influence_rad: float = setting(default=float(np.deg2rad(20.0)), gt=0.0, le=180.0, unit="deg",
+                                         help="band beyond the margin where V_q acts")
+    period_s: float = setting(default=0.05, gt=0.0, le=10.0, help="T: time between waypoints, the timing "
+                              "law of §V (eq. 32)")
+    max_steps_factor: float = setting(default=5.0, ge=1.0, le=1000.0, help="step budget: this many times N")
+    replan_threshold_px: float = setting(default=0.0, ge=0.0, le=1e4, help="the law re-plans from the "
+                                         "current view beyond this tracking error (0: off) ...")
+    max_replans: int = setting(default=3, ge=0, le=100, help="... at most this many times, then stops")
+    secant_rate: float = setting(default=0.0, ge=0.0, le=1.0, help="β of the tracking law's estimate of "
+                                 "L̂'s intrinsics and depth scale (servo/planning/secant.py; 0: the paper's "
+                                 "fixed L̂) ...")
+    secant_window: int = setting(default=1, ge=1, le=10_000, help="... over the image displacement of "
+                                 "this many ticks (more: less noise, later)")
+    stall_window: int = setting(default=100, ge=2, le=1_000_000, help="local minimum: over this many steps "
+                                "the path moved less than ...")
+    stall_fraction: float = setting(default=0.1, gt=0.0, le=1.0, help="... this fraction of the distance "
+                                    "it stepped (it oscillates in place)")
 
     def __post_init__(self) -> None:
-        if isinstance(self.waypoints, bool) or not isinstance(self.waypoints, int) or self.waypoints < 2:
-            raise InputError(f"planner.waypoints must be an integer ≥ 2, got {self.waypoints!r}")
-        if self.target not in TARGETS:
-            raise InputError(f"planner.target must be one of {TARGETS}, got {self.target!r}")
-        for name in ("d_star_m", "margin_px", "influence_px", "joint_influence_rad", "period_s",
-                     "max_steps_factor", "stall_window", "stall_fraction"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
-                raise InputError(f"planner.{name} must be a positive number, got {v!r}")
-        for name, low in (("max_replans", 0), ("secant_window", 1)):
-            n = getattr(self, name)
-            if isinstance(n, bool) or not isinstance(n, int) or n < low:
-                raise InputError(f"planner.{name} must be an integer ≥ {low}, got {n!r}")
-        if isinstance(self.secant_rate, bool) or not isinstance(self.secant_rate, int | float) or not (
-                0.0 <= self.secant_rate <= 1.0):
-            raise InputError(f"planner.secant_rate must be a number in [0, 1], got {self.secant_rate!r}")
-        for name in ("gamma", "chi", "joint_margin_rad", "damping", "replan_threshold_px"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
-                raise InputError(f"planner.{name} must be a number ≥ 0, got {v!r}")
+        validate(self)
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,9 @@ class SafetyLimits:
     max_linear_m_s: float = setting(default=0.25, gt=0.0, le=1.0, help="TCP speed cap")
     max_angular_rad_s: float = setting(default=math.radians(45.0), gt=0.0, le=180.0, unit="deg/s",
                                        help="TCP angular speed cap")
-    max_linear_accel_m_s2: float = setting(default=0.5, gt=0.0, le=10.0)
-    max_angular_accel_rad_s2: float = setting(default=math.radians(90.0), gt=0.0, le=1000.0, unit="deg/s²")
+    max_linear_accel_m_s2: float = setting(default=0.5, gt=0.0, le=10.0, code_values=(math.inf,))
+    max_angular_accel_rad_s2: float = setting(default=math.radians(90.0), gt=0.0, le=1000.0, unit="deg/s²",
+                                              code_values=(math.inf,))
     max_linear_jerk_m_s3: float | None = setting(default=None, file=False)
     max_angular_jerk_rad_s3: float | None = setting(default=None, file=False)
     workspace_min_m: Vec = setting(length=3, default=(-0.85, -0.85, -0.05), help="TCP box in the base frame")
