@@ -16,6 +16,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.91         tests/test_closed_loop.py (the 120 Hz loop on the render process)
   127.0.0.92, .93    tests/test_render_process.py (.93 never served)
   127.0.0.96         tests/test_joint_mirror.py
+  127.0.0.97         tests/test_emulator_watchdog.py (an emulator in the test's own process)
 Pick a free address for a new module and add it here.
 """
 

@@ -3,6 +3,10 @@ ur-rtde 1.6.5 control script's main loop (docs/facts/ur-rtde-facts.md, "Mirrorin
 
 No URScript interpreter: the uploaded `rtde_control` program is recognised and its command handshake is
 reproduced here. Everything runs under `self.lock`; `step()` advances one controller period.
+
+The RTDE watchdog (rtde_watchdog.py) is judged on `watchdog_clock`, the clock its inputs' arrival times
+are given in (the kernel's receive clock in the emulator, which also reports when its sockets are
+empty: `note_quiet`); without one, on controller time, every write arriving at the current period.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from vservo.servo.se3 import matrix_to_ur_pose, ur_pose_to_matrix
 from vservo.sim_backends.ur_emulator.motion import PROGRAM_STOP_DECEL, PROTECTIVE_STOP_DECEL, Motion
 from vservo.sim_backends.ur_emulator.profiles import Profile
 from vservo.sim_backends.ur_emulator.rtde_types import N_REGISTERS, register_ref
+from vservo.sim_backends.ur_emulator.rtde_watchdog import RtdeWatchdog
 
 Array = NDArray[np.float64]
 log = logging.getLogger("ur_emulator.controller")
@@ -60,13 +65,6 @@ class Program:
     text: str
 
 
-@dataclass
-class Watchdog:
-    register: str
-    min_hz: float
-    last_update: float  # controller time of the last write to `register`
-
-
 def parse_program(text: str) -> Program:
     """Name, hash and injected register offset of an uploaded script."""
     m = _PROGRAM_NAME.match(text)
@@ -81,8 +79,9 @@ def parse_program(text: str) -> Program:
 
 class Controller:
     def __init__(self, profile: Profile, q0: ArrayLike, unlock_delay: float = 5.0,
-                 arm: URModel | None = None) -> None:
+                 arm: URModel | None = None, watchdog_clock: Callable[[], float] | None = None) -> None:
         self.lock = threading.RLock()
+        self.watchdog_clock = watchdog_clock
         self.profile = profile
         self.arm = arm or MODELS["ur5e"]  # the arm and its TCP offset (arm.X_EP)
         self.dt = profile.dt
@@ -103,7 +102,7 @@ class Controller:
         self.last_script_text: str | None = None
         self.stop_reason: str | None = None
         self.stop_t: float | None = None  # controller time of the last program stop
-        self.watchdog: Watchdog | None = None
+        self.watchdog: RtdeWatchdog | None = None
         self.in_int = [0] * N_REGISTERS
         self.in_double = [0.0] * N_REGISTERS
         self.out_int = [0] * N_REGISTERS
@@ -127,18 +126,44 @@ class Controller:
         return self._kin
 
     # ---------------------------------------------------------------- inputs from RTDE clients
-    def write_inputs(self, values: dict[str, object]) -> None:
+    def write_inputs(self, values: dict[str, object], arrival: float | None = None) -> None:
         """One input data package: registers and other inputs; feeds the watchdog."""
+        self.write_input_batch([values], arrival)
+
+    def write_input_batch(self, packages: list[dict[str, object]], arrival: float | None = None) -> None:
+        """Input data packages read together, in order, the newest having arrived at `arrival` (on
+        watchdog_clock; None: now). Each write of the watched register is an update of the watchdog."""
         with self.lock:
-            for name, value in values.items():
-                ref = register_ref(name)
-                if ref is not None:
-                    regs = self.in_int if ref[1] == "int" else self.in_double
-                    regs[ref[2]] = value
-                else:
-                    self.inputs[name] = value
-                if self.watchdog is not None and name == self.watchdog.register:
-                    self.watchdog.last_update = self.t
+            updates = 0
+            for values in packages:
+                for name, value in values.items():
+                    ref = register_ref(name)
+                    if ref is not None:
+                        regs = self.in_int if ref[1] == "int" else self.in_double
+                        regs[ref[2]] = value
+                    else:
+                        self.inputs[name] = value
+                    if self.watchdog is not None and name == self.watchdog.register:
+                        updates += 1
+            if updates and self.watchdog is not None:
+                self._judge(self.watchdog.fed(self._watchdog_now() if arrival is None else arrival, updates))
+
+    def note_quiet(self, at: float) -> None:
+        """Every input that had arrived by `at` (watchdog_clock) has been written: the watchdog can tell
+        whether it expired."""
+        with self.lock:
+            if self.watchdog is not None:
+                self._judge(self.watchdog.quiet(at))
+
+    def _watchdog_now(self) -> float:
+        return self.watchdog_clock() if self.watchdog_clock is not None else self.t
+
+    def _judge(self, expired_at: float | None) -> None:
+        wd = self.watchdog
+        if expired_at is not None and wd is not None:
+            late_ms = (self._watchdog_now() - expired_at) * 1e3
+            self.stop_program(f"RTDE watchdog: {wd.register} not updated within {wd.period_s:.3g} s")
+            log.info("RTDE watchdog expired (judged %.0f ms after its deadline)", late_ms)
 
     # ---------------------------------------------------------------- programs
     @property
@@ -316,7 +341,7 @@ class Controller:
         elif cmd == CMD_SET_WATCHDOG:
             hz = float(self.in_double[off])
             register = f"input_int_register_{off}"
-            self.watchdog = Watchdog(register, hz, self.t) if hz > 0 else None
+            self.watchdog = RtdeWatchdog(register, hz, self._watchdog_now()) if hz > 0 else None
             log.info("watchdog armed on %s at %.3g Hz", register, hz)
         elif cmd == CMD_STOP_SCRIPT:
             self.stop_program("stopScript")
@@ -330,16 +355,14 @@ class Controller:
             log.warning("command %d accepted but not emulated (no motion, no result)", cmd)
 
     # ---------------------------------------------------------------- one controller period
-    def step(self, watchdog_grace_s: float = 0.0) -> dict:
-        """Advance one period; returns the new output snapshot. `watchdog_grace_s` is how late the
-        emulator's own thread runs (an emulator artefact a real controller does not have: inputs that
-        arrived meanwhile are still unread, so that time does not count against the client)."""
+    def step(self) -> dict:
+        """Advance one period; returns the new output snapshot. On controller time every input written
+        so far has arrived: the watchdog is judged here (with a watchdog_clock, by note_quiet)."""
         with self.lock:
             self.t = (self.ticks + 1) * self.dt
             self.ticks += 1
-            wd = self.watchdog
-            if wd is not None and self.t - wd.last_update > 1.0 / wd.min_hz + watchdog_grace_s:
-                self.stop_program(f"RTDE watchdog: {wd.register} not updated within {1.0 / wd.min_hz:.3g} s")
+            if self.watchdog_clock is None:
+                self.note_quiet(self.t)
             if self.playing:
                 self._script_tick()
             self._integrate()

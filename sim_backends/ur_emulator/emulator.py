@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike
 
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import ur_pose_to_matrix
+from vservo.sim_backends.ur_emulator.arrival import kernel_now
 from vservo.sim_backends.ur_emulator.controller import Controller
 from vservo.sim_backends.ur_emulator.dashboard import Dashboard
 from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
@@ -50,7 +51,8 @@ class Emulator:
             arm = arm.with_tcp(ur_pose_to_matrix(tcp_offset))
         self.host = host
         q0 = DEFAULT_Q if initial_q is None else np.asarray(initial_q, dtype=float)
-        self.controller = Controller(PROFILES[profile], q0, unlock_delay, arm)
+        # the RTDE watchdog judged on the kernel's receive clock, as a controller of its own would
+        self.controller = Controller(PROFILES[profile], q0, unlock_delay, arm, watchdog_clock=kernel_now)
         self.rtde = RtdeServer(host, self.controller)
         self.dashboard = Dashboard(host, self.controller)
         self.script = ScriptServer(host, self.controller)
@@ -98,11 +100,13 @@ class Emulator:
                 log.debug("controller thread %d periods late", behind)
                 next_tick = time.monotonic()
                 behind = 0
-            # a starved emulator must not blame the client: its own lateness extends the watchdog deadline
-            lateness = max(0.0, time.monotonic() - next_tick)
+            try:  # the RTDE watchdog, judged on the kernel's clock whatever this thread's delay
+                self.rtde.check_quiet()
+            except Exception:
+                log.exception("RTDE watchdog check failed")
             for _ in range(behind + 1):
                 try:
-                    snapshot = self.controller.step(watchdog_grace_s=lateness)
+                    snapshot = self.controller.step()
                     self.rtde.publish(self.controller.ticks, snapshot)
                     if self.joint_mirror is not None:
                         self.joint_mirror.publish(snapshot["t"], snapshot["q"])

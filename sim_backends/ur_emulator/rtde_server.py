@@ -3,17 +3,28 @@ input data packages in, output data packages out at each client's rate (docs/fac
 
 Output packages are packed by the controller tick thread (`publish`) and written without blocking; a
 client that stops reading is dropped once 1 MB is queued for it, as the real controller drops slow clients.
+
+Input packages carry the kernel's receive time of the read that completed them (arrival.py), and the tick
+thread asks every period whether the clients' sockets are empty (`check_quiet`): the controller judges its
+RTDE watchdog on those, not on when this process got around to reading (rtde_watchdog.py).
 """
 
 from __future__ import annotations
 
 import logging
+import select
 import socket
 import struct
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from vservo.sim_backends.ur_emulator.arrival import (
+    enable_arrival_stamps,
+    kernel_now,
+    queued_bytes,
+    recv_stamped,
+)
 from vservo.sim_backends.ur_emulator.controller import Controller
 from vservo.sim_backends.ur_emulator.net import TcpServer, close_quietly
 from vservo.sim_backends.ur_emulator.rtde_types import (
@@ -126,6 +137,9 @@ class RtdeClient:
     queued: bytearray = field(default_factory=bytearray)
     lock: threading.Lock = field(default_factory=threading.Lock)
     dead: bool = False
+    # held from a read until its packages are written to the controller: an empty socket then means
+    # every package that had arrived is in the controller
+    rx_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def send(self, data: bytes) -> None:
         with self.lock:
@@ -186,23 +200,70 @@ class RtdeServer:
         self.freeze = mode
 
     # ------------------------------------------------------------ protocol (one thread per client)
+    def check_quiet(self) -> None:
+        """Tick thread: when no client that sends inputs has anything unread, nor a read not yet written
+        to the controller, tell the controller that every input that had arrived by then is written.
+        One period is taken off that moment for the kernel's own delivery of a stamped package to the
+        socket (far shorter; also the resolution a controller judges at). A reader mid-read leaves no
+        evidence this period: its packages carry their own arrival."""
+        with self._lock:
+            senders = sorted((c for c in self._clients if c.inputs and not c.dead), key=id)
+        held: list[RtdeClient] = []
+        try:
+            for c in senders:
+                if not c.rx_lock.acquire(blocking=False):
+                    return
+                held.append(c)
+            now = kernel_now()
+            if all(queued_bytes(c.sock) == 0 for c in senders):
+                self.controller.note_quiet(now - self.controller.dt)
+        finally:
+            for c in held:
+                c.rx_lock.release()
+
     def _serve(self, sock: socket.socket) -> None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        enable_arrival_stamps(sock)
         client = RtdeClient(sock)
         with self._lock:
             self._clients.append(client)
+        poller = select.poll()
+        poller.register(sock, select.POLLIN)
+        buf = bytearray()
         try:
             while True:
-                header = _recv_exact(sock, HEADER.size)
-                if header is None:
-                    return
-                size, kind = HEADER.unpack(header)
-                body = _recv_exact(sock, size - HEADER.size) if size > HEADER.size else b""
-                if body is None:
-                    return
-                self._handle(client, kind, body)
+                poller.poll()
+                with client.rx_lock:
+                    try:
+                        data, arrival = recv_stamped(sock)
+                    except BlockingIOError:
+                        continue
+                    if not data:
+                        return
+                    buf += data
+                    inputs = self._handle_complete(client, buf)
+                    if inputs:
+                        self.controller.write_input_batch(inputs, arrival)
         finally:
             client.dead = True
+
+    def _handle_complete(self, client: RtdeClient, buf: bytearray) -> list[dict[str, object]]:
+        """Handle every whole message in `buf` (removed from it); the input packages' values, in order."""
+        inputs: list[dict[str, object]] = []
+        while len(buf) >= HEADER.size:
+            size, kind = HEADER.unpack_from(buf)
+            size = max(size, HEADER.size)  # a size below the header's own: the header alone
+            if len(buf) < size:
+                break
+            body = bytes(buf[HEADER.size:size])
+            del buf[:size]
+            if kind == MSG_DATA:
+                values = self._data(client, body)
+                if values is not None:
+                    inputs.append(values)
+            else:
+                self._handle(client, kind, body)
+        return inputs
 
     def _reply(self, client: RtdeClient, kind: int, body: bytes) -> None:
         client.send(HEADER.pack(HEADER.size + len(body), kind) + body)
@@ -224,8 +285,6 @@ class RtdeServer:
         elif kind == MSG_PAUSE:
             client.started = False
             self._reply(client, kind, b"\x01")
-        elif kind == MSG_DATA:
-            self._data(client, body)
         else:
             log.debug("RTDE: ignored message type %r", chr(kind))
 
@@ -255,11 +314,12 @@ class RtdeServer:
             client.inputs[recipe_id] = InputRecipe(names, items)
         self._reply(client, MSG_SETUP_INPUTS, bytes([recipe_id]) + ",".join(types).encode())
 
-    def _data(self, client: RtdeClient, body: bytes) -> None:
+    def _data(self, client: RtdeClient, body: bytes) -> dict[str, object] | None:
+        """An input data package's values; None for an unknown recipe."""
         recipe = client.inputs.get(body[0]) if body else None
         if recipe is None:
             log.debug("RTDE: data package for unknown input recipe")
-            return
+            return None
         values: dict[str, object] = {}
         offset = 1
         for name, item in zip(recipe.names, recipe.items, strict=True):
@@ -268,14 +328,4 @@ class RtdeServer:
             v = item.unpack_from(body, offset)
             values[name] = v[0] if len(v) == 1 else list(v)
             offset += item.size
-        self.controller.write_inputs(values)
-
-
-def _recv_exact(sock: socket.socket, n: int) -> bytes | None:
-    buf = bytearray()
-    while len(buf) < n:
-        chunk = sock.recv(n - len(buf))
-        if not chunk:
-            return None
-        buf += chunk
-    return bytes(buf)
+        return values
