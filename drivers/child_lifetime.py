@@ -1,11 +1,17 @@
-"""A child process that must not outlive its parent (the supervised robot link, the render process)."""
+"""A child process that must not outlive its parent (the supervised robot link, the render process), and
+the parent's logging handed on to it."""
 
 from __future__ import annotations
 
 import ctypes
+import logging
+import os
 import signal
+import sys
+from dataclasses import dataclass
 
 PR_SET_PDEATHSIG = 1
+DEFAULT_LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
 
 def die_with_parent() -> None:
@@ -16,3 +22,27 @@ def die_with_parent() -> None:
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
+
+
+def parent_exited(parent_pid: int) -> bool:
+    """True once `parent_pid` is no longer this process's parent (it died: we were re-parented)."""
+    return os.getppid() != parent_pid
+
+
+@dataclass(frozen=True)
+class LogSetup:
+    """The parent's logging, level and line format, for a spawned child: a fresh interpreter has no
+    handler, and Python's last-resort one prints a bare message without time, level or logger."""
+
+    level: int
+    fmt: str
+
+    @classmethod
+    def of_this_process(cls) -> LogSetup:
+        root = logging.getLogger()
+        formats = [getattr(h.formatter, "_fmt", None) for h in root.handlers if h.formatter is not None]
+        return cls(root.getEffectiveLevel(), next((f for f in formats if f), DEFAULT_LOG_FORMAT))
+
+    def apply(self) -> None:
+        """Log to stderr as the parent does (in the child, before anything logs)."""
+        logging.basicConfig(stream=sys.stderr, level=self.level, format=self.fmt, force=True)

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vservo.drivers.feed_record import FeedRecord
 from vservo.drivers.interfaces import Array, RobotState
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.se3 import ur_pose_to_matrix
@@ -132,6 +133,7 @@ class URRobot:
         self.model = model  # the configured arm (ur_type): a controller that is another one is refused
         self.identity = None  # drivers.ur_identity.ControllerIdentity, read at connect
         self.X_EP = np.eye(4)  # the controller's TCP offset, read at connect
+        self.feeds = FeedRecord()  # when a command or kick last updated the watchdog's register
 
     # ------------------------------------------------------------ connection
     def connect(self) -> None:
@@ -210,10 +212,15 @@ class URRobot:
         (daemon/cli.py), and fds are not redirected per call, so no other thread's log line is lost."""
         ctrl = self._control()
         with self._lock:
+            started = time.monotonic()
             try:
-                return bool(getattr(ctrl, name)(*args))
+                ok = bool(getattr(ctrl, name)(*args))
             except RuntimeError as exc:
                 raise HardwareError(f"robot at {self.host}: {name} failed: {exc}") from None
+            if ok:  # the command's write at the start; a blocking one clears the register at its end
+                self.feeds.fed(started)
+                self.feeds.fed()
+            return ok
 
     def _arm_watchdog(self) -> None:
         if not self._command("setWatchdog", self.watchdog_hz):

@@ -6,10 +6,12 @@ separate receive interface confirms standstill. What the arm did is read from th
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -17,8 +19,11 @@ import numpy as np
 import pytest
 
 from vservo.daemon.command_channel import CommandChannel
+from vservo.drivers.feed_record import FeedRecord
+from vservo.drivers.robot_link.child import LinkParams, _Child
 from vservo.drivers.robot_link.proxy import SupervisedRobot
 from vservo.servo.errors import HardwareError
+from vservo.servo.safety.watchdogs import RobotStateFreshness
 from vservo.sim_backends.ur_emulator.link import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -124,8 +129,10 @@ def test_kill_9_of_the_parent_makes_the_child_stop_the_arm_and_exit(emu, tmp_pat
     script = tmp_path / "parent.py"
     script.write_text(PARENT)
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    parent = subprocess.Popen([sys.executable, str(script), HOST], cwd=REPO, env=env, stdout=subprocess.PIPE,
-                              text=True)
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:  # the child inherits it
+        parent = subprocess.Popen([sys.executable, str(script), HOST], cwd=REPO, env=env,
+                                  stdout=subprocess.PIPE, stderr=err, text=True)
     try:
         child_pid = int(parent.stdout.readline())
         assert wait_until(lambda: moving(emu.link), 5.0)
@@ -144,6 +151,13 @@ def test_kill_9_of_the_parent_makes_the_child_stop_the_arm_and_exit(emu, tmp_pat
             return False
 
         assert wait_until(child_gone, 3.0)
+        # its own one line, as a log line (time, level, logger), naming the parent's death: the SIGTERM
+        # that death sent it is not the cause
+        lines = [ln for ln in err_path.read_text().splitlines() if "parent gone" in ln]
+        assert len(lines) == 1, err_path.read_text()
+        assert re.fullmatch(rf"\d{{4}}-\d\d-\d\d [\d:,]+ ERROR vservo\.robot_link\.child: parent gone "
+                            rf"\(parent process {parent.pid} exited\): arm stopped through the dashboard, "
+                            "exiting", lines[0]), lines[0]
     finally:
         if parent.poll() is None:
             parent.kill()
@@ -176,6 +190,41 @@ def test_a_pause_of_the_parent_interpreter_does_not_starve_the_rtde_watchdog(lin
     assert emu.state()["program_running"]
     assert channel.send(V_SLOW, 0.5)  # the link is still usable
     assert wait_until(lambda: moving(emu), 2.0)
+
+
+LOGGING_PARENT = textwrap.dedent("""
+    import logging, sys, time
+    import numpy as np
+    from vservo.drivers.robot_link.proxy import SupervisedRobot
+
+    if __name__ == "__main__":
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+        robot = SupervisedRobot(sys.argv[1])
+        robot.connect()
+        robot.command_twist(np.array([0.03, 0, 0, 0, 0, 0]), 0.5)
+        time.sleep(0.25)  # no request for 250 ms: the child brakes after its 100 ms
+        robot.close()
+""")
+
+
+def test_the_child_logs_as_its_parent_does_and_an_orderly_close_is_no_fault(emu, tmp_path):
+    """The child's lines are log lines in its parent's format and level (a spawned interpreter has no
+    logging of its own); closing the link (a converged run, a service stopping) disconnects the control
+    client under the child's watchdog feed, which is no lost link."""
+    emu.link.inject("unfreeze-stream")
+    script = tmp_path / "parent.py"
+    script.write_text(LOGGING_PARENT)
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.run([sys.executable, str(script), HOST], cwd=REPO, stderr=err, timeout=60,
+                              env=dict(os.environ, PYTHONPATH=str(REPO)))
+    text = err_path.read_text()
+    assert proc.returncode == 0, text
+    braking = [ln for ln in text.splitlines() if "parent silent for" in ln]
+    assert len(braking) == 1, text
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d [\d:,]+ ERROR vservo\.robot_link\.child: parent silent for \d+ ms: "
+                        r"braking", braking[0]), braking[0]
+    assert "watchdog feed stopped" not in text and "control link lost" not in text, text
 
 
 def test_a_parent_silent_past_the_heartbeat_deadline_lets_the_watchdog_end_the_program(emu):
@@ -223,3 +272,46 @@ def test_a_frozen_stream_is_braked_by_the_link_child_and_motion_refused_until_a_
     finally:
         emu.link.inject("unfreeze-stream")
         robot.close()
+
+
+class _ClosingRobot:
+    """What the child's watchdog feed touches of its URRobot; `close()` as URRobot's drops the client."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self.open = True
+        self.feeds = FeedRecord()
+
+    def control_connected(self) -> bool:
+        return self.open
+
+    def controller_timestamp(self) -> float:
+        return time.monotonic()
+
+    def kick_watchdog(self) -> bool:
+        self.feeds.fed()
+        return True
+
+
+def test_a_feed_that_waits_on_an_orderly_close_logs_no_fault(caplog):
+    """The child's feed can be waiting for the robot's lock while the parent's close runs under it (a
+    loaded host stretches that window): once the lock is free the control client is gone, which is the
+    close, not a lost link."""
+    child = _Child.__new__(_Child)  # the feed's own state, no ur-rtde client
+    child.params = LinkParams("127.0.0.1")
+    child.robot = _ClosingRobot()
+    child._closing = threading.Event()
+    child.heartbeat = None
+    child.kick_ok = True
+    child._late_logged = 0.0
+    child.freshness = RobotStateFreshness(1.0)
+    child.stale = None
+    feed = threading.Thread(target=child.feed_watchdog)
+    with child.robot._lock:  # the close holds the lock ...
+        feed.start()
+        time.sleep(0.05)  # ... while the feed wakes and waits for it
+        child._closing.set()
+        child.robot.open = False
+    feed.join(timeout=2.0)
+    assert not feed.is_alive()
+    assert not [r for r in caplog.records if "watchdog feed stopped" in r.getMessage()], caplog.text

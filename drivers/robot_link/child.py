@@ -29,12 +29,14 @@ import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from vservo.drivers.child_lifetime import die_with_parent
+from vservo.drivers.child_lifetime import LogSetup, die_with_parent, parent_exited
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.safety.watchdogs import RobotStateFreshness
 
 log = logging.getLogger("vservo.robot_link.child")
 PARENT_POLL_S = 0.02
+FEED_LATE_EVERY_S = 10.0  # at most one "watchdog feed late" line this often
+PARENT_EXIT_WAIT_S = 0.2  # after the stop: how long a SIGTERM waits to be explained by the parent's death
 
 
 @dataclass(frozen=True)
@@ -64,27 +66,37 @@ class _Child:
         # rest until the parent commands it, and the parent may still be opening its own interfaces)
         self.heartbeat: float | None = None
         self.kick_ok = True  # the last kick reached a running program
+        self._late_logged = -FEED_LATE_EVERY_S  # host time of the last "feed late" line
         self.freshness = RobotStateFreshness(params.state_stale_after_s)
         self.stale: str | None = None  # why the stream is judged frozen (latched until a restart)
 
     def parent_gone(self, why: str) -> None:
         """Stop commanding: dashboard stop (ends the program, so the arm halts whatever the control
-        client is doing), then a best-effort speedStop from here, then exit."""
+        client is doing), then exit. `why` is what noticed. A parent that died is named as such: its
+        death closes the pipe and sends SIGTERM, the signal as soon as the thread that started this
+        child ends, which can be before the rest of that process is gone (so after the stop the line
+        waits up to PARENT_EXIT_WAIT_S for the re-parenting that tells a death from a real SIGTERM)."""
         if not self._gone.acquire(blocking=False):
             return
-        log.error("parent gone (%s): stopping the arm and exiting", why)
         from vservo.drivers.robot_link.dashboard import Dashboard
 
         try:
             Dashboard(self.params.host, timeout=0.5).stop()
+            done = "arm stopped through the dashboard"
         except VservoError as exc:
-            log.error("dashboard stop failed: %s", exc.message)
+            done = f"dashboard stop failed: {exc.message}"
+        deadline = time.monotonic() + PARENT_EXIT_WAIT_S
+        while not parent_exited(self.parent_pid) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if parent_exited(self.parent_pid):
+            why = f"parent process {self.parent_pid} exited"
+        log.error("parent gone (%s): %s, exiting", why, done)
         os._exit(0)
 
     def watch_parent(self) -> None:
         while True:
             time.sleep(PARENT_POLL_S)
-            if os.getppid() != self.parent_pid:
+            if parent_exited(self.parent_pid):
                 self.parent_gone("parent process exited")
 
     def feed_watchdog(self) -> None:
@@ -98,13 +110,17 @@ class _Child:
                 continue  # the controller's watchdog ends the program: the parent has to recover it
             try:
                 with self.robot._lock:  # check and kick as one: never kick a lost link (it would reconnect)
+                    if self._closing.is_set():
+                        return  # the parent closes the link: its disconnect is no fault
                     self.connected()
                     self.watch_stream()
                     if silent > self.params.brake_after_s and braked_for != beat:
                         log.error("parent silent for %.0f ms: braking", silent * 1e3)
                         braked_for = beat
                         self.robot.command_twist([0.0] * 6, self.params.stop_decel)
-                    self.kick_ok = self.robot.kick_watchdog()
+                    fed_before = self.robot.feeds.last
+                    was_ok, self.kick_ok = self.kick_ok, self.robot.kick_watchdog()
+                    self.note_feed(fed_before, was_ok)
             except VservoError as exc:
                 log.error("watchdog feed stopped: %s", exc.message)
                 self.kick_ok = False
@@ -113,6 +129,20 @@ class _Child:
                 log.error("watchdog feed stopped: %s", exc)
                 self.kick_ok = False
                 return
+
+    def note_feed(self, fed_before: float | None, was_ok: bool) -> None:
+        """The link's evidence: a feed late by over half the watchdog period (at most a line per
+        FEED_LATE_EVERY_S), and, when the program is found stopped, how this link had fed it."""
+        period = 1.0 / self.params.watchdog_hz
+        now, last = time.monotonic(), self.robot.feeds.last
+        if not self.kick_ok and was_ok:
+            log.error("control script not running: %s", self.robot.feeds.describe(period))
+        late = fed_before is not None and last is not None and last - fed_before > period / 2
+        if late and now - self._late_logged >= FEED_LATE_EVERY_S:
+            self._late_logged = now
+            log.warning("watchdog feed late: %.0f ms between two feeds (the controller stops the program "
+                        "after %.0f ms): this host keeps the robot link waiting",
+                        (last - fed_before) * 1e3, period * 1e3)
 
     def watch_stream(self) -> None:
         """Brake the first time the controller's timestamp is found frozen (speedL(0) does not wait for
@@ -189,12 +219,13 @@ class _Child:
                 self.conn.send(("error", "HardwareError", "robot-call-failed", f"{op}: {exc}"))
 
 
-def child_main(conn: Connection, params: LinkParams, parent_pid: int) -> None:
+def child_main(conn: Connection, params: LinkParams, parent_pid: int, logging_setup: LogSetup) -> None:
     """Entry point of the child process (multiprocessing spawn)."""
+    logging_setup.apply()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the parent, which stops us in order
     child = _Child(conn, params, parent_pid)
     signal.signal(signal.SIGTERM, lambda *_: child.parent_gone("SIGTERM"))
     die_with_parent()
-    if os.getppid() != parent_pid:  # the parent died before we got here
+    if parent_exited(parent_pid):  # the parent died before we got here
         child.parent_gone("parent process exited")
     child.serve()

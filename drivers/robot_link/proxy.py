@@ -18,6 +18,7 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vservo.drivers.child_lifetime import LogSetup
 from vservo.drivers.interfaces import RobotState
 from vservo.drivers.robot_link.child import LinkParams, child_main
 from vservo.drivers.robot_link.dashboard import Dashboard
@@ -63,8 +64,8 @@ class SupervisedRobot:
     def connect(self) -> None:
         ctx = multiprocessing.get_context("spawn")
         parent_conn, child_conn = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=child_main, args=(child_conn, self.params, os.getpid()),
-                                 name="vservo-robot-link", daemon=True)
+        args = (child_conn, self.params, os.getpid(), LogSetup.of_this_process())
+        self._proc = ctx.Process(target=child_main, args=args, name="vservo-robot-link", daemon=True)
         self._proc.start()
         child_conn.close()
         self._conn = parent_conn
