@@ -61,13 +61,18 @@ def end_state(reason: StopReason) -> State:
 
 
 def controller_refusal(state: RobotState) -> StopReason | None:
-    """The controller's own safety flags, as a stop reason (the code says it all: no message)."""
+    """The controller's own safety flags, as a stop reason with the operator's one line."""
     if state.emergency_stopped:
-        return StopReason(StopCode.EMERGENCY_STOP)
+        return StopReason(StopCode.EMERGENCY_STOP, "the controller reports an emergency stop: release it, "
+                          "power the arm on and release its brakes, then reset")
     if state.protective_stopped:
-        return StopReason(StopCode.PROTECTIVE_STOP)
+        return StopReason(StopCode.PROTECTIVE_STOP, "the controller reports a protective stop: remove its "
+                          "cause, then reset (the controller unlocks it from 5 s after the stop)")
     if not state.program_running:
-        return StopReason(StopCode.CONTROL_SCRIPT_NOT_RUNNING)
+        return StopReason(StopCode.CONTROL_SCRIPT_NOT_RUNNING,
+                          f"the controller's program is not running (runtime state {state.runtime_state}): "
+                          "its RTDE watchdog, a dashboard or pendant stop ended it (the robot link's log "
+                          "says how it fed the watchdog); reset to re-upload it")
     return None
 
 

@@ -99,6 +99,7 @@ class BoundaryRobot:
         self.calls: list[tuple[str, np.ndarray | None]] = []
         self.frozen_at: float | None = None
         self.protective = False
+        self.program_running = True
         self._t0 = time.monotonic()
         self.lock = threading.Lock()
 
@@ -106,7 +107,9 @@ class BoundaryRobot:
         now = time.monotonic()
         stamp = (self.frozen_at if self.frozen_at is not None else now) - self._t0
         return RobotState(q=Q.copy(), qd=np.zeros(6), X_BE=fk(Q), V_B=np.zeros(6), timestamp=stamp,
-                          t_received=now, protective_stopped=self.protective)
+                          t_received=now, protective_stopped=self.protective,
+                          program_running=self.program_running,
+                          runtime_state=2 if self.program_running else 1)
 
     def command_twist(self, V_B, accel) -> bool:
         with self.lock:
@@ -214,6 +217,18 @@ def test_a_protective_stop_reported_by_the_controller_latches_a_fault():
     threading.Timer(0.3, lambda: setattr(robot, "protective", True)).start()
     summary, sm, _, _ = run_loop(ScriptedDetector(), robot)
     assert summary.stop_reason == "protective-stop" and sm.state is State.FAULT
+    assert "protective stop" in summary.stop_message and "reset" in summary.stop_message
+
+
+def test_a_program_the_controller_stopped_latches_a_fault_that_says_so():
+    """The controller ended its program (its RTDE watchdog, a dashboard or pendant stop): the one line for
+    the operator says what happened and what brings it back, in the summary and the latched fault."""
+    robot = BoundaryRobot()
+    threading.Timer(0.3, lambda: setattr(robot, "program_running", False)).start()
+    summary, sm, _, _ = run_loop(ScriptedDetector(), robot)
+    assert summary.stop_reason == "control-script-not-running" and sm.state is State.FAULT
+    assert "program is not running" in summary.stop_message and "reset" in summary.stop_message
+    assert sm.fault_reason == f"control-script-not-running: {summary.stop_message}"
 
 
 def test_overrunning_ticks_send_no_twist_and_five_in_a_row_end_the_run():
