@@ -24,6 +24,26 @@ def die_with_parent() -> None:
         pass
 
 
+def raise_priority(nice: int) -> bool:
+    """Run this process at `nice` (below 0: ahead of ordinary work on a busy host) where the system
+    allows it (CAP_SYS_NICE, or RLIMIT_NICE: systemd's LimitNICE=); False, unchanged, elsewhere. Linux
+    keeps a nice value per thread and a new thread takes its creator's: call it before starting threads
+    (those an import started already, a BLAS pool's, are set here too)."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) > nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except ProcessLookupError:
+            continue  # a thread that ended meanwhile
+        except (OSError, AttributeError):
+            return False
+    return True
+
+
 def parent_exited(parent_pid: int) -> bool:
     """True once `parent_pid` is no longer this process's parent (it died: we were re-parented)."""
     return os.getppid() != parent_pid

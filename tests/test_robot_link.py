@@ -20,10 +20,11 @@ import pytest
 
 from vservo.daemon.command_channel import CommandChannel
 from vservo.drivers.feed_record import FeedRecord
-from vservo.drivers.robot_link.child import LinkParams, _Child
+from vservo.drivers.robot_link.child import LINK_NICE, LinkParams, _Child
 from vservo.drivers.robot_link.proxy import SupervisedRobot
 from vservo.servo.errors import HardwareError
 from vservo.servo.safety.watchdogs import RobotStateFreshness
+from vservo.sim_backends.ur_emulator.__main__ import EMULATOR_NICE
 from vservo.sim_backends.ur_emulator.link import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -315,3 +316,28 @@ def test_a_feed_that_waits_on_an_orderly_close_logs_no_fault(caplog):
     feed.join(timeout=2.0)
     assert not feed.is_alive()
     assert not [r for r in caplog.records if "watchdog feed stopped" in r.getMessage()], caplog.text
+
+
+def _nice_of_every_thread(pid: int) -> set[int]:
+    """The nice value (field 19 of /proc/PID/task/TID/stat) of each thread of a process."""
+    values = set()
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        fields = stat.read_text().rsplit(")", 1)[1].split()
+        values.add(int(fields[16]))  # fields after "(comm)" start at field 3: nice is field 19
+    return values
+
+
+def _may_raise_priority() -> bool:
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NICE)
+    return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or 20 - soft <= LINK_NICE
+
+
+@pytest.mark.skipif(not _may_raise_priority(), reason="may not lower nice (not root, no RLIMIT_NICE)")
+def test_the_link_child_and_the_emulator_run_ahead_of_other_work(link, emu):
+    """The feed of the RTDE watchdog must not wait behind a busy host's other work: every thread of the
+    link child (the ur-rtde client's too) and of the emulator, a controller of its own, runs at nice -10."""
+    robot, _, _ = link
+    assert _nice_of_every_thread(robot.child_pid) == {LINK_NICE}
+    assert _nice_of_every_thread(emu.proc.pid) == {EMULATOR_NICE}

@@ -29,12 +29,16 @@ import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from vservo.drivers.child_lifetime import LogSetup, die_with_parent, parent_exited
+from vservo.drivers.child_lifetime import LogSetup, die_with_parent, parent_exited, raise_priority
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.safety.watchdogs import RobotStateFreshness
 
 log = logging.getLogger("vservo.robot_link.child")
 PARENT_POLL_S = 0.02
+# this process's CPU priority: its feed of the RTDE watchdog must not wait behind a busy host's other work
+# (it takes a few % of a core); nice, not SCHED_FIFO, so its threads share one priority and none of them
+# holds the GIL while a real-time one waits for it
+LINK_NICE = -10
 FEED_LATE_EVERY_S = 10.0  # at most one "watchdog feed late" line this often
 PARENT_EXIT_WAIT_S = 0.2  # after the stop: how long a SIGTERM waits to be explained by the parent's death
 
@@ -222,6 +226,9 @@ class _Child:
 def child_main(conn: Connection, params: LinkParams, parent_pid: int, logging_setup: LogSetup) -> None:
     """Entry point of the child process (multiprocessing spawn)."""
     logging_setup.apply()
+    if not raise_priority(LINK_NICE):
+        log.info("robot link at normal priority: no permission for nice %d (systemd: LimitNICE=%d)",
+                 LINK_NICE, LINK_NICE)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the parent, which stops us in order
     child = _Child(conn, params, parent_pid)
     signal.signal(signal.SIGTERM, lambda *_: child.parent_gone("SIGTERM"))

@@ -15,10 +15,13 @@ import threading
 
 import numpy as np
 
+from vservo.drivers.child_lifetime import raise_priority
 from vservo.servo.errors import VservoError
 from vservo.sim_backends.ur_emulator.emulator import Emulator
 from vservo.sim_backends.ur_emulator.profiles import PROFILES
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
+
+EMULATOR_NICE = -10
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         level=args.log_level,
         format=f"%(asctime)s %(levelname)s ur-emulator[{args.host}] %(name)s: %(message)s",
     )
+    # a controller has a machine of its own: ahead of the host's other work where allowed (before any
+    # thread starts, so that every thread has it); its replies are what the client's writes wait for
+    raise_priority(EMULATOR_NICE)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
