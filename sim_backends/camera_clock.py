@@ -42,6 +42,12 @@ class CameraClock:
         self._t0: float | None = None
         self._k = 0
 
+    def slot_time(self, k: int) -> float:
+        """Host-monotonic time slot k opens (the clock starts at its first wait)."""
+        if self._t0 is None:
+            raise RuntimeError("the camera clock has not started")
+        return self._t0 + k * self.period_s
+
     def wait(self, stop: threading.Event) -> int | None:
         """Sleeps until the next slot and returns its number k (the frame's seq), or None when `stop` was
         set meanwhile."""

@@ -222,18 +222,22 @@ def test_a_free_running_camera_hands_a_slow_reader_the_newest_frame_and_numbers_
 
 
 def test_a_free_running_camera_never_hands_out_a_frame_twice_and_keeps_its_clock() -> None:
-    """A reader faster than the camera waits for each fresh frame; frame seq is the clock's slot, so
-    capture times are at least (seq difference) × period apart."""
+    """A reader faster than the camera waits for each fresh frame; frame seq is the clock's slot: no
+    frame is sampled before its slot opens (one the host made late is late, never early to catch up,
+    so two frames can come closer than a period after a late one, as a real sensor's exposures never
+    do but a loaded host's renders may)."""
     camera = _free_running(SettableJoints(ur5e_mjcf.Q_VIEW), rate_hz=40.0)
     try:
         camera.read(timeout=2.0)  # makes the renderer
         frames = [camera.read(timeout=2.0) for _ in range(6)]
+        slots = [camera._clock.slot_time(f.seq) for f in frames]
     finally:
         camera.close()
     seqs = [f.seq for f in frames]
     assert seqs == sorted(set(seqs)), seqs
-    for f in frames[1:]:
-        assert f.t_capture - frames[0].t_capture >= (f.seq - frames[0].seq) / 40.0 - 1e-3
+    times = [f.t_capture for f in frames]
+    assert times == sorted(times)
+    assert all(t >= slot for t, slot in zip(times, slots, strict=True)), list(zip(times, slots, strict=True))
 
 
 def test_a_free_running_camera_reports_a_joint_state_failure_once_and_recovers_then_stops_on_close() -> None:
