@@ -2,6 +2,7 @@
 to end on the simulated cell (emulator + rendered camera + real detector): capture, then calibrate,
 recovers the simulated camera's intrinsics and the configured hand-eye transform."""
 
+import gc
 import itertools
 import json
 from pathlib import Path
@@ -9,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vservo.calib import capture as capture_module
 from vservo.calib import dataset as ds
 from vservo.calib.capture import GridSpec, approach_twist, check_plan, plan_poses
+from vservo.daemon.app.gc_policy import RARE_FULL
 from vservo.daemon.cli import main
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import InputError
@@ -93,11 +96,22 @@ def test_dataset_resumes_the_same_plan_and_refuses_another(tmp_path):
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys):
+def test_capture_then_calibrate_on_the_simulated_cell(tmp_path, capsys, monkeypatch):
     out = tmp_path / "session"
     args = ["calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--set", f"robot.host={HOST}",
             "--out", str(out), "--grid", "2x2x2", "--frames", "2", "--settle-s", "0.05", "--json"]
+    # the arm moves under the servo loop's garbage-collector policy: a full collection (tens of ms here,
+    # more on a loaded host) holds the GIL between two twists and the command timeout brakes the arm
+    full_thresholds = []
+    move_to = capture_module.move_to
+
+    def moving(*a, **kw):
+        full_thresholds.append(gc.get_threshold()[2])
+        return move_to(*a, **kw)
+
+    monkeypatch.setattr(capture_module, "move_to", moving)
     assert main([*args, "--save-images"]) == 0
+    assert len(full_thresholds) == 8 and set(full_thresholds) == {RARE_FULL}, full_thresholds
     assert len(list((out / "images").glob("pose_*_frame_*.png"))) == 8 * 2
     first = json.loads(capsys.readouterr().out)
     assert first["captured"] == 8 and first["this_run"] == 8

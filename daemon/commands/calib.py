@@ -84,6 +84,7 @@ def run_capture(args: argparse.Namespace) -> int:
     from vservo.calib.capture import GridSpec, capture, check_plan, plan_poses
     from vservo.daemon.app.calibration import SafeMover
     from vservo.daemon.app.cell import Cell, X_EC_of, make_safety, target_board
+    from vservo.daemon.app.gc_policy import no_full_collections
     from vservo.daemon.config import load_config
     from vservo.servo.kinematics import get_model
 
@@ -112,8 +113,10 @@ def run_capture(args: argparse.Namespace) -> int:
                 "X_EC_nominal": X_EC.tolist()}
         data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta, board=board)
         mover = SafeMover(parts.robot, parts.channel, make_safety(config), config.robot.accel_m_s2)
-        result = capture(parts.robot, parts.camera, parts.detector, mover, data, qs, spec, limits,
-                         save_images=args.save_images, progress=not args.no_progress and sys.stderr.isatty())
+        with no_full_collections():  # as a servo run: no full collection between two twists
+            result = capture(parts.robot, parts.camera, parts.detector, mover, data, qs, spec, limits,
+                             save_images=args.save_images,
+                             progress=not args.no_progress and sys.stderr.isatty())
     result["dataset"] = str(Path(args.out))
     if args.json:
         print(json.dumps(result))
