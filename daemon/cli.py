@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Visual-servoing daemon for Universal Robots arms with an eye-in-hand camera.",
     )
     parser.add_argument("--version", action="version", version=f"vservo {_version()}")
+    parser.set_defaults(drives_arm=False)  # run, serve and calib capture say True (daemon/app/priority.py)
     _add_global_flags(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
@@ -94,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:  # a real command line (not a call from Python code or a test)
         reserve_stdout_for_results()
     setup_logging(args.verbose)
+    if argv is None and args.drives_arm:  # a process of its own that drives the arm
+        from vservo.daemon.app.priority import servo_process_priority
+
+        servo_process_priority()
     try:
         return int(args.func(args) or 0)
     except VservoError as exc:

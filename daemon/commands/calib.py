@@ -76,7 +76,7 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-images", action="store_true", help="also write every frame as PNG")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run_capture)
+    p.set_defaults(func=run_capture, drives_arm=True)
 
 
 def run_capture(args: argparse.Namespace) -> int:

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--live-view", action="store_true",
                    help="serve the recording's channels to the Foxglove app on ws://127.0.0.1:8765 "
                         "(record.live_view_port), printed at start")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, drives_arm=True)
 
 
 def format_summary(s: RunSummary) -> str:

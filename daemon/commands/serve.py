@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--live-view", action="store_true",
                    help="serve each run's channels to the Foxglove app on ws://127.0.0.1:8765 "
                         "(record.live_view_port)")
-    p.set_defaults(func=serve)
+    p.set_defaults(func=serve, drives_arm=True)
 
 
 def token_file(given: str | None) -> str:
