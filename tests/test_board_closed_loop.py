@@ -88,7 +88,10 @@ def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) 
     summary, recording = _run("127.0.0.62", "tag-occluded", tmp_path)
     assert not summary.converged
     assert summary.stop_reason == "tag-lost"
-    assert summary.extra["holds"][0] == "tag-lost" and summary.extra["final_state"] == "holding"
+    # the first hold for the target is tag-lost (a slow tick on a loaded machine may hold the arm for the
+    # timing watchdogs first: command-timeout, frame-late, as in the partial-occlusion run above)
+    target_holds = [h for h in summary.extra["holds"] if h in TARGET_HOLDS]
+    assert target_holds[0] == "tag-lost" and summary.extra["final_state"] == "holding", summary.extra["holds"]
     after = [v for v in recording.values(ch.TICK) if v["frame_seq"] >= COVER_AT_FRAME and "markers_used" in v]
     assert after and all(v["markers_used"] == [] for v in after)
 
