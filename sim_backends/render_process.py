@@ -52,6 +52,8 @@ log = logging.getLogger("vservo.sim.render_process")
 IDLE_AFTER_S = 0.5
 SPAWN_TIMEOUT_S = 60.0  # a spawned interpreter imports numpy, OpenCV and MuJoCo, then makes a renderer
 CONTROL_TIMEOUT_S = 5.0
+EXIT_WAIT_S = 5.0  # longest wait for an ending child to be reaped (its exit code names how it ended)
+PF_EXITING = 0x4  # include/linux/sched.h: the task is exiting
 RING_SLOTS = 4
 
 
@@ -129,14 +131,27 @@ class RenderProcessCamera:
                     return frame
                 continue  # overwritten while we were late, or from before a pause: a newer one comes
             if not self._wake.acquire(timeout=max(0.0, deadline - time.monotonic())):
-                if not self._proc.is_alive():
+                if self._child_ending():
                     raise HardwareError(f"sim camera: the render process {self._exit_note()}",
                                         reason="camera-lost")
                 raise HardwareError(f"sim camera: no frame within {timeout:.3g} s", reason="camera-timeout")
 
+    def _child_ending(self) -> bool:
+        """The child is gone, or the kernel is tearing it down (PF_EXITING in /proc/PID/stat): a killed
+        renderer's large address space can take the kernel a second to free on a loaded host, and the
+        process counts as alive until then."""
+        if not self._proc.is_alive():
+            return True
+        try:
+            with open(f"/proc/{self._proc.pid}/stat") as f:
+                flags = int(f.read().rsplit(")", 1)[1].split()[6])  # field 9
+        except (OSError, ValueError, IndexError):
+            return False
+        return bool(flags & PF_EXITING)
+
     def _exit_note(self) -> str:
         """How the child ended, for a one-line error: "exited (code 1)", "was killed (signal 9)"."""
-        self._proc.join(timeout=0.5)  # its pipe closes a moment before it is reaped
+        self._proc.join(timeout=EXIT_WAIT_S)  # its pipe closes, and it is ending, before it is reaped
         code = self._proc.exitcode
         if code is None:
             return "stopped answering"
