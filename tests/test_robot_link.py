@@ -109,6 +109,22 @@ def test_dropped_sockets_are_a_fault_not_a_silent_reconnect(link):
     assert robot.faulted == "robot-link-lost"
 
 
+def test_a_command_timeout_brakes_the_arm_and_leaves_the_program_running(link):
+    """No fresh twist for the command timeout: the keep-alive brakes to rest and confirms with speedStop
+    (blocking: the child's feed waits meanwhile), and the controller's program stays up, ready for the
+    next run's twist."""
+    _, channel, emu = link
+    assert channel.send(V_SLOW, 0.5)
+    assert wait_until(lambda: moving(emu), 2.0)
+    assert wait_until(lambda: channel.timeouts == 1, 2.0)  # nothing more sent: stale after 0.3 s
+    assert wait_until(lambda: at_rest(emu), 1.0)
+    time.sleep(0.5)  # the confirming speedStop and five watchdog periods of the child's feed after it
+    state = emu.state()
+    assert state["program_running"], state["stop_reason"]
+    assert channel.send(V_SLOW, 0.5)
+    assert wait_until(lambda: moving(emu), 2.0)
+
+
 PARENT = textwrap.dedent("""
     import sys, time
     import numpy as np
