@@ -114,7 +114,7 @@ def _register_capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-images", action="store_true", help="also write every frame as PNG")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run_capture)
+    p.set_defaults(func=run_capture, drives_arm=True)
 
 
 def run_capture(args: argparse.Namespace) -> int:
@@ -122,6 +122,7 @@ def run_capture(args: argparse.Namespace) -> int:
     from vservo.calib.capture import GridSpec, capture, check_plan, plan_poses
     from vservo.daemon.app.calibration import SafeMover
     from vservo.daemon.app.cell import Cell, X_EC_of, make_safety, target_board
+    from vservo.daemon.app.gc_policy import no_full_collections
     from vservo.daemon.config import load_config
     from vservo.servo.kinematics import get_model
 
@@ -153,8 +154,10 @@ def run_capture(args: argparse.Namespace) -> int:
                 "X_EC_nominal": X_EC.tolist()}
         data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta, board=board)
         mover = SafeMover(parts.robot, parts.channel, make_safety(config), config.robot.accel_m_s2)
-        result = capture(parts.robot, parts.camera, parts.detector, mover, data, qs, spec, limits,
-                         save_images=args.save_images, progress=not args.no_progress and sys.stderr.isatty())
+        with no_full_collections():  # as a servo run: no full collection between two twists
+            result = capture(parts.robot, parts.camera, parts.detector, mover, data, qs, spec, limits,
+                             save_images=args.save_images,
+                             progress=not args.no_progress and sys.stderr.isatty())
     result["dataset"] = str(Path(args.out))
     if args.json:
         print(json.dumps(result))
