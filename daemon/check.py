@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from vservo.daemon.app.cell import Cell, make_tag_detector, target_board
-from vservo.daemon.config import Config, load_config
+from vservo.daemon.config import CameraConfig, Config, load_config
 from vservo.servo.errors import MissingExtraError, VservoError
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import inv, matrix_to_ur_pose, ur_pose_to_matrix
@@ -167,6 +167,10 @@ def check_calibration(config: Config) -> Check:
     if serial and cc.device and str(serial) != cc.device:
         return Check("calibration", "fail", f"{cc.calibration_file} was made for camera {serial}, "
                      f"camera.device is {cc.device}", "recalibrate this camera or fix camera.device")
+    if cal.X_EC is None and cc.camera_in_flange == CameraConfig().camera_in_flange:
+        return Check("calibration", "warn", f"{cc.calibration_file} ({size}) has no hand-eye transform: "
+                     "X_EC is the default camera.camera_in_flange",
+                     "run vservo calib handeye or set camera.camera_in_flange")
     return Check("calibration", "ok", f"{cc.calibration_file} ({size})")
 
 

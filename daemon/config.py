@@ -3,6 +3,7 @@ here (config units) and are converted to SI by the accessors."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
@@ -28,6 +29,7 @@ from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.se3 import pose_from_rotvec
 
 Vec3 = tuple[float, ...]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -276,11 +278,31 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     calib_path = resolve_beside(camera["calibration_file"], config_path)
     if not calib_path.is_file():
         raise ConfigError(f"{config_path}: camera.calibration_file: {calib_path} not found")
-    calib = read_yaml(calib_path)  # JSON is YAML too
+    from vservo.calib.calibration_file import load as load_calibration
+
+    try:
+        calib = load_calibration(calib_path)
+    except InputError as exc:
+        raise ConfigError(f"{config_path}: camera.calibration_file: {exc.message}") from None
     camera = {**camera, "calibration_file": str(calib_path)}
-    if "camera_in_flange" not in camera and "camera_in_flange" in calib:
-        camera["camera_in_flange"] = calib["camera_in_flange"]
+    if "camera_in_flange" not in camera:
+        if calib.X_EC is not None:
+            camera["camera_in_flange"] = calib.to_dict()["camera_in_flange"]
+        else:
+            log.warning("%s", no_hand_eye_warning(calib_path, calib.kind))
     return {**data, "camera": camera}
+
+
+def no_hand_eye_warning(calib_path: Path | str, kind: str) -> str:
+    """The warning for a calibration file without a hand-eye transform and a config without
+    camera.camera_in_flange: X_EC is then the default."""
+    from vservo.calib.calibration_formats import FORMAT_NAMES
+
+    t = CameraConfig().camera_in_flange
+    mm = ", ".join(f"{1000 * v:g}" for v in t.translation_m)
+    return (f"{calib_path} ({FORMAT_NAMES[kind]}) has no hand-eye transform and the config sets no "
+            f"camera.camera_in_flange: X_EC is the default ({mm}) mm, rotation "
+            f"{list(t.rotation_uthetadeg)}°; run `vservo calib handeye` or set camera.camera_in_flange")
 
 
 def config_from_dict(data: dict, source: str = "(dict)") -> Config:

@@ -1,71 +1,28 @@
-"""Any UVC camera (or a video file) through OpenCV's VideoCapture, with intrinsics from a calibration file.
+"""Any UVC camera (or a video file) through OpenCV's VideoCapture, with the intrinsics it is given (the
+daemon reads them from `camera.calibration_file` with calib/calibration_file.py `load`, the one reader of
+calibration files, and scales them to the configured size with `scale_camera`).
 
 A capture thread grabs continuously and keeps only the newest frame, so `read` never hands out a frame
 that waited in a driver buffer; `t_capture` is the host-monotonic time the grab returned. A camera
 that stops delivering (unplugged, stream ended) is a HardwareError from `read`, never a hang.
 
-Calibration files (YAML or JSON):
-- ours: `fx, fy, cx, cy, width, height, dist` (servo.camera.PinholeCamera.to_dict), at the top level or
-  under `camera:`;
-- OpenCV's FileStorage output of calibrateCamera: `camera_matrix`, `distortion_coefficients`,
-  `image_width`, `image_height`.
 A calibration made at another resolution with the same aspect ratio is scaled (pixel-centre
 convention: c' = (c + 0.5)·s − 0.5).
 """
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import cv2
-import numpy as np
 
 from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.errors import ConfigError, HardwareError
-
-
-def _read_mapping(path: Path) -> dict:
-    text = path.read_text()
-    if path.suffix.lower() == ".json":
-        return json.loads(text)
-    import yaml
-
-    if text.lstrip().startswith("%YAML"):  # OpenCV FileStorage: read it with OpenCV
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        try:
-            K, D = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat()
-            w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
-        finally:
-            fs.release()
-        if K is None:
-            raise ConfigError(f"{path}: camera_matrix: missing in the OpenCV calibration file")
-        return {"camera_matrix": K, "distortion_coefficients": D, "image_width": w, "image_height": h}
-    data = yaml.safe_load(text)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of calibration values")
-    return data
-
-
-def _camera_from_mapping(data: dict, path: Path) -> PinholeCamera:
-    data = data.get("camera", data)
-    try:
-        if "camera_matrix" in data:
-            K = np.asarray(data["camera_matrix"], dtype=float).reshape(3, 3)
-            D = np.zeros(5) if data.get("distortion_coefficients") is None else np.asarray(
-                data["distortion_coefficients"], dtype=float).ravel()
-            return PinholeCamera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(data["image_width"]),
-                                 int(data["image_height"]), tuple(D[:5]))
-        return PinholeCamera.from_dict(data)
-    except KeyError as exc:
-        raise ConfigError(f"{path}: {exc.args[0]}: required calibration key is missing") from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{path}: not a camera calibration ({exc})") from None
 
 
 def scale_camera(camera: PinholeCamera, width: int, height: int, source: str) -> PinholeCamera:
@@ -78,20 +35,6 @@ def scale_camera(camera: PinholeCamera, width: int, height: int, source: str) ->
                           f"{width}x{height} (another aspect ratio): calibrate at this resolution")
     return PinholeCamera(camera.fx * sx, camera.fy * sy, (camera.cx + 0.5) * sx - 0.5,
                          (camera.cy + 0.5) * sy - 0.5, width, height, camera.dist)
-
-
-def load_intrinsics(path: str | Path, width: int, height: int) -> PinholeCamera:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: camera calibration file not found")
-    try:
-        data = _read_mapping(path)
-    except (OSError, ValueError, cv2.error) as exc:
-        raise ConfigError(f"{path}: unreadable calibration file ({str(exc).splitlines()[0]})") from None
-    camera = _camera_from_mapping(data, path)
-    if not (camera.fx > 0 and camera.fy > 0):
-        raise ConfigError(f"{path}: fx and fy must be positive")
-    return scale_camera(camera, width, height, str(path))
 
 
 def _device(device: int | str) -> int | str:
@@ -158,10 +101,10 @@ class UvcCamera:
         self._cap.release()
 
 
-def open_uvc_camera(cc: Any) -> UvcCamera:
-    """From the daemon's camera config (driver uvc): `device`, `width`, `height`, `rate_hz`,
-    `calibration_file`."""
-    if not cc.calibration_file:
+def open_uvc_camera(cc: Any, calibrated: PinholeCamera | None) -> UvcCamera:
+    """From the daemon's camera config (driver uvc: `device`, `width`, `height`, `rate_hz`) and the
+    intrinsics of its `calibration_file` (None: there is none), scaled to width x height."""
+    if calibrated is None:
         raise ConfigError("camera.calibration_file: required for the uvc driver (intrinsics come from it)")
-    camera = load_intrinsics(cc.calibration_file, int(cc.width), int(cc.height))
+    camera = scale_camera(calibrated, int(cc.width), int(cc.height), str(cc.calibration_file))
     return UvcCamera(cc.device, camera, float(cc.rate_hz))

@@ -90,10 +90,10 @@ def test_calibration_file_is_never_silently_replaced_by_a_worse_one(lattice_csv,
     assert (tmp_path / "camera.yaml.prev").exists()
     assert yaml.safe_load(cal.read_text())["intrinsics"]["method"] == "eigen"
     # the daemon's UVC driver reads the same file
-    from vservo.drivers.uvc import load_intrinsics
+    from vservo.calib.calibration_file import camera_of
 
     fx = yaml.safe_load(cal.read_text())["camera"]["fx"]
-    assert load_intrinsics(cal, 1280, 1024).fx == pytest.approx(fx)
+    assert camera_of(cal).fx == pytest.approx(fx)
 
 
 def test_report_files(lattice_csv, tmp_path, capsys):  # gates: as test_json_result_per_method[nonlinear]
@@ -582,7 +582,7 @@ def test_outputs_that_cannot_be_written_are_one_line_and_leave_nothing(tmp_path,
     proc = _vservo("calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
                    "--out", args["out"], "--report", args["report"])
     message = {"/proc/vservo-x": "cannot write /proc/vservo-x", "a missing folder": "cannot write",
-               "an existing file": "not a vservo calibration file" if target == "out" else
+               "an existing file": "not a calibration file (vservo's" if target == "out" else
                "it exists and is not a folder"}[where]
     _one_line(proc, message)
     assert "nothing written" in proc.stderr or where == "an existing file"
@@ -648,3 +648,83 @@ def test_dataset_folders_that_cannot_be_written_are_one_line(tmp_path, handeye_v
         d.append(ds.View(0, X_meas[0], np.zeros(6), {0: uv[0]}))
     _one_line(_vservo("calib", "capture", "--config", str(REPO / "config" / "sim.yaml"), "--out",
                       str(tmp_path / "file")), "--out ")
+
+
+# ---------------------------------------------------------------- other tools' formats (--format)
+
+def _ros_parser(path: Path) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """What camera_calibration_parsers' readCalibrationYml needs of a file (its keys; each matrix's rows,
+    cols and rows x cols data; plumb_bob's five coefficients), read with plain YAML: (K, D, width, height)."""
+    d = yaml.safe_load(path.read_text())
+    assert isinstance(d["image_width"], int) and isinstance(d["image_height"], int)
+    assert isinstance(d["camera_name"], str) and d["distortion_model"] == "plumb_bob"
+    shapes = {"camera_matrix": (3, 3), "distortion_coefficients": (1, 5), "rectification_matrix": (3, 3),
+              "projection_matrix": (3, 4)}
+    m = {}
+    for key, (rows, cols) in shapes.items():
+        assert (d[key]["rows"], d[key]["cols"]) == (rows, cols) and len(d[key]["data"]) == rows * cols, key
+        m[key] = np.array(d[key]["data"], dtype=float).reshape(rows, cols)
+    np.testing.assert_array_equal(m["projection_matrix"][:, :3], m["camera_matrix"])  # a monocular camera
+    np.testing.assert_array_equal(m["rectification_matrix"], np.eye(3))
+    return m["camera_matrix"], m["distortion_coefficients"].ravel(), d["image_width"], d["image_height"]
+
+
+def _opencv_reader(path: Path) -> tuple[np.ndarray, np.ndarray, int, int]:
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        return (fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat().ravel(),
+                int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()))
+    finally:
+        fs.release()
+
+
+@pytest.mark.parametrize(("fmt", "reader"), [("ros", _ros_parser), ("opencv", _opencv_reader)])
+def test_format_writes_what_ros_and_opencv_read_back(lattice_csv, tmp_path, capsys, fmt, reader):
+    """The same calibration as the vservo file, to 1e-12 (the writers are repr-exact)."""
+    base = ["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024", "--out"]
+    assert main([*base, str(tmp_path / "cam.yaml")]) == 0
+    out = tmp_path / f"{fmt}.yaml"
+    assert main([*base, str(out), "--format", fmt]) == 0
+    assert f"wrote {out} (" in capsys.readouterr().out
+    ours = yaml.safe_load((tmp_path / "cam.yaml").read_text())["camera"]
+    K, D, width, height = reader(out)
+    np.testing.assert_allclose(K, [[ours["fx"], 0, ours["cx"]], [0, ours["fy"], ours["cy"]], [0, 0, 1]],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(D, ours["dist"], rtol=0, atol=1e-12)
+    assert (width, height) == (ours["width"], ours["height"]) == (1280, 1024)
+
+
+def test_formats_without_a_hand_eye_are_refused_where_it_would_be_lost(tmp_path, lattice_csv, handeye_views):
+    from vservo.calib.calibration_file import CalibrationFile, load
+    from vservo.calib.calibration_formats import ros_text
+
+    dataset, cal = _handeye_files(tmp_path, handeye_views)
+    he = ["calib", "handeye", "--dataset", str(dataset), *HANDEYE_FLAGS]
+    _one_line(_vservo(*he, "--calibration", str(cal), "--format", "opencv"),
+              "calib handeye writes the vservo format only: OpenCV FileStorage files have no place for the "
+              "hand-eye transform (write the intrinsics in one with `calib intrinsics --format opencv`)")
+    ros = tmp_path / "ros.yaml"
+    ros.write_text(ros_text(handeye_views[3]))
+    _one_line(_vservo(*he, "--calibration", str(ros)),
+              f"{ros} is a ROS camera_info file, which has no place for the hand-eye transform: give --out")
+    assert ros.read_text() == ros_text(handeye_views[3])
+    # with --out: a vservo file with the ROS file's intrinsics and the hand-eye
+    proc = _vservo(*he, "--calibration", str(ros), "--out", str(tmp_path / "he.yaml"))
+    assert proc.returncode == 0, proc.stderr
+    written = load(tmp_path / "he.yaml")
+    assert written.kind == "vservo" and written.camera == handeye_views[3] and written.X_EC is not None
+    # intrinsics in a format without a hand-eye over a file holding one: refused unless forced
+    base = ["calib", "intrinsics", "--lattice", str(lattice_csv), "--image-size", "1280x1024",
+            "--format", "ros"]
+    with_he = tmp_path / "with-he.yaml"
+    with_he.write_text(yaml.safe_dump(CalibrationFile(X_EC=np.eye(4)).to_dict()))
+    _one_line(_vservo(*base, "--out", str(with_he)),
+              f"{with_he} holds a hand-eye transform, which a ROS camera_info file has no place for: write "
+              "to another file, or pass --force to drop it")
+    assert load(with_he).X_EC is not None
+    assert _vservo(*base, "--out", str(with_he), "--force").returncode == 0
+    assert load(with_he).kind == "ros" and (tmp_path / "with-he.yaml.prev").exists()
+    _one_line(_vservo(*base, "--out", str(tmp_path / "cam.json")),
+              "--format ros writes YAML: name the file .yaml or .yml, not cam.json")

@@ -1,5 +1,5 @@
-"""UVC driver: open failures, intrinsics from calibration files (ours and OpenCV's), and the capture path
-on a video file written with OpenCV."""
+"""UVC driver: open failures, intrinsics from calibration files (ours and OpenCV's, through the one reader
+calib/calibration_file.py), and the capture path on a video file written with OpenCV."""
 
 from __future__ import annotations
 
@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import yaml
 
-from vservo.drivers.uvc import UvcCamera, load_intrinsics, open_uvc_camera, scale_camera
+from vservo.calib.calibration_file import camera_of
+from vservo.drivers.uvc import UvcCamera, open_uvc_camera, scale_camera
 from vservo.servo.camera import PinholeCamera
-from vservo.servo.errors import ConfigError, HardwareError
+from vservo.servo.errors import ConfigError, HardwareError, InputError
 
 CAM = PinholeCamera(610.0, 612.0, 318.2, 241.7, 640, 480, (-0.11, 0.07, 0.001, -0.0005, 0.01))
 
@@ -33,7 +34,7 @@ def test_missing_device_path(tmp_path):
 def test_uvc_needs_a_calibration_file():
     cc = SimpleNamespace(device="0", width=640, height=480, rate_hz=30.0, calibration_file=None)
     with pytest.raises(ConfigError, match=r"camera\.calibration_file: required"):
-        open_uvc_camera(cc)
+        open_uvc_camera(cc, camera_of(cc.calibration_file))
 
 
 @pytest.mark.parametrize("fmt", ["yaml", "json", "nested-yaml", "opencv"])
@@ -52,7 +53,7 @@ def test_intrinsics_from_calibration_files(tmp_path, fmt):
     else:
         path = tmp_path / "calib.yaml"
         path.write_text(yaml.safe_dump({"camera": CAM.to_dict()} if fmt == "nested-yaml" else CAM.to_dict()))
-    assert load_intrinsics(path, 640, 480) == CAM
+    assert camera_of(path) == CAM
 
 
 def test_scaled_intrinsics_agree_with_resizing_the_image():
@@ -66,12 +67,12 @@ def test_scaled_intrinsics_agree_with_resizing_the_image():
 
 
 def test_bad_calibration_files_name_file_and_key(tmp_path):
-    with pytest.raises(ConfigError, match="calibration file not found"):
-        load_intrinsics(tmp_path / "none.yaml", 640, 480)
+    with pytest.raises(InputError, match="calibration file not found"):
+        camera_of(tmp_path / "none.yaml")
     bad = tmp_path / "bad.yaml"
-    bad.write_text(yaml.safe_dump({"fx": 1.0, "fy": 1.0, "cx": 0.0}))
-    with pytest.raises(ConfigError, match=r"bad.yaml: cy: required calibration key is missing"):
-        load_intrinsics(bad, 640, 480)
+    bad.write_text(yaml.safe_dump({"fx": 1.0, "fy": 1.0, "cx": 0.0, "width": 640, "height": 480}))
+    with pytest.raises(InputError, match=r"bad.yaml: camera: cy: missing"):
+        camera_of(bad)
 
 
 COLOURS_RGB = [(200, 30, 30), (30, 200, 30), (30, 30, 200), (220, 220, 40)]

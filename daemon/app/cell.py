@@ -290,9 +290,10 @@ class Cell(contextlib.AbstractContextManager):
         if cc.driver == "sim":
             camera = self._sim_camera()
         elif cc.driver == "uvc":
+            from vservo.calib.calibration_file import camera_of
             from vservo.drivers.uvc import open_uvc_camera
 
-            camera = open_uvc_camera(cc)
+            camera = open_uvc_camera(cc, camera_of(cc.calibration_file))
         else:
             from vservo.drivers.oak import open_oak_camera
 

@@ -52,6 +52,7 @@ def _number(low: float, high: float, unit: str = "", low_open: bool = True) -> C
 
 
 SIGMA_PX = _number(0.0, 100.0, " px")
+FORMATS = ("vservo", "ros", "opencv")  # calib/calibration_formats.py FORMATS (not imported: it loads cv2)
 
 
 def _triple(text: str, kind: type = float, high: float = 10_000.0) -> tuple:
@@ -184,9 +185,13 @@ def _register_intrinsics(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sigma-px", type=SIGMA_PX, default=0.2,
                    help="detector noise per coordinate assumed by the χ² test (0.2 px)")
     p.add_argument("--out", metavar="FILE", help="write the calibration file the daemon reads (YAML/JSON)")
+    p.add_argument("--format", choices=FORMATS, default="vservo",
+                   help="--out's format: vservo (with the quality figures; the hand-eye goes in it too), "
+                        "ros (ROS camera_info YAML) or opencv (OpenCV FileStorage YAML)")
     p.add_argument("--report", metavar="DIR", help="write residual and uncertainty PNGs and summary.json")
     _common_output(p)
     p.set_defaults(func=run_intrinsics)
+
 
 
 def _load_lattice(args: argparse.Namespace):
@@ -248,7 +253,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
             cam, _ = opencv_camera(results[chosen])
             s = {k: v for k, v in summaries[chosen].items()
                  if k not in ("fx", "fy", "cx", "cy", "dist", "width", "height")}
-            notes.append(save_intrinsics(args.out, cam, s, force=args.force, staged=staged))
+            notes.append(save_intrinsics(args.out, cam, s, force=args.force, staged=staged, fmt=args.format))
         if args.report:
             r = results[chosen]
             notes.append("report: " + ", ".join(write_report(args.report, r, lattice.uv, objs[chosen]["umap"],
@@ -313,20 +318,29 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-diversity-deg", type=_number(0.0, 180.0, "°", low_open=False), default=3.0,
                    help="refuse motion sets rotating less than this about a second axis")
     p.add_argument("--trust-robot", action="store_true", help="do not model robot pose errors")
+    p.add_argument("--format", choices=FORMATS, default="vservo",
+                   help="vservo only: ROS camera_info and OpenCV files have no place for the hand-eye")
     _common_output(p)
     p.set_defaults(func=run_handeye)
 
 
 def run_handeye(args: argparse.Namespace) -> int:
     from vservo.calib import dataset as ds
-    from vservo.calib.calibration_file import load, now_iso, save_hand_eye
+    from vservo.calib.calibration_file import load, no_place_for_hand_eye, now_iso, save_hand_eye
+    from vservo.calib.calibration_formats import FORMAT_NAMES
     from vservo.calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
     from vservo.calib.quality import handeye_chi2, handeye_gate_failures, handeye_warnings
     from vservo.servo.se3 import pose_to_rotvec
 
+    if args.format != "vservo":
+        raise InputError(f"calib handeye writes the vservo format only: {FORMAT_NAMES[args.format]} files "
+                         "have no place for the hand-eye transform (write the intrinsics in one with `calib "
+                         f"intrinsics --format {args.format}`)")
     cal = load(args.calibration)
     if cal.camera is None:
         raise InputError(f"{args.calibration} holds no intrinsics: run `vservo calib intrinsics --out` first")
+    if args.out is None and cal.kind != "vservo":
+        raise InputError(no_place_for_hand_eye(args.calibration, cal.kind))
     data = ds.load(args.dataset).to_handeye(cal.camera, args.tag_id)
     noise = NoiseModel(args.sigma_px, args.robot_sigma_mm / 1000.0, float(np.deg2rad(args.robot_sigma_deg)))
     model_robot = not args.trust_robot
@@ -349,7 +363,8 @@ def run_handeye(args: argparse.Namespace) -> int:
     if failed:  # print the figures, write nothing, exit 2 saying why
         _print_handeye(args, out, len(data.X_BE), None)
         raise InputError(f"hand-eye calibration rejected: {'; '.join(failed)}; nothing written")
-    note = save_hand_eye(args.out or args.calibration, r.X_EC, out, force=args.force)
+    note = save_hand_eye(args.out or args.calibration, r.X_EC, out, force=args.force, camera=cal.camera,
+                         intrinsics=cal.intrinsics)
     _warn("hand-eye calibration accepted", handeye_warnings(out["quality"], noise, model_robot))
     _print_handeye(args, out, len(data.X_BE), note)
     return 0
