@@ -1,5 +1,5 @@
-"""A printable board: its markers drawn at true scale on a white sheet (PNG with its resolution in the
-file, or a one-page PDF whose page is the sheet's true size), for `vservo target render`.
+"""A printable board: its markers drawn at true scale on a white sheet, a PNG with its resolution in the
+file, for `vservo target render` (the PDF page is drivers/board_page.py).
 
 Each marker is drawn by drivers/tag_conventions.py `marker_image` (the one drawing, so the printed
 corner order is the one the detector reports) and placed by the affine map of its pixels onto the sheet:
@@ -45,20 +45,31 @@ class Sheet:
                          self.origin_px[1] - p[..., 1] * self.px_per_m], axis=-1)
 
 
+def check_flat(board: Board) -> None:
+    """Refuses a board whose markers are not all in T's z = 0 plane facing +z (one sheet of paper)."""
+    for k, X in enumerate(board.X_TM):
+        if abs(X[2, 3]) > 1e-9 or X[2, 2] < 1 - 1e-9:
+            raise InputError(f"target render: marker id {board.ids[k]} is not in the board's z = 0 plane "
+                             "facing +z; only a flat board prints on one sheet")
+
+
+def sheet_box(board: Board, family: str, margin_m: float | None = None) -> tuple[Array, Array]:
+    """(lower-left, upper-right) corners in T's x, y (m) of the sheet: the markers and a white margin
+    around them (default: two cells of the smallest marker, the quiet zone detectors need)."""
+    check_flat(board)
+    margin = 2 * min(board.sizes_m) / marker_cells(family) if margin_m is None else float(margin_m)
+    p = board.corners_T()[:, :2]
+    return p.min(axis=0) - margin, p.max(axis=0) + margin
+
+
 def render_board(board: Board, family: str, dpi: float = 300.0, margin_m: float | None = None) -> Sheet:
     """The board on a white sheet at `dpi`, with a white margin around the markers (default: two cells
     of the smallest marker, the quiet zone detectors need)."""
     if not 50 <= dpi <= 2400:
         raise InputError(f"target render: dpi must be within 50..2400, got {dpi:g}")
-    for k, X in enumerate(board.X_TM):
-        if abs(X[2, 3]) > 1e-9 or X[2, 2] < 1 - 1e-9:
-            raise InputError(f"target render: marker id {board.ids[k]} is not in the board's z = 0 plane "
-                             "facing +z; only a flat board prints on one sheet")
     cells = marker_cells(family)
-    margin = 2 * min(board.sizes_m) / cells if margin_m is None else float(margin_m)
     s = dpi / M_PER_INCH
-    p = board.corners_T()[:, :2]
-    lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+    lo, hi = sheet_box(board, family, margin_m)
     width, height = (int(np.ceil((hi[0] - lo[0]) * s)), int(np.ceil((hi[1] - lo[1]) * s)))
     if width * height > 20000 * 20000:
         raise InputError(f"target render: {width}x{height} px is too large; lower the dpi")
@@ -92,31 +103,3 @@ def png_bytes(sheet: Sheet) -> bytes:
     body = b"pHYs" + struct.pack(">IIB", ppm, ppm, 1)
     chunk = struct.pack(">I", 9) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
     return data[:33] + chunk + data[33:]  # after the 8-byte signature and the 25-byte IHDR chunk
-
-
-def pdf_bytes(sheet: Sheet) -> bytes:
-    """A one-page PDF whose page is the sheet's true size (points of 1/72 inch), the image filling it."""
-    h, w = sheet.image.shape
-    w_pt, h_pt = (v / M_PER_INCH * 72.0 for v in sheet.size_m())
-    pixels = zlib.compress(np.ascontiguousarray(sheet.image).tobytes())
-    content = f"q {w_pt:.4f} 0 0 {h_pt:.4f} 0 0 cm /Im0 Do Q".encode()
-    objects = [
-        b"<< /Type /Catalog /Pages 2 0 R >>",
-        b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
-        (f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w_pt:.4f} {h_pt:.4f}] "
-         "/Resources << /XObject << /Im0 4 0 R >> >> /Contents 5 0 R >>").encode(),
-        (f"<< /Type /XObject /Subtype /Image /Width {w} /Height {h} /ColorSpace /DeviceGray "
-         f"/BitsPerComponent 8 /Filter /FlateDecode /Length {len(pixels)} >>\nstream\n").encode()
-        + pixels + b"\nendstream",
-        f"<< /Length {len(content)} >>\nstream\n".encode() + content + b"\nendstream",
-    ]
-    out = bytearray(b"%PDF-1.4\n")
-    offsets = []
-    for i, body in enumerate(objects, start=1):
-        offsets.append(len(out))
-        out += f"{i} 0 obj\n".encode() + body + b"\nendobj\n"
-    xref = len(out)
-    out += f"xref\n0 {len(objects) + 1}\n0000000000 65535 f \n".encode()
-    out += b"".join(f"{o:010d} 00000 n \n".encode() for o in offsets)
-    out += f"trailer\n<< /Size {len(objects) + 1} /Root 1 0 R >>\nstartxref\n{xref}\n%%EOF\n".encode()
-    return bytes(out)

@@ -79,11 +79,12 @@ def test_a_missing_package_names_its_extra(tmp_path: Path, package: str, code: s
     ["bench", "scenarios", "--law", "ibvs", "--plot", "{tmp}/plots"],
     ["calib", "intrinsics", "--lattice", "{tmp}/lattice.csv", "--image-size", "1280x1024",
      "--out", "{tmp}/cal.yaml", "--report", "{tmp}/plots/report"],
+    ["target", "render", "--out", "{tmp}/t.pdf"],
 ])
 def test_plotting_without_matplotlib_is_one_line(tmp_path: Path, args: list[str]) -> None:
-    """`vservo plot`, `vservo bench scenarios --plot` and `vservo calib intrinsics --report` without
-    matplotlib: the one line naming the plots extra, exit 2, nothing on stdout, nothing written (the
-    calibration file included)."""
+    """`vservo plot`, `vservo bench scenarios --plot`, `vservo calib intrinsics --report` and `vservo
+    target render --out F.pdf` without matplotlib: the one line naming the plots extra, exit 2, nothing on
+    stdout, nothing written (the calibration file and the PDF included)."""
     X = grid_points((7, 7, 4))
     write_csv(tmp_path / "lattice.csv", X, observe(CAM, default_view(), X, 0.2, np.random.default_rng(4))[0])
     argv = [a.format(tmp=tmp_path) for a in args]
@@ -93,7 +94,7 @@ def test_plotting_without_matplotlib_is_one_line(tmp_path: Path, args: list[str]
     assert out.stderr.strip().splitlines() == [
         "vservo: error: plotting needs the plots extra: pip install 'vservo[plots]'"]
     assert out.stdout == ""
-    assert not (tmp_path / "plots").exists() and not (tmp_path / "cal.yaml").exists()
+    assert not any((tmp_path / name).exists() for name in ("plots", "cal.yaml", "t.pdf"))
 
 
 def test_a_broken_dependency_of_an_optional_package_is_not_called_missing() -> None:

@@ -1,16 +1,21 @@
-"""Issue 15 item 5: `vservo target render` draws a board at true scale: the real detector finds every
-marker in the PNG where the board puts it (to 0.3 px at 300 dpi), the PNG says its resolution, and the
-PDF's page is the sheet's true size."""
+"""Issue 15 item 5, issue 24 item 8: `vservo target render` draws a board at true scale: the real detector
+finds every marker in the PNG where the board puts it (to 0.3 px at 300 dpi), the PNG says its resolution;
+the PDF is a vector A4 or Letter page whose print (poppler's raster) decodes at true scale against its
+own 100 mm scale bar."""
 
 from __future__ import annotations
 
 import json
 import re
+import shutil
 import struct
+import subprocess
+import zlib
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from vservo.daemon.board_config import load_board
 from vservo.daemon.cli import main
@@ -70,18 +75,100 @@ def test_markers_turned_in_the_board_plane_are_drawn_where_their_poses_say() -> 
         assert np.max(np.linalg.norm(tag.corners - expected, axis=1)) < 0.3
 
 
-def test_the_pdf_page_is_the_sheets_true_size_and_a_tilted_board_is_refused(tmp_path: Path, capsys):
-    out = tmp_path / "board.pdf"
-    assert main(["target", "render", "--board", str(BOARD_FILE), "--out", str(out), "--json"]) == 0
-    info = json.loads(capsys.readouterr().out)
-    box = re.search(rb"/MediaBox \[0 0 ([\d.]+) ([\d.]+)\]", out.read_bytes())
-    w_mm, h_mm = (float(v) / 72 * 25.4 for v in box.groups())
-    assert abs(w_mm - info["size_mm"][0]) < 0.01 and abs(h_mm - info["size_mm"][1]) < 0.01
-    # markers 45 mm + 10 mm gap, 2 cells (11.25 mm) margins: 122.5 mm wide, to one pixel at 300 dpi
-    assert abs(w_mm - (2 * 45 + 10 + 2 * 11.25)) < 25.4 / 300
+def test_a_tilted_board_is_refused(tmp_path: Path, capsys) -> None:
     tilted = tmp_path / "tilted.yaml"
     tilted.write_text("markers:\n  - {id: 1, size_m: 0.05}\n"
                       "  - {id: 2, size_m: 0.05, X_TM: {translation_m: [0.1, 0, 0], "
                       "rotation_uthetadeg: [0, 30, 0]}}\n")
-    assert main(["target", "render", "--board", str(tilted), "--out", str(out)]) == 2
-    assert "marker id 2 is not in the board's z = 0 plane" in capsys.readouterr().err
+    for out in ("board.pdf", "board.png"):
+        assert main(["target", "render", "--board", str(tilted), "--out", str(tmp_path / out)]) == 2
+        assert "marker id 2 is not in the board's z = 0 plane" in capsys.readouterr().err
+
+
+# -- the vector PDF page ---------------------------------------------------------------------------
+
+PAGE_PT = {"a4": (595.28, 841.89), "letter": (612.0, 792.0)}  # ISO 216 A4, ANSI Letter, in 1/72 in
+
+
+def _page_content(pdf: bytes) -> bytes:
+    """The page's content stream, inflated."""
+    n = int(re.search(rb"/Contents (\d+) 0 R", pdf)[1])
+    body = re.search(rb"\n%d 0 obj\n(.*?)endobj" % n, pdf, re.S)[1]
+    return zlib.decompress(re.search(rb"stream\r?\n(.*?)\r?\nendstream", body, re.S)[1])
+
+
+def _raster(pdf_path: Path, dpi: int) -> np.ndarray:
+    """The page as poppler's pdftoppm rasterizes it (grey, `dpi`), an independent reader of the PDF."""
+    assert shutil.which("pdftoppm"), "pdftoppm is missing: run `make setup` (it installs poppler-utils)"
+    subprocess.run(["pdftoppm", "-r", str(dpi), "-gray", str(pdf_path), str(pdf_path.with_suffix(""))],
+                   check=True, timeout=60)
+    return cv2.imread(str(pdf_path.with_suffix("")) + "-1.pgm", cv2.IMREAD_GRAYSCALE)
+
+
+def _scale_bar_px(image: np.ndarray, dpi: int) -> float:
+    """The length in pixels of the page's scale bar: the one dark blob far longer than it is high."""
+    _, _, stats, _ = cv2.connectedComponentsWithStats((image < 128).astype(np.uint8))
+    bars = [s for s in stats[1:] if s[cv2.CC_STAT_WIDTH] > 20 * s[cv2.CC_STAT_HEIGHT]
+            and s[cv2.CC_STAT_WIDTH] > 50 / 25.4 * dpi]
+    assert len(bars) == 1, bars
+    return float(bars[0][cv2.CC_STAT_WIDTH])
+
+
+def _black_runs(family_dict: int, tag_id: int) -> int:
+    """Runs of black cells, row by row, of OpenCV's own drawing of the marker (one cell a pixel)."""
+    d = cv2.aruco.getPredefinedDictionary(family_dict)
+    cells = cv2.aruco.generateImageMarker(d, tag_id, d.markerSize + 2, borderBits=1) < 128
+    starts = [np.count_nonzero(np.diff(np.concatenate([[0], row.astype(int), [0]])) == 1) for row in cells]
+    return int(sum(starts))
+
+
+@pytest.mark.parametrize("paper", ["a4", "letter"])
+def test_the_pdf_is_a_vector_page_whose_print_decodes_at_true_scale(tmp_path: Path, capsys, paper) -> None:
+    """Printed at 200 dpi by poppler: the detector decodes the tag's id, and its side measured against the
+    page's 100 mm scale bar is the tag's 60 mm, to 0.25 mm (2 px at 200 dpi: the bar's and the tag's ends
+    are each found to about half a pixel)."""
+    out = tmp_path / "tag.pdf"
+    assert main(["target", "render", "--family", "36h11", "--tag-id", "7", "--tag-size-mm", "60", "--paper",
+                 paper, "--out", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    pdf = out.read_bytes()
+    box = [float(v) for v in re.search(rb"/MediaBox \[ ?0 0 ([\d.]+) ([\d.]+) ?\]", pdf).groups()]
+    assert np.allclose(box, PAGE_PT[paper], atol=0.01)
+    assert info["size_mm"] == pytest.approx([v / 72 * 25.4 for v in box], abs=0.01)
+    # vector: no image anywhere, and the marker's black cells are filled paths (one per run of cells)
+    content = _page_content(pdf)
+    assert b"/Subtype /Image" not in pdf and b" Do" not in content and b"BI" not in content.split()
+    assert content.count(b" m\n") >= _black_runs(cv2.aruco.DICT_APRILTAG_36h11, 7)
+    dpi = 200
+    image = _raster(out, dpi)
+    assert image.shape == (round(box[1] / 72 * dpi), round(box[0] / 72 * dpi))
+    h, w = image.shape
+    found = ArucoTagDetector("36h11", compute_pose=False).detect(
+        Frame(image, 0.0, 0, PinholeCamera(1000.0, 1000.0, w / 2, h / 2, w, h)))
+    assert [t.tag_id for t in found.tags] == [7]
+    corners = found.tags[0].corners
+    side_px = np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1))
+    bar_px = _scale_bar_px(image, dpi)
+    assert abs(bar_px - 100 / 25.4 * dpi) < 1.5  # the page itself is at scale
+    assert abs(side_px / bar_px * 100 - 60.0) < 0.25
+    # the tag's centre (T's origin) is where the command says, from the page's top-left corner
+    centre_mm = (corners.mean(axis=0) + 0.5) / dpi * 25.4
+    assert np.allclose(centre_mm, info["origin_mm_from_top_left"], atol=25.4 / dpi)
+
+
+def test_a_board_page_decodes_every_marker_and_a_board_too_large_is_refused(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "board.pdf"
+    assert main(["target", "render", "--board", str(BOARD_FILE), "--out", str(out)]) == 0
+    assert "vector" in capsys.readouterr().out
+    image = _raster(out, 150)
+    h, w = image.shape
+    found = ArucoTagDetector("36h11", compute_pose=False).detect(
+        Frame(image, 0.0, 0, PinholeCamera(1000.0, 1000.0, w / 2, h / 2, w, h)))
+    assert sorted(t.tag_id for t in found.tags) == [0, 1, 2, 3]
+    assert main(["target", "render", "--tag-size-mm", "200", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "vservo: error: target render: the board needs 300.0 x 300.0 mm with its margin; the A4 page (210 x "
+        "297 mm) leaves 154.0 x 201.0 mm for it beside the axes, caption and scale bar (use smaller markers, "
+        "another --paper, or PNG output, which is the board's own size)")
+    assert main(["target", "render", "--paper", "letter", "--out", str(tmp_path / "t.png")]) == 2
+    assert "--paper is for PDF output" in capsys.readouterr().err

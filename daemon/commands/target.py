@@ -1,5 +1,6 @@
 """`vservo target render`: a printable target (a board file, the config's target, or one tag) at true
-scale, as PNG (its resolution stored in the file) or PDF (page = sheet size); drivers/board_print.py."""
+scale, as PNG (the board's own size, its resolution stored in the file; drivers/board_print.py) or a
+vector PDF on A4 or Letter with T's axes, a caption and a scale bar (drivers/board_page.py)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     tsub = p.add_subparsers(dest="target_command", metavar="SUBCOMMAND", required=True)
     r = tsub.add_parser("render", help="write a printable PNG or PDF of a board or a tag at true scale",
                         description="Draw a board file (--board), the target of a cell config (--config), or "
-                                    "one tag (--family/--tag-id/--tag-size-mm) on a white sheet at --dpi. "
-                                    "Print at 100 % (no fit-to-page) and measure one marker to check.")
+                                    "one tag (--family/--tag-id/--tag-size-mm): a PNG of the board's size at "
+                                    "--dpi, or a vector PDF page (--paper) with the target frame's axes, a "
+                                    "caption and a 100 mm scale bar. Print at 100 % (no fit-to-page) and "
+                                    "measure the bar to check.")
     src = r.add_mutually_exclusive_group()
     src.add_argument("--board", metavar="FILE", help="a board file (as target.board)")
     src.add_argument("--config", metavar="FILE", help="a cell config: its target.board, or its one tag")
@@ -27,10 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "one, and for one tag (36h11)")
     r.add_argument("--tag-id", type=int, default=0, help="one tag: its id (0)")
     r.add_argument("--tag-size-mm", type=float, default=100.0, help="one tag: its black border's size (100)")
-    r.add_argument("--dpi", type=float, default=300.0, help="print resolution (300)")
+    r.add_argument("--dpi", type=float, default=300.0, help="PNG: print resolution (300)")
+    r.add_argument("--paper", choices=("a4", "letter"), default=None, help="PDF: the page (a4)")
     r.add_argument("--margin-mm", type=float, default=None, help="white margin (default 2 cells)")
     r.add_argument("--out", required=True, help="output file: .png or .pdf")
-    r.add_argument("--json", action="store_true", help="print the sheet's size and T's origin as JSON")
+    r.add_argument("--json", action="store_true", help="print the sheet's (or page's) size and T's origin "
+                   "as JSON")
     r.set_defaults(func=render)
 
 
@@ -66,26 +71,40 @@ def _target(args: argparse.Namespace):
 
 
 def render(args: argparse.Namespace) -> int:
-    from vservo.drivers.board_print import pdf_bytes, png_bytes, render_board
-
     out = Path(args.out)
-    if out.suffix.lower() not in (".png", ".pdf"):
+    kind = out.suffix.lower()
+    if kind not in (".png", ".pdf"):
         raise InputError(f"--out {out}: give a .png or .pdf file")
+    if kind == ".png" and args.paper is not None:
+        raise InputError("target render: --paper is for PDF output (a PNG is the board's own size)")
     board, family = _target(args)
-    sheet = render_board(board, family, args.dpi, None if args.margin_mm is None else args.margin_mm / 1000)
+    margin = None if args.margin_mm is None else args.margin_mm / 1000
+    if kind == ".pdf":
+        from vservo.drivers.board_page import render_page_pdf
+
+        page = render_page_pdf(board, family, args.paper or "a4", margin)
+        data, size_mm, origin_mm = page.pdf, page.size_mm, page.origin_mm_from_top_left
+        extra = {"paper": page.paper}
+        what = f"a {page.paper.upper() if page.paper == 'a4' else 'Letter'} page, vector"
+    else:
+        from vservo.drivers.board_print import png_bytes, render_board
+
+        sheet = render_board(board, family, args.dpi, margin)
+        w, h = sheet.size_m()
+        data, size_mm = png_bytes(sheet), (w * 1000, h * 1000)
+        origin_mm = tuple((c + 0.5) / sheet.px_per_m * 1000 for c in sheet.origin_px)
+        extra = {"dpi": args.dpi, "pixels": list(sheet.image.shape[::-1])}
+        what = f"{size_mm[0]:.1f} x {size_mm[1]:.1f} mm at {args.dpi:g} dpi"
     try:
-        out.write_bytes(png_bytes(sheet) if out.suffix.lower() == ".png" else pdf_bytes(sheet))
+        out.write_bytes(data)
     except OSError as exc:
         raise InputError(f"--out {out}: cannot write ({exc.strerror})") from None
-    w, h = sheet.size_m()
-    origin_mm = [round((c + 0.5) / sheet.px_per_m * 1000, 3) for c in sheet.origin_px]
-    info = {"out": str(out), "family": family, "markers": len(board), "dpi": args.dpi,
-            "size_mm": [round(w * 1000, 3), round(h * 1000, 3)], "pixels": list(sheet.image.shape[::-1]),
-            "origin_mm_from_top_left": origin_mm}
+    origin = [round(v, 3) for v in origin_mm]
+    info = {"out": str(out), "family": family, "markers": len(board), **extra,
+            "size_mm": [round(v, 3) for v in size_mm], "origin_mm_from_top_left": origin}
     if args.json:
         print(json.dumps(info))
     else:
-        print(f"vservo target render: {out} ({len(board)} {family} markers, {info['size_mm'][0]:.1f} x "
-              f"{info['size_mm'][1]:.1f} mm at {args.dpi:g} dpi; the target frame's origin is "
-              f"{origin_mm[0]:.1f} mm right of and {origin_mm[1]:.1f} mm below the top-left corner)")
+        print(f"vservo target render: {out} ({len(board)} {family} markers, {what}; the target frame's "
+              f"origin is {origin[0]:.1f} mm right of and {origin[1]:.1f} mm below the top-left corner)")
     return 0
