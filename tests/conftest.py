@@ -21,6 +21,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.101, .102  tests/test_full_disk.py (vservo run, vservo serve)
   127.0.0.103        tests/test_blockage.py (a UR3e beyond its reach)
   127.0.0.104        tests/test_recording_scene.py (the 3-D scene with a TCP offset, the layout's topics)
+  127.0.0.107        tests/test_plots.py (a converged run with a TCP offset, plotted)
 Pick a free address for a new module and add it here.
 """
 

@@ -1,4 +1,6 @@
-"""PNG plots of a recorded run: feature paths in the image, feature errors, twists, 3-D camera path."""
+"""PNG plots of a recorded run: feature paths in the image, feature errors, twists, the 3-D scene (camera
+path, target and goal pose in the base frame). Each names the law and how the run ended in its title
+(daemon/app/run_scene.py takes both, and the scene, from the recording)."""
 
 from __future__ import annotations
 
@@ -6,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vservo.daemon.app.run_scene import Scene, config_value, run_scene, run_title
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import Recording, Tick
 from vservo.servo.errors import InputError, VservoError, needs_extra
@@ -19,22 +22,13 @@ PLOTS = ("feature_paths.png", "feature_errors.png", "twists.png", "camera_path_3
 PLAN_PLOT = "plan.png"  # written too when the run recorded a plan (law `planned`)
 
 
-def _config_value(recording: Recording, *keys: str):
-    node = recording.first(ch.CONFIG)
-    for k in keys:
-        if not isinstance(node, dict) or k not in node:
-            return None
-        node = node[k]
-    return node
-
-
 def _goal(recording: Recording) -> Goal | None:
     """The recorded goal, else the one the recorded config implies (daemon.pipeline.goal_from_pose)."""
     goal = recording.first(ch.GOAL)
     if goal is not None or not recording.frames:
         return goal
-    X_TD = _config_value(recording, "goal", "camera_in_target")
-    size = _config_value(recording, "target", "tag_size_m")
+    X_TD = config_value(recording, "goal", "camera_in_target")
+    size = config_value(recording, "target", "tag_size_m")
     if X_TD is None or size is None:
         return None
     from vservo.daemon.config import PoseConfig
@@ -47,7 +41,7 @@ def _goal(recording: Recording) -> Goal | None:
 def _servoed_ids(recording: Recording) -> list[int] | None:
     """The marker ids the run servoed on, in the goal's order: a board's every marker (its recorded
     config), else the one tag (None: whichever tag was seen first, for recordings without a config)."""
-    board = _config_value(recording, "target", "board")
+    board = config_value(recording, "target", "board")
     if isinstance(board, dict):
         from vservo.daemon.app.cell import target_board
         from vservo.daemon.app.replay import recorded_config
@@ -58,7 +52,7 @@ def _servoed_ids(recording: Recording) -> list[int] | None:
             found = None  # a config this version cannot read: follow the tag id as for one tag
         if found is not None:
             return list(found.ids)
-    tag_id = _config_value(recording, "target", "tag_id")
+    tag_id = config_value(recording, "target", "tag_id")
     return None if tag_id is None else [int(tag_id)]
 
 
@@ -93,20 +87,28 @@ def _timed(recording: Recording, topic: str, t0: float) -> tuple[np.ndarray, np.
     return t, v
 
 
-def plot_run(recording: Recording, out: str | Path) -> list[Path]:
+def _figure(size: tuple[float, float], title: str) -> Figure:
+    """A figure whose first line names the run (law, how it ended); constrained layout keeps the title,
+    axes labels and legends apart."""
+    fig = Figure(figsize=size, layout="constrained")
+    fig.suptitle(title, fontsize=11, fontweight="bold")
+    return fig
+
+
+def figures(recording: Recording) -> dict[str, Figure]:
+    """The run's figures by file name (PLOTS, and PLAN_PLOT when the run recorded a plan)."""
     if not recording.frames:
         raise InputError(f"{recording.path}: the recording holds no frames to plot")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ids = _servoed_ids(recording)
     ticks = recording.ticks()
     t, corners = _tracks(ticks, ids)
     t0 = recording.frames[0].t_capture
     goal = _goal(recording)
     cam = recording.frames[0].camera
-    files = [out / name for name in PLOTS]
+    title = run_title(recording)
+    out: dict[str, Figure] = {}
 
-    fig = Figure(figsize=(7, 5.5))
+    fig = out[PLOTS[0]] = _figure((7, 5.8), title)
     ax = fig.subplots()
     for i in range(corners.shape[1]):
         ax.plot(corners[:, i, 0], corners[:, i, 1], "-", lw=1.2, **_point_style(i, ids))
@@ -116,9 +118,8 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     ax.set(xlim=(-0.5, cam.width - 0.5), ylim=(cam.height - 0.5, -0.5), xlabel="u (px)", ylabel="v (px)",
            title="feature paths in the image (o start, * goal)", aspect="equal")
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[0], dpi=100)
 
-    fig = Figure(figsize=(7, 4))
+    fig = out[PLOTS[1]] = _figure((7, 4.3), title)
     ax = fig.subplots()
     if goal is not None and goal.points_px.shape == corners.shape[1:]:
         err = np.linalg.norm(corners - goal.points_px[None], axis=2)
@@ -128,9 +129,8 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
         ax.set_yscale("log")
     ax.set(xlabel="t (s)", ylabel="|s - s*| (px)", title="feature errors")
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[1], dpi=100)
 
-    fig = Figure(figsize=(7, 6))
+    fig = out[PLOTS[2]] = _figure((7, 6.3), title)
     axes = fig.subplots(2, 1, sharex=True)
     for topic, style in ((ch.TWIST_RAW, ":"), (ch.TWIST_CMD, "-")):
         tt, V = _timed(recording, topic, t0)
@@ -141,27 +141,69 @@ def plot_run(recording: Recording, out: str | Path) -> list[Path]:
     axes[1].set(ylabel="rad/s", xlabel="t (s)")
     for a in axes:
         a.legend(loc="best", fontsize=7, ncol=2)
-    fig.savefig(files[2], dpi=100)
 
-    calib = recording.first(ch.CALIBRATION)
-    X_EC = np.asarray(calib["X_EC"]) if isinstance(calib, dict) and "X_EC" in calib else np.eye(4)
-    states = recording.values(ch.ROBOT_STATE)
-    p = np.array([(s.X_BE @ X_EC)[:3, 3] for s in states]).reshape(-1, 3)
-    fig = Figure(figsize=(6.5, 6))
-    ax = fig.add_subplot(projection="3d")
-    if len(p):
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], "b-", label="camera origin")
-        ax.scatter(*p[0], color="g", label="start")
-        ax.scatter(*p[-1], color="r", label="end")
-    ax.set(xlabel="x_B (m)", ylabel="y_B (m)", zlabel="z_B (m)", title="camera path in the base frame")
-    ax.legend(loc="best", fontsize=8)
-    fig.savefig(files[3], dpi=100)
+    scene = run_scene(recording)
+    out[PLOTS[3]] = _scene_figure(scene, title, config_value(recording, "target", "tag_id"))
     plans = recording.of(ch.PLAN)
     if plans:
-        files.append(out / PLAN_PLOT)
-        _plot_plan(plans, t, corners, _plan_clock(ticks), t0,
-                   np.array([s.t_received for s in states]) - t0, p, cam, files[-1])
+        states = recording.values(ch.ROBOT_STATE)
+        out[PLAN_PLOT] = _plot_plan(plans, t, corners, _plan_clock(ticks), t0,
+                                    np.array([s.t_received for s in states]) - t0, scene.camera_path, cam,
+                                    title)
+    return out
+
+
+def plot_run(recording: Recording, out: str | Path) -> list[Path]:
+    figs = figures(recording)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name, fig in figs.items():
+        files.append(out / name)
+        fig.savefig(files[-1], dpi=100)
     return files
+
+
+def _scene_figure(scene: Scene, title: str, tag_id: object) -> Figure:
+    """The camera path, the target's markers and the goal camera pose (its optical axis) in B, to scale
+    (equal axes); the legend below the axes, so no label sits on the drawing or on another label."""
+    from matplotlib.ticker import MaxNLocator
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    fig = _figure((7, 7.2), title)
+    ax = fig.add_subplot(projection="3d")
+    p = scene.camera_path
+    points = [p]
+    if len(p):
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "b-", label="camera origin")
+        ax.plot(*p[0, :, None], "o", color="g", label="start")
+        ax.plot(*p[-1, :, None], "o", color="r", label="end")
+    if scene.X_BT is not None and len(scene.outlines):
+        what = "target" if tag_id is None or len(scene.outlines) > 1 else f"tag {tag_id}"
+        ax.add_collection3d(Poly3DCollection(list(scene.outlines), facecolor="0.6", edgecolor="k", lw=0.8,
+                                             alpha=0.8, label=f"{what} ({scene.target_source})"))
+        points.append(scene.outlines.reshape(-1, 3))
+    if scene.X_BD is not None:
+        o, z = scene.X_BD[:3, 3], scene.X_BD[:3, 2]
+        reach = 0.25 * np.linalg.norm(o - scene.X_BT[:3, 3])
+        ax.plot(*o[:, None], "*", color="m", mfc="none", ms=14, label="goal camera pose")
+        ax.plot(*np.stack([o, o + reach * z], axis=1), "m--", lw=1, label="goal optical axis")
+        points.append(o[None])
+    cloud = np.concatenate(points) if points else np.zeros((0, 3))
+    if len(cloud):
+        c, r = (cloud.max(axis=0) + cloud.min(axis=0)) / 2, max(np.ptp(cloud, axis=0).max() / 2, 0.01)
+        ax.set(xlim=(c[0] - r, c[0] + r), ylim=(c[1] - r, c[1] + r), zlim=(c[2] - r, c[2] + r))
+    ax.set_box_aspect((1, 1, 1), zoom=0.82)
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
+        axis.set_rotate_label(False)  # level labels: compact boxes, clear of the tick labels
+    ax.tick_params(labelsize=7)
+    ax.set_xlabel("x_B (m)", labelpad=20)
+    ax.set_ylabel("y_B (m)", labelpad=20)
+    ax.set_zlabel("z_B (m)", labelpad=20)
+    ax.set_title("camera path, target and goal in the base frame", fontsize=9)
+    fig.legend(loc="outside lower center", ncol=3, fontsize=8)
+    return fig
 
 
 def _plan_clock(ticks: list[Tick]) -> np.ndarray:
@@ -174,11 +216,11 @@ def _plan_clock(ticks: list[Tick]) -> np.ndarray:
 
 
 def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, plan_clock: np.ndarray, t0: float,
-               t_robot: np.ndarray, camera_path: np.ndarray, cam, path: Path) -> None:
+               t_robot: np.ndarray, camera_path: np.ndarray, cam, title: str) -> Figure:
     """Each recorded plan (the first, then re-plans) against the run: planned image paths (dashed) over the
     measured corners, the tracking error (measured − planned at the law's plan clock) and the planned camera
     path in the base frame against the measured one."""
-    fig = Figure(figsize=(12, 4.5))
+    fig = _figure((12, 4.8), title)
     ax_img, ax_err, ax_cam = fig.subplots(1, 3)
     for i in range(corners.shape[1]):
         ax_img.plot(corners[:, i, 0], corners[:, i, 1], "-", color=f"C{i}", lw=1.2)
@@ -209,5 +251,4 @@ def _plot_plan(plans: list, t: np.ndarray, corners: np.ndarray, plan_clock: np.n
     ax_cam.set(xlabel="t (s)", ylabel="camera origin in the base frame (m)", title="camera path")
     for a in (ax_err, ax_cam):
         a.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return fig
