@@ -10,7 +10,8 @@ Modules, one job each:
 - crb: Fisher information and the Cramér–Rao bound; stereo: triangulation and Table III's measures
 - handeye (+ handeye_sim): OpenCV closed forms as seeds, errors-in-variables refinement, its bound
 - quality: χ² test, cross-validation between disjoint halves, projection-uncertainty map, replacement rule
-- calibration_file: the YAML/JSON file the daemon reads; report: PNGs and summary JSON
+- calibration_file: the YAML/JSON file the daemon reads, the one reader of every format;
+  calibration_formats: ROS camera_info and OpenCV FileStorage files; report: PNGs and summary JSON
 - dataset, capture: the capture session on disk and the grid capture on a Robot/Camera/Detector
 - pipeline: method + quality + summary, as `vservo calib intrinsics` runs them
 
