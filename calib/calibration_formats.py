@@ -57,7 +57,7 @@ def is_ros(mapping: dict) -> bool:
     return "camera_matrix" in mapping
 
 
-def _dist5(d: Array, key: str, length: int) -> tuple[float, ...]:
+def _five_terms(d: Array, key: str, length: int) -> tuple[float, ...]:
     """The five terms vservo models; the further terms of a longer model must be zero."""
     if np.any(d[5:] != 0.0):
         extra = np.round(d[5:], 9).tolist()
@@ -148,7 +148,7 @@ def camera_from_ros(d: dict) -> tuple[PinholeCamera, dict]:
     name = d.get("camera_name", "")
     if not isinstance(name, str):
         raise FieldError("camera_name: expected text")
-    camera = _camera(K, _dist5(D, "distortion_coefficients", n), d["image_width"], d["image_height"],
+    camera = _camera(K, _five_terms(D, "distortion_coefficients", n), d["image_width"], d["image_height"],
                      "camera_matrix")
     return camera, {"camera_name": name} if name else {}
 
@@ -253,7 +253,8 @@ def camera_from_opencv(text: str) -> tuple[PinholeCamera, dict]:
             extra["rms_px"] = float(rms.real())
     finally:
         fs.release()
-    return _camera(K, _dist5(D, "distortion_coefficients", D.size), width, height, "camera_matrix"), extra
+    dist = _five_terms(D, "distortion_coefficients", D.size)
+    return _camera(K, dist, width, height, "camera_matrix"), extra
 
 
 def opencv_text(camera: PinholeCamera, date: str | None = None, rms_px: float | None = None) -> str:
