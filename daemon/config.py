@@ -5,6 +5,7 @@ servo/planning/planner.py); the rules across sections are Config.problems()."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -15,7 +16,7 @@ from vservo.daemon.goal_bounds import goal_problem
 from vservo.daemon.overrides import apply_overrides
 from vservo.drivers.tag_conventions import dictionary_size
 from vservo.drivers.yaml_file import read_mapping, resolve_beside
-from vservo.servo.errors import ConfigError
+from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import MODELS, get_model
 from vservo.servo.laws.params import param_errors
 from vservo.servo.laws.registry import LAW_NAMES, REGISTERED
@@ -26,6 +27,7 @@ from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ
 from vservo.servo.schema import SettingsError, load, setting
 
 Vec3 = tuple[float, ...]
+log = logging.getLogger(__name__)
 
 
 def _model_refusal(name: str) -> str:
@@ -290,14 +292,31 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     if not isinstance(camera, dict) or not isinstance(camera.get("calibration_file"), str):
         return data
     calib_path = resolve_beside(camera["calibration_file"], config_path)
-    try:
-        calib = read_mapping(calib_path, "calibration file")  # JSON is YAML too
-    except ConfigError as exc:
+    from vservo.calib.calibration_file import load as load_calibration
+
+    try:  # vservo's, ROS camera_info or OpenCV FileStorage (calib/calibration_file.py)
+        calib = load_calibration(calib_path)
+    except InputError as exc:
         raise ConfigError(f"{config_path}: camera.calibration_file: {exc.message}") from None
     camera = {**camera, "calibration_file": str(calib_path)}
-    if "camera_in_flange" not in camera and "camera_in_flange" in calib:
-        camera["camera_in_flange"] = calib["camera_in_flange"]
+    if "camera_in_flange" not in camera:
+        if calib.X_EC is not None:
+            camera["camera_in_flange"] = calib.to_dict()["camera_in_flange"]
+        else:
+            log.warning("%s", no_hand_eye_warning(calib_path, calib.kind))
     return {**data, "camera": camera}
+
+
+def no_hand_eye_warning(calib_path: Path | str, kind: str) -> str:
+    """The warning for a calibration file without a hand-eye transform and a config without
+    camera.camera_in_flange: X_EC is then the default."""
+    from vservo.calib.calibration_formats import FORMAT_NAMES
+
+    t = CameraConfig().camera_in_flange
+    mm = ", ".join(f"{1000 * v:g}" for v in t.translation_m)
+    return (f"{calib_path} ({FORMAT_NAMES[kind]}) has no hand-eye transform and the config sets no "
+            f"camera.camera_in_flange: X_EC is the default ({mm}) mm, rotation "
+            f"{list(t.rotation_uthetadeg)}°; run `vservo calib handeye` or set camera.camera_in_flange")
 
 
 def config_from_dict(data: dict, source: str = "(dict)", si: bool = False) -> Config:

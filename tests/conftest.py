@@ -24,6 +24,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.105–.108   tests/test_planner_sim.py (ibvs and planned, a refused plan's summary, a slow plan)
   127.0.0.109        tests/test_shared_memory_full.py (a 1 MB /dev/shm)
   127.0.0.110        tests/test_emulator_watchdog.py (an emulator in the test's own process)
+  127.0.0.111        tests/test_plots.py (a converged run with a TCP offset, plotted)
 Pick a free address for a new module and add it here.
 """
 
