@@ -90,9 +90,8 @@ def main() -> int:
                     raise SystemExit(f"vservo serve exited {serve.returncode}: see {log_path}")
                 status = api("GET", "/status", token)
                 if status.get("state") == "fault":
-                    reason = str(status.get("fault_reason"))
-                    faults[reason.split(":")[0]] += 1
-                    print(f"{time.strftime('%H:%M:%S')} fault: {reason}", flush=True)
+                    faults[str(status.get("fault_code"))] += 1  # the StopCode value
+                    print(f"{time.strftime('%H:%M:%S')} fault: {status.get('fault_reason')}", flush=True)
                     api("POST", "/reset", token)
                     wait_ready(token, serve)
             loadavg = os.getloadavg()[0]

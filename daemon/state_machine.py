@@ -62,6 +62,7 @@ class StateMachine:
         self._lock = threading.RLock()
         self._state = State.IDLE
         self._fault_reason: str | None = None
+        self._fault_code: str | None = None  # the StopCode value of the latched fault, when it has one
         self._log: deque[Transition] = deque(maxlen=history)
         self._listeners: list[Listener] = []
 
@@ -72,6 +73,11 @@ class StateMachine:
     @property
     def fault_reason(self) -> str | None:
         return self._fault_reason
+
+    @property
+    def fault_code(self) -> str | None:
+        """The latched fault's StopCode value (servo/stop_reason.py), for machines; None without one."""
+        return self._fault_code
 
     @property
     def history(self) -> list[Transition]:
@@ -109,7 +115,7 @@ class StateMachine:
                 self._log.append(record)
                 log.warning("further fault while latched on '%s': %s", self._fault_reason, reason)
             else:
-                self._fault_reason = reason
+                self._fault_reason, self._fault_code = reason, code
                 record = self._record(State.FAULT, reason, now, code)
             self._notify(record)
         return record
@@ -119,7 +125,7 @@ class StateMachine:
         with self._lock:
             if self._state is not State.FAULT:
                 raise TransitionError(f"nothing to reset: the daemon is {self._state}, not in fault")
-            self._fault_reason = None
+            self._fault_reason = self._fault_code = None
             record = self._record(State.IDLE, reason, now)
             self._notify(record)
         return record

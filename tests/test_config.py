@@ -349,18 +349,15 @@ def test_a_quoted_exponent_stays_a_string_and_an_overflowing_one_is_refused(tmp_
 
 
 @pytest.mark.parametrize(("path", "kind"), [("/dev/zero", "a character device"), ("/", "a directory")])
-def test_both_calibration_file_readers_refuse_a_device_or_a_folder(path, kind):
-    """The daemon's calibration file (calib/calibration_file.py) and the UVC driver's reader of OpenCV's
-    files go through the one bounded reader too: /dev/zero is not read until memory runs out."""
+def test_the_calibration_file_reader_refuses_a_device_or_a_folder(path, kind):
+    """The one calibration file reader (calib/calibration_file.py; the UVC driver is given its camera)
+    goes through the bounded reader: /dev/zero is not read until memory runs out."""
     from vservo.calib.calibration_file import load
-    from vservo.drivers.uvc import load_intrinsics
     from vservo.servo.errors import InputError
 
-    for read in (load, lambda p: load_intrinsics(p, 640, 480)):
-        with pytest.raises(InputError) as info:
-            read(path)
-        assert info.value.message in (f"{path}: calibration file is {kind}, not a file",
-                                      f"{path}: camera calibration file is {kind}, not a file")
+    with pytest.raises(InputError) as info:
+        load(path)
+    assert info.value.message == f"{path}: calibration file is {kind}, not a file"
 
 
 # --- issue 22 item 6: robot.frequency_hz is a rate the arm's controller streams at --------------------

@@ -61,6 +61,7 @@ class DaemonControl:
     def status(self) -> dict[str, Any]:
         recent = self.sm.history[-self._history:]
         return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
+                "fault_code": self.sm.fault_code,
                 "transitions": [{"t": t.t, "from": t.src.value, "to": t.dst.value, "reason": t.reason}
                                 for t in recent]}
 

@@ -39,9 +39,9 @@ def _pose(value: object) -> Array | None:
     """A config pose {translation_m, rotation_uthetadeg} as a 4x4 matrix."""
     if not isinstance(value, dict):
         return None
-    from vservo.daemon.config import PoseConfig
+    from vservo.servo.pose_setting import Pose
 
-    return PoseConfig(tuple(value["translation_m"]), tuple(value["rotation_uthetadeg"])).matrix()
+    return Pose(tuple(value["translation_m"]), tuple(value["rotation_uthetadeg"])).matrix()
 
 
 def run_title(recording: Recording) -> str:
