@@ -141,6 +141,19 @@ class LawConfig:
     params: dict[str, object] = setting(default_factory=dict, help="the law's own parameters "
                                         "(servo/laws/params.py)")
 
+    @classmethod
+    def json_schema_extra(cls) -> dict:
+        """law.params by law.name: each law's own parameters (servo/laws/params.py)."""
+        from vservo.servo.laws.params import LAW_PARAMS
+        from vservo.servo.schema import json_schema
+
+        rules = [{"if": {"properties": {"name": {"const": name}}, "required": ["name"]},
+                  "then": {"properties": {"params": json_schema(params)}}}
+                 for name, params in LAW_PARAMS.items()]
+        default = {"if": {"not": {"required": ["name"]}},
+                   "then": {"properties": {"params": json_schema(LAW_PARAMS[cls.name])}}}
+        return {"allOf": [*rules, default]}
+
     def problems(self) -> Iterator[tuple[str, str]]:
         """law.params are the law's declared parameters, each within its bounds."""
         yield from ((f"params.{key}", what) for key, what in param_errors(self.name, self.params))

@@ -18,10 +18,21 @@ def unit_of(key: str) -> str | None:
     return key_unit(key)
 
 
-def json_schema(cls: type = Config) -> dict:
-    """JSON Schema (draft 2020-12) of a cell config: types, bounds, vector lengths, choices, defaults, units
-    and help texts in the file's terms (servo/schema.py); unknown keys are refused, as the loader does."""
-    return schema.json_schema(cls, title="vservo cell config" if cls is Config else None)
+def file_kinds() -> dict[str, tuple[type, str]]:
+    """The kinds of file vservo reads through servo/schema.py: (settings class, title) by name."""
+    from vservo.daemon.board_config import BoardConfig
+    from vservo.sim_backends.scenario import ScenarioFile
+
+    return {"config": (Config, "vservo cell config"), "scenario": (ScenarioFile, "vservo scenario"),
+            "board": (BoardConfig, "vservo board of markers")}
+
+
+def json_schema(kind: str = "config") -> dict:
+    """JSON Schema (draft 2020-12) of a cell config (or a scenario, or a board file): types, bounds, vector
+    lengths, choices, defaults, units and help texts in the file's terms (servo/schema.py); unknown keys
+    are refused, as the loader does."""
+    cls, title = file_kinds()[kind]
+    return schema.json_schema(cls, title=title)
 
 
 def effective(config: Config) -> dict:

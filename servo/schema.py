@@ -331,6 +331,10 @@ def _schema_of(tp: Any, meta: Mapping[str, Any]) -> dict:
                           ("lt", "exclusiveMaximum")):
             if meta.get(key) is not None:
                 out[name] = meta[key]
+        if "minimum" not in out and "exclusiveMinimum" not in out:
+            out["minimum"] = -MAX_MAGNITUDE
+        if "maximum" not in out and "exclusiveMaximum" not in out:
+            out["maximum"] = MAX_MAGNITUDE
         return out
     if tp is str:
         return {"type": "string", **({"enum": list(meta["choices"])} if meta.get("choices") else {})}

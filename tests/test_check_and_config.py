@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from vservo.daemon.check import check_token
-from vservo.daemon.config import Config, load_config
+from vservo.daemon.config import load_config
 from vservo.daemon.config_tools import json_schema, unit_of
 
 REPO = Path(__file__).resolve().parents[1]
@@ -159,7 +159,7 @@ def _validate(schema: dict, data, path: str = "") -> None:
 def test_config_schema_accepts_the_shipped_configs_and_refuses_a_bad_one():
     proc, _ = vservo("config", "schema")
     schema = json.loads(proc.stdout)
-    assert proc.returncode == 0 and schema == json.loads(json.dumps(json_schema(Config)))
+    assert proc.returncode == 0 and schema == json.loads(json.dumps(json_schema("config")))
     for name in ("sim.yaml", "cell-example.yaml"):
         _validate(schema, yaml.safe_load((REPO / "config" / name).read_text()))
     bad = yaml.safe_load((REPO / "config" / "sim.yaml").read_text())

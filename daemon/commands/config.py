@@ -13,7 +13,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="`schema` prints the JSON Schema of a cell config (for editors); "
                                    "`show` prints the effective config (defaults, file, --set) with units.")
     csub = p.add_subparsers(dest="config_command", metavar="SUBCOMMAND", required=True)
-    s = csub.add_parser("schema", help="print the config's JSON Schema")
+    s = csub.add_parser("schema", help="print the JSON Schema of a config (or a scenario or board file)")
+    s.add_argument("--of", choices=("config", "scenario", "board"), default="config",
+                   help="the kind of file (default: a cell config)")
     s.set_defaults(func=schema)
     sh = csub.add_parser("show", help="print the effective config with units")
     sh.add_argument("--config", required=True, help="cell config YAML")
@@ -25,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def schema(args: argparse.Namespace) -> int:
     from vservo.daemon.config_tools import json_schema
 
-    print(json.dumps(json_schema(), indent=2), flush=True)
+    print(json.dumps(json_schema(args.of), indent=2), flush=True)
     return 0
 
 
