@@ -1,4 +1,4 @@
-"""Soak benchmark (issue 4, item 8): random goals in simulation for N minutes; prints limit violations,
+"""Soak benchmark: random goals in simulation for N minutes; prints limit violations,
 faults, memory growth and loop-time p99. The same as `vservo bench soak`.
 Run: .venv/bin/python bench/soak.py --minutes 30 [--json]"""
 

@@ -1,4 +1,4 @@
-"""CMM-style calibration (issue 6): the arm plays the coordinate measuring machine of the source paper
+"""CMM-style calibration: the arm plays the coordinate measuring machine of the source paper
 (000_95bdf1f8cc59db75.txt, tail and Table III; docs/facts/calibration-notes.md).
 
 Modules, one job each:

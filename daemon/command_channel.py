@@ -2,7 +2,7 @@
 
 ur-rtde's speedL repeats the last twist forever (docs/facts/ur-rtde-facts.md), so a stalled camera or
 detector must never leave a twist latched: when no fresh command went out for `command_timeout_s`, the
-keep-alive stops the arm and records why (the pure rule is daemon/safety/watchdogs.py CommandTimeout).
+keep-alive stops the arm and records why (the pure rule is servo/safety/watchdogs.py CommandTimeout).
 Between commands it kicks the controller's RTDE watchdog, so only the death or hang of the whole process
 (or of this thread) trips that watchdog; a slow or stalled loop is caught by the command timeout instead.
 

@@ -82,7 +82,7 @@ def controller_refusal(state: RobotState) -> StopReason | None:
 
 @dataclass
 class LoopGuards:
-    """The loop's watchdogs (daemon/safety/watchdogs.py), fresh for every run. Frame age and frame
+    """The loop's watchdogs (servo/safety/watchdogs.py), fresh for every run. Frame age and frame
     interval are judged inside the pipeline (daemon/pipeline.py), so that replay decides the same."""
 
     state_freshness: RobotStateFreshness
@@ -381,7 +381,7 @@ class ServoLoop:
                                              "message": reason.message})
 
     def _record(self, frame: Frame, state: RobotState, now: float, result: TickResult) -> None:
-        """One tick on the recorder's channels, the frame first (daemon/recording/channels.py)."""
+        """One tick on the recorder's channels, the frame first (drivers/recording/channels.py)."""
         t = frame.t_capture
         self.tap(ch.FRAME, t, frame)
         tick: dict[str, object] = {"now": now, "frame_seq": frame.seq}

@@ -103,7 +103,7 @@ def depth_all_nan(depth_m: Array, points_px: Array, window: int = 2) -> bool:
 
 
 def observation_finite(obs: Observation) -> bool:
-    """Every number the law would read is finite (issue 9 item 2: NaN depths reached pinv)."""
+    """Every number the law would read is finite (NaN depths reached pinv)."""
     parts = [obs.points_px] + [a for a in (obs.depths_m, obs.X_CT) if a is not None]
     parts += [obs.stereo.points_px] if obs.stereo is not None else []
     return all(all_finite(np.asarray(a, dtype=float)) for a in parts)

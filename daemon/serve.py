@@ -1,4 +1,4 @@
-"""The service (issue 4, items 1, 5, 6): one cell kept connected, servo runs started and stopped through
+"""The service: one cell kept connected, servo runs started and stopped through
 the control API, the state machine latching faults until an operator reset, and the systemd lifecycle.
 
 The robot is behind the supervised link (drivers/robot_link/): the ur-rtde control client runs in a child

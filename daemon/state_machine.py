@@ -1,4 +1,4 @@
-"""The daemon's states (issue 4, item 1): IDLE → CONNECTING → READY → SERVOING → CONVERGED / HOLDING,
+"""The daemon's states: IDLE → CONNECTING → READY → SERVOING → CONVERGED / HOLDING,
 and FAULT, latched with its reason until an explicit reset. Every transition is logged and kept with its
 time and reason; listeners (the recorder, the metrics) see each one. Thread-safe: the servo loop, the
 keep-alive and the control API all move it."""

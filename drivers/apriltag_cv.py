@@ -3,10 +3,10 @@
 Corners come out in our convention (drivers/tag_conventions.py): OpenCV's pixel-centre convention and
 corner order. `corner_refine`:
 - `"edges"` (default): cv2's CORNER_REFINE_SUBPIX, then each corner re-made as the intersection of lines
-  fitted to the four outer border edges (`refine_corners_on_edges`): 0.005 px mean RMS on rendered tags
-  at 640x480 where cornerSubPix alone gives 0.21 px (bench/bench_render_detect.py), for about 0.2 ms more;
-- `"subpix"`: cornerSubPix only (1.5 ms at 640x480, docs/facts/sim-vision-notes.md);
-- `"apriltag"`: cv2's AprilTag refinement (12 ms), which reports +0.5 px, corrected in tag_conventions.
+  fitted to the four outer border edges (`refine_corners_on_edges`): far more precise than cornerSubPix
+  alone on rendered tags, for little more time (bench/bench_render_detect.py prints both);
+- `"subpix"`: cornerSubPix only (docs/facts/sim-vision-notes.md);
+- `"apriltag"`: cv2's AprilTag refinement (slower), which reports +0.5 px, corrected in tag_conventions.
 The pose X_CT comes from `cv2.solvePnPGeneric` with `SOLVEPNP_IPPE_SQUARE`; both solutions of the
 planar ambiguity are kept, best (lowest reprojection error) first, because fronto-parallel views flip
 between them (sim-vision-notes.md).
@@ -246,8 +246,8 @@ def tag_poses_CT(
 ) -> tuple[list[Array], list[float]]:
     """Both IPPE solutions X_CT for our-convention corners, best first, with their reprojection errors
     (RMS corner distance, px). Only finite solutions count: IPPE_SQUARE returns NaN poses and errors
-    for some fronto-parallel tags centred on the principal point (about 1 rendered view in 30 between
-    0.25 and 0.45 m, issue 9 item 2); SQPNP (one solution) stands in then. Empty when neither gives a
+    for some fronto-parallel tags centred on the principal point (some views between 0.25 and 0.45 m);
+    SQPNP (one solution) stands in then. Empty when neither gives a
     finite pose: the detection has no pose (ArucoTagDetector drops it)."""
     corners = np.asarray(corners, dtype=float)
     if not np.all(np.isfinite(corners)):

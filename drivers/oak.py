@@ -34,7 +34,7 @@ os.environ.setdefault("DEPTHAI_LEVEL", "off")  # no USB warning at import (sim-v
 
 FAMILIES = {"36h11": "TAG_36H11", "36h10": "TAG_36H10", "25h9": "TAG_25H9", "16h5": "TAG_16H5"}
 # the OV9282 global-shutter mono cameras on CAM_B/CAM_C: their modes and top rates on RVC2 devices
-# (docs.luxonis.com/hardware/sensors/OV9282): 1280x800 at 120 fps is the fast loop's camera (issue 12)
+# (docs.luxonis.com/hardware/sensors/OV9282): 1280x800 at 120 fps is the fast loop's camera
 MONO_SOCKETS = ("CAM_B", "CAM_C")
 MONO_MAX_FPS = {(1280, 800): 129.0, (1280, 720): 143.0, (640, 400): 255.0}
 

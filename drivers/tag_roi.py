@@ -1,4 +1,4 @@
-"""ROI tracking around a tag detector (issue 12, item 3): after a detection, the next frame is searched
+"""ROI tracking around a tag detector: after a detection, the next frame is searched
 only in a window around where the tag is predicted to be; the full frame is searched when the tag was
 not seen on the last frame or when the window's result fails the checks.
 

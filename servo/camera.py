@@ -64,8 +64,8 @@ class PinholeCamera:
         )
 
     def _distortion(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
-        """(radial factor, tangential dx, dy) of OpenCV's model at undistorted (x, y), floats or arrays.
-        (Written term by term as before the fast core, so results stay bit for bit.)"""
+        """(radial factor, tangential dx, dy) of OpenCV's model at undistorted (x, y), floats or arrays,
+        term by term (the order of the operations fixes the result's last bits)."""
         k1, k2, p1, p2, k3 = self._coeffs
         r2 = x * x + y * y
         # r2 * r2 is numpy's r2**2 (a square) for floats too (float pow() may differ in the last bit)
@@ -174,7 +174,7 @@ class PinholeCamera:
 
     @staticmethod
     def from_fovy(width: int, height: int, fovy_rad: float) -> PinholeCamera:
-        """The camera MuJoCo renders for a `fovy` camera (docs/sim-vision-notes: fx = fy,
+        """The camera MuJoCo renders for a `fovy` camera (docs/facts/sim-vision-notes.md: fx = fy,
         principal point at the image centre in the pixel-centre convention)."""
         fy = (height / 2.0) / np.tan(fovy_rad / 2.0)
         return PinholeCamera(fy, fy, width / 2.0 - 0.5, height / 2.0 - 0.5, width, height)

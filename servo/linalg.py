@@ -35,7 +35,7 @@ def all_finite(a: Array) -> bool:
 
 def _fast(gufunc: Callable[..., object] | None, A: object) -> bool:
     """Whether A may go to the gufunc: a 2-D float64 array with only finite entries (its sum is finite).
-    Anything else goes through np.linalg, which raises LinAlgError on NaN or inf as before."""
+    Anything else goes through np.linalg, which raises LinAlgError on NaN or inf."""
     return (gufunc is not None and isinstance(A, np.ndarray) and A.dtype == np.float64 and A.ndim == 2
             and math.isfinite(float(np.add.reduce(A, axis=None))))
 

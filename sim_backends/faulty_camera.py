@@ -1,4 +1,4 @@
-"""A Camera that misbehaves on request, at the hardware boundary (issue 4, item 7): wraps any Camera
+"""A Camera that misbehaves on request, at the hardware boundary: wraps any Camera
 (the rendered SimCamera in the fault suite) and, once a fault is injected, stalls, drops its frame rate,
 shows an occluded view or delivers a depth image that is NaN everywhere. Thread-safe: the fault suite
 injects from another thread while the servo loop reads."""

@@ -1,4 +1,4 @@
-"""The free-running simulated camera in a process of its own (issue 12 item 4), like a real camera: a
+"""The free-running simulated camera in a process of its own, like a real camera: a
 device that exposes on its own clock whatever the host is doing.
 
 In one process, the loop and the renderer share the GIL and two cores: beside a busy loop thread a 3 ms

@@ -12,7 +12,7 @@ Two timings (`timing`): "on-demand" renders when `read` is called, at most at `r
 handed an old frame, and a slow loop slows the camera down instead of dropping frames); "free-running"
 renders on the camera's own clock, frame k at t0 + k/rate_hz whatever the reader does, like the OAK or a
 UVC camera: `read` returns the newest frame not yet handed out, and frames the reader was too busy to
-take are dropped (gaps in Frame.seq) — the loop then runs on every fresh frame (issue 12 item 4).
+take are dropped (gaps in Frame.seq) — the loop then runs on every fresh frame.
 
 The renderer (0.2–0.8 s to create) is made once, on the first frame, and all MuJoCo work runs in one
 worker thread owned by the camera: an EGL context can be current in one thread only (another thread's

@@ -1,4 +1,4 @@
-"""The control API server (issue 4, item 6): stdlib ThreadingHTTPServer on 127.0.0.1 (or a unix
+"""The control API server: stdlib ThreadingHTTPServer on 127.0.0.1 (or a unix
 socket), bearer token on every endpoint, JSON in and out.
 
 GET  /status  /health (503 in FAULT)  /metrics (Prometheus text)

@@ -178,7 +178,7 @@ class Wrappers:
     camera: Callable[[Camera], Camera] | None = None
     detector: Callable[[Detector], Detector] | None = None
     # builds the robot (not connected); default: the supervised link (drivers/robot_link/proxy.py), whose
-    # child process feeds the RTDE watchdog whatever this process does (issue 9 item 1)
+    # child process feeds the RTDE watchdog whatever this process does
     robot: Callable[[Config], Robot] | None = None
 
 

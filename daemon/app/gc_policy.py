@@ -1,10 +1,11 @@
 """Keeping the cyclic garbage collector's long pauses out of the servo loop.
 
 A full (generation-2) collection walks every tracked object of the process: with numpy, OpenCV, MuJoCo
-and ur-rtde loaded that held the GIL for 65–157 ms (issue 9), longer than the RTDE watchdog's 100 ms.
+and ur-rtde loaded that can hold the GIL for longer than the RTDE watchdog's 100 ms
+(bench/bench_gil_pause.py measures it).
 The start-up heap lives as long as the process, so it is frozen (gc.freeze: moved to the permanent
 generation, which no collection walks) when the cell is open and before the robot connects (the one
-full collection that walks it, 240 ms measured under load, runs before the RTDE watchdog is armed).
+full collection that walks it runs before the RTDE watchdog is armed).
 Full collections are made rare while the loop runs; young collections (generations 0 and 1) walk only
 recent objects and stay short. Between runs a full collection walks only what is not frozen."""
 

@@ -1,4 +1,4 @@
-"""`vservo calib capture | intrinsics | handeye`: CMM-style calibration (issue 6; calib/)."""
+"""`vservo calib capture | intrinsics | handeye`: CMM-style calibration (calib/)."""
 
 from __future__ import annotations
 

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, args.overrides)
     # the robot is behind the supervised link (the cell's default), as in `vservo serve`: its child
-    # process feeds the RTDE watchdog, so no pause of this process can stop the program (issue 9 item 1)
+    # process feeds the RTDE watchdog, so no pause of this process can stop the program
     with StopSignals() as signals:  # SIGTERM and SIGINT end the loop, which stops the arm first
         summary = run_once(config, signals.event, record=args.record, live_view=args.live_view)
     print(json.dumps(summary.to_json()) if args.json else format_summary(summary), flush=True)

@@ -1,5 +1,5 @@
 """The service's life around the servo loop: READY once the cell is up, WATCHDOG while the loop ticks,
-STOPPING then a safe stop of the arm on SIGTERM/SIGINT, and exit 0 (issue 4, item 5)."""
+STOPPING then a safe stop of the arm on SIGTERM/SIGINT, and exit 0."""
 
 from __future__ import annotations
 

@@ -1,2 +1,2 @@
 """The supervised robot link: the ur-rtde control client in a child process, an independent stop path
-(dashboard `stop`) and a separate receive interface that confirms standstill (issue 4, item 4)."""
+(dashboard `stop`) and a separate receive interface that confirms standstill."""

@@ -6,13 +6,13 @@ ur-rtde-facts.md). It answers one request at a time over a multiprocessing pipe 
   re-upload its script without the RTDE watchdog and may resend the last command): "robot-link-lost";
 - stops the arm and exits the moment its parent dies (PR_SET_PDEATHSIG, a getppid watcher, pipe EOF),
   through the dashboard `stop` (safe while the control client may be mid-call) and then speedStop;
-- feeds the controller's RTDE watchdog itself, from a thread of its own (issue 9 item 1: a pause of the
+- feeds the controller's RTDE watchdog itself, from a thread of its own (a pause of the
   parent's interpreter, a full garbage collection holding its GIL for 150 ms, must not stop the
   program). Every request from the parent is a heartbeat (its command channel sends one every 10 ms).
   A parent silent for `brake_after_s` (its command timeout) gets the arm braked to rest from here, so a
   latched twist never outlives that; silent for `heartbeat_deadline_s`, the child stops feeding and the
   controller's watchdog ends the program: a parent that hangs cannot keep the arm enabled.
-- watches the controller's timestamp from the same thread, every 10 ms (issue 9): a stream frozen for
+- watches the controller's timestamp from the same thread, every 10 ms: a stream frozen for
   `state_stale_after_s` (the loop's own limit, servo/safety/watchdogs.py, plus half the frame period by
   which the loop's tick-time check is late on average: proxy.supervised_robot) gets the arm braked from
   here, whatever the parent's ticks do, and the link refuses motion

@@ -209,9 +209,9 @@ def supervised_robot(config) -> SupervisedRobot:
     child brakes the arm when this process is silent for its command timeout, or when the controller's
     timestamp stands still for the loop's limit plus half a frame period. The loop judges at its ticks, so
     it fires at its limit plus up to one period (half a period on average), then takes the dashboard stop
-    (~20 ms); the child, checking every 10 ms, bounds the reaction to limit + P/2 + 10 ms + one speedL
-    (~130 ms at 30 Hz, within the 167 ms the fault suite allows) and stays out of the way of a short stall
-    of a loaded host that the loop would mostly let go on."""
+    (about 20 ms); the child, checking every 10 ms, bounds the reaction to limit + P/2 + 10 ms + one
+    speedL, within the fault suite's bound (sim_backends/harness/faults/suite.py), and stays out of the
+    way of a short stall of a loaded host that the loop would mostly let go on."""
     rc = config.robot
     period = 1.0 / config.camera.rate_hz
     return SupervisedRobot(rc.host, frequency=rc.frequency_hz, watchdog_hz=rc.watchdog_hz,

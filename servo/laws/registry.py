@@ -29,7 +29,7 @@ _FACTORIES: dict[str, Callable[..., ControlLaw]] = {
     "partitioned-nopotential": lambda **p: PartitionedIBVS(potential=False, **p),
 }
 
-# the laws of issue 3, in the order `vservo bench scenarios` runs them
+# the laws, in the order `vservo bench scenarios` runs them
 LAW_NAMES: tuple[str, ...] = (
     "ibvs", "ibvs-desired", "ibvs-mean", "partitioned", "depth2d", "disparity", "points3d", "pose", "pbvs",
     "planned",

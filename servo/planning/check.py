@@ -1,4 +1,4 @@
-"""A plan checked against the cell's safety limits before the arm moves (issue 11): along the planned joint
+"""A plan checked against the cell's safety limits before the arm moves: along the planned joint
 path, the TCP stays in the workspace box, every joint stays `joint_margin_rad` inside its limits and the
 Jacobian's condition number stays below `singularity_stop` (the safety filter's measures, so that the
 filter would not have to stop the arm on the way). A violation raises PlanningError naming the waypoint."""

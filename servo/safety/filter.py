@@ -1,4 +1,4 @@
-"""The safety filter between the control law and the robot (issue 4, item 2).
+"""The safety filter between the control law and the robot.
 
 `safety_step(limits, state, V_B, robot_state, now)` is pure: the same inputs and explicit FilterState give
 the same SafetyResult and next state; `SafetyFilter` only holds that state between ticks.

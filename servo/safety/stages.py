@@ -58,8 +58,8 @@ def allowed_rate_toward_bound(x: Array, rate: Array, lo: Array, hi: Array, tau: 
 
 def bound_scale(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> float:
     """Largest s in [0, 1] such that every coordinate moving toward a bound keeps x + s·rate·tau inside
-    it (coordinates already past the bound they move toward give s = 0); the prediction q + J⁺V·dt of
-    issue 4 over the horizon tau."""
+    it (coordinates already past the bound they move toward give s = 0); the prediction q + J⁺V·dt over
+    the horizon tau."""
     return _min_ratio_cap([abs(v) for v in _floats(rate)], _allowed(x, rate, lo, hi, tau))
 
 

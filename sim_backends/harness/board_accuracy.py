@@ -1,4 +1,4 @@
-"""Pose accuracy of a board against one tag on rendered frames (issue 15): the same random views, the
+"""Pose accuracy of a board against one tag on rendered frames: the same random views, the
 same sensor noise, the real detector; one tag's pose from its best IPPE solution, the board's from one
 PnP over all its markers (drivers/board_pose.py). Errors against the renderer's ground truth."""
 

@@ -329,7 +329,7 @@ def planner_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("planner:spline-eval", lambda: trajectory.at(float(next(times))))
 
 
-# the fast loop of issue 12 item 4: a camera on its own clock at 120 Hz, the ROI tracker
+# the fast loop: a camera on its own clock at 120 Hz, the ROI tracker
 FAST_CELL = ["camera.rate_hz=120", "sim.camera_timing=free-running", "camera.roi_tracking=true"]
 
 

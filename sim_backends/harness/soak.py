@@ -1,4 +1,4 @@
-"""Soak run (issue 4, item 8): random goals on the simulated cell for N minutes, one servo run after the
+"""Soak run: random goals on the simulated cell for N minutes, one servo run after the
 other on one connected cell, audited tick by tick against the safety limits by an independent check
 (LimitAudit: not the filter's own code), with the process's memory and the loop's timing.
 

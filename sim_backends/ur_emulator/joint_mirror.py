@@ -1,7 +1,7 @@
 """The emulated arm's joint angles in shared memory, for the simulated camera (sim-only, like the sim
 channel): the emulator writes them at every controller period, a camera process reads them with no
 request, no socket and no wait on the emulator's threads (a sim-channel `state` request costs both
-processes a wake-up and 0.6 ms median, 4 ms p99 on a loaded 2-core host, at every frame).
+processes a wake-up at every frame).
 
 The file (/dev/shm) holds the number of the newest write and two slots that writes alternate between,
 each with the number of the write in it (-1 while written), the host-monotonic time of the write, the

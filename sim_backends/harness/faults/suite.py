@@ -73,9 +73,9 @@ EARLY_END = "run ended before the fault"
 def overrun_delay_s(rate_hz: float, command_timeout_s: float) -> float:
     """The processing time the loop-overrun fault adds to each tick: just over the loop's overrun budget
     (3 periods, daemon/loop.py LoopGuards), which the sleep alone exceeds, so every tick overruns. The
-    rest of the tick (render, detection, command: 10-25 ms at 320x240) comes on top and must stay under
-    the pipeline's frame-interval limit (4 periods, 133 ms at 30 Hz), or the run would end on late frames
-    before five overruns in a row end it (115 ms left as little as -2 ms of headroom there)."""
+    rest of the tick (render, detection, command) comes on top and must stay under the pipeline's
+    frame-interval limit (4 periods), or the run would end on late frames before five overruns in a row
+    end it: the delay is the budget plus 3 ms, no more."""
     return LoopGuards.for_rate(rate_hz, command_timeout_s).overrun.budget_s + 0.003
 
 
