@@ -1,9 +1,9 @@
 # A real cell: UR5e e-Series with a Luxonis OAK on the flange. Copy to /etc/vservo/cell.yaml and edit.
-# Before the first run: `vservo check --config /etc/vservo/cell.yaml`, calibrate (README "Calibration") and walk through the hardware acceptance checklist.
+# Before the first run: `vservo check --config /etc/vservo/cell.yaml`, calibrate (docs/calibration.md) and walk through the hardware acceptance checklist.
 
 robot:
   host: 192.168.1.10       # the controller's address (remote control enabled on the pendant)
-  model: ur5e              # the arm (ur_type, README "Robot models"); a controller that is another is refused
+  model: ur5e              # the arm (ur_type, docs/robot-models.md); a controller that is another is refused
   frequency_hz: -1
   watchdog_hz: 10          # the controller stops the arm 100 ms after the daemon goes silent
   connect_timeout_s: 5
@@ -23,7 +23,7 @@ target:
   family: 36h11            # AprilTag 36h11 | 36h10 | 25h9 | 16h5, or aruco_4x4_50 ... aruco_original
   tag_id: 3
   tag_size_m: 0.080
-  # board: board_2x2.yaml  # several markers instead (a board file beside this one; README "Targets")
+  # board: board_2x2.yaml  # several markers instead (a board file beside this one; docs/targets.md)
 
 goal:
   camera_in_target:

@@ -1,6 +1,6 @@
 # vservo demo cell: a simulated UR5e (our UR controller emulator on 127.0.0.1, spoken to by the real
 # ur-rtde client) with an eye-in-hand camera rendered by MuJoCo, servoing onto AprilTag 36h11 id 0.
-# Units: metres, seconds, degrees (converted to SI on load). Every key is documented in README.md.
+# Units: metres, seconds, degrees (converted to SI on load). Every key is documented in docs/configuration.md.
 
 robot:
   host: 127.0.0.1          # the emulator listens here (29999 dashboard, 30003 script, 30004 RTDE)

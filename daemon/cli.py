@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
@@ -110,6 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vservo: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`vservo config schema | head`): nothing to report
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # as a process ended by SIGPIPE
     except Exception as exc:  # last resort: still one line, never a traceback
         if args.debug:
             raise

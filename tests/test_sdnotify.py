@@ -131,7 +131,7 @@ def unit_settings() -> dict[str, str]:
     return settings
 
 
-PRODUCTION_VSERVO = "/opt/vservo/venv/bin/vservo"  # README.md, "Production install"
+PRODUCTION_VSERVO = "/opt/vservo/venv/bin/vservo"  # docs/service.md, "Production install"
 
 
 def test_unit_execstart_is_the_installed_entry_point_with_arguments_serve_accepts() -> None:
