@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from vservo.sim_backends.ur_emulator.emulator import Emulator
+from vservo.sim_backends.ur_emulator.emulator import Emulator, EmulatorOptions
 from vservo.sim_backends.ur_emulator.link import wait_until
 from vservo.sim_backends.ur_emulator.rtde_watchdog import RtdeWatchdog
 
@@ -117,7 +117,7 @@ class RawClient:
 def cell():
     """A playing control script with its watchdog armed at 10 Hz by the client (setWatchdog, then the
     clear command), and the emulator's side of the client's socket, to stall."""
-    emu = Emulator(HOST)
+    emu = Emulator(EmulatorOptions(HOST))
     served: list[StallingSocket] = []
     serve = emu.rtde.server.handler
 

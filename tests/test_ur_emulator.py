@@ -368,7 +368,7 @@ def rx_side(side):
 
 
 def test_two_emulators_side_by_side(robot, emu, side, rx_side):
-    np.testing.assert_allclose(rx_side.getActualQ(), SIDE_Q, atol=1e-9)  # --initial-q-deg honoured
+    np.testing.assert_allclose(rx_side.getActualQ(), SIDE_Q, atol=1e-9)  # --initial-q honoured
     c = rtde_control.RTDEControlInterface(HOST_SIDE)
     try:
         assert c.speedL([0, 0.03, 0, 0, 0, 0], 1.0, 0.0)

@@ -13,11 +13,9 @@ import signal
 import sys
 import threading
 
-import numpy as np
-
 from vservo.drivers.child_lifetime import raise_priority
 from vservo.servo.errors import VservoError
-from vservo.sim_backends.ur_emulator.emulator import Emulator
+from vservo.sim_backends.ur_emulator.emulator import Emulator, EmulatorOptions
 from vservo.sim_backends.ur_emulator.profiles import PROFILES
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
@@ -36,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the emulated arm (ur_type), e.g. ur10e (default: ur5e, or ur5 with --profile cb3)")
     p.add_argument("--tcp-offset", type=float, nargs=6, metavar="P",
                    help="TCP offset as a UR pose: x y z (m) rx ry rz (rotation vector, rad)")
-    p.add_argument("--initial-q-deg", type=float, nargs=6, metavar="Q", help="initial joint angles (deg)")
+    p.add_argument("--initial-q", type=float, nargs=6, metavar="Q", help="initial joint angles (rad)")
     p.add_argument("--sim-port", type=int, default=SIM_PORT, help="sim channel port (JSON lines)")
     p.add_argument(
         "--unlock-delay",
@@ -67,10 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
-    q0 = None if args.initial_q_deg is None else np.radians(args.initial_q_deg)
     try:
-        emulator = Emulator(args.host, args.profile, q0, args.sim_port, args.unlock_delay, args.model,
-                            args.tcp_offset)
+        emulator = Emulator(EmulatorOptions.from_args(args))
         emulator.start()
     except (VservoError, ValueError) as exc:
         print(f"ur-emulator: error: {exc}", file=sys.stderr)

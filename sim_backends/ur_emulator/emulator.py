@@ -6,9 +6,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import ur_pose_to_matrix
@@ -29,17 +29,54 @@ DEFAULT_Q = np.radians([0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
 MAX_CATCH_UP = 25  # periods run back to back after a stall before controller time gives up on wall time
 
 
+@dataclass(frozen=True)
+class EmulatorOptions:
+    """What an emulator is started with: its address, the controller generation (default: the arm's), the
+    arm (default: the generation's UR5), the controller's TCP offset (a UR pose: x y z m, rotation vector
+    rad), the start joints (rad), the sim channel's port and the protective stop's unlock delay (s).
+    One object for the emulator, its command line (argv, from_args) and the process that starts it."""
+
+    host: str
+    profile: str | None = None
+    initial_q: tuple[float, ...] | None = None
+    sim_port: int = SIM_PORT
+    unlock_delay: float = 5.0
+    model: str | None = None
+    tcp_offset: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("initial_q", "tcp_offset"):
+            value = getattr(self, name)
+            if value is not None:
+                floats = tuple(float(v) for v in np.asarray(value, dtype=float).ravel())
+                object.__setattr__(self, name, floats)
+
+    def argv(self) -> list[str]:
+        """The command line `python -m vservo.sim_backends.ur_emulator` takes for these options."""
+        args = ["--host", self.host, "--sim-port", str(self.sim_port), "--unlock-delay",
+                repr(float(self.unlock_delay))]
+        if self.profile is not None:
+            args += ["--profile", self.profile]
+        if self.model is not None:
+            args += ["--model", self.model]
+        if self.tcp_offset is not None:
+            args += ["--tcp-offset", *map(repr, self.tcp_offset)]
+        if self.initial_q is not None:
+            args += ["--initial-q", *map(repr, self.initial_q)]
+        return args
+
+    @classmethod
+    def from_args(cls, args: object) -> EmulatorOptions:
+        """From the parsed command line (ur_emulator/__main__.py)."""
+        return cls(args.host, args.profile, args.initial_q, args.sim_port, args.unlock_delay,  # type: ignore[attr-defined]
+                   args.model, args.tcp_offset)  # type: ignore[attr-defined]
+
+
 class Emulator:
-    def __init__(
-        self,
-        host: str,
-        profile: str | None = None,
-        initial_q: ArrayLike | None = None,
-        sim_port: int = SIM_PORT,
-        unlock_delay: float = 5.0,
-        model: str | None = None,
-        tcp_offset: ArrayLike | None = None,
-    ) -> None:
+    def __init__(self, options: EmulatorOptions) -> None:
+        host, profile, initial_q = options.host, options.profile, options.initial_q
+        sim_port, unlock_delay, model, tcp_offset = (options.sim_port, options.unlock_delay, options.model,
+                                                     options.tcp_offset)
         # no model: the UR5 of the profile's generation (ur5e on e-Series, ur5 on CB3)
         arm = get_model(model or ("ur5" if profile == "cb3" else "ur5e"))
         profile = profile or arm.generation

@@ -14,12 +14,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vservo.drivers.child_command import module_command
 from vservo.servo.errors import HardwareError
+from vservo.sim_backends.ur_emulator.emulator import EmulatorOptions
 from vservo.sim_backends.ur_emulator.joint_mirror import JointMirror
 from vservo.sim_backends.ur_emulator.sim_channel import SIM_PORT
 
@@ -146,47 +148,20 @@ class EmulatorProcess:
 
     Logs go to `log_path` (a temporary file unless given)."""
 
-    def __init__(
-        self,
-        host: str,
-        profile: str | None = None,
-        initial_q: ArrayLike | None = None,
-        sim_port: int = SIM_PORT,
-        unlock_delay: float = 5.0,
-        log_path: str | os.PathLike[str] | None = None,
-        log_level: str = "INFO",
-        model: str | None = None,
-        tcp_offset: ArrayLike | None = None,
-    ) -> None:
-        self.host, self.profile, self.sim_port = host, profile, sim_port
-        self.args = module_command(
-            "vservo.sim_backends.ur_emulator",
-            "--host",
-            host,
-            "--sim-port",
-            str(sim_port),
-            "--unlock-delay",
-            str(unlock_delay),
-            "--log-level",
-            log_level,
-            "--parent-pid",
-            str(os.getpid()),
-        )
-        if profile is not None:
-            self.args += ["--profile", profile]
-        if model is not None:
-            self.args += ["--model", model]
-        if tcp_offset is not None:
-            self.args += ["--tcp-offset", *(f"{v:.12g}" for v in np.asarray(tcp_offset, dtype=float))]
-        if initial_q is not None:
-            self.args += ["--initial-q-deg", *(f"{v:.12g}" for v in np.degrees(np.asarray(initial_q, float)))]
+    def __init__(self, host: str, log_path: str | os.PathLike[str] | None = None, log_level: str = "INFO",
+                 **options: Any) -> None:
+        """`options`: the emulator's own (ur_emulator/emulator.py EmulatorOptions, but for the host)."""
+        self.options = EmulatorOptions(host, **options)
+        self.host, self.profile, self.sim_port = host, self.options.profile, self.options.sim_port
+        self.args = module_command("vservo.sim_backends.ur_emulator", *self.options.argv(), "--log-level",
+                                   log_level, "--parent-pid", str(os.getpid()))
         self._temp_log = log_path is None
         if log_path is None:
             fd, log_path = tempfile.mkstemp(prefix=f"ur-emulator-{host}-", suffix=".log")
             os.close(fd)
         self.log_path = Path(log_path)
         self.proc: subprocess.Popen[str] | None = None
-        self.link = EmulatorLink(host, sim_port)
+        self.link = EmulatorLink(host, self.sim_port)
 
     def start(self) -> EmulatorProcess:
         env = dict(os.environ)
