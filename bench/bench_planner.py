@@ -28,6 +28,7 @@ from unittest import mock
 
 import numpy as np
 
+from vservo.bench.perf import planner_case
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.features import point_interaction_px
 from vservo.servo.laws.planned import PlannedIBVS
@@ -36,7 +37,6 @@ from vservo.servo.planning.potentials import parameterisation_jacobian
 from vservo.servo.planning.trajectory import ImageTrajectory
 from vservo.servo.se3 import inv, transform_points
 from vservo.sim_backends import scenario
-from vservo.sim_backends.harness.perf import planner_case
 from vservo.sim_backends.scenario import (
     SCENARIO_DIR,
     RunConfig,

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from vservo.bench.perf import state
 from vservo.daemon.api.metrics import ServoMetrics
 from vservo.daemon.api.server import ControlServer
 from vservo.drivers.interfaces import RobotState
@@ -17,13 +18,6 @@ from vservo.servo import ur5e
 from vservo.servo.safety import SafetyFilter, SafetyLimits
 
 TOKEN = "bench-token-0123456789"
-
-
-def state(q: np.ndarray, p: np.ndarray | None = None) -> RobotState:
-    X = ur5e.fk(q)
-    if p is not None:
-        X[:3, 3] = p
-    return RobotState(q=q, qd=np.zeros(6), X_BE=X, V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
 
 
 def per_tick_us(rs: RobotState, V: np.ndarray, ticks: int) -> float:

@@ -26,6 +26,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 HARNESS = "vservo.sim_backends.harness"
+BENCH = "vservo.bench"  # like the harness: imports anything but the CLI; only the CLI and tests import it
 # the top of the daemon: argument parsing, which dispatches to the app layer and to the harness
 # (`vservo bench faults`, `vservo bench soak`); nothing else imports it
 CLI = ("vservo.daemon.cli", "vservo.daemon.commands")
@@ -40,7 +41,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                       "vservo.daemon", "vservo.config"),
 }
 SERVO_THIRD_PARTY = {"numpy", "scipy"}
-OUR_FOLDERS = {"servo", "drivers", "calib", "sim_backends", "daemon", "config", "vservo"}
+OUR_FOLDERS = {"servo", "drivers", "calib", "sim_backends", "daemon", "config", "vservo", "bench"}
 
 
 @functools.cache
@@ -91,14 +92,15 @@ def violation(importer: str, imported: str) -> str | None:
     cli = any(_within(importer, c) for c in CLI)
     if any(_within(imported, c) for c in CLI) and not cli:
         return "imports the CLI (only the CLI may: everything else calls the app layer, vservo.daemon.app)"
-    if _within(importer, HARNESS):
-        return None  # the harness imports anything but the CLI
+    if _within(importer, HARNESS) or _within(importer, BENCH):
+        return None  # the harness and the benchmarks import anything but the CLI
     layer = next(layer for layer in LAYERS if _within(importer, layer))
     if top == "vservo":
         if imported == "vservo.__version__":
             return None
-        if _within(imported, HARNESS) and not cli:
-            return "imports the harness (only the CLI commands, tests, bench and the harness itself may)"
+        if _within(imported, HARNESS) or _within(imported, BENCH):
+            return None if cli else ("imports the harness or a benchmark (only the CLI, tests, bench and the "
+                                     "harness may)")
         if not any(_within(imported, allowed) for allowed in LAYERS[layer]):
             return f"imports upward ({layer} may import {', '.join(LAYERS[layer])})"
         return None

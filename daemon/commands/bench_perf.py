@@ -1,5 +1,5 @@
 """`vservo bench perf`: per-stage median and p99 (µs) of the control step and its neighbours, each as a
-ratio to a plain-numpy IBVS step timed in the same run (sim_backends/harness/perf.py)."""
+ratio to a plain-numpy IBVS step timed in the same run (bench/perf.py)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
 
 
 def run_perf(args: argparse.Namespace) -> int:
-    from vservo.sim_backends.harness.perf import run
+    from vservo.bench.perf import run
 
     if args.calls < 10 or args.frames < 2 or not args.cell_seconds > 0:
         raise InputError("--calls must be at least 10, --frames at least 2, --cell-seconds positive")

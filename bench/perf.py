@@ -22,6 +22,7 @@ import numpy as np
 
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.robot_state import RobotState
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 
 if TYPE_CHECKING:
@@ -161,16 +162,19 @@ def law_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("law:ibvs:no-distortion", lambda: law.step(plain, goal))
 
 
+def state(q: np.ndarray, p: np.ndarray | None = None) -> RobotState:
+    """A UR5e's robot state at rest at joint angles q (rad), its TCP moved to p (m, in B) when given."""
+    from vservo.servo import ur5e
+
+    X = ur5e.fk(q)
+    if p is not None:
+        X[:3, 3] = p
+    return RobotState(q=q, qd=np.zeros(6), X_BE=X, V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
+
+
 def safety_stages(timer: Timer) -> Iterator[StageResult]:
     from vservo.servo import ur5e
-    from vservo.servo.robot_state import RobotState
     from vservo.servo.safety import SafetyFilter, SafetyLimits
-
-    def state(q: np.ndarray, p: np.ndarray | None = None) -> RobotState:
-        X = ur5e.fk(q)
-        if p is not None:
-            X[:3, 3] = p
-        return RobotState(q=q, qd=np.zeros(6), X_BE=X, V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
 
     home = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     near_wrist = np.r_[home[:4], 0.35, 0.0]  # cond(J) ≈ 23: the singularity slow-down acts
