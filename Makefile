@@ -10,7 +10,7 @@ PIP    := $(PY) -m pip --disable-pip-version-check
 LOCK   := requirements.lock
 PYTHON ?=
 
-.PHONY: setup lock demo test lint bench clean
+.PHONY: setup lock demo test lint typecheck bench clean
 
 setup:
 	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)' $(LOCK)
@@ -37,7 +37,12 @@ demo: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
-test: setup lint
+# mypy cannot follow the editable install's import hook (pyproject.toml maps servo/ to vservo.servo):
+# scripts/typecheck points it at a tree of links laid out as the installed package.
+typecheck: setup
+	bash scripts/typecheck $(VENV)/bin/mypy
+
+test: setup lint typecheck
 	$(PY) -m pytest -q tests
 
 bench: setup

@@ -9,6 +9,7 @@ and the pose in F_p are Cervera's (001 eqs. (4)–(6), (12)–(16), (21)–(25))
 from __future__ import annotations
 
 import math
+import typing
 from typing import Literal
 
 import numpy as np
@@ -52,13 +53,16 @@ def point_interaction_px(xy: ArrayLike, Z: ArrayLike, camera: PinholeCamera) -> 
 def interaction_at(L_current: Array | None, L_desired: Array | None, at: str) -> Array:
     """The interaction matrix used by the law: at the current or desired features, or their mean (only
     the one(s) `at` needs must be given)."""
+    if at not in INTERACTION_AT:
+        raise ValueError(f"interaction must be one of {INTERACTION_AT}, got {at!r}")
+    needed = {"current": (L_current,), "desired": (L_desired,), "mean": (L_current, L_desired)}[at]
+    if any(L is None for L in needed):
+        raise ValueError(f"the interaction at {at!r} needs its features' matrices")
     if at == "current":
-        return L_current
+        return typing.cast(Array, L_current)
     if at == "desired":
-        return L_desired
-    if at == "mean":
-        return 0.5 * (L_current + L_desired)
-    raise ValueError(f"interaction must be one of {INTERACTION_AT}, got {at!r}")
+        return typing.cast(Array, L_desired)
+    return 0.5 * (typing.cast(Array, L_current) + typing.cast(Array, L_desired))
 
 
 def ideal_pixels(points_px: ArrayLike, camera: PinholeCamera) -> tuple[Array, Array]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,7 +13,7 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-def _lapack(name: str) -> Callable[..., object] | None:
+def _lapack(name: str) -> Callable[..., Any] | None:
     """The gufunc np.linalg calls for a float64 SVD (LAPACK gesdd): `svd_s` for the thin (U, σ, Vᵀ),
     `svd` for σ alone; None when this numpy has no such name. Calling it directly skips np.linalg's type
     dispatch and error-state context (a third of an 8x6 SVD); the factorisation is the same call."""
@@ -33,17 +34,17 @@ def all_finite(a: Array) -> bool:
     return math.isfinite(float(np.add.reduce(a, axis=None))) or bool(np.isfinite(a).all())
 
 
-def _fast(gufunc: Callable[..., object] | None, A: object) -> bool:
-    """Whether A may go to the gufunc: a 2-D float64 array with only finite entries (its sum is finite).
-    Anything else goes through np.linalg, which raises LinAlgError on NaN or inf."""
-    return (gufunc is not None and isinstance(A, np.ndarray) and A.dtype == np.float64 and A.ndim == 2
+def _fast(A: object) -> bool:
+    """Whether A may go to a LAPACK gufunc: a 2-D float64 array with only finite entries (its sum is
+    finite). Anything else goes through np.linalg, which raises LinAlgError on NaN or inf."""
+    return (isinstance(A, np.ndarray) and A.dtype == np.float64 and A.ndim == 2
             and math.isfinite(float(np.add.reduce(A, axis=None))))
 
 
 def svd(A: Array) -> tuple[Array, Array, Array]:
     """(U, σ, Vᵀ), the thin SVD: np.linalg.svd(A, full_matrices=False), bit for bit."""
-    if _fast(_SVD_THIN, A):
-        U, sv, Vt = _SVD_THIN(A, signature="d->ddd")  # type: ignore[misc]
+    if _SVD_THIN is not None and _fast(A):
+        U, sv, Vt = _SVD_THIN(A, signature="d->ddd")
         if sv[0] == sv[0]:  # NaN: LAPACK did not converge; np.linalg.svd raises its LinAlgError
             return U, sv, Vt
     U, sv, Vt = np.linalg.svd(A, full_matrices=False)
@@ -52,11 +53,11 @@ def svd(A: Array) -> tuple[Array, Array, Array]:
 
 def singular_values(A: Array) -> Array:
     """σ of A, largest first: np.linalg.svd(A, compute_uv=False), bit for bit (what np.linalg.cond uses)."""
-    if _fast(_SVD_VALUES, A):
-        sv = _SVD_VALUES(A, signature="d->d")  # type: ignore[misc]
+    if _SVD_VALUES is not None and _fast(A):
+        sv = _SVD_VALUES(A, signature="d->d")
         if sv[0] == sv[0]:
             return sv
-    return np.linalg.svd(A, compute_uv=False)
+    return cast(Array, np.linalg.svd(A, compute_uv=False))
 
 
 def pinv_svd(A: Array, rcond: float = 1e-15) -> tuple[Array, Array]:

@@ -219,7 +219,7 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any]
         if value not in choices or isinstance(value, bool):
             raise _InvalidError(f"{shown(value)} is not one of {', '.join(map(str, choices))}")
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _load(tp, value, source, key, errors, si)
     if origin is tuple:
         if not isinstance(value, list | tuple):
@@ -256,11 +256,11 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any]
     if tp is str:
         if not isinstance(value, str):
             raise _InvalidError(f"expected a string, got {shown(value)}")
-        choices = meta.get("choices")
-        if choices and value not in choices:
+        allowed = meta.get("choices")
+        if allowed and value not in allowed:
             refuse = meta.get("refuse")
             raise _InvalidError(refuse(value) if refuse
-                                else f"{shown(value)} is not one of {', '.join(choices)}")
+                                else f"{shown(value)} is not one of {', '.join(allowed)}")
         return value
     raise TypeError(f"schema type {tp!r} for {key} is not supported")
 
@@ -308,7 +308,7 @@ def _schema_of(tp: Any, meta: Mapping[str, Any]) -> dict:
         return {"anyOf": [_schema_of(args[0], meta), {"type": "null"}]}
     if origin is Literal:
         return {"enum": list(get_args(tp))}
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return json_schema(tp)
     if origin is tuple:
         item = get_args(tp)[0]
@@ -371,7 +371,7 @@ def json_schema(cls: type, title: str | None = None) -> dict:
 
 def si_values(obj: object) -> dict:
     """A settings object as `load(..., si=True)` reads it back bit for bit: field names, SI values."""
-    out = {}
+    out: dict[str, Any] = {}
     for f in file_fields(type(obj)).values():
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value):
@@ -385,7 +385,7 @@ def si_values(obj: object) -> dict:
 
 def file_values(obj: object) -> dict:
     """A settings object as its file would give it: file keys, file units (for `config show`)."""
-    out = {}
+    out: dict[str, Any] = {}
     for key, f in file_fields(type(obj)).items():
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value):

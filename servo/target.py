@@ -73,8 +73,8 @@ class Board:
 
     def corners_T(self, ks: list[int] | None = None) -> Array:
         """(4k, 3) corners in T of the markers at board positions `ks` (default: all), 4 per marker."""
-        ks = range(len(self)) if ks is None else ks
-        return np.concatenate([self.marker_corners_T(k) for k in ks]) if len(ks) else np.zeros((0, 3))
+        which = list(range(len(self))) if ks is None else ks
+        return np.concatenate([self.marker_corners_T(k) for k in which]) if which else np.zeros((0, 3))
 
     def extent_m(self) -> float:
         """Largest distance between two corners of the board (its size, for tolerances)."""
@@ -140,7 +140,8 @@ def _nearby_pairs(corners: Array, tol_m: float) -> NDArray[np.int_]:
     return np.unique(np.concatenate(found), axis=0)
 
 
-def _coplanar_overlap(corners: Array, normals: Array, pairs: Array, tol_m: float) -> NDArray[np.bool_]:
+def _coplanar_overlap(corners: Array, normals: Array, pairs: NDArray[np.int_], tol_m: float
+                      ) -> NDArray[np.bool_]:
     """For each pair (i, j) of `pairs`: both markers lie in one plane (normals parallel, j's corners on
     i's plane) and their squares overlap by more than `tol_m`: no edge normal of either, in i's plane,
     separates them (the separating-axis test of two convex quadrilaterals; touching edges do not count)."""

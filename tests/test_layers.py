@@ -80,6 +80,10 @@ def imports_of(source: str, module: str, is_package: bool) -> list[tuple[int, st
     return found
 
 
+# _typeshed: the standard library's type stubs, for annotations under TYPE_CHECKING (DataclassInstance)
+STANDARD_LIBRARY = sys.stdlib_module_names | {"_typeshed"}
+
+
 def _within(name: str, package: str) -> bool:
     return name == package or name.startswith(package + ".")
 
@@ -104,7 +108,7 @@ def violation(importer: str, imported: str) -> str | None:
         if not any(_within(imported, allowed) for allowed in LAYERS[layer]):
             return f"imports upward ({layer} may import {', '.join(LAYERS[layer])})"
         return None
-    if layer == "vservo.servo" and top not in sys.stdlib_module_names and top not in SERVO_THIRD_PARTY:
+    if layer == "vservo.servo" and top not in STANDARD_LIBRARY and top not in SERVO_THIRD_PARTY:
         return f"the pure core imports {top!r} (only the standard library, numpy and scipy)"
     return None
 

@@ -33,7 +33,7 @@ def _model(name: str, generation: str, dashboard: str, d1: float, a2: float, a3:
            d5: float, d6: float, qd_deg: tuple[float, ...], endless_wrist_3: bool = False) -> URModel:
     q_max = _deg(360.0, 360.0, 180.0, 360.0, 360.0, 360.0)
     if endless_wrist_3:
-        q_max = (*q_max[:5], _INF)  # type: ignore[assignment]
+        q_max = (*q_max[:5], _INF)
     return URModel(name=name, generation=generation, dashboard_name=dashboard,
                    d=(d1, 0.0, 0.0, d4, d5, d6), a=(0.0, a2, a3, 0.0, 0.0, 0.0),
                    q_min=tuple(-v for v in q_max), q_max=q_max,  # type: ignore[arg-type]

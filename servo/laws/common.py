@@ -62,6 +62,8 @@ class GoalViews:
     @cached_property
     def L_px(self) -> Array:
         """(2N, 6) pixel interaction matrix at the desired features and depths (features.py)."""
+        if self.Z is None:
+            raise InputError("no goal depths: the interaction matrix at the desired features needs them")
         L = point_interaction(self.xy, self.Z, self.focal)
         L.flags.writeable = False
         return L

@@ -7,9 +7,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 from vservo.servo.errors import ConfigError, shown
 from vservo.servo.schema import file_fields, load, setting
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,7 @@ LAW_PARAMS: dict[str, type] = {
 }
 
 
-def given(params: object) -> dict[str, object]:
+def given(params: DataclassInstance) -> dict[str, object]:
     """The parameters a params object sets (null ones leave the law's default)."""
     return {f.name: getattr(params, f.name) for f in fields(params) if getattr(params, f.name) is not None}
 

@@ -72,7 +72,7 @@ class PartitionedIBVS(GainLaw):
     def _pair(self, uv: Array) -> tuple[int, int]:
         best = longest_segment(uv)
         current = segment_length(uv, self.pair) if self.pair is not None else 0.0
-        if segment_length(uv, best) > self.pair_hysteresis * current:
+        if self.pair is None or segment_length(uv, best) > self.pair_hysteresis * current:
             self.pair = best
         return self.pair
 

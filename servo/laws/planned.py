@@ -83,7 +83,7 @@ class PlannedIBVS(GainLaw):
         """A (re-)plan is needed at this observation: there is no plan yet, or the tracking error is over
         `replan_threshold_px` while tracking (counted as a re-plan). Raises PlanningError (reason
         `tracking`) when `max_replans` re-plans have been made. Does not advance the plan's clock."""
-        if self.plan is None:
+        if self.plan is None or self.trajectory is None:
             return True
         threshold = self.config.replan_threshold_px
         tau = self._tau(observation.t)
@@ -152,6 +152,7 @@ class PlannedIBVS(GainLaw):
         if self.plan_due(observation, goal):
             self.install(self.make_plan(observation, goal), observation.t)
         self._advance_clock(observation.t)
+        assert self.plan is not None  # installed above or earlier
         _, uv = ideal_pixels(observation.points_px, cam)
         s_star, ds_star, Z_star, tracking = self._desired(observation.t - self.t0, goal, cam)
         err = float(np.max(np.linalg.norm(uv - s_star, axis=1)))

@@ -163,28 +163,28 @@ def decompositions(H: ArrayLike, m_star: ArrayLike, m_now: ArrayLike) -> list[tu
     """The solutions (R, t_d, n*) of H = Rᵀ − Rᵀ t_d n*ᵀ (eq. (18)) that put every point in front of
     both cameras: of the four algebraic solutions of H = R' + t' nᵀ (Faugeras & Lustman [5], in the SVD
     form), those with n*ᵀ m* > 0 at every point (m_now ∝ H m_star)."""
-    H = np.asarray(H, dtype=float)
+    Hn: Array = np.asarray(H, dtype=float)
     ms, mn = homogeneous(np.asarray(m_star)[:, :2]), homogeneous(np.asarray(m_now)[:, :2])
-    H = H / np.linalg.svd(H, compute_uv=False)[1]
-    if np.any(np.einsum("ni,ij,nj->n", mn, H, ms) < 0):  # positive depth: m_nowᵀ H m_star > 0
-        H = -H
-    _, s2, Vt = np.linalg.svd(H.T @ H)
+    Hn = Hn / np.linalg.svd(Hn, compute_uv=False)[1]
+    if np.any(np.einsum("ni,ij,nj->n", mn, Hn, ms) < 0):  # positive depth: m_nowᵀ H m_star > 0
+        Hn = -Hn
+    _, s2, Vt = np.linalg.svd(Hn.T @ Hn)
     V = Vt.T
     if np.linalg.det(V) < 0:
         V = -V
     s1, s3 = s2[0], s2[2]
     if s1 - s3 < 1e-12:  # a pure rotation: no translation, any plane
-        R_prime = H / np.cbrt(np.linalg.det(H))
+        R_prime = Hn / np.cbrt(np.linalg.det(Hn))
         return [(R_prime.T, np.zeros(3), np.array([0.0, 0.0, 1.0]))]
     v1, v2, v3 = V[:, 0], V[:, 1], V[:, 2]
     a, c = np.sqrt(max(1.0 - s3, 0.0)), np.sqrt(max(s1 - 1.0, 0.0))
     candidates = []
     for u in ((a * v1 + c * v3) / np.sqrt(s1 - s3), (a * v1 - c * v3) / np.sqrt(s1 - s3)):
         U = np.column_stack([v2, u, skew(v2) @ u])
-        W = np.column_stack([H @ v2, H @ u, skew(H @ v2) @ (H @ u)])
+        W = np.column_stack([Hn @ v2, Hn @ u, skew(Hn @ v2) @ (Hn @ u)])
         R_prime = W @ U.T
         n = skew(v2) @ u
-        t_prime = (H - R_prime) @ n
+        t_prime = (Hn - R_prime) @ n
         candidates += [(R_prime, t_prime, n), (R_prime, -t_prime, -n)]
     valid = []
     for R_prime, t_prime, n in candidates:

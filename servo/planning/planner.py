@@ -218,7 +218,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     if (robot is None) != (q0 is None):
         raise InputError("joint planning needs both the robot kinematics and the initial joints q0")
     walls = _image_walls(camera, cfg.margin_px)
-    q_lo = q_hi = None
+    q_lo = q_hi = np.zeros(0)  # no joint bounds without a robot
     if robot is not None:
         q_lo = np.asarray(robot.q_min, dtype=float) + cfg.joint_margin_rad
         q_hi = np.asarray(robot.q_max, dtype=float) - cfg.joint_margin_rad
@@ -246,6 +246,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
     W = int(cfg.stall_window)
     for k in range(max_steps):
         norm = float(np.linalg.norm(ups))
+        step_to: Array | None
         if norm <= eps:  # the last step lands on the goal Υ* = 0
             step_to = np.zeros(6)
             tuv, tZ = model.view(step_to)
@@ -259,7 +260,7 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
                 L = point_interaction(camera.pixels_to_normalized(uv, undistort=False), Z)
                 g_xy = (g_s.reshape(-1, 2) * np.array([camera.fx, camera.fy])).ravel()
                 F = F - cfg.gamma * _damped_pinv(L @ M, cfg.damping) @ g_xy  # eqs. (8), (14)
-            if use_joints:
+            if use_joints and robot is not None and q is not None:
                 _, g_q = joint_gradient(q, q_lo, q_hi, cfg.joint_influence_rad)
                 if np.any(g_q):
                     F = F - cfg.chi * np.linalg.solve(M, robot.camera_jacobian(q) @ g_q)  # eq. (8)
@@ -300,11 +301,12 @@ def plan_path(model: _KnownTarget | _UnknownTarget, ups_i: Array, camera: Pinhol
         raise PlanningError(f"step budget spent: {max_steps} steps without reaching the goal "
                             f"(‖Υ‖ = {float(np.linalg.norm(ups)):.4g})", reason="step-budget")
     Q = None if robot is None else np.array(joints)
-    if Q is not None:
+    if Q is not None and robot is not None:
         _check_joints(Q, robot)
     S = np.array(views)
     margin = float(np.min(image_distances(S.reshape(-1, 2), _image_walls(camera, 0.0))))
-    return Plan(np.arange(len(path)) * cfg.period_s, np.array(path), S, np.array(depths), _target_name(model),
+    t = np.arange(len(path), dtype=np.float64) * np.float64(cfg.period_s)
+    return Plan(t, np.array(path), S, np.array(depths), _target_name(model),
                 margin, Q, shortened, model.d_star, {"epsilon": eps})
 
 

@@ -20,6 +20,7 @@ the paper's L̂)."""
 from __future__ import annotations
 
 import math
+import typing
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,7 +79,8 @@ class ModelEstimate:
 
     def model(self, points_px: Array, depths: Array, fallback: Array) -> Array:
         """L̂_θ at the desired points, or `fallback` (the paper's L̂) while off."""
-        return model_matrix(self.theta, points_px, depths) if self.active else fallback
+        theta = self.theta
+        return model_matrix(theta, points_px, depths) if self.rate > 0.0 and theta is not None else fallback
 
     def observe(self, s: Array, t: float) -> None:
         """The measured pixels s (N, 2) at time t; the twist sent since the last observation moved the
@@ -103,11 +105,12 @@ class ModelEstimate:
             self._pending = (np.asarray(V, dtype=float).copy(), np.asarray(depths, dtype=float).copy())
 
     def _predict(self, theta: Array) -> Array:
-        return sum(model_matrix(theta, s, Z) @ V * dt for s, Z, V, dt in self._open)
+        return typing.cast(Array, sum(model_matrix(theta, s, Z) @ V * dt for s, Z, V, dt in self._open))
 
     def _update(self, ds: Array) -> None:
         """One extended-Kalman step of θ on the window's displacement ds (2N,)."""
         theta, P = self.theta, self.P
+        assert theta is not None  # only an active estimate updates
         h = self._predict(theta)
         H = np.column_stack([(self._predict(theta + e) - h) / e[k]
                              for k, e in enumerate(np.eye(5) * _STEP * self._scale)])

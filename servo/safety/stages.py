@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from vservo.servo.twist import ratio_cap, safe_norm, speed_scale  # noqa: F401 (speed_scale: a stage)
 
 Array = NDArray[np.float64]
+Vector = Array | tuple[float, ...]  # a filter vector, or one of SafetyLimits' own tuples
 
 
 # The stages below take arrays (3- or 6-vectors) and loop over their numbers as Python floats: on six
@@ -18,7 +19,7 @@ Array = NDArray[np.float64]
 # numpy's: a NaN compares false, np.maximum/np.minimum would return it).
 
 
-def _floats(a: Array) -> list[float]:
+def _floats(a: Vector) -> list[float]:
     if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:  # the filter's vectors: no copy
         return a.tolist()
     if type(a) is tuple and all(type(v) is float for v in a):  # SafetyLimits' own figures
@@ -37,11 +38,11 @@ def _min_ratio_cap(magnitudes: list[float], caps: list[float]) -> float:
     return s
 
 
-def joint_speed_scale(qd: Array, qd_cap: Array) -> float:
+def joint_speed_scale(qd: Array, qd_cap: Vector) -> float:
     return _min_ratio_cap([abs(v) for v in _floats(qd)], _floats(qd_cap))
 
 
-def _allowed(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> list[float]:
+def _allowed(x: Array, rate: Array, lo: Vector, hi: Vector, tau: float) -> list[float]:
     """allowed_rate_toward_bound as Python floats."""
     out = []
     for xi, ri, l, h in zip(_floats(x), _floats(rate), _floats(lo), _floats(hi), strict=True):
@@ -50,20 +51,20 @@ def _allowed(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> list[fl
     return out
 
 
-def allowed_rate_toward_bound(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> Array:
+def allowed_rate_toward_bound(x: Array, rate: Array, lo: Vector, hi: Vector, tau: float) -> Array:
     """Per coordinate, the largest speed allowed in the direction of `rate` so that x + rate·tau does not
     pass the bound it moves toward (zero at or beyond that bound); inf when moving away or still."""
     return np.array(_allowed(x, rate, lo, hi, tau))
 
 
-def bound_scale(x: Array, rate: Array, lo: Array, hi: Array, tau: float) -> float:
+def bound_scale(x: Array, rate: Array, lo: Vector, hi: Vector, tau: float) -> float:
     """Largest s in [0, 1] such that every coordinate moving toward a bound keeps x + s·rate·tau inside
     it (coordinates already past the bound they move toward give s = 0); the prediction q + J⁺V·dt over
     the horizon tau."""
     return _min_ratio_cap([abs(v) for v in _floats(rate)], _allowed(x, rate, lo, hi, tau))
 
 
-def clamp_toward_walls(v: Array, p: Array, lo: Array, hi: Array, tau: float) -> Array:
+def clamp_toward_walls(v: Array, p: Array, lo: Vector, hi: Vector, tau: float) -> Array:
     """Linear velocity with each component toward a wall of the TCP box reduced to what keeps
     p + v·tau inside; components along or away from the walls are kept, so the TCP can slide."""
     out = []
