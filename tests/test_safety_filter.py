@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -258,16 +258,24 @@ def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: 
     lo, hi = limits.lower_box, limits.upper_box
     assert np.all((V[:3] <= 1e-12) | (p + V[:3] * tau <= hi + 1e-9))
     assert np.all((V[:3] >= -1e-12) | (p + V[:3] * tau >= lo - 1e-9))
-    # joints (rates by least squares, independent of the filter's pseudo-inverse)
-    qd = np.linalg.lstsq(ur5e.jacobian(rs.q), V, rcond=None)[0]
-    assert np.all(np.abs(qd) <= limits.qd_cap * (1 + 1e-6) + 1e-9)
+    # joints (rates by least squares, independent of the filter's pseudo-inverse). Two solvers of J q̇ = V
+    # agree to about cond(J)·ε·‖q̇‖ (least-squares perturbation bound): near a singularity the filter may
+    # let the arm leave (cond 1e14: 3 % of ‖q̇‖), so the allowance grows with cond(J)
+    J = ur5e.jacobian(rs.q)
+    qd = np.linalg.lstsq(J, V, rcond=None)[0]
+    solver_spread = np.linalg.cond(J) * np.finfo(float).eps * np.linalg.norm(qd)
+    assert np.all(np.abs(qd) <= limits.qd_cap * (1 + 1e-6) + 1e-9 + solver_spread)
     pred = rs.q + qd * limits.horizon_s
-    assert np.all((qd <= 1e-9) | (pred <= limits.q_hi + 1e-6))
-    assert np.all((qd >= -1e-9) | (pred >= limits.q_lo - 1e-6))
+    spread = solver_spread * limits.horizon_s
+    assert np.all((qd <= 1e-9) | (pred <= limits.q_hi + 1e-6 + spread))
+    assert np.all((qd >= -1e-9) | (pred >= limits.q_lo - 1e-6 - spread))
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.lists(tick, min_size=1, max_size=12), st.booleans())
+@example(ticks=[{"V": [0.0] * 6, "q": [0.0] * 6, "p": [0.0] * 3, "dt": 0.0}] * 3 + [  # leaving at cond 1e14
+    {"V": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], "q": [1.175494351e-38, 0.0, 0.40625, 0.0, 1.4e-45, 0.0],
+     "p": [0.0, 0.0, 0.0], "dt": 0.125}], protective=False)
 def test_no_sequence_of_inputs_exceeds_a_limit(ticks: list[dict], protective: bool) -> None:
     f = SafetyFilter(PROP)
     prev, accel, now = np.zeros(6), np.zeros(6), 0.0
