@@ -69,11 +69,11 @@ def _global_flags_on_subcommands(parser: argparse.ArgumentParser) -> None:
 
 
 def setup_logging(verbose: bool) -> None:
-    """Logs go to stderr without timestamps when journald adds its own (systemd sets JOURNAL_STREAM)."""
-    fmt = "%(levelname)s %(name)s: %(message)s"
-    if not os.environ.get("JOURNAL_STREAM"):
-        fmt = "%(asctime)s " + fmt
-    logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO, format=fmt)
+    """Logs to stderr (drivers/stderr_logging.py): under journald without timestamps and with each line's
+    syslog priority; other libraries' INFO lines only with -v."""
+    from vservo.drivers.stderr_logging import log_to_stderr
+
+    log_to_stderr(logging.DEBUG if verbose else logging.INFO)
 
 
 def reserve_stdout_for_results() -> None:

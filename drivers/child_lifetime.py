@@ -7,8 +7,9 @@ import ctypes
 import logging
 import os
 import signal
-import sys
 from dataclasses import dataclass
+
+from vservo.drivers.stderr_logging import log_to_stderr
 
 PR_SET_PDEATHSIG = 1
 DEFAULT_LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
@@ -64,5 +65,6 @@ class LogSetup:
         return cls(root.getEffectiveLevel(), next((f for f in formats if f), DEFAULT_LOG_FORMAT))
 
     def apply(self) -> None:
-        """Log to stderr as the parent does (in the child, before anything logs)."""
-        logging.basicConfig(stream=sys.stderr, level=self.level, format=self.fmt, force=True)
+        """Log to stderr as the parent does (in the child, before anything logs): the same line format,
+        the journal's priority prefixes when stderr is the journal (drivers/stderr_logging.py)."""
+        log_to_stderr(self.level, self.fmt, force=True)

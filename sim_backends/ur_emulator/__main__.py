@@ -16,6 +16,7 @@ import threading
 import numpy as np
 
 from vservo.drivers.child_lifetime import raise_priority
+from vservo.drivers.stderr_logging import default_format, log_to_stderr
 from vservo.servo.errors import VservoError
 from vservo.sim_backends.ur_emulator.emulator import Emulator
 from vservo.sim_backends.ur_emulator.profiles import PROFILES
@@ -56,11 +57,8 @@ def parent_gone(parent_pid: int | None) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        stream=sys.stderr,
-        level=args.log_level,
-        format=f"%(asctime)s %(levelname)s ur-emulator[{args.host}] %(name)s: %(message)s",
-    )
+    log_to_stderr(getattr(logging, args.log_level),
+                  default_format(f"%(levelname)s ur-emulator[{args.host}] %(name)s: %(message)s"))
     # a controller has a machine of its own: ahead of the host's other work where allowed (before any
     # thread starts, so that every thread has it); its replies are what the client's writes wait for
     raise_priority(EMULATOR_NICE)
