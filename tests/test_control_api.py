@@ -192,6 +192,27 @@ def test_metrics_are_prometheus_text(api) -> None:
     assert fams["vservo_frames_dropped"].samples[0].value == 15
 
 
+def test_metrics_carry_the_build_and_the_process(api) -> None:
+    """vservo_build_info names this install (importlib.metadata, not the daemon's word for it), and the
+    process collector describes the serving process: its open file descriptors as /proc/self/fd lists
+    them (the scrape itself opens a few sockets: a margin of 10)."""
+    import platform
+    import time
+    from importlib.metadata import version
+
+    server, _ = api
+    fams = {f.name: f for f in text_string_to_metric_families(call(server, "GET", "/metrics")[1])}
+    build = fams["vservo_build_info"].samples
+    expected = {"version": version("vservo"), "ur_rtde": version("ur-rtde"),
+                "python": platform.python_version()}
+    assert [(s.labels, s.value) for s in build] == [(expected, 1.0)]
+    fds = fams["process_open_fds"].samples[0].value
+    assert abs(fds - len(os.listdir("/proc/self/fd"))) <= 10
+    assert 0 < fams["process_start_time_seconds"].samples[0].value < time.time()
+    assert fams["process_cpu_seconds"].samples[0].value > 0
+    assert fams["process_resident_memory_bytes"].samples[0].value > 1 << 20
+
+
 def test_loop_rate_drops_to_zero_once_the_loop_stops_ticking(api) -> None:
     """Issue 9 item 4: a stopped loop must not look healthy by keeping its last rate."""
     server, daemon = api

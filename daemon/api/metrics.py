@@ -1,66 +1,43 @@
-"""The daemon's metrics and their Prometheus text exposition (format 0.0.4): loop rate, latency
-histogram, faults by reason, safety-filter reasons, state. Thread-safe; times are explicit."""
+"""The daemon's metrics (loop rate, latency histogram, faults by stop code, safety-filter interventions,
+state) with `vservo_build_info` and prometheus_client's process collector (CPU seconds, memory, open
+file descriptors), rendered by prometheus_client in the Prometheus text format 0.0.4. Thread-safe;
+times are explicit."""
 
 from __future__ import annotations
 
 import math
+import platform
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from importlib.metadata import PackageNotFoundError, version
+
+from prometheus_client import CollectorRegistry, ProcessCollector, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
+from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
+from prometheus_client.utils import floatToGoString
 
 from vservo.servo.stop_reason import StopCode
 
-CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+CONTENT_TYPE = CONTENT_TYPE_PLAIN_0_0_4  # what generate_latest writes
 LATENCY_BUCKETS_S = (0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0)
-
-
-def _number(x: float) -> str:
-    if math.isnan(x):
-        return "NaN"
-    if math.isinf(x):
-        return "+Inf" if x > 0 else "-Inf"
-    return repr(float(x))
-
-
-def _label_value(v: str) -> str:
-    return v.replace("\\", "\\\\").replace("\n", "\\n").replace('"', '\\"')
-
-
-def _labels(labels: Sequence[tuple[str, str]]) -> str:
-    if not labels:
-        return ""
-    return "{" + ",".join(f'{k}="{_label_value(v)}"' for k, v in labels) + "}"
-
-
 UNCLASSIFIED = "unclassified"  # a fault latched without a stop code
 _FAULT_LABELS = frozenset(code.value for code in StopCode)
 
 
-@dataclass
-class Family:
-    """One metric family: samples are (suffix, labels, value)."""
+def build_labels() -> dict[str, str]:
+    """vservo_build_info's labels: this vservo, the Python it runs on, the ur-rtde client it drives the
+    arm with."""
 
-    name: str
-    kind: str  # counter | gauge | histogram
-    help: str
-    samples: list[tuple[str, tuple[tuple[str, str], ...], float]] = field(default_factory=list)
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "unknown"
 
-    def add(self, value: float, suffix: str = "", **labels: str) -> Family:
-        self.samples.append((suffix, tuple(labels.items()), value))
-        return self
-
-
-def render(families: Iterable[Family]) -> str:
-    lines: list[str] = []
-    for f in families:
-        help_text = f.help.replace("\\", "\\\\").replace("\n", "\\n")
-        lines.append(f"# HELP {f.name} {help_text}")
-        lines.append(f"# TYPE {f.name} {f.kind}")
-        lines.extend(f"{f.name}{suffix}{_labels(labels)} {_number(value)}"
-                     for suffix, labels, value in f.samples)
-    return "\n".join(lines) + "\n"
+    return {"version": installed("vservo"), "python": platform.python_version(),
+            "ur_rtde": installed("ur-rtde")}
 
 
 class Histogram:
@@ -80,15 +57,13 @@ class Histogram:
         self.total += 1
         self.sum += x
 
-    def family(self, name: str, help: str) -> Family:
-        f = Family(name, "histogram", help)
-        running = 0
+    def family(self, name: str, help: str) -> HistogramMetricFamily:
+        cumulative, running = [], 0
         for b, c in zip(self.bounds, self.counts, strict=True):
             running += c
-            f.add(running, "_bucket", le=_number(b))
-        f.add(self.total, "_bucket", le="+Inf")
-        f.add(self.sum, "_sum").add(self.total, "_count")
-        return f
+            cumulative.append((floatToGoString(b), running))
+        return HistogramMetricFamily(name, help, buckets=[*cumulative, ("+Inf", self.total)],
+                                     sum_value=self.sum)
 
 
 class ServoMetrics:
@@ -109,6 +84,10 @@ class ServoMetrics:
         self.ticks_total = 0
         self.overruns_total = 0
         self.frames_dropped_total = 0
+        self._build = build_labels()
+        self.registry = CollectorRegistry(auto_describe=False)
+        self.registry.register(self)
+        ProcessCollector(registry=self.registry)
 
     def observe_tick(self, t_tick: float, latency_s: float | None = None, overrun: bool = False,
                      frames_dropped: int = 0) -> None:
@@ -151,30 +130,36 @@ class ServoMetrics:
             return 0.0
         return (len(self._ticks) - 1) / (self._ticks[-1] - self._ticks[0])
 
-    def families(self) -> list[Family]:
+    def collect(self) -> Iterator[Metric]:
+        """The families of one scrape (prometheus_client's Collector protocol)."""
         with self._lock:
-            faults = Family("vservo_faults_total", "counter", "Faults latched, by stop code.")
+            faults = CounterMetricFamily("vservo_faults", "Faults latched, by stop code.", labels=["reason"])
             for code, n in sorted(self._faults.items()):
-                faults.add(n, reason=code)
-            safety = Family("vservo_safety_interventions_total", "counter",
-                            "Ticks in which the safety filter acted, by status.")
+                faults.add_metric([code], n)
+            safety = CounterMetricFamily("vservo_safety_interventions",
+                                         "Ticks in which the safety filter acted, by status.",
+                                         labels=["status"])
             for status, n in sorted(self._safety.items()):
-                safety.add(n, status=status)
-            state = Family("vservo_state", "gauge", "1 for the daemon's current state.")
+                safety.add_metric([status], n)
+            state = GaugeMetricFamily("vservo_state", "1 for the daemon's current state.", labels=["state"])
             for s in self._states:
-                state.add(1.0 if s == self._state else 0.0, state=s)
-            return [
-                Family("vservo_loop_rate_hz", "gauge", "Servo loop rate over the recent ticks.")
-                .add(self._rate()),
-                Family("vservo_ticks_total", "counter", "Servo loop ticks.").add(self.ticks_total),
-                Family("vservo_loop_overruns_total", "counter", "Ticks over their time budget.")
-                .add(self.overruns_total),
-                Family("vservo_frames_dropped_total", "counter",
-                       "Camera frames made while the loop was busy, never used.")
-                .add(self.frames_dropped_total),
+                state.add_metric([s], 1.0 if s == self._state else 0.0)
+            build = GaugeMetricFamily("vservo_build_info", "The vservo build: always 1.",
+                                      labels=list(self._build))
+            build.add_metric(list(self._build.values()), 1.0)
+            yield from (
+                GaugeMetricFamily("vservo_loop_rate_hz", "Servo loop rate over the recent ticks.",
+                                  value=self._rate()),
+                CounterMetricFamily("vservo_ticks", "Servo loop ticks.", value=self.ticks_total),
+                CounterMetricFamily("vservo_loop_overruns", "Ticks over their time budget.",
+                                    value=self.overruns_total),
+                CounterMetricFamily("vservo_frames_dropped",
+                                    "Camera frames made while the loop was busy, never used.",
+                                    value=self.frames_dropped_total),
                 self._latency.family("vservo_loop_latency_seconds", "Frame capture to command sent."),
-                faults, safety, state,
-            ]
+                faults, safety, state, build,
+            )
 
     def render(self) -> str:
-        return render(self.families())
+        """The /metrics body: these families and the process collector's."""
+        return generate_latest(self.registry).decode()
