@@ -114,10 +114,42 @@ def test_start_stop_reset_reach_the_target(api) -> None:
     assert daemon.calls[1:] == [("stop", "api: shift end"), ("stop", "api: operator stop")]
     daemon.sm.fault("protective-stop")
     status, body, _ = call(server, "GET", "/health")
-    assert status == 503 and body == {"healthy": False, "state": "fault", "fault_reason": "protective-stop"}
+    assert status == 503 and body == {"healthy": False, "state": "fault"}
     assert call(server, "POST", "/reset")[0] == 200 and daemon.calls[-1] == ("reset",)
-    healthy = {"healthy": True, "state": "idle", "fault_reason": None}
-    assert call(server, "GET", "/health")[:2] == (200, healthy)
+    assert call(server, "GET", "/health")[:2] == (200, {"healthy": True, "state": "idle"})
+
+
+@pytest.mark.parametrize("token", [None, "wrong-token-0123456789", TOKEN])
+def test_health_needs_no_token_and_tells_only_the_state(api, token) -> None:
+    """A liveness probe (systemd, a load balancer) has no token; it learns up or down and the state,
+    never a fault's reason (that is GET /status, with the token)."""
+    server, daemon = api
+    assert call(server, "GET", "/health", token=token)[:2] == (200, {"healthy": True, "state": "ready"})
+    daemon.sm.fault("protective-stop: the controller reports a protective stop")
+    assert call(server, "GET", "/health", token=token)[:2] == (503, {"healthy": False, "state": "fault"})
+    assert call(server, "GET", "/status", token=token)[0] == (200 if token == TOKEN else 401)
+    assert call(server, "POST", "/health", token=token)[0] == (405 if token == TOKEN else 401)
+    assert daemon.calls == []
+
+
+@pytest.mark.parametrize("method, path, allow", [
+    ("GET", "/start", "POST"), ("GET", "/stop", "POST"), ("GET", "/reset", "POST"),
+    ("POST", "/status", "GET"), ("POST", "/metrics", "GET"), ("PUT", "/start", "POST"),
+    ("DELETE", "/status", "GET"), ("PATCH", "/stop", "POST")])
+def test_another_method_on_an_endpoint_is_405_with_allow(api, method: str, path: str, allow: str) -> None:
+    server, daemon = api
+    host, port = server.address
+    conn = http.client.HTTPConnection(host, port, timeout=10)
+    body = b'{"target_id": 0}' if method != "GET" else None
+    conn.request(method, path, body=body, headers={"Authorization": f"Bearer {TOKEN}",
+                                                   "Content-Type": "application/json"})
+    resp = conn.getresponse()
+    error = json.loads(resp.read())["error"]
+    conn.close()
+    assert (resp.status, resp.getheader("Allow")) == (405, allow)
+    assert error == f"{path} takes {allow}, not {method}"
+    assert daemon.calls == [] and daemon.sm.state is State.READY
+    assert call(server, method, path, token=None)[0] == 401  # the token first, as everywhere
 
 
 @pytest.mark.parametrize("raw, expected", [
@@ -148,6 +180,7 @@ def test_protocol_errors(api) -> None:
     server, daemon = api
     assert call(server, "GET", "/nowhere")[0] == 404
     assert call(server, "DELETE", "/status")[0] == 405
+    assert call(server, "PUT", "/nowhere")[0] == 404
     assert call(server, "POST", "/start", raw=b"x" * (70 * 1024))[0] == 413
     assert call(server, "POST", "/start", raw=b"target_id=1",
                 headers={"Content-Type": "application/x-www-form-urlencoded"})[0] == 415
@@ -337,6 +370,38 @@ def test_daemon_control_over_http_moves_the_state_machine() -> None:
         assert {s.labels["reason"]: s.value for s in fams["vservo_faults"].samples} == {"protective-stop": 1}
         assert {s.labels["state"] for s in fams["vservo_state"].samples if s.value == 1} == {"fault"}
         assert call(server, "POST", "/reset")[0] == 200 and sm.state is State.IDLE
+
+
+def test_status_gives_the_loop_figures_of_the_run_and_the_last_error() -> None:
+    """GET /status: the loop rate now, the current run's iterations, overruns and dropped frames (counted
+    from its POST /start), and the last fault, which a reset does not erase."""
+    from datetime import UTC, datetime
+
+    control, sm, _, _ = make_control()
+    clock = [0.0]
+    control._metrics._clock = lambda: clock[0]
+    m = control._metrics
+    for k in range(10):  # a run before this one: not counted in the figures
+        m.observe_tick(k / 10.0, overrun=True, frames_dropped=3)
+    with ControlServer(control, TOKEN) as server:
+        assert call(server, "GET", "/status")[1]["loop"]["last_error"] is None
+        assert call(server, "POST", "/start", {"target_id": 1})[0] == 200
+        for k in range(31):
+            m.observe_tick(100.0 + k / 30.0, overrun=(k % 10 == 0), frames_dropped=k % 2)
+        clock[0] = 101.0 + 1 / 30.0
+        loop = call(server, "GET", "/status")[1]["loop"]
+        assert loop == {"rate_hz": pytest.approx(30.0), "iterations": 31, "overruns": 4,
+                        "frames_dropped": 15, "last_error": None}
+        before = datetime.now(UTC).replace(microsecond=0)
+        sm.fault("protective-stop: the controller reports a protective stop", code=StopCode.PROTECTIVE_STOP)
+        assert call(server, "POST", "/reset")[0] == 200
+        clock[0] = 103.0  # 2 s without a tick: the loop is not running
+        loop = call(server, "GET", "/status")[1]["loop"]
+    error = loop["last_error"]
+    assert loop["rate_hz"] == 0.0 and loop["iterations"] == 31
+    assert (error["reason"], error["code"]) == ("protective-stop: the controller reports a protective stop",
+                                                "protective-stop")
+    assert before <= datetime.fromisoformat(error["at_utc"]) <= datetime.now(UTC)
 
 
 def test_a_reset_waits_for_the_recovery_and_says_when_it_did_not_end() -> None:

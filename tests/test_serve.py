@@ -223,8 +223,9 @@ def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
     api, link = cell["api"], cell["emu"]
     link.inject("protective-stop")
     assert wait_until(lambda: api.state() == "fault", 5.0)
-    status, health = api.call("GET", "/health")
-    assert status == 503 and health["fault_reason"].startswith("protective-stop: the controller reports")
+    assert api.call("GET", "/health", token=None) == (503, {"healthy": False, "state": "fault"})
+    reason = api.call("GET", "/status")[1]["fault_reason"]
+    assert reason.startswith("protective-stop: the controller reports"), reason
     assert api.post("/start", {"target_id": 0})[0] == 409  # latched: no motion before a reset
     assert at_rest(link)
     reset = [sys.executable, "-m", "vservo", "reset", "--api-port", str(cell["port"]),

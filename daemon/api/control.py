@@ -25,7 +25,7 @@ def bind_metrics(sm: StateMachine, metrics: ServoMetrics) -> None:
     def on_transition(t: Transition) -> None:
         metrics.set_state(t.dst.value)
         if t.dst is State.FAULT and t.src is not State.FAULT:
-            metrics.count_fault(t.code)
+            metrics.count_fault(t.code, t.reason)
 
     sm.add_listener(on_transition)
 
@@ -61,7 +61,7 @@ class DaemonControl:
     def status(self) -> dict[str, Any]:
         recent = self.sm.history[-self._history:]
         return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
-                "fault_code": self.sm.fault_code,
+                "fault_code": self.sm.fault_code, "loop": self._metrics.figures(),
                 "transitions": [{"t": t.t, "from": t.src.value, "to": t.dst.value, "reason": t.reason}
                                 for t in recent]}
 
@@ -74,6 +74,7 @@ class DaemonControl:
             if self.sm.state is State.HOLDING and self._run_in_progress():
                 raise TransitionError("cannot start while holding: a run is in progress; POST /stop first")
             self.sm.transition(State.SERVOING, f"api start: tag {target_id}, law {law or 'configured'}")
+            self._metrics.start_run()
             try:
                 self._on_start(StartRequest(target_id, goal, law))
             except Exception as exc:

@@ -11,6 +11,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 
 from prometheus_client import CollectorRegistry, ProcessCollector, generate_latest
@@ -84,6 +85,8 @@ class ServoMetrics:
         self.ticks_total = 0
         self.overruns_total = 0
         self.frames_dropped_total = 0
+        self._run = [0, 0, 0]  # ticks, overruns, frames dropped since start_run()
+        self._last_error: dict[str, str | None] | None = None
         self._build = build_labels()
         self.registry = CollectorRegistry(auto_describe=False)
         self.registry.register(self)
@@ -98,15 +101,37 @@ class ServoMetrics:
             self.ticks_total += 1
             self.overruns_total += int(overrun)
             self.frames_dropped_total += int(frames_dropped)
+            run = self._run
+            run[0] += 1
+            run[1] += int(overrun)
+            run[2] += int(frames_dropped)
             if latency_s is not None:
                 self._latency.observe(latency_s)
 
-    def count_fault(self, code: str | None) -> None:
+    def count_fault(self, code: str | None, reason: str | None = None) -> None:
         """One latched fault, by its StopCode value (servo/stop_reason.py); anything else counts as
-        "unclassified", so the label set stays bounded whatever the messages say."""
+        "unclassified", so the label set stays bounded whatever the messages say. Its reason is the
+        last error of figures() until the next fault, a reset does not clear it."""
         label = code if code in _FAULT_LABELS else UNCLASSIFIED
+        at = datetime.now(UTC).isoformat(timespec="seconds")
         with self._lock:
             self._faults[label] = self._faults.get(label, 0) + 1
+            self._last_error = {"reason": reason, "code": code, "at_utc": at}
+
+    def start_run(self) -> None:
+        """A run starts: figures() counts its ticks from here, and the rate is of its ticks alone (the
+        last run's, before the idle time between, would lower it for a window's length)."""
+        with self._lock:
+            self._run = [0, 0, 0]
+            self._ticks.clear()
+
+    def figures(self) -> dict[str, object]:
+        """The loop figures of GET /status: the rate now, the current (or last) run's iterations,
+        overruns and dropped frames, and the last fault (None before any)."""
+        with self._lock:
+            ticks, overruns, dropped = self._run
+            return {"rate_hz": self._rate(), "iterations": ticks, "overruns": overruns,
+                    "frames_dropped": dropped, "last_error": self._last_error}
 
     def count_safety(self, status: str) -> None:
         with self._lock:

@@ -1,8 +1,9 @@
-"""The control API server (issue 4, item 6): stdlib ThreadingHTTPServer on 127.0.0.1 (or a unix
-socket), bearer token on every endpoint, JSON in and out.
+"""The control API server: stdlib ThreadingHTTPServer on 127.0.0.1 (or a unix socket), JSON in and
+out, a bearer token on every endpoint but /health (a liveness probe: the state, nothing more).
 
 GET  /status  /health (503 in FAULT)  /metrics (Prometheus text)
 POST /start {"target_id", "goal"?, "law"?}   /stop {"reason"?}   /reset
+Another method on one of these paths is a 405 with `Allow`.
 """
 
 from __future__ import annotations
@@ -45,14 +46,17 @@ class _App:
     def __init__(self, target: ControlTarget, token: str, bounds: GoalBounds) -> None:
         self.target, self.token, self.bounds = target, token, bounds
 
+    def health(self) -> tuple[int, Any]:
+        """Liveness without a token: whether the daemon is out of FAULT, and its state; no reasons."""
+        state = self.target.status().get("state")
+        healthy = state != State.FAULT.value
+        return (200 if healthy else 503), {"healthy": healthy, "state": state}
+
     def get(self, path: str) -> tuple[int, Any]:
         if path == "/status":
             return 200, self.target.status()
         if path == "/health":
-            s = self.target.status()
-            healthy = s.get("state") != State.FAULT.value
-            return (200 if healthy else 503), {"healthy": healthy, "state": s.get("state"),
-                                               "fault_reason": s.get("fault_reason")}
+            return self.health()
         if path == "/metrics":
             return 200, self.target.metrics()
         raise RequestError(404, f"no such endpoint: GET {path}")
@@ -84,6 +88,10 @@ def _error_status(exc: Exception) -> int:
     return 500
 
 
+METHODS = {"/status": "GET", "/health": "GET", "/metrics": "GET", "/start": "POST", "/stop": "POST",
+           "/reset": "POST"}  # each endpoint's one method
+
+
 class _Handler(BaseHTTPRequestHandler):
     server_version = "vservo"
     sys_version = ""
@@ -100,14 +108,17 @@ class _Handler(BaseHTTPRequestHandler):
         log.debug("%s %s", self.address_string(), format % args)
 
     def do_GET(self) -> None:
+        if self._path() == "/health":  # no token: a probe (systemd, a load balancer) has none
+            self._send(*self.app.health())
+            return
         self._serve(lambda: self.app.get(self._path()))
 
     def do_POST(self) -> None:
         self._serve(lambda: self.app.post(self._path(), parse_json(self._body())))
 
     def _refuse_method(self) -> None:
-        def refuse() -> tuple[int, Any]:
-            raise RequestError(405, f"method {self.command} not allowed")
+        def refuse() -> tuple[int, Any]:  # an endpoint's own path with another method is a 405 (_serve)
+            raise RequestError(404, f"no such endpoint: {self.command} {self._path()}")
 
         self._serve(refuse)
 
@@ -143,6 +154,12 @@ class _Handler(BaseHTTPRequestHandler):
         if not authorized(self.headers.get("Authorization"), self.app.token):
             self._send(401, {"error": "missing or wrong token: send 'Authorization: Bearer <token>'"},
                        {"WWW-Authenticate": 'Bearer realm="vservo"'})
+            return
+        allowed = METHODS.get(self._path())
+        if allowed is not None and self.command != allowed:
+            self.close_connection = True  # a body it may have sent is never read
+            self._send(405, {"error": f"{self._path()} takes {allowed}, not {self.command}"},
+                       {"Allow": allowed})
             return
         try:
             status, payload = action()

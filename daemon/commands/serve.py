@@ -14,9 +14,10 @@ DEFAULT_PORT = 8642
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run as the cell's service with the control API",
                        description="Keep the cell connected and servo on request from the control API "
-                                   "(HTTP+JSON with a bearer token: GET /status /health /metrics, POST "
-                                   "/start /stop /reset). Under systemd (Type=notify) it reports READY, "
-                                   "WATCHDOG and STOPPING. SIGTERM/SIGINT stop the arm, then exit 0.")
+                                   "(HTTP+JSON with a bearer token: GET /status /metrics, POST "
+                                   "/start /stop /reset; GET /health without one). Under systemd "
+                                   "(Type=notify) it reports READY, WATCHDOG and STOPPING. SIGTERM/SIGINT "
+                                   "stop the arm, then exit 0.")
     p.add_argument("--config", required=True, help="cell config YAML")
     add_set_argument(p)
     p.add_argument("--api-token-file", help="file holding the API token (mode 0600); default: the "
