@@ -168,6 +168,7 @@ class ServoDaemon:
             self._loop = loop
             with no_full_collections():
                 summary = loop.run()
+            self.metrics.end_run(summary.iterations, int(summary.extra.get("frames_dropped", 0)))
             log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
                      f"; recorded to {recorder.path}" if recorder else "")
         except Exception as exc:  # the service goes on; a failure outside the loop latches FAULT too

@@ -202,14 +202,15 @@ def _token_file(tmp_path: Path, content: bytes) -> str:
     return str(path)
 
 
-@pytest.mark.parametrize("command", ["serve", "reset"])
+@pytest.mark.parametrize("command", ["serve", "reset", "status", "start", "stop"])
 @pytest.mark.parametrize(("content", "needle"), [
     (b"\xff\xfeZm9vYmFyLXJhbmRvbS1ieXRlcw\n", "not UTF-8 text (byte 0xff at offset 0)"),
     ("Zm9vYmFyLXJhbmRvbS1ieXRlcy0€\n".encode(), "API token must be printable ASCII without spaces"),
 ])
 def test_a_token_file_no_request_can_carry_is_refused_at_start(tmp_path, command, content, needle):
     token = _token_file(tmp_path, content)
-    args = ["--config", "config/sim.yaml"] if command == "serve" else ["--api-port", "9"]
+    args = {"serve": ["--config", "config/sim.yaml"], "start": ["--target-id", "0", "--api-port", "9"]}.get(
+        command, ["--api-port", "9"])
     proc, _ = vservo(command, *args, "--api-token-file", token)
     assert_bad_input(proc, token, needle)
 
@@ -218,6 +219,7 @@ def test_a_token_file_no_request_can_carry_is_refused_at_start(tmp_path, command
     ("--api-host", "bad host name", "--api-host 'bad host name': not a host name or address"),
     ("--api-port", "70000", "--api-port 70000: not a port number"),
 ])
-def test_reset_to_an_address_that_is_none_is_bad_input(tmp_path, flag, value, needle):
-    proc, _ = vservo("reset", "--api-token-file", _token_file(tmp_path, GOOD_TOKEN), f"{flag}={value}")
+@pytest.mark.parametrize("command", [["reset"], ["status"], ["start", "--target-id", "0"], ["stop"]])
+def test_a_service_command_to_an_address_that_is_none_is_bad_input(tmp_path, flag, value, needle, command):
+    proc, _ = vservo(*command, "--api-token-file", _token_file(tmp_path, GOOD_TOKEN), f"{flag}={value}")
     assert_bad_input(proc, needle)

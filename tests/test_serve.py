@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -219,6 +220,68 @@ def test_systemd_watchdog_is_pinged_at_half_its_interval(cell):
     assert np.max(gaps) < 1.0, gaps  # and never late enough for systemd to restart the service
 
 
+def _vservo(cell, *args: str, port: int | None = None) -> tuple[int, list[str], list[str]]:
+    """A `vservo` command against the service: exit code, stdout lines, stderr lines."""
+    done = subprocess.run([sys.executable, "-m", "vservo", *args, "--api-port", str(port or cell["port"]),
+                           "--api-token-file", str(cell["token_file"])], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert "Traceback" not in done.stderr, done.stderr
+    return done.returncode, done.stdout.splitlines(), done.stderr.splitlines()
+
+
+def test_status_start_and_stop_from_the_command_line(cell):
+    """`vservo status|start|stop` against the real service: one line each (or --json), exit 0; a refusal
+    is one `vservo: error:` line, exit 2 (the request) or 3 (no service there). The arm's motion is read
+    from the emulator, how the run ended from its recording."""
+    from vservo.drivers.recording import channels as ch
+    from vservo.drivers.recording.reader import read_recording
+
+    api, link = cell["api"], cell["emu"]
+    assert wait_until(lambda: api.state() in ("converged", "ready"), 30.0)
+    code, out, _ = _vservo(cell, "status", "--json")
+    reply = json.loads(out[0])
+    assert code == 0 and reply["status"] == 200 and reply["state"] == api.state()
+    assert set(reply["loop"]) == {"rate_hz", "iterations", "overruns", "frames_dropped", "last_error"}
+    before = set(cell["runs"].glob("run-*.mcap"))
+    # 20 cm up and 6 cm aside: about 5 s of servoing, stopped after about one
+    goal = "{translation_m: [0.05, 0.03, 0.5], rotation_uthetadeg: [180, 0, 0]}"
+    code, out, err = _vservo(cell, "start", "--target-id", "0", "--goal", goal)
+    assert (code, out) == (0, ["vservo start: servoing onto tag 0 with the configured law, goal "
+                               "[0.05, 0.03, 0.5] m, [180, 0, 0] deg"]), err
+    assert wait_until(lambda: link.state()["tcp_speed"] > 0.005, 10.0)
+    code, out, err = _vservo(cell, "stop", "--reason", "cli test")
+    assert (code, out) == (0, ["vservo stop: arm stopped (cli test); the service is ready"]), err
+    assert wait_until(lambda: at_rest(link), 2.0)
+    transitions = api.call("GET", "/status")[1]["transitions"]
+    # the stop's own transition, or the loop's when it ended first ("api-stop: api: cli test")
+    assert any(t["reason"].endswith("api: cli test") for t in transitions), [t["reason"] for t in transitions]
+    (run,) = set(cell["runs"].glob("run-*.mcap")) - before
+    assert wait_until(lambda: read_recording(run, salvage=True).complete, 5.0)
+    summary = read_recording(run).values(ch.SUMMARY)[-1]
+    assert (summary["converged"], summary["stop_reason"], summary["stop_message"]) == (
+        False, "api-stop", "api: cli test"), summary
+    code, out, _ = _vservo(cell, "status")
+    line = re.fullmatch(r"vservo status: ready; loop (\d+\.\d) Hz; run: (\d+) iterations, \d+ overruns, "
+                        r"\d+ frames dropped; last error: none", out[0])
+    assert code == 0 and len(out) == 1 and line, out
+    assert int(line[2]) == summary["iterations"] == api.call("GET", "/status")[1]["loop"]["iterations"]
+    # refused before anything moves: a goal behind the tag (the service's 422), a goal that is no mapping
+    q = np.asarray(link.state()["q"])
+    code, out, err = _vservo(cell, "start", "--target-id", "0", "--goal",
+                             "{translation_m: [0, 0, -0.3], rotation_uthetadeg: [180, 0, 0]}")
+    assert code == 2 and len(err) == 1 and err[0].startswith(
+        "vservo: error: start refused (422): goal.translation_m z = -0.3 m: the camera must be"), err
+    code, out, err = _vservo(cell, "start", "--target-id", "0", "--goal", "[0, 0, 0.3]")
+    assert code == 2 and err == ["vservo: error: --goal: expected a mapping {translation_m: [x, y, z], "
+                                 "rotation_uthetadeg: [rx, ry, rz]} (the camera pose in the target frame, "
+                                 "m and degrees, as goal.camera_in_target in the config)"]
+    assert at_rest(link) and np.array_equal(np.asarray(link.state()["q"]), q)
+    nobody = free_port()
+    code, out, err = _vservo(cell, "status", port=nobody)
+    assert code == 3 and err == [f"vservo: error: vservo serve not reachable at 127.0.0.1:{nobody}: "
+                                 "Connection refused"]
+
+
 def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
     api, link = cell["api"], cell["emu"]
     link.inject("protective-stop")
@@ -227,6 +290,9 @@ def test_protective_stop_latches_a_fault_until_the_operator_resets(cell):
     reason = api.call("GET", "/status")[1]["fault_reason"]
     assert reason.startswith("protective-stop: the controller reports"), reason
     assert api.post("/start", {"target_id": 0})[0] == 409  # latched: no motion before a reset
+    code, out, err = _vservo(cell, "start", "--target-id", "0")
+    assert code == 2 and out == [] and len(err) == 1, err
+    assert err[0].startswith("vservo: error: start refused (409): cannot go from fault to servoing"), err
     assert at_rest(link)
     reset = [sys.executable, "-m", "vservo", "reset", "--api-port", str(cell["port"]),
              "--api-token-file", str(cell["token_file"])]

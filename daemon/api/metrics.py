@@ -125,6 +125,12 @@ class ServoMetrics:
             self._run = [0, 0, 0]
             self._ticks.clear()
 
+    def end_run(self, iterations: int, frames_dropped: int) -> None:
+        """The run ended: its summary's counts (they include its last tick, which sent no command and so
+        was never observed) become the figures."""
+        with self._lock:
+            self._run[0], self._run[2] = int(iterations), int(frames_dropped)
+
     def figures(self) -> dict[str, object]:
         """The loop figures of GET /status: the rate now, the current (or last) run's iterations,
         overruns and dropped frames, and the last fault (None before any)."""

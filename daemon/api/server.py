@@ -68,7 +68,7 @@ class _App:
             return 200, {"ok": True, "target_id": req.target_id, **extra}
         if path == "/stop":
             self.target.stop(f"api: {parse_stop_reason(data)}")
-            return 200, {"ok": True}
+            return 200, {"ok": True, "state": self.target.status().get("state")}
         if path == "/reset":
             if data:
                 raise RequestError(400, "reset takes no fields")

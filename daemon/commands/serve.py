@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import argparse
 
+from vservo.daemon.api.client import DEFAULT_PORT
 from vservo.daemon.overrides import add_set_argument
-
-DEFAULT_PORT = 8642
 
 
 def register(sub: argparse._SubParsersAction) -> None:
