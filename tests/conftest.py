@@ -26,6 +26,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.110        tests/test_emulator_watchdog.py (an emulator in the test's own process)
   127.0.0.111        tests/test_plots.py (a converged run with a TCP offset, plotted)
   127.0.0.112        tests/test_journal_logging.py (a sim run under journald)
+  127.0.0.113        tests/test_live_view.py (a viewer joining a live run late)
 Pick a free address for a new module and add it here.
 """
 

@@ -70,5 +70,15 @@ S_STRING = "std_msgs/String"
 # Foxglove frame id of the images and camera calibration: the optical frame (robot_scene.py)
 FRAME_CAMERA = "camera_optical_frame"
 
+# topics written once or on change, not every tick: the live view sends a new viewer their latest
+# message (live_view.py); so is every camera's `<topic>/calibration`
+LATCHED = frozenset({CONFIG, CALIBRATION, GOAL, GOAL + ANNOTATIONS, PLAN, PLAN + ANNOTATIONS, TF_STATIC,
+                     ROBOT_DESCRIPTION, STATE, STOP, SUMMARY})
+
+
+def latched(topic: str) -> bool:
+    return topic in LATCHED or topic.endswith(CAMERA_INFO)
+
+
 IMAGE_ENCODINGS = ("jpeg", "raw")
 RECORDING_VERSION = "1"  # in the MCAP metadata record "vservo"; the reader refuses other versions

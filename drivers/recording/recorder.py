@@ -9,6 +9,9 @@ A write that fails (a full disk, an I/O error) raises RecordingError once, with 
 recorder then drops every later message and close() does not raise, so the run that was being
 recorded can stop and report (stop reason `recording-failed`) and the file stays readable up to its
 last flushed chunk.
+
+With `live_view` the same channels are served to the Foxglove app as they are written (live_view.py:
+a viewer that connects late still gets the topics written once).
 """
 
 from __future__ import annotations
@@ -32,13 +35,12 @@ from vservo.drivers.interfaces import Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording import codec, foxglove_views, images, robot_scene
 from vservo.drivers.recording.environment import METADATA_NAME, numeric_environment
+from vservo.drivers.recording.live_view import LiveView, make_channel, mcap_filter
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.kinematics.ur import URModel
 from vservo.servo.laws.base import Goal, LawOutput
 
 log = logging.getLogger(__name__)
-
-_JSON_SCHEMA = b'{"type":"object"}'
 
 
 class RecordingError(HardwareError):
@@ -116,7 +118,8 @@ class Recorder:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             codecs = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
             options = MCAPWriteOptions(compression=codecs[compression], profile="vservo")
-            self._writer = foxglove.open_mcap(self.path, context=self._ctx, writer_options=options)
+            self._writer = foxglove.open_mcap(self.path, context=self._ctx, writer_options=options,
+                                              channel_filter=mcap_filter)
         except (OSError, RuntimeError, ValueError) as exc:
             raise HardwareError(f"{self.path}: cannot create recording: {exc}") from exc
         self._writer.write_metadata("vservo", {
@@ -125,40 +128,36 @@ class Recorder:
         })
         self._writer.write_metadata(METADATA_NAME, numeric_environment())
         self._last_flush = time.monotonic()
-        self.server = None
+        self.live: LiveView | None = None
         if live_view:
             try:
-                self.server = foxglove.start_server(name="vservo", host="127.0.0.1", port=live_port,
-                                                    context=self._ctx)
-            except (OSError, RuntimeError) as exc:
+                self.live = LiveView(self._ctx, live_port)
+            except HardwareError:
                 self._writer.close()
-                raise HardwareError(f"live view: cannot serve on 127.0.0.1:{live_port}: {exc}") from exc
+                raise
 
     @property
     def live_port(self) -> int | None:
         """The websocket port the Foxglove app connects to (ws://127.0.0.1:PORT), when live view is on."""
-        return None if self.server is None else self.server.port
+        return None if self.live is None else self.live.port
 
     # -- channels -------------------------------------------------------------------------------
-    def _channel(self, topic: str, kind: Any) -> Any:
-        """The channel of `topic`, created on first use: `kind` is a foxglove channel class or a
-        vservo JSON schema name."""
+    def _log(self, topic: str, kind: Any, message: Any, t_ns: int) -> None:
+        """Logs `message` on the channel of `topic` (created on first use: `kind` is a foxglove channel
+        class or a vservo JSON schema name), and to the live view's copy of a latched topic."""
         channel = self._channels.get(topic)
         if channel is None:
-            if isinstance(kind, str):
-                schema = foxglove.Schema(name=kind, encoding="jsonschema", data=_JSON_SCHEMA)
-                channel = foxglove.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
-            else:
-                channel = kind(topic, context=self._ctx)
-            self._channels[topic] = channel
-        return channel
+            channel = self._channels[topic] = make_channel(topic, kind, self._ctx)
+        channel.log(message, log_time=t_ns)
+        if self.live is not None:
+            self.live.log(topic, kind, message, t_ns)
 
     def _json(self, topic: str, schema: str, t_ns: int, message: Any) -> None:
         try:
             data = codec.dumps(message)  # bounded: refuses a message that expands beyond codec.MAX_ITEMS
         except ValueError as exc:
             raise InputError(f"recorder: cannot record {topic}: {exc}") from None
-        self._channel(topic, schema).log(data, log_time=t_ns)
+        self._log(topic, schema, data, t_ns)
 
     # -- writing --------------------------------------------------------------------------------
     def write(self, channel: str, t: float, message: object) -> None:
@@ -194,12 +193,12 @@ class Recorder:
             self._write_frame(topic, t, t_ns, message)
         elif isinstance(message, Detections):
             self._json(topic, ch.S_DETECTIONS, t_ns, message)
-            self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
-                foxglove_views.detection_annotations(message, t), log_time=t_ns)
+            self._log(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel,
+                      foxglove_views.detection_annotations(message, t), t_ns)
         elif isinstance(message, Goal):
             self._json(topic, ch.S_GOAL, t_ns, message)
-            self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
-                foxglove_views.goal_annotations(message, t), log_time=t_ns)
+            self._log(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel,
+                      foxglove_views.goal_annotations(message, t), t_ns)
         elif isinstance(message, RobotState):
             self._json(topic, ch.S_ROBOT_STATE, t_ns, message)
             self._write_arm(t, t_ns, message)
@@ -212,29 +211,28 @@ class Recorder:
             if topic == ch.TARGET_POSE and message.get("X_CT") is not None:
                 tf = foxglove_views.frame_transform(np.asarray(message["X_CT"], dtype=float), t,
                                                     robot_scene.CAMERA_OPTICAL, self._target_frame)
-                self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms([tf]),
-                                                                    log_time=t_ns)
+                self._log(ch.TF, fch.FrameTransformsChannel, foxglove_views.transforms([tf]), t_ns)
             if topic == ch.PLAN and "points_px" in message:
-                self._channel(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel).log(
-                    foxglove_views.plan_annotations(message["points_px"], t), log_time=t_ns)
+                self._log(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel,
+                          foxglove_views.plan_annotations(message["points_px"], t), t_ns)
         else:
             raise InputError(f"recorder: cannot record a {type(message).__name__} on {topic}")
 
     def _write_frame(self, topic: str, t: float, t_ns: int, frame: Frame) -> None:
         img = images.image_message(frame.image, t, self.image_encoding, ch.FRAME_CAMERA, self.jpeg_quality)
         kind = fch.CompressedImageChannel if self.image_encoding == "jpeg" else fch.RawImageChannel
-        self._channel(topic, kind).log(img, log_time=t_ns)
+        self._log(topic, kind, img, t_ns)
         if frame.depth_m is not None:
-            self._channel(topic + ch.DEPTH, fch.RawImageChannel).log(
-                images.depth_message(frame.depth_m, t, ch.FRAME_CAMERA), log_time=t_ns)
+            self._log(topic + ch.DEPTH, fch.RawImageChannel,
+                      images.depth_message(frame.depth_m, t, ch.FRAME_CAMERA), t_ns)
         if frame.right is not None:
             right = images.image_message(frame.right.image, t, self.image_encoding, ch.FRAME_CAMERA,
                                          self.jpeg_quality)
-            self._channel(topic + ch.RIGHT, kind).log(right, log_time=t_ns)
+            self._log(topic + ch.RIGHT, kind, right, t_ns)
         if self._cameras.get(topic) != frame.camera:
             self._cameras[topic] = frame.camera
-            self._channel(topic + ch.CAMERA_INFO, fch.CameraCalibrationChannel).log(
-                foxglove_views.camera_calibration(frame.camera, t, ch.FRAME_CAMERA), log_time=t_ns)
+            self._log(topic + ch.CAMERA_INFO, fch.CameraCalibrationChannel,
+                      foxglove_views.camera_calibration(frame.camera, t, ch.FRAME_CAMERA), t_ns)
         # the meta message closes the frame: the reader assembles image + depth when it arrives
         self._json(topic + ch.META, ch.S_FRAME_META, t_ns, codec.frame_meta(frame, self.image_encoding))
 
@@ -252,8 +250,8 @@ class Recorder:
             fixed = [*robot_scene.fixed_transforms(arm, arm.X_EP, X_EC),
                      (self._target_frame, robot_scene.GOAL, np.asarray(X_TD, dtype=float))]
             try:
-                self._channel(ch.TF_STATIC, fch.FrameTransformsChannel).log(foxglove_views.transforms(
-                    [foxglove_views.frame_transform(X, t, a, b) for a, b, X in fixed]), log_time=t_ns)
+                self._log(ch.TF_STATIC, fch.FrameTransformsChannel, foxglove_views.transforms(
+                    [foxglove_views.frame_transform(X, t, a, b) for a, b, X in fixed]), t_ns)
                 self._json(ch.ROBOT_DESCRIPTION, ch.S_STRING, t_ns, {"data": robot_scene.urdf(arm)})
                 self._writer.flush()
             except (OSError, RuntimeError) as exc:
@@ -269,7 +267,7 @@ class Recorder:
                      for a, b, X in robot_scene.link_transforms(self._arm, state.q)]
             self._json(ch.JOINT_STATES, ch.S_JOINT_STATE, t_ns, foxglove_views.joint_state(
                 t, robot_scene.JOINTS, state.q, state.qd))
-        self._channel(ch.TF, fch.FrameTransformsChannel).log(foxglove_views.transforms(items), log_time=t_ns)
+        self._log(ch.TF, fch.FrameTransformsChannel, foxglove_views.transforms(items), t_ns)
 
     def close(self) -> None:
         """Writes the summary and footer. Idempotent; never raises: a footer that cannot be written is
@@ -278,8 +276,8 @@ class Recorder:
             if self._closed:
                 return
             self._closed = True
-            if self.server is not None:
-                self.server.stop()
+            if self.live is not None:
+                self.live.close()
             if self.failure is None:
                 try:
                     self._writer.close()
