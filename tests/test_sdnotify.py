@@ -4,6 +4,7 @@ a child process: READY, WATCHDOG pings, then SIGTERM/SIGINT → STOPPING, the ar
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import socket
@@ -161,14 +162,22 @@ def test_unit_is_a_notify_service_with_watchdog_and_restart() -> None:
     assert float(s["Service.WatchdogSec"].removesuffix("s")) > 0
 
 
-@pytest.mark.skipif(not shutil.which("systemd-analyze"), reason="systemd-analyze not installed")
-def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
-    # systemd checks that ExecStart exists: point it at this checkout's entry point
+NO_SYSTEMD_ANALYZE = pytest.mark.skipif(not shutil.which("systemd-analyze"), reason=(
+    "systemd-analyze is not installed (Debian: apt-get install systemd)"))
+
+
+def _unit_here(tmp_path: Path) -> Path:
+    """The unit with ExecStart at this checkout's entry point (systemd checks that it exists)."""
     text = UNIT.read_text().replace(PRODUCTION_VSERVO, str(Path(sys.executable).parent / "vservo"))
     unit = tmp_path / "vservo.service"
     unit.write_text(text)
-    done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True,
-                          timeout=60)
+    return unit
+
+
+@NO_SYSTEMD_ANALYZE
+def test_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
+    done = subprocess.run(["systemd-analyze", "verify", str(_unit_here(tmp_path))], capture_output=True,
+                          text=True, timeout=60)
     # systemd-analyze exits 0 on "Failed to parse ..., ignoring" lines: any output is a defect
     assert done.returncode == 0 and not done.stderr.strip() and not done.stdout.strip(), done.stderr
 
@@ -183,3 +192,25 @@ def test_lifecycle_pings_at_half_the_watchdog_interval(notify_socket) -> None:
     assert sent == [0.5, 1.0, 1.6]
     assert [receive(sock) for _ in range(4)] == ["READY=1"] + ["WATCHDOG=1"] * 3
     assert not ServiceLifecycle(Notifier({}), clock=lambda: 0.0).tick(now=5.0)  # no WatchdogSec: silent
+
+
+MAX_EXPOSURE = 3.5
+CELL_DEVICES = {"char-usb_device:rw", "char-video4linux:rw", "char-ttyUSB:rw", "char-ttyACM:rw"}
+
+
+@NO_SYSTEMD_ANALYZE
+def test_unit_sandboxing_scores_at_most_3_5_and_still_reaches_the_cells_devices(tmp_path: Path) -> None:
+    """`systemd-analyze security --offline=yes` (it scored 8.2 EXPOSED without the sandboxing), and
+    systemd's own reading of the device list: closed, with the OAK over USB (/dev/bus/usb), UVC cameras
+    (/dev/video*) and USB serial adapters, and /dev not private (PrivateDevices= would hide them)."""
+    done = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager",
+                           str(_unit_here(tmp_path))], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    score = re.search(r"Overall exposure level for vservo\.service: (\d+\.\d+)", done.stdout)
+    assert score, done.stdout
+    print(f"systemd-analyze security: {score[1]} (at most {MAX_EXPOSURE})")
+    assert float(score[1]) <= MAX_EXPOSURE, done.stdout
+    lines = {m[1]: line for line in done.stdout.splitlines() if (m := re.match(r"\S+ (\w+)=", line))}
+    acl = lines["DeviceAllow"]
+    assert "Service has a device ACL" in acl and set(acl.split(":", 1)[1].split()) >= CELL_DEVICES, acl
+    assert lines["PrivateDevices"].startswith("✗"), lines["PrivateDevices"]
