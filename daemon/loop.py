@@ -19,9 +19,9 @@ from vservo.daemon.pipeline import Pipeline, TickResult
 from vservo.daemon.state_machine import State, StateMachine, Transition, TransitionError
 from vservo.drivers.interfaces import Camera, Frame, Robot, RobotState
 from vservo.drivers.recording import channels as ch
+from vservo.drivers.recording import codec
 from vservo.drivers.recording.recorder import RecordingError
 from vservo.servo.errors import VservoError
-from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.planning.planner import PlanningError
 from vservo.servo.safety.blockage import Blockage
 from vservo.servo.safety.status import SafetyStatus
@@ -139,7 +139,6 @@ class ServoLoop:
         self._async_reason: StopReason | None = None  # a stop decided outside the loop's thread
         self.stops: list[tuple[float, StopReason]] = []  # (host time, reason) of every stop, holds included
         self._recorded_goal: object | None = None
-        self._recorded_plan: object | None = None
         self._frames = FrameGaps()
         self._margins = BorderMargins()
         self._transitions: list[Transition] = []
@@ -400,10 +399,12 @@ class ServoLoop:
         if goal is not self._recorded_goal:
             self.tap(ch.GOAL, t, goal)
             self._recorded_goal = goal
-        law = self.pipeline.law
-        if isinstance(law, PlannedIBVS) and law.plan is not None and law.plan is not self._recorded_plan:
-            self.tap(ch.PLAN, t, law.plan_message())  # the `planned` law's plan, when made or re-made
-            self._recorded_plan = law.plan
+        plan = result.plan  # the `planned` law's plan, when made or re-made, encoded by the plan worker
+        if plan is not None and plan.plan is not None:
+            if plan.record is not None:
+                self.tap(ch.PLAN, t, codec.EncodedPlan(plan.record, plan.plan.points_px))
+            else:
+                log.warning("the plan is tracked but not recorded: %s", plan.unrecordable)
         if result.law_output is not None:
             self.tap(ch.LAW, t, result.law_output)
         self.tap(ch.TWIST_RAW, t, result.V_B_raw)

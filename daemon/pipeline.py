@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from vservo.daemon.board_target import goal_from_board
-from vservo.daemon.plan_worker import PlanRequest, PlanWorker, ProcessPlanWorker
+from vservo.daemon.plan_worker import PlanRequest, PlanResult, PlanWorker, ProcessPlanWorker
 from vservo.daemon.target_views import BoardView, Seen, StereoTagView, TagView, TargetView, Unusable
 from vservo.drivers.interfaces import Detection, Detections, Detector, Frame, RobotState
 from vservo.servo.camera import PinholeCamera
@@ -132,6 +132,7 @@ class TickResult:
     # a law that plans: "requested" (this tick's view went to the planner), "switched" (the plan arrived
     # and is tracked from this tick on) or "refused" (it could not be made); recorded for replay
     plan_event: str | None = None
+    plan: PlanResult | None = None  # on the "switched" tick: the plan and its recording, from the worker
 
     @property
     def frame_late(self) -> bool:
@@ -277,7 +278,7 @@ class Pipeline:
                 if result.refusal is not None:
                     return self._plan_stop(detections, seen, result.refusal, "refused")
                 law.install(result.plan, seen.observation.t)
-                return self._hold_for_plan(detections, seen, "switched", 0.0)
+                return replace(self._hold_for_plan(detections, seen, "switched", 0.0), plan=result)
         waited = frame.t_capture - self._plan_pending_since
         return self._hold_for_plan(detections, seen, event, waited)
 

@@ -11,7 +11,9 @@ has it. Two workers:
 - `ReplayPlanWorker`: plans at the request, in the caller's thread, and hands the result over at the tick
   the recording says the live run switched it in (`/vservo/tick` "plan"): replay decides as the run did.
 
-A result is `PlanResult`: the plan, or the refusal (PlanningError; any other VservoError of the planner,
+A result is `PlanResult`: the plan with its recording (the /vservo/plan message, built and JSON-encoded
+by the worker: for thousands of waypoints that is 0.1–0.5 s of the interpreter's time, which the loop's
+thread must not spend), or the refusal (PlanningError; any other VservoError of the planner,
 a view it cannot take a partial pose from, is a refusal too, reason `unplannable`); a planner bug (any
 other exception) is raised in the loop's thread as RuntimeError.
 """
@@ -28,9 +30,10 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Protocol
 
+from vservo.drivers.recording import codec
 from vservo.servo.errors import VservoError
 from vservo.servo.laws.base import Goal, Observation
-from vservo.servo.laws.planned import PlannedIBVS, plan_from
+from vservo.servo.laws.planned import PlannedIBVS, plan_from, plan_record
 from vservo.servo.planning.planner import Plan, PlanningError
 
 log = logging.getLogger(__name__)
@@ -47,6 +50,7 @@ class PlanRequest:
     goal: Goal
 
     def arguments(self) -> tuple:
+        """plan_from's arguments."""
         law = self.law
         return law.config, law.robot, law.limits, self.observation, self.goal
 
@@ -55,6 +59,8 @@ class PlanRequest:
 class PlanResult:
     plan: Plan | None
     refusal: PlanningError | None = None
+    record: bytes | None = None  # the plan's /vservo/plan message, codec.dumps(plan_record(...))
+    unrecordable: str | None = None  # why the plan has no record (too many values for one message)
 
 
 class PlanWorker(Protocol):
@@ -73,28 +79,38 @@ class PlanWorker(Protocol):
     def close(self) -> None: ...
 
 
-def _plan(arguments: tuple) -> tuple:
-    """("plan", Plan) | ("refused", message, reason) | ("bug", type name, message)."""
+def _plan(arguments: tuple, replans: int) -> tuple:
+    """("plan", Plan, its recording or why it has none) | ("refused", message, reason) | ("bug", type
+    name, message). `replans`: the law's re-plan count, for the plan's recording."""
     try:
-        return ("plan", plan_from(*arguments))
+        plan = plan_from(*arguments)
     except VservoError as exc:  # the planner cannot plan from this view: a refusal, never a fault
         return ("refused", exc.message, exc.reason if isinstance(exc, PlanningError) else "unplannable")
     except Exception as exc:
         return ("bug", type(exc).__name__, str(exc))
+    try:
+        record: bytes | str = codec.dumps(plan_record(plan, replans, arguments[1]))
+    except ValueError as exc:  # more values than one message may hold: the plan is tracked, not recorded
+        record = str(exc)
+    except Exception as exc:
+        return ("bug", type(exc).__name__, str(exc))
+    return ("plan", plan, record)
 
 
 def _result(reply: tuple) -> PlanResult:
     kind = reply[0]
     if kind == "plan":
-        return PlanResult(reply[1])
+        record = reply[2]
+        return (PlanResult(reply[1], record=record) if isinstance(record, bytes)
+                else PlanResult(reply[1], unrecordable=record))
     if kind == "refused":
         return PlanResult(None, PlanningError(reply[1], reason=reply[2]))
     raise RuntimeError(f"planner failed: {reply[1]}: {reply[2]}")
 
 
 def child_main(conn: Connection) -> None:
-    """Entry point of the worker process: (id, arguments) in, (id, reply) out, one at a time, until the
-    pipe closes or None comes."""
+    """Entry point of the worker process: (id, arguments, replans) in, (id, reply) out, one at a time,
+    until the pipe closes or None comes."""
     with contextlib.suppress(OSError):
         os.nice(CHILD_NICENESS)
     while True:
@@ -104,8 +120,8 @@ def child_main(conn: Connection) -> None:
             return
         if message is None:
             return
-        request_id, arguments = message
-        reply = _plan(arguments)
+        request_id, arguments, replans = message
+        reply = _plan(arguments, replans)
         try:
             conn.send((request_id, reply))
         except OSError:  # the parent closed the pipe while this plan was being made
@@ -138,7 +154,7 @@ class ProcessPlanWorker:
         self.start()
         self._sent += 1
         try:
-            self._conn.send((self._sent, request.arguments()))
+            self._conn.send((self._sent, request.arguments(), request.law.replans))
         except (OSError, ValueError) as exc:
             raise RuntimeError(f"planner process: cannot send the request ({exc})") from None
         self._pending = self._sent
@@ -190,7 +206,7 @@ class ReplayPlanWorker:
         self._result: tuple | None = None
 
     def submit(self, request: PlanRequest) -> None:
-        self._result = _plan(request.arguments())
+        self._result = _plan(request.arguments(), request.law.replans)
         self._requests += 1
 
     def poll(self, frame_seq: int) -> PlanResult | None:

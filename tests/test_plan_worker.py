@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from vservo.daemon.plan_worker import PlanRequest, PlanResult, ProcessPlanWorker, ReplayPlanWorker
+from vservo.drivers.recording import codec
 from vservo.servo.laws.base import Observation, goal_from_points
-from vservo.servo.laws.planned import PlannedIBVS, plan_from
+from vservo.servo.laws.planned import PlannedIBVS, plan_from, plan_record
 from vservo.servo.se3 import inv, transform_points
 from vservo.sim_backends.scenario import SCENARIO_DIR, load_scenario
 
@@ -57,6 +58,21 @@ def test_the_process_makes_the_plan_the_law_makes_in_process_bit_for_bit(worker)
     for field in ("t", "upsilon", "points_px", "depths_m"):
         assert getattr(result.plan, field).tobytes() == getattr(here, field).tobytes(), field
     assert worker.poll(1) is None  # handed over once
+    # with its recording, encoded there: the message the law's plan makes here
+    assert result.record == codec.dumps(plan_record(here, request.law.replans, request.law.robot))
+
+
+def test_a_plan_too_large_for_one_message_is_tracked_not_recorded(monkeypatch) -> None:
+    """A plan whose message would pass codec.MAX_ITEMS values (about 26 000 waypoints) is handed over
+    without its record, saying why; it is never a planner bug that ends the run."""
+    request = _request()
+    dumps = codec.dumps
+    monkeypatch.setattr(codec, "dumps", lambda message: dumps(message, max_items=100))
+    replay = ReplayPlanWorker([0])
+    replay.submit(request)
+    result = replay.poll(0)
+    assert result.plan is not None and result.record is None
+    assert result.unrecordable == "a message of more than 100 values"
 
 
 def test_a_refusal_comes_back_with_its_reason_and_an_input_error_as_unplannable(worker) -> None:

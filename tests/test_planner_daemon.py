@@ -204,6 +204,39 @@ def test_the_plan_is_recorded_with_its_annotations_and_plotted(tmp_path) -> None
     assert files[-1].name == PLAN_PLOT and files[-1].stat().st_size > 10_000
 
 
+def test_the_loops_thread_never_encodes_the_plan(tmp_path, monkeypatch) -> None:
+    """A plan of thousands of waypoints is 0.1–0.5 s of JSON encoding, a stall of the loop's thread (and
+    of every thread of its interpreter: the link child braked on a silent parent). The plan worker's
+    process encodes it: in the loop's process nothing encodes a message holding a plan, yet the file
+    has the plan, equal to the law's."""
+    from vservo.drivers.recording import channels as ch
+    from vservo.drivers.recording import codec
+    from vservo.drivers.recording.reader import read_recording
+    from vservo.drivers.recording.recorder import Recorder
+
+    encoded_here: list[str] = []
+    dumps = codec.dumps
+
+    def watched(message, *args, **kwargs):
+        if isinstance(message, dict) and "points_px" in message:
+            encoded_here.append(threading.current_thread().name)
+        return dumps(message, *args, **kwargs)
+
+    monkeypatch.setattr(codec, "dumps", watched)
+    limits = SafetyLimits(period_s=1.0 / RATE, max_dt_s=0.1)
+    path = tmp_path / "planned.mcap"
+    with Recorder(path, image_encoding="raw") as rec:
+        run, law, _, _, channel = _run(limits, tap=rec.write, waypoints=2000)
+        try:
+            run()
+        finally:
+            channel.close()
+    assert encoded_here == []
+    (plan,) = read_recording(path).values(ch.PLAN)
+    assert len(plan["t"]) == len(law.plan.t) > 2000
+    assert np.array_equal(np.asarray(plan["points_px"]), law.plan.points_px)
+
+
 # --- the planner: the config's `planner:` section is PlannerConfig itself ------------------------------
 
 

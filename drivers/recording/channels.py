@@ -34,7 +34,7 @@ TWIST_RAW = "/vservo/twist_raw"  # speedL twist asked by the control law, before
 TWIST_CMD = "/vservo/twist_cmd"  # after the safety filter: what was sent
 GOAL = "/vservo/goal"  # desired features
 LAW = "/vservo/law"  # law output (V_C, error, diagnostics)
-PLAN = "/vservo/plan"  # the `planned` law's plan, when made or re-made (servo/laws/planned.py plan_message)
+PLAN = "/vservo/plan"  # the `planned` law's plan, when made or re-made (servo/laws/planned.py plan_record)
 TICK = "/vservo/tick"  # {"now": t} the time the pipeline was ticked with (replay needs it); with a board
 # also "markers_used" and "markers_rejected": the ids of the markers servoed on and rejected as outliers
 TARGET_POSE = "/vservo/target_pose"  # {"X_CT"}: the target pose in the camera frame the tick servoed on

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,8 @@ def _float(value: Any) -> float:
 def to_jsonable(value: Any) -> Any:
     """numpy arrays and scalars, dataclasses, tuples and paths to plain (strict) JSON values."""
     if isinstance(value, np.ndarray):
+        if value.dtype.kind in "biu" or (value.dtype.kind == "f" and np.isfinite(value).all()):
+            return value.tolist()  # already plain JSON values: Python floats are the float64s, exactly
         return to_jsonable(value.tolist())
     if isinstance(value, np.generic):
         return to_jsonable(value.item())
@@ -91,6 +94,15 @@ def bounded_jsonable(value: Any, max_items: int = MAX_ITEMS) -> Any:
 def dumps(message: Any, max_items: int = MAX_ITEMS) -> bytes:
     """Strict JSON; ValueError when the message would expand to more than `max_items` values."""
     return json.dumps(bounded_jsonable(message, max_items), separators=(",", ":"), allow_nan=False).encode()
+
+
+@dataclass(frozen=True)
+class EncodedPlan:
+    """A `planned` law's plan for /vservo/plan, encoded by `dumps` ahead (in the plan worker's process,
+    daemon/plan_worker.py), with its planned pixels (K, N, 2), which the recorder draws over the image."""
+
+    data: bytes
+    points_px: np.ndarray
 
 
 def loads(data: bytes) -> Any:

@@ -169,7 +169,8 @@ class Recorder:
             try:
                 self._write(channel, float(t), message)
                 now = time.monotonic()
-                if isinstance(message, dict) or now - self._last_flush >= self.flush_interval_s:
+                one_shot = isinstance(message, dict | codec.EncodedPlan)
+                if one_shot or now - self._last_flush >= self.flush_interval_s:
                     self._writer.flush()
                     self._last_flush = now
             except (OSError, RuntimeError) as exc:  # foxglove's writer raises RuntimeError(FoxgloveError)
@@ -206,15 +207,16 @@ class Recorder:
             self._json(topic, ch.S_LAW, t_ns, message)
         elif isinstance(message, np.ndarray) or message is None:
             self._json(topic, ch.S_TWIST, t_ns, codec.twist_to_json(message))
+        elif isinstance(message, codec.EncodedPlan):
+            self._log(topic, ch.S_JSON, message.data, t_ns)
+            self._log(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel,
+                      foxglove_views.plan_annotations(message.points_px, t), t_ns)
         elif isinstance(message, dict):
             self._json(topic, ch.S_JSON, t_ns, message)
             if topic == ch.TARGET_POSE and message.get("X_CT") is not None:
                 tf = foxglove_views.frame_transform(np.asarray(message["X_CT"], dtype=float), t,
                                                     robot_scene.CAMERA_OPTICAL, self._target_frame)
                 self._log(ch.TF, fch.FrameTransformsChannel, foxglove_views.transforms([tf]), t_ns)
-            if topic == ch.PLAN and "points_px" in message:
-                self._log(topic + ch.ANNOTATIONS, fch.ImageAnnotationsChannel,
-                          foxglove_views.plan_annotations(message["points_px"], t), t_ns)
         else:
             raise InputError(f"recorder: cannot record a {type(message).__name__} on {topic}")
 

@@ -99,24 +99,6 @@ class PlannedIBVS(GainLaw):
         self.replans += 1
         return True
 
-    def plan_message(self) -> dict[str, Any] | None:
-        """The current plan for a recording (drivers/recording/channels.py PLAN): waypoint times, planned
-        pixels (K, N, 2) and depths, the planned camera path in the desired frame D (metres: Υ's
-        translation times d̂* for an unknown target) and, with a robot, the joint path and the camera path
-        in the base frame."""
-        plan = self.plan
-        if plan is None:
-            return None
-        message: dict[str, Any] = {
-            "target": plan.target, "t": plan.t, "points_px": plan.points_px, "depths_m": plan.depths_m,
-            "camera_in_desired_m": plan.upsilon[:, :3] * plan.scale_m, "theta_u_rad": plan.upsilon[:, 3:],
-            "min_margin_px": plan.min_margin_px, "replans": self.replans,
-        }
-        if plan.q is not None and self.robot is not None:
-            message["q"] = plan.q
-            message["camera_in_base_m"] = np.array([self.robot.camera_pose(q)[:3, 3] for q in plan.q])
-        return message
-
     @property
     def plan_time_s(self) -> float:
         """τ of the last step: the time along the trajectory s*(τ)."""
@@ -195,6 +177,22 @@ def plan_from(config: PlannerConfig, robot: RobotKinematics | None, limits: Safe
     if limits is not None and robot is not None:
         check_plan(plan, robot, limits)
     return plan
+
+
+def plan_record(plan: Plan, replans: int, robot: RobotKinematics | None) -> dict[str, Any]:
+    """A plan for a recording (drivers/recording/channels.py PLAN): waypoint times, planned pixels
+    (K, N, 2) and depths, the planned camera path in the desired frame D (metres: Υ's translation times
+    d̂* for an unknown target) and, with a robot, the joint path and the camera path in the base frame.
+    Pure: the plan worker builds it beside the plan (daemon/plan_worker.py)."""
+    message: dict[str, Any] = {
+        "target": plan.target, "t": plan.t, "points_px": plan.points_px, "depths_m": plan.depths_m,
+        "camera_in_desired_m": plan.upsilon[:, :3] * plan.scale_m, "theta_u_rad": plan.upsilon[:, 3:],
+        "min_margin_px": plan.min_margin_px, "replans": replans,
+    }
+    if plan.q is not None and robot is not None:
+        message["q"] = plan.q
+        message["camera_in_base_m"] = np.array([robot.camera_pose(q)[:3, 3] for q in plan.q])
+    return message
 
 
 def _points_from_depths(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
