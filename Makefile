@@ -15,6 +15,7 @@ PYTHON ?=
 setup:
 	@bash scripts/setup-venv.sh '$(VENV)' '$(PYTHON)' $(LOCK)
 	@$(MAKE) --no-print-directory -q $(STAMP) || $(MAKE) --no-print-directory $(STAMP)
+	@bash scripts/typecheck --links-only $(VENV)/bin/mypy
 
 # The lock's wheels for this Python and machine are downloaded (hash-checked) into $(WHEELS) first and
 # installed from there; tests/test_wheel_install.py installs the built wheel's dependencies from them too,
