@@ -13,6 +13,7 @@ from typing import Literal
 
 from vservo.daemon.board_config import DETECTOR_FAMILIES, BoardConfig, family_refusal, with_board_file
 from vservo.daemon.goal_bounds import goal_problem
+from vservo.daemon.mount_config import mount_problems
 from vservo.daemon.overrides import apply_overrides
 from vservo.drivers.tag_conventions import dictionary_size
 from vservo.drivers.yaml_file import read_mapping, resolve_beside
@@ -94,6 +95,12 @@ class CameraConfig:
     depth_source: Literal["tag-pose", "depth-map", "stereo"] = setting(
         default="depth-map", help="per-corner depth: tag pose only, depth image where valid (else tag pose), "
         "or triangulated from the stereo pair (needs camera.stereo)")
+    # where the camera is (servo/mount.py; the rules across sections in daemon/mount_config.py)
+    mount: Literal["hand", "fixed"] = setting(
+        default="hand", help="hand: on the flange at camera_in_flange; fixed: on a stand at camera_in_base, "
+        "watching a marker on the tool (eye-to-hand)")
+    camera_in_base: Pose | None = setting(default=None, help="mount fixed: the camera's pose X_BC in the "
+                                          "base (overrides the calibration file's)")
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,11 @@ class TargetConfig:
     tag_size_m: float = setting(default=0.10, gt=0.0, le=2.0)
     board: BoardConfig | None = setting(default=None, help="several markers (daemon/board_config.py), inline "
                                      "or the path of a board file")
+    # camera.mount fixed: the target is carried by the tool
+    marker_in_flange: Pose | None = setting(default=None, help="mount fixed: the tool marker's pose X_EM on "
+                                            "the flange (overrides the calibration file's)")
+    part_tag_id: int | None = setting(default=None, ge=0, help="mount fixed, goal.tool_in_part: the id of "
+                                      "the part's marker (same family and size as the tool's)")
 
     @property
     def marker_family(self) -> str:
@@ -120,10 +132,17 @@ class TargetConfig:
 
 @dataclass(frozen=True)
 class GoalConfig:
-    """Desired camera pose in the tag frame (OpenCV ArUco tag frame: z out of the tag)."""
+    """Desired camera pose in the tag frame (OpenCV ArUco tag frame: z out of the tag); with a fixed
+    camera, where the tool's marker should be instead (one of the three marker goals)."""
 
     camera_in_target: Pose = setting(default_factory=lambda: Pose((0.0, 0.0, 0.30), (180.0, 0.0, 0.0)),
                                      help="X_TD: the desired camera pose in the target frame")
+    marker_in_camera: Pose | None = setting(default=None, help="mount fixed: X_CM*, the desired pose of the "
+                                            "tool's marker in the camera frame")
+    marker_in_base: Pose | None = setting(default=None, help="mount fixed: X_BM*, the desired pose of the "
+                                          "tool's marker in the base (through camera.camera_in_base)")
+    tool_in_part: Pose | None = setting(default=None, help="mount fixed, the relative task: X_PE*, the "
+                                        "desired flange pose in the part marker's frame")
 
     def problems(self) -> Iterator[tuple[str, str]]:
         """The goal is a camera pose a run can end at: the control API's rule (daemon/goal_bounds.py)."""
@@ -193,8 +212,14 @@ class SimConfig:
         "the loop's CPU time and interpreter lock); false: in a thread of the daemon's process")
     target_in_base: Pose = setting(default_factory=lambda: Pose((-0.45, -0.15, 0.10)), help="X_BT")
     start_offset: Pose = setting(default_factory=lambda: Pose((0.04, -0.03, 0.05), (8.0, -6.0, 20.0)),
-                                 help="the start camera pose relative to the goal, X_DC0")
+                                 help="the start camera pose relative to the goal, X_DC0 (a fixed camera: "
+                                 "the start tool-marker pose relative to the desired one, X_M*M0)")
     home_q_deg: Vec3 = setting(length=6, default=(0.0, -90.0, 90.0, -90.0, -90.0, 0.0))
+    # camera.mount fixed: the cell as it really is (default: as the config believes it)
+    camera_in_base: Pose | None = setting(default=None, help="mount fixed: the rendered camera's true X_BC "
+                                          "(default camera.camera_in_base)")
+    marker_in_flange: Pose | None = setting(default=None, help="mount fixed: the rendered tool marker's "
+                                            "true X_EM (default target.marker_in_flange)")
 
 
 @dataclass(frozen=True)
@@ -228,6 +253,7 @@ class Config:
         yield from _target_problems(self)
         yield from _stereo_problems(self.camera, self.target)
         yield from _oak_problems(self.camera, self.target)
+        yield from mount_problems(self)
 
 
 def _target_problems(config: Config) -> Iterator[tuple[str, str]]:

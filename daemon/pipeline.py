@@ -24,6 +24,7 @@ from vservo.servo.estimation import PoseSelector
 from vservo.servo.laws.base import ControlLaw, Goal, LawOutput, Observation, goal_from_points
 from vservo.servo.laws.planned import PlannedIBVS
 from vservo.servo.linalg import all_finite
+from vservo.servo.mount import fixed_camera_twist_to_speedl, speedl_to_fixed_camera_twist
 from vservo.servo.planning.planner import PlanningError
 from vservo.servo.safety.blockage import Blockage, BlockageMonitor
 from vservo.servo.safety.limits import SafetyLimits
@@ -70,20 +71,36 @@ def speedl_to_camera_twist(V_B: Array, X_BE: Array, X_EC: Array, Ad_CE: Array | 
 
 
 class _HandEye:
-    """What the pipeline derives from the settings' X_EC and tag size every tick, recomputed only when
-    their numbers change: Ad(X_EC), Ad(X_EC⁻¹) and the tag's corners in T."""
+    """What the pipeline derives from the settings' X_EC (X_BC for a fixed camera) and tag size every
+    tick, recomputed only when their numbers change: Ad(X_EC), Ad(X_EC⁻¹) (Ad(X_BC), Ad(X_BC⁻¹)) and the
+    tag's corners in T."""
 
     def __init__(self) -> None:
         self._key: tuple[bytes, float] | None = None
 
     def get(self, settings: PipelineSettings) -> _HandEye:
-        X_EC = np.asarray(settings.X_EC, dtype=float)
-        key = (X_EC.tobytes(), float(settings.tag_size_m))
+        X = np.asarray(settings.X_EC if settings.X_BC is None else settings.X_BC, dtype=float)
+        key = (X.tobytes(), float(settings.tag_size_m))
         if key != self._key:
-            self.Ad_EC, self.Ad_CE = adjoint(X_EC), adjoint(inv(X_EC))
+            self.Ad_EC, self.Ad_CE = adjoint(X), adjoint(inv(X))
             self.corners_T = tag_corners_T(settings.tag_size_m)
             self._key = key
         return self
+
+    def to_speedl(self, settings: PipelineSettings, V_C: Array, X_BE: Array) -> Array:
+        """The law's camera twist as the speedL twist of the TCP at X_BE, for the camera's mount
+        (servo/mount.py)."""
+        me = self.get(settings)
+        if settings.X_BC is None:
+            return camera_twist_to_speedl(V_C, X_BE, settings.X_EC, me.Ad_EC)
+        return fixed_camera_twist_to_speedl(V_C, X_BE, settings.X_BC, me.Ad_EC)
+
+    def to_camera(self, settings: PipelineSettings, V_B: Array, X_BE: Array) -> Array:
+        """The camera twist a speedL twist amounts to (the inverse of to_speedl)."""
+        me = self.get(settings)
+        if settings.X_BC is None:
+            return speedl_to_camera_twist(V_B, X_BE, settings.X_EC, me.Ad_CE)
+        return speedl_to_fixed_camera_twist(V_B, X_BE, settings.X_BC, me.Ad_CE)
 
 
 def goal_from_pose(camera: PinholeCamera, X_DT: Array, tag_size_m: float) -> Goal:
@@ -165,6 +182,13 @@ class PipelineSettings:
     # else the tag pose) or "stereo" (triangulated from Frame.right, the pose fitted to those points)
     depth_source: str = "depth-map"
     stereo_noise_px: tuple[float, float] = (0.3, 0.3)  # corner noise σ (u, v) for the covariance
+    # a fixed camera (servo/mount.py): its pose X_BC in the base; the target (tag_id, board) is then the
+    # tool's marker and X_TD the camera's pose in the desired marker frame; None: the camera on the flange
+    X_BC: Array | None = None
+    # the relative task: the part's marker and the desired tool-marker pose in its frame, X_PM*; the goal
+    # of each tick is then the tool's marker at X_CP · X_PM*, X_CP the part's pose in that frame
+    part_tag_id: int | None = None
+    X_PM: Array | None = None
 
 
 class Pipeline:
@@ -193,6 +217,7 @@ class Pipeline:
         # detects the tag in a stereo frame's right view (default: the same, stateless, detector)
         self._stereo = StereoTagView(corners_T, selector, right_detector or detector)
         self._board = BoardView()
+        self._part_pose = PoseSelector()  # the relative task's part marker
         # where a law that plans has its plans made: given (the cell's, replay's), or a process of its own
         self._own_worker = plan_worker is None and self.plans_ahead
         self.plan_worker: PlanWorker | None = ProcessPlanWorker() if self._own_worker else plan_worker
@@ -213,6 +238,7 @@ class Pipeline:
         self._goal_camera: PinholeCamera | None = None
         for view in (self._tag, self._stereo, self._board):
             view.reset()
+        self._part_pose.reset()
         self._target_loss.reset()
         self._frame_interval.reset()
         self._below_threshold = 0
@@ -246,6 +272,22 @@ class Pipeline:
                           if board is None else goal_from_board(camera, inv(self.settings.X_TD), board))
             self._goal_camera = camera
         return self._goal
+
+    def tick_goal(self, camera: PinholeCamera, detections: Detections) -> Goal | Unusable:
+        """This tick's goal: the configured one, or in the relative task the tool's marker at X_CP · X_PM*
+        from this frame's view of the part (Unusable when the part's marker is not seen or is an outlier)."""
+        s = self.settings
+        if s.part_tag_id is None or s.X_PM is None:
+            return self.goal(camera)
+        part = detections.find(s.part_tag_id)
+        if part is None or not part.poses_CT:
+            return Unusable(StopCode.TAG_LOST, "the part's marker not seen")
+        errors = part.reprojection_errors_px
+        if errors and not (all_finite(np.asarray(errors, dtype=float))
+                           and min(errors) <= s.max_reprojection_px):
+            return Unusable(StopCode.DETECTION_OUTLIER, "the part's marker rejected as an outlier")
+        X_CP = self._part_pose.choose(part.poses_CT, errors)
+        return goal_from_pose(camera, X_CP @ s.X_PM, s.tag_size_m)
 
     @property
     def plans_ahead(self) -> bool:
@@ -300,8 +342,7 @@ class Pipeline:
     def tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
         result = self._tick(frame, robot_state, now)
         if self.on_command is not None:
-            self.on_command(speedl_to_camera_twist(result.V_B_cmd, robot_state.X_BE, self.settings.X_EC,
-                                                   self._hand_eye.get(self.settings).Ad_CE))
+            self.on_command(self._hand_eye.to_camera(self.settings, result.V_B_cmd, robot_state.X_BE))
         return result
 
     def _tick(self, frame: Frame, robot_state: RobotState, now: float) -> TickResult:
@@ -309,7 +350,10 @@ class Pipeline:
         late = self._lateness(frame, now, detections)
         if late is not None:
             return late
-        seen = self.target_view(frame).view(frame, detections, self.goal(frame.camera), self.settings)
+        goal = self.tick_goal(frame.camera, detections)
+        if isinstance(goal, Unusable):
+            return self._held(detections, goal.code, goal.what)
+        seen = self.target_view(frame).view(frame, detections, goal, self.settings)
         if isinstance(seen, Unusable):
             return self._held(detections, seen.code, seen.what, seen.markers_rejected)
         observation = seen.observation
@@ -325,8 +369,7 @@ class Pipeline:
         if planning is not None:
             return planning
         out = self.law.step(observation, seen.goal)
-        V_B_raw = camera_twist_to_speedl(out.V_C, robot_state.X_BE, self.settings.X_EC,
-                                         self._hand_eye.get(self.settings).Ad_EC)
+        V_B_raw = self._hand_eye.to_speedl(self.settings, out.V_C, robot_state.X_BE)
         result = TickResult(detections, seen.tag, observation, out, V_B_raw, ZERO_TWIST.copy(), out.error_px,
                             diagnostics=out.diagnostics, markers_used=seen.markers_used,
                             markers_rejected=seen.markers_rejected)

@@ -30,7 +30,7 @@ from vservo.servo.schema import file_fields
 from vservo.sim_backends.scenario import SCENARIO_DIR, ScenarioFile, parse_scenario
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIGS = [REPO / "config" / "sim.yaml", REPO / "config" / "cell-example.yaml"]
+CONFIGS = [REPO / "config" / name for name in ("sim.yaml", "cell-example.yaml", "sim-fixed.yaml")]
 SCENARIOS = sorted(SCENARIO_DIR.glob("*.yaml"))
 BOARDS = [REPO / "config" / "board_2x2.yaml"]
 
@@ -41,6 +41,8 @@ ACROSS_KEYS = {
     "goal.camera_in_target.rotation_uthetadeg": "the goal's angle at most 180° and facing the tag",
     "limits.horizon_s": "at least the control period and the braking time",
     "robot.q0_deg": "strictly inside the joint limits",
+    "camera.stereo": "not with a fixed camera",
+    "target.part_tag_id": "only in a fixed camera's relative task, and not the tool tag's own id",
 }
 
 

@@ -15,6 +15,12 @@ import numpy as np
 from vservo.daemon.app.gc_policy import freeze_heap
 from vservo.daemon.command_channel import CommandChannel
 from vservo.daemon.config import Config, SimConfig, emulated_model
+from vservo.daemon.mount_config import (
+    desired_marker_in_camera,
+    desired_marker_in_part,
+    fixed_poses,
+    sim_fixed_poses,
+)
 from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.daemon.plan_worker import ProcessPlanWorker
 from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
@@ -39,14 +45,31 @@ def X_EC_of(config: Config) -> np.ndarray:
 
 def sim_initial_q(config: Config, sim: SimConfig) -> np.ndarray:
     """Joint angles that put the camera at `sim.start_offset` from the desired camera pose D:
-    X_BC0 = X_BT · X_TD · X_DC0, X_BE0 = X_BC0 · X_EC⁻¹."""
-    X_BT = sim.target_in_base.matrix()
-    X_TD = config.goal.camera_in_target.matrix()
-    X_BE0 = X_BT @ X_TD @ sim.start_offset.matrix() @ inv(X_EC_of(config))
+    X_BC0 = X_BT · X_TD · X_DC0, X_BE0 = X_BC0 · X_EC⁻¹. With a fixed camera, the tool's marker at
+    `sim.start_offset` from its desired pose M* in the real cell: X_BM0 = X_BM* · X_M*M0,
+    X_BE0 = X_BM0 · X_EM⁻¹."""
+    if config.camera.mount == "fixed":
+        X_BE0 = sim_desired_marker_in_base(config, sim) @ sim.start_offset.matrix() @ inv(
+            sim_fixed_poses(config)[1])
+    else:
+        X_BT = sim.target_in_base.matrix()
+        X_TD = config.goal.camera_in_target.matrix()
+        X_BE0 = X_BT @ X_TD @ sim.start_offset.matrix() @ inv(X_EC_of(config))
     q0 = get_model(emulated_model(config)).ik(X_BE0, np.deg2rad(sim.home_q_deg))  # the flange: X_EP = I
     if q0 is None:
         raise ConfigError(f"{config.source}: sim.start_offset: the start pose is out of the arm's reach")
     return q0
+
+
+def sim_desired_marker_in_base(config: Config, sim: SimConfig) -> np.ndarray:
+    """Where the fixed camera's run would put the tool's marker in the simulated cell, X_BM*: the part's
+    X_BT · X_PM* in the relative task, else the real camera's X_BC · X_CM*."""
+    X_PM = desired_marker_in_part(config)
+    if X_PM is not None:
+        return sim.target_in_base.matrix() @ X_PM
+    X_CM = desired_marker_in_camera(config)
+    assert X_CM is not None, "a fixed camera's goal is one of the marker goals (mount_problems)"
+    return sim_fixed_poses(config)[0] @ X_CM
 
 
 def target_board(config: Config) -> Board | None:
@@ -128,9 +151,15 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
     and commands the TCP P, not the flange E: with a TCP offset X_EP the camera's pose in that frame is
     X_PC = X_EP⁻¹ · X_EC."""
     X_PC = X_EC_of(config) if X_EP is None else inv(X_EP) @ X_EC_of(config)
+    X_TD, fixed = config.goal.camera_in_target.matrix(), {}
+    if config.camera.mount == "fixed":  # the target is the tool's marker, its goal X_CM* (servo/mount.py)
+        X_CM = desired_marker_in_camera(config)
+        X_TD = inv(X_CM) if X_CM is not None else np.eye(4)  # the relative task's goal is made per tick
+        fixed = dict(X_BC=fixed_poses(config)[0], part_tag_id=config.target.part_tag_id,
+                     X_PM=desired_marker_in_part(config))
     return PipelineSettings(
         tag_id=config.target.tag_id, tag_size_m=config.target.tag_size_m, X_EC=X_PC,
-        X_TD=config.goal.camera_in_target.matrix(), converge_px=config.loop.converge_px,
+        X_TD=X_TD, converge_px=config.loop.converge_px,
         converge_frames=config.loop.converge_frames, tag_lost_timeout_s=config.loop.tag_lost_timeout_s,
         max_frame_age_s=age_limit_s(3.0, config.camera.rate_hz, config.loop.command_timeout_s),
         max_frame_interval_s=age_limit_s(4.0, config.camera.rate_hz, config.loop.command_timeout_s),
@@ -138,6 +167,7 @@ def pipeline_settings(config: Config, X_EP: np.ndarray | None = None) -> Pipelin
         min_markers=config.target.board.min_markers if config.target.board is not None else 1,
         depth_source=config.camera.depth_source,
         stereo_noise_px=(config.camera.stereo_noise_px[0], config.camera.stereo_noise_px[1]),
+        **fixed,
     )
 
 
@@ -334,6 +364,9 @@ class Cell(contextlib.AbstractContextManager):
             board=target_board(self.config),
             stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None, timing=sim.camera_timing,
         )
+        if cc.mount == "fixed":  # the camera on its stand, the marker on the tool, the part's on the table
+            X_BC, X_EM = sim_fixed_poses(self.config)
+            kwargs.update(X_BC=X_BC, X_EM=X_EM, part_tag_id=self.config.target.part_tag_id)
         if sim.camera_timing == "free-running" and sim.render_process:
             from vservo.sim_backends.render_process import RenderProcessCamera
 
