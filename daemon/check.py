@@ -174,7 +174,8 @@ def check_calibration(config: Config) -> Check:
 
 
 def check_goal(config: Config) -> Check:
-    """A simulated cell's goal is one the arm can hold: the flange pose X_BE = X_BT · X_TD · X_EC⁻¹ has a
+    """A simulated cell's goal is one the arm can hold: the flange pose X_BE = X_BT · X_TD · X_EC⁻¹ (a
+    fixed camera's: X_BM* · X_EM⁻¹, daemon/app/cell.py sim_desired_marker_in_base) has a
     joint solution (IK from the start pose) inside the joint limits less their margin, with the TCP
     inside the workspace box and the Jacobian below the singularity stop (servo/safety/filter.py)."""
     from vservo.daemon.app.cell import X_EC_of, emulated_model, make_limits, sim_initial_q
@@ -183,12 +184,19 @@ def check_goal(config: Config) -> Check:
     model = emulated_model(config)
     arm = get_model(model)
     X_BE = config.sim.target_in_base.matrix() @ config.goal.camera_in_target.matrix() @ inv(X_EC_of(config))
+    fix = "move the target (sim.target_in_base) or the goal (goal.camera_in_target) within the arm's reach"
+    if config.camera.mount == "fixed":  # the flange where the run puts the tool's marker
+        from vservo.daemon.app.cell import sim_desired_marker_in_base
+        from vservo.daemon.mount_config import sim_fixed_poses
+
+        X_BE = sim_desired_marker_in_base(config, config.sim) @ inv(sim_fixed_poses(config)[1])
+        fix = ("move the goal (goal.marker_in_camera, marker_in_base or tool_in_part) or the part "
+               "(sim.target_in_base) within the arm's reach")
     seeds = [np.deg2rad(config.sim.home_q_deg)]
     with contextlib.suppress(VservoError):  # a start out of reach: the home pose seeds alone
         seeds.insert(0, sim_initial_q(config, config.sim))
     q = next((q for q in (arm.ik(X_BE, seed) for seed in seeds) if q is not None), None)
     where = ", ".join(f"{v:.3f}" for v in X_BE[:3, 3])
-    fix = "move the target (sim.target_in_base) or the goal (goal.camera_in_target) within the arm's reach"
     if q is None:
         distance = float(np.linalg.norm(X_BE[:3, 3]))
         return Check("goal", "fail", f"the goal puts the flange at [{where}] m, {distance:.3f} m from the "

@@ -88,8 +88,10 @@ class SettableJoints:
 
 
 class SimCamera:
-    """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base;
-    `board`: several markers in the target frame T instead of the one tag."""
+    """Rendered camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base; `board`: several
+    markers in the target frame T instead of the one tag. A fixed camera (eye-to-hand): `X_BC` its pose
+    in the base, the tag (or board) on the flange at `X_EM`, and `X_BT` the pose of the part's tag
+    `part_tag_id` when there is one."""
 
     def __init__(
         self,
@@ -109,6 +111,9 @@ class SimCamera:
         board: Board | None = None,
         stereo_baseline_m: float | None = None,
         timing: Literal["on-demand", "free-running"] = "on-demand",
+        X_BC: ArrayLike | None = None,
+        X_EM: ArrayLike | None = None,
+        part_tag_id: int | None = None,
     ) -> None:
         if timing not in ("on-demand", "free-running"):
             raise InputError(f"sim camera: timing must be on-demand or free-running, got {timing!r}")
@@ -127,6 +132,11 @@ class SimCamera:
         self.X_BT = np.asarray(X_BT, dtype=float).copy()
         self.tag_id = int(tag_id)
         self.tag_size_m = float(tag_size_m)
+        if (X_BC is None) != (X_EM is None):
+            raise InputError("sim camera: a fixed camera needs both X_BC and the tool marker's X_EM")
+        # a fixed camera at X_BC watching the tag on the flange at X_EM; X_BT is then the part's tag
+        self.X_BC = None if X_BC is None else np.asarray(X_BC, dtype=float).copy()
+        self.X_EM = None if X_EM is None else np.asarray(X_EM, dtype=float).copy()
         self.timing = timing
         self._pacer = FramePacer(1.0 / float(rate_hz))
         self.clock = CameraClock(1.0 / float(rate_hz))  # the free-running sensor's
@@ -138,7 +148,8 @@ class SimCamera:
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
             ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
-                            int(width), int(height), arm, board=board)
+                            int(width), int(height), arm, board=board, X_BC=self.X_BC, X_EM=self.X_EM,
+                            part_tag_id=part_tag_id)
         )
         self._data = mujoco.MjData(self._model)
         self._marker_ids = [tag_id for tag_id, *_ in ur5e_mjcf.marker_layout(ur5e_mjcf.Scene(
@@ -168,7 +179,9 @@ class SimCamera:
         self.set_tag_pose(self.arm.flange(q) @ self.X_EC @ np.asarray(X_CT, dtype=float))
 
     def true_X_CT(self, q: ArrayLike) -> Array:
-        """Ground-truth tag pose in the camera frame at joint angles q."""
+        """Ground-truth tag pose in the camera frame at joint angles q (a fixed camera: the tool's)."""
+        if self.X_BC is not None and self.X_EM is not None:
+            return inv(self.X_BC) @ self.arm.flange(q) @ self.X_EM
         return inv(self.arm.flange(q) @ self.X_EC) @ self.X_BT
 
     def render(self, q: ArrayLike) -> NDArray[np.uint8]:
@@ -192,6 +205,8 @@ class SimCamera:
         if self._renderer is None:
             self._renderer = _make_renderer(self._model, self.camera.width, self.camera.height)
         ur5e_mjcf.set_joints(self._model, self._data, q)
+        if self.X_EM is not None:
+            ur5e_mjcf.carry_on_flange(self._model, self._data, self.X_EM)
         self._renderer.update_scene(self._data, camera=ur5e_mjcf.CAMERA_NAME, scene_option=self._option)
         left = self._renderer.render()
         if self.X_RL is None:

@@ -65,6 +65,7 @@ FLANGE_BODY = "flange"
 CAMERA_BODY = "camera"
 CAMERA_NAME = "eye"
 TAG_BODY = "tag"
+PART_BODY = "part"  # the relative task's part, beside a fixed camera
 
 TAG_CELL_PX = 64
 TAG_QUIET_CELLS = 2  # white margin on each side, in cells
@@ -97,7 +98,8 @@ def _pose_attrs(X: ArrayLike) -> str:
 
 
 def _arm_xml(camera_xml: str, arm: URModel) -> str:
-    """Nested DH bodies; the camera body goes inside the flange."""
+    """Nested DH bodies; `camera_xml` (the camera, or a fixed camera's tool marker) goes inside the
+    flange."""
     DH_D, DH_A, DH_ALPHA = arm.d, arm.a, arm.alpha
     radii = (0.06, 0.05, 0.04, 0.035, 0.035, 0.03)
     opening, closing = [], []
@@ -137,6 +139,11 @@ class Scene:
     height: int = 480
     arm: URModel = DEFAULT_ARM
     board: Board | None = None  # several markers at X_TM in T instead of the one tag (servo/target.py)
+    # a fixed camera (eye-to-hand): the camera at X_BC in the world, the tag (or board) on the flange at
+    # X_EM, and the part's tag `part_tag_id` (same family and size) at X_BT; None: the camera on the flange
+    X_BC: Array | None = None
+    X_EM: Array | None = None
+    part_tag_id: int | None = None
 
 
 def marker_layout(scene: Scene) -> list[tuple[int, float, Array, int]]:
@@ -201,13 +208,36 @@ def _sheet_xml(board: Board, cells: int) -> str:
             f'pos="{_f([centre[0], centre[1], -SHEET_BEHIND_M])}"/>')
 
 
+def _part_xml(scene: Scene) -> tuple[str, str]:
+    """The relative task's part: its tag `part0` (texture `part0.png`) in body PART_BODY at X_BT."""
+    if scene.part_tag_id is None:
+        return "", ""
+    cells = marker_cells(scene.family)
+    quiet_px = TAG_QUIET_CELLS * TAG_CELL_PX
+    half = scene.tag_size_m * (cells * TAG_CELL_PX + 2 * quiet_px) / (cells * TAG_CELL_PX) / 2
+    asset = ('<texture name="part0" type="2d" file="part0.png"/><material name="part0" texture="part0" '
+             'texrepeat="1 1" texuniform="false" emission="1" specular="0" shininess="0" reflectance="0"/>')
+    body = (f'<body name="{PART_BODY}" {_pose_attrs(scene.X_BT)}><geom name="part0" type="plane" '
+            f'size="{half!r} {half!r} 0.01" material="part0"/></body>')
+    return asset, body
+
+
 def build_mjcf(scene: Scene) -> str:
-    """MJCF text of the arm, the eye-in-hand camera and the marker planes (texture assets `tag{k}.png`)."""
+    """MJCF text of the arm, the camera (on the flange, or fixed in the world) and the marker planes
+    (texture assets `tag{k}.png`; on the flange with a fixed camera, with the part's `part0.png`)."""
+    fixed = scene.X_BC is not None
     camera_xml = (
-        f'<body name="{CAMERA_BODY}" {_pose_attrs(scene.X_EC)}>'
+        f'<body name="{CAMERA_BODY}" {_pose_attrs(scene.X_BC if fixed else scene.X_EC)}>'
         f'<camera name="{CAMERA_NAME}" quat="0 1 0 0" fovy="{float(scene.fovy_deg)!r}"/></body>'
     )
     assets, geoms = _markers_xml(scene)
+    # a fixed camera's tag rides on the flange as a mocap body (MuJoCo allows planes only in static or
+    # mocap bodies), placed at X_BE · X_EM on every render (carry_on_flange)
+    mocap = ' mocap="true"' if fixed else ""
+    tag_xml = f'<body name="{TAG_BODY}"{mocap} {_pose_attrs(scene.X_BT)}>{geoms}</body>'
+    part_asset, part_xml = _part_xml(scene)
+    on_flange, in_world = ("", camera_xml + tag_xml + part_xml) if fixed else (camera_xml, tag_xml)
+    assets += part_asset
     return f"""<mujoco model="vservo_{scene.arm.name}">
   <compiler angle="radian"/>
   <visual>
@@ -219,8 +249,8 @@ def build_mjcf(scene: Scene) -> str:
   <asset>{assets}</asset>
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
-    {_arm_xml(camera_xml, scene.arm)}
-    <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>{geoms}</body>
+    {_arm_xml(on_flange, scene.arm)}
+    {in_world}
   </worldbody>
 </mujoco>
 """
@@ -238,6 +268,11 @@ def load_model(scene: Scene | None = None) -> mujoco.MjModel:
         if not ok:
             raise InputError(f"sim camera: cannot encode the texture of tag {tag_id} ({scene.family})")
         files[f"tag{k}.png"] = png.tobytes()
+    if scene.part_tag_id is not None:
+        ok, png = cv2.imencode(".png", tag_texture(scene.part_tag_id, scene.family))
+        if not ok:
+            raise InputError(f"sim camera: cannot encode the texture of tag {scene.part_tag_id}")
+        files["part0.png"] = png.tobytes()
     model = mujoco.MjModel.from_xml_string(build_mjcf(scene), files)
     model.light_castshadow[:] = 0
     model.vis.quality.offsamples = 0
@@ -248,6 +283,16 @@ def set_joints(model: mujoco.MjModel, data: mujoco.MjData, q: ArrayLike) -> None
     """Puts the arm at q and updates body, camera and light poses (no dynamics)."""
     for name, value in zip(JOINT_NAMES, np.asarray(q, dtype=float), strict=True):
         data.qpos[model.joint(name).qposadr[0]] = value
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+
+
+def carry_on_flange(model: mujoco.MjModel, data: mujoco.MjData, X_EM: ArrayLike) -> None:
+    """After set_joints: moves the mocap tag body to X_BE · X_EM, the flange's pose times the marker's on
+    it, and updates the poses again."""
+    X = body_pose(data, FLANGE_BODY) @ np.asarray(X_EM, dtype=float)
+    data.mocap_pos[0] = X[:3, 3]
+    data.mocap_quat[0] = _quat(X[:3, :3])
     mujoco.mj_kinematics(model, data)
     mujoco.mj_camlight(model, data)
 

@@ -1,0 +1,64 @@
+"""The fixed-camera cell (config/sim-fixed.yaml) in closed loop, on the real code path: MuJoCo renders the
+camera on its stand watching the tag on the flange -> OpenCV AprilTag detector -> a law in its
+eye-to-hand form (servo/mount.py) -> safety filter -> the real ur-rtde client -> UR controller emulator.
+
+Convergence is judged by the loop's pixel error and, independently, by the tool marker's pose from the
+emulator's final joint angles (forward kinematics, the rendered X_EM and X_BC) against the goal X_CM*."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vservo.daemon.app.cell import sim_initial_q
+from vservo.daemon.app.run import run_once
+from vservo.daemon.config import load_config
+from vservo.daemon.mount_config import desired_marker_in_camera, sim_fixed_poses
+from vservo.servo.se3 import inv, pose_distance
+from vservo.servo.ur5e import fk
+
+REPO = Path(__file__).resolve().parents[1]
+FIXED = REPO / "config" / "sim-fixed.yaml"
+pytestmark = pytest.mark.sim
+
+# the laws with an eye-to-hand form (planned has none: refused at load, tests/test_mount_config.py;
+# disparity needs a stereo pair, not offered fixed), but ibvs-mean: its matrix is the mean of the two here
+LAWS = ["ibvs", "ibvs-desired", "partitioned", "depth2d", "points3d", "pose", "pbvs"]
+
+
+def marker_error(config, q) -> tuple[float, float]:
+    """(m, rad) between the tool marker's true pose in the camera at q and the goal X_CM*."""
+    X_BC, X_EM = sim_fixed_poses(config)
+    return pose_distance(inv(X_BC) @ fk(q) @ X_EM, desired_marker_in_camera(config))
+
+
+@pytest.mark.parametrize(("law", "host"), [(law, f"127.0.0.{130 + k}") for k, law in enumerate(LAWS)])
+def test_fixed_camera_cell_converges_with_each_law(law, host):
+    config = load_config(FIXED, [f"robot.host={host}", f"law.name={law}", "loop.max_duration_s=40",
+                                 "loop.converge_px=0.3"])
+    summary = run_once(config)
+    assert summary.law == law
+    assert summary.converged, summary
+    assert summary.initial_error_px > 20.0 and summary.final_error_px < 1.0
+    dist_m, angle_rad = marker_error(config, np.asarray(summary.final_q))
+    start_m, start_rad = marker_error(config, sim_initial_q(config, config.sim))
+    print(f"{law}: marker {1e3 * dist_m:.2f} mm, {np.rad2deg(angle_rad):.3f}° from the goal")
+    # 0.3 px RMS at 0.45 m with f = 416 px is ~0.3 mm; a tilt of the frontal 8 cm marker moves its corners
+    # by only f (s/2)²/Z² = 3.3 px/rad, so the partitioned scheme, which leaves the tilt to its slow IBVS
+    # part, may stop with a tilt of a degree or two under 0.3 px; the others reach 0.2° (measured)
+    assert dist_m < 0.002 and np.rad2deg(angle_rad) < (3.0 if law == "partitioned" else 0.5)
+    assert start_m > 0.05 and np.rad2deg(start_rad) > 20.0  # it started well away
+
+
+def test_check_knows_the_fixed_cell():
+    """`vservo check` on the shipped fixed-camera cell: the goal's flange pose reachable, the tool's tag
+    seen by the fixed camera."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "vservo", "check", "--config", str(FIXED), "--set",
+                           "robot.host=127.0.0.137"], capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any(line.startswith("ok   goal: reachable by ur5e") for line in lines), proc.stdout
+    assert any(line.startswith("ok   tag: tag 0 seen") for line in lines), proc.stdout
