@@ -396,8 +396,8 @@ class ServoLoop:
         if result.observation is not None and result.observation.X_CT is not None:
             self.tap(ch.TARGET_POSE, t, {"X_CT": result.observation.X_CT})
         self.tap(ch.ROBOT_STATE, state.t_received, state)
-        goal = self.pipeline.goal(frame.camera)
-        if goal is not self._recorded_goal:
+        goal = self.pipeline.recorded_goal(frame.camera)
+        if goal is not None and goal is not self._recorded_goal:
             self.tap(ch.GOAL, t, goal)
             self._recorded_goal = goal
         law = self.pipeline.law

@@ -239,6 +239,7 @@ class Pipeline:
         for view in (self._tag, self._stereo, self._board):
             view.reset()
         self._part_pose.reset()
+        self._part_goal: tuple[tuple, Goal] | None = None  # the relative task's (camera, X_CP) and goal
         self._target_loss.reset()
         self._frame_interval.reset()
         self._below_threshold = 0
@@ -287,7 +288,17 @@ class Pipeline:
                            and min(errors) <= s.max_reprojection_px):
             return Unusable(StopCode.DETECTION_OUTLIER, "the part's marker rejected as an outlier")
         X_CP = self._part_pose.choose(part.poses_CT, errors)
-        return goal_from_pose(camera, X_CP @ s.X_PM, s.tag_size_m)
+        key = (camera, X_CP.tobytes())
+        if self._part_goal is None or key != self._part_goal[0]:  # the same Goal while the view holds still
+            self._part_goal = (key, goal_from_pose(camera, X_CP @ s.X_PM, s.tag_size_m))
+        return self._part_goal[1]
+
+    def recorded_goal(self, camera: PinholeCamera) -> Goal | None:
+        """The goal the recorder writes: the configured one, or the relative task's latest (None before
+        the part was first seen)."""
+        if self.settings.part_tag_id is None or self.settings.X_PM is None:
+            return self.goal(camera)
+        return None if self._part_goal is None else self._part_goal[1]
 
     @property
     def plans_ahead(self) -> bool:

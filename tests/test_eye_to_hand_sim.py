@@ -62,3 +62,21 @@ def test_check_knows_the_fixed_cell():
     lines = proc.stdout.splitlines()
     assert any(line.startswith("ok   goal: reachable by ur5e") for line in lines), proc.stdout
     assert any(line.startswith("ok   tag: tag 0 seen") for line in lines), proc.stdout
+
+
+def test_relative_task_cancels_the_camera_pose_error():
+    """With the config's X_BC 5 mm and 2° off the rendered camera's, the relative task (goal.tool_in_part,
+    the part's marker seen beside the tool's) puts the flange within 0.5 mm and 0.2° of its goal in the
+    part's frame, judged from the joints; the same goal given in the base (goal.marker_in_base) goes
+    through the wrong X_BC and misses by the calibration error: 2° of rotation, and 5 mm plus the 2° turn
+    over the marker's 0.45 m from the camera (bench/bench_eye_to_hand.py prints both)."""
+    from vservo.bench.bench_eye_to_hand import miss, task_config
+
+    relative = miss(task_config("relative", "127.0.0.138", 5.0, 2.0), "relative")
+    assert relative.converged, relative
+    assert relative.error_mm < 0.5 and relative.error_deg < 0.2, relative
+    absolute = miss(task_config("absolute", "127.0.0.138", 5.0, 2.0), "absolute")
+    assert absolute.converged, absolute
+    assert 1.8 < absolute.error_deg < 2.2, absolute  # the rotation error of X_BC, carried over whole
+    # at least 0.45 m · 2° − 5 mm at the marker, less 0.09 m · 2° at the flange 9 cm from it: 7.6 mm
+    assert absolute.error_mm > 7.0, absolute
