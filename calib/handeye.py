@@ -1,5 +1,9 @@
-"""Eye-in-hand calibration: X_EC (camera in the flange frame) and X_BT (target in the base frame) from
-robot poses X_BE and images of a known target (docs/facts/calibration-notes.md, "Hand-eye").
+"""Hand-eye calibration from robot poses X_BE and images of a known target (docs/facts/calibration-notes.md,
+"Hand-eye"). Eye-in-hand (`mount` "hand"): X_EC (camera in the flange frame) and X_BT (target in the
+base frame), p_C = X_EC⁻¹ · X_BE⁻¹ · X_BT · p_T. Eye-to-hand (`mount` "fixed"): the same two unknown
+rigid transforms with the roles swapped, X_BC (the fixed camera in the base) and X_EM (the target on the
+flange), p_C = X_BC⁻¹ · X_BE · X_EM · p_M; the results keep the eye-in-hand slots (`X_EC` holds X_BC,
+`X_BT` holds X_EM) and name them by `X_BC` and `X_EM`.
 
 OpenCV's closed forms (Tsai, Park, Horaud, Andreff, Daniilidis) give seeds from per-view PnP poses;
 the refinement then minimises reprojection error while modelling robot pose errors
@@ -45,8 +49,11 @@ class HandEyeData:
     uv: Array  # (n, m, 2) pixels; NaN where a point was not seen
     board: Array  # (m, 3)
     camera: PinholeCamera
+    mount: str = "hand"  # "fixed": the camera on a stand, the target on the flange
 
     def __post_init__(self) -> None:
+        if self.mount not in ("hand", "fixed"):
+            raise InputError(f"hand-eye mount must be hand or fixed, got {self.mount!r}")
         self.X_BE = np.asarray(self.X_BE, float)
         self.X_EB = np.array([inv(X) for X in self.X_BE])
 
@@ -70,6 +77,18 @@ class HandEyeResult:
     residuals_px: Array  # (n, m, 2), NaN where not seen
     robot_corrections: Array  # (n, 6) δᵢ (v, ω)
     seeds: dict[str, dict] = field(default_factory=dict)  # closed forms: X_EC and reprojection RMS
+    cov_target: Array | None = None  # (6, 6) of X_BT (a fixed camera's X_EM) as (θu, t)
+    mount: str = "hand"
+
+    @property
+    def X_BC(self) -> Array:
+        """A fixed camera's pose in the base (the X_EC slot)."""
+        return self.X_EC
+
+    @property
+    def X_EM(self) -> Array:
+        """A fixed camera's target on the flange (the X_BT slot)."""
+        return self.X_BT
 
     @property
     def rms_px(self) -> float:
@@ -129,11 +148,14 @@ def average_pose(Xs: list[Array]) -> Array:
 
 
 def target_in_base(X_BE: Array, X_EC: Array, X_CT: list[Array]) -> Array:
+    """X_BT from every view, averaged (a fixed camera's X_EM: X_BE is then X_EB and X_EC X_BC)."""
     return average_pose([Xb @ X_EC @ Xc for Xb, Xc in zip(X_BE, X_CT, strict=True)])
 
 
 def closed_form_seeds(X_BE: Array, X_CT: list[Array]) -> dict[str, Array]:
-    """X_EC from each of OpenCV's closed forms (its "cam2gripper" is X_EC, "gripper2base" X_BE)."""
+    """X_EC from each of OpenCV's closed forms (its "cam2gripper" is X_EC, "gripper2base" X_BE). Given
+    the inverse robot poses X_EB ("base2gripper"), the same forms return a fixed camera's X_BC
+    ("cam2base"), as OpenCV's calibrateHandEye documents for eye-to-hand."""
     out = {}
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a method that fails is skipped here
@@ -163,7 +185,13 @@ def unpack(params: Array, n: int) -> tuple[Array, Array, Array]:
 
 
 def predict(data: HandEyeData, X_EC: Array, X_BT: Array, deltas: Array) -> Array:
-    """Pixels (n, m, 2) of the target points, robot poses corrected by δᵢ."""
+    """Pixels (n, m, 2) of the target points, robot poses corrected by δᵢ (a fixed camera: X_EC is X_BC
+    and X_BT is X_EM)."""
+    if data.mount == "fixed":  # X_CM = X_BC⁻¹ · X_BE exp(δ) · X_EM
+        X_CB = inv(X_EC)
+        p_C = [transform_points(X_CB @ X_BE @ exp_se3(d) @ X_BT, data.board)
+               for X_BE, d in zip(data.X_BE, deltas, strict=True)]
+        return data.camera.project(np.vstack(p_C)).reshape(len(data.X_BE), -1, 2)
     X_ETs = data.X_EB @ X_BT
     X_CE = inv(X_EC)
     # X_CT = X_CE · (X_BE exp(δ))⁻¹ · X_BT = X_CE · exp(−δ) · X_EB · X_BT
@@ -243,8 +271,9 @@ def calibrate_handeye(data: HandEyeData, noise: NoiseModel | None = None, model_
     X_CT = pnp(data)
     seeds = {}
     zero = np.zeros((len(data.X_BE), 6))
-    for name, X_EC in closed_form_seeds(data.X_BE, X_CT).items():
-        X_BT = target_in_base(data.X_BE, X_EC, X_CT)
+    robot = data.X_EB if data.mount == "fixed" else data.X_BE  # OpenCV's eye-to-hand: base2gripper
+    for name, X_EC in closed_form_seeds(robot, X_CT).items():
+        X_BT = target_in_base(robot, X_EC, X_CT)
         r = (predict(data, X_EC, X_BT, zero) - data.uv)[data.visible]
         seeds[name] = {"X_EC": X_EC, "X_BT": X_BT, "rms_px": float(np.sqrt(np.mean(np.sum(r * r, axis=1))))}
     if not seeds:
@@ -252,7 +281,7 @@ def calibrate_handeye(data: HandEyeData, noise: NoiseModel | None = None, model_
     best = min(seeds.values(), key=lambda s: s["rms_px"])
     X_EC, X_BT, deltas, cov = refine(data, best["X_EC"], best["X_BT"], noise, model_robot)
     res = predict(data, X_EC, X_BT, deltas) - data.uv
-    return HandEyeResult(X_EC, X_BT, cov[:6, :6], res, deltas, seeds)
+    return HandEyeResult(X_EC, X_BT, cov[:6, :6], res, deltas, seeds, cov[6:12, 6:12], data.mount)
 
 
 def handeye_crb(data: HandEyeData, X_EC: Array, X_BT: Array, noise: NoiseModel) -> Array:

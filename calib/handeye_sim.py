@@ -1,5 +1,6 @@
-"""Synthetic eye-in-hand data: a planar target, robot poses looking at it from a cap of directions,
-pixel noise and robot pose noise (X_BE,meas = X_BE,true · exp(δ)⁻¹, δ ~ N(0, σ_robot))."""
+"""Synthetic hand-eye data: a planar target, robot poses looking at it from a cap of directions (or, for
+a fixed camera, carrying it through the same relative poses in front of the camera), pixel noise and
+robot pose noise (X_BE,meas = X_BE,true · exp(δ)⁻¹, δ ~ N(0, σ_robot))."""
 
 from __future__ import annotations
 
@@ -43,12 +44,28 @@ def synthetic(n_views: int, rng: np.random.Generator, noise: NoiseModel, tilt_de
               ) -> tuple[HandEyeData, HandEyeData]:
     """(measured data, exact data) of one eye-in-hand session."""
     cam = camera or PinholeCamera(900.0, 900.0, 639.5, 399.5, 1280, 800)
-    board = board_points()
     X_TC = camera_poses(n_views, tilt_deg, rng, distance_m)
     X_BE = np.array([X_BT_TRUE @ Xtc @ inv(X_EC_TRUE) for Xtc in X_TC])
+    return _session(X_BE, X_TC, rng, noise, cam, "hand")
+
+
+def synthetic_fixed(n_views: int, rng: np.random.Generator, noise: NoiseModel, X_BC: Array, X_EM: Array,
+                    tilt_deg: float = 30.0, camera: PinholeCamera | None = None,
+                    distance_m: float | tuple[float, float] = 0.35) -> tuple[HandEyeData, HandEyeData]:
+    """(measured data, exact data) of one eye-to-hand session: the camera fixed at X_BC, the target on
+    the flange at X_EM carried through the relative poses X_CM = X_TC⁻¹ of `camera_poses`."""
+    cam = camera or PinholeCamera(900.0, 900.0, 639.5, 399.5, 1280, 800)
+    X_TC = camera_poses(n_views, tilt_deg, rng, distance_m)
+    X_BE = np.array([X_BC @ inv(Xtc) @ inv(X_EM) for Xtc in X_TC])
+    return _session(X_BE, X_TC, rng, noise, cam, "fixed")
+
+
+def _session(X_BE: Array, X_TC: Array, rng: np.random.Generator, noise: NoiseModel, cam: PinholeCamera,
+             mount: str) -> tuple[HandEyeData, HandEyeData]:
+    board = board_points()
     uv = np.array([cam.project(transform_points(inv(Xtc), board)) for Xtc in X_TC])
-    exact = HandEyeData(X_BE, uv, board, cam)
+    exact = HandEyeData(X_BE, uv, board, cam, mount)
     w = np.array([noise.sigma_t_m] * 3 + [noise.sigma_r_rad] * 3)
     X_meas = np.array([Xb @ inv(exp_se3(w * rng.standard_normal(6))) for Xb in X_BE])
     uv_meas = uv + noise.sigma_px * rng.standard_normal(uv.shape)
-    return HandEyeData(X_meas, uv_meas, board, cam), exact
+    return HandEyeData(X_meas, uv_meas, board, cam, mount), exact
