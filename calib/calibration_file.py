@@ -10,6 +10,9 @@ key, else vservo's keys:
       translation_m: [x, y, z]
       rotation_uthetadeg: [rx, ry, rz]
     hand_eye: {date, rms_px, std_m_rad, quality}
+    camera_in_base: {translation_m, rotation_uthetadeg}   # a fixed camera's X_BC (calib handeye --mount
+    marker_in_flange: {translation_m, rotation_uthetadeg} # fixed) and the target on the flange, X_EM
+    hand_eye_fixed: {date, rms_px, std, quality}
 
 A new calibration never silently replaces a better one (calib.quality.is_better): `save` refuses unless
 forced, and a replaced file is kept as `<file>.prev`. Every file is at most drivers/yaml_file.py's
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +63,11 @@ class CalibrationFile:
     X_EC: Array | None = None
     hand_eye: dict = field(default_factory=dict)
     kind: str = "vservo"  # the format it was read from: one of calibration_formats.FORMATS
+    # a fixed camera's hand-eye (`vservo calib handeye --mount fixed`): the camera in the base, the
+    # target on the flange, and that calibration's report
+    X_BC: Array | None = None
+    X_EM: Array | None = None
+    hand_eye_fixed: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d: dict = {}
@@ -67,10 +75,11 @@ class CalibrationFile:
             d["camera"] = self.camera.to_dict()
             d["intrinsics"] = self.intrinsics
         if self.X_EC is not None:
-            p, r = pose_to_rotvec(self.X_EC)
-            d["camera_in_flange"] = {"translation_m": p.tolist(),
-                                     "rotation_uthetadeg": np.rad2deg(r).tolist()}
+            d["camera_in_flange"] = _pose_dict(self.X_EC)
             d["hand_eye"] = self.hand_eye
+        if self.X_BC is not None and self.X_EM is not None:
+            d["camera_in_base"], d["marker_in_flange"] = _pose_dict(self.X_BC), _pose_dict(self.X_EM)
+            d["hand_eye_fixed"] = self.hand_eye_fixed
         return d
 
     @staticmethod
@@ -79,24 +88,41 @@ class CalibrationFile:
         key = "camera"
         try:
             cam = fields.camera(d["camera"]) if "camera" in d else None
-            X_EC = None
-            if "camera_in_flange" in d:
-                key = "camera_in_flange"
-                c = d["camera_in_flange"]
-                if not isinstance(c, dict):
-                    raise FieldError("expected a mapping translation_m, rotation_uthetadeg")
-                t, r = fields.numbers(c["translation_m"], (3,)), fields.numbers(c["rotation_uthetadeg"], (3,))
-                if np.abs(t).max() > fields.MAX_POSITION_M or np.abs(r).max() > 360.0:
-                    raise FieldError("not a camera pose on a flange (metres, degrees)")
-                X_EC = pose_from_rotvec(t, np.deg2rad(r))
-            for key in ("intrinsics", "hand_eye"):
+            poses = {}
+            for key, what in (("camera_in_flange", "a camera pose on a flange"),
+                              ("camera_in_base", "a camera pose in the base"),
+                              ("marker_in_flange", "a marker pose on a flange")):
+                poses[key] = _pose_of(d[key], what) if key in d else None
+            key = "camera_in_base"
+            if (poses["camera_in_base"] is None) != (poses["marker_in_flange"] is None):
+                raise FieldError("camera_in_base and marker_in_flange come together (calib handeye --mount "
+                                 "fixed)")
+            for key in ("intrinsics", "hand_eye", "hand_eye_fixed"):
                 if not isinstance(d.get(key, {}), dict):
                     raise FieldError("expected a mapping")
         except KeyError as exc:
             raise InputError(f"{source}: {key}: {exc.args[0]} is missing") from None
         except FieldError as exc:
             raise InputError(f"{source}: {key}: {exc}") from None
-        return CalibrationFile(cam, dict(d.get("intrinsics", {})), X_EC, dict(d.get("hand_eye", {})))
+        return CalibrationFile(cam, dict(d.get("intrinsics", {})), poses["camera_in_flange"],
+                               dict(d.get("hand_eye", {})), X_BC=poses["camera_in_base"],
+                               X_EM=poses["marker_in_flange"],
+                               hand_eye_fixed=dict(d.get("hand_eye_fixed", {})))
+
+
+def _pose_dict(X: Array) -> dict:
+    p, r = pose_to_rotvec(X)
+    return {"translation_m": p.tolist(), "rotation_uthetadeg": np.rad2deg(r).tolist()}
+
+
+def _pose_of(c: object, what: str) -> Array:
+    """A pose mapping (translation_m, rotation_uthetadeg) of a calibration file; FieldError otherwise."""
+    if not isinstance(c, dict):
+        raise FieldError("expected a mapping translation_m, rotation_uthetadeg")
+    t, r = fields.numbers(c["translation_m"], (3,)), fields.numbers(c["rotation_uthetadeg"], (3,))
+    if np.abs(t).max() > fields.MAX_POSITION_M or np.abs(r).max() > 360.0:
+        raise FieldError(f"not {what} (metres, degrees)")
+    return pose_from_rotvec(t, np.deg2rad(r))
 
 
 def _plain(x: object) -> object:
@@ -232,11 +258,13 @@ def save_intrinsics(path: str | Path, camera: PinholeCamera, intrinsics: dict, f
 
 
 def save_hand_eye(path: str | Path, X_EC: Array, hand_eye: dict, force: bool = False,
-                  camera: PinholeCamera | None = None, intrinsics: dict | None = None) -> str:
+                  camera: PinholeCamera | None = None, intrinsics: dict | None = None,
+                  X_EM: Array | None = None) -> str:
     """Adds X_EC to a vservo calibration file (the only format with a place for it). Refuses to replace
     a hand-eye result with a smaller translation uncertainty unless forced. `camera` and `intrinsics`,
     those the hand-eye was computed with, go into a file that has none, and must be those of a file that
-    has some."""
+    has some. With `X_EM`, a fixed camera's result: X_EC is then X_BC, written with X_EM as
+    camera_in_base and marker_in_flange beside any eye-in-hand one."""
     path = Path(path)
     old = load(path) if path.exists() else CalibrationFile()
     if old.kind != "vservo":
@@ -248,12 +276,19 @@ def save_hand_eye(path: str | Path, X_EC: Array, hand_eye: dict, force: bool = F
         raise InputError(f"{path} holds other intrinsics than those the hand-eye was computed with: write "
                          "it to another --out file")
     note = f"wrote {path}"
-    if old.X_EC is not None:
+    fixed = X_EM is not None
+    previous, old_report = (old.X_BC, old.hand_eye_fixed) if fixed else (old.X_EC, old.hand_eye)
+    if previous is not None:
         new_s = float(hand_eye.get("quality", {}).get("score", np.inf))
-        old_s = float(old.hand_eye.get("quality", {}).get("score", np.inf))
+        old_s = float(old_report.get("quality", {}).get("score", np.inf))
         if not force and not new_s <= old_s:
             raise InputError(f"{path} holds a better hand-eye calibration (score {old_s:.4g} vs "
                              f"{new_s:.4g}); pass --force to replace it")
         note = f"replaced the hand-eye transform in {path} (previous kept as {path.name}.prev)"
-    _write(path, CalibrationFile(cam, _plain(intr), X_EC, _plain(hand_eye)), None)
+    if fixed:
+        new = replace(old, camera=cam, intrinsics=_plain(intr), X_BC=X_EC, X_EM=X_EM,
+                      hand_eye_fixed=_plain(hand_eye))
+    else:
+        new = replace(old, camera=cam, intrinsics=_plain(intr), X_EC=X_EC, hand_eye=_plain(hand_eye))
+    _write(path, new, None)
     return note

@@ -1,4 +1,5 @@
-"""CMM-style capture: the arm carries the camera through a 3-D grid of poses around a fixed tag
+"""CMM-style capture: the arm carries the camera through a 3-D grid of poses around a fixed tag (or, for a
+fixed camera, the tag on its flange through the same grid in front of the camera)
 (docs/facts/calibration-notes.md: "the robot arm plays the CMM"), every pose checked against the
 safety limits before any motion; at each pose it settles, captures several frames, detects, and
 appends one line to the dataset (calib/dataset.py), so an interrupted session resumes where it
@@ -73,13 +74,22 @@ def plan_poses(spec: GridSpec, X_BT: Array, X_EC: Array) -> list[Array]:
     return out
 
 
+def plan_fixed_poses(spec: GridSpec, X_BC: Array, X_EM: Array) -> list[Array]:
+    """X_BE of every grid pose for a fixed camera at X_BC and a target on the flange at X_EM: the target
+    carried through the same poses relative to the camera as plan_poses gives the camera relative to a
+    static target, X_CM = X_TC⁻¹, so X_BE = X_BC · X_TC⁻¹ · X_EM⁻¹."""
+    return [X_BC @ inv(X_TC) @ inv(X_EM) for X_TC in plan_poses(spec, np.eye(4), np.eye(4))]
+
+
 def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera: PinholeCamera, X_EC: Array,
                X_BT: Array, tag_size_m: float, margin_px: float = 10.0,
-               arm: URModel = MODELS["ur5e"], points_T: Array | None = None) -> list[Array]:
+               arm: URModel = MODELS["ur5e"], points_T: Array | None = None,
+               fixed: tuple[Array, Array] | None = None) -> list[Array]:
     """Joint solutions (flange poses, IK of `arm`) of every pose, or InputError naming the first pose
     that breaks a limit:
     out of reach, a joint within the margin of its limit, the TCP outside the workspace box, or the
-    tag (or every point of `points_T`, a board's corners) not fully inside the image."""
+    tag (or every point of `points_T`, a board's corners) not fully inside the image. `fixed`: (X_BC,
+    X_EM) of a fixed camera watching the target on the flange (X_EC and X_BT are then unused)."""
     lo, hi = np.asarray(limits.workspace_min_m), np.asarray(limits.workspace_max_m)
     qlo = np.asarray(limits.q_min_rad) + limits.joint_margin_rad
     qhi = np.asarray(limits.q_max_rad) - limits.joint_margin_rad
@@ -97,7 +107,8 @@ def check_plan(poses: list[Array], q_start: Array, limits: SafetyLimits, camera:
         if np.any(q_i < qlo) or np.any(q_i > qhi):
             raise InputError(f"{where}: a joint comes within {np.rad2deg(limits.joint_margin_rad):.0f}° of "
                              "its limit")
-        uv = camera.project(transform_points(inv(X_BE @ X_EC) @ X_BT, corners))
+        X_CT = inv(X_BE @ X_EC) @ X_BT if fixed is None else inv(fixed[0]) @ X_BE @ fixed[1]
+        uv = camera.project(transform_points(X_CT, corners))
         if np.min(camera.border_margin(uv)) < margin_px:
             raise InputError(f"{where}: the tag would leave the image; reduce the grid extent or the roll")
         qs.append(q_i)

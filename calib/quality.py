@@ -284,10 +284,16 @@ def _noise_text(noise: NoiseModel, model_robot: bool) -> str:
 
 def handeye_gate_failures(result: HandEyeResult, quality: dict, noise: NoiseModel,
                           model_robot: bool) -> list[str]:
-    """Why a hand-eye result must not be used: X_EC or its covariance not finite, the χ² upper tail of
-    the whitened residuals (its image RMS in px alongside)."""
+    """Why a hand-eye result must not be used: X_EC (a fixed camera's X_BC and X_EM) or its covariance not
+    finite, the χ² upper tail of the whitened residuals (its image RMS in px alongside)."""
     fails = []
-    if not (np.all(np.isfinite(result.X_EC)) and positive_definite(result.cov)):
+    if result.mount == "fixed":  # the camera in the base and the target on the flange, both
+        if not (np.all(np.isfinite(result.X_EC)) and np.all(np.isfinite(result.X_BT))
+                and positive_definite(result.cov) and result.cov_target is not None
+                and positive_definite(result.cov_target)):
+            fails.append("the views do not determine X_BC and X_EM (their covariance is not finite and "
+                         "positive)")
+    elif not (np.all(np.isfinite(result.X_EC)) and positive_definite(result.cov)):
         fails.append("the views do not determine X_EC (its covariance is not finite and positive)")
     sigma = f"{_noise_text(noise, model_robot)} (image RMS {result.rms_px:.3g} px per point)"
     failure = chi2_failure(quality["chi2"], " σ", sigma, HANDEYE_CAUSES)

@@ -9,7 +9,7 @@ import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from vservo.daemon.board_config import DETECTOR_FAMILIES, BoardConfig, family_refusal, with_board_file
 from vservo.daemon.goal_bounds import goal_problem
@@ -26,6 +26,9 @@ from vservo.servo.pose_setting import Pose
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ
 from vservo.servo.schema import SettingsError, load, setting
+
+if TYPE_CHECKING:
+    from vservo.calib.calibration_file import CalibrationFile
 
 Vec3 = tuple[float, ...]
 log = logging.getLogger(__name__)
@@ -338,12 +341,28 @@ def _with_calibration_file(data: dict, config_path: Path) -> dict:
     except InputError as exc:
         raise ConfigError(f"{config_path}: camera.calibration_file: {exc.message}") from None
     camera = {**camera, "calibration_file": str(calib_path)}
+    if camera.get("mount") == "fixed":  # a fixed camera's X_BC and the tool marker's X_EM, unless set
+        return _with_fixed_calibration(data, camera, calib)
     if "camera_in_flange" not in camera:
         if calib.X_EC is not None:
             camera["camera_in_flange"] = calib.to_dict()["camera_in_flange"]
         else:
             log.warning("%s", no_hand_eye_warning(calib_path, calib.kind))
     return {**data, "camera": camera}
+
+
+def _with_fixed_calibration(data: dict, camera: dict, calib: CalibrationFile) -> dict:
+    """camera.camera_in_base and target.marker_in_flange from a `calib handeye --mount fixed` result,
+    where the config sets none (a missing one is then the load's error, naming the key)."""
+    if calib.X_BC is None:
+        return {**data, "camera": camera}
+    saved = calib.to_dict()
+    camera.setdefault("camera_in_base", saved["camera_in_base"])
+    target = data.get("target")
+    if target is None or isinstance(target, dict):
+        target = {**(target or {})}
+        target.setdefault("marker_in_flange", saved["marker_in_flange"])
+    return {**data, "camera": camera, "target": target}
 
 
 def no_hand_eye_warning(calib_path: Path | str, kind: str) -> str:

@@ -57,7 +57,7 @@ def test_check_knows_the_fixed_cell():
     import sys
 
     proc = subprocess.run([sys.executable, "-m", "vservo", "check", "--config", str(FIXED), "--set",
-                           "robot.host=127.0.0.137"], capture_output=True, text=True, timeout=180, cwd=REPO)
+                           "robot.host=127.0.0.138"], capture_output=True, text=True, timeout=180, cwd=REPO)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
     assert any(line.startswith("ok   goal: reachable by ur5e") for line in lines), proc.stdout

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
@@ -134,15 +135,22 @@ def run_capture(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: not a folder (a dataset is a folder, created or resumed)")
-    X_BT = args.target_in_base
-    if X_BT is None and config.sim is not None:
-        X_BT = config.sim.target_in_base.matrix()
-    if X_BT is None:
-        raise InputError("give --target-in-base (the tag pose in the robot base, mm and degrees)")
     spec = GridSpec(tuple(args.grid), tuple(v / 1000.0 for v in args.extent_mm), args.standoff_mm / 1000.0,
                     float(np.deg2rad(args.roll_deg)), args.frames, args.settle_s)
-    X_EC = X_EC_of(config)
-    poses = plan_poses(spec, X_BT, X_EC)
+    X_EC, fixed = X_EC_of(config), None
+    if config.camera.mount == "fixed":  # the tag on the flange through the grid in front of the camera
+        from vservo.calib.capture import plan_fixed_poses
+        from vservo.daemon.mount_config import fixed_poses
+
+        fixed = fixed_poses(config)  # as the config believes them: the plan's, refined by calib handeye
+        X_BT, poses = None, plan_fixed_poses(spec, *fixed)
+    else:
+        X_BT = args.target_in_base
+        if X_BT is None and config.sim is not None:
+            X_BT = config.sim.target_in_base.matrix()
+        if X_BT is None:
+            raise InputError("give --target-in-base (the tag pose in the robot base, mm and degrees)")
+        poses = plan_poses(spec, X_BT, X_EC)
     limits = make_safety(config).limits
     board = target_board(config)  # a board gives 4 points per marker seen instead of 4 per view
     with Cell(config) as cell:
@@ -150,9 +158,11 @@ def run_capture(args: argparse.Namespace) -> int:
         camera = parts.camera.camera
         qs = check_plan(poses, parts.robot.state().q, limits, camera, X_EC, X_BT, config.target.tag_size_m,
                         arm=get_model(config.robot.model),
-                        points_T=None if board is None else board.corners_T())
+                        points_T=None if board is None else board.corners_T(), fixed=fixed)
         meta = {"grid": spec.to_dict(), "config": str(config.source), "tag_id": config.target.tag_id,
-                "X_EC_nominal": X_EC.tolist()}
+                "X_EC_nominal": X_EC.tolist(), "mount": config.camera.mount}
+        if fixed is not None:
+            meta.update(X_BC_nominal=fixed[0].tolist(), X_EM_nominal=fixed[1].tolist())
         data = ds.create(args.out, camera, config.target.tag_size_m, poses, X_BT, meta, board=board)
         mover = SafeMover(parts.robot, parts.channel, make_safety(config), config.robot.accel_m_s2)
         with no_full_collections():  # as a servo run: no full collection between two twists
@@ -321,6 +331,9 @@ def _register_handeye(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-diversity-deg", type=_number(0.0, 180.0, "°", low_open=False), default=3.0,
                    help="refuse motion sets rotating less than this about a second axis")
     p.add_argument("--trust-robot", action="store_true", help="do not model robot pose errors")
+    p.add_argument("--mount", choices=("hand", "fixed"), default="hand",
+                   help="hand: X_EC of a camera on the flange; fixed: X_BC of a camera on a stand and X_EM "
+                   "of the target on the flange (a dataset captured with camera.mount: fixed)")
     p.add_argument("--format", choices=FORMATS, default="vservo",
                    help="vservo only: ROS camera_info and OpenCV files have no place for the hand-eye")
     _common_output(p)
@@ -333,7 +346,6 @@ def run_handeye(args: argparse.Namespace) -> int:
     from vservo.calib.calibration_formats import FORMAT_NAMES
     from vservo.calib.handeye import NoiseModel, calibrate_handeye, rotation_diversity_deg
     from vservo.calib.quality import handeye_chi2, handeye_gate_failures, handeye_warnings
-    from vservo.servo.se3 import pose_to_rotvec
 
     if args.format != "vservo":
         raise InputError(f"calib handeye writes the vservo format only: {FORMAT_NAMES[args.format]} files "
@@ -344,33 +356,54 @@ def run_handeye(args: argparse.Namespace) -> int:
         raise InputError(f"{args.calibration} holds no intrinsics: run `vservo calib intrinsics --out` first")
     if args.out is None and cal.kind != "vservo":
         raise InputError(no_place_for_hand_eye(args.calibration, cal.kind))
-    data = ds.load(args.dataset).to_handeye(cal.camera, args.tag_id)
+    dataset = ds.load(args.dataset)
+    captured = dataset.meta.get("mount", "hand")
+    if captured != args.mount:
+        raise InputError(f"{args.dataset} was captured with camera.mount: {captured}; give --mount "
+                         f"{captured}")
+    data = replace(dataset.to_handeye(cal.camera, args.tag_id), mount=args.mount)
     noise = NoiseModel(args.sigma_px, args.robot_sigma_mm / 1000.0, float(np.deg2rad(args.robot_sigma_deg)))
     model_robot = not args.trust_robot
     r = calibrate_handeye(data, noise, model_robot=model_robot, min_diversity_deg=args.min_diversity_deg)
-    p, u = pose_to_rotvec(r.X_EC)
-    with np.errstate(invalid="ignore"):  # a negative variance: NaN here, refused by the gate below
-        sd = np.sqrt(np.diag(r.cov))
     chi = handeye_chi2(r, noise, model_robot)
+    camera_pose = _pose_report(r.X_EC, r.cov)  # X_EC, or a fixed camera's X_BC
     out = {
-        "date": now_iso(), "translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),
-        "std_mm": (1e3 * sd[3:]).tolist(), "std_deg": np.rad2deg(sd[:3]).tolist(), "rms_px": r.rms_px,
+        "date": now_iso(), "mount": args.mount, **camera_pose, "rms_px": r.rms_px,
         "views": len(data.X_BE), "rotation_diversity_deg": rotation_diversity_deg(data.X_BE),
         "robot_correction_rms_mm": float(1e3 * np.sqrt(np.mean(r.robot_corrections[:, :3] ** 2))),
         "robot_correction_rms_deg": float(np.rad2deg(np.sqrt(np.mean(r.robot_corrections[:, 3:] ** 2)))),
         "seeds": {k: {"rms_px": v["rms_px"]} for k, v in r.seeds.items()},
         "model_robot_errors": model_robot,
-        "quality": {"chi2": chi.to_dict(), "score": float(np.linalg.norm(1e3 * sd[3:]))},
+        "quality": {"chi2": chi.to_dict(), "score": float(np.linalg.norm(camera_pose["std_mm"]))},
     }
+    if args.mount == "fixed":  # the target's pose on the flange, X_EM, with its own uncertainty
+        out["marker_in_flange"] = _pose_report(r.X_EM, r.cov_target)
     failed = handeye_gate_failures(r, out["quality"], noise, model_robot)
     if failed:  # print the figures, write nothing, exit 2 saying why
         _print_handeye(args, out, len(data.X_BE), None)
         raise InputError(f"hand-eye calibration rejected: {'; '.join(failed)}; nothing written")
     note = save_hand_eye(args.out or args.calibration, r.X_EC, out, force=args.force, camera=cal.camera,
-                         intrinsics=cal.intrinsics)
+                         intrinsics=cal.intrinsics, X_EM=r.X_EM if args.mount == "fixed" else None)
     _warn("hand-eye calibration accepted", handeye_warnings(out["quality"], noise, model_robot))
     _print_handeye(args, out, len(data.X_BE), note)
     return 0
+
+
+def _pose_report(X: np.ndarray, cov: np.ndarray | None) -> dict:
+    """A pose and its standard deviations (cov of (θu, t)) as `calib handeye --json` gives them."""
+    from vservo.servo.se3 import pose_to_rotvec
+
+    p, u = pose_to_rotvec(X)
+    with np.errstate(invalid="ignore"):  # a negative variance: NaN here, refused by the gate
+        sd = np.sqrt(np.diag(cov)) if cov is not None else np.full(6, np.nan)
+    return {"translation_mm": (1e3 * p).tolist(), "rotation_uthetadeg": np.rad2deg(u).tolist(),
+            "std_mm": (1e3 * sd[3:]).tolist(), "std_deg": np.rad2deg(sd[:3]).tolist()}
+
+
+def _pose_text(name: str, pose: dict) -> str:
+    t, a = pose["translation_mm"], pose["rotation_uthetadeg"]
+    return (f"{name} t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± {max(pose['std_mm']):.2f} mm, "
+            f"θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± {max(pose['std_deg']):.3f}°")
 
 
 def _print_handeye(args: argparse.Namespace, out: dict, views: int, note: str | None) -> None:
@@ -379,10 +412,10 @@ def _print_handeye(args: argparse.Namespace, out: dict, views: int, note: str | 
     if args.json:
         print(json.dumps(out))
         return
-    t, a = out["translation_mm"], out["rotation_uthetadeg"]
-    print(f"vservo calib handeye: X_EC t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm ± "
-          f"{max(out['std_mm']):.2f} mm, θu = ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f})° ± "
-          f"{max(out['std_deg']):.3f}°; RMS {out['rms_px']:.3f} px over {views} views; "
+    poses = _pose_text("X_EC" if out.get("mount") != "fixed" else "X_BC", out)
+    if "marker_in_flange" in out:
+        poses += "; " + _pose_text("X_EM", out["marker_in_flange"])
+    print(f"vservo calib handeye: {poses}; RMS {out['rms_px']:.3f} px over {views} views; "
           f"χ² {chi2_label(out['quality']['chi2'])}")
     if note:
         print(note)
