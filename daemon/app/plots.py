@@ -185,7 +185,8 @@ def _save(fig: Figure, path: Path) -> None:
 
 def _scene_figure(scene: Scene, title: str, tag_id: object) -> Figure:
     """The camera path, the target's markers and the goal camera pose (its optical axis) in B, to scale
-    (equal axes); the legend below the axes, so no label sits on the drawing or on another label."""
+    (equal axes); the legend below the axes, so no label sits on the drawing or on another label. A
+    fixed camera: the camera and its axis, the tool marker's path, its last pose and the goal marker."""
     from matplotlib.ticker import MaxNLocator
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -193,8 +194,17 @@ def _scene_figure(scene: Scene, title: str, tag_id: object) -> Figure:
     ax = fig.add_subplot(projection="3d")
     p = scene.camera_path
     points = [p]
+    fixed = scene.X_BC is not None  # eye-to-hand: the path is the tool marker's, the goal a marker pose
+    moving, goal = (("tool marker origin", "goal marker pose") if fixed else
+                    ("camera origin", "goal camera pose"))
+    if fixed:
+        o, z = scene.X_BC[:3, 3], scene.X_BC[:3, 2]
+        ax.plot(*o[:, None], "s", color="b", ms=8, label="fixed camera")
+        reach = 0.3 * np.linalg.norm(o - p[-1]) if len(p) else 0.1
+        ax.plot(*np.stack([o, o + reach * z], axis=1), "b:", lw=1, label="its optical axis")
+        points.append(o[None])
     if len(p):
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], "b-", label="camera origin")
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "b-", label=moving)
         ax.plot(*p[0, :, None], "o", color="g", label="start")
         ax.plot(*p[-1, :, None], "o", color="r", label="end")
     if scene.X_BT is not None and len(scene.outlines):
@@ -202,11 +212,12 @@ def _scene_figure(scene: Scene, title: str, tag_id: object) -> Figure:
         ax.add_collection3d(Poly3DCollection(list(scene.outlines), facecolor="0.6", edgecolor="k", lw=0.8,
                                              alpha=0.8, label=f"{what} ({scene.target_source})"))
         points.append(scene.outlines.reshape(-1, 3))
-    if scene.X_BD is not None:
+    if scene.X_BD is not None and scene.X_BT is not None:
         o, z = scene.X_BD[:3, 3], scene.X_BD[:3, 2]
-        reach = 0.25 * np.linalg.norm(o - scene.X_BT[:3, 3])
-        ax.plot(*o[:, None], "*", color="m", mfc="none", ms=14, label="goal camera pose")
-        ax.plot(*np.stack([o, o + reach * z], axis=1), "m--", lw=1, label="goal optical axis")
+        reach = 0.25 * np.linalg.norm(o - scene.X_BT[:3, 3]) if not fixed else 0.05
+        ax.plot(*o[:, None], "*", color="m", mfc="none", ms=14, label=goal)
+        ax.plot(*np.stack([o, o + reach * z], axis=1), "m--", lw=1,
+                label="goal marker normal" if fixed else "goal optical axis")
         points.append(o[None])
     cloud = np.concatenate(points) if points else np.zeros((0, 3))
     if len(cloud):
@@ -220,7 +231,8 @@ def _scene_figure(scene: Scene, title: str, tag_id: object) -> Figure:
     ax.set_xlabel("x_B (m)", labelpad=20)
     ax.set_ylabel("y_B (m)", labelpad=20)
     ax.set_zlabel("z_B (m)", labelpad=20)
-    ax.set_title("camera path, target and goal in the base frame", fontsize=9)
+    ax.set_title(("fixed camera, tool marker path" if fixed else "camera path") + ", target and goal in the "
+                 "base frame", fontsize=9)
     fig.legend(loc="outside lower center", ncol=3, fontsize=8)
     return fig
 

@@ -60,15 +60,27 @@ def write_scene(recorder: Recorder, config: Config, arm: URModel) -> None:
     """The connected cell's fixed frames and URDF (Recorder.write_scene): `arm` carries the controller's
     TCP offset."""
     tag_id = None if config.target.board is not None else config.target.tag_id
+    if config.camera.mount == "fixed":  # the camera on its stand, the goal where the marker should be
+        from vservo.daemon.mount_config import desired_marker_in_camera, fixed_poses
+
+        X_CM = desired_marker_in_camera(config)
+        recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
+                             None if X_CM is None else np.linalg.inv(X_CM), X_BC=fixed_poses(config)[0])
+        return
     recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
                          config.goal.camera_in_target.matrix())
 
 
 def calibration_message(config: Config, X_EP: np.ndarray | None = None) -> dict:
-    """The calibration the run used; X_EP, the controller's TCP offset, once the robot is connected
-    (written again then: replay needs it to command the same TCP twists)."""
+    """The calibration the run used (a fixed camera's: X_BC and X_EM besides); X_EP, the controller's
+    TCP offset, once the robot is connected (written again then: replay needs it to command the same TCP
+    twists)."""
     message: dict = {"X_EC": config.camera.camera_in_flange.matrix(),
-                     "camera_calibration_file": config.camera.calibration_file}
+                     "camera_calibration_file": config.camera.calibration_file, "mount": config.camera.mount}
+    if config.camera.mount == "fixed":  # the camera in the base and the marker on the flange it watches
+        from vservo.daemon.mount_config import fixed_poses
+
+        message["X_BC"], message["X_EM"] = fixed_poses(config)
     if X_EP is not None:
         message["X_EP"] = np.asarray(X_EP, dtype=float)
     return message

@@ -75,6 +75,9 @@ class Scene:
     target_source: str
     outlines: Array
     X_BD: Array | None
+    # a fixed camera: its pose (camera_path is then the tool marker's path, X_BT the marker's last pose
+    # and X_BD the goal marker pose)
+    X_BC: Array | None = None
 
 
 def _X_PC(recording: Recording) -> Array:
@@ -104,7 +107,31 @@ def _outlines_T(recording: Recording) -> Array:
     return tag_corners_T(float(size))[None] if isinstance(size, (int, float)) else np.zeros((0, 4, 3))
 
 
+def _fixed_scene(recording: Recording, calibration: dict) -> Scene:
+    """A fixed camera's run: the camera at X_BC, the tool's marker along X_BP · X_EP⁻¹ · X_EM, its last
+    estimate X_BC · X_CM, and the goal marker pose X_BC · X_CM* (the recorded goal's X_DT)."""
+    from vservo.daemon.app.recording import recorded_tcp_offset
+
+    X_BC, X_EM = (np.asarray(calibration[k], dtype=float) for k in ("X_BC", "X_EM"))
+    X_EP = recorded_tcp_offset(recording.values(ch.CALIBRATION))
+    X_PM = X_EM if X_EP is None else inv(X_EP) @ X_EM
+    path = np.array([(s.X_BE @ X_PM)[:3, 3] for s in recording.values(ch.ROBOT_STATE)]).reshape(-1, 3)
+    X_BM, source = None, "not recorded"
+    for target in reversed(recording.values(ch.TARGET_POSE)):
+        if isinstance(target, dict) and target.get("X_CT") is not None:
+            X_BM, source = X_BC @ np.asarray(target["X_CT"], dtype=float), "estimated"
+            break
+    goal = recording.first(ch.GOAL)
+    X_BD = X_BC @ np.asarray(goal.X_DT, dtype=float) if getattr(goal, "X_DT", None) is not None else None
+    outlines = _outlines_T(recording)
+    outlines = outlines @ X_BM[:3, :3].T + X_BM[:3, 3] if X_BM is not None else np.zeros((0, 4, 3))
+    return Scene(path, X_BM, source, outlines, X_BD, X_BC)
+
+
 def run_scene(recording: Recording) -> Scene:
+    fixed = [c for c in recording.values(ch.CALIBRATION) if isinstance(c, dict) and c.get("X_BC") is not None]
+    if fixed:
+        return _fixed_scene(recording, fixed[-1])
     X_PC = _X_PC(recording)
     states = recording.values(ch.ROBOT_STATE)
     path = np.array([(s.X_BE @ X_PC)[:3, 3] for s in states]).reshape(-1, 3)

@@ -236,19 +236,24 @@ class Recorder:
         # the meta message closes the frame: the reader assembles image + depth when it arrives
         self._json(topic + ch.META, ch.S_FRAME_META, t_ns, codec.frame_meta(frame, self.image_encoding))
 
-    def write_scene(self, arm: URModel, X_EC: np.ndarray, tag_id: int | None, X_TD: np.ndarray,
-                    t: float = 0.0) -> None:
+    def write_scene(self, arm: URModel, X_EC: np.ndarray, tag_id: int | None, X_TD: np.ndarray | None,
+                    t: float = 0.0, X_BC: np.ndarray | None = None) -> None:
         """The frames that do not move (robot_scene.py): the flange, the TCP offset `arm.X_EP`, the camera
         X_EC, the goal X_TD in the target frame (`tag_<id>`, or `board` for tag_id None), and the arm's
-        URDF. From then on every robot state is drawn as the arm's link frames at its joint angles."""
+        URDF. From then on every robot state is drawn as the arm's link frames at its joint angles. A
+        fixed camera (`X_BC`): the camera in the base, and the goal the desired marker pose X_TD⁻¹ in the
+        camera frame (none when X_TD is None: a goal that moves with the part)."""
         with self._lock:
             if self._closed or self.failure is not None:
                 return
             t_ns = max(0, round(t * 1e9))
             self._arm = arm.with_tcp(np.eye(4))
             self._target_frame = robot_scene.target_frame(tag_id)
-            fixed = [*robot_scene.fixed_transforms(arm, arm.X_EP, X_EC),
-                     (self._target_frame, robot_scene.GOAL, np.asarray(X_TD, dtype=float))]
+            fixed = robot_scene.fixed_transforms(arm, arm.X_EP, X_EC, X_BC)
+            if X_TD is not None:
+                fixed.append((self._target_frame, robot_scene.GOAL, np.asarray(X_TD, dtype=float))
+                             if X_BC is None else
+                             (robot_scene.CAMERA_OPTICAL, robot_scene.GOAL, np.linalg.inv(X_TD)))
             try:
                 self._log(ch.TF_STATIC, fch.FrameTransformsChannel, foxglove_views.transforms(
                     [foxglove_views.frame_transform(X, t, a, b) for a, b, X in fixed]), t_ns)

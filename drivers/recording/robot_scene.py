@@ -62,11 +62,15 @@ def link_transforms(arm: URModel, q: Array) -> list[tuple[str, str, Array]]:
     return out
 
 
-def fixed_transforms(arm: URModel, X_EP: Array, X_EC: Array) -> list[tuple[str, str, Array]]:
-    """(parent, child, X) of the frames fixed on the arm: the flange, the TCP and the camera."""
+def fixed_transforms(arm: URModel, X_EP: Array, X_EC: Array, X_BC: Array | None = None
+                     ) -> list[tuple[str, str, Array]]:
+    """(parent, child, X) of the frames that do not move: the flange, the TCP and the camera, on the
+    flange at X_EC, or fixed in the base at X_BC (eye-to-hand)."""
     R = make_pose(R_CAMERA_OPTICAL, np.zeros(3))
+    camera = ((TOOL0, CAMERA, np.asarray(X_EC, dtype=float) @ inv(R)) if X_BC is None else
+              (BASE, CAMERA, np.asarray(X_BC, dtype=float) @ inv(R)))
     return [(LINKS[-1], TOOL0, dh_fixed(arm, 5)), (TOOL0, TCP, np.asarray(X_EP, dtype=float)),
-            (TOOL0, CAMERA, np.asarray(X_EC, dtype=float) @ inv(R)), (CAMERA, CAMERA_OPTICAL, R)]
+            camera, (CAMERA, CAMERA_OPTICAL, R)]
 
 
 def _origin(X: Array) -> str:
