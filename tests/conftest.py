@@ -29,7 +29,7 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.113        tests/test_live_view.py (a viewer joining a live run late)
   127.0.0.130–.136   tests/test_eye_to_hand_sim.py (one per law on the fixed-camera cell)
   127.0.0.137        tests/test_calib_fixed_sim.py (capture and hand-eye of the fixed camera)
-  127.0.0.138        tests/test_eye_to_hand_sim.py (the relative task, then vservo check)
+  127.0.0.138        tests/test_eye_to_hand_sim.py (the relative task, vservo check, the fault suite)
   127.0.0.139        tests/test_recording.py (an eye-to-hand run recorded and replayed)
 Pick a free address for a new module and add it here.
 """
