@@ -133,3 +133,17 @@ def desired_marker_in_part(config: Config) -> np.ndarray | None:
     if config.goal.tool_in_part is None:
         return None
     return config.goal.tool_in_part.matrix() @ fixed_poses(config)[1]
+
+
+def fixed_start_problem(config: Config, goal_given: bool, law: str | None, target_id: int) -> str | None:
+    """Why the control API's start cannot run on a fixed camera's cell, None when it can: its goal is the
+    config's marker goal (the API's is a camera pose), its law needs an eye-to-hand form, its tag is the
+    tool's marker, not the part's."""
+    if goal_given:
+        return (f"a fixed camera's goal is the config's ({', '.join(MARKER_GOALS)}); the API's goal is a "
+                "camera pose: start without a goal")
+    if law in NO_EYE_TO_HAND:
+        return f"law {law!r} {NO_EYE_TO_HAND[law]}: it has no eye-to-hand form"
+    if target_id == config.target.part_tag_id:
+        return f"target_id {target_id} is the part's marker (target.part_tag_id), not the tool's"
+    return None

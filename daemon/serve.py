@@ -28,6 +28,7 @@ from vservo.daemon.app.gc_policy import no_full_collections
 from vservo.daemon.app.run import make_loop
 from vservo.daemon.config import Config, GoalConfig
 from vservo.daemon.loop import ServoLoop, TickInfo, controller_refusal
+from vservo.daemon.mount_config import fixed_start_problem
 from vservo.daemon.pipeline import Pipeline
 from vservo.daemon.service.lifecycle import ServiceLifecycle
 from vservo.daemon.state_machine import State, StateMachine
@@ -78,6 +79,9 @@ class ServoDaemon:
         """The config this run really uses (the request's target, goal and law), as its recording keeps
         it, so that `vservo replay` rebuilds the same pipeline."""
         c = self.config
+        if c.camera.mount == "fixed" and (why := fixed_start_problem(c, req.goal is not None, req.law,
+                                                                     req.target_id)) is not None:
+            raise ConfigError(f"start: {why}")
         name = req.law or c.law.name
         law = replace(c.law, name=name, params=c.law.params if name == c.law.name else {})
         goal = c.goal if req.goal is None else GoalConfig(

@@ -73,3 +73,21 @@ def test_relative_task_needs_the_part_marker():
     message = _error(FIXED, overrides)
     assert "target.part_tag_id: required with goal.tool_in_part" in message
     assert "target.part_tag_id: 0 is also target.tag_id" in _error(FIXED, ["target.part_tag_id=0"])
+
+
+@pytest.mark.parametrize(("goal", "law", "target_id", "expected"), [
+    (True, None, 0, "start: a fixed camera's goal is the config's"),
+    (False, "planned", 0, "start: law 'planned' plans the joint path of a camera on the flange"),
+    (False, None, 1, "start: target_id 1 is the part's marker"),
+])
+def test_the_control_api_refuses_a_start_a_fixed_camera_cannot_run(goal, law, target_id, expected):
+    """vservo serve on a fixed camera's cell: a start with a camera-pose goal, a law without an
+    eye-to-hand form or the part's tag is a 422 (ConfigError) before anything is built."""
+    from vservo.bench.bench_eye_to_hand import task_config
+    from vservo.daemon.api.requests import GoalSpec, StartRequest
+    from vservo.daemon.serve import ServoDaemon
+
+    config = task_config("relative", "127.0.0.1", 0.0, 0.0) if target_id == 1 else load_config(FIXED)
+    spec = GoalSpec((0.0, 0.0, 0.3), (180.0, 0.0, 0.0)) if goal else None
+    with pytest.raises(ConfigError, match=expected.replace("(", r"\(")):
+        ServoDaemon(config)._run_config(StartRequest(target_id, spec, law))
