@@ -166,7 +166,7 @@ def check_calibration(config: Config) -> Check:
     if serial and cc.device and str(serial) != cc.device:
         return Check("calibration", "fail", f"{cc.calibration_file} was made for camera {serial}, "
                      f"camera.device is {cc.device}", "recalibrate this camera or fix camera.device")
-    if cal.X_EC is None and cc.camera_in_flange == CameraConfig().camera_in_flange:
+    if cc.mount == "hand" and cal.X_EC is None and cc.camera_in_flange == CameraConfig().camera_in_flange:
         return Check("calibration", "warn", f"{cc.calibration_file} ({size}) has no hand-eye transform: "
                      "X_EC is the default camera.camera_in_flange",
                      "run vservo calib handeye or set camera.camera_in_flange")
