@@ -22,8 +22,9 @@ FIXED = REPO / "config" / "sim-fixed.yaml"
 pytestmark = pytest.mark.sim
 
 # the laws with an eye-to-hand form (planned has none: refused at load, tests/test_mount_config.py;
-# disparity needs a stereo pair, not offered fixed), but ibvs-mean: its matrix is the mean of the two here
+# disparity needs a stereo pair, not offered fixed); ibvs-mean reuses ibvs's address after it
 LAWS = ["ibvs", "ibvs-desired", "partitioned", "depth2d", "points3d", "pose", "pbvs"]
+CASES = [(law, f"127.0.0.{130 + k}") for k, law in enumerate(LAWS)] + [("ibvs-mean", "127.0.0.130")]
 
 
 def marker_error(config, q) -> tuple[float, float]:
@@ -32,9 +33,18 @@ def marker_error(config, q) -> tuple[float, float]:
     return pose_distance(inv(X_BC) @ fk(q) @ X_EM, desired_marker_in_camera(config))
 
 
-@pytest.mark.parametrize(("law", "host"), [(law, f"127.0.0.{130 + k}") for k, law in enumerate(LAWS)])
+@pytest.mark.parametrize(("law", "host"), CASES)
 def test_fixed_camera_cell_converges_with_each_law(law, host):
-    config = load_config(FIXED, [f"robot.host={host}", f"law.name={law}", "loop.max_duration_s=40",
+    _converges(law, [f"robot.host={host}"])
+
+
+def test_a_board_on_the_tool():
+    """config/board_2x2.yaml (four 45 mm markers) on the flange instead of the one tag."""
+    _converges("ibvs", ["robot.host=127.0.0.131", f"target.board={REPO / 'config' / 'board_2x2.yaml'}"])
+
+
+def _converges(law: str, overrides: list[str]) -> None:
+    config = load_config(FIXED, [*overrides, f"law.name={law}", "loop.max_duration_s=40",
                                  "loop.converge_px=0.3"])
     summary = run_once(config)
     assert summary.law == law
