@@ -129,3 +129,17 @@ def test_a_short_soak_of_random_goals_stays_within_every_limit():
     assert figures["limit_violations"] == 0, figures
     # the filter works at its limits: the audit's worst accel ratio reaches 1 (it is not vacuous)
     assert figures["worst_ratio_to_limit"]["linear-accel"] > 0.9, figures
+
+
+def test_a_run_that_ended_before_its_fault_is_never_a_pass() -> None:
+    """A run that converged or lost its tag before the injection tested nothing: at rest, within any
+    bound, and still a failure of the suite (`vservo bench faults` exits 1 on it)."""
+    from vservo.sim_backends.harness.faults.suite import EARLY_END, FaultResult
+
+    def result(ended_early: bool) -> FaultResult:
+        return FaultResult("camera-stall", stop_latency_ms=0.0, final_state="converged",
+                           reason=f"{EARLY_END}: tag-lost" if ended_early else "frame-stale", standstill=True,
+                           bound_ms=240.0, speed_at_fault=0.0, within_bound=True, ended_early=ended_early)
+
+    assert result(ended_early=False).ok and result(ended_early=False).to_json()["ok"]
+    assert not result(ended_early=True).ok and not result(ended_early=True).to_json()["ok"]

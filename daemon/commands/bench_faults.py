@@ -83,7 +83,7 @@ def run_faults(args: argparse.Namespace) -> int:
                       f"of the limit end={c.end_reason}", flush=True)
                 continue
             r = suite.run_one(name)
-            ok &= r.standstill and r.within_bound
+            ok &= r.ok
             if args.json:
                 print(json.dumps(r.to_json()), flush=True)
             else:

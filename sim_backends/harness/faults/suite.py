@@ -95,10 +95,17 @@ class FaultResult:
     ended_early: bool = False  # the run had ended before the fault could hit it
     t_fault: float = 0.0  # host-monotonic time of the injection (for checks on samples of one's own)
 
+    @property
+    def ok(self) -> bool:
+        """The fault hit a moving run, and the arm came to rest within the bound and stayed there. A run
+        that had ended before the fault tested nothing: never a pass."""
+        return self.standstill and self.within_bound and not self.ended_early
+
     def to_json(self) -> dict:
         d = asdict(self)
         d["stop_latency_ms"] = None if self.stop_latency_ms is None else round(self.stop_latency_ms, 1)
         d["bound_ms"] = round(self.bound_ms, 1)
+        d["ok"] = self.ok
         return d
 
 
