@@ -37,9 +37,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vservo.drivers.tag_conventions import MARKER_DICTIONARIES, marker_cells, marker_image
+from vservo.servo.collision.model import FLANGE, Shape, arm_shapes, shape_of
+from vservo.servo.collision.shapes import CellShapes
 from vservo.servo.errors import HardwareError, InputError, MissingExtraError, needs_extra
 from vservo.servo.kinematics import MODELS, URModel
-from vservo.servo.se3 import make_pose
+from vservo.servo.se3 import exp_so3, make_pose
 from vservo.servo.target import Board
 from vservo.sim_backends import EGL_FIX, SIM_CAMERA
 
@@ -70,6 +72,9 @@ TAG_CELL_PX = 64
 TAG_QUIET_CELLS = 2  # white margin on each side, in cells
 SHEET_BEHIND_M = 1e-4  # a board's white backing sheet, behind its markers' planes
 HIDDEN_GROUP = 5  # geom group the camera does not render: covered markers (SimCamera.hide_markers)
+COLLISION_PREFIX = "collision:"  # geoms of the collision shapes: collision:<name> (the arm's links too)
+PLANE_HALF_M = 3.0  # how far a plane obstacle is drawn (MuJoCo's planes are infinite for distances)
+_RGBA = {True: "0.6 0.62 0.65 1", False: "0.32 0.33 0.35 1"}  # the arm's shapes, the obstacles
 
 # A viewing pose: the flange points straight down above the table (flange at z ≈ 0.49 m).
 Q_VIEW = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
@@ -96,10 +101,38 @@ def _pose_attrs(X: ArrayLike) -> str:
     return f'pos="{_f(X[:3, 3])}" quat="{_f(_quat(X[:3, :3]))}"'
 
 
-def _arm_xml(camera_xml: str, arm: URModel) -> str:
-    """Nested DH bodies; the camera body goes inside the flange."""
+def _dh_fixed(arm: URModel, i: int) -> Array:
+    """Tz(d_i) Tx(a_i) Rx(α_i) of DH row i (0-based): DH frame i in the body that turns joint i."""
+    ca, sa = np.cos(arm.alpha[i]), np.sin(arm.alpha[i])
+    return np.array([[1.0, 0, 0, arm.a[i]], [0, ca, -sa, 0], [0, sa, ca, arm.d[i]], [0, 0, 0, 1.0]])
+
+
+def _shape_xml(shape: Shape, X: Array, group: int = 0) -> str:
+    """A geom `collision:<name>` of a collision shape whose frame is X in the enclosing body."""
+    R, o = X[:3, :3], X[:3, 3]
+    common = f'name="{COLLISION_PREFIX}{shape.name}" group="{group}" rgba="{_RGBA.get(shape.link >= 0, "")}"'
+    if shape.kind == "capsule":
+        return (f'<geom type="capsule" {common} size="{shape.radius!r}" '
+                f'fromto="{_f(R @ shape.a + o)} {_f(R @ shape.b + o)}"/>')
+    if shape.kind == "box":
+        return (f'<geom type="box" {common} size="{_f(shape.b)}" '
+                f'{_pose_attrs(make_pose(R @ shape.R, R @ shape.a + o))}/>')
+    n = shape.b
+    axis = np.cross([0.0, 0.0, 1.0], n)
+    angle = np.arctan2(np.linalg.norm(axis), n[2])
+    R_plane = exp_so3(axis / np.linalg.norm(axis) * angle) if np.linalg.norm(axis) > 1e-12 else (
+        np.eye(3) if n[2] > 0 else np.diag([1.0, -1.0, -1.0]))
+    return (f'<geom type="plane" {common} size="{PLANE_HALF_M!r} {PLANE_HALF_M!r} 0.01" '
+            f'{_pose_attrs(make_pose(R_plane, shape.a))}/>')
+
+
+def _arm_xml(camera_xml: str, arm: URModel, cell: CellShapes | None) -> str:
+    """Nested DH bodies with the arm's collision capsules (servo/collision/arm.py); the camera body, the
+    tool and the camera's housing go inside the flange."""
     DH_D, DH_A, DH_ALPHA = arm.d, arm.a, arm.alpha
-    radii = (0.06, 0.05, 0.04, 0.035, 0.035, 0.03)
+    shapes = arm_shapes(arm, cell)
+    on = lambda link: [s for s in shapes if s.link == link]  # noqa: E731
+    base = "".join(_shape_xml(s, np.eye(4)) for s in on(0))
     opening, closing = [], []
     for i in range(6):
         if i == 0:
@@ -108,19 +141,28 @@ def _arm_xml(camera_xml: str, arm: URModel) -> str:
             half = DH_ALPHA[i - 1] / 2
             quat = _f([np.cos(half), np.sin(half), 0, 0])
             placement = f'pos="{_f([DH_A[i - 1], 0, DH_D[i - 1]])}" quat="{quat}"'
-        geom = ""
-        if np.hypot(DH_A[i], DH_D[i]) > 0:
-            geom = f'<geom type="capsule" size="{radii[i]}" fromto="0 0 0 {_f([DH_A[i], 0, DH_D[i]])}"/>'
+        # link i+1's shapes are rigid in DH frame i+1: the fixed part of row i in this body
+        geoms = "".join(_shape_xml(s, _dh_fixed(arm, i)) for s in on(i + 1) if i + 1 < FLANGE)
         opening.append(
-            f'<body name="link{i + 1}" {placement}><joint name="{JOINT_NAMES[i]}" axis="0 0 1"/>{geom}'
+            f'<body name="link{i + 1}" {placement}><joint name="{JOINT_NAMES[i]}" axis="0 0 1"/>{geoms}'
         )
         closing.append("</body>")
     half = DH_ALPHA[5] / 2
+    # the camera's housing holds the eye: it is not rendered (HIDDEN_GROUP), the rest of the flange is
+    flange_geoms = "".join(_shape_xml(s, np.eye(4), HIDDEN_GROUP if s.name == "camera" else 0)
+                           for s in on(FLANGE))
     flange = (
         f'<body name="{FLANGE_BODY}" pos="{_f([DH_A[5], 0, DH_D[5]])}" '
-        f'quat="{_f([np.cos(half), np.sin(half), 0, 0])}">{camera_xml}</body>'
+        f'quat="{_f([np.cos(half), np.sin(half), 0, 0])}">{flange_geoms}{camera_xml}</body>'
     )
-    return "".join(opening) + flange + "".join(closing)
+    return base + "".join(opening) + flange + "".join(closing)
+
+
+def obstacles_xml(cell: CellShapes | None) -> str:
+    """The cell's obstacles as geoms of the world (the base frame B)."""
+    if cell is None:
+        return ""
+    return "".join(_shape_xml(shape_of(o.name, -1, o.shape), np.eye(4)) for o in cell.obstacles)
 
 
 @dataclass(frozen=True)
@@ -137,6 +179,7 @@ class Scene:
     height: int = 480
     arm: URModel = DEFAULT_ARM
     board: Board | None = None  # several markers at X_TM in T instead of the one tag (servo/target.py)
+    cell: CellShapes | None = None  # the obstacles, tool and camera housing (servo/collision/shapes.py)
 
 
 def marker_layout(scene: Scene) -> list[tuple[int, float, Array, int]]:
@@ -219,7 +262,8 @@ def build_mjcf(scene: Scene) -> str:
   <asset>{assets}</asset>
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>
-    {_arm_xml(camera_xml, scene.arm)}
+    {_arm_xml(camera_xml, scene.arm, scene.cell)}
+    {obstacles_xml(scene.cell)}
     <body name="{TAG_BODY}" {_pose_attrs(scene.X_BT)}>{geoms}</body>
   </worldbody>
 </mujoco>
