@@ -43,6 +43,16 @@ limits:
   workspace_max_m: [0.70, 0.70, 0.80]
   joint_margin_deg: 6
   horizon_s: 0.5
+  clearance_m: 0.02        # no link, the tool or the camera comes closer than this to the cell or the arm
+
+cell:                      # docs/collision.md: measure these in the base frame (the pendant's TCP readout)
+  obstacles:
+    - {name: table, plane: {point_m: [0, 0, 0], normal: [0, 0, 1]}}   # the arm stands on it
+    - {name: target-plate, box: {center_m: [0.45, 0.0, 0.005], size_m: [0.20, 0.20, 0.01]}}
+  tool:                    # what the flange carries (frame E), here a 12 cm probe
+    capsule: {a_m: [0, 0, 0], b_m: [0, 0, 0.12], radius_m: 0.02}
+  camera_body:             # an OAK-D on its bracket (frame E)
+    box: {center_m: [0.0, 0.07, 0.02], size_m: [0.11, 0.055, 0.035]}
 
 loop:
   converge_px: 1.0

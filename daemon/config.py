@@ -16,6 +16,7 @@ from vservo.daemon.goal_bounds import goal_problem
 from vservo.daemon.overrides import apply_overrides
 from vservo.drivers.tag_conventions import dictionary_size
 from vservo.drivers.yaml_file import read_mapping, resolve_beside
+from vservo.servo.collision.shapes import CellShapes
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import MODELS, get_model
 from vservo.servo.laws.params import param_errors
@@ -201,6 +202,8 @@ class Config:
     law: LawConfig = field(default_factory=LawConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     limits: SafetyLimits = field(default_factory=SafetyLimits)
+    cell: CellShapes = setting(default_factory=CellShapes, help="the obstacles, tool and camera body the "
+                               "safety filter keeps limits.clearance_m away (servo/collision/)")
     loop: LoopConfig = field(default_factory=LoopConfig)
     sim: SimConfig | None = None
     record: RecordConfig = field(default_factory=RecordConfig)

@@ -12,6 +12,11 @@ The capsule is the smallest one, over the three DH axes as its direction (its ax
 the mesh's extent across that direction), that holds every vertex of the mesh: radius the largest distance
 of a vertex from the axis, ends as close together as the caps allow. Figures are rounded outwards to the
 millimetre, so each capsule still holds its mesh.
+
+The upper arm and the forearm (links 2 and 3) are a tube between two joint housings, and their meshes
+have no vertex along the tube's middle: each is three capsules, one per housing (the vertices before and
+after the longest gap along the link's x axis) and the tube across the gap, its axis through the centre
+and its radius reaching the farthest of the vertices within 5 mm of the gap's ends.
 """
 
 from __future__ import annotations
@@ -84,6 +89,19 @@ def fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return best[1], best[2], best[3]
 
 
+def split_tube(points: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """A tube link's three capsules: the two housings and the tube across the vertex gap along x."""
+    xs = np.sort(points[:, 0])
+    k = int(np.argmax(np.diff(xs)))
+    lo, hi = xs[k], xs[k + 1]
+    ends = [fit(points[points[:, 0] <= lo]), fit(points[points[:, 0] >= hi])]
+    rims = points[(np.abs(points[:, 0] - lo) < 0.005) | (np.abs(points[:, 0] - hi) < 0.005)]
+    centre = 0.5 * (rims[:, 1:].min(0) + rims[:, 1:].max(0))
+    r = math.ceil(np.linalg.norm(rims[:, 1:] - centre, axis=1).max() * 1000 - 1e-9) / 1000
+    tube = (np.array([lo, *centre]), np.array([hi, *centre]), r)
+    return [ends[0], tube, ends[1]]
+
+
 def measure(repo: str, name: str) -> list[tuple[int, tuple, tuple, float]]:
     arm = MODELS[name]
     kin = yaml.safe_load(show(repo, f"config/{name}/default_kinematics.yaml"))["kinematics"]
@@ -107,9 +125,10 @@ def measure(repo: str, name: str) -> list[tuple[int, tuple, tuple, float]]:
     for i, part in enumerate(PARTS):
         v = stl_vertices(show(repo, meshes[part]["collision"]["mesh"]["path"]))
         X = dh_link[i] @ origins[part]
-        a, b, r = fit(v @ X[:3, :3].T + X[:3, 3])
+        points = v @ X[:3, :3].T + X[:3, 3]
         mm = lambda v: tuple(round(float(x), 3) + 0.0 for x in v)  # noqa: E731
-        rows.append((i, mm(a), mm(b), r))
+        for a, b, r in split_tube(points) if part in ("upper_arm", "forearm") else [fit(points)]:
+            rows.append((i, mm(a), mm(b), r))
     return rows
 
 

@@ -47,6 +47,7 @@ class StopCode(StrEnum):
     PROTECTIVE_STOP = "protective-stop"
     CONTROL_SCRIPT_NOT_RUNNING = "control-script-not-running"
     SAFETY_SINGULARITY_HALT = "safety:singularity-halt"
+    SAFETY_COLLISION_AHEAD = "safety:collision-ahead"  # the message names the pair and its distance
     SAFETY_CANNOT_BRAKE = "safety:cannot-brake"
     SAFETY_ROBOT_NOT_READY = "safety:robot-not-ready"
     SAFETY_CLOCK_ERROR = "safety:clock-error"
@@ -80,6 +81,7 @@ _OUTCOME: dict[StopCode, Outcome] = {
 # without a code here fails at import (below), never turns a fault into a hold
 _SAFETY_CODES: dict[SafetyStatus, StopCode] = {
     SafetyStatus.SINGULARITY_HALT: StopCode.SAFETY_SINGULARITY_HALT,
+    SafetyStatus.COLLISION_AHEAD: StopCode.SAFETY_COLLISION_AHEAD,
     SafetyStatus.CANNOT_BRAKE: StopCode.SAFETY_CANNOT_BRAKE,
     SafetyStatus.ROBOT_NOT_READY: StopCode.SAFETY_ROBOT_NOT_READY,
     SafetyStatus.CLOCK_ERROR: StopCode.SAFETY_CLOCK_ERROR,

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.collision.shapes import CellShapes
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import URModel
 from vservo.servo.se3 import inv, make_pose
@@ -89,7 +90,8 @@ class SettableJoints:
 
 class SimCamera:
     """Rendered eye-in-hand camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base;
-    `board`: several markers in the target frame T instead of the one tag."""
+    `board`: several markers in the target frame T instead of the one tag; `cell`: the obstacles, tool and
+    camera housing the safety filter avoids, drawn (servo/collision/shapes.py)."""
 
     def __init__(
         self,
@@ -109,6 +111,7 @@ class SimCamera:
         board: Board | None = None,
         stereo_baseline_m: float | None = None,
         timing: Literal["on-demand", "free-running"] = "on-demand",
+        cell: CellShapes | None = None,
     ) -> None:
         if timing not in ("on-demand", "free-running"):
             raise InputError(f"sim camera: timing must be on-demand or free-running, got {timing!r}")
@@ -138,7 +141,7 @@ class SimCamera:
         self.camera = PinholeCamera.from_fovy(int(width), int(height), np.deg2rad(fovy_deg))
         self._model = ur5e_mjcf.load_model(
             ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
-                            int(width), int(height), arm, board=board)
+                            int(width), int(height), arm, board=board, cell=cell)
         )
         self._data = mujoco.MjData(self._model)
         self._marker_ids = [tag_id for tag_id, *_ in ur5e_mjcf.marker_layout(ur5e_mjcf.Scene(

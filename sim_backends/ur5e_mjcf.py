@@ -110,7 +110,7 @@ def _dh_fixed(arm: URModel, i: int) -> Array:
 def _shape_xml(shape: Shape, X: Array, group: int = 0) -> str:
     """A geom `collision:<name>` of a collision shape whose frame is X in the enclosing body."""
     R, o = X[:3, :3], X[:3, 3]
-    common = f'name="{COLLISION_PREFIX}{shape.name}" group="{group}" rgba="{_RGBA.get(shape.link >= 0, "")}"'
+    common = f'name="{COLLISION_PREFIX}{shape.id}" group="{group}" rgba="{_RGBA[shape.link >= 0]}"'
     if shape.kind == "capsule":
         return (f'<geom type="capsule" {common} size="{shape.radius!r}" '
                 f'fromto="{_f(R @ shape.a + o)} {_f(R @ shape.b + o)}"/>')

@@ -40,7 +40,7 @@ def test_distances_agree_with_mujoco(name):
     m = ur5e_mjcf.load_model(ur5e_mjcf.Scene(arm=arm, cell=shapes))
     m.opt.ccd_tolerance, m.opt.ccd_iterations = 1e-12, 1000  # MuJoCo's general convex distance, to rounding
     data = mujoco.MjData(m)
-    ids = [(m.geom(f"collision:{a}").id, m.geom(f"collision:{b}").id) for a, b in model.names]
+    ids = [(m.geom(f"collision:{a}").id, m.geom(f"collision:{b}").id) for a, b in model.keys]
     rng = np.random.default_rng(11)
     worst, separated, touching = 0.0, 0, 0
     for q in rng.uniform(-np.pi, np.pi, (CONFIGS, 6)):

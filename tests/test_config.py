@@ -276,7 +276,8 @@ def _number_keys(cls: type, path: tuple = ()) -> list[tuple[tuple, type]]:
         if typing.get_origin(tp) in (typing.Union, types.UnionType):
             tp = next(a for a in typing.get_args(tp) if a is not type(None))
         if typing.get_origin(tp) is tuple:
-            tp, where = typing.get_args(tp)[0], (*where, (f.metadata.get("length") or 1) - 1)
+            n = f.metadata.get("length") or 1  # a vector's length, or a list's (min, max) count
+            tp, where = typing.get_args(tp)[0], (*where, (max(n[0], 1) if isinstance(n, tuple) else n) - 1)
         if dataclasses.is_dataclass(tp):
             keys += _number_keys(tp, where)
         elif tp in (int, float):

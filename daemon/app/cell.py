@@ -19,6 +19,7 @@ from vservo.daemon.pipeline import Pipeline, PipelineSettings
 from vservo.daemon.plan_worker import ProcessPlanWorker
 from vservo.drivers.interfaces import Camera, Detector, Frame, Robot, RobotState
 from vservo.drivers.tag_roi import RoiTagDetector
+from vservo.servo.collision.model import collision_model
 from vservo.servo.errors import ConfigError, InputError
 from vservo.servo.kinematics import URModel, get_model
 from vservo.servo.laws.base import ControlLaw
@@ -107,10 +108,11 @@ def make_limits(config: Config, arm: URModel | None = None) -> SafetyLimits:
 
 
 def make_safety(config: Config, arm: URModel | None = None) -> SafetyFilter:
-    """The filter for `arm` (default: robot.model with a zero TCP offset): its joint limits and its TCP
-    Jacobian."""
+    """The filter for `arm` (default: robot.model with a zero TCP offset): its joint limits, its TCP
+    Jacobian and its collision model in the config's cell."""
     arm = arm or get_model(config.robot.model)
-    return SafetyFilter(make_limits(config, arm), arm.jacobian)
+    limits = make_limits(config, arm)
+    return SafetyFilter(limits, arm.jacobian, collision_model(arm.name, config.cell, limits.clearance_m))
 
 
 def connected_arm(config: Config, robot: Robot) -> URModel:
@@ -333,6 +335,7 @@ class Cell(contextlib.AbstractContextManager):
             arm=get_model(emulated_model(self.config)), tag_family=self.config.target.marker_family,
             board=target_board(self.config),
             stereo_baseline_m=cc.stereo_baseline_m if cc.stereo else None, timing=sim.camera_timing,
+            cell=self.config.cell,
         )
         if sim.camera_timing == "free-running" and sim.render_process:
             from vservo.sim_backends.render_process import RenderProcessCamera

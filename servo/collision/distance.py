@@ -83,6 +83,7 @@ def segment_box(p: Array, q: Array, center: Array, R: Array, half: Array) -> tup
     lp = np.einsum("nji,nj->ni", R, p - center)
     ld = np.einsum("nji,nj->ni", R, q - p)
     hit, t_in = _slab_hit(lp, ld, half)
+    t_in = np.where(hit, t_in, 0.0)
     # the ends of the segment against the box
     ends = np.stack([lp, lp + ld], axis=1)  # (n, 2, 3)
     clamped = np.clip(ends, -half[:, None], half[:, None])

@@ -7,8 +7,9 @@ obstacles are in the base frame B; the tool and camera body are on the flange E 
 is right for every supported arm, and the TCP offset does not change it.
 
 Pairs: each arm shape against each obstacle, and each two arm shapes at least two links apart; less the
-pairs whose distance cannot change (the base against an obstacle) or that are within the clearance in
-every one of SAMPLES random joint configurations (two wrist housings that always touch: MoveIt Setup
+pairs whose distance changes by less than the clearance over SAMPLES random joint configurations (the
+base against an obstacle, the shoulder's housing above the base: the arm's construction fixes them) or
+that are within the clearance in every one of them (two wrist housings that always touch: MoveIt Setup
 Assistant's "always in collision" rule).
 
 Rates: a pair's distance d between its closest points c_A, c_B (unit n from A to B) changes as
@@ -20,6 +21,7 @@ B's joints less the same on A's.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +48,11 @@ class Shape:
     b: Array = field(default_factory=lambda: np.zeros(3))  # capsule end / box half sizes / plane normal
     R: Array = field(default_factory=lambda: np.eye(3))  # box axes
     radius: float = 0.0
+    key: str = ""  # unique among the model's shapes (a link of several capsules: `upper_arm:1`)
+
+    @property
+    def id(self) -> str:
+        return self.key or self.name
 
     @property
     def fixed(self) -> bool:
@@ -73,8 +80,14 @@ def shape_of(name: str, link: int, s: PlaneShape | BoxShape | CapsuleShape) -> S
 
 def arm_shapes(arm: URModel, cell: CellShapes | None = None) -> list[Shape]:
     """The arm's link capsules, then the tool and the camera's body when the cell has them."""
-    shapes = [Shape(LINK_NAMES[i], i, "capsule", np.array(a, float), np.array(b, float), radius=r)
-              for i, a, b, r in CAPSULES[arm.name]]
+    rows = CAPSULES[arm.name]
+    count = {i: sum(1 for row in rows if row[0] == i) for i, *_ in rows}
+    shapes, seen = [], dict.fromkeys(count, 0)
+    for i, a, b, r in rows:
+        key = f"{LINK_NAMES[i]}:{seen[i]}" if count[i] > 1 else ""
+        seen[i] += 1
+        shapes.append(Shape(LINK_NAMES[i], i, "capsule", np.array(a, float), np.array(b, float), radius=r,
+                            key=key))
     if cell is not None:
         for name, body in (("tool", cell.tool), ("camera", cell.camera_body)):
             if body is not None:
@@ -134,6 +147,7 @@ class CollisionModel:
             ordered.append((i, j))
         self.pairs = ordered
         self.names = tuple((self.shapes[i].name, self.shapes[j].name) for i, j in ordered)
+        self.keys = tuple((self.shapes[i].id, self.shapes[j].id) for i, j in ordered)
         self._groups: dict[str, np.ndarray] = {}
         for k, (i, j) in enumerate(ordered):
             key = _KINDS[(self.shapes[i].kind, self.shapes[j].kind)]
@@ -153,8 +167,9 @@ class CollisionModel:
         kept = []
         for k, (i, j) in enumerate(self.pairs):
             lo, hi = (float(d[:, k].min()), float(d[:, k].max())) if len(d) else (0.0, 0.0)
-            if hi - lo < 1e-9:
-                self.skipped.append((*self.names[k], f"fixed distance {lo * 1e3:.0f} mm"))
+            if hi - lo < max(self.clearance_m, 1e-9):
+                self.skipped.append((*self.names[k], f"distance fixed by the arm's construction, "
+                                                     f"{lo * 1e3:.0f} to {hi * 1e3:.0f} mm"))
             elif hi < self.clearance_m:
                 self.skipped.append((*self.names[k], "always within the clearance"))
             else:
@@ -222,8 +237,17 @@ class CollisionModel:
 
     def describe(self) -> list[str]:
         """One line per shape and a summary of the pairs (for `vservo config show`)."""
-        lines = [f"{s.name} (link {s.link}): {s.describe()}" if s.link >= 0 else f"{s.name} (base frame): "
+        lines = [f"{s.id} (link {s.link}): {s.describe()}" if s.link >= 0 else f"{s.id} (base frame): "
                  f"{s.describe()}" for s in self.shapes]
         lines.append(f"{len(self.pairs)} pairs checked, clearance {self.clearance_m * 1e3:g} mm")
         lines += [f"not checked: {a} vs {b} ({why})" for a, b, why in self.skipped]
         return lines
+
+
+@lru_cache(maxsize=16)
+def collision_model(arm_name: str, cell: CellShapes | None, clearance_m: float) -> CollisionModel:
+    """The model of the arm called `arm_name` in `cell` (made once per arm, cell and clearance: its
+    pairs come from SAMPLES configurations). Shared: the model holds no state."""
+    from vservo.servo.kinematics import get_model
+
+    return CollisionModel(get_model(arm_name), cell, clearance_m)

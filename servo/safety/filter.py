@@ -4,8 +4,9 @@
 the same SafetyResult and next state; `SafetyFilter` only holds that state between ticks.
 
 Order: reject invalid inputs → shape the asked twist into a target (speed caps, joint speed caps,
-singularity slow-down, joint-limit prediction, workspace walls) → move from the last output toward the
-target within the accel (and jerk) limits → check that output against every hard limit again. An output
+singularity slow-down, joint-limit prediction, workspace walls, the collision damper of
+servo/safety/collision.py) → move from the last output toward the target within the accel (and jerk)
+limits → check that output against every hard limit again. An output
 that still breaks one (the arm cannot brake in time) becomes a stop: `stop=True`, zero twist, the caller
 sends speedStop. So every non-stop output meets every limit, and a stop is always explained.
 """
@@ -19,10 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.servo.collision.model import CollisionModel
 from vservo.servo.kinematics import MODELS
 from vservo.servo.linalg import all_finite, condition, pinv_svd, singular_values
 from vservo.servo.robot_state import RobotState
+from vservo.servo.safety import collision as collision_stage
 from vservo.servo.safety import stages
+from vservo.servo.safety.collision import CollisionRows
 from vservo.servo.safety.limits import SafetyLimits
 from vservo.servo.safety.status import SafetyStatus, most_severe
 
@@ -44,6 +48,7 @@ class SafetyResult:
     reasons: tuple[SafetyStatus, ...] = ()  # every reason that acted
     message: str = ""  # one line for the log when stop
     condition: float = float("nan")  # Jacobian condition number at this state
+    collision: str = ""  # the pair the collision stage acted on or stopped for (`camera vs table, 32 mm`)
 
 
 @dataclass(frozen=True)
@@ -90,19 +95,21 @@ def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | No
 
 
 def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, cond: float = math.nan,
-          ) -> tuple[SafetyResult, FilterState]:
+          collision: str = "") -> tuple[SafetyResult, FilterState]:
     # after a stop the arm decelerates to rest: the next command ramps up from zero
     t = now if math.isfinite(now) else state.t_prev
-    return (SafetyResult(_ZERO.copy(), status, 0.0, True, (status,), message, cond),
+    return (SafetyResult(_ZERO.copy(), status, 0.0, True, (status,), message, cond, collision),
             FilterState(t_prev=t))
 
 
-def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
-           ) -> tuple[Array, float, list[SafetyStatus]]:
-    """The target twist: the asked one capped, clamped at the workspace walls, then scaled by the
-    singularity and joint slow-downs. Those come last and scale uniformly, so they see the clamped
-    direction (a clamp can speed up a joint) and keep every wall constraint (v_i <= allowed_i, allowed_i
-    >= 0, holds for s·v_i with s in [0, 1])."""
+def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float, crows: CollisionRows | None = None,
+           ) -> tuple[Array, float, list[SafetyStatus], str]:
+    """The target twist: the asked one capped, clamped at the workspace walls, the closing components
+    of the pairs that close too fast taken out (then the walls again, and a uniform scale for what the
+    projection left), then scaled by the singularity and joint slow-downs. Those come last and scale
+    uniformly, so they see the clamped direction (a clamp can speed up a joint) and keep every wall and
+    pair constraint (v_i <= allowed_i, allowed_i >= 0, holds for s·v_i with s in [0, 1]; so does
+    a·V >= -b, b >= 0)."""
     reasons: list[SafetyStatus] = []
 
     def scaled(s: float, why: SafetyStatus) -> float:
@@ -118,6 +125,18 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
     if (v != target[:3]).any():
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
+    acted = ""
+    if crows is not None:
+        projected, k = collision_stage.project(crows, target, limits.horizon_s)
+        if k is not None:
+            reasons.append(SafetyStatus.COLLISION_SLOWDOWN)
+            acted = crows.describe(k)
+            v = stages.clamp_toward_walls(projected[:3], kin.p, limits.workspace_min_m,
+                                          limits.workspace_max_m, limits.horizon_s)
+            target = np.concatenate([v, projected[3:]])
+            u = collision_stage.uniform_scale(crows, target, limits.horizon_s)
+            target = u * target
+            scale *= u
     s_rest = 1.0
     if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
         s_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(target), limits.singularity_slow,
@@ -127,7 +146,7 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float,
                      SafetyStatus.JOINT_SPEED_CAPPED)
     s_rest *= scaled(stages.bound_scale(kin.q, s_rest * qd_target, limits.q_lo_margin, limits.q_hi_margin,
                                         limits.horizon_s), SafetyStatus.JOINT_LIMIT)
-    return s_rest * target, scale * s_rest, reasons
+    return s_rest * target, scale * s_rest, reasons, acted
 
 
 def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> str | None:
@@ -149,8 +168,10 @@ def _violation(limits: SafetyLimits, V: Array, kin: _Kinematics, tau: float) -> 
 
 
 def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_state: RobotState, now: float,
-                jacobian: Jacobian = _DEFAULT_JACOBIAN) -> tuple[SafetyResult, FilterState]:
-    """One filter tick; pure. Returns the result and the filter's next state."""
+                jacobian: Jacobian = _DEFAULT_JACOBIAN, collision: CollisionModel | None = None,
+                ) -> tuple[SafetyResult, FilterState]:
+    """One filter tick; pure. Returns the result and the filter's next state. `collision`: the arm's
+    collision model in its cell (its clearance is limits.clearance_m), None for no collision checks."""
     V = np.asarray(V_B, dtype=float) if isinstance(V_B, np.ndarray | list | tuple) else np.full(6, np.nan)
     if V.shape != (6,) or not np.isfinite(V).all():
         return _stop(state, SafetyStatus.INVALID_COMMAND, "commanded twist is not six finite numbers", now)
@@ -170,8 +191,11 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
         return _stop(state, SafetyStatus.SINGULARITY_HALT,
                      f"Jacobian condition number {kin.cond:.1f} >= {limits.singularity_stop:g} and the "
                      "command moves toward the singularity", now, kin.cond)
+    crows = collision_stage.rows(collision, kin.q, kin.J_pinv) if collision is not None else None
+    if crows is not None and (k := collision_stage.halt(crows, V_capped)) is not None:
+        return _stop(state, SafetyStatus.COLLISION_AHEAD, crows.describe(k), now, kin.cond, crows.describe(k))
     dt = limits.period_s if state.t_prev is None else min(now - state.t_prev, limits.max_dt_s)
-    target, scale, reasons = _shape(limits, V, kin, cap)
+    target, scale, reasons, acted = _shape(limits, V, kin, cap, crows)
     out, jerk_met = stages.dynamics_step(
         state.V_prev, target, state.accel_prev, dt,
         (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),
@@ -183,22 +207,29 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
     broken = _violation(limits, out, kin, max(dt, limits.period_s))
     if broken:
         return _stop(state, SafetyStatus.CANNOT_BRAKE, f"cannot brake in time: {broken}", now, kin.cond)
+    tick = max(dt, limits.period_s)
+    if crows is not None and (k := collision_stage.violation(crows, out, tick)) is not None:
+        return _stop(state, SafetyStatus.COLLISION_AHEAD, f"cannot brake before {crows.describe(k)}", now,
+                     kin.cond, crows.describe(k))
     accel = (out - state.V_prev) / dt if dt > 0 else state.accel_prev
     status = most_severe(reasons)
-    return (SafetyResult(out, status, scale, False, tuple(reasons), "", kin.cond),
+    return (SafetyResult(out, status, scale, False, tuple(reasons), "", kin.cond, acted),
             FilterState(out.copy(), accel, now))
 
 
 class SafetyFilter:
     """Holds the FilterState between ticks; `apply` is `safety_step` on it."""
 
-    def __init__(self, limits: SafetyLimits, jacobian: Jacobian = _DEFAULT_JACOBIAN) -> None:
+    def __init__(self, limits: SafetyLimits, jacobian: Jacobian = _DEFAULT_JACOBIAN,
+                 collision: CollisionModel | None = None) -> None:
         self.limits = limits
         self.jacobian = jacobian
+        self.collision = collision
         self.state = FilterState()
 
     def apply(self, V_B: object, robot_state: RobotState, now: float) -> SafetyResult:
-        result, self.state = safety_step(self.limits, self.state, V_B, robot_state, now, self.jacobian)
+        result, self.state = safety_step(self.limits, self.state, V_B, robot_state, now, self.jacobian,
+                                         self.collision)
         return result
 
     def reset(self) -> None:

@@ -47,6 +47,9 @@ class SafetyLimits:
                                       "singularity stops (hard_stop_singularity_threshold)")
     joint_speed_fraction: float = setting(default=0.5, gt=0.0, le=1.0,
                                           help="of the datasheet joint speed limits")
+    clearance_m: float = setting(default=0.01, ge=0.001, le=0.5, help="no link, tool or camera shape comes "
+                                 "closer than this to an obstacle or to another link (MoveIt Servo's hard "
+                                 "stop distance; the cell: section holds the shapes)")
     period_s: float = setting(default=1.0 / 30.0, file=False)  # nominal control period (first tick)
     max_dt_s: float = setting(default=0.1, file=False)  # a longer gap counts as this long (accel limit)
     q_min_rad: Vec = setting(default=_DEFAULT_ARM.q_min, file=False)  # the arm's joint limits

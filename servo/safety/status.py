@@ -18,8 +18,10 @@ class SafetyStatus(StrEnum):
     WORKSPACE_LIMIT = "workspace-limit"  # motion toward a wall of the TCP box slowed (zero at the wall)
     JOINT_LIMIT = "joint-limit"  # motion toward a joint limit slowed (zero inside the margin)
     SINGULARITY_SLOWDOWN = "singularity-slowdown"
+    COLLISION_SLOWDOWN = "collision-slowdown"  # a pair closing too fast: that part taken out
     # the statuses below always come with stop=True (speedStop, no twist sent)
     SINGULARITY_HALT = "singularity-halt"
+    COLLISION_AHEAD = "collision-ahead"  # motion closing a pair at the clearance
     CANNOT_BRAKE = "cannot-brake"  # the accel limit does not allow to respect a position limit
     ROBOT_NOT_READY = "robot-not-ready"  # protective or emergency stop reported by the controller
     CLOCK_ERROR = "clock-error"  # `now` went backwards
