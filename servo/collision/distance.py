@@ -7,10 +7,8 @@ A capsule is a segment with a radius, so capsule distances are these less the ra
 points then coincide) and the overlap as a negative number for segments' capsules.
 
 Segment–segment: the closest points of two segments by the clamped solution of the 2x2 normal equations
-(Ericson, *Real-Time Collision Detection*, 2005, sec. 5.1.9). Segment–box: the segment clipped against
-the box's slabs (Ericson sec. 5.3.3) tells an intersection; otherwise the closest pair lies on an end of
-the segment and the box, or on the segment and one of the box's twelve edges (the distance of a convex
-polytope to a segment is reached at a vertex–face, vertex–edge or edge–edge pair of features).
+(Ericson, *Real-Time Collision Detection*, 2005, sec. 5.1.9). Segment–box: the distance along the segment
+is a convex piecewise quadratic, minimised exactly piece by piece.
 """
 
 from __future__ import annotations
@@ -27,85 +25,58 @@ _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
                    if np.count_nonzero(_CORNERS[i] != _CORNERS[j]) == 1])
 
 
-def _dot(a: Array, b: Array) -> Array:
-    return np.einsum("...k,...k->...", a, b)
+def _clamp01(x: Array) -> Array:
+    return np.minimum(np.maximum(x, 0.0), 1.0)
 
 
 def segment_segment(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
-    """(distance, c1, c2) of the segments p1q1 and p2q2 (Ericson sec. 5.1.9, all branches at once)."""
+    """(distance, c1, c2) of the segments p1q1 and p2q2: s on segment 1's line nearest to line 2 clamped
+    to [0, 1], then t for that s clamped, then s again for that t (Ericson sec. 5.1.9 without branches:
+    the last step changes s only where t was clamped). A segment of zero length is a point."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
-    c, b = _dot(d1, r), _dot(d1, d2)
-    a_ok, e_ok = a > _EPS, e > _EPS
-    a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
-    denom = a * e - b * b
-    # s on the line of segment 1 closest to line 2 (0 for parallel lines), clamped
-    s = np.where(denom > _EPS * (a * e + _EPS), np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0),
-                                                          0.0, 1.0), 0.0)
-    t = (b * s + f) / e_safe
-    # t outside [0, 1]: clamp it and recompute s for that end of segment 2
-    s = np.where(t < 0.0, np.clip(-c / a_safe, 0.0, 1.0),
-                 np.where(t > 1.0, np.clip((b - c) / a_safe, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments: a point against a segment, or two points
-    s = np.where(a_ok, np.where(e_ok, s, np.clip(-c / a_safe, 0.0, 1.0)), 0.0)
-    t = np.where(e_ok, np.where(a_ok, t, np.clip(f / e_safe, 0.0, 1.0)), 0.0)
-    c1 = p1 + s[..., None] * d1
-    c2 = p2 + t[..., None] * d2
-    return np.linalg.norm(c1 - c2, axis=-1), c1, c2
-
-
-def point_box(p: Array, center: Array, R: Array, half: Array) -> tuple[Array, Array]:
-    """(distance, closest point of the box) of points p to boxes (centre, rotation R_B,box, half sizes);
-    0 inside."""
-    local = np.einsum("...ji,...j->...i", R, p - center)
-    clamped = np.clip(local, -half, half)
-    return np.linalg.norm(local - clamped, axis=-1), center + np.einsum("...ij,...j->...i", R, clamped)
-
-
-def _slab_hit(p: Array, d: Array, half: Array) -> tuple[Array, Array]:
-    """Whether the local segment p + t·d, t ∈ [0, 1], meets the box [-half, half] (slab clipping), and
-    the t of its first point inside."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        t1, t2 = (-half - p) * inv, (half - p) * inv
-    parallel = np.abs(d) < 1e-300
-    inside_slab = np.abs(p) <= half
-    lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
-    hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
-    t_in, t_out = np.maximum(lo.max(axis=-1), 0.0), np.minimum(hi.min(axis=-1), 1.0)
-    return t_in <= t_out, t_in
+    S = np.stack([d1, d2, r])
+    G = np.einsum("ani,bni->abn", S, S)  # every dot product at once
+    a, b, c, e, f = G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2]
+    denom = a * e - b * b  # >= 0; 0 for parallel segments (s = 0 then, any s is as near)
+    s = _clamp01((b * f - c * e) / np.maximum(denom, _EPS))
+    t = _clamp01((b * s + f) / np.maximum(e, _EPS))
+    s = _clamp01((b * t - c) / np.maximum(a, _EPS))
+    c1 = p1 + s[:, None] * d1
+    c2 = p2 + t[:, None] * d2
+    g = c1 - c2
+    return np.sqrt((g * g).sum(1)), c1, c2
 
 
 def segment_box(p: Array, q: Array, center: Array, R: Array, half: Array) -> tuple[Array, Array, Array]:
-    """(distance, point of the segment, point of the box) of segments pq to boxes (0 when they meet)."""
-    n = p.shape[0]
+    """(distance, point of the segment, point of the box) of segments pq to boxes (centre, axes R_B,box,
+    half sizes; 0 where they meet). In the box frame the squared distance of p + t·d to the box is
+    Σ_k max(|p_k + t d_k| − h_k, 0)², convex and quadratic between the t where a coordinate crosses a
+    face (±h_k): the least of its minima over those (at most seven) intervals is exact."""
     lp = np.einsum("nji,nj->ni", R, p - center)
     ld = np.einsum("nji,nj->ni", R, q - p)
-    hit, t_in = _slab_hit(lp, ld, half)
-    t_in = np.where(hit, t_in, 0.0)
-    # the ends of the segment against the box
-    ends = np.stack([lp, lp + ld], axis=1)  # (n, 2, 3)
-    clamped = np.clip(ends, -half[:, None], half[:, None])
-    d_ends = np.linalg.norm(ends - clamped, axis=-1)
-    # the segment against each of the twelve edges
-    corners = _CORNERS[None] * half[:, None]  # (n, 8, 3)
-    ea, eb = corners[:, _EDGES[:, 0]], corners[:, _EDGES[:, 1]]  # (n, 12, 3)
-    sp = np.broadcast_to(lp[:, None], ea.shape)
-    d_edges, cs, ce = segment_segment(sp, sp + ld[:, None], ea, eb)
-    best_edge = np.argmin(d_edges, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.concatenate([(-half - lp) / ld, (half - lp) / ld], axis=1)
+    cross = np.sort(_clamp01(np.nan_to_num(cross, nan=0.0, posinf=1.0, neginf=0.0)), axis=1)
+    n = len(p)
+    T = np.concatenate([np.zeros((n, 1)), cross, np.ones((n, 1))], axis=1)
+    lo, hi = T[:, :-1], T[:, 1:]
+    mid = 0.5 * (lo + hi)
+    h = half[:, None, :]
+    x = lp[:, None, :] + mid[..., None] * ld[:, None, :]
+    out = np.abs(x) > h  # the coordinates outside their slab on each interval
+    off = lp[:, None, :] - np.copysign(h, x) * out
+    dd = ld[:, None, :] * out
+    num, den = (dd * off).sum(-1), (dd * dd).sum(-1)
+    t = np.minimum(np.maximum(np.where(den > 0, -num / np.where(den > 0, den, 1.0), mid), lo), hi)
+    x = lp[:, None, :] + t[..., None] * ld[:, None, :]
+    near = np.minimum(np.maximum(x, -h), h)
+    g = x - near
+    d2 = (g * g).sum(-1)
+    k = d2.argmin(1)
     rows = np.arange(n)
-    d_edge = d_edges[rows, best_edge]
-    end = np.argmin(d_ends, axis=1)
-    use_end = d_ends[rows, end] <= d_edge
-    on_seg = np.where(use_end[:, None], ends[rows, end], cs[rows, best_edge])
-    on_box = np.where(use_end[:, None], clamped[rows, end], ce[rows, best_edge])
-    met = lp + t_in[:, None] * ld
-    on_seg = np.where(hit[:, None], met, on_seg)
-    on_box = np.where(hit[:, None], met, on_box)
-    dist = np.where(hit, 0.0, np.minimum(d_ends[rows, end], d_edge))
-    to_base = lambda x: center + np.einsum("nij,nj->ni", R, x)  # noqa: E731
-    return dist, to_base(on_seg), to_base(on_box)
+    on_seg, on_box = x[rows, k], near[rows, k]
+    return (np.sqrt(d2[rows, k]), center + np.einsum("nij,nj->ni", R, on_seg),
+            center + np.einsum("nij,nj->ni", R, on_box))
 
 
 def box_edges(center: Array, R: Array, half: Array) -> tuple[Array, Array]:
@@ -142,7 +113,7 @@ def box_box(c1: Array, R1: Array, h1: Array, c2: Array, R2: Array, h2: Array) ->
 def segment_plane(p: Array, q: Array, point: Array, normal: Array) -> tuple[Array, Array, Array]:
     """(signed distance, point of the segment, its foot on the plane) of segments to planes (unit
     normals, the free side along them): the nearer end (the midpoint when both are as near)."""
-    dp, dq = _dot(p - point, normal), _dot(q - point, normal)
+    dp, dq = ((p - point) * normal).sum(1), ((q - point) * normal).sum(1)
     near = np.where((dp < dq)[:, None], p, np.where((dq < dp)[:, None], q, 0.5 * (p + q)))
     dist = np.minimum(dp, dq)
     return dist, near, near - dist[:, None] * normal

@@ -105,6 +105,7 @@ class Distances:
     c_B: Array
     n: Array
     names: tuple[tuple[str, str], ...]
+    index: Array  # the pairs' indices in the model
 
     def nearest(self) -> int:
         return int(np.argmin(self.d)) if self.d.size else -1
@@ -113,6 +114,24 @@ class Distances:
         """`wrist_3 vs table, 12 mm`."""
         a, b = self.names[k]
         return f"{a} vs {b}, {self.d[k] * 1e3:.0f} mm"
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a × b over the last axis (np.cross's checks cost more than the product on these small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+@dataclass(slots=True)
+class Geometry:
+    """The shapes in B at one configuration: capsule ends (Nc, 2, 3), box centres (Nb, 3) and axes
+    (Nb, 3, 3), bounding-sphere centres (S, 3) in shape order."""
+
+    ends: Array
+    centres: Array
+    axes: Array
+    spheres: Array
 
 
 _KINDS = {("capsule", "capsule"): "cc", ("capsule", "plane"): "cp", ("capsule", "box"): "cb",
@@ -148,18 +167,46 @@ class CollisionModel:
         self.pairs = ordered
         self.names = tuple((self.shapes[i].name, self.shapes[j].name) for i, j in ordered)
         self.keys = tuple((self.shapes[i].id, self.shapes[j].id) for i, j in ordered)
-        self._groups: dict[str, np.ndarray] = {}
+        shapes = self.shapes
+        # the shapes' tables: capsules, boxes, planes; `_row[i]` is shape i's row in its table
+        self._row = np.zeros(len(shapes), dtype=int)
+        tables: dict[str, list[int]] = {"capsule": [], "box": [], "plane": []}
+        for i, sh in enumerate(shapes):
+            self._row[i] = len(tables[sh.kind])
+            tables[sh.kind].append(i)
+        ext = lambda link: 7 if link < 0 else link  # noqa: E731  (frame 7: the base frame, identity)
+        caps, boxes, planes = ([shapes[i] for i in tables[k]] for k in ("capsule", "box", "plane"))
+        self._cap_link = np.array([ext(c.link) for c in caps], dtype=int)
+        self._cap_loc = np.array([[c.a, c.b] for c in caps], dtype=float).reshape(-1, 2, 3)
+        self._box_link = np.array([ext(b.link) for b in boxes], dtype=int)
+        self._box_c = np.array([b.a for b in boxes], dtype=float).reshape(-1, 3)
+        self._box_R = np.array([b.R for b in boxes], dtype=float).reshape(-1, 3, 3)
+        self._box_h = np.array([b.b for b in boxes], dtype=float).reshape(-1, 3)
+        self._pl_p = np.array([p.a for p in planes], dtype=float).reshape(-1, 3)
+        self._pl_n = np.array([p.b for p in planes], dtype=float).reshape(-1, 3)
+        # bounding spheres (planes: radius 0, never used as spheres), in shape order
+        self._sph_r = np.array([np.linalg.norm(sh.b - sh.a) / 2 + sh.radius if sh.kind == "capsule"
+                                else np.linalg.norm(sh.b) if sh.kind == "box" else 0.0 for sh in shapes])
+        self._sph_order = np.array(tables["capsule"] + tables["box"] + tables["plane"], dtype=int)
+        self._sph_inverse = np.argsort(self._sph_order)
+        self._groups: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        by: dict[str, list[int]] = {}
         for k, (i, j) in enumerate(ordered):
-            key = _KINDS[(self.shapes[i].kind, self.shapes[j].kind)]
-            self._groups.setdefault(key, []).append(k)  # type: ignore[arg-type]
-        self._groups = {key: np.array(v, dtype=int) for key, v in self._groups.items()}
-        idx = lambda side: np.array([p[side] for p in ordered], dtype=int)  # noqa: E731
-        self._A, self._B = idx(0), idx(1)
-        links = np.array([s.link for s in self.shapes], dtype=int)
+            by.setdefault(_KINDS[(shapes[i].kind, shapes[j].kind)], []).append(k)
+        for key, ks in by.items():
+            kk = np.array(ks, dtype=int)
+            rows_A, rows_B = self._row[[ordered[k][0] for k in ks]], self._row[[ordered[k][1] for k in ks]]
+            self._groups[key] = (kk, rows_A, rows_B)
+        self._A = np.array([p[0] for p in ordered], dtype=int)
+        self._B = np.array([p[1] for p in ordered], dtype=int)
+        self._plane_pair = np.array([shapes[j].kind == "plane" for _, j in ordered], dtype=bool)
+        self._plane_of = np.array([self._row[j] if shapes[j].kind == "plane" else 0 for _, j in ordered])
+        links = np.array([sh.link for sh in shapes], dtype=int)
         # joints j (1..6) that move each side: joint j moves link i when j <= i
         self._mask_A = (np.arange(1, 7)[None, :] <= links[self._A][:, None]).astype(float)
         self._mask_B = (np.arange(1, 7)[None, :] <= links[self._B][:, None]).astype(float)
-        self._radii = np.array([self.shapes[i].radius + self.shapes[j].radius for i, j in ordered])
+        self._moves = (np.arange(1, 7)[None, :] <= links[:, None]).astype(float)  # (S, 6)
+        self._radii = np.array([shapes[i].radius + shapes[j].radius for i, j in ordered])
 
     def _sampled_pairs(self, candidates: list[tuple[int, int]]) -> list[tuple[int, int]]:
         rng = np.random.default_rng(0)
@@ -177,63 +224,103 @@ class CollisionModel:
         return kept
 
     # ------------------------------------------------------------------ geometry
-    def world(self, frames: tuple[Array, Array]) -> list[tuple[Array, Array, Array]]:
-        """Every shape's (a, b, R) in B for the link rotations and origins `frames` ((7, 3, 3), (7, 3))."""
-        Rs, Os = frames
-        out = []
-        for s in self.shapes:
-            if s.link < 0 or s.kind == "plane":
-                out.append((s.a, s.b, s.R))
-            elif s.kind == "capsule":
-                R, o = Rs[s.link], Os[s.link]
-                out.append((R @ s.a + o, R @ s.b + o, s.R))
-            else:
-                R, o = Rs[s.link], Os[s.link]
-                out.append((R @ s.a + o, s.b, R @ s.R))
-        return out
-
     def frames(self, q: Array) -> tuple[Array, Array]:
-        """(R_Bi, o_Bi) of the DH frames 0..6 at q."""
-        X = self.arm.joint_frames(q)
-        return X[:, :3, :3], X[:, :3, 3]
+        """(R_Bi, o_Bi) of the DH frames 0..6 at q, and the base frame again as frame 7 (for obstacles)."""
+        chain = self.arm._chain(q)
+        R = np.array([r for r, _ in chain] + [((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))])
+        o = np.array([o for _, o in chain] + [(0.0, 0.0, 0.0)])
+        return R, o
 
-    def distances(self, q: Array, frames: tuple[Array, Array] | None = None) -> Distances:
+    def geometry(self, frames: tuple[Array, Array]) -> Geometry:
+        """Every shape in B: capsule ends, box centres and axes, and the bounding spheres' centres."""
+        R, o = frames
+        Rc = R[self._cap_link]
+        ends = np.einsum("nij,nkj->nki", Rc, self._cap_loc) + o[self._cap_link][:, None, :]
+        Rb = R[self._box_link]
+        centres = np.einsum("nij,nj->ni", Rb, self._box_c) + o[self._box_link]
+        axes = Rb @ self._box_R
+        spheres = np.concatenate([0.5 * (ends[:, 0] + ends[:, 1]), centres, self._pl_p])[self._sph_inverse]
+        return Geometry(ends, centres, axes, spheres)
+
+    def lower_bounds(self, g: Geometry) -> Array:
+        """A lower bound of every pair's distance from the bounding spheres (exact against a plane)."""
+        cA, cB = g.spheres[self._A], g.spheres[self._B]
+        gap = cA - cB
+        lb = np.sqrt((gap * gap).sum(1)) - self._sph_r[self._A] - self._sph_r[self._B]
+        if self._plane_pair.any():
+            n = self._pl_n[self._plane_of]
+            above = ((cA - self._pl_p[self._plane_of]) * n).sum(1) - self._sph_r[self._A]
+            lb = np.where(self._plane_pair, above, lb)
+        return lb
+
+    def sphere_jacobians(self, g: Geometry, frames: tuple[Array, Array]) -> tuple[Array, Array]:
+        """(Jv, Jw), each (S, 6, 3): a shape's bounding-sphere centre moves at q̇ @ Jv[s] and turns at
+        q̇ @ Jw[s], so no point of it moves faster than |q̇ @ Jv[s]| + |q̇ @ Jw[s]|·radius."""
+        R, o = frames
+        z = R[:6, :, 2]
+        Jw = z[None] * self._moves[:, :, None]
+        return _cross(Jw, g.spheres[:, None, :] - o[None, :6]), Jw
+
+    def reach(self, J: tuple[Array, Array], qd: Array) -> Array:
+        """Per pair, the fastest the joint rates qd ((6,), or (T, 6) for the largest over T of them) can
+        close it (m/s): the relative speed of the two spheres' centres plus each one's turn times its
+        radius (a convex function of qd: it bounds every rate between those given too)."""
+        Jv, Jw = J
+        qd = np.atleast_2d(qd)
+        v = np.einsum("sjk,tj->tsk", Jv, qd)
+        w = np.einsum("sjk,tj->tsk", Jw, qd)
+        dv = v[:, self._A] - v[:, self._B]
+        spin = np.sqrt((w * w).sum(-1)) * self._sph_r
+        return (np.sqrt((dv * dv).sum(-1)) + spin[:, self._A] + spin[:, self._B]).max(axis=0)
+
+    def distances(self, q: Array, frames: tuple[Array, Array] | None = None, g: Geometry | None = None,
+                  which: Array | None = None) -> Distances:
+        """The pairs' distances (all of them, or the pair indices `which`, in that order)."""
         frames = frames if frames is not None else self.frames(q)
-        w = self.world(frames)
-        P = len(self.pairs)
+        g = g if g is not None else self.geometry(frames)
+        idx = np.arange(len(self.pairs)) if which is None else np.asarray(which, dtype=int)
+        P = len(idx)
         d, cA, cB = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
-        for key, ks in self._groups.items():
-            A = [w[self._A[k]] for k in ks]
-            B = [w[self._B[k]] for k in ks]
-            st = lambda rows, m: np.array([r[m] for r in rows])  # noqa: E731
+        slot = np.full(len(self.pairs), -1)
+        slot[idx] = np.arange(P)
+        planes = []
+        for key, (ks, ra, rb) in self._groups.items():
+            use = slot[ks] >= 0
+            if not use.any():
+                continue
+            at, ra, rb = slot[ks[use]], ra[use], rb[use]
             if key == "cc":
-                r, a, b = dist.segment_segment(st(A, 0), st(A, 1), st(B, 0), st(B, 1))
+                r, a, b = dist.segment_segment(g.ends[ra, 0], g.ends[ra, 1], g.ends[rb, 0], g.ends[rb, 1])
             elif key == "cp":
-                r, a, b = dist.segment_plane(st(A, 0), st(A, 1), st(B, 0), st(B, 1))
+                r, a, b = dist.segment_plane(g.ends[ra, 0], g.ends[ra, 1], self._pl_p[rb], self._pl_n[rb])
+                planes.append((at, self._pl_n[rb]))
             elif key == "cb":
-                r, a, b = dist.segment_box(st(A, 0), st(A, 1), st(B, 0), st(B, 2), st(B, 1))
+                r, a, b = dist.segment_box(g.ends[ra, 0], g.ends[ra, 1], g.centres[rb], g.axes[rb],
+                                           self._box_h[rb])
             elif key == "bp":
-                r, a, b = dist.box_plane(st(A, 0), st(A, 2), st(A, 1), st(B, 0), st(B, 1))
+                r, a, b = dist.box_plane(g.centres[ra], g.axes[ra], self._box_h[ra], self._pl_p[rb],
+                                         self._pl_n[rb])
+                planes.append((at, self._pl_n[rb]))
             else:
-                r, a, b = dist.box_box(st(A, 0), st(A, 2), st(A, 1), st(B, 0), st(B, 2), st(B, 1))
-            d[ks], cA[ks], cB[ks] = r, a, b
+                r, a, b = dist.box_box(g.centres[ra], g.axes[ra], self._box_h[ra], g.centres[rb], g.axes[rb],
+                                       self._box_h[rb])
+            d[at], cA[at], cB[at] = r, a, b
         gap = cB - cA
-        length = np.linalg.norm(gap, axis=1)
-        n = np.where((length > 1e-12)[:, None], gap / np.where(length > 1e-12, length, 1.0)[:, None], 0.0)
-        for key in ("cp", "bp"):  # a plane's normal points to the free side: from the plane to A
-            ks = self._groups.get(key)
-            if ks is not None:
-                n[ks] = -np.array([w[self._B[k]][1] for k in ks])
-        return Distances(d - self._radii, cA, cB, n, self.names)
+        length = np.sqrt((gap * gap).sum(1))
+        ok = length > 1e-12
+        n = gap / np.where(ok, length, 1.0)[:, None] * ok[:, None]
+        for at, normal in planes:  # a plane's normal points to the free side: from the plane to A
+            n[at] = -normal
+        return Distances(d - self._radii[idx], cA, cB, n, tuple(self.names[k] for k in idx.tolist()), idx)
 
     def rates(self, D: Distances, frames: tuple[Array, Array]) -> Array:
-        """g (P, 6): ḋ = g·q̇ for every pair."""
-        Rs, Os = frames
-        z, o = Rs[:6, :, 2], Os[:6]
+        """g (P, 6): ḋ = g·q̇ for the pairs of D."""
+        R, o = frames
+        z, origin = R[:6, :, 2], o[:6]
         def side(c: Array, mask: Array) -> Array:
-            r = c[:, None, :] - o[None]  # (P, 6, 3)
-            return np.einsum("pjk,jk->pj", np.cross(r, D.n[:, None, :]), z) * mask
-        return side(D.c_B, self._mask_B) - side(D.c_A, self._mask_A)
+            r = c[:, None, :] - origin[None]  # (P, 6, 3)
+            return (_cross(r, D.n[:, None, :]) * z[None]).sum(-1) * mask
+        return side(D.c_B, self._mask_B[D.index]) - side(D.c_A, self._mask_A[D.index])
 
     def describe(self) -> list[str]:
         """One line per shape and a summary of the pairs (for `vservo config show`)."""

@@ -25,22 +25,33 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.servo.collision.model import CollisionModel, Distances
+from vservo.servo.collision.model import CollisionModel, Distances, Geometry
 
 Array = NDArray[np.float64]
 HALT_FRACTION = 0.5  # motion closing a pair nearer than (1 + this) × clearance is stopped
 CLOSING_M_S = 1e-6  # a pair closing slower than this (rounding) is not closing
 _TOL_M = 1e-9
+MARGIN_M = 1e-3  # pairs this much beyond any twist's reach are still measured (rounding of the bounds)
 
 
 @dataclass(slots=True)
 class CollisionRows:
-    """The model's pairs at this state: distances, and ḋ = A @ V for the commanded twist V."""
+    """The pairs near enough to matter at this state: their distances, and ḋ = A @ V for the commanded
+    twist V. The others (`far`) are farther from the clearance, by their bounding spheres (`lower`), than
+    any of the twists checked so far can close them within the horizon (CollisionModel.reach)."""
 
     D: Distances
     A: Array  # (P, 6)
     gap: Array  # d − clearance (m)
     clearance: float
+    model: CollisionModel
+    q: Array
+    J_pinv: Array
+    frames: tuple[Array, Array]
+    geometry: Geometry
+    lower: Array  # every pair's lower bound (m)
+    spheres: tuple[Array, Array]  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
+    far: Array  # indices of the pairs not in D
 
     def closing(self, V: Array) -> Array:
         return self.A @ V
@@ -48,11 +59,44 @@ class CollisionRows:
     def describe(self, k: int) -> str:
         return f"{self.D.describe(k)} (clearance {self.clearance * 1e3:g} mm)"
 
+    def reach(self, V: Array) -> Array:
+        """Per pair, the fastest V can close it (m/s)."""
+        return self.model.reach(self.spheres, self.J_pinv @ V)
 
-def rows(model: CollisionModel, q: Array, J_pinv: Array) -> CollisionRows:
+    def certify(self, V: Array, tau: float) -> bool:
+        """Takes in the far pairs V could close to the clearance within the horizon; True when any."""
+        k = self.far[self.lower[self.far] - self.clearance < self.reach(V)[self.far] * tau + MARGIN_M]
+        if not k.size:
+            return False
+        self._add(k)
+        return True
+
+    def _add(self, which: Array) -> None:
+        extra = self.model.distances(self.q, self.frames, self.geometry, which)
+        rates = self.model.rates(extra, self.frames) @ self.J_pinv
+        D = self.D
+        self.D = Distances(np.concatenate([D.d, extra.d]), np.concatenate([D.c_A, extra.c_A]),
+                           np.concatenate([D.c_B, extra.c_B]), np.concatenate([D.n, extra.n]),
+                           D.names + extra.names, np.concatenate([D.index, extra.index]))
+        self.A = np.concatenate([self.A, rates])
+        self.gap = self.D.d - self.clearance
+        self.far = np.setdiff1d(self.far, which)
+
+
+def rows(model: CollisionModel, q: Array, J_pinv: Array, twists: tuple[Array, ...], tau: float,
+         ) -> CollisionRows:
+    """The pairs that the twists (the asked one, the last output) could bring within reach of the
+    damper or the halt, with their distances and rates; the rest only bounded."""
     frames = model.frames(q)
-    D = model.distances(q, frames)
-    return CollisionRows(D, model.rates(D, frames) @ J_pinv, D.d - model.clearance_m, model.clearance_m)
+    g = model.geometry(frames)
+    lower, spheres = model.lower_bounds(g), model.sphere_jacobians(g, frames)
+    reach = model.reach(spheres, np.array(twists) @ J_pinv.T) * tau
+    c = model.clearance_m
+    near = lower - c < np.maximum(reach, HALT_FRACTION * c) + MARGIN_M
+    which, far = np.flatnonzero(near), np.flatnonzero(~near)
+    D = model.distances(q, frames, g, which)
+    A = model.rates(D, frames) @ J_pinv
+    return CollisionRows(D, A, D.d - c, c, model, q, J_pinv, frames, g, lower, spheres, far)
 
 
 def halt(r: CollisionRows, V: Array) -> int | None:

@@ -126,6 +126,7 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float, crows: 
         reasons.append(SafetyStatus.WORKSPACE_LIMIT)
         target = np.concatenate([v, target[3:]])
     acted = ""
+    clamped = SafetyStatus.WORKSPACE_LIMIT in reasons
     if crows is not None:
         projected, k = collision_stage.project(crows, target, limits.horizon_s)
         if k is not None:
@@ -137,6 +138,11 @@ def _shape(limits: SafetyLimits, V: Array, kin: _Kinematics, cap: float, crows: 
             u = collision_stage.uniform_scale(crows, target, limits.horizon_s)
             target = u * target
             scale *= u
+        # a pair measured as far was out of reach of the asked twist; one the walls or the projection
+        # turned may reach it (a scaled asked twist cannot)
+        if (clamped or k is not None) and crows.certify(target, limits.horizon_s):
+            u = collision_stage.uniform_scale(crows, target, limits.horizon_s)
+            target, scale = u * target, scale * u
     s_rest = 1.0
     if kin.cond > limits.singularity_slow:  # the derivative costs a Jacobian: only where it matters
         s_rest *= scaled(stages.singularity_scale(kin.cond, kin.dcond(target), limits.singularity_slow,
@@ -191,7 +197,8 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
         return _stop(state, SafetyStatus.SINGULARITY_HALT,
                      f"Jacobian condition number {kin.cond:.1f} >= {limits.singularity_stop:g} and the "
                      "command moves toward the singularity", now, kin.cond)
-    crows = collision_stage.rows(collision, kin.q, kin.J_pinv) if collision is not None else None
+    crows = (collision_stage.rows(collision, kin.q, kin.J_pinv, (V_capped, state.V_prev), limits.horizon_s)
+             if collision is not None else None)
     if crows is not None and (k := collision_stage.halt(crows, V_capped)) is not None:
         return _stop(state, SafetyStatus.COLLISION_AHEAD, crows.describe(k), now, kin.cond, crows.describe(k))
     dt = limits.period_s if state.t_prev is None else min(now - state.t_prev, limits.max_dt_s)
