@@ -44,7 +44,7 @@ cell:                      # what the safety filter keeps clear of, in the base 
     - {name: table, plane: {point_m: [0, 0, 0], normal: [0, 0, 1]}}   # the arm stands on it; free side along the normal
     - {name: target-stand, box: {center_m: [-0.45, -0.15, 0.04975], size_m: [0.16, 0.16, 0.0995]}}   # under the tag
   camera_body:             # the camera's housing on the flange (frame E), around camera_in_flange
-    box: {center_m: [0.0, 0.05, 0.005], size_m: [0.09, 0.03, 0.03]}
+    capsule: {a_m: [-0.03, 0.05, 0.005], b_m: [0.03, 0.05, 0.005], radius_m: 0.018}
 
 loop:
   converge_px: 1.0         # RMS corner error below this for converge_frames frames = converged

@@ -44,6 +44,7 @@ class SafetyResultLike(Protocol):
     message: str
     reasons: tuple[SafetyStatus, ...]
     condition: float
+    collision: str  # the pair the collision stage slowed or stopped for
 
 
 class SafetyFilterLike(Protocol):
@@ -344,7 +345,7 @@ class Pipeline:
             result.stop_reason = StopReason.from_safety(safe.status, safe.message)
         else:
             self._blockage.update(now, V_B_raw, result.V_B_cmd, safe.reasons, robot_state.q,
-                                  robot_state.X_BE[:3, 3], safe.condition)
+                                  robot_state.X_BE[:3, 3], safe.condition, safe.collision)
         result.blockage = self._blockage.current
         return result
 

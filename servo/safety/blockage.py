@@ -1,5 +1,5 @@
 """A servo that cannot make progress because the safety filter holds its twist down: which stage (a
-workspace wall, a joint limit, a singularity), by how much, and for how long.
+workspace wall, a joint limit, a singularity, a pair near the clearance), by how much, and for how long.
 
 The filter's slow-downs are meant to act for a moment (servo/safety/filter.py); a goal the arm cannot
 reach (beyond its reach, behind a wall, through a singularity) makes one of them act for good, and the
@@ -22,9 +22,10 @@ Array = np.ndarray
 
 HELD_FRACTION = 0.25  # the filter passes less than this of the asked twist (after the speed cap)
 BLOCKED_AFTER_S = 1.0  # held that long without a break: blocked
-BLOCKING = (SafetyStatus.WORKSPACE_LIMIT, SafetyStatus.JOINT_LIMIT, SafetyStatus.SINGULARITY_SLOWDOWN)
+BLOCKING = (SafetyStatus.WORKSPACE_LIMIT, SafetyStatus.JOINT_LIMIT, SafetyStatus.SINGULARITY_SLOWDOWN,
+            SafetyStatus.COLLISION_SLOWDOWN)
 _NAMES = {SafetyStatus.WORKSPACE_LIMIT: "workspace wall", SafetyStatus.JOINT_LIMIT: "joint limit",
-          SafetyStatus.SINGULARITY_SLOWDOWN: "singularity"}
+          SafetyStatus.SINGULARITY_SLOWDOWN: "singularity", SafetyStatus.COLLISION_SLOWDOWN: "collision"}
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,9 @@ def passed_fraction(V_asked: Array, V_out: Array, limits: SafetyLimits) -> float
     return max(ratios, default=1.0)
 
 
-def _detail(stage: SafetyStatus, limits: SafetyLimits, q: Array, p: Array, cond: float) -> str:
+def _detail(stage: SafetyStatus, limits: SafetyLimits, q: Array, p: Array, cond: float, pair: str) -> str:
+    if stage is SafetyStatus.COLLISION_SLOWDOWN:
+        return pair
     if stage is SafetyStatus.SINGULARITY_SLOWDOWN:
         return (f"cond {cond:.0f}, slowed from {limits.singularity_slow:g}, stopped at "
                 f"{limits.singularity_stop:g}")
@@ -80,9 +83,10 @@ class BlockageMonitor:
         self.current: Blockage | None = None
 
     def update(self, now: float, V_asked: Array, V_out: Array, reasons: tuple[SafetyStatus, ...],
-               q: Array, p: Array, cond: float) -> None:
+               q: Array, p: Array, cond: float, pair: str = "") -> None:
         """One filtered tick: the asked and passed twists (B, m/s and rad/s), the stages that acted, the
-        joint angles (rad), the TCP position in B (m) and the Jacobian's condition number."""
+        joint angles (rad), the TCP position in B (m), the Jacobian's condition number and the pair the
+        collision stage slowed (SafetyResult.collision)."""
         held = [r for r in reasons if r in BLOCKING]
         passed = passed_fraction(V_asked, V_out, self.limits)
         if not held or passed >= HELD_FRACTION:
@@ -91,7 +95,8 @@ class BlockageMonitor:
         if self._since is None:
             self._since = now
         if now - self._since >= BLOCKED_AFTER_S:
-            detail = _detail(most_severe(held), self.limits, np.asarray(q, float), np.asarray(p, float), cond)
+            detail = _detail(most_severe(held), self.limits, np.asarray(q, float), np.asarray(p, float), cond,
+                             pair)
             self.current = Blockage(most_severe(held), self._since, passed, detail)
 
     def reset(self) -> None:

@@ -3,7 +3,9 @@ each as a ratio to a plain-numpy IBVS step timed in the same run (interleaved ca
 of a shared machine slows both alike).
 
 Stages: every law's step on a 4-corner view through a distorted camera, the safety filter (free motion,
-near the wrist singularity, at a workspace wall), the IPPE pose choice, the pipeline tick without
+near the wrist singularity, at a workspace wall; with collision checks on a UR5e with a tool, a camera
+and five obstacles, free and near the table, each also as a ratio to the filter without them), the IPPE
+pose choice, the pipeline tick without
 detection, tag detection full-frame and with ROI tracking at 640x480 and 1280x800 on rendered frames
 (with the corner error against the ground truth), the planner's stages when the project has a planner,
 and the frame-capture → speedL latency of the simulated cell (emulator + rendered camera).
@@ -189,6 +191,55 @@ def safety_stages(timer: Timer) -> Iterator[StageResult]:
             return f.apply(twist, rs, next(ticks) / 30.0)
 
         yield timer.time(f"safety:{name}", tick)
+    yield from collision_stages(timer, state, home, V)
+
+
+def bench_cell():
+    """The collision benchmark's cell: a table, the target's stand, a fixture, a post and a wall; a
+    12 cm tool and a camera housing on the flange (all capsules and planes but the two boxes)."""
+    from vservo.servo.collision.shapes import Body, BoxShape, CapsuleShape, CellShapes, Obstacle, PlaneShape
+
+    return CellShapes(
+        obstacles=(Obstacle("table", plane=PlaneShape((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))),
+                   Obstacle("target-stand", box=BoxShape((-0.45, -0.15, 0.05), (0.16, 0.16, 0.1))),
+                   Obstacle("fixture", box=BoxShape((0.3, 0.3, 0.2), (0.1, 0.1, 0.4))),
+                   Obstacle("post", capsule=CapsuleShape((-0.3, 0.4, 0.0), (-0.3, 0.4, 0.6), 0.03)),
+                   Obstacle("wall", plane=PlaneShape((0.0, -0.7, 0.0), (0.0, 1.0, 0.0)))),
+        tool=Body(capsule=CapsuleShape((0.0, 0.0, 0.0), (0.0, 0.0, 0.12), 0.02)),
+        camera_body=Body(capsule=CapsuleShape((-0.03, 0.05, 0.005), (0.03, 0.05, 0.005), 0.018)))
+
+
+def collision_stages(timer: Timer, state: Callable, home: np.ndarray, V: np.ndarray) -> Iterator[StageResult]:
+    """`safety:collision` (free motion) and `safety:collision:near-table` (the tool 25 mm above a table
+    raised under it, sinking): the filter with the collision stage, each with its ratio to the same
+    filter without it on the same state and twist, timed interleaved."""
+    from vservo.servo import ur5e
+    from vservo.servo.collision.model import CollisionModel
+    from vservo.servo.collision.shapes import CellShapes, Obstacle, PlaneShape
+    from vservo.servo.safety import SafetyFilter, SafetyLimits
+
+    limits = SafetyLimits()
+    cell = bench_cell()
+    tool_tip = ur5e.fk(home)[2, 3] - 0.12 - 0.02
+    near = CellShapes(obstacles=(Obstacle("table", plane=PlaneShape((0.0, 0.0, tool_tip - 0.025),
+                                                                    (0.0, 0.0, 1.0))), *cell.obstacles[1:]),
+                      tool=cell.tool, camera_body=cell.camera_body)
+    sink = np.array([0.05, 0.0, -0.05, 0.0, 0.0, 0.1])
+    for name, shapes, twist in (("safety:collision", cell, V), ("safety:collision:near-table", near, sink)):
+        model = CollisionModel(ur5e.UR5E, shapes, limits.clearance_m)
+        with_checks, without = SafetyFilter(limits, ur5e.jacobian, model), SafetyFilter(limits, ur5e.jacobian)
+        rs = state(home)
+        ticks = iter(range(10**9))
+
+        def tick(f: SafetyFilter, rs=rs, twist=twist, ticks=ticks) -> object:
+            return f.apply(twist, rs, next(ticks) / 30.0)
+
+        plain = timer.time(f"{name}:without", lambda f=without: tick(f))
+        timed = timer.time(name, lambda f=with_checks: tick(f), pairs=len(model.pairs),
+                           obstacles=len(shapes.obstacles))
+        timed.extra["ratio_to_filter_without"] = round(timed.median_us / plain.median_us, 2)
+        timed.extra["filter_without_us"] = round(plain.median_us, 1)
+        yield timed
 
 
 def pose_choice_stage(timer: Timer) -> StageResult:
