@@ -25,6 +25,8 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.109        tests/test_shared_memory_full.py (a 1 MB /dev/shm)
   127.0.0.110        tests/test_emulator_watchdog.py (an emulator in the test's own process)
   127.0.0.111        tests/test_plots.py (a converged run with a TCP offset, plotted)
+  127.0.0.120        tests/test_collision_faults.py (the fault suite's collision cases)
+  127.0.0.121        tests/test_check_and_config.py (vservo check of a start inside the clearance)
 Pick a free address for a new module and add it here.
 """
 

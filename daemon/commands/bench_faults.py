@@ -13,6 +13,7 @@ DEFAULT_HOST = "127.0.0.77"
 
 
 def register(bench_sub: argparse._SubParsersAction) -> None:
+    from vservo.sim_backends.harness.faults.collision import COLLISION_CASES
     from vservo.sim_backends.harness.faults.suite import CONTINUING_FAULTS, FAULT_NAMES
 
     p = bench_sub.add_parser(
@@ -22,10 +23,13 @@ def register(bench_sub: argparse._SubParsersAction) -> None:
                     "speeds), the final state and the recorded reason. Exit code 0 when every fault "
                     "ended in standstill within its bound.")
     sim_cell_arguments(p, DEFAULT_HOST)
-    p.add_argument("--fault", action="append", choices=FAULT_NAMES + CONTINUING_FAULTS, metavar="NAME",
+    p.add_argument("--fault", action="append", choices=FAULT_NAMES + CONTINUING_FAULTS + COLLISION_CASES,
+                   metavar="NAME",
                    help=f"fault to inject (repeatable; default all of: {', '.join(FAULT_NAMES)}); "
                         f"{', '.join(CONTINUING_FAULTS)}: half a board's markers covered, the run must "
-                        "converge with no hold within the limits (needs --set target.board=board_2x2.yaml)")
+                        "converge with no hold within the limits (needs --set target.board=board_2x2.yaml); "
+                        f"{', '.join(COLLISION_CASES)}: the arm driven into the cell or itself must stop "
+                        "before limits.clearance_m with the pair named (docs/collision.md)")
     p.add_argument("--in-process", action="store_true",
                    help="the ur-rtde client in this process and daemon-kill kills `vservo run` (default: "
                         "the robot behind the child-process link, daemon-kill kills `vservo serve`)")
@@ -59,6 +63,7 @@ def sim_cell_config(args: argparse.Namespace, *overrides: str):
 
 def run_faults(args: argparse.Namespace) -> int:
     from vservo.daemon.app.cell import sim_initial_q
+    from vservo.sim_backends.harness.faults.collision import COLLISION_CASES
     from vservo.sim_backends.harness.faults.suite import (
         CONTINUING_FAULTS,
         FAULT_NAMES,
@@ -81,6 +86,15 @@ def run_faults(args: argparse.Namespace) -> int:
                       f"{c.fault:20s} converged={c.converged!s:5s} target holds={c.target_holds} "
                       f"markers used after the fault={c.markers_used} peak speed={c.peak_limit_fraction:.2f} "
                       f"of the limit end={c.end_reason}", flush=True)
+                continue
+            if name in COLLISION_CASES:
+                k = suite.run_collision(name)
+                ok &= k.ok
+                print(json.dumps(k.to_json()) if args.json else
+                      f"{k.case:20s} ok={k.ok!s:5s} end={k.end_reason}: {k.message}; closest "
+                      f"{k.min_distance_m * 1e3:.1f} mm ({k.closest[0]} vs {k.closest[1]}; MuJoCo "
+                      f"{k.min_distance_mujoco_m * 1e3:.1f} mm), clearance {k.clearance_m * 1e3:g} mm",
+                      flush=True)
                 continue
             r = suite.run_one(name)
             ok &= r.standstill and r.within_bound

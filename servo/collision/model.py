@@ -6,7 +6,8 @@ Frames: every shape on link i is rigid in DH frame i of the arm's own kinematics
 obstacles are in the base frame B; the tool and camera body are on the flange E (frame 6). So the model
 is right for every supported arm, and the TCP offset does not change it.
 
-Pairs: each arm shape against each obstacle, and each two arm shapes at least two links apart; less the
+Pairs: each arm shape against each obstacle, and each two arm shapes at least two links apart (but the
+wrist housings UR's MoveIt configuration never checks, NEVER); less the
 pairs whose distance changes by less than the clearance over SAMPLES random joint configurations (the
 base against an obstacle, the shoulder's housing above the base: the arm's construction fixes them) or
 that are within the clearance in every one of them (two wrist housings that always touch: MoveIt Setup
@@ -33,6 +34,10 @@ from vservo.servo.kinematics.ur import URModel
 
 Array = NDArray[np.float64]
 SAMPLES = 512  # configurations that decide which arm pairs cannot change or always touch
+# link pairs Universal Robots' own MoveIt configuration never checks (ur_moveit_config
+# srdf/ur_macro.srdf.xacro: wrist_1_link–wrist_3_link, reason "Never"): our bounding capsules of the two
+# wrist housings come within a clearance of each other where the housings themselves do not touch
+NEVER = frozenset({("wrist_1", "wrist_3")})
 FLANGE = 6  # the link (DH frame) the tool and the camera's body are on
 
 
@@ -150,7 +155,8 @@ class CollisionModel:
         candidates = [(i, len(self.moving) + k) for i, s in enumerate(self.moving) if not s.fixed
                       for k in range(len(self.obstacles))]
         candidates += [(i, j) for i in range(len(self.moving)) for j in range(i + 1, len(self.moving))
-                       if abs(self.moving[i].link - self.moving[j].link) >= 2]
+                       if abs(self.moving[i].link - self.moving[j].link) >= 2
+                       and (self.moving[i].name, self.moving[j].name) not in NEVER]
         self._set_pairs(candidates)
         self.skipped: list[tuple[str, str, str]] = []  # (A, B, why) of the candidates not checked
         kept = self._sampled_pairs(candidates)

@@ -289,6 +289,13 @@ class FaultSuite:
     def run(self, names: list[str] | tuple[str, ...] = FAULT_NAMES) -> list[FaultResult]:
         return [self.run_one(name) for name in names]
 
+    def run_collision(self, name: str):
+        """A collision case (faults/collision.py COLLISION_CASES): the arm driven into the cell or itself
+        must stop before the clearance with the pair named."""
+        from vservo.sim_backends.harness.faults.collision import run_case
+
+        return run_case(self, name)
+
     def run_one(self, name: str, attempts: int = 3) -> FaultResult:
         """One fault; a run that ended, or held, before the fault could hit a moving arm (a healthy run
         stopped by load, e.g. a late frame) is retried up to `attempts` times (the last is reported)."""
