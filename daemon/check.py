@@ -75,7 +75,7 @@ def check_robot(config: Config) -> list[Check]:
                          f"{rc.model}", f"set robot.model: {ident.model}"))
     else:
         out.append(Check("robot.model", "ok", f"{ident.describe()}; generation {ident.generation}"))
-    out.append(_tcp_offset(config, ident.model == rc.model))
+    out += _tcp_offset(config, ident.model == rc.model)
     return out
 
 
@@ -93,14 +93,15 @@ def _remote_control(dashboard, major: int) -> Check:
                  "" if major <= 3 else "switch the pendant to Remote Control")
 
 
-def _tcp_offset(config: Config, model_known: bool) -> Check:
-    """The controller's TCP offset from its own report: X_EP = X_BE(q)⁻¹ · X_BP(actual TCP)."""
+def _tcp_offset(config: Config, model_known: bool) -> list[Check]:
+    """The controller's TCP offset from its own report: X_EP = X_BE(q)⁻¹ · X_BP(actual TCP); and its
+    current joints against the collision model."""
     import rtde_receive
 
     from vservo.drivers.ur_robot import client_output_to_log
 
     if not model_known:
-        return Check("robot.tcp_offset", "warn", "not read: the arm's model is not confirmed", "")
+        return [Check("robot.tcp_offset", "warn", "not read: the arm's model is not confirmed", "")]
     rc = config.robot
     try:
         with client_output_to_log():
@@ -108,10 +109,11 @@ def _tcp_offset(config: Config, model_known: bool) -> Check:
             q, X_BP = np.asarray(rx.getActualQ()), ur_pose_to_matrix(rx.getActualTCPPose())
             rx.disconnect()
     except RuntimeError as exc:
-        return Check("robot.tcp_offset", "fail", f"RTDE receive: {exc}", "check the RTDE interface")
+        return [Check("robot.tcp_offset", "fail", f"RTDE receive: {exc}", "check the RTDE interface")]
     pose = matrix_to_ur_pose(inv(get_model(rc.model).flange(q)) @ X_BP)
     values = ", ".join(f"{v:.4f}" for v in pose)
-    return Check("robot.tcp_offset", "ok", f"[{values}] (x y z m, rx ry rz rad); the filter uses it")
+    return [Check("robot.tcp_offset", "ok", f"[{values}] (x y z m, rx ry rz rad); the filter uses it"),
+            check_clearance(config, q, "the arm's current joints", "collision.joints")]
 
 
 # ------------------------------------------------------------------ camera, tag
@@ -216,6 +218,35 @@ def check_goal(config: Config) -> Check:
     return Check("goal", "ok", f"reachable by {model} at [{angles}]° (cond {cond:.1f})")
 
 
+def check_clearance(config: Config, q: np.ndarray, what: str, name: str, model_name: str | None = None,
+                    ) -> Check:
+    """`what` (the simulated start, the arm's current joints) against the collision model: fails when a
+    pair is already inside limits.clearance_m, where the filter would stop any motion that closes it."""
+    from vservo.servo.collision.model import collision_model
+
+    model = collision_model(model_name or config.robot.model, config.cell, config.limits.clearance_m)
+    D = model.distances(np.asarray(q, dtype=float))
+    c_mm = config.limits.clearance_m * 1e3
+    if not D.d.size:
+        return Check(name, "ok", f"{what}: no pair to check")
+    k = D.nearest()
+    if D.d[k] < config.limits.clearance_m:
+        return Check(name, "fail", f"{what}: {D.describe(k)}, inside limits.clearance_m {c_mm:g} mm: the "
+                     "filter stops every motion that closes it",
+                     "move the arm clear, or correct the cell's obstacles (vservo config show lists them)")
+    return Check(name, "ok", f"{what}: nearest {D.describe(k)} (clearance {c_mm:g} mm, "
+                 f"{len(model.pairs)} pairs)")
+
+
+def check_start(config: Config) -> Check:
+    """The simulated cell's start pose (sim.start_offset from the goal) clear of the cell and itself."""
+    from vservo.daemon.app.cell import emulated_model, sim_initial_q
+
+    assert config.sim is not None
+    return check_clearance(config, sim_initial_q(config, config.sim), "the start pose", "collision.start",
+                           emulated_model(config))
+
+
 def check_egl() -> Check:
     backend = os.environ.get("MUJOCO_GL") or "egl"
     try:
@@ -259,6 +290,8 @@ def run_checks(config_path: str, overrides: list[str], token_file: str | None = 
     if config.sim is not None:
         checks += _guard("goal", "fix sim.target_in_base or goal.camera_in_target",
                          lambda: [check_goal(config)])
+        checks += _guard("collision.start", "fix sim.start_offset or the cell's obstacles",
+                         lambda: [check_start(config)])
     cell = Cell(config)  # only its emulator and camera are opened: the robot is not connected
     try:
         if config.sim is not None and config.sim.emulator.start:

@@ -30,10 +30,21 @@ def effective(config: Config) -> dict:
 
 
 def show(config: Config) -> str:
-    """The effective config as YAML, each leaf with its unit as a trailing comment."""
+    """The effective config as YAML, each leaf with its unit as a trailing comment, then the collision
+    model the safety filter builds from it (as comments: the arm's capsules, the cell's shapes, the
+    pairs it checks and those it does not)."""
     lines = [f"# effective config of {config.source} (defaults, file, --set)"]
     _emit(effective(config), 0, lines)
+    lines.append(f"# collision model of the {config.robot.model} in this cell (docs/collision.md):")
+    lines += [f"#   {line}" for line in collision_model_lines(config)]
     return "\n".join(lines) + "\n"
+
+
+def collision_model_lines(config: Config) -> list[str]:
+    """CollisionModel.describe() of the config's arm, cell and clearance."""
+    from vservo.servo.collision.model import collision_model
+
+    return collision_model(config.robot.model, config.cell, config.limits.clearance_m).describe()
 
 
 def _scalar(value: Any) -> str:

@@ -240,3 +240,50 @@ def test_live_view_serves_on_the_configured_port_and_says_where(tmp_path, capfd)
     finally:
         recorder.close()
     assert f"vservo: live view on ws://127.0.0.1:{port}" in capfd.readouterr().err
+
+
+# --- collision safety: the start and the current joints against the cell's shapes -------------------
+
+
+def _raised_table(config) -> str:
+    """A --set value: a table 5 mm under the camera's optical centre at the simulated start."""
+    from vservo.daemon.app.cell import X_EC_of, sim_initial_q
+    from vservo.servo.kinematics import get_model
+
+    z = (get_model("ur5e").flange(sim_initial_q(config, config.sim)) @ X_EC_of(config))[2, 3] - 0.005
+    return f"cell.obstacles=[{{name: table, plane: {{point_m: [0, 0, {z:.4f}], normal: [0, 0, 1]}}}}]"
+
+
+def test_the_start_pose_is_checked_against_the_clearance():
+    from vservo.daemon.check import check_start
+
+    config = load_config(REPO / "config" / "sim.yaml")
+    ok = check_start(config)
+    assert ok.status == "ok" and "the start pose: nearest " in ok.detail and "clearance 10 mm" in ok.detail
+    raised = load_config(REPO / "config" / "sim.yaml", [_raised_table(config)])
+    bad = check_start(raised)
+    assert bad.status == "fail" and " vs table, " in bad.detail and "inside limits.clearance_m" in bad.detail
+
+
+@pytest.mark.sim
+def test_check_refuses_a_start_already_inside_the_clearance():
+    config = load_config(REPO / "config" / "sim.yaml")
+    proc, _ = vservo("check", "--config", "config/sim.yaml", "--set", "robot.host=127.0.0.121",
+                     "--set", _raised_table(config), "--json")
+    report = json.loads(proc.stdout)
+    by_name = {c["name"]: c for c in report["checks"]}
+    assert proc.returncode != 0 and not report["ok"], proc.stdout
+    assert by_name["collision.start"]["status"] == "fail", by_name["collision.start"]
+    assert "camera vs table" in by_name["collision.start"]["detail"], by_name["collision.start"]
+    # the emulated arm's joints, read over RTDE as on a real cell, are inside it too
+    assert by_name["collision.joints"]["status"] == "fail", by_name["collision.joints"]
+
+
+def test_config_show_prints_the_collision_model():
+    proc, _ = vservo("config", "show", "--config", "config/sim.yaml")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "# collision model of the ur5e in this cell (docs/collision.md):" in lines
+    assert "#   camera (link 6): capsule r 18 mm, [-0.030, 0.050, 0.005] to [0.030, 0.050, 0.005] m" in lines
+    assert any(line.startswith("#   table (base frame): plane through") for line in lines)
+    assert any(line.endswith("pairs checked, clearance 10 mm") for line in lines)

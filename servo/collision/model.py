@@ -221,10 +221,10 @@ class CollisionModel:
         for k, (i, j) in enumerate(self.pairs):
             lo, hi = (float(d[:, k].min()), float(d[:, k].max())) if len(d) else (0.0, 0.0)
             if hi - lo < max(self.clearance_m, 1e-9):
-                self.skipped.append((*self.names[k], f"distance fixed by the arm's construction, "
+                self.skipped.append((*self.keys[k], f"distance fixed by the arm's construction, "
                                                      f"{lo * 1e3:.0f} to {hi * 1e3:.0f} mm"))
             elif hi < self.clearance_m:
-                self.skipped.append((*self.names[k], "always within the clearance"))
+                self.skipped.append((*self.keys[k], "always within the clearance"))
             else:
                 kept.append((i, j))
         return kept
