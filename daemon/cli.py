@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
@@ -20,6 +21,9 @@ COMMAND_MODULES = [
     "vservo.daemon.commands.plot",
     "vservo.daemon.commands.calib",
     "vservo.daemon.commands.serve",
+    "vservo.daemon.commands.status",
+    "vservo.daemon.commands.start",
+    "vservo.daemon.commands.stop",
     "vservo.daemon.commands.reset",
     "vservo.daemon.commands.check",
     "vservo.daemon.commands.config",
@@ -69,11 +73,11 @@ def _global_flags_on_subcommands(parser: argparse.ArgumentParser) -> None:
 
 
 def setup_logging(verbose: bool) -> None:
-    """Logs go to stderr without timestamps when journald adds its own (systemd sets JOURNAL_STREAM)."""
-    fmt = "%(levelname)s %(name)s: %(message)s"
-    if not os.environ.get("JOURNAL_STREAM"):
-        fmt = "%(asctime)s " + fmt
-    logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO, format=fmt)
+    """Logs to stderr (drivers/stderr_logging.py): under journald without timestamps and with each line's
+    syslog priority; other libraries' INFO lines only with -v."""
+    from vservo.drivers.stderr_logging import log_to_stderr
+
+    log_to_stderr(logging.DEBUG if verbose else logging.INFO)
 
 
 def reserve_stdout_for_results() -> None:
@@ -110,6 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vservo: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`vservo config schema | head`): nothing to report
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # as a process ended by SIGPIPE
     except Exception as exc:  # last resort: still one line, never a traceback
         if args.debug:
             raise

@@ -1,4 +1,4 @@
-"""The service (issue 4, items 1, 5, 6): one cell kept connected, servo runs started and stopped through
+"""The service: one cell kept connected, servo runs started and stopped through
 the control API, the state machine latching faults until an operator reset, and the systemd lifecycle.
 
 The robot is behind the supervised link (drivers/robot_link/): the ur-rtde control client runs in a child
@@ -168,6 +168,7 @@ class ServoDaemon:
             self._loop = loop
             with no_full_collections():
                 summary = loop.run()
+            self.metrics.end_run(summary.iterations, int(summary.extra.get("frames_dropped", 0)))
             log.info("run ended: %s after %d ticks%s", summary.stop_reason, summary.iterations,
                      f"; recorded to {recorder.path}" if recorder else "")
         except Exception as exc:  # the service goes on; a failure outside the loop latches FAULT too

@@ -28,9 +28,11 @@ def test_every_law_and_the_reference_have_median_p99_and_ratio(capsys):
 
 
 def test_filter_pose_choice_and_pipeline_tick_stages(capsys):
-    stages = {r["stage"] for r in _run(capsys, "--stage", "safety")}
-    assert stages == {"numpy-ibvs-reference", "safety:free-motion", "safety:near-singularity",
-                      "safety:at-a-wall"}
+    rows = {r["stage"]: r for r in _run(capsys, "--stage", "safety")}
+    assert set(rows) == {"numpy-ibvs-reference", "safety:free-motion", "safety:near-singularity",
+                         "safety:at-a-wall", "safety:collision", "safety:collision:near-table"}
+    for name in ("safety:collision", "safety:collision:near-table"):  # a UR5e, tool, camera, 5 obstacles
+        assert rows[name]["obstacles"] == 5 and rows[name]["ratio_to_filter_without"] > 0, rows[name]
     assert {r["stage"] for r in _run(capsys, "--stage", "pipeline-tick")} == {"numpy-ibvs-reference",
                                                                             "pipeline-tick"}
 

@@ -33,6 +33,7 @@ from vservo.servo.collision.shapes import BoxShape, CapsuleShape, CellShapes, Pl
 from vservo.servo.kinematics.ur import URModel
 
 Array = NDArray[np.float64]
+Index = NDArray[np.intp]  # indices of pairs or shapes
 SAMPLES = 512  # configurations that decide which arm pairs cannot change or always touch
 # link pairs Universal Robots' own MoveIt configuration never checks (ur_moveit_config
 # srdf/ur_macro.srdf.xacro: wrist_1_link–wrist_3_link, reason "Never"): our bounding capsules of the two
@@ -110,7 +111,7 @@ class Distances:
     c_B: Array
     n: Array
     names: tuple[tuple[str, str], ...]
-    index: Array  # the pairs' indices in the model
+    index: Index  # the pairs' indices in the model
 
     def nearest(self) -> int:
         return int(np.argmin(self.d)) if self.d.size else -1
@@ -280,7 +281,7 @@ class CollisionModel:
         return (np.sqrt((dv * dv).sum(-1)) + spin[:, self._A] + spin[:, self._B]).max(axis=0)
 
     def distances(self, q: Array, frames: tuple[Array, Array] | None = None, g: Geometry | None = None,
-                  which: Array | None = None) -> Distances:
+                  which: Index | None = None) -> Distances:
         """The pairs' distances (all of them, or the pair indices `which`, in that order)."""
         frames = frames if frames is not None else self.frames(q)
         g = g if g is not None else self.geometry(frames)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.servo.collision.model import CollisionModel, Distances, Geometry
+from vservo.servo.collision.model import CollisionModel, Distances, Geometry, Index
 
 Array = NDArray[np.float64]
 HALT_FRACTION = 0.5  # motion closing a pair nearer than (1 + this) × clearance is stopped
@@ -51,7 +51,7 @@ class CollisionRows:
     geometry: Geometry
     lower: Array  # every pair's lower bound (m)
     spheres: tuple[Array, Array]  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
-    far: Array  # indices of the pairs not in D
+    far: Index  # indices of the pairs not in D
 
     def closing(self, V: Array) -> Array:
         return self.A @ V
@@ -71,7 +71,7 @@ class CollisionRows:
         self._add(k)
         return True
 
-    def _add(self, which: Array) -> None:
+    def _add(self, which: Index) -> None:
         extra = self.model.distances(self.q, self.frames, self.geometry, which)
         rates = self.model.rates(extra, self.frames) @ self.J_pinv
         D = self.D

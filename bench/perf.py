@@ -24,6 +24,7 @@ import numpy as np
 
 from vservo.servo.camera import PinholeCamera
 from vservo.servo.laws.base import Goal, Observation
+from vservo.servo.robot_state import RobotState
 from vservo.servo.se3 import exp_so3, make_pose, transform_points
 
 if TYPE_CHECKING:
@@ -163,16 +164,19 @@ def law_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("law:ibvs:no-distortion", lambda: law.step(plain, goal))
 
 
+def state(q: np.ndarray, p: np.ndarray | None = None) -> RobotState:
+    """A UR5e's robot state at rest at joint angles q (rad), its TCP moved to p (m, in B) when given."""
+    from vservo.servo import ur5e
+
+    X = ur5e.fk(q)
+    if p is not None:
+        X[:3, 3] = p
+    return RobotState(q=q, qd=np.zeros(6), X_BE=X, V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
+
+
 def safety_stages(timer: Timer) -> Iterator[StageResult]:
     from vservo.servo import ur5e
-    from vservo.servo.robot_state import RobotState
     from vservo.servo.safety import SafetyFilter, SafetyLimits
-
-    def state(q: np.ndarray, p: np.ndarray | None = None) -> RobotState:
-        X = ur5e.fk(q)
-        if p is not None:
-            X[:3, 3] = p
-        return RobotState(q=q, qd=np.zeros(6), X_BE=X, V_B=np.zeros(6), timestamp=0.0, t_received=0.0)
 
     home = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     near_wrist = np.r_[home[:4], 0.35, 0.0]  # cond(J) ≈ 23: the singularity slow-down acts
@@ -380,7 +384,7 @@ def planner_stages(timer: Timer) -> Iterator[StageResult]:
     yield timer.time("planner:spline-eval", lambda: trajectory.at(float(next(times))))
 
 
-# the fast loop of issue 12 item 4: a camera on its own clock at 120 Hz, the ROI tracker
+# the fast loop: a camera on its own clock at 120 Hz, the ROI tracker
 FAST_CELL = ["camera.rate_hz=120", "sim.camera_timing=free-running", "camera.roi_tracking=true"]
 
 
