@@ -49,7 +49,7 @@ def test_distance_rates_match_finite_differences():
     for q in rng.uniform(-np.pi, np.pi, (200, 6)):
         frames = model.frames(q)
         D = model.distances(q, frames)
-        g = model.rates(D, frames)
+        g = model.rates(D, model.link_jacobians(frames))
         qd = rng.normal(size=6)
         d_plus, d_minus = model.distances(q + h * qd).d, model.distances(q - h * qd).d
         fd = (d_plus - d_minus) / (2 * h)

@@ -14,9 +14,11 @@ that are within the clearance in every one of them (two wrist housings that alwa
 Assistant's "always in collision" rule).
 
 Rates: a pair's distance d between its closest points c_A, c_B (unit n from A to B) changes as
-ḋ = n·(ċ_B − ċ_A), and a point c on link i moves as ċ = Σ_{j≤i} q̇_j z_{j−1} × (c − o_{j−1}) (z, o the
-joint axes and origins, as in URModel.jacobian), so ḋ = g·q̇ with g_j = z_{j−1}·((c_B − o_{j−1}) × n) on
-B's joints less the same on A's.
+ḋ = n·(ċ_B − ċ_A). Link i moves with the twist (v_i, ω_i) = S_i q̇ (v_i the velocity of the link's point
+at B's origin), S_i's column j ≤ i being (o_{j−1} × z_{j−1}, z_{j−1}) (z, o the joint axes and origins, as
+in URModel.jacobian; zero for j > i), so a point c of it moves as ċ = v_i + ω_i × c = (S_i^v − [c]_× S_i^ω) q̇
+and ḋ = g·q̇ with g = n·(P_B − P_A) for those point Jacobians P at c_B and c_A. With S_i J⁺ for S_i the same
+rows map the TCP twist V (q̇ = J⁺V) to ḋ.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from vservo.servo.collision.shapes import BoxShape, CapsuleShape, CellShapes, Pl
 from vservo.servo.kinematics.ur import URModel
 
 Array = NDArray[np.float64]
+_EYE6 = np.eye(6)
 Index = NDArray[np.intp]  # indices of pairs or shapes
 SAMPLES = 512  # configurations that decide which arm pairs cannot change or always touch
 # link pairs Universal Robots' own MoveIt configuration never checks (ur_moveit_config
@@ -122,6 +125,13 @@ class Distances:
         return f"{a} vs {b}, {self.d[k] * 1e3:.0f} mm"
 
 
+# [c]_× = Σ_k c_k _GEN[k] is the cross-product matrix ([c]_× x = c × x): _GEN[k, a, b] = ε_akb
+_GEN = np.zeros((3, 3, 3))
+for _a, _k, _b, _sign in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (0, 2, 1, -1.0), (2, 1, 0, -1.0),
+                          (1, 0, 2, -1.0)):
+    _GEN[_k, _a, _b] = _sign
+
+
 def _cross(a: Array, b: Array) -> Array:
     """a × b over the last axis (np.cross's checks cost more than the product on these small arrays)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -142,6 +152,7 @@ class Geometry:
 
 _KINDS = {("capsule", "capsule"): "cc", ("capsule", "plane"): "cp", ("capsule", "box"): "cb",
           ("box", "plane"): "bp", ("box", "box"): "bb"}
+_GROUPS = ("cc", "cp", "cb", "bp", "bb")
 
 
 class CollisionModel:
@@ -171,6 +182,9 @@ class CollisionModel:
             if (a.kind, b.kind) not in _KINDS:  # the plane / box always second
                 i, j = j, i
             ordered.append((i, j))
+        # grouped by kind (_GROUPS' order), so a sorted list of pair indices splits into slices by kind
+        group = {key: g for g, key in enumerate(_GROUPS)}
+        ordered.sort(key=lambda p: group[_KINDS[(self.shapes[p[0]].kind, self.shapes[p[1]].kind)]])
         self.pairs = ordered
         self.names = tuple((self.shapes[i].name, self.shapes[j].name) for i, j in ordered)
         self.keys = tuple((self.shapes[i].id, self.shapes[j].id) for i, j in ordered)
@@ -194,25 +208,28 @@ class CollisionModel:
         # bounding spheres (planes: radius 0, never used as spheres), in shape order
         self._sph_r = np.array([np.linalg.norm(sh.b - sh.a) / 2 + sh.radius if sh.kind == "capsule"
                                 else np.linalg.norm(sh.b) if sh.kind == "box" else 0.0 for sh in shapes])
-        self._sph_order = np.array(tables["capsule"] + tables["box"] + tables["plane"], dtype=int)
-        self._sph_inverse = np.argsort(self._sph_order)
-        self._groups: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        by: dict[str, list[int]] = {}
-        for k, (i, j) in enumerate(ordered):
-            by.setdefault(_KINDS[(shapes[i].kind, shapes[j].kind)], []).append(k)
-        for key, ks in by.items():
-            kk = np.array(ks, dtype=int)
-            rows_A, rows_B = self._row[[ordered[k][0] for k in ks]], self._row[[ordered[k][1] for k in ks]]
-            self._groups[key] = (kk, rows_A, rows_B)
+        # every point geometry() places, each on its link: the capsules' ends (a, b of each in turn),
+        # then the bounding spheres' centres in shape order (a box's is its centre, a plane's its point)
+        self._link = np.array([ext(sh.link) for sh in shapes], dtype=int)  # rows of link_jacobians
+        centre = [0.5 * (sh.a + sh.b) if sh.kind == "capsule" else sh.a for sh in shapes]
+        self._pt_loc = np.concatenate([self._cap_loc.reshape(-1, 3), np.array(centre, float).reshape(-1, 3)])
+        self._pt_link = np.concatenate([np.repeat(self._cap_link, 2), self._link])
+        self._box_sph = np.array(tables["box"], dtype=int)
+        kinds = [_KINDS[(shapes[i].kind, shapes[j].kind)] for i, j in ordered]
+        self._group_starts = np.array([sum(_GROUPS.index(k) < g for k in kinds) for g in range(len(_GROUPS))]
+                                      + [len(kinds)], dtype=int)
+        self._row_A = self._row[[i for i, _ in ordered]].astype(int)
+        self._row_B = self._row[[j for _, j in ordered]].astype(int)
         self._A = np.array([p[0] for p in ordered], dtype=int)
         self._B = np.array([p[1] for p in ordered], dtype=int)
         self._plane_pair = np.array([shapes[j].kind == "plane" for _, j in ordered], dtype=bool)
-        self._plane_of = np.array([self._row[j] if shapes[j].kind == "plane" else 0 for _, j in ordered])
-        links = np.array([sh.link for sh in shapes], dtype=int)
-        # joints j (1..6) that move each side: joint j moves link i when j <= i
-        self._mask_A = (np.arange(1, 7)[None, :] <= links[self._A][:, None]).astype(float)
-        self._mask_B = (np.arange(1, 7)[None, :] <= links[self._B][:, None]).astype(float)
-        self._moves = (np.arange(1, 7)[None, :] <= links[:, None]).astype(float)  # (S, 6)
+        plane_of = np.array([self._row[j] if shapes[j].kind == "plane" else 0 for _, j in ordered], dtype=int)
+        self._pair_pl_p = self._pl_p[plane_of] if len(planes) else np.zeros((len(ordered), 3))
+        self._pair_pl_n = self._pl_n[plane_of] if len(planes) else np.zeros((len(ordered), 3))
+        self._r_A = self._sph_r[self._A]
+        self._r_AB = self._r_A + self._sph_r[self._B]
+        self._any_plane = bool(self._plane_pair.any())
+        self._link_AB = np.concatenate([self._link[self._A], self._link[self._B]])
         self._radii = np.array([shapes[i].radius + shapes[j].radius for i, j in ordered])
 
     def _sampled_pairs(self, candidates: list[tuple[int, int]]) -> list[tuple[int, int]]:
@@ -241,93 +258,113 @@ class CollisionModel:
     def geometry(self, frames: tuple[Array, Array]) -> Geometry:
         """Every shape in B: capsule ends, box centres and axes, and the bounding spheres' centres."""
         R, o = frames
-        Rc = R[self._cap_link]
-        ends = np.einsum("nij,nkj->nki", Rc, self._cap_loc) + o[self._cap_link][:, None, :]
-        Rb = R[self._box_link]
-        centres = np.einsum("nij,nj->ni", Rb, self._box_c) + o[self._box_link]
-        axes = Rb @ self._box_R
-        spheres = np.concatenate([0.5 * (ends[:, 0] + ends[:, 1]), centres, self._pl_p])[self._sph_inverse]
-        return Geometry(ends, centres, axes, spheres)
+        pts = np.einsum("nij,nj->ni", R[self._pt_link], self._pt_loc) + o[self._pt_link]
+        n = 2 * len(self._cap_link)
+        spheres = pts[n:]
+        return Geometry(pts[:n].reshape(-1, 2, 3), spheres[self._box_sph], R[self._box_link] @ self._box_R,
+                        spheres)
 
     def lower_bounds(self, g: Geometry) -> Array:
         """A lower bound of every pair's distance from the bounding spheres (exact against a plane)."""
-        cA, cB = g.spheres[self._A], g.spheres[self._B]
-        gap = cA - cB
-        lb = np.sqrt((gap * gap).sum(1)) - self._sph_r[self._A] - self._sph_r[self._B]
-        if self._plane_pair.any():
-            n = self._pl_n[self._plane_of]
-            above = ((cA - self._pl_p[self._plane_of]) * n).sum(1) - self._sph_r[self._A]
+        cA = g.spheres[self._A]
+        gap = cA - g.spheres[self._B]
+        lb = np.sqrt(np.einsum("pi,pi->p", gap, gap)) - self._r_AB
+        if self._any_plane:
+            above = np.einsum("pi,pi->p", cA - self._pair_pl_p, self._pair_pl_n) - self._r_A
             lb = np.where(self._plane_pair, above, lb)
         return lb
 
-    def sphere_jacobians(self, g: Geometry, frames: tuple[Array, Array]) -> tuple[Array, Array]:
-        """(Jv, Jw), each (S, 6, 3): a shape's bounding-sphere centre moves at q̇ @ Jv[s] and turns at
-        q̇ @ Jw[s], so no point of it moves faster than |q̇ @ Jv[s]| + |q̇ @ Jw[s]|·radius."""
+    def link_jacobians(self, frames: tuple[Array, Array], J_pinv: Array | None = None) -> Array:
+        """L (8, 6, 6): link i's twist (v_i, ω_i) is L[i] @ q̇ (J_pinv None: L[i] = S_i of the module's
+        docstring) or L[i] @ V for the TCP twist V (L[i] = S_i J⁺). Rows 0 (the base) and 7 (the cell's
+        frame) are zero: they do not move."""
         R, o = frames
         z = R[:6, :, 2]
-        Jw = z[None] * self._moves[:, :, None]
-        return _cross(Jw, g.spheres[:, None, :] - o[None, :6]), Jw
+        cols = np.concatenate([_cross(o[:6], z), z], axis=1)  # joint j's column of every S_i, (6, 6)
+        rows = J_pinv if J_pinv is not None else _EYE6
+        L = np.zeros((8, 6, 6))
+        L[1:7] = np.cumsum(cols[:, :, None] * rows[:, None, :], axis=0)
+        return L
 
-    def reach(self, J: tuple[Array, Array], qd: Array) -> Array:
-        """Per pair, the fastest the joint rates qd ((6,), or (T, 6) for the largest over T of them) can
-        close it (m/s): the relative speed of the two spheres' centres plus each one's turn times its
-        radius (a convex function of qd: it bounds every rate between those given too)."""
-        Jv, Jw = J
-        qd = np.atleast_2d(qd)
-        v = np.einsum("sjk,tj->tsk", Jv, qd)
-        w = np.einsum("sjk,tj->tsk", Jw, qd)
-        dv = v[:, self._A] - v[:, self._B]
-        spin = np.sqrt((w * w).sum(-1)) * self._sph_r
-        return (np.sqrt((dv * dv).sum(-1)) + spin[:, self._A] + spin[:, self._B]).max(axis=0)
+    @staticmethod
+    def point_jacobians(L: Array, c: Array, link: Array) -> Array:
+        """(N, 3, 6): point c[k] (in B) fixed on link[k] moves at P[k] @ u (u as L's): S^v − [c]_× S^ω."""
+        Ls = L[link]
+        return Ls[:, :3] - np.einsum("nk,kab->nab", c, _GEN) @ Ls[:, 3:]
+
+    def sphere_jacobians(self, g: Geometry, L: Array) -> Array:
+        """(S, 6, 6): a shape's bounding-sphere centre moves at (J[s] @ u)[:3] and turns at
+        (J[s] @ u)[3:] (u as L's), so no point of it moves faster than the first's norm plus the
+        second's times the radius."""
+        J = L[self._link]
+        J[:, :3] -= np.einsum("nk,kab->nab", g.spheres, _GEN) @ J[:, 3:]
+        return J
+
+    def reach(self, J: Array, u: Array) -> Array:
+        """Per pair, the fastest the rates u ((6,), or (T, 6) for the largest over T of them, as the
+        sphere Jacobians J take them) can close it (m/s): the relative speed of the two spheres' centres
+        plus each one's turn times its radius (a convex function of u: it bounds every rate between
+        those given too)."""
+        vw = J @ np.atleast_2d(u).T  # (S, 6, T)
+        dv = vw[self._A, :3] - vw[self._B, :3]
+        w = vw[:, 3:]
+        spin = np.sqrt(np.einsum("sit,sit->st", w, w)) * self._sph_r[:, None]
+        fastest = np.sqrt(np.einsum("pit,pit->pt", dv, dv)) + spin[self._A] + spin[self._B]
+        out = fastest[:, 0]
+        for t in range(1, fastest.shape[1]):  # np.maximum pairwise: a fraction of max(axis=1)'s cost here
+            out = np.maximum(out, fastest[:, t])
+        return out
 
     def distances(self, q: Array, frames: tuple[Array, Array] | None = None, g: Geometry | None = None,
                   which: Index | None = None) -> Distances:
-        """The pairs' distances (all of them, or the pair indices `which`, in that order)."""
+        """The pairs' distances (all of them, or those of the increasing pair indices `which`)."""
         frames = frames if frames is not None else self.frames(q)
         g = g if g is not None else self.geometry(frames)
         idx = np.arange(len(self.pairs)) if which is None else np.asarray(which, dtype=int)
-        P = len(idx)
-        d, cA, cB = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
-        slot = np.full(len(self.pairs), -1)
-        slot[idx] = np.arange(P)
-        planes = []
-        for key, (ks, ra, rb) in self._groups.items():
-            use = slot[ks] >= 0
-            if not use.any():
+        cuts = np.searchsorted(idx, self._group_starts).tolist()
+        parts = []
+        for key, lo, hi in zip(_GROUPS, cuts[:-1], cuts[1:], strict=True):
+            if lo == hi:
                 continue
-            at, ra, rb = slot[ks[use]], ra[use], rb[use]
+            k = idx[lo:hi]
+            ra, rb = self._row_A[k], self._row_B[k]
             if key == "cc":
-                r, a, b = dist.segment_segment(g.ends[ra, 0], g.ends[ra, 1], g.ends[rb, 0], g.ends[rb, 1])
+                e, f = g.ends[ra], g.ends[rb]
+                r, a, b = dist.segment_segment(e[:, 0], e[:, 1], f[:, 0], f[:, 1])
             elif key == "cp":
-                r, a, b = dist.segment_plane(g.ends[ra, 0], g.ends[ra, 1], self._pl_p[rb], self._pl_n[rb])
-                planes.append((at, self._pl_n[rb]))
+                e, normal = g.ends[ra], self._pl_n[rb]
+                r, a, b = dist.segment_plane(e[:, 0], e[:, 1], self._pl_p[rb], normal)
             elif key == "cb":
-                r, a, b = dist.segment_box(g.ends[ra, 0], g.ends[ra, 1], g.centres[rb], g.axes[rb],
-                                           self._box_h[rb])
+                e = g.ends[ra]
+                r, a, b = dist.segment_box(e[:, 0], e[:, 1], g.centres[rb], g.axes[rb], self._box_h[rb])
             elif key == "bp":
-                r, a, b = dist.box_plane(g.centres[ra], g.axes[ra], self._box_h[ra], self._pl_p[rb],
-                                         self._pl_n[rb])
-                planes.append((at, self._pl_n[rb]))
+                normal = self._pl_n[rb]
+                r, a, b = dist.box_plane(g.centres[ra], g.axes[ra], self._box_h[ra], self._pl_p[rb], normal)
             else:
                 r, a, b = dist.box_box(g.centres[ra], g.axes[ra], self._box_h[ra], g.centres[rb], g.axes[rb],
                                        self._box_h[rb])
-            d[at], cA[at], cB[at] = r, a, b
-        gap = cB - cA
-        length = np.sqrt((gap * gap).sum(1))
-        ok = length > 1e-12
-        n = gap / np.where(ok, length, 1.0)[:, None] * ok[:, None]
-        for at, normal in planes:  # a plane's normal points to the free side: from the plane to A
-            n[at] = -normal
+            if key in ("cp", "bp"):  # a plane's normal points to the free side: from the plane to A
+                n = -normal
+            else:
+                gap = b - a
+                length = np.sqrt(np.einsum("pi,pi->p", gap, gap))
+                ok = length > 1e-12
+                n = gap * (ok / np.where(ok, length, 1.0))[:, None]
+            parts.append((r, a, b, n))
+        if len(parts) == 1:
+            (d, cA, cB, n), = parts
+        elif parts:
+            d, cA, cB, n = (np.concatenate(x) for x in zip(*parts, strict=True))
+        else:
+            d, cA, cB, n = np.empty(0), np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
         return Distances(d - self._radii[idx], cA, cB, n, tuple(self.names[k] for k in idx.tolist()), idx)
 
-    def rates(self, D: Distances, frames: tuple[Array, Array]) -> Array:
-        """g (P, 6): ḋ = g·q̇ for the pairs of D."""
-        R, o = frames
-        z, origin = R[:6, :, 2], o[:6]
-        def side(c: Array, mask: Array) -> Array:
-            r = c[:, None, :] - origin[None]  # (P, 6, 3)
-            return (_cross(r, D.n[:, None, :]) * z[None]).sum(-1) * mask
-        return side(D.c_B, self._mask_B[D.index]) - side(D.c_A, self._mask_A[D.index])
+    def rates(self, D: Distances, L: Array) -> Array:
+        """(P, 6): ḋ = rates @ u for the pairs of D, u as the link Jacobians L take it (link_jacobians)."""
+        n = len(D.index)
+        links = self._link_AB.reshape(2, -1)[:, D.index].ravel()
+        P = self.point_jacobians(L, np.concatenate([D.c_A, D.c_B]), links)
+        return np.einsum("pi,pij->pj", D.n, P[n:] - P[:n])
 
     def describe(self) -> list[str]:
         """One line per shape and a summary of the pairs (for `vservo config show`)."""

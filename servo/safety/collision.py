@@ -46,11 +46,11 @@ class CollisionRows:
     clearance: float
     model: CollisionModel
     q: Array
-    J_pinv: Array
+    L: Array  # the links' twist Jacobians in the TCP twist (CollisionModel.link_jacobians)
     frames: tuple[Array, Array]
     geometry: Geometry
     lower: Array  # every pair's lower bound (m)
-    spheres: tuple[Array, Array]  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
+    spheres: Array  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
     far: Index  # indices of the pairs not in D
 
     def closing(self, V: Array) -> Array:
@@ -61,7 +61,7 @@ class CollisionRows:
 
     def reach(self, V: Array) -> Array:
         """Per pair, the fastest V can close it (m/s)."""
-        return self.model.reach(self.spheres, self.J_pinv @ V)
+        return self.model.reach(self.spheres, V)
 
     def certify(self, V: Array, tau: float) -> bool:
         """Takes in the far pairs V could close to the clearance within the horizon; True when any."""
@@ -73,7 +73,7 @@ class CollisionRows:
 
     def _add(self, which: Index) -> None:
         extra = self.model.distances(self.q, self.frames, self.geometry, which)
-        rates = self.model.rates(extra, self.frames) @ self.J_pinv
+        rates = self.model.rates(extra, self.L)
         D = self.D
         self.D = Distances(np.concatenate([D.d, extra.d]), np.concatenate([D.c_A, extra.c_A]),
                            np.concatenate([D.c_B, extra.c_B]), np.concatenate([D.n, extra.n]),
@@ -89,14 +89,15 @@ def rows(model: CollisionModel, q: Array, J_pinv: Array, twists: tuple[Array, ..
     damper or the halt, with their distances and rates; the rest only bounded."""
     frames = model.frames(q)
     g = model.geometry(frames)
-    lower, spheres = model.lower_bounds(g), model.sphere_jacobians(g, frames)
-    reach = model.reach(spheres, np.array(twists) @ J_pinv.T) * tau
+    L = model.link_jacobians(frames, J_pinv)
+    lower, spheres = model.lower_bounds(g), model.sphere_jacobians(g, L)
+    reach = model.reach(spheres, np.array(twists)) * tau
     c = model.clearance_m
     near = lower - c < np.maximum(reach, HALT_FRACTION * c) + MARGIN_M
     which, far = np.flatnonzero(near), np.flatnonzero(~near)
     D = model.distances(q, frames, g, which)
-    A = model.rates(D, frames) @ J_pinv
-    return CollisionRows(D, A, D.d - c, c, model, q, J_pinv, frames, g, lower, spheres, far)
+    A = model.rates(D, L)
+    return CollisionRows(D, A, D.d - c, c, model, q, L, frames, g, lower, spheres, far)
 
 
 def halt(r: CollisionRows, V: Array) -> int | None:
