@@ -26,6 +26,8 @@ from vservo.drivers.interfaces import Frame
 from vservo.drivers.recording import Recorder
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.live_view import LIVE_ONLY
+from vservo.servo.collision.model import collision_model
+from vservo.servo.collision.shapes import CellShapes, Obstacle, PlaneShape
 from vservo.servo.kinematics import get_model
 from vservo.servo.laws.base import Goal
 from vservo.servo.se3 import pose_from_rotvec
@@ -33,7 +35,7 @@ from vservo.servo.se3 import pose_from_rotvec
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.113"
 ONE_SHOT = {ch.CONFIG, ch.CALIBRATION, ch.FRAME + ch.CAMERA_INFO, ch.GOAL, ch.GOAL + ch.ANNOTATIONS,
-            ch.TF_STATIC, ch.ROBOT_DESCRIPTION, ch.STATE}
+            ch.TF_STATIC, ch.ROBOT_DESCRIPTION, ch.COLLISION, ch.STATE}
 MESSAGE_DATA = 0x01  # the server's binary opcode: subscription id u32, log time u64, payload (LE)
 
 Seen = tuple[dict[int, dict], dict[str, list[bytes]]]  # advertised channels by id, payloads by topic
@@ -112,7 +114,9 @@ def test_a_viewer_that_joins_after_the_one_shot_topics_gets_every_channel(tmp_pa
         rec.write(ch.CONFIG, 9.0, config)
         rec.write(ch.CALIBRATION, 9.0, {"X_EC": np.eye(4), "camera": CAM.to_dict()})
         rec.write_scene(get_model("ur5e"), pose_from_rotvec([0, 0.05, 0.02], [0, 0, 0]), 0,
-                        pose_from_rotvec([0, 0, 0.3], [np.pi, 0, 0]), t=9.0)
+                        pose_from_rotvec([0, 0, 0.3], [np.pi, 0, 0]), t=9.0,
+                        collision=collision_model("ur5e", CellShapes(obstacles=(
+                            Obstacle("table", plane=PlaneShape((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))),)), 0.01))
         rec.write(ch.STATE, 9.5, {"from": "ready", "to": "servoing", "reason": "servo start"})
         tick(0)
         rec.write(ch.GOAL, 10.0, Goal(rng.random((4, 2)) * 300, rng.random(4)))

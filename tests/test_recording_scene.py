@@ -200,8 +200,85 @@ def test_every_topic_the_shipped_foxglove_layout_shows_is_in_a_real_recording(tm
     layout = json.loads((REPO / "config" / "foxglove-layout.json").read_text())
     named = _layout_topics(layout["configById"])
     assert {"/camera/image", "/vservo/detections/annotations", "/vservo/goal/annotations", "/tf",
-            "/tf_static", "/robot_description", "/vservo/law", "/vservo/twist_cmd", "/vservo/state",
-            "/vservo/stop"} <= named
+            "/tf_static", "/robot_description", "/vservo/collision", "/vservo/law", "/vservo/twist_cmd",
+            "/vservo/state", "/vservo/stop"} <= named
     with path.open("rb") as f:
         recorded = {c.topic for c in make_reader(f).get_summary().channels.values()}
     assert named - recorded <= {"/vservo/plan/annotations"}, named - recorded
+
+
+def _pose_matrix(pose) -> np.ndarray:
+    r, p = pose.orientation, pose.position
+    return make_pose(Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix(), [p.x, p.y, p.z])
+
+
+@pytest.mark.sim
+def test_the_recorded_collision_scene_is_the_configs_obstacles_and_the_arms_shapes(tmp_path):
+    """/vservo/collision, written once: each of config/sim.yaml's obstacles in `base` where the config
+    puts it (the table's slab under its plane, the stand's cube), and each arm shape in its link's frame:
+    composed with the recorded /tf, every capsule's ends are where the collision model's own forward
+    kinematics puts them at the recorded joint angles (to 1e-9 m), also with a TCP offset (the shapes
+    are on the links, not on the TCP)."""
+    import importlib.util
+
+    from vservo.daemon.config import load_config
+    from vservo.servo.collision.model import collision_model
+
+    spec = importlib.util.spec_from_file_location("make_fixtures", REPO / "tests" / "fixtures" /
+                                                  "make_fixtures.py")
+    fixtures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fixtures)
+    rv = Rotation.from_matrix(X_EP[:3, :3]).as_rotvec(degrees=True).tolist()
+    offset = f"sim.emulator.tcp_offset={{translation_m: {X_EP[:3, 3].tolist()}, rotation_uthetadeg: {rv}}}"
+    path = tmp_path / "collision.mcap"
+    summary = fixtures.record_sim_run(path, HOST, "jpeg", 1.0, [offset])
+    assert summary.iterations >= 5, summary
+    msgs = _messages(path)
+    assert len(msgs["/vservo/collision"]) == 1
+    entities = {e.id: e for e in msgs["/vservo/collision"][0][1].entities}
+    config = load_config(REPO / "config" / "sim.yaml")
+    model = collision_model("ur5e", config.cell, config.limits.clearance_m)
+    assert {k for k in entities if k.startswith("obstacle/")} == {f"obstacle/{o.name}"
+                                                                  for o in config.cell.obstacles}
+    assert {k for k in entities if k.startswith("arm/")} == {f"arm/{s.id}" for s in model.moving}
+    table = config.cell.obstacles[0]
+    assert table.name == "table" and table.plane is not None
+    slab = entities["obstacle/table"]
+    assert slab.frame_id == "base" and len(slab.cubes) == 1
+    X = _pose_matrix(slab.cubes[0].pose)
+    n = np.asarray(table.plane.normal) / np.linalg.norm(table.plane.normal)
+    np.testing.assert_allclose(X[:3, 2], n, atol=1e-12)  # the slab's face is the plane
+    top = X[:3, 3] + 0.5 * slab.cubes[0].size.z * X[:3, 2]
+    assert abs((top - np.asarray(table.plane.point_m)) @ n) < 1e-12
+    stand = next(o for o in config.cell.obstacles if o.box is not None)
+    cube = entities[f"obstacle/{stand.name}"].cubes[0]
+    np.testing.assert_allclose(_pose_matrix(cube.pose)[:3, 3], stand.box.center_m, atol=1e-12)
+    np.testing.assert_allclose([cube.size.x, cube.size.y, cube.size.z], stand.box.size_m, atol=1e-12)
+    # the arm's capsules follow the recorded /tf: compose and compare with the model's geometry at q
+    states = {t: s for t, s in msgs["/robot/state"]}
+    t, tf = next((t, m) for t, m in msgs["/tf"] if m.transforms[0].child_frame_id == "shoulder_link")
+    frames = {x.child_frame_id: _matrix(x) for x in tf.transforms}
+    X_B = {"base": np.eye(4)}
+    parent = "base"
+    for link in robot_scene.LINKS:
+        X_B[link] = X_B[parent] @ frames[link]
+        parent = link
+    q = np.asarray(states[t]["q"], dtype=float)
+    g = model.geometry(model.frames(q))
+    capsules = [s for s in model.shapes if s.kind == "capsule"]
+    checked = 0
+    for row, shape in enumerate(capsules):
+        if shape.link < 0:
+            continue
+        entity = entities[f"arm/{shape.id}"]
+        assert entity.frame_locked
+        cyl = entity.cylinders[0]
+        X_cyl = X_B[entity.frame_id] @ _pose_matrix(cyl.pose)
+        ends = [X_cyl[:3, 3] + s * 0.5 * cyl.size.z * X_cyl[:3, 2] for s in (-1.0, 1.0)]
+        ours = g.ends[row]
+        if np.linalg.norm(ends[0] - ours[0]) > np.linalg.norm(ends[0] - ours[1]):
+            ends = ends[::-1]
+        np.testing.assert_allclose(ends, ours, atol=1e-9)
+        assert cyl.size.x == pytest.approx(2 * shape.radius)
+        checked += 1
+    assert checked == len([s for s in model.moving if s.kind == "capsule"])

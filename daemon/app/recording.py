@@ -57,11 +57,14 @@ def recorded_config_message(config: Config) -> dict:
 
 
 def write_scene(recorder: Recorder, config: Config, arm: URModel) -> None:
-    """The connected cell's fixed frames and URDF (Recorder.write_scene): `arm` carries the controller's
-    TCP offset."""
+    """The connected cell's fixed frames, URDF and collision model (Recorder.write_scene): `arm` carries
+    the controller's TCP offset."""
+    from vservo.servo.collision.model import collision_model
+
     tag_id = None if config.target.board is not None else config.target.tag_id
     recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
-                         config.goal.camera_in_target.matrix())
+                         config.goal.camera_in_target.matrix(),
+                         collision=collision_model(arm.name, config.cell, config.limits.clearance_m))
 
 
 def calibration_message(config: Config, X_EP: np.ndarray | None = None) -> dict:

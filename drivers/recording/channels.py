@@ -15,6 +15,7 @@ message type decides the encoding, so any topic may carry any of the project's t
 | dict on TARGET_POSE | `<topic>`, `/tf` | vservo.Json, foxglove.FrameTransforms (optical -> tag) |
 | `write_scene` | `/tf_static`, `/robot_description` | foxglove.FrameTransforms (tool0, tcp, camera, |
 |  |  | goal), std_msgs/String (the URDF) |
+|  | `/vservo/collision` | foxglove.SceneUpdate (obstacles, arm shapes: collision_scene.py) |
 | `LawOutput` | `<topic>` | vservo.LawOutput |
 | numpy twist (6,) | `<topic>` | vservo.Twist |
 | dict (config, calibration, transitions, anything JSON) | `<topic>` | vservo.Json |
@@ -47,6 +48,7 @@ TF = "/tf"
 TF_STATIC = "/tf_static"
 JOINT_STATES = "/joint_states"
 ROBOT_DESCRIPTION = "/robot_description"
+COLLISION = "/vservo/collision"  # the collision model the safety filter keeps apart, as 3-D entities
 
 # companion topic suffixes
 META = "/meta"
@@ -73,7 +75,7 @@ FRAME_CAMERA = "camera_optical_frame"
 # topics written once or on change, not every tick: the live view sends a new viewer their latest
 # message (live_view.py); so is every camera's `<topic>/calibration`
 LATCHED = frozenset({CONFIG, CALIBRATION, GOAL, GOAL + ANNOTATIONS, PLAN, PLAN + ANNOTATIONS, TF_STATIC,
-                     ROBOT_DESCRIPTION, STATE, STOP, SUMMARY})
+                     ROBOT_DESCRIPTION, COLLISION, STATE, STOP, SUMMARY})
 
 
 def latched(topic: str) -> bool:

@@ -33,9 +33,10 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from vservo.drivers.interfaces import Detections, Frame, RobotState
 from vservo.drivers.recording import channels as ch
-from vservo.drivers.recording import codec, foxglove_views, images, robot_scene
+from vservo.drivers.recording import codec, collision_scene, foxglove_views, images, robot_scene
 from vservo.drivers.recording.environment import METADATA_NAME, numeric_environment
 from vservo.drivers.recording.live_view import LiveView, make_channel, mcap_filter
+from vservo.servo.collision.model import CollisionModel
 from vservo.servo.errors import HardwareError, InputError
 from vservo.servo.kinematics.ur import URModel
 from vservo.servo.laws.base import Goal, LawOutput
@@ -237,10 +238,11 @@ class Recorder:
         self._json(topic + ch.META, ch.S_FRAME_META, t_ns, codec.frame_meta(frame, self.image_encoding))
 
     def write_scene(self, arm: URModel, X_EC: np.ndarray, tag_id: int | None, X_TD: np.ndarray,
-                    t: float = 0.0) -> None:
+                    t: float = 0.0, collision: CollisionModel | None = None) -> None:
         """The frames that do not move (robot_scene.py): the flange, the TCP offset `arm.X_EP`, the camera
         X_EC, the goal X_TD in the target frame (`tag_<id>`, or `board` for tag_id None), and the arm's
-        URDF. From then on every robot state is drawn as the arm's link frames at its joint angles."""
+        URDF; with `collision`, its obstacles and the arm's shapes (collision_scene.py). From then on every
+        robot state is drawn as the arm's link frames at its joint angles."""
         with self._lock:
             if self._closed or self.failure is not None:
                 return
@@ -253,6 +255,9 @@ class Recorder:
                 self._log(ch.TF_STATIC, fch.FrameTransformsChannel, foxglove_views.transforms(
                     [foxglove_views.frame_transform(X, t, a, b) for a, b, X in fixed]), t_ns)
                 self._json(ch.ROBOT_DESCRIPTION, ch.S_STRING, t_ns, {"data": robot_scene.urdf(arm)})
+                if collision is not None:
+                    scene = collision_scene.scene_update(collision, t)
+                    self._log(ch.COLLISION, fch.SceneUpdateChannel, scene, t_ns)
                 self._writer.flush()
             except (OSError, RuntimeError) as exc:
                 raise self._failed(exc) from None
