@@ -391,3 +391,54 @@ def test_the_slowest_rate_gives_two_states_within_the_freshness_floor():
     from vservo.servo.safety.watchdogs import MIN_RTDE_RATE_HZ, robot_state_max_stale_s
 
     assert min(robot_state_max_stale_s(hz) for hz in (1, 30, 120, 240)) >= 2 / MIN_RTDE_RATE_HZ
+
+
+_PLANE = "{name: table, plane: {point_m: [0, 0, 0], normal: [0, 0, 1]}}"
+_BOX = "{name: fixture, box: {center_m: [-0.3, 0.2, 0.2], size_m: [0.1, 0.1, 0.2]}}"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (f"cell:\n  obstacles:\n    - {_PLANE}\n    - {_PLANE}\n",
+         "cell.obstacles[1].name: 'table' is used twice"),
+        ("cell:\n  obstacles:\n    - {name: a}\n",
+         "cell.obstacles[0]: obstacle 'a' needs exactly one of plane, box or capsule (got 0)"),
+        (f"cell:\n  obstacles:\n    - {_BOX[:-1]}, plane: {{point_m: [0, 0, 0], normal: [0, 0, 1]}}}}\n",
+         "cell.obstacles[0]: obstacle 'fixture' needs exactly one of plane, box or capsule (got 2)"),
+        ("cell:\n  obstacles:\n    - {name: table, plane: {point_m: [0, 0, 0], normal: [0, 0, 0]}}\n",
+         "cell.obstacles[0].plane.normal: must not be zero"),
+        ("cell:\n  obstacles:\n    - {name: camera, capsule: {a_m: [0, 0, 0], b_m: [0, 0, 1], "
+         "radius_m: 0.1}}\n",
+         "cell.obstacles[0].name: 'camera' names a part of the arm"),
+        ("cell:\n  obstacles:\n    - {name: ' ', box: {center_m: [0, 0, 0], size_m: [1, 1, 1]}}\n",
+         "cell.obstacles[0].name: must not be empty"),
+        ("cell:\n  obstacles:\n    - {name: b, box: {center_m: [0, 0, 0], size_m: [1, 0, 1]}}\n",
+         "cell.obstacles[0].box.size_m[1]: must be > 0.0"),
+        ("cell:\n  obstacles:\n    - {name: c, capsule: {a_m: [0, 0, 0], b_m: [0, 0, 1], radius_m: -1}}\n",
+         "cell.obstacles[0].capsule.radius_m: must be > 0.0"),
+        ("cell:\n  tool: {}\n", "cell.tool: needs exactly one of box or capsule"),
+        ("cell:\n  camera_body: {box: {center_m: [0, 0, 0], size_m: [1, 1, 1]}, capsule: "
+         "{a_m: [0, 0, 0], b_m: [0, 0, 1], radius_m: 0.1}}\n",
+         "cell.camera_body: needs exactly one of box or capsule"),
+        ("cell:\n  obstacles: {name: a}\n", "cell.obstacles: expected a list"),
+        ("cell:\n  fixtures: []\n", "cell.fixtures: unknown key"),
+        ("limits:\n  clearance_m: 0\n", "limits.clearance_m: must be >= 0.001"),
+    ],
+)
+def test_bad_cell_shapes_name_file_and_key(tmp_path, text, expected):
+    """The cell's obstacles, tool and camera body: types and bounds per key, and the rules across keys
+    (one shape each, names unique and not the arm's) in one line naming the key."""
+    test_bad_config_names_file_and_key(tmp_path, text, expected)
+
+
+def test_the_issues_obstacle_forms_load():
+    config = load_config(REPO / "config" / "sim.yaml", ["cell.obstacles=[" + ", ".join([
+        _PLANE, _BOX, "{name: post, capsule: {a_m: [0.2, 0.2, 0.1], b_m: [0.2, 0.2, 0.6], radius_m: 0.03}}",
+        "{name: turned, box: {center_m: [0, 0.5, 0.2], size_m: [0.1, 0.1, 0.2], "
+        "rotation_uthetadeg: [0, 0, 30]}}"]) + "]"])
+    kinds = [(o.name, type(o.shape).__name__) for o in config.cell.obstacles]
+    assert kinds == [("table", "PlaneShape"), ("fixture", "BoxShape"), ("post", "CapsuleShape"),
+                     ("turned", "BoxShape")]
+    np.testing.assert_allclose(config.cell.obstacles[3].shape.rotation() @ [1, 0, 0],
+                               [np.cos(np.pi / 6), np.sin(np.pi / 6), 0], atol=1e-12)
