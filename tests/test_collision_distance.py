@@ -13,8 +13,10 @@ from vservo.servo.collision.model import CollisionModel
 from vservo.servo.collision.shapes import Body, BoxShape, CapsuleShape, CellShapes, Obstacle, PlaneShape
 from vservo.servo.kinematics import MODELS
 
-mujoco = pytest.importorskip("mujoco")
+# ur5e_mjcf first: it sets MUJOCO_GL, which MuJoCo reads once, at its first import (in this process, the
+# later tests' renderers too)
 ur5e_mjcf = pytest.importorskip("vservo.sim_backends.ur5e_mjcf")
+mujoco = pytest.importorskip("mujoco")
 
 CONFIGS = 2000
 # the shapes of the fault suite's cell, scaled by the arm's reach so that every arm meets them

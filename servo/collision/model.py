@@ -35,7 +35,9 @@ from vservo.servo.collision.shapes import BoxShape, CapsuleShape, CellShapes, Pl
 from vservo.servo.kinematics.ur import URModel
 
 Array = NDArray[np.float64]
+Frames = tuple[Array, Array, Array]  # CollisionModel.frames
 _EYE6 = np.eye(6)
+_BASE_FRAME = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # frame 7: R = I, o = 0
 Index = NDArray[np.intp]  # indices of pairs or shapes
 SAMPLES = 512  # configurations that decide which arm pairs cannot change or always touch
 # link pairs Universal Robots' own MoveIt configuration never checks (ur_moveit_config
@@ -130,13 +132,6 @@ _GEN = np.zeros((3, 3, 3))
 for _a, _k, _b, _sign in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (0, 2, 1, -1.0), (2, 1, 0, -1.0),
                           (1, 0, 2, -1.0)):
     _GEN[_k, _a, _b] = _sign
-
-
-def _cross(a: Array, b: Array) -> Array:
-    """a × b over the last axis (np.cross's checks cost more than the product on these small arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 @dataclass(slots=True)
@@ -248,16 +243,23 @@ class CollisionModel:
         return kept
 
     # ------------------------------------------------------------------ geometry
-    def frames(self, q: Array) -> tuple[Array, Array]:
-        """(R_Bi, o_Bi) of the DH frames 0..6 at q, and the base frame again as frame 7 (for obstacles)."""
+    def frames(self, q: Array) -> Frames:
+        """(R_Bi, o_Bi) of the DH frames 0..6 at q and the base frame again as frame 7 (for obstacles),
+        and the joints' columns (o_{j−1} × z_{j−1}, z_{j−1}) of the links' twist Jacobians (6, 6)."""
         chain = self.arm._chain(q)
-        R = np.array([r for r, _ in chain] + [((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))])
-        o = np.array([o for _, o in chain] + [(0.0, 0.0, 0.0)])
-        return R, o
+        flat: list[float] = []
+        for (r0, r1, r2), o in chain:
+            flat += (*r0, *r1, *r2, *o)
+        cols: list[float] = []
+        for (r0, r1, r2), (o0, o1, o2) in chain[:6]:  # on Python floats: cheaper than numpy on six
+            z0, z1, z2 = r0[2], r1[2], r2[2]
+            cols += (o1 * z2 - o2 * z1, o2 * z0 - o0 * z2, o0 * z1 - o1 * z0, z0, z1, z2)
+        X = np.fromiter(flat + _BASE_FRAME, float, 96).reshape(8, 12)
+        return X[:, :9].reshape(8, 3, 3), X[:, 9:], np.fromiter(cols, float, 36).reshape(6, 6)
 
-    def geometry(self, frames: tuple[Array, Array]) -> Geometry:
+    def geometry(self, frames: Frames) -> Geometry:
         """Every shape in B: capsule ends, box centres and axes, and the bounding spheres' centres."""
-        R, o = frames
+        R, o, _ = frames
         pts = np.einsum("nij,nj->ni", R[self._pt_link], self._pt_loc) + o[self._pt_link]
         n = 2 * len(self._cap_link)
         spheres = pts[n:]
@@ -274,13 +276,11 @@ class CollisionModel:
             lb = np.where(self._plane_pair, above, lb)
         return lb
 
-    def link_jacobians(self, frames: tuple[Array, Array], J_pinv: Array | None = None) -> Array:
+    def link_jacobians(self, frames: Frames, J_pinv: Array | None = None) -> Array:
         """L (8, 6, 6): link i's twist (v_i, ω_i) is L[i] @ q̇ (J_pinv None: L[i] = S_i of the module's
         docstring) or L[i] @ V for the TCP twist V (L[i] = S_i J⁺). Rows 0 (the base) and 7 (the cell's
         frame) are zero: they do not move."""
-        R, o = frames
-        z = R[:6, :, 2]
-        cols = np.concatenate([_cross(o[:6], z), z], axis=1)  # joint j's column of every S_i, (6, 6)
+        cols = frames[2]  # joint j's column of every S_i, (6, 6)
         rows = J_pinv if J_pinv is not None else _EYE6
         L = np.zeros((8, 6, 6))
         L[1:7] = np.cumsum(cols[:, :, None] * rows[:, None, :], axis=0)
@@ -315,7 +315,7 @@ class CollisionModel:
             out = np.maximum(out, fastest[:, t])
         return out
 
-    def distances(self, q: Array, frames: tuple[Array, Array] | None = None, g: Geometry | None = None,
+    def distances(self, q: Array, frames: Frames | None = None, g: Geometry | None = None,
                   which: Index | None = None) -> Distances:
         """The pairs' distances (all of them, or those of the increasing pair indices `which`)."""
         frames = frames if frames is not None else self.frames(q)

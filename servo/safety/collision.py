@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.servo.collision.model import CollisionModel, Distances, Geometry, Index
+from vservo.servo.collision.model import CollisionModel, Distances, Frames, Geometry, Index
 
 Array = NDArray[np.float64]
 HALT_FRACTION = 0.5  # motion closing a pair nearer than (1 + this) × clearance is stopped
@@ -47,7 +47,7 @@ class CollisionRows:
     model: CollisionModel
     q: Array
     L: Array  # the links' twist Jacobians in the TCP twist (CollisionModel.link_jacobians)
-    frames: tuple[Array, Array]
+    frames: Frames
     geometry: Geometry
     lower: Array  # every pair's lower bound (m)
     spheres: Array  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
