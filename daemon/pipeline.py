@@ -45,6 +45,7 @@ class SafetyResultLike(Protocol):
     reasons: tuple[SafetyStatus, ...]
     condition: float
     collision: str  # the pair the collision stage slowed or stopped for
+    pair: tuple[str, str] | None  # its two shapes
 
 
 class SafetyFilterLike(Protocol):
@@ -342,7 +343,7 @@ class Pipeline:
         result.V_B_cmd = np.asarray(safe.V_B, dtype=float)
         result.safety_status = safe.status
         if safe.stop:
-            result.stop_reason = StopReason.from_safety(safe.status, safe.message)
+            result.stop_reason = StopReason.from_safety(safe.status, safe.message, safe.pair)
         else:
             self._blockage.update(now, V_B_raw, result.V_B_cmd, safe.reasons, robot_state.q,
                                   robot_state.X_BE[:3, 3], safe.condition, safe.collision)

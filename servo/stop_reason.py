@@ -108,6 +108,7 @@ class StopReason:
     code: StopCode
     message: str = ""  # one line for the operator
     detail: str | None = None  # HARDWARE: the error's own reason; EXCEPTION: the exception type
+    pair: tuple[str, str] | None = None  # SAFETY_COLLISION_AHEAD: the two shapes (`camera`, `table`)
 
     @property
     def outcome(self) -> Outcome:
@@ -128,8 +129,9 @@ class StopReason:
         return f"{self.label}: {self.message}" if self.message else self.label
 
     @classmethod
-    def from_safety(cls, status: SafetyStatus, message: str = "") -> StopReason:
-        return cls(_SAFETY_CODES[status], message)
+    def from_safety(cls, status: SafetyStatus, message: str = "", pair: tuple[str, str] | None = None,
+                    ) -> StopReason:
+        return cls(_SAFETY_CODES[status], message, pair=pair)
 
     @classmethod
     def from_error(cls, exc: BaseException) -> StopReason:

@@ -98,6 +98,7 @@ def test_an_arm_driven_at_the_table_stops_before_the_clearance(speed):
         lowest = min(lowest, wrist_3_above(q, z_table))
     assert result.stop and result.status is SafetyStatus.COLLISION_AHEAD, result
     assert result.message.startswith("wrist_3 vs table, "), result.message
+    assert result.pair == ("wrist_3", "table")  # the stop reason carries the pair as data
     assert slowed
     assert LIMITS.clearance_m <= lowest <= 1.5 * LIMITS.clearance_m + speed * dt, lowest
 

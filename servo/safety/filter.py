@@ -49,6 +49,7 @@ class SafetyResult:
     message: str = ""  # one line for the log when stop
     condition: float = float("nan")  # Jacobian condition number at this state
     collision: str = ""  # the pair the collision stage acted on or stopped for (`camera vs table, 32 mm`)
+    pair: tuple[str, str] | None = None  # that pair's two shapes (`camera`, `table`)
 
 
 @dataclass(frozen=True)
@@ -95,10 +96,10 @@ def _kinematics(robot_state: RobotState, jacobian: Jacobian) -> _Kinematics | No
 
 
 def _stop(state: FilterState, status: SafetyStatus, message: str, now: float, cond: float = math.nan,
-          collision: str = "") -> tuple[SafetyResult, FilterState]:
+          collision: str = "", pair: tuple[str, str] | None = None) -> tuple[SafetyResult, FilterState]:
     # after a stop the arm decelerates to rest: the next command ramps up from zero
     t = now if math.isfinite(now) else state.t_prev
-    return (SafetyResult(_ZERO.copy(), status, 0.0, True, (status,), message, cond, collision),
+    return (SafetyResult(_ZERO.copy(), status, 0.0, True, (status,), message, cond, collision, pair),
             FilterState(t_prev=t))
 
 
@@ -200,7 +201,8 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
     crows = (collision_stage.rows(collision, kin.q, kin.J_pinv, (V_capped, state.V_prev), limits.horizon_s)
              if collision is not None else None)
     if crows is not None and (k := collision_stage.halt(crows, V_capped)) is not None:
-        return _stop(state, SafetyStatus.COLLISION_AHEAD, crows.describe(k), now, kin.cond, crows.describe(k))
+        return _stop(state, SafetyStatus.COLLISION_AHEAD, crows.describe(k), now, kin.cond, crows.describe(k),
+                     crows.D.names[k])
     dt = limits.period_s if state.t_prev is None else min(now - state.t_prev, limits.max_dt_s)
     target, scale, reasons, acted = _shape(limits, V, kin, cap, crows)
     out, jerk_met = stages.dynamics_step(
@@ -217,7 +219,7 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
     tick = max(dt, limits.period_s)
     if crows is not None and (k := collision_stage.violation(crows, out, tick)) is not None:
         return _stop(state, SafetyStatus.COLLISION_AHEAD, f"cannot brake before {crows.describe(k)}", now,
-                     kin.cond, crows.describe(k))
+                     kin.cond, crows.describe(k), crows.D.names[k])
     accel = (out - state.V_prev) / dt if dt > 0 else state.accel_prev
     status = most_severe(reasons)
     return (SafetyResult(out, status, scale, False, tuple(reasons), "", kin.cond, acted),

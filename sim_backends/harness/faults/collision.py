@@ -30,6 +30,7 @@ from vservo.servo.collision.shapes import Body, BoxShape, CapsuleShape, CellShap
 from vservo.servo.errors import HardwareError
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import inv
+from vservo.servo.stop_reason import StopCode
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 COLLISION_CASES = ("camera-to-table", "elbow-to-fixture", "wrist-to-base")
@@ -62,7 +63,7 @@ class CollisionResult:
     case: str
     end_reason: str  # the run's stop label
     message: str  # its one line: the pair and its distance
-    pair: tuple[str, str] | None  # the pair the message names
+    pair: tuple[str, str] | None  # the pair its stop reason names (StopReason.pair)
     right_pair: bool
     clearance_m: float
     min_distance_m: float  # over every checked pair and every sampled joint state (ours)
@@ -203,13 +204,6 @@ def mujoco_min_distance(config: Config, model: CollisionModel, qs: list[np.ndarr
     return float(best)
 
 
-def _named_pair(message: str) -> tuple[str, str] | None:
-    """("camera", "table") from "camera vs table, 24 mm (clearance 10 mm)" (or "cannot brake before …")."""
-    head = message.removeprefix("cannot brake before ").split(",", 1)[0]
-    a, sep, b = head.partition(" vs ")
-    return (a.strip(), b.strip()) if sep else None
-
-
 def run_case(suite, name: str, max_samples: int = 3000) -> CollisionResult:
     """One collision case on the suite's emulator (FaultSuite: its link, overrides and run wiring)."""
     from vservo.sim_backends.harness.faults.suite import _ServoRun
@@ -234,7 +228,9 @@ def run_case(suite, name: str, max_samples: int = 3000) -> CollisionResult:
     step = max(1, len(qs) // max_samples)
     theirs = mujoco_min_distance(config, model, qs[::step]) if qs else np.inf
     message = run.summary.stop_message if run.summary else str(run.error)
-    pair = _named_pair(message)
+    stops = [why for _, why in (run.loop.stops if run.loop else [])
+             if why.code is StopCode.SAFETY_COLLISION_AHEAD]
+    pair = stops[0].pair if stops else None
     side_a, side_b = CASES[name][1]
     right = pair is not None and ((pair[0] in side_a and pair[1] in side_b) or
                                   (pair[1] in side_a and pair[0] in side_b))
