@@ -25,7 +25,7 @@ from vservo.servo.se3 import inv, pose_distance, pose_from_rotvec, pose_to_rotve
 
 # the desired flange pose in the part marker's frame, X_PE*, that puts the tool's marker where the shipped
 # cell's goal.marker_in_camera does: 13 cm beside the part's marker along its x, 5 cm above it
-TOOL_IN_PART = {"translation_m": [0.13, 0.09, 0.05], "rotation_uthetadeg": [180.0, 0.0, 0.0]}
+TOOL_IN_PART = {"translation_m": [0.13, 0.09, 0.15], "rotation_uthetadeg": [180.0, 0.0, 0.0]}
 PART_TAG_ID = 1
 
 

@@ -93,6 +93,9 @@ def mount_problems(config: Config) -> Iterator[tuple[str, str]]:
                            "form; choose another law with camera.mount: fixed")
     if config.camera.stereo:
         yield "camera.stereo", "not with camera.mount: fixed (a fixed stereo pair is not supported)"
+    if config.cell.camera_body is not None:
+        yield "cell.camera_body", ("is the camera's housing on the flange; a fixed camera is not there: give "
+                                   "what the flange carries (the marker's plate) as cell.tool")
     yield from _goal_problems(config)
     yield from _part_problems(config)
 

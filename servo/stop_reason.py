@@ -47,6 +47,7 @@ class StopCode(StrEnum):
     PROTECTIVE_STOP = "protective-stop"
     CONTROL_SCRIPT_NOT_RUNNING = "control-script-not-running"
     SAFETY_SINGULARITY_HALT = "safety:singularity-halt"
+    SAFETY_COLLISION_AHEAD = "safety:collision-ahead"  # the message names the pair and its distance
     SAFETY_CANNOT_BRAKE = "safety:cannot-brake"
     SAFETY_ROBOT_NOT_READY = "safety:robot-not-ready"
     SAFETY_CLOCK_ERROR = "safety:clock-error"
@@ -80,6 +81,7 @@ _OUTCOME: dict[StopCode, Outcome] = {
 # without a code here fails at import (below), never turns a fault into a hold
 _SAFETY_CODES: dict[SafetyStatus, StopCode] = {
     SafetyStatus.SINGULARITY_HALT: StopCode.SAFETY_SINGULARITY_HALT,
+    SafetyStatus.COLLISION_AHEAD: StopCode.SAFETY_COLLISION_AHEAD,
     SafetyStatus.CANNOT_BRAKE: StopCode.SAFETY_CANNOT_BRAKE,
     SafetyStatus.ROBOT_NOT_READY: StopCode.SAFETY_ROBOT_NOT_READY,
     SafetyStatus.CLOCK_ERROR: StopCode.SAFETY_CLOCK_ERROR,
@@ -106,6 +108,7 @@ class StopReason:
     code: StopCode
     message: str = ""  # one line for the operator
     detail: str | None = None  # HARDWARE: the error's own reason; EXCEPTION: the exception type
+    pair: tuple[str, str] | None = None  # SAFETY_COLLISION_AHEAD: the two shapes (`camera`, `table`)
 
     @property
     def outcome(self) -> Outcome:
@@ -126,8 +129,9 @@ class StopReason:
         return f"{self.label}: {self.message}" if self.message else self.label
 
     @classmethod
-    def from_safety(cls, status: SafetyStatus, message: str = "") -> StopReason:
-        return cls(_SAFETY_CODES[status], message)
+    def from_safety(cls, status: SafetyStatus, message: str = "", pair: tuple[str, str] | None = None,
+                    ) -> StopReason:
+        return cls(_SAFETY_CODES[status], message, pair=pair)
 
     @classmethod
     def from_error(cls, exc: BaseException) -> StopReason:

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.drivers.frame_slot import NewestFrame
 from vservo.drivers.interfaces import Frame
 from vservo.servo.camera import PinholeCamera
+from vservo.servo.collision.shapes import CellShapes
 from vservo.servo.errors import HardwareError, InputError, VservoError
 from vservo.servo.kinematics import URModel
 from vservo.servo.se3 import inv, make_pose
@@ -89,8 +90,9 @@ class SettableJoints:
 
 class SimCamera:
     """Rendered camera. `X_EC`: camera pose on the flange; `X_BT`: tag pose in the base; `board`: several
-    markers in the target frame T instead of the one tag. A fixed camera (eye-to-hand): `X_BC` its pose
-    in the base, the tag (or board) on the flange at `X_EM`, and `X_BT` the pose of the part's tag
+    markers in the target frame T instead of the one tag; `cell`: the obstacles, tool and camera housing
+    the safety filter avoids, drawn (servo/collision/shapes.py). A fixed camera (eye-to-hand): `X_BC` its
+    pose in the base, the tag (or board) on the flange at `X_EM`, and `X_BT` the pose of the part's tag
     `part_tag_id` when there is one."""
 
     def __init__(
@@ -114,6 +116,7 @@ class SimCamera:
         X_BC: ArrayLike | None = None,
         X_EM: ArrayLike | None = None,
         part_tag_id: int | None = None,
+        cell: CellShapes | None = None,
     ) -> None:
         if timing not in ("on-demand", "free-running"):
             raise InputError(f"sim camera: timing must be on-demand or free-running, got {timing!r}")
@@ -149,7 +152,7 @@ class SimCamera:
         self._model = ur5e_mjcf.load_model(
             ur5e_mjcf.Scene(self.X_EC, self.X_BT, self.tag_id, self.tag_size_m, tag_family, fovy_deg,
                             int(width), int(height), arm, board=board, X_BC=self.X_BC, X_EM=self.X_EM,
-                            part_tag_id=part_tag_id)
+                            part_tag_id=part_tag_id, cell=cell)
         )
         self._data = mujoco.MjData(self._model)
         self._marker_ids = [tag_id for tag_id, *_ in ur5e_mjcf.marker_layout(ur5e_mjcf.Scene(

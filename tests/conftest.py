@@ -27,6 +27,8 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.111        tests/test_plots.py (a converged run with a TCP offset, plotted)
   127.0.0.112        tests/test_journal_logging.py (a sim run under journald)
   127.0.0.113        tests/test_live_view.py (a viewer joining a live run late)
+  127.0.0.120        tests/test_collision_faults.py (the fault suite's collision cases)
+  127.0.0.121        tests/test_check_and_config.py (vservo check of a start inside the clearance)
   127.0.0.130–.136   tests/test_eye_to_hand_sim.py (one per law on the fixed-camera cell; then ibvs-mean on
                      .130, the board on .131)
   127.0.0.137        tests/test_calib_fixed_sim.py (capture and hand-eye of the fixed camera)

@@ -53,7 +53,7 @@ def _converges(law: str, overrides: list[str]) -> None:
     dist_m, angle_rad = marker_error(config, np.asarray(summary.final_q))
     start_m, start_rad = marker_error(config, sim_initial_q(config, config.sim))
     print(f"{law}: marker {1e3 * dist_m:.2f} mm, {np.rad2deg(angle_rad):.3f}° from the goal")
-    # 0.3 px RMS at 0.45 m with f = 416 px is ~0.3 mm; a tilt of the frontal 8 cm marker moves its corners
+    # 0.3 px RMS at 0.35 m with f = 416 px is ~0.25 mm; a tilt of the frontal 8 cm marker moves its corners
     # by only f (s/2)²/Z² = 3.3 px/rad, so the partitioned scheme, which leaves the tilt to its slow IBVS
     # part, may stop with a tilt of a degree or two under 0.3 px; the others reach 0.2° (measured)
     assert dist_m < 0.002 and np.rad2deg(angle_rad) < (3.0 if law == "partitioned" else 0.5)
@@ -88,7 +88,7 @@ def test_relative_task_cancels_the_camera_pose_error():
     absolute = miss(task_config("absolute", "127.0.0.138", 5.0, 2.0), "absolute")
     assert absolute.converged, absolute
     assert 1.8 < absolute.error_deg < 2.2, absolute  # the rotation error of X_BC, carried over whole
-    # at least 0.45 m · 2° − 5 mm at the marker, less 0.09 m · 2° at the flange 9 cm from it: 7.6 mm
+    # the marker 0.35 m from the camera: about 0.35 m · 2° ± 5 mm there, and the flange 16 cm from it
     assert absolute.error_mm > 7.0, absolute
 
 

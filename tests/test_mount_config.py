@@ -25,9 +25,9 @@ def test_shipped_fixed_cell_loads_with_its_camera_and_marker():
     config = load_config(FIXED)
     assert config.camera.mount == "fixed"
     settings = pipeline_settings(config)
-    np.testing.assert_allclose(settings.X_BC[:3, 3], [-0.385, -0.22, 0.50])
+    np.testing.assert_allclose(settings.X_BC[:3, 3], [-0.385, -0.22, 0.70])
     # the target seen is the tool's marker, at the goal X_CM*: X_TD is the camera in the desired marker
-    np.testing.assert_allclose(inv(settings.X_TD)[:3, 3], [0.065, -0.02, 0.45], atol=1e-12)
+    np.testing.assert_allclose(inv(settings.X_TD)[:3, 3], [0.065, -0.02, 0.35], atol=1e-12)
     assert settings.part_tag_id is None and settings.X_PM is None
 
 
@@ -49,6 +49,8 @@ def test_the_eye_in_hand_cell_is_unchanged():
      "goal.camera_in_target: is the eye-in-hand goal"),
     (["target.part_tag_id=3"], "target.part_tag_id: is read only with goal.tool_in_part"),
     (["camera.stereo=true"], "camera.stereo: not with camera.mount: fixed"),
+    (["cell.camera_body={capsule: {a_m: [-0.03, 0.05, 0.005], b_m: [0.03, 0.05, 0.005], radius_m: 0.018}}"],
+     "cell.camera_body: is the camera's housing on the flange; a fixed camera is not there"),
     (["camera.mount=hand"], "camera.camera_in_base: is read only with camera.mount: fixed"),
 ])
 def test_fixed_camera_mistakes_are_refused_at_load(overrides, expected):

@@ -57,18 +57,22 @@ def recorded_config_message(config: Config) -> dict:
 
 
 def write_scene(recorder: Recorder, config: Config, arm: URModel) -> None:
-    """The connected cell's fixed frames and URDF (Recorder.write_scene): `arm` carries the controller's
-    TCP offset."""
+    """The connected cell's fixed frames, URDF and collision model (Recorder.write_scene): `arm` carries
+    the controller's TCP offset."""
+    from vservo.servo.collision.model import collision_model
+
     tag_id = None if config.target.board is not None else config.target.tag_id
+    collision = collision_model(arm.name, config.cell, config.limits.clearance_m)
     if config.camera.mount == "fixed":  # the camera on its stand, the goal where the marker should be
         from vservo.daemon.mount_config import desired_marker_in_camera, fixed_poses
 
         X_CM = desired_marker_in_camera(config)
         recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
-                             None if X_CM is None else np.linalg.inv(X_CM), X_BC=fixed_poses(config)[0])
+                             None if X_CM is None else np.linalg.inv(X_CM), X_BC=fixed_poses(config)[0],
+                             collision=collision)
         return
     recorder.write_scene(arm, config.camera.camera_in_flange.matrix(), tag_id,
-                         config.goal.camera_in_target.matrix())
+                         config.goal.camera_in_target.matrix(), collision=collision)
 
 
 def calibration_message(config: Config, X_EP: np.ndarray | None = None) -> dict:
