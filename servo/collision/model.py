@@ -35,9 +35,9 @@ from vservo.servo.collision.shapes import BoxShape, CapsuleShape, CellShapes, Pl
 from vservo.servo.kinematics.ur import URModel
 
 Array = NDArray[np.float64]
-Frames = tuple[Array, Array, Array]  # CollisionModel.frames
+Frames = tuple[Array, Array]  # CollisionModel.frames
 _EYE6 = np.eye(6)
-_BASE_FRAME = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # frame 7: R = I, o = 0
+_BASE_FRAME = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]  # frame 7, [R | o]: R = I, o = 0
 Index = NDArray[np.intp]  # indices of pairs or shapes
 SAMPLES = 512  # configurations that decide which arm pairs cannot change or always touch
 # link pairs Universal Robots' own MoveIt configuration never checks (ur_moveit_config
@@ -132,6 +132,14 @@ _GEN = np.zeros((3, 3, 3))
 for _a, _k, _b, _sign in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (0, 2, 1, -1.0), (2, 1, 0, -1.0),
                           (1, 0, 2, -1.0)):
     _GEN[_k, _a, _b] = _sign
+_GEN9 = _GEN.reshape(3, 9)  # c @ _GEN9 is [c]_× flattened: one matmul for a stack of points
+_ONES3 = np.ones(3)  # (x * y) @ _ONES3: the rows' dot products (a matmul: cheaper than einsum or sum)
+
+
+@lru_cache(maxsize=8)
+def _blocks(k: int) -> Array:
+    """(3k, k): x @ it sums each three consecutive numbers of the rows of x."""
+    return np.repeat(np.eye(k), 3, axis=0)
 
 
 @dataclass(slots=True)
@@ -207,7 +215,8 @@ class CollisionModel:
         # then the bounding spheres' centres in shape order (a box's is its centre, a plane's its point)
         self._link = np.array([ext(sh.link) for sh in shapes], dtype=int)  # rows of link_jacobians
         centre = [0.5 * (sh.a + sh.b) if sh.kind == "capsule" else sh.a for sh in shapes]
-        self._pt_loc = np.concatenate([self._cap_loc.reshape(-1, 3), np.array(centre, float).reshape(-1, 3)])
+        loc = np.concatenate([self._cap_loc.reshape(-1, 3), np.array(centre, float).reshape(-1, 3)])
+        self._pt_loc = np.concatenate([loc, np.ones((len(loc), 1))], axis=1)  # homogeneous: [R | o] @ it
         self._pt_link = np.concatenate([np.repeat(self._cap_link, 2), self._link])
         self._box_sph = np.array(tables["box"], dtype=int)
         kinds = [_KINDS[(shapes[i].kind, shapes[j].kind)] for i, j in ordered]
@@ -222,9 +231,10 @@ class CollisionModel:
         self._pair_pl_p = self._pl_p[plane_of] if len(planes) else np.zeros((len(ordered), 3))
         self._pair_pl_n = self._pl_n[plane_of] if len(planes) else np.zeros((len(ordered), 3))
         self._r_A = self._sph_r[self._A]
+        self._AB = np.concatenate([self._A, self._B])  # the pairs' shapes: A's, then B's
         self._r_AB = self._r_A + self._sph_r[self._B]
         self._any_plane = bool(self._plane_pair.any())
-        self._link_AB = np.concatenate([self._link[self._A], self._link[self._B]])
+        self._link_AB = np.stack([self._link[self._A], self._link[self._B]])  # (2, P)
         self._radii = np.array([shapes[i].radius + shapes[j].radius for i, j in ordered])
 
     def _sampled_pairs(self, candidates: list[tuple[int, int]]) -> list[tuple[int, int]]:
@@ -244,60 +254,64 @@ class CollisionModel:
 
     # ------------------------------------------------------------------ geometry
     def frames(self, q: Array) -> Frames:
-        """(R_Bi, o_Bi) of the DH frames 0..6 at q and the base frame again as frame 7 (for obstacles),
-        and the joints' columns (o_{j−1} × z_{j−1}, z_{j−1}) of the links' twist Jacobians (6, 6)."""
+        """[R_Bi | o_Bi] (8, 3, 4) of the DH frames 0..6 at q and the base frame again as frame 7 (for
+        obstacles), and the joints' columns (o_{j−1} × z_{j−1}, z_{j−1}) of the links' twist Jacobians
+        (6, 6)."""
         chain = self.arm._chain(q)
         flat: list[float] = []
-        for (r0, r1, r2), o in chain:
-            flat += (*r0, *r1, *r2, *o)
+        for (r0, r1, r2), (o0, o1, o2) in chain:  # [R | o] by rows
+            flat += (*r0, o0, *r1, o1, *r2, o2)
         cols: list[float] = []
         for (r0, r1, r2), (o0, o1, o2) in chain[:6]:  # on Python floats: cheaper than numpy on six
             z0, z1, z2 = r0[2], r1[2], r2[2]
             cols += (o1 * z2 - o2 * z1, o2 * z0 - o0 * z2, o0 * z1 - o1 * z0, z0, z1, z2)
-        X = np.fromiter(flat + _BASE_FRAME, float, 96).reshape(8, 12)
-        return X[:, :9].reshape(8, 3, 3), X[:, 9:], np.fromiter(cols, float, 36).reshape(6, 6)
+        X = np.fromiter(flat + _BASE_FRAME, float, 96).reshape(8, 3, 4)
+        return X, np.fromiter(cols, float, 36).reshape(6, 6)
 
     def geometry(self, frames: Frames) -> Geometry:
         """Every shape in B: capsule ends, box centres and axes, and the bounding spheres' centres."""
-        R, o, _ = frames
-        pts = np.einsum("nij,nj->ni", R[self._pt_link], self._pt_loc) + o[self._pt_link]
+        Ro = frames[0]
+        pts = np.einsum("nij,nj->ni", Ro.take(self._pt_link, 0), self._pt_loc)
         n = 2 * len(self._cap_link)
         spheres = pts[n:]
-        return Geometry(pts[:n].reshape(-1, 2, 3), spheres[self._box_sph], R[self._box_link] @ self._box_R,
-                        spheres)
+        return Geometry(pts[:n].reshape(-1, 2, 3), spheres.take(self._box_sph, 0),
+                        Ro.take(self._box_link, 0)[:, :, :3] @ self._box_R, spheres)
 
     def lower_bounds(self, g: Geometry) -> Array:
         """A lower bound of every pair's distance from the bounding spheres (exact against a plane)."""
-        cA = g.spheres[self._A]
-        gap = cA - g.spheres[self._B]
-        lb = np.sqrt(np.einsum("pi,pi->p", gap, gap)) - self._r_AB
+        Y = g.spheres.take(self._AB, 0)
+        gap = Y[:len(self.pairs)] - Y[len(self.pairs):]
+        return self._lower(gap, np.sqrt((gap * gap) @ _ONES3))
+
+    def _lower(self, gap: Array, length: Array) -> Array:
+        """lower_bounds from the pairs' sphere centres' differences c_A − c_B (a plane's: its point) and
+        their lengths."""
+        lb = length - self._r_AB
         if self._any_plane:
-            above = np.einsum("pi,pi->p", cA - self._pair_pl_p, self._pair_pl_n) - self._r_A
-            lb = np.where(self._plane_pair, above, lb)
+            return np.where(self._plane_pair, (gap * self._pair_pl_n) @ _ONES3 - self._r_A, lb)
         return lb
+
+    def screen(self, g: Geometry, J: Array, U: Array) -> tuple[Array, Array]:
+        """(lower_bounds(g), reach(J, U)) in one pass over the pairs: the shapes' sphere centres and
+        centre velocities side by side, taken to the pairs at once."""
+        return self._reach(J, U, g.spheres)
 
     def link_jacobians(self, frames: Frames, J_pinv: Array | None = None) -> Array:
         """L (8, 6, 6): link i's twist (v_i, ω_i) is L[i] @ q̇ (J_pinv None: L[i] = S_i of the module's
         docstring) or L[i] @ V for the TCP twist V (L[i] = S_i J⁺). Rows 0 (the base) and 7 (the cell's
         frame) are zero: they do not move."""
-        cols = frames[2]  # joint j's column of every S_i, (6, 6)
+        cols = frames[1]  # joint j's column of every S_i, (6, 6)
         rows = J_pinv if J_pinv is not None else _EYE6
         L = np.zeros((8, 6, 6))
         L[1:7] = np.cumsum(cols[:, :, None] * rows[:, None, :], axis=0)
         return L
 
-    @staticmethod
-    def point_jacobians(L: Array, c: Array, link: Array) -> Array:
-        """(N, 3, 6): point c[k] (in B) fixed on link[k] moves at P[k] @ u (u as L's): S^v − [c]_× S^ω."""
-        Ls = L[link]
-        return Ls[:, :3] - np.einsum("nk,kab->nab", c, _GEN) @ Ls[:, 3:]
-
     def sphere_jacobians(self, g: Geometry, L: Array) -> Array:
         """(S, 6, 6): a shape's bounding-sphere centre moves at (J[s] @ u)[:3] and turns at
         (J[s] @ u)[3:] (u as L's), so no point of it moves faster than the first's norm plus the
         second's times the radius."""
-        J = L[self._link]
-        J[:, :3] -= np.einsum("nk,kab->nab", g.spheres, _GEN) @ J[:, 3:]
+        J = L.take(self._link, 0)
+        J[:, :3] -= (g.spheres @ _GEN9).reshape(-1, 3, 3) @ J[:, 3:]
         return J
 
     def reach(self, J: Array, u: Array) -> Array:
@@ -305,15 +319,29 @@ class CollisionModel:
         sphere Jacobians J take them) can close it (m/s): the relative speed of the two spheres' centres
         plus each one's turn times its radius (a convex function of u: it bounds every rate between
         those given too)."""
-        vw = J @ np.atleast_2d(u).T  # (S, 6, T)
-        dv = vw[self._A, :3] - vw[self._B, :3]
-        w = vw[:, 3:]
-        spin = np.sqrt(np.einsum("sit,sit->st", w, w)) * self._sph_r[:, None]
-        fastest = np.sqrt(np.einsum("pit,pit->pt", dv, dv)) + spin[self._A] + spin[self._B]
+        return self._reach(J, u, None)[1]
+
+    def _reach(self, J: Array, u: Array, centres: Array | None) -> tuple[Array, Array]:
+        """reach(J, u), with lower_bounds of the spheres' `centres` when given (else an empty array)."""
+        U = np.atleast_2d(u)
+        T, P = len(U), len(self.pairs)
+        vw = U @ J.transpose(0, 2, 1)  # (S, T, 6): each sphere's (v, ω) under each twist
+        w = vw[:, :, 3:]
+        spin = np.sqrt((w * w) @ _ONES3) * self._sph_r[:, None]  # (S, T)
+        # per shape [centre,] v_1 .. v_T, each three numbers: the pairs' differences at once, and their
+        # lengths by one matmul with the block sums _blocks(k)
+        v = vw[:, :, :3] if centres is None else np.concatenate([centres[:, None, :], vw[:, :, :3]], axis=1)
+        X = v.reshape(len(v), -1)
+        Y = X.take(self._AB, 0)
+        diff = Y[:P] - Y[P:]
+        length = np.sqrt((diff * diff) @ _blocks(X.shape[1] // 3))
+        Z = spin.take(self._AB, 0)
+        c = 0 if centres is None else 1
+        fastest = length[:, c:] + Z[:P] + Z[P:]
         out = fastest[:, 0]
-        for t in range(1, fastest.shape[1]):  # np.maximum pairwise: a fraction of max(axis=1)'s cost here
+        for t in range(1, T):  # np.maximum pairwise: a fraction of max(axis=1)'s cost here
             out = np.maximum(out, fastest[:, t])
-        return out
+        return (self._lower(diff[:, :3], length[:, 0]) if centres is not None else np.empty(0)), out
 
     def distances(self, q: Array, frames: Frames | None = None, g: Geometry | None = None,
                   which: Index | None = None) -> Distances:
@@ -322,6 +350,14 @@ class CollisionModel:
         g = g if g is not None else self.geometry(frames)
         idx = np.arange(len(self.pairs)) if which is None else np.asarray(which, dtype=int)
         cuts = np.searchsorted(idx, self._group_starts).tolist()
+        E = g.ends.reshape(-1, 3)  # capsule c's ends are rows 2c, 2c + 1
+
+        def ends(row: Index) -> tuple[Array, Array]:
+            return E.take(2 * row, 0), E.take(2 * row + 1, 0)
+
+        def box(row: Index) -> tuple[Array, Array, Array]:
+            return g.centres.take(row, 0), g.axes.take(row, 0), self._box_h.take(row, 0)
+
         parts = []
         for key, lo, hi in zip(_GROUPS, cuts[:-1], cuts[1:], strict=True):
             if lo == hi:
@@ -329,27 +365,22 @@ class CollisionModel:
             k = idx[lo:hi]
             ra, rb = self._row_A[k], self._row_B[k]
             if key == "cc":
-                e, f = g.ends[ra], g.ends[rb]
-                r, a, b = dist.segment_segment(e[:, 0], e[:, 1], f[:, 0], f[:, 1])
+                r, a, b = dist.segment_segment(*ends(ra), *ends(rb))
             elif key == "cp":
-                e, normal = g.ends[ra], self._pl_n[rb]
-                r, a, b = dist.segment_plane(e[:, 0], e[:, 1], self._pl_p[rb], normal)
+                normal = self._pl_n.take(rb, 0)
+                r, a, b = dist.segment_plane(*ends(ra), self._pl_p.take(rb, 0), normal)
             elif key == "cb":
-                e = g.ends[ra]
-                r, a, b = dist.segment_box(e[:, 0], e[:, 1], g.centres[rb], g.axes[rb], self._box_h[rb])
+                r, a, b = dist.segment_box(*ends(ra), *box(rb))
             elif key == "bp":
-                normal = self._pl_n[rb]
-                r, a, b = dist.box_plane(g.centres[ra], g.axes[ra], self._box_h[ra], self._pl_p[rb], normal)
+                normal = self._pl_n.take(rb, 0)
+                r, a, b = dist.box_plane(*box(ra), self._pl_p.take(rb, 0), normal)
             else:
-                r, a, b = dist.box_box(g.centres[ra], g.axes[ra], self._box_h[ra], g.centres[rb], g.axes[rb],
-                                       self._box_h[rb])
+                r, a, b = dist.box_box(*box(ra), *box(rb))
             if key in ("cp", "bp"):  # a plane's normal points to the free side: from the plane to A
                 n = -normal
-            else:
-                gap = b - a
-                length = np.sqrt(np.einsum("pi,pi->p", gap, gap))
-                ok = length > 1e-12
-                n = gap * (ok / np.where(ok, length, 1.0))[:, None]
+            else:  # r is |b − a|
+                ok = r > 1e-12
+                n = (b - a) * (ok / np.where(ok, r, 1.0))[:, None]
             parts.append((r, a, b, n))
         if len(parts) == 1:
             (d, cA, cB, n), = parts
@@ -357,14 +388,17 @@ class CollisionModel:
             d, cA, cB, n = (np.concatenate(x) for x in zip(*parts, strict=True))
         else:
             d, cA, cB, n = np.empty(0), np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
-        return Distances(d - self._radii[idx], cA, cB, n, tuple(self.names[k] for k in idx.tolist()), idx)
+        names = self.names
+        return Distances(d - self._radii[idx], cA, cB, n, tuple([names[k] for k in idx.tolist()]), idx)
 
     def rates(self, D: Distances, L: Array) -> Array:
         """(P, 6): ḋ = rates @ u for the pairs of D, u as the link Jacobians L take it (link_jacobians)."""
-        n = len(D.index)
-        links = self._link_AB.reshape(2, -1)[:, D.index].ravel()
-        P = self.point_jacobians(L, np.concatenate([D.c_A, D.c_B]), links)
-        return np.einsum("pi,pij->pj", D.n, P[n:] - P[:n])
+        # ḋ = n·(ċ_B − ċ_A) = n·(Δv + Δω × c_B) + n·(ω_A × (c_B − c_A)), and the last term is zero
+        # (c_B − c_A is along n): the point Jacobian at c_B of B's twist relative to A's, L_B − L_A
+        links = self._link_AB.take(D.index, 1)
+        dL = L.take(links[1], 0) - L.take(links[0], 0)
+        P = dL[:, :3] - (D.c_B @ _GEN9).reshape(-1, 3, 3) @ dL[:, 3:]
+        return np.einsum("pi,pij->pj", D.n, P)
 
     def describe(self) -> list[str]:
         """One line per shape and a summary of the pairs (for `vservo config show`)."""

@@ -34,6 +34,11 @@ _TOL_M = 1e-9
 MARGIN_M = 1e-3  # pairs this much beyond any twist's reach are still measured (rounding of the bounds)
 
 
+def _nonzero(mask: NDArray[np.bool_]) -> Index:
+    """np.flatnonzero of a 1-D mask, without its ravel (a fifth of its cost on a few dozen rows)."""
+    return mask.nonzero()[0]
+
+
 @dataclass(slots=True)
 class CollisionRows:
     """The pairs near enough to matter at this state: their distances, and ḋ = A @ V for the commanded
@@ -90,11 +95,12 @@ def rows(model: CollisionModel, q: Array, J_pinv: Array, twists: tuple[Array, ..
     frames = model.frames(q)
     g = model.geometry(frames)
     L = model.link_jacobians(frames, J_pinv)
-    lower, spheres = model.lower_bounds(g), model.sphere_jacobians(g, L)
-    reach = model.reach(spheres, np.array(twists)) * tau
+    spheres = model.sphere_jacobians(g, L)
+    lower, reach = model.screen(g, spheres, np.array(twists))
+    reach *= tau
     c = model.clearance_m
     near = lower - c < np.maximum(reach, HALT_FRACTION * c) + MARGIN_M
-    which, far = np.flatnonzero(near), np.flatnonzero(~near)
+    which, far = _nonzero(near), _nonzero(~near)
     D = model.distances(q, frames, g, which)
     A = model.rates(D, L)
     return CollisionRows(D, A, D.d - c, c, model, q, L, frames, g, lower, spheres, far)
@@ -104,11 +110,11 @@ def halt(r: CollisionRows, V: Array) -> int | None:
     """The pair that stops motion V: touching (any motion), or closed by V within the halt band."""
     if not V.any():
         return None
-    touching = np.flatnonzero(r.D.d <= 0.0)
+    touching = _nonzero(r.D.d <= 0.0)
     if touching.size:
         return int(touching[np.argmin(r.D.d[touching])])
     rate = r.closing(V)
-    near = np.flatnonzero((r.gap < HALT_FRACTION * r.clearance) & (rate < -CLOSING_M_S))
+    near = _nonzero((r.gap < HALT_FRACTION * r.clearance) & (rate < -CLOSING_M_S))
     return int(near[np.argmin(r.gap[near])]) if near.size else None
 
 
@@ -122,7 +128,7 @@ def project(r: CollisionRows, V: Array, tau: float) -> tuple[Array, int | None]:
     first, one pass), and the pair that acted most (None when none did)."""
     b = allowed(r, tau)
     excess = -b - r.closing(V)  # > 0: closes faster than allowed
-    order = np.flatnonzero(excess > 0.0)
+    order = _nonzero(excess > 0.0)
     if not order.size:
         return V, None
     order = order[np.argsort(-excess[order])]
@@ -149,5 +155,5 @@ def uniform_scale(r: CollisionRows, V: Array, tau: float) -> float:
 def violation(r: CollisionRows, V: Array, tick: float) -> int | None:
     """The pair V brings inside the clearance within one tick (the output the arm cannot brake in time)."""
     rate = r.closing(V)
-    bad = np.flatnonzero((r.D.d + rate * tick < r.clearance - _TOL_M) & (rate < -CLOSING_M_S))
+    bad = _nonzero((r.D.d + rate * tick < r.clearance - _TOL_M) & (rate < -CLOSING_M_S))
     return int(bad[np.argmin(r.gap[bad])]) if bad.size else None
