@@ -13,11 +13,17 @@ is a convex piecewise quadratic, minimised exactly piece by piece.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 _EPS = 1e-18  # squared length below which a segment is a point (m²)
+# up to this many pairs the segment kernels run on Python floats, row by row (the same operations in the
+# same order): numpy's fixed cost of each of their thirty-odd calls is more than the arithmetic
+SMALL = 8
 
 # the twelve edges of the box [-1, 1]³: (start corner, end corner) as sign patterns
 _CORNERS = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
@@ -33,6 +39,8 @@ def segment_segment(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, 
     """(distance, c1, c2) of the segments p1q1 and p2q2: s on segment 1's line nearest to line 2 clamped
     to [0, 1], then t for that s clamped, then s again for that t (Ericson sec. 5.1.9 without branches:
     the last step changes s only where t was clamped). A segment of zero length is a point."""
+    if len(p1) <= SMALL:
+        return _rows(_segment_segment, p1, q1, p2, q2)
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     S = np.stack([d1, d2, r])
     G = np.einsum("ani,bni->abn", S, S)  # every dot product at once
@@ -113,6 +121,8 @@ def box_box(c1: Array, R1: Array, h1: Array, c2: Array, R2: Array, h2: Array) ->
 def segment_plane(p: Array, q: Array, point: Array, normal: Array) -> tuple[Array, Array, Array]:
     """(signed distance, point of the segment, its foot on the plane) of segments to planes (unit
     normals, the free side along them): the nearer end (the midpoint when both are as near)."""
+    if len(p) <= SMALL:
+        return _rows(_segment_plane, p, q, point, normal)
     dp, dq = ((p - point) * normal).sum(1), ((q - point) * normal).sum(1)
     near = np.where((dp < dq)[:, None], p, np.where((dq < dp)[:, None], q, 0.5 * (p + q)))
     dist = np.minimum(dp, dq)
@@ -129,3 +139,50 @@ def box_plane(center: Array, R: Array, half: Array, point: Array, normal: Array,
     dist = heights[rows, low]
     near = corners[rows, low]
     return dist, near, near - dist[:, None] * normal
+
+
+Vec = tuple[float, float, float]
+Row = tuple[float, Vec, Vec]
+
+
+def _rows(kernel: Callable[..., Row], *args: Array) -> tuple[Array, Array, Array]:
+    """A row kernel (on Python floats) over stacked (N, 3) arguments, stacked as the vectorised ones."""
+    out = [kernel(*row) for row in zip(*(a.tolist() for a in args), strict=True)]
+    if not out:
+        return np.empty(0), np.empty((0, 3)), np.empty((0, 3))
+    d, c1, c2 = zip(*out, strict=True)
+    return np.array(d), np.array(c1), np.array(c2)
+
+
+def _clamp(x: float) -> float:
+    return min(max(x, 0.0), 1.0)
+
+
+def _segment_segment(p1: list[float], q1: list[float], p2: list[float], q2: list[float]) -> Row:
+    """segment_segment of one pair, on floats."""
+    (x1, y1, z1), (x2, y2, z2) = p1, p2
+    d1 = (q1[0] - x1, q1[1] - y1, q1[2] - z1)
+    d2 = (q2[0] - x2, q2[1] - y2, q2[2] - z2)
+    r = (x1 - x2, y1 - y2, z1 - z2)
+    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+    c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
+    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
+    s = _clamp((b * f - c * e) / max(a * e - b * b, _EPS))
+    t = _clamp((b * s + f) / max(e, _EPS))
+    s = _clamp((b * t - c) / max(a, _EPS))
+    c1 = (x1 + s * d1[0], y1 + s * d1[1], z1 + s * d1[2])
+    c2 = (x2 + t * d2[0], y2 + t * d2[1], z2 + t * d2[2])
+    g = (c1[0] - c2[0], c1[1] - c2[1], c1[2] - c2[2])
+    return math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]), c1, c2
+
+
+def _segment_plane(p: list[float], q: list[float], point: list[float], normal: list[float]) -> Row:
+    """segment_plane of one pair, on floats."""
+    n0, n1, n2 = normal
+    dp = (p[0] - point[0]) * n0 + (p[1] - point[1]) * n1 + (p[2] - point[2]) * n2
+    dq = (q[0] - point[0]) * n0 + (q[1] - point[1]) * n1 + (q[2] - point[2]) * n2
+    near = p if dp < dq else q if dq < dp else [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
+    dist = min(dp, dq)
+    return dist, (near[0], near[1], near[2]), (near[0] - dist * n0, near[1] - dist * n1, near[2] - dist * n2)
