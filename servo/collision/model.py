@@ -133,6 +133,8 @@ for _a, _k, _b, _sign in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (0, 2,
                           (1, 0, 2, -1.0)):
     _GEN[_k, _a, _b] = _sign
 _GEN9 = _GEN.reshape(3, 9)  # c @ _GEN9 is [c]_× flattened: one matmul for a stack of points
+# link i (1..6) moves with joints 0..i−1; links 0 (the base) and 7 (the cell's frame) with none
+_CHAIN = np.vstack([np.zeros(6), np.tril(np.ones((6, 6))), np.zeros(6)])
 _ONES3 = np.ones(3)  # (x * y) @ _ONES3: the rows' dot products (a matmul: cheaper than einsum or sum)
 
 
@@ -302,9 +304,7 @@ class CollisionModel:
         frame) are zero: they do not move."""
         cols = frames[1]  # joint j's column of every S_i, (6, 6)
         rows = J_pinv if J_pinv is not None else _EYE6
-        L = np.zeros((8, 6, 6))
-        L[1:7] = np.cumsum(cols[:, :, None] * rows[:, None, :], axis=0)
-        return L
+        return (_CHAIN @ (cols[:, :, None] * rows[:, None, :]).reshape(6, 36)).reshape(8, 6, 6)
 
     def sphere_jacobians(self, g: Geometry, L: Array) -> Array:
         """(S, 6, 6): a shape's bounding-sphere centre moves at (J[s] @ u)[:3] and turns at
