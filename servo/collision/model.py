@@ -230,7 +230,6 @@ class CollisionModel:
         self._B = np.array([p[1] for p in ordered], dtype=int)
         self._plane_pair = np.array([shapes[j].kind == "plane" for _, j in ordered], dtype=bool)
         plane_of = np.array([self._row[j] if shapes[j].kind == "plane" else 0 for _, j in ordered], dtype=int)
-        self._pair_pl_p = self._pl_p[plane_of] if len(planes) else np.zeros((len(ordered), 3))
         self._pair_pl_n = self._pl_n[plane_of] if len(planes) else np.zeros((len(ordered), 3))
         self._r_A = self._sph_r[self._A]
         self._AB = np.concatenate([self._A, self._B])  # the pairs' shapes: A's, then B's
@@ -279,23 +278,18 @@ class CollisionModel:
         return Geometry(pts[:n].reshape(-1, 2, 3), spheres.take(self._box_sph, 0),
                         Ro.take(self._box_link, 0)[:, :, :3] @ self._box_R, spheres)
 
-    def lower_bounds(self, g: Geometry) -> Array:
-        """A lower bound of every pair's distance from the bounding spheres (exact against a plane)."""
-        Y = g.spheres.take(self._AB, 0)
-        gap = Y[:len(self.pairs)] - Y[len(self.pairs):]
-        return self._lower(gap, np.sqrt((gap * gap) @ _ONES3))
-
     def _lower(self, gap: Array, length: Array) -> Array:
-        """lower_bounds from the pairs' sphere centres' differences c_A − c_B (a plane's: its point) and
-        their lengths."""
+        """A lower bound of every pair's distance from the bounding spheres (exact against a plane), from
+        the differences c_A − c_B of the pairs' sphere centres (a plane's: its point) and their lengths."""
         lb = length - self._r_AB
         if self._any_plane:
             return np.where(self._plane_pair, (gap * self._pair_pl_n) @ _ONES3 - self._r_A, lb)
         return lb
 
     def screen(self, g: Geometry, J: Array, U: Array) -> tuple[Array, Array]:
-        """(lower_bounds(g), reach(J, U)) in one pass over the pairs: the shapes' sphere centres and
-        centre velocities side by side, taken to the pairs at once."""
+        """(every pair's lower bound from the bounding spheres (exact against a plane), reach(J, U)) in one
+        pass over the pairs: the shapes' sphere centres and centre velocities side by side, taken to the
+        pairs at once."""
         return self._reach(J, U, g.spheres)
 
     def link_jacobians(self, frames: Frames, J_pinv: Array | None = None) -> Array:
@@ -322,7 +316,7 @@ class CollisionModel:
         return self._reach(J, u, None)[1]
 
     def _reach(self, J: Array, u: Array, centres: Array | None) -> tuple[Array, Array]:
-        """reach(J, u), with lower_bounds of the spheres' `centres` when given (else an empty array)."""
+        """reach(J, u), with the lower bounds of the spheres at `centres` when given (else empty)."""
         U = np.atleast_2d(u)
         T, P = len(U), len(self.pairs)
         vw = U @ J.transpose(0, 2, 1)  # (S, T, 6): each sphere's (v, ω) under each twist

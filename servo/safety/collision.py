@@ -35,7 +35,7 @@ MARGIN_M = 1e-3  # pairs this much beyond any twist's reach are still measured (
 
 
 def _nonzero(mask: NDArray[np.bool_]) -> Index:
-    """np.flatnonzero of a 1-D mask, without its ravel (a fifth of its cost on a few dozen rows)."""
+    """The indices where a 1-D mask is true (np.flatnonzero without its ravel and its checks)."""
     return mask.nonzero()[0]
 
 
