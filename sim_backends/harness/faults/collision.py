@@ -16,7 +16,6 @@ stay at or above the clearance, and the run must end in safety:collision-ahead n
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -31,6 +30,7 @@ from vservo.servo.errors import HardwareError
 from vservo.servo.kinematics import get_model
 from vservo.servo.se3 import inv
 from vservo.servo.stop_reason import StopCode
+from vservo.sim_backends.harness.faults.suite import EmulatorSampler
 from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 COLLISION_CASES = ("camera-to-table", "elbow-to-fixture", "wrist-to-base")
@@ -160,29 +160,17 @@ def case_config(config: Config, overrides: list[str], name: str) -> Config:
     return replace(case, cell=cell)
 
 
-class JointSampler:
-    """The emulator's joint angles every `period_s`, in a thread (host time, q)."""
+class JointSampler(EmulatorSampler):
+    """The emulator's joint angles (rad) every `period_s`, in a thread."""
+
+    name = "collision-sampler"
 
     def __init__(self, link: EmulatorLink, period_s: float = 0.004) -> None:
-        self.link, self.period_s = link, period_s
+        super().__init__(link, period_s)
         self.samples: list[np.ndarray] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="collision-sampler", daemon=True)
 
-    def __enter__(self) -> JointSampler:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
-            try:
-                self.samples.append(np.asarray(self.link.state()["q"], dtype=float))
-            except HardwareError:
-                continue
+    def sample(self, state: dict) -> None:
+        self.samples.append(np.asarray(state["q"], dtype=float))
 
 
 def mujoco_min_distance(config: Config, model: CollisionModel, qs: list[np.ndarray]) -> float:

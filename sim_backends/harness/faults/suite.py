@@ -25,6 +25,7 @@ import urllib.request
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -190,20 +191,18 @@ class _ServoRun:
         return not self.thread.is_alive() or self.sm.state not in (State.SERVOING, State.HOLDING)
 
 
-class SpeedProbe:
-    """Samples the emulator's joint speeds every `period_s` in a thread: (host time, max |qd|, braking
-    speed), the braking speed being max(|v|, |ω|) of the TCP twist J(q)·qd, since speedStop(a)
-    decelerates both at a (sim_backends/ur_emulator/motion.py ramp_twist)."""
+class EmulatorSampler:
+    """Reads the emulator's state every `period_s` in a thread of its own, handing each to `sample`; a
+    state the emulator cannot give (HardwareError) is skipped."""
 
-    def __init__(self, link: EmulatorLink, period_s: float = 0.004,
-                 speed: Callable[[dict], float] | None = None) -> None:
+    name = "emulator-sampler"
+
+    def __init__(self, link: EmulatorLink, period_s: float = 0.004) -> None:
         self.link, self.period_s = link, period_s
-        self.speed = speed or _braking_speed  # of one emulator state
-        self.samples: list[tuple[float, float, float]] = []
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fault-probe", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
 
-    def __enter__(self) -> SpeedProbe:
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 
@@ -217,8 +216,28 @@ class SpeedProbe:
                 s = self.link.state()
             except HardwareError:
                 continue
-            qd = np.asarray(s["qd"], dtype=float)
-            self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), self.speed(s)))
+            self.sample(s)
+
+    def sample(self, state: dict) -> None:
+        raise NotImplementedError
+
+
+class SpeedProbe(EmulatorSampler):
+    """Samples the emulator's joint speeds every `period_s` in a thread: (host time, max |qd|, braking
+    speed), the braking speed being max(|v|, |ω|) of the TCP twist J(q)·qd, since speedStop(a)
+    decelerates both at a (sim_backends/ur_emulator/motion.py ramp_twist)."""
+
+    name = "fault-probe"
+
+    def __init__(self, link: EmulatorLink, period_s: float = 0.004,
+                 speed: Callable[[dict], float] | None = None) -> None:
+        super().__init__(link, period_s)
+        self.speed = speed or _braking_speed  # of one emulator state
+        self.samples: list[tuple[float, float, float]] = []
+
+    def sample(self, state: dict) -> None:
+        qd = np.asarray(state["qd"], dtype=float)
+        self.samples.append((time.monotonic(), float(np.max(np.abs(qd))), self.speed(state)))
 
     def speed_before(self, t: float) -> float:
         before = [v for ts, _, v in self.samples if ts <= t]
