@@ -233,16 +233,17 @@ def collision_stages(timer: Timer, state: Callable, home: np.ndarray, V: np.ndar
         model = CollisionModel(ur5e.UR5E, shapes, limits.clearance_m)
         with_checks, without = SafetyFilter(limits, ur5e.jacobian, model), SafetyFilter(limits, ur5e.jacobian)
         rs = state(home)
-        ticks = iter(range(10**9))
 
-        def tick(f: SafetyFilter, rs=rs, twist=twist, ticks=ticks) -> object:
-            return f.apply(twist, rs, next(ticks) / 30.0)
+        def ticker(f: SafetyFilter, rs: RobotState = rs, twist: np.ndarray = twist) -> Callable[[], object]:
+            ticks = iter(range(10**9))
+            return lambda: f.apply(twist, rs, next(ticks) / 30.0)
 
-        plain = timer.time(f"{name}:without", lambda f=without: tick(f))
-        timed = timer.time(name, lambda f=with_checks: tick(f), pairs=len(model.pairs),
-                           obstacles=len(shapes.obstacles))
-        timed.extra["ratio_to_filter_without"] = round(timed.median_us / plain.median_us, 2)
-        timed.extra["filter_without_us"] = round(plain.median_us, 1)
+        timed = timer.time(name, ticker(with_checks), pairs=len(model.pairs), obstacles=len(shapes.obstacles))
+        # the ratio from the two filters timed call by call interleaved: a drift of the machine's speed
+        # during the run moves both
+        paired = Timer(ticker(without), timer.calls).time(name, ticker(with_checks))
+        timed.extra["ratio_to_filter_without"] = round(paired.ratio_to_numpy_ibvs, 2)
+        timed.extra["filter_without_us"] = round(paired.extra["ref_median_us"], 1)
         yield timed
 
 
