@@ -35,6 +35,9 @@ modules can run in parallel (pytest-xdist, or several helpers at once). Addresse
   127.0.0.138        tests/test_eye_to_hand_sim.py (the relative task, vservo check, the fault suite)
   127.0.0.139        tests/test_recording.py (an eye-to-hand run recorded and replayed)
 Pick a free address for a new module and add it here.
+
+Property tests (hypothesis) draw the same examples on every run and machine (profile `ci`, the default),
+so a verdict does not depend on the run; `pytest --hypothesis-profile explore` searches anew.
 """
 
 from __future__ import annotations
@@ -42,8 +45,13 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 
 import pytest
+from hypothesis import settings
 
 from vservo.sim_backends.ur_emulator.link import EmulatorProcess
+
+settings.register_profile("ci", derandomize=True, database=None)
+settings.register_profile("explore")
+settings.load_profile("ci")
 
 
 @pytest.fixture(scope="module")

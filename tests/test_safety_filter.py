@@ -263,7 +263,8 @@ def check_limits(limits: SafetyLimits, r, prev: np.ndarray, rs: RobotState, dt: 
     # let the arm leave (cond 1e14: 3 % of ‖q̇‖), so the allowance grows with cond(J)
     J = ur5e.jacobian(rs.q)
     qd = np.linalg.lstsq(J, V, rcond=None)[0]
-    solver_spread = np.linalg.cond(J) * np.finfo(float).eps * np.linalg.norm(qd)
+    speed = float(np.linalg.norm(qd))  # at rest no allowance (cond(J) may be inf at a singularity)
+    solver_spread = np.linalg.cond(J) * np.finfo(float).eps * speed if speed > 0.0 else 0.0
     assert np.all(np.abs(qd) <= limits.qd_cap * (1 + 1e-6) + 1e-9 + solver_spread)
     pred = rs.q + qd * limits.horizon_s
     spread = solver_spread * limits.horizon_s
