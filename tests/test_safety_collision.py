@@ -137,3 +137,45 @@ def test_random_twists_never_close_a_pair_faster_than_the_damper_allows():
         assert np.all(rate >= -allowed - 1e-5), (q, V)
         passed += 1
     assert passed > 100
+
+
+def _kernels() -> dict[str, object]:
+    """Every compiled kernel of the collision stage, by name."""
+    from numba.core.registry import CPUDispatcher
+
+    from vservo.servo.collision import distance, kernels
+    from vservo.servo.safety import collision as stage
+
+    return {f"{m.__name__}.{k}": v for m in (distance, kernels, stage) for k, v in vars(m).items()
+            if isinstance(v, CPUDispatcher)}
+
+
+def test_no_kernel_compiles_on_a_control_tick():
+    """Once the filter and its model are made, ticks of every kind (free motion, the damper acting, a
+    halt, a stop that cannot brake, a pair touching, odd inputs: an int horizon, a strided twist) use
+    the kernels as compiled: no new compilation, which would stall a tick for seconds."""
+    from vservo.servo.safety import SafetyFilter
+
+    z = wrist_3_above(Q_DOWN, 0.0)
+    limits = SafetyLimits(horizon_s=1)  # an int from a config file
+    filt = SafetyFilter(limits, ARM.jacobian, CollisionModel(ARM, table_at(z - 0.03), limits.clearance_m))
+    before = {name: len(k.signatures) for name, k in _kernels().items()}
+    # the model and the filter warmed those a tick calls (the inner ones compile into them)
+    assert all(before[f"vservo.servo.{m}"] for m in ("collision.kernels.place", "collision.kernels.screen",
+               "collision.kernels.pair_distances", "collision.kernels.rates", "safety.collision._halt",
+               "safety.collision._project", "safety.collision._violation")), before
+    twists = np.array([[0.05, 0.0, 0.0, 0.0, 0.0, 0.1], [0.0, 0.0, -0.25, 0.0, 0.0, 0.0],
+                       [0.0, 0.0, -0.05, 0.3, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    seen = set()
+    for k in range(120):
+        V = twists[k % 4] if k % 7 else np.repeat(twists[1], 2)[::2]  # every 7th: a strided view
+        result = filt.apply(V, state(Q_DOWN + 0.01 * np.sin(k) * np.ones(6)), k / 30.0)
+        seen.add(result.status)
+        if result.stop:
+            filt.reset()
+    touching = SafetyFilter(LIMITS, ARM.jacobian,
+                            CollisionModel(ARM, table_at(z + 0.001), LIMITS.clearance_m))
+    seen.add(touching.apply(twists[0], state(Q_DOWN), 0.0).status)
+    assert {SafetyStatus.COLLISION_SLOWDOWN, SafetyStatus.COLLISION_AHEAD} <= seen, seen
+    after = {name: len(k.signatures) for name, k in _kernels().items()}
+    assert after == before

@@ -3,7 +3,8 @@
 The same code on the same inputs gives the same bits only with the same library builds taking the same
 code paths: numpy's and OpenCV's SIMD dispatch (the CPU features they use, which the environment
 variables NPY_DISABLE_CPU_FEATURES and OPENCV_CPU_DISABLE can narrow), the BLAS and the kernel set it
-picked for the CPU (its core type, OPENBLAS_CORETYPE), and the C library's maths. A recording stores
+picked for the CPU (its core type, OPENBLAS_CORETYPE), the CPU numba compiles the collision kernels for
+(NUMBA_CPU_NAME narrows it), and the C library's maths. A recording stores
 this (the MCAP metadata record `vservo.environment`) so that replay knows whether a bit-for-bit
 comparison is a promise it can keep.
 """
@@ -43,6 +44,18 @@ def _blas() -> str:
     return "; ".join(libs) or "none"
 
 
+def _numba_cpu() -> str:
+    """numba's version and the CPU it compiles for here (NUMBA_CPU_NAME, else this host's)."""
+    import numba
+    from numba.core import config
+
+    if config.CPU_NAME:
+        return f"{numba.__version__} {config.CPU_NAME}"
+    import llvmlite.binding as llvm
+
+    return f"{numba.__version__} {llvm.get_host_cpu_name()}"
+
+
 @lru_cache(maxsize=1)
 def numeric_environment() -> dict[str, str]:
     """The environment of this process, as strings (MCAP metadata holds a string map)."""
@@ -64,6 +77,7 @@ def numeric_environment() -> dict[str, str]:
         "blas": _blas(),
         "opencv": cv2.__version__,
         "opencv_simd": _opencv_simd(cv2),
+        "numba": _numba_cpu(),
     }
 
 

@@ -29,7 +29,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from vservo.servo.collision import distance as dist
+from vservo.servo.collision import kernels
 from vservo.servo.collision.arm import CAPSULES, LINK_NAMES
 from vservo.servo.collision.shapes import BoxShape, CapsuleShape, CellShapes, PlaneShape
 from vservo.servo.kinematics.ur import URModel
@@ -127,21 +127,9 @@ class Distances:
         return f"{a} vs {b}, {self.d[k] * 1e3:.0f} mm"
 
 
-# [c]_× = Σ_k c_k _GEN[k] is the cross-product matrix ([c]_× x = c × x): _GEN[k, a, b] = ε_akb
-_GEN = np.zeros((3, 3, 3))
-for _a, _k, _b, _sign in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (0, 2, 1, -1.0), (2, 1, 0, -1.0),
-                          (1, 0, 2, -1.0)):
-    _GEN[_k, _a, _b] = _sign
-_GEN9 = _GEN.reshape(3, 9)  # c @ _GEN9 is [c]_× flattened: one matmul for a stack of points
-# link i (1..6) moves with joints 0..i−1; links 0 (the base) and 7 (the cell's frame) with none
-_CHAIN = np.vstack([np.zeros(6), np.tril(np.ones((6, 6))), np.zeros(6)])
-_ONES3 = np.ones(3)  # (x * y) @ _ONES3: the rows' dot products (a matmul: cheaper than einsum or sum)
-
-
-@lru_cache(maxsize=8)
-def _blocks(k: int) -> Array:
-    """(3k, k): x @ it sums each three consecutive numbers of the rows of x."""
-    return np.repeat(np.eye(k), 3, axis=0)
+def _rows(u: Array) -> Array:
+    """u as C-ordered float rows (T, n), the one layout the kernels are compiled for."""
+    return np.ascontiguousarray(np.atleast_2d(u), dtype=np.float64)
 
 
 @dataclass(slots=True)
@@ -155,9 +143,9 @@ class Geometry:
     spheres: Array
 
 
-_KINDS = {("capsule", "capsule"): "cc", ("capsule", "plane"): "cp", ("capsule", "box"): "cb",
-          ("box", "plane"): "bp", ("box", "box"): "bb"}
-_GROUPS = ("cc", "cp", "cb", "bp", "bb")
+_KINDS = {("capsule", "capsule"): kernels.CAPSULE_CAPSULE, ("capsule", "plane"): kernels.CAPSULE_PLANE,
+          ("capsule", "box"): kernels.CAPSULE_BOX, ("box", "plane"): kernels.BOX_PLANE,
+          ("box", "box"): kernels.BOX_BOX}
 
 
 class CollisionModel:
@@ -178,6 +166,7 @@ class CollisionModel:
         self.skipped: list[tuple[str, str, str]] = []  # (A, B, why) of the candidates not checked
         kept = self._sampled_pairs(candidates)
         self._set_pairs(kept)
+        self._warm()
 
     # ------------------------------------------------------------------ pairs
     def _set_pairs(self, pairs: list[tuple[int, int]]) -> None:
@@ -187,9 +176,8 @@ class CollisionModel:
             if (a.kind, b.kind) not in _KINDS:  # the plane / box always second
                 i, j = j, i
             ordered.append((i, j))
-        # grouped by kind (_GROUPS' order), so a sorted list of pair indices splits into slices by kind
-        group = {key: g for g, key in enumerate(_GROUPS)}
-        ordered.sort(key=lambda p: group[_KINDS[(self.shapes[p[0]].kind, self.shapes[p[1]].kind)]])
+        # grouped by kind
+        ordered.sort(key=lambda p: _KINDS[(self.shapes[p[0]].kind, self.shapes[p[1]].kind)])
         self.pairs = ordered
         self.names = tuple((self.shapes[i].name, self.shapes[j].name) for i, j in ordered)
         self.keys = tuple((self.shapes[i].id, self.shapes[j].id) for i, j in ordered)
@@ -205,7 +193,6 @@ class CollisionModel:
         self._cap_link = np.array([ext(c.link) for c in caps], dtype=int)
         self._cap_loc = np.array([[c.a, c.b] for c in caps], dtype=float).reshape(-1, 2, 3)
         self._box_link = np.array([ext(b.link) for b in boxes], dtype=int)
-        self._box_c = np.array([b.a for b in boxes], dtype=float).reshape(-1, 3)
         self._box_R = np.array([b.R for b in boxes], dtype=float).reshape(-1, 3, 3)
         self._box_h = np.array([b.b for b in boxes], dtype=float).reshape(-1, 3)
         self._pl_p = np.array([p.a for p in planes], dtype=float).reshape(-1, 3)
@@ -221,9 +208,7 @@ class CollisionModel:
         self._pt_loc = np.concatenate([loc, np.ones((len(loc), 1))], axis=1)  # homogeneous: [R | o] @ it
         self._pt_link = np.concatenate([np.repeat(self._cap_link, 2), self._link])
         self._box_sph = np.array(tables["box"], dtype=int)
-        kinds = [_KINDS[(shapes[i].kind, shapes[j].kind)] for i, j in ordered]
-        self._group_starts = np.array([sum(_GROUPS.index(k) < g for k in kinds) for g in range(len(_GROUPS))]
-                                      + [len(kinds)], dtype=int)
+        self._kind = np.array([_KINDS[(shapes[i].kind, shapes[j].kind)] for i, j in ordered], dtype=int)
         self._row_A = self._row[[i for i, _ in ordered]].astype(int)
         self._row_B = self._row[[j for _, j in ordered]].astype(int)
         self._A = np.array([p[0] for p in ordered], dtype=int)
@@ -232,10 +217,8 @@ class CollisionModel:
         plane_of = np.array([self._row[j] if shapes[j].kind == "plane" else 0 for _, j in ordered], dtype=int)
         self._pair_pl_n = self._pl_n[plane_of] if len(planes) else np.zeros((len(ordered), 3))
         self._r_A = self._sph_r[self._A]
-        self._AB = np.concatenate([self._A, self._B])  # the pairs' shapes: A's, then B's
         self._r_AB = self._r_A + self._sph_r[self._B]
-        self._any_plane = bool(self._plane_pair.any())
-        self._link_AB = np.stack([self._link[self._A], self._link[self._B]])  # (2, P)
+        self._link_A, self._link_B = self._link[self._A], self._link[self._B]
         self._radii = np.array([shapes[i].radius + shapes[j].radius for i, j in ordered])
 
     def _sampled_pairs(self, candidates: list[tuple[int, int]]) -> list[tuple[int, int]]:
@@ -252,6 +235,14 @@ class CollisionModel:
             else:
                 kept.append((i, j))
         return kept
+
+    def _warm(self) -> None:
+        """Every kernel run once on this model's tables, so that none compiles on a control tick."""
+        frames = self.frames(np.zeros(6))
+        g, L = self.geometry(frames), self.link_jacobians(frames, _EYE6)
+        self.screen(g, L, np.zeros((2, 6)))
+        self.reach(g, L, np.zeros(6))
+        self.rates(self.distances(np.zeros(6), frames, g), L)
 
     # ------------------------------------------------------------------ geometry
     def frames(self, q: Array) -> Frames:
@@ -271,128 +262,56 @@ class CollisionModel:
 
     def geometry(self, frames: Frames) -> Geometry:
         """Every shape in B: capsule ends, box centres and axes, and the bounding spheres' centres."""
-        Ro = frames[0]
-        pts = np.einsum("nij,nj->ni", Ro.take(self._pt_link, 0), self._pt_loc)
+        points = np.empty((len(self._pt_link), 3))
+        axes = np.empty((len(self._box_link), 3, 3))
+        kernels.place(frames[0], self._pt_link, self._pt_loc, self._box_link, self._box_R, points, axes)
         n = 2 * len(self._cap_link)
-        spheres = pts[n:]
-        return Geometry(pts[:n].reshape(-1, 2, 3), spheres.take(self._box_sph, 0),
-                        Ro.take(self._box_link, 0)[:, :, :3] @ self._box_R, spheres)
-
-    def _lower(self, gap: Array, length: Array) -> Array:
-        """A lower bound of every pair's distance from the bounding spheres (exact against a plane), from
-        the differences c_A − c_B of the pairs' sphere centres (a plane's: its point) and their lengths."""
-        lb = length - self._r_AB
-        if self._any_plane:
-            return np.where(self._plane_pair, (gap * self._pair_pl_n) @ _ONES3 - self._r_A, lb)
-        return lb
-
-    def screen(self, g: Geometry, J: Array, U: Array) -> tuple[Array, Array]:
-        """(every pair's lower bound from the bounding spheres (exact against a plane), reach(J, U)) in one
-        pass over the pairs: the shapes' sphere centres and centre velocities side by side, taken to the
-        pairs at once."""
-        return self._reach(J, U, g.spheres)
+        spheres = points[n:]
+        return Geometry(points[:n].reshape(-1, 2, 3), spheres.take(self._box_sph, 0), axes, spheres)
 
     def link_jacobians(self, frames: Frames, J_pinv: Array | None = None) -> Array:
         """L (8, 6, 6): link i's twist (v_i, ω_i) is L[i] @ q̇ (J_pinv None: L[i] = S_i of the module's
         docstring) or L[i] @ V for the TCP twist V (L[i] = S_i J⁺). Rows 0 (the base) and 7 (the cell's
         frame) are zero: they do not move."""
-        cols = frames[1]  # joint j's column of every S_i, (6, 6)
-        rows = J_pinv if J_pinv is not None else _EYE6
-        return (_CHAIN @ (cols[:, :, None] * rows[:, None, :]).reshape(6, 36)).reshape(8, 6, 6)
+        L = np.empty((8, 6, 6))
+        kernels.link_jacobians(frames[1], _EYE6 if J_pinv is None else _rows(J_pinv), L)
+        return L
 
-    def sphere_jacobians(self, g: Geometry, L: Array) -> Array:
-        """(S, 6, 6): a shape's bounding-sphere centre moves at (J[s] @ u)[:3] and turns at
-        (J[s] @ u)[3:] (u as L's), so no point of it moves faster than the first's norm plus the
-        second's times the radius."""
-        J = L.take(self._link, 0)
-        J[:, :3] -= (g.spheres @ _GEN9).reshape(-1, 3, 3) @ J[:, 3:]
-        return J
+    def screen(self, g: Geometry, L: Array, U: Array) -> tuple[Array, Array]:
+        """(every pair's lower bound from the bounding spheres (exact against a plane), reach(g, L, U))."""
+        P = len(self.pairs)
+        lower, reach = np.empty(P), np.empty(P)
+        kernels.screen(g.spheres, L, _rows(U), self._link, self._sph_r, self._A, self._B,
+                       self._pair_pl_n, self._plane_pair, self._r_A, self._r_AB, lower, reach)
+        return lower, reach
 
-    def reach(self, J: Array, u: Array) -> Array:
-        """Per pair, the fastest the rates u ((6,), or (T, 6) for the largest over T of them, as the
-        sphere Jacobians J take them) can close it (m/s): the relative speed of the two spheres' centres
-        plus each one's turn times its radius (a convex function of u: it bounds every rate between
-        those given too)."""
-        return self._reach(J, u, None)[1]
-
-    def _reach(self, J: Array, u: Array, centres: Array | None) -> tuple[Array, Array]:
-        """reach(J, u), with the lower bounds of the spheres at `centres` when given (else empty)."""
-        U = np.atleast_2d(u)
-        T, P = len(U), len(self.pairs)
-        vw = U @ J.transpose(0, 2, 1)  # (S, T, 6): each sphere's (v, ω) under each twist
-        w = vw[:, :, 3:]
-        spin = np.sqrt((w * w) @ _ONES3) * self._sph_r[:, None]  # (S, T)
-        # per shape [centre,] v_1 .. v_T, each three numbers: the pairs' differences at once, and their
-        # lengths by one matmul with the block sums _blocks(k)
-        v = vw[:, :, :3] if centres is None else np.concatenate([centres[:, None, :], vw[:, :, :3]], axis=1)
-        X = v.reshape(len(v), -1)
-        Y = X.take(self._AB, 0)
-        diff = Y[:P] - Y[P:]
-        length = np.sqrt((diff * diff) @ _blocks(X.shape[1] // 3))
-        Z = spin.take(self._AB, 0)
-        c = 0 if centres is None else 1
-        fastest = length[:, c:] + Z[:P] + Z[P:]
-        out = fastest[:, 0]
-        for t in range(1, T):  # np.maximum pairwise: a fraction of max(axis=1)'s cost here
-            out = np.maximum(out, fastest[:, t])
-        return (self._lower(diff[:, :3], length[:, 0]) if centres is not None else np.empty(0)), out
+    def reach(self, g: Geometry, L: Array, u: Array) -> Array:
+        """Per pair, the fastest the rates u ((6,), or (T, 6) for the largest over T of them, as L takes
+        them) can close it (m/s): the relative speed of the two bounding spheres' centres plus each one's
+        turn times its radius (a convex function of u: it bounds every rate between those given too)."""
+        reach = np.empty(len(self.pairs))
+        kernels.screen(g.spheres, L, _rows(u), self._link, self._sph_r, self._A, self._B,
+                       self._pair_pl_n, self._plane_pair, self._r_A, self._r_AB, np.empty(0), reach)
+        return reach
 
     def distances(self, q: Array, frames: Frames | None = None, g: Geometry | None = None,
                   which: Index | None = None) -> Distances:
         """The pairs' distances (all of them, or those of the increasing pair indices `which`)."""
         frames = frames if frames is not None else self.frames(q)
         g = g if g is not None else self.geometry(frames)
-        idx = np.arange(len(self.pairs)) if which is None else np.asarray(which, dtype=int)
-        cuts = np.searchsorted(idx, self._group_starts).tolist()
-        E = g.ends.reshape(-1, 3)  # capsule c's ends are rows 2c, 2c + 1
-
-        def ends(row: Index) -> tuple[Array, Array]:
-            return E.take(2 * row, 0), E.take(2 * row + 1, 0)
-
-        def box(row: Index) -> tuple[Array, Array, Array]:
-            return g.centres.take(row, 0), g.axes.take(row, 0), self._box_h.take(row, 0)
-
-        parts = []
-        for key, lo, hi in zip(_GROUPS, cuts[:-1], cuts[1:], strict=True):
-            if lo == hi:
-                continue
-            k = idx[lo:hi]
-            ra, rb = self._row_A[k], self._row_B[k]
-            if key == "cc":
-                r, a, b = dist.segment_segment(*ends(ra), *ends(rb))
-            elif key == "cp":
-                normal = self._pl_n.take(rb, 0)
-                r, a, b = dist.segment_plane(*ends(ra), self._pl_p.take(rb, 0), normal)
-            elif key == "cb":
-                r, a, b = dist.segment_box(*ends(ra), *box(rb))
-            elif key == "bp":
-                normal = self._pl_n.take(rb, 0)
-                r, a, b = dist.box_plane(*box(ra), self._pl_p.take(rb, 0), normal)
-            else:
-                r, a, b = dist.box_box(*box(ra), *box(rb))
-            if key in ("cp", "bp"):  # a plane's normal points to the free side: from the plane to A
-                n = -normal
-            else:  # r is |b − a|
-                ok = r > 1e-12
-                n = (b - a) * (ok / np.where(ok, r, 1.0))[:, None]
-            parts.append((r, a, b, n))
-        if len(parts) == 1:
-            (d, cA, cB, n), = parts
-        elif parts:
-            d, cA, cB, n = (np.concatenate(x) for x in zip(*parts, strict=True))
-        else:
-            d, cA, cB, n = np.empty(0), np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
+        idx = np.arange(len(self.pairs)) if which is None else np.asarray(which, dtype=np.intp)
+        P = len(idx)
+        d, c_A, c_B, n = np.empty(P), np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
+        kernels.pair_distances(idx, self._kind, self._row_A, self._row_B, g.ends, g.centres, g.axes,
+                               self._box_h, self._pl_p, self._pl_n, self._radii, d, c_A, c_B, n)
         names = self.names
-        return Distances(d - self._radii[idx], cA, cB, n, tuple([names[k] for k in idx.tolist()]), idx)
+        return Distances(d, c_A, c_B, n, tuple([names[k] for k in idx.tolist()]), idx)
 
     def rates(self, D: Distances, L: Array) -> Array:
         """(P, 6): ḋ = rates @ u for the pairs of D, u as the link Jacobians L take it (link_jacobians)."""
-        # ḋ = n·(ċ_B − ċ_A) = n·(Δv + Δω × c_B) + n·(ω_A × (c_B − c_A)), and the last term is zero
-        # (c_B − c_A is along n): the point Jacobian at c_B of B's twist relative to A's, L_B − L_A
-        links = self._link_AB.take(D.index, 1)
-        dL = L.take(links[1], 0) - L.take(links[0], 0)
-        P = dL[:, :3] - (D.c_B @ _GEN9).reshape(-1, 3, 3) @ dL[:, 3:]
-        return np.einsum("pi,pij->pj", D.n, P)
+        out = np.empty((len(D.index), 6))
+        kernels.rates(self._link_A.take(D.index), self._link_B.take(D.index), L, D.c_B, D.n, out)
+        return out
 
     def describe(self) -> list[str]:
         """One line per shape and a summary of the pairs (for `vservo config show`)."""

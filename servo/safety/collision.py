@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.servo.collision.compiled import kernel
 from vservo.servo.collision.model import CollisionModel, Distances, Frames, Geometry, Index
 
 Array = NDArray[np.float64]
@@ -32,6 +33,11 @@ HALT_FRACTION = 0.5  # motion closing a pair nearer than (1 + this) × clearance
 CLOSING_M_S = 1e-6  # a pair closing slower than this (rounding) is not closing
 _TOL_M = 1e-9
 MARGIN_M = 1e-3  # pairs this much beyond any twist's reach are still measured (rounding of the bounds)
+
+
+def _vector(V: Array) -> Array:
+    """V as the one layout the kernels are compiled for (C-ordered float64)."""
+    return np.ascontiguousarray(V, dtype=np.float64)
 
 
 def _nonzero(mask: NDArray[np.bool_]) -> Index:
@@ -55,7 +61,6 @@ class CollisionRows:
     frames: Frames
     geometry: Geometry
     lower: Array  # every pair's lower bound (m)
-    spheres: Array  # the bounding spheres' Jacobians (CollisionModel.sphere_jacobians)
     far: Index  # indices of the pairs not in D
 
     def closing(self, V: Array) -> Array:
@@ -66,7 +71,7 @@ class CollisionRows:
 
     def reach(self, V: Array) -> Array:
         """Per pair, the fastest V can close it (m/s)."""
-        return self.model.reach(self.spheres, V)
+        return self.model.reach(self.geometry, self.L, V)
 
     def certify(self, V: Array, tau: float) -> bool:
         """Takes in the far pairs V could close to the clearance within the horizon; True when any."""
@@ -95,65 +100,114 @@ def rows(model: CollisionModel, q: Array, J_pinv: Array, twists: tuple[Array, ..
     frames = model.frames(q)
     g = model.geometry(frames)
     L = model.link_jacobians(frames, J_pinv)
-    spheres = model.sphere_jacobians(g, L)
-    lower, reach = model.screen(g, spheres, np.array(twists))
+    lower, reach = model.screen(g, L, np.array(twists))
     reach *= tau
     c = model.clearance_m
     near = lower - c < np.maximum(reach, HALT_FRACTION * c) + MARGIN_M
     which, far = _nonzero(near), _nonzero(~near)
     D = model.distances(q, frames, g, which)
     A = model.rates(D, L)
-    return CollisionRows(D, A, D.d - c, c, model, q, L, frames, g, lower, spheres, far)
+    return CollisionRows(D, A, D.d - c, c, model, q, L, frames, g, lower, far)
 
 
 def halt(r: CollisionRows, V: Array) -> int | None:
     """The pair that stops motion V: touching (any motion), or closed by V within the halt band."""
     if not V.any():
         return None
-    touching = _nonzero(r.D.d <= 0.0)
-    if touching.size:
-        return int(touching[np.argmin(r.D.d[touching])])
-    rate = r.closing(V)
-    near = _nonzero((r.gap < HALT_FRACTION * r.clearance) & (rate < -CLOSING_M_S))
-    return int(near[np.argmin(r.gap[near])]) if near.size else None
-
-
-def allowed(r: CollisionRows, tau: float) -> Array:
-    """The speed (m/s) at which each pair may close: (d − clearance)/τ, zero at or inside it."""
-    return np.maximum(r.gap, 0.0) / tau
+    k = _halt(r.D.d, r.gap, r.A, _vector(V), float(HALT_FRACTION * r.clearance))
+    return k if k >= 0 else None
 
 
 def project(r: CollisionRows, V: Array, tau: float) -> tuple[Array, int | None]:
     """V with the closing component of each pair that closes too fast taken out (the most violated
     first, one pass), and the pair that acted most (None when none did)."""
-    b = allowed(r, tau)
-    excess = -b - r.closing(V)  # > 0: closes faster than allowed
-    order = _nonzero(excess > 0.0)
-    if not order.size:
-        return V, None
-    order = order[np.argsort(-excess[order])]
-    out = V.copy()
-    for k in order.tolist():
-        a = r.A[k]
-        aa = float(a @ a)
-        short = -b[k] - float(a @ out)
-        if aa > 0.0 and short > 0.0:
-            out = out + (short / aa) * a
-    return out, int(order[0])
+    out = np.array(V, dtype=np.float64)  # a C-ordered copy
+    k = _project(r.gap, r.A, out, float(tau))
+    return (out, k) if k >= 0 else (V, None)
 
 
 def uniform_scale(r: CollisionRows, V: Array, tau: float) -> float:
     """The largest s in [0, 1] with every pair of s·V closing no faster than allowed."""
-    rate = r.closing(V)
-    b = allowed(r, tau)
-    fast = rate < -b
-    if not fast.any():
-        return 1.0
-    return float(max(0.0, np.min(b[fast] / -rate[fast])))
+    return float(_uniform_scale(r.gap, r.A, _vector(V), float(tau)))
 
 
 def violation(r: CollisionRows, V: Array, tick: float) -> int | None:
     """The pair V brings inside the clearance within one tick (the output the arm cannot brake in time)."""
-    rate = r.closing(V)
-    bad = _nonzero((r.D.d + rate * tick < r.clearance - _TOL_M) & (rate < -CLOSING_M_S))
-    return int(bad[np.argmin(r.gap[bad])]) if bad.size else None
+    k = _violation(r.D.d, r.gap, r.A, _vector(V), float(tick), float(r.clearance))
+    return k if k >= 0 else None
+
+
+def warm() -> None:
+    """Every kernel of this stage run once, so that none compiles on a control tick."""
+    d, A, V = np.ones(1), np.ones((1, 6)), np.zeros(6)
+    _halt(d, d, A, V, 1.0)
+    _project(d, A, V.copy(), 1.0)
+    _uniform_scale(d, A, V, 1.0)
+    _violation(d, d, A, V, 1.0, 1.0)
+
+
+# ---------------------------------------------------------------- compiled, over the measured pairs
+# (rows of gap = d − clearance and of A, ḋ = A @ V); a pair index, or −1 for none
+@kernel
+def _closing(A: Array, V: Array, k: int) -> float:
+    return A[k, 0] * V[0] + A[k, 1] * V[1] + A[k, 2] * V[2] + A[k, 3] * V[3] + A[k, 4] * V[4] + A[k, 5] * V[5]
+
+
+@kernel
+def _halt(d: Array, gap: Array, A: Array, V: Array, band: float) -> int:
+    """The nearest touching pair, else the nearest pair V closes within the band above the clearance."""
+    best = -1
+    for k in range(len(d)):
+        if d[k] <= 0.0 and (best < 0 or d[k] < d[best]):
+            best = k
+    if best >= 0:
+        return best
+    for k in range(len(d)):
+        if gap[k] < band and _closing(A, V, k) < -CLOSING_M_S and (best < 0 or gap[k] < gap[best]):
+            best = k
+    return best
+
+
+@kernel
+def _project(gap: Array, A: Array, out: Array, tau: float) -> int:
+    """Projects `out` (in place) onto a_k·V ≥ −max(gap_k, 0)/τ for each pair that V breaks, the most
+    broken first; the most broken pair."""
+    P = len(gap)
+    b, excess = np.empty(P), np.empty(P)
+    for k in range(P):
+        b[k] = max(gap[k], 0.0) / tau
+        excess[k] = -b[k] - _closing(A, out, k)  # > 0: closes faster than allowed
+    order = np.argsort(-excess, kind="mergesort")
+    if P == 0 or not excess[order[0]] > 0.0:
+        return -1
+    for k in order:
+        if not excess[k] > 0.0:
+            break
+        aa = A[k, 0] ** 2 + A[k, 1] ** 2 + A[k, 2] ** 2 + A[k, 3] ** 2 + A[k, 4] ** 2 + A[k, 5] ** 2
+        short = -b[k] - _closing(A, out, k)
+        if aa > 0.0 and short > 0.0:
+            for j in range(6):
+                out[j] += (short / aa) * A[k, j]
+    return order[0]
+
+
+@kernel
+def _uniform_scale(gap: Array, A: Array, V: Array, tau: float) -> float:
+    s = 1.0
+    for k in range(len(gap)):
+        rate, b = _closing(A, V, k), max(gap[k], 0.0) / tau
+        if rate < -b:
+            s = min(s, b / -rate)
+    return max(0.0, s)
+
+
+@kernel
+def _violation(d: Array, gap: Array, A: Array, V: Array, tick: float, clearance: float) -> int:
+    """The nearest pair V brings inside the clearance within one tick."""
+    best = -1
+    for k in range(len(d)):
+        rate = _closing(A, V, k)
+        inside = d[k] + rate * tick < clearance - _TOL_M and rate < -CLOSING_M_S
+        if inside and (best < 0 or gap[k] < gap[best]):
+            best = k
+    return best

@@ -235,6 +235,8 @@ class SafetyFilter:
         self.jacobian = jacobian
         self.collision = collision
         self.state = FilterState()
+        if collision is not None:
+            collision_stage.warm()
 
     def apply(self, V_B: object, robot_state: RobotState, now: float) -> SafetyResult:
         result, self.state = safety_step(self.limits, self.state, V_B, robot_state, now, self.jacobian,
