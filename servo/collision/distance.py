@@ -19,6 +19,7 @@ box to the other box (and 0 where they meet).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -178,49 +179,32 @@ def box_plane_one(center: Array, R: Array, half: Array, point: Array, normal: Ar
 
 
 # ---------------------------------------------------------------- stacked: one row per pair
-@kernel
+def stacked(one: Callable[..., float], *args: Array) -> tuple[Array, Array, Array]:
+    """The one-pair kernel `one` over stacked rows of its arguments: (distance, c1, c2) per row."""
+    n = len(args[0])
+    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+    for k in range(n):
+        d[k] = one(*(np.ascontiguousarray(a[k], dtype=np.float64) for a in args), c1[k], c2[k])
+    return d, c1, c2
+
+
 def segment_segment(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
-    n = len(p1)
-    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    for k in range(n):
-        d[k] = segment_segment_one(p1[k], q1[k], p2[k], q2[k], c1[k], c2[k])
-    return d, c1, c2
+    return stacked(segment_segment_one, p1, q1, p2, q2)
 
 
-@kernel
 def segment_plane(p: Array, q: Array, point: Array, normal: Array) -> tuple[Array, Array, Array]:
-    n = len(p)
-    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    for k in range(n):
-        d[k] = segment_plane_one(p[k], q[k], point[k], normal[k], c1[k], c2[k])
-    return d, c1, c2
+    return stacked(segment_plane_one, p, q, point, normal)
 
 
-@kernel
 def segment_box(p: Array, q: Array, center: Array, R: Array, half: Array) -> tuple[Array, Array, Array]:
-    n = len(p)
-    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    for k in range(n):
-        d[k] = segment_box_one(p[k], q[k], center[k], R[k], half[k], c1[k], c2[k])
-    return d, c1, c2
+    return stacked(segment_box_one, p, q, center, R, half)
 
 
-@kernel
 def box_box(center1: Array, R1: Array, half1: Array, center2: Array, R2: Array, half2: Array,
             ) -> tuple[Array, Array, Array]:
-    n = len(center1)
-    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    for k in range(n):
-        d[k] = box_box_one(center1[k], R1[k], half1[k], center2[k], R2[k], half2[k], c1[k], c2[k])
-    return d, c1, c2
+    return stacked(box_box_one, center1, R1, half1, center2, R2, half2)
 
 
-@kernel
 def box_plane(center: Array, R: Array, half: Array, point: Array, normal: Array,
               ) -> tuple[Array, Array, Array]:
-    n = len(center)
-    d, c1, c2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    for k in range(n):
-        d[k] = box_plane_one(center[k], R[k], half[k], point[k], normal[k], c1[k], c2[k])
-    return d, c1, c2
-
+    return stacked(box_plane_one, center, R, half, point, normal)
