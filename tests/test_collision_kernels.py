@@ -164,3 +164,20 @@ def test_the_screen_bounds_every_pair():
             assert np.all(np.abs(A @ u) <= reach * (1 + 1e-12) + TOL_M)
         tight += int(np.count_nonzero(np.abs(A @ U[0]) > 0.5 * reach))
     assert tight > 100  # not a bound that holds by being huge
+
+
+def test_kernels_compile_where_no_cache_directory_is_writable(monkeypatch):
+    """A read-only install run by a user without a writable home: numba finds no cache directory (no
+    locator), and the kernel is compiled in the process instead of failing at import."""
+    from numba.core.caching import CacheImpl
+
+    from vservo.servo.collision.compiled import kernel
+
+    monkeypatch.setattr(CacheImpl, "_locator_classes", [])
+
+    def twice(x: float) -> float:
+        return 2.0 * x
+
+    compiled = kernel(twice)
+    assert compiled(1.5) == 3.0
+    assert compiled.signatures  # compiled, not run as Python
