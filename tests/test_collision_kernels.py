@@ -3,7 +3,7 @@ each distance is the least over the two shapes (sampled densely, with the sampli
 and its witness points lie on the shapes, on random and degenerate inputs (points, parallel and
 overlapping segments, segments in a plane or crossing it, segments through a box); the screen's lower
 bound is below every pair's distance and its reach above every pair's closing speed, for the twists
-given and every convex combination of them."""
+given and every convex combination of them; and the kernels compile where nothing can cache them."""
 
 from __future__ import annotations
 
