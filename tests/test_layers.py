@@ -1,10 +1,10 @@
 """The layers import only downward, and the installed distribution adds one import name, `vservo`.
 
 Rules (docs/architecture.md, "Layout"): servo imports nothing of ours and no third-party package but numpy
-and scipy; drivers import servo; calib imports servo and drivers; sim_backends (not its harness) imports
-servo and drivers; daemon imports all of those and the shipped configs; the harness, tests and bench
-import anything. The static scan reads every `import` in a module, including those inside functions
-(a lazy import is still a dependency).
+and scipy, and numba in the one module that compiles its kernels; drivers import servo; calib imports
+servo and drivers; sim_backends (not its harness) imports servo and drivers; daemon imports all of those
+and the shipped configs; the harness, tests and bench import anything. The static scan reads every
+`import` in a module, including those inside functions (a lazy import is still a dependency).
 
 The closed loop beside python-daemon (`vservo run --config config/sim.yaml` in a venv that also holds
 python-daemon) is what tests/test_closed_loop.py runs: python-daemon is in the dev extra, installed in the
@@ -41,6 +41,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                       "vservo.daemon", "vservo.config"),
 }
 SERVO_THIRD_PARTY = {"numpy", "scipy"}
+COMPILER, COMPILER_DOOR = "numba", "vservo.servo.collision.compiled"  # the one servo module importing it
 OUR_FOLDERS = {"servo", "drivers", "calib", "sim_backends", "daemon", "config", "vservo", "bench"}
 
 
@@ -108,6 +109,8 @@ def violation(importer: str, imported: str) -> str | None:
         if not any(_within(imported, allowed) for allowed in LAYERS[layer]):
             return f"imports upward ({layer} may import {', '.join(LAYERS[layer])})"
         return None
+    if layer == "vservo.servo" and top == COMPILER:
+        return None if importer == COMPILER_DOOR else f"imports {top!r} (only {COMPILER_DOOR} may)"
     if layer == "vservo.servo" and top not in STANDARD_LIBRARY and top not in SERVO_THIRD_PARTY:
         return f"the pure core imports {top!r} (only the standard library, numpy and scipy)"
     return None
@@ -140,6 +143,7 @@ def test_no_layer_imports_upward() -> None:
 @pytest.mark.parametrize(("importer", "source"), [
     ("servo/se3.py", "from vservo.drivers.interfaces import Frame"),
     ("servo/se3.py", "import cv2"),
+    ("servo/collision/model.py", "import numba"),  # only servo/collision/compiled.py may
     ("servo/laws/ibvs.py", "from ...drivers import interfaces"),  # relative, resolved to vservo.drivers
     ("drivers/uvc.py", "def f():\n    from vservo.daemon.config import Config"),  # a lazy import counts
     ("calib/capture.py", "import vservo.sim_backends.sim_camera"),
@@ -159,6 +163,7 @@ def test_the_scan_catches_each_kind_of_upward_import(importer: str, source: str)
 
 @pytest.mark.parametrize(("importer", "source"), [
     ("servo/se3.py", "import numpy as np\nfrom scipy.spatial.transform import Rotation\nimport math"),
+    ("servo/collision/compiled.py", "import numba"),
     ("servo/laws/ibvs.py", "from .base import ControlLaw\nfrom ..se3 import inv"),
     ("drivers/uvc.py", "import cv2\nfrom vservo.servo.camera import PinholeCamera"),
     ("daemon/cli.py", "from vservo.calib import handeye\nfrom vservo.sim_backends import sim_camera"),
