@@ -240,8 +240,7 @@ class CollisionModel:
         """Every kernel run once on this model's tables, so that none compiles on a control tick."""
         frames = self.frames(np.zeros(6))
         g, L = self.geometry(frames), self.link_jacobians(frames, _EYE6)
-        self.screen(g, L, np.zeros((2, 6)))
-        self.reach(g, L, np.zeros(6))
+        self.screen(g, L, np.zeros((2, 6)))  # reach() runs the same compiled screen
         self.rates(self.distances(np.zeros(6), frames, g), L)
 
     # ------------------------------------------------------------------ geometry
@@ -279,19 +278,20 @@ class CollisionModel:
 
     def screen(self, g: Geometry, L: Array, U: Array) -> tuple[Array, Array]:
         """(every pair's lower bound from the bounding spheres (exact against a plane), reach(g, L, U))."""
-        P = len(self.pairs)
-        lower, reach = np.empty(P), np.empty(P)
-        kernels.screen(g.spheres, L, _rows(U), self._link, self._sph_r, self._A, self._B,
-                       self._pair_pl_n, self._plane_pair, self._r_A, self._r_AB, lower, reach)
-        return lower, reach
+        lower = np.empty(len(self.pairs))
+        return lower, self._screen(g, L, U, lower)
 
     def reach(self, g: Geometry, L: Array, u: Array) -> Array:
         """Per pair, the fastest the rates u ((6,), or (T, 6) for the largest over T of them, as L takes
         them) can close it (m/s): the relative speed of the two bounding spheres' centres plus each one's
         turn times its radius (a convex function of u: it bounds every rate between those given too)."""
+        return self._screen(g, L, u, np.empty(0))
+
+    def _screen(self, g: Geometry, L: Array, U: Array, lower: Array) -> Array:
+        """The pairs' reach under U; their lower bounds into `lower` when it has a row per pair."""
         reach = np.empty(len(self.pairs))
-        kernels.screen(g.spheres, L, _rows(u), self._link, self._sph_r, self._A, self._B,
-                       self._pair_pl_n, self._plane_pair, self._r_A, self._r_AB, np.empty(0), reach)
+        kernels.screen(g.spheres, L, _rows(U), self._link, self._sph_r, self._A, self._B,
+                       self._pair_pl_n, self._plane_pair, self._r_A, self._r_AB, lower, reach)
         return reach
 
     def distances(self, q: Array, frames: Frames | None = None, g: Geometry | None = None,

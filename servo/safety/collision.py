@@ -63,9 +63,6 @@ class CollisionRows:
     lower: Array  # every pair's lower bound (m)
     far: Index  # indices of the pairs not in D
 
-    def closing(self, V: Array) -> Array:
-        return self.A @ V
-
     def describe(self, k: int) -> str:
         return f"{self.D.describe(k)} (clearance {self.clearance * 1e3:g} mm)"
 
