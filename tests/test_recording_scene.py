@@ -91,8 +91,9 @@ def _matrix(tf) -> np.ndarray:
     return make_pose(Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix(), [p.x, p.y, p.z])
 
 
-@pytest.mark.sim
-def test_a_recording_with_a_tcp_offset_puts_every_frame_where_the_joints_put_it(tmp_path):
+def record_with_tcp_offset(path, seconds: float):
+    """A simulated run recorded to `path` (JPEG frames) for `seconds`, the emulator's TCP offset X_EP;
+    its summary."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_fixtures", REPO / "tests" / "fixtures" /
@@ -101,8 +102,13 @@ def test_a_recording_with_a_tcp_offset_puts_every_frame_where_the_joints_put_it(
     spec.loader.exec_module(fixtures)
     rv = Rotation.from_matrix(X_EP[:3, :3]).as_rotvec(degrees=True).tolist()
     offset = f"sim.emulator.tcp_offset={{translation_m: {X_EP[:3, 3].tolist()}, rotation_uthetadeg: {rv}}}"
+    return fixtures.record_sim_run(path, HOST, "jpeg", seconds, [offset])
+
+
+@pytest.mark.sim
+def test_a_recording_with_a_tcp_offset_puts_every_frame_where_the_joints_put_it(tmp_path):
     path = tmp_path / "tcp.mcap"
-    summary = fixtures.record_sim_run(path, HOST, "jpeg", 1.5, [offset])
+    summary = record_with_tcp_offset(path, 1.5)
     assert summary.iterations >= 10, summary
     msgs = _messages(path)
     static = {(t.parent_frame_id, t.child_frame_id): _matrix(t) for _, m in msgs["/tf_static"]
@@ -219,19 +225,11 @@ def test_the_recorded_collision_scene_is_the_configs_obstacles_and_the_arms_shap
     composed with the recorded /tf, every capsule's ends are where the collision model's own forward
     kinematics puts them at the recorded joint angles (to 1e-9 m), also with a TCP offset (the shapes
     are on the links, not on the TCP)."""
-    import importlib.util
-
     from vservo.daemon.config import load_config
     from vservo.servo.collision.model import collision_model
 
-    spec = importlib.util.spec_from_file_location("make_fixtures", REPO / "tests" / "fixtures" /
-                                                  "make_fixtures.py")
-    fixtures = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(fixtures)
-    rv = Rotation.from_matrix(X_EP[:3, :3]).as_rotvec(degrees=True).tolist()
-    offset = f"sim.emulator.tcp_offset={{translation_m: {X_EP[:3, 3].tolist()}, rotation_uthetadeg: {rv}}}"
     path = tmp_path / "collision.mcap"
-    summary = fixtures.record_sim_run(path, HOST, "jpeg", 1.0, [offset])
+    summary = record_with_tcp_offset(path, 1.0)
     assert summary.iterations >= 5, summary
     msgs = _messages(path)
     assert len(msgs["/vservo/collision"]) == 1
