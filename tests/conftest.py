@@ -43,6 +43,7 @@ so a verdict does not depend on the run; `pytest --hypothesis-profile explore` s
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 from hypothesis import settings
@@ -82,5 +83,31 @@ def gate_margin(record_property: Callable[[str, object], None]) -> Callable[[str
         record_property(f"gate_margin:{name}", margin)
         print(f"gate margin {name}: {margin:.4g} (at least {at_least:g})")
         assert margin >= at_least, f"{name}: decided by a factor {margin:.4g} < {at_least:g}: not decisive"
+
+    return check
+
+
+@pytest.fixture
+def replays_bit_for_bit() -> Callable[..., Any]:
+    """`replays_bit_for_bit(path, summary)` for a run recorded on this machine: replay gives the same
+    commands bit for bit, one per recorded frame, and notices a halved gain (the comparison can fail).
+    Returns the recording's config."""
+
+    def check(path: Any, summary: Any) -> Any:
+        from dataclasses import replace
+
+        from vservo.daemon.app.replay import recorded_config, replay
+        from vservo.drivers.recording import read_recording
+
+        rec = read_recording(path)
+        report = replay(rec)
+        assert report.comparison == "bitwise" and report.environment_differences == [], report
+        assert report.commands == summary.iterations == report.frames, (summary, report)
+        assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0, report
+        config = recorded_config(rec)
+        other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
+        # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
+        assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0
+        return config
 
     return check

@@ -40,23 +40,12 @@ def runs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", ["absolute", "relative"])
-def test_an_eye_to_hand_run_replays_bit_for_bit(runs, name):
-    from dataclasses import replace
-
-    from vservo.daemon.app.replay import recorded_config, replay
-
+def test_an_eye_to_hand_run_replays_bit_for_bit(runs, name, replays_bit_for_bit):
     config, path, summary = runs[name]
-    rec = read_recording(path)
-    report = replay(rec)
-    assert report.comparison == "bitwise" and report.environment_differences == [], report
-    assert report.commands == summary.iterations == report.frames, (summary, report)
-    assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0, report
-    recorded = recorded_config(rec)
+    recorded = replays_bit_for_bit(path, summary)
     assert recorded.camera.mount == "fixed"
     np.testing.assert_array_equal(recorded.camera.camera_in_base.matrix(),
                                   config.camera.camera_in_base.matrix())
-    other = replay(rec, replace(recorded, law=replace(recorded.law, gain=recorded.law.gain * 0.5)))
-    assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0
 
 
 def test_the_recording_and_its_plots_show_the_fixed_camera(runs, tmp_path, capsys):

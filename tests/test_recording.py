@@ -445,23 +445,10 @@ def test_committed_sim_recording_is_a_real_servo_run():
 
 @pytest.mark.sim
 @pytest.mark.numerics
-def test_record_a_simulated_run_and_replay_it(fresh_run):
+def test_record_a_simulated_run_and_replay_it(fresh_run, replays_bit_for_bit):
     """`vservo run --record` on the simulator, then replay on the same machine: the same commands bit for
     bit; with another gain the replay notices (the comparison can fail)."""
-    from dataclasses import replace
-
-    from vservo.daemon.app.replay import recorded_config, replay
-
-    path, summary = fresh_run
-    rec = read_recording(path)
-    report = replay(rec)
-    assert report.comparison == "bitwise" and report.environment_differences == [], report
-    assert report.commands == summary.iterations == report.frames, (summary, report)
-    assert report.commands_match and report.raw_match and report.max_abs_diff == 0.0, report
-    config = recorded_config(rec)
-    other = replay(rec, replace(config, law=replace(config.law, gain=config.law.gain * 0.5)))
-    # the law's twist differs at once; the safety filter's acceleration limit may hide it for a tick
-    assert not other.raw_match and not other.commands_match and other.max_abs_diff > 0
+    replays_bit_for_bit(*fresh_run)
 
 
 @pytest.mark.sim
