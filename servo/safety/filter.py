@@ -213,10 +213,10 @@ def safety_step(limits: SafetyLimits, state: FilterState, V_B: object, robot_sta
         reasons.append(SafetyStatus.ACCEL_LIMITED)
     if not jerk_met:
         reasons.append(SafetyStatus.JERK_RELAXED)
-    broken = _violation(limits, out, kin, max(dt, limits.period_s))
+    tick = max(dt, limits.period_s)
+    broken = _violation(limits, out, kin, tick)
     if broken:
         return _stop(state, SafetyStatus.CANNOT_BRAKE, f"cannot brake in time: {broken}", now, kin.cond)
-    tick = max(dt, limits.period_s)
     if crows is not None and (k := collision_stage.violation(crows, out, tick)) is not None:
         return _stop(state, SafetyStatus.COLLISION_AHEAD, f"cannot brake before {crows.describe(k)}", now,
                      kin.cond, crows.describe(k), crows.D.names[k])
