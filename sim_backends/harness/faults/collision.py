@@ -24,7 +24,7 @@ import numpy as np
 from vservo.daemon.app.cell import Wrappers, X_EC_of, sim_initial_q
 from vservo.daemon.config import Config, emulated_model, load_config
 from vservo.servo.collision.distance import segment_box
-from vservo.servo.collision.model import CollisionModel, arm_shapes
+from vservo.servo.collision.model import CollisionModel, arm_shapes, collision_model
 from vservo.servo.collision.shapes import Body, BoxShape, CapsuleShape, CellShapes, Obstacle, PlaneShape
 from vservo.servo.errors import HardwareError
 from vservo.servo.kinematics import get_model
@@ -207,7 +207,7 @@ def run_case(suite, name: str, max_samples: int = 3000) -> CollisionResult:
         run.thread.join(timeout=config.loop.max_duration_s + 30.0)
         time.sleep(0.5)  # the arm brakes to rest: that is part of the run too
     arm = get_model(emulated_model(config))
-    model = CollisionModel(arm, config.cell, config.limits.clearance_m)
+    model = collision_model(emulated_model(config), config.cell, config.limits.clearance_m)
     qs = sampler.samples
     lo, hi = np.array(config.limits.workspace_min_m), np.array(config.limits.workspace_max_m)
     inside = all(bool(np.all((lo <= p) & (p <= hi))) for p in (arm.fk(q)[:3, 3] for q in qs))
