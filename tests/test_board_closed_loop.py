@@ -11,15 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vservo.daemon.app.cell import Wrappers, sim_initial_q
+from vservo.daemon.app.cell import Wrappers
 from vservo.daemon.app.run import run_once
 from vservo.daemon.cli import main
 from vservo.daemon.config import load_config
 from vservo.drivers.recording import channels as ch
 from vservo.drivers.recording.reader import read_recording
 from vservo.sim_backends.faulty_camera import FaultyCamera
-from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES, FaultSuite
-from vservo.sim_backends.ur_emulator.link import EmulatorProcess
+from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES, suite_on
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.sim
@@ -99,12 +98,8 @@ def test_the_whole_board_covered_holds_then_stops_with_tag_lost(tmp_path: Path) 
 def test_the_fault_suite_partial_occlusion_converges_within_the_limits() -> None:
     """The suite's own run (`vservo bench faults --fault partial-occlusion`): covered once the arm moves,
     the run converges on the other half with no hold for the target and the TCP within the limits."""
-    host = "127.0.0.63"
-    overrides = [*SUITE_OVERRIDES, f"robot.host={host}", "sim.emulator.start=false",
-                 "target.board=board_2x2.yaml"]
-    config = load_config(REPO / "config" / "sim.yaml", overrides)
-    with EmulatorProcess(host, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
-        result = FaultSuite(config, overrides).run_continuing("partial-occlusion")
+    with suite_on("127.0.0.63", REPO / "config" / "sim.yaml", ["target.board=board_2x2.yaml"]) as suite:
+        result = suite.run_continuing("partial-occlusion")
     assert result.covered == [0, 2]
     assert result.converged and result.end_reason == "converged", result
     assert result.target_holds == [] and not result.ended_early, result

@@ -10,11 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from vservo.daemon.app.cell import sim_initial_q
-from vservo.daemon.config import load_config
 from vservo.sim_backends.harness.faults.collision import COLLISION_CASES
-from vservo.sim_backends.harness.faults.suite import SUITE_OVERRIDES, FaultSuite
-from vservo.sim_backends.ur_emulator.link import EmulatorProcess
+from vservo.sim_backends.harness.faults.suite import suite_on
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.120"
@@ -23,10 +20,7 @@ pytestmark = pytest.mark.sim
 
 @pytest.fixture(scope="module")
 def results():
-    overrides = [*SUITE_OVERRIDES, f"robot.host={HOST}", "sim.emulator.start=false"]
-    config = load_config(REPO / "config" / "sim.yaml", overrides)
-    with EmulatorProcess(HOST, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
-        suite = FaultSuite(config, overrides)
+    with suite_on(HOST, REPO / "config" / "sim.yaml") as suite:
         yield {name: suite.run_collision(name) for name in COLLISION_CASES}
 
 

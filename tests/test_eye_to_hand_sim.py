@@ -97,15 +97,11 @@ def test_the_fault_suite_on_the_fixed_camera_cell():
     arm and ends in standstill, judged from the emulator's joint speeds, within the eye-in-hand cell's
     bound (two frame periods, the RTDE watchdog period and the braking from the speed at the fault). At
     640x480: the suite's 320x240 leaves the 8 cm marker at 0.5 m too few pixels to be decoded."""
-    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite
-    from vservo.sim_backends.ur_emulator.link import EmulatorProcess
+    from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, suite_on
 
     host = "127.0.0.138"  # after the relative task and the check: one emulator at a time on it
-    overrides = [*SUITE_OVERRIDES, "camera.width=640", "camera.height=480", f"robot.host={host}",
-                 "sim.emulator.start=false"]
-    config = load_config(FIXED, overrides)
-    with EmulatorProcess(host, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
-        results = FaultSuite(config, overrides).run()
+    with suite_on(host, FIXED, ["camera.width=640", "camera.height=480"]) as suite:
+        results = suite.run()
     assert [r.fault for r in results] == list(FAULT_NAMES)
     for r in results:
         print(f"{r.fault}: {r.stop_latency_ms} ms (bound {r.bound_ms:.0f} ms) {r.final_state} {r.reason}")

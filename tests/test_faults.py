@@ -12,10 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vservo.daemon.app.cell import sim_initial_q
 from vservo.daemon.config import load_config
-from vservo.sim_backends.harness.faults.suite import FAULT_NAMES, SUITE_OVERRIDES, FaultSuite, SpeedProbe
-from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
+from vservo.sim_backends.harness.faults.suite import (
+    FAULT_NAMES,
+    SUITE_OVERRIDES,
+    FaultSuite,
+    SpeedProbe,
+    suite_on,
+)
+from vservo.sim_backends.ur_emulator.link import EmulatorLink
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.70"
@@ -61,10 +66,7 @@ def rest_after(samples: list[tuple[float, float, float]], t: float, hold_s: floa
 
 @pytest.fixture(scope="module")
 def results():
-    overrides = [*SUITE_OVERRIDES, f"robot.host={HOST}", "sim.emulator.start=false"]
-    config = load_config(REPO / "config" / "sim.yaml", overrides)
-    with EmulatorProcess(HOST, initial_q=sim_initial_q(config, config.sim), unlock_delay=0.0):
-        suite = FaultSuite(config, overrides)
+    with suite_on(HOST, REPO / "config" / "sim.yaml") as suite:
         # the test's own record of the arm, sampled apart from the suite's probe, with the emulator's twist
         with SpeedProbe(EmulatorLink(HOST), period_s=0.005, speed=emulator_twist_speed) as trace:
             by_name = {r.fault: r for r in suite.run()}

@@ -22,7 +22,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Self
@@ -31,7 +31,7 @@ import numpy as np
 
 from vservo.daemon.app.cell import Cell, Wrappers, in_process_robot, sim_initial_q
 from vservo.daemon.app.run import make_loop
-from vservo.daemon.config import Config
+from vservo.daemon.config import Config, load_config
 from vservo.daemon.loop import LoopGuards, ServoLoop
 from vservo.daemon.state_machine import State, StateMachine
 from vservo.drivers.child_command import module_command
@@ -44,7 +44,7 @@ from vservo.servo.robot_state import REST_RAD_S
 from vservo.servo.stop_reason import StopCode, StopReason
 from vservo.sim_backends.faulty_camera import CAMERA_FAULTS, CONTINUING_CAMERA_FAULTS, FaultyCamera
 from vservo.sim_backends.harness.faults.injectors import DETECTOR_FAULTS, FaultyDetector
-from vservo.sim_backends.ur_emulator.link import EmulatorLink
+from vservo.sim_backends.ur_emulator.link import EmulatorLink, EmulatorProcess
 
 log = logging.getLogger(__name__)
 
@@ -287,6 +287,20 @@ class SpeedProbe(EmulatorSampler):
                 break
             since = ts
         return since
+
+
+@contextlib.contextmanager
+def suite_on(host: str, config_path: str | os.PathLike[str], extra: Sequence[str] = (),
+             supervised: bool = True) -> Iterator[FaultSuite]:
+    """A FaultSuite on its own emulator at `host`, started for it and stopped after: the config at
+    `config_path` with the suite's overrides (SUITE_OVERRIDES, then `extra`), the arm at the cell's start."""
+    overrides = [*SUITE_OVERRIDES, *extra, f"robot.host={host}", "sim.emulator.start=false"]
+    config = load_config(config_path, overrides)
+    if config.sim is None:
+        raise HardwareError("fault suite: needs a sim config (emulator and rendered camera)")
+    q0 = sim_initial_q(config, config.sim)
+    with EmulatorProcess(host, profile=config.sim.emulator.profile, initial_q=q0, unlock_delay=0.0):
+        yield FaultSuite(config, overrides, supervised=supervised)
 
 
 class FaultSuite:
