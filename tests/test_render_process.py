@@ -139,8 +139,9 @@ def test_close_stops_the_child_and_leaves_no_shared_memory(emulator):
     camera = RenderProcessCamera(HOST, KWARGS, ur5e_mjcf.Q_VIEW)
     camera.read(timeout=5.0)
     pid = camera.child_pid
-    # the frames' name went as soon as the child had mapped them
-    assert not [name for name in os.listdir("/dev/shm") if name.startswith("vservo-frames-")]
+    # the frames' name went as soon as the child had mapped them (names that were there before are
+    # another process's: a run killed with SIGKILL cannot unlink its own)
+    assert not [name for name in set(os.listdir("/dev/shm")) - before if name.startswith("vservo-frames-")]
     camera.close()
     assert not _alive(pid)
     assert set(os.listdir("/dev/shm")) == before  # the wake-up semaphore too
